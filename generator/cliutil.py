@@ -1,0 +1,42 @@
+"""What both command-line tools share: one-line errors with exit status 2."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .errors import InputError
+
+EXIT_BAD_INPUT = 2
+
+
+def run_main(parser: argparse.ArgumentParser, argv=None) -> int:
+    """Parse, dispatch to ``args.func``, and turn bad input into one line on stderr."""
+    args = parser.parse_args(argv)
+    if not hasattr(args, "func"):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    prog = parser.prog
+    try:
+        result = args.func(args)
+        return int(result or 0)
+    except InputError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+    except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as err:
+        print(f"{prog}: error: {err.filename or ''}: {err.strerror}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    return EXIT_BAD_INPUT
+
+
+def add_module_commands(subparsers, commands: dict[str, str]) -> None:
+    """Each subcommand lives in its own module with ``add_arguments(p)`` and ``run(args)``
+    and a one-line docstring used as its help."""
+    for name, module_name in commands.items():
+        module = importlib.import_module(module_name)
+        doc = (module.__doc__ or "").strip()
+        p = subparsers.add_parser(name, help=doc.splitlines()[0] if doc else None, description=doc,
+                                  formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(func=module.run)

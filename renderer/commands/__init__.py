@@ -1,0 +1,1 @@
+"""Subcommands of ``dance2video``, one module each."""

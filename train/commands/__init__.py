@@ -1,0 +1,1 @@
+"""Subcommands of ``dance2video-train``, one module each."""

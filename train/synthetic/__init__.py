@@ -1,0 +1,1 @@
+"""The synthetic world: procedural songs, a rule-based choreographer, a drawn dancer."""
