@@ -6,7 +6,12 @@ import argparse
 from generator.cliutil import add_module_commands, run_main
 
 COMMANDS = {
+    "make": "renderer.commands.make",
+    "demo": "renderer.commands.demo",
+    "generate": "renderer.commands.generate",
+    "render": "renderer.commands.render",
     "features": "renderer.commands.features",
+    "styles": "renderer.commands.styles",
 }
 
 

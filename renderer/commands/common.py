@@ -1,0 +1,59 @@
+"""Arguments and progress reporting shared by the ``dance2video`` subcommands."""
+from __future__ import annotations
+
+import sys
+import time
+
+from tqdm import tqdm
+
+STYLE_HELP = ("a style name (see `dance2video styles`), a mix like 'popping:0.7,locking:0.3', "
+              "a reference pose clip REF.npz or a reference dancer video REF.mp4")
+
+
+def add_style_args(p, default="popping"):
+    p.add_argument("--style", default=default, help=f"{STYLE_HELP} (default: {default})")
+    p.add_argument("--seed", type=int, default=0, help="random seed: same seed, same dance (default 0)")
+    p.add_argument("--generator", metavar="W.safetensors", default=None,
+                   help="dance generator weights (default: the shipped model)")
+
+
+def add_render_args(p):
+    p.add_argument("--dancer", metavar="W.safetensors", default=None,
+                   help="renderer weights of a dancer (default: the shipped drawn dancer)")
+    p.add_argument("--size", type=int, default=None, help="output frame size in pixels (default: the dancer model's, 256)")
+    p.add_argument("--preview", choices=("none", "skeleton", "side-by-side"), default="none",
+                   help="draw the pose over the dancer (skeleton) or beside it (side-by-side)")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="where the renderer runs")
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16", "fp16"), default="auto",
+                   help="auto = bf16 on CPUs with AMX/AVX512-BF16 and on CUDA, else fp32")
+
+
+def check_output(path, suffixes=(".mp4", ".m4v", ".mov")):
+    """Fail before the slow work if the output cannot be written."""
+    import os
+    from pathlib import Path
+    from generator.errors import InputError
+    path = Path(path)
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise InputError(path, f"output must end in {' or '.join(suffixes)}")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(path, f"output folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise InputError(path, f"output folder {parent} is not writable")
+    if path.is_dir():
+        raise InputError(path, "output is a folder")
+
+
+def progress(total: int, desc: str):
+    return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False,
+                disable=not sys.stderr.isatty())
+
+
+def summary(path, duration: float, frames: int, started: float, timings=None) -> str:
+    wall = time.perf_counter() - started
+    stages = ""
+    if timings is not None and timings.seconds:
+        stages = " (" + ", ".join(f"{k} {v:.1f} s" for k, v in timings.seconds.items()) + ")"
+    return (f"{path}: {duration:.1f} s of music, {frames} frames, {wall:.1f} s wall, "
+            f"real-time factor {wall / max(duration, 1e-9):.2f}{stages}")

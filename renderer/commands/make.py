@@ -1,0 +1,44 @@
+"""Make a video of the dancer dancing to a song (music in, mp4 with the song out).
+
+Stages: music features -> dance poses in the chosen style -> poses mapped into the
+dancer's frame -> frames rendered one by one -> H.264 + AAC mp4, as long as the song.
+"""
+from __future__ import annotations
+
+import time
+
+from generator.constants import FPS
+
+from . import common
+
+
+def add_arguments(p):
+    p.add_argument("music", help="audio file (wav, flac, ogg, mp3, m4a, or a video with sound)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.mp4", help="output video")
+    common.add_style_args(p)
+    common.add_render_args(p)
+    p.add_argument("--fps", type=float, default=FPS, help=f"video frame rate (default {FPS})")
+    p.add_argument("--poses-out", metavar="P.npz", default=None, help="also save the generated poses")
+
+
+def make_video(pipe, music, output, style, seed, size=None, fps=FPS, preview="none", poses_out=None):
+    started = time.perf_counter()
+    result = pipe(music, style=style, seed=seed, size=size, fps=fps, preview=preview)
+    if poses_out:
+        result.poses.save(poses_out)
+    with common.progress(result.n_frames, "rendering") as bar:
+        result.save(output, progress=bar.update)
+    print(common.summary(output, result.music.duration, result.n_frames, started, result.timings))
+    return result
+
+
+def run(args):
+    from generator.music import load_music
+    from renderer.pipeline import Pipeline
+    common.check_output(args.output)
+    if args.poses_out:
+        common.check_output(args.poses_out, (".npz",))
+    music = load_music(args.music)  # bad audio fails before the models load
+    pipe = Pipeline.from_pretrained(args.generator, args.dancer, device=args.device, precision=args.precision)
+    make_video(pipe, music, args.output, args.style, args.seed, args.size, args.fps, args.preview,
+               args.poses_out)

@@ -1,0 +1,165 @@
+"""End to end: music -> features -> poses (style, seed) -> poses in the dancer's frame ->
+streamed rendering -> H.264 + AAC mp4 with the original song, exactly as long as the music.
+
+    pipe = Pipeline.from_pretrained()
+    result = pipe("song.mp3", style="locking", seed=0)
+    result.save("out.mp4")
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import cv2
+import numpy as np
+
+from generator.constants import FPS
+from generator.errors import InputError
+from generator.music import Music, load_music, music_features
+from generator.poses import PoseSequence
+
+from .labelmap import draw_skeleton
+from .video import VideoWriter
+
+PREVIEWS = ("none", "skeleton", "side-by-side")
+
+
+@dataclass
+class Timings:
+    """Wall seconds per stage; rendering and encoding are interleaved and split by timing each."""
+    seconds: dict = field(default_factory=dict)
+
+    def add(self, stage: str, dt: float) -> None:
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + dt
+
+    @property
+    def total(self) -> float:
+        return sum(self.seconds.values())
+
+
+@dataclass
+class DanceResult:
+    """Poses for a song plus what is needed to render them; frames are made on demand."""
+    music: Music
+    poses: PoseSequence              # generated poses (generator's frame, at ``fps``)
+    dancer_poses: PoseSequence       # the same poses mapped into the dancer's frame
+    renderer: object
+    size: int
+    preview: str = "none"
+    timings: Timings = field(default_factory=Timings)
+
+    @property
+    def fps(self) -> float:
+        return self.poses.fps
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.poses)
+
+    def frames(self) -> Iterator[np.ndarray]:
+        """RGB uint8 frames, one at a time (memory flat in the song's length)."""
+        kp, cf = self.dancer_poses.keypoints, self.dancer_poses.confidence
+        w, h = self.dancer_poses.size
+        t0 = time.perf_counter()
+        for t, frame in enumerate(self.renderer.render(self.dancer_poses)):
+            if frame.shape[0] != self.size or frame.shape[1] != self.size:
+                frame = cv2.resize(frame, (self.size, self.size), interpolation=cv2.INTER_AREA
+                                   if frame.shape[0] > self.size else cv2.INTER_LINEAR)
+            if self.preview != "none":
+                s = (self.size / w, self.size / h)
+                pts = kp[t] * np.asarray(s, np.float32)
+                if self.preview == "skeleton":
+                    frame = draw_skeleton(pts, cf[t], (self.size, self.size), image=frame.copy())
+                else:
+                    stick = draw_skeleton(pts, cf[t], (self.size, self.size))
+                    frame = np.concatenate([stick, frame], axis=1)
+            self.timings.add("rendering", time.perf_counter() - t0)
+            yield frame
+            t0 = time.perf_counter()
+
+    def save(self, path: str | os.PathLike, progress: Callable[[int], None] | None = None) -> Path:
+        """Write the mp4 (H.264 video + AAC song) atomically; returns the path."""
+        path = Path(path)
+        if path.suffix.lower() not in (".mp4", ".m4v", ".mov"):
+            raise InputError(path, "output must be an .mp4 file")
+        width = self.size * (2 if self.preview == "side-by-side" else 1)
+        with VideoWriter(path, self.fps, (width, self.size), music=self.music) as writer:
+            for frame in self.frames():
+                t0 = time.perf_counter()
+                writer.write(frame)
+                self.timings.add("encoding", time.perf_counter() - t0)
+                if progress is not None:
+                    progress(1)
+            t0 = time.perf_counter()
+        self.timings.add("encoding", time.perf_counter() - t0)
+        return path
+
+
+class Pipeline:
+    """A dance generator and a dancer renderer linked end to end."""
+
+    def __init__(self, generator, renderer):
+        self.generator = generator
+        self.renderer = renderer
+
+    @classmethod
+    def from_pretrained(cls, generator: str | os.PathLike | None = None, dancer: str | os.PathLike | None = None,
+                        device: str = "auto", precision: str = "auto") -> "Pipeline":
+        """The shipped defaults, or any generator / dancer weights files."""
+        from generator.sampling import DanceGenerator
+        from .render import Renderer
+        return cls(DanceGenerator.from_pretrained(generator),
+                   Renderer.from_pretrained(dancer, device=device, precision=precision))
+
+    @property
+    def styles(self) -> list[str]:
+        return list(self.generator.styles)
+
+    def generate(self, music: str | os.PathLike | Music, style="popping", seed: int = 0,
+                 fps: float = FPS, timings: Timings | None = None) -> tuple[Music, PoseSequence]:
+        timings = timings or Timings()
+        t0 = time.perf_counter()
+        music = music if isinstance(music, Music) else load_music(music)
+        features = music_features(music)
+        timings.add("features", time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        style = resolve_style(style)
+        poses = self.generator.generate(features, style=style, seed=seed, size=self.renderer.size, fps=FPS)
+        if abs(fps - FPS) > 1e-6:
+            poses = poses.resample(fps, n_frames=music.n_frames(fps))
+        timings.add("generation", time.perf_counter() - t0)
+        return music, poses
+
+    def __call__(self, music: str | os.PathLike | Music, style="popping", seed: int = 0,
+                 size: int | None = None, fps: float = FPS, preview: str = "none") -> DanceResult:
+        if preview not in PREVIEWS:
+            raise InputError(None, f"preview must be one of {', '.join(PREVIEWS)}, got {preview!r}")
+        timings = Timings()
+        music, poses = self.generate(music, style=style, seed=seed, fps=fps, timings=timings)
+        return self.result(music, poses, size=size, preview=preview, timings=timings)
+
+    def result(self, music: Music | None, poses: PoseSequence, size: int | None = None,
+               preview: str = "none", timings: Timings | None = None) -> DanceResult:
+        """Wrap poses (generated or loaded) for rendering in this pipeline's dancer."""
+        size = int(size or self.renderer.size)
+        if size < 16 or size > 2048:
+            raise InputError(None, f"size must be between 16 and 2048 pixels, got {size}")
+        return DanceResult(music, poses, self.renderer.normalize_poses(poses), self.renderer, size,
+                           preview, timings or Timings())
+
+
+def resolve_style(style):
+    """A style argument as the generator takes it: names and mixes pass through; a path to a
+    reference .npz becomes a PoseSequence, a reference video its extracted poses."""
+    if isinstance(style, (str, os.PathLike)):
+        p = Path(style)
+        suffix = p.suffix.lower()
+        if suffix == ".npz":
+            return PoseSequence.load(p)
+        if suffix in (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v"):
+            from .posedetect import poses_from_video
+            return poses_from_video(p)
+    return style
