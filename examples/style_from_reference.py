@@ -1,0 +1,35 @@
+"""Take the style from a reference dance clip (a pose .npz or a video of a dancer) and
+dance a song in it.
+
+    python examples/style_from_reference.py REF.npz SONG -o out.mp4
+"""
+import argparse
+from importlib import resources
+
+from generator import PoseSequence
+from renderer import Pipeline
+from renderer.pipeline import resolve_style
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("reference", help="reference dance: pose .npz or a dancer video")
+    p.add_argument("song", nargs="?", help="audio file (default: the shipped demo song)")
+    p.add_argument("-o", "--output", default="style_from_reference.mp4")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    song = args.song or resources.files("renderer") / "assets" / "demo_song.ogg"
+
+    pipe = Pipeline.from_pretrained()
+    reference = resolve_style(args.reference)        # PoseSequence from .npz or from video
+    assert isinstance(reference, PoseSequence)
+    weights = pipe.generator.style_weights(reference)
+    result = pipe(song, style=reference, seed=args.seed)
+    result.save(args.output)
+    top = sorted(zip(pipe.styles, pipe.generator.style_similarity(reference)), key=lambda x: -x[1])
+    print(f"{args.output}: reference {args.reference} is closest to {top[0][0]} "
+          f"({', '.join(f'{n} {s:.2f}' for n, s in top)}); prototype weights {weights.round(2)}")
+
+
+if __name__ == "__main__":
+    main()
