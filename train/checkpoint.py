@@ -1,0 +1,449 @@
+"""Resumable training runs: atomic checkpoints, a CSV log that survives resume, stop signals.
+
+A run folder holds ``checkpoint.safetensors`` (and the one before it as
+``checkpoint.prev.safetensors``, the fallback when the newest is unreadable). One file holds
+everything needed to continue exactly: model tensors, optimizer state, scheduler (or any
+``state_dict()``/``load_state_dict()`` object, e.g. a GradScaler, or a ``torch.Generator``)
+state, the step, the caller's ``extra`` JSON and the RNG states (torch CPU and CUDA, numpy's
+global RNG, python ``random``). Tensors are safetensors entries; everything else is JSON in
+the metadata. Nothing is ever pickled. A SHA-256 over tensors and metadata tells a damaged
+file from a good one.
+
+Under ``torch.distributed`` call ``save_checkpoint``/``load_checkpoint`` on EVERY rank: rank 0
+writes the checkpoint, other ranks write only their own RNG state
+(``rng.rank<R>.safetensors``, matched to the checkpoint by step). No collective is used, so a
+caller that only saves on rank 0 never hangs (its other ranks just keep their RNG).
+
+Typical loop::
+
+    stop = StopFlag()
+    resumed = load_checkpoint(run, {"model": net}, {"opt": opt}, {"sched": sched}) if args.resume else None
+    step = resumed[0] if resumed else 0
+    while step < total and not stop.requested:
+        ...; step += 1
+        if step % every == 0: save_checkpoint(run, step, {"model": net}, {"opt": opt}, {"sched": sched})
+    save_checkpoint(run, step, ...)   # also on stop
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import random
+import signal
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+
+from generator.errors import InputError, atomic_path
+
+FORMAT = "dance2video-checkpoint"
+FORMAT_VERSION = 1
+CHECKPOINT = "checkpoint.safetensors"
+PREVIOUS = "checkpoint.prev.safetensors"
+
+
+# ---------------------------------------------------------------------------------------------
+# Generic state <-> (JSON, tensors) encoding. Dicts keep non-string keys, tuples stay tuples.
+
+def _encode(obj: Any, path: str, tensors: dict[str, torch.Tensor]) -> Any:
+    if isinstance(obj, torch.Tensor):
+        key = path
+        n = 1
+        while key in tensors:
+            key, n = f"{path}#{n}", n + 1
+        t = obj.detach()
+        t = t.cpu() if t.device.type != "cpu" else t.clone()
+        tensors[key] = t.contiguous()
+        return {"__tensor__": key}
+    if isinstance(obj, np.ndarray):
+        ref = _encode(torch.from_numpy(np.frombuffer(np.ascontiguousarray(obj).tobytes(), np.uint8).copy()),
+                      path, tensors)
+        return {"__ndarray__": ref["__tensor__"], "dtype": obj.dtype.str, "shape": list(obj.shape)}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, torch.Generator):
+        return {"__generator__": _encode(obj.get_state(), path, tensors)}
+    if isinstance(obj, dict):
+        if all(isinstance(k, str) and not k.startswith("__") for k in obj):
+            return {k: _encode(v, f"{path}/{k}", tensors) for k, v in obj.items()}
+        return {"__items__": [[_encode(k, f"{path}/key", tensors), _encode(v, f"{path}/{k}", tensors)]
+                              for k, v in obj.items()]}
+    if isinstance(obj, tuple):
+        return {"__tuple__": [_encode(v, f"{path}/{i}", tensors) for i, v in enumerate(obj)]}
+    if isinstance(obj, list):
+        return [_encode(v, f"{path}/{i}", tensors) for i, v in enumerate(obj)]
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    raise TypeError(f"checkpoint state at {path!r} holds a {type(obj).__name__}, which cannot be "
+                    f"stored without pickle")
+
+
+def _decode(obj: Any, tensors: dict[str, torch.Tensor]) -> Any:
+    if isinstance(obj, list):
+        return [_decode(v, tensors) for v in obj]
+    if not isinstance(obj, dict):
+        return obj
+    if "__tensor__" in obj:
+        return tensors[obj["__tensor__"]]
+    if "__ndarray__" in obj:
+        raw = tensors[obj["__ndarray__"]].numpy().tobytes()
+        return np.frombuffer(raw, np.dtype(obj["dtype"])).reshape(obj["shape"]).copy()
+    if "__generator__" in obj:
+        return {"__generator_state__": _decode(obj["__generator__"], tensors)}
+    if "__items__" in obj:
+        return {_decode(k, tensors): _decode(v, tensors) for k, v in obj["__items__"]}
+    if "__tuple__" in obj:
+        return tuple(_decode(v, tensors) for v in obj["__tuple__"])
+    return {k: _decode(v, tensors) for k, v in obj.items()}
+
+
+def _digest(tensors: dict[str, torch.Tensor], state_json: str) -> str:
+    h = hashlib.sha256(state_json.encode())
+    for key in sorted(tensors):
+        t = tensors[key].contiguous()
+        h.update(key.encode())
+        h.update(str((str(t.dtype), tuple(t.shape))).encode())
+        if t.numel():
+            h.update(memoryview(t.reshape(-1).view(torch.uint8).numpy()))
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# RNG states
+
+def _rng_state() -> dict[str, Any]:
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    cuda = state.get("cuda")
+    if cuda and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(cuda)
+
+
+# ---------------------------------------------------------------------------------------------
+# Files
+
+def _rank() -> tuple[int, int]:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write_rotating(path: Path, previous: Path, kind: str, step: int, state: dict[str, Any]) -> None:
+    """Write ``path`` atomically, moving the old one to ``previous``; a good file always exists."""
+    for stale in path.parent.glob(f".{path.name}.*"):   # temporaries of a killed earlier save
+        stale.unlink(missing_ok=True)
+    tensors: dict[str, torch.Tensor] = {}
+    state_json = json.dumps(_encode(state, "", tensors), sort_keys=True)
+    meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "kind": kind, "step": str(int(step)),
+            "state": state_json, "sha256": _digest(tensors, state_json)}
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata=meta)
+        _fsync(tmp)
+        if path.exists():
+            os.replace(path, previous)
+    try:
+        _fsync(path.parent)
+    except OSError:
+        pass
+
+
+def _read(path: Path, kind: str) -> tuple[int, dict[str, Any]]:
+    """(step, decoded state) of one checkpoint file; InputError when foreign or damaged."""
+    try:
+        tensors = {}
+        with safe_open(str(path), framework="pt") as f:
+            meta = dict(f.metadata() or {})
+            if meta.get("format") != FORMAT:
+                raise InputError(path, f"not a dance2video checkpoint (no '{FORMAT}' format tag)")
+            for key in f.keys():
+                tensors[key] = f.get_tensor(key)
+    except (SafetensorError, OSError, ValueError, RuntimeError) as err:
+        if isinstance(err, InputError):
+            raise
+        raise InputError(path, f"checkpoint is truncated or damaged ({err})") from None
+    try:
+        version = int(meta.get("format_version", "-1"))
+    except ValueError:
+        version = -1
+    if not 1 <= version <= FORMAT_VERSION:
+        raise InputError(path, f"checkpoint format version {meta.get('format_version')!r} is not supported")
+    if meta.get("kind") != kind:
+        raise InputError(path, f"is a {meta.get('kind')!r} checkpoint, expected {kind!r}")
+    state_json = meta.get("state", "")
+    if _digest(tensors, state_json) != meta.get("sha256"):
+        raise InputError(path, "checkpoint is damaged (checksum mismatch)")
+    try:
+        step = int(meta["step"])
+        state = _decode(json.loads(state_json), tensors)
+    except (KeyError, ValueError, TypeError) as err:
+        raise InputError(path, f"checkpoint metadata is damaged ({err})") from None
+    return step, state
+
+
+def _read_newest(path: Path, previous: Path, kind: str) -> tuple[int, dict[str, Any], Path] | None:
+    errors = []
+    for candidate in (path, previous):
+        if not candidate.is_file():
+            continue
+        try:
+            step, state = _read(candidate, kind)
+            if errors:
+                warnings.warn(f"{errors[0]}; resuming from the previous checkpoint {candidate}")
+            return step, state, candidate
+        except InputError as err:
+            errors.append(str(err))
+    if errors:
+        raise InputError(path, "no readable checkpoint: " + "; ".join(errors))
+    return None
+
+
+def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
+    return model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
+
+
+def _state_of(obj: Any) -> Any:
+    return obj if isinstance(obj, torch.Generator) else obj.state_dict()
+
+
+def save_checkpoint(run_dir: str | os.PathLike, step: int, models: dict[str, torch.nn.Module],
+                    optimizers: dict[str, torch.optim.Optimizer], schedulers: dict[str, Any] | None = None,
+                    extra: dict[str, Any] | None = None) -> Path:
+    """Atomically write the run state at ``step``; returns the path written (call on every rank)."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    rank, world = _rank()
+    if rank != 0:
+        path = run_dir / f"rng.rank{rank}.safetensors"
+        _write_rotating(path, run_dir / f"rng.rank{rank}.prev.safetensors", "rng", step, {"rng": _rng_state()})
+        return path
+    state = {
+        "models": {name: _unwrap(m).state_dict() for name, m in models.items()},
+        "optimizers": {name: opt.state_dict() for name, opt in optimizers.items()},
+        "schedulers": {name: _state_of(s) for name, s in (schedulers or {}).items()},
+        "extra": dict(extra or {}),
+        "rng": _rng_state(),
+        "world": world,
+    }
+    path = run_dir / CHECKPOINT
+    _write_rotating(path, run_dir / PREVIOUS, "run", step, state)
+    return path
+
+
+def read_checkpoint(path: str | os.PathLike) -> tuple[int, dict[str, Any]]:
+    """(step, state) of one checkpoint file, checked; for tools and tests (InputError if bad)."""
+    return _read(Path(path), "run")
+
+
+def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Module],
+                    optimizers: dict[str, torch.optim.Optimizer], schedulers: dict[str, Any] | None = None
+                    ) -> tuple[int, dict[str, Any]] | None:
+    """Restore the newest readable checkpoint; (step, extra), or None when the run has none."""
+    run_dir = Path(run_dir)
+    found = _read_newest(run_dir / CHECKPOINT, run_dir / PREVIOUS, "run")
+    if found is None:
+        return None
+    step, state, path = found
+    # Check that everything fits before changing anything.
+    for name, model in models.items():
+        saved = state["models"].get(name)
+        if saved is None:
+            raise InputError(path, f"checkpoint has no model {name!r} (it has {sorted(state['models'])})")
+        own = _unwrap(model).state_dict()
+        missing, unexpected = sorted(set(own) - set(saved)), sorted(set(saved) - set(own))
+        if missing or unexpected:
+            raise InputError(path, f"model {name!r} does not fit the checkpoint: missing {missing[:3]}, "
+                                   f"unexpected {unexpected[:3]}")
+        for key, t in saved.items():
+            if tuple(t.shape) != tuple(own[key].shape):
+                raise InputError(path, f"model {name!r}: {key} has shape {tuple(t.shape)} in the checkpoint, "
+                                       f"the model wants {tuple(own[key].shape)}")
+    for group, objs in (("optimizers", optimizers), ("schedulers", schedulers or {})):
+        for name in objs:
+            if name not in state[group]:
+                raise InputError(path, f"checkpoint has no {group[:-1]} {name!r}")
+    try:
+        for name, model in models.items():
+            _unwrap(model).load_state_dict(state["models"][name])
+        for name, opt in optimizers.items():
+            opt.load_state_dict(state["optimizers"][name])
+        for name, obj in (schedulers or {}).items():
+            saved = state["schedulers"][name]
+            if isinstance(obj, torch.Generator):
+                obj.set_state(saved["__generator_state__"])
+            elif hasattr(obj, "is_enabled") and (not saved or not obj.is_enabled()):
+                continue   # a GradScaler that was or is disabled has no state to restore
+            else:
+                obj.load_state_dict(saved)
+    except (ValueError, KeyError, RuntimeError, TypeError) as err:
+        raise InputError(path, f"checkpoint does not fit this run ({err})") from None
+    _set_rng_state(state["rng"])
+    rank, _ = _rank()
+    if rank != 0:
+        own = _read_newest(run_dir / f"rng.rank{rank}.safetensors", run_dir / f"rng.rank{rank}.prev.safetensors",
+                           "rng")
+        candidates = [own] if own else []
+        prev = run_dir / f"rng.rank{rank}.prev.safetensors"
+        if own and own[0] != step and prev.is_file():
+            try:
+                candidates.append((*_read(prev, "rng"), prev))
+            except InputError:
+                pass
+        match = [c for c in candidates if c[0] == step]
+        if match:
+            _set_rng_state(match[0][1]["rng"])
+        else:
+            warnings.warn(f"rank {rank}: no RNG state saved for step {step}; this rank's RNG is not restored")
+    return step, state["extra"]
+
+
+# ---------------------------------------------------------------------------------------------
+# CSV log
+
+class CsvLog:
+    """Append rows to a CSV file, flushed after each; resuming appends without a second header.
+
+    ``rewind(step)`` drops rows logged after ``step`` (those a killed run wrote after its last
+    checkpoint), so a resumed run's log holds each step once. ``enabled=False`` (non-main
+    ranks) makes every call a no-op.
+    """
+
+    def __init__(self, path: str | os.PathLike, fields: list[str], enabled: bool = True):
+        self.path, self.fields, self.enabled = Path(path), list(fields), enabled
+        self._file = None
+        if not enabled:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.is_file() and self.path.stat().st_size > 0:
+            with open(self.path, newline="") as f:
+                header = next(csv.reader(f), [])
+            if header != self.fields:
+                raise InputError(self.path, f"log has columns {header}, this run writes {self.fields}")
+            self._drop_partial_line()
+            self._file = open(self.path, "a", newline="")
+        else:
+            self._file = open(self.path, "w", newline="")
+            csv.writer(self._file).writerow(self.fields)
+            self._file.flush()
+        self._writer = csv.DictWriter(self._file, fieldnames=self.fields)
+
+    def _drop_partial_line(self) -> None:
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):   # the last row of a killed run
+            self.path.write_bytes(data[: data.rfind(b"\n") + 1])
+
+    def write(self, row: dict[str, Any]) -> None:
+        if not self.enabled:
+            return
+        unknown = set(row) - set(self.fields)
+        if unknown:
+            raise ValueError(f"log columns {sorted(unknown)} are not among {self.fields}")
+        self._writer.writerow(row)
+        self._file.flush()
+
+    def rewind(self, step: int, key: str = "step") -> None:
+        """Keep only rows whose ``key`` column is <= ``step``."""
+        if not self.enabled:
+            return
+        self._file.close()
+        with open(self.path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=self.fields, lineterminator="\r\n")
+        writer.writeheader()
+        for row in rows:
+            try:
+                keep = float(row[key]) <= step
+            except (KeyError, TypeError, ValueError):
+                keep = True
+            if keep:
+                writer.writerow(row)
+        with atomic_path(self.path) as tmp:
+            tmp.write_text(buf.getvalue(), newline="")
+        self._file = open(self.path, "a", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=self.fields)
+
+    def close(self) -> None:
+        if self._file is not None and not self._file.closed:
+            self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Stop signals
+
+class StopFlag:
+    """SIGTERM/SIGINT set ``.requested`` so the loop can checkpoint and exit; a second signal exits now.
+
+    Under torchrun, combine ranks with ``train.distributed.any_rank(stop.requested, dist)`` so
+    all ranks stop at the same step. ``restore()`` (or leaving the ``with`` block) puts the
+    previous handlers back. Outside the main thread no handler can be installed; the flag
+    then only changes through ``request()``.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self):
+        self.requested = False
+        self.signal: int | None = None
+        self._previous = {}
+        for sig in self.SIGNALS:
+            try:
+                self._previous[sig] = signal.signal(sig, self._handle)
+            except ValueError:   # not the main thread
+                break
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            signal.signal(signum, signal.SIG_DFL)
+            sys.stderr.write(f"second {signal.Signals(signum).name}: stopping immediately\n")
+            os.kill(os.getpid(), signum)
+            return
+        self.request(signum)
+        sys.stderr.write(f"{signal.Signals(signum).name} received: saving a checkpoint, then stopping "
+                         f"(send it again to stop now)\n")
+
+    def request(self, signum: int | None = None) -> None:
+        self.requested = True
+        self.signal = signum
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.restore()
