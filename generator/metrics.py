@@ -1,0 +1,278 @@
+"""Dance-quality metrics: beats, intensity, Fréchet distances, 2D kinetic features.
+
+Conventions shared by every function here:
+
+* Poses are a ``PoseSequence`` or a (T, 21, 2) array, in pixels or already normalised; they
+  are always brought to body-centred units first (``skeleton.normalize``: height 1, mid hip
+  at 0), so a metric does not depend on image size.
+* Pose frame t is shown while music-feature frame t plays, i.e. during [t/fps, (t+1)/fps);
+  its time stamp is the frame's middle, (t + 0.5)/fps, the same stamp
+  ``generator.music.beats_from_features`` gives a flagged beat. All times are in seconds.
+* Motion magnitude (speed) at frame t: the mean over joints of the central-difference
+  velocity |x[t+1] - x[t-1]| / 2 * fps, in body heights per second, lightly Gaussian-smoothed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d, uniform_filter1d
+
+from .constants import FPS, ONSET, RMS
+from .music import beats_from_features, track_beats
+from .poses import PoseSequence
+from .skeleton import N_JOINTS, normalize
+
+
+# --- poses -----------------------------------------------------------------------------
+
+def normalised_keypoints(poses: PoseSequence | np.ndarray, confidence: np.ndarray | None = None) -> np.ndarray:
+    """(T, 21, 2) float64 body-centred keypoints; missing joints are filled from the
+    previous frame (or the next) so a dropout does not count as motion."""
+    if isinstance(poses, PoseSequence):
+        kp, cf = poses.keypoints, poses.confidence
+    else:
+        kp = np.asarray(poses, np.float32)
+        cf = np.ones(kp.shape[:2], np.float32) if confidence is None else np.asarray(confidence, np.float32)
+    if kp.ndim != 3 or kp.shape[1:] != (N_JOINTS, 2):
+        raise ValueError(f"poses must have shape (T, {N_JOINTS}, 2), got {kp.shape}")
+    try:
+        out, _, _ = normalize(kp, cf)
+    except ValueError:      # no torso anywhere: keep the units it came in
+        out = np.where((cf > 0)[..., None], kp, 0)
+    out = out.astype(np.float64)
+    present = cf > 0
+    for j in range(N_JOINTS):
+        idx = np.flatnonzero(present[:, j])
+        if len(idx) == 0 or len(idx) == len(out):
+            continue
+        # nearest present frame at or before t (or the first present one)
+        src = np.maximum.accumulate(np.where(present[:, j], np.arange(len(out)), -1))
+        src = np.where(src < 0, idx[0], src)
+        out[:, j] = out[src, j]
+    return out
+
+
+def motion_speed(poses, fps: float = FPS, smooth_frames: float = 1.0) -> np.ndarray:
+    """(T,) motion magnitude: mean joint speed in body heights per second (see module doc)."""
+    kp = normalised_keypoints(poses)
+    if len(kp) < 2:
+        return np.zeros(len(kp))
+    vel = np.gradient(kp, axis=0) * fps            # central differences, one-sided at the ends
+    speed = np.linalg.norm(vel, axis=-1).mean(-1)
+    return gaussian_filter1d(speed, smooth_frames, mode="nearest") if smooth_frames > 0 else speed
+
+
+# --- beats -----------------------------------------------------------------------------
+
+@dataclass
+class DanceBeatConfig:
+    """A dance beat is a frame where the movement drastically slows down: a local minimum
+    of the motion speed that lies at least ``min_drop`` (a fraction) below the highest speed
+    of the preceding ``window`` seconds, where that peak is at least ``min_peak`` heights/s
+    (so a dancer standing still has no beats)."""
+    window: float = 0.35
+    min_drop: float = 0.3
+    min_peak: float = 0.05
+    smooth_frames: float = 1.0
+
+
+def dance_beats(poses, fps: float = FPS, config: DanceBeatConfig | None = None) -> np.ndarray:
+    """Dance-beat times (s, frame middles) of a pose sequence, by ``DanceBeatConfig``'s rule."""
+    cfg = config or DanceBeatConfig()
+    s = motion_speed(poses, fps, cfg.smooth_frames)
+    w = max(1, int(round(cfg.window * fps)))
+    beats = []
+    for t in range(1, len(s) - 1):
+        if not (s[t] <= s[t - 1] and s[t] < s[t + 1]):
+            continue
+        peak = s[max(0, t - w):t].max()
+        if peak >= cfg.min_peak and peak - s[t] >= cfg.min_drop * peak:
+            beats.append(t)
+    return (np.asarray(beats, np.float64) + 0.5) / fps
+
+
+def music_beats(features: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """Music-beat times (s): librosa's beat tracker run on the onset-strength column, as the
+    (T, 36) features' beat flags already hold; re-tracked from the onsets if no flag is set."""
+    beats = beats_from_features(features, fps)
+    if len(beats) == 0:
+        _, beats = track_beats(np.asarray(features)[:, ONSET], fps)
+    return np.asarray(beats, np.float64)
+
+
+def match_beats(music: np.ndarray, dance: np.ndarray, tolerance: float) -> int:
+    """Number of one-to-one (music beat, dance beat) pairs at most ``tolerance`` s apart,
+    matched greedily from the closest pair: Ba of the beat hit rate."""
+    music, dance = np.asarray(music, float), np.asarray(dance, float)
+    if len(music) == 0 or len(dance) == 0:
+        return 0
+    d = np.abs(music[:, None] - dance[None, :])
+    pairs = np.argwhere(d <= tolerance + 1e-9)
+    order = np.argsort(d[pairs[:, 0], pairs[:, 1]], kind="stable")
+    used_m, used_d, n = set(), set(), 0
+    for i, j in pairs[order]:
+        if i not in used_m and j not in used_d:
+            used_m.add(i)
+            used_d.add(j)
+            n += 1
+    return n
+
+
+def beat_hit_rate(music: np.ndarray, dance: np.ndarray, tolerance: float = 0.1) -> tuple[int, int]:
+    """The paper's beat hit: returns (Ba, Bm), Ba = music beats matched one-to-one by a dance
+    beat within ``tolerance`` seconds, Bm = number of music beats. Over a corpus the rate is
+    sum(Ba) / sum(Bm) ("given all the music and generated dances, we gather ... Ba/Bm")."""
+    return match_beats(music, dance, tolerance), int(len(music))
+
+
+def beat_align_score(music: np.ndarray, dance: np.ndarray, sigma: float = 0.1,
+                     over: str = "music") -> float:
+    """Beat Align Score, sigma in seconds.
+
+    ``over="music"`` (Bailando): mean over music beats m of exp(-min_d (m - d)^2 / (2 sigma^2)),
+    d over dance beats. ``over="dance"`` (AIST++/FACT): the same with the roles swapped, mean
+    over dance beats of the distance to the nearest music beat. 1 = every beat lands exactly;
+    0 when the set averaged over is non-empty and the other is empty; NaN if the averaged set is empty.
+    """
+    music, dance = np.asarray(music, float), np.asarray(dance, float)
+    if over not in ("music", "dance"):
+        raise ValueError(f"over must be 'music' or 'dance', got {over!r}")
+    ref, other = (music, dance) if over == "music" else (dance, music)
+    if len(ref) == 0:
+        return float("nan")
+    if len(other) == 0:
+        return 0.0
+    d2 = ((ref[:, None] - other[None, :]) ** 2).min(axis=1)
+    return float(np.exp(-d2 / (2 * sigma ** 2)).mean())
+
+
+# --- intensity -------------------------------------------------------------------------
+
+def sliding_mean(x: np.ndarray, window_frames: int) -> np.ndarray:
+    return uniform_filter1d(np.asarray(x, np.float64), max(1, int(window_frames)), mode="nearest")
+
+
+def intensity_curves(features: np.ndarray, poses, fps: float = FPS,
+                     window: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """(music, dance) intensity, each (T,): the RMS column of the music features and the
+    motion speed, each averaged over a centred sliding window of ``window`` seconds (the
+    paper's Fig. 4). Both are cut to the shorter length."""
+    speed = motion_speed(poses, fps)
+    n = min(len(speed), len(features))
+    w = int(round(window * fps))
+    return sliding_mean(np.asarray(features)[:n, RMS], w), sliding_mean(speed[:n], w)
+
+
+def intensity_correlation(features: np.ndarray, poses, fps: float = FPS, window: float = 1.0) -> float:
+    """Pearson correlation of the music and dance intensity curves (1 = the dance's energy
+    follows the music's loudness exactly; NaN if either curve is constant)."""
+    m, d = intensity_curves(features, poses, fps, window)
+    if m.std() < 1e-12 or d.std() < 1e-12:
+        return float("nan")
+    return float(np.corrcoef(m, d)[0, 1])
+
+
+# --- Fréchet distance ------------------------------------------------------------------
+
+def frechet_from_stats(mu1, cov1, mu2, cov2) -> float:
+    """||mu1 - mu2||^2 + tr(S1 + S2 - 2 (S1 S2)^(1/2)): the Fréchet (2-Wasserstein) distance
+    between two Gaussians, as FID computes it."""
+    mu1, mu2 = np.atleast_1d(mu1).astype(np.float64), np.atleast_1d(mu2).astype(np.float64)
+    cov1, cov2 = np.atleast_2d(cov1).astype(np.float64), np.atleast_2d(cov2).astype(np.float64)
+    # tr (S1 S2)^(1/2) = tr (S1^(1/2) S2 S1^(1/2))^(1/2): symmetric, stable for singular S
+    root1 = _psd_sqrt(cov1)
+    inner = np.linalg.eigvalsh(root1 @ cov2 @ root1)
+    tr_covmean = np.sqrt(np.clip(inner, 0, None)).sum()
+    value = float(((mu1 - mu2) ** 2).sum() + np.trace(cov1) + np.trace(cov2) - 2 * tr_covmean)
+    return max(value, 0.0)
+
+
+def _psd_sqrt(cov: np.ndarray) -> np.ndarray:
+    w, v = np.linalg.eigh((cov + cov.T) / 2)
+    return (v * np.sqrt(np.clip(w, 0, None))) @ v.T
+
+
+def gaussian_stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    x = np.asarray(x, np.float64)
+    if x.ndim != 2 or len(x) < 2:
+        raise ValueError(f"need an (N >= 2, D) set of embeddings, got shape {x.shape}")
+    return x.mean(0), np.cov(x, rowvar=False)
+
+
+def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Fréchet distance between Gaussians fitted to two (N, D) embedding sets. Used as the
+    paper's style-consistency FID (style embeddings of generated vs real dances of a style)."""
+    return frechet_from_stats(*gaussian_stats(a), *gaussian_stats(b))
+
+
+def diversity_fid(groups: list[np.ndarray]) -> float:
+    """Diversity for the same music under many initial poses: for each song's (K, D) set of
+    style embeddings, the Fréchet distance between its Gaussian and the point mass at its
+    mean (= tr(cov) = half the mean squared pairwise distance); averaged over songs.
+    The paper calls its diversity score an FID between generated style embeddings without
+    naming the second set; this reading is 0 for a generator that ignores the initial pose
+    and grows with the spread, so higher = more diverse, as in its Table 1."""
+    vals = []
+    for g in groups:
+        g = np.asarray(g, np.float64)
+        if len(g) >= 2:
+            mu, cov = gaussian_stats(g)
+            vals.append(frechet_from_stats(mu, cov, mu, np.zeros_like(cov)))
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+# --- kinetic features (2D) -------------------------------------------------------------
+
+def kinetic_features_2d(poses, fps: float = FPS) -> np.ndarray:
+    """(63,) kinetic features of a 2D dance, AIST++/Bailando's 72-d kinetic features brought
+    to 2D: per joint, the mean horizontal kinetic energy 0.5 mean(vx^2), the mean vertical
+    kinetic energy 0.5 mean(vy^2) (unit mass, body heights per second) and the energy
+    expenditure mean |a| (acceleration magnitude, heights/s^2), joint-major."""
+    kp = normalised_keypoints(poses)
+    if len(kp) < 3:
+        raise ValueError("kinetic features need at least 3 frames")
+    v = np.gradient(kp, axis=0) * fps
+    a = np.gradient(v, axis=0) * fps
+    kx = 0.5 * (v[..., 0] ** 2).mean(0)
+    ky = 0.5 * (v[..., 1] ** 2).mean(0)
+    ee = np.linalg.norm(a, axis=-1).mean(0)
+    return np.stack([kx, ky, ee], axis=1).reshape(-1)
+
+
+def normalise_by(reference: np.ndarray, *others: np.ndarray) -> list[np.ndarray]:
+    """Standardise every set with the reference set's mean and std (Bailando's FID_k step)."""
+    ref = np.asarray(reference, np.float64)
+    mu, sd = ref.mean(0), ref.std(0) + 1e-10
+    return [(ref - mu) / sd] + [(np.asarray(o, np.float64) - mu) / sd for o in others]
+
+
+def fid_k(real_features: np.ndarray, generated_features: np.ndarray) -> float:
+    """FID_k: Fréchet distance between kinetic-feature sets, both standardised by the real set."""
+    r, g = normalise_by(real_features, generated_features)
+    return frechet_distance(r, g)
+
+
+def mean_pairwise_distance(x: np.ndarray) -> float:
+    """Div_k (Bailando): mean Euclidean distance over all pairs of a feature set."""
+    x = np.asarray(x, np.float64)
+    if len(x) < 2:
+        return float("nan")
+    d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+    return float(d[np.triu_indices(len(x), 1)].mean())
+
+
+def diversity_k(real_features: np.ndarray, generated_features: np.ndarray) -> float:
+    """Div_k of the generated kinetic features, standardised by the real set's statistics."""
+    _, g = normalise_by(real_features, generated_features)
+    return mean_pairwise_distance(g)
+
+
+# --- style accuracy --------------------------------------------------------------------
+
+def style_accuracy(predicted, target) -> float:
+    """Fraction of dances whose predicted style (by an independent classifier) is the asked one."""
+    p, t = np.asarray(predicted), np.asarray(target)
+    if p.shape != t.shape or p.size == 0:
+        raise ValueError(f"need two equal, non-empty label lists, got {p.shape} and {t.shape}")
+    return float((p == t).mean())
