@@ -7,13 +7,13 @@ way whatever the world size::
 
     dist = init()
     model = wrap_model(Net().to(dist.device), dist)       # DDP when world > 1
-    sampler = make_sampler(dataset, dist, shuffle=True, seed=cfg.seed)
-    loader = DataLoader(dataset, batch_size=cfg.batch // dist.world, sampler=sampler, drop_last=True)
+    loader = make_loader(dataset, dist, split_batch(cfg.batch, dist), seed=cfg.seed)  # DistributedSampler
     amp = MixedPrecision(dist.device, "auto")               # no-op on CPU
-    for epoch ...: sampler.set_epoch(epoch, skip_batches=done_in_epoch, batch_size=loader.batch_size)
+    for step, (epoch, batch) in zip(range(start_step, cfg.steps), batches(loader, start_step)):
         with amp.autocast(): loss = ...
-        amp.step(loss, optimizer)
+        optimizer.zero_grad(set_to_none=True); amp.step(loss, optimizer)
         logged = all_reduce_mean(loss.detach(), dist)
+        if any_rank(stop.requested, dist): break           # all ranks stop at the same step
     cleanup()
 
 The per-rank batch is the global batch divided by the world size, so 1 process with batch
@@ -31,7 +31,7 @@ from typing import Iterator
 
 import torch
 import torch.distributed as tdist
-from torch.utils.data import DistributedSampler
+from torch.utils.data import DataLoader, DistributedSampler
 
 from generator.errors import InputError
 
@@ -158,6 +158,48 @@ def make_sampler(dataset, dist: Dist, shuffle: bool = True, seed: int = 0,
     if len(dataset) == 0:
         raise InputError(None, "the training data set is empty")
     return ResumableSampler(dataset, dist.world, dist.rank, shuffle, seed, drop_last)
+
+
+def make_loader(dataset, dist: Dist, batch_size: int, shuffle: bool = True, seed: int = 0, drop_last: bool = True,
+                num_workers: int = 0, collate_fn=None, pin_memory: bool = False) -> DataLoader:
+    """DataLoader over this rank's share (``batch_size`` per rank) with its own RNG.
+
+    The loader's generator is private and reseeded from (seed, epoch) by ``start_epoch``, so
+    starting an iterator never draws from torch's global RNG (which DataLoader otherwise does,
+    making a resumed run's dropout/noise differ from an uninterrupted one).
+    """
+    sampler = make_sampler(dataset, dist, shuffle=shuffle, seed=seed, drop_last=drop_last)
+    generator = torch.Generator().manual_seed(seed)
+    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, drop_last=drop_last,
+                      num_workers=num_workers, collate_fn=collate_fn, pin_memory=pin_memory,
+                      generator=generator, persistent_workers=False)
+
+
+def batches_per_epoch(loader: DataLoader) -> int:
+    n = loader.sampler.num_samples
+    return n // loader.batch_size if loader.drop_last else math.ceil(n / loader.batch_size)
+
+
+def start_epoch(loader: DataLoader, epoch: int, skip_batches: int = 0) -> None:
+    """Set the sample order of ``epoch`` and skip the batches a resumed run already did."""
+    loader.sampler.set_epoch(epoch, skip_batches=skip_batches, batch_size=loader.batch_size)
+    if loader.generator is not None:
+        loader.generator.manual_seed(loader.sampler.seed * 1_000_003 + epoch)
+
+
+def batches(loader: DataLoader, start_step: int = 0) -> Iterator[tuple[int, object]]:
+    """Endless (epoch, batch) stream starting after ``start_step`` optimizer steps.
+
+    ``for step, (epoch, batch) in zip(range(start, total), batches(loader, start)):`` gives a
+    resumed run exactly the batches the uninterrupted run had from that step on.
+    """
+    per_epoch = batches_per_epoch(loader)
+    epoch, skip = epoch_position(start_step, per_epoch)
+    while True:
+        start_epoch(loader, epoch, skip)
+        for batch in loader:
+            yield epoch, batch
+        epoch, skip = epoch + 1, 0
 
 
 def epoch_position(step: int, batches_per_epoch: int) -> tuple[int, int]:
