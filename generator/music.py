@@ -1,33 +1,37 @@
 """Music in: decoding, loudness normalisation and the (T, 36) per-video-frame features.
 
-Frame t covers [t/fps, (t+1)/fps). Every librosa analysis runs with hop = one video frame
-and is centred on the middle of its frame. Long songs are analysed in chunks so memory
-stays flat; only the onset envelope (one float a frame) is global, for beat tracking.
+Frame t covers [t/fps, (t+1)/fps). Every analysis (librosa's algorithms, reimplemented in
+``generator.spectral`` and ``generator.beats`` so that nothing compiles at run time) runs
+with hop = one video frame and is centred on the middle of its frame. Long songs are
+analysed in chunks so memory stays flat; only the onset envelope (one float a frame) is
+global, for beat tracking.
 """
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .constants import BEAT, FPS, HOP_LENGTH, MIN_SECONDS, N_FEATURES, SAMPLE_RATE
+from . import spectral
+from .constants import BEAT, CHROMA, FPS, HOP_LENGTH, MFCC, MIN_SECONDS, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
 from .errors import InputError
-
-os.environ.setdefault("NUMBA_CACHE_DIR", str(Path.home() / ".cache" / "dance2video" / "numba"))
 
 TARGET_RMS = 0.1          # loudness normalisation target (about -20 dBFS), as the paper's ffmpeg step
 SILENCE_RMS = 1e-4        # quieter than this over the whole song is "silent"
 CHUNK_SECONDS = 60.0      # analysis chunk; context on each side keeps chunk seams exact
 CONTEXT_SECONDS = 3.0
-# The contract's hop 735 = 3*5*7^2 has no factor 2, so librosa's CQT cannot halve the rate
-# octave by octave (4.5 s a minute of music). Chroma therefore runs at fps*768 Hz with a hop
-# of 768: the same frame grid, ten times faster.
+# The contract's hop 735 = 3*5*7^2 has no factor 2, so a CQT cannot halve the rate octave
+# by octave (librosa took 4.5 s a minute of music). Chroma therefore runs at fps*768 Hz
+# with a hop of 768 = 3*2^8: the same frame grid, ten times faster.
 CQT_HOP = 768
+CQT_FMIN = 32.703195662574764         # C1
 PITCH_FMIN, PITCH_FMAX = 65.0, 2093.0   # C2..C7
+N_FFT = 2048
+N_MELS = 128
 
 
 @dataclass
@@ -63,12 +67,35 @@ def _quiet_stderr():
         os.close(saved)
 
 
-def _decode_soundfile(path: Path) -> tuple[np.ndarray, int] | None:
+class _SampleBuffer:
+    """Decoded samples appended into one preallocated float32 array (grown by half when an
+    estimate was short), so a 1 h song costs its own size, not twice that in parts."""
+
+    def __init__(self, estimate: int):
+        self.data = np.empty(max(int(estimate), 1 << 16), np.float32)
+        self.n = 0
+
+    def append(self, x: np.ndarray) -> None:
+        x = np.asarray(x, np.float32).reshape(-1)
+        if self.n + len(x) > len(self.data):
+            grown = np.empty(max(self.n + len(x), int(len(self.data) * 1.5)), np.float32)
+            grown[: self.n] = self.data[: self.n]
+            self.data = grown
+        self.data[self.n: self.n + len(x)] = x
+        self.n += len(x)
+
+    def result(self) -> np.ndarray:
+        if len(self.data) - self.n > (1 << 20):      # a poor estimate: give the slack back
+            return self.data[: self.n].copy()
+        return self.data[: self.n]
+
+
+def _decode_soundfile(path: Path) -> np.ndarray | None:
     with _quiet_stderr():
         return _decode_soundfile_loud(path)
 
 
-def _decode_soundfile_loud(path: Path) -> tuple[np.ndarray, int] | None:
+def _decode_soundfile_loud(path: Path) -> np.ndarray | None:
     import soundfile as sf
     import soxr
     try:
@@ -79,16 +106,16 @@ def _decode_soundfile_loud(path: Path) -> tuple[np.ndarray, int] | None:
         return None
     stream = soxr.ResampleStream(info.samplerate, SAMPLE_RATE, 1, dtype="float32") \
         if info.samplerate != SAMPLE_RATE else None
-    parts = []
+    buf = _SampleBuffer(info.frames * SAMPLE_RATE / info.samplerate + SAMPLE_RATE)
     try:
-        for block in sf.blocks(str(path), blocksize=1 << 18, dtype="float32", always_2d=True):
-            mono = block.mean(axis=1)
-            parts.append(stream.resample_chunk(mono) if stream is not None else mono)
+        for block in sf.blocks(str(path), blocksize=1 << 16, dtype="float32", always_2d=True):
+            mono = block.mean(axis=1, dtype=np.float32)
+            buf.append(stream.resample_chunk(mono) if stream is not None else mono)
         if stream is not None:
-            parts.append(stream.resample_chunk(np.zeros(0, np.float32), last=True))
+            buf.append(stream.resample_chunk(np.zeros(0, np.float32), last=True))
     except (sf.LibsndfileError, RuntimeError) as err:
         raise InputError(path, f"audio file is damaged ({err})") from None
-    return (np.concatenate(parts) if parts else np.zeros(0, np.float32)), SAMPLE_RATE
+    return buf.result()
 
 
 def _decode_pyav(path: Path) -> np.ndarray:
@@ -100,18 +127,19 @@ def _decode_pyav(path: Path) -> np.ndarray:
     with container:
         if not container.streams.audio:
             raise InputError(path, "file has no audio stream")
+        seconds = float(container.duration or 0) / 1e6  # container duration is in microseconds
+        buf = _SampleBuffer(min(seconds, 24 * 3600) * SAMPLE_RATE + SAMPLE_RATE)
         resampler = av.AudioResampler(format="flt", layout="mono", rate=SAMPLE_RATE)
-        parts = []
         try:
             for frame in container.decode(audio=0):
                 for out in resampler.resample(frame):
-                    parts.append(out.to_ndarray().reshape(-1))
+                    buf.append(out.to_ndarray())
             for out in resampler.resample(None):
-                parts.append(out.to_ndarray().reshape(-1))
+                buf.append(out.to_ndarray())
         except (av.error.FFmpegError, ValueError) as err:
-            if not parts:
+            if buf.n == 0:
                 raise InputError(path, f"audio stream cannot be decoded ({err.__class__.__name__})") from None
-    return np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
+    return buf.result()
 
 
 def load_music(path: str | os.PathLike, min_seconds: float = MIN_SECONDS) -> Music:
@@ -123,106 +151,149 @@ def load_music(path: str | os.PathLike, min_seconds: float = MIN_SECONDS) -> Mus
         raise InputError(path, "audio file not found")
     if path.stat().st_size == 0:
         raise InputError(path, "audio file is empty (0 bytes)")
-    decoded = _decode_soundfile(path)
-    y = decoded[0] if decoded is not None else _decode_pyav(path)
-    return music_from_array(y, SAMPLE_RATE, source=str(path), min_seconds=min_seconds)
+    y = _decode_soundfile(path)
+    if y is None:
+        y = _decode_pyav(path)
+    return _normalised(y, source=str(path), min_seconds=min_seconds)
 
 
 def music_from_array(samples: np.ndarray, sample_rate: int, source: str = "<array>",
                      min_seconds: float = MIN_SECONDS) -> Music:
-    """Wrap raw samples ((N,) or (N, channels)) as ``Music``, with the same checks as files."""
-    y = np.asarray(samples, np.float32)
+    """Wrap raw samples ((N,) or (N, channels)) as ``Music``, with the same checks as files.
+    The caller's array is never modified."""
+    y = np.asarray(samples)
     if y.ndim == 2:
-        y = y.mean(axis=1)
+        y = y.mean(axis=1, dtype=np.float32)
     if y.ndim != 1:
         raise InputError(source, f"audio must be 1-D or (samples, channels), got shape {y.shape}")
     if y.size == 0:
         raise InputError(source, "audio holds no samples")
-    if not np.isfinite(y).all():
+    if not _all_finite(y):
         raise InputError(source, "audio contains NaN or infinite samples")
     if sample_rate != SAMPLE_RATE:
         import soxr
-        y = soxr.resample(y, sample_rate, SAMPLE_RATE).astype(np.float32)
+        y = soxr.resample(np.asarray(y, np.float32), sample_rate, SAMPLE_RATE)
+    y = np.array(y, np.float32, copy=not (y is not samples and y.dtype == np.float32))
+    return _normalised(y, source, min_seconds)
+
+
+_CHECK_BLOCK = 1 << 20  # samples per block of the finiteness and loudness scans
+
+
+def _all_finite(y: np.ndarray) -> bool:
+    return all(np.isfinite(y[i:i + _CHECK_BLOCK]).all() for i in range(0, len(y), _CHECK_BLOCK))
+
+
+def _normalised(y: np.ndarray, source: str, min_seconds: float) -> Music:
+    """Check mono float32 samples at SAMPLE_RATE (owned: scaled in place) and RMS-normalise."""
+    if y.size == 0:
+        raise InputError(source, "audio holds no samples")
+    if not _all_finite(y):
+        raise InputError(source, "audio contains NaN or infinite samples")
     seconds = len(y) / SAMPLE_RATE
     if seconds < min_seconds:
         raise InputError(source, f"audio is too short ({seconds:.2f} s; at least {min_seconds:g} s needed)")
-    rms = float(np.sqrt(np.mean(np.square(y, dtype=np.float64))))
+    energy = sum(float(np.dot(b, b)) for b in (y[i:i + _CHECK_BLOCK].astype(np.float64)
+                                                for i in range(0, len(y), _CHECK_BLOCK)))
+    rms = float(np.sqrt(energy / len(y)))
     if rms < SILENCE_RMS:
         raise InputError(source, f"audio is silent (RMS {rms:.1e})")
     gain = TARGET_RMS / rms
-    y *= gain
+    y *= np.float32(gain)
     return Music(y, SAMPLE_RATE, source, gain)
 
 
-def _chunk_features(y: np.ndarray, y_cqt: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Frame-local features of ``n`` frames; frame k of ``y`` is centred at sample k*hop."""
-    import librosa
+def _chunk_features(y: np.ndarray, y_cqt: np.ndarray, n: int) -> np.ndarray:
+    """Frame-local features of ``n`` frames; frame k of ``y`` is centred at sample k*hop
+    (and at sample k*CQT_HOP of ``y_cqt``). Column 35 (beat) is left 0."""
     sr, hop = SAMPLE_RATE, HOP_LENGTH
     out = np.zeros((n, N_FEATURES), np.float32)
 
-    def fit(a):  # librosa gives 1 + len//hop frames; keep exactly n
+    def fit(a):  # an analysis gives 1 + len//hop frames; keep exactly n
         a = a[..., :n]
         if a.shape[-1] < n:
             a = np.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, n - a.shape[-1])], mode="edge")
         return a
 
-    mel = librosa.feature.melspectrogram(y=y, sr=sr, n_fft=2048, hop_length=hop, n_mels=128)
-    log_mel = librosa.power_to_db(mel, ref=1.0, amin=1e-10, top_db=None)
-    out[:, 0:20] = fit(librosa.feature.mfcc(S=log_mel, sr=sr, n_mfcc=20)).T
-    cqt = np.abs(librosa.cqt(y=y_cqt, sr=FPS * CQT_HOP, hop_length=CQT_HOP, fmin=librosa.note_to_hz("C1"),
-                             n_bins=84, bins_per_octave=12))
-    out[:, 20:32] = fit(librosa.feature.chroma_cqt(C=cqt, sr=FPS * CQT_HOP, hop_length=CQT_HOP,
-                                                   bins_per_octave=12, n_chroma=12)).T
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        f0 = librosa.yin(y, fmin=PITCH_FMIN, fmax=PITCH_FMAX, sr=sr, frame_length=2048, hop_length=hop)
-    out[:, 32] = fit(librosa.hz_to_midi(np.clip(f0, PITCH_FMIN, PITCH_FMAX))) / 127.0
-    out[:, 33] = fit(librosa.feature.rms(y=y, frame_length=2048, hop_length=hop)[0])
-    onset = fit(librosa.onset.onset_strength(S=log_mel, sr=sr, hop_length=hop))
-    out[:, 34] = onset
-    return out, onset
+    mel = _mel_basis() @ spectral.power_spectrogram(y, N_FFT, hop)
+    log_mel = spectral.power_to_db(mel)
+    out[:, MFCC] = fit(_dct_basis() @ log_mel).T
+    cqt = spectral.cqt_magnitude(y_cqt, FPS * CQT_HOP, CQT_HOP, fmin=CQT_FMIN, n_bins=84, bins_per_octave=12)
+    out[:, CHROMA] = fit(spectral.chroma_from_cqt(cqt)).T
+    f0 = spectral.yin(y, fmin=PITCH_FMIN, fmax=PITCH_FMAX, sr=sr, frame_length=N_FFT, hop=hop)
+    out[:, PITCH] = fit(hz_to_midi(np.clip(f0, PITCH_FMIN, PITCH_FMAX))) / 127.0
+    out[:, RMS] = fit(spectral.rms(y, frame_length=N_FFT, hop=hop))
+    out[:, ONSET] = fit(spectral.onset_strength(log_mel, n_fft=N_FFT, hop=hop))
+    return out
+
+
+def hz_to_midi(f):
+    return 12.0 * np.log2(np.asarray(f, np.float64) / 440.0) + 69.0
+
+
+@functools.lru_cache(maxsize=1)
+def _mel_basis() -> np.ndarray:
+    return spectral.mel_filterbank(SAMPLE_RATE, N_FFT, n_mels=N_MELS)
+
+
+@functools.lru_cache(maxsize=1)
+def _dct_basis() -> np.ndarray:
+    return spectral.dct_matrix(20, N_MELS)
+
+
+def _segments(music: Music, fps: float):
+    """Yield (start, stop, a, seg) per analysis chunk: output frames [start, stop) are rows
+    [start - a, stop - a) of the analysis of ``seg``, whose frame k is centred on
+    (a + k + 0.5)/fps s. CONTEXT_SECONDS of audio either side keep the seams exact."""
+    if abs(fps - FPS) > 1e-6:
+        raise ValueError(f"features are defined at {FPS} fps (hop {HOP_LENGTH} at {SAMPLE_RATE} Hz), got {fps}")
+    y, hop = music.samples, HOP_LENGTH
+    T = music.n_frames(fps)
+    chunk, ctx = int(CHUNK_SECONDS * fps), int(CONTEXT_SECONDS * fps)
+    for start in range(0, T, chunk):
+        stop = min(T, start + chunk)
+        a, b = max(0, start - ctx), min(T, stop + ctx)
+        seg = y[a * hop + hop // 2: b * hop + hop // 2]   # half a hop in: frames centred mid-frame
+        if len(seg) < hop:
+            seg = np.pad(seg, (0, hop - len(seg)))
+        yield start, stop, a, b, seg
 
 
 def music_features(music: Music, fps: float = FPS) -> np.ndarray:
     """(T, 36) float32 features, T = ``music.n_frames(fps)``. Columns: 0-19 MFCC, 20-31 chroma
     CQT, 32 pitch (MIDI/127, YIN), 33 RMS, 34 onset strength, 35 beat flag (1 where a
     tracked beat falls in the frame's interval)."""
-    if abs(fps - FPS) > 1e-6:
-        raise ValueError(f"features are defined at {FPS} fps (hop {HOP_LENGTH} at {SAMPLE_RATE} Hz), got {fps}")
     import soxr
-    y = music.samples
+    y, hop = music.samples, HOP_LENGTH
     T = music.n_frames(fps)
-    hop = HOP_LENGTH
-    chunk = int(CHUNK_SECONDS * fps)
-    ctx = int(CONTEXT_SECONDS * fps)
     feats = np.zeros((T, N_FEATURES), np.float32)
-    for start in range(0, T, chunk):
-        stop = min(T, start + chunk)
-        a = max(0, start - ctx)
-        b = min(T, stop + ctx)
-        # Centre frame k on (k + 0.5)/fps: start the analysis half a hop into the frame.
-        lo = a * hop + hop // 2
-        seg = y[lo: b * hop + hop // 2]
-        if len(seg) < hop:
-            seg = np.pad(seg, (0, hop - len(seg)))
-        seg_cqt = soxr.resample(y[a * hop: b * hop + hop], SAMPLE_RATE, fps * CQT_HOP).astype(np.float32)
-        seg_cqt = seg_cqt[CQT_HOP // 2:]
-        part, _ = _chunk_features(seg, seg_cqt, b - a)
+    for start, stop, a, b, seg in _segments(music, fps):
+        # a*hop samples at SAMPLE_RATE are exactly a*CQT_HOP at fps*CQT_HOP: the same grid.
+        seg_cqt = soxr.resample(y[a * hop: b * hop + hop], SAMPLE_RATE, FPS * CQT_HOP).astype(np.float32)
+        part = _chunk_features(seg, seg_cqt[CQT_HOP // 2:], b - a)
         feats[start:stop] = part[start - a: stop - a]
-    feats[:, BEAT] = beat_flags(feats[:, 34], T, fps)
+    feats[:, BEAT] = beat_flags(feats[:, ONSET], T, fps)
     return feats
+
+
+def onset_envelope(music: Music, fps: float = FPS) -> np.ndarray:
+    """Column 34 of ``music_features`` alone (T,), for tempo and beats at a fifth of the cost."""
+    T = music.n_frames(fps)
+    out = np.zeros(T, np.float32)
+    for start, stop, a, b, seg in _segments(music, fps):
+        log_mel = spectral.power_to_db(_mel_basis() @ spectral.power_spectrogram(seg, N_FFT, HOP_LENGTH))
+        env = spectral.onset_strength(log_mel, n_fft=N_FFT, hop=HOP_LENGTH)[: b - a]
+        env = np.pad(env, (0, b - a - len(env)), mode="edge")
+        out[start:stop] = env[start - a: stop - a]
+    return out
 
 
 def track_beats(onset_envelope: np.ndarray, fps: float = FPS) -> tuple[float, np.ndarray]:
     """(tempo in BPM, beat times in seconds) from a per-frame onset envelope."""
-    import librosa
-    if len(onset_envelope) < 2 or not np.any(onset_envelope > 0):
-        return 0.0, np.zeros(0)
-    tempo, frames = librosa.beat.beat_track(onset_envelope=np.asarray(onset_envelope, np.float32),
-                                            sr=SAMPLE_RATE, hop_length=HOP_LENGTH, units="frames")
+    from .beats import beat_track
+    tempo, frames = beat_track(np.asarray(onset_envelope, np.float32), frame_rate=fps)
     # Envelope frame k is centred on the middle of video frame k.
-    times = (np.asarray(frames, np.float64) + 0.5) / fps
-    return float(np.atleast_1d(tempo)[0]), times
+    return tempo, (np.asarray(frames, np.float64) + 0.5) / fps
 
 
 def beat_flags(onset_envelope: np.ndarray, n_frames: int, fps: float = FPS) -> np.ndarray:
@@ -239,11 +310,8 @@ def beats_from_features(features: np.ndarray, fps: float = FPS) -> np.ndarray:
 
 
 def tempo_and_beats(music: Music, fps: float = FPS) -> tuple[float, np.ndarray]:
-    """Tempo (BPM) and beat times (s) of a song."""
-    import librosa
-    y = music.samples[HOP_LENGTH // 2:]
-    onset = librosa.onset.onset_strength(y=y, sr=SAMPLE_RATE, hop_length=HOP_LENGTH)[: music.n_frames(fps)]
-    return track_beats(onset, fps)
+    """Tempo (BPM) and beat times (s) of a song (the beats the features flag)."""
+    return track_beats(onset_envelope(music, fps), fps)
 
 
 @dataclass
