@@ -1,0 +1,268 @@
+"""Follow one dancer through a video: choose the person, track them frame to frame without
+switching to anyone else, label each frame (found, gap filled, long gap, poor pose), and
+smooth the joints' jitter with a One Euro filter.
+
+Identity is held by two cues: motion continuity (a new pose must lie close to the last
+one, relative to body height) and appearance (a colour histogram of the torso, which
+tells apart two people who touch or cross).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from generator.skeleton import J, N_JOINTS
+from .pose_backends import Person, PoseBackend, person_mask, pose_box, square_around
+
+CORE_JOINTS = np.array([J[n] for n in ("nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder",
+                                       "l_elbow", "l_wrist", "mid_hip", "r_hip", "r_knee", "r_ankle",
+                                       "l_hip", "l_knee", "l_ankle")])
+TORSO = [J["r_shoulder"], J["l_shoulder"], J["l_hip"], J["r_hip"]]
+
+
+@dataclass
+class TrackConfig:
+    min_confidence: float = 0.3   # a joint below this counts as missing
+    search_scale: float = 1.6     # the crop searched around the last box, times its longer side
+    max_jump: float = 0.25        # median joint move between frames, in body heights
+    max_appearance: float = 0.55  # Bhattacharyya distance of torso colours to the track's
+    lost_after: int = 10          # missing this many frames: search the whole frame again
+    seed_frames: int = 6          # frames with people looked at to choose the dancer
+    avoid_frames: int = 12        # paint out someone mistaken for the dancer this long
+
+
+def box_height(box) -> float:
+    return max(box[3] - box[1], box[2] - box[0], 1.0)
+
+
+def torso_histogram(frame: np.ndarray, person: Person, min_conf: float = 0.2) -> np.ndarray | None:
+    """Normalised HSV histogram of the torso quadrilateral (shoulders to hips)."""
+    kp, cf = person
+    if (cf[TORSO] < min_conf).any():
+        return None
+    quad = kp[TORSO]
+    x0, y0 = np.floor(quad.min(0)).astype(int)
+    x1, y1 = np.ceil(quad.max(0)).astype(int) + 1
+    h, w = frame.shape[:2]
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if x1 - x0 < 3 or y1 - y0 < 3:
+        return None
+    patch = np.ascontiguousarray(frame[y0:y1, x0:x1])
+    mask = np.zeros(patch.shape[:2], np.uint8)
+    cv2.fillConvexPoly(mask, np.round(quad - (x0, y0)).astype(np.int32), 1)
+    if mask.sum() < 9:
+        return None
+    hsv = cv2.cvtColor(patch, cv2.COLOR_RGB2HSV)
+    hist = cv2.calcHist([hsv], [0, 1, 2], mask, [8, 4, 6], [0, 180, 0, 256, 0, 256]).reshape(-1)
+    return (hist / max(hist.sum(), 1e-6)).astype(np.float32)
+
+
+def appearance_distance(a: np.ndarray | None, b: np.ndarray | None) -> float:
+    if a is None or b is None:
+        return 0.0  # no evidence either way
+    return float(cv2.compareHist(a, b, cv2.HISTCMP_BHATTACHARYYA))
+
+
+def pose_distance(a: Person, b: Person, min_conf: float) -> float:
+    """Median distance of the joints both poses have, in units of b's box height."""
+    both = (a.confidence >= min_conf) & (b.confidence >= min_conf)
+    box = pose_box(b.keypoints, b.confidence, min_conf)
+    if both.sum() < 4 or box is None:
+        return np.inf
+    d = np.linalg.norm(a.keypoints[both] - b.keypoints[both], axis=-1)
+    return float(np.median(d) / box_height(box))
+
+
+def link_tracks(detections: list[list[Person]], cfg: TrackConfig) -> list[list[tuple[int, Person]]]:
+    """Greedy frame-to-frame linking of every person (by pose distance) into tracks."""
+    tracks: list[list[tuple[int, Person]]] = []
+    for t, people in enumerate(detections):
+        live = [tr for tr in tracks if t - tr[-1][0] <= cfg.lost_after]
+        pairs = sorted((pose_distance(p, tr[-1][1], cfg.min_confidence), i, k)
+                       for i, p in enumerate(people) for k, tr in enumerate(live))
+        used_p, used_t = set(), set()
+        for d, i, k in pairs:
+            if d < cfg.max_jump * 2 and i not in used_p and k not in used_t:
+                live[k].append((t, people[i]))
+                used_p.add(i)
+                used_t.add(k)
+        tracks += [[(t, p)] for i, p in enumerate(people) if i not in used_p and pose_box(*p) is not None]
+    return tracks
+
+
+def track_score(track: list[tuple[int, Person]]) -> float:
+    """Largest and most persistent: summed box area (pixels) over the frames it is seen."""
+    return float(sum(box_height(pose_box(*p)) ** 2 for _, p in track))
+
+
+def choose_dancer(detections: list[list[Person]], cfg: TrackConfig) -> tuple[int, Person, int]:
+    """(frame index, pose) where the chosen dancer's track starts, and the number of tracks."""
+    tracks = link_tracks(detections, cfg)
+    if not tracks:
+        raise ValueError("no person in the frames given")
+    best = max(tracks, key=track_score)
+    return best[0][0], best[0][1], len(tracks)
+
+
+class DancerTracker:
+    """``step(frame, index)`` -> the dancer's ``Person`` in this frame, or None."""
+
+    def __init__(self, backend: PoseBackend, seed: Person, seed_frame: np.ndarray, cfg: TrackConfig):
+        self.backend, self.cfg = backend, cfg
+        self.last, self.missing = seed, 0
+        self.appearance = torso_histogram(seed_frame, seed)
+        self.others: list[Person] = []  # people recently mistaken for the dancer, painted out
+        self.others_age = 0
+        self.stats = {"painted_out_retries": 0, "rejected": 0, "whole_frame_searches": 0, "reacquired": 0}
+
+    def _accept(self, frame: np.ndarray, people: list[Person], whole_frame: bool) -> Person | None:
+        allowed = min(self.cfg.max_jump * (1 + self.missing), 1.5)
+        best, best_score = None, np.inf
+        for p in people:
+            if pose_box(p.keypoints, p.confidence, self.cfg.min_confidence) is None:
+                continue
+            app = appearance_distance(torso_histogram(frame, p), self.appearance)
+            move = pose_distance(p, self.last, self.cfg.min_confidence)
+            if app > self.cfg.max_appearance or (not whole_frame and move > allowed):
+                self.stats["rejected"] += 1
+                continue
+            score = app + (0.0 if whole_frame else move)
+            if score < best_score:
+                best, best_score = p, score
+        return best
+
+    def _avoid_mask(self, shape) -> np.ndarray | None:
+        """Pixels of the people recently mistaken for the dancer (grown as they age), minus
+        the dancer's own last skeleton."""
+        if not self.others or self.others_age > self.cfg.avoid_frames:
+            return None
+        avoid = np.zeros(shape, bool)
+        for p in self.others:
+            avoid |= person_mask(p, shape, dilate=0.02 * (1 + self.others_age / 4))
+        return avoid & ~person_mask(self.last, shape, limb_width=0.06)
+
+    def step(self, frame: np.ndarray, index: int) -> Person | None:
+        cfg, found = self.cfg, None
+        if self.missing <= cfg.lost_after:
+            box = pose_box(self.last.keypoints, self.last.confidence, cfg.min_confidence)
+            search = square_around(box, cfg.search_scale * (1 + 0.1 * min(self.missing, 5)))
+            people = self.backend.detect_in(frame, index, search, self._avoid_mask(frame.shape[:2]))
+            found = self._accept(frame, people, whole_frame=False)
+            if found is None and people and self.backend.single_person:
+                # it locked on to someone else: paint them out (for a while) and look again
+                self.backend.reset_tracking()
+                self.stats["painted_out_retries"] += 1
+                self.others, self.others_age = people, 0
+                people = self.backend.detect_in(frame, index, search, self._avoid_mask(frame.shape[:2]))
+                found = self._accept(frame, people, whole_frame=False)
+            self.others_age += 1
+        else:
+            self.stats["whole_frame_searches"] += 1
+            self.backend.reset_tracking()
+            found = self._accept(frame, self.backend.detect(frame, index), whole_frame=True)
+            if found is not None:
+                self.stats["reacquired"] += 1
+        if found is None:
+            self.missing += 1
+            return None
+        hist = torso_histogram(frame, found)
+        if hist is not None and self.appearance is not None and self.missing == 0:
+            self.appearance = (0.9 * self.appearance + 0.1 * hist).astype(np.float32)
+        elif self.appearance is None:
+            self.appearance = hist
+        self.last, self.missing = found, 0
+        return found
+
+
+# --- per-frame labels ------------------------------------------------------------------
+
+OK, FILLED, POOR, GAP, NONE = "ok", "filled", "poor_pose", "long_gap", "no_person"
+
+
+def core_count(cf: np.ndarray, min_conf: float) -> np.ndarray:
+    return (cf[..., CORE_JOINTS] >= min_conf).sum(-1)
+
+
+def gap_runs(found: np.ndarray) -> list[tuple[int, int, bool]]:
+    """Runs [a, b) of frames without a detection, and whether each has detections on both sides."""
+    runs, t, n = [], 0, len(found)
+    while t < n:
+        if found[t]:
+            t += 1
+            continue
+        a = t
+        while t < n and not found[t]:
+            t += 1
+        runs.append((a, t, a > 0 and t < n))
+    return runs
+
+
+def label_frames(found: np.ndarray, cf: np.ndarray, max_gap: int, min_conf: float,
+                 min_core: int) -> np.ndarray:
+    """One label a frame; ``cf`` is the confidence after gap filling."""
+    labels = np.where(found, OK, NONE).astype(object)
+    seen = np.flatnonzero(found)
+    for a, b, inside in gap_runs(found):
+        if inside and b - a <= max_gap:
+            labels[a:b] = FILLED
+        elif len(seen) and seen[0] < a and b <= seen[-1]:
+            labels[a:b] = GAP
+    kept = (labels == OK) | (labels == FILLED)
+    labels[kept & (core_count(cf, min_conf) < min_core)] = POOR
+    return labels
+
+
+def segments(kept: np.ndarray) -> list[tuple[int, int]]:
+    """Runs [a, b) of consecutive kept frames."""
+    return [(a, b) for a, b, _ in gap_runs(~kept)]
+
+
+# --- smoothing ---------------------------------------------------------------------------
+
+def one_euro(x: np.ndarray, valid: np.ndarray, fps: float, min_cutoff: float = 1.5,
+             beta: float = 3.0, d_cutoff: float = 1.0) -> np.ndarray:
+    """One Euro filter (Casiez et al. 2012) along axis 0 of x (T, N, 2), per point.
+
+    The cutoff rises with speed: still joints are smoothed hard, fast ones follow with
+    little lag. Units of ``beta`` are those of x per second. Invalid samples are held.
+    """
+    def alpha(cutoff):
+        tau = 1.0 / (2 * np.pi * cutoff)
+        return 1.0 / (1.0 + tau * fps)
+
+    out = x.astype(np.float64).copy()
+    prev = x[0].astype(np.float64)
+    dprev = np.zeros_like(prev)
+    started = valid[0].copy()
+    a_d = alpha(d_cutoff)
+    for t in range(1, len(x)):
+        cur = x[t].astype(np.float64)
+        v = valid[t][:, None]
+        dx = (cur - prev) * fps
+        dhat = a_d * dx + (1 - a_d) * dprev
+        speed = np.linalg.norm(dhat, axis=-1, keepdims=True)
+        a = alpha(min_cutoff + beta * speed)
+        new = a * cur + (1 - a) * prev
+        fresh = v & ~started[:, None]  # first sample of a joint: take it as is
+        new = np.where(fresh, cur, new)
+        prev = np.where(v, new, prev)
+        dprev = np.where(v & ~fresh, dhat, dprev)
+        started |= valid[t]
+        out[t] = np.where(v, new, x[t])
+    return out.astype(np.float32)
+
+
+def smooth_track(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, fps: float, height: float,
+                 min_cutoff: float, beta: float) -> np.ndarray:
+    """One Euro over each run of kept frames, in body-height units."""
+    out = kp.copy()
+    for a, b in segments(kept):
+        x = kp[a:b] / height
+        out[a:b] = one_euro(x, cf[a:b] > 0, fps, min_cutoff, beta) * height
+    return np.where((cf > 0)[..., None], out, 0).astype(np.float32)
+
+
+__all__ = ["TrackConfig", "DancerTracker", "choose_dancer", "link_tracks", "label_frames", "segments",
+           "one_euro", "smooth_track", "N_JOINTS"]

@@ -1,0 +1,265 @@
+"""Pose estimators behind one small interface, returning the contract's 21 joints.
+
+``backend.detect(frame_rgb, index)`` -> every person it finds in the whole frame;
+``backend.detect_in(frame_rgb, index, box, avoid=None)`` -> people inside a region (a
+crop, so a small person is seen at a useful size), with the ``avoid`` mask painted out
+so that a single-person detector cannot pick up someone else there. Each person is a
+``Person`` that unpacks as ``kp (21, 2), cf (21,)`` in frame pixels.
+
+Backends: ``MediaPipeBackend`` (legacy ``mediapipe.solutions.pose``, model complexity 1,
+whose model ships inside the wheel) and ``OpenPoseJsonBackend`` (a folder of OpenPose
+BODY_25 ``*_keypoints.json`` files, hand keypoints used when present).
+"""
+from __future__ import annotations
+
+import importlib.util
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from generator.errors import InputError
+from generator.poses import read_openpose_frame
+from generator.skeleton import from_mediapipe33
+
+MEDIAPIPE_INSTALL = ('pip install --no-deps mediapipe==0.10.14 && '
+                     'pip install absl-py attrs flatbuffers matplotlib "protobuf>=4.25.3,<5"')
+MASK_SIZE = 96  # person masks are kept this small between the two passes of prepare
+
+
+@dataclass
+class Person:
+    keypoints: np.ndarray              # (21, 2) frame pixels
+    confidence: np.ndarray             # (21,) in [0, 1]
+    mask: np.ndarray | None = None     # (h, w) float32 in [0, 1] covering mask_box
+    mask_box: tuple[float, float, float, float] | None = None  # x0, y0, x1, y1 in frame pixels
+
+    def __iter__(self):
+        yield self.keypoints
+        yield self.confidence
+
+
+def pose_box(kp: np.ndarray, cf: np.ndarray, min_conf: float = 0.2) -> tuple[float, float, float, float] | None:
+    """Bounding box (x0, y0, x1, y1) of the confident joints, or None with fewer than 3."""
+    ok = cf >= min_conf
+    if ok.sum() < 3:
+        return None
+    p = kp[ok]
+    return float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max())
+
+
+def square_around(box, scale: float) -> tuple[float, float, float, float]:
+    """A square centred on ``box`` whose side is ``scale`` times the box's longer side."""
+    x0, y0, x1, y1 = box
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    half = max(x1 - x0, y1 - y0, 8.0) * scale / 2
+    return cx - half, cy - half, cx + half, cy + half
+
+
+def crop_square(frame: np.ndarray, box, out_size: int, border=cv2.BORDER_REPLICATE,
+                interpolation=cv2.INTER_AREA) -> tuple[np.ndarray, float]:
+    """Crop square ``box`` (may reach outside the frame) resized to out_size; returns
+    (crop, scale) with crop pixel = (frame pixel - box origin) * scale."""
+    x0, y0, x1, y1 = box
+    scale = out_size / max(x1 - x0, 1e-6)
+    sx = sy = 1.0
+    shrink = int(1 / scale)
+    if shrink >= 2 and interpolation == cv2.INTER_AREA:
+        # warpAffine has no area filter: pre-shrink the frame so that sampling does not alias
+        small = cv2.resize(frame, (max(1, frame.shape[1] // shrink), max(1, frame.shape[0] // shrink)),
+                           interpolation=cv2.INTER_AREA)
+        sx, sy = small.shape[1] / frame.shape[1], small.shape[0] / frame.shape[0]
+        frame = small
+    m = np.float32([[scale / sx, 0, -x0 * scale], [0, scale / sy, -y0 * scale]])
+    interpolation = cv2.INTER_LINEAR
+    out = cv2.warpAffine(frame, m, (out_size, out_size), flags=interpolation, borderMode=border)
+    return out, scale
+
+
+def paint_out(frame: np.ndarray, avoid: np.ndarray | None) -> np.ndarray:
+    """Fill the pixels of a (H, W) bool mask with the frame's mean colour."""
+    if avoid is None or not avoid.any():
+        return frame
+    out = frame.copy()
+    out[avoid] = frame.reshape(-1, 3).mean(0).astype(np.uint8)
+    return out
+
+
+class PoseBackend:
+    """Base: ``detect`` and ``detect_in``; a context manager that frees its models."""
+
+    name = "base"
+    single_person = False  # True: one person per call, so a crop may need painting out
+
+    def detect(self, frame_rgb: np.ndarray, index: int | None = None) -> list[Person]:
+        raise InputError(None, f"pose backend {self.name!r} cannot detect")
+
+    def detect_in(self, frame_rgb: np.ndarray, index: int | None, box,
+                  avoid: np.ndarray | None = None, track: bool = True) -> list[Person]:
+        """People whose pose box overlaps ``box`` (default: filter whole-frame detections)."""
+        out = []
+        for p in self.detect(frame_rgb, index):
+            b = pose_box(p.keypoints, p.confidence)
+            if b is not None and b[0] < box[2] and b[2] > box[0] and b[1] < box[3] and b[3] > box[1]:
+                out.append(p)
+        return out
+
+    def reset_tracking(self) -> None:
+        """Forget any frame-to-frame state (called when the caller's track is lost)."""
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def mediapipe_available() -> bool:
+    return importlib.util.find_spec("mediapipe") is not None
+
+
+def _import_mediapipe_pose():
+    if not mediapipe_available():
+        raise InputError(None, f"MediaPipe is not installed (needed to find poses in a video; or pass "
+                               f"--openpose-json DIR). Install it with: {MEDIAPIPE_INSTALL}")
+    os.environ.setdefault("GLOG_minloglevel", "2")
+    try:
+        from mediapipe.python.solutions import pose as mp_pose
+    except Exception as err:  # a broken install: name it, with the fix
+        raise InputError(None, f"MediaPipe is installed but does not import ({type(err).__name__}: {err}); "
+                               f"reinstall it with: {MEDIAPIPE_INSTALL}") from None
+    return mp_pose
+
+
+class MediaPipeBackend(PoseBackend):
+    """MediaPipe Pose (33 landmarks -> 21 joints), one person per call.
+
+    ``detect`` runs the still-image mode on the whole frame and finds up to
+    ``max_people`` by painting out each person found (their segmentation mask) and
+    looking again. ``detect_in`` crops a square region to ``crop_size`` pixels and, with
+    ``track=True``, runs the video mode, which follows the person it locked on to.
+    """
+
+    name = "mediapipe"
+    single_person = True
+
+    def __init__(self, max_people: int = 2, crop_size: int = 384, segmentation: bool = True,
+                 min_detection_confidence: float = 0.5):
+        self._mp_pose = _import_mediapipe_pose()
+        self.max_people, self.crop_size, self.segmentation = max_people, crop_size, segmentation
+        self._min_det = min_detection_confidence
+        self._still = self._make(static=True)
+        self._video = None
+
+    def _make(self, static: bool):
+        return self._mp_pose.Pose(static_image_mode=static, model_complexity=1,
+                                  enable_segmentation=self.segmentation, smooth_segmentation=not static,
+                                  min_detection_confidence=self._min_det, min_tracking_confidence=0.5)
+
+    def _run(self, model, image: np.ndarray, origin=(0.0, 0.0), scale: float = 1.0) -> Person | None:
+        result = model.process(np.ascontiguousarray(image))
+        if result.pose_landmarks is None:
+            return None
+        h, w = image.shape[:2]
+        pts = np.array([[lm.x * w, lm.y * h, lm.visibility] for lm in result.pose_landmarks.landmark], np.float32)
+        pts[:, :2] = pts[:, :2] / scale + np.asarray(origin, np.float32)
+        kp, cf = from_mediapipe33(pts)
+        mask = box = None
+        if result.segmentation_mask is not None:
+            mask = cv2.resize(np.asarray(result.segmentation_mask, np.float32), (MASK_SIZE, MASK_SIZE),
+                              interpolation=cv2.INTER_AREA)
+            box = (origin[0], origin[1], origin[0] + w / scale, origin[1] + h / scale)
+        return Person(kp, cf, mask, box)
+
+    def detect(self, frame_rgb: np.ndarray, index: int | None = None) -> list[Person]:
+        people, image = [], frame_rgb
+        for _ in range(self.max_people):
+            p = self._run(self._still, image)
+            if p is None:
+                break
+            people.append(p)
+            image = paint_out(image, person_mask(p, frame_rgb.shape[:2], dilate=0.05))
+        return people
+
+    def detect_in(self, frame_rgb, index, box, avoid=None, track=True) -> list[Person]:
+        crop, scale = crop_square(paint_out(frame_rgb, avoid), box, self.crop_size)
+        if track and self._video is None:
+            self._video = self._make(static=False)
+        p = self._run(self._video if track else self._still, crop, origin=box[:2], scale=scale)
+        return [] if p is None else [p]
+
+    def reset_tracking(self) -> None:
+        if self._video is not None:
+            self._video.close()
+            self._video = None
+
+    def close(self) -> None:
+        self.reset_tracking()
+        if self._still is not None:
+            self._still.close()
+            self._still = None
+
+
+def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0,
+                limb_width: float = 0.12) -> np.ndarray:
+    """(H, W) bool pixels of a person: the segmentation mask when the backend gave one,
+    else the skeleton drawn with thick limbs. ``dilate`` grows it by that fraction of
+    the person's height."""
+    h, w = shape
+    box = pose_box(person.keypoints, person.confidence, 0.05)
+    height = 1.0 if box is None else max(box[3] - box[1], box[2] - box[0], 1.0)
+    out = np.zeros((h, w), np.uint8)
+    if person.mask is not None and person.mask_box is not None:
+        x0, y0, x1, y1 = person.mask_box
+        s = MASK_SIZE / max(x1 - x0, 1e-6)
+        m = np.float32([[1 / s, 0, x0], [0, 1 / s, y0]])
+        out = (cv2.warpAffine(person.mask, m, (w, h), flags=cv2.INTER_LINEAR) > 0.5).astype(np.uint8)
+    else:
+        from generator.skeleton import J, LIMBS
+        kp, ok = person.keypoints, person.confidence > 0.05
+        thick = max(2, int(height * limb_width))
+        for a, b in LIMBS:
+            if ok[a] and ok[b]:
+                cv2.line(out, tuple(int(v) for v in kp[a]), tuple(int(v) for v in kp[b]), 1, thick)
+        if ok[J["nose"]]:
+            cv2.circle(out, tuple(int(v) for v in kp[J["nose"]]), int(height * 0.08), 1, -1)
+    if dilate > 0:
+        r = max(1, int(height * dilate))
+        out = cv2.dilate(out, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    return out.astype(bool)
+
+
+class OpenPoseJsonBackend(PoseBackend):
+    """OpenPose output: frame ``index`` is the index-th ``*.json`` in name order."""
+
+    name = "openpose-json"
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise InputError(self.folder, "OpenPose JSON folder not found")
+        self.files = sorted(self.folder.glob("*.json"))
+        if not self.files:
+            raise InputError(self.folder, "OpenPose JSON folder holds no .json files")
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def detect(self, frame_rgb: np.ndarray | None, index: int | None = None) -> list[Person]:
+        if index is None:
+            raise InputError(self.folder, "OpenPose JSON frames need a frame index")
+        if index >= len(self.files):
+            return []
+        return [Person(kp, cf) for kp, cf in read_openpose_frame(self.files[index])]
+
+
+def make_backend(openpose_json: str | os.PathLike | None = None, **kw) -> PoseBackend:
+    """The OpenPose JSON folder when given, else MediaPipe (InputError naming the install)."""
+    if openpose_json is not None:
+        return OpenPoseJsonBackend(openpose_json)
+    return MediaPipeBackend(**kw)

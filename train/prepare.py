@@ -1,0 +1,304 @@
+"""A dancer folder from a real video: ``prepare_dancer(video, out_dir)``.
+
+Pass 1 decodes the video and follows one dancer (``train.dancer_tracking``) with a pose
+backend (MediaPipe, or an OpenPose JSON folder). Then short detection gaps are filled,
+long gaps and poor poses are left out, jitter is smoothed, and one crop box is chosen
+(fixed; a slowly moving one when the dancer travels far). Pass 2 decodes again and writes
+the cropped frames, the poses in the crop's pixels, person masks when the backend gives
+them, and a background plate (the median of the frames with the dancer masked out).
+The folder appears only when complete.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from tqdm import tqdm
+
+from generator.errors import InputError, atomic_path
+from generator.poses import PoseSequence
+from generator.skeleton import body_scale
+from renderer.video import read_video, video_info
+from .dancer_tracking import FILLED, OK, DancerTracker, TrackConfig, choose_dancer, label_frames, smooth_track
+from .pose_backends import MASK_SIZE, OpenPoseJsonBackend, Person, PoseBackend, crop_square, make_backend, pose_box
+
+STILL_IMAGE_FORMATS = ("image2", "png_pipe", "jpeg_pipe", "bmp_pipe", "webp_pipe", "tiff_pipe", "gif")
+
+
+@dataclass
+class PrepareConfig:
+    size: int = 256                # output frames are size x size
+    max_gap: int = 8               # missing runs up to this many frames are interpolated
+    min_core_joints: int = 11      # of the 15 body joints; fewer: a poor pose, left out
+    crop_margin: float = 1.15      # crop side = this times the dancer's largest extent
+    crop_mode: str = "auto"        # fixed | follow | auto (follow when the dancer travels far)
+    follow_sigma_s: float = 1.0    # how slowly a following crop moves (Gaussian, seconds)
+    euro_min_cutoff: float = 1.5   # One Euro filter, Hz
+    euro_beta: float = 3.0         # One Euro speed coefficient, per body height per second
+    background_frames: int = 60
+    max_frames: int | None = None
+    track: TrackConfig = field(default_factory=TrackConfig)
+
+
+def check_video(path: Path) -> dict:
+    """video_info, refusing still images (which FFmpeg opens as one-frame videos)."""
+    import av
+    info = video_info(path)
+    try:
+        with av.open(str(path)) as c:
+            fmt = c.format.name
+    except (av.error.FFmpegError, OSError, ValueError):
+        raise InputError(path, "not a readable video file") from None
+    if any(f in fmt.split(",") for f in STILL_IMAGE_FORMATS) or fmt.endswith("_pipe"):
+        raise InputError(path, f"is a still image ({fmt}), not a video")
+    return info
+
+
+def _check_output(out_dir: Path) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(out_dir, "exists and is not a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / "meta.json").is_file():
+        raise InputError(out_dir, "exists, is not empty and is not a dancer folder; choose another -o")
+
+
+# --- pass 1: find the dancer in every frame -----------------------------------------------
+
+def track_video(video: Path, backend: PoseBackend, cfg: PrepareConfig, progress: bool = True):
+    """Return (kp (T,21,2), cf (T,21), found (T,), masks [Person|None], (w, h), stats)."""
+    tc = cfg.track
+    people: list[Person | None] = []
+    size, tracker, pending, stats = None, None, [], {}
+    seed_at = None
+    if isinstance(backend, OpenPoseJsonBackend):  # all poses known up front: pick over the whole video
+        dets = [backend.detect(None, t) for t in range(len(backend))]
+        if not any(dets):
+            raise InputError(backend.folder, "no person in any OpenPose frame")
+        seed_at, seed, stats["people_tracks"] = choose_dancer(dets, tc)
+    bar = tqdm(read_video(video, cfg.max_frames), desc="finding the dancer", unit="frame",
+               disable=None if progress else True)
+    for t, frame in enumerate(bar):
+        size = (frame.shape[1], frame.shape[0])
+        if tracker is None and seed_at is not None:
+            if t < seed_at:
+                people.append(None)
+                continue
+            tracker = DancerTracker(backend, seed, frame, tc)
+        if tracker is None:  # looking at the first frames with people to choose the dancer
+            found = backend.detect(frame, t)
+            if found or pending:
+                pending.append((t, frame, found))
+            else:
+                people.append(None)
+            if sum(bool(f) for _, _, f in pending) >= tc.seed_frames or len(pending) >= 4 * tc.seed_frames:
+                tracker = _start_from_pending(pending, backend, tc, people, stats)
+                pending = []
+            continue
+        people.append(tracker.step(frame, t))
+    if tracker is None and pending and any(f for _, _, f in pending):
+        tracker = _start_from_pending(pending, backend, tc, people, stats)
+    if size is None:
+        raise InputError(video, "video has no frames")
+    if len(people) < 2:
+        raise InputError(video, "holds a single frame (an image?); prepare needs a video")
+    if tracker is None or not any(p is not None for p in people):
+        raise InputError(video, f"no person found in any of its {len(people)} frames")
+    stats.update(tracker.stats)
+    kp = np.zeros((len(people), 21, 2), np.float32)
+    cf = np.zeros((len(people), 21), np.float32)
+    for t, p in enumerate(people):
+        if p is not None:
+            kp[t], cf[t] = p
+    return kp, cf, np.array([p is not None for p in people]), people, size, stats
+
+
+def _start_from_pending(pending, backend, tc, people, stats) -> DancerTracker:
+    t0 = pending[0][0]
+    at, seed, stats["people_tracks"] = choose_dancer([f for _, _, f in pending], tc)
+    backend.reset_tracking()
+    tracker = DancerTracker(backend, seed, pending[at][1], tc)
+    for t, frame, _ in pending:
+        people.append(tracker.step(frame, t) if t >= t0 + at else None)
+    return tracker
+
+
+# --- the crop --------------------------------------------------------------------------
+
+def dancer_boxes(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, min_conf: float) -> np.ndarray:
+    """Per-frame (T, 4) box of the joints, grown for the head top and the feet; NaN where not kept."""
+    boxes = np.full((len(kp), 4), np.nan, np.float32)
+    for t in np.flatnonzero(kept):
+        b = pose_box(kp[t], cf[t], min_conf)
+        if b is not None:
+            h = b[3] - b[1]
+            boxes[t] = (b[0] - 0.05 * h, b[1] - 0.12 * h, b[2] + 0.05 * h, b[3] + 0.04 * h)
+    return boxes
+
+
+def crop_boxes(boxes: np.ndarray, kept: np.ndarray, fps: float, cfg: PrepareConfig) -> tuple[np.ndarray, str]:
+    """(T, 4) square crop boxes in source pixels, and the mode used ('fixed' or 'follow')."""
+    ok = kept & np.isfinite(boxes).all(1)
+    b = boxes[ok]
+    union = (np.percentile(b[:, 0], 2), np.percentile(b[:, 1], 2), np.percentile(b[:, 2], 98),
+             np.percentile(b[:, 3], 98))
+    union_side = max(union[2] - union[0], union[3] - union[1]) * cfg.crop_margin
+    frame_side = np.percentile(np.maximum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]), 98) * cfg.crop_margin
+    mode = cfg.crop_mode if cfg.crop_mode != "auto" else ("follow" if union_side > 1.5 * frame_side else "fixed")
+    if mode not in ("fixed", "follow"):
+        raise InputError(None, f"crop mode must be fixed, follow or auto, got {cfg.crop_mode!r}")
+    if mode == "fixed":
+        cx, cy, side = (union[0] + union[2]) / 2, (union[1] + union[3]) / 2, union_side
+        centres = np.tile([cx, cy], (len(boxes), 1))
+    else:
+        side = frame_side
+        t = np.arange(len(boxes))
+        c = (b[:, :2] + b[:, 2:]) / 2
+        centres = np.stack([np.interp(t, np.flatnonzero(ok), c[:, i]) for i in range(2)], 1)
+        centres = gaussian_filter1d(centres, cfg.follow_sigma_s * fps, axis=0, mode="nearest")
+    half = side / 2
+    return np.concatenate([centres - half, centres + half], 1).astype(np.float32), mode
+
+
+# --- pass 2: write the folder ------------------------------------------------------------
+
+def _mask_in_crop(person: Person | None, box, size: int) -> np.ndarray | None:
+    """The backend's person mask warped into the crop (uint8 0/255), if it gave one."""
+    if person is None or person.mask is None:
+        return None
+    mx0, my0, mx1, my1 = person.mask_box
+    s_m = MASK_SIZE / max(mx1 - mx0, 1e-6)
+    s_c = size / max(box[2] - box[0], 1e-6)
+    m = np.float32([[s_c / s_m, 0, (mx0 - box[0]) * s_c], [0, s_c / s_m, (my0 - box[1]) * s_c]])
+    warped = cv2.warpAffine(person.mask, m, (size, size), flags=cv2.INTER_LINEAR, borderValue=0)
+    return np.where(warped > 0.5, 255, 0).astype(np.uint8)
+
+
+def _skeleton_mask(kp: np.ndarray, cf: np.ndarray, size: int) -> np.ndarray:
+    from .pose_backends import person_mask
+    return person_mask(Person(kp, cf), (size, size), dilate=0.04, limb_width=0.14).astype(np.uint8) * 255
+
+
+def background_plate(crops: list[np.ndarray], masks: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """Median over frames of the pixels where the dancer is not; holes inpainted.
+    Returns (RGB uint8 plate, fraction of pixels seen at least once)."""
+    stack = np.stack(crops).astype(np.float32)
+    hidden = np.stack(masks) > 0
+    stack[hidden] = np.nan
+    seen = ~hidden.all(0)
+    with np.errstate(all="ignore"):
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            plate = np.nanmedian(stack, axis=0)
+    plate = np.nan_to_num(plate, nan=0.0).clip(0, 255).astype(np.uint8)
+    if not seen.all():
+        plate = cv2.inpaint(plate, (~seen).astype(np.uint8), 5, cv2.INPAINT_TELEA)
+    return plate, float(seen.mean())
+
+
+def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
+                   openpose_json: str | os.PathLike | None = None, config: PrepareConfig | None = None,
+                   backend: PoseBackend | None = None, progress: bool = True) -> dict:
+    """Write a dancer folder (frames/, poses.npz, meta.json, background.png [, masks/])
+    from ``video``; returns its meta. ``InputError`` for unusable input, leaving nothing."""
+    cfg = config or PrepareConfig()
+    video, out_dir = Path(video), Path(out_dir)
+    if cfg.size < 16:
+        raise InputError(None, f"--size must be at least 16 pixels, got {cfg.size}")
+    _check_output(out_dir)
+    info = check_video(video)
+    fps = info["fps"]
+    start = time.perf_counter()
+    own_backend = backend is None
+    backend = make_backend(openpose_json) if own_backend else backend
+    try:
+        kp, cf, found, people, src_size, stats = track_video(video, backend, cfg, progress)
+    finally:
+        if own_backend:
+            backend.close()
+    t_track = time.perf_counter() - start
+    tc = cfg.track
+    cf = np.where(cf >= tc.min_confidence, cf, 0).astype(np.float32)
+    kp = np.where((cf > 0)[..., None], kp, 0).astype(np.float32)
+    seq = PoseSequence(kp, cf, fps, src_size).fill_gaps(cfg.max_gap)
+    kp, cf = seq.keypoints, seq.confidence
+    labels = label_frames(found, cf, cfg.max_gap, tc.min_confidence, cfg.min_core_joints)
+    kept = (labels == OK) | (labels == FILLED)
+    if not kept.any():
+        raise InputError(video, f"no frame has a usable dancer pose ({int(found.sum())} of {len(found)} frames "
+                                f"had a person, none with {cfg.min_core_joints}+ body joints)")
+    kp = smooth_track(kp, cf, kept, fps, body_scale(kp[kept], cf[kept]), cfg.euro_min_cutoff, cfg.euro_beta)
+    boxes, mode = crop_boxes(dancer_boxes(kp, cf, kept, tc.min_confidence), kept, fps, cfg)
+
+    src_index = np.flatnonzero(kept)
+    S = cfg.size
+    bg_pick = set(src_index[np.linspace(0, len(src_index) - 1, min(cfg.background_frames, len(src_index)))
+                            .round().astype(int)].tolist())
+    out_kp = np.zeros((len(src_index), 21, 2), np.float32)
+    out_cf = cf[src_index].copy()
+    has_masks = all(people[t] is not None and people[t].mask is not None for t in src_index if labels[t] == OK)
+    crops, hidden, last_mask = [], [], None
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * max(1, S // 40) + 1,) * 2)
+    with atomic_path(out_dir, suffix="") as tmp:
+        (tmp / "frames").mkdir(parents=True)
+        if has_masks:
+            (tmp / "masks").mkdir()
+        k = 0
+        bar = tqdm(read_video(video, cfg.max_frames), desc="writing frames", unit="frame", total=len(found),
+                   disable=None if progress else True)
+        for t, frame in enumerate(bar):
+            if t >= len(kept) or not kept[t]:
+                continue
+            box = boxes[t]
+            crop, scale = crop_square(frame, box, S)
+            out_kp[k] = np.where((cf[t] > 0)[:, None], (kp[t] - box[:2]) * scale, 0)
+            cv2.imwrite(str(tmp / "frames" / f"{k:06d}.png"), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR),
+                        [cv2.IMWRITE_PNG_COMPRESSION, 3])
+            mask = None
+            if has_masks:
+                mask = _mask_in_crop(people[t], box, S)
+                if mask is None:  # a filled frame has no detector output: its neighbour's mask
+                    mask = last_mask if last_mask is not None else _skeleton_mask(out_kp[k], out_cf[k], S)
+                last_mask = mask
+                cv2.imwrite(str(tmp / "masks" / f"{k:06d}.png"), mask)
+            if t in bg_pick:
+                crops.append(crop)
+                hidden.append(_skeleton_mask(out_kp[k], out_cf[k], S) if mask is None else cv2.dilate(mask, grow))
+            k += 1
+        if k != len(src_index):
+            raise InputError(video, f"decoded {k} of {len(src_index)} frames on the second pass")
+        plate, coverage = background_plate(crops, hidden)
+        cv2.imwrite(str(tmp / "background.png"), cv2.cvtColor(plate, cv2.COLOR_RGB2BGR))
+        counts = {lab: int((labels == lab).sum()) for lab in ("ok", "filled", "poor_pose", "long_gap", "no_person")}
+        meta = {
+            "source": str(video), "fps": fps, "size": [S, S], "source_size": list(src_size),
+            "crop_box": [round(float(v), 2) for v in np.median(boxes[kept], 0)], "crop_mode": mode,
+            "crop_boxes": boxes[kept].round(2).tolist() if mode == "follow" else None,
+            "backend": backend.name, "frames_total": int(len(found)), "frames_kept": int(kept.sum()),
+            "frames_filled": counts["filled"],
+            "frames_left_out": {k2: v for k2, v in counts.items() if k2 not in ("ok", "filled")},
+            "source_frames": src_index.tolist(),
+            "segments": _kept_segments(src_index),
+            "background": "background.png", "background_coverage": round(coverage, 4),
+            "masks": "masks" if has_masks else None, "tracking": stats,
+            "seconds": {"tracking": round(t_track, 2), "total": None}, "config": asdict(cfg),
+        }
+        PoseSequence(out_kp, out_cf, fps, (S, S), meta={"source": str(video), "source_frames": src_index.tolist()}
+                     ).save(tmp / "poses.npz")
+        meta["seconds"]["total"] = round(time.perf_counter() - start, 2)
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
+    return meta
+
+
+def _kept_segments(src_index: np.ndarray) -> list[list[int]]:
+    """Runs [a, b) of output frames that were consecutive in the source video."""
+    if len(src_index) == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(src_index) != 1) + 1
+    edges = [0, *breaks.tolist(), len(src_index)]
+    return [[a, b] for a, b in zip(edges[:-1], edges[1:])]
