@@ -77,7 +77,9 @@ def load_weights(path: str | os.PathLike, kind: str,
         with safe_open(str(path), framework="pt") as f:
             for name in f.keys():
                 t = f.get_tensor(name)
-                tensors[name] = t.to(dtype) if t.is_floating_point() else t
+                # Copies: safetensors tensors are backed by the mmapped file, and a later in-place
+                # rewrite of that file would then crash the process (SIGBUS) when they are read.
+                tensors[name] = t.to(dtype, copy=True) if t.is_floating_point() else t.clone()
     except (SafetensorError, OSError, ValueError, RuntimeError) as err:
         raise InputError(path, f"weights file is truncated or damaged ({err})") from None
     return tensors, config, extra
