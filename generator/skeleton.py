@@ -221,7 +221,10 @@ def denormalize(kp: np.ndarray, centre: np.ndarray, scale: float) -> np.ndarray:
 
 
 def mirror(kp: np.ndarray, cf: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
-    """Flip left-right in an image of ``width`` pixels, swapping left and right joints."""
+    """Flip left-right in an image of ``width`` pixels, swapping left and right joints.
+
+    Keypoints are in pixel-index coordinates (pixel i's centre at x = i, as OpenCV draws),
+    so x -> width - 1 - x: the mirrored pose lines up with ``np.fliplr`` of its frame."""
     out = kp[..., MIRROR, :].copy()
-    out[..., 0] = np.where(cf[..., MIRROR] > 0, width - out[..., 0], 0)
+    out[..., 0] = np.where(cf[..., MIRROR] > 0, (width - 1) - out[..., 0], 0)
     return out, cf[..., MIRROR].copy()
