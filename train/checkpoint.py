@@ -159,7 +159,7 @@ def _write_rotating(path: Path, previous: Path, kind: str, step: int, state: dic
     for stale in path.parent.glob(f".{path.name}.*"):   # temporaries of a killed earlier save
         stale.unlink(missing_ok=True)
     tensors: dict[str, torch.Tensor] = {}
-    state_json = json.dumps(_encode(state, "", tensors), sort_keys=True)
+    state_json = json.dumps(_encode(state, "", tensors))
     meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "kind": kind, "step": str(int(step)),
             "state": state_json, "sha256": _digest(tensors, state_json)}
     with atomic_path(path) as tmp:
@@ -182,7 +182,7 @@ def _read(path: Path, kind: str) -> tuple[int, dict[str, Any]]:
             if meta.get("format") != FORMAT:
                 raise InputError(path, f"not a dance2video checkpoint (no '{FORMAT}' format tag)")
             for key in f.keys():
-                tensors[key] = f.get_tensor(key)
+                tensors[key] = f.get_tensor(key).clone()   # not backed by the mmapped file
     except (SafetensorError, OSError, ValueError, RuntimeError) as err:
         if isinstance(err, InputError):
             raise
