@@ -76,19 +76,27 @@ def pose_distance(a: Person, b: Person, min_conf: float) -> float:
 
 
 def link_tracks(detections: list[list[Person]], cfg: TrackConfig) -> list[list[tuple[int, Person]]]:
-    """Greedy frame-to-frame linking of every person (by pose distance) into tracks."""
+    """Greedy frame-to-frame linking of every person (by pose distance) into tracks; a
+    track unseen for a while may be picked up again, with a looser bound the longer it was
+    away (a dancer who is back where they left off)."""
     tracks: list[list[tuple[int, Person]]] = []
     for t, people in enumerate(detections):
-        live = [tr for tr in tracks if t - tr[-1][0] <= cfg.lost_after]
-        pairs = sorted((pose_distance(p, tr[-1][1], cfg.min_confidence), i, k)
-                       for i, p in enumerate(people) for k, tr in enumerate(live))
+        pairs = []
+        for k, tr in enumerate(tracks):
+            away = t - tr[-1][0] - 1
+            bound = min(2 * cfg.max_jump * (1 + 0.2 * away), 1.0)
+            for i, p in enumerate(people):
+                d = pose_distance(p, tr[-1][1], cfg.min_confidence)
+                if d < bound:
+                    pairs.append((d + 0.01 * away, i, k))
         used_p, used_t = set(), set()
-        for d, i, k in pairs:
-            if d < cfg.max_jump * 2 and i not in used_p and k not in used_t:
-                live[k].append((t, people[i]))
+        for _, i, k in sorted(pairs):
+            if i not in used_p and k not in used_t:
+                tracks[k].append((t, people[i]))
                 used_p.add(i)
                 used_t.add(k)
-        tracks += [[(t, p)] for i, p in enumerate(people) if i not in used_p and pose_box(*p) is not None]
+        tracks += [[(t, p)] for i, p in enumerate(people)
+                   if i not in used_p and pose_box(p.keypoints, p.confidence, cfg.min_confidence) is not None]
     return tracks
 
 
@@ -221,8 +229,8 @@ def segments(kept: np.ndarray) -> list[tuple[int, int]]:
 
 # --- smoothing ---------------------------------------------------------------------------
 
-def one_euro(x: np.ndarray, valid: np.ndarray, fps: float, min_cutoff: float = 1.5,
-             beta: float = 3.0, d_cutoff: float = 1.0) -> np.ndarray:
+def one_euro(x: np.ndarray, valid: np.ndarray, fps: float, min_cutoff: float = 1.0,
+             beta: float = 6.0, d_cutoff: float = 4.0) -> np.ndarray:
     """One Euro filter (Casiez et al. 2012) along axis 0 of x (T, N, 2), per point.
 
     The cutoff rises with speed: still joints are smoothed hard, fast ones follow with
@@ -255,12 +263,12 @@ def one_euro(x: np.ndarray, valid: np.ndarray, fps: float, min_cutoff: float = 1
 
 
 def smooth_track(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, fps: float, height: float,
-                 min_cutoff: float, beta: float) -> np.ndarray:
+                 min_cutoff: float, beta: float, d_cutoff: float) -> np.ndarray:
     """One Euro over each run of kept frames, in body-height units."""
     out = kp.copy()
     for a, b in segments(kept):
         x = kp[a:b] / height
-        out[a:b] = one_euro(x, cf[a:b] > 0, fps, min_cutoff, beta) * height
+        out[a:b] = one_euro(x, cf[a:b] > 0, fps, min_cutoff, beta, d_cutoff) * height
     return np.where((cf > 0)[..., None], out, 0).astype(np.float32)
 
 

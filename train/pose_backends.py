@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -128,6 +129,8 @@ def _import_mediapipe_pose():
         raise InputError(None, f"MediaPipe is not installed (needed to find poses in a video; or pass "
                                f"--openpose-json DIR). Install it with: {MEDIAPIPE_INSTALL}")
     os.environ.setdefault("GLOG_minloglevel", "2")
+    # protobuf 4 warns on every call of MediaPipe's legacy solution API; nothing to act on
+    warnings.filterwarnings("ignore", message=r"SymbolDatabase\.GetPrototype\(\) is deprecated")
     try:
         from mediapipe.python.solutions import pose as mp_pose
     except Exception as err:  # a broken install: name it, with the fix
@@ -226,8 +229,12 @@ def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0,
         for a, b in LIMBS:
             if ok[a] and ok[b]:
                 cv2.line(out, tuple(int(v) for v in kp[a]), tuple(int(v) for v in kp[b]), 1, thick)
-        if ok[J["nose"]]:
-            cv2.circle(out, tuple(int(v) for v in kp[J["nose"]]), int(height * 0.08), 1, -1)
+        torso = [J["r_shoulder"], J["l_shoulder"], J["l_hip"], J["r_hip"]]
+        if ok[torso].all():
+            cv2.fillConvexPoly(out, np.round(kp[torso]).astype(np.int32), 1)
+        if ok[J["nose"]]:  # the head (and hair) reaches above the nose
+            head = kp[J["nose"]] - (0, 0.04 * height)
+            cv2.circle(out, tuple(int(v) for v in head), int(height * 0.1), 1, -1)
     if dilate > 0:
         r = max(1, int(height * dilate))
         out = cv2.dilate(out, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))

@@ -39,8 +39,9 @@ class PrepareConfig:
     crop_margin: float = 1.15      # crop side = this times the dancer's largest extent
     crop_mode: str = "auto"        # fixed | follow | auto (follow when the dancer travels far)
     follow_sigma_s: float = 1.0    # how slowly a following crop moves (Gaussian, seconds)
-    euro_min_cutoff: float = 1.5   # One Euro filter, Hz
-    euro_beta: float = 3.0         # One Euro speed coefficient, per body height per second
+    euro_min_cutoff: float = 1.0   # One Euro filter: cutoff of a still joint, Hz
+    euro_beta: float = 6.0         # cutoff rise per body height per second of speed
+    euro_d_cutoff: float = 4.0     # cutoff of the speed estimate, Hz
     background_frames: int = 60
     max_frames: int | None = None
     track: TrackConfig = field(default_factory=TrackConfig)
@@ -180,7 +181,7 @@ def _mask_in_crop(person: Person | None, box, size: int) -> np.ndarray | None:
 
 def _skeleton_mask(kp: np.ndarray, cf: np.ndarray, size: int) -> np.ndarray:
     from .pose_backends import person_mask
-    return person_mask(Person(kp, cf), (size, size), dilate=0.04, limb_width=0.14).astype(np.uint8) * 255
+    return person_mask(Person(kp, cf), (size, size), dilate=0.05, limb_width=0.12).astype(np.uint8) * 255
 
 
 def background_plate(crops: list[np.ndarray], masks: list[np.ndarray]) -> tuple[np.ndarray, float]:
@@ -232,7 +233,8 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
     if not kept.any():
         raise InputError(video, f"no frame has a usable dancer pose ({int(found.sum())} of {len(found)} frames "
                                 f"had a person, none with {cfg.min_core_joints}+ body joints)")
-    kp = smooth_track(kp, cf, kept, fps, body_scale(kp[kept], cf[kept]), cfg.euro_min_cutoff, cfg.euro_beta)
+    kp = smooth_track(kp, cf, kept, fps, body_scale(kp[kept], cf[kept]), cfg.euro_min_cutoff, cfg.euro_beta,
+                      cfg.euro_d_cutoff)
     boxes, mode = crop_boxes(dancer_boxes(kp, cf, kept, tc.min_confidence), kept, fps, cfg)
 
     src_index = np.flatnonzero(kept)

@@ -1,0 +1,254 @@
+"""prepare: a dancer folder from a video. Drawn two-person videos with OpenPose JSON
+fixtures (no MediaPipe needed): one dancer kept, gaps, crop, background, bad inputs; and,
+when MediaPipe is installed, the same on its own detections."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from generator.errors import InputError
+from generator.poses import PoseSequence
+from generator.skeleton import to_body25
+from renderer.video import VideoWriter
+from train import cli
+from train.dancer_tracking import one_euro
+from train.pose_backends import mediapipe_available
+from train.prepare import PrepareConfig, prepare_dancer
+
+SIZE = (160, 120)
+T = 36
+GAP_SHORT = range(10, 13)   # 3 frames: filled
+GAP_LONG = range(22, 33)    # 11 frames: left out
+
+
+def _people(t: int):
+    """Dancer A (waving, standing left) and a smaller B walking across in front of A."""
+    from train.synthetic.body import NEUTRAL, P, forward
+    q = NEUTRAL.copy()
+    q[P["r_shoulder"]] = 60 + 50 * np.sin(t / 3)
+    q[P["l_shoulder"]] = 30 + 20 * np.cos(t / 4)
+    a = forward(q[None], size=SIZE, centre_x=62)[0]
+    b = forward(NEUTRAL[None], size=SIZE, centre_x=150 - 130 * t / (T - 1))[0]
+    floor = b[:, 1].max()
+    b = (b - (b[8, 0], floor)) * 0.7 + (b[8, 0], floor)
+    return a, b
+
+
+def _frame(t: int) -> np.ndarray:
+    from train.synthetic.dancer import draw_dancer
+    a, b = _people(t)
+    img = draw_dancer(a, None, "ava", SIZE)
+    img_b, mask_b = draw_dancer(b, None, "ben", SIZE, return_mask=True)
+    alpha = mask_b[..., None] / 255.0
+    return (img * (1 - alpha) + img_b * alpha).astype(np.uint8)
+
+
+def _write_json(folder: Path, t: int, people) -> None:
+    out = [{"person_id": [-1], "pose_keypoints_2d": to_body25(kp, np.full(21, c, np.float32)).reshape(-1).tolist()}
+           for kp, c in people]
+    (folder / f"clip_{t:012d}_keypoints.json").write_text(json.dumps({"version": 1.3, "people": out}))
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    """A drawn two-person video, OpenPose JSON with B listed first and more confident, and
+    JSON where A is missing in a short and a long gap."""
+    pytest.importorskip("train.synthetic.dancer")
+    root = tmp_path_factory.mktemp("clip")
+    video = root / "two_people.mp4"
+    full, gappy = root / "json_full", root / "json_gaps"
+    full.mkdir()
+    gappy.mkdir()
+    with VideoWriter(video, 25, SIZE) as w:
+        for t in range(T):
+            w.write(_frame(t))
+            a, b = _people(t)
+            _write_json(full, t, [(b, 0.95), (a, 0.7)])
+            missing = t in GAP_SHORT or t in GAP_LONG
+            _write_json(gappy, t, [(b, 0.95)] + ([] if missing else [(a, 0.7)]))
+    truth = np.stack([_people(t)[0] for t in range(T)])
+    return {"root": root, "video": video, "full": full, "gappy": gappy, "truth": truth}
+
+
+def _in_source(folder: Path):
+    """The folder's poses mapped back to source pixels, and its meta."""
+    meta = json.loads((folder / "meta.json").read_text())
+    seq = PoseSequence.load(folder / "poses.npz")
+    x0, y0, x1, _ = meta["crop_box"]
+    return seq, seq.keypoints * (x1 - x0) / meta["size"][0] + (x0, y0), meta
+
+
+def test_keeps_one_dancer_without_switching(clip, tmp_path):
+    # the foundation reader (most confident person a frame) would take B every time
+    naive = PoseSequence.from_openpose_json(clip["full"])
+    assert np.abs(naive.keypoints[:, 8] - clip["truth"][:, 8]).max() > 20
+    out = tmp_path / "dancer"
+    meta = prepare_dancer(clip["video"], out, openpose_json=clip["full"], config=PrepareConfig(size=64),
+                          progress=False)
+    seq, kp_src, meta = _in_source(out)
+    assert meta["frames_kept"] == T and meta["backend"] == "openpose-json"
+    err = np.linalg.norm(kp_src - clip["truth"], axis=-1)[seq.confidence > 0]
+    assert np.median(err) < 1.0 and err.max() < 4.0  # A throughout (B is > 20 px away most frames)
+
+
+def test_short_gaps_filled_long_gaps_left_out(clip, tmp_path):
+    out = tmp_path / "dancer"
+    meta = prepare_dancer(clip["video"], out, openpose_json=clip["gappy"], config=PrepareConfig(size=64),
+                          progress=False)
+    assert meta["frames_filled"] == len(GAP_SHORT)
+    assert meta["frames_left_out"]["long_gap"] == len(GAP_LONG)
+    assert meta["frames_kept"] == T - len(GAP_LONG)
+    kept = [t for t in range(T) if t not in GAP_LONG]
+    assert meta["source_frames"] == kept
+    assert meta["segments"] == [[0, GAP_LONG.start], [GAP_LONG.start, T - len(GAP_LONG)]]
+    seq, kp_src, _ = _in_source(out)
+    err = np.linalg.norm(kp_src - clip["truth"][kept], axis=-1)
+    assert np.median(err[seq.confidence > 0]) < 1.5  # still A after the long gap, B never taken
+    filled = [kept.index(t) for t in GAP_SHORT]
+    assert np.median(err[filled][seq.confidence[filled] > 0]) < 3.0  # interpolated A, not B
+    assert len(list((out / "frames").glob("*.png"))) == meta["frames_kept"]
+
+
+def test_crop_frames_and_background(clip, tmp_path):
+    from train.synthetic.appearance import background, get_appearance
+    out = tmp_path / "dancer"
+    meta = prepare_dancer(clip["video"], out, openpose_json=clip["full"], config=PrepareConfig(size=96),
+                          progress=False)
+    x0, y0, x1, y1 = meta["crop_box"]
+    assert meta["crop_mode"] == "fixed" and abs((x1 - x0) - (y1 - y0)) < 0.05
+    truth = clip["truth"]
+    assert x0 < truth[..., 0].min() and x1 > truth[..., 0].max() and y0 < truth[..., 1].min()
+    frame = cv2.imread(str(out / "frames" / "000005.png"))
+    assert frame.shape == (96, 96, 3)
+    seq = PoseSequence.load(out / "poses.npz")
+    assert seq.size == (96, 96) and len(seq) == T
+    present = seq.keypoints[seq.confidence > 0]
+    assert present.min() >= 0 and present.max() <= 96
+    # the plate shows the room where the dancer stood, not the dancer's clothes
+    plate = cv2.cvtColor(cv2.imread(str(out / "background.png")), cv2.COLOR_BGR2RGB).astype(np.float32)
+    room = background(get_appearance("ava"), SIZE)
+    from train.pose_backends import crop_square
+    room_crop, _ = crop_square(room, (x0, y0, x1, y1), 96)
+    first = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB).astype(np.float32)
+    assert np.abs(plate - room_crop).mean() < 0.4 * np.abs(first - room_crop).mean()
+    assert np.abs(plate - room_crop).mean() < 6.0
+
+
+def test_one_euro_smooths_still_and_follows_motion():
+    rng = np.random.default_rng(0)
+    fps, n = 30.0, 120
+    still = 0.5 + 0.01 * rng.standard_normal((n, 1, 2))
+    out = one_euro(still, np.ones((n, 1), bool), fps)
+    assert out[20:].std() < 0.6 * still[20:].std()
+    ramp = np.linspace(0, 2, n)[:, None, None] * np.ones((1, 1, 2))  # 0.5 heights per second
+    lag = np.abs(one_euro(ramp, np.ones((n, 1), bool), fps) - ramp)[20:].max()
+    assert lag < 0.05
+
+
+def _run_cli(argv, capsys):
+    code = cli.main(argv)
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+def _nothing_left(parent: Path, name: str) -> bool:
+    return not (parent / name).exists() and not list(parent.glob(f".{name}.*"))
+
+
+@pytest.mark.parametrize("kind", ["corrupt", "image", "empty_json", "no_person_json"])
+def test_bad_input_one_line_exit_2_nothing_left(kind, clip, tmp_path, capsys):
+    video, extra = clip["video"], []
+    if kind == "corrupt":
+        video = tmp_path / "broken.mp4"
+        video.write_bytes(clip["video"].read_bytes()[:64] + bytes(range(256)) * 8)
+    elif kind == "image":
+        video = tmp_path / "photo.png"
+        cv2.imwrite(str(video), _frame(0))
+    elif kind == "empty_json":
+        (tmp_path / "empty").mkdir()
+        extra = ["--openpose-json", str(tmp_path / "empty")]
+    else:
+        folder = tmp_path / "nobody"
+        folder.mkdir()
+        for t in range(T):
+            _write_json(folder, t, [])
+        extra = ["--openpose-json", str(folder)]
+    code, err = _run_cli(["prepare", str(video), "-o", str(tmp_path / "out"), *extra], capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert _nothing_left(tmp_path, "out")
+
+
+def test_refuses_to_overwrite_a_foreign_folder(clip, tmp_path, capsys):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "thesis.tex").write_text("precious")
+    code, err = _run_cli(["prepare", str(clip["video"]), "-o", str(tmp_path / "out"),
+                          "--openpose-json", str(clip["full"])], capsys)
+    assert code == 2 and "not a dancer folder" in err
+    assert (tmp_path / "out" / "thesis.tex").read_text() == "precious"
+
+
+def test_cli_writes_the_folder(clip, tmp_path, capsys):
+    code, err = _run_cli(["prepare", str(clip["video"]), "-o", str(tmp_path / "d"), "--size", "48",
+                          "--openpose-json", str(clip["gappy"])], capsys)
+    assert code == 0, err
+    assert "25 of 36 frames kept" in err
+    assert {p.name for p in (tmp_path / "d").iterdir()} >= {"frames", "poses.npz", "meta.json", "background.png"}
+
+
+def test_missing_mediapipe_names_the_install(monkeypatch, clip, tmp_path):
+    import train.pose_backends as pb
+    monkeypatch.setattr(pb, "mediapipe_available", lambda: False)
+    with pytest.raises(InputError, match=r"pip install --no-deps mediapipe==0\.10\.14"):
+        prepare_dancer(clip["video"], tmp_path / "d", progress=False)
+    assert _nothing_left(tmp_path, "d")
+
+
+# --- MediaPipe (skipped when it is not installed) ----------------------------------------
+
+needs_mediapipe = pytest.mark.skipif(not mediapipe_available(), reason="MediaPipe not installed")
+
+
+@needs_mediapipe
+def test_mediapipe_finds_the_astronaut():
+    skimage_data = pytest.importorskip("skimage.data")
+    from generator.skeleton import J
+    from train.pose_backends import MediaPipeBackend
+    with MediaPipeBackend() as backend:
+        people = backend.detect(skimage_data.astronaut())
+    assert len(people) >= 1
+    kp, cf = people[0]
+    assert cf[J["nose"]] > 0.5 and 200 < kp[J["nose"], 0] < 300 and 80 < kp[J["nose"], 1] < 180
+    assert kp[J["r_shoulder"], 0] < kp[J["l_shoulder"], 0]  # facing the camera: her right is image left
+
+
+@needs_mediapipe
+def test_mediapipe_prepare_keeps_the_larger_drawn_dancer(clip, tmp_path):
+    big = tmp_path / "big.mp4"
+    with VideoWriter(big, 25, (320, 240)) as w:  # MediaPipe wants people above ~100 px
+        for t in range(0, T, 3):
+            w.write(cv2.resize(_frame(t), (320, 240), interpolation=cv2.INTER_CUBIC))
+    out = tmp_path / "dancer"
+    meta = prepare_dancer(big, out, config=PrepareConfig(size=64), progress=False)
+    seq, kp_src, meta = _in_source(out)
+    assert meta["backend"] == "mediapipe" and meta["frames_kept"] >= 0.7 * meta["frames_total"]
+    truth = clip["truth"][np.arange(0, T, 3)][meta["source_frames"]] * 2
+    hips = np.linalg.norm(kp_src[:, 8] - truth[:, 8], axis=-1)
+    assert np.median(hips) < 8 and hips.max() < 20  # on A (60 px from B at the closest kept frames)
+    assert (out / "masks" / "000000.png").is_file()
+
+
+@needs_mediapipe
+def test_mediapipe_video_without_a_person(tmp_path, capsys):
+    from train.synthetic.appearance import background, get_appearance
+    room = background(get_appearance("ava"), (256, 256))
+    video = tmp_path / "room.mp4"
+    with VideoWriter(video, 25, (256, 256)) as w:
+        for _ in range(6):
+            w.write(room)
+    code, err = _run_cli(["prepare", str(video), "-o", str(tmp_path / "out")], capsys)
+    assert code == 2 and "no person" in err and len(err.splitlines()) == 1
+    assert _nothing_left(tmp_path, "out")
