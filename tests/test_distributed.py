@@ -1,0 +1,171 @@
+"""2-process DDP on CPU (gloo): ranks agree, and the run matches 1 process with the same global batch.
+
+Workers are forked processes given torchrun's environment (RANK, WORLD_SIZE, LOCAL_RANK,
+MASTER_ADDR, MASTER_PORT), so ``train.distributed.init`` takes the same path as under torchrun.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import socket
+from pathlib import Path
+
+import pytest
+import torch
+
+from generator.weights import load_weights, save_weights
+from train.checkpoint import load_checkpoint, save_checkpoint
+from train.distributed import (Dist, MixedPrecision, all_reduce_mean, any_rank, barrier, batches, cleanup, init,
+                               make_loader, split_batch, unwrap, wrap_model)
+
+GLOBAL_BATCH = 8
+STEPS = 12
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_ranks(target, world: int, *args, timeout: float = 120) -> None:
+    """Run ``target(*args)`` in ``world`` forked processes with torchrun's environment."""
+    torch.optim.AdamW([torch.zeros(1, requires_grad=True)])   # lazy imports once, before forking
+    port = free_port()
+    ctx = multiprocessing.get_context("fork")
+    procs = []
+    for rank in range(world):
+        env = {"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank), "LOCAL_WORLD_SIZE": str(world),
+               "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)}
+        proc = ctx.Process(target=_with_env, args=(env, target, args))
+        proc.start()
+        procs.append(proc)
+    for proc in procs:
+        proc.join(timeout)
+    for proc in procs:
+        if proc.is_alive():
+            proc.kill()
+    assert [p.exitcode for p in procs] == [0] * world, "a rank failed (its traceback is in the captured stderr)"
+
+
+def _with_env(env: dict, target, args) -> None:
+    os.environ.update(env)
+    torch.set_num_threads(1)
+    try:
+        target(*args)
+    finally:
+        cleanup()
+
+
+def _tiny_ddp_training(out_dir: str, steps: int, stop_rank_at: int | None = None, resume: bool = False) -> None:
+    """A small regression net trained with the project's helpers; writes weights and losses per rank."""
+    dist = init(device="cpu")
+    torch.manual_seed(0)
+    data = torch.utils.data.TensorDataset(torch.randn(64, 3), torch.randn(64, 2))
+    torch.manual_seed(1)
+    model = wrap_model(torch.nn.Sequential(torch.nn.Linear(3, 32), torch.nn.GELU(), torch.nn.Linear(32, 2)), dist)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-2)
+    sched = torch.optim.lr_scheduler.LinearLR(opt, 1.0, 0.1, total_iters=steps)
+    amp = MixedPrecision(dist.device, "auto")
+    loader = make_loader(data, dist, split_batch(GLOBAL_BATCH, dist), seed=3)
+    start = 0
+    if resume:
+        start = load_checkpoint(out_dir, {"model": model}, {"opt": opt}, {"sched": sched, "amp": amp})[0]
+    losses = []
+    for step, (_, (x, y)) in zip(range(start, steps), batches(loader, start)):
+        with amp.autocast():
+            loss = torch.nn.functional.mse_loss(model(x), y)
+        opt.zero_grad(set_to_none=True)
+        amp.step(loss, opt, clip_grad_norm=10.0)
+        sched.step()
+        losses.append(all_reduce_mean(loss.detach(), dist).item())
+        if any_rank(stop_rank_at is not None and dist.rank == dist.world - 1 and step + 1 == stop_rank_at, dist):
+            save_checkpoint(out_dir, step + 1, {"model": model}, {"opt": opt}, {"sched": sched, "amp": amp})
+            break
+    barrier(dist)
+    out = Path(out_dir)
+    save_weights(out / f"rank{dist.rank}.safetensors", unwrap(model).state_dict(), "tiny", {})
+    (out / f"losses{dist.rank}.json").write_text(json.dumps({"start": start, "losses": losses}))
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_weights(path, "tiny")[0]
+
+
+def test_two_cpu_ranks_hold_identical_weights_and_match_one_process(tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    one.mkdir()
+    two.mkdir()
+    run_ranks(_tiny_ddp_training, 1, str(one), STEPS)
+    run_ranks(_tiny_ddp_training, 2, str(two), STEPS)
+    ref, rank0, rank1 = _weights(one / "rank0.safetensors"), _weights(two / "rank0.safetensors"), \
+        _weights(two / "rank1.safetensors")
+    for key in ref:
+        assert torch.equal(rank0[key], rank1[key]), f"ranks disagree on {key}"
+        torch.testing.assert_close(rank0[key], ref[key], rtol=1e-4, atol=1e-5)
+    losses1 = json.loads((one / "losses0.json").read_text())["losses"]
+    losses2 = json.loads((two / "losses0.json").read_text())["losses"]
+    assert len(losses1) == len(losses2) == STEPS
+    torch.testing.assert_close(torch.tensor(losses2), torch.tensor(losses1), rtol=1e-4, atol=1e-6)
+    assert losses1[-1] < losses1[0], "the tiny model should learn"
+
+
+def test_a_stop_on_one_rank_stops_all_and_ddp_resume_ends_where_uninterrupted_run_does(tmp_path):
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    whole.mkdir()
+    split.mkdir()
+    run_ranks(_tiny_ddp_training, 2, str(whole), STEPS)
+    run_ranks(_tiny_ddp_training, 2, str(split), STEPS, 5)          # rank 1 asks to stop after step 5
+    first = [json.loads((split / f"losses{r}.json").read_text()) for r in range(2)]
+    assert [len(f["losses"]) for f in first] == [5, 5], "both ranks stop at the same step"
+    assert (split / "rng.rank1.safetensors").is_file()
+    run_ranks(_tiny_ddp_training, 2, str(split), STEPS, None, True)
+    second = json.loads((split / "losses0.json").read_text())
+    assert second["start"] == 5
+    full = json.loads((whole / "losses0.json").read_text())["losses"]
+    assert first[0]["losses"] + second["losses"] == full
+    ref, got = _weights(whole / "rank0.safetensors"), _weights(split / "rank1.safetensors")
+    for key in ref:
+        assert torch.equal(got[key], ref[key]), key
+
+
+def test_single_process_without_torchrun_environment(monkeypatch):
+    for name in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
+        monkeypatch.delenv(name, raising=False)
+    dist = init(device="cpu")
+    assert dist == Dist(0, 1, 0, torch.device("cpu"), True, None)
+    model = torch.nn.Linear(2, 2)
+    assert wrap_model(model, dist) is model
+    t = torch.tensor([1.0, 2.0])
+    assert all_reduce_mean(t, dist) is t and any_rank(True, dist) and not any_rank(False, dist)
+    assert split_batch(8, dist) == 8
+    amp = MixedPrecision("cpu", "auto")
+    assert amp.precision == "fp32" and not amp.scaler.is_enabled()
+
+
+def test_bad_launch_environment_is_a_clear_error(monkeypatch):
+    from generator.errors import InputError
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "0")
+    monkeypatch.delenv("MASTER_ADDR", raising=False)
+    with pytest.raises(InputError, match="MASTER_ADDR"):
+        init(device="cpu")
+    monkeypatch.setenv("WORLD_SIZE", "two")
+    with pytest.raises(InputError, match="WORLD_SIZE"):
+        init(device="cpu")
+    with pytest.raises(InputError, match="does not divide"):
+        split_batch(7, Dist(0, 2, 0, torch.device("cpu"), True, "gloo"))
+
+
+def test_sampler_order_depends_only_on_seed_and_epoch_and_ranks_partition_it():
+    data = list(range(20))
+    one = make_loader(data, Dist(), 4, seed=5)
+    ranks = [make_loader(data, Dist(r, 2, r, torch.device("cpu"), r == 0, "gloo"), 2, seed=5) for r in range(2)]
+    stream = [b.tolist() for _, b in zip(range(10), (b for _, b in batches(one, 0)))]
+    per_rank = [[b.tolist() for _, b in zip(range(10), (b for _, b in batches(loader, 0)))] for loader in ranks]
+    for step in range(10):
+        assert sorted(per_rank[0][step] + per_rank[1][step]) == sorted(stream[step])
+    resumed = [b.tolist() for _, b in zip(range(3), (b for _, b in batches(one, 7)))]
+    assert resumed == stream[7:10]
+    assert stream[:5] != stream[5:10], "each epoch is shuffled differently"
