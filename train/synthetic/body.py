@@ -36,8 +36,8 @@ N_PARAMS = len(PARAMS)
 LIMITS = {
     "root_x": (-0.30, 0.30), "lift": (0.0, 0.16), "lean": (-30, 30), "turn": (-50, 50),
     "head_tilt": (-35, 35), "head_turn": (-60, 60),
-    "r_shoulder": (-40, 185), "r_elbow": (-150, 155), "r_wrist": (-80, 80),
-    "l_shoulder": (-40, 185), "l_elbow": (-150, 155), "l_wrist": (-80, 80),
+    "r_shoulder": (-40, 185), "r_elbow": (-150, 170), "r_wrist": (-80, 80),
+    "l_shoulder": (-40, 185), "l_elbow": (-150, 170), "l_wrist": (-80, 80),
     "r_hip": (-20, 80), "r_knee": (0, 130), "l_hip": (-20, 80), "l_knee": (0, 130),
     "r_shrug": (-0.01, 0.04), "l_shrug": (-0.01, 0.04),
 }
