@@ -305,3 +305,30 @@ def test_toy_clips_styles_differ():
     motion = {c.style: np.abs(np.diff(c.poses.keypoints, axis=0)).mean(0) for c in clips[:3]}
     assert not np.allclose(motion["popping"], motion["anime"], atol=0.05)
     assert isinstance(clips[0].poses, PoseSequence) and json.dumps(clips[0].poses.meta)
+
+
+def test_synthetic_loader(tmp_path):
+    from generator.music import music_from_array, save_features
+    from train.datasets import load_synthetic
+    clips = make_toy_clips(2, 2.0, styles=("popping",))
+    music = music_from_array(np.sin(np.arange(2 * SAMPLE_RATE) * 0.05).astype(np.float32), SAMPLE_RATE)
+    items = []
+    for c, split in zip(clips, ("train", "val")):
+        (tmp_path / "features").mkdir(exist_ok=True)
+        (tmp_path / "dances").mkdir(exist_ok=True)
+        save_features(tmp_path / "features" / f"{c.song}.npz", c.features, music)
+        c.poses.save(tmp_path / "dances" / f"{c.song}_popping.npz")
+        items.append({"song": c.song, "style": "popping", "split": split, "audio": f"songs/{c.song}.wav",
+                      "features": f"features/{c.song}.npz", "dance": f"dances/{c.song}_popping.npz",
+                      "beats": f"songs/{c.song}.beats.json"})
+    (tmp_path / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30,
+                                                      "styles": ["popping"], "items": items}))
+    (train,) = load_synthetic(tmp_path, "train")
+    (val,) = load_synthetic(tmp_path, "val")
+    assert train.song == clips[0].song and val.song == clips[1].song and train.style == "popping"
+    np.testing.assert_array_equal(train.features, clips[0].features)
+    np.testing.assert_allclose(val.poses.keypoints, clips[1].poses.keypoints)
+    assert len(load_synthetic(tmp_path, None)) == 2
+    (tmp_path / "index.json").write_text("{}")
+    with pytest.raises(Exception, match="index"):
+        load_synthetic(tmp_path)
