@@ -147,6 +147,8 @@ def load_music(path: str | os.PathLike, min_seconds: float = MIN_SECONDS) -> Mus
     mono ``SAMPLE_RATE`` float32, RMS-normalised. Raises ``InputError`` for unreadable,
     empty, NaN, silent or too-short audio."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "is a folder, not an audio file")
     if not path.is_file():
         raise InputError(path, "audio file not found")
     if path.stat().st_size == 0:
@@ -289,11 +291,15 @@ def onset_envelope(music: Music, fps: float = FPS) -> np.ndarray:
 
 
 def track_beats(onset_envelope: np.ndarray, fps: float = FPS) -> tuple[float, np.ndarray]:
-    """(tempo in BPM, beat times in seconds) from a per-frame onset envelope."""
-    from .beats import beat_track
+    """(tempo in BPM, beat times in seconds) from a per-frame onset envelope.
+
+    The tracker's tempo is a whole number of frames per beat (120 or 128.6 BPM at 30 fps,
+    nothing between); the tempo returned is refined from the tracked beats themselves."""
+    from .beats import beat_track, tempo_from_beats
     tempo, frames = beat_track(np.asarray(onset_envelope, np.float32), frame_rate=fps)
     # Envelope frame k is centred on the middle of video frame k.
-    return tempo, (np.asarray(frames, np.float64) + 0.5) / fps
+    times = (np.asarray(frames, np.float64) + 0.5) / fps
+    return tempo_from_beats(times, tempo), times
 
 
 def beat_flags(onset_envelope: np.ndarray, n_frames: int, fps: float = FPS) -> np.ndarray:
@@ -350,12 +356,13 @@ def save_features(path: str | os.PathLike, features: np.ndarray, music: Music, f
 
 
 def load_features(path: str | os.PathLike) -> np.ndarray:
+    from .poses import read_npz   # the same checked .npz reader (no huge allocations from headers)
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            f = z["features"]
-    except (OSError, ValueError, KeyError, EOFError) as err:
-        raise InputError(path, f"not a readable features .npz ({type(err).__name__})") from None
-    if f.ndim != 2 or f.shape[1] != N_FEATURES or not np.isfinite(f).all():
+    if not path.is_file():
+        raise InputError(path, "features file not found")
+    f = read_npz(path, "features .npz").get("features")
+    if f is None:
+        raise InputError(path, "not a features .npz: no 'features' array")
+    if f.dtype.kind != "f" or f.ndim != 2 or f.shape[1] != N_FEATURES or not np.isfinite(f).all():
         raise InputError(path, f"features must be finite (T, {N_FEATURES}), got {f.shape}")
     return f.astype(np.float32)

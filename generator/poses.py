@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +16,45 @@ from .errors import InputError, atomic_path
 from .skeleton import JOINTS, N_JOINTS
 
 MAX_FRAMES = 10 * 60 * 60 * 120  # ten hours at 120 fps: a bound against hostile headers
+MAX_SIZE = 1 << 14               # widest/tallest frame a pose may claim (canvases are drawn at this size)
+MAX_NPZ_MEMBER = 1 << 30         # bytes one array of an .npz may decompress to
+MAX_JSON_BYTES = 16 << 20        # one OpenPose frame file
+
+
+def read_npz(path: str | os.PathLike, what: str = "pose .npz") -> dict[str, np.ndarray]:
+    """All arrays of an .npz, checked BEFORE allocating: zip members, declared shapes and
+    sizes must fit the bytes really there (no pickles, no zip bombs, no (10**9, ...) headers)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            if f.read(2) != b"PK":
+                raise InputError(path, f"not a readable {what} file (not a zip archive)")
+        arrays = {}
+        with zipfile.ZipFile(path) as z:
+            for info in z.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                if info.file_size > MAX_NPZ_MEMBER or (info.file_size > 64 << 20
+                                                       and info.file_size > 200 * max(info.compress_size, 1)):
+                    raise InputError(path, f"{info.filename} would decompress to {info.file_size} bytes")
+                with z.open(info) as member:
+                    version = np.lib.format.read_magic(member)
+                    header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                              else np.lib.format.read_array_header_2_0)(member, max_header_size=10000)
+                    shape, _, dtype = header
+                    if dtype.hasobject:
+                        raise InputError(path, f"{info.filename} holds Python objects (pickles are not read)")
+                    if int(np.prod(shape, dtype=object)) * dtype.itemsize > info.file_size:
+                        raise InputError(path, f"{info.filename} declares shape {shape}, more than its "
+                                               f"{info.file_size} bytes hold")
+                with z.open(info) as member:
+                    arrays[info.filename[:-4]] = np.lib.format.read_array(member, allow_pickle=False)
+        return arrays
+    except InputError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError, KeyError, TypeError,
+            OverflowError, MemoryError, NotImplementedError) as err:
+        raise InputError(path, f"not a readable {what} file ({type(err).__name__}: {err})") from None
 
 
 @dataclass
@@ -53,8 +93,8 @@ class PoseSequence:
             raise InputError(source, "confidence must be finite and within [0, 1]")
         if not np.isfinite(self.fps) or self.fps <= 0:
             raise InputError(source, f"fps must be positive, got {self.fps}")
-        if self.size[0] <= 0 or self.size[1] <= 0:
-            raise InputError(source, f"size must be positive (width, height), got {self.size}")
+        if not (0 < self.size[0] <= MAX_SIZE and 0 < self.size[1] <= MAX_SIZE):
+            raise InputError(source, f"size must be positive (width, height) of at most {MAX_SIZE}, got {self.size}")
         return self
 
     def __len__(self) -> int:
@@ -80,23 +120,24 @@ class PoseSequence:
         path = Path(path)
         if not path.is_file():
             raise InputError(path, "pose file not found")
+        z = read_npz(path)
         try:
-            with np.load(path, allow_pickle=False) as z:
-                if "keypoints" not in z:
-                    raise InputError(path, "not a pose file: no 'keypoints' array")
-                kp = z["keypoints"]
-                if kp.ndim != 3 or kp.shape[0] > MAX_FRAMES:
-                    raise InputError(path, f"keypoints must have shape (T, {N_JOINTS}, 2), got {kp.shape}")
-                cf = z["confidence"] if "confidence" in z else np.ones(kp.shape[:2], np.float32)
-                fps = float(z["fps"]) if "fps" in z else 30.0
-                size = tuple(int(v) for v in z["size"]) if "size" in z else (256, 256)
-                if "joints" in z and tuple(str(j) for j in z["joints"]) != JOINTS:
-                    raise InputError(path, "joint names differ from the 21-joint skeleton of the contract")
-                style = str(z["style"]) if "style" in z else None
-                meta = json.loads(str(z["meta"])) if "meta" in z else {}
+            if "keypoints" not in z:
+                raise InputError(path, "not a pose file: no 'keypoints' array")
+            kp = z["keypoints"]
+            if kp.ndim != 3 or kp.shape[0] > MAX_FRAMES or kp.dtype.kind not in "fiu":
+                raise InputError(path, f"keypoints must be numbers of shape (T, {N_JOINTS}, 2), "
+                                       f"got {kp.dtype} {kp.shape}")
+            cf = z["confidence"] if "confidence" in z else np.ones(kp.shape[:2], np.float32)
+            fps = float(z["fps"]) if "fps" in z else 30.0
+            size = tuple(int(v) for v in z["size"]) if "size" in z else (256, 256)
+            if "joints" in z and tuple(str(j) for j in z["joints"]) != JOINTS:
+                raise InputError(path, "joint names differ from the 21-joint skeleton of the contract")
+            style = str(z["style"]) if "style" in z else None
+            meta = json.loads(str(z["meta"])) if "meta" in z else {}
         except InputError:
             raise
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, TypeError) as err:
+        except (ValueError, KeyError, TypeError, OverflowError, RecursionError) as err:
             raise InputError(path, f"not a readable pose .npz file ({type(err).__name__}: {err})") from None
         if len(size) != 2:
             raise InputError(path, f"size must be (width, height), got {size}")
@@ -209,6 +250,8 @@ class PoseSequence:
 def read_openpose_frame(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     """All people of one OpenPose JSON file as our 21 joints [(kp (21,2), cf (21,)), ...]."""
     try:
+        if Path(path).stat().st_size > MAX_JSON_BYTES:
+            raise InputError(path, f"OpenPose JSON file is larger than {MAX_JSON_BYTES >> 20} MB")
         data = json.loads(Path(path).read_text())
         people = data["people"]
         if not isinstance(people, list):
@@ -222,5 +265,6 @@ def read_openpose_frame(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
             lh = None if lh is None else np.asarray(lh, np.float32).reshape(21, 3)
             out.append(skeleton.from_body25(body, rh, lh))
         return out
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError, OverflowError,
+            RecursionError, AttributeError) as err:
         raise InputError(path, f"not a readable OpenPose BODY_25 JSON file ({type(err).__name__}: {err})") from None

@@ -29,12 +29,16 @@ def save_weights(path: str | os.PathLike, tensors: dict[str, torch.Tensor], kind
             "config": json.dumps(config, sort_keys=True)}
     for k, v in (extra or {}).items():
         meta[k] = json.dumps(v, sort_keys=True)
-    out = {}
+    out, seen = {}, set()
     for name, t in tensors.items():
         t = t.detach().cpu()
         if dtype is not None and t.is_floating_point():
             t = t.to(dtype)
-        out[name] = t.contiguous()
+        t = t.contiguous()
+        if t.untyped_storage().data_ptr() in seen:   # tied weights: safetensors refuses shared storage
+            t = t.clone()
+        seen.add(t.untyped_storage().data_ptr())
+        out[name] = t
     with atomic_path(path) as tmp:
         save_file(out, str(tmp), metadata=meta)
 
@@ -70,8 +74,10 @@ def load_weights(path: str | os.PathLike, kind: str,
         config = json.loads(meta["config"])
         extra = {k: json.loads(v) for k, v in meta.items()
                  if k not in ("format", "format_version", "kind", "config")}
-    except (KeyError, json.JSONDecodeError) as err:
-        raise InputError(path, f"weights metadata is damaged ({err})") from None
+    except (KeyError, ValueError, RecursionError) as err:   # ValueError: bad JSON, or a 5000-digit number
+        raise InputError(path, f"weights metadata is damaged ({type(err).__name__}: {err})") from None
+    if not isinstance(config, dict):
+        raise InputError(path, f"weights metadata is damaged (config is a {type(config).__name__}, not a mapping)")
     try:
         tensors = {}
         with safe_open(str(path), framework="pt") as f:
