@@ -252,3 +252,16 @@ def test_mediapipe_video_without_a_person(tmp_path, capsys):
     code, err = _run_cli(["prepare", str(video), "-o", str(tmp_path / "out")], capsys)
     assert code == 2 and "no person" in err and len(err.splitlines()) == 1
     assert _nothing_left(tmp_path, "out")
+
+
+def test_crop_square_matches_slicing_and_maps_points():
+    from train.pose_backends import crop_square
+    rng = np.random.default_rng(1)
+    frame = rng.integers(0, 255, (90, 120, 3), dtype=np.uint8)
+    crop, scale = crop_square(frame, (30, 20, 70, 60), 40)
+    assert scale == 1.0 and np.array_equal(crop, frame[20:60, 30:70])
+    big = cv2.resize(frame, (1200, 900), interpolation=cv2.INTER_NEAREST)  # 10x: shrunk with an area filter
+    crop, scale = crop_square(big, (300, 200, 700, 600), 40)
+    assert scale == 0.1 and np.abs(crop.astype(int) - frame[20:60, 30:70]).mean() < 12
+    edge, _ = crop_square(frame, (-10, -10, 30, 30), 40)  # reaching outside: edge pixels repeated
+    assert np.array_equal(edge[:10, 10:], np.repeat(frame[:1, :30], 10, 0))

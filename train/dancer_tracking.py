@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from generator.skeleton import J, N_JOINTS
-from .pose_backends import Person, PoseBackend, person_mask, pose_box, square_around
+from .pose_backends import Avoid, Person, PoseBackend, pose_box, square_around
 
 CORE_JOINTS = np.array([J[n] for n in ("nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder",
                                        "l_elbow", "l_wrist", "mid_hip", "r_hip", "r_knee", "r_ankle",
@@ -141,29 +141,25 @@ class DancerTracker:
                 best, best_score = p, score
         return best
 
-    def _avoid_mask(self, shape) -> np.ndarray | None:
-        """Pixels of the people recently mistaken for the dancer (grown as they age), minus
-        the dancer's own last skeleton."""
+    def _avoid(self) -> Avoid | None:
+        """The people recently mistaken for the dancer (grown as they age, since they move)."""
         if not self.others or self.others_age > self.cfg.avoid_frames:
             return None
-        avoid = np.zeros(shape, bool)
-        for p in self.others:
-            avoid |= person_mask(p, shape, dilate=0.02 * (1 + self.others_age / 4))
-        return avoid & ~person_mask(self.last, shape, limb_width=0.06)
+        return Avoid(self.others, keep=self.last, dilate=0.02 * (1 + self.others_age / 4))
 
     def step(self, frame: np.ndarray, index: int) -> Person | None:
         cfg, found = self.cfg, None
         if self.missing <= cfg.lost_after:
             box = pose_box(self.last.keypoints, self.last.confidence, cfg.min_confidence)
             search = square_around(box, cfg.search_scale * (1 + 0.1 * min(self.missing, 5)))
-            people = self.backend.detect_in(frame, index, search, self._avoid_mask(frame.shape[:2]))
+            people = self.backend.detect_in(frame, index, search, self._avoid())
             found = self._accept(frame, people, whole_frame=False)
             if found is None and people and self.backend.single_person:
                 # it locked on to someone else: paint them out (for a while) and look again
                 self.backend.reset_tracking()
                 self.stats["painted_out_retries"] += 1
                 self.others, self.others_age = people, 0
-                people = self.backend.detect_in(frame, index, search, self._avoid_mask(frame.shape[:2]))
+                people = self.backend.detect_in(frame, index, search, self._avoid())
                 found = self._accept(frame, people, whole_frame=False)
             self.others_age += 1
         else:

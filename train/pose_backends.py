@@ -2,7 +2,7 @@
 
 ``backend.detect(frame_rgb, index)`` -> every person it finds in the whole frame;
 ``backend.detect_in(frame_rgb, index, box, avoid=None)`` -> people inside a region (a
-crop, so a small person is seen at a useful size), with the ``avoid`` mask painted out
+crop, so a small person is seen at a useful size), with the ``Avoid`` people painted out
 so that a single-person detector cannot pick up someone else there. Each person is a
 ``Person`` that unpacks as ``kp (21, 2), cf (21,)`` in frame pixels.
 
@@ -62,20 +62,32 @@ def square_around(box, scale: float) -> tuple[float, float, float, float]:
 def crop_square(frame: np.ndarray, box, out_size: int, border=cv2.BORDER_REPLICATE,
                 interpolation=cv2.INTER_AREA) -> tuple[np.ndarray, float]:
     """Crop square ``box`` (may reach outside the frame) resized to out_size; returns
-    (crop, scale) with crop pixel = (frame pixel - box origin) * scale."""
+    (crop, scale) with crop position = (frame position - box origin) * scale."""
     x0, y0, x1, y1 = box
     scale = out_size / max(x1 - x0, 1e-6)
+    h, w = frame.shape[:2]
+    # only the part of the frame under the box (plus a pixel for interpolation) is resampled;
+    # it starts at the box's own pixel so that a pre-shrink's blocks line up with the crop's
+    ix0, iy0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
+    ix1, iy1 = min(int(np.ceil(x1)) + 2, w), min(int(np.ceil(y1)) + 2, h)
+    if ix1 - ix0 < 1 or iy1 - iy0 < 1:  # entirely outside: sample the nearest edge
+        ix0, iy0, ix1, iy1 = min(max(ix0, 0), w - 1), min(max(iy0, 0), h - 1), 0, 0
+        ix1, iy1 = ix0 + 1, iy0 + 1
+    part = frame[iy0:iy1, ix0:ix1]
     sx = sy = 1.0
     shrink = int(1 / scale)
     if shrink >= 2 and interpolation == cv2.INTER_AREA:
-        # warpAffine has no area filter: pre-shrink the frame so that sampling does not alias
-        small = cv2.resize(frame, (max(1, frame.shape[1] // shrink), max(1, frame.shape[0] // shrink)),
-                           interpolation=cv2.INTER_AREA)
-        sx, sy = small.shape[1] / frame.shape[1], small.shape[0] / frame.shape[0]
-        frame = small
-    m = np.float32([[scale / sx, 0, -x0 * scale], [0, scale / sy, -y0 * scale]])
-    interpolation = cv2.INTER_LINEAR
-    out = cv2.warpAffine(frame, m, (out_size, out_size), flags=interpolation, borderMode=border)
+        # warpAffine has no area filter: pre-shrink so that sampling does not alias
+        nx, ny = max(1, part.shape[1] // shrink), max(1, part.shape[0] // shrink)
+        part = part[:ny * shrink, :nx * shrink]  # whole blocks, so each small pixel is one block
+        small = cv2.resize(part, (nx, ny), interpolation=cv2.INTER_AREA)
+        sx, sy = small.shape[1] / part.shape[1], small.shape[0] / part.shape[0]
+        part = small
+    # continuous coordinates (pixel j covers [j, j + 1)) map as (x - x0) * scale; in pixel
+    # indices, and through the pre-shrink, that is:
+    m = np.float32([[scale / sx, 0, (0.5 / sx + ix0 - x0) * scale - 0.5],
+                    [0, scale / sy, (0.5 / sy + iy0 - y0) * scale - 0.5]])
+    out = cv2.warpAffine(part, m, (out_size, out_size), flags=cv2.INTER_LINEAR, borderMode=border)
     return out, scale
 
 
@@ -98,7 +110,7 @@ class PoseBackend:
         raise InputError(None, f"pose backend {self.name!r} cannot detect")
 
     def detect_in(self, frame_rgb: np.ndarray, index: int | None, box,
-                  avoid: np.ndarray | None = None, track: bool = True) -> list[Person]:
+                  avoid: "Avoid | None" = None, track: bool = True) -> list[Person]:
         """People whose pose box overlaps ``box`` (default: filter whole-frame detections)."""
         out = []
         for p in self.detect(frame_rgb, index):
@@ -190,7 +202,9 @@ class MediaPipeBackend(PoseBackend):
         return people
 
     def detect_in(self, frame_rgb, index, box, avoid=None, track=True) -> list[Person]:
-        crop, scale = crop_square(paint_out(frame_rgb, avoid), box, self.crop_size)
+        crop, scale = crop_square(frame_rgb, box, self.crop_size)
+        if avoid is not None:
+            crop = paint_out(crop, avoid.mask(crop.shape[:2], box[:2], scale))
         if track and self._video is None:
             self._video = self._make(static=False)
         p = self._run(self._video if track else self._still, crop, origin=box[:2], scale=scale)
@@ -208,23 +222,26 @@ class MediaPipeBackend(PoseBackend):
             self._still = None
 
 
-def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0,
-                limb_width: float = 0.12) -> np.ndarray:
-    """(H, W) bool pixels of a person: the segmentation mask when the backend gave one,
-    else the skeleton drawn with thick limbs. ``dilate`` grows it by that fraction of
-    the person's height."""
+def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0, limb_width: float = 0.12,
+                origin=(0.0, 0.0), scale: float = 1.0) -> np.ndarray:
+    """(H, W) bool pixels of a person in an image whose pixel = (frame pixel - origin) *
+    scale: the segmentation mask when the backend gave one, else the skeleton drawn with a
+    filled torso, a head disk and limbs ``limb_width`` of the height thick. ``dilate``
+    grows it by that fraction of the person's height."""
     h, w = shape
-    box = pose_box(person.keypoints, person.confidence, 0.05)
+    ox, oy = origin
+    kp = (person.keypoints - (ox, oy)) * scale
+    box = pose_box(kp, person.confidence, 0.05)
     height = 1.0 if box is None else max(box[3] - box[1], box[2] - box[0], 1.0)
     out = np.zeros((h, w), np.uint8)
     if person.mask is not None and person.mask_box is not None:
         x0, y0, x1, y1 = person.mask_box
-        s = MASK_SIZE / max(x1 - x0, 1e-6)
-        m = np.float32([[1 / s, 0, x0], [0, 1 / s, y0]])
+        s = scale * (x1 - x0) / MASK_SIZE
+        m = np.float32([[s, 0, (x0 - ox) * scale], [0, s, (y0 - oy) * scale]])
         out = (cv2.warpAffine(person.mask, m, (w, h), flags=cv2.INTER_LINEAR) > 0.5).astype(np.uint8)
     else:
         from generator.skeleton import J, LIMBS
-        kp, ok = person.keypoints, person.confidence > 0.05
+        ok = person.confidence > 0.05
         thick = max(2, int(height * limb_width))
         for a, b in LIMBS:
             if ok[a] and ok[b]:
@@ -239,6 +256,23 @@ def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0,
         r = max(1, int(height * dilate))
         out = cv2.dilate(out, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
     return out.astype(bool)
+
+
+@dataclass
+class Avoid:
+    """People to paint out of a crop (grown by ``dilate`` of their height), sparing the
+    pixels of ``keep`` (the dancer's last skeleton, drawn thin)."""
+    people: list[Person]
+    keep: Person | None = None
+    dilate: float = 0.02
+
+    def mask(self, shape, origin=(0.0, 0.0), scale: float = 1.0) -> np.ndarray:
+        out = np.zeros(shape, bool)
+        for p in self.people:
+            out |= person_mask(p, shape, self.dilate, origin=origin, scale=scale)
+        if self.keep is not None:
+            out &= ~person_mask(self.keep, shape, limb_width=0.06, origin=origin, scale=scale)
+        return out
 
 
 class OpenPoseJsonBackend(PoseBackend):
