@@ -1,0 +1,348 @@
+"""Hostile inputs: every loader, fed mutated and malformed files, fails only with InputError.
+
+Each target gets a valid file of its kind, mutated by hypothesis (bit flips, overwritten
+bytes, interesting integers such as huge sizes in headers, truncation, insertion), plus
+hand-made hostile cases (headers declaring (10**9, 21, 2) arrays, deep JSON nesting, huge
+numbers). A failure is any exception other than InputError, a run longer than the alarm
+(a hang) or a traced allocation far beyond the input's size. Bounded: the whole file runs
+in well under a minute. ``pytest -s`` prints how many inputs each loader took.
+"""
+from __future__ import annotations
+
+import collections
+import io
+import json
+import signal
+import struct
+import tracemalloc
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from generator.errors import InputError
+from generator.music import load_music
+from generator.poses import PoseSequence, read_openpose_frame
+from generator.skeleton import JOINTS
+from generator.weights import load_weights, save_weights
+
+FUZZ = settings(max_examples=60, deadline=None, database=None, derandomize=True,
+                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+ALARM_S = 10
+MEMORY_LIMIT = 256 << 20      # traced bytes any one input may cost beyond a small multiple of its size
+COUNTS: collections.Counter = collections.Counter()
+OUTCOMES: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+
+
+class Hang(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise Hang(f"no answer within {ALARM_S} s")
+
+
+def feed(name: str, load, path: Path, data: bytes | None = None) -> None:
+    """Write ``data`` to ``path`` and run ``load(path)``: returning or InputError are the only passes."""
+    if data is not None:
+        path.write_bytes(data)
+    COUNTS[name] += 1
+    previous = signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(ALARM_S)
+    tracemalloc.start()
+    try:
+        load(path)
+        OUTCOMES[name]["loaded"] += 1
+    except InputError as err:
+        assert str(err) and "\n" not in str(err)
+        OUTCOMES[name]["InputError"] += 1
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    size = path.stat().st_size if path.is_file() else 0
+    assert peak < MEMORY_LIMIT + 64 * size, f"{name}: {peak / 2**20:.0f} MiB for a {size}-byte input"
+
+
+INTERESTING = [0, 1, 0x7F, 0xFF, 0x7FFF, 0xFFFF, 0x7FFFFFFF, 0xFFFFFFFF, 2**63 - 1, 2**64 - 1, 10**9, 10**12]
+
+
+@st.composite
+def mutations(draw, seed: bytes) -> bytes:
+    data = bytearray(seed)
+    for _ in range(draw(st.integers(1, 6))):
+        pos = draw(st.integers(0, max(len(data) - 1, 0)))
+        op = draw(st.sampled_from(["flip", "byte", "int", "truncate", "insert", "delete"]))
+        if op == "flip" and data:
+            data[pos] ^= 1 << draw(st.integers(0, 7))
+        elif op == "byte" and data:
+            data[pos] = draw(st.integers(0, 255))
+        elif op == "int":
+            width = draw(st.sampled_from([2, 4, 8]))
+            value = draw(st.sampled_from(INTERESTING)) % (1 << (8 * width))
+            data[pos:pos + width] = value.to_bytes(width, draw(st.sampled_from(["little", "big"])))
+        elif op == "truncate":
+            del data[pos:]
+        elif op == "insert":
+            data[pos:pos] = draw(st.binary(min_size=1, max_size=64))
+        elif op == "delete":
+            del data[pos:pos + draw(st.integers(1, 64))]
+    return bytes(data)
+
+
+def hostile_bytes(seed: bytes, headers: list[bytes]):
+    """Mutations of a valid file, and random bytes behind a real format's magic."""
+    return st.one_of(mutations(seed), st.builds(lambda h, b: h + b, st.sampled_from(headers), st.binary(max_size=512)))
+
+
+# --- audio -------------------------------------------------------------------------------------
+
+def _song_bytes(fmt: str, subtype: str | None = None) -> bytes:
+    import soundfile as sf
+    t = np.arange(int(1.3 * 8000)) / 8000
+    buf = io.BytesIO()
+    sf.write(buf, (0.3 * np.sin(2 * np.pi * 440 * t)).astype(np.float32), 8000, format=fmt, subtype=subtype)
+    return buf.getvalue()
+
+
+AUDIO_HEADERS = [b"RIFF\xff\xff\xff\xffWAVEfmt ", b"ID3\x04\x00\x00\x00\x00\x00\x00", b"\xff\xfb\x90\x64",
+                 b"OggS\x00\x02", b"fLaC\x00\x00\x00\x22"]
+
+
+@pytest.mark.parametrize("fmt,suffix", [("WAV", ".wav"), ("OGG", ".ogg"), ("MP3", ".mp3")])
+def test_audio_loader(tmp_path, fmt, suffix):
+    seed = _song_bytes(fmt)
+    load = lambda p: load_music(p)  # noqa: E731
+    feed("audio", load, tmp_path / f"seed{suffix}", seed)
+
+    @FUZZ
+    @given(hostile_bytes(seed, AUDIO_HEADERS))
+    def run(data):
+        feed("audio", load, tmp_path / f"song{suffix}", data)
+
+    run()
+
+
+# --- pose .npz ---------------------------------------------------------------------------------
+
+def _pose_arrays(n: int = 12) -> dict:
+    rng = np.random.default_rng(0)
+    return dict(keypoints=rng.uniform(0, 255, (n, 21, 2)).astype(np.float32),
+                confidence=rng.uniform(0, 1, (n, 21)).astype(np.float32), fps=np.float64(30),
+                size=np.asarray([256, 256], np.int64), joints=np.asarray(JOINTS), meta=np.asarray("{}"),
+                style=np.asarray("popping"))
+
+
+def _npz(arrays: dict, compress: bool = False) -> bytes:
+    buf = io.BytesIO()
+    (np.savez_compressed if compress else np.savez)(buf, **arrays)
+    return buf.getvalue()
+
+
+def _npy_with_header(shape, dtype: str = "<f4", payload: bytes = b"\0" * 64) -> bytes:
+    header = repr({"descr": dtype, "fortran_order": False, "shape": tuple(shape)}).encode()
+    header += b" " * (63 - (len(header) + 10) % 64) + b"\n"
+    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header + payload
+
+
+def _zip(members: dict[str, bytes]) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+def _hostile_npz_files() -> list[bytes]:
+    members = {}
+    for name, arr in _pose_arrays().items():
+        buf = io.BytesIO()
+        np.save(buf, arr)
+        members[f"{name}.npy"] = buf.getvalue()
+    out = []
+    for name, shape in [("keypoints", (10**9, 21, 2)), ("keypoints", (2**40, 21, 2)), ("confidence", (10**9, 21)),
+                        ("keypoints", (12, 10**8, 2)), ("size", (10**10,)), ("meta", (10**9,))]:
+        hostile = dict(members, **{f"{name}.npy": _npy_with_header(shape, "<U8" if name == "meta" else "<f4")})
+        out.append(_zip(hostile))
+    out.append(_zip(dict(members, **{"keypoints.npy": _npy_with_header((12, 21, 2), "|O")})))   # pickled objects
+    out.append(_npz(dict(_pose_arrays(), meta=np.asarray("[" * 100000))))                          # deep JSON
+    out.append(_npz(dict(_pose_arrays(), meta=np.asarray('{"a": ' + "9" * 5000 + "}"))))
+    out.append(_npz(dict(_pose_arrays(), fps=np.asarray([1.0, 2.0]))))
+    out.append(_npz(dict(_pose_arrays(), fps=np.asarray("fast"))))
+    out.append(_npz(dict(_pose_arrays(), size=np.asarray([2**62, -5]))))
+    out.append(_npz(dict(_pose_arrays(), size=np.asarray([[1, 2], [3, 4]]))))
+    out.append(_npz(dict(_pose_arrays(), keypoints=np.zeros((0, 21, 2), np.float32))))
+    out.append(_npz(dict(_pose_arrays(), keypoints=np.full((12, 21, 2), np.nan, np.float32))))
+    out.append(_npz(dict(_pose_arrays(), keypoints=np.zeros((12, 21, 2), np.complex64))))
+    out.append(_npz(dict(_pose_arrays(), keypoints=np.zeros((12, 21, 2), "U3"))))
+    out.append(_npz(dict(_pose_arrays(), style=np.zeros(3))))
+    out.append(_npz(dict(_pose_arrays(), joints=np.asarray(["a"] * 21))))
+    out.append(_npy_with_header((10**9, 21, 2)))                                                   # .npy, not .npz
+    out.append(b"\x80\x04\x95" + b"\0" * 40)                                                       # a pickle
+    bomb = io.BytesIO()
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as z:   # 100 MB of zeros in ~100 kB
+        with z.open("keypoints.npy", "w", force_zip64=True) as f:
+            f.write(_npy_with_header((100 * 2**20 // 168, 21, 2), payload=b""))
+            zeros = bytes(1 << 20)
+            for _ in range(100):
+                f.write(zeros)
+    out.append(bomb.getvalue())
+    return out
+
+
+def test_pose_npz_loader_hostile_files(tmp_path):
+    for i, data in enumerate(_hostile_npz_files()):
+        feed("pose .npz", PoseSequence.load, tmp_path / f"hostile{i}.npz", data)
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_pose_npz_loader_mutations(tmp_path, compress):
+    seed = _npz(_pose_arrays(), compress)
+    feed("pose .npz", PoseSequence.load, tmp_path / "seed.npz", seed)
+
+    @FUZZ
+    @given(hostile_bytes(seed, [b"PK\x03\x04", b"PK\x05\x06", b"\x93NUMPY\x01\x00"]))
+    def run(data):
+        feed("pose .npz", PoseSequence.load, tmp_path / "poses.npz", data)
+
+    run()
+
+
+# --- OpenPose JSON -----------------------------------------------------------------------------
+
+def _person(rng=np.random.default_rng(1)):
+    return {"person_id": [-1], "pose_keypoints_2d": rng.uniform(0, 1, 75).round(3).tolist(),
+            "hand_right_keypoints_2d": rng.uniform(0, 1, 63).round(3).tolist()}
+
+
+JSON_VALUES = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+                           lambda inner: st.lists(inner, max_size=80) | st.dictionaries(st.text(max_size=8), inner,
+                                                                                       max_size=4), max_leaves=120)
+
+
+def test_openpose_json_loader(tmp_path):
+    seed = json.dumps({"version": 1.3, "people": [_person(), _person()]}).encode()
+    load = read_openpose_frame
+    for data in [b"[" * 100000, b'{"people": [{"pose_keypoints_2d": [' + b"1" * 400 + b"]}]}",
+                 json.dumps({"people": [{"pose_keypoints_2d": [1e308] * 74 + [10**400]}]}).encode(),
+                 b'{"people": [{"pose_keypoints_2d": [NaN, Infinity' + b", 1" * 73 + b"]}]}",
+                 b'{"people": "everyone"}', b'{"people": [null]}', b"\xff\xfe\x00", b""]:
+        feed("OpenPose JSON", load, tmp_path / "frame_keypoints.json", data)
+
+    @FUZZ
+    @given(st.one_of(mutations(seed), JSON_VALUES.map(lambda v: json.dumps({"people": [v]}).encode()),
+                     JSON_VALUES.map(lambda v: json.dumps({"people": [dict(_person(), pose_keypoints_2d=v)]}).encode())))
+    def run(data):
+        feed("OpenPose JSON", load, tmp_path / "frame_keypoints.json", data)
+
+    run()
+
+
+# --- weights files -----------------------------------------------------------------------------
+
+def _weights_bytes(tmp_path: Path, config: dict | None = None) -> bytes:
+    path = tmp_path / "seed.safetensors"
+    save_weights(path, {"w": torch.arange(24.0).reshape(4, 6), "b": torch.zeros(6)}, "generator",
+                 config or {"width": 4}, extra={"styles": ["popping"]})
+    return path.read_bytes()
+
+
+def _safetensors(header: dict, payload: bytes = b"") -> bytes:
+    raw = json.dumps(header).encode()
+    return struct.pack("<Q", len(raw)) + raw + payload
+
+
+def test_weights_loader(tmp_path):
+    seed = _weights_bytes(tmp_path)
+    load = lambda p: load_weights(p, "generator")  # noqa: E731
+    meta = {"format": "dance2video", "format_version": "1", "kind": "generator", "config": "{}"}
+    hostile = [struct.pack("<Q", 2**63) + b"{}", struct.pack("<Q", 2**40) + b"{" * 100, struct.pack("<Q", 7) + b"{}",
+               _safetensors({"__metadata__": meta, "w": {"dtype": "F32", "shape": [10**9, 10**9], "data_offsets": [0, 16]}},
+                            b"\0" * 16),
+               _safetensors({"__metadata__": meta, "w": {"dtype": "F32", "shape": [2], "data_offsets": [0, 2**60]}}),
+               _safetensors({"__metadata__": dict(meta, config="[" * 100000)}),
+               _safetensors({"__metadata__": dict(meta, styles="[" * 100000)}),
+               _safetensors({"__metadata__": dict(meta, format_version="1e999")}),
+               _safetensors({"__metadata__": dict(meta, config="1" * 5000)}),
+               _safetensors({"__metadata__": dict(meta, config="[1, 2]")}),
+               _safetensors({"__metadata__": {"format": ["dance2video"]}})]
+    for data in hostile:
+        feed("weights", load, tmp_path / "hostile.safetensors", data)
+
+    @FUZZ
+    @given(hostile_bytes(seed, [struct.pack("<Q", n) for n in (0, 8, 2**20, 2**32, 2**64 - 1)]))
+    def run(data):
+        feed("weights", load, tmp_path / "w.safetensors", data)
+
+    run()
+
+
+# --- video -------------------------------------------------------------------------------------
+
+def _video_bytes(tmp_path: Path) -> bytes:
+    from renderer.video import VideoWriter
+    path = tmp_path / "seed.mp4"
+    rng = np.random.default_rng(2)
+    with VideoWriter(path, fps=10, size=(32, 32)) as w:
+        for _ in range(6):
+            w.write(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8))
+    return path.read_bytes()
+
+
+def _read_all(path: Path) -> None:
+    from renderer.video import read_video, video_info
+    info = video_info(path)
+    assert info["fps"] > 0
+    for frame in read_video(path, max_frames=50):
+        assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+
+
+def test_video_loader(tmp_path):
+    seed = _video_bytes(tmp_path)
+    feed("video", _read_all, tmp_path / "seed.mp4", seed)
+    for data in [b"", b"\x00\x00\x00\x18ftypmp42" + b"\0" * 100, _song_bytes("WAV"), b"\x1aE\xdf\xa3" + b"\xff" * 64]:
+        feed("video", _read_all, tmp_path / "hostile.mp4", data)
+
+    @FUZZ
+    @given(hostile_bytes(seed, [b"\x00\x00\x00\x20ftypisom", b"\x1aE\xdf\xa3", b"RIFF\x00\x00\x00\x00AVI "]))
+    def run(data):
+        feed("video", _read_all, tmp_path / "clip.mp4", data)
+
+    run()
+
+
+# --- run checkpoints ---------------------------------------------------------------------------
+
+def test_checkpoint_loader(tmp_path):
+    from train.checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
+    model = torch.nn.Linear(3, 2)
+    opt = torch.optim.Adam(model.parameters())
+    model(torch.ones(1, 3)).sum().backward()
+    opt.step()
+    run_dir = tmp_path / "run"
+    save_checkpoint(run_dir, 5, {"m": model}, {"o": opt})
+    seed = (run_dir / CHECKPOINT).read_bytes()
+
+    def load(path):
+        load_checkpoint(path.parent, {"m": torch.nn.Linear(3, 2)}, {"o": opt})
+
+    @FUZZ
+    @given(mutations(seed))
+    def run(data):
+        feed("checkpoint", load, tmp_path / "fuzz" / CHECKPOINT, data)
+
+    (tmp_path / "fuzz").mkdir()
+    run()
+
+
+def test_pose_loaders_report(capsys):
+    """Not a check: prints the per-loader counts (run the file with -s to see them)."""
+    with capsys.disabled():
+        for name in sorted(COUNTS):
+            print(f"\nfuzz {name}: {COUNTS[name]} inputs, {dict(OUTCOMES[name])}", end="")
+        print()
