@@ -135,3 +135,14 @@ def beat_track(onset: np.ndarray, frame_rate: float, bpm: float | None = None,
         beats[n] = True
         n = back[n]
     return float(bpm), np.flatnonzero(_trim(score, beats))
+
+
+def tempo_from_beats(times: np.ndarray, fallback: float) -> float:
+    """BPM from beat times: the mean of the inter-beat intervals within 25% of their
+    median (skipped or doubled beats left out); ``fallback`` with fewer than 4 beats."""
+    gaps = np.diff(np.asarray(times, np.float64))
+    if len(gaps) < 3:
+        return float(fallback)
+    med = np.median(gaps)
+    regular = gaps[np.abs(gaps - med) <= 0.25 * med]
+    return float(60.0 / regular.mean()) if len(regular) else float(fallback)

@@ -40,10 +40,14 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     os.close(fd)
     os.unlink(tmp)
     tmp = Path(tmp)
+    if path.is_dir() and (suffix if suffix is not None else path.suffix):
+        raise InputError(path, "is a folder; give the output file a name")
     try:
         yield tmp
         if path.is_dir() and not path.is_symlink():
-            shutil.rmtree(path)
+            if not tmp.is_dir():   # never delete a folder to put a file in its place
+                raise InputError(path, "is a folder; give the output file a name")
+            shutil.rmtree(path)    # a folder output replaces the previous one
         os.replace(tmp, path)
     finally:
         if tmp.is_dir():

@@ -3,6 +3,7 @@ written atomically; and frame-by-frame decoding of any video."""
 from __future__ import annotations
 
 import os
+import sys
 from fractions import Fraction
 from pathlib import Path
 from typing import Iterator
@@ -47,7 +48,7 @@ class VideoWriter:
                 self._audio = self._container.add_stream("aac", rate=AUDIO_RATE)
                 self._audio.layout = "mono"
         except Exception:
-            self._atomic.__exit__(*__import__("sys").exc_info())
+            self._atomic.__exit__(*sys.exc_info())
             raise
         return self
 
@@ -60,23 +61,37 @@ class VideoWriter:
         self.frames += 1
 
     def _write_audio(self) -> None:
+        """The song at AUDIO_RATE, cut or padded to the video's length, streamed in blocks
+        (memory flat in song length), at its original loudness (peak-limited to 1)."""
         import av
         import soxr
         n = int(round(self.frames / float(self.fps) * AUDIO_RATE))
-        y = soxr.resample(self.music.samples, self.music.sample_rate, AUDIO_RATE).astype(np.float32)
-        y = y / max(self.music.gain, 1e-12)  # the song as it was, not the analysis loudness
-        peak = float(np.abs(y).max()) if y.size else 0.0
-        if peak > 1.0:
-            y /= peak
-        y = np.pad(y[:n], (0, max(0, n - len(y))))
-        block = 1024
-        for start in range(0, n, block):
-            chunk = y[start:start + block][None, :]
-            frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(chunk), format="flt", layout="mono")
+        src = self.music.samples
+        scale = 1.0 / max(self.music.gain, 1e-12)   # the song as it was, not the analysis loudness
+        peak = max((float(np.abs(src[i:i + (1 << 20)]).max()) for i in range(0, len(src), 1 << 20)), default=0.0)
+        if peak * scale > 1.0:
+            scale = 1.0 / peak
+        stream = soxr.ResampleStream(self.music.sample_rate, AUDIO_RATE, 1, dtype="float32")
+        pending = np.zeros(0, np.float32)
+        written, pos, block = 0, 0, 1024
+        while written < n:
+            if len(pending) < block:
+                chunk = src[pos: pos + (1 << 16)]
+                pos += len(chunk)
+                last = pos >= len(src)
+                out = stream.resample_chunk(np.ascontiguousarray(chunk, np.float32), last=last) \
+                    if len(chunk) or last else np.zeros(0, np.float32)
+                pending = np.concatenate([pending, np.clip(out * np.float32(scale), -1.0, 1.0)])
+                if last and len(pending) < block:      # the song ended: pad with silence
+                    pending = np.pad(pending, (0, block - len(pending)))
+            take = pending[: min(block, n - written)]
+            pending = pending[len(take):]
+            frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(take[None, :]), format="flt", layout="mono")
             frame.sample_rate = AUDIO_RATE
-            frame.pts = start
+            frame.pts = written
             for packet in self._audio.encode(frame):
                 self._container.mux(packet)
+            written += len(take)
         for packet in self._audio.encode(None):
             self._container.mux(packet)
 
@@ -87,8 +102,15 @@ class VideoWriter:
                     self._container.mux(packet)
                 if self.music is not None:
                     self._write_audio()
-        finally:
             self._container.close()
+        except BaseException:
+            # Finishing failed: close what we can and let atomic_path remove the temporary.
+            try:
+                self._container.close()
+            except Exception:
+                pass
+            self._atomic.__exit__(*sys.exc_info())
+            raise
         return self._atomic.__exit__(exc_type, exc, tb)
 
 

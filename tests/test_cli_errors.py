@@ -94,3 +94,14 @@ def test_real_command_line(tmp_path):
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     assert str(src) in proc.stderr and not out.exists()
+
+
+def test_output_onto_a_folder_is_refused_and_the_folder_kept(tmp_path, capfd):
+    src = tmp_path / "song.wav"
+    sf.write(str(src), song(), SR)
+    folder = tmp_path / "My Music"
+    folder.mkdir()
+    (folder / "keep.txt").write_text("precious")
+    assert main(["features", str(src), "-o", str(folder)]) == 2
+    assert "is a folder" in capfd.readouterr().err
+    assert (folder / "keep.txt").read_text() == "precious"
