@@ -291,11 +291,15 @@ def onset_envelope(music: Music, fps: float = FPS) -> np.ndarray:
 
 
 def track_beats(onset_envelope: np.ndarray, fps: float = FPS) -> tuple[float, np.ndarray]:
-    """(tempo in BPM, beat times in seconds) from a per-frame onset envelope."""
-    from .beats import beat_track
+    """(tempo in BPM, beat times in seconds) from a per-frame onset envelope.
+
+    The tracker's tempo is a whole number of frames per beat (120 or 128.6 BPM at 30 fps,
+    nothing between); the tempo returned is refined from the tracked beats themselves."""
+    from .beats import beat_track, tempo_from_beats
     tempo, frames = beat_track(np.asarray(onset_envelope, np.float32), frame_rate=fps)
     # Envelope frame k is centred on the middle of video frame k.
-    return tempo, (np.asarray(frames, np.float64) + 0.5) / fps
+    times = (np.asarray(frames, np.float64) + 0.5) / fps
+    return tempo_from_beats(times, tempo), times
 
 
 def beat_flags(onset_envelope: np.ndarray, n_frames: int, fps: float = FPS) -> np.ndarray:
