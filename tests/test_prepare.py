@@ -265,3 +265,16 @@ def test_crop_square_matches_slicing_and_maps_points():
     assert scale == 0.1 and np.abs(crop.astype(int) - frame[20:60, 30:70]).mean() < 12
     edge, _ = crop_square(frame, (-10, -10, 30, 30), 40)  # reaching outside: edge pixels repeated
     assert np.array_equal(edge[:10, 10:], np.repeat(frame[:1, :30], 10, 0))
+
+
+def test_background_plate_is_the_median_of_visible_pixels():
+    from train.prepare import background_plate
+    values = [10, 200, 30, 40, 250]
+    crops = [np.full((4, 4, 3), v, np.uint8) for v in values]
+    masks = [np.zeros((4, 4), np.uint8) for _ in values]
+    masks[1][:] = 255  # 200 and 250 hidden everywhere: the median of 10, 30, 40
+    masks[4][:] = 255
+    masks[0][0, 0] = masks[2][0, 0] = masks[3][0, 0] = 255  # pixel (0, 0) never seen: inpainted
+    plate, coverage = background_plate(crops, masks)
+    assert plate[1:, 1:].max() == 30 and plate[1:, 1:].min() == 30
+    assert coverage == 15 / 16 and abs(int(plate[0, 0, 0]) - 30) <= 2

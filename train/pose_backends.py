@@ -198,7 +198,7 @@ class MediaPipeBackend(PoseBackend):
             if p is None:
                 break
             people.append(p)
-            image = paint_out(image, person_mask(p, frame_rgb.shape[:2], dilate=0.05))
+            image = paint_out(image, _coarse_mask(p, frame_rgb.shape[:2], dilate=0.05))
         return people
 
     def detect_in(self, frame_rgb, index, box, avoid=None, track=True) -> list[Person]:
@@ -256,6 +256,13 @@ def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0, lim
         r = max(1, int(height * dilate))
         out = cv2.dilate(out, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
     return out.astype(bool)
+
+
+def _coarse_mask(person: Person, shape: tuple[int, int], dilate: float, factor: int = 4) -> np.ndarray:
+    """person_mask computed at 1/factor resolution (a big frame's dilation is slow)."""
+    h, w = shape
+    small = person_mask(person, (-(-h // factor), -(-w // factor)), dilate, scale=1 / factor)
+    return cv2.resize(small.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
 
 
 @dataclass

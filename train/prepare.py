@@ -187,16 +187,15 @@ def _skeleton_mask(kp: np.ndarray, cf: np.ndarray, size: int) -> np.ndarray:
 def background_plate(crops: list[np.ndarray], masks: list[np.ndarray]) -> tuple[np.ndarray, float]:
     """Median over frames of the pixels where the dancer is not; holes inpainted.
     Returns (RGB uint8 plate, fraction of pixels seen at least once)."""
-    stack = np.stack(crops).astype(np.float32)
-    hidden = np.stack(masks) > 0
-    stack[hidden] = np.nan
-    seen = ~hidden.all(0)
-    with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            plate = np.nanmedian(stack, axis=0)
-    plate = np.nan_to_num(plate, nan=0.0).clip(0, 255).astype(np.uint8)
+    stack = np.stack(crops, -1).astype(np.uint16)       # (H, W, 3, N): sorting runs along memory
+    hidden = np.stack(masks, -1) > 0                     # (H, W, N)
+    stack[np.broadcast_to(hidden[:, :, None], stack.shape)] = 256  # sorts after every real value
+    stack.sort(axis=-1)
+    n = (~hidden).sum(-1)                                # frames a pixel is visible in
+    seen = n > 0
+    pick = lambda i: np.take_along_axis(stack, np.broadcast_to(i[:, :, None, None], (*stack.shape[:3], 1)), -1)[..., 0]
+    lo, hi = pick(np.maximum((n - 1) // 2, 0)), pick(np.maximum(n // 2, 0))
+    plate = np.where(seen[..., None], (lo.astype(np.float32) + hi) / 2, 0).round().astype(np.uint8)
     if not seen.all():
         plate = cv2.inpaint(plate, (~seen).astype(np.uint8), 5, cv2.INPAINT_TELEA)
     return plate, float(seen.mean())
