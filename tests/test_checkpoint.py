@@ -11,6 +11,7 @@ import os
 import random
 import select
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -62,9 +63,10 @@ def _tiny_training(run_dir: str, resume: bool, step_delay: float, report_fd: int
         log.write({"step": step + 1, "epoch": epoch, "loss": f"{loss.item():.6f}"})
         report(f"step {step + 1}")
         time.sleep(step_delay)
-        if (step + 1) % 3 == 0 or stop.requested:
+        stopping = stop.requested   # read once: a signal between two reads would skip the save
+        if (step + 1) % 3 == 0 or stopping:
             save_checkpoint(run_dir, step + 1, {"model": model}, {"opt": opt}, {"sched": sched}, {"epoch": epoch})
-        if stop.requested:
+        if stopping:
             report("stopped")
             return
     save_weights(Path(run_dir) / "tiny.safetensors", model.state_dict(), "tiny", {"steps": STEPS})
@@ -302,3 +304,43 @@ def test_stop_flag_first_signal_requests_second_signal_exits():
     with StopFlag() as stop:
         assert not stop.requested
     assert signal.getsignal(signal.SIGINT) is previous
+
+
+# --- the real trainings ------------------------------------------------------------------------
+
+def test_renderer_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp_path):
+    sys.path.insert(0, str(Path(__file__).parent))
+    import kill_resume
+    from renderer_fixtures import make_dancer_folder
+
+    from generator.weights import load_weights
+    from renderer.networks import DiscriminatorConfig, GeneratorConfig
+    from train.losses import LossConfig
+    from train.renderer import WEIGHTS_NAME, TrainConfig, train
+
+    dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
+    cfg = TrainConfig(size=32, steps=8, batch_size=2, val_fraction=0.0, save_every=2, log_every=1,
+                      sample_every=1000, losses=LossConfig(gan_start=3),   # GAN terms and both optimizers
+                      generator=GeneratorConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32),
+                      discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16))
+
+    def run(run_dir, resume):
+        return lambda: train(dancer, run_dir, cfg, resume=resume, progress=False)
+
+    kill_resume.run_once(run(tmp_path / "reference", False))
+    killed = tmp_path / "killed"
+    watch = kill_resume.CheckpointWatcher(killed, tmp_path / "snapshot.safetensors")
+    kill_resume.kill_and_resume(lambda resume: run(killed, resume), killed, killed / "log.csv", cfg.steps, watch,
+                                kills=2, seed=5)
+    want = load_weights(tmp_path / "reference" / WEIGHTS_NAME, "renderer")[0]
+    got = load_weights(killed / WEIGHTS_NAME, "renderer")[0]
+    kill_resume.assert_same_tensors(got, want)
+    deterministic = ["step", "size", "lr", "loss_g", "l1", "gan", "loss_d", "train_ssim"]
+    assert _log_columns(killed / "log.csv", deterministic) == _log_columns(tmp_path / "reference" / "log.csv",
+                                                                           deterministic)
+
+
+def _log_columns(path: Path, columns: list[str]) -> list[list[str]]:
+    import csv
+    with open(path, newline="") as f:
+        return [[row[c] for c in columns] for row in csv.DictReader(f)]
