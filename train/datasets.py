@@ -120,10 +120,14 @@ def load_synthetic(root: str | os.PathLike, split: str | None = "train") -> list
 # --- the ballroom mocap set (Tang et al. 2018) ---------------------------------------
 
 BALLROOM_STYLES = {"C": "cha-cha", "R": "rumba", "W": "waltz"}
-# A config span this many times the skeleton's frame count means the skeleton was stored at a
-# lower rate than the song frames (the waltz sequences: 4.0-4.5x, rise and fall every 12
-# frames = one bar at the songs' ~88 BPM, so ~5.9 fps); cha-cha and rumba (0.86-1.78x) keep
-# the nominal 25 fps, which the data's own 25-frame (one second) processing blocks confirm.
+# Frame rates, measured (see the data helper's report): a config span this many times the
+# skeleton's frame count means the skeleton was stored at a lower rate than the song frames.
+# Waltz (span 4.0-4.5x the frames): every sequence's dominant motion period is 12.1 frames;
+# for 16 of the 19 songs whose beat tracks at 84-88 BPM that is one bar (3 beats) at 5.6-5.9
+# fps, within 2 % of the span-implied rate for 13 of them (25 and 6.25 fps fit no peak), so
+# the waltz rate is frames * 25 / span. Cha-cha and rumba (0.86-1.78x) keep the nominal
+# 25 fps: their motion carries a modulation of exactly 25 frames (per-second processing at
+# 25 fps), and the span-implied rates (14-29 fps) fit the motion's periodicity no better.
 SUBSAMPLED_SPAN_RATIO = 2.5
 
 
