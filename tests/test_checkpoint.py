@@ -344,3 +344,35 @@ def _log_columns(path: Path, columns: list[str]) -> list[list[str]]:
     import csv
     with open(path, newline="") as f:
         return [[row[c] for c in columns] for row in csv.DictReader(f)]
+
+
+def test_generator_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp_path):
+    sys.path.insert(0, str(Path(__file__).parent))
+    import kill_resume
+
+    from generator.model import GeneratorConfig
+    from generator.weights import load_weights
+    from train.generator import TrainConfig, train
+    from train.windows import make_toy_clips
+
+    clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
+    split = (clips[:-1], clips[-1:])
+    mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
+                style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, dropout=0.1)   # dropout: RNG in the loop
+    tcfg = TrainConfig(steps=10, batch_size=4, warmup=2, save_every=2, eval_every=3, val_batches=1, threads=1)
+
+    def run(run_dir, resume):
+        return lambda: train("toy", run_dir, tcfg, GeneratorConfig(**mcfg), resume=resume, progress=False,
+                             clips=split)
+
+    kill_resume.run_once(run(tmp_path / "reference", False))
+    killed = tmp_path / "killed"
+    watch = kill_resume.CheckpointWatcher(killed, tmp_path / "snapshot.safetensors")
+    kill_resume.kill_and_resume(lambda resume: run(killed, resume), killed, killed / "log.csv", tcfg.steps, watch,
+                                kills=2, seed=11)
+    want = load_weights(tmp_path / "reference" / "generator.safetensors", "generator")[0]
+    got = load_weights(killed / "generator.safetensors", "generator")[0]
+    kill_resume.assert_same_tensors(got, want)
+    deterministic = ["step", "epoch", "lr", "loss", "rcon", "val_loss"]
+    assert _log_columns(killed / "log.csv", deterministic) == _log_columns(tmp_path / "reference" / "log.csv",
+                                                                           deterministic)
