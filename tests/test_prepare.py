@@ -105,6 +105,7 @@ def test_short_gaps_filled_long_gaps_left_out(clip, tmp_path):
     kept = [t for t in range(T) if t not in GAP_LONG]
     assert meta["source_frames"] == kept
     assert meta["segments"] == [[0, GAP_LONG.start], [GAP_LONG.start, T - len(GAP_LONG)]]
+    assert meta["clip_starts"] == [0, GAP_LONG.start]
     seq, kp_src, _ = _in_source(out)
     err = np.linalg.norm(kp_src - clip["truth"][kept], axis=-1)
     assert np.median(err[seq.confidence > 0]) < 1.5  # still A after the long gap, B never taken

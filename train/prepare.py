@@ -284,7 +284,8 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
             "frames_filled": counts["filled"],
             "frames_left_out": {k2: v for k2, v in counts.items() if k2 not in ("ok", "filled")},
             "source_frames": src_index.tolist(),
-            "segments": _kept_segments(src_index),
+            "segments": _kept_segments(src_index),  # runs of frames consecutive in the video
+            "clip_starts": [a for a, _ in _kept_segments(src_index)],  # the renderer pairs no frames across
             "background": "background.png", "background_coverage": round(coverage, 4),
             "masks": "masks" if has_masks else None, "tracking": stats,
             "seconds": {"tracking": round(t_track, 2), "total": None}, "config": asdict(cfg),
