@@ -1,0 +1,231 @@
+"""The paper's music-to-dance model (sections 4.1-4.3): a transformer music encoder, an
+initial-pose VAE, a style embedding producer (2-D convs + GRU over motion differences,
+attention over a learnable style memory) and a Bi-LSTM dance decoder, with the losses of
+Eq. 1-6. Poses are body-centred normalised units (``generator.skeleton.normalize``),
+flattened to 42 numbers a frame (x0, y0, x1, y1, ...)."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .constants import N_FEATURES
+from .skeleton import N_JOINTS
+
+POSE_DIM = 2 * N_JOINTS
+
+
+@dataclass
+class GeneratorConfig:
+    n_features: int = N_FEATURES
+    d_model: int = 64             # music encoder width = GRU size of the style producer (d_gru)
+    n_heads: int = 4
+    n_layers: int = 2
+    d_ff: int = 128
+    dropout: float = 0.1
+    z_init: int = 16              # initial-pose latent size
+    vae_hidden: int = 128
+    conv_channels: tuple = (16, 16)
+    d_w: int = 16                 # prototypes in the style memory W (d_w x d_gru)
+    style_heads: int = 4
+    lstm_hidden: int = 64
+    lstm_layers: int = 2
+    window: int = 120             # frames per training window and per generated clip (4 s)
+    fps: float = 30.0
+    lambda_rcon_init: float = 1.0
+    lambda_kl_init: float = 0.01
+    lambda_style: float = 0.5
+    lambda_velocity: float = 1.0  # L1 on frame-to-frame motion (our addition; see docs/generator.md)
+    margin: float = 1.0           # contrastive margin m of Eq. 5
+    styles: list = field(default_factory=list)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GeneratorConfig":
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        if "conv_channels" in known:
+            known["conv_channels"] = tuple(known["conv_channels"])
+        return cls(**known)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["conv_channels"] = list(self.conv_channels)
+        return d
+
+
+def sinusoidal_positions(T: int, d: int, device=None) -> torch.Tensor:
+    pos = torch.arange(T, device=device, dtype=torch.float32)[:, None]
+    div = torch.exp(torch.arange(0, d, 2, device=device, dtype=torch.float32) * (-math.log(10000.0) / d))
+    pe = torch.zeros(T, d, device=device)
+    pe[:, 0::2] = torch.sin(pos * div)
+    pe[:, 1::2] = torch.cos(pos * div[: d // 2])
+    return pe
+
+
+class MusicEncoder(nn.Module):
+    """(B, T, 36) standardised features -> z_m (B, T, d_model)."""
+
+    def __init__(self, cfg: GeneratorConfig):
+        super().__init__()
+        self.inp = nn.Linear(cfg.n_features, cfg.d_model)
+        layer = nn.TransformerEncoderLayer(cfg.d_model, cfg.n_heads, cfg.d_ff, cfg.dropout,
+                                           batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(cfg.d_model)
+
+    def forward(self, music: torch.Tensor) -> torch.Tensor:
+        x = self.inp(music) + sinusoidal_positions(music.shape[1], self.inp.out_features, music.device)
+        return self.norm(self.encoder(x))
+
+
+class InitialPoseVAE(nn.Module):
+    """One pose (B, 42) <-> z_init (B, z) with z_init ~ N(0, I) (Eq. 1)."""
+
+    def __init__(self, cfg: GeneratorConfig):
+        super().__init__()
+        h, z = cfg.vae_hidden, cfg.z_init
+        self.encoder = nn.Sequential(nn.Linear(POSE_DIM, h), nn.SiLU(), nn.Linear(h, h), nn.SiLU(),
+                                     nn.Linear(h, 2 * z))
+        self.decoder = nn.Sequential(nn.Linear(z, h), nn.SiLU(), nn.Linear(h, h), nn.SiLU(),
+                                     nn.Linear(h, POSE_DIM))
+
+    def encode(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mu, logvar = self.encoder(pose).chunk(2, dim=-1)
+        return mu, logvar.clamp(-10, 10)
+
+    @staticmethod
+    def sample(mu, logvar, generator: torch.Generator | None = None):
+        eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+        return mu + eps * torch.exp(0.5 * logvar)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        return self.decoder(z)
+
+    def losses(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(L1 reconstruction, KL to N(0, I), sampled z) for a batch of poses."""
+        mu, logvar = self.encode(pose)
+        z = self.sample(mu, logvar) if self.training else mu
+        recon = (self.decode(z) - pose).abs().mean()
+        kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp()).sum(-1)).mean()
+        return recon, kl, z
+
+
+class StyleEmbeddingProducer(nn.Module):
+    """Reference clip (B, T, 42) -> |D(t+1) - D(t)| -> 2-D convs over (time x joints) + GRU
+    -> z_motion (B, d_gru); attention of z_motion over the style memory W gives prototype
+    weights attn (B, d_w) and the style embedding c_s = attn W (B, d_gru) (Eq. 3)."""
+
+    def __init__(self, cfg: GeneratorConfig):
+        super().__init__()
+        convs, c_in = [], 2  # x and y motion as two channels of a (time x joints) image
+        for c in cfg.conv_channels:
+            convs += [nn.Conv2d(c_in, c, kernel_size=3, stride=(2, 1), padding=1), nn.BatchNorm2d(c), nn.SiLU()]
+            c_in = c
+        self.convs = nn.Sequential(*convs)
+        self.gru = nn.GRU(c_in * N_JOINTS, cfg.d_model, batch_first=True)
+        self.memory = nn.Parameter(torch.randn(cfg.d_w, cfg.d_model) / math.sqrt(cfg.d_model))
+        self.heads = cfg.style_heads
+        self.q = nn.Linear(cfg.d_model, cfg.d_model)
+        self.k = nn.Linear(cfg.d_model, cfg.d_model)
+        self.motion_scale = 30.0  # per-frame motion in body heights is ~0.01: bring it to ~1
+
+    def motion(self, clip: torch.Tensor) -> torch.Tensor:
+        """z_motion (B, d_gru) of clips (B, T, 42), T >= 2."""
+        diff = (clip[:, 1:] - clip[:, :-1]).abs() * self.motion_scale       # (B, T-1, 42)
+        B, T1, _ = diff.shape
+        x = diff.view(B, T1, N_JOINTS, 2).permute(0, 3, 1, 2)               # (B, 2, T-1, 21)
+        x = self.convs(x)                                                   # (B, C, T', 21)
+        x = x.permute(0, 2, 1, 3).flatten(2)                                # (B, T', C*21)
+        _, h = self.gru(x)
+        return h[-1]
+
+    def attention(self, z_motion: torch.Tensor) -> torch.Tensor:
+        """Prototype weights (B, d_w), heads averaged; each row sums to 1."""
+        B, d = z_motion.shape
+        dh = d // self.heads
+        q = self.q(z_motion).view(B, self.heads, 1, dh)
+        k = self.k(self.memory).view(-1, self.heads, dh).transpose(0, 1)    # (h, d_w, dh)
+        logits = (q @ k.transpose(-1, -2)).squeeze(2) / math.sqrt(dh)       # (B, h, d_w)
+        return logits.softmax(-1).mean(1)
+
+    def embed_weights(self, attn: torch.Tensor) -> torch.Tensor:
+        return attn @ self.memory
+
+    def forward(self, clip: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        attn = self.attention(self.motion(clip))
+        return self.embed_weights(attn), attn
+
+
+class DanceDecoder(nn.Module):
+    """z_m + c_s at every frame, z_init repeated and concatenated -> Bi-LSTM -> (B, T, 42)."""
+
+    def __init__(self, cfg: GeneratorConfig):
+        super().__init__()
+        self.lstm = nn.LSTM(cfg.d_model + cfg.z_init, cfg.lstm_hidden, cfg.lstm_layers, batch_first=True,
+                            bidirectional=True, dropout=cfg.dropout if cfg.lstm_layers > 1 else 0.0)
+        self.out = nn.Linear(2 * cfg.lstm_hidden, POSE_DIM)
+
+    def forward(self, z_m, c_s, z_init):
+        T = z_m.shape[1]
+        x = torch.cat([z_m + c_s[:, None, :], z_init[:, None, :].expand(-1, T, -1)], dim=-1)
+        return self.out(self.lstm(x)[0])
+
+
+def contrastive_loss(emb: torch.Tensor, styles: torch.Tensor, margin: float = 1.0) -> torch.Tensor:
+    """Eq. 5 averaged over all pairs in the batch: Y = 0 for a pair of the same style."""
+    n = emb.shape[0]
+    if n < 2:
+        return emb.sum() * 0
+    i, j = torch.triu_indices(n, n, offset=1, device=emb.device)
+    dist = (emb[i] - emb[j]).pow(2).sum(-1).add(1e-9).sqrt()
+    y = (styles[i] != styles[j]).float()
+    return (0.5 * (1 - y) * dist.pow(2) + 0.5 * y * F.relu(margin - dist).pow(2)).mean()
+
+
+def masked_l1(pred, target, mask):
+    """Mean |pred - target| over present joints; mask (B, T, 21) of 0/1."""
+    m = mask.repeat_interleave(2, dim=-1)
+    return ((pred - target).abs() * m).sum() / m.sum().clamp_min(1.0)
+
+
+class DanceModel(nn.Module):
+    def __init__(self, cfg: GeneratorConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.music_encoder = MusicEncoder(cfg)
+        self.pose_vae = InitialPoseVAE(cfg)
+        self.style_producer = StyleEmbeddingProducer(cfg)
+        self.decoder = DanceDecoder(cfg)
+
+    def generate_clip(self, music: torch.Tensor, c_s: torch.Tensor, z_init: torch.Tensor) -> torch.Tensor:
+        """(B, T, 36), (B, d), (B, z) -> poses (B, T, 42)."""
+        return self.decoder(self.music_encoder(music), c_s, z_init)
+
+    def forward(self, music, dance, mask, reference, style_ids=None, contrastive: bool = True) -> dict:
+        """Training losses (Eq. 6). music (B,T,36), dance (B,T,42) target, mask (B,T,21),
+        reference (B,T_r,42) clips of the same style as each target, style_ids (B,)."""
+        cfg = self.cfg
+        c_s, attn = self.style_producer(reference)
+        # The VAE learns on the first pose (what starts a clip) and on one random pose per clip.
+        B, T, _ = dance.shape
+        rand_t = torch.randint(0, T, (B,), device=dance.device)
+        poses = torch.cat([dance[:, 0], dance[torch.arange(B), rand_t]], 0)
+        rcon_init, kl_init, z = self.pose_vae.losses(poses)
+        z_init = z[:B]
+        pred = self.generate_clip(music, c_s, z_init)
+        rcon = masked_l1(pred, dance, mask)
+        vel_mask = mask[:, 1:] * mask[:, :-1]
+        vel = masked_l1(pred[:, 1:] - pred[:, :-1], dance[:, 1:] - dance[:, :-1], vel_mask) * cfg.fps / 10
+        total = rcon + cfg.lambda_rcon_init * rcon_init + cfg.lambda_kl_init * kl_init
+        total = total + cfg.lambda_velocity * vel
+        out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel,
+               "pred": pred, "c_s": c_s, "attn": attn}
+        if style_ids is not None:
+            style = contrastive_loss(c_s, style_ids, cfg.margin)
+            out["style"] = style
+            if contrastive:
+                total = total + cfg.lambda_style * style
+        out["loss"] = total
+        return out

@@ -1,0 +1,181 @@
+"""Inference: ``DanceGenerator.generate(music, style=..., seed=...)`` for any length.
+
+A song is cut into clips of the model's window. Each clip after the first takes over at
+the stillest frame of the previous clip's last ``2 * overlap`` frames, starting from the
+pose generated there passed through the initial-pose VAE encoder (section 4.1); the small
+offset left is faded out over ``overlap`` frames, so seams do not jump. Memory stays flat in the song's length (one clip at a time)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .constants import FPS
+from .errors import InputError
+from .model import DanceModel, GeneratorConfig
+from .music import FeatureStats, Music, music_features
+from .poses import PoseSequence
+from .skeleton import N_JOINTS
+from .style import resolve_style
+from .weights import load_into, load_weights, save_weights
+
+KIND = "generator"
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safetensors"
+# Where a body-centred pose sits in a frame: centre as a fraction of (width, height) and body
+# height as a fraction of the frame height (measured from the training dances when known).
+DEFAULT_LAYOUT = {"centre": [0.5, 0.55], "height": 0.7}
+
+
+def save_generator(path, model: DanceModel, stats: FeatureStats, style_names: list[str],
+                   style_means: np.ndarray, layout: dict | None = None, extra: dict | None = None,
+                   dtype: torch.dtype | None = None) -> None:
+    """One safetensors file: model weights, feature standardisation, per-style mean embeddings."""
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    tensors.update(stats.to_tensors())
+    tensors["style_means"] = torch.as_tensor(np.asarray(style_means, np.float32).reshape(len(style_names), -1))
+    cfg = model.cfg.to_dict()
+    cfg["styles"] = list(style_names)
+    meta = {"styles": list(style_names), "layout": layout or DEFAULT_LAYOUT}
+    meta.update(extra or {})
+    save_weights(path, tensors, KIND, cfg, meta, dtype=dtype)
+
+
+class DanceGenerator:
+    def __init__(self, model: DanceModel, stats: FeatureStats, style_names: list[str], style_means: np.ndarray,
+                 layout: dict | None = None, source: str = "<memory>", overlap: int = 24):
+        self.model = model.eval()
+        self.cfg: GeneratorConfig = model.cfg
+        self.stats = stats
+        self.style_names = list(style_names)
+        self.style_means = np.asarray(style_means, np.float32)
+        self.layout = dict(layout or DEFAULT_LAYOUT)
+        self.source = source
+        self.overlap = int(overlap)
+
+    # --- loading --------------------------------------------------------------------
+    @classmethod
+    def from_pretrained(cls, path: str | os.PathLike | None = None) -> "DanceGenerator":
+        """Load a generator file; ``None`` = the shipped default model."""
+        path = DEFAULT_WEIGHTS if path is None else Path(path)
+        tensors, config, extra = load_weights(path, KIND)
+        cfg = GeneratorConfig.from_dict(config)
+        model = DanceModel(cfg)
+        load_into(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, path)
+        try:
+            stats = FeatureStats.from_tensors(tensors)
+            names = list(extra.get("styles", cfg.styles))
+            means = tensors["style_means"].float().numpy()
+        except KeyError as err:
+            raise InputError(path, f"generator file lacks {err}") from None
+        if means.shape != (len(names), cfg.d_model):
+            raise InputError(path, f"style_means has shape {tuple(means.shape)} for {len(names)} styles")
+        return cls(model, stats, names, means, extra.get("layout"), str(path))
+
+    @property
+    def styles(self) -> list[str]:
+        return list(self.style_names)
+
+    # --- style ----------------------------------------------------------------------
+    def style_embedding(self, style="popping") -> np.ndarray:
+        """c_s (d_model,) for a style name, mix string, reference PoseSequence / .npz path or
+        raw prototype weights (d_w numbers)."""
+        return self._resolve(style)[0]
+
+    def _resolve(self, style):
+        return resolve_style(style, self.style_names, self.style_means, self.model.style_producer,
+                             self.cfg.window, self.cfg.fps)
+
+    # --- poses <-> pixels -----------------------------------------------------------
+    def _pixel_frame(self, size) -> tuple[np.ndarray, float]:
+        w, h = size
+        centre = np.asarray(self.layout["centre"], np.float32) * np.asarray([w, h], np.float32)
+        return centre, float(self.layout["height"]) * h
+
+    def _init_latent(self, init_pose, size, gen: torch.Generator) -> torch.Tensor:
+        vae = self.model.pose_vae
+        if init_pose is None:
+            return torch.randn((1, self.cfg.z_init), generator=gen)
+        if isinstance(init_pose, PoseSequence):
+            init_pose = init_pose.keypoints[0]
+        kp = np.asarray(init_pose, np.float32)
+        if kp.shape != (N_JOINTS, 2) or not np.isfinite(kp).all():
+            raise InputError(None, f"init_pose must be ({N_JOINTS}, 2) finite pixel coordinates, got {kp.shape}")
+        centre, scale = self._pixel_frame(size)
+        normed = torch.from_numpy(((kp - centre) / scale).reshape(1, -1))
+        return vae.encode(normed)[0]
+
+    # --- generation -----------------------------------------------------------------
+    def _features(self, music) -> np.ndarray:
+        if isinstance(music, Music):
+            feats = music_features(music)
+        else:
+            feats = np.asarray(music, np.float32)
+        if feats.ndim != 2 or feats.shape[1] != self.cfg.n_features or len(feats) == 0:
+            raise InputError(None, f"music features must have shape (T, {self.cfg.n_features}) with T > 0, "
+                                   f"got {feats.shape}")
+        if not np.isfinite(feats).all():
+            raise InputError(None, "music features contain NaN or infinite values")
+        return self.stats.apply(feats)
+
+    def _next_start(self, out: np.ndarray, start: int, stop: int) -> int:
+        """Where the next clip takes over: the stillest frame of the previous clip's last
+        stretch (motion graphs cut at low velocity, so the hand-over does not show)."""
+        lo, hi = max(start + 1, stop - 2 * self.overlap), max(start + 1, stop - self.overlap)
+        if hi <= lo:
+            return hi
+        motion = np.abs(out[lo:hi + 1] - out[lo - 1:hi]).max(-1)   # frame s-1 -> s
+        return lo + int(np.argmin(motion))
+
+    @torch.inference_mode()
+    def generate_normalized(self, features: np.ndarray, c_s: np.ndarray, seed: int = 0, init_pose=None,
+                            size=(256, 256)) -> tuple[np.ndarray, list[int]]:
+        """(T, 36) standardised features -> ((T, 21, 2) body-centred poses, seam frames).
+
+        Each clip after the first starts at a seam frame s from the pose already generated
+        there (through the VAE encoder); whatever offset remains between that pose and the
+        new clip's first pose is faded out over ``overlap`` frames."""
+        gen = torch.Generator().manual_seed(int(seed))
+        T, W = len(features), self.cfg.window
+        style = torch.from_numpy(np.asarray(c_s, np.float32))[None]
+        out = np.zeros((T, 2 * N_JOINTS), np.float32)
+        z = self._init_latent(init_pose, size, gen)
+        start, seams = 0, []
+        while True:
+            stop = min(T, start + W)
+            if start > 0:
+                z = self.model.pose_vae.encode(torch.from_numpy(out[start:start + 1]))[0]
+            music = torch.from_numpy(features[start:stop])[None]
+            clip = self.model.generate_clip(music, style, z)[0].numpy()
+            if start > 0:
+                n = min(self.overlap, len(clip))
+                fade = (0.5 + 0.5 * np.cos(np.pi * np.arange(n) / n))[:, None]   # 1 -> 0
+                clip[:n] += fade * (out[start] - clip[0])
+            out[start:stop] = clip
+            if stop >= T:
+                break
+            start = self._next_start(out, start, stop)
+            seams.append(start)
+        return out.reshape(T, N_JOINTS, 2), seams
+
+    def generate(self, music: Music | np.ndarray, style="popping", seed: int = 0, init_pose=None,
+                 size: tuple[int, int] = (256, 256), fps: float = FPS) -> PoseSequence:
+        """Dance poses in pixels of a ``size`` (width, height) frame for music of any length.
+
+        ``music``: a ``Music`` or its (T, 36) features (one row per 1/30 s). ``style``: a
+        name in ``.styles``, a mix "popping:0.7,locking:0.3", a reference PoseSequence or
+        .npz path, or d_w prototype weights. ``init_pose``: (21, 2) pixels or a
+        PoseSequence (its first pose); None samples one from the VAE prior with ``seed``.
+        """
+        feats = self._features(music)
+        c_s, label = self._resolve(style)
+        normed, seams = self.generate_normalized(feats, c_s, seed, init_pose, size)
+        centre, scale = self._pixel_frame(size)
+        kp = normed * scale + centre
+        seq = PoseSequence(kp.astype(np.float32), np.ones(kp.shape[:2], np.float32), self.cfg.fps, size,
+                           style=label, meta={"generator": self.source, "seed": int(seed), "style": label,
+                                                   "seams": seams})
+        if abs(fps - self.cfg.fps) > 1e-6:
+            seq = seq.resample(fps)
+        return seq

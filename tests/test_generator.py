@@ -1,0 +1,167 @@
+"""The music-to-dance model: it learns, its style producer separates styles, and inference
+handles any length and every style form with bounded seams."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from generator.errors import InputError
+from generator.model import DanceModel, GeneratorConfig, contrastive_loss
+from generator.music import FeatureStats
+from generator.poses import PoseSequence
+from generator.sampling import DanceGenerator, save_generator
+
+SMALL = dict(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),
+             d_w=8, style_heads=2, lstm_hidden=32, lstm_layers=1, window=60, dropout=0.0)
+
+
+def toy_dance(music: np.ndarray, style: int, rng) -> np.ndarray:
+    """A (T, 42) dance driven by the music: style 0 swings slowly, style 1 jitters fast."""
+    T = len(music)
+    t = np.arange(T)[:, None]
+    base = rng.normal(0, 0.15, (1, 42))
+    if style == 0:
+        motion = 0.08 * np.sin(t / 6.0 + np.arange(42)) * (1 + music[:, :1])
+    else:
+        motion = 0.03 * np.sign(np.sin(t * 1.7 + np.arange(42))) * (1 + music[:, 1:2])
+    return (base + motion).astype(np.float32)
+
+
+def toy_batch(n, T, seed=0):
+    rng = np.random.default_rng(seed)
+    music = rng.normal(0, 1, (n, T, 36)).astype(np.float32)
+    styles = np.arange(n) % 2
+    dance = np.stack([toy_dance(m, s, rng) for m, s in zip(music, styles)])
+    return torch.from_numpy(music), torch.from_numpy(dance), torch.from_numpy(styles)
+
+
+def test_model_overfits_a_tiny_set():
+    torch.manual_seed(0)
+    model = DanceModel(GeneratorConfig(**SMALL))
+    music, dance, styles = toy_batch(4, 40)
+    mask = torch.ones(4, 40, 21)
+    opt = torch.optim.AdamW(model.parameters(), 3e-3)
+    first = None
+    for _ in range(200):
+        out = model(music, dance, mask, dance, styles)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        first = first if first is not None else out["rcon"].item()
+    assert float(out["rcon"]) < first / 10
+
+
+def centroid_accuracy(emb: np.ndarray, labels: np.ndarray) -> float:
+    cents = np.stack([emb[labels == k].mean(0) for k in np.unique(labels)])
+    pred = np.argmin(((emb[:, None] - cents[None]) ** 2).sum(-1), axis=1)
+    return float((pred == labels).mean())
+
+
+def test_style_producer_separates_two_styles():
+    torch.manual_seed(1)
+    model = DanceModel(GeneratorConfig(**SMALL))
+    producer = model.style_producer
+    opt = torch.optim.AdamW(producer.parameters(), 3e-3)
+    for step in range(60):
+        _, dance, styles = toy_batch(8, 40, seed=step)
+        c_s, _ = producer(dance)
+        loss = contrastive_loss(c_s, styles, margin=1.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    producer.eval()
+    _, dance, styles = toy_batch(20, 40, seed=999)  # unseen clips
+    with torch.no_grad():
+        emb = producer(dance)[0].numpy()
+    assert centroid_accuracy(emb, styles.numpy()) >= 0.95
+    dist_same = np.linalg.norm(emb[0] - emb[2])
+    dist_diff = np.linalg.norm(emb[0] - emb[1])
+    assert dist_diff > dist_same
+
+
+@pytest.fixture(scope="module")
+def generator(tmp_path_factory):
+    torch.manual_seed(2)
+    cfg = GeneratorConfig(**SMALL)
+    model = DanceModel(cfg)
+    music, dance, styles = toy_batch(4, 60)
+    opt = torch.optim.AdamW(model.parameters(), 3e-3)
+    for _ in range(40):  # a little training so that poses follow the initial pose
+        out = model(music, dance, torch.ones(4, 60, 21), dance, styles)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    stats = FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32))
+    means = np.random.default_rng(0).normal(0, 0.5, (3, cfg.d_model)).astype(np.float32)
+    path = tmp_path_factory.mktemp("gen") / "generator.safetensors"
+    save_generator(path, model.eval(), stats, ["popping", "locking", "anime"], means, dtype=torch.float16)
+    return DanceGenerator.from_pretrained(path), model, path
+
+
+def test_weights_round_trip(generator):
+    gen, model, path = generator
+    assert gen.styles == ["popping", "locking", "anime"]
+    loaded = gen.model.state_dict()
+    for k, v in model.state_dict().items():
+        if v.is_floating_point():
+            torch.testing.assert_close(loaded[k], v.half().float())
+    assert path.stat().st_size < 10e6
+
+
+def test_generate_one_second_and_every_style_form(generator, tmp_path):
+    gen, _, _ = generator
+    feats = np.random.default_rng(3).normal(0, 1, (30, 36)).astype(np.float32)
+    ref = gen.generate(np.random.default_rng(4).normal(0, 1, (90, 36)).astype(np.float32), "locking", seed=1)
+    ref.save(tmp_path / "ref.npz")
+    forms = ["popping", "popping:0.7,locking:0.3", ref, str(tmp_path / "ref.npz"), tmp_path / "ref.npz",
+             np.ones(SMALL["d_w"])]
+    for style in forms:
+        seq = gen.generate(feats, style=style, seed=0, size=(320, 240))
+        assert seq.keypoints.shape == (30, 21, 2) and seq.size == (320, 240)
+        assert np.isfinite(seq.keypoints).all()
+    a = gen.generate(feats, "anime", seed=5).keypoints
+    b = gen.generate(feats, "anime", seed=5).keypoints
+    c = gen.generate(feats, "anime", seed=6).keypoints
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    mix = gen.style_embedding("popping:0.5,anime:0.5")
+    np.testing.assert_allclose(mix, 0.5 * (gen.style_means[0] + gen.style_means[2]), atol=1e-6)
+    with_init = gen.generate(feats, "anime", seed=5, init_pose=ref.keypoints[-1]).keypoints
+    assert not np.allclose(with_init, a)
+    with pytest.raises(InputError, match="init_pose"):
+        gen.generate(feats, "anime", init_pose=np.zeros((5, 2)))
+
+
+def test_bad_style_lists_known_ones(generator):
+    gen, _, _ = generator
+    feats = np.zeros((30, 36), np.float32)
+    with pytest.raises(InputError, match="known styles: popping, locking, anime"):
+        gen.generate(feats, style="tango")
+    with pytest.raises(InputError, match="known styles"):
+        gen.generate(feats, style="popping:0.5,salsa:0.5")
+    with pytest.raises(InputError, match="prototype weights"):
+        gen.generate(feats, style=np.ones(3))
+
+
+def test_long_generation_has_bounded_seams(generator):
+    gen, _, _ = generator
+    T = 3 * 60 * 30  # three minutes
+    from scipy.ndimage import gaussian_filter1d
+    feats = gaussian_filter1d(np.random.default_rng(5).normal(0, 3, (T, 36)), 4, axis=0).astype(np.float32)
+    seq = gen.generate(feats, "popping", seed=0)
+    assert len(seq) == T and np.isfinite(seq.keypoints).all()
+    assert len(seq.meta["seams"]) > 10
+    assert seam_jump(seq.keypoints, seq.meta["seams"]) <= 2 * np.median(frame_motion(seq.keypoints))
+
+
+def frame_motion(kp: np.ndarray) -> np.ndarray:
+    """Largest joint displacement from each frame to the next (T - 1,)."""
+    return np.linalg.norm(np.diff(kp, axis=0), axis=-1).max(-1)
+
+
+def seam_jump(kp: np.ndarray, seams: list[int]) -> float:
+    """Largest joint jump at a hand-over (frames s - 1 -> s -> s + 1: the old clip's last
+    frame, the shared pose, the new clip's first own frame)."""
+    motion, seams = frame_motion(kp), np.asarray(seams)
+    return float(np.concatenate([motion[seams - 1], motion[seams]]).max())

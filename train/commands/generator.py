@@ -1,0 +1,54 @@
+"""Train the music-to-dance generator (transformer music encoder, pose VAE, style producer, Bi-LSTM).
+
+Trains on fixed-length windows of a data set with AdamW, logs RUN_DIR/log.csv (and
+TensorBoard when installed), checkpoints every --save-every steps and on Ctrl-C/SIGTERM,
+and writes RUN_DIR/generator.safetensors (config, feature standardisation, per-style mean
+style embeddings). --export also writes the fp16 file that ships with the package.
+
+Example:  dance2video-train generator --data data/synth -o runs/gen --steps 3000 --export gen16.safetensors
+"""
+from __future__ import annotations
+
+import sys
+
+
+def add_arguments(p) -> None:
+    from generator.model import GeneratorConfig
+    from train.generator import SOURCES, TrainConfig
+    t, m = TrainConfig(), GeneratorConfig()
+    p.add_argument("--data", required=True, metavar="DIR", help="data set folder")
+    p.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="run folder (created)")
+    p.add_argument("--source", default="synthetic", choices=SOURCES,
+                   help="data set kind (default synthetic: a 'dance2video-train synth' folder)")
+    p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its checkpoint")
+    p.add_argument("--steps", type=int, default=t.steps, help=f"optimiser steps (default {t.steps})")
+    p.add_argument("--epochs", type=int, default=None, help="stop after this many passes over the windows")
+    p.add_argument("--batch-size", type=int, default=t.batch_size, help=f"windows a step (default {t.batch_size})")
+    p.add_argument("--lr", type=float, default=t.lr, help=f"peak learning rate (default {t.lr})")
+    p.add_argument("--window", type=int, default=m.window, help=f"frames a window / generated clip (default {m.window})")
+    p.add_argument("--d-model", type=int, default=m.d_model, help=f"model width (default {m.d_model})")
+    p.add_argument("--no-contrastive", action="store_true", help="leave out the contrastive style loss (Eq. 5)")
+    p.add_argument("--lambda-velocity", type=float, default=m.lambda_velocity,
+                   help=f"weight of the frame-to-frame motion L1 (default {m.lambda_velocity}; 0 = the paper's losses only)")
+    p.add_argument("--save-every", type=int, default=t.save_every, help=f"checkpoint every N steps (default {t.save_every})")
+    p.add_argument("--threads", type=int, default=t.threads, help=f"torch CPU threads (default {t.threads})")
+    p.add_argument("--seed", type=int, default=t.seed, help=f"random seed (default {t.seed})")
+    p.add_argument("--export", metavar="W.safetensors", default=None, help="also write the fp16 shipped file here")
+
+
+def run(args) -> int:
+    from generator.errors import InputError
+    from generator.model import GeneratorConfig
+    from train.generator import TrainConfig, train
+    for name in ("steps", "batch_size", "window", "d_model", "save_every", "threads"):
+        if getattr(args, name) < 1:
+            raise InputError(None, f"--{name.replace('_', '-')} must be at least 1")
+    if args.d_model % 4:
+        raise InputError(None, "--d-model must be a multiple of 4 (attention heads)")
+    tcfg = TrainConfig(steps=args.steps, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                       save_every=args.save_every, eval_every=args.save_every, contrastive=not args.no_contrastive,
+                       seed=args.seed, threads=args.threads)
+    mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, lambda_velocity=args.lambda_velocity)
+    path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export)
+    print(f"{path}" + (f" (fp16: {args.export})" if args.export else ""), file=sys.stderr)
+    return 0

@@ -1,0 +1,256 @@
+"""Training the music-to-dance generator (the paper's Eq. 6) on fixed-length windows.
+
+Reads top to bottom: data -> model -> optimiser -> step loop (checkpoints, CSV log, val
+loss) -> per-style mean embeddings -> RUN_DIR/generator.safetensors. Data order depends only
+on (seed, epoch), so a resumed run continues exactly where the stopped one was."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from generator import skeleton
+from generator.errors import InputError
+from generator.model import DanceModel, GeneratorConfig
+from generator.sampling import save_generator
+from generator.style import normalized_clip, reference_embedding
+from train.checkpoint import CsvLog, StopFlag, load_checkpoint, save_checkpoint
+from train.datasets import DanceClip, stratified_split
+from train.windows import Augment, ClipWindows
+
+SOURCES = ("synthetic", "ballroom", "aist", "openpose")
+LOG_FIELDS = ["step", "epoch", "lr", "loss", "rcon", "rcon_init", "kl_init", "velocity", "style",
+              "val_loss", "val_rcon", "seconds"]
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 3000
+    epochs: int | None = None      # when set, at most this many passes over the windows
+    batch_size: int = 16
+    lr: float = 2e-3
+    weight_decay: float = 0.01
+    warmup: int = 100
+    grad_clip: float = 1.0
+    stride: int | None = None      # window stride (default: half a window)
+    save_every: int = 100
+    eval_every: int = 100
+    val_batches: int = 4
+    contrastive: bool = True
+    seed: int = 0
+    threads: int = 1
+
+
+def load_clips(data: str | Path, source: str, cache_dir: str | Path | None = None
+               ) -> tuple[list[DanceClip], list[DanceClip]]:
+    """(train clips, held-out clips) of a data set; ``cache_dir`` keeps ballroom music features."""
+    from train import datasets
+    if source == "synthetic":
+        return datasets.load_synthetic(data, "train"), datasets.load_synthetic(data, "val")
+    if source == "ballroom":
+        return (datasets.load_ballroom(data, "train", cache_dir=cache_dir),
+                datasets.load_ballroom(data, "test", cache_dir=cache_dir))
+    if source == "aist":
+        return datasets.load_aist(data, "train"), datasets.load_aist(data, "val")
+    if source == "openpose":
+        clips = datasets.load_openpose_folder(data)
+        split = stratified_split([c.song for c in clips], [c.style for c in clips])
+        return [c for c in clips if split[c.song] == "train"], [c for c in clips if split[c.song] != "train"]
+    raise InputError(None, f"unknown --source {source!r}; choose one of {', '.join(SOURCES)}")
+
+
+def style_order(clips: list[DanceClip]) -> list[str]:
+    """Styles in order of first appearance (the synthetic set lists popping, locking, anime)."""
+    return list(dict.fromkeys(c.style for c in clips))
+
+
+def pixel_layout(clips: list[DanceClip]) -> dict:
+    """Where the training dancers stand in their frames (fractions of width / height)."""
+    centres, heights = [], []
+    for c in clips:
+        kp, cf, (w, h) = c.poses.keypoints, c.poses.confidence, c.poses.size
+        centres.append(skeleton.body_centre(kp, cf) / np.asarray([w, h], np.float32))
+        heights.append(skeleton.body_scale(kp, cf) / h)
+    return {"centre": [float(v) for v in np.median(centres, axis=0)], "height": float(np.median(heights))}
+
+
+def collate(items: list[dict]) -> dict:
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def reference_order(styles: torch.Tensor, clips: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+    """For each window, another window of the same style in the batch (another song when one
+    exists), so the style embedding learns the style, not this window's choreography."""
+    n = len(styles)
+    ref = torch.arange(n)
+    for i in range(n):
+        same = (styles == styles[i]) & (torch.arange(n) != i)
+        other_song = same & (clips != clips[i])
+        pool = torch.nonzero(other_song if other_song.any() else same).flatten()
+        if len(pool):
+            ref[i] = pool[torch.randint(len(pool), (1,), generator=g)]
+    return ref
+
+
+def batch_losses(model: DanceModel, batch: dict, g: torch.Generator, contrastive: bool) -> dict:
+    B, T = batch["poses"].shape[:2]
+    dance = batch["poses"].reshape(B, T, -1)
+    ref = reference_order(batch["style"], batch["clip"], g)
+    return model(batch["features"], dance, (batch["confidence"] > 0).float(), dance[ref], batch["style"],
+                 contrastive=contrastive)
+
+
+@torch.no_grad()
+def validate(model: DanceModel, val: ClipWindows, tcfg: TrainConfig) -> dict:
+    model.eval()
+    g = torch.Generator().manual_seed(12345)
+    order = torch.randperm(len(val), generator=g)[: tcfg.val_batches * tcfg.batch_size]
+    sums, n = {"loss": 0.0, "rcon": 0.0}, 0
+    torch.manual_seed(12345)
+    for b in range(0, len(order), tcfg.batch_size):
+        out = batch_losses(model, collate([val[int(i)] for i in order[b:b + tcfg.batch_size]]), g, True)
+        for k in sums:
+            sums[k] += float(out[k])
+        n += 1
+    model.train()
+    return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+@torch.no_grad()
+def style_means(model: DanceModel, clips: list[DanceClip], names: list[str]) -> np.ndarray:
+    """Mean style embedding of each style's training clips (what a style name stands for)."""
+    model.eval()
+    producer, cfg = model.style_producer, model.cfg
+    embs = {n: [] for n in names}
+    for c in clips:
+        embs[c.style].append(reference_embedding(producer, normalized_clip(c.poses, cfg.fps), cfg.window))
+    return np.stack([np.mean(embs[n], axis=0) for n in names]).astype(np.float32)
+
+
+def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None,
+          mcfg: GeneratorConfig | None = None, source: str = "synthetic", resume: bool = False,
+          export: str | Path | None = None, progress: bool | None = None,
+          clips: tuple[list[DanceClip], list[DanceClip]] | None = None) -> Path:
+    """Train; returns RUN_DIR/generator.safetensors. ``export``: also write the fp16 file.
+    ``clips``: (train, val) clips to use instead of loading ``data``."""
+    tcfg, mcfg = tcfg or TrainConfig(), mcfg or GeneratorConfig()
+    torch.set_num_threads(tcfg.threads)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(tcfg.seed)
+
+    # --- data ---------------------------------------------------------------------------
+    train_clips, val_clips = clips or load_clips(data, source, run_dir / "feature_cache")
+    if not train_clips:
+        raise InputError(data, "no training clips found")
+    names = style_order(train_clips)
+    mcfg.styles = names
+    style_to_id = {n: i for i, n in enumerate(names)}
+    windows = ClipWindows(train_clips, mcfg.window, tcfg.stride, style_to_id, Augment(), seed=tcfg.seed)
+    val_clips = [c for c in val_clips if c.style in style_to_id]
+    val = (ClipWindows(val_clips, mcfg.window, mcfg.window // 2, style_to_id, Augment.none(), windows.stats)
+           if val_clips else None)
+    if len(windows) < tcfg.batch_size:
+        raise InputError(data, f"only {len(windows)} training windows of {mcfg.window} frames; "
+                               f"need at least a batch ({tcfg.batch_size})")
+    per_epoch = len(windows) // tcfg.batch_size
+    total = tcfg.steps if tcfg.epochs is None else min(tcfg.steps, tcfg.epochs * per_epoch)
+
+    # --- model and optimiser ----------------------------------------------------------
+    model = DanceModel(mcfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+
+    def lr_at(step):  # linear warm-up, cosine decay to 5 %
+        if step < tcfg.warmup:
+            return (step + 1) / tcfg.warmup
+        p = (step - tcfg.warmup) / max(1, total - tcfg.warmup)
+        return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, p)))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_at)
+    pair_rng = torch.Generator().manual_seed(tcfg.seed + 1)
+    step = 0
+    if resume:
+        found = load_checkpoint(run_dir, {"model": model}, {"opt": opt}, {"sched": sched, "pairs": pair_rng})
+        step = found[0] if found else 0
+    log = CsvLog(run_dir / "log.csv", LOG_FIELDS)
+    log.rewind(step)
+    board = _tensorboard(run_dir)
+    meta = {"train_config": asdict(tcfg), "source": source, "data": str(data),
+            "train_songs": sorted({c.song for c in train_clips}), "layout": pixel_layout(train_clips)}
+
+    def save(step):
+        save_checkpoint(run_dir, step, {"model": model}, {"opt": opt}, {"sched": sched, "pairs": pair_rng},
+                        extra={"styles": names})
+
+    # --- the loop -----------------------------------------------------------------------
+    stop = StopFlag()
+    bar = tqdm(total=total, initial=step, desc="generator", file=sys.stderr,
+               disable=not (sys.stderr.isatty() if progress is None else progress))
+    started = time.time()
+    model.train()
+    while step < total and not stop.requested:
+        epoch, k = divmod(step, per_epoch)
+        windows.set_epoch(epoch)
+        order = torch.randperm(len(windows), generator=torch.Generator().manual_seed(tcfg.seed * 7919 + epoch))
+        idx = order[k * tcfg.batch_size:(k + 1) * tcfg.batch_size]
+        out = batch_losses(model, collate([windows[int(i)] for i in idx]), pair_rng, tcfg.contrastive)
+        opt.zero_grad(set_to_none=True)
+        out["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+        opt.step()
+        sched.step()
+        step += 1
+        bar.update(1)
+        row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], "seconds": round(time.time() - started, 1)}
+        row.update({k: round(out[k].item(), 5) for k in ("loss", "rcon", "rcon_init", "kl_init", "velocity", "style")})
+        if val is not None and (step % tcfg.eval_every == 0 or step == total):
+            v = validate(model, val, tcfg)
+            row.update(val_loss=round(v["loss"], 5), val_rcon=round(v["rcon"], 5))
+            bar.set_postfix(loss=row["loss"], val=row["val_loss"])
+        log.write(row)
+        if board is not None:
+            for key, value in row.items():
+                if key not in ("step", "epoch", "seconds"):
+                    board.add_scalar(key, value, step)
+        if step % tcfg.save_every == 0:
+            save(step)
+            _write_weights(run_dir, model, windows, names, train_clips, meta)
+    bar.close()
+    save(step)
+    stop.restore()
+    path = _write_weights(run_dir, model, windows, names, train_clips, meta)
+    if export is not None:
+        model_file_fp16(path, export)
+    log.close()
+    if board is not None:
+        board.close()
+    return path
+
+
+def _write_weights(run_dir, model, windows, names, train_clips, meta) -> Path:
+    path = run_dir / "generator.safetensors"
+    was_training = model.training
+    means = style_means(model, train_clips, names)
+    save_generator(path, model, windows.stats, names, means, meta["layout"], extra=meta)
+    model.train(was_training)
+    return path
+
+
+def model_file_fp16(src: str | Path, dst: str | Path) -> None:
+    """The shipped form of a trained generator file: the same content in fp16."""
+    from generator.weights import load_weights, save_weights
+    tensors, config, extra = load_weights(src, "generator")
+    save_weights(dst, tensors, "generator", config, extra, dtype=torch.float16)
+
+
+def _tensorboard(run_dir: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional
+        return None
+    return SummaryWriter(str(run_dir / "tensorboard"))
