@@ -20,9 +20,10 @@ from generator.constants import FPS, ONSET, RMS
 from generator.music import beats_from_features
 from generator.poses import PoseSequence
 from .body import HEIGHT_FRACTION, N_PARAMS, NEUTRAL, P, Body, clip_pose, forward
-from .moves import EASING, GROOVE, KEY_SHIFT, MOVES, STYLES, Move
+from .moves import EASING, GROOVE, HOLD_ACCENT, KEY_SHIFT, LOUD_PEAK_SPEED, MOVES, STYLES, Move
 
 MAX_STEP = 0.10        # no joint moves more than this many body heights in one frame
+MIN_PEAK_SPEED = 0.07  # body heights per second: the least mean joint speed between beats
 BEATS_PER_BAR = 4
 # Parameters that a key pose scales by the intensity (travel and jumps are set apart).
 _SCALED = [P[n] for n in P if n not in ("root_x", "lift")]
@@ -128,12 +129,16 @@ def _plan_keys(style: str, dancer: Dancer, n_beats: int, loud: np.ndarray, accen
         for i, b in enumerate(range(bar_start, bar_start + BEATS_PER_BAR)):
             if not 0 <= b < n_beats:
                 continue
-            amp = dancer.amplitude * (0.35 + 0.65 * loud[b]) * (0.9 + 0.2 * accent[b])
-            q, hop, step = _key_pose(move.keys[i % len(move.keys)], min(amp, 1.15), mirror)
+            amp = dancer.amplitude * (0.4 + 0.6 * loud[b] ** 1.5) * (0.9 + 0.2 * accent[b])
+            key = move.keys[i % len(move.keys)]
+            q, hop, step = _key_pose(key, min(amp, 1.15), mirror)
+            if i > 0 and key == move.keys[(i - 1) % len(move.keys)]:
+                for name, size in HOLD_ACCENT[style]:
+                    q[P[name]] += size * (1 if mirror else -1) ** (name in ("r_wrist", "l_wrist"))
             x = 0.6 * x if step is None else step * (0.5 + 0.5 * loud[b])
             q[P["root_x"]] = x
             for name, size in GROOVE[style]:
-                q[P[name]] += size * (0.4 + 0.6 * loud[b]) * ((b - phase) % 2 == 0)
+                q[P[name]] += size * (0.7 + 0.3 * loud[b]) * ((b - phase) % 2 == 0)
             keys[b] = q
             hops[b] = hop * 0.07 * (0.4 + 0.6 * loud[b])
     return clip_pose(keys), hops, names
@@ -150,23 +155,37 @@ def _trajectory(keys, hops, grid, T, easing) -> np.ndarray:
     return q
 
 
-def _limit_speed(keys, hops, grid, T, dancer: Dancer, size, iters: int = 4) -> np.ndarray:
-    """Shrink key-to-key changes wherever a joint would move more than MAX_STEP a frame."""
+def _fit_speed(keys, hops, grid, T, dancer: Dancer, size, loud, style: str, iters: int = 5) -> np.ndarray:
+    """Scale key-to-key changes so that the energy follows the music: between two beats the
+    mean joint speed peaks near a target that grows with the loudness (from MIN_PEAK_SPEED,
+    enough to mark every beat, to LOUD_PEAK_SPEED), and no joint moves more than MAX_STEP
+    body heights a frame."""
     height = HEIGHT_FRACTION * size[1]
-    for _ in range(iters):
+    target = MIN_PEAK_SPEED + (LOUD_PEAK_SPEED[style] - MIN_PEAK_SPEED) * loud ** 1.5
+    t = np.arange(1, T)
+    beat = np.clip(np.searchsorted(grid, t - 0.5, side="right") - 1, 0, len(grid) - 2)
+    for i in range(iters + 8):
         kp = forward(_trajectory(keys, hops, grid, T, dancer.easing), dancer.body, size)
-        step = np.linalg.norm(np.diff(kp, axis=0), axis=-1).max(-1) / height      # (T-1,)
-        t = np.arange(1, T)
-        beat = np.clip(np.searchsorted(grid, t - 0.5, side="right") - 1, 0, len(grid) - 2)
-        worst = np.zeros(len(grid))
-        np.maximum.at(worst, beat, step)
-        over = np.flatnonzero(worst > MAX_STEP * 0.97)
-        if len(over) == 0:
+        step = np.linalg.norm(np.diff(kp, axis=0), axis=-1) / height          # (T-1, 21)
+        worst, peak = np.zeros(len(grid)), np.full(len(grid), np.inf)
+        np.maximum.at(worst, beat, step.max(-1))
+        seen = np.zeros(len(grid), bool)
+        seen[beat] = True
+        peak[seen] = 0
+        np.maximum.at(peak, beat, step.mean(-1) * FPS)
+        ratio = np.ones(len(grid))
+        moving = seen & (peak > 1e-4)
+        ratio[moving] = np.clip(target[moving] / peak[moving], 0.6, 3.0)
+        ratio[np.abs(ratio - 1) < 0.05] = 1.0
+        fast = worst > MAX_STEP * 0.97
+        ratio[fast] = MAX_STEP * 0.95 / worst[fast]
+        if np.allclose(ratio, 1) or (i >= iters and not fast.any()):
             break
-        for b in over:
-            r = MAX_STEP * 0.95 / worst[b]
-            keys[b + 1] = keys[b] + r * (keys[b + 1] - keys[b])
-            hops[b] *= r
+        if i >= iters:              # the last passes only enforce the speed limit
+            ratio = np.where(fast, ratio, 1.0)
+        for b in np.flatnonzero(ratio != 1):
+            keys[b + 1] = clip_pose(keys[b] + ratio[b] * (keys[b + 1] - keys[b]))
+            hops[b] *= min(ratio[b], 1.0)
     return keys
 
 
@@ -183,12 +202,12 @@ def choreograph_params(features: np.ndarray, style: str, seed: int = 0, size=(25
     loud, accent = intensity_curve(features, fps)
     loud_b, accent_b = _at(loud, grid), _at(accent, grid)
     # Bars start on the beat phase with the strongest onsets (the likely downbeat).
-    inside = (grid >= 0) & (grid < T)
-    phase = int(np.argmax([accent_b[inside][p::BEATS_PER_BAR].mean() if inside[p:].any() else 0
-                           for p in range(BEATS_PER_BAR)]))
-    phase = (phase + int(np.argmax(inside))) % BEATS_PER_BAR
+    inside = np.flatnonzero((grid >= 0) & (grid < T))
+    strength = [accent_b[inside[p::BEATS_PER_BAR]].mean() if len(inside[p::BEATS_PER_BAR]) else 0.0
+                for p in range(BEATS_PER_BAR)]
+    phase = int((inside[0] if len(inside) else 0) + np.argmax(strength)) % BEATS_PER_BAR
     keys, hops, names = _plan_keys(style, dancer, len(grid), loud_b, accent_b, phase, rng)
-    keys = _limit_speed(keys, hops, grid, T, dancer, size)
+    keys = _fit_speed(keys, hops, grid, T, dancer, size, loud_b, style)
     return _trajectory(keys, hops, grid, T, dancer.easing), dancer, names
 
 

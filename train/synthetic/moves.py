@@ -109,9 +109,21 @@ EASING = {"popping": (2.0, 1.3), "locking": (1.3, 2.0), "anime": (2.0, 2.0)}
 # detector puts the dance beat) off the key pose; keys are shifted by this many frames
 # (measured with generator.metrics.dance_beats) so that the slow-down lands on the beat.
 KEY_SHIFT = {"popping": -1.5, "locking": 1.25, "anime": 0.0}
+# Peak mean joint speed (body heights/s) between two beats at the loudest music: popping
+# is controlled, locking big and fast, anime in between.
+LOUD_PEAK_SPEED = {"popping": 0.32, "locking": 0.52, "anime": 0.42}
 # Per-style groove added on top of every move, as (parameter, amplitude on even beats).
 GROOVE = {
-    "popping": (("lean", 3.0), ("r_shrug", 0.012), ("l_shrug", 0.012)),   # the muscle hit
-    "locking": (("r_knee", 16.0), ("l_knee", 16.0), ("r_hip", 4.0), ("l_hip", 4.0)),   # bounce
-    "anime": (("r_knee", 7.0), ("l_knee", 7.0), ("head_tilt", 6.0)),
+    "popping": (("lean", 4.0), ("r_shrug", 0.015), ("l_shrug", 0.015), ("head_tilt", 4.0)),  # the muscle hit
+    "locking": (("r_knee", 22.0), ("l_knee", 22.0), ("r_hip", 5.0), ("l_hip", 5.0),            # bounce
+                ("r_elbow", 12.0), ("l_elbow", 12.0), ("r_shrug", 0.015), ("l_shrug", 0.015)),
+    "anime": (("r_knee", 9.0), ("l_knee", 9.0), ("head_tilt", 7.0)),
+}
+# A key held for a beat (the same key twice in a row) still marks the beat with a small
+# accent: popping's hit, locking's wrist flick and shrug (the lock), anime's cute tilt.
+HOLD_ACCENT = {
+    "popping": (("lean", 6.0), ("head_turn", 18.0), ("r_shrug", 0.02), ("l_shrug", 0.02)),
+    "locking": (("r_wrist", 40.0), ("l_wrist", -40.0), ("head_tilt", 9.0), ("r_shrug", 0.03), ("l_shrug", 0.03),
+                ("r_elbow", 15.0), ("l_elbow", 15.0)),
+    "anime": (("head_tilt", 12.0), ("r_wrist", 30.0), ("l_wrist", 30.0)),
 }

@@ -235,6 +235,14 @@ def make_song(seed: int, seconds: float = 30.0, tempo: float | None = None) -> S
         m = min(len(dip), n - i)
         duck[i:i + m] = np.minimum(duck[i:i + m], 1 - dip[:m])
     mix = drums + duck * (lp(900, bass) + lp(3500, keys) + lp(5000, lead))
+    # Section loudness: quiet verses and breaks, a loud chorus (ramped over 50 ms).
+    level = np.full(n, SECTIONS["verse"][1], np.float32)
+    for start, stop, _, intensity in sections:
+        level[int(start * SR): int(stop * SR)] = intensity
+    level[: int(offset * SR)] = sections[0][3] if sections else 1.0
+    ramp = int(0.05 * SR)
+    level = np.convolve(level, np.ones(ramp) / ramp, mode="same").astype(np.float32)
+    mix *= 0.3 + 0.7 * level
     mix = np.tanh(0.8 * mix) / np.tanh(0.8)
     fade = min(n, int(0.05 * SR))
     mix[n - fade:] *= np.linspace(1, 0, fade)
