@@ -122,6 +122,8 @@ def test_ballroom_index_and_split():
 def test_ballroom_clip_real_data():
     (clip,) = load_ballroom(BALLROOM, split=None, names=["DANCE_W_24"])
     seq = next(s for s in ballroom_index(BALLROOM) if s.name == "DANCE_W_24")
+    from train.datasets import read_ballroom_skeletons
+    assert len(read_ballroom_skeletons(seq.folder)[0]) == seq.frames == 229
     assert isinstance(clip, DanceClip) and clip.style == "waltz" and clip.song == "DANCE_W_24"
     assert clip.poses.fps == FPS and clip.features.shape == (len(clip.poses), 36)
     assert abs(len(clip) - seq.duration * FPS) <= 2

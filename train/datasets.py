@@ -159,7 +159,7 @@ def ballroom_index(root: str | os.PathLike) -> list[BallroomSequence]:
         try:
             cfg = json.loads((folder / "config.json").read_text())
             start, end = float(cfg["start_position"]), float(cfg["end_position"])
-            frames = int(json.loads((folder / "skeletons.json").read_text())["length"])
+            frames = _skeleton_length(folder / "skeletons.json")
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise InputError(folder, f"unreadable ballroom sequence ({type(err).__name__}: {err})") from None
         ratio = (end - start) / max(frames, 1)
@@ -169,6 +169,14 @@ def ballroom_index(root: str | os.PathLike) -> list[BallroomSequence]:
     if not out:
         raise InputError(root, "no DANCE_* sequences with skeletons.json found")
     return out
+
+
+def _skeleton_length(path: Path) -> int:
+    """The "length" field, read from the file's head when it comes first (it does in this
+    set: parsing 37 files of ~3 MB just for it takes seconds), else from the whole file."""
+    with open(path, "rb") as fh:
+        m = re.match(rb'\s*\{\s*"length"\s*:\s*(\d+)\s*,', fh.read(64))
+    return int(m.group(1)) if m else int(json.loads(path.read_text())["length"])
 
 
 def read_ballroom_skeletons(folder: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
