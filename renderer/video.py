@@ -74,16 +74,17 @@ class VideoWriter:
         stream = soxr.ResampleStream(self.music.sample_rate, AUDIO_RATE, 1, dtype="float32")
         pending = np.zeros(0, np.float32)
         written, pos, block = 0, 0, 1024
+        ended = False
         while written < n:
             if len(pending) < block:
-                chunk = src[pos: pos + (1 << 16)]
-                pos += len(chunk)
-                last = pos >= len(src)
-                out = stream.resample_chunk(np.ascontiguousarray(chunk, np.float32), last=last) \
-                    if len(chunk) or last else np.zeros(0, np.float32)
-                pending = np.concatenate([pending, np.clip(out * np.float32(scale), -1.0, 1.0)])
-                if last and len(pending) < block:      # the song ended: pad with silence
+                if ended:                              # the song ended: pad with silence
                     pending = np.pad(pending, (0, block - len(pending)))
+                else:
+                    chunk = src[pos: pos + (1 << 16)]
+                    pos += len(chunk)
+                    ended = pos >= len(src)
+                    out = stream.resample_chunk(np.ascontiguousarray(chunk, np.float32), last=ended)
+                    pending = np.concatenate([pending, np.clip(out * np.float32(scale), -1.0, 1.0)])
             take = pending[: min(block, n - written)]
             pending = pending[len(take):]
             frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(take[None, :]), format="flt", layout="mono")
