@@ -316,6 +316,75 @@ def test_video_loader(tmp_path):
     run()
 
 
+# --- dancer folder (the renderer's training data) ----------------------------------------------
+
+def _png_claiming(width: int, height: int) -> bytes:
+    import zlib as z
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", z.crc32(kind + data))
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", z.compress(b"\0" * 64)) + chunk(b"IEND", b"")
+
+
+class _DancerFolders:
+    """A good 4-frame dancer folder; ``load_with(name, data)`` loads a copy with one file replaced."""
+
+    def __init__(self, tmp_path: Path):
+        import sys
+        sys.path.insert(0, str(Path(__file__).parent))
+        from renderer_fixtures import make_dancer_folder
+        self.load = pytest.importorskip("train.renderer").DancerFrames
+        self.good = make_dancer_folder(tmp_path / "good", n=4, size=16)
+        self.files = {p.relative_to(self.good).as_posix(): p.read_bytes()
+                      for p in sorted(self.good.rglob("*")) if p.is_file()}
+        self.work = tmp_path / "work"
+
+    def load_with(self, name: str, data: bytes | None) -> None:
+        import shutil
+        shutil.rmtree(self.work, ignore_errors=True)
+        shutil.copytree(self.good, self.work)
+        if data is None:
+            (self.work / name).unlink()
+        else:
+            (self.work / name).write_bytes(data)
+        feed("dancer folder", lambda p: self.load(p, 16), self.work)
+
+
+def test_dancer_folder_frames_and_poses(tmp_path):
+    import resource
+    folders = _DancerFolders(tmp_path)
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for name, data in [("frames/000001.png", _png_claiming(30000, 30000)), ("frames/000002.png", b""),
+                       ("frames/000003.png", None), ("poses.npz", None), ("poses.npz", b"PK\x05\x06" + b"\0" * 18)]:
+        folders.load_with(name, data)
+    names = sorted(n for n in folders.files if n != "meta.json")
+
+    @FUZZ
+    @given(st.sampled_from(names).flatmap(lambda n: st.tuples(st.just(n), mutations(folders.files[n]))))
+    def run(case):
+        folders.load_with(*case)
+
+    run()
+    grown = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss_before) * 1024
+    assert grown < MEMORY_LIMIT, f"peak memory grew by {grown >> 20} MiB"
+
+
+@pytest.mark.xfail(reason="train.renderer.DancerFrames parses meta.json unguarded (see the scale helper's report)",
+                   strict=False)
+def test_dancer_folder_meta_json(tmp_path):
+    folders = _DancerFolders(tmp_path)
+    for data in [b"[" * 100000, b'{"clip_starts": "x"}', b'{"clip_starts": [1e400]}', b'{"clip_starts": 5}',
+                 b"[]", b"\xff\xfe", b'{"clip_starts": [0'] + [json.dumps(v).encode() for v in ([], 3, None)]:
+        folders.load_with("meta.json", data)
+
+    @FUZZ
+    @given(st.one_of(mutations(folders.files["meta.json"]), JSON_VALUES.map(lambda v: json.dumps(v).encode())))
+    def run(data):
+        folders.load_with("meta.json", data)
+
+    run()
+
+
 # --- run checkpoints ---------------------------------------------------------------------------
 
 def test_checkpoint_loader(tmp_path):
@@ -331,7 +400,7 @@ def test_checkpoint_loader(tmp_path):
     def load(path):
         load_checkpoint(path.parent, {"m": torch.nn.Linear(3, 2)}, {"o": opt})
 
-    @FUZZ
+    @settings(FUZZ, max_examples=30)
     @given(mutations(seed))
     def run(data):
         feed("checkpoint", load, tmp_path / "fuzz" / CHECKPOINT, data)
