@@ -1,0 +1,100 @@
+"""Renderer speed at 256x256: frames per second for fp32 / bf16 x NCHW / channels_last, the
+generator's GMACs per frame and the achieved GFLOP/s, against the plain way (fp32, NCHW, eager,
+batch 1), and how close bf16 frames are to fp32 ones (PSNR).
+
+    python benchmarks/renderer.py [--weights W.safetensors] [--frames 60] [--threads 2]
+
+Frames are made one by one as ``Renderer.render`` makes them (each from the previous one), so
+the numbers are per-frame latency, not batch throughput. Also times a few alternative widths
+(--sweep) to show why the default architecture was chosen.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from renderer.networks import GeneratorConfig, build_generator, count_macs, generator_input  # noqa: E402
+from renderer.render import Renderer, cpu_has_fast_bf16  # noqa: E402
+
+SWEEP = {
+    "ngf16 k7 (pix2pixHD-like)": dict(ngf=16, outer_kernel=7),
+    "ngf16 k3": dict(ngf=16, outer_kernel=3),
+    "ngf8 k7": dict(ngf=8, outer_kernel=7),
+    "ngf8 k5 (default)": dict(ngf=8, outer_kernel=5),
+    "ngf8 k5 resize-up": dict(ngf=8, outer_kernel=5, upsample="resize"),
+    "ngf8 k3": dict(ngf=8, outer_kernel=3),
+}
+
+
+def time_frames(net, cfg: GeneratorConfig, size: int, frames: int, channels_last: bool, dtype) -> tuple[float, list]:
+    """Median seconds per frame of the sequential (temporal) loop; also the frames made."""
+    net = net.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    g = torch.Generator().manual_seed(0)
+    labels = torch.rand(frames + 3, 1, cfg.label_channels, size, size, generator=g) * 2 - 1
+    times, outs, prev = [], [], None
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+        for t in range(frames + 3):
+            t0 = time.perf_counter()
+            out = net(generator_input(labels[t].contiguous(memory_format=fmt), prev, cfg)).float()
+            times.append(time.perf_counter() - t0)
+            prev = out
+            outs.append(out)
+    return statistics.median(times[3:]), outs[3:]
+
+
+def psnr(a: list, b: list) -> float:
+    mse = float(np.mean([((x - y) ** 2).mean().item() for x, y in zip(a, b)])) / 4   # [-1,1] -> [0,1]
+    return 10 * np.log10(1 / max(mse, 1e-12))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--weights", help="renderer weights (default: the shipped dancer)")
+    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--size", type=int, default=256)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--sweep", action="store_true", help="also time other generator widths (fp32 channels_last)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    r = Renderer.from_pretrained(args.weights, device="cpu", precision="fp32")
+    cfg, net = r.config.generator, r.generator
+    macs = count_macs(net, torch.zeros(1, cfg.input_channels, args.size, args.size))
+    print(f"CPU capability {torch.backends.cpu.get_cpu_capability()}, fast bf16 (AMX/AVX512-BF16): "
+          f"{cpu_has_fast_bf16()}, threads {args.threads}, torch {torch.__version__}")
+    print(f"generator: {sum(p.numel() for p in net.parameters()) / 1e6:.2f} M parameters, "
+          f"{macs / 1e9:.3f} GMAC per {args.size}x{args.size} frame\n")
+    print("| precision | layout | ms/frame | fps | GFLOP/s | PSNR vs fp32 (dB) |\n|---|---|---|---|---|---|")
+    ref = None
+    for dtype, name in ((torch.float32, "fp32"), (torch.bfloat16, "bf16")):
+        for cl in (False, True):
+            dt, outs = time_frames(net, cfg, args.size, args.frames, cl, dtype)
+            if ref is None:
+                ref = outs
+            q = "reference" if outs is ref else f"{psnr(outs, ref):.1f}"
+            plain = " (plain way)" if dtype == torch.float32 and not cl else ""
+            print(f"| {name} | {'channels_last' if cl else 'NCHW'}{plain} | {1000 * dt:.1f} | {1 / dt:.1f} | "
+                  f"{2 * macs / dt / 1e9:.1f} | {q} |", flush=True)
+    print("\nauto precision here: " + ("bf16" if cpu_has_fast_bf16() else "fp32 (no AMX/AVX512-BF16: bf16 is slower)"))
+    if args.sweep:
+        print("\n| generator (4 downs, 3 blocks, cap 128) | GMAC | ms/frame (fp32 channels_last) | fps | GFLOP/s |"
+              "\n|---|---|---|---|---|")
+        for label, kw in SWEEP.items():
+            c = GeneratorConfig(**kw)
+            n = build_generator(c).eval()
+            m = count_macs(n, torch.zeros(1, c.input_channels, args.size, args.size))
+            dt, _ = time_frames(n, c, args.size, max(10, args.frames // 2), True, torch.float32)
+            print(f"| {label} | {m / 1e9:.3f} | {1000 * dt:.1f} | {1 / dt:.1f} | {2 * m / dt / 1e9:.1f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

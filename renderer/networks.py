@@ -1,0 +1,214 @@
+"""Generator and discriminator factories: a simplified pix2pixHD (Wang et al. 2018) with the
+Everybody-Dance-Now temporal input (Chan et al. 2019).
+
+``GlobalGenerator``: 7x7 (configurable) conv, ``n_downsample`` stride-2 convs, residual blocks
+at the bottleneck, then transposed-conv or resize-then-conv upsampling (the latter avoids
+checkerboards), a final conv and tanh; instance norm throughout. With ``temporal`` the input
+is the label map concatenated with the previously generated frame. ``LocalEnhancer`` wraps a
+global generator run at half resolution for 2x output. ``MultiscaleDiscriminator`` runs
+``num_d`` PatchGANs on an image pyramid and returns every layer's features (for feature
+matching); the temporal discriminator is the same class fed two consecutive frames.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass
+class GeneratorConfig:
+    label_channels: int = 3       # 3 for an RGB stick figure, 20 for one channel per limb
+    output_channels: int = 3
+    temporal: bool = True         # EDN: input also holds the previous generated frame
+    ngf: int = 16
+    n_downsample: int = 4
+    n_blocks: int = 3
+    max_channels: int = 128       # cap, so deep levels stay cheap
+    outer_kernel: int = 7         # first and last conv (pix2pixHD: 7)
+    upsample: str = "transpose"   # "transpose" (pix2pixHD) or "resize" (nearest + 3x3 conv)
+    padding: str = "reflect"      # "reflect" (pix2pixHD) or "zeros" (a little faster)
+    local_enhancer: bool = False  # 2x output with a full-resolution branch
+    ngf_local: int = 8
+
+    @property
+    def input_channels(self) -> int:
+        return self.label_channels + (self.output_channels if self.temporal else 0)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GeneratorConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown generator config keys {sorted(unknown)}")
+        return cls(**d)
+
+
+@dataclass
+class DiscriminatorConfig:
+    input_channels: int = 6       # label + image (temporal D: 2 labels + 2 images)
+    ndf: int = 16
+    n_layers: int = 3
+    num_d: int = 2
+    max_channels: int = 128
+
+
+def _norm(channels: int) -> nn.Module:
+    return nn.InstanceNorm2d(channels, affine=False)
+
+
+def _conv(cin, cout, k, stride=1, padding_mode="reflect") -> nn.Conv2d:
+    return nn.Conv2d(cin, cout, k, stride=stride, padding=k // 2, padding_mode=padding_mode)
+
+
+class ResnetBlock(nn.Module):
+    def __init__(self, channels: int, padding_mode: str = "reflect"):
+        super().__init__()
+        self.block = nn.Sequential(
+            _conv(channels, channels, 3, padding_mode=padding_mode), _norm(channels), nn.ReLU(True),
+            _conv(channels, channels, 3, padding_mode=padding_mode), _norm(channels))
+
+    def forward(self, x):
+        return x + self.block(x)
+
+
+def _up(cin: int, cout: int, mode: str, padding_mode: str) -> list[nn.Module]:
+    if mode == "transpose":
+        return [nn.ConvTranspose2d(cin, cout, 3, stride=2, padding=1, output_padding=1)]
+    if mode == "resize":
+        return [nn.Upsample(scale_factor=2, mode="nearest"), _conv(cin, cout, 3, padding_mode=padding_mode)]
+    raise ValueError(f"upsample must be 'transpose' or 'resize', got {mode!r}")
+
+
+def _channels(cfg: GeneratorConfig, level: int, ngf: int | None = None) -> int:
+    return min((ngf or cfg.ngf) * 2 ** level, cfg.max_channels)
+
+
+class GlobalGenerator(nn.Module):
+    """pix2pixHD's global generator. ``head`` gives the last feature map before the output
+    conv (used by the local enhancer); ``forward`` gives the image in [-1, 1]."""
+
+    def __init__(self, cfg: GeneratorConfig, in_channels: int | None = None):
+        super().__init__()
+        self.cfg = cfg
+        pm = "zeros" if cfg.padding == "zeros" else "reflect"
+        cin = cfg.input_channels if in_channels is None else in_channels
+        layers: list[nn.Module] = [_conv(cin, cfg.ngf, cfg.outer_kernel, padding_mode=pm), _norm(cfg.ngf), nn.ReLU(True)]
+        for i in range(cfg.n_downsample):
+            a, b = _channels(cfg, i), _channels(cfg, i + 1)
+            layers += [_conv(a, b, 3, stride=2, padding_mode=pm), _norm(b), nn.ReLU(True)]
+        bottleneck = _channels(cfg, cfg.n_downsample)
+        layers += [ResnetBlock(bottleneck, pm) for _ in range(cfg.n_blocks)]
+        for i in reversed(range(cfg.n_downsample)):
+            a, b = _channels(cfg, i + 1), _channels(cfg, i)
+            layers += _up(a, b, cfg.upsample, pm) + [_norm(b), nn.ReLU(True)]
+        self.head = nn.Sequential(*layers)
+        self.out = nn.Sequential(_conv(cfg.ngf, cfg.output_channels, cfg.outer_kernel, padding_mode=pm), nn.Tanh())
+
+    def forward(self, x):
+        return self.out(self.head(x))
+
+
+class LocalEnhancer(nn.Module):
+    """pix2pixHD's 2x local enhancer: the global generator sees the half-resolution input,
+    a full-resolution branch adds its features and refines."""
+
+    def __init__(self, cfg: GeneratorConfig):
+        super().__init__()
+        self.cfg = cfg
+        pm = "zeros" if cfg.padding == "zeros" else "reflect"
+        self.global_net = GlobalGenerator(cfg)
+        ngl, ngg = cfg.ngf_local, cfg.ngf
+        self.down = nn.Sequential(
+            _conv(cfg.input_channels, ngl, cfg.outer_kernel, padding_mode=pm), _norm(ngl), nn.ReLU(True),
+            _conv(ngl, ngg, 3, stride=2, padding_mode=pm), _norm(ngg), nn.ReLU(True))
+        self.up = nn.Sequential(
+            ResnetBlock(ngg, pm), ResnetBlock(ngg, pm),
+            *_up(ngg, ngl, cfg.upsample, pm), _norm(ngl), nn.ReLU(True),
+            _conv(ngl, cfg.output_channels, cfg.outer_kernel, padding_mode=pm), nn.Tanh())
+
+    def forward(self, x):
+        half = F.avg_pool2d(x, 3, stride=2, padding=1, count_include_pad=False)
+        return self.up(self.down(x) + self.global_net.head(half))
+
+
+def build_generator(cfg: GeneratorConfig) -> nn.Module:
+    return LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
+
+
+def generator_input(label: torch.Tensor, previous: torch.Tensor | None, cfg: GeneratorConfig) -> torch.Tensor:
+    """Concatenate the label map with the previous frame; ``None`` means a blank (black,
+    all -1) previous frame, as for the first frame of a video."""
+    if not cfg.temporal:
+        return label
+    if previous is None:
+        previous = label.new_full((label.shape[0], cfg.output_channels, *label.shape[2:]), -1.0)
+    return torch.cat([label, previous], 1)
+
+
+class NLayerDiscriminator(nn.Module):
+    """PatchGAN (70x70 at n_layers 3) returning the output of every layer."""
+
+    def __init__(self, cfg: DiscriminatorConfig):
+        super().__init__()
+        ch = lambda i: min(cfg.ndf * 2 ** i, cfg.max_channels)  # noqa: E731
+        layers = [nn.Sequential(nn.Conv2d(cfg.input_channels, cfg.ndf, 4, 2, 2), nn.LeakyReLU(0.2, True))]
+        for i in range(1, cfg.n_layers):
+            layers.append(nn.Sequential(nn.Conv2d(ch(i - 1), ch(i), 4, 2, 2), _norm(ch(i)), nn.LeakyReLU(0.2, True)))
+        last = cfg.n_layers
+        layers.append(nn.Sequential(nn.Conv2d(ch(last - 1), ch(last), 4, 1, 2), _norm(ch(last)), nn.LeakyReLU(0.2, True)))
+        layers.append(nn.Conv2d(ch(last), 1, 4, 1, 2))
+        self.layers = nn.ModuleList(layers)
+
+    def forward(self, x) -> list[torch.Tensor]:
+        feats = []
+        for layer in self.layers:
+            x = layer(x)
+            feats.append(x)
+        return feats
+
+
+class MultiscaleDiscriminator(nn.Module):
+    """``num_d`` PatchGANs at scales 1, 1/2, 1/4...; returns one feature list per scale
+    (the last item of each list is that scale's real/fake map)."""
+
+    def __init__(self, cfg: DiscriminatorConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.nets = nn.ModuleList(NLayerDiscriminator(cfg) for _ in range(cfg.num_d))
+
+    def forward(self, x) -> list[list[torch.Tensor]]:
+        out = []
+        for i, net in enumerate(self.nets):
+            if i:
+                x = F.avg_pool2d(x, 3, stride=2, padding=1, count_include_pad=False)
+            out.append(net(x))
+        return out
+
+
+def count_macs(model: nn.Module, example: torch.Tensor) -> int:
+    """Multiply-accumulates of the convolutions for one forward pass of ``example``."""
+    total = 0
+
+    def hook(mod, inputs, output):
+        nonlocal total
+        k = mod.kernel_size[0] * mod.kernel_size[1] * (mod.in_channels // mod.groups)
+        if isinstance(mod, nn.ConvTranspose2d):  # every input pixel scatters to k*out
+            total += inputs[0].numel() * mod.out_channels * mod.kernel_size[0] * mod.kernel_size[1] // mod.groups
+        else:
+            total += output.numel() * k
+
+    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))]
+    try:
+        with torch.no_grad():
+            model(example)
+    finally:
+        for h in handles:
+            h.remove()
+    return total
+
+
+def config_dict(cfg) -> dict:
+    return asdict(cfg)

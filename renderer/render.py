@@ -1,0 +1,172 @@
+"""Poses -> frames of one dancer, streamed.
+
+    r = Renderer.from_pretrained()             # shipped renderer/weights/default.safetensors
+    for rgb in r.render(r.normalize_poses(poses)):   # (H, W, 3) uint8, one at a time
+        ...
+
+Each frame is generated from its label map and the previous generated frame (EDN temporal
+smoothing; the first from a blank frame), so frames are made one by one with flat memory.
+Inference runs under ``inference_mode`` with channels_last; bf16 autocast is used only where
+the hardware has fast bf16 (CUDA, or a CPU with AMX / AVX512-BF16): on other CPUs bf16 is
+several times slower than fp32, so "auto" falls back to fp32 there.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import torch
+
+from generator.errors import InputError
+from generator.poses import PoseSequence
+from generator.weights import load_into, load_weights
+
+from .labelmap import label_channels, label_map
+from .networks import GeneratorConfig, build_generator, generator_input
+from .posenorm import PoseNormalizer, PoseStats
+
+KIND = "renderer"
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safetensors"
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+
+
+@dataclass
+class RendererConfig:
+    generator: GeneratorConfig = field(default_factory=GeneratorConfig)
+    size: int = 256               # square frames, the training size
+    label_mode: str = "rgb"       # renderer.labelmap mode
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RendererConfig":
+        return cls(GeneratorConfig.from_dict(d["generator"]), int(d["size"]), str(d["label_mode"]))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@lru_cache(maxsize=1)
+def cpu_has_fast_bf16() -> bool:
+    """True when the CPU has AMX or AVX512-BF16 (oneDNN then runs bf16 convs fast)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        flags = []
+    if any(f in flags for f in ("amx_bf16", "avx512_bf16")):
+        return True
+    return torch.backends.cpu.get_cpu_capability().upper().startswith(("AMX", "AVX512_BF16"))
+
+
+def resolve_device(device: str = "auto") -> torch.device:
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(None, "device 'cuda' asked for, but no CUDA GPU is available")
+    if device not in ("cpu",) and not device.startswith("cuda"):
+        raise InputError(None, f"device must be auto, cpu or cuda, got {device!r}")
+    return torch.device(device)
+
+
+def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
+    """The autocast dtype (float32 = no autocast). 'auto': bf16 on CUDA or fast-bf16 CPUs."""
+    if precision not in PRECISIONS:
+        raise InputError(None, f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        fast = device.type == "cuda" or cpu_has_fast_bf16()
+        return torch.bfloat16 if fast else torch.float32
+    if precision == "fp16" and device.type == "cpu":
+        return torch.bfloat16    # CPU autocast has no fast fp16 convs; bf16 is the half type there
+    return {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+
+
+class Renderer:
+    """A trained dancer: ``render(poses)`` streams RGB uint8 frames."""
+
+    def __init__(self, generator: torch.nn.Module, config: RendererConfig, target_stats: PoseStats | None = None,
+                 device: str = "auto", precision: str = "auto", source: str | None = None):
+        self.config = config
+        self.device = resolve_device(device)
+        self.dtype = resolve_precision(precision, self.device)
+        self.target_stats = target_stats
+        self.source = source
+        self.generator = generator.eval().to(self.device, memory_format=torch.channels_last)
+        self.generator.requires_grad_(False)
+
+    @property
+    def size(self) -> int:
+        return self.config.size
+
+    @property
+    def precision(self) -> str:
+        return {torch.float32: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}[self.dtype]
+
+    @classmethod
+    def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "auto",
+                        precision: str = "auto") -> "Renderer":
+        """Load a renderer weights file (None: the shipped default dancer)."""
+        path = Path(path) if path is not None else DEFAULT_WEIGHTS
+        tensors, config, extra = load_weights(path, KIND)
+        try:
+            cfg = RendererConfig.from_dict(config)
+            label_channels(cfg.label_mode)
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputError(path, f"renderer config is damaged ({err})") from None
+        net = build_generator(cfg.generator)
+        load_into(net, tensors, path)
+        stats = extra.get("dancer", {}).get("pose_stats")
+        return cls(net, cfg, PoseStats.from_dict(stats) if stats else None, device, precision, str(path))
+
+    # --- poses ----------------------------------------------------------------------------
+    def normalize_poses(self, poses: PoseSequence) -> PoseSequence:
+        """Map any poses into this dancer's frame (EDN global normalisation): her image size,
+        ankle lines and height. Without stored dancer stats, poses are only rescaled."""
+        if self.target_stats is None:
+            return rescale(poses, (self.size, self.size))
+        return PoseNormalizer.fit(poses, self.target_stats).apply(poses)
+
+    def label(self, keypoints: np.ndarray, confidence: np.ndarray, pose_size: tuple[int, int]) -> torch.Tensor:
+        s = self.size
+        kp = keypoints * (np.asarray([s / pose_size[0], s / pose_size[1]], np.float32))
+        lab = label_map(kp, confidence, (s, s), self.config.label_mode)
+        return torch.from_numpy(lab)[None]
+
+    # --- frames ---------------------------------------------------------------------------
+    @torch.inference_mode()
+    def render(self, poses: PoseSequence, smoothing: bool = True) -> Iterator[np.ndarray]:
+        """RGB uint8 frames (size x size x 3) one by one. ``smoothing=False`` feeds a blank
+        previous frame every time (EDN off), for comparison."""
+        poses.validate()
+        previous = None
+        cfg = self.config.generator
+        autocast = torch.autocast(self.device.type, dtype=self.dtype, enabled=self.dtype != torch.float32)
+        for t in range(len(poses)):
+            lab = self.label(poses.keypoints[t], poses.confidence[t], poses.size)
+            lab = lab.to(self.device).contiguous(memory_format=torch.channels_last)
+            with autocast:
+                out = self.generator(generator_input(lab, previous if smoothing else None, cfg))
+            out = out.float().clamp_(-1, 1)
+            previous = out
+            yield to_uint8(out[0])
+
+    @torch.inference_mode()
+    def render_frame(self, label: torch.Tensor, previous: torch.Tensor | None = None) -> torch.Tensor:
+        """One step on tensors: label (N, C, S, S) and previous frame (N, 3, S, S) in [-1, 1]."""
+        autocast = torch.autocast(self.device.type, dtype=self.dtype, enabled=self.dtype != torch.float32)
+        lab = label.to(self.device).contiguous(memory_format=torch.channels_last)
+        prev = None if previous is None else previous.to(self.device)
+        with autocast:
+            return self.generator(generator_input(lab, prev, self.config.generator)).float()
+
+
+def to_uint8(img: torch.Tensor) -> np.ndarray:
+    """(3, H, W) in [-1, 1] -> (H, W, 3) uint8."""
+    return ((img + 1) * 127.5).round_().clamp_(0, 255).to(torch.uint8).permute(1, 2, 0).cpu().numpy()
+
+
+def rescale(poses: PoseSequence, size: tuple[int, int]) -> PoseSequence:
+    sx, sy = size[0] / poses.size[0], size[1] / poses.size[1]
+    kp = poses.keypoints * np.asarray([sx, sy], np.float32)
+    return poses.replace(keypoints=kp, size=size)

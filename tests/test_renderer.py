@@ -1,0 +1,177 @@
+"""Renderer networks, pose normalisation, weights loading and inference paths."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from renderer_fixtures import dance, standing_pose  # noqa: E402
+
+from generator.errors import InputError
+from generator.poses import PoseSequence
+from generator.skeleton import J, N_JOINTS
+from generator.weights import save_weights
+from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator, build_generator,
+                               count_macs, generator_input)
+from renderer.posenorm import PoseNormalizer, PoseStats
+from renderer.render import KIND, Renderer, RendererConfig, cpu_has_fast_bf16, resolve_precision
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny models run fastest on one thread, above all on a shared machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+TINY = dict(ngf=4, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=16)
+
+
+@pytest.mark.parametrize("size", [32, 48, 64])
+@pytest.mark.parametrize("upsample", ["transpose", "resize"])
+def test_generator_shapes(size, upsample):
+    cfg = GeneratorConfig(**TINY, upsample=upsample)
+    g = build_generator(cfg)
+    x = generator_input(torch.randn(2, 3, size, size), None, cfg)
+    assert x.shape == (2, 6, size, size)
+    y = g(x)
+    assert y.shape == (2, 3, size, size)
+    assert y.abs().max() <= 1.0
+
+
+def test_local_enhancer_and_limb_labels():
+    cfg = GeneratorConfig(**TINY, local_enhancer=True, label_channels=20, temporal=False)
+    y = build_generator(cfg)(torch.randn(1, 20, 64, 64))
+    assert y.shape == (1, 3, 64, 64)
+
+
+@pytest.mark.parametrize("size", [32, 64])
+def test_multiscale_discriminator_features(size):
+    d = MultiscaleDiscriminator(DiscriminatorConfig(input_channels=12, ndf=4, n_layers=3, num_d=2))
+    out = d(torch.randn(2, 12, size, size))
+    assert len(out) == 2 and all(len(feats) == 5 for feats in out)
+    assert out[0][-1].shape[1] == 1 and out[0][-1].shape[-1] > out[1][-1].shape[-1]
+
+
+def test_mac_count_matches_hand_count():
+    cfg = GeneratorConfig(ngf=8, n_downsample=1, n_blocks=0, outer_kernel=3, max_channels=64)
+    macs = count_macs(build_generator(cfg), torch.zeros(1, 6, 16, 16))
+    hand = 16 * 16 * 6 * 8 * 9 + 8 * 8 * 8 * 16 * 9 + 8 * 8 * 16 * 8 * 9 + 16 * 16 * 8 * 3 * 9
+    assert macs == hand
+
+
+# --- pose normalisation ---------------------------------------------------------------------
+
+def _standing(n, height, feet_ys, centre_x, size=256):
+    kp = np.stack([standing_pose(height, y, centre_x) for y in np.resize(feet_ys, n)])
+    return PoseSequence(kp, np.ones((n, N_JOINTS), np.float32), 30.0, (size, size))
+
+
+def test_tall_far_dancer_maps_onto_short_target():
+    source = _standing(40, 150.0, [150.0], 100.0)            # tall, but standing far back (feet high)
+    target = _standing(40, 90.0, [235.0], 128.0)             # short, near the camera
+    out = PoseNormalizer.fit(source, target).apply(source)
+    feet = out.keypoints[:, [J["r_ankle"], J["l_ankle"], J["r_big_toe"], J["l_big_toe"]], 1].max(1)
+    height = feet - out.keypoints[:, J["nose"], 1]
+    target_height = 235.0 - target.keypoints[0, J["nose"], 1]
+    np.testing.assert_allclose(feet, 235.0, atol=0.5)
+    np.testing.assert_allclose(height, target_height, rtol=0.01)
+    assert out.size == target.size
+
+
+def test_depth_range_interpolates_between_near_and_far():
+    # The source walks from far (feet at 120, small) to near (feet at 200, big); so does the target.
+    n = 60
+    ys = np.linspace(120, 200, n)
+    src_kp = np.stack([standing_pose(60 + (y - 120) * 0.75, y, 128) for y in ys])
+    source = PoseSequence(src_kp, np.ones((n, N_JOINTS), np.float32), 30.0, (256, 256))
+    tys = np.linspace(150, 240, n)
+    tgt_kp = np.stack([standing_pose(40 + (y - 150) * 0.5, y, 100) for y in tys])
+    target = PoseSequence(tgt_kp, np.ones((n, N_JOINTS), np.float32), 30.0, (256, 256))
+    norm = PoseNormalizer.fit(source, target)
+    out = norm.apply(source).keypoints
+    s, t = norm.source, norm.target
+    feet = out[:, J["r_big_toe"], 1]
+    alpha = (ys - s.far_y) / (s.near_y - s.far_y)
+    np.testing.assert_allclose(feet, t.far_y + alpha * (t.near_y - t.far_y), atol=0.5)
+    assert feet[0] < feet[-1]
+    mid = n // 2   # half way, the height is half way between the target's far and near heights
+    h = feet[mid] - out[mid, J["nose"], 1]
+    assert t.far_height < h < t.near_height
+
+
+def test_pose_stats_roundtrip_and_missing_feet():
+    seq = dance(20, 128)
+    stats = PoseStats.of(seq)
+    assert PoseStats.from_dict(stats.to_dict()) == stats
+    broken = seq.replace(confidence=seq.confidence.copy())
+    broken.confidence[:, :] = 0
+    with pytest.raises(ValueError, match="feet and head"):
+        PoseStats.of(broken)
+
+
+# --- weights, inference ---------------------------------------------------------------------
+
+def _weights(tmp_path, temporal=True) -> Path:
+    cfg = RendererConfig(GeneratorConfig(**TINY, temporal=temporal), size=32, label_mode="rgb")
+    g = build_generator(cfg.generator)
+    path = tmp_path / "r.safetensors"
+    save_weights(path, g.state_dict(), KIND, cfg.to_dict(),
+                 extra={"dancer": {"pose_stats": PoseStats.of(dance(10, 32)).to_dict()}}, dtype=torch.float16)
+    return path
+
+
+def test_render_streams_frames(tmp_path):
+    r = Renderer.from_pretrained(_weights(tmp_path), device="cpu", precision="fp32")
+    seq = r.normalize_poses(dance(6, 128))
+    assert seq.size == (32, 32)
+    frames = r.render(seq)
+    first = next(frames)
+    assert first.shape == (32, 32, 3) and first.dtype == np.uint8
+    assert len(list(frames)) == 5
+    smooth = list(r.render(seq))
+    blank = list(r.render(seq, smoothing=False))
+    assert not np.array_equal(smooth[3], blank[3])   # the previous frame matters
+    np.testing.assert_array_equal(smooth[0], blank[0])
+
+
+def test_corrupt_weights_file_is_a_clear_error(tmp_path):
+    path = _weights(tmp_path)
+    data = path.read_bytes()
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match="bad.safetensors"):
+        Renderer.from_pretrained(bad)
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"not weights at all")
+    with pytest.raises(InputError, match="junk.safetensors"):
+        Renderer.from_pretrained(junk)
+    with pytest.raises(InputError, match="not found"):
+        Renderer.from_pretrained(tmp_path / "missing.safetensors")
+    other = tmp_path / "gen.safetensors"
+    save_weights(other, {"w": torch.zeros(2)}, "generator", {})
+    with pytest.raises(InputError, match="expected a 'renderer'"):
+        Renderer.from_pretrained(other)
+
+
+def test_precision_auto_follows_the_hardware():
+    cpu = torch.device("cpu")
+    assert resolve_precision("auto", cpu) == (torch.bfloat16 if cpu_has_fast_bf16() else torch.float32)
+    assert resolve_precision("fp32", cpu) == torch.float32
+    with pytest.raises(InputError):
+        resolve_precision("int8", cpu)
+
+
+@pytest.mark.skipif(not cpu_has_fast_bf16(), reason="CPU without AMX/AVX512-BF16: bf16 is not used here")
+def test_bf16_matches_fp32(tmp_path):
+    path = _weights(tmp_path)
+    seq = dance(4, 32)
+    a = np.stack(list(Renderer.from_pretrained(path, "cpu", "fp32").render(seq))).astype(np.float64)
+    b = np.stack(list(Renderer.from_pretrained(path, "cpu", "bf16").render(seq))).astype(np.float64)
+    psnr = 10 * np.log10(255 ** 2 / max(((a - b) ** 2).mean(), 1e-10))
+    assert psnr > 30

@@ -1,0 +1,102 @@
+"""Renderer training: a tiny renderer overfits a few frames; fine-tuning loads and changes weights."""
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from renderer_fixtures import dance, make_dancer_folder  # noqa: E402
+
+from generator.errors import InputError
+from generator.weights import load_weights
+from renderer.networks import GeneratorConfig
+from renderer.render import Renderer
+from train.cli import main as train_main
+from train.losses import LossConfig
+from train.renderer import TrainConfig, freeze, parameter_groups, train
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny models run fastest on one thread, above all on a shared machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+TINY = dict(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32)
+
+
+@pytest.fixture(scope="module")
+def dancer(tmp_path_factory):
+    return make_dancer_folder(tmp_path_factory.mktemp("dancer") / "d", n=10, size=32)
+
+
+def _log(run: Path) -> list[dict]:
+    with open(run / "log.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_tiny_renderer_overfits(dancer, tmp_path):
+    cfg = TrainConfig(size=32, steps=150, batch_size=2, lr=2e-3, log_every=10, val_every=150, sample_every=150,
+                      save_every=150, val_fraction=0.0, generator=GeneratorConfig(**TINY),
+                      losses=LossConfig(gan_start=100))
+    path = train(dancer, tmp_path / "run", cfg, progress=False)
+    rows = _log(tmp_path / "run")
+    first, last = rows[0], rows[-1]
+    assert float(last["l1"]) < 0.5 * float(first["l1"])
+    assert float(last["train_ssim"]) > max(0.8, float(first["train_ssim"]) + 0.15)
+    assert last["gan"] and last["temporal"] and float(last["loss_d"]) > 0   # the GAN terms ran
+    assert (tmp_path / "run" / "samples" / "step_000150.png").is_file()
+    r = Renderer.from_pretrained(path)
+    frames = list(r.render(r.normalize_poses(dance(3, 64))))
+    assert len(frames) == 3 and frames[0].shape == (32, 32, 3)
+
+
+def test_fine_tune_loads_weights_changes_them_and_freezes(dancer, tmp_path):
+    base = train(dancer, tmp_path / "base", TrainConfig(size=32, steps=5, generator=GeneratorConfig(**TINY),
+                                                        val_fraction=0.0, losses=LossConfig(gan=False)),
+                 progress=False)
+    before, _, _ = load_weights(base, "renderer")
+    out = tmp_path / "ft"
+    rc = train_main(["renderer", "--data", str(dancer), "-o", str(out), "--init", str(base), "--steps", "5",
+                     "--size", "32", "--freeze", "encoder", "--no-gan", "--export-fp16", str(tmp_path / "h.safetensors")])
+    assert rc == 0
+    after, config, extra = load_weights(out / "renderer.safetensors", "renderer")
+    assert config["generator"]["ngf"] == TINY["ngf"]          # architecture came from --init
+    groups = parameter_groups(Renderer.from_pretrained(base).generator)
+    for name in groups["encoder"]:
+        torch.testing.assert_close(after[name], before[name])  # frozen
+    changed = [n for n in groups["decoder"] if not torch.equal(after[n], before[n])]
+    assert changed
+    assert extra["training"]["init"] == str(base)
+    half, _, _ = load_weights(tmp_path / "h.safetensors", "renderer", dtype=torch.float16)
+    assert all(t.dtype == torch.float16 for t in half.values())
+
+
+def test_resume_continues_the_run(dancer, tmp_path):
+    cfg = lambda steps: TrainConfig(size=32, steps=steps, generator=GeneratorConfig(**TINY), val_fraction=0.0,  # noqa
+                                    save_every=3, log_every=1, losses=LossConfig(gan=False))
+    train(dancer, tmp_path / "run", cfg(3), progress=False)
+    train(dancer, tmp_path / "run", cfg(6), resume=True, progress=False)
+    steps = [int(r["step"]) for r in _log(tmp_path / "run")]
+    assert steps == [1, 2, 3, 4, 5, 6]
+
+
+def test_bad_inputs_are_clear_errors(dancer, tmp_path, capsys):
+    assert train_main(["renderer", "--data", str(tmp_path / "nope"), "-o", str(tmp_path / "r")]) == 2
+    assert "dancer folder not found" in capsys.readouterr().err
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\0" * 100)
+    assert train_main(["renderer", "--data", str(dancer), "-o", str(tmp_path / "r"), "--init", str(bad)]) == 2
+    assert "bad.safetensors" in capsys.readouterr().err
+    g = Renderer.from_pretrained(train(dancer, tmp_path / "b", TrainConfig(
+        size=32, steps=1, generator=GeneratorConfig(**TINY), losses=LossConfig(gan=False)), progress=False)).generator
+    with pytest.raises(InputError, match="matches no generator parameter"):
+        freeze(g, ("no_such_layer",))
+    assert np.isfinite(sum(p.sum().item() for p in g.parameters()))

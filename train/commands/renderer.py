@@ -1,0 +1,98 @@
+"""Train the dancer renderer (pix2pixHD + EDN) on a dancer folder, or fine-tune one (--init).
+
+From scratch:  dance2video-train renderer --data DANCER_DIR -o RUN_DIR [--steps N] [--size 256]
+Fine-tune:     dance2video-train renderer --data NEW_DANCER -o RUN_DIR --init W.safetensors
+               (lower learning rate and a short schedule by default; --freeze encoder ...)
+The run folder gets renderer.safetensors (the latest weights), log.csv, samples/*.png
+(label | generated | real) and a checkpoint; --resume continues it exactly.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from generator.errors import InputError
+
+FINE_TUNE_LR = 5e-5
+FINE_TUNE_STEPS = 1000
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--data", required=True, help="dancer folder (frames/, poses.npz, meta.json)")
+    p.add_argument("-o", "--out", required=True, help="run folder")
+    p.add_argument("--init", help="renderer weights to fine-tune from (.safetensors)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--steps", type=int, help="training steps (default 4000, fine-tuning 1000)")
+    p.add_argument("--size", type=int, default=256, help="training image size (square, default 256)")
+    p.add_argument("--batch-size", type=int, default=2, help="frame pairs per step (default 2)")
+    p.add_argument("--lr", type=float, help="learning rate (default 2e-4, fine-tuning 5e-5)")
+    p.add_argument("--progressive-steps", type=int, default=0, help="first steps at half size")
+    p.add_argument("--freeze", nargs="*", default=[], help="generator parts to freeze: encoder bottleneck decoder "
+                                                           "or parameter-name prefixes")
+    p.add_argument("--label-mode", choices=["rgb", "limbs"], default="rgb", help="label map kind (from scratch)")
+    p.add_argument("--ngf", type=int, default=8, help="generator base width")
+    p.add_argument("--n-downsample", type=int, default=4)
+    p.add_argument("--n-blocks", type=int, default=3)
+    p.add_argument("--outer-kernel", type=int, default=5, help="first/last conv kernel")
+    p.add_argument("--upsample", choices=["transpose", "resize"], default="transpose")
+    p.add_argument("--ndf", type=int, default=16, help="discriminator base width")
+    p.add_argument("--num-d", type=int, default=2, help="discriminator scales")
+    p.add_argument("--gan-start", type=int, default=0, help="step at which the GAN losses switch on")
+    p.add_argument("--no-gan", action="store_true", help="L1 + SSIM (+ VGG) only")
+    p.add_argument("--no-temporal", action="store_true", help="no temporal discriminator")
+    p.add_argument("--no-feature-matching", action="store_true")
+    p.add_argument("--l1-weight", type=float, default=10.0)
+    p.add_argument("--ssim-weight", type=float, default=5.0)
+    p.add_argument("--vgg-weights", help="local VGG19 weights (.safetensors, torchvision names) for the "
+                                         "perceptual loss; never downloaded")
+    p.add_argument("--save-every", type=int, default=250)
+    p.add_argument("--sample-every", type=int, default=250)
+    p.add_argument("--val-every", type=int, default=250)
+    p.add_argument("--max-minutes", type=float, default=0, help="stop and save after this long (0: no limit)")
+    p.add_argument("--cpu-clock", action="store_true", help="--max-minutes counts this process's CPU time")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="CPU threads (default: torch's)")
+    p.add_argument("--export-fp16", help="also write the final weights as fp16 here (for shipping)")
+
+
+def run(args) -> int:
+    from renderer.networks import DiscriminatorConfig, GeneratorConfig
+    from train.losses import LossConfig
+    from train.renderer import TrainConfig, WEIGHTS_NAME, train
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    for name in ("steps", "size", "batch_size", "save_every", "sample_every", "val_every"):
+        value = getattr(args, name)
+        if value is not None and value <= 0:
+            raise InputError(None, f"--{name.replace('_', '-')} must be positive, got {value}")
+    if not Path(args.data).is_dir():
+        raise InputError(args.data, "dancer folder not found")
+    if args.resume and not (Path(args.out) / "checkpoint.safetensors").exists() \
+            and not (Path(args.out) / "checkpoint.prev.safetensors").exists():
+        raise InputError(args.out, "--resume given, but the run folder has no checkpoint")
+    fine_tune = args.init is not None
+    cfg = TrainConfig(
+        size=args.size, batch_size=args.batch_size,
+        steps=args.steps or (FINE_TUNE_STEPS if fine_tune else TrainConfig.steps),
+        lr=args.lr or (FINE_TUNE_LR if fine_tune else TrainConfig.lr),
+        progressive_steps=args.progressive_steps, seed=args.seed, freeze=tuple(args.freeze),
+        budget_s=60 * args.max_minutes, budget_clock="cpu" if args.cpu_clock else "wall",
+        save_every=args.save_every, sample_every=args.sample_every, val_every=args.val_every,
+        generator=GeneratorConfig(ngf=args.ngf, n_downsample=args.n_downsample, n_blocks=args.n_blocks,
+                                  outer_kernel=args.outer_kernel, upsample=args.upsample),
+        discriminator=DiscriminatorConfig(ndf=args.ndf, num_d=args.num_d),
+        losses=LossConfig(gan=not args.no_gan, gan_start=args.gan_start, temporal_gan=not args.no_temporal,
+                          feature_matching=not args.no_feature_matching, l1_weight=args.l1_weight,
+                          ssim_weight=args.ssim_weight))
+    path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
+                 label_mode=args.label_mode, progress=os.isatty(2))
+    if args.export_fp16:
+        from generator.weights import load_weights, save_weights
+        from renderer.render import KIND
+        tensors, config, extra = load_weights(path, KIND)
+        save_weights(args.export_fp16, tensors, KIND, config, extra=extra, dtype=torch.float16)
+    print(Path(args.out) / WEIGHTS_NAME)
+    return 0

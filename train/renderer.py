@@ -1,0 +1,360 @@
+"""Train the renderer (simplified pix2pixHD + EDN temporal smoothing) on one dancer folder.
+
+Each step takes consecutive frame pairs (t-1, t): the generator makes frame t-1 from its label
+and a blank previous frame, then frame t from its label and that generated frame; L1 + SSIM
+(+ optional VGG) on both, and, once ``gan_start`` is reached, LSGAN + feature matching from a
+multi-scale image discriminator and a temporal discriminator on the pair. Fine-tuning starts
+from ``init`` weights (lower learning rate, optional frozen groups). Reads top to bottom.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from generator.errors import InputError
+from generator.poses import PoseSequence
+from generator.weights import load_into, load_weights, save_weights
+from renderer.labelmap import draw_skeleton, label_channels, label_map
+from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator,
+                               build_generator, generator_input)
+from renderer.posenorm import PoseStats
+from renderer.render import KIND, RendererConfig
+from train.checkpoint import CsvLog, StopFlag, load_checkpoint, save_checkpoint
+from train.losses import (LossConfig, VGG19Features, VGGLoss, feature_matching_loss, lsgan_loss, psnr,
+                          reconstruction_loss, ssim)
+
+WEIGHTS_NAME = "renderer.safetensors"
+LOG_FIELDS = ["step", "size", "seconds", "img_per_s", "lr", "loss_g", "l1", "ssim_loss", "vgg", "gan", "fm",
+              "temporal", "loss_d", "train_ssim", "train_psnr", "val_ssim", "val_psnr"]
+
+
+@dataclass
+class TrainConfig:
+    size: int = 256
+    steps: int = 4000
+    batch_size: int = 2             # pairs per step (each pair = 2 generated frames)
+    lr: float = 2e-4
+    beta1: float = 0.5
+    decay_from: float = 0.6         # linear lr decay to 0 over the last 40% of the steps
+    progressive_steps: int = 0      # this many first steps at half size (coarse to fine)
+    seed: int = 0
+    save_every: int = 250
+    sample_every: int = 250
+    log_every: int = 10
+    val_every: int = 250
+    val_fraction: float = 0.05      # the last frames of the folder, never trained on
+    freeze: tuple[str, ...] = ()    # "encoder", "bottleneck", "decoder" or parameter-name prefixes
+    budget_s: float = 0.0           # stop (and save) after this many seconds; 0 = no limit
+    budget_clock: str = "wall"      # "wall" or "cpu" (this process's CPU time: fair on a shared machine)
+    generator: GeneratorConfig = field(default_factory=GeneratorConfig)
+    discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
+    losses: LossConfig = field(default_factory=LossConfig)
+
+
+# --- data ------------------------------------------------------------------------------------
+
+class DancerFrames:
+    """A dancer folder in memory at the training size: frames, poses and stick-figure labels."""
+
+    def __init__(self, folder: str | Path, size: int, label_mode: str = "rgb"):
+        folder = Path(folder)
+        for need in ("frames", "poses.npz"):
+            if not (folder / need).exists():
+                raise InputError(folder, f"not a dancer folder: {need} is missing")
+        self.folder, self.size, self.label_mode = folder, size, label_mode
+        poses = PoseSequence.load(folder / "poses.npz")
+        paths = sorted((folder / "frames").glob("*.png")) + sorted((folder / "frames").glob("*.jpg"))
+        if len(paths) != len(poses):
+            raise InputError(folder, f"{len(paths)} frames but {len(poses)} poses")
+        self.meta = json.loads((folder / "meta.json").read_text()) if (folder / "meta.json").exists() else {}
+        scale = np.asarray([size / poses.size[0], size / poses.size[1]], np.float32)
+        self.poses = poses.replace(keypoints=poses.keypoints * scale, size=(size, size))
+        self.images = np.stack([self._read(p) for p in paths])
+        self.labels = np.stack([self._label(t) for t in range(len(poses))])
+        # Pairs (t-1, t) never straddle a cut between clips (meta "clip_starts", if given).
+        starts = set(int(s) for s in self.meta.get("clip_starts", [0]))
+        self.pair_ends = np.array([t for t in range(1, len(poses)) if t not in starts])
+
+    def _read(self, path: Path) -> np.ndarray:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise InputError(path, "cannot read image")
+        if img.shape[:2] != (self.size, self.size):
+            img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def _label(self, t: int) -> np.ndarray:
+        if self.label_mode == "rgb":   # stored as uint8 (4x smaller), same as label_map's values
+            return draw_skeleton(self.poses.keypoints[t], self.poses.confidence[t], (self.size,) * 2, joints=False)
+        return ((label_map(self.poses.keypoints[t], self.poses.confidence[t], (self.size,) * 2, "limbs") + 1)
+                * 127.5).round().astype(np.uint8).transpose(1, 2, 0)
+
+    def split(self, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+        """Pair ends for training and consecutive frame indices held out for validation."""
+        n_val = int(round(len(self.images) * val_fraction))
+        first_val = len(self.images) - n_val
+        return self.pair_ends[self.pair_ends < first_val], np.arange(first_val, len(self.images))
+
+    def batch(self, ends: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """(labels, images), each (B, 2, C, S, S) in [-1, 1], for pairs ending at ``ends``."""
+        idx = np.stack([ends - 1, ends], 1)
+        to_t = lambda a: torch.from_numpy(a).permute(0, 1, 4, 2, 3).float() / 127.5 - 1  # noqa: E731
+        return to_t(self.labels[idx]), to_t(self.images[idx])
+
+
+# --- model pieces -----------------------------------------------------------------------------
+
+def parameter_groups(gen: torch.nn.Module) -> dict[str, list[str]]:
+    """Names of the generator's parameters by part: encoder, bottleneck, decoder."""
+    from renderer.networks import ResnetBlock
+    core = getattr(gen, "global_net", gen)
+    prefix = "global_net." if core is not gen else ""
+    groups = {"encoder": [], "bottleneck": [], "decoder": []}
+    seen_block = False
+    for i, mod in enumerate(core.head):
+        part = "bottleneck" if isinstance(mod, ResnetBlock) else ("decoder" if seen_block else "encoder")
+        seen_block |= isinstance(mod, ResnetBlock)
+        groups[part] += [f"{prefix}head.{i}.{n}" for n, _ in mod.named_parameters()]
+    groups["decoder"] += [f"{prefix}out.{n}" for n, _ in core.out.named_parameters()]
+    return groups
+
+
+def freeze(gen: torch.nn.Module, names: tuple[str, ...]) -> int:
+    """Freeze groups or parameter-name prefixes; returns how many tensors were frozen."""
+    groups = parameter_groups(gen)
+    chosen = set()
+    for name in names:
+        if name in groups:
+            chosen |= set(groups[name])
+        else:
+            hits = {n for n, _ in gen.named_parameters() if n.startswith(name)}
+            if not hits:
+                raise InputError(None, f"--freeze {name!r} matches no generator parameter "
+                                       f"(groups: {', '.join(groups)})")
+            chosen |= hits
+    for n, p in gen.named_parameters():
+        if n in chosen:
+            p.requires_grad_(False)
+    return len(chosen)
+
+
+def load_init(path: str | Path) -> tuple[torch.nn.Module, RendererConfig]:
+    tensors, config, _ = load_weights(path, KIND)
+    try:
+        rcfg = RendererConfig.from_dict(config)
+    except (KeyError, TypeError, ValueError) as err:
+        raise InputError(path, f"renderer config is damaged ({err})") from None
+    gen = build_generator(rcfg.generator)
+    load_into(gen, tensors, path)
+    return gen, rcfg
+
+
+def export(gen: torch.nn.Module, rcfg: RendererConfig, data: DancerFrames, path: str | Path,
+           dtype: torch.dtype | None = None, training: dict | None = None) -> None:
+    """The weights file the Renderer loads: G, its config, the dancer's pose stats."""
+    dancer = {"pose_stats": PoseStats.of(data.poses).to_dict(), "label_mode": rcfg.label_mode,
+              "size": rcfg.size, "source": str(data.folder), "appearance": data.meta.get("appearance")}
+    save_weights(path, gen.state_dict(), KIND, rcfg.to_dict(), extra={"dancer": dancer, "training": training or {}},
+                 dtype=dtype)
+
+
+@torch.no_grad()
+def generate_sequence(gen, labels: torch.Tensor, gcfg: GeneratorConfig) -> torch.Tensor:
+    """Frames (T, 3, S, S) made one by one, each from the previous generated frame."""
+    out, prev = [], None
+    for t in range(labels.shape[0]):
+        lab = labels[t:t + 1].contiguous(memory_format=torch.channels_last)
+        prev = gen(generator_input(lab, prev, gcfg))
+        out.append(prev)
+    return torch.cat(out)
+
+
+def evaluate(gen, data: DancerFrames, idx: np.ndarray, gcfg: GeneratorConfig, size: int) -> tuple[float, float]:
+    if len(idx) == 0:
+        return float("nan"), float("nan")
+    labels, images = data.batch(idx[idx > 0])
+    labels, images = _resize(labels[:, 1], size), _resize(images[:, 1], size)
+    was = gen.training
+    gen.eval()
+    fake = generate_sequence(gen, labels, gcfg)
+    gen.train(was)
+    return float(ssim(fake, images)), float(psnr(fake, images))
+
+
+def _resize(x: torch.Tensor, size: int) -> torch.Tensor:
+    return x if x.shape[-1] == size else F.interpolate(x, size=(size, size), mode="area")
+
+
+def save_samples(path: Path, gen, data: DancerFrames, idx: np.ndarray, gcfg: GeneratorConfig, size: int) -> None:
+    """A grid: one row per sample, label | generated | real."""
+    labels, images = data.batch(idx)
+    labels, images = _resize(labels.flatten(0, 1), size), _resize(images.flatten(0, 1), size)
+    was = gen.training
+    gen.eval()
+    with torch.no_grad():
+        fake = torch.cat([generate_sequence(gen, labels[i:i + 2], gcfg)[1:] for i in range(0, len(labels), 2)])
+    gen.train(was)
+    rows = [torch.cat([labels[2 * i + 1, :3], fake[i], images[2 * i + 1]], 2) for i in range(len(fake))]
+    grid = ((torch.cat(rows, 1) + 1) * 127.5).clamp(0, 255).byte().permute(1, 2, 0).numpy()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+
+
+# --- the loop ---------------------------------------------------------------------------------
+
+def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str | Path | None = None,
+          resume: bool = False, vgg_weights: str | Path | None = None, label_mode: str = "rgb",
+          progress: bool = True) -> Path:
+    from tqdm import tqdm
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+
+    if init is not None:                       # fine-tune: architecture and label mode from the file
+        gen, init_cfg = load_init(init)
+        cfg.generator, label_mode = init_cfg.generator, init_cfg.label_mode
+    else:
+        cfg.generator.label_channels = label_channels(label_mode)
+        gen = build_generator(cfg.generator)
+    rcfg = RendererConfig(cfg.generator, cfg.size, label_mode)
+    data = DancerFrames(data_dir, cfg.size, label_mode)
+    train_ends, val_idx = data.split(cfg.val_fraction)
+    if len(train_ends) < cfg.batch_size:
+        raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
+    n_frozen = freeze(gen, tuple(cfg.freeze)) if cfg.freeze else 0
+
+    lc = cfg.losses
+    vgg = None
+    if vgg_weights is not None:
+        vgg, lc.vgg = VGGLoss(VGG19Features.from_file(vgg_weights)), True
+    cin = cfg.generator.label_channels + cfg.generator.output_channels
+    d_image = MultiscaleDiscriminator(DiscriminatorConfig(**{**asdict(cfg.discriminator), "input_channels": cin}))
+    d_temporal = MultiscaleDiscriminator(DiscriminatorConfig(**{**asdict(cfg.discriminator), "input_channels": 2 * cin}))
+    for m in (gen, d_image, d_temporal):
+        m.to(memory_format=torch.channels_last).train()
+    opt_g = torch.optim.Adam([p for p in gen.parameters() if p.requires_grad], lr=cfg.lr, betas=(cfg.beta1, 0.999))
+    opt_d = torch.optim.Adam(list(d_image.parameters()) + list(d_temporal.parameters()), lr=cfg.lr,
+                             betas=(cfg.beta1, 0.999))
+    models = {"G": gen, "D": d_image, "Dt": d_temporal}
+    optims, scheds = {"G": opt_g, "D": opt_d}, None
+
+    step = 0
+    if resume:
+        got = load_checkpoint(run_dir, models, optims, scheds)
+        step = got[0] if got else 0
+    (run_dir / "config.json").write_text(json.dumps({"train": asdict(cfg), "renderer": rcfg.to_dict(),
+                                                      "init": str(init) if init else None,
+                                                      "frozen_tensors": n_frozen}, indent=1, default=str))
+    log = CsvLog(run_dir / "log.csv", LOG_FIELDS)
+    if resume and step:
+        log.rewind(step)
+    sample_idx = np.linspace(1, max(1, len(data.images) - 1), 4).astype(int)
+    sample_idx = np.stack([sample_idx - 1, sample_idx], 1).ravel()
+    ends_per_epoch = len(train_ends) // cfg.batch_size
+    stop = StopFlag()
+    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc="renderer", unit="step")
+    t_start, t_last, imgs = time.time(), time.time(), 0
+    gcfg = cfg.generator
+    clock = time.process_time if cfg.budget_clock == "cpu" else time.time
+    budget_end = clock() + cfg.budget_s if cfg.budget_s > 0 else float("inf")
+
+    while step < cfg.steps and not stop.requested:
+        # Data order comes only from (seed, epoch); resuming mid-epoch continues the same order.
+        epoch, k = divmod(step, ends_per_epoch)
+        order = torch.randperm(len(train_ends), generator=torch.Generator().manual_seed(cfg.seed + epoch))
+        ends = train_ends[order[k * cfg.batch_size:(k + 1) * cfg.batch_size].numpy()]
+        labels, images = data.batch(ends)
+        size = cfg.size // 2 if step < cfg.progressive_steps else cfg.size
+        b = labels.shape[0]
+        labels = _resize(labels.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
+        images = _resize(images.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
+        lr = cfg.lr * min(1.0, max(0.0, (cfg.steps - step) / max(1.0, cfg.steps * (1 - cfg.decay_from))))
+        for opt in (opt_g, opt_d):
+            for group in opt.param_groups:
+                group["lr"] = lr
+        cl = lambda x: x.contiguous(memory_format=torch.channels_last)  # noqa: E731
+        l0, l1, r0, r1 = cl(labels[:, 0]), cl(labels[:, 1]), cl(images[:, 0]), cl(images[:, 1])
+
+        # Generator: two consecutive frames, the second conditioned on the first generated one.
+        f0 = gen(generator_input(l0, None, gcfg))
+        f1 = gen(generator_input(l1, f0, gcfg))
+        fake, real, lab = torch.cat([f0, f1]), torch.cat([r0, r1]), torch.cat([l0, l1])
+        terms = reconstruction_loss(fake, real, lc, vgg)
+        adversarial = lc.gan and step >= lc.gan_start
+        if adversarial:
+            d_image.requires_grad_(False)
+            d_temporal.requires_grad_(False)
+            pred_fake = d_image(torch.cat([lab, fake], 1))
+            terms["gan"] = lc.gan_weight * lsgan_loss(pred_fake, True)
+            pair_fake = torch.cat([l0, l1, f0, f1], 1)
+            pair_real = torch.cat([l0, l1, r0, r1], 1)
+            if lc.temporal_gan:
+                pred_tfake = d_temporal(pair_fake)
+                terms["temporal"] = lc.temporal_weight * lsgan_loss(pred_tfake, True)
+            if lc.feature_matching:
+                with torch.no_grad():
+                    pred_real = d_image(torch.cat([lab, real], 1))
+                terms["fm"] = lc.feature_matching_weight * feature_matching_loss(pred_fake, pred_real)
+        loss_g = sum(terms.values())
+        opt_g.zero_grad(set_to_none=True)
+        loss_g.backward()
+        opt_g.step()
+
+        # Discriminators: real pairs vs the generated ones (detached).
+        loss_d = torch.zeros(())
+        if adversarial:
+            d_image.requires_grad_(True)
+            d_temporal.requires_grad_(True)
+            fake_d = torch.cat([lab, fake.detach()], 1)
+            loss_d = 0.5 * (lsgan_loss(d_image(fake_d), False) + lsgan_loss(d_image(torch.cat([lab, real], 1)), True))
+            if lc.temporal_gan:
+                loss_d = loss_d + 0.5 * (lsgan_loss(d_temporal(pair_fake.detach()), False)
+                                         + lsgan_loss(d_temporal(pair_real), True))
+            opt_d.zero_grad(set_to_none=True)
+            loss_d.backward()
+            opt_d.step()
+        step += 1
+        imgs += 2 * b
+        bar.update(1)
+
+        row = None
+        out_of_time = clock() >= budget_end
+        last = step == cfg.steps or out_of_time
+        if step % cfg.log_every == 0 or last:
+            now = time.time()
+            with torch.no_grad():
+                row = {"step": step, "size": size, "seconds": round(now - t_start, 1),
+                       "img_per_s": round(imgs / max(now - t_last, 1e-6), 2), "lr": lr,
+                       "loss_g": float(loss_g.detach()), "loss_d": float(loss_d.detach()),
+                       "train_ssim": float(ssim(fake, real)), "train_psnr": float(psnr(fake, real))}
+            for key, name in (("l1", "l1"), ("ssim", "ssim_loss"), ("vgg", "vgg"), ("gan", "gan"), ("fm", "fm"),
+                              ("temporal", "temporal")):
+                if key in terms:
+                    row[name] = float(terms[key].detach())
+            t_last, imgs = now, 0
+            bar.set_postfix(loss=f"{row['loss_g']:.3f}", ssim=f"{row['train_ssim']:.3f}")
+        if step % cfg.val_every == 0 or last:
+            row = row or {"step": step, "size": size, "seconds": round(time.time() - t_start, 1)}
+            row["val_ssim"], row["val_psnr"] = evaluate(gen, data, val_idx, gcfg, cfg.size)
+        if row is not None:
+            log.write(row)
+        if step % cfg.sample_every == 0 or last:
+            save_samples(run_dir / "samples" / f"step_{step:06d}.png", gen, data, sample_idx, gcfg, cfg.size)
+        if step % cfg.save_every == 0 or last or stop.requested:
+            save_checkpoint(run_dir, step, models, optims, scheds, extra={"epoch": epoch})
+            export(gen, rcfg, data, run_dir / WEIGHTS_NAME, training={"step": step, "init": str(init) if init else None})
+        if out_of_time:
+            break
+    bar.close()
+    log.close()
+    stop.restore()
+    if step and not (run_dir / WEIGHTS_NAME).exists():
+        export(gen, rcfg, data, run_dir / WEIGHTS_NAME, training={"step": step})
+    return run_dir / WEIGHTS_NAME
