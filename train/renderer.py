@@ -60,6 +60,27 @@ class TrainConfig:
 
 # --- data ------------------------------------------------------------------------------------
 
+def read_meta(path: Path) -> dict:
+    if not path.exists():
+        return {}
+    try:
+        meta = json.loads(path.read_bytes())
+    except (ValueError, RecursionError) as err:
+        raise InputError(path, f"not valid JSON ({str(err)[:80]})") from None
+    if not isinstance(meta, dict):
+        raise InputError(path, f"must hold a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+def clip_starts(meta: dict, n: int, path: Path) -> set[int]:
+    """First frames of the clips in the folder (a pair never spans two clips)."""
+    starts = meta.get("clip_starts", [0])
+    if not isinstance(starts, list) or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < max(n, 1)
+                                               for s in starts):
+        raise InputError(path, f"clip_starts must be a list of frame indices below {n}")
+    return set(starts)
+
+
 class DancerFrames:
     """A dancer folder in memory at the training size: frames, poses and stick-figure labels."""
 
@@ -73,13 +94,13 @@ class DancerFrames:
         paths = sorted((folder / "frames").glob("*.png")) + sorted((folder / "frames").glob("*.jpg"))
         if len(paths) != len(poses):
             raise InputError(folder, f"{len(paths)} frames but {len(poses)} poses")
-        self.meta = json.loads((folder / "meta.json").read_text()) if (folder / "meta.json").exists() else {}
+        self.meta = read_meta(folder / "meta.json")
         scale = np.asarray([size / poses.size[0], size / poses.size[1]], np.float32)
         self.poses = poses.replace(keypoints=poses.keypoints * scale, size=(size, size))
         self.images = np.stack([self._read(p) for p in paths])
         self.labels = np.stack([self._label(t) for t in range(len(poses))])
         # Pairs (t-1, t) never straddle a cut between clips (meta "clip_starts", if given).
-        starts = set(int(s) for s in self.meta.get("clip_starts", [0]))
+        starts = clip_starts(self.meta, len(poses), folder / "meta.json")
         self.pair_ends = np.array([t for t in range(1, len(poses)) if t not in starts])
 
     def _read(self, path: Path) -> np.ndarray:
