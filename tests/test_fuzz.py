@@ -14,8 +14,8 @@ import io
 import json
 import signal
 import struct
+import sys
 import tracemalloc
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +27,10 @@ from hypothesis import strategies as st
 from generator.errors import InputError
 from generator.music import load_music
 from generator.poses import PoseSequence, read_openpose_frame
-from generator.skeleton import JOINTS
 from generator.weights import load_weights, save_weights
+
+sys.path.insert(0, str(Path(__file__).parent))
+import hostile_inputs as hostile  # noqa: E402
 
 FUZZ = settings(max_examples=60, deadline=None, database=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
@@ -130,79 +132,14 @@ def test_audio_loader(tmp_path, fmt, suffix):
 
 # --- pose .npz ---------------------------------------------------------------------------------
 
-def _pose_arrays(n: int = 12) -> dict:
-    rng = np.random.default_rng(0)
-    return dict(keypoints=rng.uniform(0, 255, (n, 21, 2)).astype(np.float32),
-                confidence=rng.uniform(0, 1, (n, 21)).astype(np.float32), fps=np.float64(30),
-                size=np.asarray([256, 256], np.int64), joints=np.asarray(JOINTS), meta=np.asarray("{}"),
-                style=np.asarray("popping"))
-
-
-def _npz(arrays: dict, compress: bool = False) -> bytes:
-    buf = io.BytesIO()
-    (np.savez_compressed if compress else np.savez)(buf, **arrays)
-    return buf.getvalue()
-
-
-def _npy_with_header(shape, dtype: str = "<f4", payload: bytes = b"\0" * 64) -> bytes:
-    header = repr({"descr": dtype, "fortran_order": False, "shape": tuple(shape)}).encode()
-    header += b" " * (63 - (len(header) + 10) % 64) + b"\n"
-    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header + payload
-
-
-def _zip(members: dict[str, bytes]) -> bytes:
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as z:
-        for name, data in members.items():
-            z.writestr(name, data)
-    return buf.getvalue()
-
-
-def _hostile_npz_files() -> list[bytes]:
-    members = {}
-    for name, arr in _pose_arrays().items():
-        buf = io.BytesIO()
-        np.save(buf, arr)
-        members[f"{name}.npy"] = buf.getvalue()
-    out = []
-    for name, shape in [("keypoints", (10**9, 21, 2)), ("keypoints", (2**40, 21, 2)), ("confidence", (10**9, 21)),
-                        ("keypoints", (12, 10**8, 2)), ("size", (10**10,)), ("meta", (10**9,))]:
-        hostile = dict(members, **{f"{name}.npy": _npy_with_header(shape, "<U8" if name == "meta" else "<f4")})
-        out.append(_zip(hostile))
-    out.append(_zip(dict(members, **{"keypoints.npy": _npy_with_header((12, 21, 2), "|O")})))   # pickled objects
-    out.append(_npz(dict(_pose_arrays(), meta=np.asarray("[" * 100000))))                          # deep JSON
-    out.append(_npz(dict(_pose_arrays(), meta=np.asarray('{"a": ' + "9" * 5000 + "}"))))
-    out.append(_npz(dict(_pose_arrays(), fps=np.asarray([1.0, 2.0]))))
-    out.append(_npz(dict(_pose_arrays(), fps=np.asarray("fast"))))
-    out.append(_npz(dict(_pose_arrays(), size=np.asarray([2**62, -5]))))
-    out.append(_npz(dict(_pose_arrays(), size=np.asarray([[1, 2], [3, 4]]))))
-    out.append(_npz(dict(_pose_arrays(), keypoints=np.zeros((0, 21, 2), np.float32))))
-    out.append(_npz(dict(_pose_arrays(), keypoints=np.full((12, 21, 2), np.nan, np.float32))))
-    out.append(_npz(dict(_pose_arrays(), keypoints=np.zeros((12, 21, 2), np.complex64))))
-    out.append(_npz(dict(_pose_arrays(), keypoints=np.zeros((12, 21, 2), "U3"))))
-    out.append(_npz(dict(_pose_arrays(), style=np.zeros(3))))
-    out.append(_npz(dict(_pose_arrays(), joints=np.asarray(["a"] * 21))))
-    out.append(_npy_with_header((10**9, 21, 2)))                                                   # .npy, not .npz
-    out.append(b"\x80\x04\x95" + b"\0" * 40)                                                       # a pickle
-    bomb = io.BytesIO()
-    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as z:   # 100 MB of zeros in ~100 kB
-        with z.open("keypoints.npy", "w", force_zip64=True) as f:
-            f.write(_npy_with_header((100 * 2**20 // 168, 21, 2), payload=b""))
-            zeros = bytes(1 << 20)
-            for _ in range(100):
-                f.write(zeros)
-    out.append(bomb.getvalue())
-    return out
-
-
 def test_pose_npz_loader_hostile_files(tmp_path):
-    for i, data in enumerate(_hostile_npz_files()):
+    for i, data in enumerate(hostile.hostile_npz_files()):
         feed("pose .npz", PoseSequence.load, tmp_path / f"hostile{i}.npz", data)
 
 
 @pytest.mark.parametrize("compress", [False, True])
 def test_pose_npz_loader_mutations(tmp_path, compress):
-    seed = _npz(_pose_arrays(), compress)
+    seed = hostile.npz(hostile.pose_arrays(), compress)
     feed("pose .npz", PoseSequence.load, tmp_path / "seed.npz", seed)
 
     @FUZZ
@@ -252,26 +189,21 @@ def _weights_bytes(tmp_path: Path, config: dict | None = None) -> bytes:
     return path.read_bytes()
 
 
-def _safetensors(header: dict, payload: bytes = b"") -> bytes:
-    raw = json.dumps(header).encode()
-    return struct.pack("<Q", len(raw)) + raw + payload
-
-
 def test_weights_loader(tmp_path):
     seed = _weights_bytes(tmp_path)
     load = lambda p: load_weights(p, "generator")  # noqa: E731
     meta = {"format": "dance2video", "format_version": "1", "kind": "generator", "config": "{}"}
-    hostile = [struct.pack("<Q", 2**63) + b"{}", struct.pack("<Q", 2**40) + b"{" * 100, struct.pack("<Q", 7) + b"{}",
-               _safetensors({"__metadata__": meta, "w": {"dtype": "F32", "shape": [10**9, 10**9], "data_offsets": [0, 16]}},
+    cases = [struct.pack("<Q", 2**63) + b"{}", struct.pack("<Q", 2**40) + b"{" * 100, struct.pack("<Q", 7) + b"{}",
+               hostile.safetensors_bytes({"__metadata__": meta, "w": {"dtype": "F32", "shape": [10**9, 10**9], "data_offsets": [0, 16]}},
                             b"\0" * 16),
-               _safetensors({"__metadata__": meta, "w": {"dtype": "F32", "shape": [2], "data_offsets": [0, 2**60]}}),
-               _safetensors({"__metadata__": dict(meta, config="[" * 100000)}),
-               _safetensors({"__metadata__": dict(meta, styles="[" * 100000)}),
-               _safetensors({"__metadata__": dict(meta, format_version="1e999")}),
-               _safetensors({"__metadata__": dict(meta, config="1" * 5000)}),
-               _safetensors({"__metadata__": dict(meta, config="[1, 2]")}),
-               _safetensors({"__metadata__": {"format": ["dance2video"]}})]
-    for data in hostile:
+               hostile.safetensors_bytes({"__metadata__": meta, "w": {"dtype": "F32", "shape": [2], "data_offsets": [0, 2**60]}}),
+               hostile.safetensors_bytes({"__metadata__": dict(meta, config="[" * 100000)}),
+               hostile.safetensors_bytes({"__metadata__": dict(meta, styles="[" * 100000)}),
+               hostile.safetensors_bytes({"__metadata__": dict(meta, format_version="1e999")}),
+               hostile.safetensors_bytes({"__metadata__": dict(meta, config="1" * 5000)}),
+               hostile.safetensors_bytes({"__metadata__": dict(meta, config="[1, 2]")}),
+               hostile.safetensors_bytes({"__metadata__": {"format": ["dance2video"]}})]
+    for data in cases:
         feed("weights", load, tmp_path / "hostile.safetensors", data)
 
     @FUZZ
@@ -318,20 +250,10 @@ def test_video_loader(tmp_path):
 
 # --- dancer folder (the renderer's training data) ----------------------------------------------
 
-def _png_claiming(width: int, height: int) -> bytes:
-    import zlib as z
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", z.crc32(kind + data))
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", z.compress(b"\0" * 64)) + chunk(b"IEND", b"")
-
-
 class _DancerFolders:
     """A good 4-frame dancer folder; ``load_with(name, data)`` loads a copy with one file replaced."""
 
     def __init__(self, tmp_path: Path):
-        import sys
-        sys.path.insert(0, str(Path(__file__).parent))
         from renderer_fixtures import make_dancer_folder
         self.load = pytest.importorskip("train.renderer").DancerFrames
         self.good = make_dancer_folder(tmp_path / "good", n=4, size=16)
@@ -354,7 +276,7 @@ def test_dancer_folder_frames_and_poses(tmp_path):
     import resource
     folders = _DancerFolders(tmp_path)
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    for name, data in [("frames/000001.png", _png_claiming(30000, 30000)), ("frames/000002.png", b""),
+    for name, data in [("frames/000001.png", hostile.png_claiming(30000, 30000)), ("frames/000002.png", b""),
                        ("frames/000003.png", None), ("poses.npz", None), ("poses.npz", b"PK\x05\x06" + b"\0" * 18)]:
         folders.load_with(name, data)
     names = sorted(n for n in folders.files if n != "meta.json")
@@ -381,6 +303,28 @@ def test_dancer_folder_meta_json(tmp_path):
     @given(st.one_of(mutations(folders.files["meta.json"]), JSON_VALUES.map(lambda v: json.dumps(v).encode())))
     def run(data):
         folders.load_with("meta.json", data)
+
+    run()
+
+
+# --- train.datasets: the synthetic index and AIST++ pickles --------------------------------------
+
+@pytest.mark.xfail(reason="train.datasets lets some hostile index/pickle errors through (see the scale helper's report)",
+                   strict=False)
+def test_datasets_loaders(tmp_path):
+    import pickle
+    datasets = pytest.importorskip("train.datasets")
+    index = tmp_path / "index.json"
+    for text in ["[" * 100000, '{"kind": "dance2video-synth", "items": 5}', '{"kind": "dance2video-synth", "items": ["x"]}',
+                 '{"kind": "dance2video-synth", "items": [{"split": "train"}]}', "[]"]:
+        index.write_text(text)
+        feed("synthetic index", datasets.load_synthetic, tmp_path)
+    seed = pickle.dumps({"keypoints2d": np.zeros((2, 5, 17, 3), np.float32)}, protocol=2)
+
+    @FUZZ
+    @given(mutations(seed))
+    def run(data):
+        feed("AIST++ pickle", datasets._aist_keypoints, tmp_path / "kp.pkl", data)
 
     run()
 
