@@ -68,10 +68,17 @@ def write_wav(path: Path, y: np.ndarray) -> None:
     sf.write(str(path), y, SAMPLE_RATE, subtype="PCM_16")
 
 
+# The child reports its own high-water mark: ru_maxrss would include the forked copy of
+# this (large) benchmark process, since it survives execve.
+_COLD = ("import sys\nfrom renderer.cli import main\ncode = main(sys.argv[1:])\n"
+         "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
+         "print('VMHWM', hwm[0].split()[1] if hwm else 0, file=sys.stderr)\nsys.exit(code)")
+
+
 def cold_run(audio: Path, out: Path) -> dict:
-    """A fresh CLI process: wall, CPU and peak RSS of that process alone."""
+    """A fresh CLI process: wall, CPU (os.wait4) and peak RSS (VmHWM) of that process alone."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "renderer.cli", "features", str(audio), "-o", str(out)],
+    proc = subprocess.Popen([sys.executable, "-c", _COLD, "features", str(audio), "-o", str(out)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
@@ -80,8 +87,9 @@ def cold_run(audio: Path, out: Path) -> dict:
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         raise RuntimeError(f"features failed on {audio}: {stderr.strip()}")
-    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime, "rss_mb": usage.ru_maxrss / 1024,
-            "stdout": stdout.strip()}
+    hwm = [line.split()[1] for line in stderr.splitlines() if line.startswith("VMHWM")]
+    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime,
+            "rss_mb": int(hwm[0]) / 1024 if hwm else float("nan"), "stdout": stdout.strip()}
 
 
 def warm_run(audio: Path, repeats: int = 2, impl=None) -> dict:
@@ -209,8 +217,8 @@ def main(argv=None) -> int:
                 ref = warm_run(path, repeats=1, impl=librosa_features)
                 seconds = len(ours["features"]) / 30
                 d = np.abs(ours["features"] - ref["features"])
-                print(f"  {name:<18} librosa warm {ref['wall']:.2f} s (RTF {seconds / ref['wall']:.0f}), "
-                      f"ours {ours['wall']:.2f} s (RTF {seconds / ours['wall']:.0f}); max diff MFCC "
+                print(f"  {name:<18} librosa warm {ref['wall']:.2f} s wall {ref['cpu']:.2f} s CPU, "
+                      f"ours {ours['wall']:.2f} s wall {ours['cpu']:.2f} s CPU; max diff MFCC "
                       f"{d[:, :20].max():.1e}, chroma {d[:, 20:32].max():.1e}, pitch {d[:, 32].max():.1e}, "
                       f"RMS {d[:, 33].max():.1e}, onset {d[:, 34].max():.1e}, beat flags differing "
                       f"{int(d[:, 35].sum())}")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-TEMPOGRAM_BLOCK = 4096  # frames per block of the time-averaged tempogram
+TEMPOGRAM_BLOCK = 1024  # frames per block of the time-averaged tempogram (~15 MB of temporaries)
 
 
 def mean_tempogram(onset: np.ndarray, win_length: int) -> np.ndarray:
