@@ -291,8 +291,6 @@ def test_dancer_folder_frames_and_poses(tmp_path):
     assert grown < MEMORY_LIMIT, f"peak memory grew by {grown >> 20} MiB"
 
 
-@pytest.mark.xfail(reason="train.renderer.DancerFrames parses meta.json unguarded (see the scale helper's report)",
-                   strict=False)
 def test_dancer_folder_meta_json(tmp_path):
     folders = _DancerFolders(tmp_path)
     for data in [b"[" * 100000, b'{"clip_starts": "x"}', b'{"clip_starts": [1e400]}', b'{"clip_starts": 5}',
