@@ -44,6 +44,8 @@ LIMITS = {
 LOW = np.array([LIMITS[n][0] for n in PARAMS], np.float64)
 HIGH = np.array([LIMITS[n][1] for n in PARAMS], np.float64)
 
+SHIN_INWARD = 15.0
+
 NEUTRAL = np.zeros(N_PARAMS)
 NEUTRAL[[P["r_shoulder"], P["l_shoulder"]]] = 12
 NEUTRAL[[P["r_elbow"], P["l_elbow"]]] = -12
@@ -119,7 +121,9 @@ def forward(params: np.ndarray, body: Body = Body(), size: tuple[int, int] = (25
         kp[:, J[hip]] = np.stack([s * body.hip * cos_turn, np.zeros(T)], -1)
         thigh = s * col(a_hip)
         kp[:, J[knee]] = kp[:, J[hip]] + body.thigh * _dir(thigh)
-        shin = thigh - s * col(a_knee)
+        # Seen from the front a bent knee points outward; the shin never crosses inward
+        # past SHIN_INWARD degrees (legs would cross).
+        shin = thigh - s * np.minimum(col(a_knee), col(a_hip) + SHIN_INWARD)
         kp[:, J[ankle]] = kp[:, J[knee]] + body.shin * _dir(shin)
         kp[:, J[toe]] = kp[:, J[ankle]] + body.foot * _dir(s * body.foot_angle + 0.3 * (shin - thigh))
     lowest = kp[:, [J["r_ankle"], J["l_ankle"], J["r_big_toe"], J["l_big_toe"]], 1].max(1)

@@ -68,7 +68,7 @@ LOCKING = (
                   arms(85, 115, 85, 115, r_shrug=0.03, l_shrug=0.03), arms(160, 20, 160, 20))),
     Move("wrist_roll", (arms(25, -110, 25, -70, r_wr=60, l_wr=-60), arms(35, -70, 35, -110, r_wr=-60, l_wr=60),
                         arms(25, -110, 25, -70, r_wr=60, l_wr=-60), arms(35, -70, 35, -110, r_wr=-60, l_wr=60))),
-    Move("knee_drop", (arms(60, 0, 60, 0, **legs(35, 110, 35, 110)), arms(60, 0, 60, 0, **legs(35, 110, 35, 110)),
+    Move("knee_drop", (arms(60, 0, 60, 0, **legs(50, 65, 50, 65)), arms(60, 0, 60, 0, **legs(50, 65, 50, 65)),
                        arms(150, 0, 150, 0, **legs(8, 10, 8, 10)), arms(20, 0, 20, 0)), min_intensity=0.55),
     Move("scoobot", (arms(170, 10, 20, -20), arms(90, 0, 20, -20), arms(20, -20, 170, 10), arms(20, -20, 90, 0)),
          min_intensity=0.35),
@@ -115,9 +115,9 @@ LOUD_PEAK_SPEED = {"popping": 0.32, "locking": 0.52, "anime": 0.42}
 # Per-style groove added on top of every move, as (parameter, amplitude on even beats).
 GROOVE = {
     "popping": (("lean", 4.0), ("r_shrug", 0.015), ("l_shrug", 0.015), ("head_tilt", 4.0)),  # the muscle hit
-    "locking": (("r_knee", 22.0), ("l_knee", 22.0), ("r_hip", 5.0), ("l_hip", 5.0),            # bounce
+    "locking": (("r_knee", 22.0), ("l_knee", 22.0), ("r_hip", 12.0), ("l_hip", 12.0),            # bounce
                 ("r_elbow", 12.0), ("l_elbow", 12.0), ("r_shrug", 0.015), ("l_shrug", 0.015)),
-    "anime": (("r_knee", 9.0), ("l_knee", 9.0), ("head_tilt", 7.0)),
+    "anime": (("r_knee", 10.0), ("l_knee", 10.0), ("r_hip", 4.0), ("l_hip", 4.0), ("head_tilt", 7.0)),
 }
 # A key held for a beat (the same key twice in a row) still marks the beat with a small
 # accent: popping's hit, locking's wrist flick and shrug (the lock), anime's cute tilt.

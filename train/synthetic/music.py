@@ -248,3 +248,15 @@ def make_song(seed: int, seconds: float = 30.0, tempo: float | None = None) -> S
     mix[n - fade:] *= np.linspace(1, 0, fade)
     mix = (0.9 * mix / (np.abs(mix).max() + 1e-9)).astype(np.float32)
     return Song(mix, SR, tempo, np.array(beats), np.array([d for d in downbeats if d < seconds]), sections, seed)
+
+
+DEMO_SEED, DEMO_SECONDS = 6, 14.0     # renderer/assets/demo_song.ogg: 112.5 BPM, intro-chorus-outro
+
+
+def write_song(song: Song, path) -> None:
+    """Write a song as WAV, FLAC or OGG Vorbis (by the file's suffix), atomically."""
+    import soundfile as sf
+    from generator.errors import atomic_path
+    with atomic_path(path) as tmp:
+        fmt = {".ogg": ("OGG", "VORBIS"), ".flac": ("FLAC", "PCM_16")}.get(str(tmp.suffix).lower(), ("WAV", "PCM_16"))
+        sf.write(str(tmp), song.samples, song.sample_rate, format=fmt[0], subtype=fmt[1])
