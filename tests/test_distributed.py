@@ -169,3 +169,22 @@ def test_sampler_order_depends_only_on_seed_and_epoch_and_ranks_partition_it():
     resumed = [b.tolist() for _, b in zip(range(3), (b for _, b in batches(one, 7)))]
     assert resumed == stream[7:10]
     assert stream[:5] != stream[5:10], "each epoch is shuffled differently"
+
+
+def _load_from_own_folder(base: str) -> None:
+    from generator.errors import InputError
+    init(device="cpu")
+    model, rank = torch.nn.Linear(2, 2), int(os.environ["RANK"])
+    try:
+        load_checkpoint(Path(base) / f"node{rank}", {"m": model}, {"o": torch.optim.SGD(model.parameters(), 0.1)})
+    except InputError as err:
+        (Path(base) / f"refused{rank}").write_text(str(err))
+
+
+def test_ranks_that_see_different_checkpoints_refuse_to_resume(tmp_path):
+    model = torch.nn.Linear(2, 2)
+    save_checkpoint(tmp_path / "node0", 4, {"m": model}, {"o": torch.optim.SGD(model.parameters(), 0.1)})
+    (tmp_path / "node1").mkdir()                  # as if the run folder were not shared between nodes
+    run_ranks(_load_from_own_folder, 2, str(tmp_path))
+    for rank in range(2):
+        assert "shared" in (tmp_path / f"refused{rank}").read_text()

@@ -137,6 +137,13 @@ def _set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(cuda)
 
 
+def _restore_rng(state: dict[str, Any], path: Path) -> None:
+    try:
+        _set_rng_state(state)
+    except (KeyError, ValueError, TypeError, RuntimeError) as err:
+        raise InputError(path, f"checkpoint RNG state is damaged ({type(err).__name__}: {err})") from None
+
+
 # ---------------------------------------------------------------------------------------------
 # Files
 
@@ -201,8 +208,11 @@ def _read(path: Path, kind: str) -> tuple[int, dict[str, Any]]:
     try:
         step = int(meta["step"])
         state = _decode(json.loads(state_json), tensors)
-    except (KeyError, ValueError, TypeError) as err:
-        raise InputError(path, f"checkpoint metadata is damaged ({err})") from None
+    except (KeyError, ValueError, TypeError, RecursionError) as err:
+        raise InputError(path, f"checkpoint metadata is damaged ({type(err).__name__}: {err})") from None
+    expected = {"run": ("models", "optimizers", "schedulers", "extra", "rng"), "rng": ("rng",)}[kind]
+    if not isinstance(state, dict) or not all(isinstance(state.get(k), dict) for k in expected):
+        raise InputError(path, "checkpoint metadata is damaged (missing parts of the run state)")
     return step, state
 
 
@@ -221,6 +231,23 @@ def _read_newest(path: Path, previous: Path, kind: str) -> tuple[int, dict[str, 
     if errors:
         raise InputError(path, "no readable checkpoint: " + "; ".join(errors))
     return None
+
+
+def _check_ranks_agree(step: int, run_dir: Path) -> None:
+    """All ranks resume from the same step, or none does (a run folder not shared between nodes)."""
+    rank, world = _rank()
+    if world <= 1:
+        return
+    device = torch.device("cuda", torch.cuda.current_device()) \
+        if torch.distributed.get_backend() == "nccl" else torch.device("cpu")
+    lo = torch.tensor([step], dtype=torch.int64, device=device)
+    hi = lo.clone()
+    torch.distributed.all_reduce(lo, op=torch.distributed.ReduceOp.MIN)
+    torch.distributed.all_reduce(hi, op=torch.distributed.ReduceOp.MAX)
+    if lo.item() != hi.item():
+        raise InputError(run_dir, f"rank {rank} found the checkpoint of step {step}, but the ranks disagree "
+                                  f"(steps {lo.item()}..{hi.item()}; -1 = none): the run folder must be on a "
+                                  f"file system all nodes share")
 
 
 def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
@@ -263,9 +290,13 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[int, dict[str, Any]]:
 def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Module],
                     optimizers: dict[str, torch.optim.Optimizer], schedulers: dict[str, Any] | None = None
                     ) -> tuple[int, dict[str, Any]] | None:
-    """Restore the newest readable checkpoint; (step, extra), or None when the run has none."""
+    """Restore the newest readable checkpoint; (step, extra), or None when the run has none.
+
+    Under torch.distributed every rank must call it (it checks that all ranks found the same step).
+    """
     run_dir = Path(run_dir)
     found = _read_newest(run_dir / CHECKPOINT, run_dir / PREVIOUS, "run")
+    _check_ranks_agree(-1 if found is None else found[0], run_dir)
     if found is None:
         return None
     step, state, path = found
@@ -287,6 +318,7 @@ def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Modul
         for name in objs:
             if name not in state[group]:
                 raise InputError(path, f"checkpoint has no {group[:-1]} {name!r}")
+    _restore_rng(state["rng"], path)
     try:
         for name, model in models.items():
             _unwrap(model).load_state_dict(state["models"][name])
@@ -302,7 +334,6 @@ def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Modul
                 obj.load_state_dict(saved)
     except (ValueError, KeyError, RuntimeError, TypeError) as err:
         raise InputError(path, f"checkpoint does not fit this run ({err})") from None
-    _set_rng_state(state["rng"])
     rank, _ = _rank()
     if rank != 0:
         own = _read_newest(run_dir / f"rng.rank{rank}.safetensors", run_dir / f"rng.rank{rank}.prev.safetensors",
@@ -316,7 +347,7 @@ def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Modul
                 pass
         match = [c for c in candidates if c[0] == step]
         if match:
-            _set_rng_state(match[0][1]["rng"])
+            _restore_rng(match[0][1]["rng"], match[0][2])
         else:
             warnings.warn(f"rank {rank}: no RNG state saved for step {step}; this rank's RNG is not restored")
     return step, state["extra"]
