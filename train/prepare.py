@@ -201,6 +201,53 @@ def background_plate(crops: list[np.ndarray], masks: list[np.ndarray]) -> tuple[
     return plate, float(seen.mean())
 
 
+def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf, people, labels,
+                 progress: bool):
+    """Pass 2: decode again, write frames/ (and masks/) and background.png into ``tmp``.
+    Returns the poses in the crop's pixels, their confidences, the plate's coverage, and
+    whether masks were written."""
+    src_index = np.flatnonzero(kept)
+    S = cfg.size
+    bg_pick = set(src_index[np.linspace(0, len(src_index) - 1, min(cfg.background_frames, len(src_index)))
+                            .round().astype(int)].tolist())
+    out_kp = np.zeros((len(src_index), 21, 2), np.float32)
+    out_cf = cf[src_index].copy()
+    has_masks = all(people[t] is not None and people[t].mask is not None for t in src_index if labels[t] == OK)
+    crops, hidden, last_mask = [], [], None
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * max(1, S // 40) + 1,) * 2)
+    (tmp / "frames").mkdir(parents=True)
+    if has_masks:
+        (tmp / "masks").mkdir()
+    k = 0
+    bar = tqdm(read_video(video, cfg.max_frames), desc="writing frames", unit="frame", total=len(kept),
+               disable=None if progress else True)
+    for t, frame in enumerate(bar):
+        if t >= len(kept) or not kept[t]:
+            continue
+        box = boxes[t]
+        crop, scale = crop_square(frame, box, S)
+        out_kp[k] = np.where((cf[t] > 0)[:, None], (kp[t] - box[:2]) * scale, 0)
+        cv2.imwrite(str(tmp / "frames" / f"{k:06d}.png"), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR),
+                    [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        mask = None
+        if has_masks:
+            mask = _mask_in_crop(people[t], box, S)
+            if mask is None:  # a filled frame has no detector output: its neighbour's mask
+                mask = last_mask if last_mask is not None else _skeleton_mask(out_kp[k], out_cf[k], S)
+            last_mask = mask
+            cv2.imwrite(str(tmp / "masks" / f"{k:06d}.png"), mask)
+        if t in bg_pick:
+            crops.append(crop)
+            skeleton = _skeleton_mask(out_kp[k], out_cf[k], S)  # also where segmentation misses limbs
+            hidden.append(skeleton if mask is None else np.maximum(cv2.dilate(mask, grow), skeleton))
+        k += 1
+    if k != len(src_index):
+        raise InputError(video, f"decoded {k} of {len(src_index)} frames on the second pass")
+    plate, coverage = background_plate(crops, hidden)
+    cv2.imwrite(str(tmp / "background.png"), cv2.cvtColor(plate, cv2.COLOR_RGB2BGR))
+    return out_kp, out_cf, coverage, has_masks
+
+
 def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
                    openpose_json: str | os.PathLike | None = None, config: PrepareConfig | None = None,
                    backend: PoseBackend | None = None, progress: bool = True) -> dict:
@@ -238,43 +285,9 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
 
     src_index = np.flatnonzero(kept)
     S = cfg.size
-    bg_pick = set(src_index[np.linspace(0, len(src_index) - 1, min(cfg.background_frames, len(src_index)))
-                            .round().astype(int)].tolist())
-    out_kp = np.zeros((len(src_index), 21, 2), np.float32)
-    out_cf = cf[src_index].copy()
-    has_masks = all(people[t] is not None and people[t].mask is not None for t in src_index if labels[t] == OK)
-    crops, hidden, last_mask = [], [], None
-    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * max(1, S // 40) + 1,) * 2)
     with atomic_path(out_dir, suffix="") as tmp:
-        (tmp / "frames").mkdir(parents=True)
-        if has_masks:
-            (tmp / "masks").mkdir()
-        k = 0
-        bar = tqdm(read_video(video, cfg.max_frames), desc="writing frames", unit="frame", total=len(found),
-                   disable=None if progress else True)
-        for t, frame in enumerate(bar):
-            if t >= len(kept) or not kept[t]:
-                continue
-            box = boxes[t]
-            crop, scale = crop_square(frame, box, S)
-            out_kp[k] = np.where((cf[t] > 0)[:, None], (kp[t] - box[:2]) * scale, 0)
-            cv2.imwrite(str(tmp / "frames" / f"{k:06d}.png"), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR),
-                        [cv2.IMWRITE_PNG_COMPRESSION, 3])
-            mask = None
-            if has_masks:
-                mask = _mask_in_crop(people[t], box, S)
-                if mask is None:  # a filled frame has no detector output: its neighbour's mask
-                    mask = last_mask if last_mask is not None else _skeleton_mask(out_kp[k], out_cf[k], S)
-                last_mask = mask
-                cv2.imwrite(str(tmp / "masks" / f"{k:06d}.png"), mask)
-            if t in bg_pick:
-                crops.append(crop)
-                hidden.append(_skeleton_mask(out_kp[k], out_cf[k], S) if mask is None else cv2.dilate(mask, grow))
-            k += 1
-        if k != len(src_index):
-            raise InputError(video, f"decoded {k} of {len(src_index)} frames on the second pass")
-        plate, coverage = background_plate(crops, hidden)
-        cv2.imwrite(str(tmp / "background.png"), cv2.cvtColor(plate, cv2.COLOR_RGB2BGR))
+        out_kp, out_cf, coverage, has_masks = write_frames(tmp, video, cfg, kept, boxes, kp, cf, people, labels,
+                                                           progress)
         counts = {lab: int((labels == lab).sum()) for lab in ("ok", "filled", "poor_pose", "long_gap", "no_person")}
         meta = {
             "source": str(video), "fps": fps, "size": [S, S], "source_size": list(src_size),
