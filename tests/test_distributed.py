@@ -187,4 +187,4 @@ def test_ranks_that_see_different_checkpoints_refuse_to_resume(tmp_path):
     (tmp_path / "node1").mkdir()                  # as if the run folder were not shared between nodes
     run_ranks(_load_from_own_folder, 2, str(tmp_path))
     for rank in range(2):
-        assert "shared" in (tmp_path / f"refused{rank}").read_text()
+        assert "file system all nodes share" in (tmp_path / f"refused{rank}").read_text()
