@@ -188,3 +188,81 @@ def test_ranks_that_see_different_checkpoints_refuse_to_resume(tmp_path):
     run_ranks(_load_from_own_folder, 2, str(tmp_path))
     for rank in range(2):
         assert "file system all nodes share" in (tmp_path / f"refused{rank}").read_text()
+
+
+# --- the real trainings under 2 gloo ranks ------------------------------------------------------
+
+def _uses_distributed(module_name: str) -> bool:
+    import importlib.util
+    spec = importlib.util.find_spec(module_name)
+    return spec is not None and "train.distributed" in Path(spec.origin).read_text()
+
+
+def _train_and_dump_rank_weights(module_name: str, body, out_dir: str) -> None:
+    """Run a trainer; every checkpoint also writes this rank's models as rank<R>.safetensors."""
+    import importlib
+    module = importlib.import_module(module_name)
+    original = module.save_checkpoint
+
+    def save_and_dump(run_dir, step, models, *args, **kwargs):
+        rank = int(os.environ.get("RANK", "0"))
+        tensors = {f"{name}.{k}": v for name, m in models.items() for k, v in unwrap(m).state_dict().items()}
+        save_weights(Path(out_dir) / f"rank{rank}.safetensors", tensors, "tiny", {"step": step})
+        return original(run_dir, step, models, *args, **kwargs)
+
+    module.save_checkpoint = save_and_dump
+    body()
+
+
+def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: list[str]) -> None:
+    one, two = tmp_path / "one", tmp_path / "two"
+    one.mkdir()
+    two.mkdir()
+    run_ranks(_train_and_dump_rank_weights, 1, module_name, lambda: body(one / "run"), str(one))
+    run_ranks(_train_and_dump_rank_weights, 2, module_name, lambda: body(two / "run"), str(two))
+    ref, rank0, rank1 = (_weights(p) for p in (one / "rank0.safetensors", two / "rank0.safetensors",
+                                                 two / "rank1.safetensors"))
+    for key in ref:
+        assert torch.equal(rank0[key], rank1[key]), f"ranks disagree on {key}"
+        torch.testing.assert_close(rank0[key], ref[key], rtol=1e-3, atol=1e-4)
+    import csv
+    logs = []
+    for run in (one / "run", two / "run"):
+        with open(run / "log.csv", newline="") as f:
+            logs.append([[float(row[c]) for c in loss_columns if row[c]] for row in csv.DictReader(f)])
+    assert len(logs[0]) == len(logs[1]) > 0
+    torch.testing.assert_close(torch.tensor(logs[1]), torch.tensor(logs[0]), rtol=1e-3, atol=1e-5)
+
+
+@pytest.mark.skipif(not _uses_distributed("train.renderer"), reason="train.renderer does not use train.distributed yet")
+def test_renderer_training_on_two_ranks_matches_one_process(tmp_path):
+    import sys
+    sys.path.insert(0, str(Path(__file__).parent))
+    from renderer_fixtures import make_dancer_folder
+
+    from renderer.networks import DiscriminatorConfig, GeneratorConfig
+    from train.losses import LossConfig
+    from train.renderer import TrainConfig, train
+
+    dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
+    cfg = TrainConfig(size=32, steps=4, batch_size=4, val_fraction=0.0, save_every=4, log_every=1,
+                      sample_every=1000, losses=LossConfig(gan_start=2),
+                      generator=GeneratorConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32),
+                      discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16))
+    _compare_one_and_two_ranks(tmp_path, "train.renderer",
+                               lambda run: train(dancer, run, cfg, progress=False), ["loss_g", "l1", "loss_d"])
+
+
+@pytest.mark.skipif(not _uses_distributed("train.generator"), reason="train.generator does not use train.distributed yet")
+def test_generator_training_on_two_ranks_matches_one_process(tmp_path):
+    from generator.model import GeneratorConfig
+    from train.generator import TrainConfig, train
+    from train.windows import make_toy_clips
+
+    clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
+    mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
+                style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, dropout=0.0)
+    tcfg = TrainConfig(steps=4, batch_size=8, warmup=2, save_every=4, eval_every=100, threads=1)
+    _compare_one_and_two_ranks(tmp_path, "train.generator",
+                               lambda run: train("toy", run, tcfg, GeneratorConfig(**mcfg), progress=False,
+                                                 clips=(clips, [])), ["loss", "rcon"])
