@@ -130,7 +130,7 @@ class LocalEnhancer(nn.Module):
             _conv(ngl, cfg.output_channels, cfg.outer_kernel, padding_mode=pm), nn.Tanh())
 
     def forward(self, x):
-        half = F.avg_pool2d(x, 3, stride=2, padding=1, count_include_pad=False)
+        half = F.avg_pool2d(x, 2)   # = area resize, as the half-size training stage sees its input
         return self.up(self.down(x) + self.global_net.head(half))
 
 

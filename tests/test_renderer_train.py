@@ -100,3 +100,17 @@ def test_bad_inputs_are_clear_errors(dancer, tmp_path, capsys):
     with pytest.raises(InputError, match="matches no generator parameter"):
         freeze(g, ("no_such_layer",))
     assert np.isfinite(sum(p.sum().item() for p in g.parameters()))
+
+
+def test_grow_a_local_enhancer_from_a_half_size_global(dancer, tmp_path):
+    small = train(dancer, tmp_path / "g", TrainConfig(size=16, steps=2, generator=GeneratorConfig(**TINY),
+                                                      val_fraction=0.0, losses=LossConfig(gan=False)),
+                  progress=False)
+    before, _, _ = load_weights(small, "renderer")
+    big = train(dancer, tmp_path / "le", TrainConfig(size=32, steps=2, val_fraction=0.0), init=small, grow=True,
+                progress=False)
+    after, config, _ = load_weights(big, "renderer")
+    assert config["generator"]["local_enhancer"] and config["size"] == 32
+    assert set(f"global_net.{k}" for k in before) <= set(after)
+    frames = list(Renderer.from_pretrained(big).render(dance(2, 32)))
+    assert frames[0].shape == (32, 32, 3)

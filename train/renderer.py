@@ -166,12 +166,19 @@ def freeze(gen: torch.nn.Module, names: tuple[str, ...]) -> int:
     return len(chosen)
 
 
-def load_init(path: str | Path) -> tuple[torch.nn.Module, RendererConfig]:
+def load_init(path: str | Path, grow: bool = False) -> tuple[torch.nn.Module, RendererConfig]:
+    """The generator of a renderer weights file. ``grow``: wrap a global generator in a new
+    local enhancer (pix2pixHD's coarse-to-fine step: the global net was trained at half size)."""
     tensors, config, _ = load_weights(path, KIND)
     try:
         rcfg = RendererConfig.from_dict(config)
     except (KeyError, TypeError, ValueError) as err:
         raise InputError(path, f"renderer config is damaged ({err})") from None
+    if grow and not rcfg.generator.local_enhancer:
+        rcfg.generator.local_enhancer = True
+        gen = build_generator(rcfg.generator)
+        load_into(gen.global_net, tensors, path)
+        return gen, rcfg
     gen = build_generator(rcfg.generator)
     load_into(gen, tensors, path)
     return gen, rcfg
@@ -232,14 +239,14 @@ def save_samples(path: Path, gen, data: DancerFrames, idx: np.ndarray, gcfg: Gen
 
 def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str | Path | None = None,
           resume: bool = False, vgg_weights: str | Path | None = None, label_mode: str = "rgb",
-          progress: bool = True) -> Path:
+          progress: bool = True, grow: bool = False) -> Path:
     from tqdm import tqdm
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
 
     if init is not None:                       # fine-tune: architecture and label mode from the file
-        gen, init_cfg = load_init(init)
+        gen, init_cfg = load_init(init, grow)
         cfg.generator, label_mode = init_cfg.generator, init_cfg.label_mode
     else:
         cfg.generator.label_channels = label_channels(label_mode)
@@ -367,7 +374,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         if row is not None:
             log.write(row)
         if step % cfg.sample_every == 0 or last:
-            save_samples(run_dir / "samples" / f"step_{step:06d}.png", gen, data, sample_idx, gcfg, cfg.size)
+            save_samples(run_dir / "samples" / f"step_{step:06d}.png", gen, data, sample_idx, gcfg, size)
         if step % cfg.save_every == 0 or last or stop.requested:
             save_checkpoint(run_dir, step, models, optims, scheds, extra={"epoch": epoch})
             export(gen, rcfg, data, run_dir / WEIGHTS_NAME, training={"step": step, "init": str(init) if init else None})

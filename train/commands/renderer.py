@@ -37,6 +37,10 @@ def add_arguments(p) -> None:
     p.add_argument("--n-blocks", type=int, default=3)
     p.add_argument("--outer-kernel", type=int, default=5, help="first/last conv kernel")
     p.add_argument("--upsample", choices=["transpose", "resize"], default="transpose")
+    p.add_argument("--local-enhancer", action="store_true",
+                   help="with --init of a global generator trained at half size: add pix2pixHD's 2x local "
+                        "enhancer and train both at --size; without --init: build one from scratch")
+    p.add_argument("--ngf-local", type=int, default=8, help="local enhancer width")
     p.add_argument("--ndf", type=int, default=16, help="discriminator base width")
     p.add_argument("--num-d", type=int, default=2, help="discriminator scales")
     p.add_argument("--gan-start", type=int, default=0, help="step at which the GAN losses switch on")
@@ -82,13 +86,14 @@ def run(args) -> int:
         budget_s=60 * args.max_minutes, budget_clock="cpu" if args.cpu_clock else "wall",
         save_every=args.save_every, sample_every=args.sample_every, val_every=args.val_every,
         generator=GeneratorConfig(ngf=args.ngf, n_downsample=args.n_downsample, n_blocks=args.n_blocks,
-                                  outer_kernel=args.outer_kernel, upsample=args.upsample),
+                                  outer_kernel=args.outer_kernel, upsample=args.upsample,
+                                  local_enhancer=args.local_enhancer and not fine_tune, ngf_local=args.ngf_local),
         discriminator=DiscriminatorConfig(ndf=args.ndf, num_d=args.num_d),
         losses=LossConfig(gan=not args.no_gan, gan_start=args.gan_start, temporal_gan=not args.no_temporal,
                           feature_matching=not args.no_feature_matching, l1_weight=args.l1_weight,
                           ssim_weight=args.ssim_weight))
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
-                 label_mode=args.label_mode, progress=os.isatty(2))
+                 label_mode=args.label_mode, progress=os.isatty(2), grow=args.local_enhancer)
     if args.export_fp16:
         from generator.weights import load_weights, save_weights
         from renderer.render import KIND
