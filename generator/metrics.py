@@ -72,7 +72,7 @@ class DanceBeatConfig:
     of the preceding ``window`` seconds, where that peak is at least ``min_peak`` heights/s
     (so a dancer standing still has no beats)."""
     window: float = 0.35
-    min_drop: float = 0.3
+    min_drop: float = 0.5       # the speed at least halves: 'drastically slows down'
     min_peak: float = 0.05
     smooth_frames: float = 1.0
 

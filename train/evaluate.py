@@ -191,7 +191,7 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
                  log=print) -> tuple[Scores, dict]:
     """All Table 1 columns for one method; also {(song, style): dance} of its seed-0 dances."""
     t0 = time.perf_counter()
-    ba = bm = 0
+    ba = bm = bd = 0
     bas_m, bas_d, corr, predicted, kin, dances = [], [], [], [], [], {}
     emb = {s: [] for s in data.styles}
     for p in data.test:
@@ -199,7 +199,7 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
         dances[(p.song, p.style)] = kp
         mb, db = metrics.music_beats(p.features), metrics.dance_beats(kp)
         a, m = metrics.beat_hit_rate(mb, db, cfg.tolerance)
-        ba, bm = ba + a, bm + m
+        ba, bm, bd = ba + a, bm + m, bd + len(db)
         bas_m.append(metrics.beat_align_score(mb, db, cfg.sigma, over="music"))
         bas_d.append(metrics.beat_align_score(mb, db, cfg.sigma, over="dance"))
         corr.append(metrics.intensity_correlation(p.features, kp, window=cfg.intensity_window))
@@ -220,7 +220,7 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
                     float(np.nanmean(corr)) if not np.all(np.isnan(corr)) else float("nan"),
                     float(np.mean(fids)), div, metrics.style_accuracy(predicted, [p.style for p in data.test]),
                     metrics.fid_k(ref.kinetic, kin), metrics.diversity_k(ref.kinetic, kin),
-                    time.perf_counter() - t0, {"Ba": ba, "Bm": bm})
+                    time.perf_counter() - t0, {"Ba": ba, "Bm": bm, "Bd": bd})
     log(f"{method.name}: beat hit {scores.beat_hit:.1%}, BAS {scores.bas_music:.3f}/{scores.bas_dance:.3f}, "
         f"style FID {scores.style_fid:.2f}, acc {scores.style_accuracy:.0%}, FID_k {scores.fid_k:.2f} "
         f"({scores.seconds:.0f} s)")

@@ -13,6 +13,7 @@ from generator import metrics
 from generator.constants import FPS
 from generator.errors import atomic_path
 from generator.poses import PoseSequence
+from generator.skeleton import J
 from renderer.labelmap import draw_skeleton
 
 from . import plots
@@ -41,9 +42,11 @@ def intensity_figure(pair, dances: dict, names: list[str], cfg: EvalConfig) -> n
     key = (pair.song, pair.style)
     m, _ = metrics.intensity_curves(pair.features, dances[names[0]][key], window=cfg.intensity_window)
     t = np.arange(len(m)) / FPS
-    scale = lambda x: (x - x.min()) / max(x.max() - x.min(), 1e-9)  # noqa: E731
-    ax = plots.Axes((0, t[-1]), (0, 1.05), (1150, 380), f"Intensity of the music and the dances ({pair.song}, "
-                    f"{pair.style}; {cfg.intensity_window:g} s window, each scaled to [0, 1])", "time (s)",
+    def scale(x):   # robust: a start-up transient must not flatten the rest
+        lo, hi = np.percentile(x, [1, 99])
+        return np.clip((x - lo) / max(hi - lo, 1e-9), -0.02, 1.05)
+    ax = plots.Axes((0, t[-1]), (-0.02, 1.06), (1150, 380), f"Intensity of the music and the dances ({pair.song}, "
+                    f"{pair.style}; {cfg.intensity_window:g} s window, each scaled by its 1st-99th percentiles)", "time (s)",
                     margin=(50, 230, 40, 50))
     ax.line(t, scale(m), (0, 0, 0), "music RMS", 3)
     for k, name in enumerate(names):
@@ -94,7 +97,8 @@ def strip_figure(pair, dances: dict, names: list[str], n_tiles: int = 8, step_s:
     rows = []
     for name in names:
         kp = dances[name][key]
-        tiles = [draw_skeleton(to_pixels(kp[f], tile), np.ones(21), (tile, tile),
+        # each tile centred on its own hip: travel across the floor would leave the frame
+        tiles = [draw_skeleton(to_pixels(kp[f] - kp[f, J["mid_hip"]], tile), np.ones(21), (tile, tile),
                                image=np.full((tile, tile, 3), 30, np.uint8)) for f in frames if f < len(kp)]
         rows.append((name, tiles))
     grid = plots.labelled_rows(rows, label_width=190)
@@ -115,7 +119,7 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
              "", head, "|" + "---|" * 13]
     for r in rows:
         p = PAPER.get(r.name, ("-", "-", "-"))
-        lines.append(f"| {r.name} | {_fmt(r.beat_hit, True)} ({r.extra['Ba']}/{r.extra['Bm']}) | "
+        lines.append(f"| {r.name} | {_fmt(r.beat_hit, True)} ({r.extra['Ba']}/{r.extra['Bm']}; Bd {r.extra['Bd']}) | "
                      f"{_fmt(r.bas_music)} | {_fmt(r.bas_dance)} | {_fmt(r.intensity_corr)} | {_fmt(r.style_fid)} | "
                      f"{_fmt(r.diversity_fid)} | {_fmt(r.style_accuracy, True)} | {_fmt(r.fid_k)} | {_fmt(r.div_k)} | "
                      f"{p[0]} | {p[1]} | {p[2]} |")
@@ -126,9 +130,9 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
             lines.append(f"| {name} | {why} | | | | | | | | | {p[0]} | {p[1]} | {p[2]} |")
     lines += ["", "## How each column is measured", "",
               f"- **Beat hit Ba/Bm**: music beats Bm = librosa's beat tracker on the onset envelope (the features' "
-              f"beat flags); dance beats = local minima of the mean joint speed that lie at least 30% below the "
+              f"beat flags); dance beats = local minima of the mean joint speed that lie at least 50% below the "
               f"peak of the previous 0.35 s (`generator.metrics.dance_beats`); Ba = music beats matched one-to-one "
-              f"by a dance beat within ±{cfg.tolerance:g} s; summed over all songs, then Ba/Bm.",
+              f"by a dance beat within ±{cfg.tolerance:g} s; summed over all songs, then Ba/Bm. Bd = all dance beats (a jittery dance has many; see BAS over dance beats).",
               f"- **BAS** (σ = {cfg.sigma:g} s): mean of exp(-d²/2σ²) to the nearest beat of the other kind, "
               "averaged over music beats (Bailando) or over dance beats (AIST++/FACT); mean over songs.",
               f"- **Intensity r**: Pearson correlation of music RMS and dance speed, each averaged over a "
