@@ -36,7 +36,7 @@ class GeneratorConfig:
     window: int = 120             # frames per training window and per generated clip (4 s)
     fps: float = 30.0
     lambda_rcon_init: float = 1.0
-    lambda_kl_init: float = 0.01
+    lambda_kl_init: float = 2e-4   # L1 is a mean over 42 numbers, KL a sum over z: a larger weight collapses z_init
     lambda_style: float = 0.5
     lambda_velocity: float = 1.0  # L1 on frame-to-frame motion (our addition; see docs/generator.md)
     margin: float = 1.0           # contrastive margin m of Eq. 5

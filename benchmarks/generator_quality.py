@@ -1,0 +1,171 @@
+"""Generator quality on held-out songs of a synthetic set: prints a table.
+
+  python benchmarks/generator_quality.py --data /work/data/synth [--weights W] [--ablation W_NO_CONTRASTIVE]
+
+- Beat Align Score (sigma 0.1 s; over music beats and over dance beats) of generated dances,
+  of the ground-truth dances on the same songs, and of the generated dances shifted by half
+  a beat (the control).
+- Style accuracy of an independent classifier (logistic regression on motion statistics of
+  4 s windows, trained only on the ground-truth training dances) on generated dances.
+- Same music, different styles vs same style, two seeds: mean pose distance.
+- kNN (k = 5) accuracy of style embeddings of held-out 4 s windows against the training
+  windows, for the model and (optionally) a model trained without the contrastive loss.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+SIGMA = 0.1      # seconds
+WINDOW = 120     # frames of a style-statistics window (4 s)
+
+
+def motion_statistics(kp: np.ndarray) -> np.ndarray:
+    """(N, F) statistics of 4 s windows of a dance: per-joint speed and acceleration
+    histograms (log bins) plus mean and spread of positions about the hip."""
+    from generator.metrics import normalised_keypoints
+    x = normalised_keypoints(kp)
+    rows = []
+    for s in range(0, len(x) - WINDOW + 1, WINDOW // 2):
+        w = x[s:s + WINDOW]
+        v = np.linalg.norm(np.diff(w, axis=0), axis=-1) * 30
+        a = np.linalg.norm(np.diff(w, 2, axis=0), axis=-1) * 900
+        bins_v, bins_a = np.geomspace(0.01, 10, 9), np.geomspace(0.3, 300, 9)
+        hv = np.stack([np.histogram(v[:, j], bins_v)[0] for j in range(21)]) / len(v)
+        ha = np.stack([np.histogram(a[:, j], bins_a)[0] for j in range(21)]) / len(a)
+        rel = w - w[:, 8:9]
+        rows.append(np.concatenate([hv.ravel(), ha.ravel(), rel.mean(0).ravel(), rel.std(0).ravel(),
+                                    [v.mean(), a.mean(), np.percentile(v, 90)]]))
+    return np.asarray(rows)
+
+
+def beat_scores(features, kp, fps=30.0):
+    from generator.metrics import beat_align_score, dance_beats, music_beats
+    mb, db = music_beats(features, fps), dance_beats(kp, fps)
+    return beat_align_score(mb, db, SIGMA, "music"), beat_align_score(mb, db, SIGMA, "dance")
+
+
+def half_beat_shift(features, kp, fps=30.0):
+    from generator.metrics import music_beats
+    mb = music_beats(features, fps)
+    period = float(np.median(np.diff(mb))) if len(mb) > 1 else 0.5
+    return np.roll(kp, int(round(period * fps / 2)), axis=0)
+
+
+def window_embeddings(gen, clips):
+    """Style embeddings of consecutive 4 s windows of each clip -> (embeddings, style labels)."""
+    from generator.style import normalized_clip
+    import torch
+    embs, labels = [], []
+    for c in clips:
+        x = normalized_clip(c.poses, 30.0)
+        starts = range(0, len(x) - gen.cfg.window + 1, gen.cfg.window)
+        batch = torch.from_numpy(np.stack([x[s:s + gen.cfg.window] for s in starts])).float()
+        with torch.inference_mode():
+            embs.append(gen.model.style_producer(batch)[0].numpy())
+        labels += [c.style] * len(batch)
+    return np.concatenate(embs), np.asarray(labels)
+
+
+def knn_accuracy(gen, train_clips, val_clips, k=5) -> float:
+    from sklearn.neighbors import KNeighborsClassifier
+    xt, yt = window_embeddings(gen, train_clips)
+    xv, yv = window_embeddings(gen, val_clips)
+    return float((KNeighborsClassifier(k).fit(xt, yt).predict(xv) == yv).mean())
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", default="/work/data/synth")
+    p.add_argument("--weights", default=None, help="generator file (default: the shipped one)")
+    p.add_argument("--ablation", default=None, help="a generator trained with --no-contrastive")
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args()
+    if not (Path(args.data) / "index.json").is_file():
+        print(f"skipped: no synthetic set at {args.data}")
+        return
+    import torch
+    torch.set_num_threads(args.threads)
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from generator.sampling import DanceGenerator
+    from train.datasets import load_synthetic
+    gen = DanceGenerator.from_pretrained(args.weights)
+    train_clips, val_clips = load_synthetic(args.data, "train"), load_synthetic(args.data, "val")
+    styles = gen.styles
+
+    # independent style classifier: ground-truth training dances only
+    xs, ys = [], []
+    for c in train_clips:
+        s = motion_statistics(c.poses.keypoints)
+        xs.append(s)
+        ys += [c.style] * len(s)
+    judge = make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000)).fit(np.concatenate(xs), ys)
+
+    def judged(kp):  # majority over windows
+        votes = list(judge.predict(motion_statistics(kp)))
+        return max(set(votes), key=votes.count), votes
+
+    songs = sorted({c.song for c in val_clips})
+    res = {k: [] for k in ("gen_bas_m", "gen_bas_d", "gt_bas_m", "gt_bas_d", "ctl_bas_m", "ctl_bas_d")}
+    dance_ok, win_ok, win_n, gt_ok, d_style, d_seed = 0, 0, 0, 0, [], []
+    for song in songs:
+        clips = {c.style: c for c in val_clips if c.song == song}
+        feats = next(iter(clips.values())).features
+        generated = {}
+        for style in styles:
+            kp = gen.generate(feats, style=style, seed=0).keypoints
+            generated[style] = kp
+            m, d = beat_scores(feats, kp)
+            res["gen_bas_m"].append(m), res["gen_bas_d"].append(d)
+            m, d = beat_scores(feats, half_beat_shift(feats, kp))
+            res["ctl_bas_m"].append(m), res["ctl_bas_d"].append(d)
+            pred, votes = judged(kp)
+            dance_ok += pred == style
+            win_ok += sum(v == style for v in votes)
+            win_n += len(votes)
+            other = gen.generate(feats, style=style, seed=1).keypoints
+            d_seed.append(np.abs(normed(kp) - normed(other)).mean())
+            if style in clips:
+                gt = clips[style].poses.keypoints
+                m, d = beat_scores(feats, gt)
+                res["gt_bas_m"].append(m), res["gt_bas_d"].append(d)
+                gt_ok += judged(gt)[0] == style
+        for i, a in enumerate(styles):
+            for b in styles[i + 1:]:
+                d_style.append(np.abs(normed(generated[a]) - normed(generated[b])).mean())
+    n = len(songs) * len(styles)
+    mean = {k: float(np.nanmean(v)) for k, v in res.items()}
+    rows = [
+        (f"BAS over music beats (sigma {SIGMA} s)", f"{mean['gen_bas_m']:.3f}", f"ground truth {mean['gt_bas_m']:.3f}, "
+         f"ratio {mean['gen_bas_m'] / mean['gt_bas_m']:.0%}; half-beat-shifted control {mean['ctl_bas_m']:.3f}"),
+        (f"BAS over dance beats (sigma {SIGMA} s)", f"{mean['gen_bas_d']:.3f}", f"ground truth {mean['gt_bas_d']:.3f}, "
+         f"ratio {mean['gen_bas_d'] / mean['gt_bas_d']:.0%}; half-beat-shifted control {mean['ctl_bas_d']:.3f}"),
+        ("style accuracy, generated dances", f"{dance_ok / n:.0%}", f"{dance_ok}/{n} dances; {win_ok / win_n:.0%} of "
+         f"{win_n} 4 s windows; the classifier on ground-truth val dances: {gt_ok}/{len(val_clips)}"),
+        ("pose distance, same music other style", f"{np.mean(d_style):.3f}", "body heights, mean |a - b| per joint"),
+        ("pose distance, same style two seeds", f"{np.mean(d_seed):.3f}", "body heights"),
+        ("kNN(5) style-embedding accuracy", f"{knn_accuracy(gen, train_clips, val_clips):.1%}", "held-out 4 s windows"),
+    ]
+    if args.ablation:
+        abl = DanceGenerator.from_pretrained(args.ablation)
+        rows.append(("  same, trained without contrastive loss", f"{knn_accuracy(abl, train_clips, val_clips):.1%}", ""))
+    print(f"generator {gen.source}; {len(songs)} held-out songs x {len(styles)} styles")
+    width = max(len(r[0]) for r in rows)
+    for name, value, note in rows:
+        print(f"{name:<{width}}  {value:>7}  {note}")
+
+
+def normed(kp: np.ndarray) -> np.ndarray:
+    from generator.metrics import normalised_keypoints
+    return normalised_keypoints(kp)
+
+
+if __name__ == "__main__":
+    main()
