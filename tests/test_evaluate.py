@@ -68,7 +68,7 @@ def pairs(seeds, styles=STYLES):
     return [make_pair(f"s{k}", s, song(k), dance(song(k), s)) for k in seeds for s in styles]
 
 
-def test_baselines_learn_and_dance_every_frame():
+def test_baselines_learn_and_dance_every_frame(tmp_path):
     torch.manual_seed(0)
     train = pairs(range(3))
     budget = TrainBudget(steps=40, batch=8, window=60)
@@ -77,6 +77,9 @@ def test_baselines_learn_and_dance_every_frame():
         assert np.mean(model.losses[-5:]) < 0.5 * np.mean(model.losses[:5]), cls.__name__
         out = model.generate(train[0].features, "sway", seed=1)
         assert out.shape == (len(train[0].features), 21, 2) and np.isfinite(out).all()
+        model.save(tmp_path / "b.safetensors")
+        np.testing.assert_allclose(cls.load(tmp_path / "b.safetensors").generate(train[0].features, "sway", seed=1),
+                                   out, rtol=1e-5, atol=1e-5)
 
 
 def test_style_judge_tells_the_styles_apart(tmp_path):

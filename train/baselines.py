@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
@@ -32,6 +32,7 @@ from generator.constants import BEAT, N_FEATURES
 from generator.metrics import normalised_keypoints
 from generator.music import FeatureStats
 from generator.skeleton import N_JOINTS
+from generator.weights import load_into, load_weights, save_weights
 
 POSE = 2 * N_JOINTS
 
@@ -105,6 +106,23 @@ def _style_onehot(styles: list[str], style: str, T: int) -> torch.Tensor:
     return v
 
 
+def _save(path, kind: str, net: nn.Module, cfg, stats: FeatureStats, styles: list[str], extra=None) -> None:
+    tensors = dict(net.state_dict())
+    tensors.update(stats.to_tensors())
+    for k, v in (extra or {}).items():
+        tensors[k] = torch.as_tensor(v)
+    save_weights(path, tensors, kind, {"model": asdict(cfg), "styles": list(styles)})
+
+
+def _load(path, kind: str, cfg_cls, net_cls):
+    tensors, config, _ = load_weights(path, kind)
+    cfg, styles = cfg_cls(**config["model"]), list(config["styles"])
+    net = net_cls(cfg, len(styles))
+    own = set(net.state_dict())
+    load_into(net, {k: v for k, v in tensors.items() if k in own}, path)
+    return net, FeatureStats.from_tensors(tensors), styles, tensors
+
+
 # --- Shlizerman et al. 2018 ------------------------------------------------------------
 
 @dataclass
@@ -145,6 +163,16 @@ class LSTMBaseline:
         self = cls(net, stats, styles)
         self.losses = _train(net, lambda f, s, k: mse(net(f, s[:, None]), k), pairs, stats, styles, budget, log)
         return self
+
+    KIND = "baseline-lstm"
+
+    def save(self, path) -> None:
+        _save(path, self.KIND, self.net, self.net.cfg, self.stats, self.styles)
+
+    @classmethod
+    def load(cls, path) -> "LSTMBaseline":
+        net, stats, styles, _ = _load(path, cls.KIND, LSTMConfig, LSTMNet)
+        return cls(net.eval(), stats, styles)
 
     @torch.inference_mode()
     def generate(self, features: np.ndarray, style: str, seed: int = 0, init_pose=None) -> np.ndarray:
@@ -239,6 +267,18 @@ class MelodyNet:
         self = cls(model, stats, styles, starts)
         self.losses = _train(model, model.losses, pairs, stats, styles, budget, log)
         return self
+
+    KIND = "baseline-melodynet"
+
+    def save(self, path) -> None:
+        starts = {f"start_poses.{s}": v for s, v in self.start_poses.items()}
+        _save(path, self.KIND, self.model, self.model.cfg, self.stats, self.styles, starts)
+
+    @classmethod
+    def load(cls, path) -> "MelodyNet":
+        model, stats, styles, tensors = _load(path, cls.KIND, MelodyNetConfig, MelodyNetModel)
+        starts = {s: tensors[f"start_poses.{s}"].numpy() for s in styles}
+        return cls(model.eval(), stats, styles, starts)
 
     def generate(self, features: np.ndarray, style: str, seed: int = 0, init_pose=None) -> np.ndarray:
         if init_pose is None:   # a training dance's first pose of that style, chosen by the seed

@@ -119,19 +119,34 @@ def load_generator(path: str, name: str, styles: list[str], log=print) -> Genera
     return GeneratorMethod(name, gen, styles)
 
 
-def train_baselines(data: EvalData, cfg: EvalConfig, log=print) -> tuple[list, dict]:
-    """The requested baselines trained on ``data.train`` with the same step budget; also
-    returns {name: seconds of training}."""
+def _fit_or_load(cls, data: EvalData, budget: TrainBudget, store: Path | None, log):
+    """Train a baseline, or reuse the one an earlier run with the same budget saved in ``store``."""
+    path = None if store is None else store / f"{cls.KIND}-{data.name}-{budget.steps}steps-seed{budget.seed}.safetensors"
+    if path is not None and path.is_file():
+        model = cls.load(path)
+        if model.styles == data.styles:
+            log(f"{cls.name}: reusing {path}")
+            return model
+    model = cls.fit(data.train, data.styles, budget, log=log)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        model.save(path)
+    return model
+
+
+def train_baselines(data: EvalData, cfg: EvalConfig, log=print, store: str | None = None) -> tuple[list, dict]:
+    """The requested baselines trained on ``data.train`` with the same step budget (or
+    reused from ``store``, a folder of earlier ones); also returns {name: seconds}."""
     budget = TrainBudget(steps=cfg.baseline_steps, seed=cfg.seed)
+    store = None if store is None else Path(store)
     methods, seconds = [], {}
     for b in cfg.baselines:
         t = time.perf_counter()
         if b == "lstm":
-            methods.append(Wrapped("LSTM", LSTMBaseline.fit(data.train, data.styles, budget, log=log),
+            methods.append(Wrapped("LSTM", _fit_or_load(LSTMBaseline, data, budget, store, log),
                                    data.styles, deterministic=True))
         elif b == "melodynet":
-            methods.append(Wrapped("MelodyNet", MelodyNet.fit(data.train, data.styles, budget, log=log),
-                                   data.styles))
+            methods.append(Wrapped("MelodyNet", _fit_or_load(MelodyNet, data, budget, store, log), data.styles))
         elif b == "rule":
             if not RuleBaseline.available():
                 log("rule-based choreographer not installed; row left out")
@@ -187,6 +202,12 @@ class Scores:
     extra: dict = field(default_factory=dict)
 
 
+def _mean(values) -> float:
+    """Mean over songs, skipping songs where the value is undefined (NaN)."""
+    v = np.asarray(values, float)
+    return float(v[~np.isnan(v)].mean()) if (~np.isnan(v)).any() else float("nan")
+
+
 def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg: EvalConfig,
                  log=print) -> tuple[Scores, dict]:
     """All Table 1 columns for one method; also {(song, style): dance} of its seed-0 dances."""
@@ -216,8 +237,7 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
                                     for k in range(cfg.diversity_poses)]))
         div = metrics.diversity_fid(groups)
     kin = np.stack(kin)
-    scores = Scores(method.name, ba / max(bm, 1), float(np.nanmean(bas_m)), float(np.nanmean(bas_d)),
-                    float(np.nanmean(corr)) if not np.all(np.isnan(corr)) else float("nan"),
+    scores = Scores(method.name, ba / max(bm, 1), _mean(bas_m), _mean(bas_d), _mean(corr),
                     float(np.mean(fids)), div, metrics.style_accuracy(predicted, [p.style for p in data.test]),
                     metrics.fid_k(ref.kinetic, kin), metrics.diversity_k(ref.kinetic, kin),
                     time.perf_counter() - t0, {"Ba": ba, "Bm": bm, "Bd": bd})

@@ -81,7 +81,8 @@ def pca_panel(emb: np.ndarray | None, labels, styles, title) -> np.ndarray:
     xy = x @ vt[:2].T
     pad = 0.08 * (xy.max(0) - xy.min(0) + 1e-9)
     ax = plots.Axes((xy[:, 0].min() - pad[0], xy[:, 0].max() + pad[0]),
-                    (xy[:, 1].min() - pad[1], xy[:, 1].max() + pad[1]), (480, 420), title, "PC 1")
+                    (xy[:, 1].min() - pad[1], xy[:, 1].max() + pad[1]), (480, 420), title,
+                    "PC 1 (horizontal) / PC 2 (vertical)")
     for k, s in enumerate(styles):
         sel = np.array([lab == s for lab in labels])
         ax.scatter(xy[sel, 0], xy[sel, 1], plots.PALETTE[k % 8], s)
@@ -159,7 +160,8 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
 
 def run_evaluation(data_dir, out_dir, cfg: EvalConfig, generator: str | None = None,
                    generator_no_contrastive: str | None = None, judge_path: str | None = None,
-                   cache_dir: str | None = None, command: str = "", log=print) -> Path:
+                   cache_dir: str | None = None, command: str = "", log=print,
+                   baseline_store: str | None = None) -> Path:
     """Evaluate every method and write OUT_DIR (report.md, scores.json, judge, PNGs) atomically."""
     t_all = time.perf_counter()
     timings, notes = {}, []
@@ -179,10 +181,10 @@ def run_evaluation(data_dir, out_dir, cfg: EvalConfig, generator: str | None = N
                 methods.append(m)
                 gens[name] = m.model
     t = time.perf_counter()
-    baselines, train_s = train_baselines(data, cfg, log)
+    baselines, train_s = train_baselines(data, cfg, log, baseline_store)
     methods += baselines
     for k, v in train_s.items():
-        timings[f"train {k} ({cfg.baseline_steps} steps)"] = v
+        timings[f"train (or load) {k} ({cfg.baseline_steps} steps)"] = v
     if "rule" in cfg.baselines and "Rule-based" not in [m.name for m in baselines]:
         notes.append("Rule-based choreographer left out: it only knows the synthetic world's styles.")
     rows, dances = [], {}

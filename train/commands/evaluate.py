@@ -29,6 +29,8 @@ def add_arguments(p) -> None:
     p.add_argument("--seconds", type=float, default=30.0, help="each held-out dance cut to S s (default 30; 0 = whole)")
     p.add_argument("--baseline-steps", type=int, default=300, help="training steps of every baseline (default 300)")
     p.add_argument("--judge-steps", type=int, default=400, help="training steps of the style judge (default 400)")
+    p.add_argument("--baseline-store", default=None, metavar="DIR",
+                   help="keep trained baselines here and reuse them when data, budget and seed match")
     p.add_argument("--judge", default=None, metavar="W", help="reuse a style_judge.safetensors from an earlier report")
     p.add_argument("--diversity-songs", type=int, default=5, help="songs danced from many initial poses (default 5)")
     p.add_argument("--diversity-poses", type=int, default=10, help="initial poses per diversity song (default 10)")
@@ -81,5 +83,5 @@ def run(args) -> int:
     command = command_line(args)
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     run_evaluation(args.data, args.out, cfg, args.generator, args.generator_no_contrastive, args.judge,
-                   args.cache, command, log)
+                   args.cache, command, log, args.baseline_store)
     return 0
