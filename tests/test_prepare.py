@@ -279,3 +279,19 @@ def test_background_plate_is_the_median_of_visible_pixels():
     plate, coverage = background_plate(crops, masks)
     assert plate[1:, 1:].max() == 30 and plate[1:, 1:].min() == 30
     assert coverage == 15 / 16 and abs(int(plate[0, 0, 0]) - 30) <= 2
+
+
+@needs_mediapipe
+def test_mediapipe_finds_a_small_person_in_a_big_frame():
+    from train.pose_backends import MediaPipeBackend
+    from train.synthetic.body import NEUTRAL, forward
+    from train.synthetic.dancer import draw_dancer
+    kp = forward(NEUTRAL[None], size=(128, 128))[0]
+    frame = np.full((720, 1280, 3), 200, np.uint8)
+    frame[500:596, 900:996] = cv2.resize(draw_dancer(kp, None, "ava", (128, 128)), (96, 96),
+                                         interpolation=cv2.INTER_AREA)  # a person 60 px tall
+    with MediaPipeBackend() as backend:
+        people = backend.detect(frame)
+    assert len(people) == 1
+    # found where she is (coarsely: she is 64 px tall in the tile; the tracker's crops refine it)
+    assert np.linalg.norm(people[0].keypoints[8] - (900 + kp[8, 0] * 0.75, 500 + kp[8, 1] * 0.75)) < 15

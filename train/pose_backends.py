@@ -156,7 +156,8 @@ class MediaPipeBackend(PoseBackend):
 
     ``detect`` runs the still-image mode on the whole frame and finds up to
     ``max_people`` by painting out each person found (their segmentation mask) and
-    looking again. ``detect_in`` crops a square region to ``crop_size`` pixels and, with
+    looking again; when it finds no one in a big frame it searches overlapping tiles
+    (people under ~100 pixels). ``detect_in`` crops a square region to ``crop_size`` pixels and, with
     ``track=True``, runs the video mode, which follows the person it locked on to.
     """
 
@@ -192,6 +193,35 @@ class MediaPipeBackend(PoseBackend):
         return Person(kp, cf, mask, box)
 
     def detect(self, frame_rgb: np.ndarray, index: int | None = None) -> list[Person]:
+        people = self._detect_whole(frame_rgb)
+        if not people and max(frame_rgb.shape[:2]) >= 2 * self.crop_size:
+            people = self._detect_tiles(frame_rgb)
+        return people
+
+    def _detect_tiles(self, frame_rgb: np.ndarray) -> list[Person]:
+        """Overlapping square tiles half the frame's short side: finds people too small for
+        the whole frame (the detector sees a 224-pixel image)."""
+        h, w = frame_rgb.shape[:2]
+        side = min(h, w) // 2
+        stride = side // 2
+        xs = sorted({*range(0, w - side + 1, stride), w - side})
+        ys = sorted({*range(0, h - side + 1, stride), h - side})
+        people: list[Person] = []
+        for y in ys:
+            for x in xs:
+                crop, scale = crop_square(frame_rgb, (x, y, x + side, y + side), self.crop_size)
+                p = self._run(self._still, crop, origin=(x, y), scale=scale)
+                if p is None:
+                    continue
+                hip = p.keypoints[8]
+                if any((b := pose_box(*q)) and b[0] <= hip[0] <= b[2] and b[1] <= hip[1] <= b[3] for q in people):
+                    continue  # the same person seen from an overlapping tile
+                people.append(p)
+                if len(people) >= self.max_people:
+                    return people
+        return people
+
+    def _detect_whole(self, frame_rgb: np.ndarray) -> list[Person]:
         people, image = [], frame_rgb
         for _ in range(self.max_people):
             p = self._run(self._still, image)
