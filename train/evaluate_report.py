@@ -166,10 +166,6 @@ def run_evaluation(data_dir, out_dir, cfg: EvalConfig, generator: str | None = N
     t_all = time.perf_counter()
     timings, notes = {}, []
     data = load_data(data_dir, cfg, cache_dir, log)
-    t = time.perf_counter()
-    judge = judge_for(data, cfg, judge_path, log)
-    ref = reference_stats(data, judge, cfg)
-    timings["style judge + references"] = time.perf_counter() - t
     methods = [RealDances(data.test)]
     gens = {}
     for path, name in ((generator, "Ours"), (generator_no_contrastive, "Ours (no contrastive)")):
@@ -180,6 +176,10 @@ def run_evaluation(data_dir, out_dir, cfg: EvalConfig, generator: str | None = N
             else:
                 methods.append(m)
                 gens[name] = m.model
+    t = time.perf_counter()
+    judge = judge_for(data, cfg, judge_path, log)
+    ref = reference_stats(data, judge, cfg)
+    timings["style judge + references"] = time.perf_counter() - t
     t = time.perf_counter()
     baselines, train_s = train_baselines(data, cfg, log, baseline_store)
     methods += baselines
