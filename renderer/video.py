@@ -151,6 +151,8 @@ def video_info(path: str | os.PathLike) -> dict:
             if not c.streams.video:
                 raise InputError(path, "file has no video stream")
             v = c.streams.video[0]
+            if v.codec_context is None:   # e.g. a damaged header naming a codec FFmpeg has no decoder for
+                raise InputError(path, "video stream cannot be decoded (no decoder for its codec)")
             fps = float(v.average_rate or v.guessed_rate or 0) or 30.0
             frames = v.frames or int(round(float(c.duration or 0) / 1e6 * fps))
             return {"fps": fps, "frames": frames, "size": (v.codec_context.width, v.codec_context.height),
