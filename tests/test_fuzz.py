@@ -237,7 +237,9 @@ def _read_all(path: Path) -> None:
 def test_video_loader(tmp_path):
     seed = _video_bytes(tmp_path)
     feed("video", _read_all, tmp_path / "seed.mp4", seed)
-    for data in [b"", b"\x00\x00\x00\x18ftypmp42" + b"\0" * 100, _song_bytes("WAV"), b"\x1aE\xdf\xa3" + b"\xff" * 64]:
+    unknown_codec = seed.replace(b"avc1", b"\x08vc1")   # found by atheris: video_info crashed on it
+    for data in [b"", b"\x00\x00\x00\x18ftypmp42" + b"\0" * 100, _song_bytes("WAV"), b"\x1aE\xdf\xa3" + b"\xff" * 64,
+                 unknown_codec]:
         feed("video", _read_all, tmp_path / "hostile.mp4", data)
 
     @FUZZ
