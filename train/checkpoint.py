@@ -335,14 +335,11 @@ def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Modul
     except (ValueError, KeyError, RuntimeError, TypeError) as err:
         raise InputError(path, f"checkpoint does not fit this run ({err})") from None
     rank, _ = _rank()
-    if rank != 0:
-        own = _read_newest(run_dir / f"rng.rank{rank}.safetensors", run_dir / f"rng.rank{rank}.prev.safetensors",
-                           "rng")
-        candidates = [own] if own else []
-        prev = run_dir / f"rng.rank{rank}.prev.safetensors"
-        if own and own[0] != step and prev.is_file():
+    if rank != 0:   # this rank's own RNG file of the same step (a missing or bad one only warns)
+        candidates = []
+        for name in (f"rng.rank{rank}.safetensors", f"rng.rank{rank}.prev.safetensors"):
             try:
-                candidates.append((*_read(prev, "rng"), prev))
+                candidates.append((*_read(run_dir / name, "rng"), run_dir / name))
             except InputError:
                 pass
         match = [c for c in candidates if c[0] == step]
