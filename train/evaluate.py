@@ -172,9 +172,15 @@ def kinetic_clips(kp: np.ndarray, clip_frames: int) -> list[np.ndarray]:
 
 @dataclass
 class Reference:
-    """Real training dances seen through the judge: per-style embeddings, kinetic features."""
+    """Real training dances seen through the judge: per-style embeddings (standardised by
+    the mean and std of all of them, so FIDs are in units of the real spread), kinetic features."""
     embeddings: dict
     kinetic: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+
+    def standardise(self, emb: np.ndarray) -> np.ndarray:
+        return (np.asarray(emb, np.float64) - self.mean) / self.std
 
 
 def reference_stats(data: EvalData, judge: StyleJudge, cfg: EvalConfig) -> Reference:
@@ -183,7 +189,10 @@ def reference_stats(data: EvalData, judge: StyleJudge, cfg: EvalConfig) -> Refer
     for p in data.train:
         emb[p.style].append(judge.window_embeddings(p.keypoints))
         kin += kinetic_clips(p.keypoints, int(cfg.kinetic_clip * FPS))
-    return Reference({s: np.concatenate(v) for s, v in emb.items() if v}, np.stack(kin))
+    emb = {s: np.concatenate(v) for s, v in emb.items() if v}
+    every = np.concatenate(list(emb.values()))
+    mean, std = every.mean(0), every.std(0) + 1e-8
+    return Reference({s: (v - mean) / std for s, v in emb.items()}, np.stack(kin), mean, std)
 
 
 @dataclass
@@ -225,7 +234,7 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
         bas_d.append(metrics.beat_align_score(mb, db, cfg.sigma, over="dance"))
         corr.append(metrics.intensity_correlation(p.features, kp, window=cfg.intensity_window))
         predicted.append(judge.predict(kp))
-        emb[p.style].append(judge.window_embeddings(kp))
+        emb[p.style].append(ref.standardise(judge.window_embeddings(kp)))
         kin += kinetic_clips(kp, int(cfg.kinetic_clip * FPS))
     fids = [metrics.frechet_distance(np.concatenate(v), ref.embeddings[s])
             for s, v in emb.items() if v and s in ref.embeddings and sum(map(len, v)) >= 2]
@@ -233,7 +242,8 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
     if not isinstance(method, RealDances):
         groups = []
         for p in data.test[: cfg.diversity_songs]:
-            groups.append(np.stack([judge.window_embeddings(method.dance(p, seed=cfg.seed + 1 + k)).mean(0)
+            groups.append(np.stack([ref.standardise(judge.window_embeddings(method.dance(p, seed=cfg.seed + 1 + k)))
+                                    .mean(0)
                                     for k in range(cfg.diversity_poses)]))
         div = metrics.diversity_fid(groups)
     kin = np.stack(kin)

@@ -139,7 +139,8 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
               f"- **Intensity r**: Pearson correlation of music RMS and dance speed, each averaged over a "
               f"{cfg.intensity_window:g} s sliding window (Fig. 4); mean over songs.",
               "- **Style FID**: Fréchet distance between the independent style judge's window embeddings of the "
-              "generated dances and of the real training dances of the same style, averaged over styles.",
+              "generated dances and of the real training dances of the same style, averaged over styles; embeddings "
+              "standardised per dimension by all real training windows (so 1 ~ one real standard deviation).",
               f"- **Diversity FID**: {cfg.diversity_songs} songs each danced from {cfg.diversity_poses} initial "
               "poses (seeds); per song the spread tr(cov) of the dances' mean judge embeddings = the Fréchet "
               "distance of their Gaussian to its own mean; averaged. 0 = the initial pose changes nothing.",
