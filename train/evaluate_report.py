@@ -99,7 +99,7 @@ def strip_figure(pair, dances: dict, names: list[str], n_tiles: int = 8, step_s:
     for name in names:
         kp = dances[name][key]
         # each tile centred on its own hip: travel across the floor would leave the frame
-        tiles = [draw_skeleton(to_pixels(kp[f] - kp[f, J["mid_hip"]], tile), np.ones(21), (tile, tile),
+        tiles = [draw_skeleton(to_pixels(0.85 * (kp[f] - kp[f, J["mid_hip"]]), tile), np.ones(21), (tile, tile),
                                image=np.full((tile, tile, 3), 30, np.uint8)) for f in frames if f < len(kp)]
         rows.append((name, tiles))
     grid = plots.labelled_rows(rows, label_width=190)
