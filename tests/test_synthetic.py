@@ -95,20 +95,21 @@ def test_a_plain_classifier_tells_the_styles_apart_on_unseen_songs(dances):
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
 
-    def dataset(song_seeds, dancer_seed):
+    def dataset(song_seeds, dancer_seed, seconds):
         X, y = [], []
         for k in song_seeds:
-            F = music_features(make_song(k, 10.0).music())
+            F = music_features(make_song(k, seconds).music())
             for s, style in enumerate(STYLES):
                 X.append(motion_histogram(choreograph(F, style, seed=dancer_seed + 10 * k + s)))
                 y.append(s)
         return np.array(X), np.array(y)
 
-    X_train, y_train = dataset(range(300, 306), 0)
-    X_test = np.array([motion_histogram(d) for per_style in dances for d in per_style])
-    y_test = np.array([STYLES.index(d.style) for per_style in dances for d in per_style])
-    clf = make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000, C=0.5)).fit(X_train, y_train)
-    assert np.mean(clf.predict(X_test) == y_test) >= 0.95
+    X_train, y_train = dataset(range(300, 312), 0, 8.0)
+    X_new, y_new = dataset(range(400, 404), 77, 10.0)      # unseen songs and dancers
+    X_test = np.concatenate([X_new, [motion_histogram(d) for per_style in dances for d in per_style]])
+    y_test = np.concatenate([y_new, [STYLES.index(d.style) for per_style in dances for d in per_style]])
+    clf = make_pipeline(StandardScaler(), LogisticRegression(max_iter=3000, C=0.5)).fit(X_train, y_train)
+    assert len(y_test) == 21 and np.mean(clf.predict(X_test) == y_test) >= 0.95
 
 
 def test_bones_keep_their_length_and_joints_move_plausibly(dances):

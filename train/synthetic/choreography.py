@@ -20,7 +20,7 @@ from generator.constants import FPS, ONSET, RMS
 from generator.music import beats_from_features
 from generator.poses import PoseSequence
 from .body import HEIGHT_FRACTION, N_PARAMS, NEUTRAL, P, Body, clip_pose, forward
-from .moves import EASING, GROOVE, HOLD_ACCENT, KEY_SHIFT, LOUD_PEAK_SPEED, MOVES, STYLES, Move
+from .moves import EASING, GROOVE, GROOVE_EASING, HOLD_ACCENT, KEY_SHIFT, LOUD_PEAK_SPEED, MOVES, STYLES, Move
 
 MAX_STEP = 0.10        # no joint moves more than this many body heights in one frame
 MIN_PEAK_SPEED = 0.07  # body heights per second: the least mean joint speed between beats
@@ -105,12 +105,14 @@ def _key_pose(key: dict, amp: float, mirror: bool) -> tuple[np.ndarray, float, f
 
 
 def _plan_keys(style: str, dancer: Dancer, n_beats: int, loud: np.ndarray, accent: np.ndarray,
-               phase: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """(n_beats, P) key poses, (n_beats,) hop heights, and the move of each bar."""
+               phase: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """(n_beats, P) key poses, (n_beats, P) groove offsets, (n_beats,) hop heights, and the
+    move of each bar."""
     moves: tuple[Move, ...] = MOVES[style]
     prefs = np.asarray(dancer.preferences)
     keys = np.tile(NEUTRAL, (n_beats, 1))
     hops = np.zeros(n_beats)
+    groove = np.zeros((n_beats, N_PARAMS))
     names, x = [], 0.0
     start = phase - BEATS_PER_BAR if phase else 0
     previous = -1
@@ -134,28 +136,30 @@ def _plan_keys(style: str, dancer: Dancer, n_beats: int, loud: np.ndarray, accen
             q, hop, step = _key_pose(key, min(amp, 1.15), mirror)
             if i > 0 and key == move.keys[(i - 1) % len(move.keys)]:
                 for name, size in HOLD_ACCENT[style]:
-                    q[P[name]] += size * (1 if mirror else -1) ** (name in ("r_wrist", "l_wrist"))
+                    q[P[name]] += size
             x = 0.6 * x if step is None else step * (0.5 + 0.5 * loud[b])
             q[P["root_x"]] = x
             for name, size in GROOVE[style]:
-                q[P[name]] += size * (0.7 + 0.3 * loud[b]) * ((b - phase) % 2 == 0)
+                groove[b, P[name]] = size * (0.7 + 0.3 * loud[b]) * ((b - phase) % 2 == 0)
             keys[b] = q
             hops[b] = hop * 0.07 * (0.4 + 0.6 * loud[b])
-    return clip_pose(keys), hops, names
+    return clip_pose(keys), groove, hops, names
 
 
-def _trajectory(keys, hops, grid, T, easing) -> np.ndarray:
-    """(T, P) poses: eased transitions between successive keys, hops between beats."""
+def _trajectory(keys, groove, hops, grid, T, style: str, easing) -> np.ndarray:
+    """(T, P) poses: eased transitions between successive keys, plus the style's groove
+    (with its own easing), plus hops between beats; then the joint limits."""
     t = np.arange(T, dtype=np.float64)
     k = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, len(grid) - 2)
     u = np.clip((t - grid[k]) / (grid[k + 1] - grid[k]), 0, 1)
     e = betainc(easing[0], easing[1], u)[:, None]
-    q = keys[k] * (1 - e) + keys[k + 1] * e
+    g = betainc(*GROOVE_EASING[style], u)[:, None]
+    q = keys[k] * (1 - e) + keys[k + 1] * e + groove[k] * (1 - g) + groove[k + 1] * g
     q[:, P["lift"]] = hops[k] * np.sin(np.pi * u) ** 2
-    return q
+    return clip_pose(q)
 
 
-def _fit_speed(keys, hops, grid, T, dancer: Dancer, size, loud, style: str, iters: int = 5) -> np.ndarray:
+def _fit_speed(keys, groove, hops, grid, T, dancer: Dancer, size, loud, style: str, iters: int = 5) -> np.ndarray:
     """Scale key-to-key changes so that the energy follows the music: between two beats the
     mean joint speed peaks near a target that grows with the loudness (from MIN_PEAK_SPEED,
     enough to mark every beat, to LOUD_PEAK_SPEED), and no joint moves more than MAX_STEP
@@ -165,7 +169,7 @@ def _fit_speed(keys, hops, grid, T, dancer: Dancer, size, loud, style: str, iter
     t = np.arange(1, T)
     beat = np.clip(np.searchsorted(grid, t - 0.5, side="right") - 1, 0, len(grid) - 2)
     for i in range(iters + 8):
-        kp = forward(_trajectory(keys, hops, grid, T, dancer.easing), dancer.body, size)
+        kp = forward(_trajectory(keys, groove, hops, grid, T, style, dancer.easing), dancer.body, size)
         step = np.linalg.norm(np.diff(kp, axis=0), axis=-1) / height          # (T-1, 21)
         worst, peak = np.zeros(len(grid)), np.full(len(grid), np.inf)
         np.maximum.at(worst, beat, step.max(-1))
@@ -206,9 +210,9 @@ def choreograph_params(features: np.ndarray, style: str, seed: int = 0, size=(25
     strength = [accent_b[inside[p::BEATS_PER_BAR]].mean() if len(inside[p::BEATS_PER_BAR]) else 0.0
                 for p in range(BEATS_PER_BAR)]
     phase = int((inside[0] if len(inside) else 0) + np.argmax(strength)) % BEATS_PER_BAR
-    keys, hops, names = _plan_keys(style, dancer, len(grid), loud_b, accent_b, phase, rng)
-    keys = _fit_speed(keys, hops, grid, T, dancer, size, loud_b, style)
-    return _trajectory(keys, hops, grid, T, dancer.easing), dancer, names
+    keys, groove, hops, names = _plan_keys(style, dancer, len(grid), loud_b, accent_b, phase, rng)
+    keys = _fit_speed(keys, groove, hops, grid, T, dancer, size, loud_b, style)
+    return _trajectory(keys, groove, hops, grid, T, style, dancer.easing), dancer, names
 
 
 def choreograph(features: np.ndarray, style: str, seed: int = 0, size: tuple[int, int] = (256, 256),

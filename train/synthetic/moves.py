@@ -104,20 +104,25 @@ STYLES = tuple(MOVES)
 # body is still exactly at each beat and (with a, b <= 2.4) moving just before and after
 # it, a sharp slow-down rather than a plateau. Popping builds up and stops hard on the
 # beat (the hit), locking snaps out of the beat and settles into the lock, anime flows.
-EASING = {"popping": (2.0, 1.3), "locking": (1.3, 2.0), "anime": (2.0, 2.0)}
+EASING = {"popping": (2.4, 1.15), "locking": (1.2, 2.6), "anime": (2.0, 2.0)}
 # An asymmetric easing moves the minimum of the smoothed speed (where the paper's
 # detector puts the dance beat) off the key pose; keys are shifted by this many frames
 # (measured with generator.metrics.dance_beats) so that the slow-down lands on the beat.
-KEY_SHIFT = {"popping": -1.5, "locking": 1.25, "anime": 0.0}
+KEY_SHIFT = {"popping": -2.5, "locking": 2.0, "anime": 0.25}
 # Peak mean joint speed (body heights/s) between two beats at the loudest music: popping
 # is controlled, locking big and fast, anime in between.
-LOUD_PEAK_SPEED = {"popping": 0.32, "locking": 0.52, "anime": 0.42}
+LOUD_PEAK_SPEED = {"popping": 0.28, "locking": 0.52, "anime": 0.45}
+# The groove's own easing: popping's muscle hit snaps in at the very end (a pop), the
+# locking bounce drops out of the beat, anime's bob is smooth.
+GROOVE_EASING = {"popping": (5.0, 1.15), "locking": (1.25, 2.4), "anime": (2.0, 2.0)}
 # Per-style groove added on top of every move, as (parameter, amplitude on even beats).
 GROOVE = {
-    "popping": (("lean", 4.0), ("r_shrug", 0.015), ("l_shrug", 0.015), ("head_tilt", 4.0)),  # the muscle hit
+    "popping": (("lean", 5.0), ("r_shrug", 0.025), ("l_shrug", 0.025), ("head_tilt", 6.0),     # the muscle hit
+                ("r_elbow", 12.0), ("l_elbow", 12.0)),
     "locking": (("r_knee", 22.0), ("l_knee", 22.0), ("r_hip", 12.0), ("l_hip", 12.0),            # bounce
                 ("r_elbow", 12.0), ("l_elbow", 12.0), ("r_shrug", 0.015), ("l_shrug", 0.015)),
-    "anime": (("r_knee", 10.0), ("l_knee", 10.0), ("r_hip", 4.0), ("l_hip", 4.0), ("head_tilt", 7.0)),
+    "anime": (("r_knee", 10.0), ("l_knee", 10.0), ("r_hip", 4.0), ("l_hip", 4.0), ("head_tilt", 8.0),
+              ("r_wrist", 25.0), ("l_wrist", 25.0)),
 }
 # A key held for a beat (the same key twice in a row) still marks the beat with a small
 # accent: popping's hit, locking's wrist flick and shrug (the lock), anime's cute tilt.

@@ -62,12 +62,21 @@ def _env(n: int, attack: float, decay: float) -> np.ndarray:
     return np.minimum(1.0, t / max(attack, 1e-4)) * np.exp(-t / decay)
 
 
+def _fade_out(x: np.ndarray, fraction: float = 0.35) -> np.ndarray:
+    """A smooth tail, so a one-shot sound never ends in a click (which a beat tracker
+    would hear as an onset)."""
+    m = max(1, int(len(x) * fraction))
+    x = x.copy()
+    x[-m:] *= (0.5 + 0.5 * np.cos(np.linspace(0, np.pi, m))).astype(x.dtype)
+    return x
+
+
 def _kick(rng) -> np.ndarray:
     t = np.arange(int(0.38 * SR)) / SR
     f = 46 + 110 * np.exp(-t / 0.035)
     body = np.sin(2 * np.pi * np.cumsum(f) / SR) * np.exp(-t / rng.uniform(0.16, 0.26))
     click = rng.standard_normal(len(t)) * np.exp(-t / 0.004) * 0.3
-    return (body + click).astype(np.float32)
+    return _fade_out((body + click).astype(np.float32))
 
 
 def _snare(rng) -> np.ndarray:
@@ -75,13 +84,13 @@ def _snare(rng) -> np.ndarray:
     t = np.arange(n) / SR
     noise = sosfilt(butter(2, [1200, 7000], "bandpass", fs=SR, output="sos"), rng.standard_normal(n))
     tone = np.sin(2 * np.pi * rng.uniform(170, 210) * t) * np.exp(-t / 0.05)
-    return (0.8 * noise * np.exp(-t / rng.uniform(0.07, 0.13)) + 0.5 * tone).astype(np.float32)
+    return _fade_out((0.8 * noise * np.exp(-t / rng.uniform(0.07, 0.13)) + 0.5 * tone).astype(np.float32))
 
 
 def _hat(rng, decay: float) -> np.ndarray:
     n = int(min(0.4, decay * 6) * SR)
     noise = sosfilt(butter(4, 6500, "highpass", fs=SR, output="sos"), rng.standard_normal(n))
-    return (noise * _env(n, 0.0005, decay)).astype(np.float32)
+    return _fade_out((noise * _env(n, 0.0005, decay)).astype(np.float32))
 
 
 def _tone(freq: float, seconds: float, kind: str, decay: float, rng) -> np.ndarray:
@@ -202,16 +211,17 @@ def make_song(seed: int, seconds: float = 30.0, tempo: float | None = None) -> S
                         accent = 1.0 if s == 0 else (0.5 if s % 2 == 0 else 0.3)
                         sound = hat_o if (intensity > 0.9 and s == subdiv // 2 and k % 2 == 1) else hat_c
                         _add(drums, sound, bt + s * beat / subdiv, (0.15 + 0.2 * intensity) * accent * vel)
-                # Bass: eighth notes on the chord root, an octave jump in loud sections.
-                if name not in ("break", "intro"):
+                # Bass: eighth notes on the chord root (not in the sparse intro, breaks and outro).
+                if name not in ("break", "intro", "outro"):
                     for s in range(2):
                         octave = 1 if (intensity > 0.9 and s == 1 and k % 2 == 1) else 0
                         f = _hz(degree(chord, octave))
                         _add(bass, tone(f, beat / 2 * 0.95, "saw", beat * 0.8), bt + s * beat / 2,
                              (0.35 + 0.35 * intensity) * (1.0 if s == 0 else 0.7))
-                # Chords: one held chord a bar in verses, stabs on each beat otherwise.
-                if name != "verse" or k == 0:
-                    length = beat * (3.9 if name == "verse" else 0.9 if name != "chorus" else 0.6)
+                # Chords: one held chord a bar (verse, intro, outro) or stabs on each beat (chorus, break).
+                held = name in ("verse", "intro", "outro")
+                if not held or k == 0:
+                    length = beat * (3.9 if held else 0.9 if name != "chorus" else 0.6)
                     for m in notes:
                         _add(keys, tone(_hz(m), length, chord_kind, length * 0.7), bt,
                              (0.12 + 0.1 * intensity) / len(notes) * 3)
