@@ -295,3 +295,29 @@ def test_mediapipe_finds_a_small_person_in_a_big_frame():
     assert len(people) == 1
     # found where she is (coarsely: she is 64 px tall in the tile; the tracker's crops refine it)
     assert np.linalg.norm(people[0].keypoints[8] - (900 + kp[8, 0] * 0.75, 500 + kp[8, 1] * 0.75)) < 15
+
+
+def test_a_travelling_dancer_gets_a_following_crop(tmp_path):
+    from train.synthetic.body import NEUTRAL, forward
+    size, n = (480, 120), 30
+    video, folder = tmp_path / "travel.mp4", tmp_path / "json"
+    folder.mkdir()
+    truth = []
+    with VideoWriter(video, 25, size) as w:
+        for t in range(n):
+            kp = forward(NEUTRAL[None], size=size, centre_x=60 + 360 * t / (n - 1))[0]
+            truth.append(kp)
+            w.write(np.full((size[1], size[0], 3), 90, np.uint8))
+            _write_json(folder, t, [(kp, 0.9)])
+    out = tmp_path / "dancer"
+    meta = prepare_dancer(video, out, openpose_json=folder, config=PrepareConfig(size=64), progress=False)
+    assert meta["crop_mode"] == "follow" and len(meta["crop_boxes"]) == n
+    boxes = np.asarray(meta["crop_boxes"])
+    sides = boxes[:, 2] - boxes[:, 0]
+    assert np.ptp(sides) < 0.05 and sides[0] < 0.5 * 360  # one size, far smaller than the travel
+    assert boxes[-1, 0] - boxes[0, 0] > 200  # it moved with her
+    assert all(b[0] < k[:, 0].min() and b[2] > k[:, 0].max() for b, k in zip(boxes, truth))  # she stays inside
+    seq = PoseSequence.load(out / "poses.npz")
+    mapped = seq.keypoints * sides[:, None, None] / 64 + boxes[:, None, :2]
+    # (the One Euro filter lags a little behind a dancer crossing 12 px a frame)
+    assert np.abs(mapped - np.stack(truth))[seq.confidence > 0].max() < 4.0

@@ -38,7 +38,7 @@ class PrepareConfig:
     min_core_joints: int = 11      # of the 15 body joints; fewer: a poor pose, left out
     crop_margin: float = 1.15      # crop side = this times the dancer's largest extent
     crop_mode: str = "auto"        # fixed | follow | auto (follow when the dancer travels far)
-    follow_sigma_s: float = 1.0    # how slowly a following crop moves (Gaussian, seconds)
+    follow_sigma_s: float = 0.5    # how slowly a following crop moves (Gaussian, seconds)
     euro_min_cutoff: float = 1.0   # One Euro filter: cutoff of a still joint, Hz
     euro_beta: float = 6.0         # cutoff rise per body height per second of speed
     euro_d_cutoff: float = 4.0     # cutoff of the speed estimate, Hz
@@ -161,6 +161,9 @@ def crop_boxes(boxes: np.ndarray, kept: np.ndarray, fps: float, cfg: PrepareConf
         c = (b[:, :2] + b[:, 2:]) / 2
         centres = np.stack([np.interp(t, np.flatnonzero(ok), c[:, i]) for i in range(2)], 1)
         centres = gaussian_filter1d(centres, cfg.follow_sigma_s * fps, axis=0, mode="nearest")
+        # smoothing lags a fast dancer: shift the box just enough to keep her inside it
+        lo, hi = boxes[:, 2:] - side / 2, boxes[:, :2] + side / 2
+        centres = np.where(ok[:, None], np.clip(centres, np.minimum(lo, hi), np.maximum(lo, hi)), centres)
     half = side / 2
     return np.concatenate([centres - half, centres + half], 1).astype(np.float32), mode
 
