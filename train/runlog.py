@@ -1,0 +1,136 @@
+"""A CSV log that survives resuming, and the stop signals a training loop obeys.
+
+Both are re-exported by ``train.checkpoint`` (the trainers import them from there).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from generator.errors import InputError, atomic_path
+
+
+class CsvLog:
+    """Append rows to a CSV file, flushed after each; resuming appends without a second header.
+
+    ``rewind(step)`` drops rows logged after ``step`` (those a killed run wrote after its last
+    checkpoint), so a resumed run's log holds each step once. ``enabled=False`` (non-main
+    ranks) makes every call a no-op.
+    """
+
+    def __init__(self, path: str | os.PathLike, fields: list[str], enabled: bool = True):
+        self.path, self.fields, self.enabled = Path(path), list(fields), enabled
+        self._file = None
+        if not enabled:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.is_file() and self.path.stat().st_size > 0:
+            with open(self.path, newline="") as f:
+                header = next(csv.reader(f), [])
+            if header != self.fields:
+                raise InputError(self.path, f"log has columns {header}, this run writes {self.fields}")
+            self._drop_partial_line()
+            self._file = open(self.path, "a", newline="")
+        else:
+            self._file = open(self.path, "w", newline="")
+            csv.writer(self._file).writerow(self.fields)
+            self._file.flush()
+        self._writer = csv.DictWriter(self._file, fieldnames=self.fields)
+
+    def _drop_partial_line(self) -> None:
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):   # the last row of a killed run
+            self.path.write_bytes(data[: data.rfind(b"\n") + 1])
+
+    def write(self, row: dict[str, Any]) -> None:
+        if not self.enabled:
+            return
+        unknown = set(row) - set(self.fields)
+        if unknown:
+            raise ValueError(f"log columns {sorted(unknown)} are not among {self.fields}")
+        self._writer.writerow(row)
+        self._file.flush()
+
+    def rewind(self, step: int, key: str = "step") -> None:
+        """Keep only rows whose ``key`` column is <= ``step``."""
+        if not self.enabled:
+            return
+        self._file.close()
+        with open(self.path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=self.fields, lineterminator="\r\n")
+        writer.writeheader()
+        for row in rows:
+            try:
+                keep = float(row[key]) <= step
+            except (KeyError, TypeError, ValueError):
+                keep = True
+            if keep:
+                writer.writerow(row)
+        with atomic_path(self.path) as tmp:
+            tmp.write_text(buf.getvalue(), newline="")
+        self._file = open(self.path, "a", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=self.fields)
+
+    def close(self) -> None:
+        if self._file is not None and not self._file.closed:
+            self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class StopFlag:
+    """SIGTERM/SIGINT set ``.requested`` so the loop can checkpoint and exit; a second signal exits now.
+
+    Under torchrun, combine ranks with ``train.distributed.any_rank(stop.requested, dist)`` so
+    all ranks stop at the same step. ``restore()`` (or leaving the ``with`` block) puts the
+    previous handlers back. Outside the main thread no handler can be installed; the flag
+    then only changes through ``request()``.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self):
+        self.requested = False
+        self.signal: int | None = None
+        self._previous = {}
+        for sig in self.SIGNALS:
+            try:
+                self._previous[sig] = signal.signal(sig, self._handle)
+            except ValueError:   # not the main thread
+                break
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            signal.signal(signum, signal.SIG_DFL)
+            sys.stderr.write(f"second {signal.Signals(signum).name}: stopping immediately\n")
+            os.kill(os.getpid(), signum)
+            return
+        self.request(signum)
+        sys.stderr.write(f"{signal.Signals(signum).name} received: saving a checkpoint, then stopping "
+                         f"(send it again to stop now)\n")
+
+    def request(self, signum: int | None = None) -> None:
+        self.requested = True
+        self.signal = signum
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.restore()
