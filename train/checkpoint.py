@@ -11,8 +11,10 @@ file from a good one.
 
 Under ``torch.distributed`` call ``save_checkpoint``/``load_checkpoint`` on EVERY rank: rank 0
 writes the checkpoint, other ranks write only their own RNG state
-(``rng.rank<R>.safetensors``, matched to the checkpoint by step). No collective is used, so a
-caller that only saves on rank 0 never hangs (its other ranks just keep their RNG).
+(``rng.rank<R>.safetensors``, matched to the checkpoint by step). Saving uses no collective, so
+a caller that only saves on rank 0 never hangs (its other ranks just keep their RNG); loading
+all-reduces the step found, so every rank must load, and ranks that see different checkpoints
+(a run folder not shared between nodes) get an InputError instead of silently diverging.
 
 Typical loop::
 
