@@ -353,7 +353,7 @@ def test_checkpoint_loader(tmp_path):
     run()
 
 
-def test_pose_loaders_report(capsys):
+def test_report_fuzz_counts(capsys):
     """Not a check: prints the per-loader counts (run the file with -s to see them)."""
     with capsys.disabled():
         for name in sorted(COUNTS):
