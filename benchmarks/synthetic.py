@@ -7,14 +7,20 @@ Goal (issue 3): 1,000 dancer frames at 256x256 in at most 60 s on 2 cores.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from generator.music import music_features
-from train.synthetic.choreography import choreograph
-from train.synthetic.dancer import APPEARANCES, draw_dancer
-from train.synthetic.music import make_song
+# Run as a script, this folder comes first on sys.path and its generator.py would shadow
+# the generator package: look in the project root instead.
+sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+from generator.music import music_features  # noqa: E402
+from train.synthetic.choreography import choreograph  # noqa: E402
+from train.synthetic.dancer import APPEARANCES, draw_dancer  # noqa: E402
+from train.synthetic.music import make_song  # noqa: E402
 
 
 def timed(fn, *args, **kw):
