@@ -40,11 +40,13 @@ class GeneratorConfig:
     lambda_style: float = 0.5
     lambda_velocity: float = 1.0  # L1 on frame-to-frame motion (our addition; see docs/generator.md)
     margin: float = 1.0           # contrastive margin m of Eq. 5
+    residual_init: bool = True    # poses = VAE-decoded initial pose + the Bi-LSTM's output (our addition)
     styles: list = field(default_factory=list)
 
     @classmethod
     def from_dict(cls, d: dict) -> "GeneratorConfig":
         known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        known.setdefault("residual_init", False)  # files written before the option existed
         if "conv_channels" in known:
             known["conv_channels"] = tuple(known["conv_channels"])
         return cls(**known)
@@ -200,8 +202,12 @@ class DanceModel(nn.Module):
         self.decoder = DanceDecoder(cfg)
 
     def generate_clip(self, music: torch.Tensor, c_s: torch.Tensor, z_init: torch.Tensor) -> torch.Tensor:
-        """(B, T, 36), (B, d), (B, z) -> poses (B, T, 42)."""
-        return self.decoder(self.music_encoder(music), c_s, z_init)
+        """(B, T, 36), (B, d), (B, z) -> poses (B, T, 42). With ``residual_init`` the Bi-LSTM
+        predicts motion about the decoded initial pose, so a clip starts where it is told."""
+        out = self.decoder(self.music_encoder(music), c_s, z_init)
+        if self.cfg.residual_init:
+            out = out + self.pose_vae.decode(z_init)[:, None, :]
+        return out
 
     def forward(self, music, dance, mask, reference, style_ids=None, contrastive: bool = True) -> dict:
         """Training losses (Eq. 6). music (B,T,36), dance (B,T,42) target, mask (B,T,21),

@@ -3,7 +3,8 @@
 A song is cut into clips of the model's window. Each clip after the first takes over at
 the stillest frame of the previous clip's last ``2 * overlap`` frames, starting from the
 pose generated there passed through the initial-pose VAE encoder (section 4.1); the small
-offset left is faded out over ``overlap`` frames, so seams do not jump. Memory stays flat in the song's length (one clip at a time)."""
+offset left is faded out and the previous clip's continuation cross-faded in over
+``overlap`` frames, so seams do not jump. Memory stays flat in the song's length (one clip at a time)."""
 from __future__ import annotations
 
 import os
@@ -135,13 +136,14 @@ class DanceGenerator:
 
         Each clip after the first starts at a seam frame s from the pose already generated
         there (through the VAE encoder); whatever offset remains between that pose and the
-        new clip's first pose is faded out over ``overlap`` frames."""
+        new clip's first pose is faded out, and the previous clip's own continuation is
+        cross-faded into the new clip, over ``overlap`` frames."""
         gen = torch.Generator().manual_seed(int(seed))
         T, W = len(features), self.cfg.window
         style = torch.from_numpy(np.asarray(c_s, np.float32))[None]
         out = np.zeros((T, 2 * N_JOINTS), np.float32)
         z = self._init_latent(init_pose, size, gen)
-        start, seams = 0, []
+        start, seams, prev_stop = 0, [], 0
         while True:
             stop = min(T, start + W)
             if start > 0:
@@ -152,7 +154,12 @@ class DanceGenerator:
                 n = min(self.overlap, len(clip))
                 fade = (0.5 + 0.5 * np.cos(np.pi * np.arange(n) / n))[:, None]   # 1 -> 0
                 clip[:n] += fade * (out[start] - clip[0])
+                # ... and cross-fade from the previous clip's own continuation.
+                m = min(self.overlap, prev_stop - start, len(clip))
+                w = (0.5 - 0.5 * np.cos(np.pi * np.arange(m) / m))[:, None]      # 0 -> 1
+                clip[:m] = (1 - w) * out[start:start + m] + w * clip[:m]
             out[start:stop] = clip
+            prev_stop = stop
             if stop >= T:
                 break
             start = self._next_start(out, start, stop)

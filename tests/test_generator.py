@@ -12,6 +12,15 @@ from generator.music import FeatureStats
 from generator.poses import PoseSequence
 from generator.sampling import DanceGenerator, save_generator
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny models run fastest on one thread (and do not fight other work for the cores)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 SMALL = dict(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),
              d_w=8, style_heads=2, lstm_hidden=32, lstm_layers=1, window=60, dropout=0.0)
 
