@@ -39,20 +39,22 @@ def _fmt(v, pct=False, digits=3):
 # --- figures ---------------------------------------------------------------------------
 
 def intensity_figure(pair, dances: dict, names: list[str], cfg: EvalConfig) -> np.ndarray:
+    """Music RMS scaled by its own 1st-99th percentiles; every dance's speed on one common
+    scale (the real dance's 99th percentile = 1), so a dance that barely moves looks flat."""
     key = (pair.song, pair.style)
-    m, _ = metrics.intensity_curves(pair.features, dances[names[0]][key], window=cfg.intensity_window)
+    m, real = metrics.intensity_curves(pair.features, dances[names[0]][key], window=cfg.intensity_window)
     t = np.arange(len(m)) / FPS
-    def scale(x):   # robust: a start-up transient must not flatten the rest
-        lo, hi = np.percentile(x, [1, 99])
-        return np.clip((x - lo) / max(hi - lo, 1e-9), -0.02, 1.05)
-    ax = plots.Axes((0, t[-1]), (-0.02, 1.06), (1150, 380), f"Intensity of the music and the dances ({pair.song}, "
-                    f"{pair.style}; {cfg.intensity_window:g} s window, each scaled by its 1st-99th percentiles)", "time (s)",
+    lo, hi = np.percentile(m, [1, 99])
+    unit = max(np.percentile(real, 99), 1e-9)
+    ax = plots.Axes((0, t[-1]), (-0.02, 1.3), (1150, 380), f"Intensity ({pair.song}, {pair.style}, "
+                    f"{cfg.intensity_window:g} s window): music RMS scaled to [0, 1]; dance speed / real dance's 99th pct",
+                    "time (s)",
                     margin=(50, 230, 40, 50))
-    ax.line(t, scale(m), (0, 0, 0), "music RMS", 3)
+    ax.line(t, np.clip((m - lo) / max(hi - lo, 1e-9), -0.02, 1.3), (0, 0, 0), "music RMS", 3)
     for k, name in enumerate(names):
         _, d = metrics.intensity_curves(pair.features, dances[name][key], window=cfg.intensity_window)
         r = metrics.intensity_correlation(pair.features, dances[name][key], window=cfg.intensity_window)
-        ax.line(t[:len(d)], scale(d), plots.PALETTE[k % 8], f"{name} (r={r:.2f})")
+        ax.line(t[:len(d)], np.clip(d / unit, -0.02, 1.3), plots.PALETTE[k % 8], f"{name} (r={r:.2f})")
     ax.vlines(metrics.music_beats(pair.features), (120, 120, 120))
     return ax.img
 

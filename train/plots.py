@@ -22,7 +22,8 @@ def _nice_ticks(lo: float, hi: float, n: int = 5) -> np.ndarray:
     raw = (hi - lo) / n
     mag = 10 ** np.floor(np.log10(raw))
     step = min((m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw), default=10 * mag)
-    return np.arange(np.ceil(lo / step) * step, hi + 1e-9, step)
+    ticks = np.arange(np.ceil(lo / step) * step, hi + 1e-9, step)
+    return np.where(np.abs(ticks) < 1e-6 * step, 0.0, ticks)   # no "3.5e-18" for zero
 
 
 class Axes:
