@@ -164,10 +164,10 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
 def run_evaluation(data_dir, out_dir, cfg: EvalConfig, generator: str | None = None,
                    generator_no_contrastive: str | None = None, judge_path: str | None = None,
                    cache_dir: str | None = None, command: str = "", log=print,
-                   baseline_store: str | None = None) -> Path:
+                   baseline_store: str | None = None, notes: list[str] | None = None) -> Path:
     """Evaluate every method and write OUT_DIR (report.md, scores.json, judge, PNGs) atomically."""
     t_all = time.perf_counter()
-    timings, notes = {}, []
+    timings, notes = {}, list(notes or [])
     data = load_data(data_dir, cfg, cache_dir, log)
     methods = [RealDances(data.test)]
     gens = {}

@@ -39,6 +39,8 @@ def add_arguments(p) -> None:
     p.add_argument("--cache", default=None, metavar="DIR", help="cache for ballroom music features")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: small LSTMs run faster on one thread on a shared CPU)")
+    p.add_argument("--note", action="append", default=[], metavar="TEXT",
+                   help="a line for the report's notes, e.g. which training step a generator file is from (repeatable)")
     p.add_argument("--seed", type=int, default=0)
 
 
@@ -51,7 +53,9 @@ def command_line(args) -> str:
     parts = ["dance2video-train", "evaluate"]
     for key, value in vars(args).items():
         if key in defaults and (key in ("data", "out") or value != defaults[key]):
-            parts += ["-o" if key == "out" else "--" + key.replace("_", "-"), shlex.quote(str(value))]
+            flag = "-o" if key == "out" else "--" + key.replace("_", "-")
+            for v in value if isinstance(value, list) else [value]:
+                parts += [flag, shlex.quote(str(v))]
     return " ".join(parts)
 
 
@@ -83,5 +87,5 @@ def run(args) -> int:
     command = command_line(args)
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     run_evaluation(args.data, args.out, cfg, args.generator, args.generator_no_contrastive, args.judge,
-                   args.cache, command, log, args.baseline_store)
+                   args.cache, command, log, args.baseline_store, args.note)
     return 0
