@@ -84,7 +84,6 @@ def load_data(root: str | Path, cfg: EvalConfig, cache_dir: str | None = None, l
 class RealDances:
     """The reference row: the held-out real dance of each (song, style)."""
     name = "Real dance"
-    deterministic = True
 
     def __init__(self, test: list[Pair]):
         self._by_key = {(p.song, p.style): p.keypoints for p in test}
@@ -96,8 +95,8 @@ class RealDances:
 class Wrapped:
     """A baseline or generator as a method: dance(pair, seed) -> (T, 21, 2) body-centred."""
 
-    def __init__(self, name: str, model, styles: list[str], deterministic: bool = False):
-        self.name, self.model, self.styles, self.deterministic = name, model, styles, deterministic
+    def __init__(self, name: str, model, styles: list[str]):
+        self.name, self.model, self.styles = name, model, styles
 
     def dance(self, pair: Pair, seed: int = 0) -> np.ndarray:
         return self.model.generate(pair.features, pair.style, seed=seed)
@@ -143,8 +142,7 @@ def train_baselines(data: EvalData, cfg: EvalConfig, log=print, store: str | Non
     for b in cfg.baselines:
         t = time.perf_counter()
         if b == "lstm":
-            methods.append(Wrapped("LSTM", _fit_or_load(LSTMBaseline, data, budget, store, log),
-                                   data.styles, deterministic=True))
+            methods.append(Wrapped("LSTM", _fit_or_load(LSTMBaseline, data, budget, store, log), data.styles))
         elif b == "melodynet":
             methods.append(Wrapped("MelodyNet", _fit_or_load(MelodyNet, data, budget, store, log), data.styles))
         elif b == "rule":
