@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from generator.skeleton import J, N_JOINTS
+from generator.skeleton import J
+
 from .pose_backends import Avoid, Person, PoseBackend, pose_box, square_around
 
 CORE_JOINTS = np.array([J[n] for n in ("nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder",
@@ -268,5 +269,5 @@ def smooth_track(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, fps: float, h
     return np.where((cf > 0)[..., None], out, 0).astype(np.float32)
 
 
-__all__ = ["TrackConfig", "DancerTracker", "choose_dancer", "link_tracks", "label_frames", "segments",
-           "one_euro", "smooth_track", "N_JOINTS"]
+__all__ = ["DancerTracker", "TrackConfig", "choose_dancer", "label_frames", "link_tracks", "one_euro", "segments",
+           "smooth_track"]

@@ -110,7 +110,7 @@ class PoseBackend:
         raise InputError(None, f"pose backend {self.name!r} cannot detect")
 
     def detect_in(self, frame_rgb: np.ndarray, index: int | None, box,
-                  avoid: "Avoid | None" = None, track: bool = True) -> list[Person]:
+                  avoid: Avoid | None = None, track: bool = True) -> list[Person]:
         """People whose pose box overlaps ``box`` (default: filter whole-frame detections)."""
         out = []
         for p in self.detect(frame_rgb, index):
@@ -270,7 +270,7 @@ def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0, lim
         m = np.float32([[s, 0, (x0 - ox) * scale], [0, s, (y0 - oy) * scale]])
         out = (cv2.warpAffine(person.mask, m, (w, h), flags=cv2.INTER_LINEAR) > 0.5).astype(np.uint8)
     else:
-        from generator.skeleton import J, LIMBS
+        from generator.skeleton import LIMBS, J
         ok = person.confidence > 0.05
         thick = max(2, int(height * limb_width))
         for a, b in LIMBS:

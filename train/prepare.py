@@ -25,6 +25,7 @@ from generator.errors import InputError, atomic_path
 from generator.poses import PoseSequence
 from generator.skeleton import body_scale
 from renderer.video import read_video, video_info
+
 from .dancer_tracking import FILLED, OK, DancerTracker, TrackConfig, choose_dancer, label_frames, smooth_track
 from .pose_backends import MASK_SIZE, OpenPoseJsonBackend, Person, PoseBackend, crop_square, make_backend, pose_box
 
@@ -296,7 +297,7 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
             "source": str(video), "fps": fps, "size": [S, S], "source_size": list(src_size),
             "crop_box": [round(float(v), 2) for v in np.median(boxes[kept], 0)], "crop_mode": mode,
             "crop_boxes": boxes[kept].round(2).tolist() if mode == "follow" else None,
-            "backend": backend.name, "frames_total": int(len(found)), "frames_kept": int(kept.sum()),
+            "backend": backend.name, "frames_total": len(found), "frames_kept": int(kept.sum()),
             "frames_filled": counts["filled"],
             "frames_left_out": {k2: v for k2, v in counts.items() if k2 not in ("ok", "filled")},
             "source_frames": src_index.tolist(),
