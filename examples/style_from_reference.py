@@ -6,6 +6,8 @@ dance a song in it.
 import argparse
 from importlib import resources
 
+import numpy as np
+
 from generator import PoseSequence
 from renderer import Pipeline
 from renderer.pipeline import resolve_style
@@ -23,12 +25,13 @@ def main(argv=None):
     pipe = Pipeline.from_pretrained()
     reference = resolve_style(args.reference)        # PoseSequence from .npz or from video
     assert isinstance(reference, PoseSequence)
-    weights = pipe.generator.style_weights(reference)
     result = pipe(song, style=reference, seed=args.seed)
     result.save(args.output)
-    top = sorted(zip(pipe.styles, pipe.generator.style_similarity(reference)), key=lambda x: -x[1])
-    print(f"{args.output}: reference {args.reference} is closest to {top[0][0]} "
-          f"({', '.join(f'{n} {s:.2f}' for n, s in top)}); prototype weights {weights.round(2)}")
+    # Where the reference's style embedding lies among the named styles' embeddings.
+    ref = pipe.generator.style_embedding(reference)
+    dist = {name: float(np.linalg.norm(ref - pipe.generator.style_embedding(name))) for name in pipe.styles}
+    print(f"{args.output}: reference {args.reference} is closest to {min(dist, key=dist.get)} "
+          f"(embedding distances: {', '.join(f'{n} {d:.2f}' for n, d in sorted(dist.items(), key=lambda x: x[1]))})")
 
 
 if __name__ == "__main__":

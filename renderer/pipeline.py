@@ -127,7 +127,8 @@ class Pipeline:
         timings.add("features", time.perf_counter() - t0)
         t0 = time.perf_counter()
         style = resolve_style(style)
-        poses = self.generator.generate(features, style=style, seed=seed, size=self.renderer.size, fps=FPS)
+        poses = self.generator.generate(features, style=style, seed=seed,
+                                       size=(self.renderer.size, self.renderer.size), fps=FPS)
         if abs(fps - FPS) > 1e-6:
             poses = poses.resample(fps, n_frames=music.n_frames(fps))
         timings.add("generation", time.perf_counter() - t0)
