@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from generator.poses import PoseSequence  # noqa: E402
 from generator.skeleton import J  # noqa: E402
 from renderer.labelmap import draw_skeleton  # noqa: E402
-from train.pose_backends import MediaPipeBackend, mediapipe_available  # noqa: E402
+from renderer.pose_backends import MediaPipeBackend, mediapipe_available  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "people"
 # COCO-17 index of each of our joints that COCO annotates (COCO has eyes, we have none)
@@ -105,8 +105,8 @@ def skimage_photos(out: Path, backend: MediaPipeBackend) -> list[tuple[str, str]
 
 def prepare_video(data: Path, out: Path) -> list[tuple[str, str]]:
     from renderer.video import VideoWriter
-    from train.dancer_tracking import appearance_distance, torso_histogram
-    from train.pose_backends import Person
+    from renderer.dancer_tracking import appearance_distance, torso_histogram
+    from renderer.pose_backends import Person
     from train.prepare import prepare_dancer
     video = data / "mmaction2_demo_skeleton.mp4"
     if not video.is_file():

@@ -15,8 +15,8 @@ from generator.poses import PoseSequence
 from generator.skeleton import to_body25
 from renderer.video import VideoWriter
 from train import cli
-from train.dancer_tracking import one_euro
-from train.pose_backends import mediapipe_available
+from renderer.dancer_tracking import one_euro
+from renderer.pose_backends import mediapipe_available
 from train.prepare import PrepareConfig, prepare_dancer
 
 SIZE = (160, 120)
@@ -132,7 +132,7 @@ def test_crop_frames_and_background(clip, tmp_path):
     # the plate shows the room where the dancer stood, not the dancer's clothes
     plate = cv2.cvtColor(cv2.imread(str(out / "background.png")), cv2.COLOR_BGR2RGB).astype(np.float32)
     room = background(get_appearance("ava"), SIZE)
-    from train.pose_backends import crop_square
+    from renderer.pose_backends import crop_square
     room_crop, _ = crop_square(room, (x0, y0, x1, y1), 96)
     first = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB).astype(np.float32)
     assert np.abs(plate - room_crop).mean() < 0.4 * np.abs(first - room_crop).mean()
@@ -201,7 +201,7 @@ def test_cli_writes_the_folder(clip, tmp_path, capsys):
 
 
 def test_missing_mediapipe_names_the_install(monkeypatch, clip, tmp_path):
-    import train.pose_backends as pb
+    import renderer.pose_backends as pb
     monkeypatch.setattr(pb, "mediapipe_available", lambda: False)
     with pytest.raises(InputError, match=r"pip install --no-deps mediapipe==0\.10\.14"):
         prepare_dancer(clip["video"], tmp_path / "d", progress=False)
@@ -217,7 +217,7 @@ needs_mediapipe = pytest.mark.skipif(not mediapipe_available(), reason="MediaPip
 def test_mediapipe_finds_the_astronaut():
     skimage_data = pytest.importorskip("skimage.data")
     from generator.skeleton import J
-    from train.pose_backends import MediaPipeBackend
+    from renderer.pose_backends import MediaPipeBackend
     with MediaPipeBackend() as backend:
         people = backend.detect(skimage_data.astronaut())
     assert len(people) >= 1
@@ -256,7 +256,7 @@ def test_mediapipe_video_without_a_person(tmp_path, capsys):
 
 
 def test_crop_square_matches_slicing_and_maps_points():
-    from train.pose_backends import crop_square
+    from renderer.pose_backends import crop_square
     rng = np.random.default_rng(1)
     frame = rng.integers(0, 255, (90, 120, 3), dtype=np.uint8)
     crop, scale = crop_square(frame, (30, 20, 70, 60), 40)
@@ -283,7 +283,7 @@ def test_background_plate_is_the_median_of_visible_pixels():
 
 @needs_mediapipe
 def test_mediapipe_finds_a_small_person_in_a_big_frame():
-    from train.pose_backends import MediaPipeBackend
+    from renderer.pose_backends import MediaPipeBackend
     from train.synthetic.body import NEUTRAL, forward
     from train.synthetic.dancer import draw_dancer
     kp = forward(NEUTRAL[None], size=(128, 128))[0]

@@ -1,6 +1,6 @@
 """A dancer folder from a real video: ``prepare_dancer(video, out_dir)``.
 
-Pass 1 decodes the video and follows one dancer (``train.dancer_tracking``) with a pose
+Pass 1 decodes the video and follows one dancer (``renderer.dancer_tracking``) with a pose
 backend (MediaPipe, or an OpenPose JSON folder). Then short detection gaps are filled,
 long gaps and poor poses are left out, jitter is smoothed, and one crop box is chosen
 (fixed; a slowly moving one when the dancer travels far). Pass 2 decodes again and writes
@@ -26,8 +26,8 @@ from generator.poses import PoseSequence
 from generator.skeleton import body_scale
 from renderer.video import read_video, video_info
 
-from .dancer_tracking import FILLED, OK, DancerTracker, TrackConfig, choose_dancer, label_frames, smooth_track
-from .pose_backends import MASK_SIZE, OpenPoseJsonBackend, Person, PoseBackend, crop_square, make_backend, pose_box
+from renderer.dancer_tracking import FILLED, OK, TrackConfig, label_frames, smooth_track, track_video
+from renderer.pose_backends import MASK_SIZE, Person, PoseBackend, crop_square, make_backend, pose_box
 
 STILL_IMAGE_FORMATS = ("image2", "png_pipe", "jpeg_pipe", "bmp_pipe", "webp_pipe", "tiff_pipe", "gif")
 
@@ -70,64 +70,6 @@ def _check_output(out_dir: Path) -> None:
 
 
 # --- pass 1: find the dancer in every frame -----------------------------------------------
-
-def track_video(video: Path, backend: PoseBackend, cfg: PrepareConfig, progress: bool = True):
-    """Return (kp (T,21,2), cf (T,21), found (T,), masks [Person|None], (w, h), stats)."""
-    tc = cfg.track
-    people: list[Person | None] = []
-    size, tracker, pending, stats = None, None, [], {}
-    seed_at = None
-    if isinstance(backend, OpenPoseJsonBackend):  # all poses known up front: pick over the whole video
-        dets = [backend.detect(None, t) for t in range(len(backend))]
-        if not any(dets):
-            raise InputError(backend.folder, "no person in any OpenPose frame")
-        seed_at, seed, stats["people_tracks"] = choose_dancer(dets, tc)
-    bar = tqdm(read_video(video, cfg.max_frames), desc="finding the dancer", unit="frame",
-               disable=None if progress else True)
-    for t, frame in enumerate(bar):
-        size = (frame.shape[1], frame.shape[0])
-        if tracker is None and seed_at is not None:
-            if t < seed_at:
-                people.append(None)
-                continue
-            tracker = DancerTracker(backend, seed, frame, tc)
-        if tracker is None:  # looking at the first frames with people to choose the dancer
-            found = backend.detect(frame, t)
-            if found or pending:
-                pending.append((t, frame, found))
-            else:
-                people.append(None)
-            if sum(bool(f) for _, _, f in pending) >= tc.seed_frames or len(pending) >= 4 * tc.seed_frames:
-                tracker = _start_from_pending(pending, backend, tc, people, stats)
-                pending = []
-            continue
-        people.append(tracker.step(frame, t))
-    if tracker is None and pending and any(f for _, _, f in pending):
-        tracker = _start_from_pending(pending, backend, tc, people, stats)
-    if size is None:
-        raise InputError(video, "video has no frames")
-    if len(people) < 2:
-        raise InputError(video, "holds a single frame (an image?); prepare needs a video")
-    if tracker is None or not any(p is not None for p in people):
-        raise InputError(video, f"no person found in any of its {len(people)} frames")
-    stats.update(tracker.stats)
-    kp = np.zeros((len(people), 21, 2), np.float32)
-    cf = np.zeros((len(people), 21), np.float32)
-    for t, p in enumerate(people):
-        if p is not None:
-            kp[t], cf[t] = p
-    return kp, cf, np.array([p is not None for p in people]), people, size, stats
-
-
-def _start_from_pending(pending, backend, tc, people, stats) -> DancerTracker:
-    t0 = pending[0][0]
-    at, seed, stats["people_tracks"] = choose_dancer([f for _, _, f in pending], tc)
-    backend.reset_tracking()
-    tracker = DancerTracker(backend, seed, pending[at][1], tc)
-    for t, frame, _ in pending:
-        people.append(tracker.step(frame, t) if t >= t0 + at else None)
-    return tracker
-
 
 # --- the crop --------------------------------------------------------------------------
 
@@ -184,7 +126,7 @@ def _mask_in_crop(person: Person | None, box, size: int) -> np.ndarray | None:
 
 
 def _skeleton_mask(kp: np.ndarray, cf: np.ndarray, size: int) -> np.ndarray:
-    from .pose_backends import person_mask
+    from renderer.pose_backends import person_mask
     return person_mask(Person(kp, cf), (size, size), dilate=0.05, limb_width=0.12).astype(np.uint8) * 255
 
 
@@ -268,7 +210,7 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
     own_backend = backend is None
     backend = make_backend(openpose_json) if own_backend else backend
     try:
-        kp, cf, found, people, src_size, stats = track_video(video, backend, cfg, progress)
+        kp, cf, found, people, src_size, stats = track_video(video, backend, cfg.track, cfg.max_frames, progress)
     finally:
         if own_backend:
             backend.close()

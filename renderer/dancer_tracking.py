@@ -12,10 +12,13 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
+from generator.errors import InputError
 from generator.skeleton import J
 
-from .pose_backends import Avoid, Person, PoseBackend, pose_box, square_around
+from .pose_backends import Avoid, OpenPoseJsonBackend, Person, PoseBackend, pose_box, square_around
+from .video import read_video
 
 CORE_JOINTS = np.array([J[n] for n in ("nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder",
                                        "l_elbow", "l_wrist", "mid_hip", "r_hip", "r_knee", "r_ankle",
@@ -271,3 +274,64 @@ def smooth_track(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, fps: float, h
 
 __all__ = ["DancerTracker", "TrackConfig", "choose_dancer", "label_frames", "link_tracks", "one_euro", "segments",
            "smooth_track"]
+
+
+# --- following the dancer through a whole video -----------------------------------------
+
+def track_video(video, backend: PoseBackend, tc: TrackConfig, max_frames: int | None = None,
+                progress: bool = True):
+    """Follow one dancer through a video: (kp (T,21,2), cf (T,21), found (T,), people
+    [Person|None], (w, h), stats)."""
+    people: list[Person | None] = []
+    size, tracker, pending, stats = None, None, [], {}
+    seed_at = None
+    if isinstance(backend, OpenPoseJsonBackend):  # all poses known up front: pick over the whole video
+        dets = [backend.detect(None, t) for t in range(len(backend))]
+        if not any(dets):
+            raise InputError(backend.folder, "no person in any OpenPose frame")
+        seed_at, seed, stats["people_tracks"] = choose_dancer(dets, tc)
+    bar = tqdm(read_video(video, max_frames), desc="finding the dancer", unit="frame",
+               disable=None if progress else True)
+    for t, frame in enumerate(bar):
+        size = (frame.shape[1], frame.shape[0])
+        if tracker is None and seed_at is not None:
+            if t < seed_at:
+                people.append(None)
+                continue
+            tracker = DancerTracker(backend, seed, frame, tc)
+        if tracker is None:  # looking at the first frames with people to choose the dancer
+            found = backend.detect(frame, t)
+            if found or pending:
+                pending.append((t, frame, found))
+            else:
+                people.append(None)
+            if sum(bool(f) for _, _, f in pending) >= tc.seed_frames or len(pending) >= 4 * tc.seed_frames:
+                tracker = _start_from_pending(pending, backend, tc, people, stats)
+                pending = []
+            continue
+        people.append(tracker.step(frame, t))
+    if tracker is None and pending and any(f for _, _, f in pending):
+        tracker = _start_from_pending(pending, backend, tc, people, stats)
+    if size is None:
+        raise InputError(video, "video has no frames")
+    if len(people) < 2:
+        raise InputError(video, "holds a single frame (an image?); prepare needs a video")
+    if tracker is None or not any(p is not None for p in people):
+        raise InputError(video, f"no person found in any of its {len(people)} frames")
+    stats.update(tracker.stats)
+    kp = np.zeros((len(people), 21, 2), np.float32)
+    cf = np.zeros((len(people), 21), np.float32)
+    for t, p in enumerate(people):
+        if p is not None:
+            kp[t], cf[t] = p
+    return kp, cf, np.array([p is not None for p in people]), people, size, stats
+
+
+def _start_from_pending(pending, backend, tc, people, stats) -> DancerTracker:
+    t0 = pending[0][0]
+    at, seed, stats["people_tracks"] = choose_dancer([f for _, _, f in pending], tc)
+    backend.reset_tracking()
+    tracker = DancerTracker(backend, seed, pending[at][1], tc)
+    for t, frame, _ in pending:
+        people.append(tracker.step(frame, t) if t >= t0 + at else None)
+    return tracker
