@@ -149,6 +149,7 @@ def main(argv=None) -> int:
     e.add_argument("--weights", help="renderer weights (default: the shipped dancer)")
     e.add_argument("--strip", type=Path, help="write a PNG strip: generated (top) over ground truth")
     e.add_argument("--precision", default="fp32")
+    e.add_argument("--threads", type=int, default=1)
     e.add_argument("--json", type=Path, help="also write the numbers here")
     for q in (m, e):
         q.add_argument("--appearance", default="ava")
@@ -161,10 +162,15 @@ def main(argv=None) -> int:
     if args.cmd == "make-dancer":
         make_dancer(args.out, args.appearance, args.songs, args.seconds, args.seed, args.size)
         return 0
+    import torch
+    torch.set_num_threads(args.threads)
     res = evaluate(args.weights, args.appearance, args.seed, args.songs, args.seconds, args.strip, args.precision)
     print("| metric | value |\n|---|---|")
     for k, v in res.items():
-        print(f"| {k} | {v:.4f} |" if isinstance(v, float) else f"| {k} | {v} |")
+        if k.startswith("bg_change"):   # shown in 1/255 units, the goal's unit
+            print(f"| {k} (x 1/255) | {v * 255:.4f} |")
+        else:
+            print(f"| {k} | {v:.4f} |" if isinstance(v, float) else f"| {k} | {v} |")
     if args.json:
         args.json.write_text(json.dumps(res, indent=1))
     return 0
