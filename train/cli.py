@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 
 from generator.cliutil import add_module_commands, run_main
 
@@ -18,8 +17,7 @@ COMMANDS = {
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dance2video-train", description=__doc__)
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
-    # Subcommands are added as their modules land.
-    add_module_commands(sub, {k: v for k, v in COMMANDS.items() if importlib.util.find_spec(v)})
+    add_module_commands(sub, COMMANDS)
     return parser
 
 
