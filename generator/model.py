@@ -39,14 +39,20 @@ class GeneratorConfig:
     lambda_kl_init: float = 2e-4   # L1 is a mean over 42 numbers, KL a sum over z: a larger weight collapses z_init
     lambda_style: float = 0.5
     lambda_velocity: float = 1.0  # L1 on frame-to-frame motion (our addition; see docs/generator.md)
+    lambda_speed: float = 1.0     # L1 on each joint's speed |v| (our addition): unlike velocity, its
+                                  # best constant guess is not 0, so the dance keeps moving in time
     margin: float = 1.0           # contrastive margin m of Eq. 5
     residual_init: bool = True    # poses = VAE-decoded initial pose + the Bi-LSTM's output (our addition)
+    style_gain: float = 8.0       # c_s goes through a linear map (orthogonal init, this gain) before it is
+                                  # added to z_m; 0 = added as is (without it the decoder ignored c_s)
     styles: list = field(default_factory=list)
 
     @classmethod
     def from_dict(cls, d: dict) -> "GeneratorConfig":
         known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        known.setdefault("residual_init", False)  # files written before the option existed
+        known.setdefault("residual_init", False)  # files written before these options existed
+        known.setdefault("style_gain", 0.0)
+        known.setdefault("lambda_speed", 0.0)
         if "conv_channels" in known:
             known["conv_channels"] = tuple(known["conv_channels"])
         return cls(**known)
@@ -168,9 +174,17 @@ class DanceDecoder(nn.Module):
         self.lstm = nn.LSTM(cfg.d_model + cfg.z_init, cfg.lstm_hidden, cfg.lstm_layers, batch_first=True,
                             bidirectional=True, dropout=cfg.dropout if cfg.lstm_layers > 1 else 0.0)
         self.out = nn.Linear(2 * cfg.lstm_hidden, POSE_DIM)
+        self.style_proj = None
+        if cfg.style_gain > 0:
+            # z_m leaves a LayerNorm (norm ~ sqrt(d)); a margin-1 c_s is ~1: scale it up to be heard.
+            self.style_proj = nn.Linear(cfg.d_model, cfg.d_model)
+            nn.init.orthogonal_(self.style_proj.weight, gain=cfg.style_gain)
+            nn.init.zeros_(self.style_proj.bias)
 
     def forward(self, z_m, c_s, z_init):
         T = z_m.shape[1]
+        if self.style_proj is not None:
+            c_s = self.style_proj(c_s)
         x = torch.cat([z_m + c_s[:, None, :], z_init[:, None, :].expand(-1, T, -1)], dim=-1)
         return self.out(self.lstm(x)[0])
 
@@ -226,7 +240,11 @@ class DanceModel(nn.Module):
         vel = masked_l1(pred[:, 1:] - pred[:, :-1], dance[:, 1:] - dance[:, :-1], vel_mask) * cfg.fps / 10
         total = rcon + cfg.lambda_rcon_init * rcon_init + cfg.lambda_kl_init * kl_init
         total = total + cfg.lambda_velocity * vel
-        out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel,
+        speed = (pred[:, 1:] - pred[:, :-1]).view(B, T - 1, -1, 2).norm(dim=-1)
+        true_speed = (dance[:, 1:] - dance[:, :-1]).view(B, T - 1, -1, 2).norm(dim=-1)
+        speed_l1 = ((speed - true_speed).abs() * vel_mask).sum() / vel_mask.sum().clamp_min(1.0) * cfg.fps / 10
+        total = total + cfg.lambda_speed * speed_l1
+        out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,
                "pred": pred, "c_s": c_s, "attn": attn}
         if style_ids is not None:
             style = contrastive_loss(c_s, style_ids, cfg.margin)

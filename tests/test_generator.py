@@ -58,7 +58,7 @@ def test_model_overfits_a_tiny_set():
         out["loss"].backward()
         opt.step()
         first = first if first is not None else out["rcon"].item()
-    assert float(out["rcon"]) < first / 10
+    assert out["rcon"].item() < first / 10
 
 
 def centroid_accuracy(emb: np.ndarray, labels: np.ndarray) -> float:
@@ -174,3 +174,10 @@ def seam_jump(kp: np.ndarray, seams: list[int]) -> float:
     frame, the shared pose, the new clip's first own frame)."""
     motion, seams = frame_motion(kp), np.asarray(seams)
     return float(np.concatenate([motion[seams - 1], motion[seams]]).max())
+
+
+def test_shipped_default_knows_the_three_styles():
+    gen = DanceGenerator.from_pretrained()
+    assert set(gen.styles) == {"popping", "locking", "anime"}
+    seq = gen.generate(np.zeros((45, 36), np.float32), "locking", seed=0)
+    assert seq.keypoints.shape == (45, 21, 2) and np.isfinite(seq.keypoints).all()
