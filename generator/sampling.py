@@ -138,6 +138,14 @@ class DanceGenerator:
         there (through the VAE encoder); whatever offset remains between that pose and the
         new clip's first pose is faded out, and the previous clip's own continuation is
         cross-faded into the new clip, over ``overlap`` frames."""
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # small sequential ops: extra threads only add sync cost (~30x slower)
+        try:
+            return self._generate_clips(features, c_s, seed, init_pose, size)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _generate_clips(self, features, c_s, seed, init_pose, size):
         gen = torch.Generator().manual_seed(int(seed))
         T, W = len(features), self.cfg.window
         style = torch.from_numpy(np.asarray(c_s, np.float32))[None]
