@@ -20,6 +20,7 @@ from generator.errors import InputError
 from generator.model import DanceModel, GeneratorConfig
 from generator.sampling import save_generator
 from generator.style import normalized_clip, reference_embedding
+import train.distributed as distributed
 from train.checkpoint import CsvLog, StopFlag, load_checkpoint, save_checkpoint
 from train.datasets import DanceClip, stratified_split
 from train.windows import Augment, ClipWindows
@@ -98,16 +99,24 @@ def reference_order(styles: torch.Tensor, clips: torch.Tensor, g: torch.Generato
     return ref
 
 
-def batch_losses(model: DanceModel, batch: dict, g: torch.Generator, contrastive: bool) -> dict:
+def batch_losses(model: DanceModel, batch: dict, g: torch.Generator, contrastive: bool,
+                 share: slice = slice(None)) -> dict:
+    """Losses of the rows ``share`` of ``batch``; references are paired over the whole batch, so
+    every rank of a DDP run pairs exactly as one process does."""
     B, T = batch["poses"].shape[:2]
     dance = batch["poses"].reshape(B, T, -1)
     ref = reference_order(batch["style"], batch["clip"], g)
-    return model(batch["features"], dance, (batch["confidence"] > 0).float(), dance[ref], batch["style"],
-                 contrastive=contrastive)
+    return model(batch["features"][share], dance[share], (batch["confidence"][share] > 0).float(), dance[ref][share],
+                 batch["style"][share], contrastive=contrastive)
 
 
 @torch.no_grad()
 def validate(model: DanceModel, val: ClipWindows, tcfg: TrainConfig) -> dict:
+    with torch.random.fork_rng():  # a fixed validation draw must not reset the training RNG
+        return _validate(model, val, tcfg)
+
+
+def _validate(model: DanceModel, val: ClipWindows, tcfg: TrainConfig) -> dict:
     model.eval()
     g = torch.Generator().manual_seed(12345)
     order = torch.randperm(len(val), generator=g)[: tcfg.val_batches * tcfg.batch_size]
@@ -144,6 +153,9 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(tcfg.seed)
+    dist = distributed.init(device="cpu")     # torchrun: one rank per process (gloo); else a single process
+    per_rank = distributed.split_batch(tcfg.batch_size, dist)
+    share = slice(dist.rank * per_rank, (dist.rank + 1) * per_rank)
 
     # --- data ---------------------------------------------------------------------------
     train_clips, val_clips = clips or load_clips(data, source, run_dir / "feature_cache")
@@ -164,6 +176,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
 
     # --- model and optimiser ----------------------------------------------------------
     model = DanceModel(mcfg)
+    net = distributed.wrap_model(model, dist)   # DDP when world > 1: gradients averaged over ranks
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
 
     def lr_at(step):  # linear warm-up, cosine decay to 5 %
@@ -177,9 +190,9 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
     if resume:
         found = load_checkpoint(run_dir, {"model": model}, {"opt": opt}, {"sched": sched, "pairs": pair_rng})
         step = found[0] if found else 0
-    log = CsvLog(run_dir / "log.csv", LOG_FIELDS)
+    log = CsvLog(run_dir / "log.csv", LOG_FIELDS, enabled=dist.is_main)
     log.rewind(step)
-    board = _tensorboard(run_dir)
+    board = _tensorboard(run_dir) if dist.is_main else None
     meta = {"train_config": asdict(tcfg), "source": source, "data": str(data),
             "train_songs": sorted({c.song for c in train_clips}), "layout": pixel_layout(train_clips)}
 
@@ -193,12 +206,12 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
                disable=not (sys.stderr.isatty() if progress is None else progress))
     started = time.time()
     model.train()
-    while step < total and not stop.requested:
+    while step < total:
         epoch, k = divmod(step, per_epoch)
         windows.set_epoch(epoch)
         order = torch.randperm(len(windows), generator=torch.Generator().manual_seed(tcfg.seed * 7919 + epoch))
         idx = order[k * tcfg.batch_size:(k + 1) * tcfg.batch_size]
-        out = batch_losses(model, collate([windows[int(i)] for i in idx]), pair_rng, tcfg.contrastive)
+        out = batch_losses(net, collate([windows[int(i)] for i in idx]), pair_rng, tcfg.contrastive, share)
         opt.zero_grad(set_to_none=True)
         out["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
@@ -207,7 +220,8 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
         step += 1
         bar.update(1)
         row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], "seconds": round(time.time() - started, 1)}
-        row.update({k: round(out[k].item(), 5) for k in ("loss", "rcon", "rcon_init", "kl_init", "velocity", "style")})
+        row.update({k: round(distributed.all_reduce_mean(out[k].detach(), dist).item(), 5)
+                    for k in ("loss", "rcon", "rcon_init", "kl_init", "velocity", "style")})
         if val is not None and (step % tcfg.eval_every == 0 or step == total):
             v = validate(model, val, tcfg)
             row.update(val_loss=round(v["loss"], 5), val_rcon=round(v["rcon"], 5))
@@ -219,12 +233,17 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
                     board.add_scalar(key, value, step)
         if step % tcfg.save_every == 0:
             save(step)
-            _write_weights(run_dir, model, windows, names, train_clips, meta)
+            if dist.is_main:
+                _write_weights(run_dir, model, windows, names, train_clips, meta)
+        if distributed.any_rank(stop.requested, dist):   # all ranks stop at the same step
+            break
     bar.close()
     save(step)
     stop.restore()
-    path = _write_weights(run_dir, model, windows, names, train_clips, meta)
-    if export is not None:
+    path = run_dir / "generator.safetensors"
+    if dist.is_main:
+        _write_weights(run_dir, model, windows, names, train_clips, meta)
+    if export is not None and dist.is_main:
         model_file_fp16(path, export)
     log.close()
     if board is not None:
