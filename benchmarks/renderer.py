@@ -38,8 +38,7 @@ def time_frames(net, cfg: GeneratorConfig, size: int, frames: int, channels_last
     """Median seconds per frame of the sequential (temporal) loop; also the frames made."""
     net = net.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
     fmt = torch.channels_last if channels_last else torch.contiguous_format
-    g = torch.Generator().manual_seed(0)
-    labels = torch.rand(frames + 3, 1, cfg.label_channels, size, size, generator=g) * 2 - 1
+    labels = dance_labels(frames + 3, size, cfg.label_channels)
     times, outs, prev = [], [], None
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
         for t in range(frames + 3):
@@ -49,6 +48,16 @@ def time_frames(net, cfg: GeneratorConfig, size: int, frames: int, channels_last
             prev = out
             outs.append(out)
     return statistics.median(times[3:]), outs[3:]
+
+
+def dance_labels(n: int, size: int, channels: int) -> torch.Tensor:
+    """Label maps of a real (synthetic-world) dance, so bf16-vs-fp32 is judged in distribution."""
+    from benchmarks.renderer_quality import dances
+    from renderer.labelmap import label_map
+    seq = dances("ava", 1, n / 30 + 1, 7, size)[0]
+    mode = "rgb" if channels == 3 else "limbs"
+    return torch.stack([torch.from_numpy(label_map(seq.keypoints[t], seq.confidence[t], (size, size), mode))[None]
+                        for t in range(n)])
 
 
 def psnr(a: list, b: list) -> float:
@@ -79,7 +88,7 @@ def main(argv=None) -> int:
             dt, outs = time_frames(net, cfg, args.size, args.frames, cl, dtype)
             if ref is None:
                 ref = outs
-            q = "reference" if outs is ref else f"{psnr(outs, ref):.1f}"
+            q = "reference" if outs is ref else (f"{psnr(outs, ref):.1f}" if psnr(outs, ref) < 99 else "identical")
             plain = " (plain way)" if dtype == torch.float32 and not cl else ""
             print(f"| {name} | {'channels_last' if cl else 'NCHW'}{plain} | {1000 * dt:.1f} | {1 / dt:.1f} | "
                   f"{2 * macs / dt / 1e9:.1f} | {q} |", flush=True)
