@@ -6,4 +6,12 @@ from .poses import PoseSequence
 from .skeleton import JOINTS, LIMBS, LIMB_COLOURS, N_JOINTS
 
 __all__ = ["FPS", "HOP_LENGTH", "SAMPLE_RATE", "InputError", "FeatureStats", "Music", "load_music",
-           "music_features", "PoseSequence", "JOINTS", "LIMBS", "LIMB_COLOURS", "N_JOINTS"]
+           "music_features", "PoseSequence", "DanceGenerator", "JOINTS", "LIMBS", "LIMB_COLOURS", "N_JOINTS"]
+
+
+def __getattr__(name):
+    # Lazy, so that importing the music or pose code does not import torch.
+    if name == "DanceGenerator":
+        from .sampling import DanceGenerator
+        return DanceGenerator
+    raise AttributeError(f"module 'generator' has no attribute {name!r}")

@@ -26,6 +26,7 @@ from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleD
                                build_generator, generator_input)
 from renderer.posenorm import PoseStats
 from renderer.render import KIND, RendererConfig
+import train.distributed as distributed
 from train.checkpoint import CsvLog, StopFlag, load_checkpoint, save_checkpoint
 from train.losses import (LossConfig, VGG19Features, VGGLoss, feature_matching_loss, lsgan_loss, psnr,
                           reconstruction_loss, ssim)
@@ -244,6 +245,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
+    dist = distributed.init(device="cpu")     # torchrun: one rank per process, gloo; else a single process
+    per_rank = distributed.split_batch(cfg.batch_size, dist)
 
     if init is not None:                       # fine-tune: architecture and label mode from the file
         gen, init_cfg = load_init(init, grow)
@@ -280,7 +283,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     (run_dir / "config.json").write_text(json.dumps({"train": asdict(cfg), "renderer": rcfg.to_dict(),
                                                       "init": str(init) if init else None,
                                                       "frozen_tensors": n_frozen}, indent=1, default=str))
-    log = CsvLog(run_dir / "log.csv", LOG_FIELDS)
+    g_net, d_net, dt_net = (distributed.wrap_model(m, dist) for m in (gen, d_image, d_temporal))
+    log = CsvLog(run_dir / "log.csv", LOG_FIELDS, enabled=dist.is_main)
     if resume and step:
         log.rewind(step)
     sample_idx = np.linspace(1, max(1, len(data.images) - 1), 4).astype(int)
@@ -293,11 +297,12 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     clock = time.process_time if cfg.budget_clock == "cpu" else time.time
     budget_end = clock() + cfg.budget_s if cfg.budget_s > 0 else float("inf")
 
-    while step < cfg.steps and not stop.requested:
+    while step < cfg.steps:
         # Data order comes only from (seed, epoch); resuming mid-epoch continues the same order.
         epoch, k = divmod(step, ends_per_epoch)
         order = torch.randperm(len(train_ends), generator=torch.Generator().manual_seed(cfg.seed + epoch))
         ends = train_ends[order[k * cfg.batch_size:(k + 1) * cfg.batch_size].numpy()]
+        ends = ends[dist.rank * per_rank:(dist.rank + 1) * per_rank]   # this rank's share of the global batch
         labels, images = data.batch(ends)
         size = cfg.size // 2 if step < cfg.progressive_steps else cfg.size
         b = labels.shape[0]
@@ -311,8 +316,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         l0, l1, r0, r1 = cl(labels[:, 0]), cl(labels[:, 1]), cl(images[:, 0]), cl(images[:, 1])
 
         # Generator: two consecutive frames, the second conditioned on the first generated one.
-        f0 = gen(generator_input(l0, None, gcfg))
-        f1 = gen(generator_input(l1, f0, gcfg))
+        f0 = g_net(generator_input(l0, None, gcfg))
+        f1 = g_net(generator_input(l1, f0, gcfg))
         fake, real, lab = torch.cat([f0, f1]), torch.cat([r0, r1]), torch.cat([l0, l1])
         terms = reconstruction_loss(fake, real, lc, vgg)
         adversarial = lc.gan and step >= lc.gan_start
@@ -341,10 +346,10 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
             d_image.requires_grad_(True)
             d_temporal.requires_grad_(True)
             fake_d = torch.cat([lab, fake.detach()], 1)
-            loss_d = 0.5 * (lsgan_loss(d_image(fake_d), False) + lsgan_loss(d_image(torch.cat([lab, real], 1)), True))
+            loss_d = 0.5 * (lsgan_loss(d_net(fake_d), False) + lsgan_loss(d_net(torch.cat([lab, real], 1)), True))
             if lc.temporal_gan:
-                loss_d = loss_d + 0.5 * (lsgan_loss(d_temporal(pair_fake.detach()), False)
-                                         + lsgan_loss(d_temporal(pair_real), True))
+                loss_d = loss_d + 0.5 * (lsgan_loss(dt_net(pair_fake.detach()), False)
+                                         + lsgan_loss(dt_net(pair_real), True))
             opt_d.zero_grad(set_to_none=True)
             loss_d.backward()
             opt_d.step()
@@ -353,7 +358,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         bar.update(1)
 
         row = None
-        out_of_time = clock() >= budget_end
+        out_of_time = distributed.any_rank(clock() >= budget_end, dist)
+        stopping = distributed.any_rank(stop.requested, dist)   # all ranks stop at the same step
         last = step == cfg.steps or out_of_time
         if step % cfg.log_every == 0 or last:
             now = time.time()
@@ -366,23 +372,28 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
                               ("temporal", "temporal")):
                 if key in terms:
                     row[name] = float(terms[key].detach())
+            for key in ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "ssim_loss", "vgg", "gan", "fm", "temporal"):
+                if key in row:   # the mean over ranks = the global batch's value (equal shares)
+                    row[key] = float(distributed.all_reduce_mean(torch.tensor(row[key]), dist))
             t_last, imgs = now, 0
             bar.set_postfix(loss=f"{row['loss_g']:.3f}", ssim=f"{row['train_ssim']:.3f}")
-        if step % cfg.val_every == 0 or last:
+        if (step % cfg.val_every == 0 or last) and dist.is_main:
             row = row or {"step": step, "size": size, "seconds": round(time.time() - t_start, 1)}
             row["val_ssim"], row["val_psnr"] = evaluate(gen, data, val_idx, gcfg, cfg.size)
         if row is not None:
             log.write(row)
-        if step % cfg.sample_every == 0 or last:
+        if (step % cfg.sample_every == 0 or last) and dist.is_main:
             save_samples(run_dir / "samples" / f"step_{step:06d}.png", gen, data, sample_idx, gcfg, size)
-        if step % cfg.save_every == 0 or last or stop.requested:
-            save_checkpoint(run_dir, step, models, optims, scheds, extra={"epoch": epoch})
-            export(gen, rcfg, data, run_dir / WEIGHTS_NAME, training={"step": step, "init": str(init) if init else None})
-        if out_of_time:
+        if step % cfg.save_every == 0 or last or stopping:
+            save_checkpoint(run_dir, step, models, optims, scheds, extra={"epoch": epoch})   # every rank
+            if dist.is_main:
+                export(gen, rcfg, data, run_dir / WEIGHTS_NAME,
+                       training={"step": step, "init": str(init) if init else None})
+        if out_of_time or stopping:
             break
     bar.close()
     log.close()
     stop.restore()
-    if step and not (run_dir / WEIGHTS_NAME).exists():
+    if step and dist.is_main and not (run_dir / WEIGHTS_NAME).exists():
         export(gen, rcfg, data, run_dir / WEIGHTS_NAME, training={"step": step})
     return run_dir / WEIGHTS_NAME
