@@ -309,8 +309,6 @@ def test_dancer_folder_meta_json(tmp_path):
 
 # --- train.datasets: the synthetic index and AIST++ pickles --------------------------------------
 
-@pytest.mark.xfail(reason="train.datasets lets some hostile index/pickle errors through (see the scale helper's report)",
-                   strict=False)
 def test_datasets_loaders(tmp_path):
     import pickle
     datasets = pytest.importorskip("train.datasets")

@@ -103,8 +103,12 @@ def load_synthetic(root: str | os.PathLike, split: str | None = "train") -> list
     try:
         index = json.loads(index_path.read_text())
         items = index["items"]
-    except (OSError, ValueError, KeyError, TypeError) as err:
+    except (OSError, ValueError, KeyError, TypeError, RecursionError) as err:
         raise InputError(index_path, f"not a synthetic data-set index ({type(err).__name__}: {err})") from None
+    required = ("split", "features", "dance", "style", "song")
+    if not isinstance(items, list) or not all(
+            isinstance(it, dict) and all(isinstance(it.get(k), str) for k in required) for it in items):
+        raise InputError(index_path, f"index items must be a list of objects with string {', '.join(required)}")
     if index.get("kind") != "dance2video-synth":
         raise InputError(index_path, f"index kind is {index.get('kind')!r}, expected 'dance2video-synth'")
     clips = []
@@ -276,7 +280,7 @@ def _aist_keypoints(path: Path) -> np.ndarray:
         obj = safe_unpickle(path.read_bytes())
         kp = np.asarray(obj["keypoints2d"], np.float32)
     except (OSError, pickle.UnpicklingError, KeyError, TypeError, ValueError, EOFError,
-            AttributeError, IndexError) as err:
+            AttributeError, IndexError, LookupError, RecursionError) as err:
         raise InputError(path, f"not an AIST++ keypoints2d pickle ({type(err).__name__}: {err})") from None
     if kp.ndim != 4 or kp.shape[2:] != (17, 3):
         raise InputError(path, f"keypoints2d must be (views, T, 17, 3), got {kp.shape}")
