@@ -40,3 +40,11 @@ def add_module_commands(subparsers, commands: dict[str, str]) -> None:
                                   formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(p)
         p.set_defaults(func=module.run)
+
+
+def build_parser(prog: str, description: str, commands: dict[str, str]) -> argparse.ArgumentParser:
+    """A command with one subcommand per module of ``commands``."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    add_module_commands(sub, commands)
+    return parser

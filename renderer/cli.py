@@ -1,9 +1,7 @@
 """The ``dance2video`` command: music in, a video of a dancer out."""
 from __future__ import annotations
 
-import argparse
-
-from generator.cliutil import add_module_commands, run_main
+from generator import cliutil
 
 COMMANDS = {
     "make": "renderer.commands.make",
@@ -15,15 +13,12 @@ COMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dance2video", description=__doc__)
-    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
-    add_module_commands(sub, COMMANDS)
-    return parser
+def build_parser():
+    return cliutil.build_parser("dance2video", __doc__, COMMANDS)
 
 
 def main(argv=None) -> int:
-    return run_main(build_parser(), argv)
+    return cliutil.run_main(build_parser(), argv)
 
 
 if __name__ == "__main__":

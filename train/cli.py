@@ -1,9 +1,7 @@
 """The ``dance2video-train`` command: make data, train, fine-tune and evaluate."""
 from __future__ import annotations
 
-import argparse
-
-from generator.cliutil import add_module_commands, run_main
+from generator import cliutil
 
 COMMANDS = {
     "synth": "train.commands.synth",
@@ -14,15 +12,12 @@ COMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dance2video-train", description=__doc__)
-    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
-    add_module_commands(sub, COMMANDS)
-    return parser
+def build_parser():
+    return cliutil.build_parser("dance2video-train", __doc__, COMMANDS)
 
 
 def main(argv=None) -> int:
-    return run_main(build_parser(), argv)
+    return cliutil.run_main(build_parser(), argv)
 
 
 if __name__ == "__main__":
