@@ -20,6 +20,9 @@ import pytest
 import torch
 
 from generator.errors import InputError
+
+sys.path.insert(0, str(Path(__file__).parent))
+from kill_resume import CheckpointWatcher  # noqa: E402
 from train.checkpoint import (CHECKPOINT, PREVIOUS, CsvLog, StopFlag, load_checkpoint, read_checkpoint,
                               save_checkpoint)
 
@@ -109,25 +112,6 @@ class _Child:
         os.kill(self.proc.pid, sig)
 
 
-class _CheckpointWatcher:
-    """Loads every checkpoint file that appears while a run is going: none may be half-written."""
-
-    def __init__(self, run_dir: Path, snapshot: Path):
-        self.run_dir, self.snapshot, self.seen, self.bad = run_dir, snapshot, 0, []
-
-    def __call__(self) -> None:
-        for name in (CHECKPOINT, PREVIOUS):
-            try:   # a snapshot of the bytes on disk right now, checked at leisure
-                self.snapshot.write_bytes((self.run_dir / name).read_bytes())
-            except FileNotFoundError:   # not written yet, or between two renames of a save
-                continue
-            try:
-                read_checkpoint(self.snapshot)
-                self.seen += 1
-            except InputError as err:
-                self.bad.append(f"{name}: {err}")
-
-
 def _final_weights(run_dir: Path) -> dict[str, torch.Tensor]:
     from generator.weights import load_weights
     return load_weights(run_dir / "tiny.safetensors", "tiny")[0]
@@ -145,7 +129,7 @@ def test_sigkill_at_random_moments_then_resume_matches_uninterrupted_run(tmp_pat
     _run_to_end(reference, resume=False)
 
     run = tmp_path / "killed"
-    watch = _CheckpointWatcher(run, tmp_path / "snapshot.safetensors")
+    watch = CheckpointWatcher(run, tmp_path / "snapshot.safetensors")
     rng = random.Random(1234)
     kills = 0
     for attempt in range(5):

@@ -16,13 +16,7 @@ from train.style_judge import StyleJudge, StyleJudgeConfig
 STYLES = {"sway": (0, 40.0), "bounce": (1, 15.0)}   # axis of motion, amplitude in pixels
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small LSTMs: one thread is several times faster than two on a shared CPU."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def song(seed, n=240, beat=16):

@@ -20,13 +20,7 @@ from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleD
 from renderer.posenorm import PoseNormalizer, PoseStats
 from renderer.render import KIND, Renderer, RendererConfig, cpu_has_fast_bf16, resolve_precision
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny models run fastest on one thread, above all on a shared machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 TINY = dict(ngf=4, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=16)

@@ -20,13 +20,7 @@ from train.cli import main as train_main
 from train.losses import LossConfig
 from train.renderer import TrainConfig, freeze, parameter_groups, train
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny models run fastest on one thread, above all on a shared machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 TINY = dict(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32)
