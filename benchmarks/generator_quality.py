@@ -79,13 +79,41 @@ def knn_accuracy(gen, train_clips, val_clips, k=5) -> float:
     return float((KNeighborsClassifier(k).fit(xt, yt).predict(xv) == yv).mean())
 
 
+def embedding_report(args) -> None:
+    """kNN accuracy of style embeddings of held-out clips of a real data set, for a model
+    trained on it (and its no-contrastive ablation)."""
+    if not Path(args.data).exists():
+        print(f"skipped: no {args.source} data at {args.data}")
+        return
+    import torch
+    torch.set_num_threads(args.threads)
+    from generator.sampling import DanceGenerator
+    from train.generator import load_clips
+    train_clips, val_clips = load_clips(args.data, args.source)
+    print(f"{args.source}: {len(train_clips)} training and {len(val_clips)} held-out dances, "
+          f"styles {', '.join(sorted({c.style for c in train_clips}))}")
+    for name, path in (("model", args.weights), ("no contrastive", args.ablation)):
+        if path is None and name != "model":
+            continue
+        gen = DanceGenerator.from_pretrained(path)
+        for k in (1, 5):
+            print(f"kNN({k}) style-embedding accuracy, {name:<15} {100 * knn_accuracy(gen, train_clips, val_clips, k):5.1f}%"
+                  "  held-out 4 s windows")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default="/work/data/synth")
     p.add_argument("--weights", default=None, help="generator file (default: the shipped one)")
     p.add_argument("--ablation", default=None, help="a generator trained with --no-contrastive")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--source", default="synthetic", choices=("synthetic", "ballroom", "aist", "openpose"),
+                   help="data set kind; other than synthetic, only the style-embedding kNN is measured "
+                        "(their beats and styles have no ground truth to judge against)")
     args = p.parse_args()
+    if args.source != "synthetic":
+        embedding_report(args)
+        return
     if not (Path(args.data) / "index.json").is_file():
         print(f"skipped: no synthetic set at {args.data}")
         return

@@ -41,6 +41,10 @@ class GeneratorConfig:
     lambda_velocity: float = 1.0  # L1 on frame-to-frame motion (our addition; see docs/generator.md)
     lambda_speed: float = 1.0     # L1 on each joint's speed |v| (our addition): unlike velocity, its
                                   # best constant guess is not 0, so the dance keeps moving in time
+    lambda_kinetic: float = 0.2   # L1 on log of the body's mean joint speed per frame (our addition): the
+                                  # whole-body speed is predictable from the music where single joints are
+                                  # not, and its log makes the near-stops on the beats count
+    kinetic_eps: float = 0.002    # body heights a frame (0.06 heights/s): speeds below this are "stopped"
     margin: float = 1.0           # contrastive margin m of Eq. 5
     residual_init: bool = True    # poses = VAE-decoded initial pose + the Bi-LSTM's output (our addition)
     style_gain: float = 8.0       # c_s goes through a linear map (orthogonal init, this gain) before it is
@@ -53,6 +57,7 @@ class GeneratorConfig:
         known.setdefault("residual_init", False)  # files written before these options existed
         known.setdefault("style_gain", 0.0)
         known.setdefault("lambda_speed", 0.0)
+        known.setdefault("lambda_kinetic", 0.0)
         if "conv_channels" in known:
             known["conv_channels"] = tuple(known["conv_channels"])
         return cls(**known)
@@ -206,6 +211,17 @@ def masked_l1(pred, target, mask):
     return ((pred - target).abs() * m).sum() / m.sum().clamp_min(1.0)
 
 
+def kinetic_log_l1(speed, true_speed, mask, eps: float):
+    """L1 between log(eps + mean joint speed) curves (B, T-1) of two dances: joint speeds
+    (B, T-1, 21), mask of joints present in both frames."""
+    n = mask.sum(-1)
+    k_pred = (speed * mask).sum(-1) / n.clamp_min(1.0)
+    k_true = (true_speed * mask).sum(-1) / n.clamp_min(1.0)
+    err = ((k_pred + eps).log() - (k_true + eps).log()).abs()
+    frames = (n > 0).float()
+    return (err * frames).sum() / frames.sum().clamp_min(1.0)
+
+
 class DanceModel(nn.Module):
     def __init__(self, cfg: GeneratorConfig):
         super().__init__()
@@ -244,7 +260,10 @@ class DanceModel(nn.Module):
         true_speed = (dance[:, 1:] - dance[:, :-1]).view(B, T - 1, -1, 2).norm(dim=-1)
         speed_l1 = ((speed - true_speed).abs() * vel_mask).sum() / vel_mask.sum().clamp_min(1.0) * cfg.fps / 10
         total = total + cfg.lambda_speed * speed_l1
+        kinetic = kinetic_log_l1(speed, true_speed, vel_mask, cfg.kinetic_eps)
+        total = total + cfg.lambda_kinetic * kinetic
         out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,
+               "kinetic": kinetic,
                "pred": pred, "c_s": c_s, "attn": attn}
         if style_ids is not None:
             style = contrastive_loss(c_s, style_ids, cfg.margin)

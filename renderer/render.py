@@ -13,6 +13,8 @@ several times slower than fp32, so "auto" falls back to fp32 there.
 from __future__ import annotations
 
 import os
+import queue
+import threading
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -134,22 +136,90 @@ class Renderer:
         return torch.from_numpy(lab)[None]
 
     # --- frames ---------------------------------------------------------------------------
-    @torch.inference_mode()
-    def render(self, poses: PoseSequence, smoothing: bool = True) -> Iterator[np.ndarray]:
-        """RGB uint8 frames (size x size x 3) one by one. ``smoothing=False`` feeds a blank
-        previous frame every time (EDN off), for comparison."""
+    def render(self, poses: PoseSequence, smoothing: bool = True, streams: int | None = None,
+               chunk: int = 120, warmup: int = 3) -> Iterator[np.ndarray]:
+        """RGB uint8 frames (size x size x 3) one by one, in order. ``smoothing=False`` feeds a
+        blank previous frame every time (EDN off), for comparison.
+
+        Each frame waits for the one before it, so one chain cannot use two cores well. With
+        ``streams`` > 1 (None: one per CPU thread on CPU, 1 on CUDA) the dance is cut into
+        chunks of ``chunk`` frames, dealt round-robin to that many worker threads of one
+        intra-op thread each; a chunk after the first starts ``warmup`` frames early from a
+        blank frame, which brings its first frame within ~70 dB of an unbroken chain. Frames
+        still come out in order, and at most ``streams`` chunks are held in memory."""
         poses.validate()
-        previous = None
-        cfg = self.config.generator
+        if streams is None:
+            streams = 1 if self.device.type == "cuda" else max(1, min(torch.get_num_threads(), os.cpu_count() or 1))
+        if streams < 1 or chunk < 1 or warmup < 0:
+            raise ValueError("streams and chunk must be >= 1 and warmup >= 0")
+        n = len(poses)
+        if streams == 1 or n <= chunk:
+            with torch.inference_mode():
+                yield from self._render_span(poses, 0, n, smoothing)
+            return
+        yield from self._render_parallel(poses, smoothing, streams, chunk, warmup)
+
+    def _step(self, labels: torch.Tensor, previous: torch.Tensor | None) -> torch.Tensor:
         autocast = torch.autocast(self.device.type, dtype=self.dtype, enabled=self.dtype != torch.float32)
-        for t in range(len(poses)):
-            lab = self.label(poses.keypoints[t], poses.confidence[t], poses.size)
-            lab = lab.to(self.device).contiguous(memory_format=torch.channels_last)
-            with autocast:
-                out = self.generator(generator_input(lab, previous if smoothing else None, cfg))
-            out = out.float().clamp_(-1, 1)
-            previous = out
-            yield to_uint8(out[0])
+        lab = labels.to(self.device).contiguous(memory_format=torch.channels_last)
+        with autocast:
+            out = self.generator(generator_input(lab, previous, self.config.generator))
+        return out.float().clamp_(-1, 1)
+
+    def _render_span(self, poses: PoseSequence, start: int, stop: int, smoothing: bool,
+                     warmup: int = 0) -> Iterator[np.ndarray]:
+        """Frames start..stop-1 of one chain, first settling over ``warmup`` earlier frames."""
+        previous = None
+        for t in range(max(0, start - warmup), stop):
+            out = self._step(self.label(poses.keypoints[t], poses.confidence[t], poses.size), previous)
+            previous = out if smoothing else None
+            if t >= start:
+                yield to_uint8(out[0])
+
+    def _render_parallel(self, poses: PoseSequence, smoothing: bool, streams: int, chunk: int,
+                         warmup: int) -> Iterator[np.ndarray]:
+        n = len(poses)
+        spans = [(a, min(n, a + chunk)) for a in range(0, n, chunk)]
+        queues = [queue.Queue(maxsize=chunk) for _ in range(streams)]   # a worker runs at most a chunk ahead
+        stop = threading.Event()
+
+        def put(q: queue.Queue, item) -> bool:
+            while not stop.is_set():
+                try:
+                    q.put(item, timeout=0.1)
+                    return True
+                except queue.Full:
+                    continue
+            return False
+
+        def work(k: int) -> None:
+            try:
+                with torch.inference_mode():
+                    for a, b in spans[k::streams]:
+                        for frame in self._render_span(poses, a, b, smoothing, warmup):
+                            if not put(queues[k], frame):
+                                return
+            except BaseException as err:   # handed to the reading thread, which raises it
+                put(queues[k], _WorkerError(err))
+
+        threads_before = torch.get_num_threads()
+        torch.set_num_threads(1)           # one intra-op thread per stream: 2 x 1 beats 1 x 2 here
+        workers = [threading.Thread(target=work, args=(k,), daemon=True, name=f"render-{k}") for k in range(streams)]
+        try:
+            for w in workers:
+                w.start()
+            for c, (a, b) in enumerate(spans):
+                q = queues[c % streams]
+                for _ in range(b - a):
+                    item = q.get()
+                    if isinstance(item, _WorkerError):
+                        raise item.error
+                    yield item
+        finally:
+            stop.set()
+            for w in workers:
+                w.join()
+            torch.set_num_threads(threads_before)
 
     @torch.inference_mode()
     def render_frame(self, label: torch.Tensor, previous: torch.Tensor | None = None) -> torch.Tensor:
@@ -159,6 +229,11 @@ class Renderer:
         prev = None if previous is None else previous.to(self.device)
         with autocast:
             return self.generator(generator_input(lab, prev, self.config.generator)).float()
+
+
+class _WorkerError:
+    def __init__(self, error: BaseException):
+        self.error = error
 
 
 def to_uint8(img: torch.Tensor) -> np.ndarray:

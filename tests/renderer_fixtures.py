@@ -54,12 +54,17 @@ def draw(kp: np.ndarray, cf: np.ndarray, size: int) -> np.ndarray:
     return draw_skeleton(kp, cf, (size, size), image=background(size).copy(), width=max(2, size // 20))
 
 
-def make_dancer_folder(folder: Path, n: int = 12, size: int = 32, seed: int = 0) -> Path:
+def make_dancer_folder(folder: Path, n: int = 12, size: int = 32, seed: int = 0, masks: bool = True) -> Path:
     seq = dance(n, size, seed)
     (folder / "frames").mkdir(parents=True)
+    if masks:
+        (folder / "masks").mkdir()
     for t in range(n):
         img = draw(seq.keypoints[t], seq.confidence[t], size)
         cv2.imwrite(str(folder / "frames" / f"{t:06d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        if masks:   # the figure = where the drawing differs from the empty background
+            figure = np.abs(img.astype(int) - background(size)).sum(-1) > 0
+            cv2.imwrite(str(folder / "masks" / f"{t:06d}.png"), figure.astype(np.uint8) * 255)
     seq.save(folder / "poses.npz")
     (folder / "meta.json").write_text(json.dumps({"source": "test", "fps": 30, "size": [size, size],
                                                   "crop_box": [0, 0, size, size]}))

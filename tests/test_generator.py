@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from generator.errors import InputError
-from generator.model import DanceModel, GeneratorConfig, contrastive_loss
+from generator.model import DanceModel, GeneratorConfig, contrastive_loss, kinetic_log_l1
 from generator.music import FeatureStats
 from generator.poses import PoseSequence
 from generator.sampling import DanceGenerator, save_generator
@@ -65,6 +65,22 @@ def centroid_accuracy(emb: np.ndarray, labels: np.ndarray) -> float:
     cents = np.stack([emb[labels == k].mean(0) for k in np.unique(labels)])
     pred = np.argmin(((emb[:, None] - cents[None]) ** 2).sum(-1), axis=1)
     return float((pred == labels).mean())
+
+
+def test_kinetic_loss_judges_the_whole_body_speed_curve():
+    T = 30
+    stops = np.where(np.arange(T) % 10 == 0, 0.0, 0.02)                # the body stops every 10 frames
+    true = torch.from_numpy(np.repeat(stops[:, None], 21, 1)).float()[None]
+    mask = torch.ones(1, T, 21)
+    # the same body speed carried by other joints: 11 of them faster, the other 10 still
+    other_joints = true.clone()
+    other_joints[..., ::2] *= 21 / 11
+    other_joints[..., 1::2] = 0
+    never_stops = torch.full_like(true, float(stops.mean()))            # the mean speed, no stops
+    loss = lambda s: float(kinetic_log_l1(s, true, mask, 0.002))       # noqa: E731
+    assert loss(true) == 0 and loss(other_joints) < 1e-6
+    assert loss(never_stops) > 0.3
+    assert float(kinetic_log_l1(never_stops, true, torch.zeros(1, T, 21), 0.002)) == 0   # nothing present
 
 
 def test_style_producer_separates_two_styles():

@@ -134,6 +134,37 @@ def test_render_streams_frames(tmp_path):
     np.testing.assert_array_equal(smooth[0], blank[0])
 
 
+def test_parallel_streams_match_one_chain():
+    # The shipped dancer: a trained chain forgets a blank start within frames (a random net need not).
+    r = Renderer.from_pretrained(device="cpu", precision="fp32")
+    seq = r.normalize_poses(dance(37, 128))
+    one = np.stack(list(r.render(seq, streams=1))).astype(np.float64)
+    threads = torch.get_num_threads()
+    two = np.stack(list(r.render(seq, streams=2, chunk=8, warmup=3))).astype(np.float64)
+    assert torch.get_num_threads() == threads                # restored after the workers
+    assert two.shape == one.shape                            # every frame, in order
+    np.testing.assert_allclose(two[:8], one[:8], atol=1)     # the first chunk is the same chain
+    err = ((two - one) ** 2).mean(axis=(1, 2, 3))
+    assert 10 * np.log10(255 ** 2 / max(err.max(), 1e-12)) > 45   # chunk starts settle within 3 frames
+    shuffled = seq.replace(keypoints=seq.keypoints[::-1].copy(), confidence=seq.confidence[::-1].copy())
+    back = np.stack(list(r.render(shuffled, streams=3, chunk=5, warmup=3)))[::-1].astype(np.float64)
+    assert np.abs(back - one).mean() > 0 and len(back) == 37  # order follows the poses, not the workers
+
+
+def test_a_failing_stream_raises_in_the_caller(tmp_path):
+    r = Renderer.from_pretrained(_weights(tmp_path), device="cpu", precision="fp32")
+    seq = r.normalize_poses(dance(30, 128))
+    bad = r.label
+
+    def label(kp, cf, size):
+        if kp[0, 0] == seq.keypoints[20, 0, 0]:
+            raise RuntimeError("label failed")
+        return bad(kp, cf, size)
+    r.label = label
+    with pytest.raises(RuntimeError, match="label failed"):
+        list(r.render(seq, streams=2, chunk=8))
+
+
 def test_corrupt_weights_file_is_a_clear_error(tmp_path):
     path = _weights(tmp_path)
     data = path.read_bytes()

@@ -46,10 +46,27 @@ def test_tiny_renderer_overfits(dancer, tmp_path):
     assert float(last["l1"]) < 0.5 * float(first["l1"])
     assert float(last["train_ssim"]) > max(0.8, float(first["train_ssim"]) + 0.15)
     assert last["gan"] and last["temporal"] and float(last["loss_d"]) > 0   # the GAN terms ran
+    assert float(last["figure"]) < 0.5 * float(first["figure"])             # masks/ found: the figure term ran
     assert (tmp_path / "run" / "samples" / "step_000150.png").is_file()
     r = Renderer.from_pretrained(path)
     frames = list(r.render(r.normalize_poses(dance(3, 64))))
     assert len(frames) == 3 and frames[0].shape == (32, 32, 3)
+
+
+def test_figure_term_weighs_the_dancer_not_the_background():
+    from train.losses import reconstruction_loss
+    real = torch.zeros(1, 3, 16, 16)
+    mask = torch.zeros(1, 1, 16, 16)
+    mask[..., 4:8, 4:8] = 1
+    on_figure, off_figure = real.clone(), real.clone()
+    on_figure[..., 4:8, 4:8] = 0.5          # the same error on 16 pixels, on and off the dancer
+    off_figure[..., 10:14, 10:14] = 0.5
+    cfg = LossConfig(ssim=False)
+    a, b = reconstruction_loss(on_figure, real, cfg, figure=mask), reconstruction_loss(off_figure, real, cfg, figure=mask)
+    assert a["l1"] == pytest.approx(float(b["l1"]))
+    assert float(a["figure"]) == pytest.approx(cfg.figure_weight * 0.5) and float(b["figure"]) == 0
+    assert "figure" not in reconstruction_loss(on_figure, real, cfg)        # no masks, no term
+    assert "figure" not in reconstruction_loss(on_figure, real, LossConfig(figure=False), figure=mask)
 
 
 def test_fine_tune_loads_weights_changes_them_and_freezes(dancer, tmp_path):

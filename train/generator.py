@@ -26,7 +26,7 @@ from train.datasets import DanceClip, stratified_split
 from train.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOG_FIELDS = ["step", "epoch", "lr", "loss", "rcon", "rcon_init", "kl_init", "velocity", "style",
+LOG_FIELDS = ["step", "epoch", "lr", "loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "style",
               "val_loss", "val_rcon", "seconds"]
 
 
@@ -221,7 +221,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
         bar.update(1)
         row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], "seconds": round(time.time() - started, 1)}
         row.update({k: round(distributed.all_reduce_mean(out[k].detach(), dist).item(), 5)
-                    for k in ("loss", "rcon", "rcon_init", "kl_init", "velocity", "style")})
+                    for k in ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "style")})
         if val is not None and (step % tcfg.eval_every == 0 or step == total):
             v = validate(model, val, tcfg)
             row.update(val_loss=round(v["loss"], 5), val_rcon=round(v["rcon"], 5))

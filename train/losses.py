@@ -29,6 +29,9 @@ class LossConfig:
     temporal_weight: float = 1.0
     vgg: bool = False             # switched on when a local VGG19 weights file is given
     vgg_weight: float = 10.0
+    figure: bool = True           # extra L1 on the dancer's own pixels (needs the folder's masks/)
+    figure_weight: float = 20.0
+    figure_dilate: int = 5        # mask dilation in pixels, as the figure-PSNR metric uses
 
 
 def lsgan_loss(outputs: list[list[torch.Tensor]], real: bool) -> torch.Tensor:
@@ -133,11 +136,16 @@ class VGGLoss(nn.Module):
 
 
 def reconstruction_loss(fake: torch.Tensor, real: torch.Tensor, cfg: LossConfig,
-                        vgg: VGGLoss | None = None) -> dict[str, torch.Tensor]:
-    """The non-adversarial terms, weighted; keys name each term for the log."""
+                        vgg: VGGLoss | None = None, figure: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """The non-adversarial terms, weighted; keys name each term for the log. ``figure`` is an
+    optional (B, 1, H, W) 0/1 mask of the dancer: the figure is a tenth of the frame, so a plain
+    mean spends most of the L1 on a background that is easy anyway."""
     out = {}
     if cfg.l1 and cfg.l1_weight:
         out["l1"] = cfg.l1_weight * F.l1_loss(fake, real)
+    if cfg.figure and cfg.figure_weight and figure is not None:
+        err = (fake - real).abs().mean(1, keepdim=True) * figure
+        out["figure"] = cfg.figure_weight * err.sum() / figure.sum().clamp_min(1.0)
     if cfg.ssim and cfg.ssim_weight:
         out["ssim"] = cfg.ssim_weight * ssim_loss(fake, real, cfg.ssim_window)
     if cfg.vgg and vgg is not None and cfg.vgg_weight:

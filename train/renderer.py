@@ -32,7 +32,7 @@ from train.losses import (LossConfig, VGG19Features, VGGLoss, feature_matching_l
                           reconstruction_loss, ssim)
 
 WEIGHTS_NAME = "renderer.safetensors"
-LOG_FIELDS = ["step", "size", "seconds", "img_per_s", "lr", "loss_g", "l1", "ssim_loss", "vgg", "gan", "fm",
+LOG_FIELDS = ["step", "size", "seconds", "img_per_s", "lr", "loss_g", "l1", "figure", "ssim_loss", "vgg", "gan", "fm",
               "temporal", "loss_d", "train_ssim", "train_psnr", "val_ssim", "val_psnr"]
 
 
@@ -85,7 +85,7 @@ def clip_starts(meta: dict, n: int, path: Path) -> set[int]:
 class DancerFrames:
     """A dancer folder in memory at the training size: frames, poses and stick-figure labels."""
 
-    def __init__(self, folder: str | Path, size: int, label_mode: str = "rgb"):
+    def __init__(self, folder: str | Path, size: int, label_mode: str = "rgb", figure_dilate: int = 5):
         folder = Path(folder)
         for need in ("frames", "poses.npz"):
             if not (folder / need).exists():
@@ -100,6 +100,7 @@ class DancerFrames:
         self.poses = poses.replace(keypoints=poses.keypoints * scale, size=(size, size))
         self.images = np.stack([self._read(p) for p in paths])
         self.labels = np.stack([self._label(t) for t in range(len(poses))])
+        self.masks = self._masks(folder / "masks", paths, figure_dilate)
         # Pairs (t-1, t) never straddle a cut between clips (meta "clip_starts", if given).
         starts = clip_starts(self.meta, len(poses), folder / "meta.json")
         self.pair_ends = np.array([t for t in range(1, len(poses)) if t not in starts])
@@ -111,6 +112,22 @@ class DancerFrames:
         if img.shape[:2] != (self.size, self.size):
             img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def _masks(self, folder: Path, frame_paths: list[Path], dilate: int) -> np.ndarray | None:
+        """The dancer's dilated 0/1 masks (masks/NNNNNN.png beside frames/), or None without them."""
+        if not folder.is_dir():
+            return None
+        kernel = np.ones((2 * dilate + 1,) * 2, np.uint8)
+        out = np.zeros((len(frame_paths), self.size, self.size), np.uint8)
+        for k, frame in enumerate(frame_paths):
+            path = folder / (frame.stem + ".png")
+            m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            if m is None:
+                raise InputError(path, "missing or unreadable mask (masks/ must hold one per frame)")
+            if m.shape != (self.size, self.size):
+                m = cv2.resize(m, (self.size, self.size), interpolation=cv2.INTER_NEAREST)
+            out[k] = cv2.dilate((m > 0).astype(np.uint8), kernel)
+        return out
 
     def _label(self, t: int) -> np.ndarray:
         if self.label_mode == "rgb":   # stored as uint8 (4x smaller), same as label_map's values
@@ -129,6 +146,13 @@ class DancerFrames:
         idx = np.stack([ends - 1, ends], 1)
         to_t = lambda a: torch.from_numpy(a).permute(0, 1, 4, 2, 3).float() / 127.5 - 1  # noqa: E731
         return to_t(self.labels[idx]), to_t(self.images[idx])
+
+    def figure_masks(self, ends: np.ndarray) -> torch.Tensor | None:
+        """(B, 2, 1, S, S) 0/1 figure masks for the same pairs, or None if the folder has none."""
+        if self.masks is None:
+            return None
+        idx = np.stack([ends - 1, ends], 1)
+        return torch.from_numpy(self.masks[idx]).unsqueeze(2).float()
 
 
 # --- model pieces -----------------------------------------------------------------------------
@@ -255,7 +279,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         cfg.generator.label_channels = label_channels(label_mode)
         gen = build_generator(cfg.generator)
     rcfg = RendererConfig(cfg.generator, cfg.size, label_mode)
-    data = DancerFrames(data_dir, cfg.size, label_mode)
+    data = DancerFrames(data_dir, cfg.size, label_mode, cfg.losses.figure_dilate)
     train_ends, val_idx = data.split(cfg.val_fraction)
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
@@ -304,10 +328,14 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         ends = train_ends[order[k * cfg.batch_size:(k + 1) * cfg.batch_size].numpy()]
         ends = ends[dist.rank * per_rank:(dist.rank + 1) * per_rank]   # this rank's share of the global batch
         labels, images = data.batch(ends)
+        masks = data.figure_masks(ends)
         size = cfg.size // 2 if step < cfg.progressive_steps else cfg.size
         b = labels.shape[0]
         labels = _resize(labels.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
         images = _resize(images.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
+        if masks is not None:
+            masks = (_resize(masks.flatten(0, 1), size) > 0).float().unflatten(0, (b, 2))
+            masks = torch.cat([masks[:, 0], masks[:, 1]])
         lr = cfg.lr * min(1.0, max(0.0, (cfg.steps - step) / max(1.0, cfg.steps * (1 - cfg.decay_from))))
         for opt in (opt_g, opt_d):
             for group in opt.param_groups:
@@ -319,7 +347,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         f0 = g_net(generator_input(l0, None, gcfg))
         f1 = g_net(generator_input(l1, f0, gcfg))
         fake, real, lab = torch.cat([f0, f1]), torch.cat([r0, r1]), torch.cat([l0, l1])
-        terms = reconstruction_loss(fake, real, lc, vgg)
+        terms = reconstruction_loss(fake, real, lc, vgg, masks)
         adversarial = lc.gan and step >= lc.gan_start
         if adversarial:
             d_image.requires_grad_(False)
@@ -368,11 +396,11 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
                        "img_per_s": round(imgs / max(now - t_last, 1e-6), 2), "lr": lr,
                        "loss_g": float(loss_g.detach()), "loss_d": float(loss_d.detach()),
                        "train_ssim": float(ssim(fake, real)), "train_psnr": float(psnr(fake, real))}
-            for key, name in (("l1", "l1"), ("ssim", "ssim_loss"), ("vgg", "vgg"), ("gan", "gan"), ("fm", "fm"),
+            for key, name in (("l1", "l1"), ("figure", "figure"), ("ssim", "ssim_loss"), ("vgg", "vgg"), ("gan", "gan"), ("fm", "fm"),
                               ("temporal", "temporal")):
                 if key in terms:
                     row[name] = float(terms[key].detach())
-            for key in ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "ssim_loss", "vgg", "gan", "fm", "temporal"):
+            for key in ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "figure", "ssim_loss", "vgg", "gan", "fm", "temporal"):
                 if key in row:   # the mean over ranks = the global batch's value (equal shares)
                     row[key] = float(distributed.all_reduce_mean(torch.tensor(row[key]), dist))
             t_last, imgs = now, 0

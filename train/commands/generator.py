@@ -29,7 +29,12 @@ def add_arguments(p) -> None:
     p.add_argument("--d-model", type=int, default=m.d_model, help=f"model width (default {m.d_model})")
     p.add_argument("--no-contrastive", action="store_true", help="leave out the contrastive style loss (Eq. 5)")
     p.add_argument("--lambda-velocity", type=float, default=m.lambda_velocity,
-                   help=f"weight of the frame-to-frame motion L1 (default {m.lambda_velocity}; 0 = the paper's losses only)")
+                   help=f"weight of the frame-to-frame motion L1 (default {m.lambda_velocity})")
+    p.add_argument("--lambda-speed", type=float, default=m.lambda_speed,
+                   help=f"weight of the per-joint speed L1 (default {m.lambda_speed})")
+    p.add_argument("--lambda-kinetic", type=float, default=m.lambda_kinetic,
+                   help=f"weight of the whole-body log-speed L1 (default {m.lambda_kinetic}); all three 0 = "
+                        "the paper's losses only")
     p.add_argument("--save-every", type=int, default=t.save_every, help=f"checkpoint every N steps (default {t.save_every})")
     p.add_argument("--threads", type=int, default=t.threads, help=f"torch CPU threads (default {t.threads})")
     p.add_argument("--seed", type=int, default=t.seed, help=f"random seed (default {t.seed})")
@@ -48,7 +53,8 @@ def run(args) -> int:
     tcfg = TrainConfig(steps=args.steps, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                        save_every=args.save_every, eval_every=args.save_every, contrastive=not args.no_contrastive,
                        seed=args.seed, threads=args.threads)
-    mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, lambda_velocity=args.lambda_velocity)
+    mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, lambda_velocity=args.lambda_velocity,
+                           lambda_speed=args.lambda_speed, lambda_kinetic=args.lambda_kinetic)
     path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export)
     print(f"{path}" + (f" (fp16: {args.export})" if args.export else ""), file=sys.stderr)
     return 0
