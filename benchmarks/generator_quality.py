@@ -79,6 +79,14 @@ def knn_accuracy(gen, train_clips, val_clips, k=5) -> float:
     return float((KNeighborsClassifier(k).fit(xt, yt).predict(xv) == yv).mean())
 
 
+def silhouette(gen, clips) -> float:
+    """Mean silhouette of held-out window embeddings by style (1 = tight, far-apart clusters;
+    0 = overlapping); kNN saturates at 100 % long before this does."""
+    from sklearn.metrics import silhouette_score
+    x, y = window_embeddings(gen, clips)
+    return float(silhouette_score(x, y))
+
+
 def embedding_report(args) -> None:
     """kNN accuracy of style embeddings of held-out clips of a real data set, for a model
     trained on it (and its no-contrastive ablation)."""
@@ -99,6 +107,31 @@ def embedding_report(args) -> None:
         for k in (1, 5):
             print(f"kNN({k}) style-embedding accuracy, {name:<15} {100 * knn_accuracy(gen, train_clips, val_clips, k):5.1f}%"
                   "  held-out 4 s windows")
+        print(f"silhouette of held-out embeddings, {name:<15} {silhouette(gen, val_clips):6.3f}")
+
+
+def speed_plot(path, clip, gens: dict, seconds: float = 10.0) -> None:
+    """Body speed (mean joint speed) over time: ground truth vs each generator, music beats as lines."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from generator.metrics import motion_speed, music_beats
+    n = int(seconds * 30)
+    beats = music_beats(clip.features)
+    fig, axs = plt.subplots(len(gens), 1, figsize=(12, 2.5 * len(gens)), squeeze=False)
+    for ax, (name, gen) in zip(axs[:, 0], gens.items()):
+        kp = gen.generate(clip.features, style=clip.style, seed=0).keypoints[:n]
+        t = np.arange(len(kp)) / 30
+        ax.plot(t, motion_speed(clip.poses.keypoints[:n]), label="ground truth", alpha=0.6)
+        ax.plot(t, motion_speed(kp), label=name)
+        for b in beats[beats < seconds]:
+            ax.axvline(b, color="k", lw=0.5, alpha=0.4)
+        ax.legend(loc="upper right")
+        ax.set_ylabel("heights / s")
+    axs[-1, 0].set_xlabel(f"seconds ({clip.style}, held-out song {clip.song}; vertical lines: music beats)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=70)
+    print(f"speed plot: {path}")
 
 
 def main() -> None:
@@ -110,6 +143,9 @@ def main() -> None:
     p.add_argument("--source", default="synthetic", choices=("synthetic", "ballroom", "aist", "openpose"),
                    help="data set kind; other than synthetic, only the style-embedding kNN is measured "
                         "(their beats and styles have no ground truth to judge against)")
+    p.add_argument("--speed-plot", metavar="PNG", help="also plot the body speed of a generated and the "
+                   "ground-truth dance of the first held-out song, with its music beats")
+    p.add_argument("--compare", metavar="W", help="a second generator drawn in the speed plot")
     args = p.parse_args()
     if args.source != "synthetic":
         embedding_report(args)
@@ -140,6 +176,11 @@ def main() -> None:
         votes = list(judge.predict(motion_statistics(kp)))
         return max(set(votes), key=votes.count), votes
 
+    if args.speed_plot:
+        label = lambda w: f"{Path(w).parent.name}/{Path(w).name}"  # noqa: E731
+        gens = {label(args.compare): DanceGenerator.from_pretrained(args.compare)} if args.compare else {}
+        gens[label(args.weights) if args.weights else "shipped default"] = gen
+        speed_plot(args.speed_plot, sorted(val_clips, key=lambda c: (c.song, c.style != styles[0]))[0], gens)
     songs = sorted({c.song for c in val_clips})
     res = {k: [] for k in ("gen_bas_m", "gen_bas_d", "gt_bas_m", "gt_bas_d", "ctl_bas_m", "ctl_bas_d")}
     dance_ok, win_ok, win_n, gt_ok, d_style, d_seed = 0, 0, 0, 0, [], []
@@ -180,10 +221,12 @@ def main() -> None:
         ("pose distance, same music other style", f"{np.mean(d_style):.3f}", "body heights, mean |a - b| per joint"),
         ("pose distance, same style two seeds", f"{np.mean(d_seed):.3f}", "body heights"),
         ("kNN(5) style-embedding accuracy", f"{knn_accuracy(gen, train_clips, val_clips):.1%}", "held-out 4 s windows"),
+        ("silhouette of style embeddings", f"{silhouette(gen, val_clips):.3f}", "held-out 4 s windows, by style"),
     ]
     if args.ablation:
         abl = DanceGenerator.from_pretrained(args.ablation)
-        rows.append(("  same, trained without contrastive loss", f"{knn_accuracy(abl, train_clips, val_clips):.1%}", ""))
+        rows.append(("  kNN(5), trained without contrastive loss", f"{knn_accuracy(abl, train_clips, val_clips):.1%}", ""))
+        rows.append(("  silhouette, without contrastive loss", f"{silhouette(abl, val_clips):.3f}", ""))
     print(f"generator {gen.source}; {len(songs)} held-out songs x {len(styles)} styles")
     width = max(len(r[0]) for r in rows)
     for name, value, note in rows:

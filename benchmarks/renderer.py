@@ -60,6 +60,28 @@ def dance_labels(n: int, size: int, channels: int) -> torch.Tensor:
                         for t in range(n)])
 
 
+def stream_table(r: Renderer, size: int, frames: int, threads: int) -> None:
+    """Whole-dance throughput of Renderer.render (labels drawn, frames to uint8 included)."""
+    from benchmarks.renderer_quality import dances
+    seq = r.normalize_poses(dances("ava", 1, frames / 30 + 1, 7, size)[0])
+    seq = seq.replace(keypoints=seq.keypoints[:frames], confidence=seq.confidence[:frames])
+    print(f"\n| Renderer.render, {frames} frames | threads | fps |\n|---|---|---|")
+    for name, kw in (("one chain", dict(streams=1)), (f"{threads} streams x 1 thread", dict(streams=threads))):
+        t0 = time.perf_counter()
+        n = sum(1 for _ in r.render(seq, **kw))
+        print(f"| {name} | {threads} | {n / (time.perf_counter() - t0):.1f} |", flush=True)
+    # The alternative: both chains as one batch of 2 on all threads (no worker threads).
+    cfg = r.config.generator
+    lab = torch.stack([r.label(seq.keypoints[t], seq.confidence[t], seq.size)[0] for t in range(2)])
+    lab = lab.contiguous(memory_format=torch.channels_last)
+    prev = None
+    with torch.inference_mode():
+        t0 = time.perf_counter()
+        for _ in range(frames // 2):
+            prev = r.generator(generator_input(lab, prev, cfg))
+    print(f"| two chains as one batch of 2 (network only) | {threads} | {frames / (time.perf_counter() - t0):.1f} |")
+
+
 def psnr(a: list, b: list) -> float:
     mse = float(np.mean([((x - y) ** 2).mean().item() for x, y in zip(a, b)])) / 4   # [-1,1] -> [0,1]
     return 10 * np.log10(1 / max(mse, 1e-12))
@@ -71,6 +93,8 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--size", type=int, default=256)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--streams", action="store_true", help="also time Renderer.render end to end: one chain, "
+                   "parallel streams, and two chains batched")
     p.add_argument("--sweep", action="store_true", help="also time other generator widths (fp32 channels_last)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -92,6 +116,8 @@ def main(argv=None) -> int:
             plain = " (plain way)" if dtype == torch.float32 and not cl else ""
             print(f"| {name} | {'channels_last' if cl else 'NCHW'}{plain} | {1000 * dt:.1f} | {1 / dt:.1f} | "
                   f"{2 * macs / dt / 1e9:.1f} | {q} |", flush=True)
+    if args.streams:
+        stream_table(r, args.size, max(args.frames, 240), args.threads)
     print("\nauto precision here: " + ("bf16" if cpu_has_fast_bf16() else "fp32 (no AMX/AVX512-BF16: bf16 is slower)"))
     if args.sweep:
         print("\n| generator (4 downs, 3 blocks, cap 128) | GMAC | ms/frame (fp32 channels_last) | fps | GFLOP/s |"
