@@ -241,7 +241,8 @@ def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: l
 
 
 @pytest.mark.skipif(not _uses_distributed("train.renderer"), reason="train.renderer does not use train.distributed yet")
-def test_renderer_training_on_two_ranks_matches_one_process(tmp_path):
+@pytest.mark.parametrize("local_enhancer", [False, True])   # the enhancer leaves its global net's output layer unused
+def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enhancer):
     import sys
     sys.path.insert(0, str(Path(__file__).parent))
     from renderer_fixtures import make_dancer_folder
@@ -253,7 +254,8 @@ def test_renderer_training_on_two_ranks_matches_one_process(tmp_path):
     dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
     cfg = TrainConfig(size=32, steps=4, batch_size=4, val_fraction=0.0, save_every=4, log_every=1,
                       sample_every=1000, losses=LossConfig(gan_start=2),
-                      generator=GeneratorConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32),
+                      generator=GeneratorConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32,
+                                                local_enhancer=local_enhancer, ngf_local=4),
                       discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16))
     _compare_one_and_two_ranks(tmp_path, "train.renderer",
                                lambda run: train(dancer, run, cfg, progress=False), ["loss_g", "l1", "loss_d"],

@@ -107,11 +107,14 @@ def barrier(dist: Dist) -> None:
 
 
 def wrap_model(model: torch.nn.Module, dist: Dist, sync_batchnorm: bool = True,
-               find_unused_parameters: bool = False) -> torch.nn.Module:
+               find_unused_parameters: bool = False, static_graph: bool = False) -> torch.nn.Module:
     """Move to the device; DistributedDataParallel when world > 1 (BatchNorm synced on GPUs).
 
     On CPU (gloo) SyncBatchNorm is not available, so BatchNorm statistics stay per rank there;
     models meant to match a 1-process run exactly should avoid BatchNorm or use GPUs.
+    ``static_graph``: the same parameters take part in every step, possibly several times a
+    step (the renderer runs G twice before one backward) or not at all (a local enhancer
+    leaves its global net's output layer unused).
     """
     model = model.to(dist.device)
     if dist.world <= 1:
@@ -119,7 +122,7 @@ def wrap_model(model: torch.nn.Module, dist: Dist, sync_batchnorm: bool = True,
     if sync_batchnorm and dist.device.type == "cuda":
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     ids = [dist.device.index] if dist.device.type == "cuda" else None
-    return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids,
+    return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, static_graph=static_graph,
                                                      find_unused_parameters=find_unused_parameters)
 
 

@@ -307,7 +307,9 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     (run_dir / "config.json").write_text(json.dumps({"train": asdict(cfg), "renderer": rcfg.to_dict(),
                                                       "init": str(init) if init else None,
                                                       "frozen_tensors": n_frozen}, indent=1, default=str))
-    g_net, d_net, dt_net = (distributed.wrap_model(m, dist) for m in (gen, d_image, d_temporal))
+    # G runs twice a step (frames t-1 and t) before one backward: DDP needs a static graph for that.
+    g_net = distributed.wrap_model(gen, dist, static_graph=True)
+    d_net, dt_net = (distributed.wrap_model(m, dist) for m in (d_image, d_temporal))
     log = CsvLog(run_dir / "log.csv", LOG_FIELDS, enabled=dist.is_main)
     if resume and step:
         log.rewind(step)
