@@ -252,14 +252,15 @@ def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enha
     from train.renderer import TrainConfig, train
 
     dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
-    cfg = TrainConfig(size=32, steps=4, batch_size=4, val_fraction=0.0, save_every=4, log_every=1,
+    # lr 5x the default and 8 steps: gradients that differ from one process's would show in the losses.
+    cfg = TrainConfig(size=32, steps=8, batch_size=4, lr=1e-3, val_fraction=0.0, save_every=8, log_every=1,
                       sample_every=1000, losses=LossConfig(gan_start=2),
                       generator=GeneratorConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32,
                                                 local_enhancer=local_enhancer, ngf_local=4),
                       discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16))
     _compare_one_and_two_ranks(tmp_path, "train.renderer",
                                lambda run: train(dancer, run, cfg, progress=False), ["loss_g", "l1", "loss_d"],
-                               weight_atol=2 * cfg.steps * cfg.lr)
+                               weight_atol=2 * cfg.steps * cfg.lr, loss_rtol=1e-2)   # GAN steps amplify rounding
 
 
 @pytest.mark.skipif(not _uses_distributed("train.generator"), reason="train.generator does not use train.distributed yet")

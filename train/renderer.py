@@ -157,6 +157,18 @@ class DancerFrames:
 
 # --- model pieces -----------------------------------------------------------------------------
 
+class FramePair(torch.nn.Module):
+    """Frames t-1 (from a blank previous frame) and t (from the generated t-1), as EDN trains."""
+
+    def __init__(self, gen: torch.nn.Module, cfg: GeneratorConfig):
+        super().__init__()
+        self.gen, self.cfg = gen, cfg
+
+    def forward(self, label0: torch.Tensor, label1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        f0 = self.gen(generator_input(label0, None, self.cfg))
+        return f0, self.gen(generator_input(label1, f0, self.cfg))
+
+
 def parameter_groups(gen: torch.nn.Module) -> dict[str, list[str]]:
     """Names of the generator's parameters by part: encoder, bottleneck, decoder."""
     from renderer.networks import ResnetBlock
@@ -307,8 +319,10 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     (run_dir / "config.json").write_text(json.dumps({"train": asdict(cfg), "renderer": rcfg.to_dict(),
                                                       "init": str(init) if init else None,
                                                       "frozen_tensors": n_frozen}, indent=1, default=str))
-    # G runs twice a step (frames t-1 and t) before one backward: DDP needs a static graph for that.
-    g_net = distributed.wrap_model(gen, dist, static_graph=True)
+    # DDP wants one forward per backward: both frames of a pair go through one module call.
+    # A local enhancer leaves its global net's output layer unused.
+    g_net = distributed.wrap_model(FramePair(gen, cfg.generator), dist,
+                                   find_unused_parameters=cfg.generator.local_enhancer)
     d_net, dt_net = (distributed.wrap_model(m, dist) for m in (d_image, d_temporal))
     log = CsvLog(run_dir / "log.csv", LOG_FIELDS, enabled=dist.is_main)
     if resume and step:
@@ -346,8 +360,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         l0, l1, r0, r1 = cl(labels[:, 0]), cl(labels[:, 1]), cl(images[:, 0]), cl(images[:, 1])
 
         # Generator: two consecutive frames, the second conditioned on the first generated one.
-        f0 = g_net(generator_input(l0, None, gcfg))
-        f1 = g_net(generator_input(l1, f0, gcfg))
+        f0, f1 = g_net(l0, l1)
         fake, real, lab = torch.cat([f0, f1]), torch.cat([r0, r1]), torch.cat([l0, l1])
         terms = reconstruction_loss(fake, real, lc, vgg, masks)
         adversarial = lc.gan and step >= lc.gan_start
