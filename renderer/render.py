@@ -136,6 +136,7 @@ class Renderer:
         return torch.from_numpy(lab)[None]
 
     # --- frames ---------------------------------------------------------------------------
+    @torch.inference_mode()   # torch's decorator re-enters the mode on each resume; a ``with`` here would leak
     def render(self, poses: PoseSequence, smoothing: bool = True, streams: int | None = None,
                chunk: int = 120, warmup: int = 3) -> Iterator[np.ndarray]:
         """RGB uint8 frames (size x size x 3) one by one, in order. ``smoothing=False`` feeds a
@@ -154,8 +155,7 @@ class Renderer:
             raise ValueError("streams and chunk must be >= 1 and warmup >= 0")
         n = len(poses)
         if streams == 1 or n <= chunk:
-            with torch.inference_mode():
-                yield from self._render_span(poses, 0, n, smoothing)
+            yield from self._render_span(poses, 0, n, smoothing)
             return
         yield from self._render_parallel(poses, smoothing, streams, chunk, warmup)
 

@@ -127,6 +127,7 @@ def test_render_streams_frames(tmp_path):
     frames = r.render(seq)
     first = next(frames)
     assert first.shape == (32, 32, 3) and first.dtype == np.uint8
+    assert torch.is_grad_enabled() and not torch.is_inference_mode_enabled()   # nothing leaks between frames
     assert len(list(frames)) == 5
     smooth = list(r.render(seq))
     blank = list(r.render(seq, smoothing=False))
@@ -140,7 +141,10 @@ def test_parallel_streams_match_one_chain():
     seq = r.normalize_poses(dance(37, 128))
     one = np.stack(list(r.render(seq, streams=1))).astype(np.float64)
     threads = torch.get_num_threads()
-    two = np.stack(list(r.render(seq, streams=2, chunk=8, warmup=3))).astype(np.float64)
+    frames = r.render(seq, streams=2, chunk=8, warmup=3)
+    two = [next(frames)]
+    assert torch.is_grad_enabled() and not torch.is_inference_mode_enabled()
+    two = np.stack(two + list(frames)).astype(np.float64)
     assert torch.get_num_threads() == threads                # restored after the workers
     assert two.shape == one.shape                            # every frame, in order
     np.testing.assert_allclose(two[:8], one[:8], atol=1)     # the first chunk is the same chain
