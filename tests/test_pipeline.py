@@ -80,7 +80,9 @@ def test_side_by_side_preview_is_in_sync(pipe, song):
         np.testing.assert_array_equal(frame[:, :size], stick)
         if t % 20 == 0:  # the rendered dancer stands where the skeleton is
             dancer = frame[:, size:].astype(np.float32)
-            background = np.median(dancer.reshape(-1, 3), axis=0)
+            # The room is much wider than the dancer and changes from top to bottom (wall, floor):
+            # each row's median colour is its background.
+            background = np.median(dancer, axis=1, keepdims=True)
             person = np.abs(dancer - background).sum(-1) > 60
             ys, xs = np.nonzero(person)
             kp = result.dancer_poses.keypoints[t][result.dancer_poses.confidence[t] > 0]
