@@ -160,18 +160,18 @@ class Renderer:
         yield from self._render_parallel(poses, smoothing, streams, chunk, warmup)
 
     def _step(self, labels: torch.Tensor, previous: torch.Tensor | None) -> torch.Tensor:
+        """The generator on (N, C, S, S) labels and the previous frames (None: blank), as fp32."""
         autocast = torch.autocast(self.device.type, dtype=self.dtype, enabled=self.dtype != torch.float32)
         lab = labels.to(self.device).contiguous(memory_format=torch.channels_last)
         with autocast:
-            out = self.generator(generator_input(lab, previous, self.config.generator))
-        return out.float().clamp_(-1, 1)
+            return self.generator(generator_input(lab, previous, self.config.generator)).float()
 
     def _render_span(self, poses: PoseSequence, start: int, stop: int, smoothing: bool,
                      warmup: int = 0) -> Iterator[np.ndarray]:
         """Frames start..stop-1 of one chain, first settling over ``warmup`` earlier frames."""
         previous = None
         for t in range(max(0, start - warmup), stop):
-            out = self._step(self.label(poses.keypoints[t], poses.confidence[t], poses.size), previous)
+            out = self._step(self.label(poses.keypoints[t], poses.confidence[t], poses.size), previous).clamp_(-1, 1)
             previous = out if smoothing else None
             if t >= start:
                 yield to_uint8(out[0])
@@ -224,11 +224,7 @@ class Renderer:
     @torch.inference_mode()
     def render_frame(self, label: torch.Tensor, previous: torch.Tensor | None = None) -> torch.Tensor:
         """One step on tensors: label (N, C, S, S) and previous frame (N, 3, S, S) in [-1, 1]."""
-        autocast = torch.autocast(self.device.type, dtype=self.dtype, enabled=self.dtype != torch.float32)
-        lab = label.to(self.device).contiguous(memory_format=torch.channels_last)
-        prev = None if previous is None else previous.to(self.device)
-        with autocast:
-            return self.generator(generator_input(lab, prev, self.config.generator)).float()
+        return self._step(label, None if previous is None else previous.to(self.device))
 
 
 class _WorkerError:
