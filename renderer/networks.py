@@ -5,7 +5,10 @@ Everybody-Dance-Now temporal input (Chan et al. 2019).
 at the bottleneck, then transposed-conv or resize-then-conv upsampling (the latter avoids
 checkerboards), a final conv and tanh; instance norm throughout. With ``temporal`` the input
 is the label map concatenated with the previously generated frame. ``LocalEnhancer`` wraps a
-global generator run at half resolution for 2x output. ``MultiscaleDiscriminator`` runs
+global generator run at half resolution for 2x output. ``CompositeGenerator`` has either one
+draw only the dancer (colour and alpha) over a learned background plate of the dancer's room,
+since the camera is fixed (as in EDN's footage): the room then costs the network nothing and
+cannot flicker. ``MultiscaleDiscriminator`` runs
 ``num_d`` PatchGANs on an image pyramid and returns every layer's features (for feature
 matching); the temporal discriminator is the same class fed two consecutive frames.
 """
@@ -32,6 +35,8 @@ class GeneratorConfig:
     padding: str = "reflect"      # "reflect" (pix2pixHD) or "zeros" (a little faster)
     local_enhancer: bool = False  # 2x output with a full-resolution branch
     ngf_local: int = 8
+    composite: bool = False       # draw the dancer (RGB + alpha) over a learned background plate
+    background_size: int = 256    # the plate's side (= the frame size) when composite
 
     @property
     def input_channels(self) -> int:
@@ -44,6 +49,12 @@ class GeneratorConfig:
         if unknown:
             raise ValueError(f"unknown generator config keys {sorted(unknown)}")
         return cls(**d)
+
+
+    @property
+    def network_outputs(self) -> int:
+        """Channels of the final conv: the image, plus alpha when compositing."""
+        return self.output_channels + int(self.composite)
 
 
 @dataclass
@@ -105,7 +116,7 @@ class GlobalGenerator(nn.Module):
             a, b = _channels(cfg, i + 1), _channels(cfg, i)
             layers += _up(a, b, cfg.upsample, pm) + [_norm(b), nn.ReLU(True)]
         self.head = nn.Sequential(*layers)
-        self.out = nn.Sequential(_conv(cfg.ngf, cfg.output_channels, cfg.outer_kernel, padding_mode=pm), nn.Tanh())
+        self.out = nn.Sequential(_conv(cfg.ngf, cfg.network_outputs, cfg.outer_kernel, padding_mode=pm), nn.Tanh())
 
     def forward(self, x):
         return self.out(self.head(x))
@@ -127,15 +138,42 @@ class LocalEnhancer(nn.Module):
         self.up = nn.Sequential(
             ResnetBlock(ngg, pm), ResnetBlock(ngg, pm),
             *_up(ngg, ngl, cfg.upsample, pm), _norm(ngl), nn.ReLU(True),
-            _conv(ngl, cfg.output_channels, cfg.outer_kernel, padding_mode=pm), nn.Tanh())
+            _conv(ngl, cfg.network_outputs, cfg.outer_kernel, padding_mode=pm), nn.Tanh())
 
     def forward(self, x):
         half = F.avg_pool2d(x, 2)   # = area resize, as the half-size training stage sees its input
         return self.up(self.down(x) + self.global_net.head(half))
 
 
+class CompositeGenerator(nn.Module):
+    """The dancer over the room: the inner generator's last channel is alpha (tanh mapped to
+    0..1), the frame is alpha * colour + (1 - alpha) * plate. The plate is a parameter, set
+    from the dancer folder's background before training and refined by it."""
+
+    def __init__(self, cfg: GeneratorConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.net = LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
+        self.background = nn.Parameter(torch.zeros(1, cfg.output_channels, cfg.background_size, cfg.background_size))
+
+    def forward(self, x):
+        out = self.net(x)
+        colour, alpha = out[:, :-1], 0.5 * (out[:, -1:] + 1)
+        plate = self.background
+        if plate.shape[-2:] != x.shape[-2:]:   # the half-size stages of coarse-to-fine training
+            plate = F.interpolate(plate, size=x.shape[-2:], mode="area")
+        return alpha * colour + (1 - alpha) * plate
+
+
 def build_generator(cfg: GeneratorConfig) -> nn.Module:
+    if cfg.composite:
+        return CompositeGenerator(cfg)
     return LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
+
+
+def generator_core(gen: nn.Module) -> tuple[nn.Module, str]:
+    """The network under a composite wrapper, with its parameter-name prefix."""
+    return (gen.net, "net.") if isinstance(gen, CompositeGenerator) else (gen, "")
 
 
 def generator_input(label: torch.Tensor, previous: torch.Tensor | None, cfg: GeneratorConfig) -> torch.Tensor:

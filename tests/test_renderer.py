@@ -38,6 +38,29 @@ def test_generator_shapes(size, upsample):
     assert y.abs().max() <= 1.0
 
 
+def test_fields_label_holds_exact_part_distances_and_the_body_frame():
+    from renderer.labelmap import BODY_FRAME_SPAN, BODY_PARTS, FIELD_REACH, label_channels, label_map
+    kp = np.zeros((N_JOINTS, 2), np.float32)
+    cf = np.zeros(N_JOINTS, np.float32)
+    kp[J["neck"]], kp[J["mid_hip"]] = (20.3, 10.0), (20.3, 40.0)    # only the spine is known
+    cf[[J["neck"], J["mid_hip"]]] = 1
+    lab = label_map(kp, cf, (64, 48), "fields")
+    assert lab.shape == (label_channels("fields"), 48, 64)
+    ramps, frame = (lab[3:3 + len(BODY_PARTS)] + 1) / 2, lab[3 + len(BODY_PARTS):]
+    torso = list(BODY_PARTS).index("torso")
+    reach = FIELD_REACH * 48
+    assert ramps[torso, 25, 25] == pytest.approx(1 - 4.7 / reach, abs=1e-5)       # 4.7 px beside the bone
+    assert ramps[torso, 43, 20] == pytest.approx(1 - np.hypot(0.3, 3) / reach, abs=1e-5)   # past its end
+    assert ramps[torso, 0, 63] == 0
+    assert np.all(np.delete(ramps, torso, 0) == 0)                              # no other part is known
+    spine = 30.0 * BODY_FRAME_SPAN
+    assert frame[1, 25, 20] == pytest.approx(15 / spine, abs=1e-5)              # along: neck -> hip
+    assert abs(frame[0, 25, 30]) == pytest.approx(9.7 / spine, abs=1e-5)        # across the spine
+    assert np.sign(frame[0, 25, 30]) == -np.sign(frame[0, 25, 10])               # the two sides differ
+    cf[J["mid_hip"]] = 0
+    assert np.all(label_map(kp, cf, (64, 48), "fields")[3 + len(BODY_PARTS):] == 0)   # no spine, no frame
+
+
 def test_local_enhancer_and_limb_labels():
     cfg = GeneratorConfig(**TINY, local_enhancer=True, label_channels=20, temporal=False)
     y = build_generator(cfg)(torch.randn(1, 20, 64, 64))
@@ -204,3 +227,22 @@ def test_bf16_matches_fp32(tmp_path):
     b = np.stack(list(Renderer.from_pretrained(path, "cpu", "bf16").render(seq))).astype(np.float64)
     psnr = 10 * np.log10(255 ** 2 / max(((a - b) ** 2).mean(), 1e-10))
     assert psnr > 30
+
+
+def test_composite_draws_the_dancer_over_the_plate():
+    from renderer.networks import CompositeGenerator
+    cfg = GeneratorConfig(**TINY, composite=True, background_size=32)
+    g = build_generator(cfg)
+    assert isinstance(g, CompositeGenerator)
+    with torch.no_grad():
+        g.background.uniform_(-1, 1)
+        out_conv = g.net.out[0]
+        out_conv.weight.zero_()
+        out_conv.bias.copy_(torch.tensor([0.5, -0.2, 0.1, -30.0]))     # alpha 0: only the room
+        x = generator_input(torch.randn(1, 3, 32, 32), None, cfg)
+        torch.testing.assert_close(g(x), g.background)
+        out_conv.bias[3] = 30.0                                          # alpha 1: only the dancer
+        torch.testing.assert_close(g(x), torch.tanh(torch.tensor([0.5, -0.2, 0.1])).view(1, 3, 1, 1).expand(1, 3, 32, 32))
+        half = g(generator_input(torch.randn(1, 3, 16, 16), None, cfg))  # coarse-to-fine: the plate follows
+        assert half.shape == (1, 3, 16, 16)
+    assert "background" in g.state_dict()                                # saved with the weights

@@ -125,3 +125,59 @@ def test_grow_a_local_enhancer_from_a_half_size_global(dancer, tmp_path):
     assert set(f"global_net.{k}" for k in before) <= set(after)
     frames = list(Renderer.from_pretrained(big).render(dance(2, 32)))
     assert frames[0].shape == (32, 32, 3)
+
+
+def test_carry_over_to_fields_and_composite_keeps_what_the_network_did(dancer, tmp_path):
+    from renderer.labelmap import label_map
+    from renderer.networks import generator_input
+    from train.renderer import ALPHA_BIAS, load_init
+    base = train(dancer, tmp_path / "base", TrainConfig(size=32, steps=3, generator=GeneratorConfig(**TINY),
+                                                        val_fraction=0.0, losses=LossConfig(gan=False)),
+                 progress=False)
+    old = Renderer.from_pretrained(base).generator
+    seq = dance(2, 32)
+    rgb = torch.from_numpy(label_map(seq.keypoints[0], seq.confidence[0], (32, 32), "rgb"))[None]
+    fields = torch.from_numpy(label_map(seq.keypoints[0], seq.confidence[0], (32, 32), "fields"))[None]
+    wide, cfg = load_init(base, label_mode="fields")
+    with torch.no_grad():
+        want = old(generator_input(rgb, None, old.cfg))
+        torch.testing.assert_close(wide.eval()(generator_input(fields, None, cfg.generator)), want)
+        comp, ccfg = load_init(base, label_mode="fields", composite=True)
+        comp.background.uniform_(-1, 1)
+        alpha = 0.5 * (np.tanh(ALPHA_BIAS) + 1)
+        torch.testing.assert_close(comp.eval()(generator_input(fields, None, ccfg.generator)),
+                                   alpha * want + (1 - alpha) * comp.background)
+    # The command line: fine-tune the rgb model into a composite fields model; the plate starts
+    # as the folder's background.png, else as the median frame (right wherever the dancer moves).
+    import shutil
+    import cv2
+    from renderer_fixtures import background
+    with_plate = tmp_path / "with_plate"
+    shutil.copytree(dancer, with_plate)
+    cv2.imwrite(str(with_plate / "background.png"), cv2.cvtColor(background(32), cv2.COLOR_RGB2BGR))
+    for folder, steps in ((with_plate, "1"), (dancer, "2")):
+        out = tmp_path / f"ft_{folder.name}"
+        assert train_main(["renderer", "--data", str(folder), "-o", str(out), "--init", str(base), "--steps", steps,
+                           "--size", "32", "--label-mode", "fields", "--composite", "--no-gan", "--lr", "1e-9"]) == 0
+        r = Renderer.from_pretrained(out / "renderer.safetensors")
+        assert r.config.label_mode == "fields" and r.config.generator.composite
+        err = np.abs(((r.generator.background[0].permute(1, 2, 0) + 1) * 127.5).numpy() - background(32)).max(-1)
+        if folder == with_plate:
+            assert err.max() < 0.6
+        else:
+            masks = np.stack([cv2.imread(str(m), cv2.IMREAD_GRAYSCALE) for m in sorted((dancer / "masks").glob("*"))])
+            assert np.median(err[(masks == 0).all(0)]) < 1 and err.max() > 10   # the figure never left the middle
+    assert list(r.render(dance(2, 32)))[0].shape == (32, 32, 3)
+    with pytest.raises(InputError, match="can only add"):
+        load_init(out / "renderer.safetensors", label_mode="rgb")
+
+
+def test_tiny_composite_fields_renderer_overfits(dancer, tmp_path):
+    cfg = TrainConfig(size=32, steps=120, batch_size=2, lr=2e-3, log_every=10, val_every=120, sample_every=120,
+                      save_every=120, val_fraction=0.0, generator=GeneratorConfig(**TINY),
+                      losses=LossConfig(gan_start=80))
+    train(dancer, tmp_path / "run", cfg, label_mode="fields", composite=True, progress=False)
+    rows = _log(tmp_path / "run")
+    assert float(rows[-1]["l1"]) < 0.5 * float(rows[0]["l1"])
+    assert float(rows[-1]["figure"]) < 0.5 * float(rows[0]["figure"])     # the dancer is learnt, not only the room
+    assert float(rows[-1]["train_ssim"]) > 0.93

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -21,9 +21,9 @@ import torch.nn.functional as F
 from generator.errors import InputError
 from generator.poses import PoseSequence
 from generator.weights import load_into, load_weights, save_weights
-from renderer.labelmap import draw_skeleton, label_channels, label_map
+from renderer.labelmap import label_channels, label_map
 from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator,
-                               build_generator, generator_input)
+                               build_generator, generator_core, generator_input)
 from renderer.posenorm import PoseStats
 from renderer.render import KIND, RendererConfig
 import train.distributed as distributed
@@ -99,7 +99,6 @@ class DancerFrames:
         scale = np.asarray([size / poses.size[0], size / poses.size[1]], np.float32)
         self.poses = poses.replace(keypoints=poses.keypoints * scale, size=(size, size))
         self.images = np.stack([self._read(p) for p in paths])
-        self.labels = np.stack([self._label(t) for t in range(len(poses))])
         self.masks = self._masks(folder / "masks", paths, figure_dilate)
         # Pairs (t-1, t) never straddle a cut between clips (meta "clip_starts", if given).
         starts = clip_starts(self.meta, len(poses), folder / "meta.json")
@@ -129,11 +128,21 @@ class DancerFrames:
             out[k] = cv2.dilate((m > 0).astype(np.uint8), kernel)
         return out
 
-    def _label(self, t: int) -> np.ndarray:
-        if self.label_mode == "rgb":   # stored as uint8 (4x smaller), same as label_map's values
-            return draw_skeleton(self.poses.keypoints[t], self.poses.confidence[t], (self.size,) * 2, joints=False)
-        return ((label_map(self.poses.keypoints[t], self.poses.confidence[t], (self.size,) * 2, "limbs") + 1)
-                * 127.5).round().astype(np.uint8).transpose(1, 2, 0)
+    def labels(self, idx: np.ndarray) -> np.ndarray:
+        """Label maps for frame indices of any shape, (*idx.shape, C, S, S) float32 in [-1, 1].
+        Drawn when asked (a few ms each): held for the whole folder they would outweigh the frames."""
+        flat = [label_map(self.poses.keypoints[t], self.poses.confidence[t], (self.size,) * 2, self.label_mode)
+                for t in np.ravel(idx)]
+        return np.stack(flat).reshape(*np.shape(idx), *flat[0].shape)
+
+    def background(self) -> np.ndarray:
+        """The empty room, (S, S, 3) uint8 RGB: background.png, else the per-pixel median of
+        frames spread over the folder (the dancer moves, the room does not)."""
+        path = self.folder / "background.png"
+        if path.exists():
+            return self._read(path)
+        pick = np.linspace(0, len(self.images) - 1, min(len(self.images), 101)).astype(int)
+        return np.median(self.images[pick], axis=0).astype(np.uint8)
 
     def split(self, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
         """Pair ends for training and consecutive frame indices held out for validation."""
@@ -144,8 +153,8 @@ class DancerFrames:
     def batch(self, ends: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """(labels, images), each (B, 2, C, S, S) in [-1, 1], for pairs ending at ``ends``."""
         idx = np.stack([ends - 1, ends], 1)
-        to_t = lambda a: torch.from_numpy(a).permute(0, 1, 4, 2, 3).float() / 127.5 - 1  # noqa: E731
-        return to_t(self.labels[idx]), to_t(self.images[idx])
+        images = torch.from_numpy(self.images[idx]).permute(0, 1, 4, 2, 3).float() / 127.5 - 1
+        return torch.from_numpy(self.labels(idx)), images
 
     def figure_masks(self, ends: np.ndarray) -> torch.Tensor | None:
         """(B, 2, 1, S, S) 0/1 figure masks for the same pairs, or None if the folder has none."""
@@ -171,9 +180,10 @@ class FramePair(torch.nn.Module):
 
 def parameter_groups(gen: torch.nn.Module) -> dict[str, list[str]]:
     """Names of the generator's parameters by part: encoder, bottleneck, decoder."""
-    from renderer.networks import ResnetBlock
-    core = getattr(gen, "global_net", gen)
-    prefix = "global_net." if core is not gen else ""
+    from renderer.networks import ResnetBlock, generator_core
+    net, prefix = generator_core(gen)
+    core = getattr(net, "global_net", net)
+    prefix += "global_net." if core is not net else ""
     groups = {"encoder": [], "bottleneck": [], "decoder": []}
     seen_block = False
     for i, mod in enumerate(core.head):
@@ -203,22 +213,78 @@ def freeze(gen: torch.nn.Module, names: tuple[str, ...]) -> int:
     return len(chosen)
 
 
-def load_init(path: str | Path, grow: bool = False) -> tuple[torch.nn.Module, RendererConfig]:
+def load_init(path: str | Path, grow: bool = False, label_mode: str | None = None,
+              composite: bool | None = None) -> tuple[torch.nn.Module, RendererConfig]:
     """The generator of a renderer weights file. ``grow``: wrap a global generator in a new
-    local enhancer (pix2pixHD's coarse-to-fine step: the global net was trained at half size)."""
+    local enhancer (pix2pixHD's coarse-to-fine step: the global net was trained at half size).
+    A ``label_mode`` or ``composite`` other than the file's gives the new architecture with
+    the file's weights carried over (see ``carry_over``)."""
     tensors, config, _ = load_weights(path, KIND)
     try:
         rcfg = RendererConfig.from_dict(config)
     except (KeyError, TypeError, ValueError) as err:
         raise InputError(path, f"renderer config is damaged ({err})") from None
+    old = replace(rcfg.generator)
     if grow and not rcfg.generator.local_enhancer:
         rcfg.generator.local_enhancer = True
         gen = build_generator(rcfg.generator)
-        load_into(gen.global_net, tensors, path)
+        load_into(generator_core(gen)[0].global_net, tensors, path)
         return gen, rcfg
+    if label_mode is not None and label_mode != rcfg.label_mode:
+        rcfg.label_mode = label_mode
+        rcfg.generator.label_channels = label_channels(label_mode)
+    if composite is not None:
+        rcfg.generator.composite = composite
+        rcfg.generator.background_size = rcfg.size
     gen = build_generator(rcfg.generator)
-    load_into(gen, tensors, path)
+    if rcfg.generator == old:
+        load_into(gen, tensors, path)
+    else:
+        carry_over(tensors, old, gen, rcfg.generator, path)
     return gen, rcfg
+
+
+ALPHA_BIAS = 2.0   # a carried-over network starts opaque (alpha 0.98): it still draws the whole frame
+
+
+def carry_over(tensors: dict[str, torch.Tensor], old: GeneratorConfig, gen: torch.nn.Module,
+               new: GeneratorConfig, path) -> None:
+    """Load a generator's weights into one with more label channels and/or a composite output.
+
+    The input convs keep their weights on the old label channels (the stick figure comes
+    first in every richer mode) and on the previous frame; the new label channels start at
+    zero, so the network computes what it did until training makes use of them. A new alpha
+    output starts at zero weight and bias ``ALPHA_BIAS``. Anything else must match."""
+    if old.label_channels > new.label_channels or (old.composite and not new.composite):
+        raise InputError(path, "can only add label channels or a composite output to a trained renderer")
+    core, prefix = generator_core(gen)
+    old_prefix = "net." if old.composite else ""
+    own = gen.state_dict()
+    src = {prefix + k[len(old_prefix):]: v for k, v in tensors.items() if k.startswith(old_prefix)}
+    missing = sorted(k for k in own if k not in src and not k.endswith("background"))
+    if missing:
+        raise InputError(path, f"weights do not fit the model: missing {missing[:3]}")
+    with torch.no_grad():
+        for name, dst in own.items():
+            if name not in src:
+                continue
+            t = src[name].to(dst.dtype)
+            if t.shape == dst.shape:
+                dst.copy_(t)
+            elif t.dim() == 4 and t.shape[0] == dst.shape[0]:           # an input conv: new label channels
+                lo = old.label_channels
+                dst.zero_()
+                dst[:, :lo] = t[:, :lo]
+                dst[:, new.label_channels:] = t[:, lo:]
+            elif t.shape[1:] == dst.shape[1:] and t.shape[0] + 1 == dst.shape[0]:   # output conv: + alpha
+                dst.zero_()
+                dst[:-1] = t
+                if t.dim() == 1:
+                    dst[-1] = ALPHA_BIAS
+            else:
+                raise InputError(path, f"weights do not fit the model: {name} has shape {tuple(t.shape)}, "
+                                       f"model wants {tuple(dst.shape)}")
+    gen.load_state_dict(own)
 
 
 def export(gen: torch.nn.Module, rcfg: RendererConfig, data: DancerFrames, path: str | Path,
@@ -275,8 +341,10 @@ def save_samples(path: Path, gen, data: DancerFrames, idx: np.ndarray, gcfg: Gen
 # --- the loop ---------------------------------------------------------------------------------
 
 def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str | Path | None = None,
-          resume: bool = False, vgg_weights: str | Path | None = None, label_mode: str = "rgb",
-          progress: bool = True, grow: bool = False) -> Path:
+          resume: bool = False, vgg_weights: str | Path | None = None, label_mode: str | None = None,
+          progress: bool = True, grow: bool = False, composite: bool | None = None) -> Path:
+    """``label_mode`` and ``composite``: None keeps the init file's (from scratch: "rgb" and
+    ``cfg.generator.composite``); given with ``init``, the file's weights are carried over."""
     from tqdm import tqdm
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -285,13 +353,24 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     per_rank = distributed.split_batch(cfg.batch_size, dist)
 
     if init is not None:                       # fine-tune: architecture and label mode from the file
-        gen, init_cfg = load_init(init, grow)
+        gen, init_cfg = load_init(init, grow, label_mode, composite)
         cfg.generator, label_mode = init_cfg.generator, init_cfg.label_mode
     else:
+        label_mode = label_mode or "rgb"
         cfg.generator.label_channels = label_channels(label_mode)
+        if composite is not None:
+            cfg.generator.composite = composite
+        cfg.generator.background_size = cfg.size
         gen = build_generator(cfg.generator)
     rcfg = RendererConfig(cfg.generator, cfg.size, label_mode)
     data = DancerFrames(data_dir, cfg.size, label_mode, cfg.losses.figure_dilate)
+    if cfg.generator.composite:                # a new dancer's room (a resumed run loads its own below)
+        if cfg.generator.background_size != cfg.size:
+            raise InputError(init, f"the renderer's background plate is {cfg.generator.background_size} px, "
+                                   f"training asks for --size {cfg.size}")
+        plate = torch.from_numpy(data.background()).permute(2, 0, 1)[None].float() / 127.5 - 1
+        with torch.no_grad():
+            gen.background.copy_(plate)
     train_ends, val_idx = data.split(cfg.val_fraction)
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")

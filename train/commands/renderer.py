@@ -8,12 +8,14 @@ The run folder gets renderer.safetensors (the latest weights), log.csv, samples/
 """
 from __future__ import annotations
 
+import argparse
 import os
 from pathlib import Path
 
 import torch
 
 from generator.errors import InputError
+from renderer.labelmap import LABEL_MODES
 
 FINE_TUNE_LR = 5e-5
 FINE_TUNE_STEPS = 1000
@@ -31,7 +33,12 @@ def add_arguments(p) -> None:
     p.add_argument("--progressive-steps", type=int, default=0, help="first steps at half size")
     p.add_argument("--freeze", nargs="*", default=[], help="generator parts to freeze: encoder bottleneck decoder "
                                                            "or parameter-name prefixes")
-    p.add_argument("--label-mode", choices=["rgb", "limbs"], default="rgb", help="label map kind (from scratch)")
+    p.add_argument("--label-mode", choices=list(LABEL_MODES),
+                   help="label map kind (from scratch default rgb; with --init: the file's, and another one "
+                        "carries the file's weights over to the richer input)")
+    p.add_argument("--composite", action=argparse.BooleanOptionalAction, default=None,
+                   help="draw the dancer over a learned plate of the room, set from the folder's "
+                        "background.png (with --init: the file's choice unless given)")
     p.add_argument("--ngf", type=int, default=8, help="generator base width")
     p.add_argument("--n-downsample", type=int, default=4)
     p.add_argument("--n-blocks", type=int, default=3)
@@ -96,7 +103,8 @@ def run(args) -> int:
                           ssim_weight=args.ssim_weight, figure=args.figure_weight > 0,
                           figure_weight=args.figure_weight))
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
-                 label_mode=args.label_mode, progress=os.isatty(2), grow=args.local_enhancer)
+                 label_mode=args.label_mode, progress=os.isatty(2), grow=args.local_enhancer,
+                 composite=args.composite)
     if args.export_fp16:
         from generator.weights import load_weights, save_weights
         from renderer.render import KIND
