@@ -34,11 +34,12 @@ SWEEP = {
 }
 
 
-def time_frames(net, cfg: GeneratorConfig, size: int, frames: int, channels_last: bool, dtype) -> tuple[float, list]:
+def time_frames(net, cfg: GeneratorConfig, size: int, frames: int, channels_last: bool, dtype,
+                mode: str = "rgb") -> tuple[float, list]:
     """Median seconds per frame of the sequential (temporal) loop; also the frames made."""
     net = net.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
     fmt = torch.channels_last if channels_last else torch.contiguous_format
-    labels = dance_labels(frames + 3, size, cfg.label_channels)
+    labels = dance_labels(frames + 3, size, mode)
     times, outs, prev = [], [], None
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
         for t in range(frames + 3):
@@ -50,12 +51,11 @@ def time_frames(net, cfg: GeneratorConfig, size: int, frames: int, channels_last
     return statistics.median(times[3:]), outs[3:]
 
 
-def dance_labels(n: int, size: int, channels: int) -> torch.Tensor:
+def dance_labels(n: int, size: int, mode: str) -> torch.Tensor:
     """Label maps of a real (synthetic-world) dance, so bf16-vs-fp32 is judged in distribution."""
     from benchmarks.renderer_quality import dances
     from renderer.labelmap import label_map
     seq = dances("ava", 1, n / 30 + 1, 7, size)[0]
-    mode = "rgb" if channels == 3 else "limbs"
     return torch.stack([torch.from_numpy(label_map(seq.keypoints[t], seq.confidence[t], (size, size), mode))[None]
                         for t in range(n)])
 
@@ -82,6 +82,16 @@ def stream_table(r: Renderer, size: int, frames: int, threads: int) -> None:
     print(f"| two chains as one batch of 2 (network only) | {threads} | {frames / (time.perf_counter() - t0):.1f} |")
 
 
+def label_ms(r: Renderer, size: int, n: int = 60) -> float:
+    """Milliseconds to draw one label map of the renderer's mode (one thread, numpy/OpenCV)."""
+    from benchmarks.renderer_quality import dances
+    seq = r.normalize_poses(dances("ava", 1, n / 30 + 1, 7, size)[0])
+    t0 = time.perf_counter()
+    for t in range(n):
+        r.label(seq.keypoints[t], seq.confidence[t], seq.size)
+    return 1000 * (time.perf_counter() - t0) / n
+
+
 def psnr(a: list, b: list) -> float:
     mse = float(np.mean([((x - y) ** 2).mean().item() for x, y in zip(a, b)])) / 4   # [-1,1] -> [0,1]
     return 10 * np.log10(1 / max(mse, 1e-12))
@@ -104,12 +114,13 @@ def main(argv=None) -> int:
     print(f"CPU capability {torch.backends.cpu.get_cpu_capability()}, fast bf16 (AMX/AVX512-BF16): "
           f"{cpu_has_fast_bf16()}, threads {args.threads}, torch {torch.__version__}")
     print(f"generator: {sum(p.numel() for p in net.parameters()) / 1e6:.2f} M parameters, "
-          f"{macs / 1e9:.3f} GMAC per {args.size}x{args.size} frame\n")
+          f"{macs / 1e9:.3f} GMAC per {args.size}x{args.size} frame, label mode {r.config.label_mode!r} "
+          f"({label_ms(r, args.size):.2f} ms/frame to draw), composite {cfg.composite}\n")
     print("| precision | layout | ms/frame | fps | GFLOP/s | PSNR vs fp32 (dB) |\n|---|---|---|---|---|---|")
     ref = None
     for dtype, name in ((torch.float32, "fp32"), (torch.bfloat16, "bf16")):
         for cl in (False, True):
-            dt, outs = time_frames(net, cfg, args.size, args.frames, cl, dtype)
+            dt, outs = time_frames(net, cfg, args.size, args.frames, cl, dtype, r.config.label_mode)
             if ref is None:
                 ref = outs
             q = "reference" if outs is ref else (f"{psnr(outs, ref):.1f}" if psnr(outs, ref) < 99 else "identical")

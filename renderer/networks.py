@@ -20,6 +20,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .labelmap import label_channels
+
 
 @dataclass
 class GeneratorConfig:
@@ -37,6 +39,8 @@ class GeneratorConfig:
     ngf_local: int = 8
     composite: bool = False       # draw the dancer (RGB + alpha) over a learned background plate
     background_size: int = 256    # the plate's side (= the frame size) when composite
+    texture_channels: int = 0     # > 0: a learned texture in the body frame ("fields" labels only)
+    texture_size: int = 256
 
     @property
     def input_channels(self) -> int:
@@ -50,6 +54,11 @@ class GeneratorConfig:
             raise ValueError(f"unknown generator config keys {sorted(unknown)}")
         return cls(**d)
 
+
+    @property
+    def network_inputs(self) -> int:
+        """Channels of the first convs: the input, plus the sampled body texture."""
+        return self.input_channels + self.texture_channels
 
     @property
     def network_outputs(self) -> int:
@@ -105,7 +114,7 @@ class GlobalGenerator(nn.Module):
         super().__init__()
         self.cfg = cfg
         pm = "zeros" if cfg.padding == "zeros" else "reflect"
-        cin = cfg.input_channels if in_channels is None else in_channels
+        cin = cfg.network_inputs if in_channels is None else in_channels
         layers: list[nn.Module] = [_conv(cin, cfg.ngf, cfg.outer_kernel, padding_mode=pm), _norm(cfg.ngf), nn.ReLU(True)]
         for i in range(cfg.n_downsample):
             a, b = _channels(cfg, i), _channels(cfg, i + 1)
@@ -133,7 +142,7 @@ class LocalEnhancer(nn.Module):
         self.global_net = GlobalGenerator(cfg)
         ngl, ngg = cfg.ngf_local, cfg.ngf
         self.down = nn.Sequential(
-            _conv(cfg.input_channels, ngl, cfg.outer_kernel, padding_mode=pm), _norm(ngl), nn.ReLU(True),
+            _conv(cfg.network_inputs, ngl, cfg.outer_kernel, padding_mode=pm), _norm(ngl), nn.ReLU(True),
             _conv(ngl, ngg, 3, stride=2, padding_mode=pm), _norm(ngg), nn.ReLU(True))
         self.up = nn.Sequential(
             ResnetBlock(ngg, pm), ResnetBlock(ngg, pm),
@@ -145,15 +154,35 @@ class LocalEnhancer(nn.Module):
         return self.up(self.down(x) + self.global_net.head(half))
 
 
+class BodyTexture(nn.Module):
+    """A learned texture in the body's own frame, sampled at every pixel's body-frame
+    coordinates (the last two label channels of the "fields" mode) and handed to the network
+    as extra input channels, as Textured Neural Avatars (Shysheya et al. 2019) do with body-part
+    coordinates: a clothing pattern that follows the body is then a lookup, not something a
+    small network must synthesise from a stick figure."""
+
+    def __init__(self, net: nn.Module, cfg: GeneratorConfig):
+        super().__init__()
+        self.cfg, self.net = cfg, net
+        # Small noise, not zeros: the new input weights start at zero and need a signal to grow.
+        self.texture = nn.Parameter(0.1 * torch.randn(1, cfg.texture_channels, cfg.texture_size, cfg.texture_size))
+
+    def forward(self, x):
+        lc = self.cfg.label_channels
+        grid = x[:, lc - 2:lc].permute(0, 2, 3, 1)          # (across, along) -> grid (x, y) in [-1, 1]
+        tex = F.grid_sample(self.texture.expand(x.shape[0], -1, -1, -1), grid, mode="bilinear",
+                            padding_mode="border", align_corners=False)
+        return self.net(torch.cat([x, tex.contiguous(memory_format=torch.channels_last)], 1))
+
+
 class CompositeGenerator(nn.Module):
     """The dancer over the room: the inner generator's last channel is alpha (tanh mapped to
     0..1), the frame is alpha * colour + (1 - alpha) * plate. The plate is a parameter, set
     from the dancer folder's background before training and refined by it."""
 
-    def __init__(self, cfg: GeneratorConfig):
+    def __init__(self, net: nn.Module, cfg: GeneratorConfig):
         super().__init__()
-        self.cfg = cfg
-        self.net = LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
+        self.cfg, self.net = cfg, net
         self.background = nn.Parameter(torch.zeros(1, cfg.output_channels, cfg.background_size, cfg.background_size))
 
     def forward(self, x):
@@ -166,14 +195,25 @@ class CompositeGenerator(nn.Module):
 
 
 def build_generator(cfg: GeneratorConfig) -> nn.Module:
-    if cfg.composite:
-        return CompositeGenerator(cfg)
-    return LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
+    net = LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
+    if cfg.texture_channels:
+        if cfg.label_channels != label_channels("fields"):   # its last two channels: the body frame
+            raise ValueError("a body texture needs the 'fields' label mode (body-frame coordinates)")
+        net = BodyTexture(net, cfg)
+    return CompositeGenerator(net, cfg) if cfg.composite else net
+
+
+def core_prefix(cfg: GeneratorConfig) -> str:
+    """Parameter-name prefix of the conv network under the texture / composite wrappers."""
+    return "net." * (int(cfg.texture_channels > 0) + int(cfg.composite))
 
 
 def generator_core(gen: nn.Module) -> tuple[nn.Module, str]:
-    """The network under a composite wrapper, with its parameter-name prefix."""
-    return (gen.net, "net.") if isinstance(gen, CompositeGenerator) else (gen, "")
+    """The conv network under the texture / composite wrappers, with its parameter-name prefix."""
+    prefix = ""
+    while isinstance(gen, (CompositeGenerator, BodyTexture)):
+        gen, prefix = gen.net, prefix + "net."
+    return gen, prefix
 
 
 def generator_input(label: torch.Tensor, previous: torch.Tensor | None, cfg: GeneratorConfig) -> torch.Tensor:

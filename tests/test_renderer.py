@@ -246,3 +246,22 @@ def test_composite_draws_the_dancer_over_the_plate():
         half = g(generator_input(torch.randn(1, 3, 16, 16), None, cfg))  # coarse-to-fine: the plate follows
         assert half.shape == (1, 3, 16, 16)
     assert "background" in g.state_dict()                                # saved with the weights
+
+
+def test_body_texture_is_read_at_the_body_frame_coordinates():
+    from renderer.labelmap import label_channels
+    from renderer.networks import BodyTexture
+    cfg = GeneratorConfig(**TINY, label_channels=label_channels("fields"), texture_channels=1, texture_size=4)
+    tex = BodyTexture(torch.nn.Identity(), cfg)          # the identity shows what the network is handed
+    with torch.no_grad():
+        tex.texture.copy_(torch.arange(16.0).view(1, 1, 4, 4))   # row = along the spine, column = across
+    x = torch.zeros(1, cfg.input_channels, 2, 2)
+    lc = cfg.label_channels
+    x[0, lc - 2] = torch.tensor([[-0.75, 0.75], [-0.75, 0.75]])  # across: texel columns 0 and 3
+    x[0, lc - 1] = torch.tensor([[-0.75, -0.75], [0.25, 0.25]])  # along: texel rows 0 and 2
+    out = tex(x)
+    assert out.shape == (1, cfg.network_inputs, 2, 2)
+    torch.testing.assert_close(out[0, -1], torch.tensor([[0.0, 3.0], [8.0, 11.0]]))
+    torch.testing.assert_close(out[:, :-1], x)
+    with pytest.raises(ValueError, match="fields"):
+        build_generator(GeneratorConfig(**TINY, texture_channels=1))

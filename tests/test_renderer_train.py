@@ -170,13 +170,19 @@ def test_carry_over_to_fields_and_composite_keeps_what_the_network_did(dancer, t
     assert list(r.render(dance(2, 32)))[0].shape == (32, 32, 3)
     with pytest.raises(InputError, match="can only add"):
         load_init(out / "renderer.safetensors", label_mode="rgb")
+    textured, tcfg = load_init(out / "renderer.safetensors", texture_channels=2)   # + a body texture
+    with torch.no_grad():
+        x = generator_input(fields, None, tcfg.generator)
+        torch.testing.assert_close(textured.eval()(x), r.generator(x))
+    with pytest.raises(InputError, match="fields"):
+        load_init(base, texture_channels=2)                                  # rgb labels have no body frame
 
 
-def test_tiny_composite_fields_renderer_overfits(dancer, tmp_path):
+def test_tiny_composite_textured_fields_renderer_overfits(dancer, tmp_path):
     cfg = TrainConfig(size=32, steps=120, batch_size=2, lr=2e-3, log_every=10, val_every=120, sample_every=120,
                       save_every=120, val_fraction=0.0, generator=GeneratorConfig(**TINY),
                       losses=LossConfig(gan_start=80))
-    train(dancer, tmp_path / "run", cfg, label_mode="fields", composite=True, progress=False)
+    train(dancer, tmp_path / "run", cfg, label_mode="fields", composite=True, texture_channels=2, progress=False)
     rows = _log(tmp_path / "run")
     assert float(rows[-1]["l1"]) < 0.5 * float(rows[0]["l1"])
     assert float(rows[-1]["figure"]) < 0.5 * float(rows[0]["figure"])     # the dancer is learnt, not only the room

@@ -23,7 +23,7 @@ from generator.poses import PoseSequence
 from generator.weights import load_into, load_weights, save_weights
 from renderer.labelmap import label_channels, label_map
 from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator,
-                               build_generator, generator_core, generator_input)
+                               build_generator, core_prefix, generator_core, generator_input)
 from renderer.posenorm import PoseStats
 from renderer.render import KIND, RendererConfig
 import train.distributed as distributed
@@ -214,11 +214,12 @@ def freeze(gen: torch.nn.Module, names: tuple[str, ...]) -> int:
 
 
 def load_init(path: str | Path, grow: bool = False, label_mode: str | None = None,
-              composite: bool | None = None) -> tuple[torch.nn.Module, RendererConfig]:
+              composite: bool | None = None, texture_channels: int | None = None
+              ) -> tuple[torch.nn.Module, RendererConfig]:
     """The generator of a renderer weights file. ``grow``: wrap a global generator in a new
     local enhancer (pix2pixHD's coarse-to-fine step: the global net was trained at half size).
-    A ``label_mode`` or ``composite`` other than the file's gives the new architecture with
-    the file's weights carried over (see ``carry_over``)."""
+    A ``label_mode``, ``composite`` or ``texture_channels`` other than the file's gives the new
+    architecture with the file's weights carried over (see ``carry_over``)."""
     tensors, config, _ = load_weights(path, KIND)
     try:
         rcfg = RendererConfig.from_dict(config)
@@ -236,7 +237,12 @@ def load_init(path: str | Path, grow: bool = False, label_mode: str | None = Non
     if composite is not None:
         rcfg.generator.composite = composite
         rcfg.generator.background_size = rcfg.size
-    gen = build_generator(rcfg.generator)
+    if texture_channels is not None:
+        rcfg.generator.texture_channels = texture_channels
+    try:
+        gen = build_generator(rcfg.generator)
+    except ValueError as err:
+        raise InputError(path, str(err)) from None
     if rcfg.generator == old:
         load_into(gen, tensors, path)
     else:
@@ -244,26 +250,37 @@ def load_init(path: str | Path, grow: bool = False, label_mode: str | None = Non
     return gen, rcfg
 
 
+def texture_key(cfg: GeneratorConfig) -> str:
+    return ("net." if cfg.composite else "") + "texture"
+
+
 ALPHA_BIAS = 2.0   # a carried-over network starts opaque (alpha 0.98): it still draws the whole frame
 
 
 def carry_over(tensors: dict[str, torch.Tensor], old: GeneratorConfig, gen: torch.nn.Module,
                new: GeneratorConfig, path) -> None:
-    """Load a generator's weights into one with more label channels and/or a composite output.
+    """Load a generator's weights into one with more label channels, a body texture and/or a
+    composite output.
 
     The input convs keep their weights on the old label channels (the stick figure comes
-    first in every richer mode) and on the previous frame; the new label channels start at
-    zero, so the network computes what it did until training makes use of them. A new alpha
-    output starts at zero weight and bias ``ALPHA_BIAS``. Anything else must match."""
-    if old.label_channels > new.label_channels or (old.composite and not new.composite):
-        raise InputError(path, "can only add label channels or a composite output to a trained renderer")
-    core, prefix = generator_core(gen)
-    old_prefix = "net." if old.composite else ""
+    first in every richer mode), on the previous frame and on the old texture channels; new
+    input channels start at zero, so the network computes what it did until training makes
+    use of them. A new alpha output starts at zero weight and bias ``ALPHA_BIAS``. Anything
+    else must match."""
+    if (old.label_channels > new.label_channels or old.texture_channels not in (0, new.texture_channels)
+            or (old.composite and not new.composite)):
+        raise InputError(path, "can only add label channels, texture or a composite output to a trained renderer")
+    prefix, old_prefix = core_prefix(new), core_prefix(old)
     own = gen.state_dict()
     src = {prefix + k[len(old_prefix):]: v for k, v in tensors.items() if k.startswith(old_prefix)}
-    missing = sorted(k for k in own if k not in src and not k.endswith("background"))
+    wrappers = {"background": "background", texture_key(new): texture_key(old)}   # their own tensors
+    for name, old_name in wrappers.items():
+        if old_name in tensors and name in own:
+            src[name] = tensors[old_name]
+    missing = sorted(k for k in own if k not in src and k not in wrappers)
     if missing:
         raise InputError(path, f"weights do not fit the model: missing {missing[:3]}")
+    lo, ln, prev = old.label_channels, new.label_channels, old.output_channels
     with torch.no_grad():
         for name, dst in own.items():
             if name not in src:
@@ -271,11 +288,11 @@ def carry_over(tensors: dict[str, torch.Tensor], old: GeneratorConfig, gen: torc
             t = src[name].to(dst.dtype)
             if t.shape == dst.shape:
                 dst.copy_(t)
-            elif t.dim() == 4 and t.shape[0] == dst.shape[0]:           # an input conv: new label channels
-                lo = old.label_channels
+            elif t.dim() == 4 and t.shape[0] == dst.shape[0]:           # an input conv: new input channels
                 dst.zero_()
                 dst[:, :lo] = t[:, :lo]
-                dst[:, new.label_channels:] = t[:, lo:]
+                dst[:, ln:ln + prev] = t[:, lo:lo + prev]
+                dst[:, ln + prev:ln + prev + old.texture_channels] = t[:, lo + prev:]
             elif t.shape[1:] == dst.shape[1:] and t.shape[0] + 1 == dst.shape[0]:   # output conv: + alpha
                 dst.zero_()
                 dst[:-1] = t
@@ -342,9 +359,10 @@ def save_samples(path: Path, gen, data: DancerFrames, idx: np.ndarray, gcfg: Gen
 
 def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str | Path | None = None,
           resume: bool = False, vgg_weights: str | Path | None = None, label_mode: str | None = None,
-          progress: bool = True, grow: bool = False, composite: bool | None = None) -> Path:
-    """``label_mode`` and ``composite``: None keeps the init file's (from scratch: "rgb" and
-    ``cfg.generator.composite``); given with ``init``, the file's weights are carried over."""
+          progress: bool = True, grow: bool = False, composite: bool | None = None,
+          texture_channels: int | None = None) -> Path:
+    """``label_mode``, ``composite``, ``texture_channels``: None keeps the init file's (from
+    scratch: "rgb" and ``cfg.generator``'s); given with ``init``, the file's weights are carried over."""
     from tqdm import tqdm
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -353,15 +371,20 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     per_rank = distributed.split_batch(cfg.batch_size, dist)
 
     if init is not None:                       # fine-tune: architecture and label mode from the file
-        gen, init_cfg = load_init(init, grow, label_mode, composite)
+        gen, init_cfg = load_init(init, grow, label_mode, composite, texture_channels)
         cfg.generator, label_mode = init_cfg.generator, init_cfg.label_mode
     else:
         label_mode = label_mode or "rgb"
         cfg.generator.label_channels = label_channels(label_mode)
         if composite is not None:
             cfg.generator.composite = composite
+        if texture_channels is not None:
+            cfg.generator.texture_channels = texture_channels
         cfg.generator.background_size = cfg.size
-        gen = build_generator(cfg.generator)
+        try:
+            gen = build_generator(cfg.generator)
+        except ValueError as err:
+            raise InputError(None, str(err)) from None
     rcfg = RendererConfig(cfg.generator, cfg.size, label_mode)
     data = DancerFrames(data_dir, cfg.size, label_mode, cfg.losses.figure_dilate)
     if cfg.generator.composite:                # a new dancer's room (a resumed run loads its own below)
