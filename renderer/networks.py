@@ -54,7 +54,6 @@ class GeneratorConfig:
             raise ValueError(f"unknown generator config keys {sorted(unknown)}")
         return cls(**d)
 
-
     @property
     def network_inputs(self) -> int:
         """Channels of the first convs: the input, plus the sampled body texture."""

@@ -187,3 +187,5 @@ def test_tiny_composite_textured_fields_renderer_overfits(dancer, tmp_path):
     assert float(rows[-1]["l1"]) < 0.5 * float(rows[0]["l1"])
     assert float(rows[-1]["figure"]) < 0.5 * float(rows[0]["figure"])     # the dancer is learnt, not only the room
     assert float(rows[-1]["train_ssim"]) > 0.93
+    texture = load_weights(tmp_path / "run" / "renderer.safetensors", "renderer")[0]["net.texture"]
+    assert texture.abs().max() > 1.0    # its own lr (x50): at the net's, 120 Adam steps move it <= 0.24

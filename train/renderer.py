@@ -52,6 +52,7 @@ class TrainConfig:
     val_every: int = 250
     val_fraction: float = 0.05      # the last frames of the folder, never trained on
     freeze: tuple[str, ...] = ()    # "encoder", "bottleneck", "decoder" or parameter-name prefixes
+    texture_lr_scale: float = 50.0  # the body texture's learning rate, in units of lr
     budget_s: float = 0.0           # stop (and save) after this many seconds; 0 = no limit
     budget_clock: str = "wall"      # "wall" or "cpu" (this process's CPU time: fair on a shared machine)
     generator: GeneratorConfig = field(default_factory=GeneratorConfig)
@@ -408,7 +409,12 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     d_temporal = MultiscaleDiscriminator(DiscriminatorConfig(**{**asdict(cfg.discriminator), "input_channels": 2 * cin}))
     for m in (gen, d_image, d_temporal):
         m.to(memory_format=torch.channels_last).train()
-    opt_g = torch.optim.Adam([p for p in gen.parameters() if p.requires_grad], lr=cfg.lr, betas=(cfg.beta1, 0.999))
+    # Adam moves each weight ~lr a step: a texture starting as faint noise would need thousands
+    # of steps to become a pattern at the network's lr, so it gets its own, larger one.
+    texture = [p for n, p in gen.named_parameters() if n.endswith("texture") and p.requires_grad]
+    rest = [p for n, p in gen.named_parameters() if not n.endswith("texture") and p.requires_grad]
+    opt_g = torch.optim.Adam([{"params": rest, "lr_scale": 1.0}, {"params": texture, "lr_scale": cfg.texture_lr_scale}],
+                             lr=cfg.lr, betas=(cfg.beta1, 0.999))
     opt_d = torch.optim.Adam(list(d_image.parameters()) + list(d_temporal.parameters()), lr=cfg.lr,
                              betas=(cfg.beta1, 0.999))
     models = {"G": gen, "D": d_image, "Dt": d_temporal}
@@ -457,7 +463,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         lr = cfg.lr * min(1.0, max(0.0, (cfg.steps - step) / max(1.0, cfg.steps * (1 - cfg.decay_from))))
         for opt in (opt_g, opt_d):
             for group in opt.param_groups:
-                group["lr"] = lr
+                group["lr"] = lr * group.get("lr_scale", 1.0)
         cl = lambda x: x.contiguous(memory_format=torch.channels_last)  # noqa: E731
         l0, l1, r0, r1 = cl(labels[:, 0]), cl(labels[:, 1]), cl(images[:, 0]), cl(images[:, 1])
 
