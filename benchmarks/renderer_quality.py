@@ -7,7 +7,8 @@
 of the synthetic world's choreographed dances drawn by ``train.synthetic.dancer.draw_dancer``.
 ``evaluate`` renders dances the model never saw (other seeds) and compares each frame with
 draw_dancer's picture of the same pose: full-frame SSIM and PSNR, PSNR on the figure's pixels
-(ground-truth mask dilated 5 px), body-crop SSIM; on a slow dance, the mean frame-to-frame
+(ground-truth mask dilated 5 px) and, pooled over frames, on its outline, shirt pattern and the
+rest of its inside, body-crop SSIM; on a slow dance, the mean frame-to-frame
 change of the static background (smoothing on and off) against the ground truth's.
 """
 from __future__ import annotations
@@ -16,6 +17,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -88,13 +90,43 @@ def psnr(a: np.ndarray, b: np.ndarray, where: np.ndarray | None = None) -> float
     return float(10 * np.log10(255 ** 2 / max(mse, 1e-10)))
 
 
-def frame_metrics(gen: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> dict:
-    fig = cv2.dilate((mask > 0).astype(np.uint8), np.ones((11, 11), np.uint8)) > 0
+def figure_regions(truth: np.ndarray, mask: np.ndarray, plain: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Where the figure error can sit: the figure (mask dilated 5 px), its outline (a 5 px band
+    across the mask's edge), the shirt pattern (where ``plain``, the same pose drawn without a
+    pattern, differs; off the outline) and the rest of the inside."""
+    m = (mask > 0).astype(np.uint8)
+    fig = cv2.dilate(m, np.ones((11, 11), np.uint8)) > 0
+    outline = (cv2.dilate(m, np.ones((5, 5), np.uint8)) - cv2.erode(m, np.ones((5, 5), np.uint8))) > 0
+    out = {"figure": fig, "outline": outline & fig}
+    pattern = np.zeros_like(fig)
+    if plain is not None:
+        diff = (np.abs(truth.astype(np.int16) - plain).sum(-1) > 0).astype(np.uint8)
+        pattern = (cv2.dilate(diff, np.ones((3, 3), np.uint8)) > 0) & ~outline & fig
+        out["pattern"] = pattern
+    out["inside"] = fig & ~outline & ~pattern
+    return out
+
+
+def frame_metrics(gen: np.ndarray, truth: np.ndarray, mask: np.ndarray, plain: np.ndarray | None = None) -> dict:
+    """Full-frame SSIM / PSNR, PSNR over each figure region (the squared error summed, so the
+    per-region values pool over frames as ``sse``/``n``), body-crop SSIM."""
+    regions = figure_regions(truth, mask, plain)
+    fig = regions["figure"]
     smap = ssim_map(gen, truth)
     ys, xs = np.nonzero(fig)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    return {"ssim": float(smap.mean()), "psnr": psnr(gen, truth), "figure_psnr": psnr(gen, truth, fig),
-            "body_ssim": float(ssim_map(gen[y0:y1, x0:x1], truth[y0:y1, x0:x1]).mean())}
+    sq = ((gen.astype(np.float64) - truth) ** 2).mean(-1)
+    out = {"ssim": float(smap.mean()), "psnr": psnr(gen, truth), "figure_psnr": psnr(gen, truth, fig),
+           "body_ssim": float(ssim_map(gen[y0:y1, x0:x1], truth[y0:y1, x0:x1]).mean())}
+    for name, where in regions.items():
+        out[f"sse_{name}"], out[f"n_{name}"] = float(sq[where].sum()), float(where.sum())
+    return out
+
+
+def pooled_psnr(rows: list[dict], region: str) -> float:
+    """PSNR of one figure region over all frames (pooled squared error)."""
+    mse = sum(r[f"sse_{region}"] for r in rows) / max(1.0, sum(r[f"n_{region}"] for r in rows))
+    return float(10 * np.log10(255 ** 2 / max(mse, 1e-10)))
 
 
 def background_change(frames: list[np.ndarray], masks: list[np.ndarray]) -> float:
@@ -111,17 +143,23 @@ def evaluate(weights: str | None, appearance: str, seed: int, n_songs: int, seco
              precision: str = "fp32") -> dict:
     r = Renderer.from_pretrained(weights, device="cpu", precision=precision)
     size = r.size
+    look = get_appearance(appearance)
+    plain = replace(look, pattern="plain") if look.pattern != "plain" else None
     rows = []
     strip_cols = []
     t0, n_frames = time.perf_counter(), 0
     for i, seq in enumerate(dances(appearance, n_songs, seconds, seed, size)):
         for t, gen in enumerate(r.render(seq)):
             truth, mask = draw_dancer(seq.keypoints[t], seq.confidence[t], appearance, (size, size), return_mask=True)
-            rows.append(frame_metrics(gen, truth, mask))
+            untextured = None if plain is None else draw_dancer(seq.keypoints[t], seq.confidence[t], plain, (size, size))
+            rows.append(frame_metrics(gen, truth, mask, untextured))
             n_frames += 1
             if strip is not None and i == 0 and t % 45 == 20 and len(strip_cols) < 6:
                 strip_cols.append(np.concatenate([gen, truth], 0))
-    result = {k: float(np.mean([r_[k] for r_ in rows])) for k in rows[0]}
+    result = {k: float(np.mean([r_[k] for r_ in rows])) for k in rows[0] if not k.startswith(("sse_", "n_"))}
+    for region in ("outline", "pattern", "inside"):   # where the figure's error sits
+        if f"sse_{region}" in rows[0]:
+            result[f"{region}_psnr"] = pooled_psnr(rows, region)
     result["frames"] = n_frames
     # Temporal: a slow dance (the same choreography played at a third of the speed).
     slow = dances(appearance, 1, seconds, seed + 100, size)[0]
