@@ -82,32 +82,40 @@ def part_distance_ramps(keypoints: np.ndarray, confidence: np.ndarray, size: tup
     """(len(BODY_PARTS), H, W) float32 in [0, 1]: 1 - distance to the part's nearest bone / reach.
 
     Exact segment distances (not a raster distance transform), so outlines stay sub-pixel;
-    each bone is only evaluated in its bounding box grown by the reach."""
+    each bone is only evaluated in its bounding box grown by the reach, on squared
+    distances (one square root per part, over the box that holds all its bones)."""
     w, h = int(size[0]), int(size[1])
     reach = FIELD_REACH * min(w, h)
     kp = np.asarray(keypoints, np.float32)
     present = np.asarray(confidence) > 0
     out = np.zeros((len(BODY_PARTS), h, w), np.float32)
     for g, limbs in enumerate(BODY_PARTS.values()):
-        dist = out[g]
-        dist.fill(reach)
+        boxes = []
         for i in limbs:
             a, b = LIMBS[i]
             if not (present[a] and present[b]):
                 continue
-            pa, pb = kp[a], kp[b]
-            x0, y0 = np.floor(np.minimum(pa, pb) - reach).astype(int)
-            x1, y1 = np.ceil(np.maximum(pa, pb) + reach).astype(int) + 1
-            x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-            if x0 >= x1 or y0 >= y1:
-                continue
+            x0, y0 = np.floor(np.minimum(kp[a], kp[b]) - reach).astype(int)
+            x1, y1 = np.ceil(np.maximum(kp[a], kp[b]) + reach).astype(int) + 1
+            box = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+            if box[0] < box[2] and box[1] < box[3]:
+                boxes.append((i, box))
+        if not boxes:
+            continue
+        ux0, uy0 = min(b[0] for _, b in boxes), min(b[1] for _, b in boxes)
+        ux1, uy1 = max(b[2] for _, b in boxes), max(b[3] for _, b in boxes)
+        d2 = np.full((uy1 - uy0, ux1 - ux0), reach * reach, np.float32)
+        for i, (x0, y0, x1, y1) in boxes:
+            pa, pb = kp[LIMBS[i][0]], kp[LIMBS[i][1]]
+            d = pb - pa
             xs = np.arange(x0, x1, dtype=np.float32) - pa[0]
             ys = np.arange(y0, y1, dtype=np.float32)[:, None] - pa[1]
-            d = pb - pa
-            t = np.clip((xs * d[0] + ys * d[1]) / max(float(d @ d), 1e-6), 0.0, 1.0)
-            seg = np.sqrt((xs - t * d[0]) ** 2 + (ys - t * d[1]) ** 2)
-            np.minimum(dist[y0:y1, x0:x1], seg, out=dist[y0:y1, x0:x1])
-        np.subtract(1.0, dist / reach, out=dist)
+            t = np.clip((xs * d[0] + ys * d[1]) * (1.0 / max(float(d @ d), 1e-6)), 0.0, 1.0)
+            ex, ey = xs - t * d[0], ys - t * d[1]
+            view = d2[y0 - uy0:y1 - uy0, x0 - ux0:x1 - ux0]
+            np.minimum(view, ex * ex + ey * ey, out=view)
+        np.sqrt(d2, out=d2)
+        out[g, uy0:uy1, ux0:ux1] = 1.0 - d2 * (1.0 / reach)
     return out
 
 
