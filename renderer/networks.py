@@ -41,6 +41,7 @@ class GeneratorConfig:
     background_size: int = 256    # the plate's side (= the frame size) when composite
     texture_channels: int = 0     # > 0: a learned texture in the body frame ("fields" labels only)
     texture_size: int = 256
+    input_rank: int = 0           # > 0: the first convs see the input through a 1x1 conv to this many channels
 
     @property
     def input_channels(self) -> int:
@@ -93,6 +94,16 @@ class ResnetBlock(nn.Module):
         return x + self.block(x)
 
 
+def _input_conv(cfg: GeneratorConfig, cout: int, padding_mode: str) -> nn.Module:
+    """The KxK conv on the network input. With ``input_rank`` it is factorised as a 1x1 conv
+    to ``input_rank`` channels, then the KxK conv: with many smooth label channels the full
+    conv is the costliest layer at full resolution, and its weights are close to low rank."""
+    if not cfg.input_rank or cfg.input_rank >= cfg.network_inputs:
+        return _conv(cfg.network_inputs, cout, cfg.outer_kernel, padding_mode=padding_mode)
+    return nn.Sequential(nn.Conv2d(cfg.network_inputs, cfg.input_rank, 1, bias=False),
+                         _conv(cfg.input_rank, cout, cfg.outer_kernel, padding_mode=padding_mode))
+
+
 def _up(cin: int, cout: int, mode: str, padding_mode: str) -> list[nn.Module]:
     if mode == "transpose":
         return [nn.ConvTranspose2d(cin, cout, 3, stride=2, padding=1, output_padding=1)]
@@ -109,12 +120,11 @@ class GlobalGenerator(nn.Module):
     """pix2pixHD's global generator. ``head`` gives the last feature map before the output
     conv (used by the local enhancer); ``forward`` gives the image in [-1, 1]."""
 
-    def __init__(self, cfg: GeneratorConfig, in_channels: int | None = None):
+    def __init__(self, cfg: GeneratorConfig):
         super().__init__()
         self.cfg = cfg
         pm = "zeros" if cfg.padding == "zeros" else "reflect"
-        cin = cfg.network_inputs if in_channels is None else in_channels
-        layers: list[nn.Module] = [_conv(cin, cfg.ngf, cfg.outer_kernel, padding_mode=pm), _norm(cfg.ngf), nn.ReLU(True)]
+        layers: list[nn.Module] = [_input_conv(cfg, cfg.ngf, pm), _norm(cfg.ngf), nn.ReLU(True)]
         for i in range(cfg.n_downsample):
             a, b = _channels(cfg, i), _channels(cfg, i + 1)
             layers += [_conv(a, b, 3, stride=2, padding_mode=pm), _norm(b), nn.ReLU(True)]
@@ -141,7 +151,7 @@ class LocalEnhancer(nn.Module):
         self.global_net = GlobalGenerator(cfg)
         ngl, ngg = cfg.ngf_local, cfg.ngf
         self.down = nn.Sequential(
-            _conv(cfg.network_inputs, ngl, cfg.outer_kernel, padding_mode=pm), _norm(ngl), nn.ReLU(True),
+            _input_conv(cfg, ngl, pm), _norm(ngl), nn.ReLU(True),
             _conv(ngl, ngg, 3, stride=2, padding_mode=pm), _norm(ngg), nn.ReLU(True))
         self.up = nn.Sequential(
             ResnetBlock(ngg, pm), ResnetBlock(ngg, pm),

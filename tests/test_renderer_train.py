@@ -189,3 +189,29 @@ def test_tiny_composite_textured_fields_renderer_overfits(dancer, tmp_path):
     assert float(rows[-1]["train_ssim"]) > 0.93
     texture = load_weights(tmp_path / "run" / "renderer.safetensors", "renderer")[0]["net.texture"]
     assert texture.abs().max() > 1.0    # its own lr (x50): at the net's, 120 Adam steps move it <= 0.24
+
+
+def test_factorised_input_convs_keep_the_network_where_its_weights_allow(dancer, tmp_path):
+    from renderer.networks import count_macs, generator_input
+    from train.renderer import load_init
+    base = train(dancer, tmp_path / "base", TrainConfig(size=32, steps=2, generator=GeneratorConfig(**TINY),
+                                                        val_fraction=0.0, losses=LossConfig(gan=False)),
+                 progress=False)
+    full, cfg = load_init(base)
+    x = generator_input(torch.randn(1, 3, 32, 32), torch.randn(1, 3, 32, 32), cfg.generator)
+    with torch.no_grad():
+        low, lcfg = load_init(base, input_rank=5)         # 6 inputs -> rank 5: an approximation
+        approx = low.eval()(x)
+        first = full.head[0] if hasattr(full, "head") else full.global_net.head[0]
+        first.weight[:, 2] = 0                            # an input the network ignores: rank 5 is exact
+        low2 = type(low)(lcfg.generator)
+        from train.renderer import factorize_input_convs
+        factorize_input_convs(full.eval(), low2)
+        torch.testing.assert_close(low2.eval()(x), full(x), atol=1e-5, rtol=1e-4)
+    assert lcfg.generator.input_rank == 5 and not torch.allclose(approx, full(x))
+    assert count_macs(low, x) < count_macs(full, x)
+    with pytest.raises(InputError, match="factorised already"):
+        out = tmp_path / "low"
+        assert train_main(["renderer", "--data", str(dancer), "-o", str(out), "--init", str(base), "--steps", "1",
+                           "--size", "32", "--input-rank", "4", "--no-gan"]) == 0
+        load_init(out / "renderer.safetensors", input_rank=3)

@@ -215,12 +215,23 @@ def freeze(gen: torch.nn.Module, names: tuple[str, ...]) -> int:
 
 
 def load_init(path: str | Path, grow: bool = False, label_mode: str | None = None,
-              composite: bool | None = None, texture_channels: int | None = None
-              ) -> tuple[torch.nn.Module, RendererConfig]:
+              composite: bool | None = None, texture_channels: int | None = None,
+              input_rank: int | None = None) -> tuple[torch.nn.Module, RendererConfig]:
     """The generator of a renderer weights file. ``grow``: wrap a global generator in a new
     local enhancer (pix2pixHD's coarse-to-fine step: the global net was trained at half size).
     A ``label_mode``, ``composite`` or ``texture_channels`` other than the file's gives the new
-    architecture with the file's weights carried over (see ``carry_over``)."""
+    architecture with the file's weights carried over (see ``carry_over``); an ``input_rank``
+    factorises its input convs (see ``factorize_input_convs``)."""
+    if input_rank is not None:
+        full, rcfg = load_init(path, grow, label_mode, composite, texture_channels)
+        if input_rank == rcfg.generator.input_rank:
+            return full, rcfg
+        if rcfg.generator.input_rank:
+            raise InputError(path, "its input convs are factorised already")
+        rcfg.generator.input_rank = input_rank
+        gen = build_generator(rcfg.generator)
+        factorize_input_convs(full, gen)
+        return gen, rcfg
     tensors, config, _ = load_weights(path, KIND)
     try:
         rcfg = RendererConfig.from_dict(config)
@@ -249,6 +260,30 @@ def load_init(path: str | Path, grow: bool = False, label_mode: str | None = Non
     else:
         carry_over(tensors, old, gen, rcfg.generator, path)
     return gen, rcfg
+
+
+def factorize_input_convs(full: torch.nn.Module, low: torch.nn.Module) -> None:
+    """Copy ``full`` into ``low``, whose input KxK convs are a 1x1 conv to rank r then a KxK
+    conv: the truncated SVD of each weight (C_out*K*K x C_in) gives the closest such pair (the
+    1x1 conv commutes with the padding, so at full rank the network is unchanged)."""
+    src = full.state_dict()
+    own = low.state_dict()
+    with torch.no_grad():
+        for name, dst in own.items():
+            if name in src:
+                dst.copy_(src[name])
+        for name, mod in low.named_modules():
+            if not (isinstance(mod, torch.nn.Sequential) and len(mod) == 2 and isinstance(mod[0], torch.nn.Conv2d)
+                    and mod[0].kernel_size == (1, 1) and f"{name}.weight" in src):
+                continue
+            w = src[f"{name}.weight"].float()                       # (out, in, k, k)
+            out_c, in_c, kh, kw = w.shape
+            u, sv, vt = torch.linalg.svd(w.permute(0, 2, 3, 1).reshape(-1, in_c), full_matrices=False)
+            r = mod[0].out_channels
+            own[f"{name}.0.weight"].copy_(vt[:r].reshape(r, in_c, 1, 1))
+            own[f"{name}.1.weight"].copy_((u[:, :r] * sv[:r]).reshape(out_c, kh, kw, r).permute(0, 3, 1, 2))
+            own[f"{name}.1.bias"].copy_(src[f"{name}.bias"])
+    low.load_state_dict(own)
 
 
 def texture_key(cfg: GeneratorConfig) -> str:
@@ -361,7 +396,7 @@ def save_samples(path: Path, gen, data: DancerFrames, idx: np.ndarray, gcfg: Gen
 def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str | Path | None = None,
           resume: bool = False, vgg_weights: str | Path | None = None, label_mode: str | None = None,
           progress: bool = True, grow: bool = False, composite: bool | None = None,
-          texture_channels: int | None = None) -> Path:
+          texture_channels: int | None = None, input_rank: int | None = None) -> Path:
     """``label_mode``, ``composite``, ``texture_channels``: None keeps the init file's (from
     scratch: "rgb" and ``cfg.generator``'s); given with ``init``, the file's weights are carried over."""
     from tqdm import tqdm
@@ -372,7 +407,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     per_rank = distributed.split_batch(cfg.batch_size, dist)
 
     if init is not None:                       # fine-tune: architecture and label mode from the file
-        gen, init_cfg = load_init(init, grow, label_mode, composite, texture_channels)
+        gen, init_cfg = load_init(init, grow, label_mode, composite, texture_channels, input_rank)
         cfg.generator, label_mode = init_cfg.generator, init_cfg.label_mode
     else:
         label_mode = label_mode or "rgb"
@@ -381,6 +416,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
             cfg.generator.composite = composite
         if texture_channels is not None:
             cfg.generator.texture_channels = texture_channels
+        if input_rank is not None:
+            cfg.generator.input_rank = input_rank
         cfg.generator.background_size = cfg.size
         try:
             gen = build_generator(cfg.generator)

@@ -42,6 +42,9 @@ def add_arguments(p) -> None:
     p.add_argument("--texture-channels", type=int,
                    help="channels of a learned texture in the body frame (needs --label-mode fields; "
                         "0 = none; with --init: the file's unless given)")
+    p.add_argument("--input-rank", type=int,
+                   help="factorise the first convs as a 1x1 conv to this many channels + the KxK conv "
+                        "(with --init: from the file's weights by truncated SVD; 0 = full)")
     p.add_argument("--ngf", type=int, default=8, help="generator base width")
     p.add_argument("--n-downsample", type=int, default=4)
     p.add_argument("--n-blocks", type=int, default=3)
@@ -107,7 +110,7 @@ def run(args) -> int:
                           figure_weight=args.figure_weight))
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
                  label_mode=args.label_mode, progress=os.isatty(2), grow=args.local_enhancer,
-                 composite=args.composite, texture_channels=args.texture_channels)
+                 composite=args.composite, texture_channels=args.texture_channels, input_rank=args.input_rank)
     if args.export_fp16:
         from generator.weights import load_weights, save_weights
         from renderer.render import KIND
