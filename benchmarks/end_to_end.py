@@ -3,7 +3,7 @@ songs of several lengths, fp32 vs bf16. Each case runs in a fresh process so its
 is its own.
 
     python benchmarks/end_to_end.py                      # 30 s, 60 s, 5 min; fp32 and bf16
-    python benchmarks/end_to_end.py --lengths 60,600 --precisions fp32
+    python benchmarks/end_to_end.py --lengths 60,600 --precisions fp32 [--dancer fast]
 """
 from __future__ import annotations
 
@@ -51,10 +51,10 @@ def make_song(seconds: float, path: Path) -> str:
     return source
 
 
-def run_one(song: str, precision: str, out: str) -> dict:
+def run_one(song: str, precision: str, out: str, dancer: str | None = None) -> dict:
     from renderer import Pipeline
     t0 = time.perf_counter()
-    pipe = Pipeline.from_pretrained(precision=precision)
+    pipe = Pipeline.from_pretrained(dancer=dancer, precision=precision)
     load = time.perf_counter() - t0
     result = pipe(song, style="popping", seed=0)
     result.save(out)
@@ -71,10 +71,11 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--lengths", default="30,60,300", help="song lengths in seconds")
     p.add_argument("--precisions", default="fp32,bf16")
+    p.add_argument("--dancer", default=None, help="renderer weights or a shipped name (default, fast)")
     p.add_argument("--one", nargs=3, metavar=("SONG", "PRECISION", "OUT"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.one:
-        print(json.dumps(run_one(*args.one)))
+        print(json.dumps(run_one(*args.one, dancer=args.dancer)))
         return
     import torch
     rows = []
@@ -84,7 +85,8 @@ def main(argv=None):
             source = make_song(seconds, song)
             for precision in args.precisions.split(","):
                 out = Path(tmp) / f"out_{int(seconds)}_{precision}.mp4"
-                r = subprocess.run([sys.executable, __file__, "--one", str(song), precision, str(out)],
+                cmd = [sys.executable, __file__, "--one", str(song), precision, str(out)]
+                r = subprocess.run(cmd + (["--dancer", args.dancer] if args.dancer else []),
                                    capture_output=True, text=True, check=True)
                 stats = json.loads(r.stdout.strip().splitlines()[-1])
                 stats.update(seconds=seconds, precision=precision, source=source)

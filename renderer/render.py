@@ -33,6 +33,9 @@ from .posenorm import PoseNormalizer, PoseStats
 
 KIND = "renderer"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safetensors"
+# Shipped dancers by name: "default" (best quality, ~28 fps with two streams here) and "fast"
+# (the round-2 model: lower quality, ~43 fps, keeps a whole song under real time on 2 cores).
+SHIPPED_DANCERS = {"default": DEFAULT_WEIGHTS, "fast": DEFAULT_WEIGHTS.with_name("fast.safetensors")}
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
@@ -108,8 +111,11 @@ class Renderer:
     @classmethod
     def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "auto",
                         precision: str = "auto") -> "Renderer":
-        """Load a renderer weights file (None: the shipped default dancer)."""
-        path = Path(path) if path is not None else DEFAULT_WEIGHTS
+        """Load a renderer weights file (None: the shipped default dancer; "fast": the shipped
+        real-time one; a file of that name in the working folder wins)."""
+        if path is None or (str(path) in SHIPPED_DANCERS and not Path(path).exists()):
+            path = SHIPPED_DANCERS["default" if path is None else str(path)]
+        path = Path(path)
         tensors, config, extra = load_weights(path, KIND)
         try:
             cfg = RendererConfig.from_dict(config)

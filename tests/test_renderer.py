@@ -265,3 +265,12 @@ def test_body_texture_is_read_at_the_body_frame_coordinates():
     torch.testing.assert_close(out[:, :-1], x)
     with pytest.raises(ValueError, match="fields"):
         build_generator(GeneratorConfig(**TINY, texture_channels=1))
+
+
+def test_shipped_dancers_load_by_name():
+    best, fast = Renderer.from_pretrained("default"), Renderer.from_pretrained("fast")
+    assert best.config.label_mode == "fields" and best.config.generator.composite
+    assert fast.config.label_mode == "rgb" and not fast.config.generator.composite
+    assert Renderer.from_pretrained().source == best.source
+    with pytest.raises(InputError, match="nope"):
+        Renderer.from_pretrained("nope.safetensors")

@@ -19,7 +19,8 @@ def add_style_args(p, default="popping"):
 
 def add_render_args(p):
     p.add_argument("--dancer", metavar="W.safetensors", default=None,
-                   help="renderer weights of a dancer (default: the shipped drawn dancer)")
+                   help="renderer weights of a dancer, or a shipped one: 'default' (the drawn dancer, best "
+                        "quality) or 'fast' (the same dancer, lower quality, real time end to end on 2 cores)")
     p.add_argument("--size", type=int, default=None, help="output frame size in pixels (default: the dancer model's, 256)")
     p.add_argument("--preview", choices=("none", "skeleton", "side-by-side"), default="none",
                    help="draw the pose over the dancer (skeleton) or beside it (side-by-side)")
