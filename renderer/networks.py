@@ -217,6 +217,11 @@ def core_prefix(cfg: GeneratorConfig) -> str:
     return "net." * (int(cfg.texture_channels > 0) + int(cfg.composite))
 
 
+def texture_key(cfg: GeneratorConfig) -> str:
+    """State-dict name of the body texture (it sits under the composite wrapper, if any)."""
+    return ("net." if cfg.composite else "") + "texture"
+
+
 def generator_core(gen: nn.Module) -> tuple[nn.Module, str]:
     """The conv network under the texture / composite wrappers, with its parameter-name prefix."""
     prefix = ""

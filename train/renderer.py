@@ -23,7 +23,7 @@ from generator.poses import PoseSequence
 from generator.weights import load_into, load_weights, save_weights
 from renderer.labelmap import label_channels, label_map
 from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator,
-                               build_generator, core_prefix, generator_core, generator_input)
+                               build_generator, core_prefix, generator_core, generator_input, texture_key)
 from renderer.posenorm import PoseStats
 from renderer.render import KIND, RendererConfig
 import train.distributed as distributed
@@ -284,10 +284,6 @@ def factorize_input_convs(full: torch.nn.Module, low: torch.nn.Module) -> None:
             own[f"{name}.1.weight"].copy_((u[:, :r] * sv[:r]).reshape(out_c, kh, kw, r).permute(0, 3, 1, 2))
             own[f"{name}.1.bias"].copy_(src[f"{name}.bias"])
     low.load_state_dict(own)
-
-
-def texture_key(cfg: GeneratorConfig) -> str:
-    return ("net." if cfg.composite else "") + "texture"
 
 
 ALPHA_BIAS = 2.0   # a carried-over network starts opaque (alpha 0.98): it still draws the whole frame
