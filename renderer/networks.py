@@ -42,6 +42,7 @@ class GeneratorConfig:
     texture_channels: int = 0     # > 0: a learned texture in the body frame ("fields" labels only)
     texture_size: int = 256
     input_rank: int = 0           # > 0: the first convs see the input through a 1x1 conv to this many channels
+    fine_skip: bool = False       # local enhancer: a 1x1 conv from its first full-res features to its last
 
     @property
     def input_channels(self) -> int:
@@ -142,7 +143,9 @@ class GlobalGenerator(nn.Module):
 
 class LocalEnhancer(nn.Module):
     """pix2pixHD's 2x local enhancer: the global generator sees the half-resolution input,
-    a full-resolution branch adds its features and refines."""
+    a full-resolution branch adds its features and refines. With ``fine_skip`` its first
+    full-resolution features also reach its output conv through a 1x1 conv (U-Net style), so
+    sub-pixel outlines and fine clothing patterns need not pass the half-resolution path."""
 
     def __init__(self, cfg: GeneratorConfig):
         super().__init__()
@@ -157,10 +160,21 @@ class LocalEnhancer(nn.Module):
             ResnetBlock(ngg, pm), ResnetBlock(ngg, pm),
             *_up(ngg, ngl, cfg.upsample, pm), _norm(ngl), nn.ReLU(True),
             _conv(ngl, cfg.network_outputs, cfg.outer_kernel, padding_mode=pm), nn.Tanh())
+        self.skip = nn.Conv2d(ngl, ngl, 1) if cfg.fine_skip else None
 
     def forward(self, x):
         half = F.avg_pool2d(x, 2)   # = area resize, as the half-size training stage sees its input
-        return self.up(self.down(x) + self.global_net.head(half))
+        fine = self.down[:3](x)
+        return self.combine(fine, self.down[3:](fine), self.global_net.head(half))
+
+    def combine(self, fine: torch.Tensor, local: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
+        """The output from the first full-resolution features (``fine``: after the input conv,
+        norm and ReLU), the local branch's half-resolution features (``down[3:]`` of them) and
+        the global generator's last features."""
+        last = self.up[:-2](local + coarse)
+        if self.skip is not None:
+            last = last + self.skip(fine)
+        return self.up[-2:](last)
 
 
 class BodyTexture(nn.Module):
@@ -177,11 +191,15 @@ class BodyTexture(nn.Module):
         self.texture = nn.Parameter(0.1 * torch.randn(1, cfg.texture_channels, cfg.texture_size, cfg.texture_size))
 
     def forward(self, x):
+        return self.net(torch.cat([x, self.sample(x[:, :self.cfg.label_channels])], 1))
+
+    def sample(self, label: torch.Tensor) -> torch.Tensor:
+        """The texture at each pixel's body-frame coordinates, the last two label channels."""
         lc = self.cfg.label_channels
-        grid = x[:, lc - 2:lc].permute(0, 2, 3, 1)          # (across, along) -> grid (x, y) in [-1, 1]
-        tex = F.grid_sample(self.texture.expand(x.shape[0], -1, -1, -1), grid, mode="bilinear",
+        grid = label[:, lc - 2:lc].permute(0, 2, 3, 1)      # (across, along) -> grid (x, y) in [-1, 1]
+        tex = F.grid_sample(self.texture.expand(label.shape[0], -1, -1, -1), grid, mode="bilinear",
                             padding_mode="border", align_corners=False)
-        return self.net(torch.cat([x, tex.contiguous(memory_format=torch.channels_last)], 1))
+        return tex.contiguous(memory_format=torch.channels_last)
 
 
 class CompositeGenerator(nn.Module):
@@ -195,15 +213,20 @@ class CompositeGenerator(nn.Module):
         self.background = nn.Parameter(torch.zeros(1, cfg.output_channels, cfg.background_size, cfg.background_size))
 
     def forward(self, x):
-        out = self.net(x)
+        return self.blend(self.net(x))
+
+    def blend(self, out: torch.Tensor) -> torch.Tensor:
+        """The frame from the inner generator's colour + alpha output."""
         colour, alpha = out[:, :-1], 0.5 * (out[:, -1:] + 1)
         plate = self.background
-        if plate.shape[-2:] != x.shape[-2:]:   # the half-size stages of coarse-to-fine training
-            plate = F.interpolate(plate, size=x.shape[-2:], mode="area")
+        if plate.shape[-2:] != out.shape[-2:]:   # the half-size stages of coarse-to-fine training
+            plate = F.interpolate(plate, size=out.shape[-2:], mode="area")
         return alpha * colour + (1 - alpha) * plate
 
 
 def build_generator(cfg: GeneratorConfig) -> nn.Module:
+    if cfg.fine_skip and not cfg.local_enhancer:
+        raise ValueError("the fine skip is part of the local enhancer (--local-enhancer)")
     net = LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
     if cfg.texture_channels:
         if cfg.label_channels != label_channels("fields"):   # its last two channels: the body frame

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import queue
 import threading
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -27,6 +28,7 @@ from generator.errors import InputError
 from generator.poses import PoseSequence
 from generator.weights import load_into, load_weights
 
+from .chain import SplitChain, run_chain
 from .labelmap import label_channels, label_map
 from .networks import GeneratorConfig, build_generator, generator_input
 from .posenorm import PoseNormalizer, PoseStats
@@ -99,6 +101,7 @@ class Renderer:
         self.source = source
         self.generator = generator.eval().to(self.device, memory_format=torch.channels_last)
         self.generator.requires_grad_(False)
+        self._chain: SplitChain | None = None
 
     @property
     def size(self) -> int:
@@ -148,6 +151,11 @@ class Renderer:
         """RGB uint8 frames (size x size x 3) one by one, in order. ``smoothing=False`` feeds a
         blank previous frame every time (EDN off), for comparison.
 
+        One chain (``streams=1``, or a dance of at most ``chunk`` frames) of a local-enhancer
+        model on a CPU with two or more threads runs split over two threads
+        (``renderer.chain.SplitChain``: the label part of the input convs and the global
+        generator beside the full-resolution branch); elsewhere frame by frame.
+
         Each frame waits for the one before it, so one chain cannot use two cores well. With
         ``streams`` > 1 (None: one per CPU thread on CPU, 1 on CUDA) the dance is cut into
         chunks of ``chunk`` frames, dealt round-robin to that many worker threads of one
@@ -161,9 +169,33 @@ class Renderer:
             raise ValueError("streams and chunk must be >= 1 and warmup >= 0")
         n = len(poses)
         if streams == 1 or n <= chunk:
-            yield from self._render_span(poses, 0, n, smoothing)
+            chain = self._split_chain()
+            if chain is None:
+                yield from self._render_span(poses, 0, n, smoothing)
+                return
+            for frame in run_chain(chain, lambda t: self._label_at(poses, t), n, smoothing, self._inference):
+                yield to_uint8(frame[0])
             return
         yield from self._render_parallel(poses, smoothing, streams, chunk, warmup)
+
+    def _split_chain(self) -> SplitChain | None:
+        """The two-thread single chain (``renderer.chain``), where it helps: a CPU with two or
+        more threads and a temporal local-enhancer model."""
+        if self.device.type != "cpu" or torch.get_num_threads() < 2 or not SplitChain.supports(self.config.generator):
+            return None
+        if self._chain is None:
+            self._chain = SplitChain(self.generator, self.config.generator)
+        return self._chain
+
+    @contextmanager
+    def _inference(self) -> Iterator[None]:
+        with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.dtype,
+                                                    enabled=self.dtype != torch.float32):
+            yield
+
+    def _label_at(self, poses: PoseSequence, t: int) -> torch.Tensor:
+        lab = self.label(poses.keypoints[t], poses.confidence[t], poses.size)
+        return lab.to(self.device).contiguous(memory_format=torch.channels_last)
 
     def _step(self, labels: torch.Tensor, previous: torch.Tensor | None) -> torch.Tensor:
         """The generator on (N, C, S, S) labels and the previous frames (None: blank), as fp32."""

@@ -216,14 +216,14 @@ def freeze(gen: torch.nn.Module, names: tuple[str, ...]) -> int:
 
 def load_init(path: str | Path, grow: bool = False, label_mode: str | None = None,
               composite: bool | None = None, texture_channels: int | None = None,
-              input_rank: int | None = None) -> tuple[torch.nn.Module, RendererConfig]:
+              input_rank: int | None = None, fine_skip: bool | None = None) -> tuple[torch.nn.Module, RendererConfig]:
     """The generator of a renderer weights file. ``grow``: wrap a global generator in a new
     local enhancer (pix2pixHD's coarse-to-fine step: the global net was trained at half size).
-    A ``label_mode``, ``composite`` or ``texture_channels`` other than the file's gives the new
+    A ``label_mode``, ``composite``, ``texture_channels`` or ``fine_skip`` other than the file's gives the new
     architecture with the file's weights carried over (see ``carry_over``); an ``input_rank``
     factorises its input convs (see ``factorize_input_convs``)."""
     if input_rank is not None:
-        full, rcfg = load_init(path, grow, label_mode, composite, texture_channels)
+        full, rcfg = load_init(path, grow, label_mode, composite, texture_channels, fine_skip=fine_skip)
         if input_rank == rcfg.generator.input_rank:
             return full, rcfg
         if rcfg.generator.input_rank:
@@ -251,6 +251,8 @@ def load_init(path: str | Path, grow: bool = False, label_mode: str | None = Non
         rcfg.generator.background_size = rcfg.size
     if texture_channels is not None:
         rcfg.generator.texture_channels = texture_channels
+    if fine_skip is not None:
+        rcfg.generator.fine_skip = fine_skip
     try:
         gen = build_generator(rcfg.generator)
     except ValueError as err:
@@ -297,11 +299,12 @@ def carry_over(tensors: dict[str, torch.Tensor], old: GeneratorConfig, gen: torc
     The input convs keep their weights on the old label channels (the stick figure comes
     first in every richer mode), on the previous frame and on the old texture channels; new
     input channels start at zero, so the network computes what it did until training makes
-    use of them. A new alpha output starts at zero weight and bias ``ALPHA_BIAS``. Anything
-    else must match."""
+    use of them. A new alpha output starts at zero weight and bias ``ALPHA_BIAS``; a new fine
+    skip at zero. Anything else must match."""
     if (old.label_channels > new.label_channels or old.texture_channels not in (0, new.texture_channels)
-            or (old.composite and not new.composite)):
-        raise InputError(path, "can only add label channels, texture or a composite output to a trained renderer")
+            or (old.composite and not new.composite) or (old.fine_skip and not new.fine_skip)):
+        raise InputError(path, "can only add label channels, texture, a composite output or a fine skip "
+                               "to a trained renderer")
     prefix, old_prefix = core_prefix(new), core_prefix(old)
     own = gen.state_dict()
     src = {prefix + k[len(old_prefix):]: v for k, v in tensors.items() if k.startswith(old_prefix)}
@@ -309,12 +312,15 @@ def carry_over(tensors: dict[str, torch.Tensor], old: GeneratorConfig, gen: torc
     for name, old_name in wrappers.items():
         if old_name in tensors and name in own:
             src[name] = tensors[old_name]
-    missing = sorted(k for k in own if k not in src and k not in wrappers)
+    skip = {k for k in own if k.startswith(prefix + "skip.")} if new.fine_skip and not old.fine_skip else set()
+    missing = sorted(k for k in own if k not in src and k not in wrappers and k not in skip)
     if missing:
         raise InputError(path, f"weights do not fit the model: missing {missing[:3]}")
     lo, ln, prev = old.label_channels, new.label_channels, old.output_channels
     with torch.no_grad():
         for name, dst in own.items():
+            if name in skip:
+                dst.zero_()
             if name not in src:
                 continue
             t = src[name].to(dst.dtype)
@@ -392,8 +398,9 @@ def save_samples(path: Path, gen, data: DancerFrames, idx: np.ndarray, gcfg: Gen
 def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str | Path | None = None,
           resume: bool = False, vgg_weights: str | Path | None = None, label_mode: str | None = None,
           progress: bool = True, grow: bool = False, composite: bool | None = None,
-          texture_channels: int | None = None, input_rank: int | None = None) -> Path:
-    """``label_mode``, ``composite``, ``texture_channels``: None keeps the init file's (from
+          texture_channels: int | None = None, input_rank: int | None = None,
+          fine_skip: bool | None = None) -> Path:
+    """``label_mode``, ``composite``, ``texture_channels``, ``fine_skip``: None keeps the init file's (from
     scratch: "rgb" and ``cfg.generator``'s); given with ``init``, the file's weights are carried over."""
     from tqdm import tqdm
     run_dir = Path(run_dir)
@@ -403,7 +410,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     per_rank = distributed.split_batch(cfg.batch_size, dist)
 
     if init is not None:                       # fine-tune: architecture and label mode from the file
-        gen, init_cfg = load_init(init, grow, label_mode, composite, texture_channels, input_rank)
+        gen, init_cfg = load_init(init, grow, label_mode, composite, texture_channels, input_rank, fine_skip)
         cfg.generator, label_mode = init_cfg.generator, init_cfg.label_mode
     else:
         label_mode = label_mode or "rgb"
@@ -414,6 +421,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
             cfg.generator.texture_channels = texture_channels
         if input_rank is not None:
             cfg.generator.input_rank = input_rank
+        if fine_skip is not None:
+            cfg.generator.fine_skip = fine_skip
         cfg.generator.background_size = cfg.size
         try:
             gen = build_generator(cfg.generator)

@@ -45,6 +45,9 @@ def add_arguments(p) -> None:
     p.add_argument("--input-rank", type=int,
                    help="factorise the first convs as a 1x1 conv to this many channels + the KxK conv "
                         "(with --init: from the file's weights by truncated SVD; 0 = full)")
+    p.add_argument("--fine-skip", action=argparse.BooleanOptionalAction, default=None,
+                   help="local enhancer: a 1x1 conv from its first full-resolution features to its output "
+                        "conv (with --init: the file's choice unless given; added at zero weight)")
     p.add_argument("--ngf", type=int, default=8, help="generator base width")
     p.add_argument("--n-downsample", type=int, default=4)
     p.add_argument("--n-blocks", type=int, default=3)
@@ -110,7 +113,8 @@ def run(args) -> int:
                           figure_weight=args.figure_weight))
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
                  label_mode=args.label_mode, progress=os.isatty(2), grow=args.local_enhancer,
-                 composite=args.composite, texture_channels=args.texture_channels, input_rank=args.input_rank)
+                 composite=args.composite, texture_channels=args.texture_channels, input_rank=args.input_rank,
+                 fine_skip=args.fine_skip)
     if args.export_fp16:
         from generator.weights import load_weights, save_weights
         from renderer.render import KIND

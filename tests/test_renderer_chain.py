@@ -1,0 +1,143 @@
+"""The two-thread single chain (renderer.chain) and the local enhancer's fine skip."""
+from __future__ import annotations
+
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from renderer_fixtures import dance  # noqa: E402
+
+from generator.weights import save_weights
+from renderer.chain import SplitChain, run_chain
+from renderer.labelmap import label_channels
+from renderer.networks import GeneratorConfig, build_generator, generator_input
+from renderer.posenorm import PoseStats
+from renderer.render import KIND, Renderer, RendererConfig
+
+TINY = dict(ngf=4, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=16, local_enhancer=True, ngf_local=4)
+SIZE = 32
+
+
+def _model(**kw) -> tuple[torch.nn.Module, GeneratorConfig]:
+    torch.manual_seed(0)
+    cfg = GeneratorConfig(**{**TINY, **kw})
+    g = build_generator(cfg).eval().requires_grad_(False)
+    for p in g.parameters():   # random, visible weights: every part must be carried right
+        with torch.no_grad():
+            p.add_(0.05 * torch.randn_like(p))
+    return g, cfg
+
+
+def _plain(g, cfg, labels, smoothing=True):
+    out, prev = [], None
+    with torch.inference_mode():
+        for lab in labels:
+            frame = g(generator_input(lab, prev, cfg)).clamp(-1, 1)
+            out.append(frame)
+            prev = frame if smoothing else None
+    return out
+
+
+def _labels(cfg, n=7):
+    gen = torch.Generator().manual_seed(1)
+    labs = [torch.rand(1, cfg.label_channels, SIZE, SIZE, generator=gen) * 2 - 1 for _ in range(n)]
+    return [lab.contiguous(memory_format=torch.channels_last) for lab in labs]
+
+
+@pytest.mark.parametrize("kw", [
+    dict(),
+    dict(composite=True, background_size=SIZE),
+    dict(label_channels=label_channels("fields"), texture_channels=2, texture_size=8, composite=True,
+         background_size=SIZE, fine_skip=True),
+    dict(input_rank=3, fine_skip=True),
+])
+@pytest.mark.parametrize("smoothing", [True, False])
+def test_split_chain_makes_the_plain_networks_frames(kw, smoothing):
+    g, cfg = _model(**kw)
+    labels = _labels(cfg)
+    want = _plain(g, cfg, labels, smoothing)
+    threads = torch.get_num_threads()
+    got = list(run_chain(SplitChain(g, cfg), lambda t: labels[t], len(labels), smoothing, torch.inference_mode))
+    assert torch.get_num_threads() == threads
+    assert len(got) == len(want)
+    for a, b in zip(got, want):
+        torch.testing.assert_close(a, b, atol=1e-3, rtol=0)   # rounding, grown over the chain
+    assert not torch.equal(got[-1], got[-2])
+
+
+def test_split_chain_needs_a_temporal_local_enhancer():
+    assert not SplitChain.supports(GeneratorConfig(local_enhancer=False))
+    g, cfg = _model(local_enhancer=False)
+    with pytest.raises(ValueError, match="local-enhancer"):
+        SplitChain(g, cfg)
+
+
+def test_split_chain_raises_a_failure_in_the_caller_and_stops_when_left():
+    g, cfg = _model()
+    labels = _labels(cfg, 12)
+
+    def label(t):
+        if t == 6:
+            raise RuntimeError("label 6 failed")
+        return labels[t]
+    before = threading.active_count()
+    with pytest.raises(RuntimeError, match="label 6 failed"):
+        list(run_chain(SplitChain(g, cfg), label, 12, True, torch.inference_mode))
+    frames = run_chain(SplitChain(g, cfg), lambda t: labels[t], 12, True, torch.inference_mode)
+    next(frames)
+    frames.close()                     # the reader goes away: both threads end
+    assert threading.active_count() == before
+
+
+def test_renderer_uses_the_split_chain_on_two_threads(tmp_path):
+    rcfg = RendererConfig(GeneratorConfig(**TINY), size=SIZE, label_mode="rgb")
+    g, _ = _model()
+    path = tmp_path / "le.safetensors"
+    save_weights(path, g.state_dict(), KIND, rcfg.to_dict(),
+                 extra={"dancer": {"pose_stats": PoseStats.of(dance(10, SIZE)).to_dict()}})
+    r = Renderer.from_pretrained(path, device="cpu", precision="fp32")
+    seq = r.normalize_poses(dance(9, 128))
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        plain = np.stack(list(r.render(seq, streams=1)))
+        assert r._chain is None                            # one thread: frame by frame
+        torch.set_num_threads(2)
+        split = np.stack(list(r.render(seq, streams=1)))
+        assert r._chain is not None
+    finally:
+        torch.set_num_threads(before)
+    assert split.shape == plain.shape == (9, SIZE, SIZE, 3)
+    diff = np.abs(split.astype(int) - plain)
+    assert diff[:3].max() <= 1 and diff.mean() < 0.5         # the same frames, up to rounding (a random
+                                                             # net lets it grow over the chain)
+
+
+def test_fine_skip_is_carried_over_at_zero_and_then_trains(tmp_path):
+    from train.renderer import load_init
+    g, cfg = _model()
+    rcfg = RendererConfig(cfg, size=SIZE, label_mode="rgb")
+    path = tmp_path / "le.safetensors"
+    save_weights(path, g.state_dict(), KIND, rcfg.to_dict())
+    wide, wcfg = load_init(path, fine_skip=True)
+    assert wcfg.generator.fine_skip and wide.skip is not None
+    x = generator_input(_labels(cfg, 1)[0], None, cfg)
+    with torch.no_grad():
+        torch.testing.assert_close(wide.eval()(x), g(x))  # zero skip: the same function
+    opt = torch.optim.Adam(wide.skip.parameters(), lr=1e-2)
+    target = torch.zeros(1, 3, SIZE, SIZE)
+    losses = []
+    for _ in range(20):
+        loss = (wide(x) - target).abs().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0]                          # the skip carries gradient
+    with pytest.raises(ValueError, match="local enhancer"):
+        build_generator(GeneratorConfig(fine_skip=True))
