@@ -22,6 +22,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from renderer.networks import GeneratorConfig, build_generator, count_macs, generator_input  # noqa: E402
+from renderer.chain import SplitChain, run_chain  # noqa: E402
 from renderer.render import Renderer, cpu_has_fast_bf16  # noqa: E402
 
 SWEEP = {
@@ -51,6 +52,17 @@ def time_frames(net, cfg: GeneratorConfig, size: int, frames: int, channels_last
     return statistics.median(times[3:]), outs[3:]
 
 
+def time_split_chain(r: Renderer, size: int, frames: int) -> tuple[float, list]:
+    """Seconds per frame of ``renderer.chain`` (labels drawn beforehand, as in ``time_frames``)."""
+    labels = [lab.contiguous(memory_format=torch.channels_last)
+              for lab in dance_labels(frames + 3, size, r.config.label_mode)]
+    chain = SplitChain(r.generator, r.config.generator)
+    run_chain(chain, labels.__getitem__, 3, True, torch.inference_mode).close()   # warm up
+    t0 = time.perf_counter()
+    outs = list(run_chain(chain, labels.__getitem__, frames + 3, True, torch.inference_mode))
+    return (time.perf_counter() - t0) / (frames + 3), outs[3:]
+
+
 def dance_labels(n: int, size: int, mode: str) -> torch.Tensor:
     """Label maps of a real (synthetic-world) dance, so bf16-vs-fp32 is judged in distribution."""
     from benchmarks.renderer_quality import dances
@@ -66,7 +78,14 @@ def stream_table(r: Renderer, size: int, frames: int, threads: int) -> None:
     seq = r.normalize_poses(dances("ava", 1, frames / 30 + 1, 7, size)[0])
     seq = seq.replace(keypoints=seq.keypoints[:frames], confidence=seq.confidence[:frames])
     print(f"\n| Renderer.render, {frames} frames | threads | fps |\n|---|---|---|")
-    for name, kw in (("one chain", dict(streams=1)), (f"{threads} streams x 1 thread", dict(streams=threads))):
+    with torch.inference_mode():
+        t0 = time.perf_counter()
+        n = sum(1 for _ in r._render_span(seq, 0, frames, True))
+        print(f"| one chain, frame by frame on {threads} intra-op threads | {threads} | "
+              f"{n / (time.perf_counter() - t0):.1f} |", flush=True)
+    chain = "split over 2 threads" if r._split_chain() is not None else "frame by frame"
+    for name, kw in ((f"one chain ({chain}: `streams=1`)", dict(streams=1)),
+                     (f"{threads} streams x 1 thread", dict(streams=threads))):
         t0 = time.perf_counter()
         n = sum(1 for _ in r.render(seq, **kw))
         print(f"| {name} | {threads} | {n / (time.perf_counter() - t0):.1f} |", flush=True)
@@ -127,6 +146,10 @@ def main(argv=None) -> int:
             plain = " (plain way)" if dtype == torch.float32 and not cl else ""
             print(f"| {name} | {'channels_last' if cl else 'NCHW'}{plain} | {1000 * dt:.1f} | {1 / dt:.1f} | "
                   f"{2 * macs / dt / 1e9:.1f} | {q} |", flush=True)
+        if dtype == torch.float32 and args.threads >= 2 and SplitChain.supports(cfg):
+            dt, outs = time_split_chain(r, args.size, args.frames)
+            print(f"| fp32 | channels_last, split chain on 2 threads (`render`, streams=1) | {1000 * dt:.1f} | "
+                  f"{1 / dt:.1f} | {2 * macs / dt / 1e9:.1f} | {psnr(outs, ref):.1f} |", flush=True)
     if args.streams:
         stream_table(r, args.size, max(args.frames, 240), args.threads)
     print("\nauto precision here: " + ("bf16" if cpu_has_fast_bf16() else "fp32 (no AMX/AVX512-BF16: bf16 is slower)"))

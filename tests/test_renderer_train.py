@@ -67,6 +67,14 @@ def test_figure_term_weighs_the_dancer_not_the_background():
     assert float(a["figure"]) == pytest.approx(cfg.figure_weight * 0.5) and float(b["figure"]) == 0
     assert "figure" not in reconstruction_loss(on_figure, real, cfg)        # no masks, no term
     assert "figure" not in reconstruction_loss(on_figure, real, LossConfig(figure=False), figure=mask)
+    # The squared-error share weighs one large error more than the same L1 spread thin.
+    mse = LossConfig(ssim=False, figure_weight=0.0, figure_mse_weight=100.0)
+    spread, peak = real.clone(), real.clone()
+    spread[..., 4:8, 4:8] = 0.25
+    peak[..., 4, 4:8] = 1.0                  # the same L1 on the figure, in 4 of its pixels
+    f_spread = float(reconstruction_loss(spread, real, mse, figure=mask)["figure"])
+    f_peak = float(reconstruction_loss(peak, real, mse, figure=mask)["figure"])
+    assert f_spread == pytest.approx(100 * 0.25 ** 2) and f_peak == pytest.approx(4 * f_spread)
 
 
 def test_fine_tune_loads_weights_changes_them_and_freezes(dancer, tmp_path):

@@ -31,6 +31,8 @@ class LossConfig:
     vgg_weight: float = 10.0
     figure: bool = True           # extra L1 on the dancer's own pixels (needs the folder's masks/)
     figure_weight: float = 20.0
+    figure_mse_weight: float = 0.0   # + squared error on the figure: what figure PSNR measures, so the
+                                     # few large errors (a lost forearm) weigh more than under L1
     figure_dilate: int = 5        # mask dilation in pixels, as the figure-PSNR metric uses
 
 
@@ -143,9 +145,10 @@ def reconstruction_loss(fake: torch.Tensor, real: torch.Tensor, cfg: LossConfig,
     out = {}
     if cfg.l1 and cfg.l1_weight:
         out["l1"] = cfg.l1_weight * F.l1_loss(fake, real)
-    if cfg.figure and cfg.figure_weight and figure is not None:
-        err = (fake - real).abs().mean(1, keepdim=True) * figure
-        out["figure"] = cfg.figure_weight * err.sum() / figure.sum().clamp_min(1.0)
+    if cfg.figure and (cfg.figure_weight or cfg.figure_mse_weight) and figure is not None:
+        diff, area = fake - real, figure.sum().clamp_min(1.0)
+        out["figure"] = (cfg.figure_weight * (diff.abs().mean(1, keepdim=True) * figure).sum()
+                         + cfg.figure_mse_weight * (diff.square().mean(1, keepdim=True) * figure).sum()) / area
     if cfg.ssim and cfg.ssim_weight:
         out["ssim"] = cfg.ssim_weight * ssim_loss(fake, real, cfg.ssim_window)
     if cfg.vgg and vgg is not None and cfg.vgg_weight:
