@@ -76,8 +76,33 @@ class DiscriminatorConfig:
     max_channels: int = 128
 
 
+class InstanceNorm(nn.Module):
+    """pix2pixHD's instance norm (no affine, no running stats) that keeps channels_last.
+
+    torch's InstanceNorm2d hands back an NCHW tensor (so every later conv runs NCHW) and takes
+    2.4x as long here. Group norm with one group per channel is the same function, but its
+    channels_last kernel sums squares, which cancels catastrophically when a channel's mean
+    dwarfs its spread (0.5 off at mean 5, std 0.01); the norm ignores a shift, so each channel is
+    first shifted by one of its own values, which keeps it as exact as instance_norm. Small maps
+    (the bottleneck) take torch's two-pass var_mean instead: there one kernel launch dominates."""
+
+    SMALL = 1024    # H * W at or below which var_mean is faster
+
+    def __init__(self, eps: float = 1e-5):
+        super().__init__()
+        self.eps = eps
+
+    def forward(self, x):
+        if x.dim() != 4 or not x.is_contiguous(memory_format=torch.channels_last):
+            return F.instance_norm(x, eps=self.eps)
+        if x.shape[2] * x.shape[3] <= self.SMALL:
+            var, mean = torch.var_mean(x, dim=(2, 3), keepdim=True, correction=0)
+            return (x - mean) * torch.rsqrt(var + self.eps)
+        return F.group_norm(x - x[:, :, :1, :1], x.shape[1], eps=self.eps)
+
+
 def _norm(channels: int) -> nn.Module:
-    return nn.InstanceNorm2d(channels, affine=False)
+    return InstanceNorm()
 
 
 def _conv(cin, cout, k, stride=1, padding_mode="reflect") -> nn.Conv2d:
@@ -260,6 +285,8 @@ def generator_input(label: torch.Tensor, previous: torch.Tensor | None, cfg: Gen
         return label
     if previous is None:
         previous = label.new_full((label.shape[0], cfg.output_channels, *label.shape[2:]), -1.0)
+        if label.is_contiguous(memory_format=torch.channels_last):
+            previous = previous.contiguous(memory_format=torch.channels_last)
     return torch.cat([label, previous], 1)
 
 

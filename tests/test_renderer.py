@@ -274,3 +274,23 @@ def test_shipped_dancers_load_by_name():
     assert Renderer.from_pretrained().source == best.source
     with pytest.raises(InputError, match="nope"):
         Renderer.from_pretrained("nope.safetensors")
+
+
+@pytest.mark.parametrize("shape", [(2, 8, 64, 64), (1, 16, 8, 8)])   # group-norm and var_mean paths
+def test_instance_norm_keeps_channels_last_and_stays_exact(shape):
+    from renderer.networks import InstanceNorm
+    torch.manual_seed(0)
+    # A channel whose mean dwarfs its spread: group norm's channels_last kernel loses it.
+    x = (5 + 0.01 * torch.randn(*shape, dtype=torch.float64)).contiguous(memory_format=torch.channels_last)
+    want = torch.nn.functional.instance_norm(x)
+    xf = x.float().requires_grad_(True)
+    got = InstanceNorm()(xf)
+    assert got.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(got.double(), want, atol=2e-4, rtol=0)
+    weights = torch.randn(shape, dtype=torch.float64)
+    (got * weights.float()).sum().backward()
+    xd = x.clone().requires_grad_(True)
+    (torch.nn.functional.instance_norm(xd) * weights).sum().backward()
+    torch.testing.assert_close(xf.grad.double(), xd.grad, atol=0.5, rtol=2e-2)   # grads ~ 1/std = 100
+    nchw = InstanceNorm()(x.float().contiguous())
+    torch.testing.assert_close(nchw.double(), want, atol=2e-4, rtol=0)
