@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .networks import BodyTexture, CompositeGenerator, GeneratorConfig, LocalEnhancer
+from .networks import BodyTexture, CompositeGenerator, GeneratorConfig, LocalEnhancer, blank_frame
 
 
 def _full_weight(conv: nn.Module) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d]:
@@ -161,8 +161,7 @@ def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, 
             full = get(full_parts)
             if previous is None:
                 if blank is None:
-                    blank = full.new_full((1, chain.cfg.output_channels, *full.shape[2:]), -1.0)
-                    blank = blank.contiguous(memory_format=torch.channels_last)
+                    blank = blank_frame(full, chain.cfg)
                 previous = blank
             put(previous_frames, previous)
             fine = chain.fine(full, previous)

@@ -283,11 +283,15 @@ def generator_input(label: torch.Tensor, previous: torch.Tensor | None, cfg: Gen
     all -1) previous frame, as for the first frame of a video."""
     if not cfg.temporal:
         return label
-    if previous is None:
-        previous = label.new_full((label.shape[0], cfg.output_channels, *label.shape[2:]), -1.0)
-        if label.is_contiguous(memory_format=torch.channels_last):
-            previous = previous.contiguous(memory_format=torch.channels_last)
-    return torch.cat([label, previous], 1)
+    return torch.cat([label, blank_frame(label, cfg) if previous is None else previous], 1)
+
+
+def blank_frame(label: torch.Tensor, cfg: GeneratorConfig) -> torch.Tensor:
+    """The all -1 "previous frame" of a first frame, in the label's memory format."""
+    blank = label.new_full((label.shape[0], cfg.output_channels, *label.shape[2:]), -1.0)
+    if label.is_contiguous(memory_format=torch.channels_last):
+        blank = blank.contiguous(memory_format=torch.channels_last)
+    return blank
 
 
 class NLayerDiscriminator(nn.Module):

@@ -17,7 +17,7 @@ from renderer.chain import SplitChain, run_chain
 from renderer.labelmap import label_channels
 from renderer.networks import GeneratorConfig, build_generator, generator_input
 from renderer.posenorm import PoseStats
-from renderer.render import KIND, Renderer, RendererConfig
+from renderer.render import KIND, Renderer, RendererConfig, to_uint8
 
 TINY = dict(ngf=4, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=16, local_enhancer=True, ngf_local=4)
 SIZE = 32
@@ -60,13 +60,17 @@ def _labels(cfg, n=7):
 def test_split_chain_makes_the_plain_networks_frames(kw, smoothing):
     g, cfg = _model(**kw)
     labels = _labels(cfg)
-    want = _plain(g, cfg, labels, smoothing)
     threads = torch.get_num_threads()
     got = list(run_chain(SplitChain(g, cfg), lambda t: labels[t], len(labels), smoothing, torch.inference_mode))
     assert torch.get_num_threads() == threads
-    assert len(got) == len(want)
-    for a, b in zip(got, want):
-        torch.testing.assert_close(a, b, atol=1e-3, rtol=0)   # rounding, grown over the chain
+    assert len(got) == len(labels)
+    # Each frame is the plain network's step from the chain's own previous frame (over many
+    # frames a random net amplifies rounding, so whole chains are compared on a trained one).
+    with torch.inference_mode():
+        for t, frame in enumerate(got):
+            previous = got[t - 1] if smoothing and t else None
+            want = g(generator_input(labels[t], previous, cfg)).clamp(-1, 1)
+            torch.testing.assert_close(frame, want, atol=2e-5, rtol=0)
     assert not torch.equal(got[-1], got[-2])
 
 
@@ -102,20 +106,22 @@ def test_renderer_uses_the_split_chain_on_two_threads(tmp_path):
                  extra={"dancer": {"pose_stats": PoseStats.of(dance(10, SIZE)).to_dict()}})
     r = Renderer.from_pretrained(path, device="cpu", precision="fp32")
     seq = r.normalize_poses(dance(9, 128))
+    labels = [r._label_at(seq, t) for t in range(len(seq))]
+    plain = np.stack([to_uint8(f[0]) for f in _plain(r.generator, r.config.generator, labels)])
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
-        plain = np.stack(list(r.render(seq, streams=1)))
-        assert r._chain is None                            # one thread: frame by frame
+        one = np.stack(list(r.render(seq, streams=1)))      # one thread: frame by frame
+        assert r._chain is None
         torch.set_num_threads(2)
-        split = np.stack(list(r.render(seq, streams=1)))
+        split = np.stack(list(r.render(seq, streams=1)))    # split over two threads
         assert r._chain is not None
     finally:
         torch.set_num_threads(before)
-    assert split.shape == plain.shape == (9, SIZE, SIZE, 3)
-    diff = np.abs(split.astype(int) - plain)
-    assert diff[:3].max() <= 1 and diff.mean() < 0.5         # the same frames, up to rounding (a random
-                                                             # net lets it grow over the chain)
+    assert split.shape == one.shape == plain.shape == (9, SIZE, SIZE, 3)
+    np.testing.assert_array_equal(one, plain)
+    diff = np.abs(split.astype(int) - plain)   # the same frames up to rounding (a random net lets it grow)
+    assert diff[:3].max() <= 1 and diff.mean() < 0.5
 
 
 def test_fine_skip_is_carried_over_at_zero_and_then_trains(tmp_path):
