@@ -148,7 +148,8 @@ def main(argv=None) -> int:
                   f"{2 * macs / dt / 1e9:.1f} | {q} |", flush=True)
         if dtype == torch.float32 and args.threads >= 2 and SplitChain.supports(cfg):
             dt, outs = time_split_chain(r, args.size, args.frames)
-            print(f"| fp32 | channels_last, split chain on 2 threads (`render`, streams=1) | {1000 * dt:.1f} | "
+            used = "`render` uses it for streams=1" if SplitChain.pays_off(cfg) else "`render` does not use it here"
+            print(f"| fp32 | channels_last, split chain on 2 threads ({used}) | {1000 * dt:.1f} | "
                   f"{1 / dt:.1f} | {2 * macs / dt / 1e9:.1f} | {psnr(outs, ref):.1f} |", flush=True)
     if args.streams:
         stream_table(r, args.size, max(args.frames, 240), args.threads)

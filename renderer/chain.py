@@ -72,6 +72,14 @@ class SplitChain:
     def supports(cfg: GeneratorConfig) -> bool:
         return cfg.local_enhancer and cfg.temporal
 
+    @staticmethod
+    def pays_off(cfg: GeneratorConfig) -> bool:
+        """Whether moving the label part off the chain is worth a second thread: it must be
+        most of the input convs' input. Measured here: the default dancer (15 label + texture
+        channels against 3) 27.3 fps split against 24.3 on 2 intra-op threads; the rgb
+        `fast` one (3 against 3) 31.6 against 38.0."""
+        return cfg.label_channels + cfg.texture_channels >= 2 * cfg.output_channels
+
     def label_part(self, label: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The input convs' label + texture part: (full resolution, half resolution)."""
         x = label if self.texture is None else torch.cat([label, self.texture.sample(label)], 1)

@@ -152,7 +152,7 @@ class Renderer:
         blank previous frame every time (EDN off), for comparison.
 
         One chain (``streams=1``, or a dance of at most ``chunk`` frames) of a local-enhancer
-        model on a CPU with two or more threads runs split over two threads
+        model with a rich label map on a CPU with two or more threads runs split over two threads
         (``renderer.chain.SplitChain``: the label part of the input convs and the global
         generator beside the full-resolution branch); elsewhere frame by frame.
 
@@ -180,8 +180,10 @@ class Renderer:
 
     def _split_chain(self) -> SplitChain | None:
         """The two-thread single chain (``renderer.chain``), where it helps: a CPU with two or
-        more threads and a temporal local-enhancer model."""
-        if self.device.type != "cpu" or torch.get_num_threads() < 2 or not SplitChain.supports(self.config.generator):
+        more threads and a temporal local-enhancer model whose input is mostly label map."""
+        cfg = self.config.generator
+        if (self.device.type != "cpu" or torch.get_num_threads() < 2 or not SplitChain.supports(cfg)
+                or not SplitChain.pays_off(cfg)):
             return None
         if self._chain is None:
             self._chain = SplitChain(self.generator, self.config.generator)

@@ -76,6 +76,8 @@ def test_split_chain_makes_the_plain_networks_frames(kw, smoothing):
 
 def test_split_chain_needs_a_temporal_local_enhancer():
     assert not SplitChain.supports(GeneratorConfig(local_enhancer=False))
+    assert not SplitChain.pays_off(GeneratorConfig(local_enhancer=True))          # rgb: little to move off
+    assert SplitChain.pays_off(GeneratorConfig(local_enhancer=True, label_channels=11, texture_channels=4))
     g, cfg = _model(local_enhancer=False)
     with pytest.raises(ValueError, match="local-enhancer"):
         SplitChain(g, cfg)
@@ -99,8 +101,9 @@ def test_split_chain_raises_a_failure_in_the_caller_and_stops_when_left():
 
 
 def test_renderer_uses_the_split_chain_on_two_threads(tmp_path):
-    rcfg = RendererConfig(GeneratorConfig(**TINY), size=SIZE, label_mode="rgb")
-    g, _ = _model()
+    rcfg = RendererConfig(GeneratorConfig(**TINY, label_channels=label_channels("fields")), size=SIZE,
+                          label_mode="fields")
+    g, _ = _model(label_channels=label_channels("fields"))
     path = tmp_path / "le.safetensors"
     save_weights(path, g.state_dict(), KIND, rcfg.to_dict(),
                  extra={"dancer": {"pose_stats": PoseStats.of(dance(10, SIZE)).to_dict()}})
