@@ -4,10 +4,10 @@ Each frame waits for the one before it, and a chain of 8-16-channel convs does n
 cores busy with intra-op threads (here 2 threads do a frame in ~0.7x the time of one). But the
 first convs are linear in their input, and most of that input (the label map and the body
 texture, 15 of 18 channels for the default dancer) does not depend on the previous frame. So
-``SplitChain`` splits each input conv in two: the label part of frame t+1 (and the label map
-itself) is made on a helper thread while the main thread still finishes frame t, and the global
-generator runs on the helper beside the full-resolution branch. Only the previous-frame part
-of the input convs stays on the chain's critical path. Each thread runs one intra-op thread, so
+``SplitChain`` splits each input conv in two: the label part of frame t+1 is made on a helper
+thread while the main thread still finishes frame t, and the global generator runs on the
+helper beside the full-resolution branch (the main thread draws the label maps meanwhile).
+Only the previous-frame part of the input convs stays on the chain's critical path. Each thread runs one intra-op thread, so
 no idle OpenMP team spins on a core the other thread needs. The frames are the plain network's
 up to float rounding (``tests/test_renderer_chain.py``).
 """
@@ -114,8 +114,8 @@ def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, 
     """Frames 0..n-1 as (1, 3, S, S) fp32 tensors in [-1, 1], each made from the one before
     (``smoothing``) or from a blank frame. ``labels(t)`` gives frame t's label map; it is
     called on the main chain thread, ``LABELS_AHEAD`` frames ahead, in the time the global
-    generator runs on the helper (that balances the two threads). ``context()`` is entered in both threads (inference mode and
-    autocast are per thread in torch)."""
+    generator runs on the helper (that balances the two threads). ``context()`` is entered in
+    both threads (inference mode and autocast are per thread in torch)."""
     stop = threading.Event()
     failures: list[BaseException] = []
     previous_frames: queue.Queue = queue.Queue(maxsize=2)   # main -> helper, for the global generator
