@@ -77,8 +77,10 @@ class SplitChain:
         """Whether moving the label part off the chain is worth a second thread: it must be
         most of the input convs' input. Measured here: the default dancer (15 label + texture
         channels against 3) 27.3 fps split against 24.3 on 2 intra-op threads; the rgb
-        `fast` one (3 against 3) 31.6 against 38.0."""
-        return cfg.label_channels + cfg.texture_channels >= 2 * cfg.output_channels
+        `fast` one (3 against 3) 31.6 against 38.0. A factorised input conv (``input_rank``)
+        is folded back to full for the split, which costs more than the split saves (network:
+        27.6 against 31.9 fps for the rank-8 default)."""
+        return cfg.label_channels + cfg.texture_channels >= 2 * cfg.output_channels and not cfg.input_rank
 
     def label_part(self, label: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The input convs' label + texture part: (full resolution, half resolution)."""

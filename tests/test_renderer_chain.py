@@ -78,6 +78,8 @@ def test_split_chain_needs_a_temporal_local_enhancer():
     assert not SplitChain.supports(GeneratorConfig(local_enhancer=False))
     assert not SplitChain.pays_off(GeneratorConfig(local_enhancer=True))          # rgb: little to move off
     assert SplitChain.pays_off(GeneratorConfig(local_enhancer=True, label_channels=11, texture_channels=4))
+    assert not SplitChain.pays_off(GeneratorConfig(local_enhancer=True, label_channels=11, texture_channels=4,
+                                                   input_rank=8))   # folded back to full: slower
     g, cfg = _model(local_enhancer=False)
     with pytest.raises(ValueError, match="local-enhancer"):
         SplitChain(g, cfg)
