@@ -186,13 +186,15 @@ class Renderer:
                 or not SplitChain.pays_off(cfg)):
             return None
         if self._chain is None:
-            self._chain = SplitChain(self.generator, self.config.generator)
+            self._chain = SplitChain(self.generator, cfg)
         return self._chain
+
+    def _autocast(self) -> torch.autocast:
+        return torch.autocast(self.device.type, dtype=self.dtype, enabled=self.dtype != torch.float32)
 
     @contextmanager
     def _inference(self) -> Iterator[None]:
-        with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.dtype,
-                                                    enabled=self.dtype != torch.float32):
+        with torch.inference_mode(), self._autocast():
             yield
 
     def _label_at(self, poses: PoseSequence, t: int) -> torch.Tensor:
@@ -201,9 +203,8 @@ class Renderer:
 
     def _step(self, labels: torch.Tensor, previous: torch.Tensor | None) -> torch.Tensor:
         """The generator on (N, C, S, S) labels and the previous frames (None: blank), as fp32."""
-        autocast = torch.autocast(self.device.type, dtype=self.dtype, enabled=self.dtype != torch.float32)
         lab = labels.to(self.device).contiguous(memory_format=torch.channels_last)
-        with autocast:
+        with self._autocast():
             return self.generator(generator_input(lab, previous, self.config.generator)).float()
 
     def _render_span(self, poses: PoseSequence, start: int, stop: int, smoothing: bool,
@@ -211,7 +212,7 @@ class Renderer:
         """Frames start..stop-1 of one chain, first settling over ``warmup`` earlier frames."""
         previous = None
         for t in range(max(0, start - warmup), stop):
-            out = self._step(self.label(poses.keypoints[t], poses.confidence[t], poses.size), previous).clamp_(-1, 1)
+            out = self._step(self._label_at(poses, t), previous).clamp_(-1, 1)
             previous = out if smoothing else None
             if t >= start:
                 yield to_uint8(out[0])

@@ -214,6 +214,13 @@ def freeze(gen: torch.nn.Module, names: tuple[str, ...]) -> int:
     return len(chosen)
 
 
+def set_given(gcfg: GeneratorConfig, **options) -> None:
+    """Set the options given on the command line (None: keep the config's)."""
+    for name, value in options.items():
+        if value is not None:
+            setattr(gcfg, name, value)
+
+
 def load_init(path: str | Path, grow: bool = False, label_mode: str | None = None,
               composite: bool | None = None, texture_channels: int | None = None,
               input_rank: int | None = None, fine_skip: bool | None = None) -> tuple[torch.nn.Module, RendererConfig]:
@@ -247,12 +254,8 @@ def load_init(path: str | Path, grow: bool = False, label_mode: str | None = Non
         rcfg.label_mode = label_mode
         rcfg.generator.label_channels = label_channels(label_mode)
     if composite is not None:
-        rcfg.generator.composite = composite
         rcfg.generator.background_size = rcfg.size
-    if texture_channels is not None:
-        rcfg.generator.texture_channels = texture_channels
-    if fine_skip is not None:
-        rcfg.generator.fine_skip = fine_skip
+    set_given(rcfg.generator, composite=composite, texture_channels=texture_channels, fine_skip=fine_skip)
     try:
         gen = build_generator(rcfg.generator)
     except ValueError as err:
@@ -415,14 +418,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
     else:
         label_mode = label_mode or "rgb"
         cfg.generator.label_channels = label_channels(label_mode)
-        if composite is not None:
-            cfg.generator.composite = composite
-        if texture_channels is not None:
-            cfg.generator.texture_channels = texture_channels
-        if input_rank is not None:
-            cfg.generator.input_rank = input_rank
-        if fine_skip is not None:
-            cfg.generator.fine_skip = fine_skip
+        set_given(cfg.generator, composite=composite, texture_channels=texture_channels,
+                  input_rank=input_rank, fine_skip=fine_skip)
         cfg.generator.background_size = cfg.size
         try:
             gen = build_generator(cfg.generator)
