@@ -14,7 +14,7 @@ from generator.constants import BEAT, FPS, SAMPLE_RATE
 from generator.mocap import from_ballroom_mocap, mocap_to_joints3d
 from generator.poses import PoseSequence
 from generator.skeleton import DERIVED_CONFIDENCE, J, from_coco17
-from train.datasets import (DanceClip, RestrictedUnpickler, ballroom_index, load_aist, load_ballroom,
+from train.datasets import (DanceClip, ballroom_index, load_aist, load_ballroom,
                             load_openpose_folder, safe_unpickle, stratified_split)
 from train.windows import Augment, ClipWindows, make_toy_clips, mirror_normalized, warp_window
 
@@ -222,7 +222,6 @@ def test_restricted_unpickler_reads_numpy_of_any_protocol():
     # numpy 1.x pickles name numpy.core, not numpy._core
     old = pickle.dumps(data, protocol=2).replace(b"numpy._core.multiarray", b"numpy.core.multiarray")
     np.testing.assert_array_equal(safe_unpickle(old)["keypoints2d"], data["keypoints2d"])
-    assert issubclass(RestrictedUnpickler, pickle.Unpickler)
 
 
 # --- OpenPose JSON + audio folders ---------------------------------------------------------

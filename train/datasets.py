@@ -4,7 +4,6 @@ folders). Fixed-length training windows with augmentation live in ``train.window
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 import pickle
@@ -20,6 +19,8 @@ from generator.errors import InputError
 from generator.mocap import NOMINAL_FPS, from_ballroom_mocap
 from generator.music import load_features, load_music, music_features, music_from_array
 from generator.poses import PoseSequence
+
+from . import pkl_reader
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".m4a", ".aac")
 MIN_CLIP_FRAMES = FPS  # shorter clips (after alignment) are of no use for training
@@ -252,33 +253,24 @@ AIST_GENRES = {"BR": "breaking", "PO": "popping", "LO": "locking", "MH": "middle
                "JS": "street_jazz", "JB": "ballet_jazz"}
 _AIST_NAME = re.compile(r"g([A-Z]{2})_s[A-Za-z]+_c[A-Za-z0-9]+_d\d+_(m[A-Z]{2}\d+)_ch\d+")
 
-# Only what numpy arrays and scalars need to be rebuilt; numpy 1.x pickles name numpy.core.
-_PICKLE_ALLOWED = {
-    ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
-    ("numpy._core.numeric", "_frombuffer"), ("numpy", "ndarray"), ("numpy", "dtype"),
-    ("_codecs", "encode"),
-}
-
-
-class RestrictedUnpickler(pickle.Unpickler):
-    """Unpickles plain containers and numpy arrays only; any other global is refused."""
-
-    def find_class(self, module: str, name: str):
-        if module.startswith("numpy.core"):
-            module = "numpy._core" + module[len("numpy.core"):]
-        if (module, name) not in _PICKLE_ALLOWED and not (module == "numpy" and name.startswith("dtypes")):
-            raise pickle.UnpicklingError(f"refusing to unpickle {module}.{name}: only numpy arrays are allowed")
-        return super().find_class(module, name)
+MAX_PKL_BYTES = 256 << 20   # an AIST++ keypoints2d file is a few MB
 
 
 def safe_unpickle(data: bytes):
-    return RestrictedUnpickler(io.BytesIO(data), encoding="latin1").load()
+    """A dict of numpy arrays from pickle bytes, read by ``train.pkl_reader`` (no pickle
+    machinery: only the opcodes and exact numpy names such a dict needs; all else refused)."""
+    return pkl_reader.loads(data)
 
 
 def _aist_keypoints(path: Path) -> np.ndarray:
     try:
+        if path.stat().st_size > MAX_PKL_BYTES:
+            raise InputError(path, f"AIST++ pickle is larger than {MAX_PKL_BYTES >> 20} MB")
         obj = safe_unpickle(path.read_bytes())
-        kp = np.asarray(obj["keypoints2d"], np.float32)
+        kp = obj["keypoints2d"]
+        if not isinstance(kp, np.ndarray) or kp.dtype.kind not in "iuf":
+            raise TypeError(f"keypoints2d is a {type(kp).__name__}, not a numeric array")
+        kp = kp.astype(np.float32)
     except (OSError, pickle.UnpicklingError, KeyError, TypeError, ValueError, EOFError,
             AttributeError, IndexError, LookupError, RecursionError) as err:
         raise InputError(path, f"not an AIST++ keypoints2d pickle ({type(err).__name__}: {err})") from None
