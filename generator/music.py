@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +41,10 @@ class Music:
     sample_rate: int = SAMPLE_RATE
     source: str = "<array>"
     gain: float = 1.0          # factor applied by the loudness normalisation
+    channels: int = 1          # of the decoded file (at most 2): the video's sound track keeps them
+    source_rate: int = SAMPLE_RATE   # the file's own sample rate
+    notes: tuple = ()          # what the decoder had to say (a truncated file), one line each
+    stamp: tuple | None = None       # (size, mtime_ns) of the file when decoded
 
     @property
     def duration(self) -> float:
@@ -48,6 +53,24 @@ class Music:
     def n_frames(self, fps: float = FPS) -> int:
         """Number of video frames of this song: the video is exactly as long as the music."""
         return max(1, int(round(self.duration * fps)))
+
+    def original_audio(self) -> "AudioSource | None":
+        """The file's own channels at its own rate, decoded again block by block (so that a long
+        song is not held twice), or None where there is no file or it changed since it was read."""
+        if self.stamp is None:
+            return None
+        path = Path(self.source)
+        try:
+            if _stamp(path) != self.stamp:
+                return None
+            return open_audio(path)
+        except (OSError, InputError):
+            return None
+
+
+def _stamp(path: Path) -> tuple:
+    st = path.stat()
+    return st.st_size, st.st_mtime_ns
 
 
 @contextlib.contextmanager
@@ -90,62 +113,152 @@ class _SampleBuffer:
         return self.data[: self.n]
 
 
-def _decode_soundfile(path: Path) -> np.ndarray | None:
-    with _quiet_stderr():
-        return _decode_soundfile_loud(path)
+# A file that decodes this much shorter than its header declares is truncated (a complete
+# file differs by an encoder's padding, a few ms).
+TRUNCATION_SECONDS = 0.1
+TRUNCATION_FRACTION = 0.01
 
 
-def _decode_soundfile_loud(path: Path) -> np.ndarray | None:
+class AudioSource:
+    """An opened audio file: ``rate``, ``channels`` (at most 2; more are cut to the first two),
+    ``declared_frames`` (the header's length, 0 if unknown). Iterating yields float32 blocks
+    of shape (n, channels) at ``rate``, each valid until the next is read. After iterating,
+    ``decoded_frames`` and ``notes`` say what was really there."""
+
+    def __init__(self, path: Path, rate: int, channels: int, declared_frames: int, blocks, close):
+        self.path, self.rate, self.channels = path, int(rate), int(channels)
+        self.declared_frames = int(declared_frames)
+        self.decoded_frames = 0
+        self.notes: list[str] = []
+        self._blocks, self._close = blocks, close
+
+    def __iter__(self):
+        for block in self._blocks:
+            self.decoded_frames += len(block)
+            yield block
+        self._check_length()
+
+    def _check_length(self) -> None:
+        got, want = self.decoded_frames, self.declared_frames
+        if want and want - got > max(TRUNCATION_SECONDS * self.rate, TRUNCATION_FRACTION * want):
+            self.note(f"audio is truncated: {got / self.rate:.2f} s decode of the {want / self.rate:.2f} s "
+                      f"its header declares; using the {got / self.rate:.2f} s there are")
+
+    def note(self, text: str) -> None:
+        if text not in self.notes:
+            self.notes.append(text)
+            # One line on stderr where nobody configured logging (logging's last-resort handler).
+            logging.getLogger("dance2video").warning("%s: %s", self.path, text)
+
+    def close(self) -> None:
+        self._close()
+
+    def __enter__(self) -> "AudioSource":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _open_soundfile(path: Path) -> AudioSource | None:
     import soundfile as sf
-    import soxr
-    try:
-        info = sf.info(str(path))
-    except (sf.LibsndfileError, RuntimeError, TypeError):
+    with _quiet_stderr():
+        try:
+            f = sf.SoundFile(str(path))
+        except (sf.LibsndfileError, RuntimeError, TypeError):
+            return None
+    if f.frames <= 0 or f.samplerate <= 0:
+        f.close()
         return None
-    if info.frames == 0 or info.samplerate <= 0:
-        return None
-    stream = soxr.ResampleStream(info.samplerate, SAMPLE_RATE, 1, dtype="float32") \
-        if info.samplerate != SAMPLE_RATE else None
-    buf = _SampleBuffer(info.frames * SAMPLE_RATE / info.samplerate + SAMPLE_RATE)
-    try:
-        for block in sf.blocks(str(path), blocksize=1 << 16, dtype="float32", always_2d=True):
-            mono = block.mean(axis=1, dtype=np.float32)
-            buf.append(stream.resample_chunk(mono) if stream is not None else mono)
-        if stream is not None:
-            buf.append(stream.resample_chunk(np.zeros(0, np.float32), last=True))
-    except (sf.LibsndfileError, RuntimeError) as err:
-        raise InputError(path, f"audio file is damaged ({err})") from None
-    return buf.result()
+    channels = min(f.channels, 2)
+
+    def blocks():
+        # Not sf.blocks(): it reuses its buffer and, when the file is shorter than its header
+        # says, yields whole blocks anyway, padding with stale samples. read(out=) returns a
+        # view of the frames really read.
+        out = np.empty((1 << 16, f.channels), np.float32)
+        while True:
+            try:
+                with _quiet_stderr():
+                    got = f.read(out=out)
+            except (sf.LibsndfileError, RuntimeError) as err:
+                raise InputError(path, f"audio file is damaged ({err})") from None
+            if len(got) == 0:
+                return
+            yield got[:, :channels]
+
+    return AudioSource(path, f.samplerate, channels, f.frames, blocks(), f.close)
 
 
-def _decode_pyav(path: Path) -> np.ndarray:
+def _open_pyav(path: Path) -> AudioSource:
     import av
     try:
         container = av.open(str(path))
     except (av.error.FFmpegError, OSError, ValueError, UnicodeDecodeError) as err:
         raise InputError(path, f"not a readable audio file ({err.__class__.__name__})") from None
-    with container:
+    try:
         if not container.streams.audio:
             raise InputError(path, "file has no audio stream")
-        seconds = float(container.duration or 0) / 1e6  # container duration is in microseconds
-        buf = _SampleBuffer(min(seconds, 24 * 3600) * SAMPLE_RATE + SAMPLE_RATE)
-        resampler = av.AudioResampler(format="flt", layout="mono", rate=SAMPLE_RATE)
+        stream = container.streams.audio[0]
+        rate = int(stream.codec_context.sample_rate or stream.rate or 0)
+        if rate <= 0:
+            raise InputError(path, "audio stream has no sample rate")
+        channels = 1 if (stream.codec_context.channels or 1) == 1 else 2
+        if stream.duration is not None and stream.time_base is not None:
+            seconds = float(stream.duration * stream.time_base)
+        else:
+            seconds = float(container.duration or 0) / 1e6   # container duration is in microseconds
+        declared = int(min(max(seconds, 0.0), 24 * 3600) * rate)
+    except BaseException:
+        container.close()
+        raise
+
+    def blocks():
+        # Packed float at the stream's own rate; more than two channels are mixed to stereo.
+        resampler = av.AudioResampler(format="flt", layout="mono" if channels == 1 else "stereo", rate=rate)
         try:
-            for frame in container.decode(audio=0):
+            for frame in container.decode(stream):
                 for out in resampler.resample(frame):
-                    buf.append(out.to_ndarray())
+                    yield out.to_ndarray().reshape(-1, channels)
             for out in resampler.resample(None):
-                buf.append(out.to_ndarray())
+                yield out.to_ndarray().reshape(-1, channels)
         except (av.error.FFmpegError, ValueError) as err:
-            if buf.n == 0:
+            if source.decoded_frames == 0:
                 raise InputError(path, f"audio stream cannot be decoded ({err.__class__.__name__})") from None
+            source.note(f"audio stream is damaged after {source.decoded_frames / rate:.2f} s "
+                        f"({err.__class__.__name__}); using the part before it")
+
+    source = AudioSource(path, rate, channels, declared, blocks(), container.close)
+    return source
+
+
+def open_audio(path: str | os.PathLike) -> AudioSource:
+    """Open any common audio file (or a video's sound track) for block-wise decoding:
+    libsndfile where it reads the file, FFmpeg (PyAV) otherwise. ``InputError`` if neither can."""
+    path = Path(path)
+    return _open_soundfile(path) or _open_pyav(path)
+
+
+def _decode_mono(source: AudioSource) -> np.ndarray:
+    """The source mixed to mono and resampled to SAMPLE_RATE, streamed into one buffer."""
+    import soxr
+    stream = soxr.ResampleStream(source.rate, SAMPLE_RATE, 1, dtype="float32") \
+        if source.rate != SAMPLE_RATE else None
+    buf = _SampleBuffer(source.declared_frames * SAMPLE_RATE / source.rate + SAMPLE_RATE)
+    for block in source:
+        mono = block.mean(axis=1, dtype=np.float32)
+        buf.append(stream.resample_chunk(mono) if stream is not None else mono)
+    if stream is not None:
+        buf.append(stream.resample_chunk(np.zeros(0, np.float32), last=True))
     return buf.result()
 
 
 def load_music(path: str | os.PathLike, min_seconds: float = MIN_SECONDS) -> Music:
     """Decode any common audio (wav, flac, ogg, mp3, m4a/aac, or a video's sound track) to
     mono ``SAMPLE_RATE`` float32, RMS-normalised. Raises ``InputError`` for unreadable,
-    empty, NaN, silent or too-short audio."""
+    empty, NaN, silent or too-short audio. A file shorter than its header declares (cut
+    off) is decoded as far as it goes and says so in ``Music.notes`` and on the
+    ``dance2video`` logger; nothing is ever repeated to fill the gap."""
     path = Path(path)
     if path.is_dir():
         raise InputError(path, "is a folder, not an audio file")
@@ -153,10 +266,13 @@ def load_music(path: str | os.PathLike, min_seconds: float = MIN_SECONDS) -> Mus
         raise InputError(path, "audio file not found")
     if path.stat().st_size == 0:
         raise InputError(path, "audio file is empty (0 bytes)")
-    y = _decode_soundfile(path)
-    if y is None:
-        y = _decode_pyav(path)
-    return _normalised(y, source=str(path), min_seconds=min_seconds)
+    stamp = _stamp(path)
+    with open_audio(path) as source:
+        y = _decode_mono(source)
+    music = _normalised(y, source=str(path), min_seconds=min_seconds)
+    music.channels, music.source_rate = source.channels, source.rate
+    music.notes, music.stamp = tuple(source.notes), stamp
+    return music
 
 
 def music_from_array(samples: np.ndarray, sample_rate: int, source: str = "<array>",

@@ -13,15 +13,21 @@ import numpy as np
 from generator.errors import InputError, atomic_path
 from generator.music import Music
 
-AUDIO_RATE = 44100
+AUDIO_RATE = 44100         # the sound track's rate where the song's own is not an AAC rate
+AAC_RATES = (96000, 88200, 64000, 48000, 44100, 32000, 24000, 22050, 16000, 12000, 11025, 8000)
+_BLOCK = 1024              # AAC frame size
 
 
 class VideoWriter:
     """``with VideoWriter("out.mp4", fps=30, size=(256, 256), music=m) as w: w.write(rgb)``
 
     Frames are encoded as they come (memory flat in length). With ``music`` the sound track
-    is encoded at the end, cut or padded to exactly the video's length. The file appears
-    under its name only when the ``with`` block ends without error.
+    is encoded at the end, cut or padded to exactly the video's length: the song's file
+    decoded again with its own channels (mono or stereo) and sample rate (where AAC has
+    it, else 44.1 kHz); a song given as an array, or whose file is gone, uses the mono
+    samples the dance was made from. The file appears under its name only when the
+    ``with`` block ends without error; it is written with the index first (faststart) so
+    that a browser can play it while it loads.
     """
 
     def __init__(self, path: str | os.PathLike, fps: float, size: tuple[int, int],
@@ -32,22 +38,32 @@ class VideoWriter:
         self.music = music
         self.crf, self.preset = crf, preset
         self.frames = 0
+        self._source = None
 
     def __enter__(self) -> "VideoWriter":
         import av
         self._atomic = atomic_path(self.path, suffix=".mp4")
         self._tmp = self._atomic.__enter__()
         try:
-            self._container = av.open(str(self._tmp), mode="w", format="mp4")
+            self._container = av.open(str(self._tmp), mode="w", format="mp4",
+                                      options={"movflags": "+faststart"})
             self._video = self._container.add_stream("libx264", rate=self.fps)
             self._video.width, self._video.height = self.width, self.height
             self._video.pix_fmt = "yuv420p"
             self._video.options = {"crf": str(self.crf), "preset": self.preset}
             self._video.thread_count = 1
             if self.music is not None:
-                self._audio = self._container.add_stream("aac", rate=AUDIO_RATE)
-                self._audio.layout = "mono"
+                self._source = self.music.original_audio()
+                if self._source is not None:    # its notes were told when the song was loaded
+                    self._source.notes = list(self.music.notes)
+                channels = self._source.channels if self._source is not None else 1
+                rate = self._source.rate if self._source is not None else AUDIO_RATE
+                self.audio_rate = rate if rate in AAC_RATES else AUDIO_RATE
+                self.audio_layout = "mono" if channels == 1 else "stereo"
+                self._audio = self._container.add_stream("aac", rate=self.audio_rate)
+                self._audio.layout = self.audio_layout
         except Exception:
+            self._close_source()
             self._atomic.__exit__(*sys.exc_info())
             raise
         return self
@@ -60,41 +76,59 @@ class VideoWriter:
             self._container.mux(packet)
         self.frames += 1
 
-    def _write_audio(self) -> None:
-        """The song at AUDIO_RATE, cut or padded to the video's length, streamed in blocks
-        (memory flat in song length), at its original loudness (peak-limited to 1)."""
-        import av
-        import soxr
-        n = int(round(self.frames / float(self.fps) * AUDIO_RATE))
+    def _mono_blocks(self):
+        """The analysed mono samples at the song's original loudness (peak-limited to 1)."""
         src = self.music.samples
-        scale = 1.0 / max(self.music.gain, 1e-12)   # the song as it was, not the analysis loudness
+        scale = 1.0 / max(self.music.gain, 1e-12)
         peak = max((float(np.abs(src[i:i + (1 << 20)]).max()) for i in range(0, len(src), 1 << 20)), default=0.0)
         if peak * scale > 1.0:
             scale = 1.0 / peak
-        stream = soxr.ResampleStream(self.music.sample_rate, AUDIO_RATE, 1, dtype="float32")
-        pending = np.zeros(0, np.float32)
-        written, pos, block = 0, 0, 1024
-        ended = False
+        for i in range(0, len(src), 1 << 16):
+            yield src[i:i + (1 << 16), None] * np.float32(scale)
+
+    def _write_audio(self) -> None:
+        """The song at ``audio_rate``, cut or padded to the video's length, streamed in blocks
+        (memory flat in song length)."""
+        import av
+        import soxr
+        if self._source is not None:
+            blocks, in_rate, channels = iter(self._source), self._source.rate, self._source.channels
+        else:
+            blocks, in_rate, channels = self._mono_blocks(), self.music.sample_rate, 1
+        n = int(round(self.frames / float(self.fps) * self.audio_rate))
+        stream = soxr.ResampleStream(in_rate, self.audio_rate, channels, dtype="float32") \
+            if in_rate != self.audio_rate else None
+        pending = np.zeros((0, channels), np.float32)
+        written, ended = 0, False
         while written < n:
-            if len(pending) < block:
+            if len(pending) < _BLOCK:
                 if ended:                              # the song ended: pad with silence
-                    pending = np.pad(pending, (0, block - len(pending)))
+                    pending = np.concatenate([pending, np.zeros((_BLOCK - len(pending), channels), np.float32)])
                 else:
-                    chunk = src[pos: pos + (1 << 16)]
-                    pos += len(chunk)
-                    ended = pos >= len(src)
-                    out = stream.resample_chunk(np.ascontiguousarray(chunk, np.float32), last=ended)
-                    pending = np.concatenate([pending, np.clip(out * np.float32(scale), -1.0, 1.0)])
-            take = pending[: min(block, n - written)]
+                    chunk = next(blocks, None)
+                    ended = chunk is None
+                    chunk = np.zeros((0, channels), np.float32) if ended else np.ascontiguousarray(chunk, np.float32)
+                    if stream is not None:
+                        chunk = stream.resample_chunk(chunk, last=ended).reshape(-1, channels)
+                    pending = np.concatenate([pending, np.clip(chunk, -1.0, 1.0)])
+                    continue
+            take = pending[: min(_BLOCK, n - written)]
             pending = pending[len(take):]
-            frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(take[None, :]), format="flt", layout="mono")
-            frame.sample_rate = AUDIO_RATE
+            # Packed float: one row of interleaved samples.
+            frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(take.reshape(1, -1)), format="flt",
+                                               layout=self.audio_layout)
+            frame.sample_rate = self.audio_rate
             frame.pts = written
             for packet in self._audio.encode(frame):
                 self._container.mux(packet)
             written += len(take)
         for packet in self._audio.encode(None):
             self._container.mux(packet)
+
+    def _close_source(self) -> None:
+        if self._source is not None:
+            self._source.close()
+            self._source = None
 
     def __exit__(self, exc_type, exc, tb):
         try:
@@ -103,9 +137,11 @@ class VideoWriter:
                     self._container.mux(packet)
                 if self.music is not None:
                     self._write_audio()
+            self._close_source()
             self._container.close()
         except BaseException:
             # Finishing failed: close what we can and let atomic_path remove the temporary.
+            self._close_source()
             try:
                 self._container.close()
             except Exception:

@@ -222,3 +222,29 @@ def test_mfcc_columns_vary_with_timbre():
     a = music_features(music_from_array(tone(220, 1.5), SR))[:, MFCC]
     b = music_features(music_from_array(np.random.default_rng(0).normal(0, 0.1, int(1.5 * SR)), SR))[:, MFCC]
     assert np.linalg.norm(a.mean(0) - b.mean(0)) > 10
+
+
+def test_truncated_mp3_decodes_what_is_there_and_says_so(tmp_path, caplog):
+    """Half of an mp3 whose header (Xing) declares 5 s: libsndfile's short reads must not be
+    padded with stale samples (soundfile.blocks did: 5.0 s with repeated audio)."""
+    import soundfile as sf
+    sr = 22050
+    t = np.arange(5 * sr) / sr
+    chirp = (0.3 * np.sin(2 * np.pi * (200 * t + 80 * t ** 2))).astype(np.float32)   # 200 -> 1000 Hz
+    whole = tmp_path / "whole.mp3"
+    sf.write(str(whole), np.stack([chirp, chirp], 1), sr, format="MP3")
+    data = whole.read_bytes()
+    cut = tmp_path / "cut.mp3"
+    cut.write_bytes(data[: len(data) // 2])
+    assert sf.info(str(cut)).duration == pytest.approx(5.0, abs=0.05)   # the header still says 5 s
+    full = load_music(whole)
+    assert full.duration == pytest.approx(5.0, abs=0.05) and full.notes == ()
+    with caplog.at_level("WARNING", logger="dance2video"):
+        m = load_music(cut)
+    assert 2.0 < m.duration < 2.8
+    assert len(m.notes) == 1 and "truncated" in m.notes[0] and "5.00 s" in m.notes[0]
+    assert any("truncated" in r.getMessage() and str(cut) in r.getMessage() for r in caplog.records)
+    # What is there is the song's start, sample for sample as the whole file decodes it.
+    n = len(m.samples) - sr // 4
+    a, b = m.samples[:n] / m.gain, full.samples[:n] / full.gain
+    assert np.abs(a - b).max() < 1e-3
