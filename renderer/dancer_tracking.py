@@ -127,7 +127,8 @@ class DancerTracker:
         self.appearance = torso_histogram(seed_frame, seed)
         self.others: list[Person] = []  # people recently mistaken for the dancer, painted out
         self.others_age = 0
-        self.stats = {"painted_out_retries": 0, "rejected": 0, "whole_frame_searches": 0, "reacquired": 0}
+        self.stats = {"painted_out_retries": 0, "rejected": 0, "whole_frame_searches": 0, "reacquired": 0,
+                      "second_chance": 0, "sides_unswapped": 0}
 
     def _accept(self, frame: np.ndarray, people: list[Person], whole_frame: bool) -> Person | None:
         allowed = min(self.cfg.max_jump * (1 + self.missing), 1.5)
@@ -144,6 +145,29 @@ class DancerTracker:
             if score < best_score:
                 best, best_score = p, score
         return best
+
+    def _second_chance(self, frame: np.ndarray, index: int, box) -> Person | None:
+        """Mirrored, still-image, wider and tighter crops (``PoseBackend.second_chance``), each
+        held to the same motion and colour checks: the frames a dancer is lost in are the
+        spins and fast turns that make a dance."""
+        for people in self.backend.second_chance(frame, index, box, self._avoid()):
+            found = self._accept(frame, people, whole_frame=False)
+            if found is not None:
+                self.stats["second_chance"] += 1
+                return found
+        return None
+
+    def _unswap(self, p: Person) -> Person:
+        """The detector's left and right flip in back views; between two frames a real swap is
+        far rarer, so a pose that continues the last one much better with its sides exchanged
+        has them exchanged."""
+        from generator.skeleton import MIRROR
+        mirrored = Person(p.keypoints[list(MIRROR)], p.confidence[list(MIRROR)], p.mask, p.mask_box)
+        d, d_swap = (pose_distance(q, self.last, self.cfg.min_confidence) for q in (p, mirrored))
+        if d > 0.05 and d_swap < 0.5 * d:
+            self.stats["sides_unswapped"] += 1
+            return mirrored
+        return p
 
     def _avoid(self) -> Avoid | None:
         """The people recently mistaken for the dancer (grown as they age, since they move)."""
@@ -165,16 +189,22 @@ class DancerTracker:
                 self.others, self.others_age = people, 0
                 people = self.backend.detect_in(frame, index, search, self._avoid())
                 found = self._accept(frame, people, whole_frame=False)
+            if found is None:
+                found = self._second_chance(frame, index, search)
             self.others_age += 1
         else:
             self.stats["whole_frame_searches"] += 1
             self.backend.reset_tracking()
             found = self._accept(frame, self.backend.detect(frame, index), whole_frame=True)
+            if found is None:  # the whole frame failed too: harder looks around where they were
+                box = pose_box(self.last.keypoints, self.last.confidence, cfg.min_confidence)
+                found = self._second_chance(frame, index, square_around(box, 2 * cfg.search_scale))
             if found is not None:
                 self.stats["reacquired"] += 1
         if found is None:
             self.missing += 1
             return None
+        found = self._unswap(found)
         hist = torso_histogram(frame, found)
         if hist is not None and self.appearance is not None and self.missing == 0:
             self.appearance = (0.9 * self.appearance + 0.1 * hist).astype(np.float32)
@@ -220,6 +250,25 @@ def label_frames(found: np.ndarray, cf: np.ndarray, max_gap: int, min_conf: floa
     kept = (labels == OK) | (labels == FILLED)
     labels[kept & (core_count(cf, min_conf) < min_core)] = POOR
     return labels
+
+
+def interpolate_gaps(kp: np.ndarray, cf: np.ndarray, max_gap: int, min_conf: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each joint interpolated linearly over its missing runs of at most ``max_gap`` frames that
+    have the joint on both sides. A filled joint's confidence falls from its ends' towards the
+    middle of the gap (to half the lower one), and never below ``min_conf``, so it is drawn and
+    counted: a spin's hidden wrist is still a wrist, near where it was."""
+    kp, cf = kp.copy(), cf.copy()
+    for j in range(kp.shape[1]):
+        present = np.flatnonzero(cf[:, j] >= min_conf)
+        for a, b in zip(present[:-1], present[1:]):
+            gap = b - a - 1
+            if 0 < gap <= max_gap:
+                i = np.arange(1, gap + 1)
+                w = (i / (gap + 1))[:, None]
+                kp[a + 1:b, j] = kp[a, j] * (1 - w) + kp[b, j] * w
+                middle = 2 * np.minimum(i, gap + 1 - i) / (gap + 1)
+                cf[a + 1:b, j] = np.maximum(min_conf, min(cf[a, j], cf[b, j]) * (1 - 0.5 * middle))
+    return kp, cf
 
 
 def segments(kept: np.ndarray) -> list[tuple[int, int]]:
@@ -272,7 +321,7 @@ def smooth_track(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, fps: float, h
     return np.where((cf > 0)[..., None], out, 0).astype(np.float32)
 
 
-__all__ = ["DancerTracker", "TrackConfig", "choose_dancer", "label_frames", "link_tracks", "one_euro", "segments",
+__all__ = ["DancerTracker", "TrackConfig", "choose_dancer", "interpolate_gaps", "label_frames", "link_tracks", "one_euro", "segments",
            "smooth_track"]
 
 

@@ -119,6 +119,11 @@ class PoseBackend:
                 out.append(p)
         return out
 
+    def second_chance(self, frame_rgb: np.ndarray, index: int | None, box, avoid: Avoid | None = None):
+        """Harder looks at a region where the dancer was not found, one candidate list at a
+        time (the caller stops at the first it accepts). Default: nothing more to try."""
+        return iter(())
+
     def reset_tracking(self) -> None:
         """Forget any frame-to-frame state (called when the caller's track is lost)."""
 
@@ -240,6 +245,28 @@ class MediaPipeBackend(PoseBackend):
         p = self._run(self._video if track else self._still, crop, origin=box[:2], scale=scale)
         return [] if p is None else [p]
 
+    # (crop scale relative to the search box, mirrored): the still-image model re-detects
+    # where the video model's tracking lost the body; a mirrored crop reads many poses the
+    # detector misses (it is not mirror-symmetric: a back view mid-spin, crossed limbs); a
+    # wider crop holds a limb flung out of the box, a tighter one a blurred or far dancer.
+    SECOND_CHANCE = ((1.0, False), (1.0, True), (1.5, False), (0.75, False), (1.5, True), (0.75, True))
+
+    def second_chance(self, frame_rgb, index, box, avoid=None):
+        for grow, flip in self.SECOND_CHANCE:
+            b = square_around(box, grow)
+            crop, scale = crop_square(frame_rgb, b, self.crop_size)
+            if avoid is not None:
+                crop = paint_out(crop, avoid.mask(crop.shape[:2], b[:2], scale))
+            p = self._run(self._still, crop[:, ::-1] if flip else crop)
+            if p is None:
+                continue
+            kp, cf = p.keypoints, p.confidence
+            if flip:  # back to the crop's own side: x -> width - x, and the person's left is right
+                kp, cf = mirror_joints(kp, cf, crop.shape[1])
+            kp = np.where((cf > 0)[:, None], kp / scale + np.asarray(b[:2], np.float32), 0).astype(np.float32)
+            mask = None if p.mask is None else (p.mask[:, ::-1].copy() if flip else p.mask)
+            yield [Person(kp, cf, mask, None if mask is None else (b[0], b[1], b[2], b[3]))]
+
     def reset_tracking(self) -> None:
         if self._video is not None:
             self._video.close()
@@ -250,6 +277,15 @@ class MediaPipeBackend(PoseBackend):
         if self._still is not None:
             self._still.close()
             self._still = None
+
+
+def mirror_joints(kp: np.ndarray, cf: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """Joints found in a mirrored image, in the unmirrored one (continuous x -> width - x;
+    left and right swapped, since the detector names the mirrored person's sides)."""
+    from generator.skeleton import MIRROR
+    out = kp[list(MIRROR)].copy()
+    out[:, 0] = width - out[:, 0]
+    return out, cf[list(MIRROR)].copy()
 
 
 def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0, limb_width: float = 0.12,

@@ -78,8 +78,9 @@ def _in_source(folder: Path):
     """The folder's poses mapped back to source pixels, and its meta."""
     meta = json.loads((folder / "meta.json").read_text())
     seq = PoseSequence.load(folder / "poses.npz")
-    x0, y0, x1, _ = meta["crop_box"]
-    return seq, seq.keypoints * (x1 - x0) / meta["size"][0] + (x0, y0), meta
+    boxes = np.asarray(meta["crop_boxes"], np.float32)   # one a kept frame (a zooming crop moves)
+    side = (boxes[:, 2] - boxes[:, 0])[:, None, None]
+    return seq, seq.keypoints * side / meta["size"][0] + boxes[:, None, :2], meta
 
 
 def test_keeps_one_dancer_without_switching(clip, tmp_path):
@@ -97,7 +98,7 @@ def test_keeps_one_dancer_without_switching(clip, tmp_path):
 
 def test_short_gaps_filled_long_gaps_left_out(clip, tmp_path):
     out = tmp_path / "dancer"
-    meta = prepare_dancer(clip["video"], out, openpose_json=clip["gappy"], config=PrepareConfig(size=64),
+    meta = prepare_dancer(clip["video"], out, openpose_json=clip["gappy"], config=PrepareConfig(size=64, max_gap=8),
                           progress=False)
     assert meta["frames_filled"] == len(GAP_SHORT)
     assert meta["frames_left_out"]["long_gap"] == len(GAP_LONG)
@@ -117,8 +118,8 @@ def test_short_gaps_filled_long_gaps_left_out(clip, tmp_path):
 def test_crop_frames_and_background(clip, tmp_path):
     from train.synthetic.appearance import background, get_appearance
     out = tmp_path / "dancer"
-    meta = prepare_dancer(clip["video"], out, openpose_json=clip["full"], config=PrepareConfig(size=96),
-                          progress=False)
+    meta = prepare_dancer(clip["video"], out, openpose_json=clip["full"],
+                          config=PrepareConfig(size=96, crop_mode="fixed"), progress=False)
     x0, y0, x1, y1 = meta["crop_box"]
     assert meta["crop_mode"] == "fixed" and abs((x1 - x0) - (y1 - y0)) < 0.05
     truth = clip["truth"]
@@ -194,10 +195,14 @@ def test_refuses_to_overwrite_a_foreign_folder(clip, tmp_path, capsys):
 
 def test_cli_writes_the_folder(clip, tmp_path, capsys):
     code, err = _run_cli(["prepare", str(clip["video"]), "-o", str(tmp_path / "d"), "--size", "48",
-                          "--openpose-json", str(clip["gappy"])], capsys)
+                          "--openpose-json", str(clip["gappy"]), "--max-gap", "8"], capsys)
     assert code == 0, err
     assert "25 of 36 frames kept" in err
-    assert {p.name for p in (tmp_path / "d").iterdir()} >= {"frames", "poses.npz", "meta.json", "background.png"}
+    assert {p.name for p in (tmp_path / "d").iterdir()} >= {"frames", "poses.npz", "meta.json", "background.png",
+                                                            "background_full.png"}
+    code, err = _run_cli(["prepare", str(clip["video"]), "-o", str(tmp_path / "e"), "--size", "48",
+                          "--openpose-json", str(clip["gappy"])], capsys)   # the default bridges 11 frames
+    assert code == 0 and "36 of 36 frames kept (14 gap-filled" in err
 
 
 def test_missing_mediapipe_names_the_install(monkeypatch, clip, tmp_path):
@@ -310,7 +315,8 @@ def test_a_travelling_dancer_gets_a_following_crop(tmp_path):
             w.write(np.full((size[1], size[0], 3), 90, np.uint8))
             _write_json(folder, t, [(kp, 0.9)])
     out = tmp_path / "dancer"
-    meta = prepare_dancer(video, out, openpose_json=folder, config=PrepareConfig(size=64), progress=False)
+    meta = prepare_dancer(video, out, openpose_json=folder, config=PrepareConfig(size=64, crop_mode="auto"),
+                          progress=False)
     assert meta["crop_mode"] == "follow" and len(meta["crop_boxes"]) == n
     boxes = np.asarray(meta["crop_boxes"])
     sides = boxes[:, 2] - boxes[:, 0]
@@ -321,3 +327,56 @@ def test_a_travelling_dancer_gets_a_following_crop(tmp_path):
     mapped = seq.keypoints * sides[:, None, None] / 64 + boxes[:, None, :2]
     # (the One Euro filter lags a little behind a dancer crossing 12 px a frame)
     assert np.abs(mapped - np.stack(truth))[seq.confidence > 0].max() < 4.0
+
+
+def test_the_zooming_crop_follows_and_fills_and_maps_back(tmp_path):
+    """A dancer who walks across and towards the camera (growing 2x): the default crop keeps
+    her whole, filling most of it in every frame, its size changes smoothly, and the poses
+    map back to the source exactly through the per-frame boxes."""
+    from train.synthetic.body import NEUTRAL, forward
+    size, n = (480, 240), 40
+    video, folder = tmp_path / "walk.mp4", tmp_path / "json"
+    folder.mkdir()
+    truth = []
+    with VideoWriter(video, 25, size) as w:
+        for t in range(n):
+            kp = forward(NEUTRAL[None], size=size, centre_x=80 + 300 * t / (n - 1))[0]
+            s = 0.5 + 0.5 * t / (n - 1)          # she comes closer: half size to full size
+            kp = (kp - kp[8]) * s + (kp[8, 0], 150 + 60 * s)
+            truth.append(kp)
+            w.write(np.full((size[1], size[0], 3), 90, np.uint8))
+            _write_json(folder, t, [(kp, 0.9)])
+    truth = np.stack(truth)
+    out = tmp_path / "dancer"
+    meta = prepare_dancer(video, out, openpose_json=folder, config=PrepareConfig(size=64), progress=False)
+    assert meta["crop_mode"] == "zoom" and (out / "background_full.png").is_file()
+    boxes = np.asarray(meta["crop_boxes"])
+    side = boxes[:, 2] - boxes[:, 0]
+    extent = np.maximum(np.ptp(truth[..., 0], 1), np.ptp(truth[..., 1], 1))
+    assert all(b[0] < k[:, 0].min() and b[2] > k[:, 0].max() and b[1] < k[:, 1].min() and b[3] > k[:, 1].max()
+               for b, k in zip(boxes, truth))                          # whole in every frame
+    fill = extent / side
+    assert fill.min() > 0.5 and np.median(fill) > 0.6                  # and filling it (fixed: 0.2-0.4)
+    assert side[-1] > 1.3 * side[0]                                    # it zoomed out as she came closer
+    assert np.abs(np.diff(side, 2)).max() < 0.02 * side.mean()        # smoothly
+    seq, kp_src, _ = _in_source(out)
+    assert np.abs(kp_src - truth)[seq.confidence > 0].max() < 4.0
+
+
+def test_paste_back_inverts_the_crop():
+    from renderer.crop import paste_back
+    from renderer.pose_backends import crop_square
+    rng = np.random.default_rng(0)
+    frame = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3)).astype(np.uint8), (9, 9), 3)
+    plate = np.zeros_like(frame)
+    for box, scale in (((30.0, 20.0, 90.0, 80.0), 1.0), ((-10.5, 40.25, 70.5, 121.25), 0.5)):
+        crop, _ = crop_square(frame, box, 96, interpolation=cv2.INTER_LINEAR)
+        small = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        back = paste_back(crop, box, np.zeros_like(small), scale=scale, feather=1e-3)
+        x0, y0, x1, y1 = (np.asarray(box) * scale + [3, 3, -3, -3]).round().astype(int)
+        x0, y0 = max(x0, 0), max(y0, 0)
+        assert np.abs(back[y0:y1, x0:x1].astype(int) - small[y0:y1, x0:x1]).mean() < 3.0
+        outside = np.ones(small.shape[:2], bool)
+        outside[max(y0 - 6, 0):y1 + 6, max(x0 - 6, 0):x1 + 6] = False
+        assert back[outside].max() == 0                                # the plate elsewhere
+    assert plate.max() == 0

@@ -26,7 +26,8 @@ from generator.poses import PoseSequence
 from generator.skeleton import body_scale
 from renderer.video import read_video, video_info
 
-from renderer.dancer_tracking import FILLED, OK, TrackConfig, label_frames, smooth_track, track_video
+from renderer.crop import follow_zoom_boxes
+from renderer.dancer_tracking import FILLED, OK, TrackConfig, interpolate_gaps, label_frames, smooth_track, track_video
 from renderer.pose_backends import MASK_SIZE, Person, PoseBackend, crop_square, make_backend, pose_box
 
 STILL_IMAGE_FORMATS = ("image2", "png_pipe", "jpeg_pipe", "bmp_pipe", "webp_pipe", "tiff_pipe", "gif")
@@ -35,11 +36,13 @@ STILL_IMAGE_FORMATS = ("image2", "png_pipe", "jpeg_pipe", "bmp_pipe", "webp_pipe
 @dataclass
 class PrepareConfig:
     size: int = 256                # output frames are size x size
-    max_gap: int = 8               # missing runs up to this many frames are interpolated
+    max_gap: int = 16              # missing runs up to this many frames are interpolated (~0.6 s)
     min_core_joints: int = 11      # of the 15 body joints; fewer: a poor pose, left out
     crop_margin: float = 1.15      # crop side = this times the dancer's largest extent
-    crop_mode: str = "auto"        # fixed | follow | auto (follow when the dancer travels far)
+    crop_mode: str = "zoom"        # zoom (follows and zooms) | fixed | follow | auto (fixed or follow)
     follow_sigma_s: float = 0.5    # how slowly a following crop moves (Gaussian, seconds)
+    zoom_sigma_s: float = 1.0      # how slowly a zooming crop changes its size (seconds)
+    full_plate_side: int = 640     # the full-frame plate's longer side (for paste-back), pixels
     euro_min_cutoff: float = 1.0   # One Euro filter: cutoff of a still joint, Hz
     euro_beta: float = 6.0         # cutoff rise per body height per second of speed
     euro_d_cutoff: float = 4.0     # cutoff of the speed estimate, Hz
@@ -87,6 +90,8 @@ def dancer_boxes(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, min_conf: flo
 def crop_boxes(boxes: np.ndarray, kept: np.ndarray, fps: float, cfg: PrepareConfig) -> tuple[np.ndarray, str]:
     """(T, 4) square crop boxes in source pixels, and the mode used ('fixed' or 'follow')."""
     ok = kept & np.isfinite(boxes).all(1)
+    if cfg.crop_mode == "zoom":
+        return follow_zoom_boxes(boxes, ok, fps, cfg.crop_margin, cfg.follow_sigma_s, cfg.zoom_sigma_s), "zoom"
     b = boxes[ok]
     union = (np.percentile(b[:, 0], 2), np.percentile(b[:, 1], 2), np.percentile(b[:, 2], 98),
              np.percentile(b[:, 3], 98))
@@ -94,7 +99,7 @@ def crop_boxes(boxes: np.ndarray, kept: np.ndarray, fps: float, cfg: PrepareConf
     frame_side = np.percentile(np.maximum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]), 98) * cfg.crop_margin
     mode = cfg.crop_mode if cfg.crop_mode != "auto" else ("follow" if union_side > 1.5 * frame_side else "fixed")
     if mode not in ("fixed", "follow"):
-        raise InputError(None, f"crop mode must be fixed, follow or auto, got {cfg.crop_mode!r}")
+        raise InputError(None, f"crop mode must be zoom, fixed, follow or auto, got {cfg.crop_mode!r}")
     if mode == "fixed":
         cx, cy, side = (union[0] + union[2]) / 2, (union[1] + union[3]) / 2, union_side
         centres = np.tile([cx, cy], (len(boxes), 1))
@@ -160,6 +165,7 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
     out_cf = cf[src_index].copy()
     has_masks = all(people[t] is not None and people[t].mask is not None for t in src_index if labels[t] == OK)
     crops, hidden, last_mask = [], [], None
+    fulls, full_hidden, full_scale = [], [], None
     grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * max(1, S // 40) + 1,) * 2)
     (tmp / "frames").mkdir(parents=True)
     if has_masks:
@@ -183,15 +189,31 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
             last_mask = mask
             cv2.imwrite(str(tmp / "masks" / f"{k:06d}.png"), mask)
         if t in bg_pick:
+            # the room in the source frame's own coordinates (downscaled): pasting back and judging
+            full_scale = full_scale or min(1.0, cfg.full_plate_side / max(frame.shape[:2]))
+            fh, fw = round(frame.shape[0] * full_scale), round(frame.shape[1] * full_scale)
+            fulls.append(cv2.resize(frame, (fw, fh), interpolation=cv2.INTER_AREA))
+            from renderer.pose_backends import person_mask
+            p = people[t] if people[t] is not None else Person(kp[t], cf[t])
+            fm = person_mask(p, (fh, fw), dilate=0.04, scale=full_scale)
+            fm |= person_mask(Person(kp[t], cf[t]), (fh, fw), dilate=0.05, scale=full_scale)
+            full_hidden.append(fm.astype(np.uint8))
             crops.append(crop)
             skeleton = _skeleton_mask(out_kp[k], out_cf[k], S)  # also where segmentation misses limbs
             hidden.append(skeleton if mask is None else np.maximum(cv2.dilate(mask, grow), skeleton))
         k += 1
     if k != len(src_index):
         raise InputError(video, f"decoded {k} of {len(src_index)} frames on the second pass")
-    plate, coverage = background_plate(crops, hidden)
+    full_plate, full_coverage = background_plate(fulls, full_hidden)
+    cv2.imwrite(str(tmp / "background_full.png"), cv2.cvtColor(full_plate, cv2.COLOR_RGB2BGR))
+    if cfg.crop_mode in ("zoom", "follow") or len(set(map(tuple, boxes[kept].round(2).tolist()))) > 1:
+        # a moving crop: its room is the full plate seen through the median box
+        plate, _ = crop_square(full_plate, np.median(boxes[kept], 0) * full_scale, S)
+        coverage = full_coverage
+    else:
+        plate, coverage = background_plate(crops, hidden)
     cv2.imwrite(str(tmp / "background.png"), cv2.cvtColor(plate, cv2.COLOR_RGB2BGR))
-    return out_kp, out_cf, coverage, has_masks
+    return out_kp, out_cf, coverage, has_masks, full_scale
 
 
 def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
@@ -218,8 +240,8 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
     tc = cfg.track
     cf = np.where(cf >= tc.min_confidence, cf, 0).astype(np.float32)
     kp = np.where((cf > 0)[..., None], kp, 0).astype(np.float32)
-    seq = PoseSequence(kp, cf, fps, src_size).fill_gaps(cfg.max_gap)
-    kp, cf = seq.keypoints, seq.confidence
+    kp, cf = interpolate_gaps(kp, cf, cfg.max_gap, tc.min_confidence)
+    kp = np.where((cf > 0)[..., None], kp, 0).astype(np.float32)
     labels = label_frames(found, cf, cfg.max_gap, tc.min_confidence, cfg.min_core_joints)
     kept = (labels == OK) | (labels == FILLED)
     if not kept.any():
@@ -232,13 +254,14 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
     src_index = np.flatnonzero(kept)
     S = cfg.size
     with atomic_path(out_dir, suffix="") as tmp:
-        out_kp, out_cf, coverage, has_masks = write_frames(tmp, video, cfg, kept, boxes, kp, cf, people, labels,
+        out_kp, out_cf, coverage, has_masks, full_scale = write_frames(tmp, video, cfg, kept, boxes, kp, cf, people, labels,
                                                            progress)
         counts = {lab: int((labels == lab).sum()) for lab in ("ok", "filled", "poor_pose", "long_gap", "no_person")}
         meta = {
             "source": str(video), "fps": fps, "size": [S, S], "source_size": list(src_size),
             "crop_box": [round(float(v), 2) for v in np.median(boxes[kept], 0)], "crop_mode": mode,
-            "crop_boxes": boxes[kept].round(2).tolist() if mode == "follow" else None,
+            "crop_boxes": boxes[kept].round(2).tolist(),   # one a kept frame, source pixels
+            "background_full": "background_full.png", "background_full_scale": round(float(full_scale), 6),
             "backend": backend.name, "frames_total": len(found), "frames_kept": int(kept.sum()),
             "frames_filled": counts["filled"],
             "frames_left_out": {k2: v for k2, v in counts.items() if k2 not in ("ok", "filled")},

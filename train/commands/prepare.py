@@ -21,9 +21,13 @@ def add_arguments(p) -> None:
                    help="OpenPose BODY_25 output for this video (one *_keypoints.json a frame) "
                         "instead of running MediaPipe")
     p.add_argument("--size", type=int, default=256, help="output frame size in pixels (square; default 256)")
-    p.add_argument("--max-gap", type=int, default=8, help="fill detection gaps up to this many frames (default 8)")
-    p.add_argument("--crop", choices=("auto", "fixed", "follow"), default="auto",
-                   help="one crop box for the video, one that follows the dancer slowly, or choose (default)")
+    p.add_argument("--max-gap", type=int, default=16,
+                   help="fill detection gaps up to this many frames by interpolation, with lower confidence "
+                        "(default 16)")
+    p.add_argument("--crop", choices=("zoom", "auto", "fixed", "follow"), default="zoom",
+                   help="zoom (default): a box that follows the dancer and zooms so the figure fills it, "
+                        "smoothed; fixed: one box for the video; follow: a box of constant size that "
+                        "follows; auto: fixed or follow")
     p.add_argument("--max-frames", type=int, default=None, help="use only the first N frames")
 
 
