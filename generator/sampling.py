@@ -20,6 +20,7 @@ from .music import FeatureStats, Music, music_features
 from .poses import PoseSequence
 from .skeleton import N_JOINTS
 from .style import resolve_style
+from .config_check import build_checked
 from .weights import load_into, load_weights, save_weights
 
 KIND = "generator"
@@ -62,7 +63,8 @@ class DanceGenerator:
         path = DEFAULT_WEIGHTS if path is None else Path(path)
         tensors, config, extra = load_weights(path, KIND)
         cfg = GeneratorConfig.from_dict(config)
-        model = DanceModel(cfg)
+        model = build_checked(path, lambda: DanceModel(cfg), {k[6:]: v for k, v in tensors.items()
+                                                              if k.startswith("model.")})
         load_into(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, path)
         try:
             stats = FeatureStats.from_tensors(tensors)

@@ -15,6 +15,8 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
+from .config_check import check_config
+from .constants import N_FEATURES
 from .errors import InputError, atomic_path
 
 FORMAT = "dance2video"
@@ -28,7 +30,7 @@ def save_weights(path: str | os.PathLike, tensors: dict[str, torch.Tensor], kind
     meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "kind": kind,
             "config": json.dumps(config, sort_keys=True)}
     for k, v in (extra or {}).items():
-        meta[k] = json.dumps(v, sort_keys=True)
+        meta[k] = json.dumps(strip_paths(v), sort_keys=True)
     out, seen = {}, set()
     for name, t in tensors.items():
         t = t.detach().cpu()
@@ -41,6 +43,30 @@ def save_weights(path: str | os.PathLike, tensors: dict[str, torch.Tensor], kind
         out[name] = t
     with atomic_path(path) as tmp:
         save_file(out, str(tmp), metadata=meta)
+
+
+def strip_paths(value):
+    """``value`` with every absolute path string cut to its file name: shipped weights must not
+    carry the training machine's folders (``training.init``, ``dancer.source``, ``data``)."""
+    if isinstance(value, dict):
+        return {k: strip_paths(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strip_paths(v) for v in value]
+    if isinstance(value, str) and len(value) > 1 and (os.path.isabs(value) or value.startswith("~")) \
+            and "\n" not in value:
+        return os.path.basename(value.rstrip("/\\")) or value
+    return value
+
+
+def _check_tensor(path: Path, name: str, t: torch.Tensor) -> None:
+    """Refuse what would render garbage or break later with a traceback."""
+    if t.is_floating_point() and t.numel() and not bool(torch.isfinite(t).all()):
+        raise InputError(path, f"weights hold NaN or infinite values (tensor {name})")
+    if name.endswith("feature_stats.mean") or name.endswith("feature_stats.std"):
+        if tuple(t.shape) != (N_FEATURES,):
+            raise InputError(path, f"{name} has shape {tuple(t.shape)}, expected ({N_FEATURES},)")
+        if name.endswith("std") and not bool((t > 0).all()):
+            raise InputError(path, f"{name} must be positive")
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, str]:
@@ -56,7 +82,8 @@ def read_metadata(path: str | os.PathLike) -> dict[str, str]:
 
 def load_weights(path: str | os.PathLike, kind: str,
                  dtype: torch.dtype = torch.float32) -> tuple[dict[str, torch.Tensor], dict, dict]:
-    """Return (tensors, config, extra metadata) after checking format, version and kind."""
+    """Return (tensors, config, extra metadata) after checking format, version, kind, the
+    config's types and bounds (``generator.config_check``) and that every tensor is finite."""
     path = Path(path)
     meta = read_metadata(path)
     if meta.get("format") != FORMAT:
@@ -78,6 +105,7 @@ def load_weights(path: str | os.PathLike, kind: str,
         raise InputError(path, f"weights metadata is damaged ({type(err).__name__}: {err})") from None
     if not isinstance(config, dict):
         raise InputError(path, f"weights metadata is damaged (config is a {type(config).__name__}, not a mapping)")
+    check_config(kind, config, path)   # types and bounds, before anything is built from it
     try:
         tensors = {}
         with safe_open(str(path), framework="pt") as f:
@@ -86,6 +114,7 @@ def load_weights(path: str | os.PathLike, kind: str,
                 # Copies: safetensors tensors are backed by the mmapped file, and a later in-place
                 # rewrite of that file would then crash the process (SIGBUS) when they are read.
                 tensors[name] = t.to(dtype, copy=True) if t.is_floating_point() else t.clone()
+                _check_tensor(path, name, tensors[name])
     except (SafetensorError, OSError, ValueError, RuntimeError) as err:
         raise InputError(path, f"weights file is truncated or damaged ({err})") from None
     return tensors, config, extra

@@ -26,6 +26,7 @@ import torch
 
 from generator.errors import InputError
 from generator.poses import PoseSequence
+from generator.config_check import build_checked
 from generator.weights import load_into, load_weights
 
 from .chain import SplitChain, run_chain
@@ -125,7 +126,8 @@ class Renderer:
             label_channels(cfg.label_mode)
         except (KeyError, TypeError, ValueError) as err:
             raise InputError(path, f"renderer config is damaged ({err})") from None
-        net = build_generator(cfg.generator)
+        # Every tensor counted before it is allocated: a hostile config is refused, not built.
+        net = build_checked(path, lambda: build_generator(cfg.generator), tensors)
         load_into(net, tensors, path)
         stats = extra.get("dancer", {}).get("pose_stats")
         return cls(net, cfg, PoseStats.from_dict(stats) if stats else None, device, precision, str(path))

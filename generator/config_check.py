@@ -1,0 +1,267 @@
+"""Check a config read from a weights file before anything is built from it.
+
+A ``.safetensors`` header is user input: ``n_downsample: 100000`` or ``ngf: 1e7`` must not
+reach a constructor (tens of GB), nor ``ngf: "16"`` a TypeError traceback. ``check_config``
+holds one schema per config dataclass (kept here, not as field metadata, so that adding a
+field to a dataclass needs no change here): known fields get their own type and bounds;
+fields this module does not know get a generic check (ints bounded, floats finite, bools
+bool, short strings, short lists). ``build_checked`` then builds the network on
+a torch function mode that counts every tensor its constructors ask for and stops before
+the count passes a bound (no memory taken), and checks its tensor shapes against
+the file. The renderer's full-resolution activation (frame size squared times its widest
+channel count at that resolution) is bounded too; its MACs are at most parameters times
+pixels, so these two bounds bound the work of a frame.
+
+Schemas are named by the weights ``kind`` (the renderer's config nests its network's), so
+this module imports neither ``renderer`` nor ``train``.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from .constants import N_FEATURES
+from .errors import InputError
+
+MAX_PARAMS = 50_000_000          # 200 MB in fp32: far beyond any model of this project
+MAX_ACTIVATION_BYTES = 128 << 20  # a renderer's full-resolution activation, fp32 (shipped: 5 MB)
+GENERIC_INT = 1 << 20
+GENERIC_FLOAT = 1e9
+GENERIC_STR = 64
+GENERIC_LIST = 1024
+
+
+@dataclass(frozen=True)
+class Int:
+    lo: int
+    hi: int
+
+
+@dataclass(frozen=True)
+class Float:
+    lo: float
+    hi: float
+
+
+@dataclass(frozen=True)
+class Bool:
+    pass
+
+
+@dataclass(frozen=True)
+class Str:
+    choices: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True)
+class List:
+    item: Any
+    lo: int = 0
+    hi: int = GENERIC_LIST
+
+
+@dataclass(frozen=True)
+class Nested:
+    schema: str
+
+
+LAMBDA = Float(0.0, 1e4)
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    # generator.model.GeneratorConfig (kind "generator")
+    "generator": {
+        "n_features": Int(N_FEATURES, N_FEATURES), "d_model": Int(4, 1024), "n_heads": Int(1, 64),
+        "n_layers": Int(1, 32), "d_ff": Int(1, 8192), "dropout": Float(0.0, 1.0), "z_init": Int(1, 1024),
+        "vae_hidden": Int(1, 8192), "conv_channels": List(Int(1, 1024), 1, 8), "d_w": Int(1, 1024),
+        "style_heads": Int(1, 64), "lstm_hidden": Int(1, 4096), "lstm_layers": Int(1, 16),
+        "window": Int(2, 3600), "fps": Float(1.0, 240.0), "lambda_rcon_init": LAMBDA, "lambda_kl_init": LAMBDA,
+        "lambda_style": LAMBDA, "lambda_velocity": LAMBDA, "lambda_speed": LAMBDA, "lambda_kinetic": LAMBDA,
+        "kinetic_eps": Float(0.0, 1.0), "margin": Float(0.0, 100.0), "residual_init": Bool(),
+        "style_gain": Float(0.0, 1e3), "styles": List(Str(), 0, 1024),
+    },
+    # renderer.render.RendererConfig (kind "renderer")
+    "renderer": {"size": Int(16, 2048), "label_mode": Str(("rgb", "limbs", "fields")),
+                 "generator": Nested("renderer.generator")},
+    # renderer.networks.GeneratorConfig
+    "renderer.generator": {
+        "label_channels": Int(1, 64), "output_channels": Int(1, 4), "temporal": Bool(), "ngf": Int(1, 256),
+        "n_downsample": Int(0, 8), "n_blocks": Int(0, 32), "max_channels": Int(1, 1024),
+        "outer_kernel": Int(1, 15), "upsample": Str(("transpose", "resize")), "padding": Str(("reflect", "zeros")),
+        "local_enhancer": Bool(), "ngf_local": Int(1, 256), "composite": Bool(), "background_size": Int(16, 2048),
+        "texture_channels": Int(0, 64), "texture_size": Int(16, 2048), "input_rank": Int(0, 1024),
+        "fine_skip": Bool(),
+    },
+}
+
+
+def _fail(source, where: str, problem: str):
+    raise InputError(source, f"weights config {where}: {problem}")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check_value(source, where: str, spec, v, depth: int = 0) -> None:
+    if isinstance(spec, Int):
+        if not _is_int(v):
+            _fail(source, where, f"must be an integer, got {type(v).__name__} {v!r:.40}")
+        if not spec.lo <= v <= spec.hi:
+            _fail(source, where, f"{v} is out of range [{spec.lo}, {spec.hi}]")
+    elif isinstance(spec, Float):
+        if not (_is_int(v) or isinstance(v, float)):
+            _fail(source, where, f"must be a number, got {type(v).__name__} {v!r:.40}")
+        if not (math.isfinite(v) and spec.lo <= v <= spec.hi):
+            _fail(source, where, f"{v} is out of range [{spec.lo}, {spec.hi}]")
+    elif isinstance(spec, Bool):
+        if not isinstance(v, bool):
+            _fail(source, where, f"must be true or false, got {type(v).__name__} {v!r:.40}")
+    elif isinstance(spec, Str):
+        if not isinstance(v, str) or len(v) > GENERIC_STR or not v.isprintable():
+            _fail(source, where, f"must be a short string, got {type(v).__name__} {v!r:.40}")
+        if spec.choices is not None and v not in spec.choices:
+            _fail(source, where, f"{v!r} is not one of {', '.join(spec.choices)}")
+    elif isinstance(spec, List):
+        if not isinstance(v, list):
+            _fail(source, where, f"must be a list, got {type(v).__name__}")
+        if not spec.lo <= len(v) <= spec.hi:
+            _fail(source, where, f"has {len(v)} items, expected {spec.lo} to {spec.hi}")
+        for i, item in enumerate(v):
+            _check_value(source, f"{where}[{i}]", spec.item, item, depth + 1)
+    elif isinstance(spec, Nested):
+        if not isinstance(v, dict):
+            _fail(source, where, f"must be a mapping, got {type(v).__name__}")
+        _check_mapping(source, where + ".", SCHEMAS[spec.schema], v, depth + 1)
+    else:   # no schema for this field: the generic check
+        _check_generic(source, where, v, depth)
+
+
+def _check_generic(source, where: str, v, depth: int) -> None:
+    if depth > 4:
+        _fail(source, where, "nests too deeply")
+    if v is None or isinstance(v, bool):
+        return
+    if _is_int(v):
+        if abs(v) > GENERIC_INT:
+            _fail(source, where, f"{v} is out of range [-{GENERIC_INT}, {GENERIC_INT}]")
+    elif isinstance(v, float):
+        if not math.isfinite(v) or abs(v) > GENERIC_FLOAT:
+            _fail(source, where, f"{v} is not a finite number of at most {GENERIC_FLOAT:g}")
+    elif isinstance(v, str):
+        _check_value(source, where, Str(), v)
+    elif isinstance(v, list):
+        if len(v) > GENERIC_LIST:
+            _fail(source, where, f"has {len(v)} items (at most {GENERIC_LIST})")
+        for i, item in enumerate(v):
+            _check_generic(source, f"{where}[{i}]", item, depth + 1)
+    elif isinstance(v, dict):
+        _check_mapping(source, where + ".", {}, v, depth + 1)
+    else:
+        _fail(source, where, f"has an unsupported type {type(v).__name__}")
+
+
+def _check_mapping(source, prefix: str, schema: dict, d: dict, depth: int) -> None:
+    if len(d) > GENERIC_LIST:
+        _fail(source, prefix.rstrip(".") or "config", f"has {len(d)} keys (at most {GENERIC_LIST})")
+    for key, v in d.items():
+        if not isinstance(key, str) or len(key) > GENERIC_STR:
+            _fail(source, prefix + str(key)[:40], "is not a short field name")
+        _check_value(source, prefix + key, schema.get(key), v, depth)
+
+
+def check_config(kind: str, config: dict, source: str | os.PathLike | None = None) -> dict:
+    """Raise ``InputError`` naming the field when ``config`` breaks its schema; return it."""
+    if not isinstance(config, dict):
+        raise InputError(source, f"weights config is a {type(config).__name__}, not a mapping")
+    _check_mapping(source, "", SCHEMAS.get(kind, {}), config, 0)
+    if kind == "generator":   # relations the constructors assert on
+        d_model = config.get("d_model", 64)
+        for heads in ("n_heads", "style_heads"):
+            if d_model % config.get(heads, 4):
+                _fail(source, heads, f"d_model {d_model} is not a multiple of {config[heads]}")
+    if kind == "renderer" and isinstance(config.get("generator"), dict):
+        g, size = config["generator"], config.get("size", 256)
+        widest = max(g.get("ngf", 16), g.get("ngf_local", 8) if g.get("local_enhancer") else 0,
+                     g.get("label_channels", 3) + g.get("output_channels", 3) + g.get("texture_channels", 0))
+        if size * size * widest * 4 > MAX_ACTIVATION_BYTES:
+            _fail(source, "size", f"{size} px frames with {widest} channels need activations of "
+                                  f"{size * size * widest * 4 >> 20} MB (at most {MAX_ACTIVATION_BYTES >> 20} MB)")
+    return config
+
+
+def _numel(shape) -> int:
+    n = 1
+    for d in shape:
+        n *= int(d)
+    return n
+
+
+class _OverBudget(Exception):
+    pass
+
+
+_FACTORY_NAMES = ("empty", "zeros", "ones", "randn", "rand", "full", "empty_strided")
+
+
+def _budget_mode(limit: int):
+    """A torch function mode that counts the numbers every factory call asks for (the tensors a
+    module constructor creates) and stops the build before one would go over ``limit``. Cheaper
+    than building on the meta device, whose first use imports sympy (~2 s a process)."""
+    import torch
+    from torch.overrides import TorchFunctionMode
+
+    factories = {getattr(torch, n) for n in _FACTORY_NAMES}
+    clones = {torch.clone, torch.Tensor.clone}
+
+    class Budget(TorchFunctionMode):
+        total = 0
+
+        def add(self, n: int) -> None:
+            if n < 0 or self.total + n > limit:
+                raise _OverBudget(self.total + n)
+            self.total += n
+
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            kwargs = kwargs or {}
+            if func in factories:        # known before the call: counted before it allocates
+                size = kwargs.get("size", args[0] if len(args) == 1 or func in (torch.full, torch.empty_strided)
+                                  else args)
+                try:
+                    self.add(_numel((size,) if isinstance(size, int) else size))
+                except (TypeError, ValueError):
+                    pass
+            elif func in clones and args and isinstance(args[0], torch.Tensor):   # deepcopy of layers
+                self.add(args[0].numel())
+            out = func(*args, **kwargs)
+            if func not in factories and func not in clones and isinstance(out, torch.Tensor) \
+                    and out.layout == torch.strided:
+                ptrs = {a.untyped_storage().data_ptr() for a in args if isinstance(a, torch.Tensor)}
+                if out.untyped_storage().data_ptr() not in ptrs:   # new memory (in-place ops return self)
+                    self.add(out.numel())
+            return out
+
+    return Budget()
+
+
+def build_checked(source, build: Callable[[], Any], tensors: dict | None = None, max_params: int = MAX_PARAMS):
+    """``build()`` with every tensor its constructors create counted before it is allocated:
+    refuse a network of more than ``max_params`` numbers, a config its constructors reject,
+    and tensor shapes that differ from ``tensors`` (the file's). Returns the built network."""
+    bad = (ValueError, TypeError, RuntimeError, AssertionError, KeyError, IndexError, ZeroDivisionError,
+           OverflowError, NotImplementedError, MemoryError)
+    try:
+        with _budget_mode(max_params):
+            net = build()
+    except _OverBudget as err:
+        raise InputError(source, f"weights config asks for a network of more than {max_params:,} numbers "
+                                 f"({err.args[0]:,} asked)") from None
+    except bad as err:
+        raise InputError(source, f"weights config does not build a network ({type(err).__name__}: {err})") from None
+    if tensors is not None:
+        for name, t in net.state_dict().items():
+            if name in tensors and tuple(tensors[name].shape) != tuple(t.shape):
+                raise InputError(source, f"weights do not fit the model: {name} has shape "
+                                         f"{tuple(tensors[name].shape)}, model wants {tuple(t.shape)}")
+    return net
