@@ -10,6 +10,7 @@ COMMANDS = {
     "render": "renderer.commands.render",
     "features": "renderer.commands.features",
     "styles": "renderer.commands.styles",
+    "serve": "renderer.commands.serve",
 }
 
 

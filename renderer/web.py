@@ -1,0 +1,474 @@
+"""The local web page of ``dance2video serve``: upload a song, choose style, dancer, seed,
+preview and size, watch the job go through features -> dance -> skeleton -> frames ->
+encoding, then play and download the mp4.
+
+Python's own HTTP server and one hand-written page (renderer/assets/web.html): nothing
+is loaded from outside (no CDN, no fonts, no analytics) and nothing beyond the core
+dependencies is installed. Jobs run one at a time on a single worker thread (a CPU
+machine renders one video at a time); uploads are size-limited and deleted when their
+job ends; bad input shows the CLI's one-line message.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import re
+import shutil
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from pathlib import Path
+from urllib.parse import parse_qs, urlparse
+
+from generator.errors import InputError
+
+PROG = "dance2video"
+SHIPPED_DANCERS = ("default", "fast")
+PREVIEWS = ("none", "skeleton", "side-by-side")
+STAGES = ("queued", "features", "dance", "skeleton", "frames", "encoding", "done")
+# Share of the progress bar each stage ends at (rendering frames is most of the time).
+STAGE_END = {"features": 0.04, "dance": 0.07, "skeleton": 0.12, "frames": 0.97, "encoding": 1.0}
+KEEP_FINISHED = 8              # finished jobs whose videos stay downloadable
+UPLOAD_TTL = 3600.0            # an upload no job took is deleted after this long (s)
+log = logging.getLogger("dance2video.web")
+
+
+@dataclass
+class Job:
+    id: str
+    options: dict
+    uploads: list[str]
+    state: str = "queued"           # queued, running, done, error
+    stage: str = "queued"
+    done: int = 0
+    total: int = 0
+    error: str | None = None
+    notes: list[str] = field(default_factory=list)
+    skeleton: Path | None = None
+    video: Path | None = None
+    name: str = "dance2video.mp4"
+
+    def progress(self) -> float:
+        if self.state == "done":
+            return 1.0
+        if self.stage not in STAGE_END:
+            return 0.0
+        i = list(STAGE_END).index(self.stage)
+        start = list(STAGE_END.values())[i - 1] if i else 0.0
+        part = self.done / self.total if self.stage == "frames" and self.total else 0.0
+        return start + (STAGE_END[self.stage] - start) * part
+
+
+class _StageTimings:
+    """Passed as the pipeline's ``timings``: it adds a stage's time when the stage ends, which
+    tells the page that the next one began."""
+
+    def __init__(self, job: Job, after: dict):
+        from .pipeline import Timings
+        self.inner, self.job, self.after = Timings(), job, after
+
+    def add(self, stage: str, dt: float) -> None:
+        self.inner.add(stage, dt)
+        if stage in self.after:
+            self.job.stage = self.after[stage]
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def safe_name(name: str) -> str:
+    """A client's file name as a plain local one (keeps the suffix the loaders look at)."""
+    base = re.sub(r"[^A-Za-z0-9._-]+", "_", os.path.basename(name or "")).lstrip(".")[-100:]
+    return base or "upload"
+
+
+class App:
+    """Uploads, the job queue and the worker; ``Handler`` is its HTTP face."""
+
+    def __init__(self, workdir: Path, max_upload_mb: float = 200.0, allow_local_files: bool = True,
+                 pipeline_factory=None):
+        self.workdir = Path(workdir)
+        (self.workdir / "uploads").mkdir(parents=True, exist_ok=True)
+        (self.workdir / "jobs").mkdir(exist_ok=True)
+        self.max_upload = int(max_upload_mb * 1e6)
+        self.allow_local_files = allow_local_files
+        self.lock = threading.Lock()
+        self.uploads: dict[str, tuple[Path, float]] = {}
+        self.jobs: dict[str, Job] = {}
+        self.order: list[str] = []
+        self.queue: queue.Queue = queue.Queue()
+        self._pipelines: dict[str, object] = {}
+        self._pipeline_factory = pipeline_factory
+        self._styles: list[str] | None = None
+        self.worker = threading.Thread(target=self._work, name="dance2video-worker", daemon=True)
+        self.worker.start()
+
+    # ---- options and uploads -------------------------------------------------------------
+    def styles(self) -> list[str]:
+        if self._styles is None:
+            self._styles = list(self._pipeline("default").styles)
+        return self._styles
+
+    def options(self) -> dict:
+        return {"styles": self.styles(), "dancers": list(SHIPPED_DANCERS), "previews": list(PREVIEWS),
+                "max_upload_mb": self.max_upload / 1e6, "local_files": self.allow_local_files}
+
+    def save_upload(self, name: str, length: int, stream) -> str:
+        name = safe_name(name)
+        if length > self.max_upload:
+            raise InputError(name, f"upload is larger than the {self.max_upload / 1e6:g} MB limit "
+                                   f"({length / 1e6:.1f} MB)")
+        if length <= 0:
+            raise InputError(name, "upload is empty (0 bytes)")
+        self._sweep_uploads()
+        uid = uuid.uuid4().hex
+        folder = self.workdir / "uploads" / uid
+        folder.mkdir()
+        path, left = folder / name, length
+        try:
+            with open(path, "wb") as f:
+                while left:
+                    chunk = stream.read(min(left, 1 << 20))
+                    if not chunk:
+                        raise InputError(name, "upload was cut off")
+                    f.write(chunk)
+                    left -= len(chunk)
+        except BaseException:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+        with self.lock:
+            self.uploads[uid] = (path, time.time())
+        return uid
+
+    def _sweep_uploads(self) -> None:
+        with self.lock:
+            taken = {u for j in self.jobs.values() if j.state in ("queued", "running") for u in j.uploads}
+            old = [u for u, (_, t) in self.uploads.items() if u not in taken and time.time() - t > UPLOAD_TTL]
+            for u in old:
+                self._drop_upload(u)
+
+    def _drop_upload(self, uid: str) -> None:
+        path, _ = self.uploads.pop(uid, (None, 0))
+        if path is not None:
+            shutil.rmtree(path.parent, ignore_errors=True)
+
+    def _upload(self, uid, what: str) -> Path:
+        with self.lock:
+            entry = self.uploads.get(str(uid))
+        if entry is None:
+            raise InputError(None, f"{what}: no such upload (choose the file again)")
+        return entry[0]
+
+    # ---- jobs ------------------------------------------------------------------------------
+    def submit(self, options: dict) -> Job:
+        """Check the options (one-line InputError) and queue the job."""
+        o = dict(options)
+        uploads = [str(o[k]) for k in ("music", "reference", "dancer_upload") if o.get(k) not in (None, "", "demo")]
+        for k, what in (("music", "song"), ("reference", "reference clip"), ("dancer_upload", "dancer weights")):
+            if o.get(k) not in (None, "", "demo"):
+                self._upload(o[k], what)
+        if not o.get("music"):
+            raise InputError(None, "choose a song to upload or the demo song")
+        try:
+            o["seed"] = int(o.get("seed", 0))
+            o["size"] = int(o.get("size") or 256)
+        except (TypeError, ValueError):
+            raise InputError(None, "seed and size must be whole numbers") from None
+        if not 16 <= o["size"] <= 2048:
+            raise InputError(None, f"size must be between 16 and 2048 pixels, got {o['size']}")
+        if o.get("preview", "none") not in PREVIEWS:
+            raise InputError(None, f"preview must be one of {', '.join(PREVIEWS)}")
+        self._style_of(o, check_only=True)
+        dancer = o.get("dancer", "default")
+        if dancer == "local" and not self.allow_local_files:
+            raise InputError(None, "local dancer files are allowed only when the page is served on 127.0.0.1")
+        if dancer not in SHIPPED_DANCERS + ("upload", "local"):
+            raise InputError(None, f"unknown dancer {dancer!r}")
+        job = Job(uuid.uuid4().hex[:12], o, uploads)
+        job.name = "dance2video_" + Path(self._music_name(o)).stem + ".mp4"
+        with self.lock:
+            self.jobs[job.id] = job
+            self.order.append(job.id)
+        self.queue.put(job.id)
+        return job
+
+    def _music_name(self, o: dict) -> str:
+        return "demo_song.ogg" if o["music"] == "demo" else self._upload(o["music"], "song").name
+
+    def _style_of(self, o: dict, check_only: bool = False):
+        mode = o.get("style_mode", "name")
+        if mode == "name":
+            return str(o.get("style") or "popping")
+        if mode == "mix":
+            mix = o.get("mix") or {}
+            try:
+                parts = [f"{k}:{float(v):g}" for k, v in mix.items() if float(v) > 0]
+            except (TypeError, ValueError, AttributeError):
+                raise InputError(None, "style mix weights must be numbers") from None
+            if not parts:
+                raise InputError(None, "style mix has no positive weight: move a slider")
+            return ",".join(parts)
+        if mode == "reference":
+            if not o.get("reference"):
+                raise InputError(None, "choose a reference clip (.npz poses or a dancer video)")
+            return None if check_only else str(self._upload(o["reference"], "reference clip"))
+        raise InputError(None, f"unknown style mode {mode!r}")
+
+    def _pipeline(self, key: str, path: str | None = None):
+        """Loaded pipelines per shipped dancer (kept); a user's weights file is loaded per job."""
+        factory = self._pipeline_factory
+        if factory is None:
+            from .pipeline import Pipeline
+            factory = Pipeline.from_pretrained
+        if key in SHIPPED_DANCERS:
+            if key not in self._pipelines:
+                self._pipelines[key] = factory(None, key)
+            return self._pipelines[key]
+        return factory(None, path)
+
+    def status(self, job_id: str) -> dict | None:
+        with self.lock:
+            job = self.jobs.get(job_id)
+            if job is None:
+                return None
+            # Jobs before this one in the queue, the running one included.
+            ahead = 0 if job.state != "queued" else sum(
+                1 for j in self.order[: self.order.index(job_id)] if self.jobs[j].state in ("queued", "running"))
+        return {"id": job.id, "state": job.state, "stage": job.stage, "done": job.done, "total": job.total,
+                "progress": round(job.progress(), 4), "error": job.error, "notes": job.notes,
+                "ahead": ahead, "name": job.name,
+                "skeleton": f"/api/jobs/{job.id}/skeleton.mp4" if job.skeleton else None,
+                "video": f"/api/jobs/{job.id}/video.mp4" if job.video else None}
+
+    def _work(self) -> None:
+        while True:
+            job_id = self.queue.get()
+            if job_id is None:
+                return
+            job = self.jobs[job_id]
+            job.state = "running"
+            try:
+                self._run(job)
+                job.state, job.stage = "done", "done"
+            except InputError as err:
+                job.state, job.error = "error", f"{PROG}: error: {self._public(str(err))}"
+            except Exception as err:   # a bug, not bad input: one line on the page, the trace in the log
+                log.exception("job %s failed", job.id)
+                job.state, job.error = "error", f"{PROG}: internal error: {err.__class__.__name__}: " \
+                                                f"{self._public(' '.join(str(err).split()))}"
+            finally:
+                with self.lock:
+                    for uid in job.uploads:
+                        self._drop_upload(uid)
+                self._forget_old_jobs()
+
+    def _public(self, text: str) -> str:
+        """Messages name an uploaded file by its own name, not by the server's folder."""
+        return re.sub(re.escape(str(self.workdir / "uploads")) + r"/[0-9a-f]{32}/", "", text)
+
+    def _run(self, job: Job) -> None:
+        from generator.music import load_music
+        from .commands.demo import demo_song
+        from .commands.generate import write_skeleton_video
+        o = job.options
+        out = self.workdir / "jobs" / job.id
+        out.mkdir()
+        job.stage = "features"
+        dancer = o.get("dancer", "default")
+        if dancer == "upload":
+            if not o.get("dancer_upload"):
+                raise InputError(None, "choose a dancer weights file (.safetensors) to upload")
+            pipe = self._pipeline("upload", str(self._upload(o["dancer_upload"], "dancer weights")))
+        elif dancer == "local":
+            local = str(o.get("dancer_path") or "").strip()
+            if not local:
+                raise InputError(None, "give the path of a dancer weights file (.safetensors) on this machine")
+            pipe = self._pipeline("local", local)
+        else:
+            pipe = self._pipeline(dancer)
+        with resources.as_file(demo_song()) as demo:
+            song = demo if o["music"] == "demo" else self._upload(o["music"], "song")
+            music = load_music(song)
+            job.notes = [self._public(f"{song}: {n}") for n in music.notes]
+            timings = _StageTimings(job, {"features": "dance", "generation": "skeleton"})
+            music, poses = pipe.generate(music, style=self._style_of(o), seed=o["seed"], timings=timings)
+            write_skeleton_video(out / ".skeleton.mp4", poses, music)
+            os.replace(out / ".skeleton.mp4", out / "skeleton.mp4")
+            job.skeleton = out / "skeleton.mp4"
+            result = pipe.result(music, poses, size=o["size"], preview=o.get("preview", "none"))
+            job.stage, job.total = "frames", result.n_frames
+
+            def advance(n: int) -> None:
+                job.done += n
+                if job.done >= job.total:
+                    job.stage = "encoding"   # the song is muxed after the last frame
+            result.save(out / "video.mp4", progress=advance)
+        job.video = out / "video.mp4"
+
+    def _forget_old_jobs(self) -> None:
+        with self.lock:
+            finished = [j for j in self.order if self.jobs[j].state in ("done", "error")]
+            for j in finished[:-KEEP_FINISHED]:
+                self.order.remove(j)
+                del self.jobs[j]
+                shutil.rmtree(self.workdir / "jobs" / j, ignore_errors=True)
+
+    def close(self) -> None:
+        self.queue.put(None)
+
+
+class Handler(BaseHTTPRequestHandler):
+    app: App = None
+    server_version = "dance2video"
+
+    def log_message(self, fmt, *args):   # one quiet line a request, on the server's log
+        log.debug("%s %s", self.address_string(), fmt % args)
+
+    def _json(self, obj, status=HTTPStatus.OK) -> None:
+        body = json.dumps(obj).encode()
+        self.send_response(status)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(body)
+
+    def _error(self, err: InputError, status=HTTPStatus.BAD_REQUEST) -> None:
+        self._json({"error": f"{PROG}: error: {err}"}, status)
+
+    def do_GET(self) -> None:
+        url = urlparse(self.path)
+        if url.path in ("/", "/index.html"):
+            body = (resources.files("renderer") / "assets" / "web.html").read_bytes()
+            self.send_response(HTTPStatus.OK)
+            self.send_header("Content-Type", "text/html; charset=utf-8")
+            self.send_header("Content-Length", str(len(body)))
+            self.send_header("Content-Security-Policy", "default-src 'self'; style-src 'self' 'unsafe-inline'; "
+                                                        "script-src 'self' 'unsafe-inline'; media-src 'self' blob:")
+            self.end_headers()
+            self.wfile.write(body)
+        elif url.path == "/api/options":
+            self._json(self.app.options())
+        elif m := re.fullmatch(r"/api/jobs/([0-9a-f]{12})", url.path):
+            st = self.app.status(m.group(1))
+            self._json(st) if st else self._json({"error": "no such job"}, HTTPStatus.NOT_FOUND)
+        elif m := re.fullmatch(r"/api/jobs/([0-9a-f]{12})/(skeleton|video)\.mp4", url.path):
+            job = self.app.jobs.get(m.group(1))
+            path = getattr(job, m.group(2), None) if job else None
+            if path is None or not path.is_file():
+                self._json({"error": "no such video"}, HTTPStatus.NOT_FOUND)
+            else:
+                self._send_file(path, job.name if "download" in parse_qs(url.query) else None)
+        else:
+            self._json({"error": "not found"}, HTTPStatus.NOT_FOUND)
+
+    def _send_file(self, path: Path, download: str | None) -> None:
+        """The mp4, with byte ranges (the browser's player seeks with them)."""
+        size = path.stat().st_size
+        start, end = 0, size - 1
+        m = re.fullmatch(r"bytes=(\d*)-(\d*)", self.headers.get("Range", ""))
+        if m and (m.group(1) or m.group(2)):
+            if m.group(1):
+                start, end = int(m.group(1)), min(int(m.group(2) or end), end)
+            else:
+                start = max(0, size - int(m.group(2)))
+            if start > end:
+                self.send_response(HTTPStatus.REQUESTED_RANGE_NOT_SATISFIABLE)
+                self.send_header("Content-Range", f"bytes */{size}")
+                self.end_headers()
+                return
+            self.send_response(HTTPStatus.PARTIAL_CONTENT)
+            self.send_header("Content-Range", f"bytes {start}-{end}/{size}")
+        else:
+            self.send_response(HTTPStatus.OK)
+        self.send_header("Content-Type", "video/mp4")
+        self.send_header("Accept-Ranges", "bytes")
+        self.send_header("Content-Length", str(end - start + 1))
+        if download:
+            self.send_header("Content-Disposition", f'attachment; filename="{download}"')
+        self.end_headers()
+        with open(path, "rb") as f:
+            f.seek(start)
+            left = end - start + 1
+            while left:
+                chunk = f.read(min(left, 1 << 20))
+                if not chunk:
+                    break
+                self.wfile.write(chunk)
+                left -= len(chunk)
+
+    def do_POST(self) -> None:
+        url = urlparse(self.path)
+        try:
+            length = int(self.headers.get("Content-Length") or -1)
+        except ValueError:
+            length = -1
+        try:
+            if url.path == "/api/upload":
+                name = parse_qs(url.query).get("name", ["upload"])[0]
+                if length > self.app.max_upload or length <= 0:
+                    self.close_connection = True   # do not read a body we refuse
+                uid = self.app.save_upload(name, length, self.rfile)
+                self._json({"upload": uid})
+            elif url.path == "/api/jobs":
+                if not 0 < length <= 1 << 16:
+                    raise InputError(None, "job options missing or too large")
+                try:
+                    options = json.loads(self.rfile.read(length))
+                    assert isinstance(options, dict)
+                except (ValueError, AssertionError):
+                    raise InputError(None, "job options are not a JSON object") from None
+                self._json(self.app.status(self.app.submit(options).id))
+            else:
+                self._json({"error": "not found"}, HTTPStatus.NOT_FOUND)
+        except InputError as err:
+            too_big = "limit" in str(err) and url.path == "/api/upload"
+            self._error(err, HTTPStatus.REQUEST_ENTITY_TOO_LARGE if too_big else HTTPStatus.BAD_REQUEST)
+
+
+def make_server(host: str = "127.0.0.1", port: int = 7860, max_upload_mb: float = 200.0,
+                workdir: str | os.PathLike | None = None, pipeline_factory=None):
+    """The HTTP server and its app (``server.serve_forever()``; port 0 picks a free one)."""
+    import ipaddress
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = host == "localhost"
+    work = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="dance2video-web-"))
+    app = App(work, max_upload_mb, allow_local_files=loopback, pipeline_factory=pipeline_factory)
+    handler = type("BoundHandler", (Handler,), {"app": app})
+    try:
+        server = ThreadingHTTPServer((host, port), handler)
+    except OSError as err:
+        app.close()
+        if not workdir:
+            shutil.rmtree(work, ignore_errors=True)
+        raise InputError(f"{host}:{port}", f"cannot listen there ({err.strerror or err})") from None
+    server.daemon_threads = True
+    server.app = app
+    return server
+
+
+def serve(host: str = "127.0.0.1", port: int = 7860, max_upload_mb: float = 200.0) -> None:
+    import signal
+    server = make_server(host, port, max_upload_mb)
+
+    def stop(signum, frame):   # SIGTERM ends it like Ctrl-C: the uploads and videos are removed
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, stop)
+    h, p = server.server_address[:2]
+    print(f"{PROG}: serving on http://{h}:{p}/ (Ctrl-C stops)", file=sys.stderr, flush=True)
+    try:
+        server.serve_forever()
+    finally:
+        server.server_close()
+        server.app.close()
+        shutil.rmtree(server.app.workdir, ignore_errors=True)
