@@ -18,6 +18,12 @@ from .skeleton import JOINTS, N_JOINTS
 MAX_FRAMES = 10 * 60 * 60 * 120  # ten hours at 120 fps: a bound against hostile headers
 MAX_SIZE = 1 << 14               # widest/tallest frame a pose may claim (canvases are drawn at this size)
 MAX_NPZ_MEMBER = 1 << 30         # bytes one array of an .npz may decompress to
+MAX_NPZ_MEMBERS = 64             # arrays in one .npz (a pose file has 7)
+MAX_NPZ_TOTAL = 1 << 30          # bytes all arrays of an .npz may decompress to together
+NPZ_RATIO_FREE = 32 << 20        # above this total, the arrays may be at most NPZ_MAX_RATIO x the file
+NPZ_MAX_RATIO = 20               # (float pose data compresses ~1.1-4x; a bomb ~1000x)
+MAX_COORD = 1e5                  # pixels: farther than this from the frame is a broken file
+MIN_FPS, MAX_FPS = 1.0, 1000.0
 MAX_JSON_BYTES = 16 << 20        # one OpenPose frame file
 
 
@@ -31,9 +37,15 @@ def read_npz(path: str | os.PathLike, what: str = "pose .npz") -> dict[str, np.n
                 raise InputError(path, f"not a readable {what} file (not a zip archive)")
         arrays = {}
         with zipfile.ZipFile(path) as z:
-            for info in z.infolist():
-                if not info.filename.endswith(".npy"):
-                    continue
+            members = [i for i in z.infolist() if i.filename.endswith(".npy")]
+            if len(members) > MAX_NPZ_MEMBERS:
+                raise InputError(path, f"holds {len(members)} arrays (at most {MAX_NPZ_MEMBERS})")
+            # The sum, not only each member: 40 members of 63 MB each took 2.8 GB from 2.6 MB.
+            total = sum(i.file_size for i in members)
+            packed = max(path.stat().st_size, 1)
+            if total > MAX_NPZ_TOTAL or (total > NPZ_RATIO_FREE and total > NPZ_MAX_RATIO * packed):
+                raise InputError(path, f"its arrays would decompress to {total} bytes from a {packed}-byte file")
+            for info in members:
                 if info.file_size > MAX_NPZ_MEMBER or (info.file_size > 64 << 20
                                                        and info.file_size > 200 * max(info.compress_size, 1)):
                     raise InputError(path, f"{info.filename} would decompress to {info.file_size} bytes")
@@ -89,10 +101,14 @@ class PoseSequence:
         if not np.isfinite(kp).all():
             bad = int((~np.isfinite(kp)).any(-1).any(-1).sum())
             raise InputError(source, f"keypoints contain NaN or infinite values in {bad} frame(s)")
+        if np.abs(kp).max() > MAX_COORD:
+            raise InputError(source, f"keypoints reach {float(np.abs(kp).max()):.3g} px (at most {MAX_COORD:g})")
         if not np.isfinite(cf).all() or cf.min() < 0 or cf.max() > 1:
             raise InputError(source, "confidence must be finite and within [0, 1]")
-        if not np.isfinite(self.fps) or self.fps <= 0:
-            raise InputError(source, f"fps must be positive, got {self.fps}")
+        if not cf.any():
+            raise InputError(source, "no joint is present in any frame (all confidences are 0)")
+        if not (np.isfinite(self.fps) and MIN_FPS <= self.fps <= MAX_FPS):
+            raise InputError(source, f"fps must be positive, got {self.fps}; the range is {MIN_FPS:g} to {MAX_FPS:g}")
         if not (0 < self.size[0] <= MAX_SIZE and 0 < self.size[1] <= MAX_SIZE):
             raise InputError(source, f"size must be positive (width, height) of at most {MAX_SIZE}, got {self.size}")
         return self
@@ -129,7 +145,12 @@ class PoseSequence:
                 raise InputError(path, f"keypoints must be numbers of shape (T, {N_JOINTS}, 2), "
                                        f"got {kp.dtype} {kp.shape}")
             cf = z["confidence"] if "confidence" in z else np.ones(kp.shape[:2], np.float32)
+            if cf.dtype.kind not in "fiub":
+                raise InputError(path, f"confidence must be numbers, got {cf.dtype}")
             fps = float(z["fps"]) if "fps" in z else 30.0
+            if "size" in z and (z["size"].dtype.kind not in "iu" or z["size"].size != 2):
+                raise InputError(path, f"size must be two integers (width, height), got {z['size'].dtype} "
+                                       f"{z['size'].shape}")
             size = tuple(int(v) for v in z["size"]) if "size" in z else (256, 256)
             if "joints" in z and tuple(str(j) for j in z["joints"]) != JOINTS:
                 raise InputError(path, "joint names differ from the 21-joint skeleton of the contract")
@@ -141,6 +162,8 @@ class PoseSequence:
             raise InputError(path, f"not a readable pose .npz file ({type(err).__name__}: {err})") from None
         if len(size) != 2:
             raise InputError(path, f"size must be (width, height), got {size}")
+        if kp.dtype.kind in "iu" and kp.size and np.abs(kp).max() > MAX_COORD:   # before float32 rounds it
+            raise InputError(path, f"keypoints reach {int(np.abs(kp).max())} px (at most {MAX_COORD:g})")
         try:
             seq = cls(kp.astype(np.float32), np.asarray(cf, np.float32), fps, size, style,
                       meta if isinstance(meta, dict) else {})

@@ -165,8 +165,7 @@ def _fsync(path: Path) -> None:
 
 def _write_rotating(path: Path, previous: Path, kind: str, step: int, state: dict[str, Any]) -> None:
     """Write ``path`` atomically, moving the old one to ``previous``; a good file always exists."""
-    for stale in path.parent.glob(f".{path.name}.*"):   # temporaries of a killed earlier save
-        stale.unlink(missing_ok=True)
+    # Temporaries of a killed earlier save are swept by atomic_path (their process is gone).
     tensors: dict[str, torch.Tensor] = {}
     state_json = json.dumps(_encode(state, "", tensors))
     meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "kind": kind, "step": str(int(step)),
