@@ -134,8 +134,76 @@ def speed_plot(path, clip, gens: dict, seconds: float = 10.0) -> None:
     print(f"speed plot: {path}")
 
 
+REPO = Path(__file__).resolve().parents[1]
+REAL_SONGS = REPO.parent / "shared" / "data" / "music"
+
+
+def fit_judge(data: str, max_dances: int = 120):
+    """The independent style judge: logistic regression on motion statistics of ground-truth
+    (rule) training dances only; returns kp -> majority style over 4 s windows."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from train.datasets import load_synthetic
+    clips = load_synthetic(data, "train")
+    clips = clips[:: max(1, len(clips) // max_dances)]
+    xs, ys = [], []
+    for c in clips:
+        st = motion_statistics(c.poses.keypoints)
+        xs.append(st)
+        ys += [c.style] * len(st)
+    model = make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000)).fit(np.concatenate(xs), ys)
+
+    def judge(kp):
+        votes = list(model.predict(motion_statistics(kp)))
+        return max(set(votes), key=votes.count)
+    return judge
+
+
+def real_song_report(args) -> None:
+    """Whole-body motion on real songs never trained on, per song and style, against the
+    rule choreographies of the same songs (train.motion_report)."""
+    from generator import load_music, music_features
+    from generator.sampling import DanceGenerator
+    from train.motion_report import RATIO_KEYS, format_table, motion_plot, song_rows
+    from train.synthetic.choreography import choreograph
+    songs = sorted(Path(args.real_songs).glob("*.ogg"))
+    if not songs:
+        print(f"skipped: no real songs in {args.real_songs}")
+        return
+    gen = DanceGenerator.from_pretrained(args.weights)
+    judge = fit_judge(args.judge_data) if args.judge_data and (Path(args.judge_data) / "index.json").is_file() else None
+    rows = []
+    for path in songs:
+        feats = music_features(load_music(path))
+        rows += song_rows(gen, feats, path.stem, gen.styles, seeds=2, judge=judge)
+        if args.motion_plot and path == songs[0]:
+            style = gen.styles[0]
+            motion_plot(args.motion_plot, feats, gen.generate(feats, style=style, seed=0).keypoints,
+                        choreograph(feats, style, seed=0).keypoints, f"{path.stem}, {style}")
+    print(f"generator {gen.source}; real songs of {args.real_songs} (never trained on); rule = mean of 2 dancers")
+    print(format_table(rows))
+    gen_rows = [r for r in rows if r.who == "generated"]
+    print("\nper style, mean over songs (generated; ratios to the rule choreographies):")
+    for style in gen.styles:
+        rs = [r for r in gen_rows if r.style == style]
+        rule = [r for r in rows if r.who == "rule" and r.style == style]
+        ratio = {k: np.mean([r.ratios[k] for r in rs]) for k in RATIO_KEYS}
+        acc = f"{np.mean([r.judged == style for r in rs]):.0%}" if judge else "n/a"
+        print(f"  {style:8s} BAS music {np.mean([r.bas_music for r in rs]):.2f} (rule {np.mean([r.bas_music for r in rule]):.2f}, "
+              f"control {np.mean([r.ctl_music for r in rs]):.2f}) | hip range x {ratio['hip_range_x']:.2f}x "
+              f"y {ratio['hip_range_y']:.2f}x, hip speed {ratio['hip_speed']:.2f}x, ankle speed {ratio['ankle_speed']:.2f}x, "
+              f"joint speed {ratio['joint_speed']:.2f}x | bone CV median {np.median([r.bone_cv_median for r in rs]):.3f} "
+              f"worst {max(r.bone_cv_worst for r in rs):.3f} | judge {acc}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--real-songs", default=None, metavar="DIR",
+                   help=f"measure whole-body motion on the real songs (.ogg) of DIR instead (e.g. {REAL_SONGS})")
+    p.add_argument("--judge-data", default=None, metavar="DIR",
+                   help="data set whose training dances train the independent style judge (real-song mode)")
+    p.add_argument("--motion-plot", metavar="PNG", help="real-song mode: hip/wrist/ankle speed plot of the first song")
     p.add_argument("--data", default="/work/data/synth")
     p.add_argument("--weights", default=None, help="generator file (default: the shipped one)")
     p.add_argument("--ablation", default=None, help="a generator trained with --no-contrastive")
@@ -147,6 +215,11 @@ def main() -> None:
                    "ground-truth dance of the first held-out song, with its music beats")
     p.add_argument("--compare", metavar="W", help="a second generator drawn in the speed plot")
     args = p.parse_args()
+    if args.real_songs:
+        import torch
+        torch.set_num_threads(args.threads)
+        real_song_report(args)
+        return
     if args.source != "synthetic":
         embedding_report(args)
         return

@@ -276,3 +276,50 @@ def style_accuracy(predicted, target) -> float:
     if p.shape != t.shape or p.size == 0:
         raise ValueError(f"need two equal, non-empty label lists, got {p.shape} and {t.shape}")
     return float((p == t).mean())
+
+
+# --- whole-body motion -----------------------------------------------------------------
+
+# Joint groups of the whole-body measures (contract indices, by name).
+_ANKLES = ("r_ankle", "l_ankle")
+
+
+def bone_length_cv(poses, confidence: np.ndarray | None = None) -> np.ndarray:
+    """(N_LIMBS,) coefficient of variation (std / mean over frames) of each limb's length in
+    pixels: 0 for a rigid skeleton. Limbs missing in more than half the frames get NaN."""
+    from .skeleton import LIMBS
+    if isinstance(poses, PoseSequence):
+        kp, cf = poses.keypoints.astype(np.float64), poses.confidence
+    else:
+        kp = np.asarray(poses, np.float64)
+        cf = np.ones(kp.shape[:2]) if confidence is None else np.asarray(confidence)
+    out = np.full(len(LIMBS), np.nan)
+    for i, (a, b) in enumerate(LIMBS):
+        ok = (cf[:, a] > 0) & (cf[:, b] > 0)
+        if ok.sum() < max(2, len(kp) // 2):
+            continue
+        length = np.linalg.norm(kp[ok, a] - kp[ok, b], axis=-1)
+        out[i] = length.std() / max(length.mean(), 1e-9)
+    return out
+
+
+def whole_body_motion(poses, fps: float = FPS) -> dict:
+    """How much the whole body moves, in body heights (``normalize``'s units) and seconds:
+
+    - ``hip_range_x`` / ``hip_range_y``: 5th-95th percentile range of the mid hip (travel, bounce);
+    - ``hip_speed``, ``ankle_speed``: mean speed of the mid hip and of the two ankles (stepping);
+    - ``joint_speed``: mean speed over all joints;
+    - ``bone_cv_median`` / ``bone_cv_worst``: bone-length CV over limbs (0 = rigid).
+    """
+    from .skeleton import J
+    kp = normalised_keypoints(poses)
+    hip = kp[:, J["mid_hip"]]
+    lo, hi = np.percentile(hip, [5, 95], axis=0) if len(hip) else (np.zeros(2), np.zeros(2))
+    vel = np.linalg.norm(np.gradient(kp, axis=0), axis=-1) * fps if len(kp) >= 2 else np.zeros(kp.shape[:2])
+    ankles = [J[n] for n in _ANKLES]
+    cv = bone_length_cv(poses)
+    return {"hip_range_x": float(hi[0] - lo[0]), "hip_range_y": float(hi[1] - lo[1]),
+            "hip_speed": float(vel[:, J["mid_hip"]].mean()), "ankle_speed": float(vel[:, ankles].mean()),
+            "joint_speed": float(vel.mean()),
+            "bone_cv_median": float(np.nanmedian(cv)) if np.isfinite(cv).any() else float("nan"),
+            "bone_cv_worst": float(np.nanmax(cv)) if np.isfinite(cv).any() else float("nan")}

@@ -13,9 +13,30 @@ import torch.nn.functional as F
 from torch import nn
 
 from .constants import N_FEATURES
-from .skeleton import N_JOINTS
+from .skeleton import J, LIMBS, N_JOINTS
 
 POSE_DIM = 2 * N_JOINTS
+
+
+def _kinematic_tree() -> tuple[tuple[int, int], ...]:
+    """(parent, child) bones in an order where each parent is placed before its child,
+    rooted at the mid hip (the LIMBS tree, with neck -> mid hip turned round)."""
+    edges = [(a, b) for a, b in LIMBS]
+    placed, order = {J["mid_hip"]}, []
+    while len(order) < len(edges):
+        for a, b in edges:
+            if (a, b) in order or (b, a) in order:
+                continue
+            if a in placed:
+                order.append((a, b))
+                placed.add(b)
+            elif b in placed:
+                order.append((b, a))
+                placed.add(a)
+    return tuple(order)
+
+
+KINEMATIC_TREE = _kinematic_tree()
 
 
 @dataclass
@@ -49,6 +70,10 @@ class GeneratorConfig:
     residual_init: bool = True    # poses = VAE-decoded initial pose + the Bi-LSTM's output (our addition)
     style_gain: float = 8.0       # c_s goes through a linear map (orthogonal init, this gain) before it is
                                   # added to z_m; 0 = added as is (without it the decoder ignored c_s)
+    kinematic: bool = False       # the decoder outputs the mid hip and 20 bone directions; forward kinematics
+                                  # with the bone lengths of the clip's initial pose gives the joints, so limbs
+                                  # cannot stretch (our addition)
+    lambda_adv: float = 0.0       # weight of the sequence discriminator's loss (training only, train.motion_gan)
     styles: list = field(default_factory=list)
 
     @classmethod
@@ -58,6 +83,7 @@ class GeneratorConfig:
         known.setdefault("style_gain", 0.0)
         known.setdefault("lambda_speed", 0.0)
         known.setdefault("lambda_kinetic", 0.0)
+        known.setdefault("kinematic", False)
         if "conv_channels" in known:
             known["conv_channels"] = tuple(known["conv_channels"])
         return cls(**known)
@@ -222,6 +248,34 @@ def kinetic_log_l1(speed, true_speed, mask, eps: float):
     return (err * frames).sum() / frames.sum().clamp_min(1.0)
 
 
+def bone_lengths(pose: torch.Tensor) -> torch.Tensor:
+    """(..., 42) poses -> (..., 20) lengths of the KINEMATIC_TREE bones."""
+    p = pose.unflatten(-1, (N_JOINTS, 2))
+    a = torch.tensor([e[0] for e in KINEMATIC_TREE], device=pose.device)
+    b = torch.tensor([e[1] for e in KINEMATIC_TREE], device=pose.device)
+    return (p[..., b, :] - p[..., a, :]).norm(dim=-1)
+
+
+def forward_kinematics(root: torch.Tensor, directions: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """Mid hip (B, T, 2), bone directions (B, T, 20, 2) (any length > 0), bone lengths (B, 20)
+    -> (B, T, 42) joints; every bone keeps its length in every frame."""
+    unit = directions / directions.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    joints = [None] * N_JOINTS
+    joints[J["mid_hip"]] = root
+    for k, (a, b) in enumerate(KINEMATIC_TREE):
+        joints[b] = joints[a] + unit[:, :, k] * lengths[:, None, k, None]
+    return torch.stack(joints, dim=2).flatten(2)
+
+
+def bone_directions(pose: torch.Tensor) -> torch.Tensor:
+    """(..., 42) poses -> (..., 20, 2) unit bone vectors along KINEMATIC_TREE."""
+    p = pose.unflatten(-1, (N_JOINTS, 2))
+    a = [e[0] for e in KINEMATIC_TREE]
+    b = [e[1] for e in KINEMATIC_TREE]
+    d = p[..., b, :] - p[..., a, :]
+    return d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+
+
 class DanceModel(nn.Module):
     def __init__(self, cfg: GeneratorConfig):
         super().__init__()
@@ -231,13 +285,25 @@ class DanceModel(nn.Module):
         self.style_producer = StyleEmbeddingProducer(cfg)
         self.decoder = DanceDecoder(cfg)
 
-    def generate_clip(self, music: torch.Tensor, c_s: torch.Tensor, z_init: torch.Tensor) -> torch.Tensor:
+    def generate_clip(self, music: torch.Tensor, c_s: torch.Tensor, z_init: torch.Tensor,
+                      lengths: torch.Tensor | None = None) -> torch.Tensor:
         """(B, T, 36), (B, d), (B, z) -> poses (B, T, 42). With ``residual_init`` the Bi-LSTM
-        predicts motion about the decoded initial pose, so a clip starts where it is told."""
+        predicts motion about the decoded initial pose, so a clip starts where it is told.
+        ``lengths`` (B, 20): the bones of a kinematic model (default: the initial pose's), so
+        that every clip of a long song keeps one body."""
         out = self.decoder(self.music_encoder(music), c_s, z_init)
-        if self.cfg.residual_init:
-            out = out + self.pose_vae.decode(z_init)[:, None, :]
-        return out
+        if not self.cfg.kinematic:
+            if self.cfg.residual_init:
+                out = out + self.pose_vae.decode(z_init)[:, None, :]
+            return out
+        # Kinematic output: 2 numbers of mid-hip offset, then 20 bone-direction offsets, about
+        # the decoded initial pose; its bone lengths hold for the whole clip.
+        init = self.pose_vae.decode(z_init)
+        hip = init.unflatten(-1, (N_JOINTS, 2))[:, J["mid_hip"]]
+        root = hip[:, None, :] + out[..., :2]
+        B, T = out.shape[:2]
+        directions = bone_directions(init)[:, None] + out[..., 2:].reshape(B, T, len(KINEMATIC_TREE), 2)
+        return forward_kinematics(root, directions, bone_lengths(init) if lengths is None else lengths)
 
     def forward(self, music, dance, mask, reference, style_ids=None, contrastive: bool = True) -> dict:
         """Training losses (Eq. 6). music (B,T,36), dance (B,T,42) target, mask (B,T,21),

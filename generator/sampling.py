@@ -15,10 +15,10 @@ import torch
 
 from .constants import FPS
 from .errors import InputError
-from .model import DanceModel, GeneratorConfig
+from .model import DanceModel, GeneratorConfig, bone_directions, bone_lengths, forward_kinematics
 from .music import FeatureStats, Music, music_features
 from .poses import PoseSequence
-from .skeleton import N_JOINTS
+from .skeleton import J, N_JOINTS
 from .style import resolve_style
 from .config_check import build_checked
 from .weights import load_into, load_weights, save_weights
@@ -153,13 +153,15 @@ class DanceGenerator:
         style = torch.from_numpy(np.asarray(c_s, np.float32))[None]
         out = np.zeros((T, 2 * N_JOINTS), np.float32)
         z = self._init_latent(init_pose, size, gen)
+        # A kinematic model keeps the first clip's bones for the whole song.
+        lengths = bone_lengths(self.model.pose_vae.decode(z)) if self.cfg.kinematic else None
         start, seams, prev_stop = 0, [], 0
         while True:
             stop = min(T, start + W)
             if start > 0:
                 z = self.model.pose_vae.encode(torch.from_numpy(out[start:start + 1]))[0]
             music = torch.from_numpy(features[start:stop])[None]
-            clip = self.model.generate_clip(music, style, z)[0].numpy()
+            clip = self.model.generate_clip(music, style, z, lengths)[0].numpy()
             if start > 0:
                 n = min(self.overlap, len(clip))
                 fade = (0.5 + 0.5 * np.cos(np.pi * np.arange(n) / n))[:, None]   # 1 -> 0
@@ -174,6 +176,10 @@ class DanceGenerator:
                 break
             start = self._next_start(out, start, stop)
             seams.append(start)
+        if lengths is not None and seams:   # the fades blend joints: put the bones back to length
+            flat = torch.from_numpy(out)[None]
+            hip = flat.unflatten(-1, (N_JOINTS, 2))[:, :, J["mid_hip"]]
+            out = forward_kinematics(hip, bone_directions(flat), lengths)[0].numpy()
         return out.reshape(T, N_JOINTS, 2), seams
 
     def generate(self, music: Music | np.ndarray, style="popping", seed: int = 0, init_pose=None,

@@ -5,6 +5,7 @@ from generator import cliutil
 
 COMMANDS = {
     "synth": "train.commands.synth",
+    "corpus": "train.commands.corpus",
     "generator": "train.commands.generator",
     "prepare": "train.commands.prepare",
     "renderer": "train.commands.renderer",

@@ -23,11 +23,12 @@ from generator.style import normalized_clip, reference_embedding
 import train.distributed as distributed
 from train.checkpoint import CsvLog, StopFlag, load_checkpoint, save_checkpoint
 from train.datasets import DanceClip, stratified_split
+from train.motion_gan import MotionDiscriminator, discriminator_loss, generator_adv_loss
 from train.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOG_FIELDS = ["step", "epoch", "lr", "loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "style",
-              "val_loss", "val_rcon", "seconds"]
+LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "style", "adv", "disc")
+LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]
 
 
 @dataclass
@@ -178,6 +179,13 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
     model = DanceModel(mcfg)
     net = distributed.wrap_model(model, dist)   # DDP when world > 1: gradients averaged over ranks
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    models, optimizers = {"model": model}, {"opt": opt}
+    disc = disc_net = None
+    if mcfg.lambda_adv > 0:     # the sequence discriminator (train.motion_gan)
+        disc = MotionDiscriminator(len(names))
+        disc_net = distributed.wrap_model(disc, dist)
+        opt_d = torch.optim.Adam(disc.parameters(), lr=disc.cfg.lr, betas=disc.cfg.betas)
+        models["disc"], optimizers["opt_d"] = disc, opt_d
 
     def lr_at(step):  # linear warm-up, cosine decay to 5 %
         if step < tcfg.warmup:
@@ -188,7 +196,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
     pair_rng = torch.Generator().manual_seed(tcfg.seed + 1)
     step = 0
     if resume:
-        found = load_checkpoint(run_dir, {"model": model}, {"opt": opt}, {"sched": sched, "pairs": pair_rng})
+        found = load_checkpoint(run_dir, models, optimizers, {"sched": sched, "pairs": pair_rng})
         step = found[0] if found else 0
     log = CsvLog(run_dir / "log.csv", LOG_FIELDS, enabled=dist.is_main)
     log.rewind(step)
@@ -197,7 +205,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
             "train_songs": sorted({c.song for c in train_clips}), "layout": pixel_layout(train_clips)}
 
     def save(step):
-        save_checkpoint(run_dir, step, {"model": model}, {"opt": opt}, {"sched": sched, "pairs": pair_rng},
+        save_checkpoint(run_dir, step, models, optimizers, {"sched": sched, "pairs": pair_rng},
                         extra={"styles": names})
 
     # --- the loop -----------------------------------------------------------------------
@@ -211,17 +219,31 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
         windows.set_epoch(epoch)
         order = torch.randperm(len(windows), generator=torch.Generator().manual_seed(tcfg.seed * 7919 + epoch))
         idx = order[k * tcfg.batch_size:(k + 1) * tcfg.batch_size]
-        out = batch_losses(net, collate([windows[int(i)] for i in idx]), pair_rng, tcfg.contrastive, share)
+        batch = collate([windows[int(i)] for i in idx])
+        out = batch_losses(net, batch, pair_rng, tcfg.contrastive, share)
+        loss = out["loss"]
+        if disc is not None:
+            B, T = batch["poses"].shape[:2]
+            real = batch["poses"].reshape(B, T, -1)[share]
+            music, style = batch["features"][share], batch["style"][share]
+            out["adv"] = generator_adv_loss(disc_net(out["pred"], music, style, mcfg.fps))
+            loss = loss + mcfg.lambda_adv * out["adv"]
         opt.zero_grad(set_to_none=True)
-        out["loss"].backward()
+        loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
         opt.step()
         sched.step()
+        if disc is not None:    # then the discriminator, on the same windows
+            out["disc"] = discriminator_loss(disc_net(real, music, style, mcfg.fps),
+                                             disc_net(out["pred"].detach(), music, style, mcfg.fps))
+            opt_d.zero_grad(set_to_none=True)
+            out["disc"].backward()
+            opt_d.step()
         step += 1
         bar.update(1)
         row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], "seconds": round(time.time() - started, 1)}
         row.update({k: round(distributed.all_reduce_mean(out[k].detach(), dist).item(), 5)
-                    for k in ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "style")})
+                    for k in LOSS_FIELDS if k in out})
         if val is not None and (step % tcfg.eval_every == 0 or step == total):
             v = validate(model, val, tcfg)
             row.update(val_loss=round(v["loss"], 5), val_rcon=round(v["rcon"], 5))

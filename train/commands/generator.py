@@ -35,6 +35,10 @@ def add_arguments(p) -> None:
     p.add_argument("--lambda-kinetic", type=float, default=m.lambda_kinetic,
                    help=f"weight of the whole-body log-speed L1 (default {m.lambda_kinetic}); all three 0 = "
                         "the paper's losses only")
+    p.add_argument("--kinematic", action="store_true",
+                   help="output the mid hip and bone directions, joints by forward kinematics (rigid limbs)")
+    p.add_argument("--lambda-adv", type=float, default=m.lambda_adv,
+                   help=f"weight of the music- and style-conditioned sequence discriminator (default {m.lambda_adv}: off)")
     p.add_argument("--save-every", type=int, default=t.save_every, help=f"checkpoint every N steps (default {t.save_every})")
     p.add_argument("--threads", type=int, default=t.threads, help=f"torch CPU threads (default {t.threads})")
     p.add_argument("--seed", type=int, default=t.seed, help=f"random seed (default {t.seed})")
@@ -54,7 +58,8 @@ def run(args) -> int:
                        save_every=args.save_every, eval_every=args.save_every, contrastive=not args.no_contrastive,
                        seed=args.seed, threads=args.threads)
     mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, lambda_velocity=args.lambda_velocity,
-                           lambda_speed=args.lambda_speed, lambda_kinetic=args.lambda_kinetic)
+                           lambda_speed=args.lambda_speed, lambda_kinetic=args.lambda_kinetic,
+                           kinematic=args.kinematic, lambda_adv=args.lambda_adv)
     path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export)
     print(f"{path}" + (f" (fp16: {args.export})" if args.export else ""), file=sys.stderr)
     return 0

@@ -55,7 +55,12 @@ POPPING = (
     Move("glide", (arms(15, 90, 15, 90, step=-0.09, **legs(5, 30, 20, 10)),
                    arms(15, 90, 15, 90, step=-0.03, **legs(20, 10, 5, 30)),
                    arms(15, 90, 15, 90, step=0.03, **legs(5, 30, 20, 10)),
-                   arms(15, 90, 15, 90, step=0.09, **legs(20, 10, 5, 30))), min_intensity=0.4),
+                   arms(15, 90, 15, 90, step=0.09, **legs(20, 10, 5, 30))), min_intensity=0.15),
+    # Footwork so that a popper travels and steps, not only its arms (real poppers walk out
+    # their hits): a step to each side with the free leg lifted, arms in a hit.
+    Move("walk_out", (arms(90, 90, 20, -20, step=-0.08, **legs(5, 5, 30, 45)), arms(20, -20, 90, 90, step=-0.08),
+                      arms(20, -20, 90, 90, step=0.08, **legs(30, 45, 5, 5)), arms(90, 90, 20, -20, step=0.08)),
+         weight=1.5),
     Move("twist_flex", (arms(90, 90, 90, 90, turn=30), arms(90, -90, 90, -90, turn=-30),
                         arms(135, 0, 45, 0, turn=0), arms(45, 0, 135, 0))),
 )
@@ -75,7 +80,10 @@ LOCKING = (
     Move("up_lock", (arms(165, 35, 165, 35), arms(165, 35, 165, 35), arms(90, 90, 90, 90), arms(20, -40, 20, -40))),
     Move("pacing", (arms(40, -90, 40, -90, step=-0.07, **legs(25, 15, 5, 5)), arms(40, -90, 40, -90, step=-0.07),
                     arms(40, -90, 40, -90, step=0.07, **legs(5, 5, 25, 15)), arms(40, -90, 40, -90, step=0.07)),
-         min_intensity=0.4),
+         min_intensity=0.15, weight=1.5),
+    Move("step_point", (arms(140, 0, 15, -30, step=-0.1, **legs(35, 50, 5, 5)), arms(140, 0, 15, -30, step=-0.1),
+                        arms(15, -30, 140, 0, step=0.1, **legs(5, 5, 35, 50)), arms(15, -30, 140, 0, step=0.1)),
+         weight=1.5),
 )
 
 # --- anime: light cute waves and hand shapes, hops, side steps, flowing turns ----------
@@ -118,7 +126,8 @@ GROOVE_EASING = {"popping": (5.0, 1.15), "locking": (1.25, 2.4), "anime": (2.0, 
 # Per-style groove added on top of every move, as (parameter, amplitude on even beats).
 GROOVE = {
     "popping": (("lean", 5.0), ("r_shrug", 0.025), ("l_shrug", 0.025), ("head_tilt", 6.0),     # the muscle hit
-                ("r_elbow", 12.0), ("l_elbow", 12.0)),
+                ("r_elbow", 12.0), ("l_elbow", 12.0), ("r_knee", 14.0), ("l_knee", 14.0), ("r_hip", 7.0),
+                ("l_hip", 7.0)),
     "locking": (("r_knee", 22.0), ("l_knee", 22.0), ("r_hip", 12.0), ("l_hip", 12.0),            # bounce
                 ("r_elbow", 12.0), ("l_elbow", 12.0), ("r_shrug", 0.015), ("l_shrug", 0.015)),
     "anime": (("r_knee", 10.0), ("l_knee", 10.0), ("r_hip", 4.0), ("l_hip", 4.0), ("head_tilt", 8.0),

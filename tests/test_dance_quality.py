@@ -1,0 +1,146 @@
+"""The shipped generator dances: the whole body moves as much as the choreographies it
+learned from, limbs keep their length, the style and the music each change the dance.
+
+Each check is a function that raises AssertionError with the measured figures, so the
+planted-fault tests below can show that a frozen dance, an arms-only dance, an ignored
+style or ignored music is caught (a check that cannot fail is not a check).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from generator.metrics import beat_align_score, dance_beats, music_beats, whole_body_motion
+from generator.music import music_features
+from generator.sampling import DanceGenerator
+from train.synthetic.choreography import choreograph
+from train.synthetic.music import make_song
+
+SECONDS = 12.0
+STYLES = ("popping", "locking", "anime")
+
+
+@pytest.fixture(scope="module")
+def gen():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield DanceGenerator.from_pretrained()
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def songs():
+    """Two procedural songs at different tempi (features only)."""
+    return [music_features(make_song(seed, SECONDS, tempo=tempo).music()) for seed, tempo in ((901, 96.0), (902, 132.0))]
+
+
+def _normed(kp):
+    from generator.metrics import normalised_keypoints
+    return normalised_keypoints(kp)
+
+
+# --- the checks ------------------------------------------------------------------------
+
+def check_whole_body(kp: np.ndarray, rule: list[np.ndarray]) -> None:
+    """The dance moves its whole body about as much as the rule choreographies of the same
+    music: hips and feet too, not only the arms; and it does not freeze."""
+    g = whole_body_motion(kp)
+    r = {k: np.mean([whole_body_motion(x)[k] for x in rule]) for k in g}
+    ratios = {k: g[k] / max(r[k], 1e-9) for k in ("joint_speed", "hip_speed", "ankle_speed", "hip_range_x")}
+    low = {k: v for k, v in ratios.items() if v < 0.4}
+    assert not low, f"too little whole-body motion against the choreographies: {ratios}"
+    still = np.mean(np.linalg.norm(np.diff(_normed(kp), axis=0), axis=-1).max(-1) < 1e-4)
+    assert still < 0.5, f"frozen in {still:.0%} of frames"
+
+
+def check_rigid(kp: np.ndarray) -> None:
+    from generator.metrics import bone_length_cv
+    cv = bone_length_cv(kp)
+    assert np.nanmedian(cv) <= 0.02 and np.nanmax(cv) <= 0.08, f"limbs stretch: bone CV median " \
+        f"{np.nanmedian(cv):.3f}, worst {np.nanmax(cv):.3f}"
+
+
+def check_on_beat(features: np.ndarray, kp: np.ndarray, other_features: np.ndarray) -> None:
+    """The stops land on this song's beats, clearly more than on another song's beats."""
+    own = beat_align_score(music_beats(features), dance_beats(kp), 0.1, "music")
+    other = beat_align_score(music_beats(other_features), dance_beats(kp), 0.1, "music")
+    assert own >= other + 0.15, f"not on this song's beat: BAS {own:.2f} vs {other:.2f} on another song's beats"
+
+
+def check_style_matters(by_style: dict[str, np.ndarray], seed_pair: tuple[np.ndarray, np.ndarray]) -> None:
+    """Same music, another style differs more than two seeds of one style."""
+    d = lambda a, b: float(np.abs(_normed(a) - _normed(b)).mean())  # noqa: E731
+    names = list(by_style)
+    across = min(d(by_style[a], by_style[b]) for i, a in enumerate(names) for b in names[i + 1:])
+    within = d(*seed_pair)
+    assert across > within, f"style ignored: other style {across:.3f} vs other seed {within:.3f} body heights"
+
+
+def check_music_matters(a: np.ndarray, b: np.ndarray) -> None:
+    """Same style and seed, another song: another dance (speed curves differ)."""
+    from generator.metrics import motion_speed
+    n = min(len(a), len(b))
+    sa, sb = motion_speed(a[:n]), motion_speed(b[:n])
+    corr = float(np.corrcoef(sa, sb)[0, 1])
+    assert corr < 0.8, f"music ignored: the two songs' dances move alike (speed correlation {corr:.2f})"
+
+
+# --- on the shipped weights ------------------------------------------------------------
+
+@pytest.mark.parametrize("style", STYLES)
+def test_whole_body_moves_rigidly_on_the_beat(gen, songs, style):
+    feats, other = songs
+    kp = gen.generate(feats, style=style, seed=0).keypoints
+    rule = [choreograph(feats, style, seed=s).keypoints for s in range(2)]
+    check_whole_body(kp, rule)
+    check_rigid(kp)
+    check_on_beat(feats, kp, other)
+
+
+def test_style_and_music_change_the_dance(gen, songs):
+    feats, other = songs
+    by_style = {s: gen.generate(feats, style=s, seed=0).keypoints for s in STYLES}
+    check_style_matters(by_style, (by_style["popping"], gen.generate(feats, style="popping", seed=1).keypoints))
+    for s in STYLES:
+        check_music_matters(by_style[s], gen.generate(other, style=s, seed=0).keypoints)
+
+
+# --- planted faults: each check catches its fault --------------------------------------
+
+def test_frozen_or_arms_only_dance_is_caught(songs):
+    feats = songs[0]
+    rule = [choreograph(feats, "locking", seed=s).keypoints for s in range(2)]
+    frozen = np.repeat(rule[0][:1], len(rule[0]), axis=0)
+    with pytest.raises(AssertionError, match="whole-body|frozen"):
+        check_whole_body(frozen, rule)
+    arms_only = np.repeat(rule[0][:1], len(rule[0]), axis=0)
+    arms = [3, 4, 6, 7, 17, 18]                   # elbows, wrists, hands
+    arms_only[:, arms] = rule[0][:, arms]
+    with pytest.raises(AssertionError, match="whole-body"):
+        check_whole_body(arms_only, rule)
+
+
+def test_stretching_limbs_and_off_beat_are_caught(songs):
+    feats, other = songs
+    kp = choreograph(feats, "anime", seed=0).keypoints.copy()
+    stretched = kp.copy()
+    stretched[:, 4] += (stretched[:, 4] - stretched[:, 3]) * 0.3 * np.sin(np.arange(len(kp)) / 5)[:, None]
+    with pytest.raises(AssertionError, match="stretch"):
+        check_rigid(stretched)
+    check_on_beat(feats, kp, other)               # the rule dance itself passes ...
+    with pytest.raises(AssertionError, match="beat"):
+        check_on_beat(other, kp, feats)           # ... and is off another song's beat
+
+
+def test_ignored_style_and_ignored_music_are_caught(gen, songs, monkeypatch):
+    feats, other = songs
+    # A zeroed style input: every style name gives the dance of the zero embedding.
+    zero = np.zeros_like(gen.style_embedding("popping"))
+    monkeypatch.setattr(gen, "_resolve", lambda style: (zero, "zeroed"))
+    same = {s: gen.generate(feats, style=s, seed=0).keypoints for s in STYLES}
+    with pytest.raises(AssertionError, match="style ignored"):
+        check_style_matters(same, (same["popping"], gen.generate(feats, style="popping", seed=1).keypoints))
+    # Ignored music: the same dance whatever the song.
+    with pytest.raises(AssertionError, match="music ignored"):
+        check_music_matters(same["popping"], same["popping"])

@@ -1,0 +1,48 @@
+"""Build the real-music training set: recorded songs from Debian game-music packages
+(``train/real_music.json`` lists each with its licence), danced by the rule choreographer
+in every style by several dancers.
+
+  DIR/corpus/songs/*.ogg, corpus.json   the songs (rebuilt from apt, or from --debs)
+  DIR/set/index.json, features/, dances/ the data set for `dance2video-train generator --data DIR/set`
+
+The songs of ../shared/data/music are excluded: they are the real-song validation set.
+
+Example:  dance2video-train corpus --out data/real --seeds 2
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--out", "-o", required=True, metavar="DIR", help="new folder for the corpus and the data set")
+    p.add_argument("--debs", metavar="DIR", help="folder of already downloaded .deb files (default: apt-get download)")
+    p.add_argument("--corpus", metavar="DIR", help="an existing corpus folder: only write the data set")
+    p.add_argument("--seeds", type=int, default=2, help="rule dancers per song and style (default 2)")
+    p.add_argument("--max-seconds", type=float, default=240.0, help="cut songs to this length (default 240)")
+
+
+def run(args) -> int:
+    from generator.errors import InputError
+    from train.real_music import build_corpus, write_real_set
+    if not 1 <= args.seeds <= 16:
+        raise InputError(None, f"--seeds must be between 1 and 16, got {args.seeds}")
+    if not 10 <= args.max_seconds <= 3600:
+        raise InputError(None, f"--max-seconds must be between 10 and 3600, got {args.max_seconds:g}")
+    out = Path(args.out)
+    start = time.time()
+    log = lambda msg: print(msg, file=sys.stderr)
+    if args.corpus:
+        corpus = Path(args.corpus)
+        out.mkdir(parents=True, exist_ok=True)
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        corpus = out / "corpus"
+        index = build_corpus(corpus, args.debs, log=log)
+        log(f"{corpus}: {len(index['songs'])} songs, {index['minutes']} min")
+    data = write_real_set(corpus, out / "set", seeds=args.seeds, max_seconds=args.max_seconds, log=log)
+    splits = [i["split"] for i in data["items"]]
+    log(f"{out / 'set'}: {splits.count('train')} train / {splits.count('val')} val dances in {time.time() - start:.0f} s")
+    return 0

@@ -1,0 +1,74 @@
+"""A sequence discriminator on motion windows, conditioned on the music and the style.
+
+Why: with L1 alone, whatever the music leaves uncertain (which way the dancer steps, which
+arm leads) is averaged away, and the average of many dances is a body standing still with
+its arms waving. The discriminator sees a window of poses (relative to where the window
+starts, so travel counts), their velocities, the music features and the style, and says
+per time step whether it is a real choreography; the generator is trained to fool it
+(hinge loss, spectral norm on every layer; a temporal PatchGAN).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.utils.parametrizations import spectral_norm
+
+from generator.constants import N_FEATURES
+from generator.model import POSE_DIM
+from generator.skeleton import J
+
+
+@dataclass
+class MotionDiscriminatorConfig:
+    channels: int = 64
+    layers: int = 4                 # temporal convs; every other one halves the time axis
+    kernel: int = 5
+    lr: float = 4e-4
+    betas: tuple = (0.5, 0.9)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["betas"] = list(self.betas)
+        return d
+
+
+def motion_input(dance: torch.Tensor, music: torch.Tensor, style: torch.Tensor, n_styles: int,
+                 fps: float) -> torch.Tensor:
+    """(B, C, T) discriminator input: poses relative to the window's first mid hip, velocities
+    (body heights per 0.1 s), music features and the style as one-hot."""
+    B, T, _ = dance.shape
+    joints = dance.unflatten(-1, (-1, 2))
+    rel = (joints - joints[:, :1, J["mid_hip"]][:, :, None]).flatten(2)
+    vel = torch.cat([torch.zeros_like(dance[:, :1]), dance[:, 1:] - dance[:, :-1]], 1) * fps / 10
+    onehot = F.one_hot(style.long(), n_styles).to(dance.dtype)[:, None, :].expand(B, T, n_styles)
+    return torch.cat([rel, vel, music, onehot], -1).transpose(1, 2)
+
+
+class MotionDiscriminator(nn.Module):
+    def __init__(self, n_styles: int, cfg: MotionDiscriminatorConfig | None = None):
+        super().__init__()
+        self.cfg = cfg or MotionDiscriminatorConfig()
+        self.n_styles = n_styles
+        c, k = self.cfg.channels, self.cfg.kernel
+        layers, ch = [], 2 * POSE_DIM + N_FEATURES + n_styles
+        for i in range(self.cfg.layers):
+            layers += [spectral_norm(nn.Conv1d(ch, c, k, stride=2 if i % 2 else 1, padding=k // 2)),
+                       nn.LeakyReLU(0.2)]
+            ch = c
+        layers.append(spectral_norm(nn.Conv1d(ch, 1, 3, padding=1)))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, dance, music, style, fps: float) -> torch.Tensor:
+        """(B, T') logits: > 0 = looks like a real dance to this music in this style."""
+        return self.net(motion_input(dance, music, style, self.n_styles, fps)).squeeze(1)
+
+
+def discriminator_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.Tensor:
+    return F.relu(1 - real_logits).mean() + F.relu(1 + fake_logits).mean()
+
+
+def generator_adv_loss(fake_logits: torch.Tensor) -> torch.Tensor:
+    return -fake_logits.mean()

@@ -1,0 +1,143 @@
+"""The real-music training corpus: recorded songs from Debian game-music packages, each
+danced by the rule choreographer in every style with several dancers.
+
+``train/real_music.json`` (the manifest) lists every song: package, version, path inside
+the package, licence (from the package's copyright file), length. ``build_corpus``
+rebuilds the songs from apt (``apt-get download`` + ``dpkg-deb -x``; or from a folder of
+.deb files already downloaded) and ``write_real_set`` writes a data set in the layout of
+``dance2video-train synth`` (index.json, features/, dances/), so ``dance2video-train
+generator --data DIR`` trains on it unchanged. Songs marked ``excluded`` in the manifest
+(the real-song validation set of ../shared/data/music) are never copied.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from generator.constants import FPS
+from generator.errors import InputError, atomic_path
+from generator.music import load_music, music_features, save_features, tempo_and_beats
+from .synthetic.choreography import choreograph
+from .synthetic.moves import STYLES
+
+MANIFEST = Path(__file__).with_name("real_music.json")
+KIND = "dance2video-synth"    # the data-set index kind the generator trainer reads
+VERSION = 1
+
+
+def read_manifest(path: str | Path = MANIFEST) -> dict:
+    path = Path(path)
+    try:
+        manifest = json.loads(path.read_text())
+        songs = manifest["songs"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(path, f"not a real-music manifest ({type(err).__name__}: {err})") from None
+    if manifest.get("kind") != "dance2video-real-music" or not isinstance(songs, list):
+        raise InputError(path, "not a real-music manifest (kind 'dance2video-real-music' with a song list)")
+    return manifest
+
+
+def training_songs(manifest: dict) -> list[dict]:
+    return [s for s in manifest["songs"] if not s.get("excluded")]
+
+
+def _extract_packages(packages: list[str], debs: Path | None, work: Path) -> dict[str, Path]:
+    """package -> folder it was unpacked into; downloads with apt-get when no .deb is given."""
+    out = {}
+    for package in packages:
+        deb = next(iter(sorted(debs.glob(f"{package}_*.deb"))), None) if debs else None
+        if deb is None:
+            try:
+                subprocess.run(["apt-get", "download", package], cwd=work, check=True,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            except (OSError, subprocess.CalledProcessError) as err:
+                detail = getattr(err, "stderr", "") or str(err)
+                raise InputError(package, f"apt-get download failed: {detail.strip().splitlines()[-1:]}") from None
+            deb = next(iter(sorted(work.glob(f"{package}_*.deb"))))
+        target = work / package
+        subprocess.run(["dpkg-deb", "-x", str(deb), str(target)], check=True)
+        out[package] = target
+    return out
+
+
+def build_corpus(out: str | Path, debs: str | Path | None = None, manifest_path: str | Path = MANIFEST,
+                 log=print) -> dict:
+    """Copy every training song of the manifest into ``out/songs/ID.ogg`` (atomically) and
+    write ``out/corpus.json`` with each song's measured length and estimated tempo."""
+    manifest = read_manifest(manifest_path)
+    songs = training_songs(manifest)
+    out = Path(out)
+    if out.exists():
+        raise InputError(out, "exists; choose a new folder for the corpus")
+    debs = Path(debs) if debs else None
+    with tempfile.TemporaryDirectory(prefix="d2v-corpus-") as tmp, atomic_path(out, suffix="") as dst:
+        unpacked = _extract_packages(sorted({s["package"] for s in songs}), debs, Path(tmp))
+        (dst / "songs").mkdir(parents=True)
+        rows = []
+        for song in songs:
+            src = unpacked[song["package"]] / song["file"]
+            if not src.is_file():
+                raise InputError(src, f"listed in the manifest for {song['package']} but not in the package")
+            target = dst / "songs" / f"{song['id']}{src.suffix}"
+            shutil.copyfile(src, target)
+            music = load_music(target)
+            tempo, _ = tempo_and_beats(music)
+            rows.append({**song, "audio": f"songs/{target.name}", "seconds": round(music.duration, 2),
+                         "tempo": round(float(tempo), 2)})
+            log(f"{song['id']}: {music.duration:.1f} s, ~{tempo:.0f} BPM ({song['licence']})")
+        index = {"kind": "dance2video-real-music-corpus", "version": VERSION, "songs": rows,
+                 "minutes": round(sum(r["seconds"] for r in rows) / 60, 1)}
+        (dst / "corpus.json").write_text(json.dumps(index, indent=1))
+    return index
+
+
+def _is_val(song_id: str, val_fraction: float) -> bool:
+    h = int(hashlib.sha1(f"real-music:{song_id}".encode()).hexdigest()[:12], 16) / float(1 << 48)
+    return h < val_fraction
+
+
+def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_fraction: float = 0.08,
+                   size: int = 256, max_seconds: float = 240.0, log=print) -> dict:
+    """Features of every corpus song and ``seeds`` rule dances per style (different dancers),
+    as a data set for ``dance2video-train generator``. Songs longer than ``max_seconds`` are
+    cut (their rest adds little but time)."""
+    corpus = Path(corpus)
+    try:
+        rows = json.loads((corpus / "corpus.json").read_text())["songs"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(corpus / "corpus.json", f"not a corpus index ({type(err).__name__}: {err})") from None
+    out = Path(out)
+    if out.exists():
+        raise InputError(out, "exists; choose a new folder")
+    items = []
+    with atomic_path(out, suffix="") as dst:
+        for sub in ("features", "dances"):
+            (dst / sub).mkdir(parents=True)
+        for k, row in enumerate(rows):
+            music = load_music(corpus / row["audio"])
+            features = music_features(music)[: int(max_seconds * FPS)]
+            save_features(dst / "features" / f"{row['id']}.npz", features, music)
+            split = "val" if _is_val(row["id"], val_fraction) else "train"
+            for s, style in enumerate(STYLES):
+                for seed in range(seeds):
+                    dance_seed = int(np.random.SeedSequence([k, s, seed]).generate_state(1)[0])
+                    dance = choreograph(features, style, seed=dance_seed, size=(size, size))
+                    dance.meta.update({"song": row["id"], "split": split})
+                    name = f"dances/{row['id']}_{style}_{seed}.npz"
+                    dance.save(dst / name)
+                    items.append({"song": row["id"], "style": style, "split": split, "features":
+                                  f"features/{row['id']}.npz", "dance": name, "seed": dance_seed,
+                                  "licence": row["licence"], "tempo": row.get("tempo")})
+            log(f"{k + 1}/{len(rows)} {row['id']} ({split})")
+        index = {"kind": KIND, "version": VERSION, "fps": FPS, "styles": list(STYLES), "items": items,
+                 "source": "real music (train/real_music.json) danced by the rule choreographer",
+                 "config": {"seeds": seeds, "val_fraction": val_fraction, "size": size, "max_seconds": max_seconds},
+                 "dancer": None}
+        (dst / "index.json").write_text(json.dumps(index, indent=1))
+    return index
