@@ -22,8 +22,11 @@ def run_main(parser: argparse.ArgumentParser, argv=None) -> int:
         return int(result or 0)
     except InputError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
-    except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as err:
-        print(f"{prog}: error: {err.filename or ''}: {err.strerror}", file=sys.stderr)
+    except OSError as err:   # disk full (ENOSPC), permissions, missing folders...: one line, exit 2
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"{prog}: error: {where}{' '.join(str(err.strerror or err).split())}", file=sys.stderr)
+    except MemoryError:
+        print(f"{prog}: error: out of memory", file=sys.stderr)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130

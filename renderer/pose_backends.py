@@ -12,8 +12,10 @@ BODY_25 ``*_keypoints.json`` files, hand keypoints used when present).
 """
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
+import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,6 +143,25 @@ def mediapipe_available() -> bool:
     return importlib.util.find_spec("mediapipe") is not None
 
 
+@contextlib.contextmanager
+def _quiet_native_stderr():
+    """MediaPipe's C++ (TFLite, absl before InitializeLog) writes INFO/W0000 lines straight to fd 2,
+    which GLOG_minloglevel does not stop: they would break the CLI's one-line errors. Silenced
+    around its calls; D2V_MEDIAPIPE_LOGS=1 keeps them."""
+    if os.environ.get("D2V_MEDIAPIPE_LOGS") == "1":
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def _import_mediapipe_pose():
     if not mediapipe_available():
         raise InputError(None, f"MediaPipe is not installed (needed to find poses in a video; or pass "
@@ -183,7 +204,8 @@ class MediaPipeBackend(PoseBackend):
                                   min_detection_confidence=self._min_det, min_tracking_confidence=0.5)
 
     def _run(self, model, image: np.ndarray, origin=(0.0, 0.0), scale: float = 1.0) -> Person | None:
-        result = model.process(np.ascontiguousarray(image))
+        with _quiet_native_stderr():
+            result = model.process(np.ascontiguousarray(image))
         if result.pose_landmarks is None:
             return None
         h, w = image.shape[:2]

@@ -10,9 +10,20 @@ STYLE_HELP = ("a style name (see `dance2video styles`), a mix like 'popping:0.7,
               "a reference pose clip REF.npz or a reference dancer video REF.mp4")
 
 
+def _seed(text: str) -> int:
+    import argparse
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if not 0 <= value < 1 << 63:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 2**63-1, got {value}")
+    return value
+
+
 def add_style_args(p, default="popping"):
     p.add_argument("--style", default=default, help=f"{STYLE_HELP} (default: {default})")
-    p.add_argument("--seed", type=int, default=0, help="random seed: same seed, same dance (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed: same seed, same dance (default 0)")
     p.add_argument("--generator", metavar="W.safetensors", default=None,
                    help="dance generator weights (default: the shipped model)")
 
@@ -29,12 +40,40 @@ def add_render_args(p):
                    help="auto = bf16 on CPUs with AMX/AVX512-BF16 and on CUDA, else fp32")
 
 
-def check_output(path, suffixes=(".mp4", ".m4v", ".mov")):
-    """Fail before the slow work if the output cannot be written."""
+def check_number(flag: str, value, lo, hi):
+    """A numeric flag must be finite and within [lo, hi] (argparse's float accepts nan and 1e9)."""
+    import math
+    from generator.errors import InputError
+    if value is None:
+        return value
+    if not math.isfinite(value) or not lo <= value <= hi:
+        raise InputError(None, f"{flag} must be between {lo:g} and {hi:g}, got {value:g}")
+    return value
+
+
+def _same_file(a, b) -> bool:
+    import os
+    from pathlib import Path
+    a, b = Path(a), Path(b)
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
+
+
+def check_output(path, suffixes=(".mp4", ".m4v", ".mov"), inputs=()):
+    """Fail before the slow work if the output cannot be written, or would overwrite an input."""
     import os
     from pathlib import Path
     from generator.errors import InputError
+    for other in inputs:
+        if other is not None and _same_file(path, other):
+            raise InputError(path, f"output is the same file as the input {other}; choose another name")
     path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "output is a folder")
     if suffixes and path.suffix.lower() not in suffixes:
         raise InputError(path, f"output must end in {' or '.join(suffixes)}")
     parent = path.parent if str(path.parent) else Path(".")

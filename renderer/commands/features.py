@@ -14,6 +14,8 @@ def add_arguments(p):
 
 
 def run(args):
+    from . import common
+    common.check_output(args.output, (".npz",), inputs=(args.music,))
     music = load_music(args.music)
     feats = music_features(music)
     save_features(args.output, feats, music)

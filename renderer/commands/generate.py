@@ -31,9 +31,9 @@ def run(args):
     if not 16 <= args.size <= 2048:
         raise InputError(None, f"--size must be between 16 and 2048, got {args.size}")
     started = time.perf_counter()
-    common.check_output(args.output, (".npz",))
+    common.check_output(args.output, (".npz",), inputs=(args.music,))
     if args.preview_video:
-        common.check_output(args.preview_video)
+        common.check_output(args.preview_video, inputs=(args.music, args.output))
     music = load_music(args.music)
     gen = DanceGenerator.from_pretrained(args.generator)
     poses = gen.generate(music_features(music), style=resolve_style(args.style), seed=args.seed,

@@ -24,10 +24,10 @@ def add_arguments(p):
 def make_video(pipe, music, output, style, seed, size=None, fps=FPS, preview="none", poses_out=None):
     started = time.perf_counter()
     result = pipe(music, style=style, seed=seed, size=size, fps=fps, preview=preview)
-    if poses_out:
-        result.poses.save(poses_out)
     with common.progress(result.n_frames, "rendering") as bar:
         result.save(output, progress=bar.update)
+    if poses_out:   # only once the video is complete: an interrupted make leaves no side output
+        result.poses.save(poses_out)
     print(common.summary(output, result.music.duration, result.n_frames, started, result.timings))
     return result
 
@@ -35,9 +35,11 @@ def make_video(pipe, music, output, style, seed, size=None, fps=FPS, preview="no
 def run(args):
     from generator.music import load_music
     from renderer.pipeline import Pipeline
-    common.check_output(args.output)
+    common.check_number("--fps", args.fps, 1, 120)
+    common.check_number("--size", args.size, 16, 2048)
+    common.check_output(args.output, inputs=(args.music,))
     if args.poses_out:
-        common.check_output(args.poses_out, (".npz",))
+        common.check_output(args.poses_out, (".npz",), inputs=(args.music, args.output))
     music = load_music(args.music)  # bad audio fails before the models load
     pipe = Pipeline.from_pretrained(args.generator, args.dancer, device=args.device, precision=args.precision)
     make_video(pipe, music, args.output, args.style, args.seed, args.size, args.fps, args.preview,

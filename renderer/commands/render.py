@@ -19,7 +19,8 @@ def run(args):
     from renderer.pipeline import DanceResult, Timings
     from renderer.render import Renderer
     started = time.perf_counter()
-    common.check_output(args.output)
+    common.check_number("--size", args.size, 16, 2048)
+    common.check_output(args.output, inputs=(args.poses, args.music))
     poses = PoseSequence.load(args.poses)
     music = load_music(args.music) if args.music else None
     renderer = Renderer.from_pretrained(args.dancer, device=args.device, precision=args.precision)
