@@ -44,7 +44,7 @@ from safetensors.torch import save_file
 from generator.errors import InputError, atomic_path
 from train.runlog import CsvLog, StopFlag
 
-__all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "CsvLog", "StopFlag",
+__all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "prepare_run_dir", "CsvLog", "StopFlag",
            "CHECKPOINT", "PREVIOUS"]
 
 FORMAT = "dance2video-checkpoint"
@@ -281,6 +281,39 @@ def save_checkpoint(run_dir: str | os.PathLike, step: int, models: dict[str, tor
     path = run_dir / CHECKPOINT
     _write_rotating(path, run_dir / PREVIOUS, "run", step, state)
     return path
+
+
+def prepare_run_dir(run_dir: str | os.PathLike, resume: bool, overwrite: bool = False) -> Path:
+    """Refuse to start a new run over an earlier one's checkpoint or log unless told: ``resume``
+    continues it, ``overwrite`` removes its checkpoints, RNG files and log first (a run started
+    over them would destroy the checkpoints and append a second copy of each step to the log)."""
+    run_dir = Path(run_dir)
+    if resume and overwrite:
+        raise InputError(run_dir, "--resume and --overwrite exclude each other")
+    if run_dir.exists() and not run_dir.is_dir():
+        raise InputError(run_dir, "run folder is a file")
+    earlier = [p for p in (run_dir / CHECKPOINT, run_dir / PREVIOUS, run_dir / "log.csv") if p.exists()]
+    earlier += sorted(run_dir.glob("rng.rank*.safetensors")) if run_dir.is_dir() else []
+    if earlier and not (resume or overwrite):
+        raise InputError(run_dir, f"holds an earlier run ({earlier[0].name}): continue it with --resume, "
+                                  f"or start afresh with --overwrite (its checkpoints and log are removed)")
+    if overwrite and _rank()[0] == 0:
+        for p in earlier:
+            p.unlink(missing_ok=True)
+    return run_dir
+
+
+def stopped_status() -> int:
+    """The exit status of a training command: 128 + the signal that stopped it (SIGTERM 143,
+    SIGINT 130) after its checkpoint was saved, else 0. A stopped run is not a finished one."""
+    sig = StopFlag.last_signal
+    if sig is None:
+        return 0
+    import signal
+    import sys
+    print(f"stopped by {signal.Signals(sig).name} after saving a checkpoint; continue with --resume",
+          file=sys.stderr)
+    return 128 + int(sig)
 
 
 def read_checkpoint(path: str | os.PathLike) -> tuple[int, dict[str, Any]]:

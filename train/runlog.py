@@ -19,13 +19,16 @@ class CsvLog:
     """Append rows to a CSV file, flushed after each; resuming appends without a second header.
 
     ``rewind(step)`` drops rows logged after ``step`` (those a killed run wrote after its last
-    checkpoint), so a resumed run's log holds each step once. ``enabled=False`` (non-main
+    checkpoint), so a resumed run's log holds each step once. A ``seconds`` column keeps
+    counting across resumes: rows appended to an existing log get the last kept row's
+    seconds added (the trainers count from their own start). ``enabled=False`` (non-main
     ranks) makes every call a no-op.
     """
 
     def __init__(self, path: str | os.PathLike, fields: list[str], enabled: bool = True):
         self.path, self.fields, self.enabled = Path(path), list(fields), enabled
         self._file = None
+        self._offset = 0.0   # seconds of the earlier runs this log continues
         if not enabled:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -35,6 +38,7 @@ class CsvLog:
             if header != self.fields:
                 raise InputError(self.path, f"log has columns {header}, this run writes {self.fields}")
             self._drop_partial_line()
+            self._offset = self._last_seconds()
             self._file = open(self.path, "a", newline="")
         else:
             self._file = open(self.path, "w", newline="")
@@ -47,12 +51,26 @@ class CsvLog:
         if data and not data.endswith(b"\n"):   # the last row of a killed run
             self.path.write_bytes(data[: data.rfind(b"\n") + 1])
 
+    def _last_seconds(self) -> float:
+        if "seconds" not in self.fields:
+            return 0.0
+        last = 0.0
+        with open(self.path, newline="") as f:
+            for row in csv.DictReader(f):
+                try:
+                    last = max(last, float(row.get("seconds") or 0.0))
+                except (TypeError, ValueError):
+                    pass
+        return last
+
     def write(self, row: dict[str, Any]) -> None:
         if not self.enabled:
             return
         unknown = set(row) - set(self.fields)
         if unknown:
             raise ValueError(f"log columns {sorted(unknown)} are not among {self.fields}")
+        if self._offset and isinstance(row.get("seconds"), (int, float)):
+            row = dict(row, seconds=round(row["seconds"] + self._offset, 1))
         self._writer.writerow(row)
         self._file.flush()
 
@@ -75,6 +93,7 @@ class CsvLog:
                 writer.writerow(row)
         with atomic_path(self.path) as tmp:
             tmp.write_text(buf.getvalue(), newline="")
+        self._offset = self._last_seconds()
         self._file = open(self.path, "a", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=self.fields)
 
@@ -91,6 +110,7 @@ class CsvLog:
 
 class StopFlag:
     """SIGTERM/SIGINT set ``.requested`` so the loop can checkpoint and exit; a second signal exits now.
+    ``StopFlag.last_signal`` keeps the signal, so the command can exit with 128 + its number.
 
     Under torchrun, combine ranks with ``train.distributed.any_rank(stop.requested, dist)`` so
     all ranks stop at the same step. ``restore()`` (or leaving the ``with`` block) puts the
@@ -99,8 +119,10 @@ class StopFlag:
     """
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
+    last_signal: int | None = None   # the signal that stopped the latest training in this process
 
     def __init__(self):
+        StopFlag.last_signal = None
         self.requested = False
         self.signal: int | None = None
         self._previous = {}
@@ -123,6 +145,8 @@ class StopFlag:
     def request(self, signum: int | None = None) -> None:
         self.requested = True
         self.signal = signum
+        if signum is not None:   # the command then exits 128 + signum, not 0
+            StopFlag.last_signal = signum
 
     def restore(self) -> None:
         for sig, handler in self._previous.items():

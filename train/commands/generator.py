@@ -21,6 +21,8 @@ def add_arguments(p) -> None:
     p.add_argument("--source", default="synthetic", choices=SOURCES,
                    help="data set kind (default synthetic: a 'dance2video-train synth' folder)")
     p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its checkpoint")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in a RUN_DIR that holds an earlier run (its checkpoints and log are removed)")
     p.add_argument("--steps", type=int, default=t.steps, help=f"optimiser steps (default {t.steps})")
     p.add_argument("--epochs", type=int, default=None, help="stop after this many passes over the windows")
     p.add_argument("--batch-size", type=int, default=t.batch_size, help=f"windows a step (default {t.batch_size})")
@@ -48,6 +50,7 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from generator.errors import InputError
     from generator.model import GeneratorConfig
+    from train.checkpoint import prepare_run_dir, stopped_status
     from train.generator import TrainConfig, train
     for name in ("steps", "batch_size", "window", "d_model", "save_every", "threads"):
         if getattr(args, name) < 1:
@@ -60,6 +63,7 @@ def run(args) -> int:
     mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, lambda_velocity=args.lambda_velocity,
                            lambda_speed=args.lambda_speed, lambda_kinetic=args.lambda_kinetic,
                            kinematic=args.kinematic, lambda_adv=args.lambda_adv)
+    prepare_run_dir(args.output, args.resume, args.overwrite)
     path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export)
     print(f"{path}" + (f" (fp16: {args.export})" if args.export else ""), file=sys.stderr)
-    return 0
+    return stopped_status()

@@ -26,6 +26,8 @@ def add_arguments(p) -> None:
     p.add_argument("-o", "--out", required=True, help="run folder")
     p.add_argument("--init", help="renderer weights to fine-tune from (.safetensors)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in a run folder that holds an earlier run (its checkpoints and log are removed)")
     p.add_argument("--steps", type=int, help="training steps (default 4000, fine-tuning 1000)")
     p.add_argument("--size", type=int, default=256, help="training image size (square, default 256)")
     p.add_argument("--batch-size", type=int, default=2, help="frame pairs per step (default 2)")
@@ -84,6 +86,7 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from renderer.networks import DiscriminatorConfig, GeneratorConfig
     from train.losses import LossConfig
+    from train.checkpoint import prepare_run_dir, stopped_status
     from train.renderer import TrainConfig, WEIGHTS_NAME, train
 
     if args.threads:
@@ -97,6 +100,7 @@ def run(args) -> int:
     if args.resume and not (Path(args.out) / "checkpoint.safetensors").exists() \
             and not (Path(args.out) / "checkpoint.prev.safetensors").exists():
         raise InputError(args.out, "--resume given, but the run folder has no checkpoint")
+    prepare_run_dir(args.out, args.resume, args.overwrite)
     fine_tune = args.init is not None
     cfg = TrainConfig(
         size=args.size, batch_size=args.batch_size,
@@ -123,4 +127,4 @@ def run(args) -> int:
         tensors, config, extra = load_weights(path, KIND)
         save_weights(args.export_fp16, tensors, KIND, config, extra=extra, dtype=torch.float16)
     print(Path(args.out) / WEIGHTS_NAME)
-    return 0
+    return stopped_status()
