@@ -6,9 +6,10 @@
 
 Each frame is generated from its label map and the previous generated frame (EDN temporal
 smoothing; the first from a blank frame), so frames are made one by one with flat memory.
-Inference runs under ``inference_mode`` with channels_last; bf16 autocast is used only where
-the hardware has fast bf16 (CUDA, or a CPU with AMX / AVX512-BF16): on other CPUs bf16 is
-several times slower than fp32, so "auto" falls back to fp32 there.
+Inference runs under ``inference_mode``. On CPU, precision "auto" and the memory layout, the
+threads of a lone chain and the number of streams are chosen by timing them on the machine at
+first use (``renderer.autotune``, cached): CPU flags do not tell, bf16 was measured slower than
+fp32 for this small-channel network even on an AMX Xeon. On CUDA "auto" is bf16.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from generator.poses import PoseSequence
 from generator.config_check import build_checked
 from generator.weights import load_into, load_weights
 
+from . import autotune
 from .chain import SplitChain, run_chain
 from .labelmap import label_channels, label_map
 from .networks import GeneratorConfig, build_generator, generator_input
@@ -40,6 +42,9 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safeten
 # (the round-2 model: lower quality, ~43 fps, keeps a whole song under real time on 2 cores).
 SHIPPED_DANCERS = {"default": DEFAULT_WEIGHTS, "fast": DEFAULT_WEIGHTS.with_name("fast.safetensors")}
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+CHUNK = 120          # frames a stream renders in one go (with ``warmup`` frames before each chunk)
+MIN_CHUNK = 30       # a short dance is cut into one chunk per stream, but none under a second
 
 
 @dataclass
@@ -58,7 +63,8 @@ class RendererConfig:
 
 @lru_cache(maxsize=1)
 def cpu_has_fast_bf16() -> bool:
-    """True when the CPU has AMX or AVX512-BF16 (oneDNN then runs bf16 convs fast)."""
+    """True when the CPU has AMX or AVX512-BF16. Reported by the benchmarks only: whether bf16 is
+    faster for a given network is measured (``renderer.autotune``)."""
     try:
         flags = Path("/proc/cpuinfo").read_text().split()
     except OSError:
@@ -78,16 +84,22 @@ def resolve_device(device: str = "auto") -> torch.device:
     return torch.device(device)
 
 
-def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
-    """The autocast dtype (float32 = no autocast). 'auto': bf16 on CUDA or fast-bf16 CPUs."""
+def precision_candidates(precision: str, device: torch.device) -> tuple[str, ...]:
+    """The precisions to choose from by timing: 'auto' on CPU is fp32 or bf16; anything else is
+    one (fp16 on CPU is bf16: CPU autocast has no fast fp16 convs; 'auto' on CUDA is bf16)."""
     if precision not in PRECISIONS:
         raise InputError(None, f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if precision == "auto":
-        fast = device.type == "cuda" or cpu_has_fast_bf16()
-        return torch.bfloat16 if fast else torch.float32
+        return ("bf16",) if device.type == "cuda" else ("fp32", "bf16")
     if precision == "fp16" and device.type == "cpu":
-        return torch.bfloat16    # CPU autocast has no fast fp16 convs; bf16 is the half type there
-    return {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+        return ("bf16",)
+    return (precision,)
+
+
+def resolve_precision(precision: str, device: torch.device) -> torch.dtype | None:
+    """The autocast dtype (float32 = no autocast); None where it is left to measurement."""
+    candidates = precision_candidates(precision, device)
+    return DTYPES[candidates[0]] if len(candidates) == 1 else None
 
 
 class Renderer:
@@ -97,12 +109,16 @@ class Renderer:
                  device: str = "auto", precision: str = "auto", source: str | None = None):
         self.config = config
         self.device = resolve_device(device)
-        self.dtype = resolve_precision(precision, self.device)
+        self.requested_precision = precision
+        self._precisions = precision_candidates(precision, self.device)
+        self.dtype = DTYPES[self._precisions[0]]          # until ``tune`` has measured
+        self.memory_format = torch.channels_last
         self.target_stats = target_stats
         self.source = source
         self.generator = generator.eval().to(self.device, memory_format=torch.channels_last)
         self.generator.requires_grad_(False)
         self._chain: SplitChain | None = None
+        self.plan: autotune.Plan | None = None
 
     @property
     def size(self) -> int:
@@ -110,7 +126,39 @@ class Renderer:
 
     @property
     def precision(self) -> str:
+        """The precision in use (after the first render, the measured one)."""
         return {torch.float32: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}[self.dtype]
+
+    # --- how to run on this machine ------------------------------------------------------
+    def tune(self) -> autotune.Plan:
+        """The plan (precision, layout, threads, streams), measured on first use on a CPU and
+        cached per CPU model and weights file; ``plan.reason()`` says what was chosen and why."""
+        if self.plan is None:
+            threads = max(1, min(torch.get_num_threads(), os.cpu_count() or 1))
+            if self.device.type != "cpu":
+                plan = autotune.Plan(self._precisions[0], True, threads, 1)
+            else:
+                digest = autotune.file_digest(self.source) if self.source else None
+                key = digest and autotune.cache_key(digest, "cpu", self.requested_precision, threads)
+                plan = autotune.load_plan(key) if key else None
+                if plan is None:
+                    poses = autotune.measurement_poses(self.size, autotune.WARM_FRAMES + autotune.TIMED_FRAMES)
+                    plan = autotune.measure(self._configure, lambda n: self._timed_chain(poses, n),
+                                            self._precisions, threads)
+                    if key:
+                        autotune.save_plan(key, plan)
+            self._configure(plan.precision, plan.channels_last)
+            self.plan = plan
+        return self.plan
+
+    def _configure(self, precision: str, channels_last: bool) -> None:
+        self.dtype = DTYPES[precision]
+        self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
+        self.generator.to(memory_format=self.memory_format)
+
+    @torch.inference_mode()
+    def _timed_chain(self, poses: PoseSequence, n: int) -> Iterator[np.ndarray]:
+        yield from self._render_span(poses, 0, n, True)
 
     @classmethod
     def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "auto",
@@ -149,7 +197,7 @@ class Renderer:
     # --- frames ---------------------------------------------------------------------------
     @torch.inference_mode()   # torch's decorator re-enters the mode on each resume; a ``with`` here would leak
     def render(self, poses: PoseSequence, smoothing: bool = True, streams: int | None = None,
-               chunk: int = 120, warmup: int = 3) -> Iterator[np.ndarray]:
+               chunk: int | None = None, warmup: int = 3) -> Iterator[np.ndarray]:
         """RGB uint8 frames (size x size x 3) one by one, in order. ``smoothing=False`` feeds a
         blank previous frame every time (EDN off), for comparison.
 
@@ -159,21 +207,27 @@ class Renderer:
         generator beside the full-resolution branch); elsewhere frame by frame.
 
         Each frame waits for the one before it, so one chain cannot use two cores well. With
-        ``streams`` > 1 (None: one per CPU thread on CPU, 1 on CUDA) the dance is cut into
-        chunks of ``chunk`` frames, dealt round-robin to that many worker threads of one
-        intra-op thread each; a chunk after the first starts ``warmup`` frames early from a
-        blank frame, which brings its first frame within ~70 dB of an unbroken chain. Frames
-        still come out in order, and at most ``streams`` chunks are held in memory."""
+        ``streams`` > 1 (None: as measured by ``tune``, on CPU usually one per core; 1 on CUDA)
+        the dance is cut into chunks of ``chunk`` frames (None: 120, or for a dance shorter than
+        120 a stream, one chunk per stream of at least 30 frames), dealt round-robin to that many
+        worker threads of one intra-op thread each; a chunk after the first starts ``warmup``
+        frames early from a blank frame, which brings its first frame within ~70 dB of an
+        unbroken chain. Frames still come out in order, and at most ``streams`` chunks are held
+        in memory. A lone chain runs on the intra-op threads ``tune`` measured fastest."""
         poses.validate()
-        if streams is None:
-            streams = 1 if self.device.type == "cuda" else max(1, min(torch.get_num_threads(), os.cpu_count() or 1))
-        if streams < 1 or chunk < 1 or warmup < 0:
+        if (streams is not None and streams < 1) or (chunk is not None and chunk < 1) or warmup < 0:
             raise ValueError("streams and chunk must be >= 1 and warmup >= 0")
+        plan = self.tune()
         n = len(poses)
+        if streams is None:
+            streams = plan.streams
+            if chunk is None and 1 < streams and n < streams * CHUNK:
+                chunk = max(MIN_CHUNK, -(-n // streams))   # a short song: every stream gets a share
+        chunk = chunk or CHUNK
         if streams == 1 or n <= chunk:
             chain = self._split_chain()
             if chain is None:
-                yield from self._render_span(poses, 0, n, smoothing)
+                yield from self._lone_chain(poses, n, smoothing, min(plan.chain_threads, torch.get_num_threads()))
                 return
             for frame in run_chain(chain, lambda t: self._label_at(poses, t), n, smoothing, self._inference):
                 yield to_uint8(frame[0])
@@ -191,6 +245,14 @@ class Renderer:
             self._chain = SplitChain(self.generator, cfg)
         return self._chain
 
+    def _lone_chain(self, poses: PoseSequence, n: int, smoothing: bool, threads: int) -> Iterator[np.ndarray]:
+        threads_before = torch.get_num_threads()
+        torch.set_num_threads(threads)     # on a busy box a chain on 2 threads ran 13x slower than on 1
+        try:
+            yield from self._render_span(poses, 0, n, smoothing)
+        finally:
+            torch.set_num_threads(threads_before)
+
     def _autocast(self) -> torch.autocast:
         return torch.autocast(self.device.type, dtype=self.dtype, enabled=self.dtype != torch.float32)
 
@@ -201,11 +263,11 @@ class Renderer:
 
     def _label_at(self, poses: PoseSequence, t: int) -> torch.Tensor:
         lab = self.label(poses.keypoints[t], poses.confidence[t], poses.size)
-        return lab.to(self.device).contiguous(memory_format=torch.channels_last)
+        return lab.to(self.device).contiguous(memory_format=self.memory_format)
 
     def _step(self, labels: torch.Tensor, previous: torch.Tensor | None) -> torch.Tensor:
         """The generator on (N, C, S, S) labels and the previous frames (None: blank), as fp32."""
-        lab = labels.to(self.device).contiguous(memory_format=torch.channels_last)
+        lab = labels.to(self.device).contiguous(memory_format=self.memory_format)
         with self._autocast():
             return self.generator(generator_input(lab, previous, self.config.generator)).float()
 
@@ -267,6 +329,7 @@ class Renderer:
     @torch.inference_mode()
     def render_frame(self, label: torch.Tensor, previous: torch.Tensor | None = None) -> torch.Tensor:
         """One step on tensors: label (N, C, S, S) and previous frame (N, 3, S, S) in [-1, 1]."""
+        self.tune()
         return self._step(label, None if previous is None else previous.to(self.device))
 
 

@@ -18,7 +18,8 @@ from generator.weights import save_weights
 from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator, build_generator,
                                count_macs, generator_input)
 from renderer.posenorm import PoseNormalizer, PoseStats
-from renderer.render import KIND, Renderer, RendererConfig, cpu_has_fast_bf16, resolve_precision
+from renderer import autotune
+from renderer.render import KIND, Renderer, RendererConfig, resolve_precision
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -173,9 +174,14 @@ def test_parallel_streams_match_one_chain():
     np.testing.assert_allclose(two[:8], one[:8], atol=1)     # the first chunk is the same chain
     err = ((two - one) ** 2).mean(axis=(1, 2, 3))
     assert 10 * np.log10(255 ** 2 / max(err.max(), 1e-12)) > 45   # chunk starts settle within 3 frames
-    shuffled = seq.replace(keypoints=seq.keypoints[::-1].copy(), confidence=seq.confidence[::-1].copy())
-    back = np.stack(list(r.render(shuffled, streams=3, chunk=5, warmup=3)))[::-1].astype(np.float64)
-    assert np.abs(back - one).mean() > 0 and len(back) == 37  # order follows the poses, not the workers
+    # Three streams, seven equal chunks: each frame must be the one chain's frame of the same
+    # index (the dance moves: a chunk five frames away is far from it, so a swap shows).
+    three = np.stack(list(r.render(seq.slice(0, 35), streams=3, chunk=5, warmup=3))).astype(np.float64)
+    assert len(three) == 35
+    err3 = ((three - one[:35]) ** 2).mean(axis=(1, 2, 3))
+    assert 10 * np.log10(255 ** 2 / max(err3.max(), 1e-12)) > 45
+    apart = ((one[5:35] - one[:30]) ** 2).mean(axis=(1, 2, 3))
+    assert 10 * np.log10(255 ** 2 / apart.min()) < 40
 
 
 def test_a_failing_stream_raises_in_the_caller(tmp_path):
@@ -211,15 +217,97 @@ def test_corrupt_weights_file_is_a_clear_error(tmp_path):
         Renderer.from_pretrained(other)
 
 
-def test_precision_auto_follows_the_hardware():
+def test_precision_auto_is_measured_and_cached(tmp_path, monkeypatch):
     cpu = torch.device("cpu")
-    assert resolve_precision("auto", cpu) == (torch.bfloat16 if cpu_has_fast_bf16() else torch.float32)
-    assert resolve_precision("fp32", cpu) == torch.float32
+    assert resolve_precision("auto", cpu) is None                       # left to measurement
+    assert resolve_precision("fp32", cpu) == torch.float32 and resolve_precision("fp16", cpu) == torch.bfloat16
     with pytest.raises(InputError):
         resolve_precision("int8", cpu)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    path = _weights(tmp_path)
+    r = Renderer.from_pretrained(path, "cpu", "auto")
+    plan = r.tune()
+    assert plan.source == "measured"
+    kinds = {k: v for k, v in plan.fps.items() if k.split()[0] in ("fp32", "bf16")}
+    assert len(kinds) == 4 and kinds[f"{plan.precision} {plan.layout}"] == max(kinds.values())
+    assert r.precision == plan.precision
+    again = Renderer.from_pretrained(path, "cpu", "auto").tune()
+    assert again.source == "cache" and again.to_dict() == plan.to_dict()
+    assert Renderer.from_pretrained(path, "cpu", "fp32").tune().source == "measured"   # its own entry
+    # Only the measurement decides: make bf16 NCHW the fastest and it is chosen.
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "other"))
+    picks = {}
+    original = Renderer._configure
+
+    def configure(self, precision, channels_last):
+        picks["now"] = (precision, channels_last)
+        original(self, precision, channels_last)
+    monkeypatch.setattr(Renderer, "_configure", configure)
+    speeds = {("fp32", True): 10.0, ("fp32", False): 11.0, ("bf16", True): 9.0, ("bf16", False): 12.0}
+    monkeypatch.setattr(autotune, "time_chain",
+                        lambda run, fastest=True: (list(run()), speeds.get(picks["now"], 1.0) if fastest else 5.0)[1])
+    r = Renderer.from_pretrained(path, "cpu", "auto")
+    plan = r.tune()
+    assert (plan.precision, plan.channels_last) == ("bf16", False)
+    assert r.dtype == torch.bfloat16 and r.memory_format == torch.contiguous_format
+    conv = next(m for m in r.generator.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.is_contiguous() and not conv.weight.is_contiguous(memory_format=torch.channels_last)
 
 
-@pytest.mark.skipif(not cpu_has_fast_bf16(), reason="CPU without AMX/AVX512-BF16: bf16 is not used here")
+def test_autotune_cache_survives_unwritable_and_damaged_files(tmp_path, monkeypatch):
+    path = _weights(tmp_path)
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("x")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(blocker))                    # the cache folder cannot be made
+    seq = dance(4, 32)
+    assert len(list(Renderer.from_pretrained(path, "cpu", "auto").render(seq))) == 4
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "c"))
+    cache = autotune.cache_file()
+    cache.parent.mkdir(parents=True)
+    for junk in ("{not json", '{"version": 1, "plans": {"k": 5}}', "[]"):
+        cache.write_text(junk)
+        assert Renderer.from_pretrained(path, "cpu", "auto").tune().source == "measured"
+    assert Renderer.from_pretrained(path, "cpu", "auto").tune().source == "cache"   # rewritten whole
+    data = __import__("json").loads(cache.read_text())
+    key = next(iter(data["plans"]))
+    data["plans"][key]["streams"] = -3                                    # a damaged entry is measured again
+    cache.write_text(__import__("json").dumps(data))
+    assert Renderer.from_pretrained(path, "cpu", "auto").tune().source == "measured"
+
+
+def test_short_dance_is_shared_between_streams_on_one_thread_each(tmp_path):
+    import threading
+    r = Renderer.from_pretrained(_weights(tmp_path), device="cpu", precision="fp32")
+    seen = []
+    label = r.label
+
+    def spy(kp, cf, size):
+        seen.append((threading.current_thread().name, torch.get_num_threads()))
+        return label(kp, cf, size)
+    r.label = spy
+    seq = dance(64, 32)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        one = np.stack(list(r.render(seq, streams=1)))
+        r.plan = autotune.Plan("fp32", True, chain_threads=1, streams=2)
+        seen.clear()
+        two = np.stack(list(r.render(seq)))                      # 64 frames: two chunks of 32
+        assert {name for name, _ in seen} == {"render-0", "render-1"} and {n for _, n in seen} == {1}
+        assert len(seen) == 64 + 3                               # the second chunk's warm-up frames
+        np.testing.assert_array_equal(two[:32], one[:32])
+        seen.clear()
+        list(r.render(seq.slice(0, 40)))                         # too short for two 30-frame chunks each
+        names = [name for name, _ in seen]
+        assert (names.count("render-0"), names.count("render-1")) == (30, 10 + 3)
+        r.plan = autotune.Plan("fp32", True, chain_threads=1, streams=1)
+        seen.clear()
+        list(r.render(seq))                                      # a lone chain on one intra-op thread
+        assert {n for _, n in seen} == {1} and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_bf16_matches_fp32(tmp_path):
     path = _weights(tmp_path)
     seq = dance(4, 32)
