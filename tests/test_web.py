@@ -124,6 +124,55 @@ def test_jobs_run_one_at_a_time_and_uploads_are_deleted(server, tmp_path):
     assert list((srv.app.workdir / "uploads").iterdir()) == []      # deleted when the job ended
 
 
+def test_option_errors_are_one_line_and_name_the_uploaded_file(server, tmp_path):
+    srv, base = server
+    _, song = _post(f"{base}/api/upload?name=song.wav", _song(tmp_path / "s.wav", 1.5, 8000).read_bytes())
+    _, bad_weights = _post(f"{base}/api/upload?name=my_dancer.safetensors", b"not weights" * 50)
+
+    def job(**options):
+        return _post(f"{base}/api/jobs", json.dumps(options).encode(), "application/json")
+    for options, error in [
+        ({}, "choose a song to upload or the demo song"),
+        ({"music": "demo", "style_mode": "mix", "mix": {"popping": 0, "anime": 0}}, "style mix has no positive weight"),
+        ({"music": "demo", "style_mode": "reference"}, "choose a reference clip"),
+        ({"music": "demo", "size": 4000}, "size must be between 16 and 2048 pixels, got 4000"),
+        ({"music": "demo", "dancer": "upload_all"}, "unknown dancer 'upload_all'"),
+    ]:
+        status, body = job(**options)
+        assert status == 400 and body["error"].startswith(f"dance2video: error: {error}"), body
+    status, body = job(music=song["upload"], dancer="upload", dancer_upload=bad_weights["upload"])
+    assert status == 200
+    s = _wait_state(base, body["id"], ("error", "done"), timeout=120)
+    assert s["error"].startswith("dance2video: error: my_dancer.safetensors: ") and "\n" not in s["error"], s
+    assert str(srv.app.workdir) not in s["error"]
+    assert srv.app._style_of({"style_mode": "mix", "mix": {"popping": 0.7, "locking": 0.3, "anime": 0}}) == \
+        "popping:0.7,locking:0.3"
+
+
+@pytest.mark.slow
+def test_reference_clip_job_with_preview_and_size(server, tmp_path):
+    """A style from an uploaded pose clip, the skeleton preview drawn over the dancer, 64 px."""
+    import av
+    from generator import DanceGenerator, load_music, music_features
+    srv, base = server
+    song = _song(tmp_path / "s.wav", 1.5)
+    clip = DanceGenerator.from_pretrained().generate(music_features(load_music(song)), style="anime", seed=3)
+    clip.save(tmp_path / "ref.npz")
+    _, up_song = _post(f"{base}/api/upload?name=s.wav", song.read_bytes())
+    _, up_ref = _post(f"{base}/api/upload?name=ref.npz", (tmp_path / "ref.npz").read_bytes())
+    status, body = _post(f"{base}/api/jobs", json.dumps({
+        "music": up_song["upload"], "style_mode": "reference", "reference": up_ref["upload"],
+        "preview": "skeleton", "size": 64, "seed": 1}).encode(), "application/json")
+    assert status == 200, body
+    s = _wait_state(base, body["id"], ("error", "done"), timeout=240)
+    assert s["state"] == "done" and s["progress"] == 1.0, s
+    with av.open(str(srv.app.jobs[body["id"]].video)) as c:
+        v, a = c.streams.video[0], c.streams.audio[0]
+        assert (v.width, v.height, a.channels, a.rate) == (64, 64, 2, 44100)
+        assert float(c.duration) / 1e6 == pytest.approx(1.5, abs=0.1)
+    assert list((srv.app.workdir / "uploads").iterdir()) == []
+
+
 def _cli_error_line(tmp_path, name: str, data: bytes) -> str:
     """What `dance2video features` prints for the same file."""
     folder = tmp_path / "cli"
