@@ -141,8 +141,8 @@ class AudioSource:
     def _check_length(self) -> None:
         got, want = self.decoded_frames, self.declared_frames
         if want and want - got > max(TRUNCATION_SECONDS * self.rate, TRUNCATION_FRACTION * want):
-            self.note(f"audio is truncated: {got / self.rate:.2f} s decode of the {want / self.rate:.2f} s "
-                      f"its header declares; using the {got / self.rate:.2f} s there are")
+            self.note(f"audio is truncated: only {got / self.rate:.2f} s decodes of the {want / self.rate:.2f} s "
+                      f"its header declares; using those {got / self.rate:.2f} s")
 
     def note(self, text: str) -> None:
         if text not in self.notes:
