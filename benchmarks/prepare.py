@@ -3,9 +3,11 @@
 1. PCK@0.1 (of the person's box size) of the MediaPipe backend against the COCO ground
    truth of ../shared/data/people/000000000785.jpg (image_id 785 in test_coco.json).
 2. The skeleton drawn over scikit-image's astronaut and camera photos (PNGs to look at).
-3. ``prepare`` on ../shared/data/people/mmaction2_demo_skeleton.mp4 (two people): frames
-   per second (wall and CPU), identity checks (largest hip jump between frames, torso
-   colour distance to the first frame), and an overlay contact sheet and video.
+3. ``prepare`` on ../shared/data/people/mmaction2_demo_skeleton.mp4 (two people),
+   hybrik_taiji.mp4 (one man, 17 s) and a harder clip made from it (4x faster, each frame the
+   mean of 4: real motion blur, 320 px wide): frames kept, second chances, speed, identity
+   checks in source pixels (largest hip jump between frames, torso colour distance to the
+   first frame), and an overlay contact sheet and video of mmaction2.
 
     python benchmarks/prepare.py [--data ../shared/data/people] [--out /tmp/d2v_prepare]
 """
@@ -103,51 +105,95 @@ def skimage_photos(out: Path, backend: MediaPipeBackend) -> list[tuple[str, str]
     return rows
 
 
-def prepare_video(data: Path, out: Path) -> list[tuple[str, str]]:
+def fast_blurred(video: Path, out: Path, speed: int = 4, width: int = 320) -> Path:
+    """A harder clip from a real one: ``speed`` times faster, each frame the mean of ``speed``
+    source frames (real motion blur), shrunk to ``width`` pixels (a small, fast dancer)."""
+    from renderer.video import VideoWriter, read_video, video_info
+    info = video_info(video)
+    path = out / f"{video.stem}_fast{speed}_blur_{width}.mp4"
+    buf, writer = [], None
+    for frame in read_video(video):
+        h = int(round(frame.shape[0] * width / frame.shape[1] / 2) * 2)
+        buf.append(cv2.resize(frame, (width, h), interpolation=cv2.INTER_AREA).astype(np.float32))
+        if len(buf) == speed:
+            if writer is None:
+                writer = VideoWriter(path, info["fps"], (width, h)).__enter__()
+            writer.write(np.mean(buf, 0).round().astype(np.uint8))
+            buf = []
+    writer.__exit__(None, None, None)
+    return path
+
+
+def prepare_clip(video: Path, out: Path, sheet: bool = False) -> list[tuple[str, str]]:
+    """prepare on one clip: frames kept, what was left out, second chances, and identity
+    checks in source pixels (a zooming crop moves): the largest hip jump between consecutive
+    source frames in body heights, and the largest torso colour distance to the first frame."""
+    from renderer.crop import to_frame
     from renderer.video import VideoWriter
     from renderer.dancer_tracking import appearance_distance, torso_histogram
     from renderer.pose_backends import Person
     from train.prepare import prepare_dancer
-    video = data / "mmaction2_demo_skeleton.mp4"
-    if not video.is_file():
-        return [("prepare mmaction2", "skipped (data absent)")]
-    dancer = out / "mmaction2_dancer"
+    name = video.stem
+    dancer = out / f"{name}_dancer"
+    if dancer.exists():
+        import shutil
+        shutil.rmtree(dancer)
     wall, cpu = time.perf_counter(), time.process_time()
     meta = prepare_dancer(video, dancer, progress=False)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     seq = PoseSequence.load(dancer / "poses.npz")
+    boxes = np.asarray(meta["crop_boxes"], np.float32)
+    size = meta["size"][0]
+    src_kp = np.stack([to_frame(k, b, size) for k, b in zip(seq.keypoints, boxes)])
     frames = [rgb(dancer / "frames" / f"{k:06d}.png") for k in range(len(seq))]
-    # identity: the hip never jumps, the torso colours stay those of the first frame
-    hips = seq.keypoints[:, J["mid_hip"]]
-    height = np.median(np.linalg.norm(seq.keypoints[:, J["neck"]] - hips, axis=-1)) * 3.3
-    jump = np.linalg.norm(np.diff(hips, axis=0), axis=-1).max() / height
+    hips = src_kp[:, J["mid_hip"]]
+    height = np.median(np.linalg.norm(src_kp[:, J["neck"]] - hips, axis=-1)) * 3.3
+    src = np.asarray(meta["source_frames"])
+    consecutive = np.diff(src) == 1
+    jumps = np.linalg.norm(np.diff(hips, axis=0), axis=-1)[consecutive] / height
     hists = [torso_histogram(f, Person(k, c)) for f, k, c in zip(frames, seq.keypoints, seq.confidence)]
     colour = max(appearance_distance(h, hists[0]) for h in hists if h is not None)
-    tiles = []
-    with VideoWriter(out / "mmaction2_overlay.mp4", meta["fps"], seq.size) as w:
-        for k, f in enumerate(frames):
-            im = draw_skeleton(seq.keypoints[k], seq.confidence[k], seq.size, image=f.copy())
-            w.write(im)
-            if k % max(1, len(frames) // 12) == 0 and len(tiles) < 12:
-                cv2.putText(im, str(meta["source_frames"][k]), (4, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55,
-                            (255, 255, 0), 2)
-                tiles.append(im)
-    tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % 6)
-    sheet = np.concatenate([np.concatenate(tiles[i:i + 6], 1) for i in range(0, len(tiles), 6)], 0)
-    save(out / "mmaction2_sheet.png", sheet)
-    bg = rgb(dancer / "background.png")
-    save(out / "mmaction2_background.png", np.concatenate([frames[0], bg], 1))
+    if sheet:
+        tiles = []
+        with VideoWriter(out / f"{name}_overlay.mp4", meta["fps"], seq.size) as w:
+            for k, f in enumerate(frames):
+                im = draw_skeleton(seq.keypoints[k], seq.confidence[k], seq.size, image=f.copy())
+                w.write(im)
+                if k % max(1, len(frames) // 12) == 0 and len(tiles) < 12:
+                    cv2.putText(im, str(meta["source_frames"][k]), (4, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55,
+                                (255, 255, 0), 2)
+                    tiles.append(im)
+        tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % 6)
+        save(out / f"{name}_sheet.png",
+             np.concatenate([np.concatenate(tiles[i:i + 6], 1) for i in range(0, len(tiles), 6)], 0))
+        save(out / f"{name}_background.png", np.concatenate([frames[0], rgb(dancer / "background.png")], 1))
     left = ", ".join(f"{k} {v}" for k, v in meta["frames_left_out"].items() if v) or "none"
+    tr = meta["tracking"]
     return [
-        ("prepare mmaction2: frames kept / total", f"{meta['frames_kept']} / {meta['frames_total']} (left out: {left})"),
-        ("prepare mmaction2: people tracks seen at the start", str(meta["tracking"].get("people_tracks"))),
-        ("prepare mmaction2: paint-out retries", str(meta["tracking"]["painted_out_retries"])),
-        ("prepare mmaction2: largest hip jump (body heights)", f"{jump:.3f}"),
-        ("prepare mmaction2: largest torso colour distance to frame 0", f"{colour:.3f}"),
-        ("prepare mmaction2: wall s / CPU s", f"{wall:.1f} / {cpu:.1f}"),
-        ("prepare mmaction2: fps wall / fps per CPU-second", f"{meta['frames_total'] / wall:.2f} / "
-                                                           f"{meta['frames_total'] / cpu:.2f}"),
+        (f"{name}: frames kept / total", f"{meta['frames_kept']} / {meta['frames_total']} "
+                                         f"({meta['frames_kept'] / meta['frames_total']:.1%}; left out: {left}; "
+                                         f"{meta['frames_filled']} filled)"),
+        (f"{name}: people tracks at the start / paint-out retries / second chances",
+         f"{tr.get('people_tracks')} / {tr['painted_out_retries']} / {tr.get('second_chance', 0)}"),
+        (f"{name}: largest hip jump between source frames (body heights)", f"{jumps.max():.3f}"),
+        (f"{name}: largest torso colour distance to frame 0", f"{colour:.3f}"),
+        (f"{name}: crop {meta['crop_mode']}, figure extent / crop side (median)",
+         f"{np.median(np.ptp(seq.keypoints[..., 1], 1)) / size:.2f}"),
+        (f"{name}: wall s / CPU s", f"{wall:.1f} / {cpu:.1f}"),
     ]
+
+
+def prepare_videos(data: Path, out: Path) -> list[tuple[str, str]]:
+    rows = []
+    for clip in ("mmaction2_demo_skeleton.mp4", "hybrik_taiji.mp4"):
+        video = data / clip
+        if not video.is_file():
+            rows.append((f"prepare {clip}", "skipped (data absent)"))
+            continue
+        rows += prepare_clip(video, out, sheet=clip.startswith("mmaction2"))
+        if clip.startswith("hybrik"):
+            rows += prepare_clip(fast_blurred(video, out), out)
+    return rows
 
 
 def main() -> int:
@@ -163,7 +209,7 @@ def main() -> int:
     with MediaPipeBackend() as backend:
         rows += pck_coco(args.data, args.out, backend)
         rows += skimage_photos(args.out, backend)
-    rows += prepare_video(args.data, args.out)
+    rows += prepare_videos(args.data, args.out)
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"{k:<{width}}  {v}")

@@ -236,6 +236,9 @@ class CompositeGenerator(nn.Module):
         super().__init__()
         self.cfg, self.net = cfg, net
         self.background = nn.Parameter(torch.zeros(1, cfg.output_channels, cfg.background_size, cfg.background_size))
+        # A crop that follows the dancer sees another part of the room every frame: training sets
+        # this to each frame's own view of the room's plate (B, C, S, S) in place of the parameter.
+        self.plate: torch.Tensor | None = None
 
     def forward(self, x):
         return self.blend(self.net(x))
@@ -243,7 +246,7 @@ class CompositeGenerator(nn.Module):
     def blend(self, out: torch.Tensor) -> torch.Tensor:
         """The frame from the inner generator's colour + alpha output."""
         colour, alpha = out[:, :-1], 0.5 * (out[:, -1:] + 1)
-        plate = self.background
+        plate = self.background if self.plate is None else self.plate
         if plate.shape[-2:] != out.shape[-2:]:   # the half-size stages of coarse-to-fine training
             plate = F.interpolate(plate, size=out.shape[-2:], mode="area")
         return alpha * colour + (1 - alpha) * plate

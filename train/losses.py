@@ -34,6 +34,7 @@ class LossConfig:
     figure_mse_weight: float = 0.0   # + squared error on the figure: what figure PSNR measures, so the
                                      # few large errors (a lost forearm) weigh more than under L1
     figure_dilate: int = 5        # mask dilation in pixels, as the figure-PSNR metric uses
+    part_weight: float = 0.0      # head and hands count (1 + this) times the rest of the figure
 
 
 def lsgan_loss(outputs: list[list[torch.Tensor]], real: bool) -> torch.Tensor:
@@ -146,7 +147,7 @@ def reconstruction_loss(fake: torch.Tensor, real: torch.Tensor, cfg: LossConfig,
     if cfg.l1 and cfg.l1_weight:
         out["l1"] = cfg.l1_weight * F.l1_loss(fake, real)
     if cfg.figure and (cfg.figure_weight or cfg.figure_mse_weight) and figure is not None:
-        diff, area = fake - real, figure.sum().clamp_min(1.0)
+        diff, area = fake - real, (figure > 0).sum().clamp_min(1.0)   # figure may carry part weights
         out["figure"] = (cfg.figure_weight * (diff.abs().mean(1, keepdim=True) * figure).sum()
                          + cfg.figure_mse_weight * (diff.square().mean(1, keepdim=True) * figure).sum()) / area
     if cfg.ssim and cfg.ssim_weight:

@@ -101,6 +101,7 @@ class DancerFrames:
         self.poses = poses.replace(keypoints=poses.keypoints * scale, size=(size, size))
         self.images = np.stack([self._read(p) for p in paths])
         self.masks = self._masks(folder / "masks", paths, figure_dilate)
+        self.plates = self._plates(folder, len(paths))
         # Pairs (t-1, t) never straddle a cut between clips (meta "clip_starts", if given).
         starts = clip_starts(self.meta, len(poses), folder / "meta.json")
         self.pair_ends = np.array([t for t in range(1, len(poses)) if t not in starts])
@@ -128,6 +129,48 @@ class DancerFrames:
                 m = cv2.resize(m, (self.size, self.size), interpolation=cv2.INTER_NEAREST)
             out[k] = cv2.dilate((m > 0).astype(np.uint8), kernel)
         return out
+
+    def _plates(self, folder: Path, n: int) -> np.ndarray | None:
+        """Each frame's own view of the room, (N, S, S, 3) uint8, when the crop moved (a zooming or
+        following crop): the full-frame plate (background_full.png) seen through the frame's
+        crop box. None for a fixed crop (one plate serves every frame)."""
+        boxes, name = self.meta.get("crop_boxes"), self.meta.get("background_full")
+        if self.meta.get("crop_mode") not in ("zoom", "follow") or not boxes or not name:
+            return None
+        path = folder / str(name)
+        try:
+            boxes = np.asarray(boxes, np.float32).reshape(n, 4)
+            scale = float(self.meta.get("background_full_scale", 1.0))
+        except (ValueError, TypeError):
+            raise InputError(folder / "meta.json", f"crop_boxes must be {n} boxes of 4 numbers") from None
+        full = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if full is None:
+            raise InputError(path, "missing or unreadable full-frame background plate")
+        from renderer.pose_backends import crop_square
+        full = cv2.cvtColor(full, cv2.COLOR_BGR2RGB)
+        return np.stack([crop_square(full, b * scale, self.size)[0] for b in boxes])
+
+    def plate_batch(self, idx: np.ndarray) -> torch.Tensor | None:
+        """The plates of frame indices of any shape, (*idx.shape, 3, S, S) in [-1, 1], or None."""
+        if self.plates is None:
+            return None
+        return torch.from_numpy(self.plates[idx]).movedim(-1, -3).float() / 127.5 - 1
+
+    def part_masks(self, idx: np.ndarray, head: float = 0.09, hand: float = 0.05) -> torch.Tensor:
+        """(*idx.shape, 1, S, S) 0/1 discs on the head and hands, radius ``head`` / ``hand`` of the
+        body height: the parts a viewer recognises a person by, a few % of the figure's pixels."""
+        from generator.skeleton import J, body_scale
+        kp, cf = self.poses.keypoints, self.poses.confidence
+        if getattr(self, "_height", None) is None:
+            self._height = body_scale(kp, cf)
+        height = self._height
+        out = np.zeros((np.size(idx), self.size, self.size), np.uint8)
+        for k, t in enumerate(np.ravel(idx)):
+            for names, r in ((("nose", "r_ear", "l_ear"), head), (("r_hand", "l_hand", "r_wrist", "l_wrist"), hand)):
+                for n in names:
+                    if cf[t, J[n]] > 0:
+                        cv2.circle(out[k], tuple(int(round(v)) for v in kp[t, J[n]]), max(1, int(r * height)), 1, -1)
+        return torch.from_numpy(out).reshape(*np.shape(idx), 1, self.size, self.size).float()
 
     def labels(self, idx: np.ndarray) -> np.ndarray:
         """Label maps for frame indices of any shape, (*idx.shape, C, S, S) float32 in [-1, 1].
@@ -174,9 +217,20 @@ class FramePair(torch.nn.Module):
         super().__init__()
         self.gen, self.cfg = gen, cfg
 
-    def forward(self, label0: torch.Tensor, label1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, label0: torch.Tensor, label1: torch.Tensor, plate0: torch.Tensor | None = None,
+                plate1: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        set_plate(self.gen, plate0)
         f0 = self.gen(generator_input(label0, None, self.cfg))
-        return f0, self.gen(generator_input(label1, f0, self.cfg))
+        set_plate(self.gen, plate1)
+        f1 = self.gen(generator_input(label1, f0, self.cfg))
+        set_plate(self.gen, None)
+        return f0, f1
+
+
+def set_plate(gen: torch.nn.Module, plate: torch.Tensor | None) -> None:
+    """Give a composite generator this frame's view of the room (None: its own plate)."""
+    if hasattr(gen, "plate"):
+        gen.plate = plate
 
 
 def parameter_groups(gen: torch.nn.Module) -> dict[str, list[str]]:
@@ -355,13 +409,17 @@ def export(gen: torch.nn.Module, rcfg: RendererConfig, data: DancerFrames, path:
 
 
 @torch.no_grad()
-def generate_sequence(gen, labels: torch.Tensor, gcfg: GeneratorConfig) -> torch.Tensor:
-    """Frames (T, 3, S, S) made one by one, each from the previous generated frame."""
+def generate_sequence(gen, labels: torch.Tensor, gcfg: GeneratorConfig,
+                      plates: torch.Tensor | None = None) -> torch.Tensor:
+    """Frames (T, 3, S, S) made one by one, each from the previous generated frame
+    (``plates``: each frame's view of the room, for a moving crop)."""
     out, prev = [], None
     for t in range(labels.shape[0]):
         lab = labels[t:t + 1].contiguous(memory_format=torch.channels_last)
+        set_plate(gen, None if plates is None else _resize(plates[t:t + 1], lab.shape[-1]))
         prev = gen(generator_input(lab, prev, gcfg))
         out.append(prev)
+    set_plate(gen, None)
     return torch.cat(out)
 
 
@@ -372,7 +430,7 @@ def evaluate(gen, data: DancerFrames, idx: np.ndarray, gcfg: GeneratorConfig, si
     labels, images = _resize(labels[:, 1], size), _resize(images[:, 1], size)
     was = gen.training
     gen.eval()
-    fake = generate_sequence(gen, labels, gcfg)
+    fake = generate_sequence(gen, labels, gcfg, data.plate_batch(idx[idx > 0]))
     gen.train(was)
     return float(ssim(fake, images)), float(psnr(fake, images))
 
@@ -388,7 +446,10 @@ def save_samples(path: Path, gen, data: DancerFrames, idx: np.ndarray, gcfg: Gen
     was = gen.training
     gen.eval()
     with torch.no_grad():
-        fake = torch.cat([generate_sequence(gen, labels[i:i + 2], gcfg)[1:] for i in range(0, len(labels), 2)])
+        plates = data.plate_batch(np.stack([idx - 1, idx], 1))     # the frames data.batch pairs
+        plates = None if plates is None else plates.flatten(0, 1)
+        fake = torch.cat([generate_sequence(gen, labels[i:i + 2], gcfg, None if plates is None else plates[i:i + 2])[1:]
+                          for i in range(0, len(labels), 2)])
     gen.train(was)
     rows = [torch.cat([labels[2 * i + 1, :3], fake[i], images[2 * i + 1]], 2) for i in range(len(fake))]
     grid = ((torch.cat(rows, 1) + 1) * 127.5).clamp(0, 255).byte().permute(1, 2, 0).numpy()
@@ -434,6 +495,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         plate = torch.from_numpy(data.background()).permute(2, 0, 1)[None].float() / 127.5 - 1
         with torch.no_grad():
             gen.background.copy_(plate)
+    if cfg.generator.composite and data.plates is not None:
+        gen.background.requires_grad_(False)   # each frame brings its own view of the room
     train_ends, val_idx = data.split(cfg.val_fraction)
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
@@ -492,6 +555,9 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         ends = ends[dist.rank * per_rank:(dist.rank + 1) * per_rank]   # this rank's share of the global batch
         labels, images = data.batch(ends)
         masks = data.figure_masks(ends)
+        pair = np.stack([ends - 1, ends], 1)
+        plates = data.plate_batch(pair)
+        parts = data.part_masks(pair) if lc.part_weight and masks is not None else None
         size = cfg.size // 2 if step < cfg.progressive_steps else cfg.size
         b = labels.shape[0]
         labels = _resize(labels.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
@@ -499,6 +565,12 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         if masks is not None:
             masks = (_resize(masks.flatten(0, 1), size) > 0).float().unflatten(0, (b, 2))
             masks = torch.cat([masks[:, 0], masks[:, 1]])
+            if parts is not None:   # head and hands weigh (1 + part_weight) times the rest of the figure
+                parts = (_resize(parts.flatten(0, 1), size) > 0).float().unflatten(0, (b, 2))
+                masks = masks * (1 + lc.part_weight * torch.cat([parts[:, 0], parts[:, 1]]))
+        if plates is not None:
+            plates = _resize(plates.flatten(0, 1), size).unflatten(0, (b, 2))
+            plates = [plates[:, 0].contiguous(), plates[:, 1].contiguous()]
         lr = cfg.lr * min(1.0, max(0.0, (cfg.steps - step) / max(1.0, cfg.steps * (1 - cfg.decay_from))))
         for opt in (opt_g, opt_d):
             for group in opt.param_groups:
@@ -507,7 +579,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, init: str
         l0, l1, r0, r1 = cl(labels[:, 0]), cl(labels[:, 1]), cl(images[:, 0]), cl(images[:, 1])
 
         # Generator: two consecutive frames, the second conditioned on the first generated one.
-        f0, f1 = g_net(l0, l1)
+        f0, f1 = g_net(l0, l1, *(plates or (None, None)))
         fake, real, lab = torch.cat([f0, f1]), torch.cat([r0, r1]), torch.cat([l0, l1])
         terms = reconstruction_loss(fake, real, lc, vgg, masks)
         adversarial = lc.gan and step >= lc.gan_start

@@ -71,6 +71,9 @@ def add_arguments(p) -> None:
                    help="extra L1 on the dancer's pixels (masks/ of the folder, dilated 5 px); 0 turns it off")
     p.add_argument("--figure-mse-weight", type=float, default=0.0,
                    help="also squared error on the dancer's pixels (what figure PSNR measures; default 0: off)")
+    p.add_argument("--part-weight", type=float, default=0.0,
+                   help="head and hands count 1 + this times the rest of the figure in the figure loss "
+                        "(a real person is recognised by them; default 0: off)")
     p.add_argument("--vgg-weights", help="local VGG19 weights (.safetensors, torchvision names) for the "
                                          "perceptual loss; never downloaded")
     p.add_argument("--save-every", type=int, default=250)
@@ -91,6 +94,8 @@ def run(args) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.part_weight < 0:
+        raise InputError(None, f"--part-weight must be 0 or more, got {args.part_weight}")
     for name in ("steps", "size", "batch_size", "save_every", "sample_every", "val_every"):
         value = getattr(args, name)
         if value is not None and value <= 0:
@@ -116,7 +121,8 @@ def run(args) -> int:
         losses=LossConfig(gan=not args.no_gan, gan_start=args.gan_start, temporal_gan=not args.no_temporal,
                           feature_matching=not args.no_feature_matching, l1_weight=args.l1_weight,
                           ssim_weight=args.ssim_weight, figure=args.figure_weight > 0 or args.figure_mse_weight > 0,
-                          figure_weight=args.figure_weight, figure_mse_weight=args.figure_mse_weight))
+                          figure_weight=args.figure_weight, figure_mse_weight=args.figure_mse_weight,
+                          part_weight=args.part_weight))
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
                  label_mode=args.label_mode, progress=os.isatty(2), grow=args.local_enhancer,
                  composite=args.composite, texture_channels=args.texture_channels, input_rank=args.input_rank,
