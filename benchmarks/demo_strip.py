@@ -19,8 +19,8 @@ import numpy as np
 # hide the packages of the same names.
 sys.path[0] = str(Path(__file__).resolve().parents[1])
 
-from generator.errors import atomic_path  # noqa: E402
-from renderer import Pipeline  # noqa: E402
+from generator.errors import atomic_path
+from renderer import Pipeline
 
 
 def main(argv=None) -> None:

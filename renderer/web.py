@@ -262,8 +262,8 @@ class App:
                 job.state, job.error = "error", f"{PROG}: error: {self._public(str(err))}"
             except Exception as err:   # a bug, not bad input: one line on the page, the trace in the log
                 log.exception("job %s failed", job.id)
-                job.state, job.error = "error", f"{PROG}: internal error: {err.__class__.__name__}: " \
-                                                f"{self._public(' '.join(str(err).split()))}"
+                text = self._public(" ".join(str(err).split()))
+                job.state, job.error = "error", f"{PROG}: internal error: {err.__class__.__name__}: {text}"
             finally:
                 with self.lock:
                     for uid in job.uploads:
@@ -276,6 +276,7 @@ class App:
 
     def _run(self, job: Job) -> None:
         from generator.music import load_music
+
         from .commands.demo import demo_song
         o = job.options
         out = self.workdir / "jobs" / job.id
@@ -331,6 +332,7 @@ def _skeleton_preview(path: Path, poses, music) -> None:
     """The stick figure with the song, small and quickly encoded: it is there to be seen first
     (a 70 s song in 5.6 s on 2 busy cores against 9.7 s at 256 px, 2026-12-15)."""
     import numpy as np
+
     from .labelmap import draw_skeleton
     from .video import VideoWriter
     w, h = poses.size

@@ -65,9 +65,10 @@ def _wait_state(base, job_id, states, timeout=60.0):
 
 
 def test_binds_to_loopback_by_default():
-    import inspect
-    from renderer.commands import serve
     import argparse
+    import inspect
+
+    from renderer.commands import serve
     p = argparse.ArgumentParser()
     serve.add_arguments(p)
     args = p.parse_args([])
@@ -153,6 +154,7 @@ def test_option_errors_are_one_line_and_name_the_uploaded_file(server, tmp_path)
 def test_reference_clip_job_with_preview_and_size(server, tmp_path):
     """A style from an uploaded pose clip, the skeleton preview drawn over the dancer, 64 px."""
     import av
+
     from generator import DanceGenerator, load_music, music_features
     srv, base = server
     song = _song(tmp_path / "s.wav", 1.5)
