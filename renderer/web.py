@@ -106,6 +106,7 @@ class App:
         self.order: list[str] = []
         self.queue: queue.Queue = queue.Queue()
         self._pipelines: dict[str, object] = {}
+        self._load_lock = threading.Lock()
         self._pipeline_factory = pipeline_factory
         self._styles: list[str] | None = None
         self.worker = threading.Thread(target=self._work, name="dance2video-worker", daemon=True)
@@ -229,9 +230,10 @@ class App:
             from .pipeline import Pipeline
             factory = Pipeline.from_pretrained
         if key in SHIPPED_DANCERS:
-            if key not in self._pipelines:
-                self._pipelines[key] = factory(None, key)
-            return self._pipelines[key]
+            with self._load_lock:       # the page (styles) and the worker may both ask first
+                if key not in self._pipelines:
+                    self._pipelines[key] = factory(None, key)
+                return self._pipelines[key]
         return factory(None, path)
 
     def status(self, job_id: str) -> dict | None:
