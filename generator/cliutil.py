@@ -23,7 +23,7 @@ def run_main(parser: argparse.ArgumentParser, argv=None) -> int:
     except InputError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
     except OSError as err:   # disk full (ENOSPC), permissions, missing folders...: one line, exit 2
-        where = f"{err.filename}: " if err.filename else ""
+        where = f"{' '.join(str(err.filename).split())}: " if err.filename else ""
         print(f"{prog}: error: {where}{' '.join(str(err.strerror or err).split())}", file=sys.stderr)
     except MemoryError:
         print(f"{prog}: error: out of memory", file=sys.stderr)

@@ -10,20 +10,9 @@ STYLE_HELP = ("a style name (see `dance2video styles`), a mix like 'popping:0.7,
               "a reference pose clip REF.npz or a reference dancer video REF.mp4")
 
 
-def _seed(text: str) -> int:
-    import argparse
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if not 0 <= value < 1 << 63:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 2**63-1, got {value}")
-    return value
-
-
 def add_style_args(p, default="popping"):
     p.add_argument("--style", default=default, help=f"{STYLE_HELP} (default: {default})")
-    p.add_argument("--seed", type=_seed, default=0, help="random seed: same seed, same dance (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="random seed: same seed, same dance (default 0)")
     p.add_argument("--generator", metavar="W.safetensors", default=None,
                    help="dance generator weights (default: the shipped model)")
 

@@ -31,6 +31,7 @@ def run(args):
     if not 16 <= args.size <= 2048:
         raise InputError(None, f"--size must be between 16 and 2048, got {args.size}")
     started = time.perf_counter()
+    common.check_number("--seed", args.seed, 0, 2**63 - 1)
     common.check_output(args.output, (".npz",), inputs=(args.music,))
     if args.preview_video:
         common.check_output(args.preview_video, inputs=(args.music, args.output))

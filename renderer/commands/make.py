@@ -36,6 +36,7 @@ def run(args):
     from generator.music import load_music
     from renderer.pipeline import Pipeline
     common.check_number("--fps", args.fps, 1, 120)
+    common.check_number("--seed", args.seed, 0, 2**63 - 1)
     common.check_number("--size", args.size, 16, 2048)
     common.check_output(args.output, inputs=(args.music,))
     if args.poses_out:
