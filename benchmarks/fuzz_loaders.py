@@ -2,6 +2,8 @@
 
     python benchmarks/fuzz_loaders.py --seconds 20            # each target 20 s, in its own process
     python benchmarks/fuzz_loaders.py --target weights --seconds 600
+    python benchmarks/fuzz_loaders.py --target pickle --seconds 60   # AIST++ pickles (train.pkl_reader)
+    python benchmarks/fuzz_loaders.py --target config --seconds 60   # renderer configs in weights files
 
 A finding is any exception other than InputError (atheris saves the input as crash-*
 under --out). Needs `pip install atheris`; the bounded CI version is tests/test_fuzz.py.
@@ -48,6 +50,15 @@ def _seeds(target: str, folder: Path) -> list[bytes]:
             return [(folder / "w.safetensors").read_bytes()]
         save_checkpoint(folder, 1, {"m": model}, {"o": torch.optim.Adam(model.parameters())})
         return [(folder / CHECKPOINT).read_bytes()]
+    if target == "pickle":
+        import pickle
+        arrays = {"keypoints2d": np.zeros((2, 3, 17, 3), np.float32), "timestamps": np.arange(3)}
+        return [pickle.dumps(arrays, protocol=p) for p in (2, 4, 5)] + \
+            [data for _, data in hostile.hostile_pickles(str(folder / "owned"))]
+    if target == "config":
+        from generator.weights import save_weights
+        save_weights(folder / "r.safetensors", {"w": torch.zeros(2)}, "renderer", hostile.RENDERER_CONFIG)
+        return [(folder / "r.safetensors").read_bytes()]
     if target == "video":
         from renderer.video import VideoWriter
         with VideoWriter(folder / "v.mp4", fps=10, size=(32, 32)) as w:
@@ -69,8 +80,18 @@ def _loader(target: str):
         video_info(path)
         for _ in read_video(path, max_frames=20):
             pass
+    from generator.errors import InputError
+    from renderer.render import Renderer
+    from train import pkl_reader
+
+    def pickle_(path):
+        try:
+            pkl_reader.loads(path.read_bytes())
+        except pkl_reader.PickleRefused as err:
+            raise InputError(path, str(err)) from None
     model = torch.nn.Linear(3, 2)
-    return {"audio": load_music, "pose": PoseSequence.load, "openpose": read_openpose_frame,
+    return {"pickle": pickle_, "config": lambda p: Renderer.from_pretrained(p, device="cpu", precision="fp32"),
+            "audio": load_music, "pose": PoseSequence.load, "openpose": read_openpose_frame,
             "weights": lambda p: load_weights(p, "generator"), "video": video,
             "checkpoint": lambda p: load_checkpoint(p.parent, {"m": model},
                                                     {"o": torch.optim.Adam(model.parameters())})}[target]
@@ -89,6 +110,9 @@ def fuzz_one(target: str, seconds: int, out: Path) -> None:
         import generator.weights  # noqa: F401
         import renderer.video  # noqa: F401
         import train.checkpoint  # noqa: F401
+        import train.pkl_reader  # noqa: F401
+        import generator.config_check  # noqa: F401
+        import renderer.render  # noqa: F401
     from generator.errors import InputError
     work = Path(tempfile.mkdtemp())
     corpus = out / f"corpus_{target}"
@@ -97,7 +121,8 @@ def fuzz_one(target: str, seconds: int, out: Path) -> None:
         (corpus / f"seed{i}").write_bytes(seed)
     load = _loader(target)
     path = work / {"audio": "song.wav", "pose": "p.npz", "openpose": "f.json", "weights": "w.safetensors",
-                   "video": "v.mp4", "checkpoint": "checkpoint.safetensors"}[target]
+                   "video": "v.mp4", "checkpoint": "checkpoint.safetensors", "pickle": "kp.pkl",
+                   "config": "r.safetensors"}[target]
 
     def one_input(data: bytes) -> None:
         path.write_bytes(data)
@@ -113,7 +138,7 @@ def fuzz_one(target: str, seconds: int, out: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--target", help="one of audio pose openpose weights video checkpoint (default: all)")
+    ap.add_argument("--target", help="one of audio pose openpose weights video checkpoint pickle config (default: all)")
     ap.add_argument("--seconds", type=int, default=20)
     ap.add_argument("--out", default="fuzz_out")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -123,7 +148,8 @@ def main() -> None:
     if args.worker:
         fuzz_one(args.target, args.seconds, out)
         return
-    targets = [args.target] if args.target else ["audio", "pose", "openpose", "weights", "video", "checkpoint"]
+    targets = [args.target] if args.target else ["audio", "pose", "openpose", "weights", "video", "checkpoint",
+                                                 "pickle", "config"]
     print(f"{'loader':<12} {'inputs':>9} {'seconds':>8} {'coverage':>9}  findings")
     for target in targets:
         proc = subprocess.run([sys.executable, __file__, "--worker", "--target", target, "--seconds",

@@ -327,6 +327,71 @@ def test_datasets_loaders(tmp_path):
     run()
 
 
+# --- AIST++ pickles: the opcode parser, never an unpickler ---------------------------------------
+
+def _strict_pickle_load(path: Path) -> None:
+    """``train.pkl_reader`` alone: anything but ``PickleRefused`` (or a result) is a finding
+    (``_aist_keypoints`` maps many exception types to InputError and would hide them)."""
+    from train import pkl_reader
+    try:
+        pkl_reader.loads(path.read_bytes())
+    except pkl_reader.PickleRefused as err:
+        raise InputError(path, str(err)) from None
+
+
+def test_pickle_reader_hostile_and_mutated(tmp_path):
+    import pickle
+    target = tmp_path / "owned"
+    for _, data in hostile.hostile_pickles(str(target)):
+        feed("AIST++ pickle reader", _strict_pickle_load, tmp_path / "h.pkl", data)
+    assert OUTCOMES["AIST++ pickle reader"]["loaded"] == 0 and not target.exists()
+    arrays = {"keypoints2d": np.arange(2 * 3 * 17 * 3, dtype=np.float32).reshape(2, 3, 17, 3),
+              "timestamps": np.arange(3), "scale": np.float64(1.5), "names": ["a", ("b", 2)]}
+    seeds = [pickle.dumps(arrays, protocol=p) for p in (2, 4, 5)]
+
+    @FUZZ
+    @given(st.sampled_from(seeds).flatmap(mutations))
+    def run(data):
+        feed("AIST++ pickle reader", _strict_pickle_load, tmp_path / "kp.pkl", data)
+
+    run()
+    assert not target.exists()
+
+
+# --- configs inside weights files, and multi-member .npz bombs -----------------------------------
+
+def test_weights_config_bombs(tmp_path):
+    from renderer.render import Renderer
+    load = lambda p: Renderer.from_pretrained(p, device="cpu", precision="fp32")  # noqa: E731
+    for _, config in hostile.renderer_config_bombs():
+        save_weights(tmp_path / "bomb.safetensors", {"w": torch.zeros(2)}, "renderer", config)
+        feed("renderer config", load, tmp_path / "bomb.safetensors")
+    assert OUTCOMES["renderer config"]["loaded"] == 0
+    fields = sorted(hostile.RENDERER_CONFIG["generator"])
+    values = st.one_of(st.sampled_from(INTERESTING + [-1, -2**63, 2**100]), st.floats(allow_nan=True),
+                       st.booleans(), st.none(), st.text(max_size=8), st.lists(st.integers(), max_size=3))
+
+    @settings(FUZZ, max_examples=40)
+    @given(st.sampled_from(fields + ["size", "label_mode", "new_field"]), values)
+    def run(field, value):
+        config = json.loads(json.dumps(hostile.RENDERER_CONFIG))
+        (config if field in ("size", "label_mode") else config["generator"])[field] = value
+        try:
+            save_weights(tmp_path / "w.safetensors", {"w": torch.zeros(2)}, "renderer", config)
+        except ValueError:   # json refuses nothing here, but keep the fuzz about loading
+            return
+        feed("renderer config", load, tmp_path / "w.safetensors")
+
+    run()
+
+
+def test_npz_multi_member_bombs(tmp_path):
+    for data in (hostile.npz_multi_member_bomb(), hostile.npz_multi_member_bomb(members=400, member_mb=1),
+                 hostile.npz_many_members()):
+        feed("pose npz bomb", PoseSequence.load, tmp_path / "bomb.npz", data)
+    assert OUTCOMES["pose npz bomb"]["loaded"] == 0
+
+
 # --- run checkpoints ---------------------------------------------------------------------------
 
 def test_checkpoint_loader(tmp_path):
