@@ -80,6 +80,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "lambda_style": LAMBDA, "lambda_velocity": LAMBDA, "lambda_speed": LAMBDA, "lambda_kinetic": LAMBDA,
         "kinetic_eps": Float(0.0, 1.0), "margin": Float(0.0, 100.0), "residual_init": Bool(),
         "style_gain": Float(0.0, 1e3), "styles": List(Str(), 0, 1024),
+        "kinematic": Bool(), "lambda_adv": LAMBDA, "lambda_travel": LAMBDA, "travel_lags": List(Int(1, 3600), 0, 8),
     },
     # renderer.render.RendererConfig (kind "renderer")
     "renderer": {"size": Int(16, 2048), "label_mode": Str(("rgb", "limbs", "fields")),
@@ -179,8 +180,9 @@ def check_config(kind: str, config: dict, source: str | os.PathLike | None = Non
     if kind == "generator":   # relations the constructors assert on
         d_model = config.get("d_model", 64)
         for heads in ("n_heads", "style_heads"):
-            if d_model % config.get(heads, 4):
-                _fail(source, heads, f"d_model {d_model} is not a multiple of {config[heads]}")
+            n = config.get(heads, 4)
+            if d_model % n:
+                _fail(source, heads, f"d_model {d_model} is not a multiple of {n}")
     if kind == "renderer" and isinstance(config.get("generator"), dict):
         g, size = config["generator"], config.get("size", 256)
         widest = max(g.get("ngf", 16), g.get("ngf_local", 8) if g.get("local_enhancer") else 0,
