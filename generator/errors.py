@@ -69,9 +69,9 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def sweep_stale(parent: Path, name: str) -> list[Path]:
-    """Remove ``.NAME.<pid>.XXXXXXXX`` temporaries of ``name`` in ``parent`` whose process is gone
-    (a SIGKILL leaves them; no handler can run). Returns what was removed."""
+def sweep_stale(parent: Path, name: str | None = None) -> list[Path]:
+    """Remove ``.NAME.<pid>.XXXXXXXX`` temporaries in ``parent`` (of output ``name`` only, if
+    given) whose process is gone (a SIGKILL leaves them; no handler can run). Returns them."""
     removed = []
     try:
         entries = list(parent.iterdir())
@@ -79,7 +79,7 @@ def sweep_stale(parent: Path, name: str) -> list[Path]:
         return removed
     for entry in entries:
         m = _STALE.fullmatch(entry.name)
-        if m and m.group("name") == name and not _pid_alive(int(m.group("pid"))):
+        if m and name in (None, m.group("name")) and not _pid_alive(int(m.group("pid"))):
             try:
                 if entry.is_symlink() or not entry.is_dir():
                     continue   # ours are always private folders; anything else is not ours to remove
@@ -99,7 +99,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     It lies in a private folder ``.NAME.<pid>.XXXXXXXX`` (mode 0700, made by mkdtemp) beside
     ``path``: no other user can put a symlink where the body opens its file by name. On
     SIGTERM the temporary is removed before the process exits (status 143); temporaries left
-    by a SIGKILLed run are swept by the next write of the same name into that folder.
+    by a SIGKILLed run are swept by the next atomic write into that folder.
     """
     path = Path(path)
     parent = path.parent if str(path.parent) else Path(".")
@@ -110,7 +110,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     suffix = path.suffix if suffix is None else suffix
     if path.is_dir() and suffix:
         raise InputError(path, "is a folder; give the output file a name")
-    sweep_stale(parent, path.name)
+    sweep_stale(parent)   # any output's leftovers: a later good run into the folder removes them
     _install_sigterm_handler()
     private = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", dir=parent))
     if not _STALE.fullmatch(private.name):   # mkdtemp's random part is 8 characters of [a-z0-9_]

@@ -191,12 +191,12 @@ def test_sigterm_removes_the_temporary_and_sigkill_leftovers_are_swept(tmp_path)
     proc.kill()
     proc.wait(30)
     assert leftovers(tmp_path) == [tmp.parent.name]          # no handler runs on SIGKILL ...
-    with atomic_path(tmp_path / "other.mp4") as t:           # ... another output's write leaves it
+    live, live_tmp = _start_writer(tmp_path / "busy.mp4")   # (a live writer's temporary is not stale)
+    with atomic_path(tmp_path / "other.mp4") as t:           # ... the next write into the folder sweeps it
         t.write_bytes(b"x")
-    assert leftovers(tmp_path) == [tmp.parent.name]
-    with atomic_path(out) as t:                              # the next write of the same name sweeps it
-        t.write_bytes(b"done")
-    assert leftovers(tmp_path) == [] and out.read_bytes() == b"done"
+    assert leftovers(tmp_path) == [live_tmp.parent.name] and (tmp_path / "other.mp4").read_bytes() == b"x"
+    live.kill()
+    live.wait(30)
 
 
 def test_temporary_lives_in_a_private_folder(tmp_path):
