@@ -18,7 +18,9 @@ from train.datasets import (DanceClip, ballroom_index, load_aist, load_ballroom,
                             load_openpose_folder, safe_unpickle, stratified_split)
 from train.windows import Augment, ClipWindows, make_toy_clips, mirror_normalized, warp_window
 
-BALLROOM = Path(os.environ.get("DANCE2VIDEO_BALLROOM", "/work/shared/data/dance_with_music"))
+# The shared data sits beside the checkout (../shared/data), wherever the clone is.
+BALLROOM = Path(os.environ.get("DANCE2VIDEO_BALLROOM",
+                               Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dance_with_music"))
 
 
 # --- ballroom mocap -> 2D ----------------------------------------------------------------
@@ -96,7 +98,17 @@ def test_mocap_travel():
 
 # --- the real ballroom set (skipped when absent) -----------------------------------------
 
-needs_ballroom = pytest.mark.skipif(not BALLROOM.is_dir(), reason="ballroom data not present")
+@pytest.fixture
+def ballroom_data():
+    """Skip without the ballroom set, but fail in CI (CI has the data), saying where it looked."""
+    if not BALLROOM.is_dir():
+        reason = f"ballroom data not found at {BALLROOM} (set DANCE2VIDEO_BALLROOM)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"CI=true but {reason}")
+        pytest.skip(reason)
+
+
+needs_ballroom = pytest.mark.usefixtures("ballroom_data")
 
 
 @needs_ballroom
