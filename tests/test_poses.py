@@ -11,12 +11,17 @@ from generator.poses import PoseSequence
 from generator.skeleton import J, N_JOINTS
 
 
-def moving_sequence(T=60, fps=30.0, seed=0):
-    """Every joint on its own smooth path (a slow sine), all confidences 0.9."""
-    t = np.arange(T)[:, None] / fps
+def moving_path(seconds: np.ndarray, seed=0) -> np.ndarray:
+    """Every joint on its own smooth path (slow sines) at the given times: (len, 21, 2)."""
+    t = np.asarray(seconds, np.float64)[:, None]
     base = np.random.default_rng(seed).uniform(40, 200, (1, N_JOINTS, 2))
     phase = np.linspace(0, 3, N_JOINTS)[None, :]
-    kp = base + np.stack([20 * np.sin(2 * np.pi * 0.5 * t + phase), 10 * np.cos(2 * np.pi * 0.3 * t + phase)], -1)
+    return base + np.stack([20 * np.sin(2 * np.pi * 0.5 * t + phase), 10 * np.cos(2 * np.pi * 0.3 * t + phase)], -1)
+
+
+def moving_sequence(T=60, fps=30.0, seed=0):
+    """``moving_path`` sampled at ``fps``, all confidences 0.9."""
+    kp = moving_path(np.arange(T) / fps, seed)
     return PoseSequence(kp.astype(np.float32), np.full((T, N_JOINTS), 0.9, np.float32), fps, (256, 240),
                         style="popping", meta={"source": "test", "n": 3})
 
@@ -74,15 +79,16 @@ def test_resample_30_25_30_keeps_smooth_motion():
     seq = moving_sequence(T=90)
     down = seq.resample(25.0)
     assert down.fps == 25.0 and len(down) == 75
-    # 25 fps frame k is at k/25 s: it interpolates the 30 fps path there.
-    t = 12 / 25 * 30                                          # source frame 14.4
+    # 25 fps frame k is at k/25 s: frame 12 (0.48 s) lies 0.4 of the way from 30 fps frame 14 to 15,
     want = seq.keypoints[14] * 0.6 + seq.keypoints[15] * 0.4
     assert np.allclose(down.keypoints[12], want, atol=1e-4)
+    # and every frame lies on the joints' own paths at its time (linear interpolation of these
+    # sines errs < 0.03 px; half a frame off in time would be ~1 px).
+    assert np.abs(down.keypoints - moving_path(np.arange(75) / 25.0)).max() < 0.05
     back = down.resample(30.0)
     assert len(back) == 90
     assert np.abs(back.keypoints[:-6] - seq.keypoints[:-6]).max() < 0.5   # px, on ~20 px motions
     assert seq.resample(30.0, n_frames=10).keypoints.shape == (10, N_JOINTS, 2)
-    assert t == pytest.approx(14.4)
 
 
 def test_resample_drops_joints_missing_on_either_side():
