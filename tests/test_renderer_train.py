@@ -93,7 +93,7 @@ def test_fine_tune_loads_weights_changes_them_and_freezes(dancer, tmp_path):
         torch.testing.assert_close(after[name], before[name])  # frozen
     changed = [n for n in groups["decoder"] if not torch.equal(after[n], before[n])]
     assert changed
-    assert extra["training"]["init"] == str(base)
+    assert extra["training"]["init"] == base.name   # a file name: no absolute path ships (#17)
     half, _, _ = load_weights(tmp_path / "h.safetensors", "renderer", dtype=torch.float16)
     assert all(t.dtype == torch.float16 for t in half.values())
 
