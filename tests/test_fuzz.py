@@ -416,9 +416,21 @@ def test_checkpoint_loader(tmp_path):
     run()
 
 
+# Loaders fed a valid file among their inputs: if none of those loads, the loader rejects
+# everything and the fuzzing above proves nothing.
+SEEDED = ("audio", "pose .npz", "OpenPose JSON", "weights", "video", "dancer folder", "AIST++ pickle")
+
+
 def test_report_fuzz_counts(capsys):
-    """Not a check: prints the per-loader counts (run the file with -s to see them)."""
+    """Prints the per-loader counts (run the file with -s to see them), and checks that the fuzzing
+    bit: every loader took inputs and turned some away, and a seeded loader loaded its valid file."""
     with capsys.disabled():
         for name in sorted(COUNTS):
             print(f"\nfuzz {name}: {COUNTS[name]} inputs, {dict(OUTCOMES[name])}", end="")
         print()
+    if not COUNTS:
+        pytest.skip("run with the fuzz tests above (the whole file)")
+    for name in COUNTS:
+        assert OUTCOMES[name]["InputError"] > 0, f"{name}: no input was refused"
+        if name in SEEDED:
+            assert OUTCOMES[name]["loaded"] > 0, f"{name}: not even the valid file loaded"
