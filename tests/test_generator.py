@@ -177,7 +177,9 @@ def test_long_generation_has_bounded_seams(generator):
     seq = gen.generate(feats, "popping", seed=0)
     assert len(seq) == T and np.isfinite(seq.keypoints).all()
     assert len(seq.meta["seams"]) > 10
-    assert seam_jump(seq.keypoints, seq.meta["seams"]) <= 2 * np.median(frame_motion(seq.keypoints))
+    motion = np.median(frame_motion(seq.keypoints))
+    assert motion > 1.0, f"the dance hardly moves ({motion:.2f} px a frame): seams are not tested"   # still: 0 <= 0
+    assert seam_jump(seq.keypoints, seq.meta["seams"]) <= 2 * motion
 
 
 def frame_motion(kp: np.ndarray) -> np.ndarray:
