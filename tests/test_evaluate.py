@@ -88,21 +88,44 @@ def test_style_judge_tells_the_styles_apart(tmp_path):
                                rtol=1e-5, atol=1e-6)
 
 
+def tiny_generator(path, styles):
+    """An untrained small dance generator that knows ``styles`` (what --generator is handed)."""
+    from generator.model import DanceModel, GeneratorConfig
+    from generator.music import FeatureStats
+    from generator.sampling import save_generator
+    torch.manual_seed(0)
+    cfg = GeneratorConfig(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4),
+                          d_w=4, style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, dropout=0.0)
+    stats = FeatureStats(np.zeros(N_FEATURES, np.float32), np.ones(N_FEATURES, np.float32))
+    means = np.random.default_rng(0).normal(0, 0.5, (len(styles), cfg.d_model)).astype(np.float32)
+    save_generator(path, DanceModel(cfg).eval(), stats, list(styles), means)
+    return path
+
+
 def test_evaluate_command_writes_the_report(synth_dir, tmp_path, capsys):
     out = tmp_path / "report"
+    gen = tiny_generator(tmp_path / "gen.safetensors", STYLES)
     rc = main(["evaluate", "--data", str(synth_dir), "-o", str(out), "--baselines", "lstm",
                "--baseline-steps", "3", "--judge-steps", "30", "--diversity-songs", "1",
-               "--diversity-poses", "2", "--songs", "0"])
+               "--diversity-poses", "2", "--songs", "0", "--generator", str(gen),
+               "--generator-no-contrastive", "default"])      # the shipped one knows other styles
     assert rc == 0
     scores = json.loads((out / "scores.json").read_text())
     rows = {r["name"]: r for r in scores["rows"]}
-    assert set(rows) == {"Real dance", "LSTM"}
+    assert set(rows) == {"Real dance", "Ours", "LSTM"}
     real = rows["Real dance"]
     # the real dances stop on every flagged beat (the first one sits at the song's edge)
     assert real["beat_hit"] > 0.9 and real["bas_dance"] > 0.95
     assert real["diversity_fid"] is None and rows["LSTM"]["diversity_fid"] == pytest.approx(0, abs=1e-6)
+    ours = rows["Ours"]                       # an untrained generator is scored, and below the real dances
+    assert 0 <= ours["beat_hit"] < real["beat_hit"] and 0 <= ours["style_accuracy"] <= 1
+    assert ours["diversity_fid"] is not None and ours["diversity_fid"] > 0   # seeds differ: not a copy
     text = (out / "report.md").read_text()
-    assert "| LSTM |" in text and "Dancing2Music | not implemented" in text and "69.8%" in text
+    # The table holds the measured scores (not only the paper's columns).
+    for name, r in rows.items():
+        assert f"| {name} | {r['beat_hit']:.1%} (" in text, name
+    assert "Dancing2Music | not implemented" in text
+    assert "Ours (no contrastive) (default) does not know this data set's styles" in text
     for png in ("intensity.png", "style_pca.png", "strip.png"):
         assert (out / png).stat().st_size > 1000
 
