@@ -74,6 +74,14 @@ class GeneratorConfig:
                                   # with the bone lengths of the clip's initial pose gives the joints, so limbs
                                   # cannot stretch (our addition)
     lambda_adv: float = 0.0       # weight of the sequence discriminator's loss (training only, train.motion_gan)
+    lambda_travel: float = 0.0    # L1 on how far each joint gets in travel_lags frames (our addition): like the
+                                  # speed term it is sign-free, so stepping left or right both pay, but jitter
+                                  # on the spot does not: it makes the hips travel and the feet step
+    travel_lags: tuple = (10, 30)
+    z_noise: int = 0              # per-clip noise fed to the decoder (our addition); with best_of > 1 the
+    best_of: int = 1              # training loss takes the best of that many noise draws per window
+                                  # (best-of-many sample objective), so different draws learn different
+                                  # dances (which way to step, which arm leads) instead of their mean
     styles: list = field(default_factory=list)
 
     @classmethod
@@ -84,13 +92,17 @@ class GeneratorConfig:
         known.setdefault("lambda_speed", 0.0)
         known.setdefault("lambda_kinetic", 0.0)
         known.setdefault("kinematic", False)
+        known.setdefault("z_noise", 0)
         if "conv_channels" in known:
             known["conv_channels"] = tuple(known["conv_channels"])
+        if "travel_lags" in known:
+            known["travel_lags"] = tuple(known["travel_lags"])
         return cls(**known)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["conv_channels"] = list(self.conv_channels)
+        d["travel_lags"] = list(self.travel_lags)
         return d
 
 
@@ -202,7 +214,7 @@ class DanceDecoder(nn.Module):
 
     def __init__(self, cfg: GeneratorConfig):
         super().__init__()
-        self.lstm = nn.LSTM(cfg.d_model + cfg.z_init, cfg.lstm_hidden, cfg.lstm_layers, batch_first=True,
+        self.lstm = nn.LSTM(cfg.d_model + cfg.z_init + cfg.z_noise, cfg.lstm_hidden, cfg.lstm_layers, batch_first=True,
                             bidirectional=True, dropout=cfg.dropout if cfg.lstm_layers > 1 else 0.0)
         self.out = nn.Linear(2 * cfg.lstm_hidden, POSE_DIM)
         self.style_proj = None
@@ -212,11 +224,14 @@ class DanceDecoder(nn.Module):
             nn.init.orthogonal_(self.style_proj.weight, gain=cfg.style_gain)
             nn.init.zeros_(self.style_proj.bias)
 
-    def forward(self, z_m, c_s, z_init):
+    def forward(self, z_m, c_s, z_init, noise=None):
         T = z_m.shape[1]
         if self.style_proj is not None:
             c_s = self.style_proj(c_s)
-        x = torch.cat([z_m + c_s[:, None, :], z_init[:, None, :].expand(-1, T, -1)], dim=-1)
+        parts = [z_m + c_s[:, None, :], z_init[:, None, :].expand(-1, T, -1)]
+        if noise is not None:
+            parts.append(noise[:, None, :].expand(-1, T, -1))
+        x = torch.cat(parts, dim=-1)
         return self.out(self.lstm(x)[0])
 
 
@@ -246,6 +261,16 @@ def kinetic_log_l1(speed, true_speed, mask, eps: float):
     err = ((k_pred + eps).log() - (k_true + eps).log()).abs()
     frames = (n > 0).float()
     return (err * frames).sum() / frames.sum().clamp_min(1.0)
+
+
+def travel_l1(pred, target, mask, lag: int):
+    """L1 between how far each joint gets in ``lag`` frames, |x(t + lag) - x(t)|, of two
+    dances (B, T, 42); mask (B, T, 21)."""
+    B, T, _ = pred.shape
+    d_pred = (pred[:, lag:] - pred[:, :-lag]).view(B, T - lag, -1, 2).norm(dim=-1)
+    d_true = (target[:, lag:] - target[:, :-lag]).view(B, T - lag, -1, 2).norm(dim=-1)
+    m = mask[:, lag:] * mask[:, :-lag]
+    return ((d_pred - d_true).abs() * m).sum() / m.sum().clamp_min(1.0)
 
 
 def bone_lengths(pose: torch.Tensor) -> torch.Tensor:
@@ -286,12 +311,18 @@ class DanceModel(nn.Module):
         self.decoder = DanceDecoder(cfg)
 
     def generate_clip(self, music: torch.Tensor, c_s: torch.Tensor, z_init: torch.Tensor,
-                      lengths: torch.Tensor | None = None) -> torch.Tensor:
+                      lengths: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """(B, T, 36), (B, d), (B, z) -> poses (B, T, 42). With ``residual_init`` the Bi-LSTM
         predicts motion about the decoded initial pose, so a clip starts where it is told.
         ``lengths`` (B, 20): the bones of a kinematic model (default: the initial pose's), so
-        that every clip of a long song keeps one body."""
-        out = self.decoder(self.music_encoder(music), c_s, z_init)
+        that every clip of a long song keeps one body. ``noise`` (B, z_noise): which of the
+        dances the model knows for this music (default zeros)."""
+        return self.decode(self.music_encoder(music), c_s, z_init, lengths, noise)
+
+    def decode(self, z_m, c_s, z_init, lengths=None, noise=None) -> torch.Tensor:
+        if self.cfg.z_noise and noise is None:
+            noise = z_m.new_zeros(z_m.shape[0], self.cfg.z_noise)
+        out = self.decoder(z_m, c_s, z_init, noise if self.cfg.z_noise else None)
         if not self.cfg.kinematic:
             if self.cfg.residual_init:
                 out = out + self.pose_vae.decode(z_init)[:, None, :]
@@ -316,7 +347,17 @@ class DanceModel(nn.Module):
         poses = torch.cat([dance[:, 0], dance[torch.arange(B), rand_t]], 0)
         rcon_init, kl_init, z = self.pose_vae.losses(poses)
         z_init = z[:B]
-        pred = self.generate_clip(music, c_s, z_init)
+        z_m = self.music_encoder(music)
+        if cfg.z_noise and cfg.best_of > 1:
+            # Best of many: each window keeps the noise draw that came closest to its dance.
+            preds = torch.stack([self.decode(z_m, c_s, z_init, noise=torch.randn(B, cfg.z_noise, device=dance.device))
+                                 for _ in range(cfg.best_of)])
+            m = mask.repeat_interleave(2, dim=-1)
+            per = ((preds - dance[None]).abs() * m[None]).sum((2, 3)) / m.sum((1, 2)).clamp_min(1.0)[None]
+            pred = preds[per.argmin(0), torch.arange(B)]
+        else:
+            noise = torch.randn(B, cfg.z_noise, device=dance.device) if cfg.z_noise else None
+            pred = self.decode(z_m, c_s, z_init, noise=noise)
         rcon = masked_l1(pred, dance, mask)
         vel_mask = mask[:, 1:] * mask[:, :-1]
         vel = masked_l1(pred[:, 1:] - pred[:, :-1], dance[:, 1:] - dance[:, :-1], vel_mask) * cfg.fps / 10
@@ -328,8 +369,10 @@ class DanceModel(nn.Module):
         total = total + cfg.lambda_speed * speed_l1
         kinetic = kinetic_log_l1(speed, true_speed, vel_mask, cfg.kinetic_eps)
         total = total + cfg.lambda_kinetic * kinetic
+        travel = sum(travel_l1(pred, dance, mask, k) for k in cfg.travel_lags if k < T) / max(1, len(cfg.travel_lags))
+        total = total + cfg.lambda_travel * travel
         out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,
-               "kinetic": kinetic,
+               "kinetic": kinetic, "travel": travel,
                "pred": pred, "c_s": c_s, "attn": attn}
         if style_ids is not None:
             style = contrastive_loss(c_s, style_ids, cfg.margin)

@@ -161,7 +161,8 @@ class DanceGenerator:
             if start > 0:
                 z = self.model.pose_vae.encode(torch.from_numpy(out[start:start + 1]))[0]
             music = torch.from_numpy(features[start:stop])[None]
-            clip = self.model.generate_clip(music, style, z, lengths)[0].numpy()
+            noise = torch.randn((1, self.cfg.z_noise), generator=gen) if self.cfg.z_noise else None
+            clip = self.model.generate_clip(music, style, z, lengths, noise)[0].numpy()
             if start > 0:
                 n = min(self.overlap, len(clip))
                 fade = (0.5 + 0.5 * np.cos(np.pi * np.arange(n) / n))[:, None]   # 1 -> 0

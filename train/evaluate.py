@@ -220,7 +220,7 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
     """All Table 1 columns for one method; also {(song, style): dance} of its seed-0 dances."""
     t0 = time.perf_counter()
     ba = bm = bd = 0
-    bas_m, bas_d, corr, predicted, kin, dances = [], [], [], [], [], {}
+    bas_m, bas_d, corr, predicted, kin, dances, motion = [], [], [], [], [], {}, []
     emb = {s: [] for s in data.styles}
     for p in data.test:
         kp = method.dance(p, seed=cfg.seed)
@@ -234,6 +234,7 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
         predicted.append(judge.predict(kp))
         emb[p.style].append(ref.standardise(judge.window_embeddings(kp)))
         kin += kinetic_clips(kp, int(cfg.kinetic_clip * FPS))
+        motion.append(whole_body_row(p.features, kp, cfg.sigma))
     fids = [metrics.frechet_distance(np.concatenate(v), ref.embeddings[s])
             for s, v in emb.items() if v and s in ref.embeddings and sum(map(len, v)) >= 2]
     div = None
@@ -248,11 +249,22 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
     scores = Scores(method.name, ba / max(bm, 1), _mean(bas_m), _mean(bas_d), _mean(corr),
                     float(np.mean(fids)), div, metrics.style_accuracy(predicted, [p.style for p in data.test]),
                     metrics.fid_k(ref.kinetic, kin), metrics.diversity_k(ref.kinetic, kin),
-                    time.perf_counter() - t0, {"Ba": ba, "Bm": bm, "Bd": bd})
+                    time.perf_counter() - t0, {"Ba": ba, "Bm": bm, "Bd": bd,
+                                               "motion": {k: _mean([m[k] for m in motion]) for k in motion[0]}})
     log(f"{method.name}: beat hit {scores.beat_hit:.1%}, BAS {scores.bas_music:.3f}/{scores.bas_dance:.3f}, "
         f"style FID {scores.style_fid:.2f}, acc {scores.style_accuracy:.0%}, FID_k {scores.fid_k:.2f} "
         f"({scores.seconds:.0f} s)")
     return scores, dances
+
+
+def whole_body_row(features: np.ndarray, kp: np.ndarray, sigma: float) -> dict:
+    """Whole-body motion of one dance (generator.metrics.whole_body_motion) and its BAS over
+    music beats when shifted by half a beat (the control an on-beat dance must lose to)."""
+    from .motion_report import half_beat_shift
+    mb = metrics.music_beats(features)
+    row = metrics.whole_body_motion(kp)
+    row["bas_control"] = metrics.beat_align_score(mb, metrics.dance_beats(half_beat_shift(features, kp)), sigma, "music")
+    return row
 
 
 def judge_for(data: EvalData, cfg: EvalConfig, path: str | None = None, log=print) -> StyleJudge:

@@ -131,6 +131,21 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
         if name not in done and p[0] != "-":
             why = "not implemented" if name == "Dancing2Music" else "not evaluated here"
             lines.append(f"| {name} | {why} | | | | | | | | | {p[0]} | {p[1]} | {p[2]} |")
+    lines += ["", "## Whole-body motion", "",
+              "Means over the held-out dances; in brackets the ratio to the first row's (the real dances). Hip "
+              "range = 5-95th percentile of the mid hip (x: travel, y: bounce), speeds in body heights/s, bone CV = "
+              "std/mean of each limb's length (0 = rigid). BAS control = the dance shifted by half a beat.", "",
+              "| Method | BAS music (control) | hip range x | hip range y | hip speed | ankle speed | joint speed | "
+              "bone CV median / worst |", "|" + "---|" * 8]
+    ref = rows[0].extra.get("motion", {}) if rows else {}
+    for r in rows:
+        m = r.extra.get("motion")
+        if not m:
+            continue
+        q = lambda k: f"{m[k]:.3f} ({m[k] / ref[k]:.2f}x)" if ref.get(k) else f"{m[k]:.3f}"  # noqa: E731
+        lines.append(f"| {r.name} | {_fmt(r.bas_music)} ({_fmt(m['bas_control'])}) | {q('hip_range_x')} | "
+                     f"{q('hip_range_y')} | {q('hip_speed')} | {q('ankle_speed')} | {q('joint_speed')} | "
+                     f"{m['bone_cv_median']:.3f} / {m['bone_cv_worst']:.3f} |")
     lines += ["", "## How each column is measured", "",
               f"- **Beat hit Ba/Bm**: music beats Bm = librosa's beat tracker on the onset envelope (the features' "
               f"beat flags); dance beats = local minima of the mean joint speed that lie at least 50% below the "
@@ -164,14 +179,16 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
 def run_evaluation(data_dir, out_dir, cfg: EvalConfig, generator: str | None = None,
                    generator_no_contrastive: str | None = None, judge_path: str | None = None,
                    cache_dir: str | None = None, command: str = "", log=print,
-                   baseline_store: str | None = None, notes: list[str] | None = None) -> Path:
+                   baseline_store: str | None = None, notes: list[str] | None = None,
+                   generator_paper: str | None = None) -> Path:
     """Evaluate every method and write OUT_DIR (report.md, scores.json, judge, PNGs) atomically."""
     t_all = time.perf_counter()
     timings, notes = {}, list(notes or [])
     data = load_data(data_dir, cfg, cache_dir, log)
     methods = [RealDances(data.test)]
     gens = {}
-    for path, name in ((generator, "Ours"), (generator_no_contrastive, "Ours (no contrastive)")):
+    for path, name in ((generator, "Ours"), (generator_no_contrastive, "Ours (no contrastive)"),
+                       (generator_paper, "Ours, paper-faithful")):
         if path:
             m = load_generator(path, name, data.styles, log)
             if m is None:

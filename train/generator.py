@@ -27,7 +27,7 @@ from train.motion_gan import MotionDiscriminator, discriminator_loss, generator_
 from train.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "style", "adv", "disc")
+LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "style", "adv", "disc")
 LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]
 
 

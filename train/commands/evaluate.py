@@ -22,6 +22,8 @@ def add_arguments(p) -> None:
                    help="generator .safetensors to judge ('default' = the shipped one; omit for none)")
     p.add_argument("--generator-no-contrastive", default=None, metavar="W",
                    help="the same model trained with --no-contrastive (Fig. 3a and its own row)")
+    p.add_argument("--generator-paper", default=None, metavar="W",
+                   help="also score a generator trained with the paper's losses and architecture only (--paper)")
     p.add_argument("--data", required=True, metavar="DIR", help="synthetic set folder or ballroom mocap folder")
     p.add_argument("-o", "--out", required=True, metavar="REPORT_DIR", help="folder to write (replaced)")
     p.add_argument("--baselines", default="all", help="all | none | comma list of lstm,melodynet,rule (default all)")
@@ -87,5 +89,5 @@ def run(args) -> int:
     command = command_line(args)
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     run_evaluation(args.data, args.out, cfg, args.generator, args.generator_no_contrastive, args.judge,
-                   args.cache, command, log, args.baseline_store, args.note)
+                   args.cache, command, log, args.baseline_store, args.note, generator_paper=args.generator_paper)
     return 0

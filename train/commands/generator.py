@@ -37,10 +37,19 @@ def add_arguments(p) -> None:
     p.add_argument("--lambda-kinetic", type=float, default=m.lambda_kinetic,
                    help=f"weight of the whole-body log-speed L1 (default {m.lambda_kinetic}); all three 0 = "
                         "the paper's losses only")
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's model and losses only (Eq. 6): none of our additions (residual initial pose, "
+                        "style gain, velocity/speed/kinetic/travel terms, kinematic output, discriminator)")
     p.add_argument("--kinematic", action="store_true",
                    help="output the mid hip and bone directions, joints by forward kinematics (rigid limbs)")
     p.add_argument("--lambda-adv", type=float, default=m.lambda_adv,
                    help=f"weight of the music- and style-conditioned sequence discriminator (default {m.lambda_adv}: off)")
+    p.add_argument("--lambda-travel", type=float, default=m.lambda_travel,
+                   help=f"weight of the L1 on how far each joint gets in {m.travel_lags} frames (default {m.lambda_travel})")
+    p.add_argument("--z-noise", type=int, default=m.z_noise,
+                   help=f"size of the per-clip noise input (default {m.z_noise}: none)")
+    p.add_argument("--best-of", type=int, default=m.best_of,
+                   help=f"noise draws per window; the loss takes the closest (default {m.best_of})")
     p.add_argument("--save-every", type=int, default=t.save_every, help=f"checkpoint every N steps (default {t.save_every})")
     p.add_argument("--threads", type=int, default=t.threads, help=f"torch CPU threads (default {t.threads})")
     p.add_argument("--seed", type=int, default=t.seed, help=f"random seed (default {t.seed})")
@@ -62,7 +71,11 @@ def run(args) -> int:
                        seed=args.seed, threads=args.threads)
     mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, lambda_velocity=args.lambda_velocity,
                            lambda_speed=args.lambda_speed, lambda_kinetic=args.lambda_kinetic,
-                           kinematic=args.kinematic, lambda_adv=args.lambda_adv)
+                           kinematic=args.kinematic, lambda_adv=args.lambda_adv, lambda_travel=args.lambda_travel,
+                           z_noise=args.z_noise, best_of=args.best_of)
+    if args.paper:
+        mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, residual_init=False, style_gain=0.0,
+                               lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=0.0)
     prepare_run_dir(args.output, args.resume, args.overwrite)
     path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export)
     print(f"{path}" + (f" (fp16: {args.export})" if args.export else ""), file=sys.stderr)
