@@ -375,8 +375,39 @@ def test_paste_back_inverts_the_crop():
         back = paste_back(crop, box, np.zeros_like(small), scale=scale, feather=1e-3)
         x0, y0, x1, y1 = (np.asarray(box) * scale + [3, 3, -3, -3]).round().astype(int)
         x0, y0 = max(x0, 0), max(y0, 0)
-        assert np.abs(back[y0:y1, x0:x1].astype(int) - small[y0:y1, x0:x1]).mean() < 3.0
+        assert np.abs(back[y0:y1, x0:x1].astype(int) - small[y0:y1, x0:x1]).mean() < 0.6   # a half-pixel slip: 0.97
         outside = np.ones(small.shape[:2], bool)
         outside[max(y0 - 6, 0):y1 + 6, max(x0 - 6, 0):x1 + 6] = False
         assert back[outside].max() == 0                                # the plate elsewhere
     assert plate.max() == 0
+
+
+def test_second_chance_finds_the_dancer_where_the_tracking_crop_lost_her(clip, tmp_path):
+    """Where the tracking crop finds no one (a spin, motion blur), the backend's second looks
+    are tried in turn; a look that finds someone else (B) is refused by the identity checks
+    and the next one, finding A, is taken: the frames are found, not interpolated."""
+    from renderer.pose_backends import OpenPoseJsonBackend
+    lost = set(range(14, 20))
+
+    class Flaky(OpenPoseJsonBackend):
+        single_person = True
+
+        def detect_in(self, frame_rgb, index, box, avoid=None, track=True):
+            if index in lost:
+                return []
+            b, a = self.detect(frame_rgb, index)      # B is listed first in these files
+            return [a]
+
+        def second_chance(self, frame_rgb, index, box, avoid=None):
+            b, a = self.detect(frame_rgb, index)
+            yield [b]                                  # a look that picks up the wrong person
+            yield [a]
+
+    out = tmp_path / "dancer"
+    meta = prepare_dancer(clip["video"], out, config=PrepareConfig(size=64), backend=Flaky(clip["full"]),
+                          progress=False)
+    assert meta["frames_kept"] == T and meta["frames_filled"] == 0
+    assert meta["tracking"]["second_chance"] == len(lost)
+    seq, kp_src, _ = _in_source(out)
+    err = np.linalg.norm(kp_src - clip["truth"], axis=-1)[seq.confidence > 0]
+    assert np.median(err) < 1.0 and err.max() < 4.0   # A in every frame, B never taken

@@ -1,0 +1,155 @@
+"""Tests that guard the picture (issue 16): the shipped dancer keeps its figure quality on a few
+frames of the drawn-dancer quality check; a small fine-tune on a new dancer must raise a
+held-out figure metric; a moving crop trains against each frame's own view of the room."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from generator.poses import PoseSequence
+from renderer.networks import GeneratorConfig
+
+WEIGHTS = Path(__file__).resolve().parents[1] / "renderer" / "weights" / "default.safetensors"
+STYLES = ("popping", "locking", "anime")
+
+
+def _figure_psnr(frames, truths, masks) -> float:
+    """PSNR over the figure's pixels (ground-truth mask dilated 5 px), the mean over frames."""
+    out = []
+    for gen, truth, mask in zip(frames, truths, masks):
+        fig = cv2.dilate((mask > 0).astype(np.uint8), np.ones((11, 11), np.uint8)) > 0
+        mse = ((gen.astype(np.float64) - truth) ** 2)[fig].mean()
+        out.append(10 * np.log10(255 ** 2 / max(mse, 1e-10)))
+    return float(np.mean(out))
+
+
+def _beats(frames: int) -> np.ndarray:
+    """Music features of a plain 120 BPM beat (what the choreographer reads: beat flags, onset
+    strength, loudness), so no song needs decoding and analysing here."""
+    feats = np.zeros((frames, 36), np.float32)
+    beat = np.arange(frames) % 15 == 0
+    feats[:, 35] = beat
+    feats[:, 34] = np.where(beat, 1.0, 0.1)
+    feats[:, 33] = 0.5
+    return feats
+
+
+def _drawn_dance(appearance: str, seed: int, frames: int, size: int) -> PoseSequence:
+    """A dance of the synthetic world the shipped dancer never saw (as benchmarks/renderer_quality)."""
+    from train.synthetic.appearance import get_appearance
+    from train.synthetic.choreography import choreograph
+    seq = choreograph(_beats(frames), STYLES[seed % 3], seed=seed, size=(size, size),
+                      body=get_appearance(appearance).body())
+    return seq.slice(0, frames)
+
+
+def test_shipped_dancer_keeps_its_figure_psnr():
+    """27.3 dB measured on these frames (26.4 over the full quality check); the round-2 'fast'
+    dancer, visibly blurrier, gets 19.9 here: a blob near the skeleton does not pass."""
+    pytest.importorskip("train.synthetic.dancer")
+    from renderer.render import Renderer
+    from train.synthetic.dancer import draw_dancer
+    torch.set_num_threads(1)
+    r = Renderer.from_pretrained(WEIGHTS, device="cpu", precision="fp32")
+    scores = []
+    for seed in (1002,):
+        seq = _drawn_dance("ava", seed, 24, r.size)
+        frames = list(r.render(seq))
+        drawn = [draw_dancer(seq.keypoints[t], seq.confidence[t], "ava", (r.size,) * 2, return_mask=True)
+                 for t in range(len(seq))]
+        scores.append(_figure_psnr(frames, [d[0] for d in drawn], [d[1] for d in drawn]))
+    assert min(scores) >= 24.0, scores
+
+
+def _drawn_folder(folder: Path, appearance: str, seed: int, n: int, size: int) -> Path:
+    from train.synthetic.appearance import background, get_appearance
+    from train.synthetic.dancer import draw_dancer
+    seq = _drawn_dance(appearance, seed, n, size)
+    (folder / "frames").mkdir(parents=True)
+    (folder / "masks").mkdir()
+    for t in range(n):
+        img, mask = draw_dancer(seq.keypoints[t], seq.confidence[t], appearance, (size, size), return_mask=True)
+        cv2.imwrite(str(folder / "frames" / f"{t:06d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(folder / "masks" / f"{t:06d}.png"), mask)
+    seq.save(folder / "poses.npz")
+    cv2.imwrite(str(folder / "background.png"),
+                cv2.cvtColor(background(get_appearance(appearance), (size, size)), cv2.COLOR_RGB2BGR))
+    (folder / "meta.json").write_text(json.dumps({"source": "test", "fps": 30, "size": [size, size]}))
+    return folder
+
+
+def _held_out_figure_psnr(weights: Path, folder: Path, val: np.ndarray) -> float:
+    from train.renderer import DancerFrames, generate_sequence, load_init
+    gen, rcfg = load_init(weights)
+    gen.eval()
+    data = DancerFrames(folder, rcfg.size, rcfg.label_mode)
+    with torch.no_grad():
+        fake = generate_sequence(gen, torch.from_numpy(data.labels(val)), rcfg.generator)
+    frames = ((fake + 1) * 127.5).clamp(0, 255).round().byte().permute(0, 2, 3, 1).numpy()
+    masks = [cv2.imread(str(folder / "masks" / f"{t:06d}.png"), cv2.IMREAD_GRAYSCALE) for t in val]
+    return _figure_psnr(frames, data.images[val], masks)
+
+
+def test_a_small_fine_tune_raises_the_held_out_figure_psnr(tmp_path):
+    """A tiny renderer trained on dancer 'ava' is fine-tuned on 'ben' (other clothes, other
+    body): on ben's last frames, never trained on, the figure PSNR must rise clearly."""
+    pytest.importorskip("train.synthetic.dancer")
+    from train.losses import LossConfig
+    from train.renderer import TrainConfig, train
+    torch.set_num_threads(1)
+    size, n = 40, 32
+    tiny = dict(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, composite=True)
+    ava = _drawn_folder(tmp_path / "ava", "ava", 1000, n, size)
+    ben = _drawn_folder(tmp_path / "ben", "ben", 1001, n, size)
+    base = train(ava, tmp_path / "base", TrainConfig(size=size, steps=30, lr=2e-3, val_fraction=0.0,
+                                                     generator=GeneratorConfig(**tiny),
+                                                     losses=LossConfig(gan=False)), progress=False)
+    val = np.arange(int(n * 0.8), n)
+    before = _held_out_figure_psnr(base, ben, val)
+    tuned = train(ben, tmp_path / "tuned", TrainConfig(size=size, steps=40, lr=1e-3, val_fraction=0.2,
+                                                       losses=LossConfig(gan=False, part_weight=2.0),
+                                                       save_every=1000, sample_every=1000, val_every=1000),
+                  init=base, progress=False)
+    after = _held_out_figure_psnr(tuned, ben, val)
+    print(f"held-out figure PSNR {before:.2f} -> {after:.2f} dB")
+    assert after > before + 3.0, (before, after)   # the new plate alone gives +1.2 (lr 0)
+
+
+def test_a_moving_crop_trains_against_each_frames_view_of_the_room(tmp_path):
+    """DancerFrames of a zooming crop gives every frame the full plate seen through its own
+    box, and a composite generator with nothing drawn (alpha 0) returns exactly that view."""
+    from renderer.networks import build_generator, generator_input
+    from renderer.pose_backends import crop_square
+    from train.renderer import DancerFrames, set_plate
+    size, n = 32, 6
+    from renderer_fixtures import make_dancer_folder
+    folder = make_dancer_folder(tmp_path / "d", n=n, size=size)
+    rng = np.random.default_rng(0)
+    full = cv2.GaussianBlur(rng.integers(0, 255, (90, 160, 3)).astype(np.uint8), (5, 5), 2)
+    cv2.imwrite(str(folder / "background_full.png"), cv2.cvtColor(full, cv2.COLOR_RGB2BGR))
+    boxes = [[10 + 8 * t, 5, 70 + 8 * t, 65] for t in range(n)]    # the crop pans right
+    meta = json.loads((folder / "meta.json").read_text())
+    meta.update(crop_mode="zoom", crop_boxes=boxes, background_full="background_full.png", background_full_scale=0.5)
+    (folder / "meta.json").write_text(json.dumps(meta))
+    data = DancerFrames(folder, size)
+    plates = data.plate_batch(np.arange(n))
+    want = np.stack([crop_square(full, np.asarray(b) * 0.5, size)[0] for b in boxes])
+    assert np.abs(((plates.permute(0, 2, 3, 1).numpy() + 1) * 127.5) - want).max() < 1.0
+    assert np.abs(want[0].astype(int) - want[-1]).mean() > 10      # the views differ: one plate would not do
+    gen = build_generator(GeneratorConfig(ngf=4, n_downsample=1, n_blocks=1, outer_kernel=3, composite=True,
+                                          background_size=size))
+    with torch.no_grad():
+        core = gen.net
+        last = [m for m in core.modules() if isinstance(m, torch.nn.Conv2d)][-1]
+        last.weight.zero_()
+        last.bias.zero_()
+        last.bias[-1] = -1e4                                       # alpha = 0: nothing drawn
+        set_plate(gen, plates[2:3])
+        out = gen(generator_input(torch.from_numpy(data.labels(np.array([2]))), None, gen.cfg))
+        set_plate(gen, None)
+    torch.testing.assert_close(out, plates[2:3])
