@@ -199,26 +199,40 @@ def _uses_distributed(module_name: str) -> bool:
 
 
 def _train_and_dump_rank_weights(module_name: str, body, out_dir: str) -> None:
-    """Run a trainer; every checkpoint also writes this rank's models as rank<R>.safetensors."""
+    """Run a trainer; every checkpoint also writes this rank's models as rank<R>.safetensors,
+    with each parameter's value when the trainer wrapped its model for DDP ("init." keys)."""
     import importlib
+
+    import train.distributed as distributed
     module = importlib.import_module(module_name)
-    original = module.save_checkpoint
+    original, original_wrap = module.save_checkpoint, distributed.wrap_model
+    initial: dict[int, torch.Tensor] = {}
+
+    def wrap_and_remember(model, *args, **kwargs):
+        initial.update({id(p): p.detach().clone() for p in model.parameters()})
+        return original_wrap(model, *args, **kwargs)
 
     def save_and_dump(run_dir, step, models, *args, **kwargs):
         rank = int(os.environ.get("RANK", "0"))
         tensors = {f"{name}.{k}": v for name, m in models.items() for k, v in unwrap(m).state_dict().items()}
+        tensors.update({f"init.{name}.{k}": initial[id(p)] for name, m in models.items()
+                        for k, p in unwrap(m).named_parameters() if id(p) in initial})
         save_weights(Path(out_dir) / f"rank{rank}.safetensors", tensors, "tiny", {"step": step})
         return original(run_dir, step, models, *args, **kwargs)
 
     module.save_checkpoint = save_and_dump
+    distributed.wrap_model = wrap_and_remember
     body()
 
 
 def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: list[str], weight_atol: float,
-                               loss_rtol: float = 1e-3) -> None:
+                               loss_rtol: float = 1e-3, drift: float = 0.6) -> None:
     """Ranks agree exactly; weights and logged losses match 1 process. ``weight_atol``: Adam turns the
     rounding noise of near-zero gradients (e.g. conv biases before InstanceNorm) into steps of up to lr,
-    so weights can differ by a few lr where losses agree to 1e-5."""
+    so single weights can differ by a few lr where losses agree to 1e-5; that bound alone is as far as
+    Adam can move a weight at all, so over all parameters together the 2-rank weights must also lie
+    within ``drift`` of the distance the 1-process run moved them (measured here: 0.13 and 0.34 for
+    the renderer, 0.39 for the generator: Adam's noise on near-zero gradients is most of it)."""
     one, two = tmp_path / "one", tmp_path / "two"
     one.mkdir()
     two.mkdir()
@@ -226,11 +240,18 @@ def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: l
     run_ranks(_train_and_dump_rank_weights, 2, module_name, lambda: body(two / "run"), str(two))
     ref, rank0, rank1 = (_weights(p) for p in (one / "rank0.safetensors", two / "rank0.safetensors",
                                                  two / "rank1.safetensors"))
+    moved = apart = 0.0
     for key in ref:
-        if key.rsplit(".", 1)[-1] in ("running_mean", "running_var"):
+        if key.rsplit(".", 1)[-1] in ("running_mean", "running_var") or key.startswith("init."):
             continue   # BatchNorm statistics are per rank on CPU (no SyncBatchNorm); rank 0's are saved
         assert torch.equal(rank0[key], rank1[key]), f"ranks disagree on {key}"
         torch.testing.assert_close(rank0[key], ref[key], rtol=0, atol=weight_atol)
+        if f"init.{key}" in ref:
+            moved += float(((ref[key].double() - ref[f"init.{key}"].double()) ** 2).sum())
+            apart += float(((rank0[key].double() - ref[key].double()) ** 2).sum())
+    assert moved > 0, "no parameter was seen at its start"
+    assert apart ** 0.5 < drift * moved ** 0.5, \
+        f"2 ranks end {apart ** 0.5:.3g} from 1 process, which moved the weights {moved ** 0.5:.3g}"
     import csv
     logs = []
     for run in (one / "run", two / "run"):
@@ -240,9 +261,9 @@ def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: l
     torch.testing.assert_close(torch.tensor(logs[1]), torch.tensor(logs[0]), rtol=loss_rtol, atol=1e-5)
 
 
-@pytest.mark.skipif(not _uses_distributed("train.renderer"), reason="train.renderer does not use train.distributed yet")
 @pytest.mark.parametrize("local_enhancer", [False, True])   # the enhancer leaves its global net's output layer unused
 def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enhancer):
+    assert _uses_distributed("train.renderer"), "train.renderer no longer uses train.distributed (DDP)"
     import sys
     sys.path.insert(0, str(Path(__file__).parent))
     from renderer_fixtures import make_dancer_folder
@@ -263,8 +284,8 @@ def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enha
                                weight_atol=2 * cfg.steps * cfg.lr, loss_rtol=1e-2)   # GAN steps amplify rounding
 
 
-@pytest.mark.skipif(not _uses_distributed("train.generator"), reason="train.generator does not use train.distributed yet")
 def test_generator_training_on_two_ranks_matches_one_process(tmp_path):
+    assert _uses_distributed("train.generator"), "train.generator no longer uses train.distributed (DDP)"
     from generator.model import GeneratorConfig
     from train.generator import TrainConfig, train
     from train.windows import make_toy_clips
