@@ -106,12 +106,12 @@ def main(argv=None) -> int:
               f"wrong song {r['wrong_song']:.2f} | later half {r['later_estimated']:.2f} shift "
               f"{r['later_shifted']:.2f} random {r['later_random_mean']:.2f}", flush=True)
 
-    cols = ["estimated", "shifted", "config", "random_mean", "random_p95", "wrong_song",
+    cols = ["ceiling", "estimated", "shifted", "config", "random_mean", "random_p95", "wrong_song",
             "later_estimated", "later_shifted", "later_random_mean", "confidence"]
     print("\njudged half, BAS over music beats (sigma 0.1 s), mean per style:")
-    print("| style | n | estimate (in-sample) | half-beat shift | config | random mean / p95 | wrong song "
+    print("| style | n | ceiling | estimate (in-sample) | half-beat shift | config | random mean / p95 | wrong song "
           "(in-sample) | later half at first-half estimate | its shift | its random | confidence | verifies |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     verdicts = {}
     for style in STYLES:
         rs = [r for r in rows if r["style"] == style]
@@ -121,7 +121,7 @@ def main(argv=None) -> int:
         ok = (m["later_estimated"] >= m["later_shifted"] + MARGIN and
               m["later_estimated"] >= m["later_random_mean"] + MARGIN)
         verdicts[style] = ok
-        print(f"| {style} | {len(rs)} | {m['estimated']:.3f} | {m['shifted']:.3f} | {m['config']:.3f} | "
+        print(f"| {style} | {len(rs)} | {m['ceiling']:.2f} | {m['estimated']:.3f} | {m['shifted']:.3f} | {m['config']:.3f} | "
               f"{m['random_mean']:.3f} / {m['random_p95']:.3f} | {m['wrong_song']:.3f} | {m['later_estimated']:.3f} | "
               f"{m['later_shifted']:.3f} | {m['later_random_mean']:.3f} | {m['confidence']:.2f} | "
               f"{'yes' if ok else 'no'} |")

@@ -82,7 +82,8 @@ def synthetic(tmp_path_factory):
     root = tmp_path_factory.mktemp("ballroom")
     beats, other = irregular_beats(0), irregular_beats(7)
     write_sequence(root, "DANCE_C_1", beats)
-    write_sequence(root, "DANCE_C_2", other, music_beats=beats)   # danced to other music
+    for i, seed in enumerate((7, 3, 11)):                           # danced to other music
+        write_sequence(root, f"DANCE_C_{i + 2}", irregular_beats(seed), music_beats=beats)
     seqs = {s.name: s for s in ballroom_index(root)}
     return root, beats, other, {n: bs.motion_track(s) for n, s in seqs.items()}
 
@@ -117,12 +118,17 @@ def test_judge_tells_a_synced_dance_from_one_danced_to_other_music(synthetic):
     assert good["later_estimated"] >= good["later_shifted"] + 0.3
     assert good["later_estimated"] >= good["later_random_mean"] + 0.3
     assert good["estimated"] >= good["wrong_song"] + 0.2
+    assert good["ceiling"] == pytest.approx(1.0, abs=0.1)      # a dance beat on every music beat
     assert abs(good["later_offset_change_s"]) < 0.06
-    # The same search on a dance that follows other beats: the in-sample peak is there, the
-    # later half at the first-half estimate is no better than chance.
-    bad = bs.judge_sequence(tracks["DANCE_C_2"], music, bs.SyncSettings(), n_random=20)
-    assert bad["estimated"] > bad["random_mean"]
-    assert bad["later_estimated"] < bad["later_random_mean"] + 0.15
+    # The same search on dances that follow other beats: the in-sample peak is there (the
+    # search finds one in any song), but on average the later half at the first-half
+    # estimate is not 0.15 above its controls: the verdict is "no".
+    margins = []
+    for name in ("DANCE_C_2", "DANCE_C_3", "DANCE_C_4"):
+        bad = bs.judge_sequence(tracks[name], music, bs.SyncSettings(), n_random=20)
+        assert bad["estimated"] > max(bad["shifted"], bad["random_p95"])
+        margins.append(bad["later_estimated"] - max(bad["later_shifted"], bad["later_random_mean"]))
+    assert np.mean(margins) < 0.15
 
 
 def test_estimates_cached_per_file_stamp_and_settings(synthetic, tmp_path, monkeypatch):

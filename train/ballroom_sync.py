@@ -238,6 +238,13 @@ def bas_at(track: MotionTrack, music: MusicTrack, fps: float, offset: float, par
     return beat_align_score(mb, db, 0.1, over=over)
 
 
+def beat_ceiling(track: MotionTrack, music: MusicTrack, fps: float, offset: float) -> float:
+    """The highest BAS over music beats this dance could reach at this alignment: every one of
+    its dance beats on a music beat (dance beats / music beats under the dance, at most 1)."""
+    mb = music.beats[(music.beats >= offset) & (music.beats < offset + track.frames / fps)]
+    return min(1.0, len(track.beat_times(fps)) / len(mb)) if len(mb) else float("nan")
+
+
 def judge_sequence(track: MotionTrack, music: MusicTrack, settings: SyncSettings = SyncSettings(),
                    wrong_music: list[MusicTrack] = (), n_random: int = 50, seed: int = 0) -> dict:
     """Every number of the protocol (module doc) for one sequence; BAS over music beats."""
@@ -259,6 +266,7 @@ def judge_sequence(track: MotionTrack, music: MusicTrack, settings: SyncSettings
         "estimated": bas_at(track, music, est.fps, est.offset_s),
         "shifted": bas_at(track, music, est.fps, est.offset_s, shift=half),
         "config": bas_at(track, music, track.base_fps, track.config_offset_s),
+        "ceiling": beat_ceiling(track, music, est.fps, est.offset_s),
         "random_mean": float(np.nanmean(rnd_all)), "random_p95": float(np.nanpercentile(rnd_all, 95)),
         "later_estimated": bas_at(track, music, early.fps, early.offset_s, later),
         "later_shifted": bas_at(track, music, early.fps, early.offset_s, later, shift=half),
@@ -335,6 +343,7 @@ __all__ = [
     "SyncEstimate",
     "SyncSettings",
     "bas_at",
+    "beat_ceiling",
     "estimate",
     "estimate_ballroom_sync",
     "judge_sequence",
