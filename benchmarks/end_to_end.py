@@ -64,13 +64,14 @@ def run_one(song: str, precision: str, out: str, dancer: str | None = None) -> d
     stats["duration"] = result.music.duration
     stats["frames"] = result.n_frames
     stats["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    stats["plan"] = pipe.renderer.tune().reason()   # what the renderer ran as (auto: measured or cached)
     return stats
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--lengths", default="30,60,300", help="song lengths in seconds")
-    p.add_argument("--precisions", default="fp32,bf16")
+    p.add_argument("--precisions", default="auto,fp32,bf16")
     p.add_argument("--dancer", default=None, help="renderer weights or a shipped name (default, fast)")
     p.add_argument("--one", nargs=3, metavar=("SONG", "PRECISION", "OUT"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -92,7 +93,9 @@ def main(argv=None):
                 stats.update(seconds=seconds, precision=precision, source=source)
                 rows.append(stats)
                 print(f"done {seconds:g} s {precision}: {stats['total']:.1f} s", file=sys.stderr)
-    print(f"\nmachine: {torch.get_num_threads()} threads, CPU capability {torch.backends.cpu.get_cpu_capability()}")
+    from renderer.autotune import cpu_model
+    print(f"\nmachine: {cpu_model()}, {torch.get_num_threads()} threads, CPU capability "
+          f"{torch.backends.cpu.get_cpu_capability()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     head = ["song s", "prec", "features", "generation", "rendering", "encoding", "load", "total s", "RTF", "peak RSS MB"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
@@ -100,6 +103,8 @@ def main(argv=None):
         print(f"| {r['seconds']:g} | {r['precision']} | {r.get('features', 0):.1f} | {r.get('generation', 0):.1f} | "
               f"{r.get('rendering', 0):.1f} | {r.get('encoding', 0):.1f} | {r['load models']:.1f} | {r['total']:.1f} | "
               f"{r['total'] / r['duration']:.2f} | {r['peak_rss_mb']:.0f} |")
+    for prec in dict.fromkeys(r["precision"] for r in rows):
+        print(f"\n{prec}: ran as " + next(r["plan"] for r in rows if r["precision"] == prec))
 
 
 if __name__ == "__main__":
