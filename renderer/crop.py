@@ -92,4 +92,45 @@ def paste_back(crop: np.ndarray, box, plate: np.ndarray, scale: float = 1.0, fea
     return np.clip(np.round(out), 0, 255).astype(plate.dtype) if plate.dtype == np.uint8 else out
 
 
-__all__ = ["crop_weight", "follow_zoom_boxes", "paste_back", "to_crop", "to_frame"]
+__all__ = ["Room", "crop_weight", "follow_zoom_boxes", "paste_back", "to_crop", "to_frame"]
+
+
+class Room:
+    """Where a dancer-centred rendering goes back into the dancer's own room: the full-frame
+    plate of a dancer folder (``prepare``'s background_full.png) and the median crop box, where
+    the dancer usually stood. ``paste(frame)`` -> the frame at that box over the plate."""
+
+    def __init__(self, plate: np.ndarray, box, scale: float):
+        h, w = plate.shape[:2]
+        self.plate = np.ascontiguousarray(plate[:h - h % 2, :w - w % 2])   # H.264 wants even sides
+        self.box, self.scale = np.asarray(box, np.float64), float(scale)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the full frames."""
+        return self.plate.shape[1], self.plate.shape[0]
+
+    @classmethod
+    def from_folder(cls, folder) -> "Room":
+        import json
+        from pathlib import Path
+        from generator.errors import InputError
+        folder = Path(folder)
+        meta_path = folder / "meta.json"
+        try:
+            meta = json.loads(meta_path.read_text())
+            boxes = np.asarray(meta["crop_boxes"], np.float64).reshape(-1, 4)
+            scale = float(meta["background_full_scale"])
+            name = str(meta["background_full"])
+        except FileNotFoundError:
+            raise InputError(folder, "not a dancer folder (no meta.json)") from None
+        except (ValueError, KeyError, TypeError):
+            raise InputError(meta_path, "has no full-frame plate and crop boxes (prepare it again with this "
+                                        "version of dance2video-train prepare)") from None
+        plate = cv2.imread(str(folder / name), cv2.IMREAD_COLOR)
+        if plate is None or not len(boxes) or not np.isfinite(boxes).all() or not 0 < scale <= 1:
+            raise InputError(folder / name, "missing or unreadable full-frame plate")
+        return cls(cv2.cvtColor(plate, cv2.COLOR_BGR2RGB), np.median(boxes, 0), scale)
+
+    def paste(self, frame: np.ndarray) -> np.ndarray:
+        return paste_back(frame, self.box, self.plate, self.scale)

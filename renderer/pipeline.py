@@ -50,6 +50,14 @@ class DanceResult:
     size: int
     preview: str = "none"
     timings: Timings = field(default_factory=Timings)
+    room: object = None              # a renderer.crop.Room: frames placed back in the full frame
+
+    @property
+    def frame_size(self) -> tuple[int, int]:
+        """(width, height) of the video's frames."""
+        if self.room is not None:
+            return self.room.size
+        return self.size * (2 if self.preview == "side-by-side" else 1), self.size
 
     @property
     def fps(self) -> float:
@@ -65,6 +73,15 @@ class DanceResult:
         w, h = self.dancer_poses.size
         t0 = time.perf_counter()
         for t, frame in enumerate(self.renderer.render(self.dancer_poses)):
+            if self.room is not None:   # back where the dancer stood, over the room (the size is the room's)
+                if self.preview == "skeleton":
+                    frame = draw_skeleton(kp[t] * np.float32(frame.shape[0] / w), cf[t], frame.shape[:2][::-1],
+                                          image=frame.copy())
+                frame = self.room.paste(frame)
+                self.timings.add("rendering", time.perf_counter() - t0)
+                yield frame
+                t0 = time.perf_counter()
+                continue
             if frame.shape[0] != self.size or frame.shape[1] != self.size:
                 frame = cv2.resize(frame, (self.size, self.size), interpolation=cv2.INTER_AREA
                                    if frame.shape[0] > self.size else cv2.INTER_LINEAR)
@@ -85,8 +102,7 @@ class DanceResult:
         path = Path(path)
         if path.suffix.lower() not in (".mp4", ".m4v", ".mov"):
             raise InputError(path, "output must be an .mp4 file")
-        width = self.size * (2 if self.preview == "side-by-side" else 1)
-        with VideoWriter(path, self.fps, (width, self.size), music=self.music) as writer:
+        with VideoWriter(path, self.fps, self.frame_size, music=self.music) as writer:
             for frame in self.frames():
                 t0 = time.perf_counter()
                 writer.write(frame)
@@ -135,21 +151,35 @@ class Pipeline:
         return music, poses
 
     def __call__(self, music: str | os.PathLike | Music, style="popping", seed: int = 0,
-                 size: int | None = None, fps: float = FPS, preview: str = "none") -> DanceResult:
+                 size: int | None = None, fps: float = FPS, preview: str = "none",
+                 room: str | os.PathLike | None = None) -> DanceResult:
+        """``room``: a dancer folder (from ``prepare``): the dancer-centred frames are placed
+        back into its full frame, over the room's plate where the dancer stood. None (default):
+        the frames stay dancer-centred."""
         if preview not in PREVIEWS:
             raise InputError(None, f"preview must be one of {', '.join(PREVIEWS)}, got {preview!r}")
         timings = Timings()
+        room = self._room(room, preview)
         music, poses = self.generate(music, style=style, seed=seed, fps=fps, timings=timings)
-        return self.result(music, poses, size=size, preview=preview, timings=timings)
+        return self.result(music, poses, size=size, preview=preview, timings=timings, room=room)
+
+    @staticmethod
+    def _room(room, preview: str):
+        if room is None or not isinstance(room, (str, os.PathLike)):
+            return room
+        if preview == "side-by-side":
+            raise InputError(room, "the full-frame room and the side-by-side preview do not go together")
+        from .crop import Room
+        return Room.from_folder(room)
 
     def result(self, music: Music | None, poses: PoseSequence, size: int | None = None,
-               preview: str = "none", timings: Timings | None = None) -> DanceResult:
+               preview: str = "none", timings: Timings | None = None, room=None) -> DanceResult:
         """Wrap poses (generated or loaded) for rendering in this pipeline's dancer."""
         size = int(size or self.renderer.size)
         if size < 16 or size > 2048:
             raise InputError(None, f"size must be between 16 and 2048 pixels, got {size}")
         return DanceResult(music, poses, self.renderer.normalize_poses(poses), self.renderer, size,
-                           preview, timings or Timings())
+                           preview, timings or Timings(), self._room(room, preview))
 
 
 def resolve_style(style):

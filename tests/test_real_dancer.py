@@ -153,3 +153,35 @@ def test_a_moving_crop_trains_against_each_frames_view_of_the_room(tmp_path):
         out = gen(generator_input(torch.from_numpy(data.labels(np.array([2]))), None, gen.cfg))
         set_plate(gen, None)
     torch.testing.assert_close(out, plates[2:3])
+
+
+def test_frames_go_back_into_the_full_frame_over_the_room(tmp_path):
+    """``room=DANCER_DIR``: each dancer-centred frame is pasted at the dancer's usual box over
+    the full-frame plate; outside the box the video is the plate, inside it the rendering."""
+    from generator.errors import InputError
+    from renderer.pipeline import Pipeline
+    from renderer.render import Renderer
+    from renderer_fixtures import dance
+    torch.set_num_threads(1)
+    folder = tmp_path / "room"
+    folder.mkdir()
+    rng = np.random.default_rng(1)
+    plate = cv2.GaussianBlur(rng.integers(0, 255, (181, 321, 3)).astype(np.uint8), (5, 5), 2)   # odd: trimmed
+    cv2.imwrite(str(folder / "background_full.png"), cv2.cvtColor(plate, cv2.COLOR_RGB2BGR))
+    box = [200.0, 40.0, 440.0, 280.0]                       # source pixels; the plate is at scale 0.5
+    (folder / "meta.json").write_text(json.dumps({"crop_boxes": [box, box], "background_full": "background_full.png",
+                                                  "background_full_scale": 0.5}))
+    r = Renderer.from_pretrained(WEIGHTS, device="cpu", precision="fp32")
+    pipe = Pipeline(None, r)
+    result = pipe.result(None, dance(3, r.size), room=folder)
+    frames = list(result.frames())
+    assert result.frame_size == (320, 180) and all(f.shape == (180, 320, 3) for f in frames)
+    inside = frames[0][25:135, 105:215].astype(int)
+    assert np.abs(frames[0][:, :95].astype(int) - plate[:180, :95]).max() == 0        # the room, untouched
+    assert np.abs(inside - plate[25:135, 105:215]).mean() > 20                           # the rendering
+    crop = next(iter(r.render(result.dancer_poses.slice(0, 1))))
+    small = cv2.resize(crop, (120, 120), interpolation=cv2.INTER_AREA)[5:115, 5:115]
+    assert np.abs(inside - small).mean() < 6                                            # at its box
+    (folder / "meta.json").write_text(json.dumps({"crop_boxes": [box]}))
+    with pytest.raises(InputError, match="meta.json"):
+        pipe.result(None, dance(3, r.size), room=folder)

@@ -19,11 +19,14 @@ def add_arguments(p):
     common.add_render_args(p)
     p.add_argument("--fps", type=float, default=FPS, help=f"video frame rate (default {FPS})")
     p.add_argument("--poses-out", metavar="P.npz", default=None, help="also save the generated poses")
+    p.add_argument("--room", metavar="DANCER_DIR", default=None,
+                   help="place the dancer back in the full frame of its room (the dancer folder that "
+                        "'dance2video-train prepare' wrote); default: dancer-centred frames")
 
 
-def make_video(pipe, music, output, style, seed, size=None, fps=FPS, preview="none", poses_out=None):
+def make_video(pipe, music, output, style, seed, size=None, fps=FPS, preview="none", poses_out=None, room=None):
     started = time.perf_counter()
-    result = pipe(music, style=style, seed=seed, size=size, fps=fps, preview=preview)
+    result = pipe(music, style=style, seed=seed, size=size, fps=fps, preview=preview, room=room)
     with common.progress(result.n_frames, "rendering") as bar:
         result.save(output, progress=bar.update)
     if poses_out:   # only once the video is complete: an interrupted make leaves no side output
@@ -44,4 +47,4 @@ def run(args):
     music = load_music(args.music)  # bad audio fails before the models load
     pipe = Pipeline.from_pretrained(args.generator, args.dancer, device=args.device, precision=args.precision)
     make_video(pipe, music, args.output, args.style, args.seed, args.size, args.fps, args.preview,
-               args.poses_out)
+               args.poses_out, args.room)
