@@ -1,8 +1,12 @@
 """Renderer speed at 256x256: frames per second for fp32 / bf16 x NCHW / channels_last, the
 generator's GMACs per frame and the achieved GFLOP/s, against the plain way (fp32, NCHW, eager,
-batch 1), and how close bf16 frames are to fp32 ones (PSNR).
+batch 1), and how close bf16 frames are to fp32 ones (PSNR); what ``--precision auto``
+chooses here and why (``renderer.autotune`` measured afresh), against the best fixed choice;
+and a short song (4 s) through ``Renderer.render``: the old way (one chain on all intra-op
+threads), one chain on one thread, and the measured plan, optionally beside busy loops.
 
     python benchmarks/renderer.py [--weights W.safetensors] [--frames 60] [--threads 2]
+    python benchmarks/renderer.py --short-only --busy 1      # the short song with another job running
 
 Frames are made one by one as ``Renderer.render`` makes them (each from the previous one), so
 the numbers are per-frame latency, not batch throughput. Also times a few alternative widths
@@ -11,8 +15,11 @@ the numbers are per-frame latency, not batch throughput. Also times a few altern
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from renderer.networks import GeneratorConfig, build_generator, count_macs, generator_input  # noqa: E402
 from renderer.chain import SplitChain, run_chain  # noqa: E402
 from renderer.render import Renderer, cpu_has_fast_bf16  # noqa: E402
+from renderer import autotune  # noqa: E402
 
 SWEEP = {
     "ngf16 k7 (pix2pixHD-like)": dict(ngf=16, outer_kernel=7),
@@ -101,6 +109,57 @@ def stream_table(r: Renderer, size: int, frames: int, threads: int) -> None:
     print(f"| two chains as one batch of 2 (network only) | {threads} | {frames / (time.perf_counter() - t0):.1f} |")
 
 
+def short_song_table(weights, size: int, threads: int, seconds: float = 4.0) -> None:
+    """A short song through ``Renderer.render`` (labels, network, uint8 frames), three ways."""
+    from benchmarks.renderer_quality import dances
+    frames = int(seconds * 30)
+    r = Renderer.from_pretrained(weights, device="cpu", precision="auto")
+    seq = r.normalize_poses(dances("ava", 1, seconds + 1, 7, size)[0]).slice(0, frames)
+    plan = r.tune()
+    print(f"\n| {seconds:.0f} s song ({frames} frames) through Renderer.render | fps |\n|---|---|")
+    old = r.plan
+    for name, p in ((f"old way: one chain on {threads} intra-op threads", autotune.Plan(
+                        plan.precision, plan.channels_last, threads, 1)),
+                    ("one chain on 1 thread", autotune.Plan(plan.precision, plan.channels_last, 1, 1)),
+                    (f"auto ({plan.streams} stream(s), lone chain on {plan.chain_threads} thread(s))", old)):
+        r.plan = p
+        torch.set_num_threads(threads)
+        list(r.render(seq.slice(0, 8)))                        # warm up
+        # The old way can crawl on a busy box: a second of its frames tells its speed.
+        part = seq.slice(0, 30) if p.chain_threads > 1 else seq
+        t0 = time.perf_counter()
+        n = sum(1 for _ in r.render(part))
+        print(f"| {name} | {n / (time.perf_counter() - t0):.1f} |", flush=True)
+    r.plan = old
+
+
+def auto_report(weights, fixed: dict) -> None:
+    """What auto picks, measured now (a fresh cache), against the fixed choices timed above."""
+    with tempfile.TemporaryDirectory() as cache:
+        before = os.environ.get("XDG_CACHE_HOME")
+        os.environ["XDG_CACHE_HOME"] = cache
+        try:
+            t0 = time.perf_counter()
+            plan = Renderer.from_pretrained(weights, device="cpu", precision="auto").tune()
+            took = time.perf_counter() - t0
+        finally:
+            if before is None:
+                os.environ.pop("XDG_CACHE_HOME")
+            else:
+                os.environ["XDG_CACHE_HOME"] = before
+    pick = f"{plan.precision} {plan.layout}"
+    best = max(fixed, key=fixed.get)
+    ratio = fixed[pick] / fixed[best]
+    print(f"\nauto here: {plan.reason()} (first-use measurement {took:.1f} s, then cached in "
+          f"{autotune.cache_file()})")
+    print(f"auto's pick {pick} runs {fixed[pick]:.1f} fps in the table above; the best fixed choice {best} "
+          f"{fixed[best]:.1f} fps: auto at {100 * ratio:.1f} % ({'within' if ratio >= 0.97 else 'NOT within'} 3 %)")
+
+
+def busy_loops(n: int) -> list:
+    return [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(n)]
+
+
 def label_ms(r: Renderer, size: int, n: int = 60) -> float:
     """Milliseconds to draw one label map of the renderer's mode (one thread, numpy/OpenCV)."""
     from benchmarks.renderer_quality import dances
@@ -125,8 +184,21 @@ def main(argv=None) -> int:
     p.add_argument("--streams", action="store_true", help="also time Renderer.render end to end: one chain, "
                    "parallel streams, and two chains batched")
     p.add_argument("--sweep", action="store_true", help="also time other generator widths (fp32 channels_last)")
+    p.add_argument("--short-only", action="store_true", help="only the short-song table")
+    p.add_argument("--busy", type=int, default=0, help="busy loops (other CPU jobs) beside the short-song table")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    print(f"CPU {autotune.cpu_model()}, {os.cpu_count()} CPUs, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
+    if args.short_only:
+        loops = busy_loops(args.busy)
+        try:
+            print(f"{args.busy} busy loop(s) running beside" if args.busy else "no busy loop beside")
+            short_song_table(args.weights, args.size, args.threads)
+        finally:
+            for proc in loops:
+                proc.kill()
+                proc.wait()
+        return 0
     r = Renderer.from_pretrained(args.weights, device="cpu", precision="fp32")
     cfg, net = r.config.generator, r.generator
     macs = count_macs(net, torch.zeros(1, cfg.input_channels, args.size, args.size))
@@ -137,9 +209,11 @@ def main(argv=None) -> int:
           f"({label_ms(r, args.size):.2f} ms/frame to draw), composite {cfg.composite}\n")
     print("| precision | layout | ms/frame | fps | GFLOP/s | PSNR vs fp32 (dB) |\n|---|---|---|---|---|---|")
     ref = None
+    fixed = {}
     for dtype, name in ((torch.float32, "fp32"), (torch.bfloat16, "bf16")):
         for cl in (False, True):
             dt, outs = time_frames(net, cfg, args.size, args.frames, cl, dtype, r.config.label_mode)
+            fixed[f"{name} {'channels_last' if cl else 'NCHW'}"] = 1 / dt
             if ref is None:
                 ref = outs
             q = "reference" if outs is ref else (f"{psnr(outs, ref):.1f}" if psnr(outs, ref) < 99 else "identical")
@@ -151,9 +225,16 @@ def main(argv=None) -> int:
             used = "`render` uses it for streams=1" if SplitChain.pays_off(cfg) else "`render` does not use it here"
             print(f"| fp32 | channels_last, split chain on 2 threads ({used}) | {1000 * dt:.1f} | "
                   f"{1 / dt:.1f} | {2 * macs / dt / 1e9:.1f} | {psnr(outs, ref):.1f} |", flush=True)
+    auto_report(args.weights, fixed)
     if args.streams:
         stream_table(r, args.size, max(args.frames, 240), args.threads)
-    print("\nauto precision here: " + ("bf16" if cpu_has_fast_bf16() else "fp32 (no AMX/AVX512-BF16: bf16 is slower)"))
+    loops = busy_loops(args.busy)
+    try:
+        short_song_table(args.weights, args.size, args.threads)
+    finally:
+        for proc in loops:
+            proc.kill()
+            proc.wait()
     if args.sweep:
         print("\n| generator (4 downs, 3 blocks, cap 128) | GMAC | ms/frame (fp32 channels_last) | fps | GFLOP/s |"
               "\n|---|---|---|---|---|")
