@@ -26,7 +26,7 @@ def add_render_args(p):
                    help="draw the pose over the dancer (skeleton) or beside it (side-by-side)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="where the renderer runs")
     p.add_argument("--precision", choices=("auto", "fp32", "bf16", "fp16"), default="auto",
-                   help="auto = bf16 on CPUs with AMX/AVX512-BF16 and on CUDA, else fp32")
+                   help="auto = the fastest of fp32/bf16 timed on this CPU at first use (cached); bf16 on CUDA")
 
 
 def check_number(flag: str, value, lo, hi):
