@@ -110,6 +110,7 @@ def test_renderer_uses_the_split_chain_on_two_threads(tmp_path):
     save_weights(path, g.state_dict(), KIND, rcfg.to_dict(),
                  extra={"dancer": {"pose_stats": PoseStats.of(dance(10, SIZE)).to_dict()}})
     r = Renderer.from_pretrained(path, device="cpu", precision="fp32")
+    r.tune()                       # the measured memory layout first: the plain frames use it too
     seq = r.normalize_poses(dance(9, 128))
     labels = [r._label_at(seq, t) for t in range(len(seq))]
     plain = np.stack([to_uint8(f[0]) for f in _plain(r.generator, r.config.generator, labels)])
