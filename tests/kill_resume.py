@@ -83,7 +83,9 @@ def kill_and_resume(train: Callable[[bool], Callable[[], object]], run_dir: Path
     report = {"killed_at": [], "stopped_at": None}
     for attempt in range(kills):
         proc = start(train(attempt > 0))
-        target = min(rng.randint(1, steps - 2), steps - 2)
+        # In the first half, so the steps left outlast the random delay below (a tiny model's
+        # last steps take a few ms: a kill aimed at them can come after the run has ended).
+        target = rng.randint(1, max(1, steps // 2))
         wait_for(proc, lambda: logged_steps(log) >= target, watch)
         time.sleep(rng.uniform(0, 0.05))   # anywhere: mid-step, mid-save, mid-log
         os.kill(proc.pid, signal.SIGKILL)

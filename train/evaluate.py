@@ -58,6 +58,8 @@ def load_data(root: str | Path, cfg: EvalConfig, cache_dir: str | None = None, l
     if (root / "index.json").is_file():
         name, train_clips, test_clips = "synthetic", datasets.load_synthetic(root, "train"), \
             datasets.load_synthetic(root, "val")
+        if "real music" in str(json.loads((root / "index.json").read_text()).get("source", "")):
+            name = "real-music (rule dances of real songs)"     # train.real_music's set
     elif root.is_dir() and any(p.name.startswith("DANCE_") for p in root.iterdir()):
         name = "ballroom"
         train_clips = datasets.load_ballroom(root, "train", cache_dir=cache_dir)
