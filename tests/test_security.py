@@ -119,7 +119,9 @@ def test_changed_feature_stats_shape_and_nan_weights_are_refused(tmp_path):
 # --- 2-3. memory stays bounded for small hostile inputs -----------------------------------------
 
 def test_hostile_inputs_under_10_mb_stay_under_1_gb(tmp_path):
-    """The issue's worst cases, each in a fresh process: peak RSS (ru_maxrss) under 1 GB."""
+    """The issue's worst cases, each in a fresh process: peak RSS under 1 GB. The child reads
+    its own high-water mark (VmHWM): ru_maxrss survives exec and would count the forked copy of
+    a large pytest process."""
     bomb = tmp_path / "multi.npz"
     bomb.write_bytes(hostile.npz_multi_member_bomb())           # 2.6 MB -> 2.6 GB if read
     many = tmp_path / "many.npz"
@@ -144,7 +146,8 @@ def test_hostile_inputs_under_10_mb_stay_under_1_gb(tmp_path):
                 sys.exit(name + " was accepted")
             except InputError:
                 pass
-        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+        hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM:")]
+        print(int(hwm[0].split()[1]) * 1024 if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
                          env=dict(os.environ, OMP_NUM_THREADS="1"))
