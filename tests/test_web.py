@@ -254,8 +254,10 @@ def test_page_makes_a_video_in_a_real_browser(server, tmp_path):
             assert r.headers["Content-Disposition"] == 'attachment; filename="dance2video_song4.mp4"'
             assert r.read(12)[4:8] == b"ftyp"
         driver.execute_script("window.scrollTo(0, 0)")
-        (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
-        driver.save_screenshot(str(ROOT / "docs" / "img" / "web.png"))
+        # The page as a person sees it: docs/img/web.png when asked for (DANCE2VIDEO_SCREENSHOT=1),
+        # so that a test run does not rewrite a tracked file; a PNG in any case.
+        shot = ROOT / "docs" / "img" / "web.png" if os.environ.get("DANCE2VIDEO_SCREENSHOT") else tmp_path / "web.png"
+        assert driver.save_screenshot(str(shot)) and shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert list((srv.app.workdir / "uploads").iterdir()) == []
 
         # A bad file: the CLI's one-line message, on the page.
