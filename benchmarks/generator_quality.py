@@ -138,21 +138,25 @@ REPO = Path(__file__).resolve().parents[1]
 REAL_SONGS = REPO.parent / "shared" / "data" / "music"
 
 
-def fit_judge(data: str, max_dances: int = 120):
-    """The independent style judge: logistic regression on motion statistics of ground-truth
-    (rule) training dances only; returns kp -> majority style over 4 s windows."""
+def motion_classifier(clips):
+    """Logistic regression on the motion statistics of 4 s windows of ground-truth dances."""
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
-    from train.datasets import load_synthetic
-    clips = load_synthetic(data, "train")
-    clips = clips[:: max(1, len(clips) // max_dances)]
     xs, ys = [], []
     for c in clips:
         st = motion_statistics(c.poses.keypoints)
         xs.append(st)
         ys += [c.style] * len(st)
-    model = make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000)).fit(np.concatenate(xs), ys)
+    return make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000)).fit(np.concatenate(xs), ys)
+
+
+def fit_judge(data: str, max_dances: int = 120):
+    """The independent style judge: logistic regression on motion statistics of ground-truth
+    (rule) training dances only; returns kp -> majority style over 4 s windows."""
+    from train.datasets import load_synthetic
+    clips = load_synthetic(data, "train")
+    model = motion_classifier(clips[:: max(1, len(clips) // max_dances)])
 
     def judge(kp):
         votes = list(model.predict(motion_statistics(kp)))
@@ -228,22 +232,13 @@ def main() -> None:
         return
     import torch
     torch.set_num_threads(args.threads)
-    from sklearn.linear_model import LogisticRegression
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
     from generator.sampling import DanceGenerator
     from train.datasets import load_synthetic
     gen = DanceGenerator.from_pretrained(args.weights)
     train_clips, val_clips = load_synthetic(args.data, "train"), load_synthetic(args.data, "val")
     styles = gen.styles
 
-    # independent style classifier: ground-truth training dances only
-    xs, ys = [], []
-    for c in train_clips:
-        s = motion_statistics(c.poses.keypoints)
-        xs.append(s)
-        ys += [c.style] * len(s)
-    judge = make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000)).fit(np.concatenate(xs), ys)
+    judge = motion_classifier(train_clips)   # independent: ground-truth training dances only
 
     def judged(kp):  # majority over windows
         votes = list(judge.predict(motion_statistics(kp)))

@@ -130,3 +130,23 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
         with _LOCK:
             _ACTIVE.discard(private)
         shutil.rmtree(private, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def quiet_native_stderr():
+    """Silence file descriptor 2 for the block: native libraries (libsndfile's mp3 resync notes,
+    MediaPipe's C++ logs) write there directly, which would break the one-line errors."""
+    import sys
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)

@@ -8,7 +8,6 @@ global, for beat tracking.
 """
 from __future__ import annotations
 
-import contextlib
 import functools
 import logging
 import os
@@ -19,7 +18,7 @@ import numpy as np
 
 from . import spectral
 from .constants import BEAT, CHROMA, FPS, HOP_LENGTH, MFCC, MIN_SECONDS, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
-from .errors import InputError
+from .errors import InputError, quiet_native_stderr
 
 TARGET_RMS = 0.1          # loudness normalisation target (about -20 dBFS), as the paper's ffmpeg step
 SILENCE_RMS = 1e-4        # quieter than this over the whole song is "silent"
@@ -71,23 +70,6 @@ class Music:
 def _stamp(path: Path) -> tuple:
     st = path.stat()
     return st.st_size, st.st_mtime_ns
-
-
-@contextlib.contextmanager
-def _quiet_stderr():
-    """libsndfile's mp3 decoder prints resync notes straight to fd 2; keep errors one line."""
-    try:
-        saved = os.dup(2)
-    except OSError:
-        yield
-        return
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-            yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
 
 
 class _SampleBuffer:
@@ -162,7 +144,7 @@ class AudioSource:
 
 def _open_soundfile(path: Path) -> AudioSource | None:
     import soundfile as sf
-    with _quiet_stderr():
+    with quiet_native_stderr():
         try:
             f = sf.SoundFile(str(path))
         except (sf.LibsndfileError, RuntimeError, TypeError):
@@ -179,7 +161,7 @@ def _open_soundfile(path: Path) -> AudioSource | None:
         out = np.empty((1 << 16, f.channels), np.float32)
         while True:
             try:
-                with _quiet_stderr():
+                with quiet_native_stderr():
                     got = f.read(out=out)
             except (sf.LibsndfileError, RuntimeError) as err:
                 raise InputError(path, f"audio file is damaged ({err})") from None

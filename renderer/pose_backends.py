@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import os
-import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from generator.errors import InputError
+from generator.errors import InputError, quiet_native_stderr
 from generator.poses import read_openpose_frame
 from generator.skeleton import from_mediapipe33
 
@@ -151,15 +150,8 @@ def _quiet_native_stderr():
     if os.environ.get("D2V_MEDIAPIPE_LOGS") == "1":
         yield
         return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
+    with quiet_native_stderr():
         yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
 
 
 def _import_mediapipe_pose():

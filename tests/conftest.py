@@ -1,6 +1,23 @@
 """Fixtures shared by the test files."""
+import numpy as np
 import pytest
 import torch
+
+
+def write_drum_song(path, seconds: float, sample_rate: int, swell: bool = False):
+    """A kick drum on every half second (120 BPM) over a 110 Hz bass line (``swell``: whose
+    loudness rises and falls every 2 s); written as a WAV file at ``path``."""
+    import soundfile as sf
+    t = np.arange(int(seconds * sample_rate)) / sample_rate
+    y = 0.2 * np.sin(2 * np.pi * 110 * t)
+    if swell:
+        y *= 0.6 + 0.4 * np.sin(2 * np.pi * 0.5 * t)
+    for b in np.arange(0, seconds, 0.5):
+        i = int(b * sample_rate)
+        n = min(2000, len(y) - i)
+        y[i:i + n] += 0.8 * np.sin(2 * np.pi * 60 * t[:n]) * np.exp(-t[:n] * 40)
+    sf.write(path, y.astype(np.float32), sample_rate)
+    return path
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ from pathlib import Path
 import av
 import numpy as np
 import pytest
-import soundfile as sf
+from conftest import write_drum_song
 
 from generator.constants import SAMPLE_RATE
 from generator.poses import PoseSequence
@@ -37,15 +37,7 @@ def need(ok: bool, reason: str) -> None:
 @pytest.fixture(scope="module")
 def song(tmp_path_factory):
     """Two seconds of kick drum and bass at 120 BPM."""
-    t = np.arange(int(SECONDS * SAMPLE_RATE)) / SAMPLE_RATE
-    y = 0.2 * np.sin(2 * np.pi * 110 * t)
-    for b in np.arange(0, SECONDS, 0.5):
-        i = int(b * SAMPLE_RATE)
-        n = min(2000, len(y) - i)
-        y[i:i + n] += 0.8 * np.sin(2 * np.pi * 60 * t[:n]) * np.exp(-t[:n] * 40)
-    path = tmp_path_factory.mktemp("song") / "song.wav"
-    sf.write(path, y.astype(np.float32), SAMPLE_RATE)
-    return path
+    return write_drum_song(tmp_path_factory.mktemp("song") / "song.wav", SECONDS, SAMPLE_RATE)
 
 
 def run(capsys, *args) -> str:

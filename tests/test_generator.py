@@ -9,7 +9,6 @@ import torch
 from generator.errors import InputError
 from generator.model import DanceModel, GeneratorConfig, contrastive_loss, kinetic_log_l1
 from generator.music import FeatureStats
-from generator.poses import PoseSequence
 from generator.sampling import DanceGenerator, save_generator
 
 @pytest.fixture(autouse=True, scope="module")

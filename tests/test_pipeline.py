@@ -7,7 +7,7 @@ import sys
 import av
 import numpy as np
 import pytest
-import soundfile as sf
+from conftest import write_drum_song
 
 from generator import PoseSequence
 from generator.constants import SAMPLE_RATE
@@ -20,15 +20,7 @@ SECONDS = 3.0
 @pytest.fixture(scope="module")
 def song(tmp_path_factory):
     """A few seconds of drums and a bass line at 120 BPM."""
-    t = np.arange(int(SECONDS * SAMPLE_RATE)) / SAMPLE_RATE
-    y = 0.2 * np.sin(2 * np.pi * 110 * t) * (0.6 + 0.4 * np.sin(2 * np.pi * 0.5 * t))
-    for b in np.arange(0, SECONDS, 0.5):
-        i = int(b * SAMPLE_RATE)
-        n = min(2000, len(y) - i)
-        y[i:i + n] += 0.8 * np.sin(2 * np.pi * 60 * t[:n]) * np.exp(-t[:n] * 40)
-    path = tmp_path_factory.mktemp("song") / "song.wav"
-    sf.write(path, y.astype(np.float32), SAMPLE_RATE)
-    return path
+    return write_drum_song(tmp_path_factory.mktemp("song") / "song.wav", SECONDS, SAMPLE_RATE, swell=True)
 
 
 @pytest.fixture(scope="module")
