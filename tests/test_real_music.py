@@ -1,0 +1,132 @@
+"""The real-music corpus and its data set, the kinematic output and the sequence
+discriminator: built from a .deb as apt would give it, danced by the rule choreographer,
+loaded by the generator trainer; limbs that cannot stretch; a discriminator that learns."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import write_drum_song
+from generator.constants import SAMPLE_RATE
+from generator.errors import InputError
+from train.real_music import MANIFEST, build_corpus, read_manifest, training_songs, write_real_set
+
+VALIDATION = {"calmrace-ks.ogg", "hr-domina-hunting.ogg", "chipdisko.ogg"}
+
+
+def test_shipped_manifest_lists_licences_and_never_the_validation_songs():
+    m = read_manifest(MANIFEST)
+    songs = training_songs(m)
+    assert sum(s["seconds"] for s in songs) >= 60 * 60
+    assert all(s["licence"] and s["package"] and s["version"] for s in m["songs"])
+    excluded = {s["file"].rsplit("/", 1)[-1] for s in m["songs"] if s.get("excluded")}
+    assert excluded == VALIDATION
+    assert not VALIDATION & {s["file"].rsplit("/", 1)[-1] for s in songs}
+    assert len({s["id"] for s in m["songs"]}) == len(m["songs"])
+
+
+@pytest.fixture
+def fake_deb(tmp_path):
+    """A package holding two songs (and one the manifest excludes), as `apt-get download` gives it."""
+    if shutil.which("dpkg-deb") is None:
+        pytest.fail("dpkg-deb not found (Debian's dpkg): the corpus is built with it")
+    root = tmp_path / "pkg"
+    (root / "DEBIAN").mkdir(parents=True)
+    (root / "DEBIAN" / "control").write_text("Package: fake-music\nVersion: 1.0\nArchitecture: all\n"
+                                             "Maintainer: test <t@example.org>\nDescription: songs\n")
+    music = root / "usr" / "share" / "fake"
+    music.mkdir(parents=True)
+    for name, seconds in (("a.wav", 6.0), ("b.wav", 5.0), ("held_out.wav", 5.0)):
+        write_drum_song(music / name, seconds, SAMPLE_RATE)
+    debs = tmp_path / "debs"
+    debs.mkdir()
+    subprocess.run(["dpkg-deb", "--root-owner-group", "-b", str(root), str(debs / "fake-music_1.0_all.deb")],
+                   check=True, capture_output=True)
+    songs = [{"id": f"fake_{n}", "package": "fake-music", "version": "1.0", "file": f"usr/share/fake/{n}.wav",
+              "licence": "CC0-1.0", "seconds": 5.0, "excluded": None} for n in ("a", "b")]
+    songs.append({"id": "fake_held_out", "package": "fake-music", "version": "1.0",
+                  "file": "usr/share/fake/held_out.wav", "licence": "CC0-1.0", "seconds": 5.0,
+                  "excluded": "validation song"})
+    manifest = tmp_path / "manifest.json"
+    manifest.write_text(json.dumps({"kind": "dance2video-real-music", "version": 1, "songs": songs}))
+    return debs, manifest
+
+
+def test_corpus_from_a_deb_to_a_training_set(tmp_path, fake_deb, one_thread):
+    from train.datasets import load_synthetic
+    debs, manifest = fake_deb
+    index = build_corpus(tmp_path / "corpus", debs, manifest, log=lambda m: None)
+    assert [r["id"] for r in index["songs"]] == ["fake_a", "fake_b"]            # the excluded song stays out
+    assert sorted(p.name for p in (tmp_path / "corpus" / "songs").iterdir()) == ["fake_a.wav", "fake_b.wav"]
+    assert abs(index["songs"][0]["seconds"] - 6.0) < 0.05
+    assert 100 <= index["songs"][0]["tempo"] <= 140 or 50 <= index["songs"][0]["tempo"] <= 70   # 120 BPM kicks
+    with pytest.raises(InputError, match="exists"):
+        build_corpus(tmp_path / "corpus", debs, manifest)
+
+    data = write_real_set(tmp_path / "corpus", tmp_path / "set", seeds=2, val_fraction=0.0, log=lambda m: None)
+    assert len(data["items"]) == 2 * 3 * 2                                       # songs x styles x dancers
+    clips = load_synthetic(tmp_path / "set", "train")
+    assert len(clips) == 12 and {c.style for c in clips} == {"popping", "locking", "anime"}
+    a = [c for c in clips if c.song == "fake_a" and c.style == "locking"]
+    assert len(a) == 2 and len(a[0]) == 180
+    assert np.abs(a[0].poses.keypoints - a[1].poses.keypoints).mean() > 1.0      # two different dancers
+
+
+def test_a_package_without_a_listed_file_is_refused(tmp_path, fake_deb):
+    debs, manifest = fake_deb
+    m = json.loads(manifest.read_text())
+    m["songs"][0]["file"] = "usr/share/fake/missing.wav"
+    manifest.write_text(json.dumps(m))
+    with pytest.raises(InputError, match="not in the package"):
+        build_corpus(tmp_path / "corpus", debs, manifest, log=lambda m: None)
+    assert not (tmp_path / "corpus").exists()                                    # nothing half-built
+
+
+def test_kinematic_output_keeps_every_bone_and_trains(one_thread):
+    from generator.model import DanceModel, GeneratorConfig, bone_lengths
+    torch.manual_seed(0)
+    cfg = GeneratorConfig(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4),
+                          d_w=4, style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, kinematic=True)
+    model = DanceModel(cfg)
+    pose = model.generate_clip(torch.randn(3, 30, 36), torch.randn(3, 16), torch.randn(3, 4))
+    lengths = bone_lengths(pose)                                                 # (3, 30, 20)
+    assert torch.allclose(lengths, lengths[:, :1].expand_as(lengths), atol=1e-5)
+    fixed = torch.rand(3, 20) + 0.1
+    pose = model.generate_clip(torch.randn(3, 30, 36), torch.randn(3, 16), torch.randn(3, 4), lengths=fixed)
+    assert torch.allclose(bone_lengths(pose), fixed[:, None].expand(3, 30, 20), atol=1e-5)
+
+
+def test_the_discriminator_learns_to_tell_a_frozen_dance(one_thread):
+    """Trained 120 steps on toy dances against frozen copies of them, it scores the
+    real ones higher; a planted fault (no training) leaves it unable to."""
+    from train.motion_gan import MotionDiscriminator, discriminator_loss
+    from train.windows import make_toy_clips
+    from generator.metrics import normalised_keypoints
+    clips = make_toy_clips(n_songs=2, seconds=4.0, seed=1)
+    real = torch.tensor(np.stack([normalised_keypoints(c.poses)[:60].reshape(60, -1) for c in clips]), dtype=torch.float32)
+    frozen = real[:, :1].expand_as(real).clone()
+    music = torch.tensor(np.stack([c.features[:60] for c in clips]))
+    style = torch.zeros(len(clips), dtype=torch.long)
+
+    def margin(disc):
+        with torch.no_grad():
+            return float(disc(real, music, style, 30.0).mean() - disc(frozen, music, style, 30.0).mean())
+
+    torch.manual_seed(0)
+    disc = MotionDiscriminator(n_styles=1)
+    untrained = margin(disc)
+    opt = torch.optim.Adam(disc.parameters(), lr=disc.cfg.lr, betas=disc.cfg.betas)
+    first = None
+    for _ in range(120):
+        loss = discriminator_loss(disc(real, music, style, 30.0), disc(frozen, music, style, 30.0))
+        first = float(loss.detach()) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss.detach()) < first - 0.5
+    assert margin(disc) > 0.5 > abs(untrained)
