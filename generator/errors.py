@@ -70,7 +70,7 @@ def _pid_alive(pid: int) -> bool:
 
 
 def sweep_stale(parent: Path, name: str | None = None) -> list[Path]:
-    """Remove ``.NAME.<pid>.XXXXXXXX`` temporaries in ``parent`` (of output ``name`` only, if
+    """Remove ``.NAME.<pid>.<random>`` temporaries in ``parent`` (of output ``name`` only, if
     given) whose process is gone (a SIGKILL leaves them; no handler can run). Returns them."""
     removed = []
     try:
@@ -96,7 +96,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
 
     Works for files and for folders (whatever the body creates at the yielded path). The
     temporary keeps the final suffix so that tools choosing a format by extension work.
-    It lies in a private folder ``.NAME.<pid>.XXXXXXXX`` (mode 0700, made by mkdtemp) beside
+    It lies in a private folder ``.NAME.<pid>.<random>`` (mode 0700, made by mkdtemp) beside
     ``path``: no other user can put a symlink where the body opens its file by name. On
     SIGTERM the temporary is removed before the process exits (status 143); temporaries left
     by a SIGKILLed run are swept by the next atomic write into that folder.

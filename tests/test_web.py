@@ -9,8 +9,8 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.error
-import urllib.request
+import http.client
+import urllib.parse
 from pathlib import Path
 
 import numpy as np
@@ -44,20 +44,28 @@ def server(tmp_path, request):
     srv.app.close()
 
 
-def _post(url, data: bytes, ctype="application/octet-stream"):
-    req = urllib.request.Request(url, data=data, headers={"Content-Type": ctype}, method="POST")
+def _http(url, method="GET", data: bytes | None = None, headers: dict | None = None):
+    """(status, headers, body) of one request to the server under test; loopback only."""
+    u = urllib.parse.urlsplit(url)
+    assert u.hostname == "127.0.0.1", f"tests talk to this machine only, not {u.hostname}"
+    conn = http.client.HTTPConnection(u.hostname, u.port, timeout=60)
     try:
-        with urllib.request.urlopen(req) as r:
-            return r.status, json.loads(r.read())
-    except urllib.error.HTTPError as err:
-        return err.code, json.loads(err.read())
+        conn.request(method, u.path + (f"?{u.query}" if u.query else ""), body=data, headers=headers or {})
+        r = conn.getresponse()
+        return r.status, r.headers, r.read()
+    finally:
+        conn.close()
+
+
+def _post(url, data: bytes, ctype="application/octet-stream"):
+    status, _, body = _http(url, "POST", data, {"Content-Type": ctype})
+    return status, json.loads(body)
 
 
 def _wait_state(base, job_id, states, timeout=60.0):
     end = time.time() + timeout
     while time.time() < end:
-        with urllib.request.urlopen(f"{base}/api/jobs/{job_id}") as r:
-            s = json.loads(r.read())
+        s = json.loads(_http(f"{base}/api/jobs/{job_id}")[2])
         if s["state"] in states:
             return s
         time.sleep(0.05)
@@ -250,9 +258,9 @@ def test_page_makes_a_video_in_a_real_browser(server, tmp_path):
         assert driver.find_element(By.ID, "status").text == "done"
         assert float(driver.find_element(By.ID, "bar").get_attribute("value")) == 1.0
         href = driver.find_element(By.ID, "download").get_attribute("href")
-        with urllib.request.urlopen(href) as r:
-            assert r.headers["Content-Disposition"] == 'attachment; filename="dance2video_song4.mp4"'
-            assert r.read(12)[4:8] == b"ftyp"
+        status, headers, body = _http(href)
+        assert status == 200 and headers["Content-Disposition"] == 'attachment; filename="dance2video_song4.mp4"'
+        assert body[4:8] == b"ftyp"
         driver.execute_script("window.scrollTo(0, 0)")
         # The page as a person sees it: docs/img/web.png when asked for (DANCE2VIDEO_SCREENSHOT=1),
         # so that a test run does not rewrite a tracked file; a PNG in any case.
@@ -289,8 +297,7 @@ def test_serve_command_prints_its_address_and_refuses_a_busy_port():
         line = proc.stderr.readline()
         assert line.startswith("dance2video: serving on http://127.0.0.1:"), line
         base = line.split()[3].rstrip("/")
-        with urllib.request.urlopen(base + "/") as r:
-            page = r.read().decode()
+        page = _http(base + "/")[2].decode()
         assert "<title>dance2video</title>" in page and "http" not in page.split("<script>")[1]
     finally:
         proc.terminate()
