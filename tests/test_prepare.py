@@ -302,18 +302,26 @@ def test_mediapipe_finds_a_small_person_in_a_big_frame():
     assert np.linalg.norm(people[0].keypoints[8] - (900 + kp[8, 0] * 0.75, 500 + kp[8, 1] * 0.75)) < 15
 
 
-def test_a_travelling_dancer_gets_a_following_crop(tmp_path):
-    from train.synthetic.body import NEUTRAL, forward
-    size, n = (480, 120), 30
-    video, folder = tmp_path / "travel.mp4", tmp_path / "json"
+def _moving_dancer(tmp_path, size, n, pose_at):
+    """A grey video of ``n`` frames and an OpenPose folder with one dancer whose frame-t pose
+    is ``pose_at(t)``; returns (video, folder, (n, 21, 2) true poses)."""
+    video, folder = tmp_path / "moving.mp4", tmp_path / "json"
     folder.mkdir()
     truth = []
     with VideoWriter(video, 25, size) as w:
         for t in range(n):
-            kp = forward(NEUTRAL[None], size=size, centre_x=60 + 360 * t / (n - 1))[0]
+            kp = pose_at(t)
             truth.append(kp)
             w.write(np.full((size[1], size[0], 3), 90, np.uint8))
             _write_json(folder, t, [(kp, 0.9)])
+    return video, folder, np.stack(truth)
+
+
+def test_a_travelling_dancer_gets_a_following_crop(tmp_path):
+    from train.synthetic.body import NEUTRAL, forward
+    size, n = (480, 120), 30
+    video, folder, truth = _moving_dancer(tmp_path, size, n, lambda t: forward(
+        NEUTRAL[None], size=size, centre_x=60 + 360 * t / (n - 1))[0])
     out = tmp_path / "dancer"
     meta = prepare_dancer(video, out, openpose_json=folder, config=PrepareConfig(size=64, crop_mode="auto"),
                           progress=False)
@@ -335,18 +343,12 @@ def test_the_zooming_crop_follows_and_fills_and_maps_back(tmp_path):
     map back to the source exactly through the per-frame boxes."""
     from train.synthetic.body import NEUTRAL, forward
     size, n = (480, 240), 40
-    video, folder = tmp_path / "walk.mp4", tmp_path / "json"
-    folder.mkdir()
-    truth = []
-    with VideoWriter(video, 25, size) as w:
-        for t in range(n):
-            kp = forward(NEUTRAL[None], size=size, centre_x=80 + 300 * t / (n - 1))[0]
-            s = 0.5 + 0.5 * t / (n - 1)          # she comes closer: half size to full size
-            kp = (kp - kp[8]) * s + (kp[8, 0], 150 + 60 * s)
-            truth.append(kp)
-            w.write(np.full((size[1], size[0], 3), 90, np.uint8))
-            _write_json(folder, t, [(kp, 0.9)])
-    truth = np.stack(truth)
+
+    def pose(t):
+        kp = forward(NEUTRAL[None], size=size, centre_x=80 + 300 * t / (n - 1))[0]
+        s = 0.5 + 0.5 * t / (n - 1)          # she comes closer: half size to full size
+        return (kp - kp[8]) * s + (kp[8, 0], 150 + 60 * s)
+    video, folder, truth = _moving_dancer(tmp_path, size, n, pose)
     out = tmp_path / "dancer"
     meta = prepare_dancer(video, out, openpose_json=folder, config=PrepareConfig(size=64), progress=False)
     assert meta["crop_mode"] == "zoom" and (out / "background_full.png").is_file()
