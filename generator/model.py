@@ -74,6 +74,8 @@ class GeneratorConfig:
                                   # with the bone lengths of the clip's initial pose gives the joints, so limbs
                                   # cannot stretch (our addition)
     lambda_adv: float = 0.0       # weight of the sequence discriminator's loss (training only, train.motion_gan)
+    lambda_style_cls: float = 0.0  # weight of the style critic's cross-entropy on the output (training only,
+                                   # train.motion_gan.MotionStyleClassifier)
     lambda_travel: float = 0.0    # L1 on how far each joint gets in travel_lags frames (our addition): like the
                                   # speed term it is sign-free, so stepping left or right both pay, but jitter
                                   # on the spot does not: it makes the hips travel and the feet step

@@ -322,9 +322,12 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[int, dict[str, Any]]:
 
 
 def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Module],
-                    optimizers: dict[str, torch.optim.Optimizer], schedulers: dict[str, Any] | None = None
-                    ) -> tuple[int, dict[str, Any]] | None:
+                    optimizers: dict[str, torch.optim.Optimizer], schedulers: dict[str, Any] | None = None,
+                    optional: tuple[str, ...] = ()) -> tuple[int, dict[str, Any]] | None:
     """Restore the newest readable checkpoint; (step, extra), or None when the run has none.
+
+    ``optional``: models and optimizers a resumed run may add (a new loss term's network); one
+    the checkpoint lacks starts afresh, with a warning.
 
     Under torch.distributed every rank must call it (it checks that all ranks found the same step).
     """
@@ -334,6 +337,11 @@ def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Modul
     if found is None:
         return None
     step, state, path = found
+    fresh = {n for n in optional if n not in state["models"] and n not in state["optimizers"]}
+    if fresh:
+        warnings.warn(f"{path}: no saved state for {sorted(fresh)}; they start afresh")
+        models = {k: v for k, v in models.items() if k not in fresh}
+        optimizers = {k: v for k, v in optimizers.items() if k not in fresh}
     # Check that everything fits before changing anything.
     for name, model in models.items():
         saved = state["models"].get(name)

@@ -23,11 +23,13 @@ from generator.style import normalized_clip, reference_embedding
 import train.distributed as distributed
 from train.checkpoint import CsvLog, StopFlag, load_checkpoint, save_checkpoint
 from train.datasets import DanceClip, stratified_split
-from train.motion_gan import MotionDiscriminator, discriminator_loss, generator_adv_loss
+import torch.nn.functional as F
+from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discriminator_loss, generator_adv_loss
 from train.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "style", "adv", "disc")
+LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "style", "adv", "disc", "style_cls", "critic")
+CRITIC_WARMUP = 200
 LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]
 
 
@@ -186,6 +188,13 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
         disc_net = distributed.wrap_model(disc, dist)
         opt_d = torch.optim.Adam(disc.parameters(), lr=disc.cfg.lr, betas=disc.cfg.betas)
         models["disc"], optimizers["opt_d"] = disc, opt_d
+    critic = critic_net = None
+    if mcfg.lambda_style_cls > 0:   # the style critic (train.motion_gan), trained on the choreographies only
+        critic = MotionStyleClassifier(len(names))
+        critic_net = distributed.wrap_model(critic, dist)
+        opt_c = torch.optim.Adam(critic.parameters(), lr=critic.cfg.lr, betas=critic.cfg.betas)
+        models["critic"], optimizers["opt_c"] = critic, opt_c
+    critic_steps = 0   # the critic learns for CRITIC_WARMUP steps before the generator is judged by it
 
     def lr_at(step):  # linear warm-up, cosine decay to 5 %
         if step < tcfg.warmup:
@@ -196,7 +205,8 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
     pair_rng = torch.Generator().manual_seed(tcfg.seed + 1)
     step = 0
     if resume:
-        found = load_checkpoint(run_dir, models, optimizers, {"sched": sched, "pairs": pair_rng})
+        found = load_checkpoint(run_dir, models, optimizers, {"sched": sched, "pairs": pair_rng},
+                                optional=("critic", "opt_c"))
         step = found[0] if found else 0
     log = CsvLog(run_dir / "log.csv", LOG_FIELDS, enabled=dist.is_main)
     log.rewind(step)
@@ -222,10 +232,13 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
         batch = collate([windows[int(i)] for i in idx])
         out = batch_losses(net, batch, pair_rng, tcfg.contrastive, share)
         loss = out["loss"]
+        B, T = batch["poses"].shape[:2]
+        real = batch["poses"].reshape(B, T, -1)[share]
+        music, style = batch["features"][share], batch["style"][share]
+        if critic is not None and critic_steps >= CRITIC_WARMUP:
+            out["style_cls"] = F.cross_entropy(critic_net(out["pred"], mcfg.fps), style.long())
+            loss = loss + mcfg.lambda_style_cls * out["style_cls"]
         if disc is not None:
-            B, T = batch["poses"].shape[:2]
-            real = batch["poses"].reshape(B, T, -1)[share]
-            music, style = batch["features"][share], batch["style"][share]
             out["adv"] = generator_adv_loss(disc_net(out["pred"], music, style, mcfg.fps))
             loss = loss + mcfg.lambda_adv * out["adv"]
         opt.zero_grad(set_to_none=True)
@@ -239,6 +252,12 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
             opt_d.zero_grad(set_to_none=True)
             out["disc"].backward()
             opt_d.step()
+        if critic is not None:
+            out["critic"] = F.cross_entropy(critic_net(real, mcfg.fps), style.long())
+            opt_c.zero_grad(set_to_none=True)
+            out["critic"].backward()
+            opt_c.step()
+            critic_steps += 1
         step += 1
         bar.update(1)
         row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], "seconds": round(time.time() - started, 1)}

@@ -66,6 +66,36 @@ class MotionDiscriminator(nn.Module):
         return self.net(motion_input(dance, music, style, self.n_styles, fps)).squeeze(1)
 
 
+class MotionStyleClassifier(nn.Module):
+    """Tells the style of a motion window from the motion alone (no music, no style input).
+
+    Why: the discriminator is told the style, so it can pass a dance that is real-looking but of
+    the wrong style. This critic is trained on the choreographies only and the generator is
+    trained to be classified as the style it was asked for (an auxiliary-classifier loss), which
+    pulls the styles apart where the regression losses blur them.
+    """
+
+    def __init__(self, n_styles: int, cfg: MotionDiscriminatorConfig | None = None):
+        super().__init__()
+        self.cfg = cfg or MotionDiscriminatorConfig()
+        c, k = self.cfg.channels, self.cfg.kernel
+        layers, ch = [], 2 * POSE_DIM
+        for i in range(self.cfg.layers):
+            layers += [nn.Conv1d(ch, c, k, stride=2 if i % 2 else 1, padding=k // 2), nn.LeakyReLU(0.2)]
+            ch = c
+        self.features = nn.Sequential(*layers)
+        self.head = nn.Linear(c, n_styles)
+
+    def forward(self, dance: torch.Tensor, fps: float) -> torch.Tensor:
+        """(B, n_styles) logits of a (B, T, 42) window."""
+        B, T, _ = dance.shape
+        joints = dance.unflatten(-1, (-1, 2))
+        rel = (joints - joints[:, :1, J["mid_hip"]][:, :, None]).flatten(2)
+        vel = torch.cat([torch.zeros_like(dance[:, :1]), dance[:, 1:] - dance[:, :-1]], 1) * fps / 10
+        h = self.features(torch.cat([rel, vel], -1).transpose(1, 2))
+        return self.head(h.mean(-1))
+
+
 def discriminator_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.Tensor:
     return F.relu(1 - real_logits).mean() + F.relu(1 + fake_logits).mean()
 

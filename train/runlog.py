@@ -35,8 +35,10 @@ class CsvLog:
         if self.path.is_file() and self.path.stat().st_size > 0:
             with open(self.path, newline="") as f:
                 header = next(csv.reader(f), [])
-            if header != self.fields:
+            if header != self.fields and not set(header) <= set(self.fields):
                 raise InputError(self.path, f"log has columns {header}, this run writes {self.fields}")
+            if header != self.fields:   # a resumed run that logs more (a loss term added): widen the old rows
+                self._widen(header)
             self._drop_partial_line()
             self._offset = self._last_seconds()
             self._file = open(self.path, "a", newline="")
@@ -45,6 +47,17 @@ class CsvLog:
             csv.writer(self._file).writerow(self.fields)
             self._file.flush()
         self._writer = csv.DictWriter(self._file, fieldnames=self.fields)
+
+    def _widen(self, header: list[str]) -> None:
+        self._drop_partial_line()
+        with open(self.path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        tmp = self.path.with_name(self.path.name + ".widen")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=self.fields)
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, self.path)
 
     def _drop_partial_line(self) -> None:
         data = self.path.read_bytes()
