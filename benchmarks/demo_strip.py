@@ -19,7 +19,7 @@ import numpy as np
 # hide the packages of the same names.
 sys.path[0] = str(Path(__file__).resolve().parents[1])
 
-from generator.errors import atomic_path
+from generator.contract.errors import atomic_path
 from renderer import Pipeline
 
 

@@ -29,7 +29,7 @@ def make_song(seconds: float, path: Path) -> str:
     """A song of the given length: the real songs in shared/data played one after another
     when present, else the project's own procedural music."""
     import soundfile as sf
-    from generator.constants import SAMPLE_RATE
+    from generator.contract.constants import SAMPLE_RATE
     songs = sorted(SHARED_MUSIC.glob("*.ogg")) if SHARED_MUSIC.is_dir() else []
     n = int(seconds * SAMPLE_RATE)
     if songs:

@@ -5,7 +5,7 @@
     python benchmarks/features.py --compare-librosa   # also the librosa implementation, and the
                                                       # largest difference between the two
 
-Cold = a fresh `python -m renderer.cli features` process (interpreter start and imports
+Cold = a fresh `python -m renderer.app.cli features` process (interpreter start and imports
 included); its CPU time and peak RSS come from os.wait4. Warm = load_music +
 music_features again in this process. RTF = song seconds per wall second. The machine
 is shared, so CPU seconds are the steadier number; wall is what a user waits.
@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from generator import music  # noqa: E402
-from generator.constants import SAMPLE_RATE  # noqa: E402
+from generator.contract.constants import SAMPLE_RATE  # noqa: E402
 
 REAL_SONGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "music"
 
@@ -70,7 +70,7 @@ def write_wav(path: Path, y: np.ndarray) -> None:
 
 # The child reports its own high-water mark: ru_maxrss would include the forked copy of
 # this (large) benchmark process, since it survives execve.
-_COLD = ("import sys\nfrom renderer.cli import main\ncode = main(sys.argv[1:])\n"
+_COLD = ("import sys\nfrom renderer.app.cli import main\ncode = main(sys.argv[1:])\n"
          "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
          "print('VMHWM', hwm[0].split()[1] if hwm else 0, file=sys.stderr)\nsys.exit(code)")
 
@@ -126,7 +126,7 @@ def librosa_features(m: music.Music) -> np.ndarray:
     import warnings
     import librosa
     import soxr
-    from generator.constants import HOP_LENGTH as hop, N_FEATURES, FPS
+    from generator.contract.constants import HOP_LENGTH as hop, N_FEATURES, FPS
     T = m.n_frames()
     feats = np.zeros((T, N_FEATURES), np.float32)
     for start, stop, a, b, seg in music._segments(m, FPS):

@@ -42,7 +42,7 @@ def _seeds(target: str, folder: Path) -> list[bytes]:
     if target == "openpose":
         return [b'{"version": 1.3, "people": [{"pose_keypoints_2d": [' + b", ".join([b"0.5"] * 75) + b"]}]}"]
     if target in ("weights", "checkpoint"):
-        from generator.weights import save_weights
+        from generator.contract.weights import save_weights
         from train.checkpoint import CHECKPOINT, save_checkpoint
         model = torch.nn.Linear(3, 2)
         if target == "weights":
@@ -56,7 +56,7 @@ def _seeds(target: str, folder: Path) -> list[bytes]:
         return [pickle.dumps(arrays, protocol=p) for p in (2, 4, 5)] + \
             [data for _, data in hostile.hostile_pickles(str(folder / "owned"))]
     if target == "config":
-        from generator.weights import save_weights
+        from generator.contract.weights import save_weights
         save_weights(folder / "r.safetensors", {"w": torch.zeros(2)}, "renderer", hostile.RENDERER_CONFIG)
         return [(folder / "r.safetensors").read_bytes()]
     if target == "video":
@@ -71,8 +71,8 @@ def _seeds(target: str, folder: Path) -> list[bytes]:
 def _loader(target: str):
     import torch
     from generator.music import load_music
-    from generator.poses import PoseSequence, read_openpose_frame
-    from generator.weights import load_weights
+    from generator.contract.poses import PoseSequence, read_openpose_frame
+    from generator.contract.weights import load_weights
     from renderer.video import read_video, video_info
     from train.checkpoint import load_checkpoint
 
@@ -80,7 +80,7 @@ def _loader(target: str):
         video_info(path)
         for _ in read_video(path, max_frames=20):
             pass
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     from renderer.render import Renderer
     from train import pkl_reader
 
@@ -106,14 +106,14 @@ def fuzz_one(target: str, seconds: int, out: Path) -> None:
     import torch  # noqa: F401
     with atheris.instrument_imports(include=["generator", "renderer", "train"]):
         import generator.music  # noqa: F401
-        import generator.poses  # noqa: F401
-        import generator.weights  # noqa: F401
+        import generator.contract.poses  # noqa: F401
+        import generator.contract.weights  # noqa: F401
         import renderer.video  # noqa: F401
         import train.checkpoint  # noqa: F401
         import train.pkl_reader  # noqa: F401
-        import generator.config_check  # noqa: F401
+        import generator.contract.config_check  # noqa: F401
         import renderer.render  # noqa: F401
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     work = Path(tempfile.mkdtemp())
     corpus = out / f"corpus_{target}"
     corpus.mkdir(parents=True, exist_ok=True)

@@ -28,7 +28,7 @@ WINDOW = 120     # frames of a style-statistics window (4 s)
 def motion_statistics(kp: np.ndarray) -> np.ndarray:
     """(N, F) statistics of 4 s windows of a dance: per-joint speed and acceleration
     histograms (log bins) plus mean and spread of positions about the hip."""
-    from generator.metrics import normalised_keypoints
+    from train.metrics import normalised_keypoints
     x = normalised_keypoints(kp)
     rows = []
     for s in range(0, len(x) - WINDOW + 1, WINDOW // 2):
@@ -45,13 +45,13 @@ def motion_statistics(kp: np.ndarray) -> np.ndarray:
 
 
 def beat_scores(features, kp, fps=30.0):
-    from generator.metrics import beat_align_score, dance_beats, music_beats
+    from train.metrics import beat_align_score, dance_beats, music_beats
     mb, db = music_beats(features, fps), dance_beats(kp, fps)
     return beat_align_score(mb, db, SIGMA, "music"), beat_align_score(mb, db, SIGMA, "dance")
 
 
 def half_beat_shift(features, kp, fps=30.0):
-    from generator.metrics import music_beats
+    from train.metrics import music_beats
     mb = music_beats(features, fps)
     period = float(np.median(np.diff(mb))) if len(mb) > 1 else 0.5
     return np.roll(kp, int(round(period * fps / 2)), axis=0)
@@ -96,7 +96,7 @@ def embedding_report(args) -> None:
     import torch
     torch.set_num_threads(args.threads)
     from generator.sampling import DanceGenerator
-    from train.generator import load_clips
+    from train.generator_training import load_clips
     train_clips, val_clips = load_clips(args.data, args.source)
     print(f"{args.source}: {len(train_clips)} training and {len(val_clips)} held-out dances, "
           f"styles {', '.join(sorted({c.style for c in train_clips}))}")
@@ -115,7 +115,7 @@ def speed_plot(path, clip, gens: dict, seconds: float = 10.0) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from generator.metrics import motion_speed, music_beats
+    from train.metrics import motion_speed, music_beats
     n = int(seconds * 30)
     beats = music_beats(clip.features)
     fig, axs = plt.subplots(len(gens), 1, figsize=(12, 2.5 * len(gens)), squeeze=False)
@@ -302,7 +302,7 @@ def main() -> None:
 
 
 def normed(kp: np.ndarray) -> np.ndarray:
-    from generator.metrics import normalised_keypoints
+    from train.metrics import normalised_keypoints
     return normalised_keypoints(kp)
 
 

@@ -25,10 +25,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from generator.poses import PoseSequence  # noqa: E402
-from generator.skeleton import J  # noqa: E402
+from generator.contract.poses import PoseSequence  # noqa: E402
+from generator.contract.skeleton import J  # noqa: E402
 from renderer.labelmap import draw_skeleton  # noqa: E402
-from renderer.pose_backends import MediaPipeBackend, mediapipe_available  # noqa: E402
+from renderer.detect.backends import MediaPipeBackend, mediapipe_available  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "people"
 # COCO-17 index of each of our joints that COCO annotates (COCO has eyes, we have none)
@@ -130,8 +130,8 @@ def prepare_clip(video: Path, out: Path, sheet: bool = False) -> list[tuple[str,
     source frames in body heights, and the largest torso colour distance to the first frame."""
     from renderer.crop import to_frame
     from renderer.video import VideoWriter
-    from renderer.dancer_tracking import appearance_distance, torso_histogram
-    from renderer.pose_backends import Person
+    from renderer.detect.tracking import appearance_distance, torso_histogram
+    from renderer.detect.backends import Person
     from train.prepare import prepare_dancer
     name = video.stem
     dancer = out / f"{name}_dancer"

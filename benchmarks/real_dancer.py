@@ -34,8 +34,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from generator.poses import PoseSequence  # noqa: E402
-from generator.skeleton import J  # noqa: E402
+from generator.contract.poses import PoseSequence  # noqa: E402
+from generator.contract.skeleton import J  # noqa: E402
 from renderer.crop import paste_back, to_frame  # noqa: E402
 from renderer.video import read_video  # noqa: E402
 
@@ -203,7 +203,7 @@ def strip(judge: Judge, pred: np.ndarray, path: Path, n: int = 4) -> None:
         side = max(x1 - x0, y1 - y0)
         cx, cy = (x0 + x1) // 2, (y0 + y1) // 2
         box = (cx - side // 2, cy - side // 2, cx + side - side // 2, cy + side - side // 2)
-        from renderer.pose_backends import crop_square
+        from renderer.detect.backends import crop_square
         tiles = [crop_square(im, box, 256)[0] for im in (judge.real[k], pred[k], judge.near[k])]
         rows.append(np.concatenate(tiles, 1))
     cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))

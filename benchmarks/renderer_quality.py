@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from generator.poses import PoseSequence  # noqa: E402
+from generator.contract.poses import PoseSequence  # noqa: E402
 from renderer.render import Renderer  # noqa: E402
 from train.synthetic.appearance import background, get_appearance  # noqa: E402
 from train.synthetic.choreography import choreograph  # noqa: E402

@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from generator.skeleton import to_body25  # noqa: E402
+from generator.contract.skeleton import to_body25  # noqa: E402
 from renderer.video import VideoWriter  # noqa: E402
 from train.prepare import PrepareConfig, prepare_dancer  # noqa: E402
 

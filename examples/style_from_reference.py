@@ -10,7 +10,7 @@ import numpy as np
 
 from generator import PoseSequence
 from renderer import Pipeline
-from renderer.pipeline import resolve_style
+from renderer.app.pipeline import resolve_style
 
 
 def main(argv=None):

@@ -1,7 +1,7 @@
 """The paper's music-to-dance model (sections 4.1-4.3): a transformer music encoder, an
 initial-pose VAE, a style embedding producer (2-D convs + GRU over motion differences,
 attention over a learnable style memory) and a Bi-LSTM dance decoder, with the losses of
-Eq. 1-6. Poses are body-centred normalised units (``generator.skeleton.normalize``),
+Eq. 1-6. Poses are body-centred normalised units (``generator.contract.skeleton.normalize``),
 flattened to 42 numbers a frame (x0, y0, x1, y1, ...)."""
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .constants import N_FEATURES
-from .skeleton import J, LIMBS, N_JOINTS
+from generator.contract.constants import N_FEATURES
+from generator.contract.skeleton import J, LIMBS, N_JOINTS
 
 POSE_DIM = 2 * N_JOINTS
 

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import spectral
-from .constants import BEAT, CHROMA, FPS, HOP_LENGTH, MFCC, MIN_SECONDS, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
-from .errors import InputError, quiet_native_stderr
+from generator import spectral
+from generator.contract.constants import BEAT, CHROMA, FPS, HOP_LENGTH, MFCC, MIN_SECONDS, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
+from generator.contract.errors import InputError, quiet_native_stderr
 
 TARGET_RMS = 0.1          # loudness normalisation target (about -20 dBFS), as the paper's ffmpeg step
 SILENCE_RMS = 1e-4        # quieter than this over the whole song is "silent"
@@ -393,7 +393,7 @@ def track_beats(onset_envelope: np.ndarray, fps: float = FPS) -> tuple[float, np
 
     The tracker's tempo is a whole number of frames per beat (120 or 128.6 BPM at 30 fps,
     nothing between); the tempo returned is refined from the tracked beats themselves."""
-    from .beats import beat_track, tempo_from_beats
+    from generator.beats import beat_track, tempo_from_beats
     tempo, frames = beat_track(np.asarray(onset_envelope, np.float32), frame_rate=fps)
     # Envelope frame k is centred on the middle of video frame k.
     times = (np.asarray(frames, np.float64) + 0.5) / fps
@@ -445,7 +445,7 @@ class FeatureStats:
 
 
 def save_features(path: str | os.PathLike, features: np.ndarray, music: Music, fps: float = FPS) -> None:
-    from .errors import atomic_path
+    from generator.contract.errors import atomic_path
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez_compressed(tmp, features=features.astype(np.float32), fps=np.float64(fps),
                             sample_rate=np.int64(SAMPLE_RATE), hop_length=np.int64(HOP_LENGTH),
@@ -454,7 +454,7 @@ def save_features(path: str | os.PathLike, features: np.ndarray, music: Music, f
 
 
 def load_features(path: str | os.PathLike) -> np.ndarray:
-    from .poses import read_npz   # the same checked .npz reader (no huge allocations from headers)
+    from generator.contract.poses import read_npz   # the same checked .npz reader (no huge allocations from headers)
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "features file not found")

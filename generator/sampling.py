@@ -13,15 +13,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .constants import FPS
-from .errors import InputError
-from .model import DanceModel, GeneratorConfig, bone_directions, bone_lengths, forward_kinematics
-from .music import FeatureStats, Music, music_features
-from .poses import PoseSequence
-from .skeleton import J, N_JOINTS
-from .style import resolve_style
-from .config_check import build_checked
-from .weights import load_into, load_weights, save_weights
+from generator.contract.constants import FPS
+from generator.contract.errors import InputError
+from generator.model import DanceModel, GeneratorConfig, bone_directions, bone_lengths, forward_kinematics
+from generator.music import FeatureStats, Music, music_features
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import J, N_JOINTS
+from generator.style import resolve_style
+from generator.contract.config_check import build_checked
+from generator.contract.weights import load_into, load_weights, save_weights
 
 KIND = "generator"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safetensors"

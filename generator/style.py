@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import skeleton
-from .errors import InputError
-from .poses import PoseSequence
+from generator.contract import skeleton
+from generator.contract.errors import InputError
+from generator.contract.poses import PoseSequence
 
 MAX_REFERENCE_WINDOWS = 16
 

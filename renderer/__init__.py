@@ -7,9 +7,9 @@ __all__ = ["DanceResult", "Pipeline", "Renderer"]
 def __getattr__(name):
     # Lazy, so that light commands (`dance2video features`) start without importing torch.
     if name in ("Pipeline", "DanceResult"):
-        from . import pipeline
+        from renderer.app import pipeline
         return getattr(pipeline, name)
     if name == "Renderer":
-        from .render import Renderer
+        from renderer.render import Renderer
         return Renderer
     raise AttributeError(f"module 'renderer' has no attribute {name!r}")

@@ -253,8 +253,8 @@ def measure(configure: Callable[[str, bool], None], chain: Callable[[int], Itera
 def measurement_poses(size: int, n: int):
     """A standing figure waving its arms, in a size x size frame (what is timed is the network,
     but the label maps should look like the ones it was trained on)."""
-    from generator.poses import PoseSequence
-    from generator.skeleton import J, N_JOINTS
+    from generator.contract.poses import PoseSequence
+    from generator.contract.skeleton import J, N_JOINTS
     stand = {"nose": (0.5, 0.08), "neck": (0.5, 0.2), "r_shoulder": (0.4, 0.2), "r_elbow": (0.36, 0.36),
              "r_wrist": (0.34, 0.5), "l_shoulder": (0.6, 0.2), "l_elbow": (0.64, 0.36), "l_wrist": (0.66, 0.5),
              "mid_hip": (0.5, 0.52), "r_hip": (0.44, 0.52), "r_knee": (0.43, 0.76), "r_ankle": (0.42, 0.98),

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .networks import BodyTexture, CompositeGenerator, GeneratorConfig, LocalEnhancer, blank_frame
+from renderer.networks import BodyTexture, CompositeGenerator, GeneratorConfig, LocalEnhancer, blank_frame
 
 
 def _full_weight(conv: nn.Module) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d]:

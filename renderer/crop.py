@@ -114,7 +114,7 @@ class Room:
     def from_folder(cls, folder) -> "Room":
         import json
         from pathlib import Path
-        from generator.errors import InputError
+        from generator.contract.errors import InputError
         folder = Path(folder)
         meta_path = folder / "meta.json"
         try:

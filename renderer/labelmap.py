@@ -1,6 +1,6 @@
 """Poses -> label maps: the stick figure the renderer is conditioned on.
 
-RGB mode draws every limb in its fixed colour from ``generator.skeleton.LIMB_COLOURS``;
+RGB mode draws every limb in its fixed colour from ``generator.contract.skeleton.LIMB_COLOURS``;
 per-limb mode gives one channel per limb (values in [0, 1]). Lines are anti-aliased and
 their width scales with the image; limbs touching a missing joint are left out.
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from generator.skeleton import J, LIMB_COLOURS, LIMBS, N_LIMBS
+from generator.contract.skeleton import J, LIMB_COLOURS, LIMBS, N_LIMBS
 
 SUBPIXEL_BITS = 4  # OpenCV's fixed-point drawing: positions to 1/16 pixel
 LABEL_MODES = ("rgb", "limbs", "fields")

@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .labelmap import label_channels
+from renderer.labelmap import label_channels
 
 
 @dataclass

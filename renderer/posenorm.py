@@ -13,8 +13,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from generator.poses import PoseSequence
-from generator.skeleton import J
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import J
 
 ANKLES = (J["r_ankle"], J["l_ankle"], J["r_big_toe"], J["l_big_toe"])
 HEAD = (J["nose"], J["r_ear"], J["l_ear"], J["neck"])

@@ -25,16 +25,16 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from generator.errors import InputError
-from generator.poses import PoseSequence
-from generator.config_check import build_checked
-from generator.weights import load_into, load_weights
+from generator.contract.errors import InputError
+from generator.contract.poses import PoseSequence
+from generator.contract.config_check import build_checked
+from generator.contract.weights import load_into, load_weights
 
-from . import autotune
-from .chain import SplitChain, run_chain
-from .labelmap import label_channels, label_map
-from .networks import GeneratorConfig, build_generator, generator_input
-from .posenorm import PoseNormalizer, PoseStats
+from renderer import autotune
+from renderer.chain import SplitChain, run_chain
+from renderer.labelmap import label_channels, label_map
+from renderer.networks import GeneratorConfig, build_generator, generator_input
+from renderer.posenorm import PoseNormalizer, PoseStats
 
 KIND = "renderer"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safetensors"

@@ -11,7 +11,7 @@ import numpy as np
 
 
 def pose_arrays(n: int = 12) -> dict:
-    from generator.skeleton import JOINTS
+    from generator.contract.skeleton import JOINTS
     rng = np.random.default_rng(0)
     return dict(keypoints=rng.uniform(0, 255, (n, 21, 2)).astype(np.float32),
                 confidence=rng.uniform(0, 1, (n, 21)).astype(np.float32), fps=np.float64(30),

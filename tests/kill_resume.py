@@ -16,7 +16,7 @@ from typing import Callable
 
 import torch
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 from train.checkpoint import CHECKPOINT, PREVIOUS, read_checkpoint
 
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from generator.poses import PoseSequence
-from generator.skeleton import J, N_JOINTS
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import J, N_JOINTS
 from renderer.labelmap import draw_skeleton
 
 # A standing pose in a 1 x 1 box (x right, y down), feet at y = 1.

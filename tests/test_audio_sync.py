@@ -14,9 +14,9 @@ import pytest
 import soundfile as sf
 
 from generator.music import load_music
-from generator.poses import PoseSequence
-from generator.skeleton import N_JOINTS
-from renderer.pipeline import DanceResult, Timings
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import N_JOINTS
+from renderer.app.pipeline import DanceResult, Timings
 
 FPS = 30
 RATE = 44100                  # an AAC rate: the song's samples reach the encoder unresampled

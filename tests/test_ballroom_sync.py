@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from generator.constants import FPS, SAMPLE_RATE
+from generator.contract.constants import FPS, SAMPLE_RATE
 from train import ballroom_sync as bs
 from train.datasets import ballroom_index
 

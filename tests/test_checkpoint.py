@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import torch
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 
 sys.path.insert(0, str(Path(__file__).parent))
 from kill_resume import CheckpointWatcher  # noqa: E402
@@ -30,7 +30,7 @@ STEPS = 48
 
 
 def _tiny_training(run_dir: str, resume: bool, step_delay: float, report_fd: int) -> None:
-    from generator.weights import save_weights
+    from generator.contract.weights import save_weights
     from train.distributed import batches, init, make_loader
 
     def report(text: str) -> None:
@@ -113,7 +113,7 @@ class _Child:
 
 
 def _final_weights(run_dir: Path) -> dict[str, torch.Tensor]:
-    from generator.weights import load_weights
+    from generator.contract.weights import load_weights
     return load_weights(run_dir / "tiny.safetensors", "tiny")[0]
 
 
@@ -230,7 +230,7 @@ def test_damaged_newest_falls_back_and_foreign_files_are_refused(tmp_path):
     with pytest.raises(InputError, match="no readable checkpoint"):
         load_checkpoint(tmp_path, {"m": model}, {"o": opt})
 
-    from generator.weights import save_weights
+    from generator.contract.weights import save_weights
     other = tmp_path / "other"
     other.mkdir()
     save_weights(other / CHECKPOINT, model.state_dict(), "renderer", {})
@@ -297,7 +297,7 @@ def test_renderer_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp
     import kill_resume
     from renderer_fixtures import make_dancer_folder
 
-    from generator.weights import load_weights
+    from generator.contract.weights import load_weights
     from renderer.networks import DiscriminatorConfig, GeneratorConfig
     from train.losses import LossConfig
     from train.renderer import WEIGHTS_NAME, TrainConfig, train
@@ -335,8 +335,8 @@ def test_generator_training_killed_and_resumed_ends_like_an_uninterrupted_run(tm
     import kill_resume
 
     from generator.model import GeneratorConfig
-    from generator.weights import load_weights
-    from train.generator import TrainConfig, train
+    from generator.contract.weights import load_weights
+    from train.generator_training import TrainConfig, train
     from train.windows import make_toy_clips
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)

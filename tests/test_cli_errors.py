@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from generator.constants import SAMPLE_RATE
+from generator.contract.constants import SAMPLE_RATE
 from generator.music import load_features
-from renderer.cli import main
+from renderer.app.cli import main
 
 SR = SAMPLE_RATE
 
@@ -89,7 +89,7 @@ def test_real_command_line(tmp_path):
     """The installed entry point, in a fresh process: bad input -> status 2, one line."""
     src = make_input(tmp_path, "text")
     out = tmp_path / "f.npz"
-    proc = subprocess.run([sys.executable, "-m", "renderer.cli", "features", str(src), "-o", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "renderer.app.cli", "features", str(src), "-o", str(out)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr

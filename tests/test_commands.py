@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from conftest import write_drum_song
 
-from generator.constants import SAMPLE_RATE
-from generator.poses import PoseSequence
-from renderer.cli import main
+from generator.contract.constants import SAMPLE_RATE
+from generator.contract.poses import PoseSequence
+from renderer.app.cli import main
 
 SECONDS = 2.0
 FRAMES = int(SECONDS * 30)
@@ -126,7 +126,7 @@ def test_make_previews(made):
 
 
 def test_make_takes_the_style_from_a_reference_video(song, tmp_path, capsys):
-    from renderer.pose_backends import mediapipe_available
+    from renderer.detect.backends import mediapipe_available
     need(mediapipe_available(), "MediaPipe (the 'pose' extra) is not installed")
     from generator.music import load_music, music_features
     from renderer.video import VideoWriter
@@ -145,7 +145,7 @@ def test_make_takes_the_style_from_a_reference_video(song, tmp_path, capsys):
 
 def test_demo_runs_from_the_installed_command(tmp_path):
     exe = Path(sys.executable).with_name("dance2video")
-    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "renderer.cli"]
+    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "renderer.app.cli"]
     r = subprocess.run(cmd + ["demo", "-o", str(tmp_path / "demo.mp4")], capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 0, r.stderr

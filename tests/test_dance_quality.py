@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from generator.metrics import beat_align_score, dance_beats, music_beats, whole_body_motion
+from train.metrics import beat_align_score, dance_beats, music_beats, whole_body_motion
 from generator.music import music_features
 from generator.sampling import DanceGenerator
 from train.synthetic.choreography import choreograph
@@ -36,7 +36,7 @@ def songs():
 
 
 def _normed(kp):
-    from generator.metrics import normalised_keypoints
+    from train.metrics import normalised_keypoints
     return normalised_keypoints(kp)
 
 
@@ -55,7 +55,7 @@ def check_whole_body(kp: np.ndarray, rule: list[np.ndarray]) -> None:
 
 
 def check_rigid(kp: np.ndarray) -> None:
-    from generator.metrics import bone_length_cv
+    from train.metrics import bone_length_cv
     cv = bone_length_cv(kp)
     assert np.nanmedian(cv) <= 0.02 and np.nanmax(cv) <= 0.08, f"limbs stretch: bone CV median " \
         f"{np.nanmedian(cv):.3f}, worst {np.nanmax(cv):.3f}"
@@ -79,7 +79,7 @@ def check_style_matters(by_style: dict[str, np.ndarray], seed_pair: tuple[np.nda
 
 def check_music_matters(a: np.ndarray, b: np.ndarray) -> None:
     """Same style and seed, another song: another dance (speed curves differ)."""
-    from generator.metrics import motion_speed
+    from train.metrics import motion_speed
     n = min(len(a), len(b))
     sa, sb = motion_speed(a[:n]), motion_speed(b[:n])
     corr = float(np.corrcoef(sa, sb)[0, 1])

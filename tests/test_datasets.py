@@ -10,10 +10,10 @@ import pytest
 import soundfile as sf
 import torch
 
-from generator.constants import BEAT, FPS, SAMPLE_RATE
-from generator.mocap import from_ballroom_mocap, mocap_to_joints3d
-from generator.poses import PoseSequence
-from generator.skeleton import DERIVED_CONFIDENCE, J, from_coco17
+from generator.contract.constants import BEAT, FPS, SAMPLE_RATE
+from train.mocap import from_ballroom_mocap, mocap_to_joints3d
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import DERIVED_CONFIDENCE, J, from_coco17
 from train.datasets import (DanceClip, ballroom_index, load_aist, load_ballroom,
                             load_openpose_folder, safe_unpickle, stratified_split)
 from train.windows import Augment, ClipWindows, make_toy_clips, mirror_normalized, warp_window

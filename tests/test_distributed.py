@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from generator.weights import load_weights, save_weights
+from generator.contract.weights import load_weights, save_weights
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.distributed import (Dist, MixedPrecision, all_reduce_mean, any_rank, barrier, batches, cleanup, init,
                                make_loader, split_batch, unwrap, wrap_model)
@@ -145,7 +145,7 @@ def test_single_process_without_torchrun_environment(monkeypatch):
 
 
 def test_bad_launch_environment_is_a_clear_error(monkeypatch):
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("RANK", "0")
     monkeypatch.delenv("MASTER_ADDR", raising=False)
@@ -172,7 +172,7 @@ def test_sampler_order_depends_only_on_seed_and_epoch_and_ranks_partition_it():
 
 
 def _load_from_own_folder(base: str) -> None:
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     init(device="cpu")
     model, rank = torch.nn.Linear(2, 2), int(os.environ["RANK"])
     try:
@@ -285,16 +285,16 @@ def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enha
 
 
 def test_generator_training_on_two_ranks_matches_one_process(tmp_path):
-    assert _uses_distributed("train.generator"), "train.generator no longer uses train.distributed (DDP)"
+    assert _uses_distributed("train.generator_training"), "train.generator_training no longer uses train.distributed (DDP)"
     from generator.model import GeneratorConfig
-    from train.generator import TrainConfig, train
+    from train.generator_training import TrainConfig, train
     from train.windows import make_toy_clips
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
                 style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, dropout=0.0)
     tcfg = TrainConfig(steps=4, batch_size=8, warmup=2, save_every=4, eval_every=100, threads=1)
-    _compare_one_and_two_ranks(tmp_path, "train.generator",
+    _compare_one_and_two_ranks(tmp_path, "train.generator_training",
                                lambda run: train("toy", run, tcfg, GeneratorConfig(**mcfg), progress=False,
                                                  clips=(clips, [])), ["loss", "rcon"],
                                # Not exact: the model draws its random frame and VAE noise per row on

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from generator.constants import BEAT, N_FEATURES, RMS
-from generator.poses import PoseSequence
+from generator.contract.constants import BEAT, N_FEATURES, RMS
+from generator.contract.poses import PoseSequence
 from test_metrics import FPS, standing_pose
 from train.baselines import LSTMBaseline, MelodyNet, TrainBudget, make_pair
 from train.cli import main

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from generator.constants import SAMPLE_RATE
+from generator.contract.constants import SAMPLE_RATE
 
 from pathlib import Path
 
@@ -71,7 +71,7 @@ def test_fine_tune_new_dancer(tmp_path, capsys):
     weights = tmp_path / "run" / "renderer.safetensors"
     assert f"weights: {weights}" in text and "fine-tune from" in text
     from renderer.render import Renderer
-    from generator.poses import PoseSequence
+    from generator.contract.poses import PoseSequence
     r = Renderer.from_pretrained(weights, device="cpu", precision="fp32")
     assert r.size == 256
     poses = PoseSequence.load(tmp_path / "dancer" / "poses.npz")

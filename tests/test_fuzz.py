@@ -24,10 +24,10 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 from generator.music import load_music
-from generator.poses import PoseSequence, read_openpose_frame
-from generator.weights import load_weights, save_weights
+from generator.contract.poses import PoseSequence, read_openpose_frame
+from generator.contract.weights import load_weights, save_weights
 
 sys.path.insert(0, str(Path(__file__).parent))
 import hostile_inputs as hostile  # noqa: E402

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 from generator.model import DanceModel, GeneratorConfig, contrastive_loss, kinetic_log_l1
 from generator.music import FeatureStats
 from generator.sampling import DanceGenerator, save_generator

@@ -7,7 +7,7 @@ import torch
 
 from generator.model import GeneratorConfig
 from generator.sampling import DanceGenerator
-from train.generator import TrainConfig, train
+from train.generator_training import TrainConfig, train
 from train.windows import make_toy_clips
 
 SMALL = dict(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from generator import metrics
-from generator.constants import BEAT, N_FEATURES, RMS
-from generator.poses import PoseSequence
-from generator.skeleton import J, N_JOINTS
+from train import metrics
+from generator.contract.constants import BEAT, N_FEATURES, RMS
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import J, N_JOINTS
 
 FPS = 30
 BEAT_FRAMES = 16          # 112.5 BPM; even, so half a beat is a whole frame

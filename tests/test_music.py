@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from generator import music
-from generator.constants import BEAT, CHROMA, FPS, MFCC, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
-from generator.errors import InputError
+from generator.contract.constants import BEAT, CHROMA, FPS, MFCC, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
+from generator.contract.errors import InputError
 from generator.music import (FeatureStats, load_features, load_music, music_features, music_from_array,
                              onset_envelope, save_features, tempo_and_beats, track_beats)
 

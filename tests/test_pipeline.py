@@ -10,7 +10,7 @@ import pytest
 from conftest import write_drum_song
 
 from generator import PoseSequence
-from generator.constants import SAMPLE_RATE
+from generator.contract.constants import SAMPLE_RATE
 from renderer import Pipeline
 from renderer.labelmap import draw_skeleton
 
@@ -54,7 +54,7 @@ def test_pipeline_writes_mp4_as_long_as_the_song(pipe, song, tmp_path):
 
 def test_api_and_cli_give_the_same_poses(pipe, song, tmp_path):
     out = tmp_path / "p.npz"
-    subprocess.run([sys.executable, "-m", "renderer.cli", "generate", str(song), "-o", str(out),
+    subprocess.run([sys.executable, "-m", "renderer.app.cli", "generate", str(song), "-o", str(out),
                     "--style", "anime", "--seed", "7"], check=True, capture_output=True)
     cli = PoseSequence.load(out)
     _, api = pipe.generate(song, style="anime", seed=7)
@@ -86,7 +86,7 @@ def test_side_by_side_preview_is_in_sync(pipe, song):
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "renderer.cli", *map(str, args)], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "renderer.app.cli", *map(str, args)], capture_output=True, text=True)
 
 
 @pytest.mark.parametrize("case", ["bad_audio", "unknown_style", "missing_weights", "foreign_weights",

@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from generator.errors import InputError
-from generator.poses import PoseSequence
-from generator.skeleton import J, N_JOINTS
+from generator.contract.errors import InputError
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import J, N_JOINTS
 
 
 def moving_path(seconds: np.ndarray, seed=0) -> np.ndarray:

@@ -10,13 +10,13 @@ import cv2
 import numpy as np
 import pytest
 
-from generator.errors import InputError
-from generator.poses import PoseSequence
-from generator.skeleton import to_body25
+from generator.contract.errors import InputError
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import to_body25
 from renderer.video import VideoWriter
 from train import cli
-from renderer.dancer_tracking import one_euro
-from renderer.pose_backends import mediapipe_available
+from renderer.detect.tracking import one_euro
+from renderer.detect.backends import mediapipe_available
 from train.prepare import PrepareConfig, prepare_dancer
 
 SIZE = (160, 120)
@@ -133,7 +133,7 @@ def test_crop_frames_and_background(clip, tmp_path):
     # the plate shows the room where the dancer stood, not the dancer's clothes
     plate = cv2.cvtColor(cv2.imread(str(out / "background.png")), cv2.COLOR_BGR2RGB).astype(np.float32)
     room = background(get_appearance("ava"), SIZE)
-    from renderer.pose_backends import crop_square
+    from renderer.detect.backends import crop_square
     room_crop, _ = crop_square(room, (x0, y0, x1, y1), 96)
     first = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB).astype(np.float32)
     assert np.abs(plate - room_crop).mean() < 0.4 * np.abs(first - room_crop).mean()
@@ -206,7 +206,7 @@ def test_cli_writes_the_folder(clip, tmp_path, capsys):
 
 
 def test_missing_mediapipe_names_the_install(monkeypatch, clip, tmp_path):
-    import renderer.pose_backends as pb
+    import renderer.detect.backends as pb
     monkeypatch.setattr(pb, "mediapipe_available", lambda: False)
     with pytest.raises(InputError, match=r"pip install --no-deps mediapipe==0\.10\.14"):
         prepare_dancer(clip["video"], tmp_path / "d", progress=False)
@@ -221,8 +221,8 @@ needs_mediapipe = pytest.mark.skipif(not mediapipe_available(), reason="MediaPip
 @needs_mediapipe
 def test_mediapipe_finds_the_astronaut():
     skimage_data = pytest.importorskip("skimage.data")
-    from generator.skeleton import J
-    from renderer.pose_backends import MediaPipeBackend
+    from generator.contract.skeleton import J
+    from renderer.detect.backends import MediaPipeBackend
     with MediaPipeBackend() as backend:
         people = backend.detect(skimage_data.astronaut())
     assert len(people) >= 1
@@ -261,7 +261,7 @@ def test_mediapipe_video_without_a_person(tmp_path, capsys):
 
 
 def test_crop_square_matches_slicing_and_maps_points():
-    from renderer.pose_backends import crop_square
+    from renderer.detect.backends import crop_square
     rng = np.random.default_rng(1)
     frame = rng.integers(0, 255, (90, 120, 3), dtype=np.uint8)
     crop, scale = crop_square(frame, (30, 20, 70, 60), 40)
@@ -288,7 +288,7 @@ def test_background_plate_is_the_median_of_visible_pixels():
 
 @needs_mediapipe
 def test_mediapipe_finds_a_small_person_in_a_big_frame():
-    from renderer.pose_backends import MediaPipeBackend
+    from renderer.detect.backends import MediaPipeBackend
     from train.synthetic.body import NEUTRAL, forward
     from train.synthetic.dancer import draw_dancer
     kp = forward(NEUTRAL[None], size=(128, 128))[0]
@@ -367,7 +367,7 @@ def test_the_zooming_crop_follows_and_fills_and_maps_back(tmp_path):
 
 def test_paste_back_inverts_the_crop():
     from renderer.crop import paste_back
-    from renderer.pose_backends import crop_square
+    from renderer.detect.backends import crop_square
     rng = np.random.default_rng(0)
     frame = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3)).astype(np.uint8), (9, 9), 3)
     plate = np.zeros_like(frame)
@@ -388,7 +388,7 @@ def test_second_chance_finds_the_dancer_where_the_tracking_crop_lost_her(clip, t
     """Where the tracking crop finds no one (a spin, motion blur), the backend's second looks
     are tried in turn; a look that finds someone else (B) is refused by the identity checks
     and the next one, finding A, is taken: the frames are found, not interpolated."""
-    from renderer.pose_backends import OpenPoseJsonBackend
+    from renderer.detect.backends import OpenPoseJsonBackend
     lost = set(range(14, 20))
 
     class Flaky(OpenPoseJsonBackend):

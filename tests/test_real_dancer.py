@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from generator.poses import PoseSequence
+from generator.contract.poses import PoseSequence
 from renderer.networks import GeneratorConfig
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "renderer" / "weights" / "default.safetensors"
@@ -124,7 +124,7 @@ def test_a_moving_crop_trains_against_each_frames_view_of_the_room(tmp_path):
     """DancerFrames of a zooming crop gives every frame the full plate seen through its own
     box, and a composite generator with nothing drawn (alpha 0) returns exactly that view."""
     from renderer.networks import build_generator, generator_input
-    from renderer.pose_backends import crop_square
+    from renderer.detect.backends import crop_square
     from train.renderer import DancerFrames, set_plate
     size, n = 32, 6
     from renderer_fixtures import make_dancer_folder
@@ -158,8 +158,8 @@ def test_a_moving_crop_trains_against_each_frames_view_of_the_room(tmp_path):
 def test_frames_go_back_into_the_full_frame_over_the_room(tmp_path):
     """``room=DANCER_DIR``: each dancer-centred frame is pasted at the dancer's usual box over
     the full-frame plate; outside the box the video is the plate, inside it the rendering."""
-    from generator.errors import InputError
-    from renderer.pipeline import Pipeline
+    from generator.contract.errors import InputError
+    from renderer.app.pipeline import Pipeline
     from renderer.render import Renderer
     from renderer_fixtures import dance
     torch.set_num_threads(1)

@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from conftest import write_drum_song
-from generator.constants import SAMPLE_RATE
-from generator.errors import InputError
+from generator.contract.constants import SAMPLE_RATE
+from generator.contract.errors import InputError
 from train.real_music import MANIFEST, build_corpus, read_manifest, training_songs, write_real_set
 
 VALIDATION = {"calmrace-ks.ogg", "hr-domina-hunting.ogg", "chipdisko.ogg"}
@@ -106,7 +106,7 @@ def test_the_discriminator_learns_to_tell_a_frozen_dance(one_thread):
     real ones higher; a planted fault (no training) leaves it unable to."""
     from train.motion_gan import MotionDiscriminator, discriminator_loss
     from train.windows import make_toy_clips
-    from generator.metrics import normalised_keypoints
+    from train.metrics import normalised_keypoints
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=1)
     real = torch.tensor(np.stack([normalised_keypoints(c.poses)[:60].reshape(60, -1) for c in clips]), dtype=torch.float32)
     frozen = real[:, :1].expand_as(real).clone()
@@ -138,7 +138,7 @@ def test_adversarial_training_logs_and_resumes_with_its_discriminator(tmp_path, 
     import csv
     from generator.model import GeneratorConfig
     from generator.sampling import DanceGenerator
-    from train.generator import TrainConfig, train
+    from train.generator_training import TrainConfig, train
     from train.windows import make_toy_clips
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,

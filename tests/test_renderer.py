@@ -11,10 +11,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from renderer_fixtures import dance, standing_pose  # noqa: E402
 
-from generator.errors import InputError
-from generator.poses import PoseSequence
-from generator.skeleton import J, N_JOINTS
-from generator.weights import save_weights
+from generator.contract.errors import InputError
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import J, N_JOINTS
+from generator.contract.weights import save_weights
 from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator, build_generator,
                                count_macs, generator_input)
 from renderer.posenorm import PoseNormalizer, PoseStats

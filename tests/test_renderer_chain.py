@@ -12,7 +12,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from renderer_fixtures import dance  # noqa: E402
 
-from generator.weights import save_weights
+from generator.contract.weights import save_weights
 from renderer.chain import SplitChain, run_chain
 from renderer.labelmap import label_channels
 from renderer.networks import GeneratorConfig, build_generator, generator_input

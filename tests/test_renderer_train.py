@@ -12,8 +12,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from renderer_fixtures import dance, make_dancer_folder  # noqa: E402
 
-from generator.errors import InputError
-from generator.weights import load_weights
+from generator.contract.errors import InputError
+from generator.contract.weights import load_weights
 from renderer.networks import GeneratorConfig
 from renderer.render import Renderer
 from train.cli import main as train_main

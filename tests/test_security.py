@@ -21,11 +21,11 @@ import pytest
 import soundfile as sf
 import torch
 
-from generator.constants import SAMPLE_RATE
-from generator.errors import InputError, atomic_path
-from generator.poses import PoseSequence
-from generator.weights import load_weights, read_metadata, save_weights
-from renderer.cli import main
+from generator.contract.constants import SAMPLE_RATE
+from generator.contract.errors import InputError, atomic_path
+from generator.contract.poses import PoseSequence
+from generator.contract.weights import load_weights, read_metadata, save_weights
+from renderer.app.cli import main
 from train.cli import main as train_main
 from train.pkl_reader import PickleRefused, loads
 
@@ -134,8 +134,8 @@ def test_hostile_inputs_under_10_mb_stay_under_1_gb(tmp_path):
     code = textwrap.dedent(f"""
         import resource, sys
         from pathlib import Path
-        from generator.errors import InputError
-        from generator.poses import PoseSequence
+        from generator.contract.errors import InputError
+        from generator.contract.poses import PoseSequence
         from renderer.render import Renderer
         tmp = Path({str(tmp_path)!r})
         for load, name in ((PoseSequence.load, "multi.npz"), (PoseSequence.load, "many.npz"),
@@ -168,7 +168,7 @@ def test_npz_member_count_and_total_are_bounded(tmp_path):
 _WRITER = """
 import sys, time
 from pathlib import Path
-from generator.errors import atomic_path
+from generator.contract.errors import atomic_path
 with atomic_path(Path(sys.argv[1])) as tmp:
     tmp.write_bytes(b"partial")
     print(tmp, flush=True)
@@ -279,7 +279,7 @@ def test_disk_full_is_one_line_exit_2_and_leaves_nothing(tmp_path, capfd, monkey
 
 
 def test_failed_make_leaves_neither_video_nor_poses_out(tmp_path, capfd, monkeypatch):
-    from renderer import pipeline
+    from renderer.app import pipeline
     song = _song(tmp_path / "song.wav")
     monkeypatch.setattr(pipeline.DanceResult, "save", lambda self, path, **kw: _enospc(path))
     code = main(["make", str(song), "-o", str(tmp_path / "v.mp4"), "--poses-out", str(tmp_path / "p.npz"),
@@ -352,7 +352,7 @@ def test_shipped_weights_carry_no_absolute_paths():
 
 
 def test_mediapipe_native_log_lines_do_not_reach_stderr(capfd):
-    from renderer.pose_backends import _quiet_native_stderr
+    from renderer.detect.backends import _quiet_native_stderr
     with _quiet_native_stderr():
         os.write(2, b"W0000 00:00:1.0 inference_feedback_manager.cc:114] Feedback manager requires ...\n")
     os.write(2, b"after\n")

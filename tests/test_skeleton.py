@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from generator import skeleton as sk
-from generator.skeleton import J, JOINTS, LIMBS, MIRROR, N_JOINTS
+from generator.contract import skeleton as sk
+from generator.contract.skeleton import J, JOINTS, LIMBS, MIRROR, N_JOINTS
 
 
 def body25_frame():

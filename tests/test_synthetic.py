@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from generator import metrics
+from train import metrics
 from generator.music import music_features, tempo_and_beats, load_features
-from generator.poses import PoseSequence
-from generator.skeleton import J, normalize
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import J, normalize
 from train.synthetic.body import FLOOR_FRACTION, HEIGHT_FRACTION, P, bone_lengths, forward, NEUTRAL
 from train.synthetic.choreography import MAX_STEP, choreograph, choreograph_params
 from train.synthetic.dancer import APPEARANCES, draw_dancer

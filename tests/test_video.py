@@ -5,7 +5,7 @@ import av
 import numpy as np
 import pytest
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 from generator.music import music_from_array
 from renderer.video import VideoWriter, read_video, video_info
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator.errors import InputError
-from renderer.web import make_server
+from generator.contract.errors import InputError
+from renderer.app.web import make_server
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
@@ -76,7 +76,7 @@ def test_binds_to_loopback_by_default():
     import argparse
     import inspect
 
-    from renderer.commands import serve
+    from renderer.app.commands import serve
     p = argparse.ArgumentParser()
     serve.add_arguments(p)
     args = p.parse_args([])
@@ -188,7 +188,7 @@ def _cli_error_line(tmp_path, name: str, data: bytes) -> str:
     folder = tmp_path / "cli"
     folder.mkdir()
     (folder / name).write_bytes(data)
-    out = subprocess.run([sys.executable, "-m", "renderer.cli", "features", name, "-o", "f.npz"], cwd=folder,
+    out = subprocess.run([sys.executable, "-m", "renderer.app.cli", "features", name, "-o", "f.npz"], cwd=folder,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     return out.stderr.strip()
@@ -291,7 +291,7 @@ def test_serve_command_prints_its_address_and_refuses_a_busy_port():
     import socket
     import tempfile
     before = set(Path(tempfile.gettempdir()).glob("dance2video-web-*"))
-    proc = subprocess.Popen([sys.executable, "-m", "renderer.cli", "serve", "--port", "0"],
+    proc = subprocess.Popen([sys.executable, "-m", "renderer.app.cli", "serve", "--port", "0"],
                             stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()
@@ -308,7 +308,7 @@ def test_serve_command_prints_its_address_and_refuses_a_busy_port():
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        out = subprocess.run([sys.executable, "-m", "renderer.cli", "serve", "--port", str(port)],
+        out = subprocess.run([sys.executable, "-m", "renderer.app.cli", "serve", "--port", str(port)],
                              capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert out.stderr.strip() == f"dance2video: error: 127.0.0.1:{port}: cannot listen there (Address already in use)"

@@ -7,8 +7,8 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from generator.errors import InputError
-from generator.weights import FORMAT_VERSION, load_into, load_weights, read_metadata, save_weights
+from generator.contract.errors import InputError
+from generator.contract.weights import FORMAT_VERSION, load_into, load_weights, read_metadata, save_weights
 
 
 @dataclasses.dataclass

@@ -1,7 +1,7 @@
 """Baselines of the paper's Table 1, trained on the same pairs with the same step budget.
 
 Every baseline maps raw (T, 36) music features, a style name, a seed and an optional
-initial pose to (T, 21, 2) body-centred poses (``generator.skeleton.normalize`` units).
+initial pose to (T, 21, 2) body-centred poses (``generator.contract.skeleton.normalize`` units).
 
 * ``LSTMBaseline`` — Shlizerman et al. 2018 ("Audio to body dynamics"): one LSTM reads the
   music and regresses the pose of each frame with a short time delay (the net sees
@@ -28,11 +28,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from generator.constants import BEAT, N_FEATURES
-from generator.metrics import normalised_keypoints
+from generator.contract.constants import BEAT, N_FEATURES
+from train.metrics import normalised_keypoints
 from generator.music import FeatureStats
-from generator.skeleton import N_JOINTS
-from generator.weights import load_into, load_weights, save_weights
+from generator.contract.skeleton import N_JOINTS
+from generator.contract.weights import load_into, load_weights, save_weights
 
 POSE = 2 * N_JOINTS
 

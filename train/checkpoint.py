@@ -41,7 +41,7 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-from generator.errors import InputError, atomic_path
+from generator.contract.errors import InputError, atomic_path
 from train.runlog import CsvLog, StopFlag
 
 __all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "prepare_run_dir", "CsvLog", "StopFlag",
@@ -337,7 +337,8 @@ def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Modul
     if found is None:
         return None
     step, state, path = found
-    fresh = {n for n in optional if n not in state["models"] and n not in state["optimizers"]}
+    fresh = {n for n in optional if (n in models or n in optimizers)
+             and n not in state["models"] and n not in state["optimizers"]}
     if fresh:
         warnings.warn(f"{path}: no saved state for {sorted(fresh)}; they start afresh")
         models = {k: v for k, v in models.items() if k not in fresh}

@@ -1,7 +1,7 @@
 """The ``dance2video-train`` command: make data, train, fine-tune and evaluate."""
 from __future__ import annotations
 
-from generator import cliutil
+from generator.contract import cli as cliutil
 
 COMMANDS = {
     "synth": "train.commands.synth",

@@ -13,14 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from generator import skeleton
-from generator.constants import FPS, HOP_LENGTH, N_FEATURES, SAMPLE_RATE
-from generator.errors import InputError
-from generator.mocap import NOMINAL_FPS, from_ballroom_mocap
+from generator.contract import skeleton
+from generator.contract.constants import FPS, HOP_LENGTH, N_FEATURES, SAMPLE_RATE
+from generator.contract.errors import InputError
+from train.mocap import NOMINAL_FPS, from_ballroom_mocap
 from generator.music import load_features, load_music, music_features, music_from_array
-from generator.poses import PoseSequence
+from generator.contract.poses import PoseSequence
 
-from . import pkl_reader
+from train import pkl_reader
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".m4a", ".aac")
 MIN_CLIP_FRAMES = FPS  # shorter clips (after alignment) are of no use for training
@@ -379,6 +379,6 @@ def load_openpose_folder(root: str | os.PathLike, default_style: str = "unknown"
 def __getattr__(name: str):
     """``train.datasets.ClipWindows`` etc. live in ``train.windows`` (one idea a file)."""
     if name in ("Augment", "ClipWindows", "make_toy_clips", "mirror_normalized", "warp_window"):
-        from . import windows
+        from train import windows
         return getattr(windows, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -33,7 +33,7 @@ import torch
 import torch.distributed as tdist
 from torch.utils.data import DataLoader, DistributedSampler
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """Table 1 of the paper, measured: every method dances the held-out songs of a data set and
-is scored with ``generator.metrics`` and an independent style judge (``train.style_judge``,
+is scored with ``train.metrics`` and an independent style judge (``train.style_judge``,
 trained on the real training dances only).
 
 Rows: the real dances (reference), the LSTM of Shlizerman et al. 2018, MelodyNet (Tang et
@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from generator import metrics
-from generator.constants import FPS
-from generator.errors import InputError
+from train import metrics
+from generator.contract.constants import FPS
+from generator.contract.errors import InputError
 
-from .baselines import LSTMBaseline, MelodyNet, Pair, RuleBaseline, TrainBudget, make_pair
-from .style_judge import StyleJudge, StyleJudgeConfig
+from train.baselines import LSTMBaseline, MelodyNet, Pair, RuleBaseline, TrainBudget, make_pair
+from train.style_judge import StyleJudge, StyleJudgeConfig
 
 BASELINES = ("lstm", "melodynet", "rule")
 
@@ -53,7 +53,7 @@ class EvalData:
 
 def load_data(root: str | Path, cfg: EvalConfig, cache_dir: str | None = None, log=print) -> EvalData:
     """Synthetic set (index.json: split train / val) or the ballroom folder (its own split)."""
-    from . import datasets
+    from train import datasets
     root = Path(root)
     if (root / "index.json").is_file():
         name, train_clips, test_clips = "synthetic", datasets.load_synthetic(root, "train"), \
@@ -260,9 +260,9 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
 
 
 def whole_body_row(features: np.ndarray, kp: np.ndarray, sigma: float) -> dict:
-    """Whole-body motion of one dance (generator.metrics.whole_body_motion) and its BAS over
+    """Whole-body motion of one dance (train.metrics.whole_body_motion) and its BAS over
     music beats when shifted by half a beat (the control an on-beat dance must lose to)."""
-    from .motion_report import half_beat_shift
+    from train.motion_report import half_beat_shift
     mb = metrics.music_beats(features)
     row = metrics.whole_body_motion(kp)
     row["bas_control"] = metrics.beat_align_score(mb, metrics.dance_beats(half_beat_shift(features, kp)), sigma, "music")

@@ -9,15 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
-from generator import metrics
-from generator.constants import FPS
-from generator.errors import atomic_path
-from generator.poses import PoseSequence
-from generator.skeleton import J
+from train import metrics
+from generator.contract.constants import FPS
+from generator.contract.errors import atomic_path
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import J
 from renderer.labelmap import draw_skeleton
 
-from . import plots
-from .evaluate import (EvalConfig, RealDances, judge_for, load_data, load_generator, reference_stats,
+from train import plots
+from train.evaluate import (EvalConfig, RealDances, judge_for, load_data, load_generator, reference_stats,
                        score_method, scores_json, train_baselines)
 
 # The paper's Table 1 (beat hit, style consistency FID, diversity FID); "-" = not given.
@@ -149,7 +149,7 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
     lines += ["", "## How each column is measured", "",
               f"- **Beat hit Ba/Bm**: music beats Bm = librosa's beat tracker on the onset envelope (the features' "
               f"beat flags); dance beats = local minima of the mean joint speed that lie at least 50% below the "
-              f"peak of the previous 0.35 s (`generator.metrics.dance_beats`); Ba = music beats matched one-to-one "
+              f"peak of the previous 0.35 s (`train.metrics.dance_beats`); Ba = music beats matched one-to-one "
               f"by a dance beat within ±{cfg.tolerance:g} s; summed over all songs, then Ba/Bm. Bd = all dance beats (a jittery dance has many; see BAS over dance beats).",
               f"- **BAS** (σ = {cfg.sigma:g} s): mean of exp(-d²/2σ²) to the nearest beat of the other kind, "
               "averaged over music beats (Bailando) or over dance beats (AIST++/FACT); mean over songs.",

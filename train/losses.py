@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 
 
 @dataclass

@@ -16,9 +16,9 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.parametrizations import spectral_norm
 
-from generator.constants import N_FEATURES
+from generator.contract.constants import N_FEATURES
 from generator.model import POSE_DIM
-from generator.skeleton import J
+from generator.contract.skeleton import J
 
 
 @dataclass

@@ -17,8 +17,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from generator.constants import FPS
-from generator.metrics import beat_align_score, dance_beats, music_beats, whole_body_motion
+from generator.contract.constants import FPS
+from train.metrics import beat_align_score, dance_beats, music_beats, whole_body_motion
 
 SIGMA = 0.1
 RATIO_KEYS = ("hip_range_x", "hip_range_y", "hip_speed", "ankle_speed", "joint_speed")
@@ -107,8 +107,8 @@ def motion_plot(path, features: np.ndarray, kp: np.ndarray, rule_kp: np.ndarray,
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from generator.metrics import normalised_keypoints
-    from generator.skeleton import J
+    from train.metrics import normalised_keypoints
+    from generator.contract.skeleton import J
     n = int(seconds * fps)
     t = np.arange(n) / fps
     fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)

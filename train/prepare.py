@@ -1,6 +1,6 @@
 """A dancer folder from a real video: ``prepare_dancer(video, out_dir)``.
 
-Pass 1 decodes the video and follows one dancer (``renderer.dancer_tracking``) with a pose
+Pass 1 decodes the video and follows one dancer (``renderer.detect.tracking``) with a pose
 backend (MediaPipe, or an OpenPose JSON folder). Then short detection gaps are filled,
 long gaps and poor poses are left out, jitter is smoothed, and one crop box is chosen
 (fixed; a slowly moving one when the dancer travels far). Pass 2 decodes again and writes
@@ -21,14 +21,14 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from tqdm import tqdm
 
-from generator.errors import InputError, atomic_path
-from generator.poses import PoseSequence
-from generator.skeleton import body_scale
+from generator.contract.errors import InputError, atomic_path
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import body_scale
 from renderer.video import read_video, video_info
 
 from renderer.crop import follow_zoom_boxes
-from renderer.dancer_tracking import FILLED, OK, TrackConfig, interpolate_gaps, label_frames, smooth_track, track_video
-from renderer.pose_backends import MASK_SIZE, Person, PoseBackend, crop_square, make_backend, pose_box
+from renderer.detect.tracking import FILLED, OK, TrackConfig, interpolate_gaps, label_frames, smooth_track, track_video
+from renderer.detect.backends import MASK_SIZE, Person, PoseBackend, crop_square, make_backend, pose_box
 
 STILL_IMAGE_FORMATS = ("image2", "png_pipe", "jpeg_pipe", "bmp_pipe", "webp_pipe", "tiff_pipe", "gif")
 
@@ -131,7 +131,7 @@ def _mask_in_crop(person: Person | None, box, size: int) -> np.ndarray | None:
 
 
 def _skeleton_mask(kp: np.ndarray, cf: np.ndarray, size: int) -> np.ndarray:
-    from renderer.pose_backends import person_mask
+    from renderer.detect.backends import person_mask
     return person_mask(Person(kp, cf), (size, size), dilate=0.05, limb_width=0.12).astype(np.uint8) * 255
 
 
@@ -193,7 +193,7 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
             full_scale = full_scale or min(1.0, cfg.full_plate_side / max(frame.shape[:2]))
             fh, fw = round(frame.shape[0] * full_scale), round(frame.shape[1] * full_scale)
             fulls.append(cv2.resize(frame, (fw, fh), interpolation=cv2.INTER_AREA))
-            from renderer.pose_backends import person_mask
+            from renderer.detect.backends import person_mask
             p = people[t] if people[t] is not None else Person(kp[t], cf[t])
             fm = person_mask(p, (fh, fw), dilate=0.04, scale=full_scale)
             fm |= person_mask(Person(kp[t], cf[t]), (fh, fw), dilate=0.05, scale=full_scale)

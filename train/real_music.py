@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.constants import FPS
-from generator.errors import InputError, atomic_path
+from generator.contract.constants import FPS
+from generator.contract.errors import InputError, atomic_path
 from generator.music import load_music, music_features, save_features, tempo_and_beats
-from .synthetic.choreography import choreograph
-from .synthetic.moves import STYLES
+from train.synthetic.choreography import choreograph
+from train.synthetic.moves import STYLES
 
 MANIFEST = Path(__file__).with_name("real_music.json")
 KIND = "dance2video-synth"    # the data-set index kind the generator trainer reads

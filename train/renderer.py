@@ -18,9 +18,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from generator.errors import InputError
-from generator.poses import PoseSequence
-from generator.weights import load_into, load_weights, save_weights
+from generator.contract.errors import InputError
+from generator.contract.poses import PoseSequence
+from generator.contract.weights import load_into, load_weights, save_weights
 from renderer.labelmap import label_channels, label_map
 from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator,
                                build_generator, core_prefix, generator_core, generator_input, texture_key)
@@ -146,7 +146,7 @@ class DancerFrames:
         full = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if full is None:
             raise InputError(path, "missing or unreadable full-frame background plate")
-        from renderer.pose_backends import crop_square
+        from renderer.detect.backends import crop_square
         full = cv2.cvtColor(full, cv2.COLOR_BGR2RGB)
         return np.stack([crop_square(full, b * scale, self.size)[0] for b in boxes])
 
@@ -159,7 +159,7 @@ class DancerFrames:
     def part_masks(self, idx: np.ndarray, head: float = 0.09, hand: float = 0.05) -> torch.Tensor:
         """(*idx.shape, 1, S, S) 0/1 discs on the head and hands, radius ``head`` / ``hand`` of the
         body height: the parts a viewer recognises a person by, a few % of the figure's pixels."""
-        from generator.skeleton import J, body_scale
+        from generator.contract.skeleton import J, body_scale
         kp, cf = self.poses.keypoints, self.poses.confidence
         if getattr(self, "_height", None) is None:
             self._height = body_scale(kp, cf)

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from generator.errors import InputError, atomic_path
+from generator.contract.errors import InputError, atomic_path
 
 
 class CsvLog:

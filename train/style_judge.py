@@ -15,10 +15,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from generator.constants import FPS
-from generator.metrics import normalised_keypoints
-from generator.skeleton import J, N_JOINTS
-from generator.weights import load_into, load_weights, save_weights
+from generator.contract.constants import FPS
+from train.metrics import normalised_keypoints
+from generator.contract.skeleton import J, N_JOINTS
+from generator.contract.weights import load_into, load_weights, save_weights
 
 KIND = "style-judge"
 

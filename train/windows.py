@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from generator import skeleton
-from generator.constants import BEAT, FPS, N_FEATURES, ONSET, RMS
+from generator.contract import skeleton
+from generator.contract.constants import BEAT, FPS, N_FEATURES, ONSET, RMS
 from generator.music import FeatureStats
-from generator.poses import PoseSequence
+from generator.contract.poses import PoseSequence
 from train.datasets import DanceClip
 
 

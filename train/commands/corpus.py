@@ -25,7 +25,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     from train.real_music import build_corpus, write_real_set
     if not 1 <= args.seeds <= 16:
         raise InputError(None, f"--seeds must be between 1 and 16, got {args.seeds}")

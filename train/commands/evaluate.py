@@ -64,7 +64,7 @@ def command_line(args) -> str:
 def run(args) -> int:
     import torch
 
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     from train.evaluate import BASELINES, EvalConfig
     from train.evaluate_report import run_evaluation
 

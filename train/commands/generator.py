@@ -14,7 +14,7 @@ import sys
 
 def add_arguments(p) -> None:
     from generator.model import GeneratorConfig
-    from train.generator import SOURCES, TrainConfig
+    from train.generator_training import SOURCES, TrainConfig
     t, m = TrainConfig(), GeneratorConfig()
     p.add_argument("--data", required=True, metavar="DIR", help="data set folder")
     p.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="run folder (created)")
@@ -59,10 +59,10 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     from generator.model import GeneratorConfig
     from train.checkpoint import prepare_run_dir, stopped_status
-    from train.generator import TrainConfig, train
+    from train.generator_training import TrainConfig, train
     for name in ("steps", "batch_size", "window", "d_model", "save_every", "threads"):
         if getattr(args, name) < 1:
             raise InputError(None, f"--{name.replace('_', '-')} must be at least 1")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sys
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 
 
 def add_arguments(p) -> None:

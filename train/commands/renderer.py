@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 from renderer.labelmap import LABEL_MODES
 
 FINE_TUNE_LR = 5e-5
@@ -128,7 +128,7 @@ def run(args) -> int:
                  composite=args.composite, texture_channels=args.texture_channels, input_rank=args.input_rank,
                  fine_skip=args.fine_skip)
     if args.export_fp16:
-        from generator.weights import load_weights, save_weights
+        from generator.contract.weights import load_weights, save_weights
         from renderer.render import KIND
         tensors, config, extra = load_weights(path, KIND)
         save_weights(args.export_fp16, tensors, KIND, config, extra=extra, dtype=torch.float16)

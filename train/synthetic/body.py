@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from generator.skeleton import J, LIMBS, N_JOINTS
+from generator.contract.skeleton import J, LIMBS, N_JOINTS
 
 # The figure's standing height as a fraction of the image height, and where the floor is.
 HEIGHT_FRACTION = 0.64

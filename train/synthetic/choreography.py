@@ -16,11 +16,11 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 from scipy.special import betainc
 
-from generator.constants import FPS, ONSET, RMS
+from generator.contract.constants import FPS, ONSET, RMS
 from generator.music import beats_from_features
-from generator.poses import PoseSequence
-from .body import HEIGHT_FRACTION, N_PARAMS, NEUTRAL, P, Body, clip_pose, forward
-from .moves import EASING, GROOVE, GROOVE_EASING, HOLD_ACCENT, KEY_SHIFT, LOUD_PEAK_SPEED, MOVES, STYLES, Move
+from generator.contract.poses import PoseSequence
+from train.synthetic.body import HEIGHT_FRACTION, N_PARAMS, NEUTRAL, P, Body, clip_pose, forward
+from train.synthetic.moves import EASING, GROOVE, GROOVE_EASING, HOLD_ACCENT, KEY_SHIFT, LOUD_PEAK_SPEED, MOVES, STYLES, Move
 
 MAX_STEP = 0.10        # no joint moves more than this many body heights in one frame
 MIN_PEAK_SPEED = 0.07  # body heights per second: the least mean joint speed between beats

@@ -10,9 +10,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from generator.skeleton import J
-from .appearance import APPEARANCES, DEFAULT_APPEARANCE, Appearance, background, get_appearance
-from .body import FLOOR_FRACTION, HEIGHT_FRACTION, Body
+from generator.contract.skeleton import J
+from train.synthetic.appearance import APPEARANCES, DEFAULT_APPEARANCE, Appearance, background, get_appearance
+from train.synthetic.body import FLOOR_FRACTION, HEIGHT_FRACTION, Body
 
 __all__ = ["draw_dancer", "APPEARANCES", "DEFAULT_APPEARANCE", "Appearance"]
 

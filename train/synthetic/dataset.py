@@ -14,16 +14,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from generator.constants import FPS
-from generator.errors import InputError, atomic_path
+from generator.contract.constants import FPS
+from generator.contract.errors import InputError, atomic_path
 from generator.music import music_features, save_features
-from generator.poses import PoseSequence
-from .appearance import APPEARANCES, DEFAULT_APPEARANCE, background, get_appearance
-from .body import FLOOR_FRACTION, forward
-from .choreography import choreograph, choreograph_params
-from .dancer import draw_dancer
-from .moves import STYLES
-from .music import make_song
+from generator.contract.poses import PoseSequence
+from train.synthetic.appearance import APPEARANCES, DEFAULT_APPEARANCE, background, get_appearance
+from train.synthetic.body import FLOOR_FRACTION, forward
+from train.synthetic.choreography import choreograph, choreograph_params
+from train.synthetic.dancer import draw_dancer
+from train.synthetic.moves import STYLES
+from train.synthetic.music import make_song
 
 KIND, VERSION = "dance2video-synth", 1
 PNG = [cv2.IMWRITE_PNG_COMPRESSION, 3]

@@ -21,9 +21,9 @@ def demo_song():
 
 
 def run(args):
-    from renderer.pipeline import Pipeline
-    from . import common
-    from .make import make_video
+    from renderer.app.pipeline import Pipeline
+    from renderer.app.commands import common
+    from renderer.app.commands.make import make_video
     common.check_output(args.output)
     pipe = Pipeline.from_pretrained()
     with resources.as_file(demo_song()) as song:

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, uniform_filter1d
 
-from .constants import FPS, ONSET, RMS
-from .music import beats_from_features, track_beats
-from .poses import PoseSequence
-from .skeleton import N_JOINTS, normalize
+from generator.contract.constants import FPS, ONSET, RMS
+from generator.music import beats_from_features, track_beats
+from generator.contract.poses import PoseSequence
+from generator.contract.skeleton import N_JOINTS, normalize
 
 
 # --- poses -----------------------------------------------------------------------------
@@ -287,7 +287,7 @@ _ANKLES = ("r_ankle", "l_ankle")
 def bone_length_cv(poses, confidence: np.ndarray | None = None) -> np.ndarray:
     """(N_LIMBS,) coefficient of variation (std / mean over frames) of each limb's length in
     pixels: 0 for a rigid skeleton. Limbs missing in more than half the frames get NaN."""
-    from .skeleton import LIMBS
+    from generator.contract.skeleton import LIMBS
     if isinstance(poses, PoseSequence):
         kp, cf = poses.keypoints.astype(np.float64), poses.confidence
     else:
@@ -311,7 +311,7 @@ def whole_body_motion(poses, fps: float = FPS) -> dict:
     - ``joint_speed``: mean speed over all joints;
     - ``bone_cv_median`` / ``bone_cv_worst``: bone-length CV over limbs (0 = rigid).
     """
-    from .skeleton import J
+    from generator.contract.skeleton import J
     kp = normalised_keypoints(poses)
     hip = kp[:, J["mid_hip"]]
     lo, hi = np.percentile(hip, [5, 95], axis=0) if len(hip) else (np.zeros(2), np.zeros(2))

@@ -7,13 +7,13 @@ import os
 from pathlib import Path
 
 
-from generator.constants import FPS
-from generator.errors import InputError
-from generator.poses import PoseSequence
+from generator.contract.constants import FPS
+from generator.contract.errors import InputError
+from generator.contract.poses import PoseSequence
 
-from .dancer_tracking import TrackConfig, track_video
-from .pose_backends import make_backend
-from .video import video_info
+from renderer.detect.tracking import TrackConfig, track_video
+from renderer.detect.backends import make_backend
+from renderer.video import video_info
 
 MAX_REFERENCE_SECONDS = 30.0  # a style needs a few seconds of dance, not a whole film
 MAX_GAP_FRAMES = 8

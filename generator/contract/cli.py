@@ -5,7 +5,7 @@ import argparse
 import importlib
 import sys
 
-from .errors import InputError
+from generator.contract.errors import InputError
 
 EXIT_BAD_INPUT = 2
 

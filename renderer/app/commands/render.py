@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import time
 
-from . import common
+from renderer.app.commands import common
 
 
 def add_arguments(p):
@@ -15,8 +15,8 @@ def add_arguments(p):
 
 def run(args):
     from generator.music import load_music
-    from generator.poses import PoseSequence
-    from renderer.pipeline import DanceResult, Timings
+    from generator.contract.poses import PoseSequence
+    from renderer.app.pipeline import DanceResult, Timings
     from renderer.render import Renderer
     started = time.perf_counter()
     common.check_number("--size", args.size, 16, 2048)

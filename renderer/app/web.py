@@ -4,7 +4,7 @@ encoding, then play and download the mp4.
 
 Python's own HTTP server and one hand-written page (renderer/assets/web.html): nothing
 is loaded from outside (no CDN, no fonts, no analytics) and nothing beyond the core
-dependencies is installed. The jobs themselves: renderer/web_jobs.py.
+dependencies is installed. The jobs themselves: renderer/app/web_jobs.py.
 """
 from __future__ import annotations
 
@@ -21,9 +21,9 @@ from importlib import resources
 from pathlib import Path
 from urllib.parse import parse_qs, urlparse
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 
-from .web_jobs import PROG, App
+from renderer.app.web_jobs import PROG, App
 
 log = logging.getLogger("dance2video.web")
 

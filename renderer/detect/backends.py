@@ -22,9 +22,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from generator.errors import InputError, quiet_native_stderr
-from generator.poses import read_openpose_frame
-from generator.skeleton import from_mediapipe33
+from generator.contract.errors import InputError, quiet_native_stderr
+from generator.contract.poses import read_openpose_frame
+from generator.contract.skeleton import from_mediapipe33
 
 MEDIAPIPE_INSTALL = ('pip install --no-deps mediapipe==0.10.14 && '
                      'pip install absl-py attrs flatbuffers matplotlib "protobuf>=4.25.3,<5"')
@@ -296,7 +296,7 @@ class MediaPipeBackend(PoseBackend):
 def mirror_joints(kp: np.ndarray, cf: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
     """Joints found in a mirrored image, in the unmirrored one (continuous x -> width - x;
     left and right swapped, since the detector names the mirrored person's sides)."""
-    from generator.skeleton import MIRROR
+    from generator.contract.skeleton import MIRROR
     out = kp[list(MIRROR)].copy()
     out[:, 0] = width - out[:, 0]
     return out, cf[list(MIRROR)].copy()
@@ -320,7 +320,7 @@ def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0, lim
         m = np.float32([[s, 0, (x0 - ox) * scale], [0, s, (y0 - oy) * scale]])
         out = (cv2.warpAffine(person.mask, m, (w, h), flags=cv2.INTER_LINEAR) > 0.5).astype(np.uint8)
     else:
-        from generator.skeleton import LIMBS, J
+        from generator.contract.skeleton import LIMBS, J
         ok = person.confidence > 0.05
         thick = max(2, int(height * limb_width))
         for a, b in LIMBS:

@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from generator.errors import InputError
-from generator.skeleton import J
+from generator.contract.errors import InputError
+from generator.contract.skeleton import J
 
-from .pose_backends import Avoid, OpenPoseJsonBackend, Person, PoseBackend, pose_box, square_around
-from .video import read_video
+from renderer.detect.backends import Avoid, OpenPoseJsonBackend, Person, PoseBackend, pose_box, square_around
+from renderer.video import read_video
 
 CORE_JOINTS = np.array([J[n] for n in ("nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder",
                                        "l_elbow", "l_wrist", "mid_hip", "r_hip", "r_knee", "r_ankle",
@@ -161,7 +161,7 @@ class DancerTracker:
         """The detector's left and right flip in back views; between two frames a real swap is
         far rarer, so a pose that continues the last one much better with its sides exchanged
         has them exchanged."""
-        from generator.skeleton import MIRROR
+        from generator.contract.skeleton import MIRROR
         mirrored = Person(p.keypoints[list(MIRROR)], p.confidence[list(MIRROR)], p.mask, p.mask_box)
         d, d_swap = (pose_distance(q, self.last, self.cfg.min_confidence) for q in (p, mirrored))
         if d > 0.05 and d_swap < 0.5 * d:

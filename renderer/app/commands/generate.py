@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import time
 
-from . import common
+from renderer.app.commands import common
 
 
 def add_arguments(p):
@@ -24,10 +24,10 @@ def write_skeleton_video(path, poses, music):
 
 
 def run(args):
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     from generator.music import load_music, music_features
     from generator.sampling import DanceGenerator
-    from renderer.pipeline import resolve_style
+    from renderer.app.pipeline import resolve_style
     if not 16 <= args.size <= 2048:
         raise InputError(None, f"--size must be between 16 and 2048, got {args.size}")
     started = time.perf_counter()

@@ -15,9 +15,9 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-from .config_check import check_config
-from .constants import N_FEATURES
-from .errors import InputError, atomic_path
+from generator.contract.config_check import check_config
+from generator.contract.constants import N_FEATURES
+from generator.contract.errors import InputError, atomic_path
 
 FORMAT = "dance2video"
 FORMAT_VERSION = 1
@@ -83,7 +83,7 @@ def read_metadata(path: str | os.PathLike) -> dict[str, str]:
 def load_weights(path: str | os.PathLike, kind: str,
                  dtype: torch.dtype = torch.float32) -> tuple[dict[str, torch.Tensor], dict, dict]:
     """Return (tensors, config, extra metadata) after checking format, version, kind, the
-    config's types and bounds (``generator.config_check``) and that every tensor is finite."""
+    config's types and bounds (``generator.contract.config_check``) and that every tensor is finite."""
     path = Path(path)
     meta = read_metadata(path)
     if meta.get("format") != FORMAT:

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from generator import skeleton
-from generator.errors import InputError
+from generator.contract import skeleton
+from generator.contract.errors import InputError
 from generator.model import DanceModel, GeneratorConfig
 from generator.sampling import save_generator
 from generator.style import normalized_clip, reference_embedding
@@ -303,7 +303,7 @@ def _write_weights(run_dir, model, windows, names, train_clips, meta) -> Path:
 
 def model_file_fp16(src: str | Path, dst: str | Path) -> None:
     """The shipped form of a trained generator file: the same content in fp16."""
-    from generator.weights import load_weights, save_weights
+    from generator.contract.weights import load_weights, save_weights
     tensors, config, extra = load_weights(src, "generator")
     save_weights(dst, tensors, "generator", config, extra, dtype=torch.float16)
 

@@ -14,7 +14,7 @@ def add_arguments(p):
 
 
 def run(args):
-    from . import common
+    from renderer.app.commands import common
     common.check_output(args.output, (".npz",), inputs=(args.music,))
     music = load_music(args.music)
     feats = music_features(music)

@@ -32,7 +32,7 @@ def add_render_args(p):
 def check_number(flag: str, value, lo, hi):
     """A numeric flag must be finite and within [lo, hi] (argparse's float accepts nan and 1e9)."""
     import math
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     if value is None:
         return value
     if not math.isfinite(value) or not lo <= value <= hi:
@@ -56,7 +56,7 @@ def check_output(path, suffixes=(".mp4", ".m4v", ".mov"), inputs=()):
     """Fail before the slow work if the output cannot be written, or would overwrite an input."""
     import os
     from pathlib import Path
-    from generator.errors import InputError
+    from generator.contract.errors import InputError
     for other in inputs:
         if other is not None and _same_file(path, other):
             raise InputError(path, f"output is the same file as the input {other}; choose another name")

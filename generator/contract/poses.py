@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import skeleton
-from .errors import InputError, atomic_path
-from .skeleton import JOINTS, N_JOINTS
+from generator.contract import skeleton
+from generator.contract.errors import InputError, atomic_path
+from generator.contract.skeleton import JOINTS, N_JOINTS
 
 MAX_FRAMES = 10 * 60 * 60 * 120  # ten hours at 120 fps: a bound against hostile headers
 MAX_SIZE = 1 << 14               # widest/tallest frame a pose may claim (canvases are drawn at this size)

@@ -1,4 +1,4 @@
-"""The jobs behind the web page (renderer/web.py): uploads (size-limited, deleted when their
+"""The jobs behind the web page (renderer/app/web.py): uploads (size-limited, deleted when their
 job ends), a queue with one worker thread (one video renders at a time), and each job run
 through the pipeline's public API: features -> dance -> skeleton preview -> frames -> encoding.
 Errors are the CLI's one-line messages, naming an uploaded file by its own name.
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from generator.errors import InputError
+from generator.contract.errors import InputError
 
 PROG = "dance2video"
 SHIPPED_DANCERS = ("default", "fast")
@@ -61,7 +61,7 @@ class _StageTimings:
     tells the page that the next one began."""
 
     def __init__(self, job: Job, after: dict):
-        from .pipeline import Timings
+        from renderer.app.pipeline import Timings
         self.inner, self.job, self.after = Timings(), job, after
 
     def add(self, stage: str, dt: float) -> None:
@@ -216,7 +216,7 @@ class App:
         """Loaded pipelines per shipped dancer (kept); a user's weights file is loaded per job."""
         factory = self._pipeline_factory
         if factory is None:
-            from .pipeline import Pipeline
+            from renderer.app.pipeline import Pipeline
             factory = Pipeline.from_pretrained
         if key in SHIPPED_DANCERS:
             with self._load_lock:       # the page (styles) and the worker may both ask first
@@ -268,7 +268,7 @@ class App:
     def _run(self, job: Job) -> None:
         from generator.music import load_music
 
-        from .commands.demo import demo_song
+        from renderer.app.commands.demo import demo_song
         o = job.options
         out = self.workdir / "jobs" / job.id
         out.mkdir()
@@ -324,8 +324,8 @@ def _skeleton_preview(path: Path, poses, music) -> None:
     (a 70 s song in 5.6 s on 2 busy cores against 9.7 s at 256 px, 2026-12-15)."""
     import numpy as np
 
-    from .labelmap import draw_skeleton
-    from .video import VideoWriter
+    from renderer.labelmap import draw_skeleton
+    from renderer.video import VideoWriter
     w, h = poses.size
     scale = np.asarray([PREVIEW_SIZE / w, PREVIEW_SIZE / h], np.float32)
     with VideoWriter(path, poses.fps, (PREVIEW_SIZE, PREVIEW_SIZE), music=music, preset="ultrafast") as out:

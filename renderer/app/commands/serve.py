@@ -17,8 +17,8 @@ def add_arguments(p):
 
 
 def run(args):
-    from generator.errors import InputError
-    from renderer.web import serve
+    from generator.contract.errors import InputError
+    from renderer.app.web import serve
     if not 0 <= args.port <= 65535:
         raise InputError(None, f"--port must be between 0 and 65535, got {args.port}")
     if not args.max_upload_mb > 0:

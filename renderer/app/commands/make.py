@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import time
 
-from generator.constants import FPS
+from generator.contract.constants import FPS
 
-from . import common
+from renderer.app.commands import common
 
 
 def add_arguments(p):
@@ -37,7 +37,7 @@ def make_video(pipe, music, output, style, seed, size=None, fps=FPS, preview="no
 
 def run(args):
     from generator.music import load_music
-    from renderer.pipeline import Pipeline
+    from renderer.app.pipeline import Pipeline
     common.check_number("--fps", args.fps, 1, 120)
     common.check_number("--seed", args.seed, 0, 2**63 - 1)
     common.check_number("--size", args.size, 16, 2048)

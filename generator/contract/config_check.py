@@ -22,8 +22,8 @@ import os
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from .constants import N_FEATURES
-from .errors import InputError
+from generator.contract.constants import N_FEATURES
+from generator.contract.errors import InputError
 
 MAX_PARAMS = 50_000_000          # 200 MB in fp32: far beyond any model of this project
 MAX_ACTIVATION_BYTES = 128 << 20  # a renderer's full-resolution activation, fp32 (shipped: 5 MB)

@@ -16,13 +16,13 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 
-from generator.constants import FPS
-from generator.errors import InputError
+from generator.contract.constants import FPS
+from generator.contract.errors import InputError
 from generator.music import Music, load_music, music_features
-from generator.poses import PoseSequence
+from generator.contract.poses import PoseSequence
 
-from .labelmap import draw_skeleton
-from .video import VideoWriter
+from renderer.labelmap import draw_skeleton
+from renderer.video import VideoWriter
 
 PREVIEWS = ("none", "skeleton", "side-by-side")
 
@@ -126,7 +126,7 @@ class Pipeline:
                         device: str = "auto", precision: str = "auto") -> "Pipeline":
         """The shipped defaults, or any generator / dancer weights files."""
         from generator.sampling import DanceGenerator
-        from .render import Renderer
+        from renderer.render import Renderer
         return cls(DanceGenerator.from_pretrained(generator),
                    Renderer.from_pretrained(dancer, device=device, precision=precision))
 
@@ -169,7 +169,7 @@ class Pipeline:
             return room
         if preview == "side-by-side":
             raise InputError(room, "the full-frame room and the side-by-side preview do not go together")
-        from .crop import Room
+        from renderer.crop import Room
         return Room.from_folder(room)
 
     def result(self, music: Music | None, poses: PoseSequence, size: int | None = None,
@@ -191,6 +191,6 @@ def resolve_style(style):
         if suffix == ".npz":
             return PoseSequence.load(p)
         if suffix in (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v"):
-            from .posedetect import poses_from_video
+            from renderer.detect.extract import poses_from_video
             return poses_from_video(p)
     return style

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .skeleton import DERIVED_CONFIDENCE, HAND_EXTENSION, J, N_JOINTS
+from generator.contract.skeleton import DERIVED_CONFIDENCE, HAND_EXTENSION, J, N_JOINTS
 
 N_MOCAP_JOINTS = 23
 NOMINAL_FPS = 25.0  # the frame unit of each sequence's config.json (song frames)
