@@ -18,10 +18,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])   # the packages, not this folder's same-named scripts
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
 
 from generator import DanceGenerator, load_music, music_features  # noqa: E402
-from generator.contract.errors import atomic_path  # noqa: E402
+from generator.contract.files import atomic_path  # noqa: E402
 from generator.contract.skeleton import J  # noqa: E402
 from renderer.labelmap import draw_skeleton  # noqa: E402
 from train.synthetic.choreography import choreograph  # noqa: E402

@@ -15,11 +15,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-# Run as a script, this folder is first on sys.path and its generator.py / renderer.py would
-# hide the packages of the same names.
-sys.path[0] = str(Path(__file__).resolve().parents[1])
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
 
-from generator.contract.errors import atomic_path
+from generator.contract.files import atomic_path
 from renderer import Pipeline
 
 

@@ -18,9 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-# Run as a script, this folder is first on sys.path and its generator.py / renderer.py would
-# shadow the packages of the same names.
-sys.path[0] = str(Path(__file__).resolve().parents[1])
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
 
 SHARED_MUSIC = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "music"
 

@@ -28,8 +28,8 @@ WINDOW = 120     # frames of a style-statistics window (4 s)
 def motion_statistics(kp: np.ndarray) -> np.ndarray:
     """(N, F) statistics of 4 s windows of a dance: per-joint speed and acceleration
     histograms (log bins) plus mean and spread of positions about the hip."""
-    from train.metrics import normalised_keypoints
-    x = normalised_keypoints(kp)
+    from train.metrics import normalized_keypoints
+    x = normalized_keypoints(kp)
     rows = []
     for s in range(0, len(x) - WINDOW + 1, WINDOW // 2):
         w = x[s:s + WINDOW]
@@ -302,8 +302,8 @@ def main() -> None:
 
 
 def normed(kp: np.ndarray) -> np.ndarray:
-    from train.metrics import normalised_keypoints
-    return normalised_keypoints(kp)
+    from train.metrics import normalized_keypoints
+    return normalized_keypoints(kp)
 
 
 if __name__ == "__main__":

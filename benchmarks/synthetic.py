@@ -13,9 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-# Run as a script, this folder comes first on sys.path and its generator.py would shadow
-# the generator package: look in the project root instead.
-sys.path[0] = str(Path(__file__).resolve().parents[1])
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
 
 from generator.music import music_features  # noqa: E402
 from train.synthetic.choreography import choreograph  # noqa: E402

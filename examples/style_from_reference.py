@@ -10,7 +10,7 @@ import numpy as np
 
 from generator import PoseSequence
 from renderer import Pipeline
-from renderer.app.pipeline import resolve_style
+from renderer.app.pipeline import style_from_file
 
 
 def main(argv=None):
@@ -23,7 +23,7 @@ def main(argv=None):
     song = args.song or resources.files("renderer") / "assets" / "demo_song.ogg"
 
     pipe = Pipeline.from_pretrained()
-    reference = resolve_style(args.reference)        # PoseSequence from .npz or from video
+    reference = style_from_file(args.reference)        # PoseSequence from .npz or from video
     assert isinstance(reference, PoseSequence)
     result = pipe(song, style=reference, seed=args.seed)
     result.save(args.output)

@@ -1,7 +1,7 @@
 """The paper's music-to-dance model (sections 4.1-4.3): a transformer music encoder, an
 initial-pose VAE, a style embedding producer (2-D convs + GRU over motion differences,
 attention over a learnable style memory) and a Bi-LSTM dance decoder, with the losses of
-Eq. 1-6. Poses are body-centred normalised units (``generator.contract.skeleton.normalize``),
+Eq. 1-6. Poses are body-centred normalized units (``generator.contract.skeleton.normalize``),
 flattened to 42 numbers a frame (x0, y0, x1, y1, ...)."""
 from __future__ import annotations
 

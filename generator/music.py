@@ -1,4 +1,4 @@
-"""Music in: decoding, loudness normalisation and the (T, 36) per-video-frame features.
+"""Music in: decoding, loudness normalization and the (T, 36) per-video-frame features.
 
 Frame t covers [t/fps, (t+1)/fps). Every analysis (librosa's algorithms, reimplemented in
 ``generator.spectral`` and ``generator.beats`` so that nothing compiles at run time) runs
@@ -20,7 +20,7 @@ from generator import spectral
 from generator.contract.constants import BEAT, CHROMA, FPS, HOP_LENGTH, MFCC, MIN_SECONDS, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
 from generator.contract.errors import InputError, quiet_native_stderr
 
-TARGET_RMS = 0.1          # loudness normalisation target (about -20 dBFS), as the paper's ffmpeg step
+TARGET_RMS = 0.1          # loudness normalization target (about -20 dBFS), as the paper's ffmpeg step
 SILENCE_RMS = 1e-4        # quieter than this over the whole song is "silent"
 CHUNK_SECONDS = 60.0      # analysis chunk; context on each side keeps chunk seams exact
 CONTEXT_SECONDS = 3.0
@@ -36,10 +36,10 @@ N_MELS = 128
 
 @dataclass
 class Music:
-    samples: np.ndarray        # mono float32 at ``sample_rate``, loudness-normalised
+    samples: np.ndarray        # mono float32 at ``sample_rate``, loudness-normalized
     sample_rate: int = SAMPLE_RATE
     source: str = "<array>"
-    gain: float = 1.0          # factor applied by the loudness normalisation
+    gain: float = 1.0          # factor applied by the loudness normalization
     channels: int = 1          # of the decoded file (at most 2): the video's sound track keeps them
     source_rate: int = SAMPLE_RATE   # the file's own sample rate
     notes: tuple = ()          # what the decoder had to say (a truncated file), one line each
@@ -237,7 +237,7 @@ def _decode_mono(source: AudioSource) -> np.ndarray:
 
 def load_music(path: str | os.PathLike, min_seconds: float = MIN_SECONDS) -> Music:
     """Decode any common audio (wav, flac, ogg, mp3, m4a/aac, or a video's sound track) to
-    mono ``SAMPLE_RATE`` float32, RMS-normalised. Raises ``InputError`` for unreadable,
+    mono ``SAMPLE_RATE`` float32, RMS-normalized. Raises ``InputError`` for unreadable,
     empty, NaN, silent or too-short audio. A file shorter than its header declares (cut
     off) is decoded as far as it goes and says so in ``Music.notes`` and on the
     ``dance2video`` logger; nothing is ever repeated to fill the gap."""
@@ -251,7 +251,7 @@ def load_music(path: str | os.PathLike, min_seconds: float = MIN_SECONDS) -> Mus
     stamp = _stamp(path)
     with open_audio(path) as source:
         y = _decode_mono(source)
-    music = _normalised(y, source=str(path), min_seconds=min_seconds)
+    music = _normalized(y, source=str(path), min_seconds=min_seconds)
     music.channels, music.source_rate = source.channels, source.rate
     music.notes, music.stamp = tuple(source.notes), stamp
     return music
@@ -274,7 +274,7 @@ def music_from_array(samples: np.ndarray, sample_rate: int, source: str = "<arra
         import soxr
         y = soxr.resample(np.asarray(y, np.float32), sample_rate, SAMPLE_RATE)
     y = np.array(y, np.float32, copy=not (y is not samples and y.dtype == np.float32))
-    return _normalised(y, source, min_seconds)
+    return _normalized(y, source, min_seconds)
 
 
 _CHECK_BLOCK = 1 << 20  # samples per block of the finiteness and loudness scans
@@ -284,8 +284,8 @@ def _all_finite(y: np.ndarray) -> bool:
     return all(np.isfinite(y[i:i + _CHECK_BLOCK]).all() for i in range(0, len(y), _CHECK_BLOCK))
 
 
-def _normalised(y: np.ndarray, source: str, min_seconds: float) -> Music:
-    """Check mono float32 samples at SAMPLE_RATE (owned: scaled in place) and RMS-normalise."""
+def _normalized(y: np.ndarray, source: str, min_seconds: float) -> Music:
+    """Check mono float32 samples at SAMPLE_RATE (owned: scaled in place) and RMS-normalize."""
     if y.size == 0:
         raise InputError(source, "audio holds no samples")
     if not _all_finite(y):
@@ -445,7 +445,7 @@ class FeatureStats:
 
 
 def save_features(path: str | os.PathLike, features: np.ndarray, music: Music, fps: float = FPS) -> None:
-    from generator.contract.errors import atomic_path
+    from generator.contract.files import atomic_path
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez_compressed(tmp, features=features.astype(np.float32), fps=np.float64(fps),
                             sample_rate=np.int64(SAMPLE_RATE), hop_length=np.int64(HOP_LENGTH),

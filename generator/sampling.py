@@ -19,7 +19,7 @@ from generator.model import DanceModel, GeneratorConfig, bone_directions, bone_l
 from generator.music import FeatureStats, Music, music_features
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, N_JOINTS
-from generator.style import resolve_style
+from generator.style import style_embedding
 from generator.contract.config_check import build_checked
 from generator.contract.weights import load_into, load_weights, save_weights
 
@@ -87,7 +87,7 @@ class DanceGenerator:
         return self._resolve(style)[0]
 
     def _resolve(self, style):
-        return resolve_style(style, self.style_names, self.style_means, self.model.style_producer,
+        return style_embedding(style, self.style_names, self.style_means, self.model.style_producer,
                              self.cfg.window, self.cfg.fps)
 
     # --- poses <-> pixels -----------------------------------------------------------

@@ -61,7 +61,7 @@ def _mel_to_hz(m):
 
 def mel_filterbank(sr: float, n_fft: int, n_mels: int = 128, fmin: float = 0.0,
                    fmax: float | None = None) -> np.ndarray:
-    """Slaney-normalised triangular mel filters (n_mels, n_fft//2 + 1) float32."""
+    """Slaney-normalized triangular mel filters (n_mels, n_fft//2 + 1) float32."""
     fmax = sr / 2 if fmax is None else fmax
     fft_freqs = np.fft.rfftfreq(n_fft, 1.0 / sr)
     mel_f = _mel_to_hz(np.linspace(_hz_to_mel(fmin), _hz_to_mel(fmax), n_mels + 2))
@@ -184,7 +184,7 @@ def chroma_from_cqt(C: np.ndarray, bins_per_octave: int = 12) -> np.ndarray:
 def yin(y: np.ndarray, fmin: float, fmax: float, sr: float, frame_length: int, hop: int,
         trough_threshold: float = 0.1) -> np.ndarray:
     """Fundamental frequency (Hz) per centred frame, ``librosa.yin`` (0.11): cumulative
-    mean normalised difference, first trough under the threshold (else the global
+    mean normalized difference, first trough under the threshold (else the global
     minimum), refined by parabolic interpolation."""
     frames = frame_view(y, frame_length, hop, frame_length // 2)   # float32, as librosa
     min_period = int(np.floor(sr / fmax))

@@ -59,7 +59,7 @@ def normalized_clip(poses: PoseSequence, fps: float) -> np.ndarray:
 
 @torch.inference_mode()
 def reference_embedding(producer, clip: np.ndarray, window: int) -> np.ndarray:
-    """Mean c_s over up to 16 evenly spread windows of a (T, 42) normalised clip."""
+    """Mean c_s over up to 16 evenly spread windows of a (T, 42) normalized clip."""
     T = len(clip)
     if T < 4:
         raise InputError(None, f"reference clip is too short for a style ({T} frames; need at least 4)")
@@ -71,7 +71,7 @@ def reference_embedding(producer, clip: np.ndarray, window: int) -> np.ndarray:
     return c_s.mean(0).numpy()
 
 
-def resolve_style(style, names: list[str], means: np.ndarray, producer, window: int,
+def style_embedding(style, names: list[str], means: np.ndarray, producer, window: int,
                   fps: float) -> tuple[np.ndarray, str]:
     """Return (c_s (d,), a short label) for any of the four style forms."""
     if isinstance(style, PoseSequence):

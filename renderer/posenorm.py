@@ -1,4 +1,4 @@
-"""Global pose normalisation (Everybody Dance Now, Chan et al. 2019, sec. 3.3).
+"""Global pose normalization (Everybody Dance Now, Chan et al. 2019, sec. 3.3).
 
 A source dancer's poses are moved into the target dancer's frame: each frame gets a scale
 and a vertical translation interpolated, by where the source's ankles stand between her
@@ -55,7 +55,7 @@ class PoseStats:
         ground, height, feet_x = ground_and_height(seq)
         ok = np.isfinite(ground) & (height > 0)
         if not ok.any():
-            raise ValueError("cannot normalise poses: no frame shows both feet and head")
+            raise ValueError("cannot normalize poses: no frame shows both feet and head")
         g, h = ground[ok], height[ok]
         far, near = np.percentile(g, NEAR_FAR_PERCENTILE), np.percentile(g, 100 - NEAR_FAR_PERCENTILE)
         band = max(BAND * (near - far), 0.01 * seq.size[1])
@@ -108,7 +108,7 @@ class PoseNormalizer:
         # Frames without feet or head borrow the nearest valid frame's ground (held, not guessed).
         ok = np.isfinite(ground)
         if not ok.any():
-            raise ValueError("cannot normalise poses: no frame shows both feet and head")
+            raise ValueError("cannot normalize poses: no frame shows both feet and head")
         idx = np.arange(len(seq))
         ground = np.interp(idx, idx[ok], ground[ok])
         feet_x = np.interp(idx, idx[ok], feet_x[ok])

@@ -182,7 +182,7 @@ class Renderer:
 
     # --- poses ----------------------------------------------------------------------------
     def normalize_poses(self, poses: PoseSequence) -> PoseSequence:
-        """Map any poses into this dancer's frame (EDN global normalisation): her image size,
+        """Map any poses into this dancer's frame (EDN global normalization): her image size,
         ankle lines and height. Without stored dancer stats, poses are only rescaled."""
         if self.target_stats is None:
             return rescale(poses, (self.size, self.size))

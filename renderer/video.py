@@ -10,7 +10,9 @@ from typing import Iterator
 
 import numpy as np
 
-from generator.contract.errors import InputError, atomic_path
+from generator.contract.errors import InputError
+
+from generator.contract.files import atomic_path
 from generator.music import Music
 
 AUDIO_RATE = 44100         # the sound track's rate where the song's own is not an AAC rate

@@ -36,8 +36,8 @@ def songs():
 
 
 def _normed(kp):
-    from train.metrics import normalised_keypoints
-    return normalised_keypoints(kp)
+    from train.metrics import normalized_keypoints
+    return normalized_keypoints(kp)
 
 
 # --- the checks ------------------------------------------------------------------------

@@ -63,7 +63,7 @@ def test_half_beat_shift_gives_analytic_score(sigma):
     assert metrics.beat_hit_rate(music, dance, tolerance=0.1) == (0, len(music))
 
 
-def test_pixels_and_normalised_units_agree_and_stillness_has_no_beats():
+def test_pixels_and_normalized_units_agree_and_stillness_has_no_beats():
     seq = swaying_dance(6 * FPS)
     normed, _, _ = seq.normalized()
     np.testing.assert_allclose(metrics.dance_beats(seq), metrics.dance_beats(normed))
@@ -130,7 +130,7 @@ def test_kinetic_features_of_circular_motion():
     kp[..., 0] += (r * np.cos(w * t))[:, None]
     kp[..., 1] += (r * np.sin(w * t))[:, None]
     k = metrics.kinetic_features_2d(kp[:, :, :], fps=FPS).reshape(N_JOINTS, 3)
-    # input is already in body heights, so the normalisation keeps the units
+    # input is already in body heights, so the normalization keeps the units
     # (central differences see sin(w dt)/(w dt) of the true speed, and its square for |a|)
     f = np.sin(w / FPS) / (w / FPS)
     np.testing.assert_allclose(k[:, 0], 0.5 * (w * r * f) ** 2 / 2, rtol=0.01)

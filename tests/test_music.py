@@ -80,7 +80,7 @@ def test_pure_tone_pitch_and_chroma(freq, midi, pitch_class):
     assert np.median(inner[:, PITCH]) * 127 == pytest.approx(midi, abs=0.1)
     assert np.mean(np.argmax(inner[:, CHROMA], axis=1) == pitch_class) > 0.95
     assert np.allclose(inner[:, CHROMA].max(axis=1), 1.0)      # each frame scaled to max 1
-    assert np.allclose(inner[:, RMS], 0.1, rtol=0.02)          # RMS-normalised to 0.1
+    assert np.allclose(inner[:, RMS], 0.1, rtol=0.02)          # RMS-normalized to 0.1
 
 
 def test_louder_copy_gives_same_features():

@@ -106,9 +106,9 @@ def test_the_discriminator_learns_to_tell_a_frozen_dance(one_thread):
     real ones higher; a planted fault (no training) leaves it unable to."""
     from train.motion_gan import MotionDiscriminator, discriminator_loss
     from train.windows import make_toy_clips
-    from train.metrics import normalised_keypoints
+    from train.metrics import normalized_keypoints
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=1)
-    real = torch.tensor(np.stack([normalised_keypoints(c.poses)[:60].reshape(60, -1) for c in clips]), dtype=torch.float32)
+    real = torch.tensor(np.stack([normalized_keypoints(c.poses)[:60].reshape(60, -1) for c in clips]), dtype=torch.float32)
     frozen = real[:, :1].expand_as(real).clone()
     music = torch.tensor(np.stack([c.features[:60] for c in clips]))
     style = torch.zeros(len(clips), dtype=torch.long)

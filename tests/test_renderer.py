@@ -1,4 +1,4 @@
-"""Renderer networks, pose normalisation, weights loading and inference paths."""
+"""Renderer networks, pose normalization, weights loading and inference paths."""
 from __future__ import annotations
 
 import sys
@@ -83,7 +83,7 @@ def test_mac_count_matches_hand_count():
     assert macs == hand
 
 
-# --- pose normalisation ---------------------------------------------------------------------
+# --- pose normalization ---------------------------------------------------------------------
 
 def _standing(n, height, feet_ys, centre_x, size=256):
     kp = np.stack([standing_pose(height, y, centre_x) for y in np.resize(feet_ys, n)])

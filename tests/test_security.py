@@ -22,7 +22,8 @@ import soundfile as sf
 import torch
 
 from generator.contract.constants import SAMPLE_RATE
-from generator.contract.errors import InputError, atomic_path
+from generator.contract.errors import InputError
+from generator.contract.files import atomic_path
 from generator.contract.poses import PoseSequence
 from generator.contract.weights import load_weights, read_metadata, save_weights
 from renderer.app.cli import main
@@ -168,7 +169,7 @@ def test_npz_member_count_and_total_are_bounded(tmp_path):
 _WRITER = """
 import sys, time
 from pathlib import Path
-from generator.contract.errors import atomic_path
+from generator.contract.files import atomic_path
 with atomic_path(Path(sys.argv[1])) as tmp:
     tmp.write_bytes(b"partial")
     print(tmp, flush=True)

@@ -36,7 +36,7 @@ def test_power_spectrogram_peak_and_parseval():
 def test_mel_filters_have_unit_area():
     fb = spectral.mel_filterbank(SR, 2048, 128)
     assert fb.shape == (128, 1025) and (fb >= 0).all()
-    area = fb.sum(axis=1) * SR / 2048          # Slaney normalisation: each triangle has area 1 (Hz)
+    area = fb.sum(axis=1) * SR / 2048          # Slaney normalization: each triangle has area 1 (Hz)
     assert np.allclose(area[5:-5], 1.0, rtol=0.05)
     centres = np.argmax(fb, axis=1)
     assert np.all(np.diff(centres) >= 0)

@@ -11,7 +11,7 @@ dance's kinetic beats with the music and judges the estimate without fooling its
   impulses, or the negative 3D joint speed (dance beats are speed minima). Both on a
   ``GRID_HZ`` = 90 Hz grid (hop ``HOP_LENGTH / 3``: 11.1 ms offset steps).
 * **Search.** For each candidate frame rate (a log grid around the loader's rate, then a
-  fine grid around the best) the normalised cross-correlation over every offset from
+  fine grid around the best) the normalized cross-correlation over every offset from
   ``min_offset`` to the end of the song (one FFT); the best (fps, offset) wins. Confidence =
   the correlation peak over the highest value at least half a beat away (1 = ambiguous).
 * **Judging** (``judge_sequence``): BAS over music beats (sigma 0.1 s) at the estimate, at the
@@ -77,7 +77,7 @@ class SyncEstimate:
     style: str
     offset_s: float          # song time of skeleton frame 0
     fps: float               # skeleton frame rate
-    score: float             # normalised cross-correlation at the estimate
+    score: float             # normalized cross-correlation at the estimate
     confidence: float        # peak / highest value >= half a beat away (1 = ambiguous)
     base_fps: float          # the loader's rate (ballroom_index)
     config_offset_s: float   # config start_position / 25

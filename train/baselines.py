@@ -20,8 +20,6 @@ initial pose to (T, 21, 2) body-centred poses (``generator.contract.skeleton.nor
 """
 from __future__ import annotations
 
-import importlib
-import importlib.util
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -29,10 +27,11 @@ import torch
 from torch import nn
 
 from generator.contract.constants import BEAT, N_FEATURES
-from train.metrics import normalised_keypoints
+from train.metrics import normalized_keypoints
 from generator.music import FeatureStats
 from generator.contract.skeleton import N_JOINTS
 from generator.contract.weights import load_into, load_weights, save_weights
+from train.synthetic.choreography import choreograph
 
 POSE = 2 * N_JOINTS
 
@@ -43,11 +42,11 @@ class Pair:
     song: str
     style: str
     features: np.ndarray     # (T, 36)
-    keypoints: np.ndarray    # (T, 21, 2) normalised
+    keypoints: np.ndarray    # (T, 21, 2) normalized
 
 
 def make_pair(song: str, style: str, features: np.ndarray, dance) -> Pair:
-    kp = normalised_keypoints(dance)
+    kp = normalized_keypoints(dance)
     n = min(len(kp), len(features))
     return Pair(song, style, np.asarray(features[:n], np.float32), kp[:n].astype(np.float32))
 
@@ -294,16 +293,10 @@ class MelodyNet:
 
 class RuleBaseline:
     name = "Rule-based"
-    MODULE = "train.synthetic.choreography"
 
     def __init__(self, styles: list[str]):
         self.styles = list(styles)
-        self._choreograph = importlib.import_module(self.MODULE).choreograph
-
-    @classmethod
-    def available(cls) -> bool:
-        return importlib.util.find_spec(cls.MODULE) is not None
 
     def generate(self, features: np.ndarray, style: str, seed: int = 0, init_pose=None) -> np.ndarray:
-        seq = self._choreograph(features, style, seed)
-        return normalised_keypoints(seq)[: len(features)]
+        seq = choreograph(features, style, seed)
+        return normalized_keypoints(seq)[: len(features)]

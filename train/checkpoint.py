@@ -41,7 +41,9 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-from generator.contract.errors import InputError, atomic_path
+from generator.contract.errors import InputError
+
+from generator.contract.files import atomic_path
 from train.runlog import CsvLog, StopFlag
 
 __all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "prepare_run_dir", "CsvLog", "StopFlag",

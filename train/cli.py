@@ -2,14 +2,15 @@
 from __future__ import annotations
 
 from generator.contract import cli as cliutil
+from train.commands import synth, corpus, generator, prepare, renderer, evaluate
 
 COMMANDS = {
-    "synth": "train.commands.synth",
-    "corpus": "train.commands.corpus",
-    "generator": "train.commands.generator",
-    "prepare": "train.commands.prepare",
-    "renderer": "train.commands.renderer",
-    "evaluate": "train.commands.evaluate",
+    "synth": synth,
+    "corpus": corpus,
+    "generator": generator,
+    "prepare": prepare,
+    "renderer": renderer,
+    "evaluate": evaluate,
 }
 
 

@@ -374,11 +374,3 @@ def load_openpose_folder(root: str | os.PathLike, default_style: str = "unknown"
     if not clips:
         raise InputError(root, "no <clip>/ folder with OpenPose JSON frames and audio found")
     return clips
-
-
-def __getattr__(name: str):
-    """``train.datasets.ClipWindows`` etc. live in ``train.windows`` (one idea a file)."""
-    if name in ("Augment", "ClipWindows", "make_toy_clips", "mirror_normalized", "warp_window"):
-        from train import windows
-        return getattr(windows, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

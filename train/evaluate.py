@@ -107,7 +107,7 @@ class Wrapped:
 class GeneratorMethod(Wrapped):
     def dance(self, pair: Pair, seed: int = 0) -> np.ndarray:
         seq = self.model.generate(pair.features, style=pair.style, seed=seed)
-        return metrics.normalised_keypoints(seq)
+        return metrics.normalized_keypoints(seq)
 
 
 def load_generator(path: str, name: str, styles: list[str], log=print) -> GeneratorMethod | None:
@@ -148,9 +148,6 @@ def train_baselines(data: EvalData, cfg: EvalConfig, log=print, store: str | Non
         elif b == "melodynet":
             methods.append(Wrapped("MelodyNet", _fit_or_load(MelodyNet, data, budget, store, log), data.styles))
         elif b == "rule":
-            if not RuleBaseline.available():
-                log("rule-based choreographer not installed; row left out")
-                continue
             from train.synthetic.choreography import STYLES
             if set(data.styles) - set(STYLES):
                 log(f"rule-based choreographer knows only {list(STYLES)}; row left out on {data.name}")

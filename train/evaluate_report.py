@@ -11,7 +11,7 @@ import numpy as np
 
 from train import metrics
 from generator.contract.constants import FPS
-from generator.contract.errors import atomic_path
+from generator.contract.files import atomic_path
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J
 from renderer.labelmap import draw_skeleton

@@ -2,7 +2,7 @@
 
 Conventions shared by every function here:
 
-* Poses are a ``PoseSequence`` or a (T, 21, 2) array, in pixels or already normalised; they
+* Poses are a ``PoseSequence`` or a (T, 21, 2) array, in pixels or already normalized; they
   are always brought to body-centred units first (``skeleton.normalize``: height 1, mid hip
   at 0), so a metric does not depend on image size.
 * Pose frame t is shown while music-feature frame t plays, i.e. during [t/fps, (t+1)/fps);
@@ -26,7 +26,7 @@ from generator.contract.skeleton import N_JOINTS, normalize
 
 # --- poses -----------------------------------------------------------------------------
 
-def normalised_keypoints(poses: PoseSequence | np.ndarray, confidence: np.ndarray | None = None) -> np.ndarray:
+def normalized_keypoints(poses: PoseSequence | np.ndarray, confidence: np.ndarray | None = None) -> np.ndarray:
     """(T, 21, 2) float64 body-centred keypoints; missing joints are filled from the
     previous frame (or the next) so a dropout does not count as motion."""
     if isinstance(poses, PoseSequence):
@@ -55,7 +55,7 @@ def normalised_keypoints(poses: PoseSequence | np.ndarray, confidence: np.ndarra
 
 def motion_speed(poses, fps: float = FPS, smooth_frames: float = 1.0) -> np.ndarray:
     """(T,) motion magnitude: mean joint speed in body heights per second (see module doc)."""
-    kp = normalised_keypoints(poses)
+    kp = normalized_keypoints(poses)
     if len(kp) < 2:
         return np.zeros(len(kp))
     vel = np.gradient(kp, axis=0) * fps            # central differences, one-sided at the ends
@@ -229,7 +229,7 @@ def kinetic_features_2d(poses, fps: float = FPS) -> np.ndarray:
     to 2D: per joint, the mean horizontal kinetic energy 0.5 mean(vx^2), the mean vertical
     kinetic energy 0.5 mean(vy^2) (unit mass, body heights per second) and the energy
     expenditure mean |a| (acceleration magnitude, heights/s^2), joint-major."""
-    kp = normalised_keypoints(poses)
+    kp = normalized_keypoints(poses)
     if len(kp) < 3:
         raise ValueError("kinetic features need at least 3 frames")
     v = np.gradient(kp, axis=0) * fps
@@ -240,7 +240,7 @@ def kinetic_features_2d(poses, fps: float = FPS) -> np.ndarray:
     return np.stack([kx, ky, ee], axis=1).reshape(-1)
 
 
-def normalise_by(reference: np.ndarray, *others: np.ndarray) -> list[np.ndarray]:
+def normalize_by(reference: np.ndarray, *others: np.ndarray) -> list[np.ndarray]:
     """Standardise every set with the reference set's mean and std (Bailando's FID_k step)."""
     ref = np.asarray(reference, np.float64)
     mu, sd = ref.mean(0), ref.std(0) + 1e-10
@@ -249,7 +249,7 @@ def normalise_by(reference: np.ndarray, *others: np.ndarray) -> list[np.ndarray]
 
 def fid_k(real_features: np.ndarray, generated_features: np.ndarray) -> float:
     """FID_k: Fréchet distance between kinetic-feature sets, both standardised by the real set."""
-    r, g = normalise_by(real_features, generated_features)
+    r, g = normalize_by(real_features, generated_features)
     return frechet_distance(r, g)
 
 
@@ -264,7 +264,7 @@ def mean_pairwise_distance(x: np.ndarray) -> float:
 
 def diversity_k(real_features: np.ndarray, generated_features: np.ndarray) -> float:
     """Div_k of the generated kinetic features, standardised by the real set's statistics."""
-    _, g = normalise_by(real_features, generated_features)
+    _, g = normalize_by(real_features, generated_features)
     return mean_pairwise_distance(g)
 
 
@@ -312,7 +312,7 @@ def whole_body_motion(poses, fps: float = FPS) -> dict:
     - ``bone_cv_median`` / ``bone_cv_worst``: bone-length CV over limbs (0 = rigid).
     """
     from generator.contract.skeleton import J
-    kp = normalised_keypoints(poses)
+    kp = normalized_keypoints(poses)
     hip = kp[:, J["mid_hip"]]
     lo, hi = np.percentile(hip, [5, 95], axis=0) if len(hip) else (np.zeros(2), np.zeros(2))
     vel = np.linalg.norm(np.gradient(kp, axis=0), axis=-1) * fps if len(kp) >= 2 else np.zeros(kp.shape[:2])

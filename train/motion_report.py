@@ -107,13 +107,13 @@ def motion_plot(path, features: np.ndarray, kp: np.ndarray, rule_kp: np.ndarray,
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from train.metrics import normalised_keypoints
+    from train.metrics import normalized_keypoints
     from generator.contract.skeleton import J
     n = int(seconds * fps)
     t = np.arange(n) / fps
     fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
     for ax, (name, poses) in zip(axes, (("generated", kp), ("rule choreographer", rule_kp))):
-        x = normalised_keypoints(poses[:n])
+        x = normalized_keypoints(poses[:n])
         v = np.linalg.norm(np.gradient(x, axis=0), axis=-1) * fps
         ax.plot(t, v[:, J["mid_hip"]], label="mid hip")
         ax.plot(t, v[:, [J["r_wrist"], J["l_wrist"]]].mean(-1), label="wrists", alpha=0.8)

@@ -110,7 +110,7 @@ def labelled_rows(rows: list[tuple[str, list[np.ndarray]]], label_width: int = 1
 
 
 def save_png(path: str | os.PathLike, rgb: np.ndarray) -> None:
-    from generator.contract.errors import atomic_path
+    from generator.contract.files import atomic_path
     with atomic_path(path, suffix=".png") as tmp:
         if not cv2.imwrite(str(tmp), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):
             raise OSError(f"could not write {path}")

@@ -21,7 +21,9 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from tqdm import tqdm
 
-from generator.contract.errors import InputError, atomic_path
+from generator.contract.errors import InputError
+
+from generator.contract.files import atomic_path
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import body_scale
 from renderer.video import read_video, video_info

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from generator.contract.constants import FPS
-from generator.contract.errors import InputError, atomic_path
+from generator.contract.errors import InputError
+from generator.contract.files import atomic_path
 from generator.music import load_music, music_features, save_features, tempo_and_beats
 from train.synthetic.choreography import choreograph
 from train.synthetic.moves import STYLES

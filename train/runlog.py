@@ -12,7 +12,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from generator.contract.errors import InputError, atomic_path
+from generator.contract.errors import InputError
+
+from generator.contract.files import atomic_path
 
 
 class CsvLog:

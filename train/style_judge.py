@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from generator.contract.constants import FPS
-from train.metrics import normalised_keypoints
+from train.metrics import normalized_keypoints
 from generator.contract.skeleton import J, N_JOINTS
 from generator.contract.weights import load_into, load_weights, save_weights
 
@@ -41,7 +41,7 @@ def motion_windows(poses, window: int, hop: int, fps: float = FPS) -> np.ndarray
     velocities (heights/s), channels first. A dance shorter than a window is edge-padded."""
     if hasattr(poses, "fps") and abs(poses.fps - fps) > 1e-6:
         poses = poses.resample(fps)
-    kp = normalised_keypoints(poses)
+    kp = normalized_keypoints(poses)
     if len(kp) < window:
         kp = np.concatenate([kp, kp[-1:].repeat(window - len(kp), 0)])
     starts = list(range(0, len(kp) - window + 1, hop)) or [0]

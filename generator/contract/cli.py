@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
+from types import ModuleType
 
 from generator.contract.errors import InputError
 
@@ -33,11 +33,10 @@ def run_main(parser: argparse.ArgumentParser, argv=None) -> int:
     return EXIT_BAD_INPUT
 
 
-def add_module_commands(subparsers, commands: dict[str, str]) -> None:
+def add_module_commands(subparsers, commands: dict[str, ModuleType]) -> None:
     """Each subcommand lives in its own module with ``add_arguments(p)`` and ``run(args)``
-    and a one-line docstring used as its help."""
-    for name, module_name in commands.items():
-        module = importlib.import_module(module_name)
+    and a one-line docstring used as its help (the modules import their heavy parts lazily)."""
+    for name, module in commands.items():
         doc = (module.__doc__ or "").strip()
         p = subparsers.add_parser(name, help=doc.splitlines()[0] if doc else None, description=doc,
                                   formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -45,7 +44,7 @@ def add_module_commands(subparsers, commands: dict[str, str]) -> None:
         p.set_defaults(func=module.run)
 
 
-def build_parser(prog: str, description: str, commands: dict[str, str]) -> argparse.ArgumentParser:
+def build_parser(prog: str, description: str, commands: dict[str, ModuleType]) -> argparse.ArgumentParser:
     """A command with one subcommand per module of ``commands``."""
     parser = argparse.ArgumentParser(prog=prog, description=description)
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from generator.contract import skeleton
-from generator.contract.errors import InputError, atomic_path
+from generator.contract.errors import InputError
+from generator.contract.files import atomic_path
 from generator.contract.skeleton import JOINTS, N_JOINTS
 
 MAX_FRAMES = 10 * 60 * 60 * 120  # ten hours at 120 fps: a bound against hostile headers
@@ -248,7 +249,7 @@ class PoseSequence:
         return self.replace(kp, cf)
 
     def smooth(self, sigma_frames: float = 1.0) -> "PoseSequence":
-        """Gaussian smoothing in time that ignores missing joints (normalised convolution)."""
+        """Gaussian smoothing in time that ignores missing joints (normalized convolution)."""
         from scipy.ndimage import gaussian_filter1d
         if sigma_frames <= 0:
             return self.replace()

@@ -177,7 +177,7 @@ def from_mediapipe33(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return kp, cf
 
 
-# --- body-centred normalisation ------------------------------------------------------
+# --- body-centred normalization ------------------------------------------------------
 
 TORSO_TO_HEIGHT = 3.3  # standing height is about 3.3 neck-to-mid-hip lengths
 
@@ -208,7 +208,7 @@ def normalize(kp: np.ndarray, cf: np.ndarray, centre: np.ndarray | None = None,
     """Pixels -> body-centred units (height 1, mid hip at 0, y down). Missing joints stay 0.
 
     One centre and scale for the whole sequence, so travel and size changes survive.
-    Returns (normalised keypoints, centre, scale) for ``denormalize``.
+    Returns (normalized keypoints, centre, scale) for ``denormalize``.
     """
     centre = body_centre(kp, cf) if centre is None else np.asarray(centre, np.float32)
     scale = body_scale(kp, cf) if scale is None else float(scale)

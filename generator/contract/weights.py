@@ -17,7 +17,8 @@ from safetensors.torch import save_file
 
 from generator.contract.config_check import check_config
 from generator.contract.constants import N_FEATURES
-from generator.contract.errors import InputError, atomic_path
+from generator.contract.errors import InputError
+from generator.contract.files import atomic_path
 
 FORMAT = "dance2video"
 FORMAT_VERSION = 1

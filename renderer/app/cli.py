@@ -2,15 +2,16 @@
 from __future__ import annotations
 
 from generator.contract import cli as cliutil
+from renderer.app.commands import make, demo, generate, render, features, styles, serve
 
 COMMANDS = {
-    "make": "renderer.app.commands.make",
-    "demo": "renderer.app.commands.demo",
-    "generate": "renderer.app.commands.generate",
-    "render": "renderer.app.commands.render",
-    "features": "renderer.app.commands.features",
-    "styles": "renderer.app.commands.styles",
-    "serve": "renderer.app.commands.serve",
+    "make": make,
+    "demo": demo,
+    "generate": generate,
+    "render": render,
+    "features": features,
+    "styles": styles,
+    "serve": serve,
 }
 
 

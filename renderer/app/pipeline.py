@@ -142,7 +142,7 @@ class Pipeline:
         features = music_features(music)
         timings.add("features", time.perf_counter() - t0)
         t0 = time.perf_counter()
-        style = resolve_style(style)
+        style = style_from_file(style)
         poses = self.generator.generate(features, style=style, seed=seed,
                                        size=(self.renderer.size, self.renderer.size), fps=FPS)
         if abs(fps - FPS) > 1e-6:
@@ -182,7 +182,7 @@ class Pipeline:
                            preview, timings or Timings(), self._room(room, preview))
 
 
-def resolve_style(style):
+def style_from_file(style):
     """A style argument as the generator takes it: names and mixes pass through; a path to a
     reference .npz becomes a PoseSequence, a reference video its extracted poses."""
     if isinstance(style, (str, os.PathLike)):

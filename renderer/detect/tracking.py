@@ -42,7 +42,7 @@ def box_height(box) -> float:
 
 
 def torso_histogram(frame: np.ndarray, person: Person, min_conf: float = 0.2) -> np.ndarray | None:
-    """Normalised HSV histogram of the torso quadrilateral (shoulders to hips)."""
+    """Normalized HSV histogram of the torso quadrilateral (shoulders to hips)."""
     kp, cf = person
     if (cf[TORSO] < min_conf).any():
         return None

@@ -15,7 +15,8 @@ import cv2
 import numpy as np
 
 from generator.contract.constants import FPS
-from generator.contract.errors import InputError, atomic_path
+from generator.contract.errors import InputError
+from generator.contract.files import atomic_path
 from generator.music import music_features, save_features
 from generator.contract.poses import PoseSequence
 from train.synthetic.appearance import APPEARANCES, DEFAULT_APPEARANCE, background, get_appearance

@@ -266,7 +266,7 @@ DEMO_SEED, DEMO_SECONDS = 6, 14.0     # renderer/assets/demo_song.ogg: 112.5 BPM
 def write_song(song: Song, path) -> None:
     """Write a song as WAV, FLAC or OGG Vorbis (by the file's suffix), atomically."""
     import soundfile as sf
-    from generator.contract.errors import atomic_path
+    from generator.contract.files import atomic_path
     with atomic_path(path) as tmp:
         fmt = {".ogg": ("OGG", "VORBIS"), ".flac": ("FLAC", "PCM_16")}.get(str(tmp.suffix).lower(), ("WAV", "PCM_16"))
         sf.write(str(tmp), song.samples, song.sample_rate, format=fmt[0], subtype=fmt[1])

@@ -27,7 +27,7 @@ def run(args):
     from generator.contract.errors import InputError
     from generator.music import load_music, music_features
     from generator.sampling import DanceGenerator
-    from renderer.app.pipeline import resolve_style
+    from renderer.app.pipeline import style_from_file
     if not 16 <= args.size <= 2048:
         raise InputError(None, f"--size must be between 16 and 2048, got {args.size}")
     started = time.perf_counter()
@@ -37,7 +37,7 @@ def run(args):
         common.check_output(args.preview_video, inputs=(args.music, args.output))
     music = load_music(args.music)
     gen = DanceGenerator.from_pretrained(args.generator)
-    poses = gen.generate(music_features(music), style=resolve_style(args.style), seed=args.seed,
+    poses = gen.generate(music_features(music), style=style_from_file(args.style), seed=args.seed,
                          size=(args.size, args.size))
     poses.save(args.output)
     if args.preview_video:

@@ -5,8 +5,8 @@ chooses here and why (``renderer.autotune`` measured afresh), against the best f
 and a short song (4 s) through ``Renderer.render``: the old way (one chain on all intra-op
 threads), one chain on one thread, and the measured plan, optionally beside busy loops.
 
-    python benchmarks/renderer.py [--weights W.safetensors] [--frames 60] [--threads 2]
-    python benchmarks/renderer.py --short-only --busy 1      # the short song with another job running
+    python benchmarks/renderer_speed.py [--weights W.safetensors] [--frames 60] [--threads 2]
+    python benchmarks/renderer_speed.py --short-only --busy 1      # the short song with another job running
 
 Frames are made one by one as ``Renderer.render`` makes them (each from the previous one), so
 the numbers are per-frame latency, not batch throughput. Also times a few alternative widths

@@ -1,6 +1,6 @@
 """Generator speed, memory and seams: prints a table.
 
-  python benchmarks/generator.py [--weights W.safetensors] [--features F.npz | --data SYNTH_DIR]
+  python benchmarks/generator_speed.py [--weights W.safetensors] [--features F.npz | --data SYNTH_DIR]
                                  [--minutes 10] [--threads 2]
 
 Times ``DanceGenerator.generate`` on 60 s of music features (real time factor = music

@@ -1,9 +1,9 @@
 """Coverage-guided fuzzing of every loader with atheris (libFuzzer) and a table of what it found.
 
-    python benchmarks/fuzz_loaders.py --seconds 20            # each target 20 s, in its own process
-    python benchmarks/fuzz_loaders.py --target weights --seconds 600
-    python benchmarks/fuzz_loaders.py --target pickle --seconds 60   # AIST++ pickles (train.pkl_reader)
-    python benchmarks/fuzz_loaders.py --target config --seconds 60   # renderer configs in weights files
+    python tests/fuzz_loaders.py --seconds 20            # each target 20 s, in its own process
+    python tests/fuzz_loaders.py --target weights --seconds 600
+    python tests/fuzz_loaders.py --target pickle --seconds 60   # AIST++ pickles (train.pkl_reader)
+    python tests/fuzz_loaders.py --target config --seconds 60   # renderer configs in weights files
 
 A finding is any exception other than InputError (atheris saves the input as crash-*
 under --out). Needs `pip install atheris`; the bounded CI version is tests/test_fuzz.py.
@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))   # the packages when not installed; this folder (hostile_inputs) is first already
 
 
 def _seeds(target: str, folder: Path) -> list[bytes]:
