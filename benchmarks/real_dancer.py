@@ -136,7 +136,9 @@ class Judge:
 def render_held_out(weights: Path, judge: Judge, threads: int) -> np.ndarray:
     """The held-out frames rendered in one temporal chain from their real poses, each pasted
     back over the full-frame plate at its crop box."""
-    from train.renderer import DancerFrames, generate_sequence, load_init
+    from train.renderer_training.data import DancerFrames
+    from train.renderer_training.samples import generate_sequence
+    from train.renderer_training.surgery import load_init
     torch.set_num_threads(threads)
     gen, rcfg = load_init(weights)
     gen = gen.float().eval().to(memory_format=torch.channels_last)
@@ -144,7 +146,7 @@ def render_held_out(weights: Path, judge: Judge, threads: int) -> np.ndarray:
     idx = judge.val
     labels = torch.from_numpy(data.labels(idx))
     with torch.inference_mode():
-        crops = generate_sequence(gen, labels, rcfg.generator, data.plate_batch(idx))
+        crops = generate_sequence(gen, labels, rcfg.net, data.plate_batch(idx))
     crops = ((crops + 1) * 127.5).clamp(0, 255).round().byte().permute(0, 2, 3, 1).numpy()
     if crops.shape[1] != judge.size:
         crops = np.stack([cv2.resize(c, (judge.size,) * 2, interpolation=cv2.INTER_LINEAR) for c in crops])
@@ -156,16 +158,17 @@ def render_held_out(weights: Path, judge: Judge, threads: int) -> np.ndarray:
 def train_config(args, start: str):
     from renderer.networks import DiscriminatorConfig
     from train.losses import LossConfig
-    from train.renderer import TrainConfig
+    from train.renderer_training import RendererTrainConfig
     losses = LossConfig(gan=args.gan, temporal_gan=args.gan, figure_mse_weight=args.figure_mse_weight,
                         part_weight=args.part_weight)
-    return TrainConfig(size=args.size, steps=args.steps, lr=args.lr, val_fraction=HELD_OUT, seed=0,
+    return RendererTrainConfig(size=args.size, steps=args.steps, lr=args.lr, val_fraction=HELD_OUT, seed=0,
                        budget_clock="cpu", save_every=10 ** 9, sample_every=10 ** 9, val_every=10 ** 9,
                        discriminator=DiscriminatorConfig(), losses=losses)
 
 
 def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
-    from train.renderer import WEIGHTS_NAME, load_init, train
+    from train.renderer_training import WEIGHTS_NAME, train
+    from train.renderer_training.surgery import NetChanges, load_init
     run = args.work / f"run_{start}"
     rows, done = [], 0.0
     for minutes in args.minutes:
@@ -177,8 +180,8 @@ def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
             train(folder, run, cfg, init=args.init, resume=resume, progress=False)
         else:   # the shipped architecture, random weights
             _, rcfg = load_init(args.init)
-            cfg.generator = replace(rcfg.generator)
-            train(folder, run, cfg, resume=resume, progress=False, label_mode=rcfg.label_mode)
+            cfg.net, cfg.changes = replace(rcfg.net), NetChanges(label_mode=rcfg.label_mode)
+            train(folder, run, cfg, resume=resume, progress=False)
         done += (time.process_time() - t0) / 60
         step = int(np.loadtxt(run / "log.csv", delimiter=",", skiprows=1, usecols=0, ndmin=1)[-1])
         pred = render_held_out(run / WEIGHTS_NAME, judge, args.threads)

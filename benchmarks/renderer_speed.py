@@ -28,7 +28,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from renderer.networks import GeneratorConfig, build_generator, count_macs, generator_input  # noqa: E402
+from renderer.networks import RendererNetConfig, build_net, count_macs, net_input  # noqa: E402
 from renderer.chain import SplitChain, run_chain  # noqa: E402
 from renderer.render import Renderer, cpu_has_fast_bf16  # noqa: E402
 from renderer import autotune  # noqa: E402
@@ -43,7 +43,7 @@ SWEEP = {
 }
 
 
-def time_frames(net, cfg: GeneratorConfig, size: int, frames: int, channels_last: bool, dtype,
+def time_frames(net, cfg: RendererNetConfig, size: int, frames: int, channels_last: bool, dtype,
                 mode: str = "rgb") -> tuple[float, list]:
     """Median seconds per frame of the sequential (temporal) loop; also the frames made."""
     net = net.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
@@ -53,7 +53,7 @@ def time_frames(net, cfg: GeneratorConfig, size: int, frames: int, channels_last
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
         for t in range(frames + 3):
             t0 = time.perf_counter()
-            out = net(generator_input(labels[t].contiguous(memory_format=fmt), prev, cfg)).float()
+            out = net(net_input(labels[t].contiguous(memory_format=fmt), prev, cfg)).float()
             times.append(time.perf_counter() - t0)
             prev = out
             outs.append(out)
@@ -64,7 +64,7 @@ def time_split_chain(r: Renderer, size: int, frames: int) -> tuple[float, list]:
     """Seconds per frame of ``renderer.chain`` (labels drawn beforehand, as in ``time_frames``)."""
     labels = [lab.contiguous(memory_format=torch.channels_last)
               for lab in dance_labels(frames + 3, size, r.config.label_mode)]
-    chain = SplitChain(r.generator, r.config.generator)
+    chain = SplitChain(r.net, r.config.net)
     run_chain(chain, labels.__getitem__, 3, True, torch.inference_mode).close()   # warm up
     t0 = time.perf_counter()
     outs = list(run_chain(chain, labels.__getitem__, frames + 3, True, torch.inference_mode))
@@ -98,14 +98,14 @@ def stream_table(r: Renderer, size: int, frames: int, threads: int) -> None:
         n = sum(1 for _ in r.render(seq, **kw))
         print(f"| {name} | {threads} | {n / (time.perf_counter() - t0):.1f} |", flush=True)
     # The alternative: both chains as one batch of 2 on all threads (no worker threads).
-    cfg = r.config.generator
+    cfg = r.config.net
     lab = torch.stack([r.label(seq.keypoints[t], seq.confidence[t], seq.size)[0] for t in range(2)])
     lab = lab.contiguous(memory_format=torch.channels_last)
     prev = None
     with torch.inference_mode():
         t0 = time.perf_counter()
         for _ in range(frames // 2):
-            prev = r.generator(generator_input(lab, prev, cfg))
+            prev = r.net(net_input(lab, prev, cfg))
     print(f"| two chains as one batch of 2 (network only) | {threads} | {frames / (time.perf_counter() - t0):.1f} |")
 
 
@@ -200,7 +200,7 @@ def main(argv=None) -> int:
                 proc.wait()
         return 0
     r = Renderer.from_pretrained(args.weights, device="cpu", precision="fp32")
-    cfg, net = r.config.generator, r.generator
+    cfg, net = r.config.net, r.net
     macs = count_macs(net, torch.zeros(1, cfg.input_channels, args.size, args.size))
     print(f"CPU capability {torch.backends.cpu.get_cpu_capability()}, fast bf16 (AMX/AVX512-BF16): "
           f"{cpu_has_fast_bf16()}, threads {args.threads}, torch {torch.__version__}")
@@ -239,8 +239,8 @@ def main(argv=None) -> int:
         print("\n| generator (4 downs, 3 blocks, cap 128) | GMAC | ms/frame (fp32 channels_last) | fps | GFLOP/s |"
               "\n|---|---|---|---|---|")
         for label, kw in SWEEP.items():
-            c = GeneratorConfig(**kw)
-            n = build_generator(c).eval()
+            c = RendererNetConfig(**kw)
+            n = build_net(c).eval()
             m = count_macs(n, torch.zeros(1, c.input_channels, args.size, args.size))
             dt, _ = time_frames(n, c, args.size, max(10, args.frames // 2), True, torch.float32)
             print(f"| {label} | {m / 1e9:.3f} | {1000 * dt:.1f} | {1 / dt:.1f} | {2 * m / dt / 1e9:.1f} |", flush=True)

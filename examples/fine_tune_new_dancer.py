@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=5e-5)
     args = ap.parse_args(argv)
     from renderer.render import DEFAULT_WEIGHTS
-    from train.renderer import TrainConfig, train
+    from train.renderer_training import RendererTrainConfig, train
 
     args.out.mkdir(parents=True, exist_ok=True)
     video, openpose = args.video, args.openpose_json
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
 
     init = args.init if args.init is not None else (DEFAULT_WEIGHTS if DEFAULT_WEIGHTS.is_file() else None)
     every = max(1, args.steps)
-    cfg = TrainConfig(size=args.size, steps=args.steps, lr=args.lr if init is not None else 2e-4,
+    cfg = RendererTrainConfig(size=args.size, steps=args.steps, lr=args.lr if init is not None else 2e-4,
                       save_every=every, sample_every=every, val_every=every)
     weights = train(args.out / "dancer", args.out / "run", cfg, init=init, progress=sys.stderr.isatty())
     t2 = time.perf_counter()

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from renderer.networks import BodyTexture, CompositeGenerator, GeneratorConfig, LocalEnhancer, blank_frame
+from renderer.networks import BodyTexture, CompositeGenerator, RendererNetConfig, LocalEnhancer, blank_frame
 
 
 def _full_weight(conv: nn.Module) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d]:
@@ -44,7 +44,7 @@ def _conv_like(template: nn.Conv2d, weight: torch.Tensor, bias: torch.Tensor | N
     return conv.to(weight.device, memory_format=torch.channels_last).requires_grad_(False)
 
 
-def split_input_conv(conv: nn.Module, cfg: GeneratorConfig) -> tuple[nn.Conv2d, nn.Conv2d]:
+def split_input_conv(conv: nn.Module, cfg: RendererNetConfig) -> tuple[nn.Conv2d, nn.Conv2d]:
     """(label + texture part with the bias, previous-frame part) of an input conv, whose input
     channels are [label, previous frame, texture]."""
     w, b, kxk = _full_weight(conv)
@@ -56,7 +56,7 @@ def split_input_conv(conv: nn.Module, cfg: GeneratorConfig) -> tuple[nn.Conv2d, 
 class SplitChain:
     """The pieces of a (composite, textured) local-enhancer generator that the two threads run."""
 
-    def __init__(self, generator: nn.Module, cfg: GeneratorConfig):
+    def __init__(self, generator: nn.Module, cfg: RendererNetConfig):
         self.cfg = cfg
         self.composite = generator if isinstance(generator, CompositeGenerator) else None
         net = generator.net if self.composite is not None else generator
@@ -69,11 +69,11 @@ class SplitChain:
         self.global_static, self.global_prev = split_input_conv(core.global_net.head[0], cfg)
 
     @staticmethod
-    def supports(cfg: GeneratorConfig) -> bool:
+    def supports(cfg: RendererNetConfig) -> bool:
         return cfg.local_enhancer and cfg.temporal
 
     @staticmethod
-    def pays_off(cfg: GeneratorConfig) -> bool:
+    def pays_off(cfg: RendererNetConfig) -> bool:
         """Whether moving the label part off the chain is worth a second thread: it must be
         most of the input convs' input. Measured here: the default dancer (15 label + texture
         channels against 3) 27.3 fps split against 24.3 on 2 intra-op threads; the rgb

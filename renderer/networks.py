@@ -24,15 +24,15 @@ from renderer.labelmap import label_channels
 
 
 @dataclass
-class GeneratorConfig:
+class RendererNetConfig:
     label_channels: int = 3       # 3 for an RGB stick figure, 20 for one channel per limb
     output_channels: int = 3
     temporal: bool = True         # EDN: input also holds the previous generated frame
-    ngf: int = 16
+    ngf: int = 8
     n_downsample: int = 4
     n_blocks: int = 3
     max_channels: int = 128       # cap, so deep levels stay cheap
-    outer_kernel: int = 7         # first and last conv (pix2pixHD: 7)
+    outer_kernel: int = 5         # first and last conv (pix2pixHD: 7; 5 is as good here and faster)
     upsample: str = "transpose"   # "transpose" (pix2pixHD) or "resize" (nearest + 3x3 conv)
     padding: str = "reflect"      # "reflect" (pix2pixHD) or "zeros" (a little faster)
     local_enhancer: bool = False  # 2x output with a full-resolution branch
@@ -49,11 +49,11 @@ class GeneratorConfig:
         return self.label_channels + (self.output_channels if self.temporal else 0)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "GeneratorConfig":
+    def from_dict(cls, d: dict) -> "RendererNetConfig":
         names = {f.name for f in fields(cls)}
         unknown = set(d) - names
         if unknown:
-            raise ValueError(f"unknown generator config keys {sorted(unknown)}")
+            raise ValueError(f"unknown renderer network config keys {sorted(unknown)}")
         return cls(**d)
 
     @property
@@ -120,7 +120,7 @@ class ResnetBlock(nn.Module):
         return x + self.block(x)
 
 
-def _input_conv(cfg: GeneratorConfig, cout: int, padding_mode: str) -> nn.Module:
+def _input_conv(cfg: RendererNetConfig, cout: int, padding_mode: str) -> nn.Module:
     """The KxK conv on the network input. With ``input_rank`` it is factorised as a 1x1 conv
     to ``input_rank`` channels, then the KxK conv: with many smooth label channels the full
     conv is the costliest layer at full resolution, and its weights are close to low rank."""
@@ -138,7 +138,7 @@ def _up(cin: int, cout: int, mode: str, padding_mode: str) -> list[nn.Module]:
     raise ValueError(f"upsample must be 'transpose' or 'resize', got {mode!r}")
 
 
-def _channels(cfg: GeneratorConfig, level: int, ngf: int | None = None) -> int:
+def _channels(cfg: RendererNetConfig, level: int, ngf: int | None = None) -> int:
     return min((ngf or cfg.ngf) * 2 ** level, cfg.max_channels)
 
 
@@ -146,7 +146,7 @@ class GlobalGenerator(nn.Module):
     """pix2pixHD's global generator. ``head`` gives the last feature map before the output
     conv (used by the local enhancer); ``forward`` gives the image in [-1, 1]."""
 
-    def __init__(self, cfg: GeneratorConfig):
+    def __init__(self, cfg: RendererNetConfig):
         super().__init__()
         self.cfg = cfg
         pm = "zeros" if cfg.padding == "zeros" else "reflect"
@@ -172,7 +172,7 @@ class LocalEnhancer(nn.Module):
     full-resolution features also reach its output conv through a 1x1 conv (U-Net style), so
     sub-pixel outlines and fine clothing patterns need not pass the half-resolution path."""
 
-    def __init__(self, cfg: GeneratorConfig):
+    def __init__(self, cfg: RendererNetConfig):
         super().__init__()
         self.cfg = cfg
         pm = "zeros" if cfg.padding == "zeros" else "reflect"
@@ -209,7 +209,7 @@ class BodyTexture(nn.Module):
     coordinates: a clothing pattern that follows the body is then a lookup, not something a
     small network must synthesise from a stick figure."""
 
-    def __init__(self, net: nn.Module, cfg: GeneratorConfig):
+    def __init__(self, net: nn.Module, cfg: RendererNetConfig):
         super().__init__()
         self.cfg, self.net = cfg, net
         # Small noise, not zeros: the new input weights start at zero and need a signal to grow.
@@ -232,7 +232,7 @@ class CompositeGenerator(nn.Module):
     0..1), the frame is alpha * colour + (1 - alpha) * plate. The plate is a parameter, set
     from the dancer folder's background before training and refined by it."""
 
-    def __init__(self, net: nn.Module, cfg: GeneratorConfig):
+    def __init__(self, net: nn.Module, cfg: RendererNetConfig):
         super().__init__()
         self.cfg, self.net = cfg, net
         self.background = nn.Parameter(torch.zeros(1, cfg.output_channels, cfg.background_size, cfg.background_size))
@@ -252,7 +252,7 @@ class CompositeGenerator(nn.Module):
         return alpha * colour + (1 - alpha) * plate
 
 
-def build_generator(cfg: GeneratorConfig) -> nn.Module:
+def build_net(cfg: RendererNetConfig) -> nn.Module:
     if cfg.fine_skip and not cfg.local_enhancer:
         raise ValueError("the fine skip is part of the local enhancer (--local-enhancer)")
     net = LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
@@ -263,17 +263,17 @@ def build_generator(cfg: GeneratorConfig) -> nn.Module:
     return CompositeGenerator(net, cfg) if cfg.composite else net
 
 
-def core_prefix(cfg: GeneratorConfig) -> str:
+def core_prefix(cfg: RendererNetConfig) -> str:
     """Parameter-name prefix of the conv network under the texture / composite wrappers."""
     return "net." * (int(cfg.texture_channels > 0) + int(cfg.composite))
 
 
-def texture_key(cfg: GeneratorConfig) -> str:
+def texture_key(cfg: RendererNetConfig) -> str:
     """State-dict name of the body texture (it sits under the composite wrapper, if any)."""
     return ("net." if cfg.composite else "") + "texture"
 
 
-def generator_core(gen: nn.Module) -> tuple[nn.Module, str]:
+def net_core(gen: nn.Module) -> tuple[nn.Module, str]:
     """The conv network under the texture / composite wrappers, with its parameter-name prefix."""
     prefix = ""
     while isinstance(gen, (CompositeGenerator, BodyTexture)):
@@ -281,7 +281,7 @@ def generator_core(gen: nn.Module) -> tuple[nn.Module, str]:
     return gen, prefix
 
 
-def generator_input(label: torch.Tensor, previous: torch.Tensor | None, cfg: GeneratorConfig) -> torch.Tensor:
+def net_input(label: torch.Tensor, previous: torch.Tensor | None, cfg: RendererNetConfig) -> torch.Tensor:
     """Concatenate the label map with the previous frame; ``None`` means a blank (black,
     all -1) previous frame, as for the first frame of a video."""
     if not cfg.temporal:
@@ -289,7 +289,7 @@ def generator_input(label: torch.Tensor, previous: torch.Tensor | None, cfg: Gen
     return torch.cat([label, blank_frame(label, cfg) if previous is None else previous], 1)
 
 
-def blank_frame(label: torch.Tensor, cfg: GeneratorConfig) -> torch.Tensor:
+def blank_frame(label: torch.Tensor, cfg: RendererNetConfig) -> torch.Tensor:
     """The all -1 "previous frame" of a first frame, in the label's memory format."""
     blank = label.new_full((label.shape[0], cfg.output_channels, *label.shape[2:]), -1.0)
     if label.is_contiguous(memory_format=torch.channels_last):

@@ -33,7 +33,7 @@ from generator.contract.weights import load_into, load_weights
 from renderer import autotune
 from renderer.chain import SplitChain, run_chain
 from renderer.labelmap import label_channels, label_map
-from renderer.networks import GeneratorConfig, build_generator, generator_input
+from renderer.networks import RendererNetConfig, build_net, net_input
 from renderer.posenorm import PoseNormalizer, PoseStats
 
 KIND = "renderer"
@@ -49,13 +49,14 @@ MIN_CHUNK = 30       # a short dance is cut into one chunk per stream, but none 
 
 @dataclass
 class RendererConfig:
-    generator: GeneratorConfig = field(default_factory=GeneratorConfig)
+    net: RendererNetConfig = field(default_factory=RendererNetConfig)
     size: int = 256               # square frames, the training size
     label_mode: str = "rgb"       # renderer.labelmap mode
 
     @classmethod
     def from_dict(cls, d: dict) -> "RendererConfig":
-        return cls(GeneratorConfig.from_dict(d["generator"]), int(d["size"]), str(d["label_mode"]))
+        net = d["net"] if "net" in d else d["generator"]   # "generator": files written before 2026-12-15
+        return cls(RendererNetConfig.from_dict(net), int(d["size"]), str(d["label_mode"]))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -105,7 +106,7 @@ def resolve_precision(precision: str, device: torch.device) -> torch.dtype | Non
 class Renderer:
     """A trained dancer: ``render(poses)`` streams RGB uint8 frames."""
 
-    def __init__(self, generator: torch.nn.Module, config: RendererConfig, target_stats: PoseStats | None = None,
+    def __init__(self, net: torch.nn.Module, config: RendererConfig, target_stats: PoseStats | None = None,
                  device: str = "auto", precision: str = "auto", source: str | None = None):
         self.config = config
         self.device = resolve_device(device)
@@ -115,8 +116,8 @@ class Renderer:
         self.memory_format = torch.channels_last
         self.target_stats = target_stats
         self.source = source
-        self.generator = generator.eval().to(self.device, memory_format=torch.channels_last)
-        self.generator.requires_grad_(False)
+        self.net = net.eval().to(self.device, memory_format=torch.channels_last)
+        self.net.requires_grad_(False)
         self._chain: SplitChain | None = None
         self.plan: autotune.Plan | None = None
 
@@ -154,7 +155,7 @@ class Renderer:
     def _configure(self, precision: str, channels_last: bool) -> None:
         self.dtype = DTYPES[precision]
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
-        self.generator.to(memory_format=self.memory_format)
+        self.net.to(memory_format=self.memory_format)
 
     @torch.inference_mode()
     def _timed_chain(self, poses: PoseSequence, n: int) -> Iterator[np.ndarray]:
@@ -175,7 +176,7 @@ class Renderer:
         except (KeyError, TypeError, ValueError) as err:
             raise InputError(path, f"renderer config is damaged ({err})") from None
         # Every tensor counted before it is allocated: a hostile config is refused, not built.
-        net = build_checked(path, lambda: build_generator(cfg.generator), tensors)
+        net = build_checked(path, lambda: build_net(cfg.net), tensors)
         load_into(net, tensors, path)
         stats = extra.get("dancer", {}).get("pose_stats")
         return cls(net, cfg, PoseStats.from_dict(stats) if stats else None, device, precision, str(path))
@@ -237,12 +238,12 @@ class Renderer:
     def _split_chain(self) -> SplitChain | None:
         """The two-thread single chain (``renderer.chain``), where it helps: a CPU with two or
         more threads and a temporal local-enhancer model whose input is mostly label map."""
-        cfg = self.config.generator
+        cfg = self.config.net
         if (self.device.type != "cpu" or torch.get_num_threads() < 2 or not SplitChain.supports(cfg)
                 or not SplitChain.pays_off(cfg)):
             return None
         if self._chain is None:
-            self._chain = SplitChain(self.generator, cfg)
+            self._chain = SplitChain(self.net, cfg)
         return self._chain
 
     def _lone_chain(self, poses: PoseSequence, n: int, smoothing: bool, threads: int) -> Iterator[np.ndarray]:
@@ -269,7 +270,7 @@ class Renderer:
         """The generator on (N, C, S, S) labels and the previous frames (None: blank), as fp32."""
         lab = labels.to(self.device).contiguous(memory_format=self.memory_format)
         with self._autocast():
-            return self.generator(generator_input(lab, previous, self.config.generator)).float()
+            return self.net(net_input(lab, previous, self.config.net)).float()
 
     def _render_span(self, poses: PoseSequence, start: int, stop: int, smoothing: bool,
                      warmup: int = 0) -> Iterator[np.ndarray]:

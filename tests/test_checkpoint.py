@@ -298,14 +298,14 @@ def test_renderer_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp
     from renderer_fixtures import make_dancer_folder
 
     from generator.contract.weights import load_weights
-    from renderer.networks import DiscriminatorConfig, GeneratorConfig
+    from renderer.networks import DiscriminatorConfig, RendererNetConfig
     from train.losses import LossConfig
-    from train.renderer import WEIGHTS_NAME, TrainConfig, train
+    from train.renderer_training import WEIGHTS_NAME, RendererTrainConfig, train
 
     dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
-    cfg = TrainConfig(size=32, steps=8, batch_size=2, val_fraction=0.0, save_every=2, log_every=1,
+    cfg = RendererTrainConfig(size=32, steps=8, batch_size=2, val_fraction=0.0, save_every=2, log_every=1,
                       sample_every=1000, losses=LossConfig(gan_start=3),   # GAN terms and both optimizers
-                      generator=GeneratorConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32),
+                      net=RendererNetConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32),
                       discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16))
 
     def run(run_dir, resume):
@@ -336,14 +336,14 @@ def test_generator_training_killed_and_resumed_ends_like_an_uninterrupted_run(tm
 
     from generator.model import GeneratorConfig
     from generator.contract.weights import load_weights
-    from train.generator_training import TrainConfig, train
+    from train.generator_training import GeneratorTrainConfig, train
     from train.windows import make_toy_clips
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     split = (clips[:-1], clips[-1:])
     mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
                 style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, dropout=0.1)   # dropout: RNG in the loop
-    tcfg = TrainConfig(steps=10, batch_size=4, warmup=2, save_every=2, eval_every=3, val_batches=1, threads=1)
+    tcfg = GeneratorTrainConfig(steps=10, batch_size=4, warmup=2, save_every=2, eval_every=3, val_batches=1, threads=1)
 
     def run(run_dir, resume):
         return lambda: train("toy", run_dir, tcfg, GeneratorConfig(**mcfg), resume=resume, progress=False,

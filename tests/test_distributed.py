@@ -204,7 +204,8 @@ def _train_and_dump_rank_weights(module_name: str, body, out_dir: str) -> None:
     import importlib
 
     import train.distributed as distributed
-    module = importlib.import_module(module_name)
+    importlib.import_module(module_name)
+    module = importlib.import_module("train.loop")   # where both trainers' checkpoints are saved
     original, original_wrap = module.save_checkpoint, distributed.wrap_model
     initial: dict[int, torch.Tensor] = {}
 
@@ -263,23 +264,23 @@ def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: l
 
 @pytest.mark.parametrize("local_enhancer", [False, True])   # the enhancer leaves its global net's output layer unused
 def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enhancer):
-    assert _uses_distributed("train.renderer"), "train.renderer no longer uses train.distributed (DDP)"
+    assert _uses_distributed("train.renderer_training.trainer"), "the renderer trainer no longer uses train.distributed (DDP)"
     import sys
     sys.path.insert(0, str(Path(__file__).parent))
     from renderer_fixtures import make_dancer_folder
 
-    from renderer.networks import DiscriminatorConfig, GeneratorConfig
+    from renderer.networks import DiscriminatorConfig, RendererNetConfig
     from train.losses import LossConfig
-    from train.renderer import TrainConfig, train
+    from train.renderer_training import RendererTrainConfig, train
 
     dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
     # lr 5x the default and 8 steps: gradients that differ from one process's would show in the losses.
-    cfg = TrainConfig(size=32, steps=8, batch_size=4, lr=1e-3, val_fraction=0.0, save_every=8, log_every=1,
+    cfg = RendererTrainConfig(size=32, steps=8, batch_size=4, lr=1e-3, val_fraction=0.0, save_every=8, log_every=1,
                       sample_every=1000, losses=LossConfig(gan_start=2),
-                      generator=GeneratorConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32,
+                      net=RendererNetConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32,
                                                 local_enhancer=local_enhancer, ngf_local=4),
                       discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16))
-    _compare_one_and_two_ranks(tmp_path, "train.renderer",
+    _compare_one_and_two_ranks(tmp_path, "train.renderer_training.trainer",
                                lambda run: train(dancer, run, cfg, progress=False), ["loss_g", "l1", "loss_d"],
                                weight_atol=2 * cfg.steps * cfg.lr, loss_rtol=1e-2)   # GAN steps amplify rounding
 
@@ -287,13 +288,13 @@ def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enha
 def test_generator_training_on_two_ranks_matches_one_process(tmp_path):
     assert _uses_distributed("train.generator_training"), "train.generator_training no longer uses train.distributed (DDP)"
     from generator.model import GeneratorConfig
-    from train.generator_training import TrainConfig, train
+    from train.generator_training import GeneratorTrainConfig, train
     from train.windows import make_toy_clips
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
                 style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, dropout=0.0)
-    tcfg = TrainConfig(steps=4, batch_size=8, warmup=2, save_every=4, eval_every=100, threads=1)
+    tcfg = GeneratorTrainConfig(steps=4, batch_size=8, warmup=2, save_every=4, eval_every=100, threads=1)
     _compare_one_and_two_ranks(tmp_path, "train.generator_training",
                                lambda run: train("toy", run, tcfg, GeneratorConfig(**mcfg), progress=False,
                                                  clips=(clips, [])), ["loss", "rcon"],

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from generator.contract.poses import PoseSequence
-from renderer.networks import GeneratorConfig
+from renderer.networks import RendererNetConfig
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "renderer" / "weights" / "default.safetensors"
 STYLES = ("popping", "locking", "anime")
@@ -84,12 +84,14 @@ def _drawn_folder(folder: Path, appearance: str, seed: int, n: int, size: int) -
 
 
 def _held_out_figure_psnr(weights: Path, folder: Path, val: np.ndarray) -> float:
-    from train.renderer import DancerFrames, generate_sequence, load_init
+    from train.renderer_training.data import DancerFrames
+    from train.renderer_training.samples import generate_sequence
+    from train.renderer_training.surgery import load_init
     gen, rcfg = load_init(weights)
     gen.eval()
     data = DancerFrames(folder, rcfg.size, rcfg.label_mode)
     with torch.no_grad():
-        fake = generate_sequence(gen, torch.from_numpy(data.labels(val)), rcfg.generator)
+        fake = generate_sequence(gen, torch.from_numpy(data.labels(val)), rcfg.net)
     frames = ((fake + 1) * 127.5).clamp(0, 255).round().byte().permute(0, 2, 3, 1).numpy()
     masks = [cv2.imread(str(folder / "masks" / f"{t:06d}.png"), cv2.IMREAD_GRAYSCALE) for t in val]
     return _figure_psnr(frames, data.images[val], masks)
@@ -100,18 +102,18 @@ def test_a_small_fine_tune_raises_the_held_out_figure_psnr(tmp_path):
     body): on ben's last frames, never trained on, the figure PSNR must rise clearly."""
     pytest.importorskip("train.synthetic.dancer")
     from train.losses import LossConfig
-    from train.renderer import TrainConfig, train
+    from train.renderer_training import RendererTrainConfig, train
     torch.set_num_threads(1)
     size, n = 40, 32
     tiny = dict(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, composite=True)
     ava = _drawn_folder(tmp_path / "ava", "ava", 1000, n, size)
     ben = _drawn_folder(tmp_path / "ben", "ben", 1001, n, size)
-    base = train(ava, tmp_path / "base", TrainConfig(size=size, steps=30, lr=2e-3, val_fraction=0.0,
-                                                     generator=GeneratorConfig(**tiny),
+    base = train(ava, tmp_path / "base", RendererTrainConfig(size=size, steps=30, lr=2e-3, val_fraction=0.0,
+                                                     net=RendererNetConfig(**tiny),
                                                      losses=LossConfig(gan=False)), progress=False)
     val = np.arange(int(n * 0.8), n)
     before = _held_out_figure_psnr(base, ben, val)
-    tuned = train(ben, tmp_path / "tuned", TrainConfig(size=size, steps=40, lr=1e-3, val_fraction=0.2,
+    tuned = train(ben, tmp_path / "tuned", RendererTrainConfig(size=size, steps=40, lr=1e-3, val_fraction=0.2,
                                                        losses=LossConfig(gan=False, part_weight=2.0),
                                                        save_every=1000, sample_every=1000, val_every=1000),
                   init=base, progress=False)
@@ -123,9 +125,10 @@ def test_a_small_fine_tune_raises_the_held_out_figure_psnr(tmp_path):
 def test_a_moving_crop_trains_against_each_frames_view_of_the_room(tmp_path):
     """DancerFrames of a zooming crop gives every frame the full plate seen through its own
     box, and a composite generator with nothing drawn (alpha 0) returns exactly that view."""
-    from renderer.networks import build_generator, generator_input
+    from renderer.networks import build_net, net_input
     from renderer.detect.backends import crop_square
-    from train.renderer import DancerFrames, set_plate
+    from train.renderer_training.data import DancerFrames
+    from train.renderer_training.samples import set_plate
     size, n = 32, 6
     from renderer_fixtures import make_dancer_folder
     folder = make_dancer_folder(tmp_path / "d", n=n, size=size)
@@ -141,7 +144,7 @@ def test_a_moving_crop_trains_against_each_frames_view_of_the_room(tmp_path):
     want = np.stack([crop_square(full, np.asarray(b) * 0.5, size)[0] for b in boxes])
     assert np.abs(((plates.permute(0, 2, 3, 1).numpy() + 1) * 127.5) - want).max() < 1.0
     assert np.abs(want[0].astype(int) - want[-1]).mean() > 10      # the views differ: one plate would not do
-    gen = build_generator(GeneratorConfig(ngf=4, n_downsample=1, n_blocks=1, outer_kernel=3, composite=True,
+    gen = build_net(RendererNetConfig(ngf=4, n_downsample=1, n_blocks=1, outer_kernel=3, composite=True,
                                           background_size=size))
     with torch.no_grad():
         core = gen.net
@@ -150,7 +153,7 @@ def test_a_moving_crop_trains_against_each_frames_view_of_the_room(tmp_path):
         last.bias.zero_()
         last.bias[-1] = -1e4                                       # alpha = 0: nothing drawn
         set_plate(gen, plates[2:3])
-        out = gen(generator_input(torch.from_numpy(data.labels(np.array([2]))), None, gen.cfg))
+        out = gen(net_input(torch.from_numpy(data.labels(np.array([2]))), None, gen.cfg))
         set_plate(gen, None)
     torch.testing.assert_close(out, plates[2:3])
 

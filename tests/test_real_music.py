@@ -138,19 +138,19 @@ def test_adversarial_training_logs_and_resumes_with_its_discriminator(tmp_path, 
     import csv
     from generator.model import GeneratorConfig
     from generator.sampling import DanceGenerator
-    from train.generator_training import TrainConfig, train
+    from train.generator_training import GeneratorTrainConfig, train
     from train.windows import make_toy_clips
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
                 style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, kinematic=True, lambda_adv=0.1,
                 lambda_travel=0.3)
     run = tmp_path / "run"
-    train("toy", run, TrainConfig(steps=4, batch_size=4, warmup=1, save_every=2, threads=1),
+    train("toy", run, GeneratorTrainConfig(steps=4, batch_size=4, warmup=1, save_every=2, threads=1),
           GeneratorConfig(**mcfg), progress=False, clips=(clips[:-1], clips[-1:]))
     from train.checkpoint import read_checkpoint
     step, state = read_checkpoint(run / "checkpoint.safetensors")
     assert step == 4 and "disc" in state["models"] and "opt_d" in state["optimizers"]
-    train("toy", run, TrainConfig(steps=6, batch_size=4, warmup=1, save_every=2, threads=1),
+    train("toy", run, GeneratorTrainConfig(steps=6, batch_size=4, warmup=1, save_every=2, threads=1),
           GeneratorConfig(**mcfg), resume=True, progress=False, clips=(clips[:-1], clips[-1:]))
     rows = list(csv.DictReader(open(run / "log.csv")))
     assert [int(r["step"]) for r in rows] == list(range(1, 7))

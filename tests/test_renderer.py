@@ -15,8 +15,8 @@ from generator.contract.errors import InputError
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, N_JOINTS
 from generator.contract.weights import save_weights
-from renderer.networks import (DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator, build_generator,
-                               count_macs, generator_input)
+from renderer.networks import (DiscriminatorConfig, RendererNetConfig, MultiscaleDiscriminator, build_net,
+                               count_macs, net_input)
 from renderer.posenorm import PoseNormalizer, PoseStats
 from renderer import autotune
 from renderer.render import KIND, Renderer, RendererConfig, resolve_precision
@@ -30,9 +30,9 @@ TINY = dict(ngf=4, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=16)
 @pytest.mark.parametrize("size", [32, 48, 64])
 @pytest.mark.parametrize("upsample", ["transpose", "resize"])
 def test_generator_shapes(size, upsample):
-    cfg = GeneratorConfig(**TINY, upsample=upsample)
-    g = build_generator(cfg)
-    x = generator_input(torch.randn(2, 3, size, size), None, cfg)
+    cfg = RendererNetConfig(**TINY, upsample=upsample)
+    g = build_net(cfg)
+    x = net_input(torch.randn(2, 3, size, size), None, cfg)
     assert x.shape == (2, 6, size, size)
     y = g(x)
     assert y.shape == (2, 3, size, size)
@@ -63,8 +63,8 @@ def test_fields_label_holds_exact_part_distances_and_the_body_frame():
 
 
 def test_local_enhancer_and_limb_labels():
-    cfg = GeneratorConfig(**TINY, local_enhancer=True, label_channels=20, temporal=False)
-    y = build_generator(cfg)(torch.randn(1, 20, 64, 64))
+    cfg = RendererNetConfig(**TINY, local_enhancer=True, label_channels=20, temporal=False)
+    y = build_net(cfg)(torch.randn(1, 20, 64, 64))
     assert y.shape == (1, 3, 64, 64)
 
 
@@ -77,8 +77,8 @@ def test_multiscale_discriminator_features(size):
 
 
 def test_mac_count_matches_hand_count():
-    cfg = GeneratorConfig(ngf=8, n_downsample=1, n_blocks=0, outer_kernel=3, max_channels=64)
-    macs = count_macs(build_generator(cfg), torch.zeros(1, 6, 16, 16))
+    cfg = RendererNetConfig(ngf=8, n_downsample=1, n_blocks=0, outer_kernel=3, max_channels=64)
+    macs = count_macs(build_net(cfg), torch.zeros(1, 6, 16, 16))
     hand = 16 * 16 * 6 * 8 * 9 + 8 * 8 * 8 * 16 * 9 + 8 * 8 * 16 * 8 * 9 + 16 * 16 * 8 * 3 * 9
     assert macs == hand
 
@@ -136,8 +136,8 @@ def test_pose_stats_roundtrip_and_missing_feet():
 # --- weights, inference ---------------------------------------------------------------------
 
 def _weights(tmp_path, temporal=True) -> Path:
-    cfg = RendererConfig(GeneratorConfig(**TINY, temporal=temporal), size=32, label_mode="rgb")
-    g = build_generator(cfg.generator)
+    cfg = RendererConfig(RendererNetConfig(**TINY, temporal=temporal), size=32, label_mode="rgb")
+    g = build_net(cfg.net)
     path = tmp_path / "r.safetensors"
     save_weights(path, g.state_dict(), KIND, cfg.to_dict(),
                  extra={"dancer": {"pose_stats": PoseStats.of(dance(10, 32)).to_dict()}}, dtype=torch.float16)
@@ -250,7 +250,7 @@ def test_precision_auto_is_measured_and_cached(tmp_path, monkeypatch):
     plan = r.tune()
     assert (plan.precision, plan.channels_last) == ("bf16", False)
     assert r.dtype == torch.bfloat16 and r.memory_format == torch.contiguous_format
-    conv = next(m for m in r.generator.modules() if isinstance(m, torch.nn.Conv2d))
+    conv = next(m for m in r.net.modules() if isinstance(m, torch.nn.Conv2d))
     assert conv.weight.is_contiguous() and not conv.weight.is_contiguous(memory_format=torch.channels_last)
 
 
@@ -319,19 +319,19 @@ def test_bf16_matches_fp32(tmp_path):
 
 def test_composite_draws_the_dancer_over_the_plate():
     from renderer.networks import CompositeGenerator
-    cfg = GeneratorConfig(**TINY, composite=True, background_size=32)
-    g = build_generator(cfg)
+    cfg = RendererNetConfig(**TINY, composite=True, background_size=32)
+    g = build_net(cfg)
     assert isinstance(g, CompositeGenerator)
     with torch.no_grad():
         g.background.uniform_(-1, 1)
         out_conv = g.net.out[0]
         out_conv.weight.zero_()
         out_conv.bias.copy_(torch.tensor([0.5, -0.2, 0.1, -30.0]))     # alpha 0: only the room
-        x = generator_input(torch.randn(1, 3, 32, 32), None, cfg)
+        x = net_input(torch.randn(1, 3, 32, 32), None, cfg)
         torch.testing.assert_close(g(x), g.background)
         out_conv.bias[3] = 30.0                                          # alpha 1: only the dancer
         torch.testing.assert_close(g(x), torch.tanh(torch.tensor([0.5, -0.2, 0.1])).view(1, 3, 1, 1).expand(1, 3, 32, 32))
-        half = g(generator_input(torch.randn(1, 3, 16, 16), None, cfg))  # coarse-to-fine: the plate follows
+        half = g(net_input(torch.randn(1, 3, 16, 16), None, cfg))  # coarse-to-fine: the plate follows
         assert half.shape == (1, 3, 16, 16)
     assert "background" in g.state_dict()                                # saved with the weights
 
@@ -339,7 +339,7 @@ def test_composite_draws_the_dancer_over_the_plate():
 def test_body_texture_is_read_at_the_body_frame_coordinates():
     from renderer.labelmap import label_channels
     from renderer.networks import BodyTexture
-    cfg = GeneratorConfig(**TINY, label_channels=label_channels("fields"), texture_channels=1, texture_size=4)
+    cfg = RendererNetConfig(**TINY, label_channels=label_channels("fields"), texture_channels=1, texture_size=4)
     tex = BodyTexture(torch.nn.Identity(), cfg)          # the identity shows what the network is handed
     with torch.no_grad():
         tex.texture.copy_(torch.arange(16.0).view(1, 1, 4, 4))   # row = along the spine, column = across
@@ -352,13 +352,13 @@ def test_body_texture_is_read_at_the_body_frame_coordinates():
     torch.testing.assert_close(out[0, -1], torch.tensor([[0.0, 3.0], [8.0, 11.0]]))
     torch.testing.assert_close(out[:, :-1], x)
     with pytest.raises(ValueError, match="fields"):
-        build_generator(GeneratorConfig(**TINY, texture_channels=1))
+        build_net(RendererNetConfig(**TINY, texture_channels=1))
 
 
 def test_shipped_dancers_load_by_name():
     best, fast = Renderer.from_pretrained("default"), Renderer.from_pretrained("fast")
-    assert best.config.label_mode == "fields" and best.config.generator.composite
-    assert fast.config.label_mode == "rgb" and not fast.config.generator.composite
+    assert best.config.label_mode == "fields" and best.config.net.composite
+    assert fast.config.label_mode == "rgb" and not fast.config.net.composite
     assert Renderer.from_pretrained().source == best.source
     with pytest.raises(InputError, match="nope"):
         Renderer.from_pretrained("nope.safetensors")

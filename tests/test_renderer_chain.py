@@ -15,7 +15,7 @@ from renderer_fixtures import dance  # noqa: E402
 from generator.contract.weights import save_weights
 from renderer.chain import SplitChain, run_chain
 from renderer.labelmap import label_channels
-from renderer.networks import GeneratorConfig, build_generator, generator_input
+from renderer.networks import RendererNetConfig, build_net, net_input
 from renderer.posenorm import PoseStats
 from renderer.render import KIND, Renderer, RendererConfig, to_uint8
 
@@ -23,10 +23,10 @@ TINY = dict(ngf=4, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=16, 
 SIZE = 32
 
 
-def _model(**kw) -> tuple[torch.nn.Module, GeneratorConfig]:
+def _model(**kw) -> tuple[torch.nn.Module, RendererNetConfig]:
     torch.manual_seed(0)
-    cfg = GeneratorConfig(**{**TINY, **kw})
-    g = build_generator(cfg).eval().requires_grad_(False)
+    cfg = RendererNetConfig(**{**TINY, **kw})
+    g = build_net(cfg).eval().requires_grad_(False)
     for p in g.parameters():   # random, visible weights: every part must be carried right
         with torch.no_grad():
             p.add_(0.05 * torch.randn_like(p))
@@ -37,7 +37,7 @@ def _plain(g, cfg, labels, smoothing=True):
     out, prev = [], None
     with torch.inference_mode():
         for lab in labels:
-            frame = g(generator_input(lab, prev, cfg)).clamp(-1, 1)
+            frame = g(net_input(lab, prev, cfg)).clamp(-1, 1)
             out.append(frame)
             prev = frame if smoothing else None
     return out
@@ -69,16 +69,16 @@ def test_split_chain_makes_the_plain_networks_frames(kw, smoothing):
     with torch.inference_mode():
         for t, frame in enumerate(got):
             previous = got[t - 1] if smoothing and t else None
-            want = g(generator_input(labels[t], previous, cfg)).clamp(-1, 1)
+            want = g(net_input(labels[t], previous, cfg)).clamp(-1, 1)
             torch.testing.assert_close(frame, want, atol=2e-5, rtol=0)
     assert not torch.equal(got[-1], got[-2])
 
 
 def test_split_chain_needs_a_temporal_local_enhancer():
-    assert not SplitChain.supports(GeneratorConfig(local_enhancer=False))
-    assert not SplitChain.pays_off(GeneratorConfig(local_enhancer=True))          # rgb: little to move off
-    assert SplitChain.pays_off(GeneratorConfig(local_enhancer=True, label_channels=11, texture_channels=4))
-    assert not SplitChain.pays_off(GeneratorConfig(local_enhancer=True, label_channels=11, texture_channels=4,
+    assert not SplitChain.supports(RendererNetConfig(local_enhancer=False))
+    assert not SplitChain.pays_off(RendererNetConfig(local_enhancer=True))          # rgb: little to move off
+    assert SplitChain.pays_off(RendererNetConfig(local_enhancer=True, label_channels=11, texture_channels=4))
+    assert not SplitChain.pays_off(RendererNetConfig(local_enhancer=True, label_channels=11, texture_channels=4,
                                                    input_rank=8))   # folded back to full: slower
     g, cfg = _model(local_enhancer=False)
     with pytest.raises(ValueError, match="local-enhancer"):
@@ -103,7 +103,7 @@ def test_split_chain_raises_a_failure_in_the_caller_and_stops_when_left():
 
 
 def test_renderer_uses_the_split_chain_on_two_threads(tmp_path):
-    rcfg = RendererConfig(GeneratorConfig(**TINY, label_channels=label_channels("fields")), size=SIZE,
+    rcfg = RendererConfig(RendererNetConfig(**TINY, label_channels=label_channels("fields")), size=SIZE,
                           label_mode="fields")
     g, _ = _model(label_channels=label_channels("fields"))
     path = tmp_path / "le.safetensors"
@@ -113,7 +113,7 @@ def test_renderer_uses_the_split_chain_on_two_threads(tmp_path):
     r.tune()                       # the measured memory layout first: the plain frames use it too
     seq = r.normalize_poses(dance(9, 128))
     labels = [r._label_at(seq, t) for t in range(len(seq))]
-    plain = np.stack([to_uint8(f[0]) for f in _plain(r.generator, r.config.generator, labels)])
+    plain = np.stack([to_uint8(f[0]) for f in _plain(r.net, r.config.net, labels)])
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
@@ -131,14 +131,14 @@ def test_renderer_uses_the_split_chain_on_two_threads(tmp_path):
 
 
 def test_fine_skip_is_carried_over_at_zero_and_then_trains(tmp_path):
-    from train.renderer import load_init
+    from train.renderer_training.surgery import NetChanges, load_init
     g, cfg = _model()
     rcfg = RendererConfig(cfg, size=SIZE, label_mode="rgb")
     path = tmp_path / "le.safetensors"
     save_weights(path, g.state_dict(), KIND, rcfg.to_dict())
-    wide, wcfg = load_init(path, fine_skip=True)
-    assert wcfg.generator.fine_skip and wide.skip is not None
-    x = generator_input(_labels(cfg, 1)[0], None, cfg)
+    wide, wcfg = load_init(path, NetChanges(fine_skip=True))
+    assert wcfg.net.fine_skip and wide.skip is not None
+    x = net_input(_labels(cfg, 1)[0], None, cfg)
     with torch.no_grad():
         torch.testing.assert_close(wide.eval()(x), g(x))  # zero skip: the same function
     opt = torch.optim.Adam(wide.skip.parameters(), lr=1e-2)
@@ -152,4 +152,4 @@ def test_fine_skip_is_carried_over_at_zero_and_then_trains(tmp_path):
         losses.append(loss.item())
     assert losses[-1] < losses[0]                          # the skip carries gradient
     with pytest.raises(ValueError, match="local enhancer"):
-        build_generator(GeneratorConfig(fine_skip=True))
+        build_net(RendererNetConfig(fine_skip=True))

@@ -14,11 +14,12 @@ from renderer_fixtures import dance, make_dancer_folder  # noqa: E402
 
 from generator.contract.errors import InputError
 from generator.contract.weights import load_weights
-from renderer.networks import GeneratorConfig
+from renderer.networks import RendererNetConfig
 from renderer.render import Renderer
 from train.cli import main as train_main
 from train.losses import LossConfig
-from train.renderer import TrainConfig, freeze, parameter_groups, train
+from train.renderer_training import RendererTrainConfig, train
+from train.renderer_training.surgery import NetChanges, freeze, parameter_groups
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -37,8 +38,8 @@ def _log(run: Path) -> list[dict]:
 
 
 def test_tiny_renderer_overfits(dancer, tmp_path):
-    cfg = TrainConfig(size=32, steps=150, batch_size=2, lr=2e-3, log_every=10, val_every=150, sample_every=150,
-                      save_every=150, val_fraction=0.0, generator=GeneratorConfig(**TINY),
+    cfg = RendererTrainConfig(size=32, steps=150, batch_size=2, lr=2e-3, log_every=10, val_every=150, sample_every=150,
+                      save_every=150, val_fraction=0.0, net=RendererNetConfig(**TINY),
                       losses=LossConfig(gan_start=100))
     path = train(dancer, tmp_path / "run", cfg, progress=False)
     rows = _log(tmp_path / "run")
@@ -78,7 +79,7 @@ def test_figure_term_weighs_the_dancer_not_the_background():
 
 
 def test_fine_tune_loads_weights_changes_them_and_freezes(dancer, tmp_path):
-    base = train(dancer, tmp_path / "base", TrainConfig(size=32, steps=5, generator=GeneratorConfig(**TINY),
+    base = train(dancer, tmp_path / "base", RendererTrainConfig(size=32, steps=5, net=RendererNetConfig(**TINY),
                                                         val_fraction=0.0, losses=LossConfig(gan=False)),
                  progress=False)
     before, _, _ = load_weights(base, "renderer")
@@ -87,8 +88,8 @@ def test_fine_tune_loads_weights_changes_them_and_freezes(dancer, tmp_path):
                      "--size", "32", "--freeze", "encoder", "--no-gan", "--export-fp16", str(tmp_path / "h.safetensors")])
     assert rc == 0
     after, config, extra = load_weights(out / "renderer.safetensors", "renderer")
-    assert config["generator"]["ngf"] == TINY["ngf"]          # architecture came from --init
-    groups = parameter_groups(Renderer.from_pretrained(base).generator)
+    assert config["net"]["ngf"] == TINY["ngf"]          # architecture came from --init
+    groups = parameter_groups(Renderer.from_pretrained(base).net)
     for name in groups["encoder"]:
         torch.testing.assert_close(after[name], before[name])  # frozen
     changed = [n for n in groups["decoder"] if not torch.equal(after[n], before[n])]
@@ -99,7 +100,7 @@ def test_fine_tune_loads_weights_changes_them_and_freezes(dancer, tmp_path):
 
 
 def test_resume_continues_the_run(dancer, tmp_path):
-    cfg = lambda steps: TrainConfig(size=32, steps=steps, generator=GeneratorConfig(**TINY), val_fraction=0.0,  # noqa
+    cfg = lambda steps: RendererTrainConfig(size=32, steps=steps, net=RendererNetConfig(**TINY), val_fraction=0.0,  # noqa
                                     save_every=3, log_every=1, losses=LossConfig(gan=False))
     train(dancer, tmp_path / "run", cfg(3), progress=False)
     train(dancer, tmp_path / "run", cfg(6), resume=True, progress=False)
@@ -114,22 +115,23 @@ def test_bad_inputs_are_clear_errors(dancer, tmp_path, capsys):
     bad.write_bytes(b"\0" * 100)
     assert train_main(["renderer", "--data", str(dancer), "-o", str(tmp_path / "r"), "--init", str(bad)]) == 2
     assert "bad.safetensors" in capsys.readouterr().err
-    g = Renderer.from_pretrained(train(dancer, tmp_path / "b", TrainConfig(
-        size=32, steps=1, generator=GeneratorConfig(**TINY), losses=LossConfig(gan=False)), progress=False)).generator
+    g = Renderer.from_pretrained(train(dancer, tmp_path / "b", RendererTrainConfig(
+        size=32, steps=1, net=RendererNetConfig(**TINY), losses=LossConfig(gan=False)), progress=False)).net
     with pytest.raises(InputError, match="matches no generator parameter"):
         freeze(g, ("no_such_layer",))
     assert np.isfinite(sum(p.sum().item() for p in g.parameters()))
 
 
 def test_grow_a_local_enhancer_from_a_half_size_global(dancer, tmp_path):
-    small = train(dancer, tmp_path / "g", TrainConfig(size=16, steps=2, generator=GeneratorConfig(**TINY),
+    small = train(dancer, tmp_path / "g", RendererTrainConfig(size=16, steps=2, net=RendererNetConfig(**TINY),
                                                       val_fraction=0.0, losses=LossConfig(gan=False)),
                   progress=False)
     before, _, _ = load_weights(small, "renderer")
-    big = train(dancer, tmp_path / "le", TrainConfig(size=32, steps=2, val_fraction=0.0), init=small, grow=True,
+    big = train(dancer, tmp_path / "le", RendererTrainConfig(size=32, steps=2, val_fraction=0.0, changes=NetChanges(grow=True)),
+                init=small,
                 progress=False)
     after, config, _ = load_weights(big, "renderer")
-    assert config["generator"]["local_enhancer"] and config["size"] == 32
+    assert config["net"]["local_enhancer"] and config["size"] == 32
     assert set(f"global_net.{k}" for k in before) <= set(after)
     frames = list(Renderer.from_pretrained(big).render(dance(2, 32)))
     assert frames[0].shape == (32, 32, 3)
@@ -137,23 +139,23 @@ def test_grow_a_local_enhancer_from_a_half_size_global(dancer, tmp_path):
 
 def test_carry_over_to_fields_and_composite_keeps_what_the_network_did(dancer, tmp_path):
     from renderer.labelmap import label_map
-    from renderer.networks import generator_input
-    from train.renderer import ALPHA_BIAS, load_init
-    base = train(dancer, tmp_path / "base", TrainConfig(size=32, steps=3, generator=GeneratorConfig(**TINY),
+    from renderer.networks import net_input
+    from train.renderer_training.surgery import ALPHA_BIAS, NetChanges, load_init
+    base = train(dancer, tmp_path / "base", RendererTrainConfig(size=32, steps=3, net=RendererNetConfig(**TINY),
                                                         val_fraction=0.0, losses=LossConfig(gan=False)),
                  progress=False)
-    old = Renderer.from_pretrained(base).generator
+    old = Renderer.from_pretrained(base).net
     seq = dance(2, 32)
     rgb = torch.from_numpy(label_map(seq.keypoints[0], seq.confidence[0], (32, 32), "rgb"))[None]
     fields = torch.from_numpy(label_map(seq.keypoints[0], seq.confidence[0], (32, 32), "fields"))[None]
-    wide, cfg = load_init(base, label_mode="fields")
+    wide, cfg = load_init(base, NetChanges(label_mode="fields"))
     with torch.no_grad():
-        want = old(generator_input(rgb, None, old.cfg))
-        torch.testing.assert_close(wide.eval()(generator_input(fields, None, cfg.generator)), want)
-        comp, ccfg = load_init(base, label_mode="fields", composite=True)
+        want = old(net_input(rgb, None, old.cfg))
+        torch.testing.assert_close(wide.eval()(net_input(fields, None, cfg.net)), want)
+        comp, ccfg = load_init(base, NetChanges(label_mode="fields", composite=True))
         comp.background.uniform_(-1, 1)
         alpha = 0.5 * (np.tanh(ALPHA_BIAS) + 1)
-        torch.testing.assert_close(comp.eval()(generator_input(fields, None, ccfg.generator)),
+        torch.testing.assert_close(comp.eval()(net_input(fields, None, ccfg.net)),
                                    alpha * want + (1 - alpha) * comp.background)
     # The command line: fine-tune the rgb model into a composite fields model; the plate starts
     # as the folder's background.png, else as the median frame (right wherever the dancer moves).
@@ -168,8 +170,8 @@ def test_carry_over_to_fields_and_composite_keeps_what_the_network_did(dancer, t
         assert train_main(["renderer", "--data", str(folder), "-o", str(out), "--init", str(base), "--steps", steps,
                            "--size", "32", "--label-mode", "fields", "--composite", "--no-gan", "--lr", "1e-9"]) == 0
         r = Renderer.from_pretrained(out / "renderer.safetensors")
-        assert r.config.label_mode == "fields" and r.config.generator.composite
-        err = np.abs(((r.generator.background[0].permute(1, 2, 0) + 1) * 127.5).numpy() - background(32)).max(-1)
+        assert r.config.label_mode == "fields" and r.config.net.composite
+        err = np.abs(((r.net.background[0].permute(1, 2, 0) + 1) * 127.5).numpy() - background(32)).max(-1)
         if folder == with_plate:
             assert err.max() < 0.6
         else:
@@ -177,20 +179,21 @@ def test_carry_over_to_fields_and_composite_keeps_what_the_network_did(dancer, t
             assert np.median(err[(masks == 0).all(0)]) < 1 and err.max() > 10   # the figure never left the middle
     assert list(r.render(dance(2, 32)))[0].shape == (32, 32, 3)
     with pytest.raises(InputError, match="can only add"):
-        load_init(out / "renderer.safetensors", label_mode="rgb")
-    textured, tcfg = load_init(out / "renderer.safetensors", texture_channels=2)   # + a body texture
+        load_init(out / "renderer.safetensors", NetChanges(label_mode="rgb"))
+    textured, tcfg = load_init(out / "renderer.safetensors", NetChanges(texture_channels=2))   # + a body texture
     with torch.no_grad():
-        x = generator_input(fields, None, tcfg.generator)
-        torch.testing.assert_close(textured.eval()(x), r.generator(x))
+        x = net_input(fields, None, tcfg.net)
+        torch.testing.assert_close(textured.eval()(x), r.net(x))
     with pytest.raises(InputError, match="fields"):
-        load_init(base, texture_channels=2)                                  # rgb labels have no body frame
+        load_init(base, NetChanges(texture_channels=2))                                  # rgb labels have no body frame
 
 
 def test_tiny_composite_textured_fields_renderer_overfits(dancer, tmp_path):
-    cfg = TrainConfig(size=32, steps=120, batch_size=2, lr=2e-3, log_every=10, val_every=120, sample_every=120,
-                      save_every=120, val_fraction=0.0, generator=GeneratorConfig(**TINY),
-                      losses=LossConfig(gan_start=80))
-    train(dancer, tmp_path / "run", cfg, label_mode="fields", composite=True, texture_channels=2, progress=False)
+    cfg = RendererTrainConfig(size=32, steps=120, batch_size=2, lr=2e-3, log_every=10, val_every=120, sample_every=120,
+                      save_every=120, val_fraction=0.0, net=RendererNetConfig(**TINY),
+                      losses=LossConfig(gan_start=80),
+                      changes=NetChanges(label_mode="fields", composite=True, texture_channels=2))
+    train(dancer, tmp_path / "run", cfg, progress=False)
     rows = _log(tmp_path / "run")
     assert float(rows[-1]["l1"]) < 0.5 * float(rows[0]["l1"])
     assert float(rows[-1]["figure"]) < 0.5 * float(rows[0]["figure"])     # the dancer is learnt, not only the room
@@ -200,26 +203,26 @@ def test_tiny_composite_textured_fields_renderer_overfits(dancer, tmp_path):
 
 
 def test_factorised_input_convs_keep_the_network_where_its_weights_allow(dancer, tmp_path):
-    from renderer.networks import count_macs, generator_input
-    from train.renderer import load_init
-    base = train(dancer, tmp_path / "base", TrainConfig(size=32, steps=2, generator=GeneratorConfig(**TINY),
+    from renderer.networks import count_macs, net_input
+    from train.renderer_training.surgery import NetChanges, load_init
+    base = train(dancer, tmp_path / "base", RendererTrainConfig(size=32, steps=2, net=RendererNetConfig(**TINY),
                                                         val_fraction=0.0, losses=LossConfig(gan=False)),
                  progress=False)
     full, cfg = load_init(base)
-    x = generator_input(torch.randn(1, 3, 32, 32), torch.randn(1, 3, 32, 32), cfg.generator)
+    x = net_input(torch.randn(1, 3, 32, 32), torch.randn(1, 3, 32, 32), cfg.net)
     with torch.no_grad():
-        low, lcfg = load_init(base, input_rank=5)         # 6 inputs -> rank 5: an approximation
+        low, lcfg = load_init(base, NetChanges(input_rank=5))         # 6 inputs -> rank 5: an approximation
         approx = low.eval()(x)
         first = full.head[0] if hasattr(full, "head") else full.global_net.head[0]
         first.weight[:, 2] = 0                            # an input the network ignores: rank 5 is exact
-        low2 = type(low)(lcfg.generator)
-        from train.renderer import factorize_input_convs
+        low2 = type(low)(lcfg.net)
+        from train.renderer_training.surgery import factorize_input_convs
         factorize_input_convs(full.eval(), low2)
         torch.testing.assert_close(low2.eval()(x), full(x), atol=1e-5, rtol=1e-4)
-    assert lcfg.generator.input_rank == 5 and not torch.allclose(approx, full(x))
+    assert lcfg.net.input_rank == 5 and not torch.allclose(approx, full(x))
     assert count_macs(low, x) < count_macs(full, x)
     with pytest.raises(InputError, match="factorised already"):
         out = tmp_path / "low"
         assert train_main(["renderer", "--data", str(dancer), "-o", str(out), "--init", str(base), "--steps", "1",
                            "--size", "32", "--input-rank", "4", "--no-gan"]) == 0
-        load_init(out / "renderer.safetensors", input_rank=3)
+        load_init(out / "renderer.safetensors", NetChanges(input_rank=3))

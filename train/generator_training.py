@@ -5,15 +5,12 @@ loss) -> per-style mean embeddings -> RUN_DIR/generator.safetensors. Data order 
 on (seed, epoch), so a resumed run continues exactly where the stopped one was."""
 from __future__ import annotations
 
-import math
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from generator.contract import skeleton
 from generator.contract.errors import InputError
@@ -21,7 +18,7 @@ from generator.model import DanceModel, GeneratorConfig
 from generator.sampling import save_generator
 from generator.style import normalized_clip, reference_embedding
 import train.distributed as distributed
-from train.checkpoint import CsvLog, StopFlag, load_checkpoint, save_checkpoint
+from train.loop import TrainingRun, seed_everything, warmup_cosine
 from train.datasets import DanceClip, stratified_split
 import torch.nn.functional as F
 from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discriminator_loss, generator_adv_loss
@@ -30,11 +27,12 @@ from train.windows import Augment, ClipWindows
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
 LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "style", "adv", "disc", "style_cls", "critic")
 CRITIC_WARMUP = 200
+WEIGHTS_NAME = "generator.safetensors"
 LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]
 
 
 @dataclass
-class TrainConfig:
+class GeneratorTrainConfig:
     steps: int = 3000
     epochs: int | None = None      # when set, at most this many passes over the windows
     batch_size: int = 16
@@ -114,12 +112,12 @@ def batch_losses(model: DanceModel, batch: dict, g: torch.Generator, contrastive
 
 
 @torch.no_grad()
-def validate(model: DanceModel, val: ClipWindows, tcfg: TrainConfig) -> dict:
+def validate(model: DanceModel, val: ClipWindows, tcfg: GeneratorTrainConfig) -> dict:
     with torch.random.fork_rng():  # a fixed validation draw must not reset the training RNG
         return _validate(model, val, tcfg)
 
 
-def _validate(model: DanceModel, val: ClipWindows, tcfg: TrainConfig) -> dict:
+def _validate(model: DanceModel, val: ClipWindows, tcfg: GeneratorTrainConfig) -> dict:
     model.eval()
     g = torch.Generator().manual_seed(12345)
     order = torch.randperm(len(val), generator=g)[: tcfg.val_batches * tcfg.batch_size]
@@ -145,17 +143,16 @@ def style_means(model: DanceModel, clips: list[DanceClip], names: list[str]) -> 
     return np.stack([np.mean(embs[n], axis=0) for n in names]).astype(np.float32)
 
 
-def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None,
+def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | None = None,
           mcfg: GeneratorConfig | None = None, source: str = "synthetic", resume: bool = False,
           export: str | Path | None = None, progress: bool | None = None,
           clips: tuple[list[DanceClip], list[DanceClip]] | None = None) -> Path:
     """Train; returns RUN_DIR/generator.safetensors. ``export``: also write the fp16 file.
     ``clips``: (train, val) clips to use instead of loading ``data``."""
-    tcfg, mcfg = tcfg or TrainConfig(), mcfg or GeneratorConfig()
-    torch.set_num_threads(tcfg.threads)
+    tcfg, mcfg = tcfg or GeneratorTrainConfig(), mcfg or GeneratorConfig()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(tcfg.seed)
+    seed_everything(tcfg.seed, tcfg.threads)
     dist = distributed.init(device="cpu")     # torchrun: one rank per process (gloo); else a single process
     per_rank = distributed.split_batch(tcfg.batch_size, dist)
     share = slice(dist.rank * per_rank, (dist.rank + 1) * per_rank)
@@ -194,37 +191,23 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
         critic_net = distributed.wrap_model(critic, dist)
         opt_c = torch.optim.Adam(critic.parameters(), lr=critic.cfg.lr, betas=critic.cfg.betas)
         models["critic"], optimizers["opt_c"] = critic, opt_c
-    critic_steps = 0   # the critic learns for CRITIC_WARMUP steps before the generator is judged by it
 
-    def lr_at(step):  # linear warm-up, cosine decay to 5 %
-        if step < tcfg.warmup:
-            return (step + 1) / tcfg.warmup
-        p = (step - tcfg.warmup) / max(1, total - tcfg.warmup)
-        return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, p)))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_at)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: warmup_cosine(step, total, tcfg.warmup))
     pair_rng = torch.Generator().manual_seed(tcfg.seed + 1)
-    step = 0
-    if resume:
-        found = load_checkpoint(run_dir, models, optimizers, {"sched": sched, "pairs": pair_rng},
-                                optional=("critic", "opt_c"))
-        step = found[0] if found else 0
-    log = CsvLog(run_dir / "log.csv", LOG_FIELDS, enabled=dist.is_main)
-    log.rewind(step)
-    board = _tensorboard(run_dir) if dist.is_main else None
     meta = {"train_config": asdict(tcfg), "source": source, "data": str(data),
             "train_songs": sorted({c.song for c in train_clips}), "layout": pixel_layout(train_clips)}
-
-    def save(step):
-        save_checkpoint(run_dir, step, models, optimizers, {"sched": sched, "pairs": pair_rng},
-                        extra={"styles": names})
+    path = run_dir / WEIGHTS_NAME
+    run = TrainingRun(run_dir, total, models, optimizers, LOG_FIELDS, schedulers={"sched": sched, "pairs": pair_rng},
+                      write_weights=lambda step: _write_weights(path, model, windows, names, train_clips, meta),
+                      save_every=tcfg.save_every, dist=dist, desc="generator", progress=progress,
+                      extra={"styles": names}, optional=("critic", "opt_c"))
+    step = run.resume() if resume else 0
+    critic_steps = 0   # the critic learns for CRITIC_WARMUP steps before the generator is judged by it
 
     # --- the loop -----------------------------------------------------------------------
-    stop = StopFlag()
-    bar = tqdm(total=total, initial=step, desc="generator", file=sys.stderr,
-               disable=not (sys.stderr.isatty() if progress is None else progress))
     started = time.time()
     model.train()
-    while step < total:
+    while run.keep_going(step):
         epoch, k = divmod(step, per_epoch)
         windows.set_epoch(epoch)
         order = torch.randperm(len(windows), generator=torch.Generator().manual_seed(tcfg.seed * 7919 + epoch))
@@ -259,41 +242,22 @@ def train(data: str | Path, run_dir: str | Path, tcfg: TrainConfig | None = None
             opt_c.step()
             critic_steps += 1
         step += 1
-        bar.update(1)
         row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], "seconds": round(time.time() - started, 1)}
         row.update({k: round(distributed.all_reduce_mean(out[k].detach(), dist).item(), 5)
                     for k in LOSS_FIELDS if k in out})
+        postfix = None
         if val is not None and (step % tcfg.eval_every == 0 or step == total):
             v = validate(model, val, tcfg)
             row.update(val_loss=round(v["loss"], 5), val_rcon=round(v["rcon"], 5))
-            bar.set_postfix(loss=row["loss"], val=row["val_loss"])
-        log.write(row)
-        if board is not None:
-            for key, value in row.items():
-                if key not in ("step", "epoch", "seconds"):
-                    board.add_scalar(key, value, step)
-        if step % tcfg.save_every == 0:
-            save(step)
-            if dist.is_main:
-                _write_weights(run_dir, model, windows, names, train_clips, meta)
-        if distributed.any_rank(stop.requested, dist):   # all ranks stop at the same step
-            break
-    bar.close()
-    save(step)
-    stop.restore()
-    path = run_dir / "generator.safetensors"
-    if dist.is_main:
-        _write_weights(run_dir, model, windows, names, train_clips, meta)
+            postfix = {"loss": row["loss"], "val": row["val_loss"]}
+        run.end_step(step, row, postfix)
+    run.finish(step)
     if export is not None and dist.is_main:
         model_file_fp16(path, export)
-    log.close()
-    if board is not None:
-        board.close()
     return path
 
 
-def _write_weights(run_dir, model, windows, names, train_clips, meta) -> Path:
-    path = run_dir / "generator.safetensors"
+def _write_weights(path, model, windows, names, train_clips, meta) -> Path:
     was_training = model.training
     means = style_means(model, train_clips, names)
     save_generator(path, model, windows.stats, names, means, meta["layout"], extra=meta)
@@ -306,11 +270,3 @@ def model_file_fp16(src: str | Path, dst: str | Path) -> None:
     from generator.contract.weights import load_weights, save_weights
     tensors, config, extra = load_weights(src, "generator")
     save_weights(dst, tensors, "generator", config, extra, dtype=torch.float16)
-
-
-def _tensorboard(run_dir: Path):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:  # tensorboard is optional
-        return None
-    return SummaryWriter(str(run_dir / "tensorboard"))

@@ -85,9 +85,10 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     },
     # renderer.render.RendererConfig (kind "renderer")
     "renderer": {"size": Int(16, 2048), "label_mode": Str(("rgb", "limbs", "fields")),
-                 "generator": Nested("renderer.generator")},
-    # renderer.networks.GeneratorConfig
-    "renderer.generator": {
+                 "net": Nested("renderer.net"),
+                 "generator": Nested("renderer.net")},   # the name of "net" in files written before 2026-12-15
+    # renderer.networks.RendererNetConfig
+    "renderer.net": {
         "label_channels": Int(1, 64), "output_channels": Int(1, 4), "temporal": Bool(), "ngf": Int(1, 256),
         "n_downsample": Int(0, 8), "n_blocks": Int(0, 32), "max_channels": Int(1, 1024),
         "outer_kernel": Int(1, 15), "upsample": Str(("transpose", "resize")), "padding": Str(("reflect", "zeros")),
@@ -184,8 +185,9 @@ def check_config(kind: str, config: dict, source: str | os.PathLike | None = Non
             n = config.get(heads, 4)
             if d_model % n:
                 _fail(source, heads, f"d_model {d_model} is not a multiple of {n}")
-    if kind == "renderer" and isinstance(config.get("generator"), dict):
-        g, size = config["generator"], config.get("size", 256)
+    net = config.get("net", config.get("generator")) if kind == "renderer" else None
+    if isinstance(net, dict):
+        g, size = net, config.get("size", 256)
         widest = max(g.get("ngf", 16), g.get("ngf_local", 8) if g.get("local_enhancer") else 0,
                      g.get("label_channels", 3) + g.get("output_channels", 3) + g.get("texture_channels", 0))
         if size * size * widest * 4 > MAX_ACTIVATION_BYTES:

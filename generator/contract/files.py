@@ -12,6 +12,8 @@ import tempfile
 import threading
 from pathlib import Path
 
+from generator.contract.errors import InputError
+
 # Temporaries of outputs being written now: a SIGTERM handler removes them before the process
 # dies (SIGINT unwinds as KeyboardInterrupt through atomic_path's own cleanup).
 _ACTIVE: set[Path] = set()

@@ -14,8 +14,8 @@ import sys
 
 def add_arguments(p) -> None:
     from generator.model import GeneratorConfig
-    from train.generator_training import SOURCES, TrainConfig
-    t, m = TrainConfig(), GeneratorConfig()
+    from train.generator_training import SOURCES, GeneratorTrainConfig
+    t, m = GeneratorTrainConfig(), GeneratorConfig()
     p.add_argument("--data", required=True, metavar="DIR", help="data set folder")
     p.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="run folder (created)")
     p.add_argument("--source", default="synthetic", choices=SOURCES,
@@ -62,13 +62,13 @@ def run(args) -> int:
     from generator.contract.errors import InputError
     from generator.model import GeneratorConfig
     from train.checkpoint import prepare_run_dir, stopped_status
-    from train.generator_training import TrainConfig, train
+    from train.generator_training import GeneratorTrainConfig, train
     for name in ("steps", "batch_size", "window", "d_model", "save_every", "threads"):
         if getattr(args, name) < 1:
             raise InputError(None, f"--{name.replace('_', '-')} must be at least 1")
     if args.d_model % 4:
         raise InputError(None, "--d-model must be a multiple of 4 (attention heads)")
-    tcfg = TrainConfig(steps=args.steps, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+    tcfg = GeneratorTrainConfig(steps=args.steps, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                        save_every=args.save_every, eval_every=args.save_every, contrastive=not args.no_contrastive,
                        seed=args.seed, threads=args.threads)
     mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, lambda_velocity=args.lambda_velocity,

@@ -22,19 +22,24 @@ FINE_TUNE_STEPS = 1000
 
 
 def add_arguments(p) -> None:
+    # Defaults come from the dataclasses the trainer takes, so the CLI and the API agree.
+    from renderer.networks import DiscriminatorConfig, RendererNetConfig
+    from train.losses import LossConfig
+    from train.renderer_training import RendererTrainConfig
+    t, n, d, lc = RendererTrainConfig(), RendererNetConfig(), DiscriminatorConfig(), LossConfig()
     p.add_argument("--data", required=True, help="dancer folder (frames/, poses.npz, meta.json)")
     p.add_argument("-o", "--out", required=True, help="run folder")
     p.add_argument("--init", help="renderer weights to fine-tune from (.safetensors)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--overwrite", action="store_true",
                    help="start afresh in a run folder that holds an earlier run (its checkpoints and log are removed)")
-    p.add_argument("--steps", type=int, help="training steps (default 4000, fine-tuning 1000)")
-    p.add_argument("--size", type=int, default=256, help="training image size (square, default 256)")
-    p.add_argument("--batch-size", type=int, default=2, help="frame pairs per step (default 2)")
-    p.add_argument("--lr", type=float, help="learning rate (default 2e-4, fine-tuning 5e-5)")
-    p.add_argument("--progressive-steps", type=int, default=0, help="first steps at half size")
-    p.add_argument("--freeze", nargs="*", default=[], help="generator parts to freeze: encoder bottleneck decoder "
-                                                           "or parameter-name prefixes")
+    p.add_argument("--steps", type=int, help=f"training steps (default {t.steps}, fine-tuning {FINE_TUNE_STEPS})")
+    p.add_argument("--size", type=int, default=t.size, help=f"training image size (square, default {t.size})")
+    p.add_argument("--batch-size", type=int, default=t.batch_size, help=f"frame pairs per step (default {t.batch_size})")
+    p.add_argument("--lr", type=float, help=f"learning rate (default {t.lr:g}, fine-tuning {FINE_TUNE_LR:g})")
+    p.add_argument("--progressive-steps", type=int, default=t.progressive_steps, help="first steps at half size")
+    p.add_argument("--freeze", nargs="*", default=list(t.freeze),
+                   help="network parts to freeze: encoder bottleneck decoder or parameter-name prefixes")
     p.add_argument("--label-mode", choices=list(LABEL_MODES),
                    help="label map kind (from scratch default rgb; with --init: the file's, and another one "
                         "carries the file's weights over to the richer input)")
@@ -50,50 +55,49 @@ def add_arguments(p) -> None:
     p.add_argument("--fine-skip", action=argparse.BooleanOptionalAction, default=None,
                    help="local enhancer: a 1x1 conv from its first full-resolution features to its output "
                         "conv (with --init: the file's choice unless given; added at zero weight)")
-    p.add_argument("--ngf", type=int, default=8, help="generator base width")
-    p.add_argument("--n-downsample", type=int, default=4)
-    p.add_argument("--n-blocks", type=int, default=3)
-    p.add_argument("--outer-kernel", type=int, default=5, help="first/last conv kernel")
-    p.add_argument("--upsample", choices=["transpose", "resize"], default="transpose")
+    p.add_argument("--ngf", type=int, default=n.ngf, help=f"network base width (default {n.ngf})")
+    p.add_argument("--n-downsample", type=int, default=n.n_downsample)
+    p.add_argument("--n-blocks", type=int, default=n.n_blocks)
+    p.add_argument("--outer-kernel", type=int, default=n.outer_kernel, help=f"first/last conv kernel (default {n.outer_kernel})")
+    p.add_argument("--upsample", choices=["transpose", "resize"], default=n.upsample)
     p.add_argument("--local-enhancer", action="store_true",
                    help="with --init of a global generator trained at half size: add pix2pixHD's 2x local "
                         "enhancer and train both at --size; without --init: build one from scratch")
-    p.add_argument("--ngf-local", type=int, default=8, help="local enhancer width")
-    p.add_argument("--ndf", type=int, default=16, help="discriminator base width")
-    p.add_argument("--num-d", type=int, default=2, help="discriminator scales")
-    p.add_argument("--gan-start", type=int, default=0, help="step at which the GAN losses switch on")
+    p.add_argument("--ngf-local", type=int, default=n.ngf_local, help=f"local enhancer width (default {n.ngf_local})")
+    p.add_argument("--ndf", type=int, default=d.ndf, help=f"discriminator base width (default {d.ndf})")
+    p.add_argument("--num-d", type=int, default=d.num_d, help=f"discriminator scales (default {d.num_d})")
+    p.add_argument("--gan-start", type=int, default=lc.gan_start, help="step at which the GAN losses switch on")
     p.add_argument("--no-gan", action="store_true", help="L1 + SSIM (+ VGG) only")
     p.add_argument("--no-temporal", action="store_true", help="no temporal discriminator")
     p.add_argument("--no-feature-matching", action="store_true")
-    p.add_argument("--l1-weight", type=float, default=10.0)
-    p.add_argument("--ssim-weight", type=float, default=5.0)
-    p.add_argument("--figure-weight", type=float, default=20.0,
+    p.add_argument("--l1-weight", type=float, default=lc.l1_weight)
+    p.add_argument("--ssim-weight", type=float, default=lc.ssim_weight)
+    p.add_argument("--figure-weight", type=float, default=lc.figure_weight,
                    help="extra L1 on the dancer's pixels (masks/ of the folder, dilated 5 px); 0 turns it off")
-    p.add_argument("--figure-mse-weight", type=float, default=0.0,
+    p.add_argument("--figure-mse-weight", type=float, default=lc.figure_mse_weight,
                    help="also squared error on the dancer's pixels (what figure PSNR measures; default 0: off)")
-    p.add_argument("--part-weight", type=float, default=0.0,
+    p.add_argument("--part-weight", type=float, default=lc.part_weight,
                    help="head and hands count 1 + this times the rest of the figure in the figure loss "
                         "(a real person is recognised by them; default 0: off)")
     p.add_argument("--vgg-weights", help="local VGG19 weights (.safetensors, torchvision names) for the "
                                          "perceptual loss; never downloaded")
-    p.add_argument("--save-every", type=int, default=250)
-    p.add_argument("--sample-every", type=int, default=250)
-    p.add_argument("--val-every", type=int, default=250)
+    p.add_argument("--save-every", type=int, default=t.save_every)
+    p.add_argument("--sample-every", type=int, default=t.sample_every)
+    p.add_argument("--val-every", type=int, default=t.val_every)
     p.add_argument("--max-minutes", type=float, default=0, help="stop and save after this long (0: no limit)")
     p.add_argument("--cpu-clock", action="store_true", help="--max-minutes counts this process's CPU time")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=t.seed)
     p.add_argument("--threads", type=int, default=None, help="CPU threads (default: torch's)")
     p.add_argument("--export-fp16", help="also write the final weights as fp16 here (for shipping)")
 
 
 def run(args) -> int:
-    from renderer.networks import DiscriminatorConfig, GeneratorConfig
+    from renderer.networks import DiscriminatorConfig, RendererNetConfig
     from train.losses import LossConfig
     from train.checkpoint import prepare_run_dir, stopped_status
-    from train.renderer import TrainConfig, WEIGHTS_NAME, train
+    from train.renderer_training import RendererTrainConfig, WEIGHTS_NAME, train
+    from train.renderer_training.surgery import NetChanges
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
     if args.part_weight < 0:
         raise InputError(None, f"--part-weight must be 0 or more, got {args.part_weight}")
     for name in ("steps", "size", "batch_size", "save_every", "sample_every", "val_every"):
@@ -107,14 +111,16 @@ def run(args) -> int:
         raise InputError(args.out, "--resume given, but the run folder has no checkpoint")
     prepare_run_dir(args.out, args.resume, args.overwrite)
     fine_tune = args.init is not None
-    cfg = TrainConfig(
+    cfg = RendererTrainConfig(
         size=args.size, batch_size=args.batch_size,
-        steps=args.steps or (FINE_TUNE_STEPS if fine_tune else TrainConfig.steps),
-        lr=args.lr or (FINE_TUNE_LR if fine_tune else TrainConfig.lr),
+        steps=args.steps or (FINE_TUNE_STEPS if fine_tune else RendererTrainConfig.steps),
+        lr=args.lr or (FINE_TUNE_LR if fine_tune else RendererTrainConfig.lr),
         progressive_steps=args.progressive_steps, seed=args.seed, freeze=tuple(args.freeze),
         budget_s=60 * args.max_minutes, budget_clock="cpu" if args.cpu_clock else "wall",
-        save_every=args.save_every, sample_every=args.sample_every, val_every=args.val_every,
-        generator=GeneratorConfig(ngf=args.ngf, n_downsample=args.n_downsample, n_blocks=args.n_blocks,
+        save_every=args.save_every, sample_every=args.sample_every, val_every=args.val_every, threads=args.threads,
+        changes=NetChanges(label_mode=args.label_mode, composite=args.composite, texture_channels=args.texture_channels,
+                           input_rank=args.input_rank, fine_skip=args.fine_skip, grow=args.local_enhancer),
+        net=RendererNetConfig(ngf=args.ngf, n_downsample=args.n_downsample, n_blocks=args.n_blocks,
                                   outer_kernel=args.outer_kernel, upsample=args.upsample,
                                   local_enhancer=args.local_enhancer and not fine_tune, ngf_local=args.ngf_local),
         discriminator=DiscriminatorConfig(ndf=args.ndf, num_d=args.num_d),
@@ -124,9 +130,7 @@ def run(args) -> int:
                           figure_weight=args.figure_weight, figure_mse_weight=args.figure_mse_weight,
                           part_weight=args.part_weight))
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
-                 label_mode=args.label_mode, progress=os.isatty(2), grow=args.local_enhancer,
-                 composite=args.composite, texture_channels=args.texture_channels, input_rank=args.input_rank,
-                 fine_skip=args.fine_skip)
+                 progress=os.isatty(2))
     if args.export_fp16:
         from generator.contract.weights import load_weights, save_weights
         from renderer.render import KIND

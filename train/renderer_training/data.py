@@ -1,0 +1,165 @@
+"""A dancer folder in memory for training: frames, poses, masks, the room's plates, and the
+stick-figure labels drawn when asked."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from generator.contract.errors import InputError
+from generator.contract.poses import PoseSequence
+from renderer.labelmap import label_map
+
+
+def read_meta(path: Path) -> dict:
+    if not path.exists():
+        return {}
+    try:
+        meta = json.loads(path.read_bytes())
+    except (ValueError, RecursionError) as err:
+        raise InputError(path, f"not valid JSON ({str(err)[:80]})") from None
+    if not isinstance(meta, dict):
+        raise InputError(path, f"must hold a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+def clip_starts(meta: dict, n: int, path: Path) -> set[int]:
+    """First frames of the clips in the folder (a pair never spans two clips)."""
+    starts = meta.get("clip_starts", [0])
+    if not isinstance(starts, list) or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < max(n, 1)
+                                               for s in starts):
+        raise InputError(path, f"clip_starts must be a list of frame indices below {n}")
+    return set(starts)
+
+
+class DancerFrames:
+    """A dancer folder in memory at the training size: frames, poses and stick-figure labels."""
+
+    def __init__(self, folder: str | Path, size: int, label_mode: str = "rgb", figure_dilate: int = 5):
+        folder = Path(folder)
+        for need in ("frames", "poses.npz"):
+            if not (folder / need).exists():
+                raise InputError(folder, f"not a dancer folder: {need} is missing")
+        self.folder, self.size, self.label_mode = folder, size, label_mode
+        poses = PoseSequence.load(folder / "poses.npz")
+        paths = sorted((folder / "frames").glob("*.png")) + sorted((folder / "frames").glob("*.jpg"))
+        if len(paths) != len(poses):
+            raise InputError(folder, f"{len(paths)} frames but {len(poses)} poses")
+        self.meta = read_meta(folder / "meta.json")
+        scale = np.asarray([size / poses.size[0], size / poses.size[1]], np.float32)
+        self.poses = poses.replace(keypoints=poses.keypoints * scale, size=(size, size))
+        self.images = np.stack([self._read(p) for p in paths])
+        self.masks = self._masks(folder / "masks", paths, figure_dilate)
+        self.plates = self._plates(folder, len(paths))
+        # Pairs (t-1, t) never straddle a cut between clips (meta "clip_starts", if given).
+        starts = clip_starts(self.meta, len(poses), folder / "meta.json")
+        self.pair_ends = np.array([t for t in range(1, len(poses)) if t not in starts])
+
+    def _read(self, path: Path) -> np.ndarray:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise InputError(path, "cannot read image")
+        if img.shape[:2] != (self.size, self.size):
+            img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def _masks(self, folder: Path, frame_paths: list[Path], dilate: int) -> np.ndarray | None:
+        """The dancer's dilated 0/1 masks (masks/NNNNNN.png beside frames/), or None without them."""
+        if not folder.is_dir():
+            return None
+        kernel = np.ones((2 * dilate + 1,) * 2, np.uint8)
+        out = np.zeros((len(frame_paths), self.size, self.size), np.uint8)
+        for k, frame in enumerate(frame_paths):
+            path = folder / (frame.stem + ".png")
+            m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            if m is None:
+                raise InputError(path, "missing or unreadable mask (masks/ must hold one per frame)")
+            if m.shape != (self.size, self.size):
+                m = cv2.resize(m, (self.size, self.size), interpolation=cv2.INTER_NEAREST)
+            out[k] = cv2.dilate((m > 0).astype(np.uint8), kernel)
+        return out
+
+    def _plates(self, folder: Path, n: int) -> np.ndarray | None:
+        """Each frame's own view of the room, (N, S, S, 3) uint8, when the crop moved (a zooming or
+        following crop): the full-frame plate (background_full.png) seen through the frame's
+        crop box. None for a fixed crop (one plate serves every frame)."""
+        boxes, name = self.meta.get("crop_boxes"), self.meta.get("background_full")
+        if self.meta.get("crop_mode") not in ("zoom", "follow") or not boxes or not name:
+            return None
+        path = folder / str(name)
+        try:
+            boxes = np.asarray(boxes, np.float32).reshape(n, 4)
+            scale = float(self.meta.get("background_full_scale", 1.0))
+        except (ValueError, TypeError):
+            raise InputError(folder / "meta.json", f"crop_boxes must be {n} boxes of 4 numbers") from None
+        full = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if full is None:
+            raise InputError(path, "missing or unreadable full-frame background plate")
+        from renderer.detect.backends import crop_square
+        full = cv2.cvtColor(full, cv2.COLOR_BGR2RGB)
+        return np.stack([crop_square(full, b * scale, self.size)[0] for b in boxes])
+
+    def plate_batch(self, idx: np.ndarray) -> torch.Tensor | None:
+        """The plates of frame indices of any shape, (*idx.shape, 3, S, S) in [-1, 1], or None."""
+        if self.plates is None:
+            return None
+        return torch.from_numpy(self.plates[idx]).movedim(-1, -3).float() / 127.5 - 1
+
+    def part_masks(self, idx: np.ndarray, head: float = 0.09, hand: float = 0.05) -> torch.Tensor:
+        """(*idx.shape, 1, S, S) 0/1 discs on the head and hands, radius ``head`` / ``hand`` of the
+        body height: the parts a viewer recognises a person by, a few % of the figure's pixels."""
+        from generator.contract.skeleton import J, body_scale
+        kp, cf = self.poses.keypoints, self.poses.confidence
+        if getattr(self, "_height", None) is None:
+            self._height = body_scale(kp, cf)
+        height = self._height
+        out = np.zeros((np.size(idx), self.size, self.size), np.uint8)
+        for k, t in enumerate(np.ravel(idx)):
+            for names, r in ((("nose", "r_ear", "l_ear"), head), (("r_hand", "l_hand", "r_wrist", "l_wrist"), hand)):
+                for n in names:
+                    if cf[t, J[n]] > 0:
+                        cv2.circle(out[k], tuple(int(round(v)) for v in kp[t, J[n]]), max(1, int(r * height)), 1, -1)
+        return torch.from_numpy(out).reshape(*np.shape(idx), 1, self.size, self.size).float()
+
+    def labels(self, idx: np.ndarray) -> np.ndarray:
+        """Label maps for frame indices of any shape, (*idx.shape, C, S, S) float32 in [-1, 1].
+        Drawn when asked (a few ms each): held for the whole folder they would outweigh the frames."""
+        flat = [label_map(self.poses.keypoints[t], self.poses.confidence[t], (self.size,) * 2, self.label_mode)
+                for t in np.ravel(idx)]
+        return np.stack(flat).reshape(*np.shape(idx), *flat[0].shape)
+
+    def background(self) -> np.ndarray:
+        """The empty room, (S, S, 3) uint8 RGB: background.png, else the per-pixel median of
+        frames spread over the folder (the dancer moves, the room does not)."""
+        path = self.folder / "background.png"
+        if path.exists():
+            return self._read(path)
+        pick = np.linspace(0, len(self.images) - 1, min(len(self.images), 101)).astype(int)
+        return np.median(self.images[pick], axis=0).astype(np.uint8)
+
+    def split(self, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+        """Pair ends for training and consecutive frame indices held out for validation."""
+        n_val = int(round(len(self.images) * val_fraction))
+        first_val = len(self.images) - n_val
+        return self.pair_ends[self.pair_ends < first_val], np.arange(first_val, len(self.images))
+
+    def batch(self, ends: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """(labels, images), each (B, 2, C, S, S) in [-1, 1], for pairs ending at ``ends``."""
+        idx = np.stack([ends - 1, ends], 1)
+        images = torch.from_numpy(self.images[idx]).permute(0, 1, 4, 2, 3).float() / 127.5 - 1
+        return torch.from_numpy(self.labels(idx)), images
+
+    def figure_masks(self, ends: np.ndarray) -> torch.Tensor | None:
+        """(B, 2, 1, S, S) 0/1 figure masks for the same pairs, or None if the folder has none."""
+        if self.masks is None:
+            return None
+        idx = np.stack([ends - 1, ends], 1)
+        return torch.from_numpy(self.masks[idx]).unsqueeze(2).float()
+
+
+def resize_to(x: torch.Tensor, size: int) -> torch.Tensor:
+    return x if x.shape[-1] == size else F.interpolate(x, size=(size, size), mode="area")
