@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def looped_song(seconds: float, path: Path) -> Path:
     import numpy as np
     import soundfile as sf
-    from renderer.app.commands.demo import demo_song
+    from renderer.app.pipeline import demo_song
     from importlib import resources
     with resources.as_file(demo_song()) as song:
         y, rate = sf.read(str(song), dtype="float32", always_2d=True)

@@ -76,6 +76,7 @@ class GeneratorConfig:
     lambda_adv: float = 0.0       # weight of the sequence discriminator's loss (training only, train.motion_gan)
     lambda_style_cls: float = 0.0  # weight of the style critic's cross-entropy on the output (training only,
                                    # train.motion_gan.MotionStyleClassifier)
+    lambda_spread: float = 0.0    # L1 on each joint's range over the window (spread_l1; our addition)
     lambda_travel: float = 0.0    # L1 on how far each joint gets in travel_lags frames (our addition): like the
                                   # speed term it is sign-free, so stepping left or right both pay, but jitter
                                   # on the spot does not: it makes the hips travel and the feet step
@@ -265,6 +266,27 @@ def kinetic_log_l1(speed, true_speed, mask, eps: float):
     return (err * frames).sum() / frames.sum().clamp_min(1.0)
 
 
+def spread_l1(pred, target, mask):
+    """L1 between how far each joint ranges over the window (its standard deviation in time;
+    the hip's own position, the other joints' relative to the hip) in the output and the target.
+    Sign- and phase-free like the speed term: big key poses and wide travel pay wherever they
+    fall, so the output cannot shrink to the mean pose of an uncertain choreography."""
+    B, T, _ = pred.shape
+    hip = J["mid_hip"]
+    m = mask[..., None]
+
+    def spread(x):
+        j = x.view(B, T, -1, 2)
+        rel = torch.cat([j[:, :, :hip] - j[:, :, hip:hip + 1], j[:, :, hip:hip + 1],
+                         j[:, :, hip + 1:] - j[:, :, hip:hip + 1]], 2)
+        n = m.sum(1).clamp_min(1.0)
+        mean = (rel * m).sum(1) / n
+        return (((rel - mean[:, None]) ** 2 * m).sum(1) / n + 1e-6).sqrt()   # (B, 21, 2)
+
+    present = (mask.sum(1) > 1).float()[..., None]
+    return ((spread(pred) - spread(target)).abs() * present).sum() / (2 * present.sum()).clamp_min(1.0)
+
+
 def travel_l1(pred, target, mask, lag: int):
     """L1 between how far each joint gets in ``lag`` frames, |x(t + lag) - x(t)|, of two
     dances (B, T, 42); mask (B, T, 21)."""
@@ -373,8 +395,10 @@ class DanceModel(nn.Module):
         total = total + cfg.lambda_kinetic * kinetic
         travel = sum(travel_l1(pred, dance, mask, k) for k in cfg.travel_lags if k < T) / max(1, len(cfg.travel_lags))
         total = total + cfg.lambda_travel * travel
+        spread = spread_l1(pred, dance, mask)
+        total = total + cfg.lambda_spread * spread
         out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,
-               "kinetic": kinetic, "travel": travel,
+               "kinetic": kinetic, "travel": travel, "spread": spread,
                "pred": pred, "c_s": c_s, "attn": attn}
         if style_ids is not None:
             style = contrastive_loss(c_s, style_ids, cfg.margin)

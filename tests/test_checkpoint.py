@@ -11,7 +11,6 @@ import os
 import random
 import select
 import signal
-import sys
 import time
 from pathlib import Path
 
@@ -20,8 +19,6 @@ import pytest
 import torch
 
 from generator.contract.errors import InputError
-
-sys.path.insert(0, str(Path(__file__).parent))
 from kill_resume import CheckpointWatcher  # noqa: E402
 from train.checkpoint import (CHECKPOINT, PREVIOUS, CsvLog, StopFlag, load_checkpoint, read_checkpoint,
                               save_checkpoint)
@@ -293,7 +290,6 @@ def test_stop_flag_first_signal_requests_second_signal_exits():
 # --- the real trainings ------------------------------------------------------------------------
 
 def test_renderer_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp_path):
-    sys.path.insert(0, str(Path(__file__).parent))
     import kill_resume
     from renderer_fixtures import make_dancer_folder
 
@@ -331,7 +327,6 @@ def _log_columns(path: Path, columns: list[str]) -> list[list[str]]:
 
 
 def test_generator_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp_path):
-    sys.path.insert(0, str(Path(__file__).parent))
     import kill_resume
 
     from generator.model import GeneratorConfig

@@ -265,8 +265,6 @@ def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: l
 @pytest.mark.parametrize("local_enhancer", [False, True])   # the enhancer leaves its global net's output layer unused
 def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enhancer):
     assert _uses_distributed("train.renderer_training.trainer"), "the renderer trainer no longer uses train.distributed (DDP)"
-    import sys
-    sys.path.insert(0, str(Path(__file__).parent))
     from renderer_fixtures import make_dancer_folder
 
     from renderer.networks import DiscriminatorConfig, RendererNetConfig

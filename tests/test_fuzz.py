@@ -14,7 +14,6 @@ import io
 import json
 import signal
 import struct
-import sys
 import tracemalloc
 from pathlib import Path
 
@@ -28,8 +27,6 @@ from generator.contract.errors import InputError
 from generator.music import load_music
 from generator.contract.poses import PoseSequence, read_openpose_frame
 from generator.contract.weights import load_weights, save_weights
-
-sys.path.insert(0, str(Path(__file__).parent))
 import hostile_inputs as hostile  # noqa: E402
 
 FUZZ = settings(max_examples=60, deadline=None, database=None, derandomize=True,

@@ -1,14 +1,11 @@
 """Renderer networks, pose normalization, weights loading and inference paths."""
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-
-sys.path.insert(0, str(Path(__file__).parent))
 from renderer_fixtures import dance, standing_pose  # noqa: E402
 
 from generator.contract.errors import InputError

@@ -1,15 +1,11 @@
 """The two-thread single chain (renderer.chain) and the local enhancer's fine skip."""
 from __future__ import annotations
 
-import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-
-sys.path.insert(0, str(Path(__file__).parent))
 from renderer_fixtures import dance  # noqa: E402
 
 from generator.contract.weights import save_weights

@@ -2,14 +2,11 @@
 from __future__ import annotations
 
 import csv
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-
-sys.path.insert(0, str(Path(__file__).parent))
 from renderer_fixtures import dance, make_dancer_folder  # noqa: E402
 
 from generator.contract.errors import InputError

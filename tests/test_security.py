@@ -29,8 +29,6 @@ from generator.contract.weights import load_weights, read_metadata, save_weights
 from renderer.app.cli import main
 from train.cli import main as train_main
 from train.pkl_reader import PickleRefused, loads
-
-sys.path.insert(0, str(Path(__file__).parent))
 import hostile_inputs as hostile  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

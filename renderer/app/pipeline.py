@@ -194,3 +194,9 @@ def style_from_file(style):
             from renderer.detect.extract import poses_from_video
             return poses_from_video(p)
     return style
+
+
+def demo_song():
+    """The shipped demo song (a package resource; ``importlib.resources.as_file`` gives a path)."""
+    from importlib import resources
+    return resources.files("renderer") / "assets" / "demo_song.ogg"

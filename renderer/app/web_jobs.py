@@ -268,7 +268,7 @@ class App:
     def _run(self, job: Job) -> None:
         from generator.music import load_music
 
-        from renderer.app.commands.demo import demo_song
+        from renderer.app.pipeline import demo_song
         o = job.options
         out = self.workdir / "jobs" / job.id
         out.mkdir()

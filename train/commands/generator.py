@@ -46,6 +46,8 @@ def add_arguments(p) -> None:
                    help=f"weight of the music- and style-conditioned sequence discriminator (default {m.lambda_adv}: off)")
     p.add_argument("--lambda-style-cls", type=float, default=m.lambda_style_cls,
                    help=f"weight of the style critic's cross-entropy on the output (default {m.lambda_style_cls}: off)")
+    p.add_argument("--lambda-spread", type=float, default=m.lambda_spread,
+                   help=f"weight of the L1 on each joint's range over the window (default {m.lambda_spread}: off)")
     p.add_argument("--lambda-travel", type=float, default=m.lambda_travel,
                    help=f"weight of the L1 on how far each joint gets in {m.travel_lags} frames (default {m.lambda_travel})")
     p.add_argument("--z-noise", type=int, default=m.z_noise,
@@ -73,7 +75,8 @@ def run(args) -> int:
                        seed=args.seed, threads=args.threads)
     mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, lambda_velocity=args.lambda_velocity,
                            lambda_speed=args.lambda_speed, lambda_kinetic=args.lambda_kinetic,
-                           kinematic=args.kinematic, lambda_adv=args.lambda_adv, lambda_style_cls=args.lambda_style_cls, lambda_travel=args.lambda_travel,
+                           kinematic=args.kinematic, lambda_adv=args.lambda_adv, lambda_style_cls=args.lambda_style_cls,
+                           lambda_spread=args.lambda_spread, lambda_travel=args.lambda_travel,
                            z_noise=args.z_noise, best_of=args.best_of)
     if args.paper:
         mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, residual_init=False, style_gain=0.0,

@@ -16,14 +16,10 @@ def add_arguments(p):
                    help="show the skeleton beside the dancer (default side-by-side)")
 
 
-def demo_song():
-    return resources.files("renderer") / "assets" / "demo_song.ogg"
-
-
 def run(args):
-    from renderer.app.pipeline import Pipeline
     from renderer.app.commands import common
     from renderer.app.commands.make import make_video
+    from renderer.app.pipeline import Pipeline, demo_song
     common.check_output(args.output)
     pipe = Pipeline.from_pretrained()
     with resources.as_file(demo_song()) as song:
