@@ -254,7 +254,7 @@ class _DancerFolders:
 
     def __init__(self, tmp_path: Path):
         from renderer_fixtures import make_dancer_folder
-        self.load = pytest.importorskip("train.renderer").DancerFrames
+        self.load = pytest.importorskip("train.renderer_training.data").DancerFrames
         self.good = make_dancer_folder(tmp_path / "good", n=4, size=16)
         self.files = {p.relative_to(self.good).as_posix(): p.read_bytes()
                       for p in sorted(self.good.rglob("*")) if p.is_file()}

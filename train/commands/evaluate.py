@@ -18,6 +18,8 @@ import sys
 
 
 def add_arguments(p) -> None:
+    from train.evaluate import EvalConfig
+    c = EvalConfig()
     p.add_argument("--generator", default=None, metavar="W",
                    help="generator .safetensors to judge ('default' = the shipped one; omit for none)")
     p.add_argument("--generator-no-contrastive", default=None, metavar="W",
@@ -27,23 +29,23 @@ def add_arguments(p) -> None:
     p.add_argument("--data", required=True, metavar="DIR", help="synthetic set folder or ballroom mocap folder")
     p.add_argument("-o", "--out", required=True, metavar="REPORT_DIR", help="folder to write (replaced)")
     p.add_argument("--baselines", default="all", help="all | none | comma list of lstm,melodynet,rule (default all)")
-    p.add_argument("--songs", type=int, default=20, help="held-out dances scored (default 20; 0 = all)")
-    p.add_argument("--seconds", type=float, default=30.0, help="each held-out dance cut to S s (default 30; 0 = whole)")
-    p.add_argument("--baseline-steps", type=int, default=300, help="training steps of every baseline (default 300)")
-    p.add_argument("--judge-steps", type=int, default=400, help="training steps of the style judge (default 400)")
+    p.add_argument("--songs", type=int, default=c.songs, help=f"held-out dances scored (default {c.songs}; 0 = all)")
+    p.add_argument("--seconds", type=float, default=c.seconds, help=f"each held-out dance cut to S s (default {c.seconds:g}; 0 = whole)")
+    p.add_argument("--baseline-steps", type=int, default=c.baseline_steps, help=f"training steps of every baseline (default {c.baseline_steps})")
+    p.add_argument("--judge-steps", type=int, default=c.judge_steps, help=f"training steps of the style judge (default {c.judge_steps})")
     p.add_argument("--baseline-store", default=None, metavar="DIR",
                    help="keep trained baselines here and reuse them when data, budget and seed match")
     p.add_argument("--judge", default=None, metavar="W", help="reuse a style_judge.safetensors from an earlier report")
-    p.add_argument("--diversity-songs", type=int, default=5, help="songs danced from many initial poses (default 5)")
-    p.add_argument("--diversity-poses", type=int, default=10, help="initial poses per diversity song (default 10)")
-    p.add_argument("--tolerance", type=float, default=0.1, help="beat hit tolerance in seconds (default 0.1)")
-    p.add_argument("--sigma", type=float, default=0.1, help="Beat Align Score sigma in seconds (default 0.1)")
+    p.add_argument("--diversity-songs", type=int, default=c.diversity_songs, help=f"songs danced from many initial poses (default {c.diversity_songs})")
+    p.add_argument("--diversity-poses", type=int, default=c.diversity_poses, help=f"initial poses per diversity song (default {c.diversity_poses})")
+    p.add_argument("--tolerance", type=float, default=c.tolerance, help=f"beat hit tolerance in seconds (default {c.tolerance:g})")
+    p.add_argument("--sigma", type=float, default=c.sigma, help=f"Beat Align Score sigma in seconds (default {c.sigma:g})")
     p.add_argument("--cache", default=None, metavar="DIR", help="cache for ballroom music features")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: small LSTMs run faster on one thread on a shared CPU)")
     p.add_argument("--note", action="append", default=[], metavar="TEXT",
                    help="a line for the report's notes, e.g. which training step a generator file is from (repeatable)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=c.seed)
 
 
 def command_line(args) -> str:

@@ -15,20 +15,22 @@ from generator.contract.errors import InputError
 
 
 def add_arguments(p) -> None:
+    from train.prepare import PrepareConfig
+    c = PrepareConfig()
     p.add_argument("video", help="the dancer's video (any format FFmpeg reads)")
     p.add_argument("-o", "--out", required=True, metavar="DANCER_DIR", help="dancer folder to write")
     p.add_argument("--openpose-json", metavar="DIR",
                    help="OpenPose BODY_25 output for this video (one *_keypoints.json a frame) "
                         "instead of running MediaPipe")
-    p.add_argument("--size", type=int, default=256, help="output frame size in pixels (square; default 256)")
-    p.add_argument("--max-gap", type=int, default=16,
+    p.add_argument("--size", type=int, default=c.size, help=f"output frame size in pixels (square; default {c.size})")
+    p.add_argument("--max-gap", type=int, default=c.max_gap,
                    help="fill detection gaps up to this many frames by interpolation, with lower confidence "
-                        "(default 16)")
-    p.add_argument("--crop", choices=("zoom", "auto", "fixed", "follow"), default="zoom",
+                        f"(default {c.max_gap})")
+    p.add_argument("--crop", choices=("zoom", "auto", "fixed", "follow"), default=c.crop_mode,
                    help="zoom (default): a box that follows the dancer and zooms so the figure fills it, "
                         "smoothed; fixed: one box for the video; follow: a box of constant size that "
                         "follows; auto: fixed or follow")
-    p.add_argument("--max-frames", type=int, default=None, help="use only the first N frames")
+    p.add_argument("--max-frames", type=int, default=c.max_frames, help="use only the first N frames")
 
 
 def run(args) -> int:

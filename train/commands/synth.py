@@ -15,16 +15,18 @@ import time
 
 
 def add_arguments(p) -> None:
-    from train.synthetic.appearance import APPEARANCES, DEFAULT_APPEARANCE
+    from train.synthetic.appearance import APPEARANCES
+    from train.synthetic.dataset import SynthConfig
+    c = SynthConfig()
     p.add_argument("--out", "-o", required=True, metavar="DIR", help="folder to write (must be new, or an earlier set)")
-    p.add_argument("--songs", type=int, default=24, help="number of songs (default 24); each gets 3 dances")
-    p.add_argument("--seconds", type=float, default=30.0, help="length of each song in seconds (default 30)")
-    p.add_argument("--dancer-frames", type=int, default=1500,
-                   help="frames in the dancer folder (default 1500 = 50 s; 0 = no dancer folder)")
-    p.add_argument("--dancer", default=DEFAULT_APPEARANCE, choices=sorted(APPEARANCES),
-                   help=f"appearance of the drawn dancer (default {DEFAULT_APPEARANCE})")
-    p.add_argument("--size", type=int, default=256, help="frame size of dances and dancer frames (default 256)")
-    p.add_argument("--seed", type=int, default=0, help="random seed: same seed, same data set (default 0)")
+    p.add_argument("--songs", type=int, default=c.songs, help=f"number of songs (default {c.songs}); each gets 3 dances")
+    p.add_argument("--seconds", type=float, default=c.seconds, help=f"length of each song in seconds (default {c.seconds:g})")
+    p.add_argument("--dancer-frames", type=int, default=c.dancer_frames,
+                   help=f"frames in the dancer folder (default {c.dancer_frames}; 0 = no dancer folder)")
+    p.add_argument("--dancer", default=c.dancer, choices=sorted(APPEARANCES),
+                   help=f"appearance of the drawn dancer (default {c.dancer})")
+    p.add_argument("--size", type=int, default=c.size, help=f"frame size of dances and dancer frames (default {c.size})")
+    p.add_argument("--seed", type=int, default=c.seed, help=f"random seed: same seed, same data set (default {c.seed})")
 
 
 def run(args) -> int:
