@@ -254,7 +254,8 @@ class _DancerFolders:
 
     def __init__(self, tmp_path: Path):
         from renderer_fixtures import make_dancer_folder
-        self.load = pytest.importorskip("train.renderer_training.data").DancerFrames
+        from train.renderer_training.data import DancerFrames
+        self.load = DancerFrames
         self.good = make_dancer_folder(tmp_path / "good", n=4, size=16)
         self.files = {p.relative_to(self.good).as_posix(): p.read_bytes()
                       for p in sorted(self.good.rglob("*")) if p.is_file()}
@@ -308,7 +309,7 @@ def test_dancer_folder_meta_json(tmp_path):
 
 def test_datasets_loaders(tmp_path):
     import pickle
-    datasets = pytest.importorskip("train.datasets")
+    from train import datasets
     index = tmp_path / "index.json"
     for text in ["[" * 100000, '{"kind": "dance2video-synth", "items": 5}', '{"kind": "dance2video-synth", "items": ["x"]}',
                  '{"kind": "dance2video-synth", "items": [{"split": "train"}]}', "[]"]:

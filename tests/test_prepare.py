@@ -57,7 +57,6 @@ def _write_json(folder: Path, t: int, people) -> None:
 def clip(tmp_path_factory):
     """A drawn two-person video, OpenPose JSON with B listed first and more confident, and
     JSON where A is missing in a short and a long gap."""
-    pytest.importorskip("train.synthetic.dancer")
     root = tmp_path_factory.mktemp("clip")
     video = root / "two_people.mp4"
     full, gappy = root / "json_full", root / "json_gaps"

@@ -51,7 +51,6 @@ def _drawn_dance(appearance: str, seed: int, frames: int, size: int) -> PoseSequ
 def test_shipped_dancer_keeps_its_figure_psnr():
     """27.3 dB measured on these frames (26.4 over the full quality check); the round-2 'fast'
     dancer, visibly blurrier, gets 19.9 here: a blob near the skeleton does not pass."""
-    pytest.importorskip("train.synthetic.dancer")
     from renderer.render import Renderer
     from train.synthetic.dancer import draw_dancer
     torch.set_num_threads(1)
@@ -100,7 +99,6 @@ def _held_out_figure_psnr(weights: Path, folder: Path, val: np.ndarray) -> float
 def test_a_small_fine_tune_raises_the_held_out_figure_psnr(tmp_path):
     """A tiny renderer trained on dancer 'ava' is fine-tuned on 'ben' (other clothes, other
     body): on ben's last frames, never trained on, the figure PSNR must rise clearly."""
-    pytest.importorskip("train.synthetic.dancer")
     from train.losses import LossConfig
     from train.renderer_training import RendererTrainConfig, train
     torch.set_num_threads(1)
