@@ -22,26 +22,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 SIGMA = 0.1      # seconds
-WINDOW = 120     # frames of a style-statistics window (4 s)
-
-
-def motion_statistics(kp: np.ndarray) -> np.ndarray:
-    """(N, F) statistics of 4 s windows of a dance: per-joint speed and acceleration
-    histograms (log bins) plus mean and spread of positions about the hip."""
-    from train.metrics import normalized_keypoints
-    x = normalized_keypoints(kp)
-    rows = []
-    for s in range(0, len(x) - WINDOW + 1, WINDOW // 2):
-        w = x[s:s + WINDOW]
-        v = np.linalg.norm(np.diff(w, axis=0), axis=-1) * 30
-        a = np.linalg.norm(np.diff(w, 2, axis=0), axis=-1) * 900
-        bins_v, bins_a = np.geomspace(0.01, 10, 9), np.geomspace(0.3, 300, 9)
-        hv = np.stack([np.histogram(v[:, j], bins_v)[0] for j in range(21)]) / len(v)
-        ha = np.stack([np.histogram(a[:, j], bins_a)[0] for j in range(21)]) / len(a)
-        rel = w - w[:, 8:9]
-        rows.append(np.concatenate([hv.ravel(), ha.ravel(), rel.mean(0).ravel(), rel.std(0).ravel(),
-                                    [v.mean(), a.mean(), np.percentile(v, 90)]]))
-    return np.asarray(rows)
 
 
 def beat_scores(features, kp, fps=30.0):
@@ -138,38 +118,12 @@ REPO = Path(__file__).resolve().parents[1]
 REAL_SONGS = REPO.parent / "shared" / "data" / "music"
 
 
-def motion_classifier(clips):
-    """Logistic regression on the motion statistics of 4 s windows of ground-truth dances."""
-    from sklearn.linear_model import LogisticRegression
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-    xs, ys = [], []
-    for c in clips:
-        st = motion_statistics(c.poses.keypoints)
-        xs.append(st)
-        ys += [c.style] * len(st)
-    return make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000)).fit(np.concatenate(xs), ys)
-
-
-def fit_judge(data: str, max_dances: int = 120):
-    """The independent style judge: logistic regression on motion statistics of ground-truth
-    (rule) training dances only; returns kp -> majority style over 4 s windows."""
-    from train.datasets import load_synthetic
-    clips = load_synthetic(data, "train")
-    model = motion_classifier(clips[:: max(1, len(clips) // max_dances)])
-
-    def judge(kp):
-        votes = list(model.predict(motion_statistics(kp)))
-        return max(set(votes), key=votes.count)
-    return judge
-
-
 def real_song_report(args) -> None:
     """Whole-body motion on real songs never trained on, per song and style, against the
     rule choreographies of the same songs (train.motion_report)."""
     from generator import load_music, music_features
     from generator.sampling import DanceGenerator
-    from train.motion_report import RATIO_KEYS, format_table, motion_plot, song_rows
+    from train.motion_report import RATIO_KEYS, fit_judge, format_table, motion_plot, song_rows
     from train.synthetic.choreography import choreograph
     songs = sorted(Path(args.real_songs).glob("*.ogg"))
     if not songs:
@@ -238,6 +192,7 @@ def main() -> None:
     train_clips, val_clips = load_synthetic(args.data, "train"), load_synthetic(args.data, "val")
     styles = gen.styles
 
+    from train.motion_report import motion_classifier, motion_statistics
     judge = motion_classifier(train_clips)   # independent: ground-truth training dances only
 
     def judged(kp):  # majority over windows

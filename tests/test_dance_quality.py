@@ -144,3 +144,27 @@ def test_ignored_style_and_ignored_music_are_caught(gen, songs, monkeypatch):
     # Ignored music: the same dance whatever the song.
     with pytest.raises(AssertionError, match="music ignored"):
         check_music_matters(same["popping"], same["popping"])
+
+
+def test_the_style_judge_learns_every_style_from_a_set_listed_song_by_song():
+    """The real-song report's independent judge: trained on rule dances listed as the corpus
+    lists them (per song: popping x2, locking x2, anime x2), it must see and name every style
+    on a song it never saw. Planted fault: the plain stride the first version used saw no anime."""
+    from train.datasets import DanceClip
+    from train.motion_report import balanced_sample, motion_classifier, motion_statistics
+    songs = [music_features(make_song(910 + k, 12.0, tempo=100.0 + 8 * k).music()) for k in range(4)]
+    clips = [DanceClip(f, choreograph(f, style, seed=s), style, f"song{k}")
+             for k, f in enumerate(songs[:3]) for style in ("popping", "locking", "anime") for s in range(2)]
+    held_out = songs[3]
+
+    def judged(model, style):
+        votes = list(model.predict(motion_statistics(choreograph(held_out, style, seed=5).keypoints)))
+        return max(set(votes), key=votes.count)
+
+    picked = balanced_sample(clips, 6)
+    assert sorted(c.style for c in picked) == ["anime"] * 2 + ["locking"] * 2 + ["popping"] * 2
+    model = motion_classifier(picked)
+    assert [judged(model, s) for s in ("popping", "locking", "anime")] == ["popping", "locking", "anime"]
+    strided = clips[:: len(clips) // 6]          # the old sampling: every third clip
+    assert "anime" not in {c.style for c in strided}
+    assert "anime" not in [judged(motion_classifier(strided), s) for s in ("popping", "locking", "anime")]

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from generator.contract.constants import FPS
-from train.metrics import beat_align_score, dance_beats, music_beats, whole_body_motion
+from train.metrics import beat_align_score, dance_beats, music_beats, normalized_keypoints, whole_body_motion
 
 SIGMA = 0.1
 RATIO_KEYS = ("hip_range_x", "hip_range_y", "hip_speed", "ankle_speed", "joint_speed")
@@ -107,7 +107,6 @@ def motion_plot(path, features: np.ndarray, kp: np.ndarray, rule_kp: np.ndarray,
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from train.metrics import normalized_keypoints
     from generator.contract.skeleton import J
     n = int(seconds * fps)
     t = np.arange(n) / fps
@@ -127,3 +126,62 @@ def motion_plot(path, features: np.ndarray, kp: np.ndarray, rule_kp: np.ndarray,
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+# --- the independent style judge ---------------------------------------------------------
+
+JUDGE_WINDOW = 120     # frames of a style-statistics window (4 s)
+
+
+def motion_statistics(kp: np.ndarray) -> np.ndarray:
+    """(N, F) statistics of 4 s windows of a dance: per-joint speed and acceleration
+    histograms (log bins) plus mean and spread of positions about the hip."""
+    x = normalized_keypoints(kp)
+    rows = []
+    for s in range(0, len(x) - JUDGE_WINDOW + 1, JUDGE_WINDOW // 2):
+        w = x[s:s + JUDGE_WINDOW]
+        v = np.linalg.norm(np.diff(w, axis=0), axis=-1) * 30
+        a = np.linalg.norm(np.diff(w, 2, axis=0), axis=-1) * 900
+        bins_v, bins_a = np.geomspace(0.01, 10, 9), np.geomspace(0.3, 300, 9)
+        hv = np.stack([np.histogram(v[:, j], bins_v)[0] for j in range(21)]) / len(v)
+        ha = np.stack([np.histogram(a[:, j], bins_a)[0] for j in range(21)]) / len(a)
+        rel = w - w[:, 8:9]
+        rows.append(np.concatenate([hv.ravel(), ha.ravel(), rel.mean(0).ravel(), rel.std(0).ravel(),
+                                    [v.mean(), a.mean(), np.percentile(v, 90)]]))
+    return np.asarray(rows)
+
+
+def balanced_sample(clips: list, max_dances: int) -> list:
+    """At most ``max_dances`` clips, as many of each style, spread over the songs."""
+    by_style: dict[str, list] = {}
+    for c in clips:
+        by_style.setdefault(c.style, []).append(c)
+    per = max(1, max_dances // max(1, len(by_style)))
+    return [c for group in by_style.values() for c in group[:: max(1, len(group) // per)][:per]]
+
+
+def motion_classifier(clips):
+    """Logistic regression on the motion statistics of 4 s windows of ground-truth dances."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    xs, ys = [], []
+    for c in clips:
+        st = motion_statistics(c.poses.keypoints)
+        xs.append(st)
+        ys += [c.style] * len(st)
+    return make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000)).fit(np.concatenate(xs), ys)
+
+
+def fit_judge(data: str, max_dances: int = 120):
+    """The independent style judge: logistic regression on motion statistics of ground-truth
+    (rule) training dances only; returns kp -> majority style over 4 s windows. The dances are
+    drawn evenly from each style (a plain stride over a set listed song by song, style by style,
+    can miss a style altogether)."""
+    from train.datasets import load_synthetic
+    model = motion_classifier(balanced_sample(load_synthetic(data, "train"), max_dances))
+
+    def judge(kp):
+        votes = list(model.predict(motion_statistics(kp)))
+        return max(set(votes), key=votes.count)
+    return judge
