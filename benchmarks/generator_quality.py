@@ -148,6 +148,9 @@ def real_song_report(args) -> None:
         rule = [r for r in rows if r.who == "rule" and r.style == style]
         ratio = {k: np.mean([r.ratios[k] for r in rs]) for k in RATIO_KEYS}
         acc = f"{np.mean([r.judged == style for r in rs]):.0%}" if judge else "n/a"
+        if judge:   # the same judge on the rule dances of these songs
+            verdicts = [v for r in rule for v in r.judged.split("/")]
+            acc += f" (rule dances {np.mean([v == style for v in verdicts]):.0%})"
         print(f"  {style:8s} BAS music {np.mean([r.bas_music for r in rs]):.2f} (rule {np.mean([r.bas_music for r in rule]):.2f}, "
               f"control {np.mean([r.ctl_music for r in rs]):.2f}) | hip range x {ratio['hip_range_x']:.2f}x "
               f"y {ratio['hip_range_y']:.2f}x, hip speed {ratio['hip_speed']:.2f}x, ankle speed {ratio['ankle_speed']:.2f}x, "

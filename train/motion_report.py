@@ -72,10 +72,12 @@ def song_rows(gen, features: np.ndarray, song: str, styles, seeds: int = 2, judg
     from train.synthetic.choreography import choreograph
     rows = []
     for style in styles:
-        rule = [motion_row(song, style, "rule", features, choreograph(features, style, seed=s).keypoints, fps)
-                for s in range(seeds)]
+        rule_kp = [choreograph(features, style, seed=s).keypoints for s in range(seeds)]
+        rule = [motion_row(song, style, "rule", features, kp, fps) for kp in rule_kp]
         keys = [k for k in asdict(rule[0]) if isinstance(getattr(rule[0], k), float)]
         mean_rule = MotionRow(song, style, "rule", **{k: float(np.mean([getattr(r, k) for r in rule])) for k in keys})
+        if judge is not None:   # the judge on the ground truth: how far its verdicts can be trusted
+            mean_rule.judged = "/".join(judge(kp) for kp in rule_kp)
         kp = gen.generate(features, style=style, seed=0).keypoints
         row = motion_row(song, style, "generated", features, kp, fps)
         row.ratios = {k: getattr(row, k) / max(getattr(mean_rule, k), 1e-9) for k in RATIO_KEYS}
