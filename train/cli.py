@@ -4,23 +4,11 @@ from __future__ import annotations
 from generator.contract import cli as cliutil
 from train.commands import synth, corpus, generator, prepare, renderer, evaluate
 
-COMMANDS = {
-    "synth": synth,
-    "corpus": corpus,
-    "generator": generator,
-    "prepare": prepare,
-    "renderer": renderer,
-    "evaluate": evaluate,
-}
+# one module a subcommand, named as the command
+COMMANDS = {module.__name__.rpartition(".")[2]: module for module in (synth, corpus, generator, prepare, renderer, evaluate)}
 
 
-def build_parser():
-    return cliutil.build_parser("dance2video-train", __doc__, COMMANDS)
-
-
-def main(argv=None) -> int:
-    return cliutil.run_main(build_parser(), argv)
-
+main = cliutil.entry_point("dance2video-train", __doc__, COMMANDS)
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -50,3 +50,11 @@ def build_parser(prog: str, description: str, commands: dict[str, ModuleType]) -
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     add_module_commands(sub, commands)
     return parser
+
+
+def entry_point(prog: str, description: str, commands: dict[str, ModuleType]):
+    """``main(argv=None) -> int`` of a command with these subcommands (what pyproject's scripts call)."""
+    def main(argv=None) -> int:
+        return run_main(build_parser(prog, description, commands), argv)
+    main.__doc__ = f"The ``{prog}`` command."
+    return main

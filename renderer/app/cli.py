@@ -4,24 +4,11 @@ from __future__ import annotations
 from generator.contract import cli as cliutil
 from renderer.app.commands import make, demo, generate, render, features, styles, serve
 
-COMMANDS = {
-    "make": make,
-    "demo": demo,
-    "generate": generate,
-    "render": render,
-    "features": features,
-    "styles": styles,
-    "serve": serve,
-}
+# one module a subcommand, named as the command
+COMMANDS = {module.__name__.rpartition(".")[2]: module for module in (make, demo, generate, render, features, styles, serve)}
 
 
-def build_parser():
-    return cliutil.build_parser("dance2video", __doc__, COMMANDS)
-
-
-def main(argv=None) -> int:
-    return cliutil.run_main(build_parser(), argv)
-
+main = cliutil.entry_point("dance2video", __doc__, COMMANDS)
 
 if __name__ == "__main__":
     raise SystemExit(main())
