@@ -157,3 +157,61 @@ def test_adversarial_training_logs_and_resumes_with_its_discriminator(tmp_path, 
     assert all(np.isfinite(float(r["adv"])) and float(r["disc"]) > 0 for r in rows)
     gen = DanceGenerator.from_pretrained(run / "generator.safetensors")
     assert gen.cfg.kinematic and gen.cfg.lambda_adv == 0.1
+
+
+def _rule_windows(styles=("popping", "locking", "anime"), n_songs=2, frames=90, hop=45):
+    """(windows (N, frames, 42) in body heights, style ids) of rule dances to procedural songs."""
+    from generator.music import music_features
+    from train.metrics import normalized_keypoints
+    from train.synthetic.choreography import choreograph
+    from train.synthetic.music import make_song
+    xs, ys = [], []
+    for k in range(n_songs):
+        f = music_features(make_song(930 + k, 9.0, tempo=110.0 + 10 * k).music())
+        for i, style in enumerate(styles):
+            kp = normalized_keypoints(choreograph(f, style, seed=k))
+            for s in range(0, len(kp) - frames + 1, hop):
+                xs.append(kp[s:s + frames].reshape(frames, -1))
+                ys.append(i)
+    return torch.tensor(np.stack(xs), dtype=torch.float32), torch.tensor(ys)
+
+
+def test_the_style_critic_learns_the_styles_from_motion_alone(one_thread):
+    """Trained on rule dances (no style input), its loss falls and it names the style of dances
+    to another song (most windows of 3 s); untrained, it cannot (the planted fault)."""
+    import torch.nn.functional as F
+    from train.motion_gan import MotionStyleClassifier
+    x, y = _rule_windows(n_songs=4)
+    x_test, y_test = _rule_windows(n_songs=5)
+    x_test, y_test = x_test[len(x):], y_test[len(y):]          # the fifth song's windows only
+    torch.manual_seed(0)
+    critic = MotionStyleClassifier(3)
+
+    def accuracy():
+        with torch.no_grad():
+            return float((critic(x_test, 30.0).argmax(1) == y_test).float().mean())
+
+    untrained = accuracy()
+    opt = torch.optim.Adam(critic.parameters(), lr=critic.cfg.lr, betas=critic.cfg.betas)
+    first = None
+    for _ in range(200):
+        loss = F.cross_entropy(critic(x, 30.0), y)
+        first = float(loss) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss) < 0.5 * first
+    assert accuracy() >= 0.65 > untrained + 0.25      # chance: 0.33 (measured 0.73)
+
+
+def test_the_spread_term_pays_for_range_wherever_it_falls():
+    """spread_l1: 0 for the target itself and for the target shifted in time (phase-free), large
+    for the mean pose held still (what L1 alone converges to)."""
+    from generator.model import spread_l1
+    x, _ = _rule_windows(styles=("locking",), n_songs=1)
+    mask = torch.ones(x.shape[0], x.shape[1], 21)
+    shifted = torch.roll(x, 15, dims=1)
+    still = x.mean(1, keepdim=True).expand_as(x)
+    assert float(spread_l1(x, x, mask)) < 1e-4
+    assert float(spread_l1(shifted, x, mask)) < 0.2 * float(spread_l1(still, x, mask))
+    assert float(spread_l1(still, x, mask)) > 0.01
