@@ -180,7 +180,8 @@ def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
             train(folder, run, cfg, init=args.init, resume=resume, progress=False)
         else:   # the shipped architecture, random weights
             _, rcfg = load_init(args.init)
-            cfg.net, cfg.changes = replace(rcfg.net), NetChanges(label_mode=rcfg.label_mode)
+            widths = {k: v for k, v in (("ngf", args.ngf), ("ngf_local", args.ngf_local)) if v}
+            cfg.net, cfg.changes = replace(rcfg.net, **widths), NetChanges(label_mode=rcfg.label_mode)
             train(folder, run, cfg, resume=resume, progress=False)
         done += (time.process_time() - t0) / 60
         step = int(np.loadtxt(run / "log.csv", delimiter=",", skiprows=1, usecols=0, ndmin=1)[-1])
@@ -226,6 +227,8 @@ def main(argv=None) -> int:
     ap.add_argument("--figure-mse-weight", type=float, default=20.0)
     ap.add_argument("--part-weight", type=float, default=2.0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--ngf", type=int, default=0, help="scratch: global network width (0: the shipped one's)")
+    ap.add_argument("--ngf-local", type=int, default=0, help="scratch: local enhancer width (0: the shipped one's)")
     args = ap.parse_args(argv)
     args.minutes = [float(m) for m in args.minutes.split(",")]
     torch.set_num_threads(args.threads)
