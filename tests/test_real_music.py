@@ -196,11 +196,11 @@ def test_the_style_critic_learns_the_styles_from_motion_alone(one_thread):
     first = None
     for _ in range(200):
         loss = F.cross_entropy(critic(x, 30.0), y)
-        first = float(loss) if first is None else first
+        first = float(loss.detach()) if first is None else first
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(loss) < 0.5 * first
+    assert float(loss.detach()) < 0.5 * first
     assert accuracy() >= 0.65 > untrained + 0.25      # chance: 0.33 (measured 0.73)
 
 

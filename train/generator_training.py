@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from generator.contract import skeleton
 from generator.contract.errors import InputError
@@ -20,7 +21,6 @@ from generator.style import normalized_clip, reference_embedding
 import train.distributed as distributed
 from train.loop import TrainingRun, seed_everything, warmup_cosine
 from train.datasets import DanceClip, stratified_split
-import torch.nn.functional as F
 from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discriminator_loss, generator_adv_loss
 from train.windows import Augment, ClipWindows
 
@@ -200,9 +200,10 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     run = TrainingRun(run_dir, total, models, optimizers, LOG_FIELDS, schedulers={"sched": sched, "pairs": pair_rng},
                       write_weights=lambda step: _write_weights(path, model, windows, names, train_clips, meta),
                       save_every=tcfg.save_every, dist=dist, desc="generator", progress=progress,
-                      extra={"styles": names}, optional=("critic", "opt_c"))
+                      extra={"styles": names, "critic_steps": 0}, optional=("critic", "opt_c"))
     step = run.resume() if resume else 0
-    critic_steps = 0   # the critic learns for CRITIC_WARMUP steps before the generator is judged by it
+    # The critic learns for CRITIC_WARMUP steps before the generator is judged by it; its count
+    # is saved with each checkpoint (a run that adds the critic when resuming starts at 0).
 
     # --- the loop -----------------------------------------------------------------------
     started = time.time()
@@ -218,7 +219,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
         B, T = batch["poses"].shape[:2]
         real = batch["poses"].reshape(B, T, -1)[share]
         music, style = batch["features"][share], batch["style"][share]
-        if critic is not None and critic_steps >= CRITIC_WARMUP:
+        if critic is not None and run.extra["critic_steps"] >= CRITIC_WARMUP:
             out["style_cls"] = F.cross_entropy(critic_net(out["pred"], mcfg.fps), style.long())
             loss = loss + mcfg.lambda_style_cls * out["style_cls"]
         if disc is not None:
@@ -240,7 +241,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
             opt_c.zero_grad(set_to_none=True)
             out["critic"].backward()
             opt_c.step()
-            critic_steps += 1
+            run.extra["critic_steps"] += 1
         step += 1
         row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], "seconds": round(time.time() - started, 1)}
         row.update({k: round(distributed.all_reduce_mean(out[k].detach(), dist).item(), 5)

@@ -83,9 +83,11 @@ class TrainingRun:
     def resume(self) -> int:
         """Restore the newest checkpoint (models, optimizers, schedulers, RNG); the step it was at."""
         found = load_checkpoint(self.run_dir, self.models, self.optimizers, self.schedulers, optional=self.optional)
-        if found:
-            self.extra.update({k: v for k, v in found[1].items() if k not in self.extra})
-        return found[0] if found else 0
+        if not found:
+            return 0
+        step, extra = found
+        self.extra.update(extra)   # the saved values over the defaults given
+        return step
 
     def start(self, step: int) -> None:
         """Open the log (dropping rows after ``step``: a killed run's unsaved tail) and the bar."""

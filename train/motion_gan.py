@@ -40,11 +40,27 @@ def motion_input(dance: torch.Tensor, music: torch.Tensor, style: torch.Tensor, 
     """(B, C, T) discriminator input: poses relative to the window's first mid hip, velocities
     (body heights per 0.1 s), music features and the style as one-hot."""
     B, T, _ = dance.shape
+    onehot = F.one_hot(style.long(), n_styles).to(dance.dtype)[:, None, :].expand(B, T, n_styles)
+    return torch.cat([_motion(dance, fps), music, onehot], -1).transpose(1, 2)
+
+
+def _motion(dance: torch.Tensor, fps: float) -> torch.Tensor:
+    """(B, T, 84): poses relative to the window's first mid hip (so travel counts) and
+    velocities in body heights per 0.1 s."""
     joints = dance.unflatten(-1, (-1, 2))
     rel = (joints - joints[:, :1, J["mid_hip"]][:, :, None]).flatten(2)
     vel = torch.cat([torch.zeros_like(dance[:, :1]), dance[:, 1:] - dance[:, :-1]], 1) * fps / 10
-    onehot = F.one_hot(style.long(), n_styles).to(dance.dtype)[:, None, :].expand(B, T, n_styles)
-    return torch.cat([rel, vel, music, onehot], -1).transpose(1, 2)
+    return torch.cat([rel, vel], -1)
+
+
+def _temporal_convs(channels_in: int, cfg: "MotionDiscriminatorConfig", norm=lambda conv: conv) -> list[nn.Module]:
+    """cfg.layers 1-D convs with leaky ReLUs; every other one halves the time axis."""
+    layers, ch = [], channels_in
+    for i in range(cfg.layers):
+        layers += [norm(nn.Conv1d(ch, cfg.channels, cfg.kernel, stride=2 if i % 2 else 1, padding=cfg.kernel // 2)),
+                   nn.LeakyReLU(0.2)]
+        ch = cfg.channels
+    return layers
 
 
 class MotionDiscriminator(nn.Module):
@@ -52,14 +68,8 @@ class MotionDiscriminator(nn.Module):
         super().__init__()
         self.cfg = cfg or MotionDiscriminatorConfig()
         self.n_styles = n_styles
-        c, k = self.cfg.channels, self.cfg.kernel
-        layers, ch = [], 2 * POSE_DIM + N_FEATURES + n_styles
-        for i in range(self.cfg.layers):
-            layers += [spectral_norm(nn.Conv1d(ch, c, k, stride=2 if i % 2 else 1, padding=k // 2)),
-                       nn.LeakyReLU(0.2)]
-            ch = c
-        layers.append(spectral_norm(nn.Conv1d(ch, 1, 3, padding=1)))
-        self.net = nn.Sequential(*layers)
+        layers = _temporal_convs(2 * POSE_DIM + N_FEATURES + n_styles, self.cfg, spectral_norm)
+        self.net = nn.Sequential(*layers, spectral_norm(nn.Conv1d(self.cfg.channels, 1, 3, padding=1)))
 
     def forward(self, dance, music, style, fps: float) -> torch.Tensor:
         """(B, T') logits: > 0 = looks like a real dance to this music in this style."""
@@ -78,22 +88,12 @@ class MotionStyleClassifier(nn.Module):
     def __init__(self, n_styles: int, cfg: MotionDiscriminatorConfig | None = None):
         super().__init__()
         self.cfg = cfg or MotionDiscriminatorConfig()
-        c, k = self.cfg.channels, self.cfg.kernel
-        layers, ch = [], 2 * POSE_DIM
-        for i in range(self.cfg.layers):
-            layers += [nn.Conv1d(ch, c, k, stride=2 if i % 2 else 1, padding=k // 2), nn.LeakyReLU(0.2)]
-            ch = c
-        self.features = nn.Sequential(*layers)
-        self.head = nn.Linear(c, n_styles)
+        self.features = nn.Sequential(*_temporal_convs(2 * POSE_DIM, self.cfg))
+        self.head = nn.Linear(self.cfg.channels, n_styles)
 
     def forward(self, dance: torch.Tensor, fps: float) -> torch.Tensor:
         """(B, n_styles) logits of a (B, T, 42) window."""
-        B, T, _ = dance.shape
-        joints = dance.unflatten(-1, (-1, 2))
-        rel = (joints - joints[:, :1, J["mid_hip"]][:, :, None]).flatten(2)
-        vel = torch.cat([torch.zeros_like(dance[:, :1]), dance[:, 1:] - dance[:, :-1]], 1) * fps / 10
-        h = self.features(torch.cat([rel, vel], -1).transpose(1, 2))
-        return self.head(h.mean(-1))
+        return self.head(self.features(_motion(dance, fps).transpose(1, 2)).mean(-1))
 
 
 def discriminator_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.Tensor:

@@ -12,6 +12,18 @@ from __future__ import annotations
 import sys
 
 
+# GeneratorConfig's loss weights a run may set, each a --lambda-... flag (0 turns a term off)
+LOSS_WEIGHTS = {
+    "lambda_velocity": "the frame-to-frame motion L1",
+    "lambda_speed": "the per-joint speed L1",
+    "lambda_kinetic": "the whole-body log-speed L1 (velocity, speed and kinetic all 0 = the paper's losses only)",
+    "lambda_adv": "the music- and style-conditioned sequence discriminator (0: off)",
+    "lambda_style_cls": "the style critic's cross-entropy on the output (0: off)",
+    "lambda_spread": "the L1 on each joint's range over the window (0: off)",
+    "lambda_travel": "the L1 on how far each joint gets in travel_lags frames",
+}
+
+
 def add_arguments(p) -> None:
     from generator.model import GeneratorConfig
     from train.generator_training import SOURCES, GeneratorTrainConfig
@@ -30,26 +42,14 @@ def add_arguments(p) -> None:
     p.add_argument("--window", type=int, default=m.window, help=f"frames a window / generated clip (default {m.window})")
     p.add_argument("--d-model", type=int, default=m.d_model, help=f"model width (default {m.d_model})")
     p.add_argument("--no-contrastive", action="store_true", help="leave out the contrastive style loss (Eq. 5)")
-    p.add_argument("--lambda-velocity", type=float, default=m.lambda_velocity,
-                   help=f"weight of the frame-to-frame motion L1 (default {m.lambda_velocity})")
-    p.add_argument("--lambda-speed", type=float, default=m.lambda_speed,
-                   help=f"weight of the per-joint speed L1 (default {m.lambda_speed})")
-    p.add_argument("--lambda-kinetic", type=float, default=m.lambda_kinetic,
-                   help=f"weight of the whole-body log-speed L1 (default {m.lambda_kinetic}); all three 0 = "
-                        "the paper's losses only")
+    for name, what in LOSS_WEIGHTS.items():
+        p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(m, name),
+                       help=f"weight of {what} (default {getattr(m, name)})")
     p.add_argument("--paper", action="store_true",
                    help="the paper's model and losses only (Eq. 6): none of our additions (residual initial pose, "
                         "style gain, velocity/speed/kinetic/travel terms, kinematic output, discriminator)")
     p.add_argument("--kinematic", action="store_true",
                    help="output the mid hip and bone directions, joints by forward kinematics (rigid limbs)")
-    p.add_argument("--lambda-adv", type=float, default=m.lambda_adv,
-                   help=f"weight of the music- and style-conditioned sequence discriminator (default {m.lambda_adv}: off)")
-    p.add_argument("--lambda-style-cls", type=float, default=m.lambda_style_cls,
-                   help=f"weight of the style critic's cross-entropy on the output (default {m.lambda_style_cls}: off)")
-    p.add_argument("--lambda-spread", type=float, default=m.lambda_spread,
-                   help=f"weight of the L1 on each joint's range over the window (default {m.lambda_spread}: off)")
-    p.add_argument("--lambda-travel", type=float, default=m.lambda_travel,
-                   help=f"weight of the L1 on how far each joint gets in {m.travel_lags} frames (default {m.lambda_travel})")
     p.add_argument("--z-noise", type=int, default=m.z_noise,
                    help=f"size of the per-clip noise input (default {m.z_noise}: none)")
     p.add_argument("--best-of", type=int, default=m.best_of,
@@ -73,11 +73,9 @@ def run(args) -> int:
     tcfg = GeneratorTrainConfig(steps=args.steps, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                        save_every=args.save_every, eval_every=args.save_every, contrastive=not args.no_contrastive,
                        seed=args.seed, threads=args.threads)
-    mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, lambda_velocity=args.lambda_velocity,
-                           lambda_speed=args.lambda_speed, lambda_kinetic=args.lambda_kinetic,
-                           kinematic=args.kinematic, lambda_adv=args.lambda_adv, lambda_style_cls=args.lambda_style_cls,
-                           lambda_spread=args.lambda_spread, lambda_travel=args.lambda_travel,
-                           z_noise=args.z_noise, best_of=args.best_of)
+    mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, kinematic=args.kinematic,
+                           z_noise=args.z_noise, best_of=args.best_of,
+                           **{name: getattr(args, name) for name in LOSS_WEIGHTS})
     if args.paper:
         mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, residual_init=False, style_gain=0.0,
                                lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=0.0)

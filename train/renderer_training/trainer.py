@@ -97,8 +97,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         rcfg = RendererConfig(file_cfg.net, cfg.size, file_cfg.label_mode)   # the size is this run's
     else:
         label_mode = cfg.changes.label_mode or "rgb"
-        net_cfg = replace(NetChanges(**{**asdict(cfg.changes), "label_mode": label_mode}).apply(cfg.net),
-                          background_size=cfg.size)
+        net_cfg = replace(replace(cfg.changes, label_mode=label_mode).apply(cfg.net), background_size=cfg.size)
         try:
             gen = build_net(net_cfg)
         except ValueError as err:
