@@ -254,15 +254,9 @@ def measurement_poses(size: int, n: int):
     """A standing figure waving its arms, in a size x size frame (what is timed is the network,
     but the label maps should look like the ones it was trained on)."""
     from generator.contract.poses import PoseSequence
-    from generator.contract.skeleton import J, N_JOINTS
-    stand = {"nose": (0.5, 0.08), "neck": (0.5, 0.2), "r_shoulder": (0.4, 0.2), "r_elbow": (0.36, 0.36),
-             "r_wrist": (0.34, 0.5), "l_shoulder": (0.6, 0.2), "l_elbow": (0.64, 0.36), "l_wrist": (0.66, 0.5),
-             "mid_hip": (0.5, 0.52), "r_hip": (0.44, 0.52), "r_knee": (0.43, 0.76), "r_ankle": (0.42, 0.98),
-             "l_hip": (0.56, 0.52), "l_knee": (0.57, 0.76), "l_ankle": (0.58, 0.98), "r_ear": (0.47, 0.07),
-             "l_ear": (0.53, 0.07), "r_hand": (0.335, 0.54), "l_hand": (0.665, 0.54), "r_big_toe": (0.4, 1.0),
-             "l_big_toe": (0.6, 1.0)}
+    from generator.contract.skeleton import J, N_JOINTS, STANDING_POSE
     kp = np.zeros((n, N_JOINTS, 2), np.float32)
-    for name, (x, y) in stand.items():
+    for name, (x, y) in STANDING_POSE.items():
         kp[:, J[name]] = (0.15 * size + 0.7 * size * x, 0.2 * size + 0.7 * size * y)
     wave = 0.1 * size * np.sin(np.arange(n) / 2.0)
     for name in ("r_wrist", "r_hand", "l_wrist", "l_hand"):

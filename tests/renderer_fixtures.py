@@ -8,21 +8,13 @@ import cv2
 import numpy as np
 
 from generator.contract.poses import PoseSequence
-from generator.contract.skeleton import J, N_JOINTS
+from generator.contract.skeleton import J, N_JOINTS, STANDING_POSE
 from renderer.labelmap import draw_skeleton
-
-# A standing pose in a 1 x 1 box (x right, y down), feet at y = 1.
-STAND = {"nose": (0.5, 0.08), "neck": (0.5, 0.2), "r_shoulder": (0.4, 0.2), "r_elbow": (0.36, 0.36),
-         "r_wrist": (0.34, 0.5), "l_shoulder": (0.6, 0.2), "l_elbow": (0.64, 0.36), "l_wrist": (0.66, 0.5),
-         "mid_hip": (0.5, 0.52), "r_hip": (0.44, 0.52), "r_knee": (0.43, 0.76), "r_ankle": (0.42, 0.98),
-         "l_hip": (0.56, 0.52), "l_knee": (0.57, 0.76), "l_ankle": (0.58, 0.98), "r_ear": (0.47, 0.07),
-         "l_ear": (0.53, 0.07), "r_hand": (0.335, 0.54), "l_hand": (0.665, 0.54), "r_big_toe": (0.4, 1.0),
-         "l_big_toe": (0.6, 1.0)}
 
 
 def standing_pose(height: float, feet_y: float, centre_x: float) -> np.ndarray:
     kp = np.zeros((N_JOINTS, 2), np.float32)
-    for name, (x, y) in STAND.items():
+    for name, (x, y) in STANDING_POSE.items():
         kp[J[name]] = (centre_x + (x - 0.5) * height, feet_y - (1.0 - y) * height)
     return kp
 

@@ -228,3 +228,12 @@ def mirror(kp: np.ndarray, cf: np.ndarray, width: float) -> tuple[np.ndarray, np
     out = kp[..., MIRROR, :].copy()
     out[..., 0] = np.where(cf[..., MIRROR] > 0, (width - 1) - out[..., 0], 0)
     return out, cf[..., MIRROR].copy()
+
+
+# A standing pose in a 1 x 1 box (x right, y down), feet at y = 1: a neutral body to draw.
+STANDING_POSE = {"nose": (0.5, 0.08), "neck": (0.5, 0.2), "r_shoulder": (0.4, 0.2), "r_elbow": (0.36, 0.36),
+                  "r_wrist": (0.34, 0.5), "l_shoulder": (0.6, 0.2), "l_elbow": (0.64, 0.36), "l_wrist": (0.66, 0.5),
+                  "mid_hip": (0.5, 0.52), "r_hip": (0.44, 0.52), "r_knee": (0.43, 0.76), "r_ankle": (0.42, 0.98),
+                  "l_hip": (0.56, 0.52), "l_knee": (0.57, 0.76), "l_ankle": (0.58, 0.98), "r_ear": (0.47, 0.07),
+                  "l_ear": (0.53, 0.07), "r_hand": (0.335, 0.54), "l_hand": (0.665, 0.54), "r_big_toe": (0.4, 1.0),
+                  "l_big_toe": (0.6, 1.0)}
