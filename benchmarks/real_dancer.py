@@ -140,9 +140,14 @@ def render_held_out(weights: Path, judge: Judge, threads: int) -> np.ndarray:
     from train.renderer_training.samples import generate_sequence
     from train.renderer_training.surgery import load_init
     torch.set_num_threads(threads)
+    from generator.contract.weights import load_weights
+    from renderer.exemplar import ExemplarBank, split_bank
+    from renderer.render import KIND
     gen, rcfg = load_init(weights)
     gen = gen.float().eval().to(memory_format=torch.channels_last)
     data = DancerFrames(judge.folder, rcfg.size, rcfg.label_mode)
+    if rcfg.net.exemplar_channels:    # the bank stored in the weights, no frames excluded
+        data.bank = ExemplarBank.from_state(split_bank(load_weights(weights, KIND)[0])[1], rcfg.size)
     idx = judge.val
     labels = torch.from_numpy(data.labels(idx))
     with torch.inference_mode():
@@ -162,6 +167,7 @@ def train_config(args, start: str):
     losses = LossConfig(gan=args.gan, temporal_gan=args.gan, figure_mse_weight=args.figure_mse_weight,
                         part_weight=args.part_weight)
     return RendererTrainConfig(size=args.size, steps=args.steps, lr=args.lr, val_fraction=HELD_OUT, seed=0,
+                       exemplar_count=args.exemplar_count,
                        budget_clock="cpu", save_every=10 ** 9, sample_every=10 ** 9, val_every=10 ** 9,
                        discriminator=DiscriminatorConfig(), losses=losses)
 
@@ -177,11 +183,13 @@ def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
         resume = (run / "checkpoint.safetensors").exists()
         t0 = time.process_time()
         if start == "default":
+            cfg.changes = NetChanges(exemplars=args.exemplars)
             train(folder, run, cfg, init=args.init, resume=resume, progress=False)
         else:   # the shipped architecture, random weights
             _, rcfg = load_init(args.init)
             widths = {k: v for k, v in (("ngf", args.ngf), ("ngf_local", args.ngf_local)) if v}
-            cfg.net, cfg.changes = replace(rcfg.net, **widths), NetChanges(label_mode=rcfg.label_mode)
+            cfg.net = replace(rcfg.net, **widths)
+            cfg.changes = NetChanges(label_mode=rcfg.label_mode, exemplars=args.exemplars)
             train(folder, run, cfg, resume=resume, progress=False)
         done += (time.process_time() - t0) / 60
         step = int(np.loadtxt(run / "log.csv", delimiter=",", skiprows=1, usecols=0, ndmin=1)[-1])
@@ -227,6 +235,9 @@ def main(argv=None) -> int:
     ap.add_argument("--figure-mse-weight", type=float, default=20.0)
     ap.add_argument("--part-weight", type=float, default=2.0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--exemplars", action=argparse.BooleanOptionalAction, default=None,
+                    help="condition on the nearest bank frame warped onto the pose (renderer.exemplar)")
+    ap.add_argument("--exemplar-count", type=int, default=64)
     ap.add_argument("--ngf", type=int, default=0, help="scratch: global network width (0: the shipped one's)")
     ap.add_argument("--ngf-local", type=int, default=0, help="scratch: local enhancer width (0: the shipped one's)")
     args = ap.parse_args(argv)

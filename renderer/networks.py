@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from renderer.exemplar import EXEMPLAR_CHANNELS
 from renderer.labelmap import label_channels
 
 
@@ -43,6 +44,12 @@ class RendererNetConfig:
     texture_size: int = 256
     input_rank: int = 0           # > 0: the first convs see the input through a 1x1 conv to this many channels
     fine_skip: bool = False       # local enhancer: a 1x1 conv from its first full-res features to its last
+    exemplar_channels: int = 0    # of label_channels, the last ones: a bank frame warped onto the pose
+
+    @property
+    def figure_channels(self) -> int:
+        """Label channels drawn from the pose (the stick figure and its fields)."""
+        return self.label_channels - self.exemplar_channels
 
     @property
     def input_channels(self) -> int:
@@ -219,8 +226,8 @@ class BodyTexture(nn.Module):
         return self.net(torch.cat([x, self.sample(x[:, :self.cfg.label_channels])], 1))
 
     def sample(self, label: torch.Tensor) -> torch.Tensor:
-        """The texture at each pixel's body-frame coordinates, the last two label channels."""
-        lc = self.cfg.label_channels
+        """The texture at each pixel's body-frame coordinates, the last two figure channels."""
+        lc = self.cfg.figure_channels
         grid = label[:, lc - 2:lc].permute(0, 2, 3, 1)      # (across, along) -> grid (x, y) in [-1, 1]
         tex = F.grid_sample(self.texture.expand(label.shape[0], -1, -1, -1), grid, mode="bilinear",
                             padding_mode="border", align_corners=False)
@@ -255,9 +262,11 @@ class CompositeGenerator(nn.Module):
 def build_net(cfg: RendererNetConfig) -> nn.Module:
     if cfg.fine_skip and not cfg.local_enhancer:
         raise ValueError("the fine skip is part of the local enhancer (--local-enhancer)")
+    if cfg.exemplar_channels not in (0, EXEMPLAR_CHANNELS) or cfg.exemplar_channels >= cfg.label_channels:
+        raise ValueError(f"exemplar channels must be 0 or {EXEMPLAR_CHANNELS}, below the label channels")
     net = LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
     if cfg.texture_channels:
-        if cfg.label_channels != label_channels("fields"):   # its last two channels: the body frame
+        if cfg.figure_channels != label_channels("fields"):   # its last two channels: the body frame
             raise ValueError("a body texture needs the 'fields' label mode (body-frame coordinates)")
         net = BodyTexture(net, cfg)
     return CompositeGenerator(net, cfg) if cfg.composite else net

@@ -32,6 +32,7 @@ from generator.contract.weights import load_into, load_weights
 
 from renderer import autotune
 from renderer.chain import SplitChain, run_chain
+from renderer.exemplar import ExemplarBank, split_bank
 from renderer.labelmap import label_channels, label_map
 from renderer.networks import RendererNetConfig, build_net, net_input
 from renderer.posenorm import PoseNormalizer, PoseStats
@@ -107,8 +108,12 @@ class Renderer:
     """A trained dancer: ``render(poses)`` streams RGB uint8 frames."""
 
     def __init__(self, net: torch.nn.Module, config: RendererConfig, target_stats: PoseStats | None = None,
-                 device: str = "auto", precision: str = "auto", source: str | None = None):
+                 device: str = "auto", precision: str = "auto", source: str | None = None,
+                 bank: ExemplarBank | None = None):
+        if bool(config.net.exemplar_channels) != (bank is not None):
+            raise ValueError("a renderer with exemplar channels needs its exemplar bank, and only it")
         self.config = config
+        self.bank = bank
         self.device = resolve_device(device)
         self.requested_precision = precision
         self._precisions = precision_candidates(precision, self.device)
@@ -176,10 +181,19 @@ class Renderer:
         except (KeyError, TypeError, ValueError) as err:
             raise InputError(path, f"renderer config is damaged ({err})") from None
         # Every tensor counted before it is allocated: a hostile config is refused, not built.
+        tensors, bank_tensors = split_bank(tensors)
         net = build_checked(path, lambda: build_net(cfg.net), tensors)
         load_into(net, tensors, path)
+        bank = None
+        if cfg.net.exemplar_channels or bank_tensors:
+            if not cfg.net.exemplar_channels:
+                raise InputError(path, "holds an exemplar bank but its network takes no exemplar channels")
+            try:
+                bank = ExemplarBank.from_state(bank_tensors, cfg.size)
+            except ValueError as err:
+                raise InputError(path, str(err)) from None
         stats = extra.get("dancer", {}).get("pose_stats")
-        return cls(net, cfg, PoseStats.from_dict(stats) if stats else None, device, precision, str(path))
+        return cls(net, cfg, PoseStats.from_dict(stats) if stats else None, device, precision, str(path), bank)
 
     # --- poses ----------------------------------------------------------------------------
     def normalize_poses(self, poses: PoseSequence) -> PoseSequence:
@@ -193,6 +207,8 @@ class Renderer:
         s = self.size
         kp = keypoints * (np.asarray([s / pose_size[0], s / pose_size[1]], np.float32))
         lab = label_map(kp, confidence, (s, s), self.config.label_mode)
+        if self.bank is not None:
+            lab = np.concatenate([lab, self.bank.warp(kp, confidence)])
         return torch.from_numpy(lab)[None]
 
     # --- frames ---------------------------------------------------------------------------

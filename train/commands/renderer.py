@@ -49,6 +49,13 @@ def add_arguments(p) -> None:
     p.add_argument("--texture-channels", type=int,
                    help="channels of a learned texture in the body frame (needs --label-mode fields; "
                         "0 = none; with --init: the file's unless given)")
+    p.add_argument("--exemplars", action=argparse.BooleanOptionalAction, default=None,
+                   help="also condition on a real frame of the dancer warped part by part onto each pose "
+                        "(a bank of --exemplar-count training frames, stored in the weights; needs the "
+                        "folder's masks/ for a real person; with --init: the file's choice unless given)")
+    p.add_argument("--exemplar-count", type=int, default=t.exemplar_count,
+                   help=f"exemplar bank size (default {t.exemplar_count}; each frame adds size x size x 4 bytes "
+                        "to the weights file)")
     p.add_argument("--input-rank", type=int,
                    help="factorise the first convs as a 1x1 conv to this many channels + the KxK conv "
                         "(with --init: from the file's weights by truncated SVD; 0 = full)")
@@ -100,7 +107,7 @@ def run(args) -> int:
 
     if args.part_weight < 0:
         raise InputError(None, f"--part-weight must be 0 or more, got {args.part_weight}")
-    for name in ("steps", "size", "batch_size", "save_every", "sample_every", "val_every"):
+    for name in ("steps", "size", "batch_size", "save_every", "sample_every", "val_every", "exemplar_count"):
         value = getattr(args, name)
         if value is not None and value <= 0:
             raise InputError(None, f"--{name.replace('_', '-')} must be positive, got {value}")
@@ -118,8 +125,10 @@ def run(args) -> int:
         progressive_steps=args.progressive_steps, seed=args.seed, freeze=tuple(args.freeze),
         budget_s=60 * args.max_minutes, budget_clock="cpu" if args.cpu_clock else "wall",
         save_every=args.save_every, sample_every=args.sample_every, val_every=args.val_every, threads=args.threads,
+        exemplar_count=args.exemplar_count,
         changes=NetChanges(label_mode=args.label_mode, composite=args.composite, texture_channels=args.texture_channels,
-                           input_rank=args.input_rank, fine_skip=args.fine_skip, grow=args.local_enhancer),
+                           input_rank=args.input_rank, fine_skip=args.fine_skip, grow=args.local_enhancer,
+                           exemplars=args.exemplars),
         net=RendererNetConfig(ngf=args.ngf, n_downsample=args.n_downsample, n_blocks=args.n_blocks,
                                   outer_kernel=args.outer_kernel, upsample=args.upsample,
                                   local_enhancer=args.local_enhancer and not fine_tune, ngf_local=args.ngf_local),

@@ -12,6 +12,7 @@ import torch.nn.functional as F
 
 from generator.contract.errors import InputError
 from generator.contract.poses import PoseSequence
+from renderer.exemplar import ExemplarBank
 from renderer.labelmap import label_map
 
 
@@ -58,6 +59,10 @@ class DancerFrames:
         # Pairs (t-1, t) never straddle a cut between clips (meta "clip_starts", if given).
         starts = clip_starts(self.meta, len(poses), folder / "meta.json")
         self.pair_ends = np.array([t for t in range(1, len(poses)) if t not in starts])
+        # With an exemplar bank, labels carry a bank frame warped onto each pose; a frame's
+        # own neighbours (within bank_window frames) are never its exemplar in training.
+        self.bank: ExemplarBank | None = None
+        self.bank_window = 0
 
     def _read(self, path: Path) -> np.ndarray:
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -128,9 +133,30 @@ class DancerFrames:
     def labels(self, idx: np.ndarray) -> np.ndarray:
         """Label maps for frame indices of any shape, (*idx.shape, C, S, S) float32 in [-1, 1].
         Drawn when asked (a few ms each): held for the whole folder they would outweigh the frames."""
-        flat = [label_map(self.poses.keypoints[t], self.poses.confidence[t], (self.size,) * 2, self.label_mode)
-                for t in np.ravel(idx)]
+        kp, cf = self.poses.keypoints, self.poses.confidence
+        flat = [label_map(kp[t], cf[t], (self.size,) * 2, self.label_mode) for t in np.ravel(idx)]
+        if self.bank is not None:
+            flat = [np.concatenate([lab, self.bank.warp(kp[t], cf[t], exclude=int(t), window=self.bank_window)])
+                    for lab, t in zip(flat, np.ravel(idx))]
         return np.stack(flat).reshape(*np.shape(idx), *flat[0].shape)
+
+    def person_mask(self, t: int) -> np.ndarray:
+        """(S, S) bool: where the dancer is in frame t: masks/ as prepare wrote it (not dilated),
+        else where the frame differs from the empty room."""
+        path = self.folder / "masks" / f"{t:06d}.png"
+        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.exists() else None
+        if m is not None:
+            return cv2.resize(m, (self.size, self.size), interpolation=cv2.INTER_NEAREST) > 127
+        room = self.plates[t] if self.plates is not None else self.background()
+        diff = np.abs(self.images[t].astype(np.int16) - room).max(-1) > 30
+        return cv2.morphologyEx(diff.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+
+    def build_bank(self, count: int, candidates: np.ndarray, window: int) -> ExemplarBank:
+        """Choose ``count`` exemplars among ``candidates`` (training frames) and use them in labels."""
+        self.bank = ExemplarBank.choose(self.images, self.person_mask, self.poses.keypoints, self.poses.confidence, count,
+                                        candidates=np.asarray(candidates))
+        self.bank_window = window
+        return self.bank
 
     def background(self) -> np.ndarray:
         """The empty room, (S, S, 3) uint8 RGB: background.png, else the per-pixel median of

@@ -10,6 +10,7 @@ import torch
 
 from generator.contract.errors import InputError
 from generator.contract.weights import load_into, load_weights
+from renderer.exemplar import EXEMPLAR_CHANNELS, split_bank
 from renderer.labelmap import label_channels
 from renderer.networks import RendererNetConfig, ResnetBlock, build_net, core_prefix, net_core, texture_key
 from renderer.render import KIND, RendererConfig
@@ -60,15 +61,19 @@ class NetChanges:
     input_rank: int | None = None        # factorise the input convs (truncated SVD)
     fine_skip: bool | None = None        # local enhancer: 1x1 skip to its output conv
     grow: bool = False                   # wrap a global generator in pix2pixHD's local enhancer
+    exemplars: bool | None = None        # labels also carry a bank frame warped onto the pose
 
     def apply(self, net: RendererNetConfig) -> RendererNetConfig:
-        """A copy of ``net`` with the options given here (label channels follow the label mode)."""
+        """A copy of ``net`` with the options given here (label channels follow the label mode
+        and the exemplar channels, which come last)."""
         net = replace(net)
         for name in ("composite", "texture_channels", "input_rank", "fine_skip"):
             if getattr(self, name) is not None:
                 setattr(net, name, getattr(self, name))
-        if self.label_mode is not None:
-            net.label_channels = label_channels(self.label_mode)
+        figure = label_channels(self.label_mode) if self.label_mode is not None else net.figure_channels
+        if self.exemplars is not None:
+            net.exemplar_channels = EXEMPLAR_CHANNELS if self.exemplars else 0
+        net.label_channels = figure + net.exemplar_channels
         return net
 
 
@@ -90,6 +95,7 @@ def load_init(path: str | Path, changes: NetChanges | None = None) -> tuple[torc
         factorize_input_convs(full, net)
         return net, rcfg
     tensors, config, _ = load_weights(path, KIND)
+    tensors, _ = split_bank(tensors)   # a fine-tune chooses its own dancer's exemplars
     try:
         rcfg = RendererConfig.from_dict(config)
     except (KeyError, TypeError, ValueError) as err:
@@ -156,8 +162,10 @@ def carry_over(tensors: dict[str, torch.Tensor], old: RendererNetConfig, gen: to
     use of them. A new alpha output starts at zero weight and bias ``ALPHA_BIAS``; a new fine
     skip at zero. Anything else must match."""
     if (old.label_channels > new.label_channels or old.texture_channels not in (0, new.texture_channels)
+            or old.exemplar_channels > new.exemplar_channels
+            or (old.exemplar_channels and old.figure_channels != new.figure_channels)
             or (old.composite and not new.composite) or (old.fine_skip and not new.fine_skip)):
-        raise InputError(path, "can only add label channels, texture, a composite output or a fine skip "
+        raise InputError(path, "can only add label channels, exemplars, texture, a composite output or a fine skip "
                                "to a trained renderer")
     prefix, old_prefix = core_prefix(new), core_prefix(old)
     own = gen.state_dict()

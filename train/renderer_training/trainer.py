@@ -57,6 +57,8 @@ class RendererTrainConfig:
     budget_s: float = 0.0           # stop (and save) after this many seconds; 0 = no limit
     budget_clock: str = "wall"      # "wall" or "cpu" (this process's CPU time: fair on a shared machine)
     threads: int | None = None      # torch CPU threads (None: torch's default)
+    exemplar_count: int = 64        # with exemplar channels: bank frames chosen from the training frames
+    exemplar_window_s: float = 1.0  # a training frame's exemplar is never this close to it in time
     net: RendererNetConfig = field(default_factory=RendererNetConfig)   # from scratch; with init, the file's
     changes: NetChanges = field(default_factory=NetChanges)            # architecture options given for this run
     discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
@@ -119,6 +121,9 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
     train_ends, val_idx = data.split(cfg.val_fraction)
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
+    if ncfg.exemplar_channels:                 # chosen from the training frames only
+        window = int(round(cfg.exemplar_window_s * float(data.meta.get("fps", 25.0))))
+        data.build_bank(cfg.exemplar_count, np.arange(val_idx[0] if len(val_idx) else len(data.images)), window)
     n_frozen = freeze(gen, tuple(cfg.freeze)) if cfg.freeze else 0
 
     # --- losses, discriminators, optimisers -----------------------------------------------------

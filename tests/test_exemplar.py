@@ -1,0 +1,155 @@
+"""Exemplar warping (renderer.exemplar, issue 16): a stored frame of the dancer, cut into body
+parts and moved bone by bone onto a new pose, must bring the dancer's own picture to that
+pose; the bank travels inside the weights file, and a damaged bank is refused by name."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from generator.contract.errors import InputError
+from renderer.exemplar import EXEMPLAR_CHANNELS, PARTS, ExemplarBank, part_map
+
+SIZE = 96
+
+
+def _drawn(seed: int, frames: int, size: int = SIZE):
+    """A drawn dancer ('ava': striped shirt, jeans) dancing: poses, frames, masks."""
+    from test_real_dancer import _drawn_dance
+    from train.synthetic.dancer import draw_dancer
+    seq = _drawn_dance("ava", seed, frames, size)
+    drawn = [draw_dancer(seq.keypoints[t], seq.confidence[t], "ava", (size, size), return_mask=True)
+             for t in range(frames)]
+    return seq, np.stack([d[0] for d in drawn]), np.stack([d[1] > 127 for d in drawn])
+
+
+def _psnr(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> float:
+    mse = ((a.astype(np.float64) - b) ** 2)[where].mean()
+    return float(10 * np.log10(255 ** 2 / max(mse, 1e-10)))
+
+
+def _composite(warp: np.ndarray, room: np.ndarray) -> np.ndarray:
+    rgb, cover = (warp[:3].transpose(1, 2, 0) + 1) * 127.5, (warp[3] + 1) / 2
+    return (rgb + room * (1 - cover[..., None])).clip(0, 255)
+
+
+def test_every_mask_pixel_goes_to_the_part_with_the_nearest_bone():
+    seq, frames, masks = _drawn(1003, 1)
+    parts = part_map(masks[0], seq.keypoints[0], seq.confidence[0])
+    assert ((parts > 0) == masks[0]).all()                  # all of the dancer, nothing else
+    names = [p.name for p in PARTS]
+    from generator.contract.skeleton import J
+    for joint, part in (("nose", "head"), ("r_knee", "r_thigh"), ("l_ankle", "l_shin")):
+        x, y = np.round(seq.keypoints[0, J[joint]]).astype(int)
+        window = parts[y - 1:y + 2, x - 1:x + 2]
+        assert names.index(part) + 1 in window, (joint, np.unique(window))
+
+
+def test_a_frame_warped_onto_its_own_pose_is_itself():
+    seq, frames, masks = _drawn(1003, 1)
+    bank = ExemplarBank.choose(frames, masks, seq.keypoints, seq.confidence, 1)
+    warp = bank.warp(seq.keypoints[0], seq.confidence[0])
+    assert warp.shape == (EXEMPLAR_CHANNELS, SIZE, SIZE) and warp.min() >= -1 and warp.max() <= 1
+    from scipy.ndimage import binary_erosion
+    inside = binary_erosion(masks[0], iterations=2)
+    assert ((warp[3] + 1) / 2)[inside].min() > 0.95
+    assert _psnr(_composite(warp, np.zeros_like(frames[0])), frames[0], inside) > 35
+
+
+def test_the_warp_brings_the_dancer_to_a_new_pose():
+    """An exemplar in another pose, bent onto the target pose, matches the target's real
+    picture far better than the exemplar as it is (what the nearest-frame baseline pastes)."""
+    from train.synthetic.appearance import background, get_appearance
+    seq, frames, masks = _drawn(1004, 40)
+    room = background(get_appearance("ava"), (SIZE, SIZE)).astype(np.float64)
+    gains = []
+    for src, dst in ((0, 20), (5, 35), (12, 30)):
+        bank = ExemplarBank.choose(frames[[src]], masks[[src]], seq.keypoints[[src]], seq.confidence[[src]], 1)
+        warped = _composite(bank.warp(seq.keypoints[dst], seq.confidence[dst]), room)
+        figure = masks[dst] | masks[src]
+        gains.append(_psnr(warped, frames[dst], figure) - _psnr(frames[src], frames[dst], figure))
+    print("warp gain over the pasted exemplar (dB):", np.round(gains, 2))
+    assert min(gains) > 2.0, gains
+
+
+def test_the_bank_spreads_over_poses_and_never_lends_a_frame_its_own_neighbours():
+    seq, frames, masks = _drawn(1005, 30)
+    bank = ExemplarBank.choose(frames, masks, seq.keypoints, seq.confidence, 6)
+    assert len(set(bank.frames.tolist())) == len(bank.frames) == 6
+    t = int(bank.frames[2])
+    assert bank.frames[bank.nearest(seq.keypoints[t], seq.confidence[t])] == t
+    picked = bank.frames[bank.nearest(seq.keypoints[t], seq.confidence[t], exclude=t, window=3)]
+    assert abs(int(picked) - t) > 3
+
+
+def _train_tiny(folder: Path, run: Path, exemplars: bool, steps: int = 2) -> Path:
+    from renderer.networks import RendererNetConfig
+    from train.losses import LossConfig
+    from train.renderer_training import RendererTrainConfig, train
+    from train.renderer_training.surgery import NetChanges
+    cfg = RendererTrainConfig(size=SIZE // 2, steps=steps, lr=2e-3, val_fraction=0.2, exemplar_count=4,
+                              net=RendererNetConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, composite=True),
+                              changes=NetChanges(label_mode="fields", exemplars=exemplars),
+                              losses=LossConfig(gan=False), save_every=10 ** 6, sample_every=10 ** 6, val_every=10 ** 6)
+    return train(folder, run, cfg, progress=False)
+
+
+@pytest.fixture
+def drawn_folder(tmp_path):
+    from test_real_dancer import _drawn_folder
+    return _drawn_folder(tmp_path / "ava", "ava", 1006, 16, SIZE // 2)
+
+
+def test_the_bank_ships_inside_the_weights_and_renders(drawn_folder, tmp_path):
+    from renderer.render import Renderer
+    torch.set_num_threads(1)
+    weights = _train_tiny(drawn_folder, tmp_path / "run", exemplars=True)
+    r = Renderer.from_pretrained(weights, device="cpu", precision="fp32")
+    assert r.config.net.exemplar_channels == EXEMPLAR_CHANNELS and len(r.bank.frames) == 4
+    assert r.bank.frames.max() < 13                              # chosen from the training frames only
+    from generator.contract.poses import PoseSequence
+    poses = PoseSequence.load(drawn_folder / "poses.npz")
+    frames = list(r.render(poses))
+    assert len(frames) == len(poses) and frames[0].shape == (SIZE // 2, SIZE // 2, 3)
+    # The exemplar channels reach the network: other bank pictures, other frames.
+    r.bank.images[:] = 255 - r.bank.images
+    r.bank._layers.clear()
+    assert not np.array_equal(list(r.render(poses))[3], frames[3])
+
+
+def test_a_damaged_bank_is_refused_naming_the_file(drawn_folder, tmp_path):
+    from safetensors.torch import load_file, save_file
+    from renderer.render import Renderer
+    torch.set_num_threads(1)
+    weights = _train_tiny(drawn_folder, tmp_path / "run", exemplars=True)
+    from safetensors import safe_open
+    with safe_open(str(weights), "pt") as f:
+        meta = f.metadata()
+    tensors = load_file(str(weights))
+    cases = {"missing": {k: v for k, v in tensors.items() if k != "exemplar.parts"},
+             "shape": {**tensors, "exemplar.images": tensors["exemplar.images"][:, :5].contiguous()},
+             "nan": {**tensors, "exemplar.keypoints": tensors["exemplar.keypoints"] * float("nan")}}
+    for name, bad in cases.items():
+        path = tmp_path / f"{name}.safetensors"
+        save_file(bad, str(path), metadata=meta)
+        with pytest.raises(InputError, match=f"{name}.safetensors"):
+            Renderer.from_pretrained(path, device="cpu")
+    # A bank beside a network that takes no exemplar channels is not this renderer's.
+    config = json.loads(meta["config"])
+    config["net"]["exemplar_channels"] = 0
+    config["net"]["label_channels"] -= EXEMPLAR_CHANNELS
+    plain = _train_tiny(drawn_folder, tmp_path / "plain", exemplars=False)
+    own = load_file(str(plain))
+    with safe_open(str(plain), "pt") as f:
+        plain_meta = f.metadata()
+    save_file({**own, **{k: v for k, v in tensors.items() if k.startswith("exemplar.")}},
+              str(tmp_path / "foreign.safetensors"), metadata=plain_meta)
+    with pytest.raises(InputError, match="foreign.safetensors.*exemplar"):
+        Renderer.from_pretrained(tmp_path / "foreign.safetensors", device="cpu")
+    from renderer.app.cli import main
+    assert main(["render", str(drawn_folder / "poses.npz"), "--dancer", str(tmp_path / "shape.safetensors"),
+                 "-o", str(tmp_path / "out.mp4")]) == 2
+    assert not (tmp_path / "out.mp4").exists()
