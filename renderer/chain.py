@@ -82,10 +82,12 @@ class SplitChain:
         27.6 against 31.9 fps for the rank-8 default)."""
         return cfg.label_channels + cfg.texture_channels >= 2 * cfg.output_channels and not cfg.input_rank
 
-    def label_part(self, label: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The input convs' label + texture part: (full resolution, half resolution)."""
+    def label_part(self, label: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """The input convs' label + texture part (full resolution, half resolution), and what
+        the composite draws over when the label carries an exemplar (else None)."""
         x = label if self.texture is None else torch.cat([label, self.texture.sample(label)], 1)
-        return self.local_static(x), self.global_static(F.avg_pool2d(x, 2))
+        under = None if self.composite is None else self.composite.under(label)
+        return self.local_static(x), self.global_static(F.avg_pool2d(x, 2)), under
 
     def coarse(self, half_part: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
         """The global generator's last features."""
@@ -99,9 +101,10 @@ class SplitChain:
         """The local branch's half-resolution features (they do not wait for the global net)."""
         return self.core.down[3:](fine)
 
-    def finish(self, fine: torch.Tensor, local: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
+    def finish(self, fine: torch.Tensor, local: torch.Tensor, coarse: torch.Tensor,
+               under: torch.Tensor | None = None) -> torch.Tensor:
         out = self.core.combine(fine, local, coarse)
-        return out if self.composite is None else self.composite.blend(out)
+        return out if self.composite is None else self.composite.blend(out, under)
 
 
 LABELS_AHEAD = 2
@@ -121,7 +124,7 @@ def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, 
     stop = threading.Event()
     failures: list[BaseException] = []
     previous_frames: queue.Queue = queue.Queue(maxsize=2)   # main -> helper, for the global generator
-    full_parts: queue.Queue = queue.Queue(maxsize=2)         # helper -> main, the next frame's label part
+    full_parts: queue.Queue = queue.Queue(maxsize=2)         # helper -> main, the next frame's label part (+ under)
     coarse_parts: queue.Queue = queue.Queue(maxsize=2)       # helper -> main, the global features
     frames: queue.Queue = queue.Queue(maxsize=8)             # main -> reader
     label_maps: queue.Queue = queue.Queue(maxsize=LABELS_AHEAD + 1)   # main -> helper
@@ -155,20 +158,20 @@ def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, 
         return run
 
     def helper() -> None:
-        full, half = chain.label_part(get(label_maps))
-        put(full_parts, full)
+        full, half, under = chain.label_part(get(label_maps))
+        put(full_parts, (full, under))
         for t in range(n):
             put(coarse_parts, chain.coarse(half, get(previous_frames)))
             if t + 1 < n:
-                full, half = chain.label_part(get(label_maps))
-                put(full_parts, full)
+                full, half, under = chain.label_part(get(label_maps))
+                put(full_parts, (full, under))
 
     def main() -> None:
         for t in range(min(n, LABELS_AHEAD)):
             put(label_maps, labels(t))
         blank = previous = None
         for t in range(n):
-            full = get(full_parts)
+            full, under = get(full_parts)
             if previous is None:
                 if blank is None:
                     blank = blank_frame(full, chain.cfg)
@@ -178,7 +181,7 @@ def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, 
             if t + LABELS_AHEAD < n:    # drawn here, while the helper runs the global generator
                 put(label_maps, labels(t + LABELS_AHEAD))
             local = chain.local(fine)
-            frame = chain.finish(fine, local, get(coarse_parts)).float().clamp_(-1, 1)
+            frame = chain.finish(fine, local, get(coarse_parts), under).float().clamp_(-1, 1)
             put(frames, frame)
             previous = frame if smoothing else None
 

@@ -170,7 +170,7 @@ class ExemplarBank:
             raise ValueError(f"exemplar bank: inconsistent or empty arrays ({k} images)")
         self.size = self.images.shape[1]
         self._desc, self._seen = pose_descriptor(self.keypoints, self.confidence)
-        self._layers: dict[int, np.ndarray] = {}
+        self._layers: dict[int, list] = {}
 
     @classmethod
     def choose(cls, images, masks, keypoints, confidence, count: int, candidates=None) -> "ExemplarBank":
@@ -261,8 +261,8 @@ class ExemplarBank:
         (RGB premultiplied by coverage, then the coverage). Each part is warped only over the
         box its own box maps to."""
         k = self.nearest(keypoints, confidence, exclude, window)
-        out = np.zeros((self.size, self.size, 4), np.float32)
         maps = part_affines(self.keypoints[k], self.confidence[k], keypoints, confidence)
+        out = np.zeros((self.size, self.size, 4), np.float32)
         for layer, m in zip(self._part_layers(k), maps):
             if m is None or layer is None:
                 continue

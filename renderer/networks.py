@@ -21,6 +21,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from renderer.exemplar import EXEMPLAR_CHANNELS
+
+EXEMPLAR_ALPHA_BIAS = -1.5   # alpha 0.05 at first over a warped exemplar
 from renderer.labelmap import label_channels
 
 
@@ -246,17 +248,37 @@ class CompositeGenerator(nn.Module):
         # A crop that follows the dancer sees another part of the room every frame: training sets
         # this to each frame's own view of the room's plate (B, C, S, S) in place of the parameter.
         self.plate: torch.Tensor | None = None
+        if cfg.exemplar_channels:   # start nearly transparent: the warped exemplar shows through
+            outs = [m for m in net.modules() if isinstance(m, nn.Conv2d) and m.out_channels == cfg.network_outputs]
+            with torch.no_grad():
+                for conv in outs:
+                    conv.bias[-1] = EXEMPLAR_ALPHA_BIAS
 
     def forward(self, x):
-        return self.blend(self.net(x))
+        return self.blend(self.net(x), self.under(x))
 
-    def blend(self, out: torch.Tensor) -> torch.Tensor:
-        """The frame from the inner generator's colour + alpha output."""
-        colour, alpha = out[:, :-1], 0.5 * (out[:, -1:] + 1)
+    def room(self, size: tuple[int, int]) -> torch.Tensor:
+        """This frame's view of the room at ``size`` (the half-size stages of coarse-to-fine training)."""
         plate = self.background if self.plate is None else self.plate
-        if plate.shape[-2:] != out.shape[-2:]:   # the half-size stages of coarse-to-fine training
-            plate = F.interpolate(plate, size=out.shape[-2:], mode="area")
-        return alpha * colour + (1 - alpha) * plate
+        return plate if plate.shape[-2:] == size else F.interpolate(plate, size=size, mode="area")
+
+    def under(self, x: torch.Tensor) -> torch.Tensor | None:
+        """What the dancer is drawn over when the input carries a warped exemplar: that
+        exemplar laid over the room (so an untrained alpha already shows the dancer's own
+        picture in the pose, and the network learns only what to draw over it); else None."""
+        if not self.cfg.exemplar_channels:
+            return None
+        fc = self.cfg.figure_channels
+        warped, cover = 0.5 * (x[:, fc:fc + 3] + 1), 0.5 * (x[:, fc + 3:fc + 4] + 1)   # premultiplied
+        return 2 * (warped + 0.5 * (self.room(x.shape[-2:]) + 1) * (1 - cover)) - 1
+
+    def blend(self, out: torch.Tensor, under: torch.Tensor | None = None) -> torch.Tensor:
+        """The frame from the inner generator's colour + alpha output, over ``under`` (default:
+        the room's plate)."""
+        colour, alpha = out[:, :-1], 0.5 * (out[:, -1:] + 1)
+        if under is None:
+            under = self.room(out.shape[-2:])
+        return alpha * colour + (1 - alpha) * under
 
 
 def build_net(cfg: RendererNetConfig) -> nn.Module:

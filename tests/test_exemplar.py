@@ -153,3 +153,26 @@ def test_a_damaged_bank_is_refused_naming_the_file(drawn_folder, tmp_path):
     assert main(["render", str(drawn_folder / "poses.npz"), "--dancer", str(tmp_path / "shape.safetensors"),
                  "-o", str(tmp_path / "out.mp4")]) == 2
     assert not (tmp_path / "out.mp4").exists()
+
+
+def test_the_dancer_is_drawn_over_the_warped_exemplar_laid_on_the_room():
+    """With alpha 0 a composite renderer shows the exemplar where it covers, the room elsewhere."""
+    from renderer.labelmap import label_channels
+    from renderer.networks import RendererNetConfig, build_net
+    lc = label_channels("fields")
+    cfg = RendererNetConfig(ngf=4, n_downsample=1, n_blocks=1, outer_kernel=3, label_channels=lc + EXEMPLAR_CHANNELS,
+                            exemplar_channels=EXEMPLAR_CHANNELS, composite=True, background_size=8)
+    g = build_net(cfg)
+    with torch.no_grad():
+        g.background.fill_(-0.5)
+    x = torch.zeros(1, cfg.input_channels, 8, 8)
+    x[:, lc:lc + 3] = -1                                    # nothing warped ...
+    x[:, lc + 3] = -1
+    x[:, lc:lc + 3, :4] = 0.6                               # ... but the top half: colour 0.8, premultiplied
+    x[:, lc + 3, :4] = 1.0
+    under = g.under(x)
+    torch.testing.assert_close(under[:, :, :4], torch.full((1, 3, 4, 8), 0.6))
+    torch.testing.assert_close(under[:, :, 4:], torch.full((1, 3, 4, 8), -0.5))
+    out = torch.zeros(1, 4, 8, 8)
+    out[:, 3] = -1                                          # alpha 0: nothing drawn
+    torch.testing.assert_close(g.blend(out, under), under)

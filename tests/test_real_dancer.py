@@ -186,3 +186,35 @@ def test_frames_go_back_into_the_full_frame_over_the_room(tmp_path):
     (folder / "meta.json").write_text(json.dumps({"crop_boxes": [box]}))
     with pytest.raises(InputError, match="meta.json"):
         pipe.result(None, dance(3, r.size), room=folder)
+
+
+def test_a_random_view_moves_the_pose_with_the_picture(tmp_path):
+    """Augmented pairs (mirror, zoom, turn, shift): every seen joint of the moved pose still lies
+    on the moved dancer, the mirrored sides are swapped, and no view is drawn twice alike."""
+    from generator.contract.skeleton import J
+    from train.renderer_training.data import DancerFrames, view_pair
+    folder = _drawn_folder(tmp_path / "ava", "ava", 1007, 8, 64)
+    data = DancerFrames(folder, 64, "rgb", figure_dilate=1)
+    ends = np.arange(1, 8)
+    views = view_pair(data, ends, np.random.default_rng(3), 1.0)
+    on, total, mirrored = 0, 0, 0
+    for b in range(len(ends)):
+        for f in range(2):
+            kp, cf, mask = views["keypoints"][b, f], views["confidence"][b, f], views["masks"][b, f]
+            for j in np.nonzero(cf > 0)[0]:
+                x, y = np.round(kp[j]).astype(int)
+                if 0 <= x < 64 and 0 <= y < 64:
+                    total += 1
+                    on += bool(mask[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2].any())
+        # the person's right shoulder is on the image's left (the viewer's) unless mirrored
+        src = data.poses.keypoints[ends[b]]
+        before = np.sign(src[J["l_shoulder"], 0] - src[J["r_shoulder"], 0])
+        after = np.sign(views["keypoints"][b, 1, J["l_shoulder"], 0] - views["keypoints"][b, 1, J["r_shoulder"], 0])
+        mirrored += before == after   # sides swapped with the picture: the same side of the image
+    assert on / total > 0.97, (on, total)
+    assert mirrored == len(ends)
+    from train.renderer_training.data import random_view
+    rng = np.random.default_rng(3)
+    flips = [random_view(rng, 64, 1.0)[1] for _ in ends]     # the same draws: some views mirror
+    assert any(flips) and not all(flips)
+    assert not np.array_equal(views["images"][0, 1], data.images[ends[0]])

@@ -51,6 +51,8 @@ def _labels(cfg, n=7):
     dict(label_channels=label_channels("fields"), texture_channels=2, texture_size=8, composite=True,
          background_size=SIZE, fine_skip=True),
     dict(input_rank=3, fine_skip=True),
+    dict(label_channels=label_channels("fields") + 4, exemplar_channels=4, texture_channels=2, texture_size=8,
+         composite=True, background_size=SIZE),   # the warped exemplar under the drawn dancer
 ])
 @pytest.mark.parametrize("smoothing", [True, False])
 def test_split_chain_makes_the_plain_networks_frames(kw, smoothing):

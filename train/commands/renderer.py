@@ -56,6 +56,10 @@ def add_arguments(p) -> None:
     p.add_argument("--exemplar-count", type=int, default=t.exemplar_count,
                    help=f"exemplar bank size (default {t.exemplar_count}; each frame adds size x size x 4 bytes "
                         "to the weights file)")
+    p.add_argument("--augment", type=float, default=t.augment,
+                   help="see each frame pair through a random view: mirrored (sides swapped), zoomed up to "
+                        "8 %%, turned up to 4 degrees, shifted up to 5 %%, all times this (default 0: off; "
+                        "1 for a real person's few hundred frames)")
     p.add_argument("--input-rank", type=int,
                    help="factorise the first convs as a 1x1 conv to this many channels + the KxK conv "
                         "(with --init: from the file's weights by truncated SVD; 0 = full)")
@@ -125,7 +129,7 @@ def run(args) -> int:
         progressive_steps=args.progressive_steps, seed=args.seed, freeze=tuple(args.freeze),
         budget_s=60 * args.max_minutes, budget_clock="cpu" if args.cpu_clock else "wall",
         save_every=args.save_every, sample_every=args.sample_every, val_every=args.val_every, threads=args.threads,
-        exemplar_count=args.exemplar_count,
+        exemplar_count=args.exemplar_count, augment=args.augment,
         changes=NetChanges(label_mode=args.label_mode, composite=args.composite, texture_channels=args.texture_channels,
                            input_rank=args.input_rank, fine_skip=args.fine_skip, grow=args.local_enhancer,
                            exemplars=args.exemplars),

@@ -114,30 +114,35 @@ class DancerFrames:
             return None
         return torch.from_numpy(self.plates[idx]).movedim(-1, -3).float() / 127.5 - 1
 
-    def part_masks(self, idx: np.ndarray, head: float = 0.09, hand: float = 0.05) -> torch.Tensor:
+    def part_masks(self, idx: np.ndarray, head: float = 0.09, hand: float = 0.05,
+                   poses: tuple[np.ndarray, np.ndarray] | None = None) -> torch.Tensor:
         """(*idx.shape, 1, S, S) 0/1 discs on the head and hands, radius ``head`` / ``hand`` of the
-        body height: the parts a viewer recognises a person by, a few % of the figure's pixels."""
+        body height: the parts a viewer recognises a person by, a few % of the figure's pixels.
+        ``poses``: (keypoints, confidence) of shape (*idx.shape, 21, ...) to use instead of the folder's."""
         from generator.contract.skeleton import J, body_scale
-        kp, cf = self.poses.keypoints, self.poses.confidence
         if getattr(self, "_height", None) is None:
-            self._height = body_scale(kp, cf)
+            self._height = body_scale(self.poses.keypoints, self.poses.confidence)
         height = self._height
-        out = np.zeros((np.size(idx), self.size, self.size), np.uint8)
-        for k, t in enumerate(np.ravel(idx)):
+        kp, cf = poses if poses is not None else (self.poses.keypoints[idx], self.poses.confidence[idx])
+        kp, cf = kp.reshape(-1, *kp.shape[-2:]), cf.reshape(-1, cf.shape[-1])
+        out = np.zeros((len(kp), self.size, self.size), np.uint8)
+        for k in range(len(kp)):
             for names, r in ((("nose", "r_ear", "l_ear"), head), (("r_hand", "l_hand", "r_wrist", "l_wrist"), hand)):
                 for n in names:
-                    if cf[t, J[n]] > 0:
-                        cv2.circle(out[k], tuple(int(round(v)) for v in kp[t, J[n]]), max(1, int(r * height)), 1, -1)
+                    if cf[k, J[n]] > 0:
+                        cv2.circle(out[k], tuple(int(round(v)) for v in kp[k, J[n]]), max(1, int(r * height)), 1, -1)
         return torch.from_numpy(out).reshape(*np.shape(idx), 1, self.size, self.size).float()
 
-    def labels(self, idx: np.ndarray) -> np.ndarray:
+    def labels(self, idx: np.ndarray, poses: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Label maps for frame indices of any shape, (*idx.shape, C, S, S) float32 in [-1, 1].
-        Drawn when asked (a few ms each): held for the whole folder they would outweigh the frames."""
-        kp, cf = self.poses.keypoints, self.poses.confidence
-        flat = [label_map(kp[t], cf[t], (self.size,) * 2, self.label_mode) for t in np.ravel(idx)]
+        Drawn when asked (a few ms each): held for the whole folder they would outweigh the frames.
+        ``poses``: (keypoints, confidence) of shape (*idx.shape, 21, ...) to draw instead of the folder's."""
+        kp, cf = poses if poses is not None else (self.poses.keypoints[idx], self.poses.confidence[idx])
+        kp, cf = kp.reshape(-1, *kp.shape[-2:]), cf.reshape(-1, cf.shape[-1])
+        flat = [label_map(kp[k], cf[k], (self.size,) * 2, self.label_mode) for k in range(len(kp))]
         if self.bank is not None:
-            flat = [np.concatenate([lab, self.bank.warp(kp[t], cf[t], exclude=int(t), window=self.bank_window)])
-                    for lab, t in zip(flat, np.ravel(idx))]
+            flat = [np.concatenate([lab, self.bank.warp(kp[k], cf[k], exclude=int(t), window=self.bank_window)])
+                    for k, (lab, t) in enumerate(zip(flat, np.ravel(idx)))]
         return np.stack(flat).reshape(*np.shape(idx), *flat[0].shape)
 
     def person_mask(self, t: int) -> np.ndarray:
@@ -185,6 +190,46 @@ class DancerFrames:
             return None
         idx = np.stack([ends - 1, ends], 1)
         return torch.from_numpy(self.masks[idx]).unsqueeze(2).float()
+
+
+def random_view(rng: np.random.Generator, size: int, strength: float) -> tuple[np.ndarray, bool]:
+    """A random 2x3 map of the frame (zoom up to 8 %, turn up to 4 degrees, shift up to 5 % of
+    the side, all times ``strength``) and whether it mirrors: more poses and places than a
+    few hundred frames of one clip show, so the renderer learns the body, not the frames."""
+    flip = bool(rng.random() < 0.5)
+    zoom = 1 + 0.08 * strength * rng.uniform(-1, 1)
+    turn = 4.0 * strength * rng.uniform(-1, 1)
+    shift = 0.05 * strength * size * rng.uniform(-1, 1, 2)
+    m = cv2.getRotationMatrix2D(((size - 1) / 2, (size - 1) / 2), turn, zoom)
+    m[:, 2] += shift
+    if flip:   # mirror first: x -> size - 1 - x
+        m = m @ np.array([[-1, 0, size - 1], [0, 1, 0], [0, 0, 1]], np.float64)
+    return m, flip
+
+
+def view_pair(data: "DancerFrames", ends: np.ndarray, rng: np.random.Generator, strength: float) -> dict:
+    """The pairs ending at ``ends`` as uint8 / float numpy arrays, each pair seen through one random
+    view (``random_view``): images, masks (or None), plates (or None), keypoints and confidence
+    (sides swapped where mirrored). Frames outside the view take the nearest edge pixel."""
+    from generator.contract.skeleton import MIRROR
+    idx = np.stack([ends - 1, ends], 1)
+    out = {"images": data.images[idx].copy(), "keypoints": data.poses.keypoints[idx].copy(),
+           "confidence": data.poses.confidence[idx].copy(),
+           "masks": None if data.masks is None else data.masks[idx].copy(),
+           "plates": None if data.plates is None else data.plates[idx].copy()}
+    s = data.size
+    for b in range(len(ends)):
+        m, flip = random_view(rng, s, strength)
+        if flip:
+            out["keypoints"][b] = out["keypoints"][b][:, list(MIRROR)]
+            out["confidence"][b] = out["confidence"][b][:, list(MIRROR)]
+        out["keypoints"][b] = out["keypoints"][b] @ m[:, :2].T.astype(np.float32) + m[:, 2].astype(np.float32)
+        for key, interp in (("images", cv2.INTER_LINEAR), ("plates", cv2.INTER_LINEAR), ("masks", cv2.INTER_NEAREST)):
+            if out[key] is not None:
+                for f in range(2):
+                    out[key][b, f] = cv2.warpAffine(out[key][b, f], m, (s, s), flags=interp,
+                                                    borderMode=cv2.BORDER_REPLICATE)
+    return out
 
 
 def resize_to(x: torch.Tensor, size: int) -> torch.Tensor:

@@ -23,7 +23,7 @@ from renderer.render import RendererConfig
 import train.distributed as distributed
 from train.loop import TrainingRun, linear_decay, seed_everything, set_lr
 from train.losses import LossConfig, VGG19Features, VGGLoss, feature_matching_loss, lsgan_loss, psnr, reconstruction_loss, ssim
-from train.renderer_training.data import DancerFrames, resize_to
+from train.renderer_training.data import DancerFrames, resize_to, view_pair
 from train.renderer_training.export import export
 from train.renderer_training.samples import evaluate, save_samples, set_plate
 from train.renderer_training.surgery import NetChanges, freeze, load_init
@@ -59,6 +59,7 @@ class RendererTrainConfig:
     threads: int | None = None      # torch CPU threads (None: torch's default)
     exemplar_count: int = 64        # with exemplar channels: bank frames chosen from the training frames
     exemplar_window_s: float = 1.0  # a training frame's exemplar is never this close to it in time
+    augment: float = 0.0            # > 0: each pair through a random mirror / zoom / turn / shift (1: full)
     net: RendererNetConfig = field(default_factory=RendererNetConfig)   # from scratch; with init, the file's
     changes: NetChanges = field(default_factory=NetChanges)            # architecture options given for this run
     discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
@@ -171,7 +172,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         ends = train_ends[order[k * cfg.batch_size:(k + 1) * cfg.batch_size].numpy()]
         ends = ends[dist.rank * per_rank:(dist.rank + 1) * per_rank]   # this rank's share of the global batch
         size = cfg.size // 2 if step < cfg.progressive_steps else cfg.size
-        labels, images, masks, plates = _batch(data, ends, size, lc.part_weight)
+        view_rng = np.random.default_rng([cfg.seed, step])   # from (seed, step): resumes exactly
+        labels, images, masks, plates = _batch(data, ends, size, lc.part_weight, cfg.augment, view_rng)
         lr = cfg.lr * linear_decay(step, cfg.steps, cfg.decay_from)
         set_lr((opt_g, opt_d), lr)
         cl = lambda x: x.contiguous(memory_format=torch.channels_last)  # noqa: E731
@@ -245,15 +247,27 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
     return run_dir / WEIGHTS_NAME
 
 
-def _batch(data: DancerFrames, ends: np.ndarray, size: int, part_weight: float):
+def _batch(data: DancerFrames, ends: np.ndarray, size: int, part_weight: float, augment: float = 0.0,
+           rng: np.random.Generator | None = None):
     """Labels and images (B, 2, C, size, size) of the pairs ending at ``ends``, the figure masks
     of both frames stacked (2B, 1, size, size; head and hands weigh 1 + ``part_weight``), or None,
-    and each frame's view of the room ([plates t-1, plates t]), or None."""
-    labels, images = data.batch(ends)
-    masks = data.figure_masks(ends)
+    and each frame's view of the room ([plates t-1, plates t]), or None. ``augment`` > 0: each
+    pair through a random view (``view_pair``), drawn from ``rng``."""
     pair = np.stack([ends - 1, ends], 1)
-    plates = data.plate_batch(pair)
-    parts = data.part_masks(pair) if part_weight and masks is not None else None
+    if augment:
+        v = view_pair(data, ends, rng, augment)
+        poses = (v["keypoints"], v["confidence"])
+        to = lambda a, scale=1.0: torch.from_numpy(np.ascontiguousarray(a)).float() * scale  # noqa: E731
+        labels = torch.from_numpy(data.labels(pair, poses))
+        images = to(v["images"]).permute(0, 1, 4, 2, 3) / 127.5 - 1
+        masks = None if v["masks"] is None else to(v["masks"]).unsqueeze(2)
+        plates = None if v["plates"] is None else to(v["plates"]).movedim(-1, -3) / 127.5 - 1
+        parts = data.part_masks(pair, poses=poses) if part_weight and masks is not None else None
+    else:
+        labels, images = data.batch(ends)
+        masks = data.figure_masks(ends)
+        plates = data.plate_batch(pair)
+        parts = data.part_masks(pair) if part_weight and masks is not None else None
     b = labels.shape[0]
     labels = resize_to(labels.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
     images = resize_to(images.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
