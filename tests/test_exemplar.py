@@ -176,3 +176,15 @@ def test_the_dancer_is_drawn_over_the_warped_exemplar_laid_on_the_room():
     out = torch.zeros(1, 4, 8, 8)
     out[:, 3] = -1                                          # alpha 0: nothing drawn
     torch.testing.assert_close(g.blend(out, under), under)
+
+
+def test_a_preset_trains_from_scratch_and_refuses_other_architecture_flags(drawn_folder, tmp_path, capsys):
+    from train.cli import main
+    from train.renderer_training import preset
+    net, changes = preset("quality")
+    assert (net.ngf, net.ngf_local, changes.exemplars, changes.label_mode) == (24, 16, True, "fields")
+    for extra in (["--init", str(tmp_path / "w.safetensors")], ["--ngf", "16"], ["--no-exemplars"]):
+        assert main(["renderer", "--data", str(drawn_folder), "-o", str(tmp_path / "run"), "--preset", "quality",
+                     *extra]) == 2
+        assert "--preset" in capsys.readouterr().err
+        assert not (tmp_path / "run").exists()

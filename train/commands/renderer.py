@@ -40,6 +40,10 @@ def add_arguments(p) -> None:
     p.add_argument("--progressive-steps", type=int, default=t.progressive_steps, help="first steps at half size")
     p.add_argument("--freeze", nargs="*", default=list(t.freeze),
                    help="network parts to freeze: encoder bottleneck decoder or parameter-name prefixes")
+    p.add_argument("--preset", choices=["realtime", "quality"],
+                   help="from scratch: a measured architecture (realtime: the shipped dancer's, >= 25 fps at "
+                        "256 px on 2 cores; quality: wider, for offline rendering or a GPU), with exemplars, "
+                        "body texture and the room; not with --init or the architecture flags")
     p.add_argument("--label-mode", choices=list(LABEL_MODES),
                    help="label map kind (from scratch default rgb; with --init: the file's, and another one "
                         "carries the file's weights over to the richer input)")
@@ -120,8 +124,17 @@ def run(args) -> int:
     if args.resume and not (Path(args.out) / "checkpoint.safetensors").exists() \
             and not (Path(args.out) / "checkpoint.prev.safetensors").exists():
         raise InputError(args.out, "--resume given, but the run folder has no checkpoint")
-    prepare_run_dir(args.out, args.resume, args.overwrite)
     fine_tune = args.init is not None
+    if args.preset:
+        n = RendererNetConfig()
+        given = [f"--{k.replace('_', '-')}" for k, default in
+                 (("ngf", n.ngf), ("ngf_local", n.ngf_local), ("n_downsample", n.n_downsample), ("n_blocks", n.n_blocks),
+                  ("outer_kernel", n.outer_kernel), ("upsample", n.upsample), ("local_enhancer", False),
+                  ("label_mode", None), ("composite", None), ("texture_channels", None), ("input_rank", None),
+                  ("fine_skip", None), ("exemplars", None)) if getattr(args, k) != default]
+        if fine_tune or given:
+            raise InputError(None, f"--preset sets the architecture from scratch: drop {' '.join(given or ['--init'])}")
+    prepare_run_dir(args.out, args.resume, args.overwrite)
     cfg = RendererTrainConfig(
         size=args.size, batch_size=args.batch_size,
         steps=args.steps or (FINE_TUNE_STEPS if fine_tune else RendererTrainConfig.steps),
@@ -142,6 +155,9 @@ def run(args) -> int:
                           ssim_weight=args.ssim_weight, figure=args.figure_weight > 0 or args.figure_mse_weight > 0,
                           figure_weight=args.figure_weight, figure_mse_weight=args.figure_mse_weight,
                           part_weight=args.part_weight))
+    if args.preset:
+        from train.renderer_training import preset
+        cfg.net, cfg.changes = preset(args.preset)
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
                  progress=os.isatty(2))
     if args.export_fp16:

@@ -37,6 +37,21 @@ LOG_FIELDS = ["step", "size", "seconds", "img_per_s", "lr", "loss_g", "l1", "fig
               "temporal", "loss_d", "train_ssim", "train_psnr", "val_ssim", "val_psnr"]
 
 
+def preset(name: str) -> tuple[RendererNetConfig, NetChanges]:
+    """A renderer architecture to train from scratch, chosen by measurement (docs/own_dancer.md):
+    "realtime" is the shipped default dancer's (>= 25 fps at 256 px on 2 CPU cores); "quality"
+    is wider, for offline rendering or a GPU. Both draw over the room (composite), see the
+    body-frame fields with a body texture, and take a warped exemplar of the dancer."""
+    widths = {"realtime": dict(ngf=8, ngf_local=8), "quality": dict(ngf=24, ngf_local=16)}
+    if name not in widths:
+        raise InputError(None, f"unknown renderer preset {name!r} (choose from {', '.join(widths)})")
+    net = RendererNetConfig(**widths[name], local_enhancer=True, fine_skip=True, input_rank=8)
+    return net, NetChanges(label_mode="fields", composite=True, texture_channels=4, exemplars=True)
+
+
+PRESETS = ("realtime", "quality")
+
+
 @dataclass
 class RendererTrainConfig:
     size: int = 256
