@@ -44,11 +44,11 @@ SWEEP = {
 
 
 def time_frames(net, cfg: RendererNetConfig, size: int, frames: int, channels_last: bool, dtype,
-                mode: str = "rgb") -> tuple[float, list]:
+                mode: str = "rgb", bank=None) -> tuple[float, list]:
     """Median seconds per frame of the sequential (temporal) loop; also the frames made."""
     net = net.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
     fmt = torch.channels_last if channels_last else torch.contiguous_format
-    labels = dance_labels(frames + 3, size, mode)
+    labels = dance_labels(frames + 3, size, mode, bank)
     times, outs, prev = [], [], None
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
         for t in range(frames + 3):
@@ -63,7 +63,7 @@ def time_frames(net, cfg: RendererNetConfig, size: int, frames: int, channels_la
 def time_split_chain(r: Renderer, size: int, frames: int) -> tuple[float, list]:
     """Seconds per frame of ``renderer.chain`` (labels drawn beforehand, as in ``time_frames``)."""
     labels = [lab.contiguous(memory_format=torch.channels_last)
-              for lab in dance_labels(frames + 3, size, r.config.label_mode)]
+              for lab in dance_labels(frames + 3, size, r.config.label_mode, r.bank)]
     chain = SplitChain(r.net, r.config.net)
     run_chain(chain, labels.__getitem__, 3, True, torch.inference_mode).close()   # warm up
     t0 = time.perf_counter()
@@ -71,13 +71,19 @@ def time_split_chain(r: Renderer, size: int, frames: int) -> tuple[float, list]:
     return (time.perf_counter() - t0) / (frames + 3), outs[3:]
 
 
-def dance_labels(n: int, size: int, mode: str) -> torch.Tensor:
-    """Label maps of a real (synthetic-world) dance, so bf16-vs-fp32 is judged in distribution."""
+def dance_labels(n: int, size: int, mode: str, bank=None) -> torch.Tensor:
+    """Label maps of a real (synthetic-world) dance, so bf16-vs-fp32 is judged in distribution
+    (with the dancer's exemplar bank, each also carries its warped exemplar)."""
     from benchmarks.renderer_quality import dances
     from renderer.labelmap import label_map
     seq = dances("ava", 1, n / 30 + 1, 7, size)[0]
-    return torch.stack([torch.from_numpy(label_map(seq.keypoints[t], seq.confidence[t], (size, size), mode))[None]
-                        for t in range(n)])
+    out = []
+    for t in range(n):
+        lab = label_map(seq.keypoints[t], seq.confidence[t], (size, size), mode)
+        if bank is not None:
+            lab = np.concatenate([lab, bank.warp(seq.keypoints[t], seq.confidence[t])])
+        out.append(torch.from_numpy(lab)[None])
+    return torch.stack(out)
 
 
 def stream_table(r: Renderer, size: int, frames: int, threads: int) -> None:
@@ -212,7 +218,7 @@ def main(argv=None) -> int:
     fixed = {}
     for dtype, name in ((torch.float32, "fp32"), (torch.bfloat16, "bf16")):
         for cl in (False, True):
-            dt, outs = time_frames(net, cfg, args.size, args.frames, cl, dtype, r.config.label_mode)
+            dt, outs = time_frames(net, cfg, args.size, args.frames, cl, dtype, r.config.label_mode, r.bank)
             fixed[f"{name} {'channels_last' if cl else 'NCHW'}"] = 1 / dt
             if ref is None:
                 ref = outs

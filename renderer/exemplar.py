@@ -15,6 +15,7 @@ stored in the renderer's weights file, so rendering needs nothing else.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -58,6 +59,8 @@ _CORE = np.array([J[n] for n in ("neck", "r_shoulder", "l_shoulder", "mid_hip", 
                                  "l_elbow", "r_wrist", "l_wrist", "r_knee", "l_knee", "r_ankle", "l_ankle", "nose")])
 MIN_BONE = 1.0   # pixels: a shorter bone gives no direction to map
 LAYER_CACHE = 8  # bank frames whose cut-out parts are kept ready
+PART_REACH = 0.75  # spines: mask pixels farther from every bone belong to no part
+MIN_TORSO_DET = 0.05  # a torso map squashing its area below this (or mirroring it) is not trusted
 
 
 def _segment_distance(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -68,12 +71,15 @@ def _segment_distance(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
 
 def part_map(mask: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray) -> np.ndarray:
     """(S, S) uint8: 1 + the index in PARTS of the part each mask pixel belongs to (the part
-    with the nearest bone), 0 outside the mask or where no part's joints were seen."""
+    with the nearest bone), 0 outside the mask, where no part's joints were seen, and farther
+    than ``PART_REACH`` spines from every bone (a stray blob of the mask would be flung about
+    by whichever limb it fell to)."""
     h, w = mask.shape
     ys, xs = np.nonzero(mask)
     out = np.zeros((h, w), np.uint8)
     if len(xs) == 0:
         return out
+    spine = _body_size(keypoints, confidence) or 0.25 * max(h, w)
     xy = np.stack([xs, ys], 1).astype(np.float32)
     best = np.full(len(xs), np.inf, np.float32)
     label = np.zeros(len(xs), np.uint8)
@@ -83,7 +89,7 @@ def part_map(mask: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray) ->
                 d = _segment_distance(xy, keypoints[a], keypoints[b])
                 closer = d < best
                 best[closer], label[closer] = d[closer], k + 1
-    out[ys, xs] = label
+    out[ys, xs] = np.where(best <= PART_REACH * spine, label, 0)
     return out
 
 
@@ -137,6 +143,13 @@ def part_affines(src_kp, src_cf, dst_kp, dst_cf) -> list[np.ndarray | None]:
             m = _similarity(src_kp[seen], dst_kp[seen])
         else:
             m = _least_squares_affine(src_kp[seen], dst_kp[seen])
+            # a side view puts the torso joints nearly on a line: shear, blow-up or a mirror
+            # follow; the spine's own map is then the safer guess
+            det = None if m is None else float(np.linalg.det(m[:, :2]))
+            if det is None or not (MIN_TORSO_DET * width_scale ** 2 <= det <= width_scale ** 2 / MIN_TORSO_DET):
+                spine = [J["neck"], J["mid_hip"]]
+                ok = all(src_cf[j] > 0 and dst_cf[j] > 0 for j in spine)
+                m = _bone_affine(src_kp[spine], dst_kp[spine], width_scale) if ok else None
         out.append(m)
     return out
 
@@ -171,6 +184,7 @@ class ExemplarBank:
         self.size = self.images.shape[1]
         self._desc, self._seen = pose_descriptor(self.keypoints, self.confidence)
         self._layers: dict[int, list] = {}
+        self._lock = threading.Lock()   # several render streams share one bank
 
     @classmethod
     def choose(cls, images, masks, keypoints, confidence, count: int, candidates=None) -> "ExemplarBank":
@@ -178,6 +192,9 @@ class ExemplarBank:
         candidate), each cut into parts by its person mask (``masks``: an (N, S, S) array or a
         function of the frame index)."""
         idx = np.arange(len(images)) if candidates is None else np.asarray(candidates)
+        # frames without a neck and mid hip have no body frame to compare or map: never exemplars
+        spine = (confidence[idx][:, J["neck"]] > 0) & (confidence[idx][:, J["mid_hip"]] > 0)
+        idx = idx[spine] if spine.any() else idx
         desc, seen = pose_descriptor(keypoints[idx], confidence[idx])
         pick = [0]
         dist = _pose_distance(desc, seen, desc[0], seen[0])
@@ -203,6 +220,12 @@ class ExemplarBank:
             raise ValueError(f"exemplar bank incomplete: no {', '.join(missing)}")
         arr = {n: np.asarray(tensors[STATE_PREFIX + n].numpy() if hasattr(tensors[STATE_PREFIX + n], "numpy")
                              else tensors[STATE_PREFIX + n]) for n in BANK_FIELDS}
+        kinds = {"images": "u", "parts": "u", "frames": "i", "keypoints": "f", "confidence": "f"}
+        for name, kind in kinds.items():
+            if arr[name].dtype.kind != kind or (kind == "u" and arr[name].dtype.itemsize != 1):
+                raise ValueError(f"exemplar bank: {name} has dtype {arr[name].dtype}")
+        if arr["images"].ndim != 4:
+            raise ValueError(f"exemplar bank: images has shape {arr['images'].shape}, want (K, S, S, 3)")
         k = len(arr["images"])
         want = {"images": (k, size, size, 3), "parts": (k, size, size), "keypoints": (k, N_JOINTS, 2),
                 "confidence": (k, N_JOINTS), "frames": (k,)}
@@ -232,8 +255,10 @@ class ExemplarBank:
         box's left and top) cut to the part's box, or None for a part with no pixels. A few
         recent frames are kept
         (consecutive frames of a dance mostly share their exemplar)."""
-        if k in self._layers:
-            return self._layers[k]
+        with self._lock:
+            cached = self._layers.get(k)
+        if cached is not None:
+            return cached
         rgb = self.images[k].astype(np.float32) / 255.0
         # Each part overlaps its neighbours by a pixel (no seam shows through); only the
         # dancer's outline is softened.
@@ -250,9 +275,10 @@ class ExemplarBank:
             m = cv2.dilate((self.parts[k, y0:y1, x0:x1] == p + 1).astype(np.uint8), grow)
             m = m.astype(np.float32) * person[y0:y1, x0:x1]
             layers.append((np.dstack([rgb[y0:y1, x0:x1] * m[..., None], m]), x0, y0))
-        if len(self._layers) >= LAYER_CACHE:
-            self._layers.pop(next(iter(self._layers)))
-        self._layers[k] = layers
+        with self._lock:
+            while len(self._layers) >= LAYER_CACHE:
+                self._layers.pop(next(iter(self._layers)))
+            self._layers[k] = layers
         return layers
 
     def warp(self, keypoints: np.ndarray, confidence: np.ndarray, exclude: int | None = None,

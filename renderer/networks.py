@@ -249,10 +249,10 @@ class CompositeGenerator(nn.Module):
         # this to each frame's own view of the room's plate (B, C, S, S) in place of the parameter.
         self.plate: torch.Tensor | None = None
         if cfg.exemplar_channels:   # start nearly transparent: the warped exemplar shows through
-            outs = [m for m in net.modules() if isinstance(m, nn.Conv2d) and m.out_channels == cfg.network_outputs]
+            core = net.net if isinstance(net, BodyTexture) else net
+            out = core.up[-2] if isinstance(core, LocalEnhancer) else core.out[0]
             with torch.no_grad():
-                for conv in outs:
-                    conv.bias[-1] = EXEMPLAR_ALPHA_BIAS
+                out.bias[-1] = EXEMPLAR_ALPHA_BIAS
 
     def forward(self, x):
         return self.blend(self.net(x), self.under(x))

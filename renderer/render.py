@@ -190,7 +190,7 @@ class Renderer:
                 raise InputError(path, "holds an exemplar bank but its network takes no exemplar channels")
             try:
                 bank = ExemplarBank.from_state(bank_tensors, cfg.size)
-            except ValueError as err:
+            except (ValueError, TypeError) as err:
                 raise InputError(path, str(err)) from None
         stats = extra.get("dancer", {}).get("pose_stats")
         return cls(net, cfg, PoseStats.from_dict(stats) if stats else None, device, precision, str(path), bank)

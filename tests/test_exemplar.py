@@ -76,9 +76,19 @@ def test_the_warp_brings_the_dancer_to_a_new_pose():
 
 
 def test_the_bank_spreads_over_poses_and_never_lends_a_frame_its_own_neighbours():
+    from renderer.exemplar import _pose_distance, pose_descriptor
     seq, frames, masks = _drawn(1005, 30)
     bank = ExemplarBank.choose(frames, masks, seq.keypoints, seq.confidence, 6)
     assert len(set(bank.frames.tolist())) == len(bank.frames) == 6
+    # Farthest-point sampling: the pose farthest from the bank is nearer to it than the one
+    # farthest from six frames taken evenly through the clip, or six at random.
+    desc, seen = pose_descriptor(seq.keypoints, seq.confidence)
+    def reach(chosen):
+        return max(min(_pose_distance(desc[chosen], seen[chosen], desc[t], seen[t])) for t in range(30))
+    rng = np.random.default_rng(0)
+    random = np.mean([reach(rng.choice(30, 6, replace=False)) for _ in range(20)])
+    assert reach(bank.frames) <= reach(np.linspace(0, 29, 6).astype(int))
+    assert reach(bank.frames) < 0.8 * random, (reach(bank.frames), random)
     t = int(bank.frames[2])
     assert bank.frames[bank.nearest(seq.keypoints[t], seq.confidence[t])] == t
     picked = bank.frames[bank.nearest(seq.keypoints[t], seq.confidence[t], exclude=t, window=3)]
@@ -114,6 +124,17 @@ def test_the_bank_ships_inside_the_weights_and_renders(drawn_folder, tmp_path):
     poses = PoseSequence.load(drawn_folder / "poses.npz")
     frames = list(r.render(poses))
     assert len(frames) == len(poses) and frames[0].shape == (SIZE // 2, SIZE // 2, 3)
+    # Several streams share the bank (its cut-out cache is locked): the same frames, in order.
+    many = poses.replace(keypoints=np.concatenate([poses.keypoints] * 8), confidence=np.concatenate([poses.confidence] * 8))
+    assert len(list(r.render(many, streams=3))) == len(many)
+    # Shipped as fp16, the bank keeps its pictures and parts exactly, its poses to a pixel.
+    from generator.contract.weights import load_weights, save_weights
+    from renderer.render import KIND
+    tensors, config, extra = load_weights(weights, KIND)
+    save_weights(tmp_path / "fp16.safetensors", tensors, KIND, config, extra=extra, dtype=torch.float16)
+    half = Renderer.from_pretrained(tmp_path / "fp16.safetensors", device="cpu", precision="fp32").bank
+    assert np.array_equal(half.images, r.bank.images) and np.array_equal(half.parts, r.bank.parts)
+    assert np.abs(half.keypoints - r.bank.keypoints).max() < 0.1
     # The exemplar channels reach the network: other bank pictures, other frames.
     r.bank.images[:] = 255 - r.bank.images
     r.bank._layers.clear()
@@ -131,16 +152,13 @@ def test_a_damaged_bank_is_refused_naming_the_file(drawn_folder, tmp_path):
     tensors = load_file(str(weights))
     cases = {"missing": {k: v for k, v in tensors.items() if k != "exemplar.parts"},
              "shape": {**tensors, "exemplar.images": tensors["exemplar.images"][:, :5].contiguous()},
-             "nan": {**tensors, "exemplar.keypoints": tensors["exemplar.keypoints"] * float("nan")}}
+             "dtype": {**tensors, "exemplar.parts": tensors["exemplar.parts"].float()}}
     for name, bad in cases.items():
         path = tmp_path / f"{name}.safetensors"
         save_file(bad, str(path), metadata=meta)
         with pytest.raises(InputError, match=f"{name}.safetensors"):
             Renderer.from_pretrained(path, device="cpu")
     # A bank beside a network that takes no exemplar channels is not this renderer's.
-    config = json.loads(meta["config"])
-    config["net"]["exemplar_channels"] = 0
-    config["net"]["label_channels"] -= EXEMPLAR_CHANNELS
     plain = _train_tiny(drawn_folder, tmp_path / "plain", exemplars=False)
     own = load_file(str(plain))
     with safe_open(str(plain), "pt") as f:
@@ -188,3 +206,19 @@ def test_a_preset_trains_from_scratch_and_refuses_other_architecture_flags(drawn
                      *extra]) == 2
         assert "--preset" in capsys.readouterr().err
         assert not (tmp_path / "run").exists()
+
+
+def test_a_mirrored_training_view_mirrors_the_exemplar_with_the_dancer(drawn_folder):
+    """Under --augment the exemplar is warped onto the frame's own pose and then moved with the
+    frame: mirrored, it is the mirror image (not the unmirrored dancer bent onto a mirrored pose)."""
+    from train.renderer_training.data import DancerFrames
+    s = SIZE // 2
+    data = DancerFrames(drawn_folder, s, "fields")
+    data.build_bank(4, np.arange(12), 0)
+    mirror = np.array([[-1.0, 0, s - 1], [0, 1, 0]])
+    idx = np.array([13, 14])
+    plain, seen = data.labels(idx), data.labels(idx, np.stack([mirror, mirror]))
+    ex = slice(-EXEMPLAR_CHANNELS, None)
+    np.testing.assert_allclose(seen[:, ex], plain[:, ex, :, ::-1], atol=1e-5)
+    assert not np.allclose(seen[:, :3], plain[:, :3])                 # the stick figure is redrawn
+    assert not np.allclose(seen[:, ex], plain[:, ex], atol=1e-2)

@@ -133,17 +133,29 @@ class DancerFrames:
                         cv2.circle(out[k], tuple(int(round(v)) for v in kp[k, J[n]]), max(1, int(r * height)), 1, -1)
         return torch.from_numpy(out).reshape(*np.shape(idx), 1, self.size, self.size).float()
 
-    def labels(self, idx: np.ndarray, poses: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    def labels(self, idx: np.ndarray, views: np.ndarray | None = None) -> np.ndarray:
         """Label maps for frame indices of any shape, (*idx.shape, C, S, S) float32 in [-1, 1].
         Drawn when asked (a few ms each): held for the whole folder they would outweigh the frames.
-        ``poses``: (keypoints, confidence) of shape (*idx.shape, 21, ...) to draw instead of the folder's."""
-        kp, cf = poses if poses is not None else (self.poses.keypoints[idx], self.poses.confidence[idx])
-        kp, cf = kp.reshape(-1, *kp.shape[-2:]), cf.reshape(-1, cf.shape[-1])
-        flat = [label_map(kp[k], cf[k], (self.size,) * 2, self.label_mode) for k in range(len(kp))]
-        if self.bank is not None:
-            flat = [np.concatenate([lab, self.bank.warp(kp[k], cf[k], exclude=int(t), window=self.bank_window)])
-                    for k, (lab, t) in enumerate(zip(flat, np.ravel(idx)))]
-        return np.stack(flat).reshape(*np.shape(idx), *flat[0].shape)
+        ``views``: (*idx.shape, 2, 3) maps of the frame (``random_view``): the stick figure is
+        drawn from the moved pose, and the exemplar, warped onto the frame's own pose, is moved
+        the same way (a mirrored frame then shows the mirrored exemplar, as it shows the mirrored
+        dancer)."""
+        flat_idx = np.ravel(idx)
+        kp, cf = self.poses.keypoints[flat_idx], self.poses.confidence[flat_idx]
+        flat_views = None if views is None else np.asarray(views).reshape(-1, 2, 3)
+        size = (self.size,) * 2
+        out = []
+        for k, t in enumerate(flat_idx):
+            moved = (kp[k], cf[k]) if flat_views is None else view_pose(kp[k], cf[k], flat_views[k])
+            lab = label_map(*moved, size, self.label_mode)
+            if self.bank is not None:
+                warp = self.bank.warp(kp[k], cf[k], exclude=int(t), window=self.bank_window)
+                if flat_views is not None:
+                    warp = np.stack([cv2.warpAffine(c, flat_views[k], size, flags=cv2.INTER_LINEAR,
+                                                    borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0) for c in warp])
+                lab = np.concatenate([lab, warp])
+            out.append(lab)
+        return np.stack(out).reshape(*np.shape(idx), *out[0].shape)
 
     def person_mask(self, t: int) -> np.ndarray:
         """(S, S) bool: where the dancer is in frame t: masks/ as prepare wrote it (not dilated),
@@ -152,7 +164,12 @@ class DancerFrames:
         m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.exists() else None
         if m is not None:
             return cv2.resize(m, (self.size, self.size), interpolation=cv2.INTER_NEAREST) > 127
-        room = self.plates[t] if self.plates is not None else self.background()
+        if self.plates is not None:
+            room = self.plates[t]
+        else:
+            if getattr(self, "_room", None) is None:
+                self._room = self.background()
+            room = self._room
         diff = np.abs(self.images[t].astype(np.int16) - room).max(-1) > 30
         return cv2.morphologyEx(diff.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
 
@@ -207,26 +224,35 @@ def random_view(rng: np.random.Generator, size: int, strength: float) -> tuple[n
     return m, flip
 
 
-def view_pair(data: "DancerFrames", ends: np.ndarray, rng: np.random.Generator, strength: float) -> dict:
-    """The pairs ending at ``ends`` as uint8 / float numpy arrays, each pair seen through one random
-    view (``random_view``): images, masks (or None), plates (or None), keypoints and confidence
-    (sides swapped where mirrored). Frames outside the view take the nearest edge pixel."""
+def view_pose(keypoints: np.ndarray, confidence: np.ndarray, view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A pose seen through a view map: moved, and with its sides swapped where the map mirrors."""
     from generator.contract.skeleton import MIRROR
+    kp, cf = np.asarray(keypoints, np.float32), np.asarray(confidence, np.float32)
+    if np.linalg.det(view[:, :2]) < 0:
+        kp, cf = kp[list(MIRROR)], cf[list(MIRROR)]
+    return kp @ view[:, :2].T.astype(np.float32) + view[:, 2].astype(np.float32), cf
+
+
+def view_pair(data: "DancerFrames", ends: np.ndarray, rng: np.random.Generator, strength: float) -> dict:
+    """The pairs ending at ``ends``, each seen through one random view (``random_view``): the view
+    maps (B, 2, 2, 3), one a frame; images and plates (B, 2, S, S, 3) uint8, masks (or None),
+    keypoints and confidence (sides swapped where mirrored). A folder with one plate for all
+    frames gets it moved with each view, so the room behind the dancer moves with the picture.
+    Pixels from outside the frame take the nearest edge pixel."""
     idx = np.stack([ends - 1, ends], 1)
-    out = {"images": data.images[idx].copy(), "keypoints": data.poses.keypoints[idx].copy(),
-           "confidence": data.poses.confidence[idx].copy(),
+    room = data.plates[idx] if data.plates is not None else np.broadcast_to(data.background(), (*idx.shape, *data.images.shape[1:]))
+    out = {"images": data.images[idx].copy(), "plates": np.array(room),
+           "keypoints": data.poses.keypoints[idx].copy(), "confidence": data.poses.confidence[idx].copy(),
            "masks": None if data.masks is None else data.masks[idx].copy(),
-           "plates": None if data.plates is None else data.plates[idx].copy()}
+           "views": np.zeros((*idx.shape, 2, 3))}
     s = data.size
     for b in range(len(ends)):
-        m, flip = random_view(rng, s, strength)
-        if flip:
-            out["keypoints"][b] = out["keypoints"][b][:, list(MIRROR)]
-            out["confidence"][b] = out["confidence"][b][:, list(MIRROR)]
-        out["keypoints"][b] = out["keypoints"][b] @ m[:, :2].T.astype(np.float32) + m[:, 2].astype(np.float32)
-        for key, interp in (("images", cv2.INTER_LINEAR), ("plates", cv2.INTER_LINEAR), ("masks", cv2.INTER_NEAREST)):
-            if out[key] is not None:
-                for f in range(2):
+        m, _ = random_view(rng, s, strength)
+        out["views"][b] = m
+        for f in range(2):
+            out["keypoints"][b, f], out["confidence"][b, f] = view_pose(out["keypoints"][b, f], out["confidence"][b, f], m)
+            for key, interp in (("images", cv2.INTER_LINEAR), ("plates", cv2.INTER_LINEAR), ("masks", cv2.INTER_NEAREST)):
+                if out[key] is not None:
                     out[key][b, f] = cv2.warpAffine(out[key][b, f], m, (s, s), flags=interp,
                                                     borderMode=cv2.BORDER_REPLICATE)
     return out

@@ -132,13 +132,15 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         plate = torch.from_numpy(data.background()).permute(2, 0, 1)[None].float() / 127.5 - 1
         with torch.no_grad():
             gen.background.copy_(plate)
-    if ncfg.composite and data.plates is not None:
+    if ncfg.composite and (data.plates is not None or cfg.augment):
         gen.background.requires_grad_(False)   # each frame brings its own view of the room
+    if not 0 <= cfg.augment <= 2:
+        raise InputError(None, f"augment must be between 0 and 2, got {cfg.augment}")
     train_ends, val_idx = data.split(cfg.val_fraction)
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
     if ncfg.exemplar_channels:                 # chosen from the training frames only
-        window = int(round(cfg.exemplar_window_s * float(data.meta.get("fps", 25.0))))
+        window = int(round(cfg.exemplar_window_s * data.poses.fps))
         data.build_bank(cfg.exemplar_count, np.arange(val_idx[0] if len(val_idx) else len(data.images)), window)
     n_frozen = freeze(gen, tuple(cfg.freeze)) if cfg.freeze else 0
 
@@ -271,13 +273,12 @@ def _batch(data: DancerFrames, ends: np.ndarray, size: int, part_weight: float, 
     pair = np.stack([ends - 1, ends], 1)
     if augment:
         v = view_pair(data, ends, rng, augment)
-        poses = (v["keypoints"], v["confidence"])
-        to = lambda a, scale=1.0: torch.from_numpy(np.ascontiguousarray(a)).float() * scale  # noqa: E731
-        labels = torch.from_numpy(data.labels(pair, poses))
+        to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).float()  # noqa: E731
+        labels = torch.from_numpy(data.labels(pair, v["views"]))
         images = to(v["images"]).permute(0, 1, 4, 2, 3) / 127.5 - 1
         masks = None if v["masks"] is None else to(v["masks"]).unsqueeze(2)
-        plates = None if v["plates"] is None else to(v["plates"]).movedim(-1, -3) / 127.5 - 1
-        parts = data.part_masks(pair, poses=poses) if part_weight and masks is not None else None
+        plates = to(v["plates"]).movedim(-1, -3) / 127.5 - 1
+        parts = data.part_masks(pair, poses=(v["keypoints"], v["confidence"])) if part_weight and masks is not None else None
     else:
         labels, images = data.batch(ends)
         masks = data.figure_masks(ends)
