@@ -167,7 +167,8 @@ def train_config(args, start: str):
     losses = LossConfig(gan=args.gan, temporal_gan=args.gan, figure_mse_weight=args.figure_mse_weight,
                         part_weight=args.part_weight)
     return RendererTrainConfig(size=args.size, steps=args.steps, lr=args.lr, val_fraction=HELD_OUT, seed=0,
-                       exemplar_count=args.exemplar_count, augment=args.augment,
+                       exemplar_count=args.exemplar_count, exemplar_window_s=args.exemplar_window,
+                       augment=args.augment,
                        budget_clock="cpu", save_every=10 ** 9, sample_every=10 ** 9, val_every=10 ** 9,
                        discriminator=DiscriminatorConfig(), losses=losses)
 
@@ -238,6 +239,8 @@ def main(argv=None) -> int:
     ap.add_argument("--exemplars", action=argparse.BooleanOptionalAction, default=None,
                     help="condition on the nearest bank frame warped onto the pose (renderer.exemplar)")
     ap.add_argument("--exemplar-count", type=int, default=64)
+    ap.add_argument("--exemplar-window", type=float, default=1.0,
+                    help="seconds: a training frame's exemplar is never this close to it")
     ap.add_argument("--augment", type=float, default=0.0, help="random view strength (0: off)")
     ap.add_argument("--ngf", type=int, default=0, help="scratch: global network width (0: the shipped one's)")
     ap.add_argument("--ngf-local", type=int, default=0, help="scratch: local enhancer width (0: the shipped one's)")

@@ -60,6 +60,9 @@ def add_arguments(p) -> None:
     p.add_argument("--exemplar-count", type=int, default=t.exemplar_count,
                    help=f"exemplar bank size (default {t.exemplar_count}; each frame adds size x size x 4 bytes "
                         "to the weights file)")
+    p.add_argument("--exemplar-window", type=float, default=t.exemplar_window_s,
+                   help=f"seconds: in training a frame's exemplar is never this close to it in time, so the "
+                        f"network learns to mend a warp from another pose (default {t.exemplar_window_s:g})")
     p.add_argument("--augment", type=float, default=t.augment,
                    help="see each frame pair through a random view: mirrored (sides swapped), zoomed up to "
                         "8 %%, turned up to 4 degrees, shifted up to 5 %%, all times this (default 0: off; "
@@ -142,7 +145,7 @@ def run(args) -> int:
         progressive_steps=args.progressive_steps, seed=args.seed, freeze=tuple(args.freeze),
         budget_s=60 * args.max_minutes, budget_clock="cpu" if args.cpu_clock else "wall",
         save_every=args.save_every, sample_every=args.sample_every, val_every=args.val_every, threads=args.threads,
-        exemplar_count=args.exemplar_count, augment=args.augment,
+        exemplar_count=args.exemplar_count, exemplar_window_s=args.exemplar_window, augment=args.augment,
         changes=NetChanges(label_mode=args.label_mode, composite=args.composite, texture_channels=args.texture_channels,
                            input_rank=args.input_rank, fine_skip=args.fine_skip, grow=args.local_enhancer,
                            exemplars=args.exemplars),

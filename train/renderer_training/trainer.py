@@ -136,6 +136,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         gen.background.requires_grad_(False)   # each frame brings its own view of the room
     if not 0 <= cfg.augment <= 2:
         raise InputError(None, f"augment must be between 0 and 2, got {cfg.augment}")
+    if not 0 <= cfg.exemplar_window_s < 1e6:
+        raise InputError(None, f"the exemplar window must be 0 s or more, got {cfg.exemplar_window_s}")
     train_ends, val_idx = data.split(cfg.val_fraction)
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
