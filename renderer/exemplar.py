@@ -6,9 +6,10 @@ has seen is better: for each pose to draw, the frame of a stored bank whose pose
 is cut into body parts (head, torso, upper and lower arms and legs: each pixel of the
 dancer's mask goes to the part whose bones are closest) and each part is moved by the affine
 map that takes its bones onto the target's (``cv2.warpAffine``). The warped picture and its
-coverage are four more input channels; the network learns to fix seams, shading and what no
-part covers (Balakrishnan et al. 2018, "Synthesizing Images of Humans in Unseen Poses", do
-the same with learned masks and a U-Net).
+coverage are four more input channels, and a composite renderer draws over the warped
+picture laid on the room; the network learns to fix seams, shading and what no part covers
+(Balakrishnan et al. 2018, "Synthesizing Images of Humans in Unseen Poses", do the same with
+learned masks and a U-Net).
 
 The bank is chosen from the training frames by farthest-point sampling over poses and is
 stored in the renderer's weights file, so rendering needs nothing else.
@@ -253,8 +254,7 @@ class ExemplarBank:
     def _part_layers(self, k: int) -> list[tuple[np.ndarray, int, int] | None]:
         """Bank frame k's parts, each as (premultiplied RGB + coverage, float32 (h, w, 4), its
         box's left and top) cut to the part's box, or None for a part with no pixels. A few
-        recent frames are kept
-        (consecutive frames of a dance mostly share their exemplar)."""
+        recent frames are kept (consecutive frames of a dance mostly share their exemplar)."""
         with self._lock:
             cached = self._layers.get(k)
         if cached is not None:

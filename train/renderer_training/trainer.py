@@ -29,6 +29,7 @@ from train.renderer_training.samples import evaluate, save_samples, set_plate
 from train.renderer_training.surgery import NetChanges, freeze, load_init
 
 WEIGHTS_NAME = "renderer.safetensors"
+EXEMPLAR_WINDOW_SHARE = 0.05   # the exclusion window is at most this share of the training frames
 TERM_COLUMNS = (("l1", "l1"), ("figure", "figure"), ("ssim", "ssim_loss"), ("vgg", "vgg"), ("gan", "gan"),
                 ("fm", "fm"), ("temporal", "temporal"))   # reconstruction_loss's terms -> log columns
 MEAN_OVER_RANKS = ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "figure", "ssim_loss", "vgg", "gan", "fm",
@@ -74,6 +75,7 @@ class RendererTrainConfig:
     threads: int | None = None      # torch CPU threads (None: torch's default)
     exemplar_count: int = 64        # with exemplar channels: bank frames chosen from the training frames
     exemplar_window_s: float = 1.0  # a training frame's exemplar is never this close to it in time
+                                    # (at most EXEMPLAR_WINDOW_SHARE of the training frames)
     augment: float = 0.0            # > 0: each pair through a random mirror / zoom / turn / shift (1: full)
     net: RendererNetConfig = field(default_factory=RendererNetConfig)   # from scratch; with init, the file's
     changes: NetChanges = field(default_factory=NetChanges)            # architecture options given for this run
@@ -142,8 +144,12 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
     if ncfg.exemplar_channels:                 # chosen from the training frames only
-        window = int(round(cfg.exemplar_window_s * data.poses.fps))
-        data.build_bank(cfg.exemplar_count, np.arange(val_idx[0] if len(val_idx) else len(data.images)), window)
+        n_train = val_idx[0] if len(val_idx) else len(data.images)
+        # A short clip has few poses: a window of most of it leaves only far-off exemplars to
+        # learn from (measured on a 2.6 s clip: 1 s loses 1 dB against 0.1 s), so it is also
+        # held under EXEMPLAR_WINDOW_SHARE of the training frames.
+        window = int(round(min(cfg.exemplar_window_s * data.poses.fps, EXEMPLAR_WINDOW_SHARE * n_train)))
+        data.build_bank(cfg.exemplar_count, np.arange(n_train), window)
     n_frozen = freeze(gen, tuple(cfg.freeze)) if cfg.freeze else 0
 
     # --- losses, discriminators, optimisers -----------------------------------------------------
