@@ -222,3 +222,10 @@ def test_a_mirrored_training_view_mirrors_the_exemplar_with_the_dancer(drawn_fol
     np.testing.assert_allclose(seen[:, ex], plain[:, ex, :, ::-1], atol=1e-5)
     assert not np.allclose(seen[:, :3], plain[:, :3])                 # the stick figure is redrawn
     assert not np.allclose(seen[:, ex], plain[:, ex], atol=1e-2)
+
+
+def test_the_exclusion_window_shrinks_with_a_short_clip():
+    from train.renderer_training.trainer import exemplar_window
+    assert exemplar_window(1.0, 24.0, 2000) == 24          # a long clip: the seconds asked for
+    assert exemplar_window(1.0, 30.0, 65) == 3             # 2.6 s: 5 % of its frames
+    assert exemplar_window(0.0, 30.0, 400) == 0

@@ -145,11 +145,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
     if ncfg.exemplar_channels:                 # chosen from the training frames only
         n_train = val_idx[0] if len(val_idx) else len(data.images)
-        # A short clip has few poses: a window of most of it leaves only far-off exemplars to
-        # learn from (measured on a 2.6 s clip: 1 s loses 1 dB against 0.1 s), so it is also
-        # held under EXEMPLAR_WINDOW_SHARE of the training frames.
-        window = int(round(min(cfg.exemplar_window_s * data.poses.fps, EXEMPLAR_WINDOW_SHARE * n_train)))
-        data.build_bank(cfg.exemplar_count, np.arange(n_train), window)
+        data.build_bank(cfg.exemplar_count, np.arange(n_train), exemplar_window(cfg.exemplar_window_s,
+                                                                                data.poses.fps, n_train))
     n_frozen = freeze(gen, tuple(cfg.freeze)) if cfg.freeze else 0
 
     # --- losses, discriminators, optimisers -----------------------------------------------------
@@ -270,6 +267,14 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         run.end_step(step, row, postfix)
     run.finish(step)
     return run_dir / WEIGHTS_NAME
+
+
+def exemplar_window(seconds: float, fps: float, n_train: int) -> int:
+    """Frames around a training frame that may not be its exemplar: ``seconds`` of them, but a
+    short clip has few poses and a window of most of it leaves only far-off exemplars to learn
+    from (measured on a 2.6 s clip: 1 s loses 1 dB against 0.1 s), so at most
+    EXEMPLAR_WINDOW_SHARE of the training frames."""
+    return int(round(min(seconds * fps, EXEMPLAR_WINDOW_SHARE * n_train)))
 
 
 def _batch(data: DancerFrames, ends: np.ndarray, size: int, part_weight: float, augment: float = 0.0,
