@@ -25,7 +25,7 @@ def add_arguments(p) -> None:
     # Defaults come from the dataclasses the trainer takes, so the CLI and the API agree.
     from renderer.networks import DiscriminatorConfig, RendererNetConfig
     from train.losses import LossConfig
-    from train.renderer_training import RendererTrainConfig
+    from train.renderer_training import PRESETS, RendererTrainConfig
     t, n, d, lc = RendererTrainConfig(), RendererNetConfig(), DiscriminatorConfig(), LossConfig()
     p.add_argument("--data", required=True, help="dancer folder (frames/, poses.npz, meta.json)")
     p.add_argument("-o", "--out", required=True, help="run folder")
@@ -40,7 +40,7 @@ def add_arguments(p) -> None:
     p.add_argument("--progressive-steps", type=int, default=t.progressive_steps, help="first steps at half size")
     p.add_argument("--freeze", nargs="*", default=list(t.freeze),
                    help="network parts to freeze: encoder bottleneck decoder or parameter-name prefixes")
-    p.add_argument("--preset", choices=["realtime", "quality"],
+    p.add_argument("--preset", choices=list(PRESETS),
                    help="from scratch: a measured architecture (realtime: the shipped dancer's, >= 25 fps at "
                         "256 px on 2 cores; quality: wider, for offline rendering or a GPU), with exemplars, "
                         "body texture and the room; not with --init or the architecture flags")

@@ -63,6 +63,7 @@ class DancerFrames:
         # own neighbours (within bank_window frames) are never its exemplar in training.
         self.bank: ExemplarBank | None = None
         self.bank_window = 0
+        self._background: np.ndarray | None = None
 
     def _read(self, path: Path) -> np.ndarray:
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -150,9 +151,10 @@ class DancerFrames:
             lab = label_map(*moved, size, self.label_mode)
             if self.bank is not None:
                 warp = self.bank.warp(kp[k], cf[k], exclude=int(t), window=self.bank_window)
-                if flat_views is not None:
-                    warp = np.stack([cv2.warpAffine(c, flat_views[k], size, flags=cv2.INTER_LINEAR,
-                                                    borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0) for c in warp])
+                if flat_views is not None:   # all four channels in one warp, channels last
+                    warp = cv2.warpAffine(np.ascontiguousarray(warp.transpose(1, 2, 0)), flat_views[k], size,
+                                          flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                          borderValue=(-1.0,) * 4).transpose(2, 0, 1)
                 lab = np.concatenate([lab, warp])
             out.append(lab)
         return np.stack(out).reshape(*np.shape(idx), *out[0].shape)
@@ -164,12 +166,7 @@ class DancerFrames:
         m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.exists() else None
         if m is not None:
             return cv2.resize(m, (self.size, self.size), interpolation=cv2.INTER_NEAREST) > 127
-        if self.plates is not None:
-            room = self.plates[t]
-        else:
-            if getattr(self, "_room", None) is None:
-                self._room = self.background()
-            room = self._room
+        room = self.plates[t] if self.plates is not None else self.background()
         diff = np.abs(self.images[t].astype(np.int16) - room).max(-1) > 30
         return cv2.morphologyEx(diff.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
 
@@ -182,12 +179,15 @@ class DancerFrames:
 
     def background(self) -> np.ndarray:
         """The empty room, (S, S, 3) uint8 RGB: background.png, else the per-pixel median of
-        frames spread over the folder (the dancer moves, the room does not)."""
-        path = self.folder / "background.png"
-        if path.exists():
-            return self._read(path)
-        pick = np.linspace(0, len(self.images) - 1, min(len(self.images), 101)).astype(int)
-        return np.median(self.images[pick], axis=0).astype(np.uint8)
+        frames spread over the folder (the dancer moves, the room does not). Made once."""
+        if self._background is None:
+            path = self.folder / "background.png"
+            if path.exists():
+                self._background = self._read(path)
+            else:
+                pick = np.linspace(0, len(self.images) - 1, min(len(self.images), 101)).astype(int)
+                self._background = np.median(self.images[pick], axis=0).astype(np.uint8)
+        return self._background
 
     def split(self, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
         """Pair ends for training and consecutive frame indices held out for validation."""
@@ -233,13 +233,18 @@ def view_pose(keypoints: np.ndarray, confidence: np.ndarray, view: np.ndarray) -
     return kp @ view[:, :2].T.astype(np.float32) + view[:, 2].astype(np.float32), cf
 
 
-def view_pair(data: "DancerFrames", ends: np.ndarray, rng: np.random.Generator, strength: float) -> dict:
+def view_pair(data: "DancerFrames", ends: np.ndarray, rng: np.random.Generator | None, strength: float) -> dict:
     """The pairs ending at ``ends``, each seen through one random view (``random_view``): the view
     maps (B, 2, 2, 3), one a frame; images and plates (B, 2, S, S, 3) uint8, masks (or None),
     keypoints and confidence (sides swapped where mirrored). A folder with one plate for all
     frames gets it moved with each view, so the room behind the dancer moves with the picture.
-    Pixels from outside the frame take the nearest edge pixel."""
+    Pixels from outside the frame take the nearest edge pixel. ``strength`` 0: the pairs as they
+    are, views None (and plates None for a folder with one plate: the network's own plate)."""
     idx = np.stack([ends - 1, ends], 1)
+    if not strength:
+        return {"images": data.images[idx], "plates": None if data.plates is None else data.plates[idx],
+                "keypoints": data.poses.keypoints[idx], "confidence": data.poses.confidence[idx],
+                "masks": None if data.masks is None else data.masks[idx], "views": None}
     room = data.plates[idx] if data.plates is not None else np.broadcast_to(data.background(), (*idx.shape, *data.images.shape[1:]))
     out = {"images": data.images[idx].copy(), "plates": np.array(room),
            "keypoints": data.poses.keypoints[idx].copy(), "confidence": data.poses.confidence[idx].copy(),

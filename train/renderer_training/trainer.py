@@ -30,6 +30,7 @@ from train.renderer_training.surgery import NetChanges, freeze, load_init
 
 WEIGHTS_NAME = "renderer.safetensors"
 EXEMPLAR_WINDOW_SHARE = 0.05   # the exclusion window is at most this share of the training frames
+PRESETS = {"realtime": dict(ngf=8, ngf_local=8), "quality": dict(ngf=24, ngf_local=16)}   # widths (preset())
 TERM_COLUMNS = (("l1", "l1"), ("figure", "figure"), ("ssim", "ssim_loss"), ("vgg", "vgg"), ("gan", "gan"),
                 ("fm", "fm"), ("temporal", "temporal"))   # reconstruction_loss's terms -> log columns
 MEAN_OVER_RANKS = ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "figure", "ssim_loss", "vgg", "gan", "fm",
@@ -43,14 +44,10 @@ def preset(name: str) -> tuple[RendererNetConfig, NetChanges]:
     "realtime" is the shipped default dancer's (>= 25 fps at 256 px on 2 CPU cores); "quality"
     is wider, for offline rendering or a GPU. Both draw over the room (composite), see the
     body-frame fields with a body texture, and take a warped exemplar of the dancer."""
-    widths = {"realtime": dict(ngf=8, ngf_local=8), "quality": dict(ngf=24, ngf_local=16)}
-    if name not in widths:
-        raise InputError(None, f"unknown renderer preset {name!r} (choose from {', '.join(widths)})")
-    net = RendererNetConfig(**widths[name], local_enhancer=True, fine_skip=True, input_rank=8)
+    if name not in PRESETS:
+        raise InputError(None, f"unknown renderer preset {name!r} (choose from {', '.join(PRESETS)})")
+    net = RendererNetConfig(**PRESETS[name], local_enhancer=True, fine_skip=True, input_rank=8)
     return net, NetChanges(label_mode="fields", composite=True, texture_channels=4, exemplars=True)
-
-
-PRESETS = ("realtime", "quality")
 
 
 @dataclass
@@ -105,6 +102,10 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
     """Train on a dancer folder (from ``init`` weights: fine-tune); returns RUN_DIR/renderer.safetensors.
     ``cfg`` is not changed: the network this run trains is saved in RUN_DIR/config.json."""
     cfg = deepcopy(cfg)
+    if not 0 <= cfg.augment <= 2:
+        raise InputError(None, f"augment must be between 0 and 2, got {cfg.augment}")
+    if not 0 <= cfg.exemplar_window_s < 1e6:
+        raise InputError(None, f"the exemplar window must be 0 s or more, got {cfg.exemplar_window_s}")
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     seed_everything(cfg.seed, cfg.threads)
@@ -136,10 +137,6 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
             gen.background.copy_(plate)
     if ncfg.composite and (data.plates is not None or cfg.augment):
         gen.background.requires_grad_(False)   # each frame brings its own view of the room
-    if not 0 <= cfg.augment <= 2:
-        raise InputError(None, f"augment must be between 0 and 2, got {cfg.augment}")
-    if not 0 <= cfg.exemplar_window_s < 1e6:
-        raise InputError(None, f"the exemplar window must be 0 s or more, got {cfg.exemplar_window_s}")
     train_ends, val_idx = data.split(cfg.val_fraction)
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
@@ -284,19 +281,13 @@ def _batch(data: DancerFrames, ends: np.ndarray, size: int, part_weight: float, 
     and each frame's view of the room ([plates t-1, plates t]), or None. ``augment`` > 0: each
     pair through a random view (``view_pair``), drawn from ``rng``."""
     pair = np.stack([ends - 1, ends], 1)
-    if augment:
-        v = view_pair(data, ends, rng, augment)
-        to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).float()  # noqa: E731
-        labels = torch.from_numpy(data.labels(pair, v["views"]))
-        images = to(v["images"]).permute(0, 1, 4, 2, 3) / 127.5 - 1
-        masks = None if v["masks"] is None else to(v["masks"]).unsqueeze(2)
-        plates = to(v["plates"]).movedim(-1, -3) / 127.5 - 1
-        parts = data.part_masks(pair, poses=(v["keypoints"], v["confidence"])) if part_weight and masks is not None else None
-    else:
-        labels, images = data.batch(ends)
-        masks = data.figure_masks(ends)
-        plates = data.plate_batch(pair)
-        parts = data.part_masks(pair) if part_weight and masks is not None else None
+    v = view_pair(data, ends, rng, augment)
+    to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).float()  # noqa: E731
+    labels = torch.from_numpy(data.labels(pair, v["views"]))
+    images = to(v["images"]).permute(0, 1, 4, 2, 3) / 127.5 - 1
+    masks = None if v["masks"] is None else to(v["masks"]).unsqueeze(2)
+    plates = None if v["plates"] is None else to(v["plates"]).movedim(-1, -3) / 127.5 - 1
+    parts = data.part_masks(pair, poses=(v["keypoints"], v["confidence"])) if part_weight and masks is not None else None
     b = labels.shape[0]
     labels = resize_to(labels.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
     images = resize_to(images.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
