@@ -77,6 +77,9 @@ class GeneratorConfig:
     lambda_style_cls: float = 0.0  # weight of the style critic's cross-entropy on the output (training only,
                                    # train.motion_gan.MotionStyleClassifier)
     lambda_spread: float = 0.0    # L1 on each joint's range over the window (spread_l1; our addition)
+    lambda_accel: float = 0.0     # L1 on each joint's |acceleration| (our addition): the speed and kinetic terms
+                                  # pay for speed, the position L1 for leaving the mean pose, so without it the
+                                  # cheapest speed is jitter on the spot (hip power above 4 Hz: 33 % vs 1 %)
     lambda_travel: float = 0.0    # L1 on how far each joint gets in travel_lags frames (our addition): like the
                                   # speed term it is sign-free, so stepping left or right both pay, but jitter
                                   # on the spot does not: it makes the hips travel and the feet step
@@ -297,6 +300,19 @@ def travel_l1(pred, target, mask, lag: int):
     return ((d_pred - d_true).abs() * m).sum() / m.sum().clamp_min(1.0)
 
 
+def accel_l1(pred, target, mask):
+    """L1 between each joint's acceleration magnitude |x(t+1) - 2 x(t) + x(t-1)| in two dances
+    (B, T, 42), per frame; mask (B, T, 21). Sign-free like the speed term, so a hit may fall a
+    frame early or late, but shaking on the spot pays for every frame it shakes."""
+    B, T, _ = pred.shape
+    if T < 3:
+        return pred.sum() * 0
+    def magnitude(x):
+        return (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).view(B, T - 2, -1, 2).norm(dim=-1)
+    m = mask[:, 2:] * mask[:, 1:-1] * mask[:, :-2]
+    return ((magnitude(pred) - magnitude(target)).abs() * m).sum() / m.sum().clamp_min(1.0)
+
+
 def bone_lengths(pose: torch.Tensor) -> torch.Tensor:
     """(..., 42) poses -> (..., 20) lengths of the KINEMATIC_TREE bones."""
     p = pose.unflatten(-1, (N_JOINTS, 2))
@@ -397,8 +413,10 @@ class DanceModel(nn.Module):
         total = total + cfg.lambda_travel * travel
         spread = spread_l1(pred, dance, mask)
         total = total + cfg.lambda_spread * spread
+        accel = accel_l1(pred, dance, mask) * cfg.fps ** 2 / 100
+        total = total + cfg.lambda_accel * accel
         out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,
-               "kinetic": kinetic, "travel": travel, "spread": spread,
+               "kinetic": kinetic, "travel": travel, "spread": spread, "accel": accel,
                "pred": pred, "c_s": c_s, "attn": attn}
         if style_ids is not None:
             style = contrastive_loss(c_s, style_ids, cfg.margin)

@@ -215,3 +215,18 @@ def test_the_spread_term_pays_for_range_wherever_it_falls():
     assert float(spread_l1(x, x, mask)) < 1e-4
     assert float(spread_l1(shifted, x, mask)) < 0.2 * float(spread_l1(still, x, mask))
     assert float(spread_l1(still, x, mask)) > 0.01
+
+
+def test_the_accel_term_pays_for_shaking_on_the_spot_not_for_a_late_hit():
+    """accel_l1: a choreography shifted by a frame costs little; the same dance with a small
+    frame-to-frame shake added (what the speed terms alone reward) costs several times more,
+    though its positions are as close to the choreography."""
+    from generator.model import accel_l1, masked_l1
+    x, _ = _rule_windows(styles=("popping",), n_songs=1)
+    mask = torch.ones(x.shape[0], x.shape[1], 21)
+    late = torch.roll(x, 1, dims=1)
+    sign = (torch.arange(x.shape[1]) % 2 * 2 - 1).float()[None, :, None]
+    shaken = x + 0.002 * sign      # 0.2 % of the body height
+    assert float(accel_l1(x, x, mask)) < 1e-6
+    assert float(masked_l1(shaken, x, mask)) <= float(masked_l1(late, x, mask)) * 1.5
+    assert float(accel_l1(shaken, x, mask)) > 3 * float(accel_l1(late, x, mask))
