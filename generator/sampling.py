@@ -18,7 +18,7 @@ from generator.contract.errors import InputError
 from generator.model import DanceModel, GeneratorConfig, bone_directions, bone_lengths, forward_kinematics
 from generator.music import FeatureStats, Music, music_features
 from generator.contract.poses import PoseSequence
-from generator.contract.skeleton import J, N_JOINTS
+from generator.contract.skeleton import J, MIRROR, N_JOINTS
 from generator.style import style_embedding
 from generator.contract.config_check import build_checked
 from generator.contract.weights import load_into, load_weights, save_weights
@@ -28,6 +28,17 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safeten
 # Where a body-centred pose sits in a frame: centre as a fraction of (width, height) and body
 # height as a fraction of the frame height (measured from the training dances when known).
 DEFAULT_LAYOUT = {"centre": [0.5, 0.55], "height": 0.7}
+
+
+def mirror_normalized(poses: np.ndarray) -> np.ndarray:
+    """Left-right mirror image of body-centred poses (..., 21, 2) or (..., 42): x -> -x, and
+    left and right joints swapped."""
+    p = np.asarray(poses, np.float32)
+    flat = p.shape[-1] == 2 * N_JOINTS
+    j = p.reshape(*p.shape[:-1], N_JOINTS, 2) if flat else p
+    out = j[..., MIRROR, :].copy()
+    out[..., 0] *= -1
+    return out.reshape(p.shape)
 
 
 def save_generator(path, model: DanceModel, stats: FeatureStats, style_names: list[str],
@@ -96,7 +107,7 @@ class DanceGenerator:
         centre = np.asarray(self.layout["centre"], np.float32) * np.asarray([w, h], np.float32)
         return centre, float(self.layout["height"]) * h
 
-    def _init_latent(self, init_pose, size, gen: torch.Generator) -> torch.Tensor:
+    def _init_latent(self, init_pose, size, gen: torch.Generator, mirror: bool = False) -> torch.Tensor:
         vae = self.model.pose_vae
         if init_pose is None:
             return torch.randn((1, self.cfg.z_init), generator=gen)
@@ -106,8 +117,10 @@ class DanceGenerator:
         if kp.shape != (N_JOINTS, 2) or not np.isfinite(kp).all():
             raise InputError(None, f"init_pose must be ({N_JOINTS}, 2) finite pixel coordinates, got {kp.shape}")
         centre, scale = self._pixel_frame(size)
-        normed = torch.from_numpy(((kp - centre) / scale).reshape(1, -1))
-        return vae.encode(normed)[0]
+        normed = (kp - centre) / scale
+        if mirror:
+            normed = mirror_normalized(normed)
+        return vae.encode(torch.from_numpy(normed.reshape(1, -1)))[0]
 
     # --- generation -----------------------------------------------------------------
     def _features(self, music) -> np.ndarray:
@@ -139,20 +152,27 @@ class DanceGenerator:
         Each clip after the first starts at a seam frame s from the pose already generated
         there (through the VAE encoder); whatever offset remains between that pose and the
         new clip's first pose is faded out, and the previous clip's own continuation is
-        cross-faded into the new clip, over ``overlap`` frames."""
+        cross-faded into the new clip, over ``overlap`` frames.
+
+        An odd ``seed`` dances the mirror image (the other side leads): the model is trained
+        on mirrored dances as often as on the originals, so both are its dances, but for one
+        music it picks one side. A given ``init_pose`` still starts the dance: the model
+        dances from its mirror image, and the result is mirrored back."""
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # small sequential ops: extra threads only add sync cost (~30x slower)
         try:
-            return self._generate_clips(features, c_s, seed, init_pose, size)
+            mirror = int(seed) % 2 == 1
+            out, seams = self._generate_clips(features, c_s, seed, init_pose, size, mirror)
+            return (mirror_normalized(out) if mirror else out), seams
         finally:
             torch.set_num_threads(threads)
 
-    def _generate_clips(self, features, c_s, seed, init_pose, size):
+    def _generate_clips(self, features, c_s, seed, init_pose, size, mirror=False):
         gen = torch.Generator().manual_seed(int(seed))
         T, W = len(features), self.cfg.window
         style = torch.from_numpy(np.asarray(c_s, np.float32))[None]
         out = np.zeros((T, 2 * N_JOINTS), np.float32)
-        z = self._init_latent(init_pose, size, gen)
+        z = self._init_latent(init_pose, size, gen, mirror)
         # A kinematic model keeps the first clip's bones for the whole song.
         lengths = bone_lengths(self.model.pose_vae.decode(z)) if self.cfg.kinematic else None
         start, seams, prev_stop = 0, [], 0

@@ -68,9 +68,20 @@ def check_on_beat(features: np.ndarray, kp: np.ndarray, other_features: np.ndarr
     assert own >= other + 0.15, f"not on this song's beat: BAS {own:.2f} vs {other:.2f} on another song's beats"
 
 
+def _apart(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean joint distance (body heights) of two dances, up to the side that leads: an odd seed
+    dances the mirror image, which is a choice of side, not of style."""
+    from generator.sampling import mirror_normalized
+    x, y = _normed(a), _normed(b)
+    centre = np.array([y[..., 0].mean(), 0.0])        # mirrored about the dance's own centre column
+    y_mirrored = mirror_normalized(y - centre) + centre
+    return min(float(np.abs(x - y).mean()), float(np.abs(x - y_mirrored).mean()))
+
+
 def check_style_matters(by_style: dict[str, np.ndarray], seed_pair: tuple[np.ndarray, np.ndarray]) -> None:
-    """Same music, another style differs more than two seeds of one style."""
-    d = lambda a, b: float(np.abs(_normed(a) - _normed(b)).mean())  # noqa: E731
+    """Same music, another style differs more than two seeds of one style (up to the side
+    that leads)."""
+    d = _apart
     names = list(by_style)
     across = min(d(by_style[a], by_style[b]) for i, a in enumerate(names) for b in names[i + 1:])
     within = d(*seed_pair)
