@@ -77,6 +77,9 @@ class GeneratorConfig:
     lambda_style_cls: float = 0.0  # weight of the style critic's cross-entropy on the output (training only,
                                    # train.motion_gan.MotionStyleClassifier)
     lambda_spread: float = 0.0    # L1 on each joint's range over the window (spread_l1; our addition)
+    lambda_spectrum: float = 0.0  # L1 on the log magnitude spectrum of each joint's motion (spectrum_log_l1;
+                                  # our addition): phase-free, so travel and steps pay where they fall
+    lambda_root: float = 1.0      # weight of the mid hip's own path in the pose L1 (pose_l1; our addition)
     lambda_accel: float = 0.0     # L1 on each joint's |acceleration| (our addition): the speed and kinetic terms
                                   # pay for speed, the position L1 for leaving the mean pose, so without it the
                                   # cheapest speed is jitter on the spot (hip power above 4 Hz: 33 % vs 1 %)
@@ -258,6 +261,27 @@ def masked_l1(pred, target, mask):
     return ((pred - target).abs() * m).sum() / m.sum().clamp_min(1.0)
 
 
+def pose_l1(pred, target, mask, root_weight: float = 1.0):
+    """L1 of the dance: the joints about the mid hip, plus ``root_weight`` x the mid hip's own
+    path. At 1 it is ``masked_l1`` of the joints as they are. Which way a dancer travels is
+    a guess given the music (and a mirrored window travels the other way), so an L1 on the
+    hip's path pulls it to the spot; below 1 the path is left more to the sign-free travel,
+    spread and speed terms."""
+    if root_weight == 1.0:
+        return masked_l1(pred, target, mask)
+    hip = J["mid_hip"]
+    B, T, _ = pred.shape
+    p, t = pred.view(B, T, -1, 2), target.view(B, T, -1, 2)
+    rel = lambda x: x - x[:, :, hip:hip + 1]    # noqa: E731
+    both = mask * mask[:, :, hip:hip + 1]       # a joint counts about the hip where both are present
+    m = both.clone()
+    m[:, :, hip] = 0
+    joints = ((rel(p) - rel(t)).abs() * m[..., None]).sum()
+    root = ((p[:, :, hip] - t[:, :, hip]).abs() * mask[:, :, hip:hip + 1]).sum()
+    n = 2 * (m.sum() + mask[:, :, hip].sum())
+    return (joints + root_weight * root) / n.clamp_min(1.0)
+
+
 def kinetic_log_l1(speed, true_speed, mask, eps: float):
     """L1 between log(eps + mean joint speed) curves (B, T-1) of two dances: joint speeds
     (B, T-1, 21), mask of joints present in both frames."""
@@ -311,6 +335,23 @@ def accel_l1(pred, target, mask):
         return (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).view(B, T - 2, -1, 2).norm(dim=-1)
     m = mask[:, 2:] * mask[:, 1:-1] * mask[:, :-2]
     return ((magnitude(pred) - magnitude(target)).abs() * m).sum() / m.sum().clamp_min(1.0)
+
+
+def spectrum_log_l1(pred, target, mask, eps: float):
+    """L1 between the log magnitude spectra of each joint's motion over the window, per
+    coordinate: |rfft| of the frame-to-frame velocity (B, T-1, 42), eps in body heights a frame.
+    Phase-free: how much each joint moves at each rate (slow travel, the bounce on the beat,
+    no shake above it) pays wherever in the window it happens; per-frame terms pay only for
+    the right frame, so a step of uncertain timing is cheapest left out."""
+    B, T, _ = pred.shape
+    if T < 4:
+        return pred.sum() * 0
+    m = (mask[:, 1:] * mask[:, :-1]).repeat_interleave(2, dim=-1)
+    def spectrum(x):
+        return torch.fft.rfft((x[:, 1:] - x[:, :-1]) * m, dim=1).abs() / math.sqrt(T - 1)
+    present = (m.sum(1) > 1).float()[:, None]                     # (B, 1, 42)
+    err = ((spectrum(pred) + eps).log() - (spectrum(target) + eps).log()).abs() * present
+    return err.sum() / (present.sum() * (T // 2)).clamp_min(1.0)
 
 
 def bone_lengths(pose: torch.Tensor) -> torch.Tensor:
@@ -398,7 +439,7 @@ class DanceModel(nn.Module):
         else:
             noise = torch.randn(B, cfg.z_noise, device=dance.device) if cfg.z_noise else None
             pred = self.decode(z_m, c_s, z_init, noise=noise)
-        rcon = masked_l1(pred, dance, mask)
+        rcon = pose_l1(pred, dance, mask, cfg.lambda_root)
         vel_mask = mask[:, 1:] * mask[:, :-1]
         vel = masked_l1(pred[:, 1:] - pred[:, :-1], dance[:, 1:] - dance[:, :-1], vel_mask) * cfg.fps / 10
         total = rcon + cfg.lambda_rcon_init * rcon_init + cfg.lambda_kl_init * kl_init
@@ -415,8 +456,11 @@ class DanceModel(nn.Module):
         total = total + cfg.lambda_spread * spread
         accel = accel_l1(pred, dance, mask) * cfg.fps ** 2 / 100
         total = total + cfg.lambda_accel * accel
+        spectrum = spectrum_log_l1(pred, dance, mask, cfg.kinetic_eps / 2)
+        total = total + cfg.lambda_spectrum * spectrum
         out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,
                "kinetic": kinetic, "travel": travel, "spread": spread, "accel": accel,
+               "spectrum": spectrum,
                "pred": pred, "c_s": c_s, "attn": attn}
         if style_ids is not None:
             style = contrastive_loss(c_s, style_ids, cfg.margin)

@@ -230,3 +230,38 @@ def test_the_accel_term_pays_for_shaking_on_the_spot_not_for_a_late_hit():
     assert float(accel_l1(x, x, mask)) < 1e-6
     assert float(masked_l1(shaken, x, mask)) <= float(masked_l1(late, x, mask)) * 1.5
     assert float(accel_l1(shaken, x, mask)) > 3 * float(accel_l1(late, x, mask))
+
+
+def test_the_pose_l1_can_leave_the_hips_path_to_the_sign_free_terms():
+    """pose_l1 at root weight 1 is the plain L1; at 0 a dance that travels the other way
+    (the mirror of its path) costs nothing more than the dance itself, while a wrong arm
+    still costs."""
+    from generator.contract.skeleton import J
+    from generator.model import masked_l1, pose_l1
+    x, _ = _rule_windows(styles=("anime",), n_songs=1)
+    mask = torch.ones(x.shape[0], x.shape[1], 21)
+    j = x.view(*x.shape[:2], 21, 2)
+    path = j[:, :, J["mid_hip"]:J["mid_hip"] + 1].clone()
+    path[..., 1] = 0                                                # the sideways part of the hip's path
+    other_way = (j - 2 * (path - path[:, :1])).reshape(x.shape)     # the whole body goes the other way
+    assert float((other_way - x).abs().max()) > 0.01             # it does travel
+    torch.testing.assert_close(pose_l1(other_way, x, mask, 1.0), masked_l1(other_way, x, mask))
+    assert float(pose_l1(other_way, x, mask, 0.0)) < 1e-6
+    wrong_arm = j.clone()
+    wrong_arm[:, :, J["r_wrist"]] += 0.1
+    assert float(pose_l1(wrong_arm.reshape(x.shape), x, mask, 0.0)) > 0.002
+
+
+def test_the_spectrum_term_is_phase_free_and_catches_shaking_and_standing_still():
+    """spectrum_log_l1: the choreography 8 frames late costs far less than the same dance
+    with a small shake added, and that less than the mean pose held still."""
+    from generator.model import spectrum_log_l1
+    x, _ = _rule_windows(styles=("anime",), n_songs=1)
+    target, late = x[:, 8:], x[:, :-8]
+    mask = torch.ones(target.shape[0], target.shape[1], 21)
+    sign = (torch.arange(target.shape[1]) % 2 * 2 - 1).float()[None, :, None]
+    shaken = target + 0.002 * sign
+    still = target.mean(1, keepdim=True).expand_as(target)
+    cost = lambda y: float(spectrum_log_l1(y, target, mask, 0.001))   # noqa: E731
+    assert cost(target) < 1e-6
+    assert cost(late) < 0.7 * cost(shaken) < 0.7 * cost(still)     # measured 0.24, 0.45, 0.68

@@ -80,7 +80,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "lambda_style": LAMBDA, "lambda_velocity": LAMBDA, "lambda_speed": LAMBDA, "lambda_kinetic": LAMBDA,
         "kinetic_eps": Float(0.0, 1.0), "margin": Float(0.0, 100.0), "residual_init": Bool(),
         "style_gain": Float(0.0, 1e3), "styles": List(Str(), 0, 1024),
-        "kinematic": Bool(), "lambda_adv": LAMBDA, "lambda_style_cls": LAMBDA, "lambda_spread": LAMBDA, "lambda_accel": LAMBDA, "lambda_travel": LAMBDA, "travel_lags": List(Int(1, 3600), 0, 8),
+        "kinematic": Bool(), "lambda_adv": LAMBDA, "lambda_style_cls": LAMBDA, "lambda_spread": LAMBDA, "lambda_accel": LAMBDA, "lambda_root": LAMBDA, "lambda_spectrum": LAMBDA, "lambda_travel": LAMBDA, "travel_lags": List(Int(1, 3600), 0, 8),
         "z_noise": Int(0, 1024), "best_of": Int(1, 64),
     },
     # renderer.render.RendererConfig (kind "renderer")

@@ -22,6 +22,9 @@ LOSS_WEIGHTS = {
     "lambda_spread": "the L1 on each joint's range over the window (0: off)",
     "lambda_travel": "the L1 on how far each joint gets in travel_lags frames",
     "lambda_accel": "the L1 on each joint's acceleration magnitude (0: off)",
+    "lambda_spectrum": "the L1 on the log magnitude spectrum of each joint's motion (0: off)",
+    "lambda_root": "the mid hip's own path in the pose L1 (1: the joints as they are; below 1 the travel is "
+                   "left more to the sign-free terms)",
 }
 
 
