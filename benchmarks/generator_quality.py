@@ -7,7 +7,8 @@
   a beat (the control).
 - Style accuracy of an independent classifier (logistic regression on motion statistics of
   4 s windows, trained only on the ground-truth training dances) on generated dances.
-- Same music, different styles vs same style, two seeds: mean pose distance.
+- Same music, different styles vs same style, two seeds (0 and 1: the other side leads; 0 and
+  2: the same side): mean pose distance.
 - kNN (k = 5) accuracy of style embeddings of held-out 4 s windows against the training
   windows, for the model and (optionally) a model trained without the contrastive loss.
 """
@@ -209,7 +210,7 @@ def main() -> None:
         speed_plot(args.speed_plot, sorted(val_clips, key=lambda c: (c.song, c.style != styles[0]))[0], gens)
     songs = sorted({c.song for c in val_clips})
     res = {k: [] for k in ("gen_bas_m", "gen_bas_d", "gt_bas_m", "gt_bas_d", "ctl_bas_m", "ctl_bas_d")}
-    dance_ok, win_ok, win_n, gt_ok, d_style, d_seed = 0, 0, 0, 0, [], []
+    dance_ok, win_ok, win_n, gt_ok, d_style, d_seed, d_seed_side = 0, 0, 0, 0, [], [], []
     for song in songs:
         clips = {c.style: c for c in val_clips if c.song == song}
         feats = next(iter(clips.values())).features
@@ -225,8 +226,10 @@ def main() -> None:
             dance_ok += pred == style
             win_ok += sum(v == style for v in votes)
             win_n += len(votes)
-            other = gen.generate(feats, style=style, seed=1).keypoints
+            other = gen.generate(feats, style=style, seed=1).keypoints       # an odd seed: the mirror image
             d_seed.append(np.abs(normed(kp) - normed(other)).mean())
+            same_side = gen.generate(feats, style=style, seed=2).keypoints
+            d_seed_side.append(np.abs(normed(kp) - normed(same_side)).mean())
             if style in clips:
                 gt = clips[style].poses.keypoints
                 m, d = beat_scores(feats, gt)
@@ -245,7 +248,8 @@ def main() -> None:
         ("style accuracy, generated dances", f"{dance_ok / n:.0%}", f"{dance_ok}/{n} dances; {win_ok / win_n:.0%} of "
          f"{win_n} 4 s windows; the classifier on ground-truth val dances: {gt_ok}/{len(val_clips)}"),
         ("pose distance, same music other style", f"{np.mean(d_style):.3f}", "body heights, mean |a - b| per joint"),
-        ("pose distance, same style two seeds", f"{np.mean(d_seed):.3f}", "body heights"),
+        ("pose distance, same style seeds 0 / 1", f"{np.mean(d_seed):.3f}", "body heights (seed 1 dances the mirror image)"),
+        ("pose distance, same style seeds 0 / 2", f"{np.mean(d_seed_side):.3f}", "body heights (the same side leads)"),
         ("kNN(5) style-embedding accuracy", f"{knn_accuracy(gen, train_clips, val_clips):.1%}", "held-out 4 s windows"),
         ("silhouette of style embeddings", f"{silhouette(gen, val_clips):.3f}", "held-out 4 s windows, by style"),
     ]

@@ -28,6 +28,11 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safeten
 # Where a body-centred pose sits in a frame: centre as a fraction of (width, height) and body
 # height as a fraction of the frame height (measured from the training dances when known).
 DEFAULT_LAYOUT = {"centre": [0.5, 0.55], "height": 0.7}
+# Frames over which a new clip takes over from the previous one. A cross-fade averages two
+# dances, and an average of two dances has no stop where only one of them stops: at 24 frames
+# (two beats at 150 BPM, on every 3.2 s clip) the stops on the beat were blurred away (BAS 0.84
+# on two real songs, 0.95-1.00 at 12), while the seams are no rougher at 12 (docs/generator.md, round 7).
+SEAM_OVERLAP = 12
 
 
 def mirror_normalized(poses: np.ndarray) -> np.ndarray:
@@ -57,7 +62,7 @@ def save_generator(path, model: DanceModel, stats: FeatureStats, style_names: li
 
 class DanceGenerator:
     def __init__(self, model: DanceModel, stats: FeatureStats, style_names: list[str], style_means: np.ndarray,
-                 layout: dict | None = None, source: str = "<memory>", overlap: int = 24):
+                 layout: dict | None = None, source: str = "<memory>", overlap: int = SEAM_OVERLAP):
         self.model = model.eval()
         self.cfg: GeneratorConfig = model.cfg
         self.stats = stats

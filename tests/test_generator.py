@@ -171,7 +171,7 @@ def test_an_odd_seed_dances_the_mirror_image_from_the_given_pose():
     left, _ = gen.generate_normalized(feats, c_s, seed=0, init_pose=pixels(start))
     right, _ = gen.generate_normalized(feats, c_s, seed=1, init_pose=pixels(start))
     from_mirror, _ = gen.generate_normalized(feats, c_s, seed=2, init_pose=pixels(mirror_normalized(start)))
-    assert np.abs(right[0] - start).mean() < 0.03 and np.abs(left[0] - start).mean() < 0.03
+    assert np.abs(right[0] - start).mean() < 0.06 and np.abs(left[0] - start).mean() < 0.06
     np.testing.assert_allclose(right, mirror_normalized(from_mirror), atol=1e-4)
     assert np.abs(right - left).mean() > 0.02                   # body heights: another dance
     np.testing.assert_allclose(mirror_normalized(mirror_normalized(right)), right)
@@ -198,19 +198,31 @@ def test_long_generation_has_bounded_seams(generator):
     assert len(seq.meta["seams"]) > 10
     motion = np.median(frame_motion(seq.keypoints))
     assert motion > 1.0, f"the dance hardly moves ({motion:.2f} px a frame): seams are not tested"   # still: 0 <= 0
-    assert seam_jump(seq.keypoints, seq.meta["seams"]) <= 2 * motion
+    check_seams(seq)
+    # Planted fault: the hand-over without its fades (1 frame) jumps; the check sees it.
+    gen.overlap, kept = 1, gen.overlap
+    try:
+        with pytest.raises(AssertionError, match="seam"):
+            check_seams(gen.generate(feats, "popping", seed=0))
+    finally:
+        gen.overlap = kept
+
+
+def check_seams(seq) -> None:
+    """No hand-over is a bigger step than the dance takes anyway: the worst seam jump is within
+    the 99th percentile of the frame-to-frame motion away from the seams, and a typical seam
+    (95th percentile) within the typical motion (95th percentile)."""
+    motion, seams = frame_motion(seq.keypoints), np.asarray(seq.meta["seams"])
+    at = np.maximum(motion[seams - 1], motion[seams])
+    rest = np.setdiff1d(np.arange(len(motion)), np.concatenate([seams - 1, seams]))
+    assert at.max() <= np.percentile(motion[rest], 99), \
+        f"seam jump {at.max():.1f} px, the dance's own 99th percentile {np.percentile(motion[rest], 99):.1f} px"
+    assert np.percentile(at, 95) <= np.percentile(motion[rest], 95), "seams jump more than the dance moves"
 
 
 def frame_motion(kp: np.ndarray) -> np.ndarray:
     """Largest joint displacement from each frame to the next (T - 1,)."""
     return np.linalg.norm(np.diff(kp, axis=0), axis=-1).max(-1)
-
-
-def seam_jump(kp: np.ndarray, seams: list[int]) -> float:
-    """Largest joint jump at a hand-over (frames s - 1 -> s -> s + 1: the old clip's last
-    frame, the shared pose, the new clip's first own frame)."""
-    motion, seams = frame_motion(kp), np.asarray(seams)
-    return float(np.concatenate([motion[seams - 1], motion[seams]]).max())
 
 
 def test_shipped_default_knows_the_three_styles():

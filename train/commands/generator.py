@@ -49,6 +49,11 @@ def add_arguments(p) -> None:
     for name, what in LOSS_WEIGHTS.items():
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(m, name),
                        help=f"weight of {what} (default {getattr(m, name)})")
+    p.add_argument("--kinetic-eps", type=float, default=m.kinetic_eps,
+                   help=f"body heights a frame below which the kinetic term counts the body as stopped "
+                        f"(default {m.kinetic_eps})")
+    p.add_argument("--travel-lags", type=int, nargs="+", default=list(m.travel_lags), metavar="FRAMES",
+                   help=f"the travel term's lags in frames (default {' '.join(map(str, m.travel_lags))})")
     p.add_argument("--paper", action="store_true",
                    help="the paper's model and losses only (Eq. 6): none of our additions (residual initial pose, "
                         "style gain, velocity/speed/kinetic/travel terms, kinematic output, discriminator)")
@@ -77,8 +82,12 @@ def run(args) -> int:
     tcfg = GeneratorTrainConfig(steps=args.steps, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                        save_every=args.save_every, eval_every=args.save_every, contrastive=not args.no_contrastive,
                        seed=args.seed, threads=args.threads)
+    if any(lag < 1 for lag in args.travel_lags):
+        raise InputError(None, "--travel-lags must be at least 1 frame")
+    if not args.kinetic_eps > 0:
+        raise InputError(None, "--kinetic-eps must be above 0")
     mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, kinematic=args.kinematic,
-                           z_noise=args.z_noise, best_of=args.best_of,
+                           kinetic_eps=args.kinetic_eps, travel_lags=tuple(args.travel_lags), z_noise=args.z_noise, best_of=args.best_of,
                            **{name: getattr(args, name) for name in LOSS_WEIGHTS})
     if args.paper:
         mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, residual_init=False, style_gain=0.0,
