@@ -3,8 +3,8 @@
 A song is cut into clips of the model's window. Each clip after the first takes over at
 the stillest frame of the previous clip's last ``2 * overlap`` frames, starting from the
 pose generated there passed through the initial-pose VAE encoder (section 4.1); the small
-offset left is faded out and the previous clip's continuation cross-faded in over
-``overlap`` frames, so seams do not jump. Memory stays flat in the song's length (one clip at a time)."""
+offset left is faded out (over ``2 * overlap`` frames) and the previous clip's continuation
+cross-faded in (over ``overlap`` frames), so seams do not jump. Memory stays flat in the song's length (one clip at a time)."""
 from __future__ import annotations
 
 import os
@@ -28,10 +28,12 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safeten
 # Where a body-centred pose sits in a frame: centre as a fraction of (width, height) and body
 # height as a fraction of the frame height (measured from the training dances when known).
 DEFAULT_LAYOUT = {"centre": [0.5, 0.55], "height": 0.7}
-# Frames over which a new clip takes over from the previous one. A cross-fade averages two
-# dances, and an average of two dances has no stop where only one of them stops: at 24 frames
-# (two beats at 150 BPM, on every 3.2 s clip) the stops on the beat were blurred away (BAS 0.84
-# on two real songs, 0.95-1.00 at 12), while the seams are no rougher at 12 (docs/generator.md, round 7).
+# Frames over which a new clip is cross-faded in from the previous one; the offset left at the
+# hand-over fades over twice as many. A cross-fade averages two dances, and an average of two
+# dances has no stop where only one of them stops: at 24 frames (two beats at 150 BPM, on every
+# 3.2 s clip) the stops on the beat were blurred away (BAS 0.84 on two real songs, 0.92-1.00 at
+# 12). An offset faded over 12 frames made popping's seams faster than its own moves; over 24
+# they are not (docs/generator.md, round 7).
 SEAM_OVERLAP = 12
 
 
@@ -156,8 +158,8 @@ class DanceGenerator:
 
         Each clip after the first starts at a seam frame s from the pose already generated
         there (through the VAE encoder); whatever offset remains between that pose and the
-        new clip's first pose is faded out, and the previous clip's own continuation is
-        cross-faded into the new clip, over ``overlap`` frames.
+        new clip's first pose is faded out over ``2 * overlap`` frames, and the previous clip's
+        own continuation is cross-faded into the new clip over ``overlap`` frames.
 
         An odd ``seed`` dances the mirror image (the other side leads): the model is trained
         on mirrored dances as often as on the originals, so both are its dances, but for one
@@ -189,7 +191,7 @@ class DanceGenerator:
             noise = torch.randn((1, self.cfg.z_noise), generator=gen) if self.cfg.z_noise else None
             clip = self.model.generate_clip(music, style, z, lengths, noise)[0].numpy()
             if start > 0:
-                n = min(self.overlap, len(clip))
+                n = min(2 * self.overlap, len(clip))   # the offset fades slowly (no catch-up) and blurs no stop
                 fade = (0.5 + 0.5 * np.cos(np.pi * np.arange(n) / n))[:, None]   # 1 -> 0
                 clip[:n] += fade * (out[start] - clip[0])
                 # ... and cross-fade from the previous clip's own continuation.
