@@ -273,8 +273,7 @@ def pose_l1(pred, target, mask, root_weight: float = 1.0):
     B, T, _ = pred.shape
     p, t = pred.view(B, T, -1, 2), target.view(B, T, -1, 2)
     rel = lambda x: x - x[:, :, hip:hip + 1]    # noqa: E731
-    both = mask * mask[:, :, hip:hip + 1]       # a joint counts about the hip where both are present
-    m = both.clone()
+    m = mask * mask[:, :, hip:hip + 1]          # a joint counts about the hip where both are present
     m[:, :, hip] = 0
     joints = ((rel(p) - rel(t)).abs() * m[..., None]).sum()
     root = ((p[:, :, hip] - t[:, :, hip]).abs() * mask[:, :, hip:hip + 1]).sum()
@@ -456,6 +455,7 @@ class DanceModel(nn.Module):
         total = total + cfg.lambda_spread * spread
         accel = accel_l1(pred, dance, mask) * cfg.fps ** 2 / 100
         total = total + cfg.lambda_accel * accel
+        # eps: half the kinetic term's "stopped" speed, so a still joint's spectrum is not all noise
         spectrum = spectrum_log_l1(pred, dance, mask, cfg.kinetic_eps / 2)
         total = total + cfg.lambda_spectrum * spectrum
         out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,

@@ -87,7 +87,8 @@ def run(args) -> int:
     if not args.kinetic_eps > 0:
         raise InputError(None, "--kinetic-eps must be above 0")
     mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, kinematic=args.kinematic,
-                           kinetic_eps=args.kinetic_eps, travel_lags=tuple(args.travel_lags), z_noise=args.z_noise, best_of=args.best_of,
+                           kinetic_eps=args.kinetic_eps, travel_lags=tuple(args.travel_lags),
+                           z_noise=args.z_noise, best_of=args.best_of,
                            **{name: getattr(args, name) for name in LOSS_WEIGHTS})
     if args.paper:
         mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, residual_init=False, style_gain=0.0,
