@@ -30,3 +30,42 @@ def test_train_resume_and_export(tmp_path):
     gen = DanceGenerator.from_pretrained(tmp_path / "fp16.safetensors")
     assert gen.styles == ["popping", "locking", "anime"] and path.is_file()
     assert (tmp_path / "fp16.safetensors").stat().st_size < path.stat().st_size
+
+
+def test_a_resumed_run_can_add_a_noise_input_and_starts_as_the_trained_model(tmp_path):
+    """Resuming with --z-noise N on a run trained without noise widens the LSTM's input weights
+    (and their Adam moments) with zero columns: the resumed model is the trained one (any noise,
+    same dance) until it learns to use the noise; a smaller N than the run's is refused."""
+    import pytest
+    from generator.contract.errors import InputError
+    from train.checkpoint import read_checkpoint
+    from train.generator_training import widen_noise_input
+    clips, val = make_toy_clips(2, 4.0), make_toy_clips(1, 4.0, seed=3)
+    tcfg = dict(batch_size=6, save_every=2, eval_every=2, val_batches=1, warmup=1)
+    before = torch.get_num_threads()
+    try:
+        train("toy", tmp_path, GeneratorTrainConfig(steps=2, **tcfg), GeneratorConfig(**SMALL), clips=(clips, val))
+        noisy = GeneratorConfig(**SMALL, z_noise=4)
+        assert widen_noise_input(tmp_path, noisy)
+        assert not widen_noise_input(tmp_path, noisy)                  # already wide: untouched
+        _, state = read_checkpoint(tmp_path / "checkpoint.safetensors")
+        w = state["models"]["model"]["decoder.lstm.weight_ih_l0"]
+        assert w.shape[1] == SMALL["d_model"] + SMALL["z_init"] + 4 and float(w[:, -4:].abs().max()) == 0.0
+        # The widened checkpoint resumes; at its first step the noise changes nothing yet.
+        from generator.model import DanceModel
+        model = DanceModel(noisy)
+        model.load_state_dict(state["models"]["model"])
+        music = torch.randn(1, 40, 36)
+        z = torch.zeros(1, SMALL["z_init"])
+        c_s = torch.zeros(1, SMALL["d_model"])
+        with torch.no_grad():
+            a = model.generate_clip(music, c_s, z, noise=torch.randn(1, 4))
+            b = model.generate_clip(music, c_s, z, noise=torch.randn(1, 4))
+        torch.testing.assert_close(a, b)
+        path = train("toy", tmp_path, GeneratorTrainConfig(steps=4, **tcfg), GeneratorConfig(**SMALL, z_noise=4, best_of=2),
+                     clips=(clips, val), resume=True)
+        assert DanceGenerator.from_pretrained(path).cfg.z_noise == 4
+        with pytest.raises(InputError, match="z-noise"):
+            widen_noise_input(tmp_path, GeneratorConfig(**SMALL, z_noise=2))
+    finally:
+        torch.set_num_threads(before)

@@ -323,6 +323,20 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[int, dict[str, Any]]:
     return _read(Path(path), "run")
 
 
+def rewrite_checkpoint(run_dir: str | os.PathLike, edit) -> int | None:
+    """Apply ``edit(state)`` (in place) to the newest readable checkpoint of ``run_dir`` and write
+    it back atomically (the old one becomes the previous); returns its step, or None when the
+    run has none. For surgery a resumed run needs (a model that grows an input)."""
+    run_dir = Path(run_dir)
+    found = _read_newest(run_dir / CHECKPOINT, run_dir / PREVIOUS, "run")
+    if found is None:
+        return None
+    step, state, _ = found
+    edit(state)
+    _write_rotating(run_dir / CHECKPOINT, run_dir / PREVIOUS, "run", step, state)
+    return step
+
+
 def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Module],
                     optimizers: dict[str, torch.optim.Optimizer], schedulers: dict[str, Any] | None = None,
                     optional: tuple[str, ...] = ()) -> tuple[int, dict[str, Any]] | None:
