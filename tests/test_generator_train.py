@@ -46,13 +46,13 @@ def test_a_resumed_run_can_add_a_noise_input_and_starts_as_the_trained_model(tmp
     try:
         train("toy", tmp_path, GeneratorTrainConfig(steps=2, **tcfg), GeneratorConfig(**SMALL), clips=(clips, val))
         noisy = GeneratorConfig(**SMALL, z_noise=4)
-        assert widen_noise_input(tmp_path, noisy)
-        assert not widen_noise_input(tmp_path, noisy)                  # already wide: untouched
+        from generator.model import DanceModel
+        assert widen_noise_input(tmp_path, DanceModel(noisy))
+        assert not widen_noise_input(tmp_path, DanceModel(noisy))      # already wide: untouched
         _, state = read_checkpoint(tmp_path / "checkpoint.safetensors")
         w = state["models"]["model"]["decoder.lstm.weight_ih_l0"]
         assert w.shape[1] == SMALL["d_model"] + SMALL["z_init"] + 4 and float(w[:, -4:].abs().max()) == 0.0
         # The widened checkpoint resumes; at its first step the noise changes nothing yet.
-        from generator.model import DanceModel
         model = DanceModel(noisy)
         model.load_state_dict(state["models"]["model"])
         music = torch.randn(1, 40, 36)
@@ -66,6 +66,6 @@ def test_a_resumed_run_can_add_a_noise_input_and_starts_as_the_trained_model(tmp
                      clips=(clips, val), resume=True)
         assert DanceGenerator.from_pretrained(path).cfg.z_noise == 4
         with pytest.raises(InputError, match="z-noise"):
-            widen_noise_input(tmp_path, GeneratorConfig(**SMALL, z_noise=2))
+            widen_noise_input(tmp_path, DanceModel(GeneratorConfig(**SMALL, z_noise=2)))
     finally:
         torch.set_num_threads(before)

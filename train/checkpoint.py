@@ -323,18 +323,20 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[int, dict[str, Any]]:
     return _read(Path(path), "run")
 
 
-def rewrite_checkpoint(run_dir: str | os.PathLike, edit) -> int | None:
-    """Apply ``edit(state)`` (in place) to the newest readable checkpoint of ``run_dir`` and write
-    it back atomically (the old one becomes the previous); returns its step, or None when the
-    run has none. For surgery a resumed run needs (a model that grows an input)."""
+def rewrite_checkpoint(run_dir: str | os.PathLike, edit) -> bool:
+    """Let ``edit(state)`` change the newest readable checkpoint of ``run_dir`` in place; when it
+    returns True the state is written back atomically (the old file becomes the previous one).
+    Returns whether it was written (False too for a run with no checkpoint). For surgery a
+    resumed run needs (a model that grows an input)."""
     run_dir = Path(run_dir)
     found = _read_newest(run_dir / CHECKPOINT, run_dir / PREVIOUS, "run")
     if found is None:
-        return None
+        return False
     step, state, _ = found
-    edit(state)
+    if not edit(state):
+        return False
     _write_rotating(run_dir / CHECKPOINT, run_dir / PREVIOUS, "run", step, state)
-    return step
+    return True
 
 
 def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Module],

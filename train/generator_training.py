@@ -146,36 +146,34 @@ def style_means(model: DanceModel, clips: list[DanceClip], names: list[str]) -> 
 NOISE_INPUTS = ("decoder.lstm.weight_ih_l0", "decoder.lstm.weight_ih_l0_reverse")
 
 
-def widen_noise_input(run_dir: str | Path, mcfg: GeneratorConfig) -> bool:
-    """Give a checkpoint trained with fewer noise inputs (``z_noise``) than ``mcfg`` the missing
+def widen_noise_input(run_dir: str | Path, model: DanceModel) -> bool:
+    """Give a checkpoint trained with fewer noise inputs (``z_noise``) than ``model`` the missing
     ones: the first LSTM layer's input weights (and their Adam moments) grow zero columns for
     them, so the resumed model starts as the trained one and learns to use the noise. Returns
-    whether the checkpoint changed."""
+    whether the checkpoint changed (it is left as it is when it already fits)."""
     from train.checkpoint import rewrite_checkpoint
-    order = [name for name, _ in DanceModel(mcfg).named_parameters()]
-    wanted = {name: DanceModel(mcfg).state_dict()[name].shape[1] for name in NOISE_INPUTS}
-    changed = False
+    order = [name for name, _ in model.named_parameters()]   # the optimiser's parameter indices
+    own = model.state_dict()
 
-    def edit(state):
-        nonlocal changed
-        weights = state["models"]["model"]
+    def edit(state) -> bool:
+        weights, changed = state["models"]["model"], False
         for name in NOISE_INPUTS:
-            have = weights[name].shape[1]
-            if have == wanted[name]:
+            have, want = weights[name].shape[1], own[name].shape[1]
+            if have == want:
                 continue
-            if have > wanted[name]:
-                raise InputError(Path(run_dir), f"{name} has {have} inputs, more than this run's {wanted[name]} "
+            if have > want:
+                raise InputError(Path(run_dir), f"{name} has {have} inputs, more than this run's {want} "
                                                 f"(a smaller --z-noise than the run was trained with)")
-            pad = lambda t: torch.cat([t, t.new_zeros(t.shape[0], wanted[name] - have)], 1)   # noqa: E731
+            pad = lambda t: torch.cat([t, t.new_zeros(t.shape[0], want - have)], 1)   # noqa: E731
             weights[name] = pad(weights[name])
             moments = state["optimizers"]["opt"]["state"].get(order.index(name), {})
             for key in ("exp_avg", "exp_avg_sq"):
                 if key in moments:
                     moments[key] = pad(moments[key])
             changed = True
+        return changed
 
-    rewrite_checkpoint(run_dir, edit)
-    return changed
+    return rewrite_checkpoint(run_dir, edit)
 
 
 def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | None = None,
@@ -237,7 +235,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
                       save_every=tcfg.save_every, dist=dist, desc="generator", progress=progress,
                       extra={"styles": names, "critic_steps": 0}, optional=("critic", "opt_c"))
     if resume and mcfg.z_noise:
-        widen_noise_input(run_dir, mcfg)
+        widen_noise_input(run_dir, model)
     step = run.resume() if resume else 0
     # The critic learns for CRITIC_WARMUP steps before the generator is judged by it; its count
     # is saved with each checkpoint (a run that adds the critic when resuming starts at 0).

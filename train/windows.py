@@ -11,6 +11,7 @@ import torch
 from generator.contract import skeleton
 from generator.contract.constants import BEAT, FPS, N_FEATURES, ONSET, RMS
 from generator.music import FeatureStats
+from generator.sampling import mirror_normalized as mirror_poses
 from generator.contract.poses import PoseSequence
 from train.datasets import DanceClip
 
@@ -29,9 +30,7 @@ class Augment:
 def mirror_normalized(kp: np.ndarray, cf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Left-right flip of body-centred poses: x -> -x and left/right joints swapped (the
     music is unchanged). Its own inverse."""
-    out = kp[..., skeleton.MIRROR, :].copy()
-    out[..., 0] *= -1
-    return out, cf[..., skeleton.MIRROR].copy()
+    return mirror_poses(kp), cf[..., skeleton.MIRROR].copy()
 
 
 def warp_window(features: np.ndarray, kp: np.ndarray, cf: np.ndarray, start: float,
