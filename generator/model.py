@@ -91,6 +91,14 @@ class GeneratorConfig:
     best_of: int = 1              # training loss takes the best of that many noise draws per window
                                   # (best-of-many sample objective), so different draws learn different
                                   # dances (which way to step, which arm leads) instead of their mean
+    noise_posterior: bool = False  # a conditional VAE over the window (our addition): in training the noise is
+                                   # drawn from an encoder of the target dance, so each draw stands for a dance
+                                   # of this music, and a KL term keeps the encoder near N(0, I), which
+                                   # generation samples from
+    lambda_kl_noise: float = 1e-3  # weight of that KL (a sum over the noise, like lambda_kl_init's)
+    noise_spans: int = 1          # the noise is drawn afresh for each of this many spans of a clip and
+                                  # eased from one to the next (1: one draw a clip), so it can say which
+                                  # move comes when, not only an offset that holds for the whole clip
     styles: list = field(default_factory=list)
 
     @classmethod
@@ -102,6 +110,7 @@ class GeneratorConfig:
         known.setdefault("lambda_kinetic", 0.0)
         known.setdefault("kinematic", False)
         known.setdefault("z_noise", 0)
+        known.setdefault("noise_posterior", False)
         if "conv_channels" in known:
             known["conv_channels"] = tuple(known["conv_channels"])
         if "travel_lags" in known:
@@ -218,6 +227,46 @@ class StyleEmbeddingProducer(nn.Module):
         return self.embed_weights(attn), attn
 
 
+class NoisePosterior(nn.Module):
+    """q(noise | dance, music): the target window (B, T, 42) and its music (B, T, 36) -> mean and
+    log-variance of the noise, (B, z_noise) or, with ``noise_spans`` > 1, (B, spans, z_noise).
+    It sees the joints about the window's first mid hip, their velocities and the music (a move
+    is told apart by when it falls on the music, not only by its shape); used in training only."""
+
+    POOL = 8   # spans of the window a one-draw noise is read from
+
+    def __init__(self, cfg: GeneratorConfig, width: int = 64):
+        super().__init__()
+        self.spans = cfg.noise_spans
+        self.net = nn.Sequential(
+            nn.Conv1d(2 * POSE_DIM + cfg.n_features, width, 5, stride=2, padding=2), nn.GELU(),
+            nn.Conv1d(width, width, 5, stride=2, padding=2), nn.GELU(),
+            nn.AdaptiveAvgPool1d(self.spans if self.spans > 1 else self.POOL),
+            nn.Conv1d(width, width, 3, padding=1), nn.GELU())
+        self.head = (nn.Conv1d(width, 2 * cfg.z_noise, 1) if self.spans > 1
+                     else nn.Sequential(nn.Flatten(), nn.Linear(width * self.POOL, 2 * cfg.z_noise)))
+        head = self.head if self.spans > 1 else self.head[1]
+        nn.init.zeros_(head.weight)   # starts as the prior: mean 0, variance 1
+        nn.init.zeros_(head.bias)
+
+    def forward(self, dance: torch.Tensor, music: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        B, T, _ = dance.shape
+        hip = dance.view(B, T, -1, 2)[:, :1, J["mid_hip"]]
+        # body heights scaled to about the unit size of the standardised music features
+        rel = (dance.view(B, T, -1, 2) - hip[:, :, None]).flatten(2) * 5
+        vel = torch.cat([torch.zeros_like(dance[:, :1]), dance[:, 1:] - dance[:, :-1]], 1) * 100
+        h = self.head(self.net(torch.cat([rel, vel, music], -1).transpose(1, 2)))
+        if self.spans > 1:
+            h = h.transpose(1, 2)                                   # (B, spans, 2 z_noise)
+        mean, logvar = h.chunk(2, dim=-1)
+        return mean, logvar.clamp(-8.0, 4.0)
+
+
+def gaussian_kl(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """KL(N(mean, exp(logvar)) || N(0, I)), summed over the latent, averaged over the batch."""
+    return 0.5 * (mean.pow(2) + logvar.exp() - logvar - 1).flatten(1).sum(-1).mean()
+
+
 class DanceDecoder(nn.Module):
     """z_m + c_s at every frame, z_init repeated and concatenated -> Bi-LSTM -> (B, T, 42)."""
 
@@ -238,7 +287,9 @@ class DanceDecoder(nn.Module):
         if self.style_proj is not None:
             c_s = self.style_proj(c_s)
         parts = [z_m + c_s[:, None, :], z_init[:, None, :].expand(-1, T, -1)]
-        if noise is not None:
+        if noise is not None and noise.dim() == 3:     # one draw a span, eased linearly from span to span
+            parts.append(F.interpolate(noise.transpose(1, 2), size=T, mode="linear").transpose(1, 2))
+        elif noise is not None:
             parts.append(noise[:, None, :].expand(-1, T, -1))
         x = torch.cat(parts, dim=-1)
         return self.out(self.lstm(x)[0])
@@ -389,6 +440,12 @@ class DanceModel(nn.Module):
         self.pose_vae = InitialPoseVAE(cfg)
         self.style_producer = StyleEmbeddingProducer(cfg)
         self.decoder = DanceDecoder(cfg)
+        # last, so a file or checkpoint without it keeps its parameter order
+        self.noise_posterior = NoisePosterior(cfg) if cfg.noise_posterior and cfg.z_noise else None
+
+    def noise_shape(self, batch: int) -> tuple[int, ...]:
+        spans = self.cfg.noise_spans
+        return (batch, spans, self.cfg.z_noise) if spans > 1 else (batch, self.cfg.z_noise)
 
     def generate_clip(self, music: torch.Tensor, c_s: torch.Tensor, z_init: torch.Tensor,
                       lengths: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
@@ -401,7 +458,7 @@ class DanceModel(nn.Module):
 
     def decode(self, z_m, c_s, z_init, lengths=None, noise=None) -> torch.Tensor:
         if self.cfg.z_noise and noise is None:
-            noise = z_m.new_zeros(z_m.shape[0], self.cfg.z_noise)
+            noise = z_m.new_zeros(self.noise_shape(z_m.shape[0]))
         out = self.decoder(z_m, c_s, z_init, noise if self.cfg.z_noise else None)
         if not self.cfg.kinematic:
             if self.cfg.residual_init:
@@ -428,15 +485,24 @@ class DanceModel(nn.Module):
         rcon_init, kl_init, z = self.pose_vae.losses(poses)
         z_init = z[:B]
         z_m = self.music_encoder(music)
-        if cfg.z_noise and cfg.best_of > 1:
+        extra = {}
+        if self.noise_posterior is not None:
+            # Conditional VAE: the losses that compare with the target see a draw from q(noise | dance),
+            # and "pred_prior" (a draw from N(0, I), what generation uses) is left for the critics.
+            mean, logvar = self.noise_posterior(dance, music)
+            noise = mean + torch.randn_like(mean) * (0.5 * logvar).exp()
+            pred = self.decode(z_m, c_s, z_init, noise=noise)
+            kl_noise = gaussian_kl(mean, logvar)
+            extra = {"kl_noise": kl_noise, "pred_prior": self.decode(z_m, c_s, z_init, noise=torch.randn_like(mean))}
+        elif cfg.z_noise and cfg.best_of > 1:
             # Best of many: each window keeps the noise draw that came closest to its dance.
-            preds = torch.stack([self.decode(z_m, c_s, z_init, noise=torch.randn(B, cfg.z_noise, device=dance.device))
+            preds = torch.stack([self.decode(z_m, c_s, z_init, noise=torch.randn(self.noise_shape(B), device=dance.device))
                                  for _ in range(cfg.best_of)])
             m = mask.repeat_interleave(2, dim=-1)
             per = ((preds - dance[None]).abs() * m[None]).sum((2, 3)) / m.sum((1, 2)).clamp_min(1.0)[None]
             pred = preds[per.argmin(0), torch.arange(B)]
         else:
-            noise = torch.randn(B, cfg.z_noise, device=dance.device) if cfg.z_noise else None
+            noise = torch.randn(self.noise_shape(B), device=dance.device) if cfg.z_noise else None
             pred = self.decode(z_m, c_s, z_init, noise=noise)
         rcon = pose_l1(pred, dance, mask, cfg.lambda_root)
         vel_mask = mask[:, 1:] * mask[:, :-1]
@@ -458,7 +524,9 @@ class DanceModel(nn.Module):
         # eps: half the kinetic term's "stopped" speed, so a still joint's spectrum is not all noise
         spectrum = spectrum_log_l1(pred, dance, mask, cfg.kinetic_eps / 2)
         total = total + cfg.lambda_spectrum * spectrum
-        out = {"rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,
+        if "kl_noise" in extra:
+            total = total + cfg.lambda_kl_noise * extra["kl_noise"]
+        out = {**extra, "rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,
                "kinetic": kinetic, "travel": travel, "spread": spread, "accel": accel,
                "spectrum": spectrum,
                "pred": pred, "c_s": c_s, "attn": attn}

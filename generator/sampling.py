@@ -188,7 +188,7 @@ class DanceGenerator:
             if start > 0:
                 z = self.model.pose_vae.encode(torch.from_numpy(out[start:start + 1]))[0]
             music = torch.from_numpy(features[start:stop])[None]
-            noise = torch.randn((1, self.cfg.z_noise), generator=gen) if self.cfg.z_noise else None
+            noise = torch.randn(self.model.noise_shape(1), generator=gen) if self.cfg.z_noise else None
             clip = self.model.generate_clip(music, style, z, lengths, noise)[0].numpy()
             if start > 0:
                 n = min(2 * self.overlap, len(clip))   # the offset fades slowly (no catch-up) and blurs no stop

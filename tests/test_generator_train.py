@@ -69,3 +69,80 @@ def test_a_resumed_run_can_add_a_noise_input_and_starts_as_the_trained_model(tmp
             widen_noise_input(tmp_path, DanceModel(GeneratorConfig(**SMALL, z_noise=2)))
     finally:
         torch.set_num_threads(before)
+
+
+def test_init_from_a_generator_file_starts_as_that_model_with_a_noise_input_and_encoder(tmp_path):
+    """--init: a trained file seeds a new run; a noise input it lacks grows zero columns and the
+    noise encoder starts as the prior, so the new model dances as the file's for any noise; a
+    file of another architecture is refused with its name."""
+    import pytest
+    from generator.contract.errors import InputError
+    from generator.model import DanceModel
+    from train.generator_training import load_init
+    clips, val = make_toy_clips(2, 4.0), make_toy_clips(1, 4.0, seed=3)
+    before = torch.get_num_threads()
+    try:
+        path = train("toy", tmp_path / "a", GeneratorTrainConfig(steps=2, batch_size=6, save_every=2, eval_every=2,
+                                                                 val_batches=1, warmup=1),
+                     GeneratorConfig(**SMALL), clips=(clips, val))
+    finally:
+        torch.set_num_threads(before)
+    trained = DanceGenerator.from_pretrained(path).model
+    model = DanceModel(GeneratorConfig(**SMALL, z_noise=4, noise_posterior=True))
+    load_init(model, path)
+    music, z, c_s = torch.randn(1, 40, 36), torch.randn(1, SMALL["z_init"]), torch.randn(1, SMALL["d_model"])
+    model.eval()
+    with torch.no_grad():
+        want = trained.generate_clip(music, c_s, z)
+        for _ in range(2):
+            torch.testing.assert_close(model.generate_clip(music, c_s, z, noise=torch.randn(1, 4)), want)
+        mean, logvar = model.noise_posterior(want, music)
+    assert float(mean.abs().max()) == 0.0 and float(logvar.abs().max()) == 0.0
+    with pytest.raises(InputError, match="generator.safetensors.*do not fit"):
+        load_init(DanceModel(GeneratorConfig(**{**SMALL, "lstm_hidden": 16})), path)
+
+
+def test_a_noise_posterior_learns_the_two_dances_of_one_music():
+    """One music, two dances (the wrists rise or fall on the same beat): an L1 model without a
+    noise encoder learns their mean, whatever its noise: still wrists. With one (a conditional
+    VAE, a draw for each eighth of the clip), noise drawn from N(0, I) dances: the wrists of each
+    draw keep to one of the two dances span by span, and two draws differ."""
+    from generator.model import DanceModel
+    from generator.contract.skeleton import J
+    T, B = 40, 8
+    torch.manual_seed(0)
+    music = torch.randn(1, T, 36).expand(B, -1, -1)
+    wave = 0.3 * torch.sin(2 * torch.pi * torch.arange(T) / 20)
+    dance = torch.zeros(B, T, 21, 2)
+    dance[..., 0] = torch.linspace(-0.2, 0.2, 21)          # a spread-out still body
+    sign = torch.tensor([1.0, -1.0]).repeat(B // 2)
+    for j in ("l_wrist", "r_wrist", "l_elbow", "r_elbow"):
+        dance[:, :, J[j], 1] += sign[:, None] * wave
+    dance = dance.flatten(2)
+    mask, styles = torch.ones(B, T, 21), torch.zeros(B, dtype=torch.long)
+    losses = dict(lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=0.0)
+
+    def wrists(posterior: bool) -> torch.Tensor:
+        torch.manual_seed(0)
+        model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_posterior=posterior,
+                                           noise_spans=8, lambda_kl_noise=1e-4, **losses))
+        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+        for _ in range(300):
+            loss = model(music, dance, mask, dance, styles)["loss"]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        model.eval()
+        with torch.no_grad():
+            c_s, _ = model.style_producer(dance[:1])
+            z_init = model.pose_vae.encode(dance[:1, 0])[0]
+            draws = [model.generate_clip(music[:1], c_s, z_init, noise=torch.randn(model.noise_shape(1)))
+                     for _ in range(8)]
+        return torch.stack(draws)[:, 0].view(8, T, 21, 2)[:, :, J["l_wrist"], 1]   # (draws, T)
+
+    still = wave.abs().mean()             # how far still wrists are from either dance
+    off = lambda w: torch.minimum((w - wave).abs(), (w + wave).abs()).mean(1)   # noqa: E731
+    plain, cvae = wrists(False), wrists(True)
+    assert float(off(plain).min()) > 0.9 * still                   # every draw: the mean, still wrists
+    assert float(off(cvae).mean()) < 0.6 * still and float(off(cvae).max()) < 0.75 * still, off(cvae)  # they dance
+    assert float((cvae[0] - cvae[1:]).abs().mean(1).min()) > 0.5 * still   # and no two alike

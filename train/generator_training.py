@@ -25,7 +25,7 @@ from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discrim
 from train.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "style", "adv", "disc", "style_cls", "critic")
+LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "kl_noise", "style", "adv", "disc", "style_cls", "critic")
 CRITIC_WARMUP = 200
 WEIGHTS_NAME = "generator.safetensors"
 LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]
@@ -143,6 +143,7 @@ def style_means(model: DanceModel, clips: list[DanceClip], names: list[str]) -> 
     return np.stack([np.mean(embs[n], axis=0) for n in names]).astype(np.float32)
 
 
+NEW_NOISE_STD = 0.02   # new noise columns of a conditional VAE started from a file (the shipped LSTM's own: 0.09)
 NOISE_INPUTS = ("decoder.lstm.weight_ih_l0", "decoder.lstm.weight_ih_l0_reverse")
 
 
@@ -176,12 +177,44 @@ def widen_noise_input(run_dir: str | Path, model: DanceModel) -> bool:
     return rewrite_checkpoint(run_dir, edit)
 
 
+def init_config(path: str | Path) -> GeneratorConfig:
+    """The config of a generator file that a run starts from (``--init``)."""
+    from generator.contract.weights import load_weights
+    _, config, _ = load_weights(path, "generator")
+    return GeneratorConfig.from_dict(config)
+
+
+def load_init(model: DanceModel, path: str | Path, new_noise_std: float = 0.0) -> None:
+    """Start ``model`` from a trained generator file: every tensor is copied; a narrower noise
+    input (``z_noise``) grows columns of N(0, ``new_noise_std``) (0: zeros, the file's model
+    exactly) and the noise encoder, when the file has none, keeps its initialisation (it starts
+    as the prior)."""
+    from generator.contract.weights import load_weights
+    tensors, _, _ = load_weights(path, "generator")
+    theirs = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
+    own = model.state_dict()
+    unexpected = sorted(set(theirs) - set(own))
+    missing = sorted(k for k in set(own) - set(theirs) if not k.startswith("noise_posterior."))
+    if unexpected or missing:
+        raise InputError(Path(path), f"weights do not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
+    for name, t in theirs.items():
+        want = own[name].shape
+        if name in NOISE_INPUTS and t.shape[0] == want[0] and t.shape[1] <= want[1]:
+            t = torch.cat([t, torch.randn(t.shape[0], want[1] - t.shape[1]) * new_noise_std], 1)
+        if t.shape != want:
+            raise InputError(Path(path), f"weights do not fit the model: {name} has shape {tuple(t.shape)}, "
+                                         f"model wants {tuple(want)}")
+        own[name] = t
+    model.load_state_dict(own)
+
+
 def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | None = None,
           mcfg: GeneratorConfig | None = None, source: str = "synthetic", resume: bool = False,
           export: str | Path | None = None, progress: bool | None = None,
-          clips: tuple[list[DanceClip], list[DanceClip]] | None = None) -> Path:
+          clips: tuple[list[DanceClip], list[DanceClip]] | None = None, init: str | Path | None = None) -> Path:
     """Train; returns RUN_DIR/generator.safetensors. ``export``: also write the fp16 file.
-    ``clips``: (train, val) clips to use instead of loading ``data``."""
+    ``clips``: (train, val) clips to use instead of loading ``data``. ``init``: a generator file
+    to start from (a fresh optimiser; the critics learn alone for CRITIC_WARMUP steps)."""
     tcfg, mcfg = tcfg or GeneratorTrainConfig(), mcfg or GeneratorConfig()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -209,6 +242,10 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
 
     # --- model and optimiser ----------------------------------------------------------
     model = DanceModel(mcfg)
+    if init is not None:
+        # Zero noise columns and a prior-like encoder are a saddle (neither gets a gradient):
+        # a new conditional VAE starts with small random ones.
+        load_init(model, init, new_noise_std=NEW_NOISE_STD if mcfg.noise_posterior else 0.0)
     net = distributed.wrap_model(model, dist)   # DDP when world > 1: gradients averaged over ranks
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     models, optimizers = {"model": model}, {"opt": opt}
@@ -233,7 +270,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     run = TrainingRun(run_dir, total, models, optimizers, LOG_FIELDS, schedulers={"sched": sched, "pairs": pair_rng},
                       write_weights=lambda step: _write_weights(path, model, windows, names, train_clips, meta),
                       save_every=tcfg.save_every, dist=dist, desc="generator", progress=progress,
-                      extra={"styles": names, "critic_steps": 0}, optional=("critic", "opt_c"))
+                      extra={"styles": names, "critic_steps": 0, "disc_steps": 0}, optional=("critic", "opt_c"))
     if resume and mcfg.z_noise:
         widen_noise_input(run_dir, model)
     step = run.resume() if resume else 0
@@ -254,11 +291,13 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
         B, T = batch["poses"].shape[:2]
         real = batch["poses"].reshape(B, T, -1)[share]
         music, style = batch["features"][share], batch["style"][share]
+        judged = out.get("pred_prior", out["pred"])   # with a noise encoder: the dance of a prior draw
         if critic is not None and run.extra["critic_steps"] >= CRITIC_WARMUP:
-            out["style_cls"] = F.cross_entropy(critic_net(out["pred"], mcfg.fps), style.long())
+            out["style_cls"] = F.cross_entropy(critic_net(judged, mcfg.fps), style.long())
             loss = loss + mcfg.lambda_style_cls * out["style_cls"]
-        if disc is not None:
-            out["adv"] = generator_adv_loss(disc_net(out["pred"], music, style, mcfg.fps))
+        # A fresh discriminator beside a trained generator (--init) learns alone first, like the critic.
+        if disc is not None and (init is None or run.extra.get("disc_steps", 0) >= CRITIC_WARMUP):
+            out["adv"] = generator_adv_loss(disc_net(judged, music, style, mcfg.fps))
             loss = loss + mcfg.lambda_adv * out["adv"]
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -267,10 +306,11 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
         sched.step()
         if disc is not None:    # then the discriminator, on the same windows
             out["disc"] = discriminator_loss(disc_net(real, music, style, mcfg.fps),
-                                             disc_net(out["pred"].detach(), music, style, mcfg.fps))
+                                             disc_net(judged.detach(), music, style, mcfg.fps))
             opt_d.zero_grad(set_to_none=True)
             out["disc"].backward()
             opt_d.step()
+            run.extra["disc_steps"] = run.extra.get("disc_steps", 0) + 1
         if critic is not None:
             out["critic"] = F.cross_entropy(critic_net(real, mcfg.fps), style.long())
             opt_c.zero_grad(set_to_none=True)

@@ -43,16 +43,19 @@ def add_arguments(p) -> None:
     p.add_argument("--epochs", type=int, default=None, help="stop after this many passes over the windows")
     p.add_argument("--batch-size", type=int, default=t.batch_size, help=f"windows a step (default {t.batch_size})")
     p.add_argument("--lr", type=float, default=t.lr, help=f"peak learning rate (default {t.lr})")
-    p.add_argument("--window", type=int, default=m.window, help=f"frames a window / generated clip (default {m.window})")
-    p.add_argument("--d-model", type=int, default=m.d_model, help=f"model width (default {m.d_model})")
+    p.add_argument("--init", metavar="W.safetensors", default=None,
+                   help="start from a trained generator file (fresh optimiser): its architecture, and its loss "
+                        "weights where no flag sets them; with --z-noise it gains a noise input")
+    p.add_argument("--window", type=int, default=None, help=f"frames a window / generated clip (default {m.window})")
+    p.add_argument("--d-model", type=int, default=None, help=f"model width (default {m.d_model})")
     p.add_argument("--no-contrastive", action="store_true", help="leave out the contrastive style loss (Eq. 5)")
     for name, what in LOSS_WEIGHTS.items():
-        p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(m, name),
+        p.add_argument("--" + name.replace("_", "-"), type=float, default=None,
                        help=f"weight of {what} (default {getattr(m, name)})")
-    p.add_argument("--kinetic-eps", type=float, default=m.kinetic_eps,
+    p.add_argument("--kinetic-eps", type=float, default=None,
                    help=f"body heights a frame below which the kinetic term counts the body as stopped "
                         f"(default {m.kinetic_eps})")
-    p.add_argument("--travel-lags", type=int, nargs="+", default=list(m.travel_lags), metavar="FRAMES",
+    p.add_argument("--travel-lags", type=int, nargs="+", default=None, metavar="FRAMES",
                    help=f"the travel term's lags in frames (default {' '.join(map(str, m.travel_lags))})")
     p.add_argument("--paper", action="store_true",
                    help="the paper's model and losses only (Eq. 6): none of our additions (residual initial pose, "
@@ -63,6 +66,13 @@ def add_arguments(p) -> None:
                    help=f"size of the per-clip noise input (default {m.z_noise}: none)")
     p.add_argument("--best-of", type=int, default=m.best_of,
                    help=f"noise draws per window; the loss takes the closest (default {m.best_of})")
+    p.add_argument("--noise-posterior", action="store_true",
+                   help="draw the training noise from an encoder of the target dance (a conditional VAE), so "
+                        "that each noise draw stands for one dance of the music; needs --z-noise")
+    p.add_argument("--noise-spans", type=int, default=None,
+                   help="draw the noise afresh for each of this many spans of a clip (default 1: one a clip)")
+    p.add_argument("--lambda-kl-noise", type=float, default=None,
+                   help=f"weight of that encoder's KL to N(0, I) (default {m.lambda_kl_noise})")
     p.add_argument("--save-every", type=int, default=t.save_every, help=f"checkpoint every N steps (default {t.save_every})")
     p.add_argument("--threads", type=int, default=t.threads, help=f"torch CPU threads (default {t.threads})")
     p.add_argument("--seed", type=int, default=t.seed, help=f"random seed (default {t.seed})")
@@ -73,7 +83,19 @@ def run(args) -> int:
     from generator.contract.errors import InputError
     from generator.model import GeneratorConfig
     from train.checkpoint import prepare_run_dir, stopped_status
-    from train.generator_training import GeneratorTrainConfig, train
+    from train.generator_training import GeneratorTrainConfig, init_config, train
+    from dataclasses import replace
+    if args.init is not None:
+        given = [flag for flag, value in (("--window", args.window), ("--d-model", args.d_model),
+                                          ("--kinematic", args.kinematic or None), ("--paper", args.paper or None))
+                 if value is not None]
+        if given:
+            raise InputError(None, f"{', '.join(given)}: the architecture comes from --init {args.init}")
+        base = init_config(args.init)
+    else:
+        base = GeneratorConfig()
+    args.window = base.window if args.window is None else args.window
+    args.d_model = base.d_model if args.d_model is None else args.d_model
     for name in ("steps", "batch_size", "window", "d_model", "save_every", "threads"):
         if getattr(args, name) < 1:
             raise InputError(None, f"--{name.replace('_', '-')} must be at least 1")
@@ -82,18 +104,27 @@ def run(args) -> int:
     tcfg = GeneratorTrainConfig(steps=args.steps, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                        save_every=args.save_every, eval_every=args.save_every, contrastive=not args.no_contrastive,
                        seed=args.seed, threads=args.threads)
-    if any(lag < 1 for lag in args.travel_lags):
+    if args.travel_lags is not None and any(lag < 1 for lag in args.travel_lags):
         raise InputError(None, "--travel-lags must be at least 1 frame")
-    if not args.kinetic_eps > 0:
+    if args.kinetic_eps is not None and not args.kinetic_eps > 0:
         raise InputError(None, "--kinetic-eps must be above 0")
-    mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, kinematic=args.kinematic,
-                           kinetic_eps=args.kinetic_eps, travel_lags=tuple(args.travel_lags),
-                           z_noise=args.z_noise, best_of=args.best_of,
-                           **{name: getattr(args, name) for name in LOSS_WEIGHTS})
+    if args.noise_spans is not None and args.noise_spans < 1:
+        raise InputError(None, "--noise-spans must be at least 1")
+    if args.noise_posterior and max(args.z_noise, base.z_noise) < 1:
+        raise InputError(None, "--noise-posterior needs a noise input (--z-noise N)")
+    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans")
+             if getattr(args, name) is not None}
+    if args.travel_lags is not None:
+        given["travel_lags"] = tuple(args.travel_lags)
     if args.paper:
         mcfg = GeneratorConfig(window=args.window, d_model=args.d_model, residual_init=False, style_gain=0.0,
                                lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=0.0)
+    else:
+        mcfg = replace(base, window=args.window, d_model=args.d_model, kinematic=args.kinematic or base.kinematic,
+                       z_noise=max(args.z_noise, base.z_noise), best_of=args.best_of,
+                       noise_posterior=args.noise_posterior or base.noise_posterior, **given)
     prepare_run_dir(args.output, args.resume, args.overwrite)
-    path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export)
+    path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export,
+                 init=args.init)
     print(f"{path}" + (f" (fp16: {args.export})" if args.export else ""), file=sys.stderr)
     return stopped_status()
