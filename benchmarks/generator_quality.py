@@ -132,10 +132,11 @@ def real_song_report(args) -> None:
         return
     gen = DanceGenerator.from_pretrained(args.weights)
     judge = fit_judge(args.judge_data) if args.judge_data and (Path(args.judge_data) / "index.json").is_file() else None
-    rows = []
+    rows, apart = [], []
     for path in songs:
         feats = music_features(load_music(path))
         rows += song_rows(gen, feats, path.stem, gen.styles, seeds=2, judge=judge)
+        apart += [(style, *seed_distances(gen, feats, style)) for style in gen.styles]
         if args.motion_plot and path == songs[0]:
             style = gen.styles[0]
             motion_plot(args.motion_plot, feats, gen.generate(feats, style=style, seed=0).keypoints,
@@ -157,6 +158,21 @@ def real_song_report(args) -> None:
               f"y {ratio['hip_range_y']:.2f}x, hip speed {ratio['hip_speed']:.2f}x, ankle speed {ratio['ankle_speed']:.2f}x, "
               f"joint speed {ratio['joint_speed']:.2f}x | bone CV median {np.median([r.bone_cv_median for r in rs]):.3f} "
               f"worst {max(r.bone_cv_worst for r in rs):.3f} | judge {acc}")
+    print("\nsame music, two seeds, mean pose distance in body heights (mean over songs):")
+    for style in gen.styles:
+        d = np.mean([a[1:] for a in apart if a[0] == style], axis=0)
+        print(f"  {style:8s} generated seeds 0 / 2 {d[0]:.3f} (same side leads), 0 / 1 {d[1]:.3f} (mirror image) | "
+              f"rule dancers 0 / 1 {d[2]:.3f}")
+
+
+def seed_distances(gen, feats, style) -> tuple[float, float, float]:
+    """How far apart two dances of the same music and style are (mean joint distance in body
+    heights): the generator's seeds 0 / 2 and 0 / 1, and two rule choreographers."""
+    from train.synthetic.choreography import choreograph
+    kp = [gen.generate(feats, style=style, seed=s).keypoints for s in (0, 2, 1)]
+    rule = [choreograph(feats, style, seed=s).keypoints for s in (0, 1)]
+    far = lambda a, b: float(np.abs(normed(a) - normed(b)).mean())   # noqa: E731
+    return far(kp[0], kp[1]), far(kp[0], kp[2]), far(*rule)
 
 
 def main() -> None:

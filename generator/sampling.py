@@ -176,6 +176,8 @@ class DanceGenerator:
 
     def _generate_clips(self, features, c_s, seed, init_pose, size, mirror=False):
         gen = torch.Generator().manual_seed(int(seed))
+        # the noise (which of its dances the model dances) is seed // 2's: a seed and its mirror share it
+        noise_gen = torch.Generator().manual_seed(int(seed) // 2)
         T, W = len(features), self.cfg.window
         style = torch.from_numpy(np.asarray(c_s, np.float32))[None]
         out = np.zeros((T, 2 * N_JOINTS), np.float32)
@@ -188,7 +190,7 @@ class DanceGenerator:
             if start > 0:
                 z = self.model.pose_vae.encode(torch.from_numpy(out[start:start + 1]))[0]
             music = torch.from_numpy(features[start:stop])[None]
-            noise = torch.randn(self.model.noise_shape(1), generator=gen) if self.cfg.z_noise else None
+            noise = torch.randn(self.model.noise_shape(1), generator=noise_gen) if self.cfg.z_noise else None
             clip = self.model.generate_clip(music, style, z, lengths, noise)[0].numpy()
             if start > 0:
                 n = min(2 * self.overlap, len(clip))   # the offset fades slowly (no catch-up) and blurs no stop

@@ -160,7 +160,7 @@ def test_generate_one_second_and_every_style_form(generator, tmp_path):
 def test_an_odd_seed_dances_the_mirror_image_from_the_given_pose():
     """Seed parity picks the side that leads: with one initial pose, seeds 0 and 1 both start
     on it, and seed 1 is exactly the mirror image of what the model dances from that pose
-    mirrored (the dance seed 0 would give, had it been handed the mirrored pose)."""
+    mirrored (the dance seed 0 gives when it is handed the mirrored pose)."""
     from generator.sampling import mirror_normalized
     gen = DanceGenerator.from_pretrained()
     feats = gen.stats.apply(np.random.default_rng(7).normal(0, 1, (90, 36)).astype(np.float32))
@@ -170,7 +170,7 @@ def test_an_odd_seed_dances_the_mirror_image_from_the_given_pose():
     pixels = lambda normed: normed * scale + centre    # noqa: E731
     left, _ = gen.generate_normalized(feats, c_s, seed=0, init_pose=pixels(start))
     right, _ = gen.generate_normalized(feats, c_s, seed=1, init_pose=pixels(start))
-    from_mirror, _ = gen.generate_normalized(feats, c_s, seed=2, init_pose=pixels(mirror_normalized(start)))
+    from_mirror, _ = gen.generate_normalized(feats, c_s, seed=0, init_pose=pixels(mirror_normalized(start)))
     assert np.abs(right[0] - start).mean() < 0.06 and np.abs(left[0] - start).mean() < 0.06
     np.testing.assert_allclose(right, mirror_normalized(from_mirror), atol=1e-4)
     assert np.abs(right - left).mean() > 0.02                   # body heights: another dance
