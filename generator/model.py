@@ -96,6 +96,10 @@ class GeneratorConfig:
                                    # of this music, and a KL term keeps the encoder near N(0, I), which
                                    # generation samples from
     lambda_kl_noise: float = 1e-3  # weight of that KL (a sum over the noise, like lambda_kl_init's)
+    lambda_prior: float = 0.0     # weight of the terms any dance of the music must meet (whole-body log speed,
+                                  # travel, spread, spectrum) on the dance of a prior draw: only the
+                                  # posterior's dance is compared with the target, so without it a prior
+                                  # draw may dance less
     noise_spans: int = 1          # the noise is drawn afresh for each of this many spans of a clip and
                                   # eased from one to the next (1: one draw a clip), so it can say which
                                   # move comes when, not only an offset that holds for the whole clip
@@ -473,6 +477,24 @@ class DanceModel(nn.Module):
         directions = bone_directions(init)[:, None] + out[..., 2:].reshape(B, T, len(KINEMATIC_TREE), 2)
         return forward_kinematics(root, directions, bone_lengths(init) if lengths is None else lengths)
 
+    def _free_terms(self, pred, dance, mask) -> dict:
+        """The terms that hold for any dance of this music, not only the target: the whole body's
+        log speed, and the phase- and sign-free travel, spread and spectrum (unweighted)."""
+        cfg, (B, T, _) = self.cfg, pred.shape
+        vel_mask = mask[:, 1:] * mask[:, :-1]
+        speed = (pred[:, 1:] - pred[:, :-1]).view(B, T - 1, -1, 2).norm(dim=-1)
+        true_speed = (dance[:, 1:] - dance[:, :-1]).view(B, T - 1, -1, 2).norm(dim=-1)
+        travel = sum(travel_l1(pred, dance, mask, k) for k in cfg.travel_lags if k < T) / max(1, len(cfg.travel_lags))
+        # spectrum eps: half the kinetic term's "stopped" speed, so a still joint's spectrum is not all noise
+        return {"kinetic": kinetic_log_l1(speed, true_speed, vel_mask, cfg.kinetic_eps), "travel": travel,
+                "spread": spread_l1(pred, dance, mask),
+                "spectrum": spectrum_log_l1(pred, dance, mask, cfg.kinetic_eps / 2)}
+
+    def _weighted(self, terms: dict) -> torch.Tensor:
+        cfg = self.cfg
+        return (cfg.lambda_kinetic * terms["kinetic"] + cfg.lambda_travel * terms["travel"]
+                + cfg.lambda_spread * terms["spread"] + cfg.lambda_spectrum * terms["spectrum"])
+
     def forward(self, music, dance, mask, reference, style_ids=None, contrastive: bool = True) -> dict:
         """Training losses (Eq. 6). music (B,T,36), dance (B,T,42) target, mask (B,T,21),
         reference (B,T_r,42) clips of the same style as each target, style_ids (B,)."""
@@ -513,23 +535,17 @@ class DanceModel(nn.Module):
         true_speed = (dance[:, 1:] - dance[:, :-1]).view(B, T - 1, -1, 2).norm(dim=-1)
         speed_l1 = ((speed - true_speed).abs() * vel_mask).sum() / vel_mask.sum().clamp_min(1.0) * cfg.fps / 10
         total = total + cfg.lambda_speed * speed_l1
-        kinetic = kinetic_log_l1(speed, true_speed, vel_mask, cfg.kinetic_eps)
-        total = total + cfg.lambda_kinetic * kinetic
-        travel = sum(travel_l1(pred, dance, mask, k) for k in cfg.travel_lags if k < T) / max(1, len(cfg.travel_lags))
-        total = total + cfg.lambda_travel * travel
-        spread = spread_l1(pred, dance, mask)
-        total = total + cfg.lambda_spread * spread
+        free = self._free_terms(pred, dance, mask)
+        total = total + self._weighted(free)
         accel = accel_l1(pred, dance, mask) * cfg.fps ** 2 / 100
         total = total + cfg.lambda_accel * accel
-        # eps: half the kinetic term's "stopped" speed, so a still joint's spectrum is not all noise
-        spectrum = spectrum_log_l1(pred, dance, mask, cfg.kinetic_eps / 2)
-        total = total + cfg.lambda_spectrum * spectrum
         if "kl_noise" in extra:
             total = total + cfg.lambda_kl_noise * extra["kl_noise"]
-        out = {**extra, "rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel, "speed": speed_l1,
-               "kinetic": kinetic, "travel": travel, "spread": spread, "accel": accel,
-               "spectrum": spectrum,
-               "pred": pred, "c_s": c_s, "attn": attn}
+        if "pred_prior" in extra and cfg.lambda_prior > 0:
+            extra["prior"] = self._weighted(self._free_terms(extra["pred_prior"], dance, mask))
+            total = total + cfg.lambda_prior * extra["prior"]
+        out = {**extra, **free, "rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel,
+               "speed": speed_l1, "accel": accel, "pred": pred, "c_s": c_s, "attn": attn}
         if style_ids is not None:
             style = contrastive_loss(c_s, style_ids, cfg.margin)
             out["style"] = style

@@ -102,6 +102,31 @@ def test_init_from_a_generator_file_starts_as_that_model_with_a_noise_input_and_
         load_init(DanceModel(GeneratorConfig(**{**SMALL, "lstm_hidden": 16})), path)
 
 
+def two_dances_of_one_music(T: int = 40, B: int = 8):
+    """One music, two dances: the wrists and elbows rise or fall on the same beat (half the
+    batch each way) over a spread-out still body. Returns music, dance, mask, style ids, wave."""
+    from generator.contract.skeleton import J
+    torch.manual_seed(0)
+    music = torch.randn(1, T, 36).expand(B, -1, -1)
+    wave = 0.3 * torch.sin(2 * torch.pi * torch.arange(T) / 20)
+    dance = torch.zeros(B, T, 21, 2)
+    dance[..., 0] = torch.linspace(-0.2, 0.2, 21)
+    sign = torch.tensor([1.0, -1.0]).repeat(B // 2)
+    for j in ("l_wrist", "r_wrist", "l_elbow", "r_elbow"):
+        dance[:, :, J[j], 1] += sign[:, None] * wave
+    return music, dance.flatten(2), torch.ones(B, T, 21), torch.zeros(B, dtype=torch.long), wave
+
+
+def fit(model, music, dance, mask, styles, steps: int):
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(steps):
+        loss = model(music, dance, mask, dance, styles)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return model
+
+
 def test_a_noise_posterior_learns_the_two_dances_of_one_music():
     """One music, two dances (the wrists rise or fall on the same beat): an L1 model without a
     noise encoder learns their mean, whatever its noise: still wrists. With one (a conditional
@@ -109,29 +134,15 @@ def test_a_noise_posterior_learns_the_two_dances_of_one_music():
     draw keep to one of the two dances span by span, and two draws differ."""
     from generator.model import DanceModel
     from generator.contract.skeleton import J
-    T, B = 40, 8
-    torch.manual_seed(0)
-    music = torch.randn(1, T, 36).expand(B, -1, -1)
-    wave = 0.3 * torch.sin(2 * torch.pi * torch.arange(T) / 20)
-    dance = torch.zeros(B, T, 21, 2)
-    dance[..., 0] = torch.linspace(-0.2, 0.2, 21)          # a spread-out still body
-    sign = torch.tensor([1.0, -1.0]).repeat(B // 2)
-    for j in ("l_wrist", "r_wrist", "l_elbow", "r_elbow"):
-        dance[:, :, J[j], 1] += sign[:, None] * wave
-    dance = dance.flatten(2)
-    mask, styles = torch.ones(B, T, 21), torch.zeros(B, dtype=torch.long)
+    T = 40
+    music, dance, mask, styles, wave = two_dances_of_one_music(T)
     losses = dict(lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=0.0)
 
     def wrists(posterior: bool) -> torch.Tensor:
         torch.manual_seed(0)
-        model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_posterior=posterior,
-                                           noise_spans=8, lambda_kl_noise=1e-4, **losses))
-        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-        for _ in range(300):
-            loss = model(music, dance, mask, dance, styles)["loss"]
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+        model = fit(DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_posterior=posterior,
+                                               noise_spans=8, lambda_kl_noise=1e-4, **losses)),
+                    music, dance, mask, styles, 300)
         model.eval()
         with torch.no_grad():
             c_s, _ = model.style_producer(dance[:1])
@@ -146,3 +157,33 @@ def test_a_noise_posterior_learns_the_two_dances_of_one_music():
     assert float(off(plain).min()) > 0.9 * still                   # every draw: the mean, still wrists
     assert float(off(cvae).mean()) < 0.6 * still and float(off(cvae).max()) < 0.75 * still, off(cvae)  # they dance
     assert float((cvae[0] - cvae[1:]).abs().mean(1).min()) > 0.5 * still   # and no two alike
+
+
+def test_the_prior_term_makes_a_prior_draw_move_like_the_posterior_draw():
+    """With a weak KL the noise encoder drifts from N(0, I): the dance of a prior draw (what
+    generation uses) then misses the whole-body terms (speed, spread) that the posterior's dance,
+    the only one compared with the target, meets. --lambda-prior puts those terms on the prior
+    draw too, and its dance then meets them as well as the posterior's."""
+    import dataclasses
+    from generator.model import DanceModel
+    T = 40
+    music, dance, mask, styles, _ = two_dances_of_one_music(T)
+
+    def terms(lambda_prior: float) -> tuple[float, float]:
+        torch.manual_seed(0)
+        cfg = GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_posterior=True, noise_spans=8,
+                              lambda_kl_noise=1e-6, lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=1.0,
+                              lambda_spread=1.0, lambda_prior=lambda_prior)
+        model = fit(DanceModel(cfg), music, dance, mask, styles, 150)
+        model.cfg = dataclasses.replace(cfg, lambda_prior=1.0)      # report the prior term either way
+        torch.manual_seed(1)
+        with torch.no_grad():
+            out = [model(music, dance, mask, dance, styles) for _ in range(4)]
+        prior = sum(float(o["prior"]) for o in out) / 4
+        posterior = sum(float(model._weighted(o)) for o in out) / 4
+        return prior, posterior
+
+    (prior_off, posterior_off), (prior_on, posterior_on) = terms(0.0), terms(1.0)
+    assert prior_off > 1.8 * posterior_off, (prior_off, posterior_off)     # the prior draw dances less
+    assert prior_on < 1.2 * posterior_on, (prior_on, posterior_on)         # trained: as well as the posterior's
+    assert prior_on < 0.6 * prior_off

@@ -25,7 +25,7 @@ from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discrim
 from train.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "kl_noise", "style", "adv", "disc", "style_cls", "critic")
+LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "kl_noise", "prior", "style", "adv", "disc", "style_cls", "critic")
 CRITIC_WARMUP = 200
 WEIGHTS_NAME = "generator.safetensors"
 LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]

@@ -82,7 +82,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "style_gain": Float(0.0, 1e3), "styles": List(Str(), 0, 1024),
         "kinematic": Bool(), "lambda_adv": LAMBDA, "lambda_style_cls": LAMBDA, "lambda_spread": LAMBDA, "lambda_accel": LAMBDA, "lambda_root": LAMBDA, "lambda_spectrum": LAMBDA, "lambda_travel": LAMBDA, "travel_lags": List(Int(1, 3600), 0, 8),
         "z_noise": Int(0, 1024), "best_of": Int(1, 64),
-        "noise_posterior": Bool(), "lambda_kl_noise": LAMBDA, "noise_spans": Int(1, 64),
+        "noise_posterior": Bool(), "lambda_kl_noise": LAMBDA, "noise_spans": Int(1, 64), "lambda_prior": LAMBDA,
     },
     # renderer.render.RendererConfig (kind "renderer")
     "renderer": {"size": Int(16, 2048), "label_mode": Str(("rgb", "limbs", "fields")),

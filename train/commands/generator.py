@@ -71,6 +71,9 @@ def add_arguments(p) -> None:
                         "that each noise draw stands for one dance of the music; needs --z-noise")
     p.add_argument("--noise-spans", type=int, default=None,
                    help="draw the noise afresh for each of this many spans of a clip (default 1: one a clip)")
+    p.add_argument("--lambda-prior", type=float, default=None,
+                   help="weight of the whole-body speed, travel, spread and spectrum terms on the dance of a prior "
+                        "draw too (default 0)")
     p.add_argument("--lambda-kl-noise", type=float, default=None,
                    help=f"weight of that encoder's KL to N(0, I) (default {m.lambda_kl_noise})")
     p.add_argument("--save-every", type=int, default=t.save_every, help=f"checkpoint every N steps (default {t.save_every})")
@@ -112,7 +115,7 @@ def run(args) -> int:
         raise InputError(None, "--noise-spans must be at least 1")
     if args.noise_posterior and max(args.z_noise, base.z_noise) < 1:
         raise InputError(None, "--noise-posterior needs a noise input (--z-noise N)")
-    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans")
+    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior")
              if getattr(args, name) is not None}
     if args.travel_lags is not None:
         given["travel_lags"] = tuple(args.travel_lags)
