@@ -15,10 +15,10 @@ import torch
 
 from generator.contract.constants import FPS
 from generator.contract.errors import InputError
-from generator.model import DanceModel, GeneratorConfig, bone_directions, bone_lengths, forward_kinematics
+from generator.model import KINEMATIC_TREE, DanceModel, GeneratorConfig, bone_directions, bone_lengths, forward_kinematics
 from generator.music import FeatureStats, Music, music_features
 from generator.contract.poses import PoseSequence
-from generator.contract.skeleton import J, MIRROR, N_JOINTS
+from generator.contract.skeleton import J, MIRROR, N_JOINTS, TORSO_TO_HEIGHT
 from generator.style import style_embedding
 from generator.contract.config_check import build_checked
 from generator.contract.weights import load_into, load_weights, save_weights
@@ -35,6 +35,7 @@ DEFAULT_LAYOUT = {"centre": [0.5, 0.55], "height": 0.7}
 # 12). An offset faded over 12 frames made popping's seams faster than its own moves; over 24
 # they are not (docs/generator.md, round 7).
 SEAM_OVERLAP = 12
+TORSO_BONE = KINEMATIC_TREE.index((J["mid_hip"], J["neck"]))
 
 
 def mirror_normalized(poses: np.ndarray) -> np.ndarray:
@@ -184,6 +185,10 @@ class DanceGenerator:
         z = self._init_latent(init_pose, size, gen, mirror)
         # A kinematic model keeps the first clip's bones for the whole song.
         lengths = bone_lengths(self.model.pose_vae.decode(z)) if self.cfg.kinematic else None
+        if lengths is not None and init_pose is None:
+            # A drawn pose picks the dancer's proportions, not its size: the body is scaled to
+            # height 1 as normalize measures it (the VAE's draws shrink and grow by up to 20 %).
+            lengths = lengths * (1.0 / TORSO_TO_HEIGHT) / lengths[..., TORSO_BONE:TORSO_BONE + 1]
         start, seams, prev_stop = 0, [], 0
         while True:
             stop = min(T, start + W)

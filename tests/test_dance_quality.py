@@ -35,6 +35,33 @@ def songs():
     return [music_features(make_song(seed, SECONDS, tempo=tempo).music()) for seed, tempo in ((901, 96.0), (902, 132.0))]
 
 
+def judge_songs(n: int) -> list[np.ndarray]:
+    return [music_features(make_song(910 + k, SECONDS, tempo=100.0 + 8 * k).music()) for k in range(n)]
+
+
+def rule_clips(features: list[np.ndarray]) -> list:
+    """Two rule dances a style of each song, listed as the corpus lists them."""
+    from train.datasets import DanceClip
+    return [DanceClip(f, choreograph(f, style, seed=s), style, f"song{k}")
+            for k, f in enumerate(features) for style in STYLES for s in range(2)]
+
+
+def judged(model, kp) -> str:
+    """The style most of a dance's 4 s windows get."""
+    from train.motion_report import motion_statistics
+    votes = list(model.predict(motion_statistics(kp)))
+    return max(STYLES, key=votes.count)
+
+
+@pytest.fixture(scope="module")
+def judge():
+    """The real-song report's judge (logistic regression on motion statistics of 4 s windows),
+    trained on rule dances of three other procedural songs: kp -> style."""
+    from train.motion_report import motion_classifier
+    model = motion_classifier(rule_clips(judge_songs(3)))
+    return lambda kp: judged(model, kp)
+
+
 def _normed(kp):
     from train.metrics import normalized_keypoints
     return normalized_keypoints(kp)
@@ -78,14 +105,21 @@ def _apart(a: np.ndarray, b: np.ndarray) -> float:
     return min(float(np.abs(x - y).mean()), float(np.abs(x - y_mirrored).mean()))
 
 
-def check_style_matters(by_style: dict[str, np.ndarray], seed_pair: tuple[np.ndarray, np.ndarray]) -> None:
-    """Same music, another style differs more than two seeds of one style (up to the side
-    that leads)."""
-    d = _apart
-    names = list(by_style)
-    across = min(d(by_style[a], by_style[b]) for i, a in enumerate(names) for b in names[i + 1:])
-    within = d(*seed_pair)
-    assert across > within, f"style ignored: other style {across:.3f} vs other seed {within:.3f} body heights"
+def check_style_matters(judge, dances: dict[tuple[str, int], np.ndarray]) -> None:
+    """Same music: another style is another style to an independent judge (trained on rule
+    dances of other songs), and two seeds of one style are the same style to it. Raw pose
+    distance cannot say this: two rule dancers of one style differ by more than two styles do."""
+    wrong = {f"{style} seed {seed}": got for (style, seed), kp in dances.items() if (got := judge(kp)) != style}
+    assert not wrong, f"style ignored: the judge named {wrong}"
+
+
+def check_seeds_differ(a: np.ndarray, b: np.ndarray, rule_pair: tuple[np.ndarray, np.ndarray]) -> None:
+    """Same music and style, two seeds that lead with the same side: two dances, at least 0.35x
+    as far apart as two rule dancers of the song (up to the side that leads). A floor under
+    today's shipped file (0.47x in anime), not issue 15's goal: it catches seeds that dance
+    one dance."""
+    within, rule = _apart(a, b), _apart(*rule_pair)
+    assert within >= 0.35 * rule, f"seeds ignored: seeds 0 / 2 {within:.3f} apart, two rule dancers {rule:.3f} body heights"
 
 
 def check_music_matters(a: np.ndarray, b: np.ndarray) -> None:
@@ -109,12 +143,14 @@ def test_whole_body_moves_rigidly_on_the_beat(gen, songs, style):
     check_on_beat(feats, kp, other)
 
 
-def test_style_and_music_change_the_dance(gen, songs):
+def test_style_seed_and_music_change_the_dance(gen, songs, judge):
     feats, other = songs
-    by_style = {s: gen.generate(feats, style=s, seed=0).keypoints for s in STYLES}
-    check_style_matters(by_style, (by_style["popping"], gen.generate(feats, style="popping", seed=1).keypoints))
+    dances = {(s, seed): gen.generate(feats, style=s, seed=seed).keypoints for s in STYLES for seed in (0, 2)}
+    check_style_matters(judge, dances)
     for s in STYLES:
-        check_music_matters(by_style[s], gen.generate(other, style=s, seed=0).keypoints)
+        rule = (choreograph(feats, s, seed=0).keypoints, choreograph(feats, s, seed=1).keypoints)
+        check_seeds_differ(dances[s, 0], dances[s, 2], rule)
+        check_music_matters(dances[s, 0], gen.generate(other, style=s, seed=0).keypoints)
 
 
 # --- planted faults: each check catches its fault --------------------------------------
@@ -144,38 +180,36 @@ def test_stretching_limbs_and_off_beat_are_caught(songs):
         check_on_beat(other, kp, feats)           # ... and is off another song's beat
 
 
-def test_ignored_style_and_ignored_music_are_caught(gen, songs, monkeypatch):
+def test_ignored_style_seed_and_music_are_caught(gen, songs, judge, monkeypatch):
     feats, other = songs
     # A zeroed style input: every style name gives the dance of the zero embedding.
     zero = np.zeros_like(gen.style_embedding("popping"))
     monkeypatch.setattr(gen, "_resolve", lambda style: (zero, "zeroed"))
-    same = {s: gen.generate(feats, style=s, seed=0).keypoints for s in STYLES}
+    same = {(s, 0): gen.generate(feats, style=s, seed=0).keypoints for s in STYLES}
     with pytest.raises(AssertionError, match="style ignored"):
-        check_style_matters(same, (same["popping"], gen.generate(feats, style="popping", seed=1).keypoints))
+        check_style_matters(judge, same)
+    # Ignored seed: seeds 0 and 2 dance one dance.
+    rule = (choreograph(feats, "locking", seed=0).keypoints, choreograph(feats, "locking", seed=1).keypoints)
+    with pytest.raises(AssertionError, match="seeds ignored"):
+        check_seeds_differ(same["popping", 0], same["popping", 0], rule)
     # Ignored music: the same dance whatever the song.
     with pytest.raises(AssertionError, match="music ignored"):
-        check_music_matters(same["popping"], same["popping"])
+        check_music_matters(same["popping", 0], same["popping", 0])
 
 
 def test_the_style_judge_learns_every_style_from_a_set_listed_song_by_song():
     """The real-song report's independent judge: trained on rule dances listed as the corpus
     lists them (per song: popping x2, locking x2, anime x2), it must see and name every style
     on a song it never saw. Planted fault: the plain stride the first version used saw no anime."""
-    from train.datasets import DanceClip
-    from train.motion_report import balanced_sample, motion_classifier, motion_statistics
-    songs = [music_features(make_song(910 + k, 12.0, tempo=100.0 + 8 * k).music()) for k in range(4)]
-    clips = [DanceClip(f, choreograph(f, style, seed=s), style, f"song{k}")
-             for k, f in enumerate(songs[:3]) for style in ("popping", "locking", "anime") for s in range(2)]
+    from train.motion_report import balanced_sample, motion_classifier
+    songs = judge_songs(4)
+    clips = rule_clips(songs[:3])
     held_out = songs[3]
-
-    def judged(model, style):
-        votes = list(model.predict(motion_statistics(choreograph(held_out, style, seed=5).keypoints)))
-        return max(set(votes), key=votes.count)
-
     picked = balanced_sample(clips, 6)
     assert sorted(c.style for c in picked) == ["anime"] * 2 + ["locking"] * 2 + ["popping"] * 2
     model = motion_classifier(picked)
-    assert [judged(model, s) for s in ("popping", "locking", "anime")] == ["popping", "locking", "anime"]
+    assert [judged(model, choreograph(held_out, s, seed=5).keypoints) for s in STYLES] == list(STYLES)
     strided = clips[:: len(clips) // 6]          # the old sampling: every third clip
     assert "anime" not in {c.style for c in strided}
-    assert "anime" not in [judged(motion_classifier(strided), s) for s in ("popping", "locking", "anime")]
+    assert "anime" not in [judged(motion_classifier(strided), choreograph(held_out, s, seed=5).keypoints)
+                           for s in STYLES]

@@ -177,6 +177,20 @@ def test_an_odd_seed_dances_the_mirror_image_from_the_given_pose():
     np.testing.assert_allclose(mirror_normalized(mirror_normalized(right)), right)
 
 
+def test_every_seed_dances_a_body_of_one_height():
+    """A drawn initial pose picks the dancer's proportions, not its size: with the shipped
+    file's pose VAE, drawn poses' torsos range over +-20 %, so without the rescale one seed
+    danced a body 0.8x and another 1.15x the height of the dances it learned from."""
+    from generator.contract.skeleton import J, TORSO_TO_HEIGHT
+    gen = DanceGenerator.from_pretrained()
+    feats = gen.stats.apply(np.random.default_rng(7).normal(0, 1, (150, 36)).astype(np.float32))
+    c_s = gen.style_embedding("popping")
+    torsos = [np.linalg.norm(d[:, J["neck"]] - d[:, J["mid_hip"]], axis=-1)
+              for d in (gen.generate_normalized(feats, c_s, seed=seed)[0] for seed in range(6))]
+    np.testing.assert_allclose([t.max() for t in torsos], 1 / TORSO_TO_HEIGHT, rtol=0.01)   # rigid, height 1
+    np.testing.assert_allclose([t.min() for t in torsos], 1 / TORSO_TO_HEIGHT, rtol=0.01)
+
+
 def test_bad_style_lists_known_ones(generator):
     gen, _, _ = generator
     feats = np.zeros((30, 36), np.float32)
