@@ -103,6 +103,11 @@ class GeneratorConfig:
     noise_spans: int = 1          # the noise is drawn afresh for each of this many spans of a clip and
                                   # eased from one to the next (1: one draw a clip), so it can say which
                                   # move comes when, not only an offset that holds for the whole clip
+    moves: int = 0                # a move vocabulary of this many codes (our addition; 0: off): in training each
+                                  # span's noise is the embedding of the target's move there (its nearest
+                                  # k-means centroid of span motion), and a prior learns p(move | music, style,
+                                  # previous move); generation draws the moves from it with the seed
+    lambda_moves: float = 1.0     # weight of that prior's cross-entropy
     styles: list = field(default_factory=list)
 
     @classmethod
@@ -264,6 +269,68 @@ class NoisePosterior(nn.Module):
             h = h.transpose(1, 2)                                   # (B, spans, 2 z_noise)
         mean, logvar = h.chunk(2, dim=-1)
         return mean, logvar.clamp(-8.0, 4.0)
+
+
+class MoveVocabulary(nn.Module):
+    """A discrete choice of move for each span of a clip (``noise_spans`` of them).
+
+    A move is the nearest of ``moves`` centroids (``codebook``, k-means of training spans, set by
+    ``train.generator_training``) to a span's motion: its joints about the span's first mid hip
+    at a few frames. Its embedding is the decoder's noise input for that span, so the decoder
+    learns to dance the move it is given. The prior, a GRU over spans, learns p(move | the
+    span's music, the style, the previous move); generation draws the moves from it with
+    uniform numbers, one a span, so a seed chooses which moves are danced, where the music
+    leaves the choice open."""
+
+    SAMPLES = 5   # frames of a span its motion is read at
+
+    def __init__(self, cfg: GeneratorConfig, width: int = 64):
+        super().__init__()
+        self.spans, self.n = cfg.noise_spans, cfg.moves
+        self.embed = nn.Embedding(cfg.moves + 1, cfg.z_noise)   # the last row: "no previous move"
+        self.context = nn.Linear(2 * cfg.d_model, width)
+        self.gru = nn.GRU(width + cfg.z_noise, width, batch_first=True)
+        self.head = nn.Linear(width, cfg.moves)
+        self.register_buffer("codebook", torch.zeros(cfg.moves, self.SAMPLES * POSE_DIM))
+
+    def span_motion(self, dance: torch.Tensor) -> torch.Tensor:
+        """(B, T, 42) -> (B, spans, SAMPLES * 42): each span's joints about its first mid hip."""
+        B, T, _ = dance.shape
+        edges = torch.linspace(0, T, self.spans + 1).long()
+        parts = []
+        for a, b in zip(edges[:-1].tolist(), edges[1:].tolist()):
+            idx = torch.linspace(a, max(a, b - 1), self.SAMPLES).round().long()
+            span = dance[:, idx].view(B, self.SAMPLES, N_JOINTS, 2)
+            parts.append((span - span[:, :1, J["mid_hip"]][:, :, None]).flatten(1))
+        return torch.stack(parts, 1)
+
+    def codes(self, dance: torch.Tensor) -> torch.Tensor:
+        """(B, T, 42) -> (B, spans) the index of each span's nearest move."""
+        motion = self.span_motion(dance)
+        return torch.cdist(motion, self.codebook[None].expand(len(motion), -1, -1)).argmin(-1)
+
+    def _context(self, z_m: torch.Tensor, c_s: torch.Tensor) -> torch.Tensor:
+        music = F.adaptive_avg_pool1d(z_m.transpose(1, 2), self.spans).transpose(1, 2)
+        return self.context(torch.cat([music, c_s[:, None].expand(-1, self.spans, -1)], -1))
+
+    def logits(self, z_m: torch.Tensor, c_s: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
+        """Teacher-forced prior: (B, spans, moves) logits of each span's move given the ones before."""
+        prev = torch.cat([codes.new_full((len(codes), 1), self.n), codes[:, :-1]], 1)
+        h, _ = self.gru(torch.cat([self._context(z_m, c_s), self.embed(prev)], -1))
+        return self.head(h)
+
+    def sample(self, z_m: torch.Tensor, c_s: torch.Tensor, uniform: torch.Tensor) -> torch.Tensor:
+        """(B, spans) uniform numbers in [0, 1) -> (B, spans) moves drawn from the prior in order."""
+        ctx, h = self._context(z_m, c_s), None
+        prev = torch.full((len(ctx),), self.n, dtype=torch.long, device=ctx.device)
+        codes = []
+        for s in range(self.spans):
+            out, h = self.gru(torch.cat([ctx[:, s:s + 1], self.embed(prev)[:, None]], -1), h)
+            cdf = self.head(out[:, 0]).softmax(-1).cumsum(-1)
+            prev = torch.searchsorted(cdf, uniform[:, s:s + 1].clamp(max=1 - 1e-6) * cdf[:, -1:]).flatten()
+            prev = prev.clamp(max=self.n - 1)
+            codes.append(prev)
+        return torch.stack(codes, 1)
 
 
 def gaussian_kl(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -446,6 +513,18 @@ class DanceModel(nn.Module):
         self.decoder = DanceDecoder(cfg)
         # last, so a file or checkpoint without it keeps its parameter order
         self.noise_posterior = NoisePosterior(cfg) if cfg.noise_posterior and cfg.z_noise else None
+        self.moves = None
+        if cfg.moves:
+            if not cfg.z_noise or cfg.noise_spans < 2 or cfg.noise_posterior:
+                raise ValueError("a move vocabulary needs z_noise > 0, noise_spans > 1 and no noise_posterior")
+            self.moves = MoveVocabulary(cfg)
+
+    def draw_noise(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """What a generated clip's noise input is drawn from: uniforms (B, spans) that pick the
+        moves of a move vocabulary, else N(0, I) of ``noise_shape``."""
+        if self.moves is not None:
+            return torch.rand((batch, self.cfg.noise_spans), generator=generator)
+        return torch.randn(self.noise_shape(batch), generator=generator)
 
     def noise_shape(self, batch: int) -> tuple[int, ...]:
         spans = self.cfg.noise_spans
@@ -457,8 +536,13 @@ class DanceModel(nn.Module):
         predicts motion about the decoded initial pose, so a clip starts where it is told.
         ``lengths`` (B, 20): the bones of a kinematic model (default: the initial pose's), so
         that every clip of a long song keeps one body. ``noise`` (B, z_noise): which of the
-        dances the model knows for this music (default zeros)."""
-        return self.decode(self.music_encoder(music), c_s, z_init, lengths, noise)
+        dances the model knows for this music (default zeros); with a move vocabulary, (B, spans)
+        uniforms that draw its moves (default 0.5: near each span's median move)."""
+        z_m = self.music_encoder(music)
+        if self.moves is not None:
+            uniform = noise if noise is not None else z_m.new_full((len(z_m), self.cfg.noise_spans), 0.5)
+            noise = self.moves.embed(self.moves.sample(z_m, c_s, uniform))
+        return self.decode(z_m, c_s, z_init, lengths, noise)
 
     def decode(self, z_m, c_s, z_init, lengths=None, noise=None) -> torch.Tensor:
         if self.cfg.z_noise and noise is None:
@@ -508,7 +592,17 @@ class DanceModel(nn.Module):
         z_init = z[:B]
         z_m = self.music_encoder(music)
         extra = {}
-        if self.noise_posterior is not None:
+        if self.moves is not None:
+            # The decoder dances the target's own moves; the prior learns to choose them, and
+            # "pred_prior" (moves drawn from it, what generation does) is left for the critics.
+            codes = self.moves.codes(dance)
+            pred = self.decode(z_m, c_s, z_init, noise=self.moves.embed(codes))
+            logits = self.moves.logits(z_m, c_s, codes)
+            extra["moves"] = F.cross_entropy(logits.flatten(0, 1), codes.flatten())
+            with torch.no_grad():
+                drawn = self.moves.sample(z_m, c_s, torch.rand(codes.shape, device=dance.device))
+            extra["pred_prior"] = self.decode(z_m, c_s, z_init, noise=self.moves.embed(drawn))
+        elif self.noise_posterior is not None:
             # Conditional VAE: the losses that compare with the target see a draw from q(noise | dance),
             # and "pred_prior" (a draw from N(0, I), what generation uses) is left for the critics.
             mean, logvar = self.noise_posterior(dance, music)
@@ -541,6 +635,8 @@ class DanceModel(nn.Module):
         total = total + cfg.lambda_accel * accel
         if "kl_noise" in extra:
             total = total + cfg.lambda_kl_noise * extra["kl_noise"]
+        if "moves" in extra:
+            total = total + cfg.lambda_moves * extra["moves"]
         if "pred_prior" in extra and cfg.lambda_prior > 0:
             extra["prior"] = self._weighted(self._free_terms(extra["pred_prior"], dance, mask))
             total = total + cfg.lambda_prior * extra["prior"]

@@ -195,7 +195,7 @@ class DanceGenerator:
             if start > 0:
                 z = self.model.pose_vae.encode(torch.from_numpy(out[start:start + 1]))[0]
             music = torch.from_numpy(features[start:stop])[None]
-            noise = torch.randn(self.model.noise_shape(1), generator=noise_gen) if self.cfg.z_noise else None
+            noise = self.model.draw_noise(1, noise_gen) if self.cfg.z_noise else None
             clip = self.model.generate_clip(music, style, z, lengths, noise)[0].numpy()
             if start > 0:
                 n = min(2 * self.overlap, len(clip))   # the offset fades slowly (no catch-up) and blurs no stop

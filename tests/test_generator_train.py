@@ -187,3 +187,38 @@ def test_the_prior_term_makes_a_prior_draw_move_like_the_posterior_draw():
     assert prior_off > 1.8 * posterior_off, (prior_off, posterior_off)     # the prior draw dances less
     assert prior_on < 1.2 * posterior_on, (prior_on, posterior_on)         # trained: as well as the posterior's
     assert prior_on < 0.6 * prior_off
+
+
+def test_a_move_vocabulary_learns_the_two_dances_of_one_music_and_a_draw_picks_one():
+    """One music, two dances: with a move vocabulary (k-means codes of span motion, a code for
+    each eighth of the clip, a prior over them), each draw of the prior dances one of the two
+    dances span by span, coherently (not a mix), and two draws dance both of them; the prior's
+    cross-entropy falls. A model whose decoder ignores the code would dance the mean."""
+    from generator.model import DanceModel
+    from generator.contract.skeleton import J
+    from train.generator_training import fit_moves
+    T = 40
+    music, dance, mask, styles, wave = two_dances_of_one_music(T)
+    torch.manual_seed(0)
+    model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_spans=8, moves=4,
+                                       lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=0.0))
+    fit_moves(model, dance, seed=0)
+    codes = model.moves.codes(dance)
+    assert not torch.equal(codes[0], codes[1]) and torch.equal(codes[0], codes[2])   # the two dances' moves
+    with torch.no_grad():
+        first = float(model(music, dance, mask, dance, styles)["moves"])
+    fit(model, music, dance, mask, styles, 300)
+    model.eval()
+    with torch.no_grad():
+        last = float(model(music, dance, mask, dance, styles)["moves"])
+        c_s, _ = model.style_producer(dance[:1])
+        z_init = model.pose_vae.encode(dance[:1, 0])[0]
+        g = torch.Generator().manual_seed(0)
+        draws = torch.stack([model.generate_clip(music[:1], c_s, z_init, noise=model.draw_noise(1, g))[0]
+                             for _ in range(8)])
+    w = draws.view(8, T, 21, 2)[:, :, J["l_wrist"], 1]
+    still = wave.abs().mean()
+    up, down = (w - wave).abs().mean(1), (w + wave).abs().mean(1)
+    assert last < 0.5 * first, (first, last)
+    assert float(torch.minimum(up, down).max()) < 0.5 * still, (up, down)    # every draw: one whole dance
+    assert (up < down).any() and (down < up).any(), (up, down)               # and the draws dance both

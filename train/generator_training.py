@@ -25,7 +25,7 @@ from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discrim
 from train.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "kl_noise", "prior", "style", "adv", "disc", "style_cls", "critic")
+LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "kl_noise", "prior", "moves", "style", "adv", "disc", "style_cls", "critic")
 CRITIC_WARMUP = 200
 WEIGHTS_NAME = "generator.safetensors"
 LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]
@@ -177,6 +177,25 @@ def widen_noise_input(run_dir: str | Path, model: DanceModel) -> bool:
     return rewrite_checkpoint(run_dir, edit)
 
 
+MOVE_FIT_WINDOWS = 4000   # windows whose spans the move vocabulary is clustered from
+
+
+def fit_moves(model: DanceModel, dance: torch.Tensor, seed: int = 0) -> None:
+    """Set the move vocabulary's centroids: k-means of the span motion of training windows
+    ``dance`` (N, T, 42)."""
+    from sklearn.cluster import KMeans
+    motion = model.moves.span_motion(dance).flatten(0, 1).numpy()
+    km = KMeans(n_clusters=model.cfg.moves, n_init=3, random_state=seed).fit(motion)
+    model.moves.codebook.copy_(torch.from_numpy(km.cluster_centers_.astype(np.float32)))
+
+
+def move_windows(windows: ClipWindows, seed: int = 0) -> torch.Tensor:
+    """(N, T, 42) training windows for fit_moves (at most MOVE_FIT_WINDOWS), as the augmentation
+    serves them (mirrored ones included)."""
+    pick = torch.randperm(len(windows), generator=torch.Generator().manual_seed(seed))[:MOVE_FIT_WINDOWS]
+    return torch.stack([windows[int(i)]["poses"].flatten(1) for i in pick])
+
+
 def init_config(path: str | Path) -> GeneratorConfig:
     """The config of a generator file that a run starts from (``--init``)."""
     from generator.contract.weights import load_weights
@@ -194,7 +213,7 @@ def load_init(model: DanceModel, path: str | Path, new_noise_std: float = 0.0) -
     theirs = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
     own = model.state_dict()
     unexpected = sorted(set(theirs) - set(own))
-    missing = sorted(k for k in set(own) - set(theirs) if not k.startswith("noise_posterior."))
+    missing = sorted(k for k in set(own) - set(theirs) if not k.startswith(("noise_posterior.", "moves.")))
     if unexpected or missing:
         raise InputError(Path(path), f"weights do not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
     for name, t in theirs.items():
@@ -245,7 +264,9 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     if init is not None:
         # Zero noise columns and a prior-like encoder are a saddle (neither gets a gradient):
         # a new conditional VAE starts with small random ones.
-        load_init(model, init, new_noise_std=NEW_NOISE_STD if mcfg.noise_posterior else 0.0)
+        load_init(model, init, new_noise_std=NEW_NOISE_STD if mcfg.noise_posterior or mcfg.moves else 0.0)
+    if model.moves is not None and not resume and not model.moves.codebook.any():
+        fit_moves(model, move_windows(windows, tcfg.seed), tcfg.seed)     # a resumed run gets its codebook from the checkpoint
     net = distributed.wrap_model(model, dist)   # DDP when world > 1: gradients averaged over ranks
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     models, optimizers = {"model": model}, {"opt": opt}

@@ -76,6 +76,11 @@ def add_arguments(p) -> None:
                         "draw too (default 0)")
     p.add_argument("--lambda-kl-noise", type=float, default=None,
                    help=f"weight of that encoder's KL to N(0, I) (default {m.lambda_kl_noise})")
+    p.add_argument("--moves", type=int, default=None,
+                   help="a move vocabulary of this many codes, one drawn for each noise span (needs --z-noise and "
+                        "--noise-spans > 1; default 0: off)")
+    p.add_argument("--lambda-moves", type=float, default=None,
+                   help=f"weight of the move prior's cross-entropy (default {m.lambda_moves})")
     p.add_argument("--save-every", type=int, default=t.save_every, help=f"checkpoint every N steps (default {t.save_every})")
     p.add_argument("--threads", type=int, default=t.threads, help=f"torch CPU threads (default {t.threads})")
     p.add_argument("--seed", type=int, default=t.seed, help=f"random seed (default {t.seed})")
@@ -115,7 +120,12 @@ def run(args) -> int:
         raise InputError(None, "--noise-spans must be at least 1")
     if args.noise_posterior and max(args.z_noise, base.z_noise) < 1:
         raise InputError(None, "--noise-posterior needs a noise input (--z-noise N)")
-    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior")
+    if args.moves is not None and args.moves > 0 and (max(args.z_noise, base.z_noise) < 1 or
+                                                      (args.noise_spans or base.noise_spans) < 2):
+        raise InputError(None, "--moves needs a noise input (--z-noise N) and --noise-spans of 2 or more")
+    if args.moves is not None and args.moves > 0 and (args.noise_posterior or base.noise_posterior):
+        raise InputError(None, "--moves and --noise-posterior are two ways to choose the noise: use one")
+    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior", "moves", "lambda_moves")
              if getattr(args, name) is not None}
     if args.travel_lags is not None:
         given["travel_lags"] = tuple(args.travel_lags)
