@@ -7,7 +7,10 @@ the same fixed frame (so travel shows as the figure moving across tiles), with a
 the first pose, and the beat-by-beat path of the mid hip and ankles drawn under it.
 
     python benchmarks/dance_strip.py [--song ../shared/data/music/supertux_chipdisko.ogg]
-        [--start 20] [--tiles 10] [--step 0.4] [--out docs/img/dance_strip_real.png]
+        [--start 20] [--tiles 10] [--step 0.4] [--seeds 0] [--out docs/img/dance_strip_real.png]
+
+``--seeds 0,2`` draws a row for each seed (even seeds: the same side leads), to see whether
+two seeds dance two dances.
 """
 from __future__ import annotations
 
@@ -63,6 +66,7 @@ def main(argv=None) -> None:
     p.add_argument("--start", type=float, default=20.0)
     p.add_argument("--tiles", type=int, default=10)
     p.add_argument("--step", type=float, default=0.4)
+    p.add_argument("--seeds", default="0", help="comma-separated generator seeds, a row each (default 0)")
     p.add_argument("--out", default=str(REPO / "docs" / "img" / "dance_strip_real.png"))
     args = p.parse_args(argv)
     if not Path(args.song).is_file():
@@ -70,10 +74,13 @@ def main(argv=None) -> None:
         return
     feats = music_features(load_music(args.song))
     gen = DanceGenerator.from_pretrained(args.weights)
+    seeds = [int(s) for s in args.seeds.split(",")]
     rows = []
     for style in gen.styles:
-        kp = gen.generate(feats, style=style, seed=0).keypoints
-        rows.append(strip(kp, 30.0, args.start, args.tiles, args.step, f"generated, {style} ({Path(args.song).stem})"))
+        for seed in seeds:
+            kp = gen.generate(feats, style=style, seed=seed).keypoints
+            label = f"generated, {style} ({Path(args.song).stem})" + (f", seed {seed}" if len(seeds) > 1 else "")
+            rows.append(strip(kp, 30.0, args.start, args.tiles, args.step, label))
         if style in ("popping", "locking", "anime"):
             rule = choreograph(feats, style, seed=0).keypoints
             rows.append(strip(rule, 30.0, args.start, args.tiles, args.step, f"rule choreographer, {style}"))

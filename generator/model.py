@@ -104,10 +104,12 @@ class GeneratorConfig:
                                   # eased from one to the next (1: one draw a clip), so it can say which
                                   # move comes when, not only an offset that holds for the whole clip
     moves: int = 0                # a move vocabulary of this many codes (our addition; 0: off): in training each
-                                  # span's noise is the embedding of the target's move there (its nearest
-                                  # k-means centroid of span motion), and a prior learns p(move | music, style,
+                                  # span's noise input is the target's move there (its nearest k-means centroid
+                                  # of span motion, as a guide), and a prior learns p(move | music, style,
                                   # previous move); generation draws the moves from it with the seed
     lambda_moves: float = 1.0     # weight of that prior's cross-entropy
+    lambda_follow: float = 0.0    # weight of an L1 between the span motion of a prior draw's dance and its drawn
+                                  # moves' centroids: the dance that generation makes must dance the moves it drew
     styles: list = field(default_factory=list)
 
     @classmethod
@@ -276,18 +278,20 @@ class MoveVocabulary(nn.Module):
 
     A move is the nearest of ``moves`` centroids (``codebook``, k-means of training spans, set by
     ``train.generator_training``) to a span's motion: its joints about the span's first mid hip
-    at a few frames. Its embedding is the decoder's noise input for that span, so the decoder
-    learns to dance the move it is given. The prior, a GRU over spans, learns p(move | the
-    span's music, the style, the previous move); generation draws the moves from it with
-    uniform numbers, one a span, so a seed chooses which moves are danced, where the music
-    leaves the choice open."""
+    at a few frames. The decoder's noise input is that centroid as a guide, its joints at each
+    frame of the span (interpolated, through a linear map), so the decoder learns to dance the
+    move it is given (a learned embedding of the move index was ignored, docs/generator.md
+    round 10). The prior, a GRU over spans, learns p(move | the span's music, the style, the
+    previous move); generation draws the moves from it with uniform numbers, one a span, so a
+    seed chooses which moves are danced, where the music leaves the choice open."""
 
     SAMPLES = 5   # frames of a span its motion is read at
 
     def __init__(self, cfg: GeneratorConfig, width: int = 64):
         super().__init__()
         self.spans, self.n = cfg.noise_spans, cfg.moves
-        self.embed = nn.Embedding(cfg.moves + 1, cfg.z_noise)   # the last row: "no previous move"
+        self.embed = nn.Embedding(cfg.moves + 1, cfg.z_noise)   # the prior's previous move; last row: none
+        self.guide_proj = nn.Linear(POSE_DIM, cfg.z_noise)
         self.context = nn.Linear(2 * cfg.d_model, width)
         self.gru = nn.GRU(width + cfg.z_noise, width, batch_first=True)
         self.head = nn.Linear(width, cfg.moves)
@@ -303,6 +307,18 @@ class MoveVocabulary(nn.Module):
             span = dance[:, idx].view(B, self.SAMPLES, N_JOINTS, 2)
             parts.append((span - span[:, :1, J["mid_hip"]][:, :, None]).flatten(1))
         return torch.stack(parts, 1)
+
+    def guide(self, codes: torch.Tensor, T: int) -> torch.Tensor:
+        """(B, spans) moves -> (B, T, z_noise): each frame's joints of its span's centroid (about the
+        span's first mid hip), through the linear map."""
+        B = len(codes)
+        edges = torch.linspace(0, T, self.spans + 1).long().tolist()
+        cent = self.codebook[codes].view(B, self.spans, self.SAMPLES, POSE_DIM)
+        parts = []
+        for s, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+            parts.append(F.interpolate(cent[:, s].transpose(1, 2), size=b - a, mode="linear",
+                                       align_corners=True).transpose(1, 2))
+        return self.guide_proj(torch.cat(parts, 1) * 5)   # body heights scaled to about unit size
 
     def codes(self, dance: torch.Tensor) -> torch.Tensor:
         """(B, T, 42) -> (B, spans) the index of each span's nearest move."""
@@ -358,7 +374,9 @@ class DanceDecoder(nn.Module):
         if self.style_proj is not None:
             c_s = self.style_proj(c_s)
         parts = [z_m + c_s[:, None, :], z_init[:, None, :].expand(-1, T, -1)]
-        if noise is not None and noise.dim() == 3:     # one draw a span, eased linearly from span to span
+        if noise is not None and noise.dim() == 3 and noise.shape[1] == T:   # a noise for every frame
+            parts.append(noise)
+        elif noise is not None and noise.dim() == 3:     # one draw a span, eased linearly from span to span
             parts.append(F.interpolate(noise.transpose(1, 2), size=T, mode="linear").transpose(1, 2))
         elif noise is not None:
             parts.append(noise[:, None, :].expand(-1, T, -1))
@@ -541,7 +559,7 @@ class DanceModel(nn.Module):
         z_m = self.music_encoder(music)
         if self.moves is not None:
             uniform = noise if noise is not None else z_m.new_full((len(z_m), self.cfg.noise_spans), 0.5)
-            noise = self.moves.embed(self.moves.sample(z_m, c_s, uniform))
+            noise = self.moves.guide(self.moves.sample(z_m, c_s, uniform), z_m.shape[1])
         return self.decode(z_m, c_s, z_init, lengths, noise)
 
     def decode(self, z_m, c_s, z_init, lengths=None, noise=None) -> torch.Tensor:
@@ -596,12 +614,13 @@ class DanceModel(nn.Module):
             # The decoder dances the target's own moves; the prior learns to choose them, and
             # "pred_prior" (moves drawn from it, what generation does) is left for the critics.
             codes = self.moves.codes(dance)
-            pred = self.decode(z_m, c_s, z_init, noise=self.moves.embed(codes))
+            pred = self.decode(z_m, c_s, z_init, noise=self.moves.guide(codes, T))
             logits = self.moves.logits(z_m, c_s, codes)
             extra["moves"] = F.cross_entropy(logits.flatten(0, 1), codes.flatten())
             with torch.no_grad():
                 drawn = self.moves.sample(z_m, c_s, torch.rand(codes.shape, device=dance.device))
-            extra["pred_prior"] = self.decode(z_m, c_s, z_init, noise=self.moves.embed(drawn))
+            extra["pred_prior"] = self.decode(z_m, c_s, z_init, noise=self.moves.guide(drawn, T))
+            extra["follow"] = (self.moves.span_motion(extra["pred_prior"]) - self.moves.codebook[drawn]).abs().mean()
         elif self.noise_posterior is not None:
             # Conditional VAE: the losses that compare with the target see a draw from q(noise | dance),
             # and "pred_prior" (a draw from N(0, I), what generation uses) is left for the critics.
@@ -636,7 +655,7 @@ class DanceModel(nn.Module):
         if "kl_noise" in extra:
             total = total + cfg.lambda_kl_noise * extra["kl_noise"]
         if "moves" in extra:
-            total = total + cfg.lambda_moves * extra["moves"]
+            total = total + cfg.lambda_moves * extra["moves"] + cfg.lambda_follow * extra["follow"]
         if "pred_prior" in extra and cfg.lambda_prior > 0:
             extra["prior"] = self._weighted(self._free_terms(extra["pred_prior"], dance, mask))
             total = total + cfg.lambda_prior * extra["prior"]

@@ -222,3 +222,24 @@ def test_a_move_vocabulary_learns_the_two_dances_of_one_music_and_a_draw_picks_o
     assert last < 0.5 * first, (first, last)
     assert float(torch.minimum(up, down).max()) < 0.5 * still, (up, down)    # every draw: one whole dance
     assert (up < down).any() and (down < up).any(), (up, down)               # and the draws dance both
+
+
+def test_a_fresh_decoder_starts_afresh_and_keeps_the_rest_of_the_init_file(tmp_path):
+    """--init W --fresh-decoder: the music encoder, pose VAE and style producer come from W, the
+    Bi-LSTM decoder is a new one (so it can learn a new input, as a trained one would not)."""
+    clips, val = make_toy_clips(2, 4.0), make_toy_clips(1, 4.0, seed=3)
+    tcfg = dict(batch_size=6, save_every=1, eval_every=1, val_batches=1, warmup=1)
+    before = torch.get_num_threads()
+    try:
+        first = train("toy", tmp_path / "a", GeneratorTrainConfig(steps=2, **tcfg), GeneratorConfig(**SMALL),
+                      clips=(clips, val))
+        second = train("toy", tmp_path / "b", GeneratorTrainConfig(steps=1, lr=1e-12, **tcfg),
+                       GeneratorConfig(**SMALL), clips=(clips, val), init=first, fresh_decoder=True)
+    finally:
+        torch.set_num_threads(before)
+    a, b = (DanceGenerator.from_pretrained(p).model.state_dict() for p in (first, second))
+    for name in a:
+        if name.startswith(("music_encoder.", "pose_vae.", "style_producer.")) and "running_" not in name and "num_batches" not in name:
+            torch.testing.assert_close(a[name], b[name], atol=1e-6, rtol=0)
+    moved = [name for name in a if name.startswith("decoder.") and (a[name] - b[name]).abs().max() > 1e-3]
+    assert "decoder.lstm.weight_ih_l0" in moved and "decoder.out.weight" in moved

@@ -15,7 +15,7 @@ import torch.nn.functional as F
 
 from generator.contract import skeleton
 from generator.contract.errors import InputError
-from generator.model import DanceModel, GeneratorConfig
+from generator.model import DanceDecoder, DanceModel, GeneratorConfig
 from generator.sampling import save_generator
 from generator.style import normalized_clip, reference_embedding
 import train.distributed as distributed
@@ -25,7 +25,7 @@ from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discrim
 from train.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "kl_noise", "prior", "moves", "style", "adv", "disc", "style_cls", "critic")
+LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "kl_noise", "prior", "moves", "follow", "style", "adv", "disc", "style_cls", "critic")
 CRITIC_WARMUP = 200
 WEIGHTS_NAME = "generator.safetensors"
 LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]
@@ -47,6 +47,8 @@ class GeneratorTrainConfig:
     contrastive: bool = True
     seed: int = 0
     threads: int = 1
+    critics_judge: str = "prior"   # with a noise encoder or moves: the critics judge the dance of a prior draw
+                                   # ("prior", what generation dances) or of the target's own noise / moves
 
 
 def load_clips(data: str | Path, source: str, cache_dir: str | Path | None = None
@@ -144,6 +146,7 @@ def style_means(model: DanceModel, clips: list[DanceClip], names: list[str]) -> 
 
 
 NEW_NOISE_STD = 0.02   # new noise columns of a conditional VAE started from a file (the shipped LSTM's own: 0.09)
+NEW_MOVE_STD = 0.09    # ... and of a move vocabulary: at 0.02 (lr 3e-4) they stayed at 0.02 and no move was danced
 NOISE_INPUTS = ("decoder.lstm.weight_ih_l0", "decoder.lstm.weight_ih_l0_reverse")
 
 
@@ -230,10 +233,12 @@ def load_init(model: DanceModel, path: str | Path, new_noise_std: float = 0.0) -
 def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | None = None,
           mcfg: GeneratorConfig | None = None, source: str = "synthetic", resume: bool = False,
           export: str | Path | None = None, progress: bool | None = None,
-          clips: tuple[list[DanceClip], list[DanceClip]] | None = None, init: str | Path | None = None) -> Path:
+          clips: tuple[list[DanceClip], list[DanceClip]] | None = None, init: str | Path | None = None,
+          fresh_decoder: bool = False) -> Path:
     """Train; returns RUN_DIR/generator.safetensors. ``export``: also write the fp16 file.
     ``clips``: (train, val) clips to use instead of loading ``data``. ``init``: a generator file
-    to start from (a fresh optimiser; the critics learn alone for CRITIC_WARMUP steps)."""
+    to start from (a fresh optimiser; the critics learn alone for CRITIC_WARMUP steps);
+    ``fresh_decoder``: with ``init``, the Bi-LSTM decoder starts afresh (the rest from the file)."""
     tcfg, mcfg = tcfg or GeneratorTrainConfig(), mcfg or GeneratorConfig()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -264,7 +269,9 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     if init is not None:
         # Zero noise columns and a prior-like encoder are a saddle (neither gets a gradient):
         # a new conditional VAE starts with small random ones.
-        load_init(model, init, new_noise_std=NEW_NOISE_STD if mcfg.noise_posterior or mcfg.moves else 0.0)
+        load_init(model, init, new_noise_std=NEW_MOVE_STD if mcfg.moves else NEW_NOISE_STD if mcfg.noise_posterior else 0.0)
+        if fresh_decoder:   # a trained Bi-LSTM learns a new input slowly (it learnt to ignore the moves)
+            model.decoder = DanceDecoder(mcfg)
     if model.moves is not None and not resume and not model.moves.codebook.any():
         fit_moves(model, move_windows(windows, tcfg.seed), tcfg.seed)     # a resumed run gets its codebook from the checkpoint
     net = distributed.wrap_model(model, dist)   # DDP when world > 1: gradients averaged over ranks
@@ -312,7 +319,8 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
         B, T = batch["poses"].shape[:2]
         real = batch["poses"].reshape(B, T, -1)[share]
         music, style = batch["features"][share], batch["style"][share]
-        judged = out.get("pred_prior", out["pred"])   # with a noise encoder: the dance of a prior draw
+        # with a noise encoder or moves: the dance of a prior draw, unless told to judge the target's own
+        judged = out["pred"] if tcfg.critics_judge == "target" else out.get("pred_prior", out["pred"])
         if critic is not None and run.extra["critic_steps"] >= CRITIC_WARMUP:
             out["style_cls"] = F.cross_entropy(critic_net(judged, mcfg.fps), style.long())
             loss = loss + mcfg.lambda_style_cls * out["style_cls"]

@@ -46,6 +46,9 @@ def add_arguments(p) -> None:
     p.add_argument("--init", metavar="W.safetensors", default=None,
                    help="start from a trained generator file (fresh optimiser): its architecture, and its loss "
                         "weights where no flag sets them; with --z-noise it gains a noise input")
+    p.add_argument("--fresh-decoder", action="store_true",
+                   help="with --init: the Bi-LSTM decoder starts afresh, the music encoder, pose VAE and style "
+                        "producer from the file (a trained decoder learns a new input such as --moves slowly)")
     p.add_argument("--window", type=int, default=None, help=f"frames a window / generated clip (default {m.window})")
     p.add_argument("--d-model", type=int, default=None, help=f"model width (default {m.d_model})")
     p.add_argument("--no-contrastive", action="store_true", help="leave out the contrastive style loss (Eq. 5)")
@@ -81,6 +84,11 @@ def add_arguments(p) -> None:
                         "--noise-spans > 1; default 0: off)")
     p.add_argument("--lambda-moves", type=float, default=None,
                    help=f"weight of the move prior's cross-entropy (default {m.lambda_moves})")
+    p.add_argument("--lambda-follow", type=float, default=None,
+                   help="weight of the L1 between a prior draw's span motion and its drawn moves (default 0)")
+    p.add_argument("--critics-judge", choices=("prior", "target"), default="prior",
+                   help="with --noise-posterior or --moves: the critics judge the dance of a prior draw (default: "
+                        "what generation dances) or of the target's own noise / moves")
     p.add_argument("--save-every", type=int, default=t.save_every, help=f"checkpoint every N steps (default {t.save_every})")
     p.add_argument("--threads", type=int, default=t.threads, help=f"torch CPU threads (default {t.threads})")
     p.add_argument("--seed", type=int, default=t.seed, help=f"random seed (default {t.seed})")
@@ -93,6 +101,8 @@ def run(args) -> int:
     from train.checkpoint import prepare_run_dir, stopped_status
     from train.generator_training import GeneratorTrainConfig, init_config, train
     from dataclasses import replace
+    if args.fresh_decoder and args.init is None:
+        raise InputError(None, "--fresh-decoder needs --init (the file the other parts come from)")
     if args.init is not None:
         given = [flag for flag, value in (("--window", args.window), ("--d-model", args.d_model),
                                           ("--kinematic", args.kinematic or None), ("--paper", args.paper or None))
@@ -111,7 +121,7 @@ def run(args) -> int:
         raise InputError(None, "--d-model must be a multiple of 4 (attention heads)")
     tcfg = GeneratorTrainConfig(steps=args.steps, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                        save_every=args.save_every, eval_every=args.save_every, contrastive=not args.no_contrastive,
-                       seed=args.seed, threads=args.threads)
+                       seed=args.seed, threads=args.threads, critics_judge=args.critics_judge)
     if args.travel_lags is not None and any(lag < 1 for lag in args.travel_lags):
         raise InputError(None, "--travel-lags must be at least 1 frame")
     if args.kinetic_eps is not None and not args.kinetic_eps > 0:
@@ -125,7 +135,7 @@ def run(args) -> int:
         raise InputError(None, "--moves needs a noise input (--z-noise N) and --noise-spans of 2 or more")
     if args.moves is not None and args.moves > 0 and (args.noise_posterior or base.noise_posterior):
         raise InputError(None, "--moves and --noise-posterior are two ways to choose the noise: use one")
-    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior", "moves", "lambda_moves")
+    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior", "moves", "lambda_moves", "lambda_follow")
              if getattr(args, name) is not None}
     if args.travel_lags is not None:
         given["travel_lags"] = tuple(args.travel_lags)
@@ -138,6 +148,6 @@ def run(args) -> int:
                        noise_posterior=args.noise_posterior or base.noise_posterior, **given)
     prepare_run_dir(args.output, args.resume, args.overwrite)
     path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export,
-                 init=args.init)
+                 init=args.init, fresh_decoder=args.fresh_decoder)
     print(f"{path}" + (f" (fp16: {args.export})" if args.export else ""), file=sys.stderr)
     return stopped_status()
