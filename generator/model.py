@@ -108,8 +108,9 @@ class GeneratorConfig:
                                   # of span motion, as a guide), and a prior learns p(move | music, style,
                                   # previous move); generation draws the moves from it with the seed
     lambda_moves: float = 1.0     # weight of that prior's cross-entropy
-    lambda_follow: float = 0.0    # weight of an L1 between the span motion of a prior draw's dance and its drawn
-                                  # moves' centroids: the dance that generation makes must dance the moves it drew
+    lambda_follow: float = 0.0    # weight of an L1 between the body shape (joints about each frame's mid hip) of a
+                                  # prior draw's dance and of its drawn moves' centroids: the dance that generation
+                                  # makes must dance the moves it drew
     styles: list = field(default_factory=list)
 
     @classmethod
@@ -319,6 +320,12 @@ class MoveVocabulary(nn.Module):
             parts.append(F.interpolate(cent[:, s].transpose(1, 2), size=b - a, mode="linear",
                                        align_corners=True).transpose(1, 2))
         return self.guide_proj(torch.cat(parts, 1) * 5)   # body heights scaled to about unit size
+
+    @staticmethod
+    def body_shape(motion: torch.Tensor) -> torch.Tensor:
+        """Span motion (..., SAMPLES * 42) -> the joints about each sampled frame's own mid hip."""
+        joints = motion.unflatten(-1, (-1, N_JOINTS, 2))
+        return joints - joints[..., J["mid_hip"]:J["mid_hip"] + 1, :]
 
     def codes(self, dance: torch.Tensor) -> torch.Tensor:
         """(B, T, 42) -> (B, spans) the index of each span's nearest move."""
@@ -620,7 +627,10 @@ class DanceModel(nn.Module):
             with torch.no_grad():
                 drawn = self.moves.sample(z_m, c_s, torch.rand(codes.shape, device=dance.device))
             extra["pred_prior"] = self.decode(z_m, c_s, z_init, noise=self.moves.guide(drawn, T))
-            extra["follow"] = (self.moves.span_motion(extra["pred_prior"]) - self.moves.codebook[drawn]).abs().mean()
+            # The body's shape about each frame's own mid hip: the travel is left to the travel terms
+            # (a centroid's hip path is the mean of its cluster's steps, which cancel out).
+            follow = self.moves.body_shape(self.moves.span_motion(extra["pred_prior"])) - self.moves.body_shape(self.moves.codebook[drawn])
+            extra["follow"] = follow.abs().mean()
         elif self.noise_posterior is not None:
             # Conditional VAE: the losses that compare with the target see a draw from q(noise | dance),
             # and "pred_prior" (a draw from N(0, I), what generation uses) is left for the critics.

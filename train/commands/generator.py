@@ -85,7 +85,7 @@ def add_arguments(p) -> None:
     p.add_argument("--lambda-moves", type=float, default=None,
                    help=f"weight of the move prior's cross-entropy (default {m.lambda_moves})")
     p.add_argument("--lambda-follow", type=float, default=None,
-                   help="weight of the L1 between a prior draw's span motion and its drawn moves (default 0)")
+                   help="weight of the L1 between a prior draw's body shape and its drawn moves' centroids (default 0)")
     p.add_argument("--critics-judge", choices=("prior", "target"), default="prior",
                    help="with --noise-posterior or --moves: the critics judge the dance of a prior draw (default: "
                         "what generation dances) or of the target's own noise / moves")
