@@ -298,12 +298,16 @@ class MoveVocabulary(nn.Module):
         self.head = nn.Linear(width, cfg.moves)
         self.register_buffer("codebook", torch.zeros(cfg.moves, self.SAMPLES * POSE_DIM))
 
+    def _span_edges(self, T: int) -> list[tuple[int, int]]:
+        """(first, stop) frames of each span of a T-frame clip."""
+        edges = torch.linspace(0, T, self.spans + 1).long().tolist()
+        return list(zip(edges[:-1], edges[1:]))
+
     def span_motion(self, dance: torch.Tensor) -> torch.Tensor:
         """(B, T, 42) -> (B, spans, SAMPLES * 42): each span's joints about its first mid hip."""
         B, T, _ = dance.shape
-        edges = torch.linspace(0, T, self.spans + 1).long()
         parts = []
-        for a, b in zip(edges[:-1].tolist(), edges[1:].tolist()):
+        for a, b in self._span_edges(T):
             idx = torch.linspace(a, max(a, b - 1), self.SAMPLES).round().long()
             span = dance[:, idx].view(B, self.SAMPLES, N_JOINTS, 2)
             parts.append((span - span[:, :1, J["mid_hip"]][:, :, None]).flatten(1))
@@ -313,10 +317,9 @@ class MoveVocabulary(nn.Module):
         """(B, spans) moves -> (B, T, z_noise): each frame's joints of its span's centroid (about the
         span's first mid hip), through the linear map."""
         B = len(codes)
-        edges = torch.linspace(0, T, self.spans + 1).long().tolist()
         cent = self.codebook[codes].view(B, self.spans, self.SAMPLES, POSE_DIM)
         parts = []
-        for s, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        for s, (a, b) in enumerate(self._span_edges(T)):
             parts.append(F.interpolate(cent[:, s].transpose(1, 2), size=b - a, mode="linear",
                                        align_corners=True).transpose(1, 2))
         return self.guide_proj(torch.cat(parts, 1) * 5)   # body heights scaled to about unit size

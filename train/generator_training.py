@@ -146,7 +146,7 @@ def style_means(model: DanceModel, clips: list[DanceClip], names: list[str]) -> 
 
 
 NEW_NOISE_STD = 0.02   # new noise columns of a conditional VAE started from a file (the shipped LSTM's own: 0.09)
-NEW_MOVE_STD = 0.09    # ... and of a move vocabulary: at 0.02 (lr 3e-4) they stayed at 0.02 and no move was danced
+NEW_MOVE_STD = 0.09    # ... and of a move vocabulary's guide: the LSTM's own scale, so it is heard from the start
 NOISE_INPUTS = ("decoder.lstm.weight_ih_l0", "decoder.lstm.weight_ih_l0_reverse")
 
 
