@@ -107,6 +107,9 @@ class GeneratorConfig:
                                   # span's noise input is the target's move there (its nearest k-means centroid
                                   # of span motion, as a guide), and a prior learns p(move | music, style,
                                   # previous move); generation draws the moves from it with the seed
+    move_codebook: str = "mean"   # what a move's code is: "mean", its k-means centroid, or "medoid", the training
+                                  # span nearest that centroid (a real move: a mean of steps to the left and to the
+                                  # right stands still, and a dance that follows it moves less than the data)
     lambda_moves: float = 1.0     # weight of that prior's cross-entropy
     lambda_follow: float = 0.0    # weight of an L1 between the body shape (joints about each frame's mid hip) of a
                                   # prior draw's dance and of its drawn moves' centroids: the dance that generation

@@ -189,7 +189,11 @@ def fit_moves(model: DanceModel, dance: torch.Tensor, seed: int = 0) -> None:
     from sklearn.cluster import KMeans
     motion = model.moves.span_motion(dance).flatten(0, 1).numpy()
     km = KMeans(n_clusters=model.cfg.moves, n_init=3, random_state=seed).fit(motion)
-    model.moves.codebook.copy_(torch.from_numpy(km.cluster_centers_.astype(np.float32)))
+    codes = km.cluster_centers_
+    if model.cfg.move_codebook == "medoid":   # each cluster's member span nearest its centroid
+        codes = np.stack([motion[np.flatnonzero(km.labels_ == k)[np.argmin(
+            ((motion[km.labels_ == k] - c) ** 2).sum(1))]] for k, c in enumerate(codes)])
+    model.moves.codebook.copy_(torch.from_numpy(codes.astype(np.float32)))
 
 
 def move_windows(windows: ClipWindows, seed: int = 0) -> torch.Tensor:
