@@ -224,6 +224,35 @@ def test_a_move_vocabulary_learns_the_two_dances_of_one_music_and_a_draw_picks_o
     assert (up < down).any() and (down < up).any(), (up, down)               # and the draws dance both
 
 
+def test_a_medoid_move_is_a_real_step_where_a_mean_move_stands_still():
+    """--move-codebook medoid: each code is a training span itself, so a move of steps to the
+    left and to the right still steps; the k-means centroid of the same spans is their mean,
+    whose hips stay on the spot."""
+    from generator.model import DanceModel
+    from generator.contract.skeleton import J
+    from train.generator_training import fit_moves
+    T, spans = 40, 2
+    t = torch.linspace(0, 1, T)
+    gen = torch.Generator().manual_seed(0)
+    base = torch.randn(1, 1, 21, 2, generator=gen) * 0.1
+    side = torch.tensor([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])[:, None, None]
+    dance = base.expand(6, T, 21, 2).clone()
+    dance[..., 0] += 0.2 * side * t[None, :, None]            # the whole body steps left or right
+    dance = dance + 0.002 * torch.randn(dance.shape, generator=gen)
+    dance = dance.flatten(2)
+    hip = J["mid_hip"]
+    for kind, steps in (("mean", False), ("medoid", True)):
+        model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_spans=spans, moves=1,
+                                           move_codebook=kind))
+        fit_moves(model, dance, seed=0)
+        code = model.moves.codebook[0].view(model.moves.SAMPLES, 21, 2)
+        travel = float((code[-1, hip, 0] - code[0, hip, 0]).abs())
+        motion = model.moves.span_motion(dance).flatten(0, 1)
+        is_a_span = bool((motion - model.moves.codebook[0]).abs().max(-1).values.min() < 1e-6)
+        assert is_a_span == steps, kind
+        assert (travel > 0.05) == steps, (kind, travel)
+
+
 def test_a_fresh_decoder_starts_afresh_and_keeps_the_rest_of_the_init_file(tmp_path):
     """--init W --fresh-decoder: the music encoder, pose VAE and style producer come from W, the
     Bi-LSTM decoder is a new one (so it can learn a new input, as a trained one would not)."""
