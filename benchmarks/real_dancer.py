@@ -18,6 +18,7 @@ resolution (``prepare``'s background_full.png: the longer side 640 px by default
 
     python benchmarks/real_dancer.py --video ../shared/data/people/hybrik_taiji.mp4 \\
         --work /work/runs/real_taiji [--start default,scratch] [--minutes 3,10,20,30] [--threads 1]
+        [--ceiling]      # also: the real person over the plate, exact and blurred; the crop round trip
 """
 from __future__ import annotations
 
@@ -129,6 +130,23 @@ class Judge:
                          "mask_ssim": float(smap.mean(-1)[m].mean()),
                          "body_ssim": ssim_crop(self.body[k]), "face_ssim": ssim_crop(self.face[k])})
         return {key: float(np.mean([r[key] for r in rows])) for key in METRICS}
+
+
+def ceiling_rows(judge: Judge) -> list[dict]:
+    """What the figures can reach on these frames: the held-out frame's own person (its mask's
+    pixels) over the plate, exact and blurred, and the prepared crops pasted back (the crop
+    round trip). A renderer's figures sit between the baselines and these."""
+    rows = []
+    for sigma in (0, 1, 2, 3):
+        person = [real if sigma == 0 else cv2.GaussianBlur(real, (0, 0), sigma) for real in judge.real]
+        pasted = np.stack([np.where(m[..., None], p, judge.plate) for m, p in zip(judge.masks, person)])
+        rows.append({"start": f"ceiling: real person on the plate, blur {sigma} px", "cpu_min": 0, "steps": 0,
+                     **judge.score(pasted)})
+    crops = [cv2.cvtColor(cv2.imread(str(judge.folder / "frames" / f"{t:06d}.png")), cv2.COLOR_BGR2RGB)
+             for t in judge.val]
+    trip = np.stack([paste_back(c, judge.boxes[t], judge.plate, judge.scale) for c, t in zip(crops, judge.val)])
+    rows.append({"start": "ceiling: the prepared crops pasted back", "cpu_min": 0, "steps": 0, **judge.score(trip)})
+    return rows
 
 
 # --- rendering the held-out frames with a trained renderer ---------------------------------
@@ -244,6 +262,8 @@ def main(argv=None) -> int:
     ap.add_argument("--augment", type=float, default=0.0, help="random view strength (0: off)")
     ap.add_argument("--ngf", type=int, default=0, help="scratch: global network width (0: the shipped one's)")
     ap.add_argument("--ngf-local", type=int, default=0, help="scratch: local enhancer width (0: the shipped one's)")
+    ap.add_argument("--ceiling", action="store_true",
+                    help="also print what the figures can reach: the real person over the plate, the crop round trip")
     args = ap.parse_args(argv)
     args.minutes = [float(m) for m in args.minutes.split(",")]
     torch.set_num_threads(args.threads)
@@ -261,6 +281,8 @@ def main(argv=None) -> int:
     print(header + "\n|" + "---|" * (3 + len(METRICS)), flush=True)
     base = [{"start": "plate baseline", "cpu_min": 0, "steps": 0, **judge.score(np.repeat(judge.plate[None], len(judge.val), 0))},
             {"start": "nearest pose baseline", "cpu_min": 0, "steps": 0, **judge.score(judge.near)}]
+    if args.ceiling:
+        base += ceiling_rows(judge)
     for r in base:
         print(_row(r), flush=True)
     rows = list(base)
