@@ -110,6 +110,9 @@ class GeneratorConfig:
     move_codebook: str = "mean"   # what a move's code is: "mean", its k-means centroid, or "medoid", the training
                                   # span nearest that centroid (a real move: a mean of steps to the left and to the
                                   # right stands still, and a dance that follows it moves less than the data)
+    move_guide: str = "motion"    # what the decoder is shown of a move: "motion", its code's joints about the span's
+                                  # first mid hip, or "shape", about each frame's own mid hip (the hip's path left to
+                                  # the decoder, as without moves, so a move says how the body is held, not where it goes)
     lambda_moves: float = 1.0     # weight of that prior's cross-entropy
     lambda_follow: float = 0.0    # weight of an L1 between the body shape (joints about each frame's mid hip) of a
                                   # prior draw's dance and of its drawn moves' centroids: the dance that generation
@@ -294,6 +297,7 @@ class MoveVocabulary(nn.Module):
     def __init__(self, cfg: GeneratorConfig, width: int = 64):
         super().__init__()
         self.spans, self.n = cfg.noise_spans, cfg.moves
+        self.shape_guide = cfg.move_guide == "shape"
         self.embed = nn.Embedding(cfg.moves + 1, cfg.z_noise)   # the prior's previous move; last row: none
         self.guide_proj = nn.Linear(POSE_DIM, cfg.z_noise)
         self.context = nn.Linear(2 * cfg.d_model, width)
@@ -317,10 +321,13 @@ class MoveVocabulary(nn.Module):
         return torch.stack(parts, 1)
 
     def guide(self, codes: torch.Tensor, T: int) -> torch.Tensor:
-        """(B, spans) moves -> (B, T, z_noise): each frame's joints of its span's centroid (about the
-        span's first mid hip), through the linear map."""
+        """(B, spans) moves -> (B, T, z_noise): each frame's joints of its span's code (about the
+        span's first mid hip, or with ``move_guide`` "shape" about the frame's own), through the linear map."""
         B = len(codes)
-        cent = self.codebook[codes].view(B, self.spans, self.SAMPLES, POSE_DIM)
+        cent = self.codebook[codes]
+        if self.shape_guide:
+            cent = self.body_shape(cent).flatten(-3)
+        cent = cent.view(B, self.spans, self.SAMPLES, POSE_DIM)
         parts = []
         for s, (a, b) in enumerate(self._span_edges(T)):
             parts.append(F.interpolate(cent[:, s].transpose(1, 2), size=b - a, mode="linear",

@@ -83,7 +83,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "kinematic": Bool(), "lambda_adv": LAMBDA, "lambda_style_cls": LAMBDA, "lambda_spread": LAMBDA, "lambda_accel": LAMBDA, "lambda_root": LAMBDA, "lambda_spectrum": LAMBDA, "lambda_travel": LAMBDA, "travel_lags": List(Int(1, 3600), 0, 8),
         "z_noise": Int(0, 1024), "best_of": Int(1, 64),
         "noise_posterior": Bool(), "lambda_kl_noise": LAMBDA, "noise_spans": Int(1, 64), "lambda_prior": LAMBDA,
-        "moves": Int(0, 4096), "move_codebook": Str(("mean", "medoid")), "lambda_moves": LAMBDA, "lambda_follow": LAMBDA,
+        "moves": Int(0, 4096), "move_codebook": Str(("mean", "medoid")), "move_guide": Str(("motion", "shape")), "lambda_moves": LAMBDA, "lambda_follow": LAMBDA,
     },
     # renderer.render.RendererConfig (kind "renderer")
     "renderer": {"size": Int(16, 2048), "label_mode": Str(("rgb", "limbs", "fields")),

@@ -85,6 +85,9 @@ def add_arguments(p) -> None:
     p.add_argument("--move-codebook", choices=("mean", "medoid"), default=None,
                    help="a move's code: its k-means centroid (mean, the default) or the training span nearest it "
                         "(medoid: a real move, whose steps and speed a mean averages away)")
+    p.add_argument("--move-guide", choices=("motion", "shape"), default=None,
+                   help="what the decoder is shown of a move: its joints about the span's first mid hip (motion, the "
+                        "default) or about each frame's own (shape: the hip's path is left to the decoder)")
     p.add_argument("--lambda-moves", type=float, default=None,
                    help=f"weight of the move prior's cross-entropy (default {m.lambda_moves})")
     p.add_argument("--lambda-follow", type=float, default=None,
@@ -138,7 +141,7 @@ def run(args) -> int:
         raise InputError(None, "--moves needs a noise input (--z-noise N) and --noise-spans of 2 or more")
     if args.moves is not None and args.moves > 0 and (args.noise_posterior or base.noise_posterior):
         raise InputError(None, "--moves and --noise-posterior are two ways to choose the noise: use one")
-    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior", "moves", "move_codebook", "lambda_moves", "lambda_follow")
+    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior", "moves", "move_codebook", "move_guide", "lambda_moves", "lambda_follow")
              if getattr(args, name) is not None}
     if args.travel_lags is not None:
         given["travel_lags"] = tuple(args.travel_lags)
