@@ -253,6 +253,25 @@ def test_a_medoid_move_is_a_real_step_where_a_mean_move_stands_still():
         assert (travel > 0.05) == steps, (kind, travel)
 
 
+def test_a_shape_guide_shows_the_body_and_leaves_the_hips_path_to_the_decoder():
+    """--move-guide shape: two moves that hold the body alike, one on the spot and one stepping
+    sideways, give the decoder the same guide; the motion guide tells them apart."""
+    from generator.model import DanceModel
+    T = 40
+    torch.manual_seed(0)
+    body = torch.randn(1, 21, 2).expand(5, 21, 2) * 0.1       # 5 sampled frames of one held pose
+    step = torch.zeros(5, 1, 2)
+    step[:, 0, 0] = torch.linspace(0, 0.3, 5)                 # the whole body moves right
+    codes = torch.stack([body.flatten(), (body + step).flatten()])
+    for guide, same in (("shape", True), ("motion", False)):
+        model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_spans=2, moves=2,
+                                           move_guide=guide))
+        model.moves.codebook.copy_(codes)
+        with torch.no_grad():
+            a, b = model.moves.guide(torch.tensor([[0, 0]]), T), model.moves.guide(torch.tensor([[1, 1]]), T)
+        assert torch.allclose(a, b, atol=1e-6) == same, guide
+
+
 def test_a_fresh_decoder_starts_afresh_and_keeps_the_rest_of_the_init_file(tmp_path):
     """--init W --fresh-decoder: the music encoder, pose VAE and style producer come from W, the
     Bi-LSTM decoder is a new one (so it can learn a new input, as a trained one would not)."""
