@@ -132,6 +132,11 @@ class Judge:
         return {key: float(np.mean([r[key] for r in rows])) for key in METRICS}
 
 
+def reference_row(judge: Judge, name: str, frames: np.ndarray) -> dict:
+    """A results row for frames that no training made (a baseline or a ceiling)."""
+    return {"start": name, "cpu_min": 0, "steps": 0, **judge.score(frames)}
+
+
 def ceiling_rows(judge: Judge) -> list[dict]:
     """What the figures can reach on these frames: the held-out frame's own person (its mask's
     pixels) over the plate, exact and blurred, and the prepared crops pasted back (the crop
@@ -140,12 +145,11 @@ def ceiling_rows(judge: Judge) -> list[dict]:
     for sigma in (0, 1, 2, 3):
         person = [real if sigma == 0 else cv2.GaussianBlur(real, (0, 0), sigma) for real in judge.real]
         pasted = np.stack([np.where(m[..., None], p, judge.plate) for m, p in zip(judge.masks, person)])
-        rows.append({"start": f"ceiling: real person on the plate, blur {sigma} px", "cpu_min": 0, "steps": 0,
-                     **judge.score(pasted)})
+        rows.append(reference_row(judge, f"ceiling: real person on the plate, blur {sigma} px", pasted))
     crops = [cv2.cvtColor(cv2.imread(str(judge.folder / "frames" / f"{t:06d}.png")), cv2.COLOR_BGR2RGB)
              for t in judge.val]
     trip = np.stack([paste_back(c, judge.boxes[t], judge.plate, judge.scale) for c, t in zip(crops, judge.val)])
-    rows.append({"start": "ceiling: the prepared crops pasted back", "cpu_min": 0, "steps": 0, **judge.score(trip)})
+    rows.append(reference_row(judge, "ceiling: the prepared crops pasted back", trip))
     return rows
 
 
@@ -279,8 +283,8 @@ def main(argv=None) -> int:
           f"{judge.plate.shape[1]}x{judge.plate.shape[0]}", flush=True)
     header = "| start | CPU min | steps | " + " | ".join(METRICS) + " |"
     print(header + "\n|" + "---|" * (3 + len(METRICS)), flush=True)
-    base = [{"start": "plate baseline", "cpu_min": 0, "steps": 0, **judge.score(np.repeat(judge.plate[None], len(judge.val), 0))},
-            {"start": "nearest pose baseline", "cpu_min": 0, "steps": 0, **judge.score(judge.near)}]
+    base = [reference_row(judge, "plate baseline", np.repeat(judge.plate[None], len(judge.val), 0)),
+            reference_row(judge, "nearest pose baseline", judge.near)]
     if args.ceiling:
         base += ceiling_rows(judge)
     for r in base:

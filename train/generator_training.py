@@ -191,8 +191,8 @@ def fit_moves(model: DanceModel, dance: torch.Tensor, seed: int = 0) -> None:
     km = KMeans(n_clusters=model.cfg.moves, n_init=3, random_state=seed).fit(motion)
     codes = km.cluster_centers_
     if model.cfg.move_codebook == "medoid":   # each cluster's member span nearest its centroid
-        codes = np.stack([motion[np.flatnonzero(km.labels_ == k)[np.argmin(
-            ((motion[km.labels_ == k] - c) ** 2).sum(1))]] for k, c in enumerate(codes)])
+        members = [np.flatnonzero(km.labels_ == k) for k in range(len(codes))]
+        codes = np.stack([motion[m[np.argmin(((motion[m] - c) ** 2).sum(1))]] for m, c in zip(members, codes)])
     model.moves.codebook.copy_(torch.from_numpy(codes.astype(np.float32)))
 
 
