@@ -117,6 +117,10 @@ class GeneratorConfig:
     lambda_follow: float = 0.0    # weight of an L1 between the body shape (joints about each frame's mid hip) of a
                                   # prior draw's dance and of its drawn moves' centroids: the dance that generation
                                   # makes must dance the moves it drew
+    home_pull: float = 0.0        # long-term generation (our addition): each clip after the first takes this
+                                  # fraction of the mid hip's offset from where the song began back home, spread
+                                  # over the clip's hip motion (0: clips chain freely and the hips random-walk
+                                  # over a song; see DanceGenerator)
     styles: list = field(default_factory=list)
 
     @classmethod

@@ -4,7 +4,11 @@ A song is cut into clips of the model's window. Each clip after the first takes 
 the stillest frame of the previous clip's last ``2 * overlap`` frames, starting from the
 pose generated there passed through the initial-pose VAE encoder (section 4.1); the small
 offset left is faded out (over ``2 * overlap`` frames) and the previous clip's continuation
-cross-faded in (over ``overlap`` frames), so seams do not jump. Memory stays flat in the song's length (one clip at a time)."""
+cross-faded in (over ``overlap`` frames), so seams do not jump. Each clip picks up where the
+last one left the hips, so over a song the clips' travel adds up like a random walk; with
+``home_pull`` > 0 each clip takes that fraction of the hip's offset from where the song began
+back home, moved in step with the clip's own hip motion, mostly its steps toward home (none
+while the hips are still, so planted feet do not slide). Memory stays flat in the song's length (one clip at a time)."""
 from __future__ import annotations
 
 import os
@@ -35,6 +39,8 @@ DEFAULT_LAYOUT = {"centre": [0.5, 0.55], "height": 0.7}
 # 12). An offset faded over 12 frames made popping's seams faster than its own moves; over 24
 # they are not (docs/generator.md, round 7).
 SEAM_OVERLAP = 12
+# How much of the home pull rides on steps that do not go toward home (see DanceGenerator._pull_home).
+HOME_PULL_ANY_STEP = 0.1
 TORSO_BONE = KINEMATIC_TREE.index((J["mid_hip"], J["neck"]))
 
 
@@ -74,6 +80,7 @@ class DanceGenerator:
         self.layout = dict(layout or DEFAULT_LAYOUT)
         self.source = source
         self.overlap = int(overlap)
+        self.home_pull = float(model.cfg.home_pull)
 
     # --- loading --------------------------------------------------------------------
     @classmethod
@@ -152,6 +159,22 @@ class DanceGenerator:
         motion = np.abs(out[lo:hi + 1] - out[lo - 1:hi]).max(-1)   # frame s-1 -> s
         return lo + int(np.argmin(motion))
 
+    def _pull_home(self, clip: np.ndarray, first: np.ndarray, here: np.ndarray) -> None:
+        """Move ``clip`` (T, 42) sideways in place by ``home_pull`` x the mid hip's sideways offset
+        from the song's first frame ``first`` at the clip's start ``here``. The move rides on the
+        clip's own hip motion, mostly on its steps toward home (which go a little further; damping
+        the steps away cost the hips a tenth of their speed): a body standing still stays put, so
+        planted feet do not slide. Only x: the hips' height is the bounce and the knees, not travel."""
+        hip_x = 2 * J["mid_hip"]
+        offset = here[hip_x] - first[hip_x]
+        step = np.diff(clip[:, hip_x:hip_x + 2], axis=0)
+        # toward home, and a tenth on every step, so a clip that only steps away still takes its share
+        carry = np.maximum(0.0, -np.sign(offset) * step[:, 0]) + HOME_PULL_ANY_STEP * np.linalg.norm(step, axis=-1)
+        if len(carry) == 0 or carry.sum() <= 1e-9:
+            return
+        share = np.concatenate([[0.0], np.cumsum(carry) / carry.sum()])   # 0 -> 1 over the clip
+        clip[:, 0::2] -= (self.home_pull * offset * share)[:, None].astype(np.float32)
+
     @torch.inference_mode()
     def generate_normalized(self, features: np.ndarray, c_s: np.ndarray, seed: int = 0, init_pose=None,
                             size=(256, 256)) -> tuple[np.ndarray, list[int]]:
@@ -205,6 +228,8 @@ class DanceGenerator:
                 m = min(self.overlap, prev_stop - start, len(clip))
                 w = (0.5 - 0.5 * np.cos(np.pi * np.arange(m) / m))[:, None]      # 0 -> 1
                 clip[:m] = (1 - w) * out[start:start + m] + w * clip[:m]
+            if start > 0 and self.home_pull > 0:
+                self._pull_home(clip, out[0], out[start])
             out[start:stop] = clip
             prev_stop = stop
             if stop >= T:

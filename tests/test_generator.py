@@ -8,6 +8,7 @@ import torch
 
 from generator.contract.errors import InputError
 from generator.model import DanceModel, GeneratorConfig, contrastive_loss, kinetic_log_l1
+from generator.contract.skeleton import J
 from generator.music import FeatureStats
 from generator.sampling import DanceGenerator, save_generator
 
@@ -220,6 +221,32 @@ def test_long_generation_has_bounded_seams(generator):
             check_seams(gen.generate(feats, "popping", seed=0))
     finally:
         gen.overlap = kept
+
+
+def test_home_pull_holds_a_travelling_dancer_near_home_and_never_slides_a_still_one():
+    """Long-term generation chains clips from where the last left the hips, so a dancer whose
+    every clip steps the same way walks off the floor; ``home_pull`` takes it back home, and
+    only while it moves (a body standing still stays put: the feet do not slide)."""
+    cfg = GeneratorConfig(**{**SMALL, "z_init": 42})
+    gen = DanceGenerator(DanceModel(cfg), FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32)),
+                         ["popping"], np.zeros((1, cfg.d_model), np.float32))
+    step = np.zeros((cfg.window, 42), np.float32)
+    step[:, 0::2] = np.clip(np.arange(cfg.window) / (cfg.window / 2), 0, 1)[:, None] * 0.1   # step right, then stand
+    # Each clip starts exactly where it is told (an identity pose "VAE") and steps 0.1 to the right.
+    gen.model.pose_vae.encode = lambda pose: (pose, None)
+    gen.model.generate_clip = lambda music, c_s, z, lengths=None, noise=None: (z[:, None] + torch.from_numpy(step))[:, :music.shape[1]]
+    feats, start = np.zeros((40 * cfg.window, 36), np.float32), np.zeros((21, 2), np.float32)
+
+    def hip_path(pull):
+        gen.home_pull = pull
+        return gen.generate_normalized(feats, np.zeros(cfg.d_model, np.float32), seed=0, init_pose=start)[0][:, J["mid_hip"], 0]
+
+    free, pulled = hip_path(0.0), hip_path(0.5)
+    assert np.ptp(free) > 3.0, f"without the pull the clips' steps should add up ({np.ptp(free):.2f})"
+    still = np.abs(np.diff(free)) < 1e-7
+    assert still.mean() > 0.1
+    assert np.abs(np.diff(pulled))[still].max() < 1e-6, "the pull slid a body that stood still"
+    assert np.ptp(pulled) < 0.3, f"the pull left the hips ranging {np.ptp(pulled):.2f} body heights"
 
 
 def check_seams(seq) -> None:

@@ -374,8 +374,11 @@ def _write_weights(path, model, windows, names, train_clips, meta) -> Path:
     return path
 
 
-def model_file_fp16(src: str | Path, dst: str | Path) -> None:
-    """The shipped form of a trained generator file: the same content in fp16."""
+def model_file_fp16(src: str | Path, dst: str | Path, home_pull: float | None = None) -> None:
+    """The shipped form of a trained generator file: the same content in fp16 (and, when
+    given, the ``home_pull`` that long-term generation uses; it is not a training setting)."""
     from generator.contract.weights import load_weights, save_weights
     tensors, config, extra = load_weights(src, "generator")
+    if home_pull is not None:
+        config = {**config, "home_pull": float(home_pull)}
     save_weights(dst, tensors, "generator", config, extra, dtype=torch.float16)

@@ -84,6 +84,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "z_noise": Int(0, 1024), "best_of": Int(1, 64),
         "noise_posterior": Bool(), "lambda_kl_noise": LAMBDA, "noise_spans": Int(1, 64), "lambda_prior": LAMBDA,
         "moves": Int(0, 4096), "move_codebook": Str(("mean", "medoid")), "move_guide": Str(("motion", "shape")), "lambda_moves": LAMBDA, "lambda_follow": LAMBDA,
+        "home_pull": Float(0.0, 1.0),
     },
     # renderer.render.RendererConfig (kind "renderer")
     "renderer": {"size": Int(16, 2048), "label_mode": Str(("rgb", "limbs", "fields")),

@@ -92,6 +92,10 @@ def add_arguments(p) -> None:
                    help=f"weight of the move prior's cross-entropy (default {m.lambda_moves})")
     p.add_argument("--lambda-follow", type=float, default=None,
                    help="weight of the L1 between a prior draw's body shape and its drawn moves' centroids (default 0)")
+    p.add_argument("--home-pull", type=float, default=None,
+                   help="long-term generation: the fraction of the hips' sideways offset from where the song began "
+                        "that each clip takes back home, while it moves (0: clips chain freely and the hips "
+                        "random-walk over a song; default 0, or the --init file's)")
     p.add_argument("--critics-judge", choices=("prior", "target"), default="prior",
                    help="with --noise-posterior or --moves: the critics judge the dance of a prior draw (default: "
                         "what generation dances) or of the target's own noise / moves")
@@ -132,6 +136,8 @@ def run(args) -> int:
         raise InputError(None, "--travel-lags must be at least 1 frame")
     if args.kinetic_eps is not None and not args.kinetic_eps > 0:
         raise InputError(None, "--kinetic-eps must be above 0")
+    if args.home_pull is not None and not 0 <= args.home_pull <= 1:
+        raise InputError(None, "--home-pull must be between 0 and 1")
     if args.noise_spans is not None and args.noise_spans < 1:
         raise InputError(None, "--noise-spans must be at least 1")
     if args.noise_posterior and max(args.z_noise, base.z_noise) < 1:
@@ -141,7 +147,7 @@ def run(args) -> int:
         raise InputError(None, "--moves needs a noise input (--z-noise N) and --noise-spans of 2 or more")
     if args.moves is not None and args.moves > 0 and (args.noise_posterior or base.noise_posterior):
         raise InputError(None, "--moves and --noise-posterior are two ways to choose the noise: use one")
-    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior", "moves", "move_codebook", "move_guide", "lambda_moves", "lambda_follow")
+    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior", "moves", "move_codebook", "move_guide", "lambda_moves", "lambda_follow", "home_pull")
              if getattr(args, name) is not None}
     if args.travel_lags is not None:
         given["travel_lags"] = tuple(args.travel_lags)
