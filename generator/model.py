@@ -118,9 +118,9 @@ class GeneratorConfig:
                                   # prior draw's dance and of its drawn moves' centroids: the dance that generation
                                   # makes must dance the moves it drew
     home_pull: float = 0.0        # long-term generation (our addition): each clip after the first takes this
-                                  # fraction of the mid hip's offset from where the song began back home, spread
-                                  # over the clip's hip motion (0: clips chain freely and the hips random-walk
-                                  # over a song; see DanceGenerator)
+                                  # fraction of the mid hip's sideways offset from where the song began back home,
+                                  # on the clip's own steps toward home (0: clips chain freely and the hips
+                                  # random-walk over a song; see DanceGenerator._pull_home)
     styles: list = field(default_factory=list)
 
     @classmethod
