@@ -116,7 +116,7 @@ def check_style_matters(judge, dances: dict[tuple[str, int], np.ndarray]) -> Non
 def check_seeds_differ(a: np.ndarray, b: np.ndarray, rule_pair: tuple[np.ndarray, np.ndarray]) -> None:
     """Same music and style, two seeds that lead with the same side: two dances, at least 0.4x
     as far apart as two rule dancers of the song (up to the side that leads). A floor under
-    today's shipped file on this 12 s song (0.44x in anime, 0.91x in locking, 0.99x in popping),
+    today's shipped file on this 12 s song (0.45x in anime, 1.01x in locking, 0.92x in popping),
     not issue 15's goal: it catches seeds that dance one dance."""
     within, rule = _apart(a, b), _apart(*rule_pair)
     assert within >= 0.4 * rule, f"seeds ignored: seeds 0 / 2 {within:.3f} apart, two rule dancers {rule:.3f} body heights"
