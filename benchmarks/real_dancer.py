@@ -155,9 +155,10 @@ def ceiling_rows(judge: Judge) -> list[dict]:
 
 # --- rendering the held-out frames with a trained renderer ---------------------------------
 
-def render_held_out(weights: Path, judge: Judge, threads: int) -> np.ndarray:
+def render_held_out(weights: Path, judge: Judge, threads: int, warp_alone: bool = False) -> np.ndarray:
     """The held-out frames rendered in one temporal chain from their real poses, each pasted
-    back over the full-frame plate at its crop box."""
+    back over the full-frame plate at its crop box (``warp_alone``: no network, the nearest
+    bank frame warped onto the pose over the room, as the renderer draws over it)."""
     from train.renderer_training.data import DancerFrames
     from train.renderer_training.samples import generate_sequence
     from train.renderer_training.surgery import load_init
@@ -173,7 +174,15 @@ def render_held_out(weights: Path, judge: Judge, threads: int) -> np.ndarray:
     idx = judge.val
     labels = torch.from_numpy(data.labels(idx))
     with torch.inference_mode():
-        crops = generate_sequence(gen, labels, rcfg.net, data.plate_batch(idx))
+        if warp_alone:
+            plates = data.plate_batch(idx)
+            crops = []
+            for t in range(len(idx)):
+                gen.plate = None if plates is None else plates[t:t + 1]
+                crops.append(gen.under(labels[t:t + 1]))
+            crops = torch.cat(crops)
+        else:
+            crops = generate_sequence(gen, labels, rcfg.net, data.plate_batch(idx))
     crops = ((crops + 1) * 127.5).clamp(0, 255).round().byte().permute(0, 2, 3, 1).numpy()
     if crops.shape[1] != judge.size:
         crops = np.stack([cv2.resize(c, (judge.size,) * 2, interpolation=cv2.INTER_LINEAR) for c in crops])
@@ -187,7 +196,8 @@ def train_config(args, start: str):
     from train.losses import LossConfig
     from train.renderer_training import RendererTrainConfig
     losses = LossConfig(gan=args.gan, temporal_gan=args.gan, figure_mse_weight=args.figure_mse_weight,
-                        part_weight=args.part_weight)
+                        figure_ssim_weight=args.figure_ssim_weight, part_weight=args.part_weight,
+                        face_weight=args.face_weight)
     return RendererTrainConfig(size=args.size, steps=args.steps, lr=args.lr, val_fraction=HELD_OUT, seed=0,
                        exemplar_count=args.exemplar_count, exemplar_window_s=args.exemplar_window,
                        augment=args.augment,
@@ -206,13 +216,16 @@ def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
         resume = (run / "checkpoint.safetensors").exists()
         t0 = time.process_time()
         if start == "default":
-            cfg.changes = NetChanges(exemplars=args.exemplars)
+            cfg.changes = NetChanges(exemplars=args.exemplars, face_window=args.face_window or None,
+                                     exemplar_flow=args.exemplar_flow or None)
             train(folder, run, cfg, init=args.init, resume=resume, progress=False)
         else:   # the shipped architecture, random weights
             _, rcfg = load_init(args.init)
             widths = {k: v for k, v in (("ngf", args.ngf), ("ngf_local", args.ngf_local)) if v}
             cfg.net = replace(rcfg.net, **widths)
-            cfg.changes = NetChanges(label_mode=rcfg.label_mode, exemplars=args.exemplars)
+            cfg.changes = NetChanges(label_mode=rcfg.label_mode, exemplars=args.exemplars,
+                                     face_window=args.face_window or None,
+                                     exemplar_flow=args.exemplar_flow or None)
             train(folder, run, cfg, resume=resume, progress=False)
         done += (time.process_time() - t0) / 60
         step = int(np.loadtxt(run / "log.csv", delimiter=",", skiprows=1, usecols=0, ndmin=1)[-1])
@@ -221,6 +234,11 @@ def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
         rows.append(row)
         print(_row(row), flush=True)
         np.save(args.work / f"pred_{start}_{minutes:g}.npy", pred)
+    if args.warp_alone:
+        row = {"start": f"{start}: its bank's warp alone", "cpu_min": 0, "steps": 0,
+               **judge.score(render_held_out(run / WEIGHTS_NAME, judge, args.threads, warp_alone=True))}
+        rows.append(row)
+        print(_row(row), flush=True)
     return rows
 
 
@@ -256,7 +274,12 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=2e-4)
     ap.add_argument("--gan", action=argparse.BooleanOptionalAction, default=False)
     ap.add_argument("--figure-mse-weight", type=float, default=20.0)
+    ap.add_argument("--figure-ssim-weight", type=float, default=0.0)
     ap.add_argument("--part-weight", type=float, default=2.0)
+    ap.add_argument("--face-window", type=float, default=0.0, help="EDN's face enhancer on this share of the side")
+    ap.add_argument("--face-weight", type=float, default=10.0)
+    ap.add_argument("--exemplar-flow", type=float, default=0.0,
+                    help="scratch: the network moves the warped exemplar up to this share of the side")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--exemplars", action=argparse.BooleanOptionalAction, default=None,
                     help="condition on the nearest bank frame warped onto the pose (renderer.exemplar)")
@@ -266,6 +289,8 @@ def main(argv=None) -> int:
     ap.add_argument("--augment", type=float, default=0.0, help="random view strength (0: off)")
     ap.add_argument("--ngf", type=int, default=0, help="scratch: global network width (0: the shipped one's)")
     ap.add_argument("--ngf-local", type=int, default=0, help="scratch: local enhancer width (0: the shipped one's)")
+    ap.add_argument("--warp-alone", action="store_true",
+                    help="also score the trained run's exemplar bank alone: the nearest frame warped, no network")
     ap.add_argument("--ceiling", action="store_true",
                     help="also print what the figures can reach: the real person over the plate, the crop round trip")
     args = ap.parse_args(argv)

@@ -82,11 +82,14 @@ class SplitChain:
         27.6 against 31.9 fps for the rank-8 default)."""
         return cfg.label_channels + cfg.texture_channels >= 2 * cfg.output_channels and not cfg.input_rank
 
-    def label_part(self, label: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """The input convs' label + texture part (full resolution, half resolution), and what
-        the composite draws over when the label carries an exemplar (else None)."""
+    def label_part(self, label: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tuple | None]:
+        """The input convs' label + texture part (full resolution, half resolution), and for
+        a composite what it draws over (None without an exemplar) with the label itself (its
+        face enhancer finds the head there)."""
         x = label if self.texture is None else torch.cat([label, self.texture.sample(label)], 1)
-        under = None if self.composite is None else self.composite.under(label)
+        under = None
+        if self.composite is not None:   # a flow moves the exemplar by the network's output: drawn in finish
+            under = (None if self.cfg.exemplar_flow else self.composite.under(label), label)
         return self.local_static(x), self.global_static(F.avg_pool2d(x, 2)), under
 
     def coarse(self, half_part: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
@@ -102,9 +105,11 @@ class SplitChain:
         return self.core.down[3:](fine)
 
     def finish(self, fine: torch.Tensor, local: torch.Tensor, coarse: torch.Tensor,
-               under: torch.Tensor | None = None) -> torch.Tensor:
+               under: tuple | None = None) -> torch.Tensor:
         out = self.core.combine(fine, local, coarse)
-        return out if self.composite is None else self.composite.blend(out, under)
+        if self.composite is None:
+            return out
+        return self.composite.draw(out, under[1], under[0])
 
 
 LABELS_AHEAD = 2

@@ -21,9 +21,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from renderer.exemplar import EXEMPLAR_CHANNELS
+from renderer.labelmap import BODY_PARTS, label_channels
 
 EXEMPLAR_ALPHA_BIAS = -1.5   # alpha 0.05 at first over a warped exemplar
-from renderer.labelmap import label_channels
+HEAD_RAMP_CHANNEL = label_channels("rgb") + list(BODY_PARTS).index("head")   # in "fields" labels
 
 
 @dataclass
@@ -47,6 +48,9 @@ class RendererNetConfig:
     input_rank: int = 0           # > 0: the first convs see the input through a 1x1 conv to this many channels
     fine_skip: bool = False       # local enhancer: a 1x1 conv from its first full-res features to its last
     exemplar_channels: int = 0    # of label_channels, the last ones: a bank frame warped onto the pose
+    exemplar_flow: float = 0.0    # > 0: the network also moves the warped exemplar, up to this share of the side
+    face_window: float = 0.0      # > 0: EDN's face enhancer on a window of this share of the side
+    ngf_face: int = 16
 
     @property
     def figure_channels(self) -> int:
@@ -72,8 +76,9 @@ class RendererNetConfig:
 
     @property
     def network_outputs(self) -> int:
-        """Channels of the final conv: the image, plus alpha when compositing."""
-        return self.output_channels + int(self.composite)
+        """Channels of the final conv: the image, then the exemplar's flow (x, y) if any, then
+        alpha when compositing."""
+        return self.output_channels + 2 * int(self.exemplar_flow > 0) + int(self.composite)
 
 
 @dataclass
@@ -236,6 +241,71 @@ class BodyTexture(nn.Module):
         return tex.contiguous(memory_format=torch.channels_last)
 
 
+FACE_FEATHER = 0.15   # of the window: the face residual fades out over its outer 15 %
+
+
+class FaceEnhancer(nn.Module):
+    """EDN's face enhancement (Chan et al. 2019, 3.3): a small residual generator on a square
+    window around the head. It sees the frame drawn so far and the label inside the window (the
+    stick head and, with exemplars, the dancer's own warped face) and adds a residual that fades
+    to zero at the window's edge, so no seam shows. Its output conv starts at zero: a new
+    enhancer leaves the frame as it is. The window is found from the label's head distance
+    ramp ("fields" labels), so it goes wherever the network is called."""
+
+    def __init__(self, cfg: RendererNetConfig):
+        super().__init__()
+        self.cfg = cfg
+        w, cin = cfg.ngf_face, cfg.output_channels + cfg.label_channels
+        self.net = nn.Sequential(
+            _conv(cin, w, 3), _norm(w), nn.ReLU(True),
+            _conv(w, 2 * w, 3, stride=2), _norm(2 * w), nn.ReLU(True),
+            ResnetBlock(2 * w, "reflect"), ResnetBlock(2 * w, "reflect"),
+            *_up(2 * w, w, "resize", "reflect"), _norm(w), nn.ReLU(True),
+            _conv(w, cfg.output_channels, 3))
+        with torch.no_grad():
+            self.net[-1].weight.zero_()
+            self.net[-1].bias.zero_()
+
+    def window(self, side: int) -> int:
+        return max(8, 2 * round(self.cfg.face_window * side / 2))
+
+    def boxes(self, label: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Top-left corners (B, 2) as (x, y) of each frame's face window, and whether the frame
+        shows a head at all (B,): the centroid of the head ramp's inner half."""
+        side, win = label.shape[-1], self.window(label.shape[-1])
+        head = label[:, HEAD_RAMP_CHANNEL].float().clamp_min(0)            # (B, H, W)
+        mass = head.sum((1, 2))
+        ys = torch.arange(head.shape[1], dtype=head.dtype, device=head.device)
+        xs = torch.arange(head.shape[2], dtype=head.dtype, device=head.device)
+        cy = (head.sum(2) * ys).sum(1) / mass.clamp_min(1e-6)
+        cx = (head.sum(1) * xs).sum(1) / mass.clamp_min(1e-6)
+        corner = torch.stack([cx, cy], 1) - win / 2
+        corner = corner.round().clamp(0, side - win).long()
+        return corner, mass > 0
+
+    @staticmethod
+    def crop(img: torch.Tensor, corners: torch.Tensor, win: int) -> torch.Tensor:
+        return torch.stack([img[b, :, y:y + win, x:x + win] for b, (x, y) in enumerate(corners.tolist())])
+
+    def forward(self, frame: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+        side, win = frame.shape[-1], self.window(frame.shape[-1])
+        corners, seen = self.boxes(label)
+        if not bool(seen.any()):
+            return frame
+        x = torch.cat([self.crop(frame, corners, win), self.crop(label[:, :self.cfg.label_channels], corners, win)], 1)
+        res = self.net(x.contiguous(memory_format=torch.channels_last)) * _feather(win, frame) * seen[:, None, None, None]
+        pads = [F.pad(r, (x0, side - x0 - win, y0, side - y0 - win)) for r, (x0, y0) in zip(res, corners.tolist())]
+        return (frame + torch.stack(pads).to(frame.dtype)).clamp(-1, 1)
+
+
+def _feather(win: int, like: torch.Tensor) -> torch.Tensor:
+    """(win, win) weights: 1 inside, falling linearly to 0 over the outer FACE_FEATHER."""
+    edge = max(1.0, FACE_FEATHER * win)
+    r = torch.arange(win, dtype=torch.float32, device=like.device)
+    ramp = (torch.minimum(r + 0.5, win - r - 0.5) / edge).clamp(max=1.0)
+    return (ramp[:, None] * ramp[None, :]).to(like.dtype)
+
+
 class CompositeGenerator(nn.Module):
     """The dancer over the room: the inner generator's last channel is alpha (tanh mapped to
     0..1), the frame is alpha * colour + (1 - alpha) * plate. The plate is a parameter, set
@@ -253,29 +323,62 @@ class CompositeGenerator(nn.Module):
             out = core.up[-2] if isinstance(core, LocalEnhancer) else core.out[0]
             with torch.no_grad():
                 out.bias[-1] = EXEMPLAR_ALPHA_BIAS
+                if cfg.exemplar_flow:         # a new flow starts still: the exemplar as warped
+                    flow = slice(cfg.output_channels, cfg.output_channels + 2)
+                    out.weight[flow] = 0
+                    out.bias[flow] = 0
+        self.face = FaceEnhancer(cfg) if cfg.face_window else None
+        self._grid: torch.Tensor | None = None
 
     def forward(self, x):
-        return self.blend(self.net(x), self.under(x))
+        return self.draw(self.net(x), x)
+
+    def draw(self, out: torch.Tensor, x: torch.Tensor, under: torch.Tensor | None = None) -> torch.Tensor:
+        """The frame from the inner generator's output ``out`` and the network input ``x`` (its
+        first channels the label): over ``under`` (default: what ``under`` makes of them), with
+        the face enhanced if the network has a face enhancer."""
+        if under is None:
+            under = self.under(x, out)
+        frame = self.blend(out, under)
+        return frame if self.face is None else self.face(frame, x)
 
     def room(self, size: tuple[int, int]) -> torch.Tensor:
         """This frame's view of the room at ``size`` (the half-size stages of coarse-to-fine training)."""
         plate = self.background if self.plate is None else self.plate
         return plate if plate.shape[-2:] == size else F.interpolate(plate, size=size, mode="area")
 
-    def under(self, x: torch.Tensor) -> torch.Tensor | None:
+    def under(self, x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor | None:
         """What the dancer is drawn over when the input carries a warped exemplar: that
         exemplar laid over the room (so an untrained alpha already shows the dancer's own
-        picture in the pose, and the network learns only what to draw over it); else None."""
+        picture in the pose, and the network learns only what to draw over it); else None.
+        With ``exemplar_flow`` the exemplar is first moved by the flow in the network's output
+        ``out``: a part warped a few pixels off is moved into place, not painted over as a blur."""
         if not self.cfg.exemplar_channels:
             return None
         fc = self.cfg.figure_channels
-        warped, cover = 0.5 * (x[:, fc:fc + 3] + 1), 0.5 * (x[:, fc + 3:fc + 4] + 1)   # premultiplied
+        exemplar = x[:, fc:fc + 4]
+        if self.cfg.exemplar_flow and out is not None:
+            exemplar = self.move(exemplar, out[:, self.cfg.output_channels:self.cfg.output_channels + 2])
+        warped, cover = 0.5 * (exemplar[:, :3] + 1), 0.5 * (exemplar[:, 3:4] + 1)   # premultiplied
         return 2 * (warped + 0.5 * (self.room(x.shape[-2:]) + 1) * (1 - cover)) - 1
+
+    def move(self, exemplar: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
+        """``exemplar`` (B, 4, H, W) sampled at each pixel + ``flow`` (tanh, times exemplar_flow
+        of the side): bilinear, as grid_sample's normalised coordinates span the side twice."""
+        b, _, h, w = exemplar.shape
+        if self._grid is None or self._grid.shape[1:3] != (h, w) or self._grid.dtype != flow.dtype:
+            ys, xs = torch.meshgrid(torch.linspace(-1 + 1 / h, 1 - 1 / h, h), torch.linspace(-1 + 1 / w, 1 - 1 / w, w),
+                                    indexing="ij")
+            self._grid = torch.stack([xs, ys], -1)[None].to(flow)
+        grid = self._grid.to(flow.device) + (2 * self.cfg.exemplar_flow) * flow.permute(0, 2, 3, 1)
+        moved = F.grid_sample(exemplar.float(), grid.float(), mode="bilinear", padding_mode="border",
+                              align_corners=False).to(exemplar.dtype)
+        return moved.contiguous(memory_format=torch.channels_last)
 
     def blend(self, out: torch.Tensor, under: torch.Tensor | None = None) -> torch.Tensor:
         """The frame from the inner generator's colour + alpha output, over ``under`` (default:
         the room's plate)."""
-        colour, alpha = out[:, :-1], 0.5 * (out[:, -1:] + 1)
+        colour, alpha = out[:, :self.cfg.output_channels], 0.5 * (out[:, -1:] + 1)
         if under is None:
             under = self.room(out.shape[-2:])
         return alpha * colour + (1 - alpha) * under
@@ -286,6 +389,12 @@ def build_net(cfg: RendererNetConfig) -> nn.Module:
         raise ValueError("the fine skip is part of the local enhancer (--local-enhancer)")
     if cfg.exemplar_channels not in (0, EXEMPLAR_CHANNELS) or cfg.exemplar_channels >= cfg.label_channels:
         raise ValueError(f"exemplar channels must be 0 or {EXEMPLAR_CHANNELS}, below the label channels")
+    if cfg.face_window and not (cfg.composite and cfg.figure_channels == label_channels("fields")):
+        raise ValueError("the face enhancer needs a composite renderer on 'fields' labels (their head ramp)")
+    if cfg.exemplar_flow and not (cfg.composite and cfg.exemplar_channels):
+        raise ValueError("the exemplar flow moves the warped exemplar a composite renderer draws over (--exemplars)")
+    if not 0 <= cfg.face_window <= 0.5:
+        raise ValueError(f"the face window is a share of the frame side, 0 to 0.5, got {cfg.face_window}")
     net = LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
     if cfg.texture_channels:
         if cfg.figure_channels != label_channels("fields"):   # its last two channels: the body frame

@@ -379,3 +379,44 @@ def test_instance_norm_keeps_channels_last_and_stays_exact(shape):
     torch.testing.assert_close(xf.grad.double(), xd.grad, atol=0.5, rtol=2e-2)   # grads ~ 1/std = 100
     nchw = InstanceNorm()(x.float().contiguous())
     torch.testing.assert_close(nchw.double(), want, atol=2e-4, rtol=0)
+
+
+def test_the_face_enhancer_draws_on_a_window_at_the_head_and_nowhere_else():
+    from renderer.labelmap import label_map
+    from renderer.networks import net_input
+    size = 64
+    poses = dance(1, size)
+    kp, cf = poses.keypoints[0], poses.confidence[0]
+    lab = torch.from_numpy(label_map(kp, cf, (size, size), "fields"))[None]
+    cfg = RendererNetConfig(label_channels=lab.shape[1], composite=True, background_size=size, face_window=0.25,
+                            ngf=4, n_downsample=2, n_blocks=1, max_channels=16, ngf_face=4)
+    torch.manual_seed(0)
+    g = build_net(cfg).eval()
+    x = net_input(lab, None, cfg)
+    corners, seen = g.face.boxes(lab)
+    win = g.face.window(size)
+    centre = corners[0].float().numpy() + win / 2
+    nose, neck = kp[J["nose"]], kp[J["neck"]]
+    assert bool(seen[0]) and win == 16
+    assert abs(centre[0] - nose[0]) <= 2 and nose[1] - 2 <= centre[1] <= neck[1]   # on the head's bones
+    with torch.no_grad():
+        drawn = g(x)
+        face, g.face = g.face, None
+        torch.testing.assert_close(drawn, g(x).clamp(-1, 1))     # a new enhancer changes nothing
+        g.face = face
+        face.net[-1].bias.fill_(0.5)
+        moved = (g(x) - drawn).abs().amax(1)[0]
+        headless = cf.copy()
+        headless[[J["nose"], J["r_ear"], J["l_ear"]]] = 0
+        lab2 = torch.from_numpy(label_map(kp, headless, (size, size), "fields"))[None]
+        x2 = net_input(lab2, None, cfg)
+        g.face = None
+        plain2 = g(x2).clamp(-1, 1)
+        g.face = face
+        torch.testing.assert_close(g(x2), plain2)                  # no head seen: no window
+    x0, y0 = corners[0].tolist()
+    inside = torch.zeros(size, size, dtype=torch.bool)
+    inside[y0:y0 + win, x0:x0 + win] = True
+    assert moved[~inside].max() == 0 and moved[inside].max() > 0.2
+    with pytest.raises(ValueError, match="face enhancer needs"):
+        build_net(RendererNetConfig(face_window=0.2))                # rgb labels have no head ramp

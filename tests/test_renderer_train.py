@@ -223,3 +223,25 @@ def test_factorised_input_convs_keep_the_network_where_its_weights_allow(dancer,
         assert train_main(["renderer", "--data", str(dancer), "-o", str(out), "--init", str(base), "--steps", "1",
                            "--size", "32", "--input-rank", "4", "--no-gan"]) == 0
         load_init(out / "renderer.safetensors", NetChanges(input_rank=3))
+
+
+def test_a_face_enhancer_learns_the_head_window_and_ships_in_the_weights(dancer, tmp_path):
+    cfg = RendererTrainConfig(size=32, steps=80, batch_size=2, lr=2e-3, log_every=10, val_every=80, sample_every=80,
+                      save_every=80, val_fraction=0.0, net=RendererNetConfig(**TINY),
+                      losses=LossConfig(gan_start=60),
+                      changes=NetChanges(label_mode="fields", composite=True, face_window=0.25))
+    path = train(dancer, tmp_path / "run", cfg, progress=False)
+    rows = _log(tmp_path / "run")
+    assert float(rows[-1]["face"]) < 0.5 * float(rows[0]["face"])
+    assert rows[-1]["face_gan"] and not rows[0]["face_gan"]          # its discriminator joins with the GANs
+    tensors, config, _ = load_weights(path, "renderer")
+    assert config["net"]["face_window"] == 0.25
+    last = max((k for k in tensors if k.startswith("face.net.") and k.endswith(".weight")),
+               key=lambda k: int(k.split(".")[2]))
+    assert tensors[last].abs().max() > 0                              # it left its start (zero: no change)
+    r = Renderer.from_pretrained(path)
+    frames = list(r.render(r.normalize_poses(dance(3, 64))))
+    assert len(frames) == 3 and frames[0].shape == (32, 32, 3)
+    with pytest.raises(InputError, match="one without a face enhancer"):   # no surgery on top of one
+        from train.renderer_training.surgery import load_init
+        load_init(path, NetChanges(texture_channels=2))

@@ -33,8 +33,11 @@ class LossConfig:
     figure_weight: float = 20.0
     figure_mse_weight: float = 0.0   # + squared error on the figure: what figure PSNR measures, so the
                                      # few large errors (a lost forearm) weigh more than under L1
+    figure_ssim_weight: float = 0.0  # + 1 - SSIM averaged over the figure: the plain SSIM term is
+                                     # a frame's mean, nine tenths of it an easy background
     figure_dilate: int = 5        # mask dilation in pixels, as the figure-PSNR metric uses
     part_weight: float = 0.0      # head and hands count (1 + this) times the rest of the figure
+    face_weight: float = 10.0     # L1 + (1 - SSIM) on the face window (a renderer with a face enhancer)
 
 
 def lsgan_loss(outputs: list[list[torch.Tensor]], real: bool) -> torch.Tensor:
@@ -150,6 +153,9 @@ def reconstruction_loss(fake: torch.Tensor, real: torch.Tensor, cfg: LossConfig,
         diff, area = fake - real, (figure > 0).sum().clamp_min(1.0)   # figure may carry part weights
         out["figure"] = (cfg.figure_weight * (diff.abs().mean(1, keepdim=True) * figure).sum()
                          + cfg.figure_mse_weight * (diff.square().mean(1, keepdim=True) * figure).sum()) / area
+    if cfg.figure and cfg.figure_ssim_weight and figure is not None:
+        ssim_map = kornia.metrics.ssim((fake + 1) / 2, (real + 1) / 2, cfg.ssim_window).mean(1, keepdim=True)
+        out["figure_ssim"] = cfg.figure_ssim_weight * ((1 - ssim_map) * figure).sum() / figure.sum().clamp_min(1.0)
     if cfg.ssim and cfg.ssim_weight:
         out["ssim"] = cfg.ssim_weight * ssim_loss(fake, real, cfg.ssim_window)
     if cfg.vgg and vgg is not None and cfg.vgg_weight:

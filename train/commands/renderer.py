@@ -57,6 +57,14 @@ def add_arguments(p) -> None:
                    help="also condition on a real frame of the dancer warped part by part onto each pose "
                         "(a bank of --exemplar-count training frames, stored in the weights; needs the "
                         "folder's masks/ for a real person; with --init: the file's choice unless given)")
+    p.add_argument("--face-window", type=float, default=None,
+                   help="add EDN's face enhancer: a residual generator (and, with the GANs, a discriminator) "
+                        "on a window around the head of this share of the frame side (0.19 holds the head of a "
+                        "zoomed crop; needs fields labels and the room, as the presets have; 0: none)")
+    p.add_argument("--exemplar-flow", type=float, default=None,
+                   help="the network also moves the warped exemplar by a learned flow of up to this share of the "
+                        "frame side (0.03: 8 px at 256), so a part warped a little off is moved into place, not "
+                        "painted over; from scratch, with --exemplars and the room, as the presets have; 0: none")
     p.add_argument("--exemplar-count", type=int, default=t.exemplar_count,
                    help=f"exemplar bank size (default {t.exemplar_count}; each frame adds size x size x 4 bytes "
                         "to the weights file)")
@@ -94,6 +102,10 @@ def add_arguments(p) -> None:
                    help="extra L1 on the dancer's pixels (masks/ of the folder, dilated 5 px); 0 turns it off")
     p.add_argument("--figure-mse-weight", type=float, default=lc.figure_mse_weight,
                    help="also squared error on the dancer's pixels (what figure PSNR measures; default 0: off)")
+    p.add_argument("--figure-ssim-weight", type=float, default=lc.figure_ssim_weight,
+                   help="also 1 - SSIM averaged over the dancer's pixels (what body-crop SSIM measures; default 0: off)")
+    p.add_argument("--face-weight", type=float, default=lc.face_weight,
+                   help=f"L1 + (1 - SSIM) on the face window, with --face-window (default {lc.face_weight:g})")
     p.add_argument("--part-weight", type=float, default=lc.part_weight,
                    help="head and hands count 1 + this times the rest of the figure in the figure loss "
                         "(a real person is recognised by them; default 0: off)")
@@ -148,19 +160,23 @@ def run(args) -> int:
         exemplar_count=args.exemplar_count, exemplar_window_s=args.exemplar_window, augment=args.augment,
         changes=NetChanges(label_mode=args.label_mode, composite=args.composite, texture_channels=args.texture_channels,
                            input_rank=args.input_rank, fine_skip=args.fine_skip, grow=args.local_enhancer,
-                           exemplars=args.exemplars),
+                           exemplars=args.exemplars, face_window=args.face_window,
+                           exemplar_flow=args.exemplar_flow),
         net=RendererNetConfig(ngf=args.ngf, n_downsample=args.n_downsample, n_blocks=args.n_blocks,
                                   outer_kernel=args.outer_kernel, upsample=args.upsample,
                                   local_enhancer=args.local_enhancer and not fine_tune, ngf_local=args.ngf_local),
         discriminator=DiscriminatorConfig(ndf=args.ndf, num_d=args.num_d),
         losses=LossConfig(gan=not args.no_gan, gan_start=args.gan_start, temporal_gan=not args.no_temporal,
                           feature_matching=not args.no_feature_matching, l1_weight=args.l1_weight,
-                          ssim_weight=args.ssim_weight, figure=args.figure_weight > 0 or args.figure_mse_weight > 0,
+                          ssim_weight=args.ssim_weight,
+                          figure=max(args.figure_weight, args.figure_mse_weight, args.figure_ssim_weight) > 0,
                           figure_weight=args.figure_weight, figure_mse_weight=args.figure_mse_weight,
-                          part_weight=args.part_weight))
+                          figure_ssim_weight=args.figure_ssim_weight, part_weight=args.part_weight,
+                          face_weight=args.face_weight))
     if args.preset:
         from train.renderer_training import preset
         cfg.net, cfg.changes = preset(args.preset)
+        cfg.changes.face_window, cfg.changes.exemplar_flow = args.face_window, args.exemplar_flow
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
                  progress=os.isatty(2))
     if args.export_fp16:

@@ -62,12 +62,14 @@ class NetChanges:
     fine_skip: bool | None = None        # local enhancer: 1x1 skip to its output conv
     grow: bool = False                   # wrap a global generator in pix2pixHD's local enhancer
     exemplars: bool | None = None        # labels also carry a bank frame warped onto the pose
+    face_window: float | None = None     # EDN's face enhancer on this share of the side (0: none)
+    exemplar_flow: float | None = None   # the network moves the warped exemplar up to this share of the side
 
     def apply(self, net: RendererNetConfig) -> RendererNetConfig:
         """A copy of ``net`` with the options given here (label channels follow the label mode
         and the exemplar channels, which come last)."""
         net = replace(net)
-        for name in ("composite", "texture_channels", "input_rank", "fine_skip"):
+        for name in ("composite", "texture_channels", "input_rank", "fine_skip", "face_window", "exemplar_flow"):
             if getattr(self, name) is not None:
                 setattr(net, name, getattr(self, name))
         figure = label_channels(self.label_mode) if self.label_mode is not None else net.figure_channels
@@ -164,9 +166,10 @@ def carry_over(tensors: dict[str, torch.Tensor], old: RendererNetConfig, gen: to
     if (old.label_channels > new.label_channels or old.texture_channels not in (0, new.texture_channels)
             or old.exemplar_channels > new.exemplar_channels
             or (old.exemplar_channels and old.figure_channels != new.figure_channels)
-            or (old.composite and not new.composite) or (old.fine_skip and not new.fine_skip)):
-        raise InputError(path, "can only add label channels, exemplars, texture, a composite output or a fine skip "
-                               "to a trained renderer")
+            or (old.composite and not new.composite) or (old.fine_skip and not new.fine_skip)
+            or old.face_window or old.exemplar_flow != new.exemplar_flow):
+        raise InputError(path, "can only add label channels, exemplars, texture, a composite output, a fine skip "
+                               "or a face enhancer to a trained renderer (one without a face enhancer; an exemplar flow trains from scratch)")
     prefix, old_prefix = core_prefix(new), core_prefix(old)
     own = gen.state_dict()
     src = {prefix + k[len(old_prefix):]: v for k, v in tensors.items() if k.startswith(old_prefix)}
@@ -175,7 +178,8 @@ def carry_over(tensors: dict[str, torch.Tensor], old: RendererNetConfig, gen: to
         if old_name in tensors and name in own:
             src[name] = tensors[old_name]
     skip = {k for k in own if k.startswith(prefix + "skip.")} if new.fine_skip and not old.fine_skip else set()
-    missing = sorted(k for k in own if k not in src and k not in wrappers and k not in skip)
+    fresh = {k for k in own if k.startswith("face.")} if new.face_window and not old.face_window else set()
+    missing = sorted(k for k in own if k not in src and k not in wrappers and k not in skip | fresh)
     if missing:
         raise InputError(path, f"weights do not fit the model: missing {missing[:3]}")
     lo, ln, prev = old.label_channels, new.label_channels, old.output_channels

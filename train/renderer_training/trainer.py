@@ -16,13 +16,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from generator.contract.errors import InputError
 from renderer.networks import DiscriminatorConfig, RendererNetConfig, MultiscaleDiscriminator, build_net, net_input
 from renderer.render import RendererConfig
 import train.distributed as distributed
 from train.loop import TrainingRun, linear_decay, seed_everything, set_lr
-from train.losses import LossConfig, VGG19Features, VGGLoss, feature_matching_loss, lsgan_loss, psnr, reconstruction_loss, ssim
+from train.losses import (LossConfig, VGG19Features, VGGLoss, feature_matching_loss, lsgan_loss, psnr,
+                         reconstruction_loss, ssim, ssim_loss)
 from train.renderer_training.data import DancerFrames, resize_to, view_pair
 from train.renderer_training.export import export
 from train.renderer_training.samples import evaluate, save_samples, set_plate
@@ -31,12 +33,13 @@ from train.renderer_training.surgery import NetChanges, freeze, load_init
 WEIGHTS_NAME = "renderer.safetensors"
 EXEMPLAR_WINDOW_SHARE = 0.05   # the exclusion window is at most this share of the training frames
 PRESETS = {"realtime": dict(ngf=8, ngf_local=8), "quality": dict(ngf=24, ngf_local=16)}   # widths (preset())
-TERM_COLUMNS = (("l1", "l1"), ("figure", "figure"), ("ssim", "ssim_loss"), ("vgg", "vgg"), ("gan", "gan"),
+TERM_COLUMNS = (("l1", "l1"), ("figure", "figure"), ("figure_ssim", "figure_ssim"), ("ssim", "ssim_loss"), ("vgg", "vgg"), ("gan", "gan"),
+                ("face", "face"), ("face_gan", "face_gan"),
                 ("fm", "fm"), ("temporal", "temporal"))   # reconstruction_loss's terms -> log columns
-MEAN_OVER_RANKS = ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "figure", "ssim_loss", "vgg", "gan", "fm",
-                   "temporal")
-LOG_FIELDS = ["step", "size", "seconds", "img_per_s", "lr", "loss_g", "l1", "figure", "ssim_loss", "vgg", "gan", "fm",
-              "temporal", "loss_d", "train_ssim", "train_psnr", "val_ssim", "val_psnr"]
+MEAN_OVER_RANKS = ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "figure", "figure_ssim", "ssim_loss", "vgg", "gan", "fm",
+                   "temporal", "face", "face_gan")
+LOG_FIELDS = ["step", "size", "seconds", "img_per_s", "lr", "loss_g", "l1", "figure", "figure_ssim", "ssim_loss", "vgg", "gan", "fm",
+              "temporal", "face", "face_gan", "loss_d", "train_ssim", "train_psnr", "val_ssim", "val_psnr"]
 
 
 def preset(name: str) -> tuple[RendererNetConfig, NetChanges]:
@@ -154,17 +157,22 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
     cin = ncfg.label_channels + ncfg.output_channels
     d_image = MultiscaleDiscriminator(DiscriminatorConfig(**{**asdict(cfg.discriminator), "input_channels": cin}))
     d_temporal = MultiscaleDiscriminator(DiscriminatorConfig(**{**asdict(cfg.discriminator), "input_channels": 2 * cin}))
-    for m in (gen, d_image, d_temporal):
-        m.to(memory_format=torch.channels_last).train()
+    face = getattr(gen, "face", None)   # EDN's face enhancer, with its own discriminator on the window
+    d_face = None if face is None else MultiscaleDiscriminator(DiscriminatorConfig(
+        input_channels=cin, ndf=cfg.discriminator.ndf, n_layers=2, num_d=1, max_channels=cfg.discriminator.max_channels))
+    for m in (gen, d_image, d_temporal, d_face):
+        if m is not None:
+            m.to(memory_format=torch.channels_last).train()
     # Adam moves each weight ~lr a step: a texture starting as faint noise would need thousands
     # of steps to become a pattern at the network's lr, so it gets its own, larger one.
     texture = [p for n, p in gen.named_parameters() if n.endswith("texture") and p.requires_grad]
     rest = [p for n, p in gen.named_parameters() if not n.endswith("texture") and p.requires_grad]
     opt_g = torch.optim.Adam([{"params": rest, "lr_scale": 1.0}, {"params": texture, "lr_scale": cfg.texture_lr_scale}],
                              lr=cfg.lr, betas=(cfg.beta1, 0.999))
-    opt_d = torch.optim.Adam(list(d_image.parameters()) + list(d_temporal.parameters()), lr=cfg.lr,
+    discriminators = {"D": d_image, "Dt": d_temporal, **({"Df": d_face} if d_face is not None else {})}
+    opt_d = torch.optim.Adam([p for d in discriminators.values() for p in d.parameters()], lr=cfg.lr,
                              betas=(cfg.beta1, 0.999))
-    run = TrainingRun(run_dir, cfg.steps, {"G": gen, "D": d_image, "Dt": d_temporal}, {"G": opt_g, "D": opt_d},
+    run = TrainingRun(run_dir, cfg.steps, {"G": gen, **discriminators}, {"G": opt_g, "D": opt_d},
                       LOG_FIELDS, save_every=cfg.save_every, dist=dist, desc="renderer", progress=progress,
                       budget_s=cfg.budget_s, clock=cfg.budget_clock, extra={"epoch": 0},
                       write_weights=lambda step: export(gen, rcfg, data, run_dir / WEIGHTS_NAME,
@@ -203,6 +211,16 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         fake, real, lab = torch.cat([f0, f1]), torch.cat([r0, r1]), torch.cat([l0, l1])
         terms = reconstruction_loss(fake, real, lc, vgg, masks)
         adversarial = lc.gan and step >= lc.gan_start
+        if face is not None:
+            corners, _ = face.boxes(lab)
+            win = face.window(size)
+            lab_face, fake_face, real_face = (face.crop(t, corners, win) for t in (lab, fake, real))
+            if lc.face_weight:
+                terms["face"] = lc.face_weight * (F.l1_loss(fake_face, real_face)
+                                                  + ssim_loss(fake_face, real_face, lc.ssim_window))
+            if adversarial:
+                d_face.requires_grad_(False)
+                terms["face_gan"] = lc.gan_weight * lsgan_loss(d_face(torch.cat([lab_face, fake_face], 1)), True)
         if adversarial:
             d_image.requires_grad_(False)
             d_temporal.requires_grad_(False)
@@ -232,6 +250,10 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
             if lc.temporal_gan:
                 loss_d = loss_d + 0.5 * (lsgan_loss(dt_net(pair_fake.detach()), False)
                                          + lsgan_loss(dt_net(pair_real), True))
+            if face is not None:
+                d_face.requires_grad_(True)
+                loss_d = loss_d + 0.5 * (lsgan_loss(d_face(torch.cat([lab_face, fake_face.detach()], 1)), False)
+                                         + lsgan_loss(d_face(torch.cat([lab_face, real_face], 1)), True))
             opt_d.zero_grad(set_to_none=True)
             loss_d.backward()
             opt_d.step()
