@@ -38,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from generator.contract.poses import PoseSequence  # noqa: E402
 from generator.contract.skeleton import J  # noqa: E402
 from renderer.crop import paste_back, to_frame  # noqa: E402
+from renderer.detect import camera  # noqa: E402
 from renderer.video import read_video  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,6 +70,9 @@ class Judge:
         self.cf = seq.confidence
         self.src = np.asarray(self.meta["source_frames"])
         self.plate = cv2.cvtColor(cv2.imread(str(folder / "background_full.png")), cv2.COLOR_BGR2RGB)
+        # a stabilised folder is in its camera's reference view: frames are judged in their own
+        maps = self.meta.get("camera_maps")
+        self.maps = None if maps is None else camera.scaled(np.asarray(maps, np.float32), self.scale)
         self.nearest = np.array([self._nearest(t) for t in self.val])
         want = set(self.src[self.val].tolist()) | set(self.src[self.nearest].tolist())
         h, w = self.plate.shape[:2]
@@ -95,6 +99,8 @@ class Judge:
             raise SystemExit(f"{self.folder}: masks/{t:06d}.png missing (prepare with MediaPipe)")
         full = paste_back(m.astype(np.float32), self.boxes[t], np.zeros(self.plate.shape[:2], np.float32),
                           self.scale, feather=1e-3)
+        if self.maps is not None:
+            full = camera.to_source(full, self.maps[t], cv2.BORDER_CONSTANT)
         return cv2.dilate((full > 127).astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
 
     @staticmethod
@@ -108,11 +114,20 @@ class Judge:
     def _face(self, t: int) -> tuple[int, int, int, int]:
         head = [J[n] for n in ("nose", "r_ear", "l_ear") if self.cf[t, J[n]] > 0]
         c = self.kp[t, head].mean(0) * self.scale
+        if self.maps is not None:
+            c = camera.to_source_points(c, self.maps[t])
         ok = self.cf[t] > 0
         height = np.ptp(self.kp[t, ok, 1]) * self.scale
         half = max(4.0, 0.1 * height)
         h, w = self.plate.shape[:2]
         return (max(int(c[0] - half), 0), max(int(c[1] - half), 0), min(int(c[0] + half), w), min(int(c[1] + half), h))
+
+    def to_source(self, frames: np.ndarray) -> np.ndarray:
+        """Held-out frames drawn in the camera's reference view (over the plate), each moved to
+        where the camera was for that frame; unchanged for a still camera."""
+        if self.maps is None:
+            return frames
+        return np.stack([camera.to_source(f, self.maps[t]) for f, t in zip(frames, self.val)])
 
     def score(self, frames: np.ndarray) -> dict[str, float]:
         """The mean of each figure over the held-out frames for (N, H, W, 3) uint8 predictions."""
@@ -144,11 +159,13 @@ def ceiling_rows(judge: Judge) -> list[dict]:
     rows = []
     for sigma in (0, 1, 2, 3):
         person = [real if sigma == 0 else cv2.GaussianBlur(real, (0, 0), sigma) for real in judge.real]
-        pasted = np.stack([np.where(m[..., None], p, judge.plate) for m, p in zip(judge.masks, person)])
+        plates = judge.to_source(np.repeat(judge.plate[None], len(judge.val), 0))
+        pasted = np.stack([np.where(m[..., None], p, q) for m, p, q in zip(judge.masks, person, plates)])
         rows.append(reference_row(judge, f"ceiling: real person on the plate, blur {sigma} px", pasted))
     crops = [cv2.cvtColor(cv2.imread(str(judge.folder / "frames" / f"{t:06d}.png")), cv2.COLOR_BGR2RGB)
              for t in judge.val]
-    trip = np.stack([paste_back(c, judge.boxes[t], judge.plate, judge.scale) for c, t in zip(crops, judge.val)])
+    trip = judge.to_source(np.stack([paste_back(c, judge.boxes[t], judge.plate, judge.scale)
+                                     for c, t in zip(crops, judge.val)]))
     rows.append(reference_row(judge, "ceiling: the prepared crops pasted back", trip))
     return rows
 
@@ -186,7 +203,7 @@ def render_held_out(weights: Path, judge: Judge, threads: int, warp_alone: bool 
     crops = ((crops + 1) * 127.5).clamp(0, 255).round().byte().permute(0, 2, 3, 1).numpy()
     if crops.shape[1] != judge.size:
         crops = np.stack([cv2.resize(c, (judge.size,) * 2, interpolation=cv2.INTER_LINEAR) for c in crops])
-    return np.stack([paste_back(c, judge.boxes[t], judge.plate, judge.scale) for c, t in zip(crops, idx)])
+    return judge.to_source(np.stack([paste_back(c, judge.boxes[t], judge.plate, judge.scale) for c, t in zip(crops, idx)]))
 
 
 # --- fine-tuning in stages -------------------------------------------------------------------
@@ -308,7 +325,7 @@ def main(argv=None) -> int:
           f"{judge.plate.shape[1]}x{judge.plate.shape[0]}", flush=True)
     header = "| start | CPU min | steps | " + " | ".join(METRICS) + " |"
     print(header + "\n|" + "---|" * (3 + len(METRICS)), flush=True)
-    base = [reference_row(judge, "plate baseline", np.repeat(judge.plate[None], len(judge.val), 0)),
+    base = [reference_row(judge, "plate baseline", judge.to_source(np.repeat(judge.plate[None], len(judge.val), 0))),
             reference_row(judge, "nearest pose baseline", judge.near)]
     if args.ceiling:
         base += ceiling_rows(judge)

@@ -412,3 +412,55 @@ def test_second_chance_finds_the_dancer_where_the_tracking_crop_lost_her(clip, t
     seq, kp_src, _ = _in_source(out)
     err = np.linalg.norm(kp_src - clip["truth"], axis=-1)[seq.confidence > 0]
     assert np.median(err) < 1.0 and err.max() < 4.0   # A in every frame, B never taken
+
+
+def test_a_drifting_camera_is_held_still(tmp_path):
+    """A camera that drifts and shakes over a textured room, with a dancer who stands still in
+    the room: prepare finds the camera's path, so the room's plate is sharp, every frame's room
+    lines up with it, and the poses are still in the folder (in the camera's reference view)."""
+    from renderer.detect import camera
+    from train.synthetic.body import NEUTRAL, forward
+    from train.synthetic.dancer import draw_dancer
+    size, n = (240, 180), 40
+    rng = np.random.default_rng(0)
+    room = cv2.GaussianBlur(rng.integers(0, 255, (size[1] + 40, size[0] + 40, 3)).astype(np.uint8), (0, 0), 2)
+    room = cv2.normalize(room, None, 0, 255, cv2.NORM_MINMAX)
+    shifts = np.stack([6 * np.sin(np.arange(n) / 5), 8 * np.arange(n) / (n - 1)], 1)   # image content moves by this
+    still = forward(NEUTRAL[None], size=size, centre_x=120)[0]
+    video, folder = tmp_path / "drift.mp4", tmp_path / "json"
+    folder.mkdir()
+    with VideoWriter(video, 25, size) as w:
+        for t in range(n):
+            view = cv2.warpAffine(room, np.float32([[1, 0, shifts[t, 0] - 20], [0, 1, shifts[t, 1] - 20]]), size)
+            kp = still + shifts[t]
+            img, mask = draw_dancer(kp, None, "ava", size, return_mask=True)
+            alpha = mask[..., None] / 255.0
+            w.write((view * (1 - alpha) + img * alpha).astype(np.uint8))
+            _write_json(folder, t, [(kp, 0.9)])
+    cfg = PrepareConfig(size=128, crop_mode="fixed")
+    meta = prepare_dancer(video, tmp_path / "held", openpose_json=folder, config=cfg, progress=False)
+    plain = prepare_dancer(video, tmp_path / "plain", openpose_json=folder, progress=False,
+                           config=PrepareConfig(size=128, crop_mode="fixed", stabilise=False))
+    assert meta["camera"] == "stabilised" and plain["camera"] == "not stabilised", {k: meta[k] for k in ("largest_motion_px", "alignment_failed")}
+    maps = np.asarray(meta["camera_maps"])                    # reference -> source: the shift, from a reference
+    found = maps[:, :, 2] - maps[0, :, 2]
+    assert np.abs(found - (shifts - shifts[0])).max() < 0.5
+    seq, kp_src, _ = _in_source(tmp_path / "held")
+    assert np.ptp(kp_src[:, 8], 0).max() < 1.0              # the still dancer is still ...
+    seq_p, kp_plain, _ = _in_source(tmp_path / "plain")
+    assert np.ptp(kp_plain[:, 8], 0).max() > 8              # ... where the camera's view of her moved 8 px
+    from renderer.detect.backends import Person, person_mask
+    errs = {}
+    for name in ("held", "plain"):                           # the room of the last frame against the plate
+        d = tmp_path / name
+        plate = cv2.imread(str(d / "background.png")).astype(float)
+        last = cv2.imread(str(d / "frames" / f"{n - 1:06d}.png")).astype(float)
+        poses = PoseSequence.load(d / "poses.npz")
+        dancer = person_mask(Person(poses.keypoints[-1], poses.confidence[-1]), plate.shape[:2], dilate=0.15)
+        errs[name] = np.abs(plate - last)[~dancer.astype(bool)].mean()
+    held_err, err = errs["held"], errs["plain"]
+    assert held_err < 6 and err > 2 * held_err
+    # a still camera is left alone
+    fixed = camera.camera_motion(np.repeat(cv2.cvtColor(room, cv2.COLOR_RGB2GRAY)[None], 5, 0),
+                                 np.zeros((5, *room.shape[:2]), bool), 1.0)
+    assert fixed[1]["camera"] == "fixed" and np.array_equal(fixed[0], camera.identity(5))

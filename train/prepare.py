@@ -29,6 +29,7 @@ from generator.contract.skeleton import body_scale
 from renderer.video import read_video, video_info
 
 from renderer.crop import follow_zoom_boxes
+from renderer.detect import camera
 from renderer.detect.tracking import FILLED, OK, TrackConfig, interpolate_gaps, label_frames, smooth_track, track_video
 from renderer.detect.backends import MASK_SIZE, Person, PoseBackend, crop_square, make_backend, pose_box
 
@@ -49,6 +50,7 @@ class PrepareConfig:
     euro_beta: float = 6.0         # cutoff rise per body height per second of speed
     euro_d_cutoff: float = 4.0     # cutoff of the speed estimate, Hz
     background_frames: int = 60
+    stabilise: bool = True         # hold a drifting or shaking camera still (renderer.detect.camera)
     max_frames: int | None = None
     track: TrackConfig = field(default_factory=TrackConfig)
 
@@ -118,16 +120,46 @@ def crop_boxes(boxes: np.ndarray, kept: np.ndarray, fps: float, cfg: PrepareConf
     return np.concatenate([centres - half, centres + half], 1).astype(np.float32), mode
 
 
+# --- pass 1b: the camera's own motion ---------------------------------------------------------
+
+def camera_pass(video: Path, cfg: PrepareConfig, kept, kp, cf, people, progress: bool) -> tuple[np.ndarray, dict]:
+    """Decode again, small and grey, and find each kept frame's camera map (reference -> source
+    pixels; ``renderer.detect.camera``) with the dancer masked out. (T, 2, 3), identity where
+    not kept or with the camera still."""
+    from renderer.detect.backends import person_mask
+    warps = camera.identity(len(kept))
+    frames, hidden, scale = [], [], None
+    bar = tqdm(read_video(video, cfg.max_frames), desc="camera motion", unit="frame", total=len(kept),
+               disable=None if progress else True)
+    for t, frame in enumerate(bar):
+        if t >= len(kept) or not kept[t]:
+            continue
+        scale = scale or camera.ANALYSIS_SIDE / max(frame.shape[:2])
+        h, w = round(frame.shape[0] * scale), round(frame.shape[1] * scale)
+        frames.append(cv2.cvtColor(cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY))
+        m = person_mask(Person(kp[t], cf[t]), (h, w), dilate=0.1, scale=scale)
+        if people[t] is not None:
+            m |= person_mask(people[t], (h, w), dilate=0.06, scale=scale)
+        hidden.append(m.astype(bool))
+    found, info = camera.camera_motion(np.stack(frames), np.stack(hidden), scale)
+    warps[np.flatnonzero(kept)[:len(found)]] = found
+    return warps, info
+
+
 # --- pass 2: write the folder ------------------------------------------------------------
 
-def _mask_in_crop(person: Person | None, box, size: int) -> np.ndarray | None:
-    """The backend's person mask warped into the crop (uint8 0/255), if it gave one."""
+def _mask_in_crop(person: Person | None, box, size: int, warp: np.ndarray | None = None) -> np.ndarray | None:
+    """The backend's person mask warped into the crop (uint8 0/255), if it gave one; ``warp``:
+    the frame's camera map (reference -> source), the crop box being in the reference view."""
     if person is None or person.mask is None:
         return None
     mx0, my0, mx1, my1 = person.mask_box
-    s_m = MASK_SIZE / max(mx1 - mx0, 1e-6)
+    s_m = (mx1 - mx0) / MASK_SIZE
     s_c = size / max(box[2] - box[0], 1e-6)
-    m = np.float32([[s_c / s_m, 0, (mx0 - box[0]) * s_c], [0, s_c / s_m, (my0 - box[1]) * s_c]])
+    mask_to_src = np.array([[s_m, 0, mx0], [0, s_m, my0], [0, 0, 1]], np.float64)
+    src_to_ref = np.eye(3) if warp is None else np.vstack([cv2.invertAffineTransform(warp.astype(np.float64)), [0, 0, 1]])
+    ref_to_crop = np.array([[s_c, 0, -box[0] * s_c], [0, s_c, -box[1] * s_c], [0, 0, 1]], np.float64)
+    m = (ref_to_crop @ src_to_ref @ mask_to_src)[:2].astype(np.float32)
     warped = cv2.warpAffine(person.mask, m, (size, size), flags=cv2.INTER_LINEAR, borderValue=0)
     return np.where(warped > 0.5, 255, 0).astype(np.uint8)
 
@@ -155,10 +187,12 @@ def background_plate(crops: list[np.ndarray], masks: list[np.ndarray]) -> tuple[
 
 
 def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf, people, labels,
-                 progress: bool):
+                 progress: bool, warps: np.ndarray | None = None):
     """Pass 2: decode again, write frames/ (and masks/) and background.png into ``tmp``.
-    Returns the poses in the crop's pixels, their confidences, the plate's coverage, and
-    whether masks were written."""
+    ``kp`` and ``boxes`` are in the reference view of the camera (``warps``, reference ->
+    source pixels, one a source frame; None: a still camera): each frame is resampled into it
+    first. Returns the poses in the crop's pixels, their confidences, the plate's coverage,
+    and whether masks were written."""
     src_index = np.flatnonzero(kept)
     S = cfg.size
     bg_pick = set(src_index[np.linspace(0, len(src_index) - 1, min(cfg.background_frames, len(src_index)))
@@ -178,6 +212,9 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
     for t, frame in enumerate(bar):
         if t >= len(kept) or not kept[t]:
             continue
+        warp = None if warps is None else warps[t]
+        if warp is not None:
+            frame = camera.stabilise(frame, warp)
         box = boxes[t]
         crop, scale = crop_square(frame, box, S)
         out_kp[k] = np.where((cf[t] > 0)[:, None], (kp[t] - box[:2]) * scale, 0)
@@ -185,7 +222,7 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
                     [cv2.IMWRITE_PNG_COMPRESSION, 3])
         mask = None
         if has_masks:
-            mask = _mask_in_crop(people[t], box, S)
+            mask = _mask_in_crop(people[t], box, S, warp)
             if mask is None:  # a filled frame has no detector output: its neighbour's mask
                 mask = last_mask if last_mask is not None else _skeleton_mask(out_kp[k], out_cf[k], S)
             last_mask = mask
@@ -196,9 +233,12 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
             fh, fw = round(frame.shape[0] * full_scale), round(frame.shape[1] * full_scale)
             fulls.append(cv2.resize(frame, (fw, fh), interpolation=cv2.INTER_AREA))
             from renderer.detect.backends import person_mask
-            p = people[t] if people[t] is not None else Person(kp[t], cf[t])
-            fm = person_mask(p, (fh, fw), dilate=0.04, scale=full_scale)
-            fm |= person_mask(Person(kp[t], cf[t]), (fh, fw), dilate=0.05, scale=full_scale)
+            fm = person_mask(Person(kp[t], cf[t]), (fh, fw), dilate=0.05, scale=full_scale)
+            if people[t] is not None:   # its mask is in the source view
+                seg = person_mask(people[t], (fh, fw), dilate=0.04, scale=full_scale).astype(np.uint8)
+                if warp is not None:
+                    seg = camera.stabilise(seg, camera.scaled(warp, full_scale), cv2.BORDER_CONSTANT, cv2.INTER_NEAREST)
+                fm |= seg.astype(fm.dtype)
             full_hidden.append(fm.astype(np.uint8))
             crops.append(crop)
             skeleton = _skeleton_mask(out_kp[k], out_cf[k], S)  # also where segmentation misses limbs
@@ -249,6 +289,14 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
     if not kept.any():
         raise InputError(video, f"no frame has a usable dancer pose ({int(found.sum())} of {len(found)} frames "
                                 f"had a person, none with {cfg.min_core_joints}+ body joints)")
+    warps, camera_info = None, {"camera": "not stabilised"}
+    if cfg.stabilise and kept.sum() > 1:   # poses, boxes and frames go to the camera's reference view
+        warps, camera_info = camera_pass(video, cfg, kept, kp, cf, people, progress)
+        if camera_info["camera"] == "fixed":
+            warps = None
+        else:
+            for t in np.flatnonzero(kept):
+                kp[t] = np.where((cf[t] > 0)[:, None], camera.to_reference(kp[t], warps[t]), 0)
     kp = smooth_track(kp, cf, kept, fps, body_scale(kp[kept], cf[kept]), cfg.euro_min_cutoff, cfg.euro_beta,
                       cfg.euro_d_cutoff)
     boxes, mode = crop_boxes(dancer_boxes(kp, cf, kept, tc.min_confidence), kept, fps, cfg)
@@ -257,12 +305,14 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
     S = cfg.size
     with atomic_path(out_dir, suffix="") as tmp:
         out_kp, out_cf, coverage, has_masks, full_scale = write_frames(tmp, video, cfg, kept, boxes, kp, cf, people, labels,
-                                                           progress)
+                                                                       progress, warps)
         counts = {lab: int((labels == lab).sum()) for lab in ("ok", "filled", "poor_pose", "long_gap", "no_person")}
         meta = {
             "source": str(video), "fps": fps, "size": [S, S], "source_size": list(src_size),
             "crop_box": [round(float(v), 2) for v in np.median(boxes[kept], 0)], "crop_mode": mode,
-            "crop_boxes": boxes[kept].round(2).tolist(),   # one a kept frame, source pixels
+            "crop_boxes": boxes[kept].round(2).tolist(),   # one a kept frame, source pixels (the camera's reference view)
+            **camera_info,   # camera: fixed | stabilised | not stabilised; how far it moved
+            "camera_maps": None if warps is None else warps[kept].round(5).tolist(),   # reference -> source pixels
             "background_full": "background_full.png", "background_full_scale": round(float(full_scale), 6),
             "backend": backend.name, "frames_total": len(found), "frames_kept": int(kept.sum()),
             "frames_filled": counts["filled"],
