@@ -233,16 +233,14 @@ def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
         resume = (run / "checkpoint.safetensors").exists()
         t0 = time.process_time()
         if start == "default":
-            cfg.changes = NetChanges(exemplars=args.exemplars, face_window=args.face_window or None,
-                                     exemplar_flow=args.exemplar_flow or None)
+            cfg.changes = NetChanges(exemplars=args.exemplars, face_window=args.face_window or None)
             train(folder, run, cfg, init=args.init, resume=resume, progress=False)
         else:   # the shipped architecture, random weights
             _, rcfg = load_init(args.init)
             widths = {k: v for k, v in (("ngf", args.ngf), ("ngf_local", args.ngf_local)) if v}
             cfg.net = replace(rcfg.net, **widths)
             cfg.changes = NetChanges(label_mode=rcfg.label_mode, exemplars=args.exemplars,
-                                     face_window=args.face_window or None,
-                                     exemplar_flow=args.exemplar_flow or None)
+                                     face_window=args.face_window or None)
             train(folder, run, cfg, resume=resume, progress=False)
         done += (time.process_time() - t0) / 60
         step = int(np.loadtxt(run / "log.csv", delimiter=",", skiprows=1, usecols=0, ndmin=1)[-1])
@@ -295,8 +293,6 @@ def main(argv=None) -> int:
     ap.add_argument("--part-weight", type=float, default=2.0)
     ap.add_argument("--face-window", type=float, default=0.0, help="EDN's face enhancer on this share of the side")
     ap.add_argument("--face-weight", type=float, default=10.0)
-    ap.add_argument("--exemplar-flow", type=float, default=0.0,
-                    help="scratch: the network moves the warped exemplar up to this share of the side")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--exemplars", action=argparse.BooleanOptionalAction, default=None,
                     help="condition on the nearest bank frame warped onto the pose (renderer.exemplar)")

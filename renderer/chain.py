@@ -88,8 +88,8 @@ class SplitChain:
         face enhancer finds the head there)."""
         x = label if self.texture is None else torch.cat([label, self.texture.sample(label)], 1)
         under = None
-        if self.composite is not None:   # a flow moves the exemplar by the network's output: drawn in finish
-            under = (None if self.cfg.exemplar_flow else self.composite.under(label), label)
+        if self.composite is not None:
+            under = (self.composite.under(label), label)
         return self.local_static(x), self.global_static(F.avg_pool2d(x, 2)), under
 
     def coarse(self, half_part: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:

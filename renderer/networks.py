@@ -48,7 +48,6 @@ class RendererNetConfig:
     input_rank: int = 0           # > 0: the first convs see the input through a 1x1 conv to this many channels
     fine_skip: bool = False       # local enhancer: a 1x1 conv from its first full-res features to its last
     exemplar_channels: int = 0    # of label_channels, the last ones: a bank frame warped onto the pose
-    exemplar_flow: float = 0.0    # > 0: the network also moves the warped exemplar, up to this share of the side
     face_window: float = 0.0      # > 0: EDN's face enhancer on a window of this share of the side
     ngf_face: int = 16
 
@@ -76,9 +75,8 @@ class RendererNetConfig:
 
     @property
     def network_outputs(self) -> int:
-        """Channels of the final conv: the image, then the exemplar's flow (x, y) if any, then
-        alpha when compositing."""
-        return self.output_channels + 2 * int(self.exemplar_flow > 0) + int(self.composite)
+        """Channels of the final conv: the image, plus alpha when compositing."""
+        return self.output_channels + int(self.composite)
 
 
 @dataclass
@@ -323,12 +321,7 @@ class CompositeGenerator(nn.Module):
             out = core.up[-2] if isinstance(core, LocalEnhancer) else core.out[0]
             with torch.no_grad():
                 out.bias[-1] = EXEMPLAR_ALPHA_BIAS
-                if cfg.exemplar_flow:         # a new flow starts still: the exemplar as warped
-                    flow = slice(cfg.output_channels, cfg.output_channels + 2)
-                    out.weight[flow] = 0
-                    out.bias[flow] = 0
         self.face = FaceEnhancer(cfg) if cfg.face_window else None
-        self._grid: torch.Tensor | None = None
 
     def forward(self, x):
         return self.draw(self.net(x), x)
@@ -338,7 +331,7 @@ class CompositeGenerator(nn.Module):
         first channels the label): over ``under`` (default: what ``under`` makes of them), with
         the face enhanced if the network has a face enhancer."""
         if under is None:
-            under = self.under(x, out)
+            under = self.under(x)
         frame = self.blend(out, under)
         return frame if self.face is None else self.face(frame, x)
 
@@ -347,38 +340,20 @@ class CompositeGenerator(nn.Module):
         plate = self.background if self.plate is None else self.plate
         return plate if plate.shape[-2:] == size else F.interpolate(plate, size=size, mode="area")
 
-    def under(self, x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor | None:
+    def under(self, x: torch.Tensor) -> torch.Tensor | None:
         """What the dancer is drawn over when the input carries a warped exemplar: that
         exemplar laid over the room (so an untrained alpha already shows the dancer's own
-        picture in the pose, and the network learns only what to draw over it); else None.
-        With ``exemplar_flow`` the exemplar is first moved by the flow in the network's output
-        ``out``: a part warped a few pixels off is moved into place, not painted over as a blur."""
+        picture in the pose, and the network learns only what to draw over it); else None."""
         if not self.cfg.exemplar_channels:
             return None
         fc = self.cfg.figure_channels
-        exemplar = x[:, fc:fc + 4]
-        if self.cfg.exemplar_flow and out is not None:
-            exemplar = self.move(exemplar, out[:, self.cfg.output_channels:self.cfg.output_channels + 2])
-        warped, cover = 0.5 * (exemplar[:, :3] + 1), 0.5 * (exemplar[:, 3:4] + 1)   # premultiplied
+        warped, cover = 0.5 * (x[:, fc:fc + 3] + 1), 0.5 * (x[:, fc + 3:fc + 4] + 1)   # premultiplied
         return 2 * (warped + 0.5 * (self.room(x.shape[-2:]) + 1) * (1 - cover)) - 1
-
-    def move(self, exemplar: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
-        """``exemplar`` (B, 4, H, W) sampled at each pixel + ``flow`` (tanh, times exemplar_flow
-        of the side): bilinear, as grid_sample's normalised coordinates span the side twice."""
-        b, _, h, w = exemplar.shape
-        if self._grid is None or self._grid.shape[1:3] != (h, w) or self._grid.dtype != flow.dtype:
-            ys, xs = torch.meshgrid(torch.linspace(-1 + 1 / h, 1 - 1 / h, h), torch.linspace(-1 + 1 / w, 1 - 1 / w, w),
-                                    indexing="ij")
-            self._grid = torch.stack([xs, ys], -1)[None].to(flow)
-        grid = self._grid.to(flow.device) + (2 * self.cfg.exemplar_flow) * flow.permute(0, 2, 3, 1)
-        moved = F.grid_sample(exemplar.float(), grid.float(), mode="bilinear", padding_mode="border",
-                              align_corners=False).to(exemplar.dtype)
-        return moved.contiguous(memory_format=torch.channels_last)
 
     def blend(self, out: torch.Tensor, under: torch.Tensor | None = None) -> torch.Tensor:
         """The frame from the inner generator's colour + alpha output, over ``under`` (default:
         the room's plate)."""
-        colour, alpha = out[:, :self.cfg.output_channels], 0.5 * (out[:, -1:] + 1)
+        colour, alpha = out[:, :-1], 0.5 * (out[:, -1:] + 1)
         if under is None:
             under = self.room(out.shape[-2:])
         return alpha * colour + (1 - alpha) * under
@@ -391,8 +366,6 @@ def build_net(cfg: RendererNetConfig) -> nn.Module:
         raise ValueError(f"exemplar channels must be 0 or {EXEMPLAR_CHANNELS}, below the label channels")
     if cfg.face_window and not (cfg.composite and cfg.figure_channels == label_channels("fields")):
         raise ValueError("the face enhancer needs a composite renderer on 'fields' labels (their head ramp)")
-    if cfg.exemplar_flow and not (cfg.composite and cfg.exemplar_channels):
-        raise ValueError("the exemplar flow moves the warped exemplar a composite renderer draws over (--exemplars)")
     if not 0 <= cfg.face_window <= 0.5:
         raise ValueError(f"the face window is a share of the frame side, 0 to 0.5, got {cfg.face_window}")
     net = LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)

@@ -196,37 +196,6 @@ def test_the_dancer_is_drawn_over_the_warped_exemplar_laid_on_the_room():
     torch.testing.assert_close(g.blend(out, under), under)
 
 
-def test_the_exemplar_flow_moves_the_warped_exemplar_and_starts_still():
-    from renderer.labelmap import label_channels
-    from renderer.networks import RendererNetConfig, build_net
-    lc = label_channels("fields")
-    cfg = RendererNetConfig(ngf=4, n_downsample=1, n_blocks=1, outer_kernel=3, label_channels=lc + EXEMPLAR_CHANNELS,
-                            exemplar_channels=EXEMPLAR_CHANNELS, composite=True, background_size=16,
-                            exemplar_flow=0.25)
-    g = build_net(cfg).eval()
-    x = torch.full((1, cfg.input_channels, 16, 16), -1.0)
-    x[:, lc:lc + 4, 6:8, 6:8] = 1.0                          # a white exemplar patch, fully covering
-    out = torch.zeros(1, 6, 16, 16)                          # colour, flow (x, y), alpha
-    out[:, 5] = -1                                           # alpha 0: the exemplar over the room shows
-    still = g.under(x, out)
-    torch.testing.assert_close(still, g.under(x))            # zero flow: as warped
-    out[:, 3] = 0.5                                          # 0.5 * 0.25 * 2 = a quarter of the half-side: 2 px
-    moved = g.under(x, out)
-    torch.testing.assert_close(moved[:, :, 6:8, 4:6], still[:, :, 6:8, 6:8])   # sampled 2 px to the right
-    assert (moved[:, :, 6:8, 6:8] < 0.9).all()
-    with torch.no_grad():                                    # a new network's flow outputs are zero
-        y = g(x)
-        g.cfg.exemplar_flow, flow = 0.0, g.cfg.exemplar_flow
-        unmoved = g.blend(g.net(x), g.under(x))
-        g.cfg.exemplar_flow = flow
-    torch.testing.assert_close(y, unmoved)
-    still_cfg = RendererNetConfig(**{**cfg.__dict__, "exemplar_flow": 0.0})
-    last = build_net(still_cfg).net.out[0]                   # without a flow, alpha's start stays as it was
-    assert last.out_channels == 4 and float(last.bias[-1].detach()) == -1.5 and last.weight[-1].abs().max() > 0
-    with pytest.raises(ValueError, match="exemplar flow"):
-        build_net(RendererNetConfig(exemplar_flow=0.1, composite=True))
-
-
 def test_a_preset_trains_from_scratch_and_refuses_other_architecture_flags(drawn_folder, tmp_path, capsys):
     from train.cli import main
     from train.renderer_training import preset

@@ -55,8 +55,6 @@ def _labels(cfg, n=7):
          composite=True, background_size=SIZE),   # the warped exemplar under the drawn dancer
     dict(label_channels=label_channels("fields") + 4, exemplar_channels=4, texture_channels=2, texture_size=8,
          composite=True, background_size=SIZE, face_window=0.25, ngf_face=4),   # + EDN's face enhancer
-    dict(label_channels=label_channels("fields") + 4, exemplar_channels=4, composite=True, background_size=SIZE,
-         exemplar_flow=0.05),   # the network moves the exemplar it draws over
 ])
 @pytest.mark.parametrize("smoothing", [True, False])
 def test_split_chain_makes_the_plain_networks_frames(kw, smoothing):

@@ -61,10 +61,6 @@ def add_arguments(p) -> None:
                    help="add EDN's face enhancer: a residual generator (and, with the GANs, a discriminator) "
                         "on a window around the head of this share of the frame side (0.19 holds the head of a "
                         "zoomed crop; needs fields labels and the room, as the presets have; 0: none)")
-    p.add_argument("--exemplar-flow", type=float, default=None,
-                   help="the network also moves the warped exemplar by a learned flow of up to this share of the "
-                        "frame side (0.03: 8 px at 256), so a part warped a little off is moved into place, not "
-                        "painted over; from scratch, with --exemplars and the room, as the presets have; 0: none")
     p.add_argument("--exemplar-count", type=int, default=t.exemplar_count,
                    help=f"exemplar bank size (default {t.exemplar_count}; each frame adds size x size x 4 bytes "
                         "to the weights file)")
@@ -160,8 +156,7 @@ def run(args) -> int:
         exemplar_count=args.exemplar_count, exemplar_window_s=args.exemplar_window, augment=args.augment,
         changes=NetChanges(label_mode=args.label_mode, composite=args.composite, texture_channels=args.texture_channels,
                            input_rank=args.input_rank, fine_skip=args.fine_skip, grow=args.local_enhancer,
-                           exemplars=args.exemplars, face_window=args.face_window,
-                           exemplar_flow=args.exemplar_flow),
+                           exemplars=args.exemplars, face_window=args.face_window),
         net=RendererNetConfig(ngf=args.ngf, n_downsample=args.n_downsample, n_blocks=args.n_blocks,
                                   outer_kernel=args.outer_kernel, upsample=args.upsample,
                                   local_enhancer=args.local_enhancer and not fine_tune, ngf_local=args.ngf_local),
@@ -176,7 +171,7 @@ def run(args) -> int:
     if args.preset:
         from train.renderer_training import preset
         cfg.net, cfg.changes = preset(args.preset)
-        cfg.changes.face_window, cfg.changes.exemplar_flow = args.face_window, args.exemplar_flow
+        cfg.changes.face_window = args.face_window
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
                  progress=os.isatty(2))
     if args.export_fp16:

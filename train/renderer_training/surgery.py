@@ -63,13 +63,12 @@ class NetChanges:
     grow: bool = False                   # wrap a global generator in pix2pixHD's local enhancer
     exemplars: bool | None = None        # labels also carry a bank frame warped onto the pose
     face_window: float | None = None     # EDN's face enhancer on this share of the side (0: none)
-    exemplar_flow: float | None = None   # the network moves the warped exemplar up to this share of the side
 
     def apply(self, net: RendererNetConfig) -> RendererNetConfig:
         """A copy of ``net`` with the options given here (label channels follow the label mode
         and the exemplar channels, which come last)."""
         net = replace(net)
-        for name in ("composite", "texture_channels", "input_rank", "fine_skip", "face_window", "exemplar_flow"):
+        for name in ("composite", "texture_channels", "input_rank", "fine_skip", "face_window"):
             if getattr(self, name) is not None:
                 setattr(net, name, getattr(self, name))
         figure = label_channels(self.label_mode) if self.label_mode is not None else net.figure_channels
@@ -167,9 +166,9 @@ def carry_over(tensors: dict[str, torch.Tensor], old: RendererNetConfig, gen: to
             or old.exemplar_channels > new.exemplar_channels
             or (old.exemplar_channels and old.figure_channels != new.figure_channels)
             or (old.composite and not new.composite) or (old.fine_skip and not new.fine_skip)
-            or old.face_window or old.exemplar_flow != new.exemplar_flow):
+            or old.face_window):
         raise InputError(path, "can only add label channels, exemplars, texture, a composite output, a fine skip "
-                               "or a face enhancer to a trained renderer (one without a face enhancer; an exemplar flow trains from scratch)")
+                               "or a face enhancer to a trained renderer (one without a face enhancer)")
     prefix, old_prefix = core_prefix(new), core_prefix(old)
     own = gen.state_dict()
     src = {prefix + k[len(old_prefix):]: v for k, v in tensors.items() if k.startswith(old_prefix)}
