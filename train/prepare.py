@@ -1,11 +1,13 @@
 """A dancer folder from a real video: ``prepare_dancer(video, out_dir)``.
 
 Pass 1 decodes the video and follows one dancer (``renderer.detect.tracking``) with a pose
-backend (MediaPipe, or an OpenPose JSON folder). Then short detection gaps are filled,
-long gaps and poor poses are left out, jitter is smoothed, and one crop box is chosen
-(fixed; a slowly moving one when the dancer travels far). Pass 2 decodes again and writes
-the cropped frames, the poses in the crop's pixels, person masks when the backend gives
-them, and a background plate (the median of the frames with the dancer masked out).
+backend (MediaPipe, or an OpenPose JSON folder). Then short detection gaps are filled, long
+gaps and poor poses are left out. Pass 1b follows the camera's own motion and moves the poses
+into its reference view (``renderer.detect.camera``: a drifting or shaking camera is held
+still). Then jitter is smoothed and the crop boxes are chosen (zooming with the dancer by
+default). Pass 2 decodes again and writes the stabilised, cropped frames, the poses in the
+crop's pixels, person masks when the backend gives them, and background plates (the median of
+the frames with the dancer masked out).
 The folder appears only when complete.
 """
 from __future__ import annotations

@@ -30,6 +30,9 @@ def add_arguments(p) -> None:
                    help="zoom (default): a box that follows the dancer and zooms so the figure fills it, "
                         "smoothed; fixed: one box for the video; follow: a box of constant size that "
                         "follows; auto: fixed or follow")
+    p.add_argument("--no-stabilise", dest="stabilise", action="store_false",
+                   help="leave the camera's own motion in (default: a drifting or shaking camera is held still, "
+                        "so the room's plate is sharp and lines up with every frame)")
     p.add_argument("--max-frames", type=int, default=c.max_frames, help="use only the first N frames")
 
 
@@ -39,10 +42,13 @@ def run(args) -> int:
         raise InputError(None, f"--size must be between 16 and 4096, got {args.size}")
     if args.max_gap < 0:
         raise InputError(None, f"--max-gap must be 0 or more, got {args.max_gap}")
-    cfg = PrepareConfig(size=args.size, max_gap=args.max_gap, crop_mode=args.crop, max_frames=args.max_frames)
+    cfg = PrepareConfig(size=args.size, max_gap=args.max_gap, crop_mode=args.crop, max_frames=args.max_frames,
+                        stabilise=args.stabilise)
     meta = prepare_dancer(args.video, args.out, openpose_json=args.openpose_json, config=cfg)
     left = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in meta["frames_left_out"].items() if v) or "none"
     print(f"{args.out}: {meta['frames_kept']} of {meta['frames_total']} frames kept "
           f"({meta['frames_filled']} gap-filled; left out: {left}); crop {meta['crop_mode']} "
-          f"{[round(v) for v in meta['crop_box']]}; {meta['seconds']['total']:.1f} s", file=sys.stderr)
+          f"{[round(v) for v in meta['crop_box']]}; camera {meta['camera']}"
+          + (f" (moved up to {meta['largest_motion_px']} px)" if meta["camera"] == "stabilised" else "")
+          + f"; {meta['seconds']['total']:.1f} s", file=sys.stderr)
     return 0
