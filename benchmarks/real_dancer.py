@@ -203,7 +203,8 @@ def render_held_out(weights: Path, judge: Judge, threads: int, warp_alone: bool 
     crops = ((crops + 1) * 127.5).clamp(0, 255).round().byte().permute(0, 2, 3, 1).numpy()
     if crops.shape[1] != judge.size:
         crops = np.stack([cv2.resize(c, (judge.size,) * 2, interpolation=cv2.INTER_LINEAR) for c in crops])
-    return judge.to_source(np.stack([paste_back(c, judge.boxes[t], judge.plate, judge.scale) for c, t in zip(crops, idx)]))
+    pasted = [paste_back(c, judge.boxes[t], judge.plate, judge.scale) for c, t in zip(crops, idx)]
+    return judge.to_source(np.stack(pasted))
 
 
 # --- fine-tuning in stages -------------------------------------------------------------------

@@ -291,7 +291,8 @@ class FaceEnhancer(nn.Module):
         if not bool(seen.any()):
             return frame
         x = torch.cat([self.crop(frame, corners, win), self.crop(label[:, :self.cfg.label_channels], corners, win)], 1)
-        res = self.net(x.contiguous(memory_format=torch.channels_last)) * _feather(win, frame) * seen[:, None, None, None]
+        res = self.net(x.contiguous(memory_format=torch.channels_last))
+        res = res * _feather(win, frame) * seen[:, None, None, None]
         pads = [F.pad(r, (x0, side - x0 - win, y0, side - y0 - win)) for r, (x0, y0) in zip(res, corners.tolist())]
         return (frame + torch.stack(pads).to(frame.dtype)).clamp(-1, 1)
 

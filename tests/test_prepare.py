@@ -441,7 +441,8 @@ def test_a_drifting_camera_is_held_still(tmp_path):
     meta = prepare_dancer(video, tmp_path / "held", openpose_json=folder, config=cfg, progress=False)
     plain = prepare_dancer(video, tmp_path / "plain", openpose_json=folder, progress=False,
                            config=PrepareConfig(size=128, crop_mode="fixed", stabilise=False))
-    assert meta["camera"] == "stabilised" and plain["camera"] == "not stabilised", {k: meta[k] for k in ("largest_motion_px", "alignment_failed")}
+    assert meta["camera"] == "stabilised" and plain["camera"] == "not stabilised"
+    assert meta["alignment_failed"] == 0 and 7 < meta["largest_motion_px"] < 12   # the path spans 12 x 8 px
     maps = np.asarray(meta["camera_maps"])                    # reference -> source: the shift, from a reference
     found = maps[:, :, 2] - maps[0, :, 2]
     assert np.abs(found - (shifts - shifts[0])).max() < 0.5

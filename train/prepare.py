@@ -159,7 +159,9 @@ def _mask_in_crop(person: Person | None, box, size: int, warp: np.ndarray | None
     s_m = (mx1 - mx0) / MASK_SIZE
     s_c = size / max(box[2] - box[0], 1e-6)
     mask_to_src = np.array([[s_m, 0, mx0], [0, s_m, my0], [0, 0, 1]], np.float64)
-    src_to_ref = np.eye(3) if warp is None else np.vstack([cv2.invertAffineTransform(warp.astype(np.float64)), [0, 0, 1]])
+    src_to_ref = np.eye(3)
+    if warp is not None:
+        src_to_ref[:2] = cv2.invertAffineTransform(warp.astype(np.float64))
     ref_to_crop = np.array([[s_c, 0, -box[0] * s_c], [0, s_c, -box[1] * s_c], [0, 0, 1]], np.float64)
     m = (ref_to_crop @ src_to_ref @ mask_to_src)[:2].astype(np.float32)
     warped = cv2.warpAffine(person.mask, m, (size, size), flags=cv2.INTER_LINEAR, borderValue=0)
@@ -312,7 +314,7 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
         meta = {
             "source": str(video), "fps": fps, "size": [S, S], "source_size": list(src_size),
             "crop_box": [round(float(v), 2) for v in np.median(boxes[kept], 0)], "crop_mode": mode,
-            "crop_boxes": boxes[kept].round(2).tolist(),   # one a kept frame, source pixels (the camera's reference view)
+            "crop_boxes": boxes[kept].round(2).tolist(),   # one a kept frame, source pixels (camera's reference view)
             **camera_info,   # camera: fixed | stabilised | not stabilised; how far it moved
             "camera_maps": None if warps is None else warps[kept].round(5).tolist(),   # reference -> source pixels
             "background_full": "background_full.png", "background_full_scale": round(float(full_scale), 6),

@@ -99,7 +99,8 @@ def add_arguments(p) -> None:
     p.add_argument("--figure-mse-weight", type=float, default=lc.figure_mse_weight,
                    help="also squared error on the dancer's pixels (what figure PSNR measures; default 0: off)")
     p.add_argument("--figure-ssim-weight", type=float, default=lc.figure_ssim_weight,
-                   help="also 1 - SSIM averaged over the dancer's pixels (what body-crop SSIM measures; default 0: off)")
+                   help="also 1 - SSIM averaged over the dancer's pixels (what body-crop SSIM measures; "
+                        "default 0: off)")
     p.add_argument("--face-weight", type=float, default=lc.face_weight,
                    help=f"L1 + (1 - SSIM) on the face window, with --face-window (default {lc.face_weight:g})")
     p.add_argument("--part-weight", type=float, default=lc.part_weight,

@@ -33,13 +33,13 @@ from train.renderer_training.surgery import NetChanges, freeze, load_init
 WEIGHTS_NAME = "renderer.safetensors"
 EXEMPLAR_WINDOW_SHARE = 0.05   # the exclusion window is at most this share of the training frames
 PRESETS = {"realtime": dict(ngf=8, ngf_local=8), "quality": dict(ngf=24, ngf_local=16)}   # widths (preset())
-TERM_COLUMNS = (("l1", "l1"), ("figure", "figure"), ("figure_ssim", "figure_ssim"), ("ssim", "ssim_loss"), ("vgg", "vgg"), ("gan", "gan"),
-                ("face", "face"), ("face_gan", "face_gan"),
-                ("fm", "fm"), ("temporal", "temporal"))   # reconstruction_loss's terms -> log columns
-MEAN_OVER_RANKS = ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "figure", "figure_ssim", "ssim_loss", "vgg", "gan", "fm",
-                   "temporal", "face", "face_gan")
-LOG_FIELDS = ["step", "size", "seconds", "img_per_s", "lr", "loss_g", "l1", "figure", "figure_ssim", "ssim_loss", "vgg", "gan", "fm",
-              "temporal", "face", "face_gan", "loss_d", "train_ssim", "train_psnr", "val_ssim", "val_psnr"]
+TERM_COLUMNS = (("l1", "l1"), ("figure", "figure"), ("figure_ssim", "figure_ssim"), ("ssim", "ssim_loss"),
+                ("vgg", "vgg"), ("gan", "gan"), ("face", "face"), ("face_gan", "face_gan"), ("fm", "fm"),
+                ("temporal", "temporal"))   # reconstruction_loss's terms -> log columns
+MEAN_OVER_RANKS = ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "figure", "figure_ssim", "ssim_loss", "vgg",
+                   "gan", "fm", "temporal", "face", "face_gan")
+LOG_FIELDS = ["step", "size", "seconds", "img_per_s", "lr", "loss_g", "l1", "figure", "figure_ssim", "ssim_loss", "vgg",
+              "gan", "fm", "temporal", "face", "face_gan", "loss_d", "train_ssim", "train_psnr", "val_ssim", "val_psnr"]
 
 
 def preset(name: str) -> tuple[RendererNetConfig, NetChanges]:
@@ -159,7 +159,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
     d_temporal = MultiscaleDiscriminator(DiscriminatorConfig(**{**asdict(cfg.discriminator), "input_channels": 2 * cin}))
     face = getattr(gen, "face", None)   # EDN's face enhancer, with its own discriminator on the window
     d_face = None if face is None else MultiscaleDiscriminator(DiscriminatorConfig(
-        input_channels=cin, ndf=cfg.discriminator.ndf, n_layers=2, num_d=1, max_channels=cfg.discriminator.max_channels))
+        input_channels=cin, ndf=cfg.discriminator.ndf, n_layers=2, num_d=1,
+        max_channels=cfg.discriminator.max_channels))
     for m in (gen, d_image, d_temporal, d_face):
         if m is not None:
             m.to(memory_format=torch.channels_last).train()
