@@ -3,6 +3,7 @@ parts and moved bone by bone onto a new pose, must bring the dancer's own pictur
 pose; the bank travels inside the weights file, and a damaged bank is refused by name."""
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -206,6 +207,15 @@ def test_a_preset_trains_from_scratch_and_refuses_other_architecture_flags(drawn
                      *extra]) == 2
         assert "--preset" in capsys.readouterr().err
         assert not (tmp_path / "run").exists()
+    # the face enhancer and the figure SSIM term go with a preset
+    assert main(["renderer", "--data", str(drawn_folder), "-o", str(tmp_path / "face"), "--preset", "realtime",
+                 "--face-window", "0.25", "--figure-ssim-weight", "20", "--steps", "2", "--no-gan",
+                 "--exemplar-count", "4"]) == 0
+    config = json.loads((tmp_path / "face" / "config.json").read_text())
+    assert config["renderer"]["net"]["face_window"] == 0.25 and config["train"]["losses"]["figure_ssim_weight"] == 20
+    with open(tmp_path / "face" / "log.csv") as f:
+        row = next(csv.DictReader(f))
+    assert float(row["face"]) > 0 and float(row["figure_ssim"]) > 0
 
 
 def test_a_mirrored_training_view_mirrors_the_exemplar_with_the_dancer(drawn_folder):
