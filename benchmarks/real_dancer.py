@@ -216,7 +216,7 @@ def train_config(args, start: str):
     losses = LossConfig(gan=args.gan, temporal_gan=args.gan, figure_mse_weight=args.figure_mse_weight,
                         figure_ssim_weight=args.figure_ssim_weight, part_weight=args.part_weight,
                         face_weight=args.face_weight)
-    return RendererTrainConfig(size=args.size, steps=args.steps, lr=args.lr, val_fraction=HELD_OUT, seed=0,
+    return RendererTrainConfig(size=args.size, steps=args.steps, lr=args.lr, val_fraction=HELD_OUT, seed=args.seed,
                        exemplar_count=args.exemplar_count, exemplar_window_s=args.exemplar_window,
                        augment=args.augment,
                        budget_clock="cpu", save_every=10 ** 9, sample_every=10 ** 9, val_every=10 ** 9,
@@ -295,6 +295,7 @@ def main(argv=None) -> int:
     ap.add_argument("--face-window", type=float, default=0.0, help="EDN's face enhancer on this share of the side")
     ap.add_argument("--face-weight", type=float, default=10.0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0, help="training seed (data order, views, initial weights)")
     ap.add_argument("--exemplars", action=argparse.BooleanOptionalAction, default=None,
                     help="condition on the nearest bank frame warped onto the pose (renderer.exemplar)")
     ap.add_argument("--exemplar-count", type=int, default=64)
