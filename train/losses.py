@@ -58,9 +58,14 @@ def feature_matching_loss(fake: list[list[torch.Tensor]], real: list[list[torch.
     return total
 
 
+def ssim_map(a: torch.Tensor, b: torch.Tensor, window: int = 7) -> torch.Tensor:
+    """Per-pixel SSIM (B, C, H, W) of images in [-1, 1] (computed on [0, 1])."""
+    return kornia.metrics.ssim((a + 1) / 2, (b + 1) / 2, window)
+
+
 def ssim(a: torch.Tensor, b: torch.Tensor, window: int = 7) -> torch.Tensor:
     """Mean SSIM of images in [-1, 1] (computed on [0, 1])."""
-    return kornia.metrics.ssim((a + 1) / 2, (b + 1) / 2, window).mean()
+    return ssim_map(a, b, window).mean()
 
 
 def ssim_loss(a: torch.Tensor, b: torch.Tensor, window: int = 7) -> torch.Tensor:
@@ -153,11 +158,14 @@ def reconstruction_loss(fake: torch.Tensor, real: torch.Tensor, cfg: LossConfig,
         diff, area = fake - real, (figure > 0).sum().clamp_min(1.0)   # figure may carry part weights
         out["figure"] = (cfg.figure_weight * (diff.abs().mean(1, keepdim=True) * figure).sum()
                          + cfg.figure_mse_weight * (diff.square().mean(1, keepdim=True) * figure).sum()) / area
-    if cfg.figure and cfg.figure_ssim_weight and figure is not None:
-        ssim_map = kornia.metrics.ssim((fake + 1) / 2, (real + 1) / 2, cfg.ssim_window).mean(1, keepdim=True)
-        out["figure_ssim"] = cfg.figure_ssim_weight * ((1 - ssim_map) * figure).sum() / figure.sum().clamp_min(1.0)
+    figure_ssim = cfg.figure and cfg.figure_ssim_weight and figure is not None
+    if figure_ssim or (cfg.ssim and cfg.ssim_weight):   # one SSIM map serves both terms
+        smap = ssim_map(fake, real, cfg.ssim_window)
+    if figure_ssim:
+        out["figure_ssim"] = (cfg.figure_ssim_weight * ((1 - smap.mean(1, keepdim=True)) * figure).sum()
+                              / figure.sum().clamp_min(1.0))
     if cfg.ssim and cfg.ssim_weight:
-        out["ssim"] = cfg.ssim_weight * ssim_loss(fake, real, cfg.ssim_window)
+        out["ssim"] = cfg.ssim_weight * (1.0 - smap.mean())
     if cfg.vgg and vgg is not None and cfg.vgg_weight:
         out["vgg"] = cfg.vgg_weight * vgg(fake, real)
     return out

@@ -32,6 +32,7 @@ from renderer.video import read_video, video_info
 
 from renderer.crop import follow_zoom_boxes
 from renderer.detect import camera
+from renderer.detect.camera import background_plate
 from renderer.detect.tracking import FILLED, OK, TrackConfig, interpolate_gaps, label_frames, smooth_track, track_video
 from renderer.detect.backends import MASK_SIZE, Person, PoseBackend, crop_square, make_backend, pose_box
 
@@ -171,23 +172,6 @@ def _mask_in_crop(person: Person | None, box, size: int, warp: np.ndarray | None
 def _skeleton_mask(kp: np.ndarray, cf: np.ndarray, size: int) -> np.ndarray:
     from renderer.detect.backends import person_mask
     return person_mask(Person(kp, cf), (size, size), dilate=0.05, limb_width=0.12).astype(np.uint8) * 255
-
-
-def background_plate(crops: list[np.ndarray], masks: list[np.ndarray]) -> tuple[np.ndarray, float]:
-    """Median over frames of the pixels where the dancer is not; holes inpainted.
-    Returns (RGB uint8 plate, fraction of pixels seen at least once)."""
-    stack = np.stack(crops, -1).astype(np.uint16)       # (H, W, 3, N): sorting runs along memory
-    hidden = np.stack(masks, -1) > 0                     # (H, W, N)
-    stack[np.broadcast_to(hidden[:, :, None], stack.shape)] = 256  # sorts after every real value
-    stack.sort(axis=-1)
-    n = (~hidden).sum(-1)                                # frames a pixel is visible in
-    seen = n > 0
-    pick = lambda i: np.take_along_axis(stack, np.broadcast_to(i[:, :, None, None], (*stack.shape[:3], 1)), -1)[..., 0]
-    lo, hi = pick(np.maximum((n - 1) // 2, 0)), pick(np.maximum(n // 2, 0))
-    plate = np.where(seen[..., None], (lo.astype(np.float32) + hi) / 2, 0).round().astype(np.uint8)
-    if not seen.all():
-        plate = cv2.inpaint(plate, (~seen).astype(np.uint8), 5, cv2.INPAINT_TELEA)
-    return plate, float(seen.mean())
 
 
 def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf, people, labels,

@@ -13,7 +13,8 @@ frames, which is sharp. A frame whose alignment fails keeps its neighbour's map.
 Maps are 2x3, reference pixels -> source pixels: ``stabilise`` resamples a
 source frame into the reference view, ``to_reference`` moves points there, and
 ``to_source`` takes a reference-view image back to a frame's own view (for judging a rendered
-frame against the real one where the camera really was).
+frame against the real one where the camera really was). ``background_plate`` (the room's
+median with the dancer masked out) serves both this module's reference and ``prepare``'s plates.
 """
 from __future__ import annotations
 
@@ -31,16 +32,32 @@ def identity(n: int) -> np.ndarray:
     return np.repeat(np.eye(2, 3, dtype=np.float32)[None], n, 0)
 
 
-def _median_room(frames: np.ndarray, hidden: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The per-pixel median of ``frames`` (N, H, W) where ``hidden`` (N, H, W) is False, pixels
-    never seen inpainted; and where it saw the room (eroded, so no corner sits on an inpainted edge)."""
-    seen = ~hidden.all(0)
-    stack = np.where(hidden, np.nan, frames.astype(np.float32))
-    stack[:, ~seen] = 0                       # never seen: inpainted below (nanmedian would warn)
-    room = np.nanmedian(stack, 0).round().astype(np.uint8)
+def background_plate(frames: list[np.ndarray], masks: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """Median over frames of the pixels where the dancer is not (``masks`` > 0); holes
+    inpainted. ``frames`` are (H, W, 3) or (H, W) uint8. Returns (uint8 plate of the frames'
+    shape, fraction of pixels seen at least once)."""
+    grey = frames[0].ndim == 2
+    # (H, W, C, N): the sort runs along memory
+    stack = np.stack([f[..., None] if grey else f for f in frames], -1).astype(np.uint16)
+    hidden = np.stack(masks, -1) > 0                     # (H, W, N)
+    stack[np.broadcast_to(hidden[:, :, None], stack.shape)] = 256  # sorts after every real value
+    stack.sort(axis=-1)
+    n = (~hidden).sum(-1)                                # frames a pixel is visible in
+    seen = n > 0
+    pick = lambda i: np.take_along_axis(stack, np.broadcast_to(i[:, :, None, None], (*stack.shape[:3], 1)), -1)[..., 0]
+    lo, hi = pick(np.maximum((n - 1) // 2, 0)), pick(np.maximum(n // 2, 0))
+    plate = np.where(seen[..., None], (lo.astype(np.float32) + hi) / 2, 0).round().astype(np.uint8)
     if not seen.all():
-        room = cv2.inpaint(room, (~seen).astype(np.uint8), 5, cv2.INPAINT_TELEA)
-    return room, cv2.erode(seen.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        plate = cv2.inpaint(plate, (~seen).astype(np.uint8), 5, cv2.INPAINT_TELEA)
+    return (plate.reshape(seen.shape) if grey else plate), float(seen.mean())
+
+
+def _median_room(frames: np.ndarray, hidden: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The room's plate of grey ``frames`` (N, H, W) with the dancer ``hidden`` (N, H, W), and
+    where it saw the room (eroded, so no corner sits on an inpainted edge)."""
+    room, _ = background_plate(list(frames), list(hidden))
+    seen = (~hidden).any(0).astype(np.uint8)
+    return room, cv2.erode(seen, np.ones((7, 7), np.uint8)) > 0
 
 
 def _align(template: np.ndarray, room_seen: np.ndarray, frames: np.ndarray, visible: np.ndarray,
