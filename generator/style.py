@@ -14,6 +14,18 @@ from generator.contract.errors import InputError
 from generator.contract.poses import PoseSequence
 
 MAX_REFERENCE_WINDOWS = 16
+# Names of styles that real motion replaced: the older files' street styles came from a rule
+# choreographer; the shipped generator learns the same kinds of dance from real dancers.
+STYLE_ALIASES = {"popping": "hiphop", "locking": "jazz", "anime": "modern"}
+
+
+def resolve_name(name: str, known: list[str]) -> str:
+    """A known style name, or the style that replaced an old one (STYLE_ALIASES)."""
+    name = name.strip()
+    if name not in known and STYLE_ALIASES.get(name) in known:
+        return STYLE_ALIASES[name]
+    check_name(name, known)
+    return name
 
 
 def parse_mix(text: str, known: list[str]) -> dict[str, float]:
@@ -25,14 +37,13 @@ def parse_mix(text: str, known: list[str]) -> dict[str, float]:
         if not part:
             continue
         name, _, weight = part.partition(":")
-        name = name.strip()
         try:
             w = float(weight) if weight.strip() else 1.0
         except ValueError:
             raise InputError(None, f"style mix {text!r}: weight {weight!r} of {name!r} is not a number") from None
         if not np.isfinite(w) or w < 0:
             raise InputError(None, f"style mix {text!r}: weight of {name!r} must be a number >= 0")
-        check_name(name, known)
+        name = resolve_name(name, known)
         mix[name] = mix.get(name, 0.0) + w
     if not mix or sum(mix.values()) <= 0:
         raise InputError(None, f"style mix {text!r} has no positive weight")
@@ -85,8 +96,8 @@ def style_embedding(style, names: list[str], means: np.ndarray, producer, window
             total = sum(mix.values())
             c = sum(w / total * means[names.index(n)] for n, w in mix.items())
             return np.asarray(c, np.float32), ",".join(f"{n}:{w / total:.2f}" for n, w in mix.items())
-        check_name(style.strip(), names)
-        return means[names.index(style.strip())].astype(np.float32), style.strip()
+        name = resolve_name(style, names)
+        return means[names.index(name)].astype(np.float32), name
     weights = np.asarray(style, np.float32).reshape(-1)
     d_w = producer.memory.shape[0]
     if weights.shape[0] != d_w or not np.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:

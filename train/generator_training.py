@@ -238,11 +238,13 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
           mcfg: GeneratorConfig | None = None, source: str = "synthetic", resume: bool = False,
           export: str | Path | None = None, progress: bool | None = None,
           clips: tuple[list[DanceClip], list[DanceClip]] | None = None, init: str | Path | None = None,
-          fresh_decoder: bool = False) -> Path:
+          fresh_decoder: bool = False, refit_moves: bool = False) -> Path:
     """Train; returns RUN_DIR/generator.safetensors. ``export``: also write the fp16 file.
     ``clips``: (train, val) clips to use instead of loading ``data``. ``init``: a generator file
     to start from (a fresh optimiser; the critics learn alone for CRITIC_WARMUP steps);
-    ``fresh_decoder``: with ``init``, the Bi-LSTM decoder starts afresh (the rest from the file)."""
+    ``fresh_decoder``: with ``init``, the Bi-LSTM decoder starts afresh (the rest from the file);
+    ``refit_moves``: with ``init``, the move vocabulary is fitted anew to this data set's
+    windows (new dances, new moves) instead of kept from the file."""
     tcfg, mcfg = tcfg or GeneratorTrainConfig(), mcfg or GeneratorConfig()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -276,7 +278,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
         load_init(model, init, new_noise_std=NEW_MOVE_STD if mcfg.moves else NEW_NOISE_STD if mcfg.noise_posterior else 0.0)
         if fresh_decoder:   # a trained Bi-LSTM learns a new input slowly (it learnt to ignore the moves)
             model.decoder = DanceDecoder(mcfg)
-    if model.moves is not None and not resume and not model.moves.codebook.any():
+    if model.moves is not None and not resume and (refit_moves or not model.moves.codebook.any()):
         fit_moves(model, move_windows(windows, tcfg.seed), tcfg.seed)     # a resumed run gets its codebook from the checkpoint
     net = distributed.wrap_model(model, dist)   # DDP when world > 1: gradients averaged over ranks
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)

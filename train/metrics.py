@@ -323,3 +323,169 @@ def whole_body_motion(poses, fps: float = FPS) -> dict:
             "joint_speed": float(vel.mean()),
             "bone_cv_median": float(np.nanmedian(cv)) if np.isfinite(cv).any() else float("nan"),
             "bone_cv_worst": float(np.nanmax(cv)) if np.isfinite(cv).any() else float("nan")}
+
+
+# --- motion against real dancers --------------------------------------------------------
+# The measures of issue 30, in the units of ../shared/hooks/motion-check (its smoothing, body
+# height and speeds are the reference): pixel poses (T, 21, 2), x right, y down, smoothed over
+# time with a Gaussian of sigma 2 frames, divided by the clip's body height (top of the head
+# to the lowest foot point, median over frames). Speeds are in body heights per second.
+
+from generator.contract.skeleton import J  # noqa: E402
+
+REAL_SMOOTH_FRAMES = 2.0
+_HEAD_TOP = ("nose", "r_ear", "l_ear")
+_FOOT_POINTS = ("r_ankle", "l_ankle", "r_big_toe", "l_big_toe")
+_WRISTS = ("r_wrist", "l_wrist")
+# (ankle, big toe) of the right and the left foot: the order of contact_labels' columns.
+FEET = (("r_ankle", "r_big_toe"), ("l_ankle", "l_big_toe"))
+# A foot bears weight when its lowest point is this close to the ground line (body heights)
+# and it moves up or down slower than this (body heights per second).
+CONTACT_HEIGHT = 0.05
+CONTACT_VERTICAL_SPEED = 0.1
+GROUND_PERCENTILE = 95      # the ground line: this percentile of the lowest foot point's y
+REACH_PERCENTILE = 95
+
+
+def _pose_arrays(kp, cf=None) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(kp, PoseSequence):
+        kp, cf = kp.keypoints, kp.confidence if cf is None else cf
+    kp = np.asarray(kp, np.float64)
+    if kp.ndim != 3 or kp.shape[1:] != (N_JOINTS, 2):
+        raise ValueError(f"poses must have shape (T, {N_JOINTS}, 2), got {kp.shape}")
+    cf = np.ones(kp.shape[:2]) if cf is None else np.asarray(cf, np.float64)
+    return kp, cf
+
+
+def _fill_missing(kp: np.ndarray, cf: np.ndarray) -> np.ndarray:
+    """Missing joints (confidence 0) take the nearest earlier present frame (or the first
+    present one), so a dropout does not count as motion. Joints never present stay as given."""
+    out = kp.copy()
+    present = cf > 0
+    frames = np.arange(len(kp))
+    for j in range(kp.shape[1]):
+        idx = np.flatnonzero(present[:, j])
+        if len(idx) in (0, len(kp)):
+            continue
+        src = np.maximum.accumulate(np.where(present[:, j], frames, -1))
+        out[:, j] = out[np.where(src < 0, idx[0], src), j]
+    return out
+
+
+def gaussian_smooth(kp: np.ndarray, sigma_frames: float = REAL_SMOOTH_FRAMES) -> np.ndarray:
+    """Gaussian smoothing along time (axis 0), edges padded with the first / last frame; the
+    kernel reaches int(3 sigma) frames each way, as motion-check's does."""
+    x = np.asarray(kp, np.float64)
+    if sigma_frames <= 0 or len(x) < 2:
+        return x.copy()
+    return gaussian_filter1d(x, sigma_frames, axis=0, mode="nearest", radius=max(1, int(3 * sigma_frames)))
+
+
+def body_height(kp: np.ndarray, cf: np.ndarray | None = None) -> float:
+    """Top of the head (least y of nose and ears) to the lowest foot point (greatest y of the
+    ankles and big toes), median over frames, in the poses' units; only present joints count."""
+    kp, cf = _pose_arrays(kp, cf)
+    y = kp[..., 1]
+    top_idx, foot_idx = [J[n] for n in _HEAD_TOP], [J[n] for n in _FOOT_POINTS]
+    top = np.where(cf[:, top_idx] > 0, y[:, top_idx], np.inf).min(1)
+    bottom = np.where(cf[:, foot_idx] > 0, y[:, foot_idx], -np.inf).max(1)
+    ok = np.isfinite(top) & np.isfinite(bottom)
+    if not ok.any():
+        raise ValueError("no frame shows both a head point and a foot point: no body height")
+    return float(np.median(np.maximum(bottom[ok] - top[ok], 1e-6)))
+
+
+def _in_body_heights(kp, cf, sigma_frames: float) -> tuple[np.ndarray, np.ndarray]:
+    """Gap-filled, smoothed poses divided by the (smoothed) body height, and the confidence."""
+    kp, cf = _pose_arrays(kp, cf)
+    smooth = gaussian_smooth(_fill_missing(kp, cf), sigma_frames)
+    return smooth / body_height(smooth, cf), cf
+
+
+def _present(cf: np.ndarray, names) -> list[int]:
+    return [J[n] for n in names if (cf[:, J[n]] > 0).any()]
+
+
+def _ground_line(lowest: np.ndarray, fps: float, window_s: float | None) -> np.ndarray:
+    """(T,) y of the ground: a percentile of the lowest foot point over the clip, or over a
+    centred window of ``window_s`` seconds (for a camera or floor that drifts)."""
+    if window_s is None or len(lowest) < 2:
+        return np.full(len(lowest), np.percentile(lowest, GROUND_PERCENTILE))
+    half = max(1, int(round(window_s * fps / 2)))
+    padded = np.pad(lowest, half, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
+    return np.percentile(windows, GROUND_PERCENTILE, axis=1)
+
+
+def _foot_tracks(norm: np.ndarray, cf: np.ndarray, fps: float, ground_window_s: float | None):
+    """Per foot: lowest point y (T,), centre velocity (T, 2), and the contact rule's labels (T,)."""
+    feet = [[J[n] for n in foot if (cf[:, J[n]] > 0).any()] for foot in FEET]
+    lowest = np.stack([norm[:, f, 1].max(1) if f else np.full(len(norm), -np.inf) for f in feet], 1)
+    ground = _ground_line(lowest.max(1), fps, ground_window_s)
+    labels, velocity = [], []
+    for k, f in enumerate(feet):
+        if not f:
+            labels.append(np.zeros(len(norm), bool))
+            velocity.append(np.zeros((len(norm), 2)))
+            continue
+        centre = norm[:, f].mean(1)
+        v = np.gradient(centre, axis=0) * fps if len(norm) > 1 else np.zeros_like(centre)
+        # y grows downward: the height above the ground is ground - y (below the line counts as down)
+        labels.append((ground - lowest[:, k] < CONTACT_HEIGHT) & (np.abs(v[:, 1]) < CONTACT_VERTICAL_SPEED))
+        velocity.append(v)
+    return np.stack(labels, 1), np.stack(velocity, 1)
+
+
+def contact_labels(kp, cf: np.ndarray | None = None, fps: float = FPS,
+                   sigma_frames: float = REAL_SMOOTH_FRAMES, ground_window_s: float | None = None) -> np.ndarray:
+    """(T, 2) bool, (right, left) foot weight-bearing: its lowest point (ankle or big toe) within
+    ``CONTACT_HEIGHT`` body heights of the ground line and its vertical speed under
+    ``CONTACT_VERTICAL_SPEED`` body heights/s, measured on the smoothed poses."""
+    norm, cf = _in_body_heights(kp, cf, sigma_frames)
+    return _foot_tracks(norm, cf, fps, ground_window_s)[0]
+
+
+def real_motion_stats(kp, cf: np.ndarray | None = None, fps: float = FPS,
+                      sigma_frames: float = REAL_SMOOTH_FRAMES, ground_window_s: float | None = None) -> dict:
+    """How a dance moves, in the units real dancers are measured in (issue 30):
+
+    - ``hip``, ``wrists``, ``ankles``: median speed of the mid hip / of both wrists / of both
+      ankles over frames (forward differences, as motion-check), body heights per second;
+    - ``spread``: std over time of the hip-centred joints, mean over the 21 joints and x / y;
+    - ``reach``: 95th percentile over frames of the farthest wrist or ankle from the mid hip;
+    - ``skating``: median sideways speed of weight-bearing feet (see ``contact_labels``; both
+      feet's frames pooled) over the median ankle speed: ~1 = feet slide as fast as they move,
+      0 = planted; NaN when no foot ever bears weight;
+    - ``contact_fraction``: share of (foot, frame) pairs that bear weight (0.5 = one foot down);
+    - ``bone_cv_median`` / ``bone_cv_worst``: bone-length CV of the raw poses over limbs.
+    """
+    kp, cf = _pose_arrays(kp, cf)
+    norm, cf = _in_body_heights(kp, cf, sigma_frames)
+    speed = np.linalg.norm(np.diff(norm, axis=0), axis=-1) * fps if len(norm) > 1 else np.zeros((1, N_JOINTS))
+    hip = J["mid_hip"]
+    median_of = lambda names: float(np.median(speed[:, idx])) if (idx := _present(cf, names)) else float("nan")  # noqa: E731
+    present = [j for j in range(N_JOINTS) if (cf[:, j] > 0).any()]
+    centred = norm - norm[:, hip:hip + 1]
+    limbs = _present(cf, _WRISTS + _ANKLES)
+    reach = np.linalg.norm(centred[:, limbs], axis=-1).max(1) if limbs else np.full(len(norm), np.nan)
+    contact, foot_v = _foot_tracks(norm, cf, fps, ground_window_s)
+    ankles = median_of(_ANKLES)
+    sideways = np.abs(foot_v[..., 0])[contact]
+    skating = float(np.median(sideways) / max(ankles, 1e-9)) if len(sideways) else float("nan")
+    cv = bone_length_cv(kp, cf)
+    finite = np.isfinite(cv).any()
+    return {"hip": median_of(("mid_hip",)), "wrists": median_of(_WRISTS), "ankles": ankles,
+            "spread": float(centred[:, present].std(0).mean()),
+            "reach": float(np.percentile(reach, REACH_PERCENTILE)),
+            "skating": skating, "contact_fraction": float(contact.mean()),
+            "bone_cv_median": float(np.nanmedian(cv)) if finite else float("nan"),
+            "bone_cv_worst": float(np.nanmax(cv)) if finite else float("nan")}
+
+
+def body_speed(kp, cf: np.ndarray | None = None, fps: float = FPS,
+               sigma_frames: float = REAL_SMOOTH_FRAMES) -> np.ndarray:
+    """(T - 1,) whole-body speed: mean over present joints of the forward-difference speed of
+    the smoothed poses, body heights per second (the speed-over-time plot's curve)."""
+    norm, cf = _in_body_heights(kp, cf, sigma_frames)
+    present = [j for j in range(N_JOINTS) if (cf[:, j] > 0).any()]
+    return np.linalg.norm(np.diff(norm[:, present], axis=0), axis=-1).mean(1) * fps

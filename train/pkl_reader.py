@@ -115,7 +115,8 @@ def _reduce(func, args):
     if not isinstance(func, _Global) or not isinstance(args, tuple):
         raise PickleRefused(f"refusing to call {func!r}")
     if func is _DTYPE:
-        if not 1 <= len(args) <= 3 or not all(isinstance(a, bool) for a in args[1:]):
+        # (code, align, copy): bools, or 0 / 1 as Python 2's pickles write them
+        if not 1 <= len(args) <= 3 or not all(isinstance(a, (bool, int)) and a in (0, 1) for a in args[1:]):
             raise PickleRefused(f"refusing dtype arguments {args!r}")
         return _PendingDtype(_numeric_dtype(args[0]))
     if func is _RECONSTRUCT:

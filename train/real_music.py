@@ -103,19 +103,47 @@ def _is_val(song_id: str, val_fraction: float) -> bool:
     return h < val_fraction
 
 
+def _rule_dancer(features, style, seed, size):
+    return choreograph(features, style, seed=seed, size=(size, size))
+
+
 def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_fraction: float = 0.08,
-                   size: int = 256, max_seconds: float = 240.0, log=print) -> dict:
-    """Features of every corpus song and ``seeds`` rule dances per style (different dancers),
-    as a data set for ``dance2video-train generator``. Songs longer than ``max_seconds`` are
-    cut (their rest adds little but time)."""
+                   size: int = 256, max_seconds: float = 240.0, teacher: str = "real",
+                   motion_root: str | Path | None = None, log=print) -> dict:
+    """Features of every corpus song and ``seeds`` dances per style, as a data set for
+    ``dance2video-train generator``. Songs longer than ``max_seconds`` are cut (their rest
+    adds little but time).
+
+    ``teacher`` "real": the dances are walks through real dancers' clips retimed onto the
+    song's beats (``train.motion_graph``, clips from ``train.real_motion`` under
+    ``motion_root``; held-out ballroom sequences never enter), and every training ballroom
+    sequence is added with its own music. "rule": the rule choreographer's styles."""
     corpus = Path(corpus)
     try:
         rows = json.loads((corpus / "corpus.json").read_text())["songs"]
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise InputError(corpus / "corpus.json", f"not a corpus index ({type(err).__name__}: {err})") from None
+    if teacher not in ("real", "rule"):
+        raise ValueError(f"teacher must be 'real' or 'rule', got {teacher!r}")
     out = Path(out)
     if out.exists():
         raise InputError(out, "exists; choose a new folder")
+    motions = []
+    if teacher == "real":
+        from train.motion_graph import build_pools, dance_to_music
+        from train.real_motion import HELD_OUT_BALLROOM, real_motion_library
+        motions = [m for m in real_motion_library(motion_root) if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
+        if not motions:
+            raise InputError(motion_root, "no real motion found (see ../shared/data/real_motion)")
+        pools = build_pools(motions)
+        styles = sorted(pools)
+        dancer = lambda features, style, seed, size: dance_to_music(pools, features, style, seed, (size, size))
+        source = "real music (train/real_music.json) danced by real dancers' clips retimed onto its beats (train.motion_graph)"
+        log(f"{len(motions)} real clips, styles {', '.join(styles)}: "
+            + ", ".join(f"{k} {len(p.clip)} segments" for k, p in pools.items()))
+    else:
+        styles, dancer = list(STYLES), _rule_dancer
+        source = "real music (train/real_music.json) danced by the rule choreographer"
     items = []
     with atomic_path(out, suffix="") as dst:
         for sub in ("features", "dances"):
@@ -125,10 +153,10 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
             features = music_features(music)[: int(max_seconds * FPS)]
             save_features(dst / "features" / f"{row['id']}.npz", features, music)
             split = "val" if _is_val(row["id"], val_fraction) else "train"
-            for s, style in enumerate(STYLES):
+            for s, style in enumerate(styles):
                 for seed in range(seeds):
                     dance_seed = int(np.random.SeedSequence([k, s, seed]).generate_state(1)[0])
-                    dance = choreograph(features, style, seed=dance_seed, size=(size, size))
+                    dance = dancer(features, style, dance_seed, size)
                     dance.meta.update({"song": row["id"], "split": split})
                     name = f"dances/{row['id']}_{style}_{seed}.npz"
                     dance.save(dst / name)
@@ -136,9 +164,39 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
                                   f"features/{row['id']}.npz", "dance": name, "seed": dance_seed,
                                   "licence": row["licence"], "tempo": row.get("tempo")})
             log(f"{k + 1}/{len(rows)} {row['id']} ({split})")
-        index = {"kind": KIND, "version": VERSION, "fps": FPS, "styles": list(STYLES), "items": items,
-                 "source": "real music (train/real_music.json) danced by the rule choreographer",
-                 "config": {"seeds": seeds, "val_fraction": val_fraction, "size": size, "max_seconds": max_seconds},
-                 "dancer": None}
+        items += _ballroom_items(dst, [m for m in motions if m.source == "ballroom"], size, log)
+        index = {"kind": KIND, "version": VERSION, "fps": FPS, "styles": styles, "items": items,
+                 "source": source, "dancer": None,
+                 "config": {"seeds": seeds, "val_fraction": val_fraction, "size": size,
+                            "max_seconds": max_seconds, "teacher": teacher}}
         (dst / "index.json").write_text(json.dumps(index, indent=1))
     return index
+
+
+def _ballroom_items(dst: Path, motions: list, size: int, log=print) -> list[dict]:
+    """Each ballroom sequence as danced, with the stretch of its own song it covers (front
+    view; the offset is the data's own, unverified: docs/ballroom_sync.md)."""
+    from generator.music import music_from_array
+    from generator.contract.constants import SAMPLE_RATE
+    from train.real_motion import project
+    items = []
+    for m in motions:
+        poses = project(m, 0.0, FPS, (size, size))
+        song = load_music(m.music)
+        a = int(round(m.music_offset_s * SAMPLE_RATE))
+        seg = song.samples[a: a + len(poses) * (SAMPLE_RATE // FPS)]
+        if len(seg) < SAMPLE_RATE:
+            continue
+        features = music_features(music_from_array(seg, SAMPLE_RATE, m.music, min_seconds=0.0))
+        n = min(len(features), len(poses))
+        key = "ballroom_" + m.name.split("/")[-1]
+        save_features(dst / "features" / f"{key}.npz", features[:n], song)
+        poses = poses.slice(0, n)
+        poses.meta.update({"song": key, "split": "train"})
+        poses.save(dst / "dances" / f"{key}.npz")
+        items.append({"song": key, "style": m.style, "split": "train", "features": f"features/{key}.npz",
+                      "dance": f"dances/{key}.npz", "seed": 0, "licence": "research use (Tang et al. 2018)",
+                      "tempo": None})
+    if motions:
+        log(f"{len(items)} ballroom sequences with their own music")
+    return items

@@ -1,13 +1,15 @@
 """Build the real-music training set: recorded songs from Debian game-music packages
 (``train/real_music.json`` lists each with its licence), danced by the rule choreographer
-in every style by several dancers.
+in every style by several dancers: by default real dancers' clips retimed onto each song's
+beats (``train.motion_graph`` over ``train.real_motion``), plus the ballroom mocap with its
+own music; ``--teacher rule`` for the rule choreographer instead.
 
   DIR/corpus/songs/*.ogg, corpus.json   the songs (rebuilt from apt, or from --debs)
   DIR/set/index.json, features/, dances/ the data set for `dance2video-train generator --data DIR/set`
 
 The songs of ../shared/data/music are excluded: they are the real-song validation set.
 
-Example:  dance2video-train corpus --out data/real --seeds 2
+Example:  dance2video-train corpus --out data/real --motion-root ../shared/data --seeds 2
 """
 from __future__ import annotations
 
@@ -20,7 +22,11 @@ def add_arguments(p) -> None:
     p.add_argument("--out", "-o", required=True, metavar="DIR", help="new folder for the corpus and the data set")
     p.add_argument("--debs", metavar="DIR", help="folder of already downloaded .deb files (default: apt-get download)")
     p.add_argument("--corpus", metavar="DIR", help="an existing corpus folder: only write the data set")
-    p.add_argument("--seeds", type=int, default=2, help="rule dancers per song and style (default 2)")
+    p.add_argument("--seeds", type=int, default=2, help="dancers per song and style (default 2)")
+    p.add_argument("--teacher", choices=("real", "rule"), default="real",
+                   help="who dances the songs: real motion retimed to the beat (default) or the rule choreographer")
+    p.add_argument("--motion-root", metavar="DIR", default="../shared/data",
+                   help="folder holding real_motion/ and dance_with_music/ (default ../shared/data)")
     p.add_argument("--max-seconds", type=float, default=240.0, help="cut songs to this length (default 240)")
 
 
@@ -42,7 +48,8 @@ def run(args) -> int:
         corpus = out / "corpus"
         index = build_corpus(corpus, args.debs, log=log)
         log(f"{corpus}: {len(index['songs'])} songs, {index['minutes']} min")
-    data = write_real_set(corpus, out / "set", seeds=args.seeds, max_seconds=args.max_seconds, log=log)
+    data = write_real_set(corpus, out / "set", seeds=args.seeds, max_seconds=args.max_seconds,
+                          teacher=args.teacher, motion_root=args.motion_root, log=log)
     splits = [i["split"] for i in data["items"]]
     log(f"{out / 'set'}: {splits.count('train')} train / {splits.count('val')} val dances in {time.time() - start:.0f} s")
     return 0

@@ -49,6 +49,9 @@ def add_arguments(p) -> None:
     p.add_argument("--fresh-decoder", action="store_true",
                    help="with --init: the Bi-LSTM decoder starts afresh, the music encoder, pose VAE and style "
                         "producer from the file (a trained decoder learns a new input such as --moves slowly)")
+    p.add_argument("--refit-moves", action="store_true",
+                   help="with --init: fit the move vocabulary anew to this data set (the file's moves are another "
+                        "data set's)")
     p.add_argument("--window", type=int, default=None, help=f"frames a window / generated clip (default {m.window})")
     p.add_argument("--d-model", type=int, default=None, help=f"model width (default {m.d_model})")
     p.add_argument("--no-contrastive", action="store_true", help="leave out the contrastive style loss (Eq. 5)")
@@ -111,6 +114,8 @@ def run(args) -> int:
     from train.checkpoint import prepare_run_dir, stopped_status
     from train.generator_training import GeneratorTrainConfig, init_config, train
     from dataclasses import replace
+    if args.refit_moves and args.init is None:
+        raise InputError(None, "--refit-moves needs --init (without it the moves are fitted anyway)")
     if args.fresh_decoder and args.init is None:
         raise InputError(None, "--fresh-decoder needs --init (the file the other parts come from)")
     if args.init is not None:
@@ -160,6 +165,6 @@ def run(args) -> int:
                        noise_posterior=args.noise_posterior or base.noise_posterior, **given)
     prepare_run_dir(args.output, args.resume, args.overwrite)
     path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export,
-                 init=args.init, fresh_decoder=args.fresh_decoder)
+                 init=args.init, fresh_decoder=args.fresh_decoder, refit_moves=args.refit_moves)
     print(f"{path}" + (f" (fp16: {args.export})" if args.export else ""), file=sys.stderr)
     return stopped_status()

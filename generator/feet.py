@@ -1,0 +1,97 @@
+"""Feet that stay planted: which frames a foot bears weight, and a foot-lock step that holds
+such a foot still and bends the knee to reach it (two-bone IK in the image plane).
+
+A 2D dance whose joints come from a regression (or from blending two clips) lets a standing
+foot drift a little every frame; a viewer sees it skate. The rule is the one the real-motion
+judge uses (train.metrics): a foot bears weight where its lowest point is within
+``ground_band`` body heights of the ground line and it moves up or down by less than
+``vertical_speed`` body heights a second.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from generator.contract.skeleton import J
+
+# (hip, knee, ankle, toe) of each foot, right first as in the contract's order
+FEET = ((J["r_hip"], J["r_knee"], J["r_ankle"], J["r_big_toe"]),
+        (J["l_hip"], J["l_knee"], J["l_ankle"], J["l_big_toe"]))
+
+
+@dataclass
+class ContactRule:
+    ground_band: float = 0.05      # body heights above the ground line
+    vertical_speed: float = 0.1    # body heights a second
+    ground_percentile: float = 95.0   # the ground line: this percentile of the lowest foot point (y down)
+    smooth_frames: float = 2.0
+    min_frames: int = 3            # shorter contacts are noise, not a step
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of each run of True."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)))
+
+
+def contact_labels(kp: np.ndarray, fps: float, rule: ContactRule | None = None) -> np.ndarray:
+    """(T, 2) bool: the right and left foot bear weight. ``kp`` (T, 21, 2) in body heights
+    (``skeleton.normalize``'s units, y down)."""
+    rule = rule or ContactRule()
+    kp = gaussian_filter1d(np.asarray(kp, np.float64), rule.smooth_frames, axis=0, mode="nearest")
+    lowest = np.stack([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], 1)   # (T, 2)
+    ground = np.percentile(lowest.max(1), rule.ground_percentile)
+    vy = np.abs(np.gradient(lowest, axis=0)) * fps
+    out = (lowest > ground - rule.ground_band) & (vy < rule.vertical_speed)
+    for f in range(2):
+        for a, b in _runs(out[:, f]):
+            if b - a < rule.min_frames:
+                out[a:b, f] = False
+    return out
+
+
+def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.ndarray,
+                   bend: np.ndarray) -> np.ndarray:
+    """Knee positions (N, 2) with |hip-knee| = l1 and |knee-ankle| = l2 on the ``bend`` side
+    (+1 / -1, the sign of the original knee's cross product); a leg too short to reach is
+    straightened toward the ankle."""
+    d = ankle - hip
+    dist = np.linalg.norm(d, axis=-1).clip(1e-9)
+    dist_c = np.minimum(dist, (l1 + l2) * 0.9999)
+    along = (l1 ** 2 - l2 ** 2 + dist_c ** 2) / (2 * dist_c)
+    across = np.sqrt(np.maximum(l1 ** 2 - along ** 2, 0.0))
+    u = d / dist[:, None]
+    n = np.stack([-u[:, 1], u[:, 0]], -1)
+    return hip + u * along[:, None] + n * (across * bend)[:, None]
+
+
+def lock_feet(kp: np.ndarray, contacts: np.ndarray, ease_frames: int = 3) -> np.ndarray:
+    """Hold each weight-bearing foot where its contact began (ankle and toe move together),
+    easing in and out over ``ease_frames``, and re-solve the knee so that thigh and shin keep
+    their lengths. ``kp`` (T, 21, 2) in any units; returns a new array."""
+    out = np.asarray(kp, np.float64).copy()
+    T = len(out)
+    for f, (hip, knee, ankle, toe) in enumerate(FEET):
+        shift = np.zeros((T, 2))
+        for a, b in _runs(contacts[:, f]):
+            hold = out[a, ankle].copy()
+            w = np.ones(b - a)
+            ramp = min(ease_frames, (b - a) // 2)
+            if ramp > 0:
+                w[:ramp] = np.linspace(0, 1, ramp + 1)[1:]
+                w[len(w) - ramp:] = np.minimum(w[len(w) - ramp:], np.linspace(1, 0, ramp + 1)[:-1])
+            shift[a:b] = (hold - out[a:b, ankle]) * w[:, None]
+        moved = np.flatnonzero(np.abs(shift).sum(1) > 0)
+        if len(moved) == 0:
+            continue
+        h, k, an = out[moved, hip], out[moved, knee], out[moved, ankle]
+        l1, l2 = np.linalg.norm(k - h, axis=-1), np.linalg.norm(an - k, axis=-1)
+        cross = (k - h)[:, 0] * (an - h)[:, 1] - (k - h)[:, 1] * (an - h)[:, 0]
+        bend = np.where(cross >= 0, -1.0, 1.0)
+        new_ankle = an + shift[moved]
+        out[moved, knee] = _two_bone_knee(h, new_ankle, l1, l2, bend)
+        out[moved, ankle] = new_ankle
+        out[moved, toe] += shift[moved]
+    return out.astype(np.asarray(kp).dtype)
