@@ -124,6 +124,26 @@ def generated_rows(gen, styles, songs, seconds: float, real: list[dict], log) ->
     return rows, own, refs
 
 
+JUDGE_VIEWS = (0.0, -30.0, 30.0)
+
+
+def fit_style_judge(data: Path, styles: list[str], quick: bool, log):
+    """The independent judge (train.style_judge), trained on real dancers only: every clip of
+    the library except the held-out ballroom sequences, seen from JUDGE_VIEWS, labelled by
+    its style. Styles the library lacks are not judged."""
+    from train.real_motion import HELD_OUT_BALLROOM, project, real_motion_library
+    from train.style_judge import StyleJudge, StyleJudgeConfig
+    clips = [m for m in real_motion_library(data) if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
+    dances, labels = [], []
+    for m in clips:
+        for yaw in JUDGE_VIEWS[:1] if quick else JUDGE_VIEWS:
+            dances.append(project(m, yaw, FPS).keypoints)
+            labels.append(m.style)
+    judge = StyleJudge.fit(dances, labels, StyleJudgeConfig(steps=150 if quick else 400, seed=0), log=None)
+    log(f"style judge trained on {len(dances)} real clips ({', '.join(judge.styles)})")
+    return judge
+
+
 def speed_plot(path: Path, gen_row: dict, real_row: dict | None) -> None:
     """Two panels: body speed (body heights/s) over the first PLOT_SECONDS, beats as lines."""
     import cv2
@@ -185,6 +205,12 @@ def main(argv=None) -> int:
     real = real_clips(data, args.quick, log)
     groups = real_groups(real)
     rows, own, refs = generated_rows(gen, styles, songs, seconds, real, log)
+    judge_net = fit_style_judge(data, styles, args.quick, log)
+    for r in rows + own:
+        r["judged"] = judge_net.predict(r["poses"]) if r["style"] in judge_net.styles else None
+    for r in real:
+        if r["held_out"]:
+            r["judged"] = judge_net.predict(r["poses"])
     results = [judge_style(s, [r for r in rows + own if r["style"] == s], refs[s]) for s in styles]
 
     print(f"Real dancers (front view; medians over clips; speeds in body heights/s; BAS vs half-beat control):")
@@ -199,6 +225,25 @@ def main(argv=None) -> int:
         r = refs[s]
         print(f"  reference of {s}: {r.name}: " + ", ".join(f"{k} {v:.3f}" for k, v in r.mean.items())
               + f", skating {r.skating:.2f}" + (f" (n={r.n})" if r.n else ""))
+    print("\nEach style beside the real clips it was taught from (median over generated items / median over "
+          "that style's real clips, held-out ballroom for ballroom styles):")
+    for st in styles:
+        mine = aggregate([r for r in rows + own if r["style"] == st])
+        theirs = aggregate([r for r in real if r["style"] == st and (r["held_out"] or not is_ballroom(st))])
+        if theirs.get("hip") is None or not np.isfinite(theirs.get("hip", np.nan)):
+            continue
+        print(f"  {st:<9}" + "  ".join(f"{k} {mine[k]:.3f}/{theirs[k]:.3f} = {mine[k] / max(theirs[k], 1e-9):.2f}x"
+                                       for k in ("hip", "wrists", "ankles", "spread"))
+              + f"  skating {mine['skating']:.2f} vs {theirs['skating']:.2f}")
+    print("\nThe independent style judge (trained on real dancers only) names the generated dances:")
+    for st in styles:
+        named = [r["judged"] for r in rows + own if r["style"] == st and r.get("judged")]
+        if named:
+            print(f"  {st:<9}{sum(n == st for n in named)}/{len(named)} named {st}"
+                  + ("" if all(n == st for n in named) else f" (else {', '.join(sorted({n for n in named if n != st}))})"))
+    held = [r for r in real if r.get("judged")]
+    if held:
+        print(f"  (held-out real ballroom: {sum(r['judged'] == r['style'] for r in held)}/{len(held)} named right)")
     print("\nVerdict per style (rules: train/motion_judge.py):")
     print(summary_table(results))
     print("\nThe same rules on the real groups themselves (each against its style's reference; a check of the rules):")

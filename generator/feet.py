@@ -52,6 +52,22 @@ def contact_labels(kp: np.ndarray, fps: float, rule: ContactRule | None = None) 
     return out
 
 
+def planted(kp: np.ndarray, fps: float, rule: ContactRule | None = None, max_slide: float = 0.3) -> np.ndarray:
+    """(T, 2) bool: weight-bearing frames (``contact_labels``) whose foot also moves sideways
+    slower than ``max_slide`` body heights a second: a foot that means to stand. A foot that
+    glides faster (a ballroom slide, a step along the floor) is left to move."""
+    rule = rule or ContactRule()
+    contacts = contact_labels(kp, fps, rule)
+    smooth = gaussian_filter1d(np.asarray(kp, np.float64), rule.smooth_frames, axis=0, mode="nearest")
+    for f, (_, _, a, t) in enumerate(FEET):
+        vx = np.abs(np.gradient((smooth[:, a, 0] + smooth[:, t, 0]) / 2)) * fps
+        contacts[:, f] &= vx < max_slide
+        for lo, hi in _runs(contacts[:, f]):
+            if hi - lo < rule.min_frames:
+                contacts[lo:hi, f] = False
+    return contacts
+
+
 def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.ndarray,
                    bend: np.ndarray) -> np.ndarray:
     """Knee positions (N, 2) with |hip-knee| = l1 and |knee-ankle| = l2 on the ``bend`` side

@@ -23,6 +23,7 @@ from generator.model import KINEMATIC_TREE, DanceModel, GeneratorConfig, bone_di
 from generator.music import FeatureStats, Music, music_features
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, MIRROR, N_JOINTS, TORSO_TO_HEIGHT
+from generator.feet import lock_feet, planted
 from generator.style import style_embedding
 from generator.contract.config_check import build_checked
 from generator.contract.weights import load_into, load_weights, save_weights
@@ -78,6 +79,7 @@ class DanceGenerator:
         self.style_names = list(style_names)
         self.style_means = np.asarray(style_means, np.float32)
         self.layout = dict(layout or DEFAULT_LAYOUT)
+        self.pin_feet = True
         self.source = source
         self.overlap = int(overlap)
         self.home_pull = float(model.cfg.home_pull)
@@ -194,6 +196,8 @@ class DanceGenerator:
         try:
             mirror = int(seed) % 2 == 1
             out, seams = self._generate_clips(features, c_s, seed, init_pose, size, mirror)
+            if self.pin_feet:   # a standing foot that creeps is pinned (the knee bends to keep it there)
+                out = lock_feet(out, planted(out, self.cfg.fps)).astype(np.float32)
             return (mirror_normalized(out) if mirror else out), seams
         finally:
             torch.set_num_threads(threads)

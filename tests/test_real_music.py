@@ -68,7 +68,8 @@ def test_corpus_from_a_deb_to_a_training_set(tmp_path, fake_deb, one_thread):
     with pytest.raises(InputError, match="exists"):
         build_corpus(tmp_path / "corpus", debs, manifest)
 
-    data = write_real_set(tmp_path / "corpus", tmp_path / "set", seeds=2, val_fraction=0.0, log=lambda m: None)
+    data = write_real_set(tmp_path / "corpus", tmp_path / "set", seeds=2, val_fraction=0.0, teacher="rule",
+                          log=lambda m: None)
     assert len(data["items"]) == 2 * 3 * 2                                       # songs x styles x dancers
     clips = load_synthetic(tmp_path / "set", "train")
     assert len(clips) == 12 and {c.style for c in clips} == {"popping", "locking", "anime"}

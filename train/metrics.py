@@ -345,6 +345,9 @@ CONTACT_HEIGHT = 0.05
 CONTACT_VERTICAL_SPEED = 0.1
 GROUND_PERCENTILE = 95      # the ground line: this percentile of the lowest foot point's y
 REACH_PERCENTILE = 95
+# Skating is a ratio to the ankles' median speed; below this (body heights/s) the feet hardly
+# move at all and the ratio would be noise over noise (the ankle-speed figure tells that case).
+SKATING_MIN_ANKLE_SPEED = 0.02
 
 
 def _pose_arrays(kp, cf=None) -> tuple[np.ndarray, np.ndarray]:
@@ -471,7 +474,7 @@ def real_motion_stats(kp, cf: np.ndarray | None = None, fps: float = FPS,
     contact, foot_v = _foot_tracks(norm, cf, fps, ground_window_s)
     ankles = median_of(_ANKLES)
     sideways = np.abs(foot_v[..., 0])[contact]
-    skating = float(np.median(sideways) / max(ankles, 1e-9)) if len(sideways) else float("nan")
+    skating = float(np.median(sideways) / max(ankles, SKATING_MIN_ANKLE_SPEED)) if len(sideways) else float("nan")
     cv = bone_length_cv(kp, cf)
     finite = np.isfinite(cv).any()
     return {"hip": median_of(("mid_hip",)), "wrists": median_of(_WRISTS), "ankles": ankles,

@@ -51,7 +51,7 @@ class MotionGraphConfig:
     repeat_weight: float = 0.3      # a segment danced in the last ``repeat_window`` picks
     repeat_window: int = 24
     temperature: float = 0.04
-    lock_feet: bool = True
+    lock_feet: bool = False         # real clips keep their own feet (ballroom glides); the generator pins them
     min_wrist_speed: float = 0.15   # body heights/s: clips whose wrists move less are left out (nearly still)
 
 
@@ -264,7 +264,12 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
         last_vel = (end_pose[1] - end_pose[0]) * FPS / stretch[s]
         cur, j = s, j + n
     filled = conf.any(1)
-    if not filled.all():        # frames before the first / after the last segment hold the nearest pose
+    if not filled.any():        # no segment fits any beat (a tempo outside every clip's pace): stand still
+        c = pool.clips[pool.clip[0] if pool.clip else 0]
+        t0 = np.array([pool.start[0] if pool.clip else 0.0])
+        out[:] = _interp(c.kp, t0)[0] - [_interp(c.kp, t0)[0, HIP, 0], 0.0]
+        conf[:] = _interp(c.cf, t0)[0]
+    elif not filled.all():      # frames before the first / after the last segment hold the nearest pose
         idx = np.flatnonzero(filled)
         near = idx[np.abs(np.arange(T)[:, None] - idx[None]).argmin(1)]
         out, conf = out[near], conf[near]

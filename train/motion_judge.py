@@ -1,4 +1,4 @@
-"""A judge against real dancers (issue 30): how a dance moves beside real human motion.
+"""A judge against real dancers: how a dance moves beside real human motion.
 
 Every dance, real or generated, is measured by ``train.metrics.real_motion_stats`` (the units
 of ``../shared/hooks/motion-check``: body heights, seconds, sigma 2 frames smoothing) and,
@@ -14,9 +14,10 @@ where it has music, by its BAS over music beats and the half-beat-shifted contro
 The rules (``judge``):
 
 - ballroom styles: hip, wrist and ankle speed and spread each within ``BALLROOM_BAND`` (0.7-1.3x)
-  of the held-out real dancers, and BAS >= control + ``BAS_MARGIN`` (0.1);
+  of the held-out real dancers;
 - other styles: each of the four at least ``STREET_MIN_RATIO`` (0.5x) of the real mean and
   inside the real range;
+- every dance with music: BAS >= control + ``BAS_MARGIN`` (0.1);
 - all: skating no more than the real dancers' of the same kind; bone-length CV median
   <= ``BONE_CV_MEDIAN_MAX`` (0.02) and worst <= ``BONE_CV_WORST_MAX`` (0.08). (Real dancers
   projected to 2D do not meet the bone rule: foreshortening alone gives them CVs of 0.2-0.3.
@@ -158,7 +159,7 @@ def judge(stats: dict, ref: RealReference) -> Verdict:
             lo, hi = ref.range[k]
             ok = bool(r >= STREET_MIN_RATIO and lo <= v <= hi)
             checks.append((k, ok, f"{v:.3f} = {r:.2f}x of {ref.mean[k]:.3f} (>= {STREET_MIN_RATIO}x, range {lo}-{hi})"))
-    if ref.kind == "ballroom" and math.isfinite(stats.get("bas", float("nan"))):
+    if math.isfinite(stats.get("bas", float("nan"))):     # every dance with music keeps its beat
         bas, ctl = stats["bas"], stats.get("ctl", float("nan"))
         checks.append(("beat", bool(bas >= ctl + BAS_MARGIN), f"BAS {bas:.2f} vs control {ctl:.2f} + {BAS_MARGIN}"))
     if math.isfinite(ref.skating):

@@ -109,7 +109,7 @@ def _rule_dancer(features, style, seed, size):
 
 def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_fraction: float = 0.08,
                    size: int = 256, max_seconds: float = 240.0, teacher: str = "real",
-                   motion_root: str | Path | None = None, log=print) -> dict:
+                   motion_root: str | Path | None = None, motions: list | None = None, log=print) -> dict:
     """Features of every corpus song and ``seeds`` dances per style, as a data set for
     ``dance2video-train generator``. Songs longer than ``max_seconds`` are cut (their rest
     adds little but time).
@@ -117,7 +117,8 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
     ``teacher`` "real": the dances are walks through real dancers' clips retimed onto the
     song's beats (``train.motion_graph``, clips from ``train.real_motion`` under
     ``motion_root``; held-out ballroom sequences never enter), and every training ballroom
-    sequence is added with its own music. "rule": the rule choreographer's styles."""
+    sequence is added with its own music. "rule": the rule choreographer's styles.
+    ``motions``: the real clips to use instead of loading them from ``motion_root``."""
     corpus = Path(corpus)
     try:
         rows = json.loads((corpus / "corpus.json").read_text())["songs"]
@@ -128,11 +129,14 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
     out = Path(out)
     if out.exists():
         raise InputError(out, "exists; choose a new folder")
-    motions = []
     if teacher == "real":
         from train.motion_graph import build_pools, dance_to_music
         from train.real_motion import HELD_OUT_BALLROOM, real_motion_library
-        motions = [m for m in real_motion_library(motion_root) if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
+        if motions is None:
+            if motion_root is None:
+                raise InputError(None, "the real teacher needs motion_root (the folder of real_motion/ and dance_with_music/)")
+            motions = real_motion_library(motion_root)
+        motions = [m for m in motions if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
         if not motions:
             raise InputError(motion_root, "no real motion found (see ../shared/data/real_motion)")
         pools = build_pools(motions)
@@ -142,7 +146,7 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
         log(f"{len(motions)} real clips, styles {', '.join(styles)}: "
             + ", ".join(f"{k} {len(p.clip)} segments" for k, p in pools.items()))
     else:
-        styles, dancer = list(STYLES), _rule_dancer
+        styles, dancer, motions = list(STYLES), _rule_dancer, []
         source = "real music (train/real_music.json) danced by the rule choreographer"
     items = []
     with atomic_path(out, suffix="") as dst:
