@@ -202,7 +202,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("/tmp/d2v_prepare"))
     args = ap.parse_args()
     if not mediapipe_available():
-        print("MediaPipe not installed: skipping (see README, pose extra)")
+        print("MediaPipe not installed: skipping (see README, 'Your own dancer')")
         return 0
     args.out.mkdir(parents=True, exist_ok=True)
     rows = [("machine", f"{os.cpu_count()} CPU cores")]

@@ -143,6 +143,69 @@ def test_make_takes_the_style_from_a_reference_video(song, tmp_path, capsys):
     assert len(frames) == FRAMES == len(PoseSequence.load(tmp_path / "p.npz"))
 
 
+def test_progress_off_a_terminal_is_a_line_every_interval():
+    """Off a terminal: nothing within the first interval, then a line (stage, percent, time
+    left) each time an interval of work has passed; on a terminal a bar; --quiet: nothing."""
+    import io
+
+    from renderer.app.progress import Progress
+    now = [100.0]
+    log = io.StringIO()
+    p = Progress(stream=log, tty=False, interval=5.0, clock=lambda: now[0], ticker=False)
+    p.stage("loading the models")
+    now[0] += 3.0
+    p.update(0)
+    assert log.getvalue() == ""                        # a short command prints no progress
+    p.stage("rendering", total=160)
+    for _ in range(160):                               # 16 frames a second: 10 s of frames
+        now[0] += 0.0625
+        p.update(1)
+    p.stage("encoding the sound track")
+    now[0] += 6.0
+    p.update(0)
+    p.close()
+    lines = log.getvalue().splitlines()
+    # 5 s of work after the start (3 s loading, 2 s rendering), then 5 s later, then 6 s later.
+    assert lines == ["dance2video: rendering 20 % (32/160 frames), 8 s left",
+                     "dance2video: rendering 70 % (112/160 frames), 3 s left",
+                     "dance2video: encoding the sound track, 6 s so far"], lines
+    quiet = io.StringIO()
+    with Progress(stream=quiet, tty=False, quiet=True, interval=0.0) as q:
+        q.stage("rendering", total=3)
+        q.update(3)
+    assert quiet.getvalue() == ""
+    bar = io.StringIO()
+    with Progress(stream=bar, tty=True) as b:          # a terminal: the tqdm bar, as before
+        b.stage("rendering", total=3)
+        b.update(3)
+    assert bar.getvalue().startswith("\rrendering:   0%|") and "dance2video:" not in bar.getvalue()
+
+
+def test_make_into_a_log_shows_progress_and_quiet_silences_it(song, tmp_path, capfd, monkeypatch):
+    """`dance2video make SONG -o OUT 2> log`: stderr is not a terminal, so progress comes as
+    lines (here every 0.2 s instead of 4 s), even through stages that report nothing."""
+    import re
+    import time
+
+    import renderer.app.progress as progress
+    monkeypatch.setattr(progress, "INTERVAL", 0.2)
+    started = time.monotonic()
+    assert main(["make", str(song), "-o", str(tmp_path / "out.mp4"), "--style", "locking"]) == 0
+    wall = time.monotonic() - started
+    out, err = capfd.readouterr()
+    lines = err.splitlines()
+    assert all(line.startswith("dance2video: ") for line in lines), lines
+    assert len(lines) >= wall / 0.2 / 3, (wall, lines)   # the ticker prints while any stage runs
+    frames = [line for line in lines if re.fullmatch(
+        r"dance2video: rendering \d+ % \(\d+/60 frames\), (\d+ s left|time left not known yet)", line)]
+    assert any(line.endswith(" s left") for line in frames), lines
+    assert any(line.startswith("dance2video: loading the models, ") for line in lines), lines
+    assert "out.mp4: 2.0 s of music, 60 frames" in out and "dance2video:" not in out
+    assert main(["make", str(song), "-o", str(tmp_path / "quiet.mp4"), "--quiet"]) == 0
+    out, err = capfd.readouterr()
+    assert err == "" and "quiet.mp4: 2.0 s of music" in out
+
+
 def test_demo_runs_from_the_installed_command(tmp_path):
     exe = Path(sys.executable).with_name("dance2video")
     cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "renderer.app.cli"]

@@ -98,12 +98,15 @@ class DanceResult:
             t0 = time.perf_counter()
 
     def save(self, path: str | os.PathLike, progress: Callable[[int], None] | None = None) -> Path:
-        """Write the mp4 (H.264 video + AAC song) atomically; returns the path."""
+        """Write the mp4 (H.264 video + AAC song) atomically; returns the path. An exception
+        raised by ``progress`` (a cancel) stops the rendering threads at once and leaves no file."""
+        from contextlib import closing
         path = Path(path)
         if path.suffix.lower() not in (".mp4", ".m4v", ".mov"):
             raise InputError(path, "output must be an .mp4 file")
-        with VideoWriter(path, self.fps, self.frame_size, music=self.music) as writer:
-            for frame in self.frames():
+        with VideoWriter(path, self.fps, self.frame_size, music=self.music) as writer, \
+                closing(self.frames()) as frames:
+            for frame in frames:
                 t0 = time.perf_counter()
                 writer.write(frame)
                 self.timings.add("encoding", time.perf_counter() - t0)

@@ -5,9 +5,16 @@ encoding, then play and download the mp4.
 Python's own HTTP server and one hand-written page (renderer/assets/web.html): nothing
 is loaded from outside (no CDN, no fonts, no analytics) and nothing beyond the core
 dependencies is installed. The jobs themselves: renderer/app/web_jobs.py.
+
+Every GET is answered to HEAD as well (the same status and headers, no body). Requests that
+change state (POST, DELETE) must come from the page itself: an ``Origin`` header, when the
+browser sends one, must name the host the request was sent to. Served on a loopback address,
+the server answers only requests whose ``Host`` is a loopback name (a web site reached through
+DNS rebinding sends its own name and is refused).
 """
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import os
@@ -26,6 +33,25 @@ from generator.contract.errors import InputError
 from renderer.app.web_jobs import PROG, App
 
 log = logging.getLogger("dance2video.web")
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+JOB_URL = r"/api/jobs/([0-9a-f]{12})"
+
+
+def _host_name(host: str) -> str:
+    """'127.0.0.1:7860' -> '127.0.0.1', '[::1]:7860' -> '::1', 'Example.com' -> 'example.com'."""
+    host = host.strip().lower()
+    if host.startswith("["):
+        return host[1:].split("]", 1)[0]
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+
+
+def _is_loopback_name(name: str) -> bool:
+    if name in LOOPBACK_NAMES or name.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(name).is_loopback
+    except ValueError:
+        return False
 
 
 class Handler(BaseHTTPRequestHandler):
@@ -42,12 +68,44 @@ class Handler(BaseHTTPRequestHandler):
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "no-store")
         self.end_headers()
-        self.wfile.write(body)
+        self._body(body)
+
+    def _body(self, data: bytes) -> None:
+        if self.command != "HEAD":
+            self.wfile.write(data)
+
+    def _refusal(self, changes_state: bool) -> str | None:
+        """Why a request from somewhere else than the page is refused (None: it is not): a
+        foreign ``Host`` while served on loopback; for a change of state, an ``Origin`` that
+        is not this server."""
+        host = self.headers.get("Host", "")
+        if self.app.loopback_only and not _is_loopback_name(_host_name(host)):
+            return f"this server answers only to this machine's own names, not to Host {host!r}"
+        origin = self.headers.get("Origin")
+        if changes_state and origin is not None and urlparse(origin).netloc.lower() != host.strip().lower():
+            return f"a request from another page ({origin}) cannot change anything here"
+        return None
+
+    def _refused(self, changes_state: bool, length: int = 0) -> bool:
+        """Answer 403 (and True) to a refused request, its body read away first."""
+        why = self._refusal(changes_state)
+        if why is None:
+            return False
+        if length > 0:
+            self._discard(length)
+        self.close_connection = True
+        self._json({"error": f"{PROG}: error: {why}"}, HTTPStatus.FORBIDDEN)
+        return True
+
+    def do_HEAD(self) -> None:
+        self.do_GET()
 
     def _error(self, err: InputError, status=HTTPStatus.BAD_REQUEST) -> None:
         self._json({"error": f"{PROG}: error: {err}"}, status)
 
     def do_GET(self) -> None:
+        if self._refused(changes_state=False):
+            return
         url = urlparse(self.path)
         if url.path in ("/", "/index.html"):
             body = (resources.files("renderer") / "assets" / "web.html").read_bytes()
@@ -57,10 +115,10 @@ class Handler(BaseHTTPRequestHandler):
             self.send_header("Content-Security-Policy", "default-src 'self'; style-src 'self' 'unsafe-inline'; "
                                                         "script-src 'self' 'unsafe-inline'; media-src 'self' blob:")
             self.end_headers()
-            self.wfile.write(body)
+            self._body(body)
         elif url.path == "/api/options":
             self._json(self.app.options())
-        elif m := re.fullmatch(r"/api/jobs/([0-9a-f]{12})", url.path):
+        elif m := re.fullmatch(JOB_URL, url.path):
             st = self.app.status(m.group(1))
             self._json(st) if st else self._json({"error": "no such job"}, HTTPStatus.NOT_FOUND)
         elif m := re.fullmatch(r"/api/jobs/([0-9a-f]{12})/(skeleton|video)\.mp4", url.path):
@@ -98,6 +156,8 @@ class Handler(BaseHTTPRequestHandler):
         if download:
             self.send_header("Content-Disposition", f'attachment; filename="{download}"')
         self.end_headers()
+        if self.command == "HEAD":
+            return
         with open(path, "rb") as f:
             f.seek(start)
             left = end - start + 1
@@ -119,12 +179,28 @@ class Handler(BaseHTTPRequestHandler):
                     break
                 length -= len(chunk)
 
+    def do_DELETE(self) -> None:
+        """``DELETE /api/jobs/ID``: cancel the job (the page's stop button)."""
+        if self._refused(changes_state=True):
+            return
+        url = urlparse(self.path)
+        if m := re.fullmatch(JOB_URL, url.path):
+            self._cancel(m.group(1))
+        else:
+            self._json({"error": "not found"}, HTTPStatus.NOT_FOUND)
+
+    def _cancel(self, job_id: str) -> None:
+        st = self.app.cancel(job_id)
+        self._json(st) if st else self._json({"error": "no such job"}, HTTPStatus.NOT_FOUND)
+
     def do_POST(self) -> None:
         url = urlparse(self.path)
         try:
             length = int(self.headers.get("Content-Length") or -1)
         except ValueError:
             length = -1
+        if self._refused(changes_state=True, length=length):
+            return
         try:
             if url.path == "/api/upload":
                 name = parse_qs(url.query).get("name", ["upload"])[0]
@@ -141,6 +217,10 @@ class Handler(BaseHTTPRequestHandler):
                 except (ValueError, AssertionError):
                     raise InputError(None, "job options are not a JSON object") from None
                 self._json(self.app.status(self.app.submit(options).id))
+            elif m := re.fullmatch(JOB_URL + "/cancel", url.path):   # the same as DELETE on the job
+                if length > 0:
+                    self._discard(length)
+                self._cancel(m.group(1))
             else:
                 self._json({"error": "not found"}, HTTPStatus.NOT_FOUND)
         except InputError as err:
@@ -151,13 +231,13 @@ class Handler(BaseHTTPRequestHandler):
 def make_server(host: str = "127.0.0.1", port: int = 7860, max_upload_mb: float = 200.0,
                 workdir: str | os.PathLike | None = None, pipeline_factory=None):
     """The HTTP server and its app (``server.serve_forever()``; port 0 picks a free one)."""
-    import ipaddress
     try:
         loopback = ipaddress.ip_address(host).is_loopback
     except ValueError:
         loopback = host == "localhost"
     work = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="dance2video-web-"))
     app = App(work, max_upload_mb, allow_local_files=loopback, pipeline_factory=pipeline_factory)
+    app.loopback_only = loopback
     handler = type("BoundHandler", (Handler,), {"app": app})
     try:
         server = ThreadingHTTPServer((host, port), handler)

@@ -2,6 +2,11 @@
 job ends), a queue with one worker thread (one video renders at a time), and each job run
 through the pipeline's public API: features -> dance -> skeleton preview -> frames -> encoding.
 Errors are the CLI's one-line messages, naming an uploaded file by its own name.
+
+A job can be cancelled (``App.cancel``: the page's stop button): a queued one never starts; a
+running one stops at the next frame or stage (the rendering threads end with it, so the CPU is
+free at once), and its partial files are removed. The status tells the time left in the
+current stage from that stage's measured speed (elapsed / fraction done).
 """
 from __future__ import annotations
 
@@ -23,6 +28,7 @@ PROG = "dance2video"
 SHIPPED_DANCERS = ("default", "fast")
 PREVIEWS = ("none", "skeleton", "side-by-side")
 STAGES = ("queued", "features", "dance", "skeleton", "frames", "encoding", "done")
+ENDED = ("done", "error", "cancelled")     # a job's states once it is over
 # Share of the progress bar each stage ends at (rendering frames is most of the time).
 STAGE_END = {"features": 0.04, "dance": 0.07, "skeleton": 0.12, "frames": 0.97, "encoding": 1.0}
 KEEP_FINISHED = 8              # finished jobs whose videos stay downloadable
@@ -30,12 +36,16 @@ UPLOAD_TTL = 3600.0            # an upload no job took is deleted after this lon
 log = logging.getLogger("dance2video.web")
 
 
+class Cancelled(Exception):
+    """Raised inside a job's work when its cancel was asked for."""
+
+
 @dataclass
 class Job:
     id: str
     options: dict
     uploads: list[str]
-    state: str = "queued"           # queued, running, done, error
+    state: str = "queued"           # queued, running, done, error, cancelled
     stage: str = "queued"
     done: int = 0
     total: int = 0
@@ -44,6 +54,35 @@ class Job:
     skeleton: Path | None = None
     video: Path | None = None
     name: str = "dance2video.mp4"
+    cancel_asked: threading.Event = field(default_factory=threading.Event)
+    started_at: float | None = None     # time.monotonic() when it began running
+    stage_at: float | None = None       # ... when its current stage began
+
+    def enter(self, stage: str) -> None:
+        """The job's next stage begins (checked against a cancel first)."""
+        self.check()
+        self.stage, self.stage_at = stage, time.monotonic()
+
+    def check(self) -> None:
+        if self.cancel_asked.is_set():
+            raise Cancelled(self.id)
+
+    def stage_left(self, now: float | None = None) -> float | None:
+        """Seconds left in the current stage, from its speed so far (None: not known yet)."""
+        if self.state != "running" or self.stage != "frames" or not self.done or self.stage_at is None:
+            return None
+        elapsed = (now if now is not None else time.monotonic()) - self.stage_at
+        return elapsed * max(0, self.total - self.done) / self.done
+
+    def left(self, now: float | None = None) -> float | None:
+        """Seconds left in the whole job: the frames' time left and the encoding after them, at
+        its share of the bar (known once frames are counted: the stages before are too short
+        to measure the job by)."""
+        frames_left = self.stage_left(now)
+        if frames_left is None:
+            return None
+        frames_share = STAGE_END["frames"] - STAGE_END["skeleton"]
+        return frames_left * (1 + (STAGE_END["encoding"] - STAGE_END["frames"]) / frames_share)
 
     def progress(self) -> float:
         if self.state == "done":
@@ -67,7 +106,7 @@ class _StageTimings:
     def add(self, stage: str, dt: float) -> None:
         self.inner.add(stage, dt)
         if stage in self.after:
-            self.job.stage = self.after[stage]
+            self.job.enter(self.after[stage])
 
     def __getattr__(self, name):
         return getattr(self.inner, name)
@@ -89,6 +128,7 @@ class App:
         (self.workdir / "jobs").mkdir(exist_ok=True)
         self.max_upload = int(max_upload_mb * 1e6)
         self.allow_local_files = allow_local_files
+        self.loopback_only = False        # set by web.make_server: refuse a foreign Host header
         self.lock = threading.Lock()
         self.uploads: dict[str, tuple[Path, float]] = {}
         self.jobs: dict[str, Job] = {}
@@ -140,7 +180,7 @@ class App:
 
     def _sweep_uploads(self) -> None:
         with self.lock:
-            taken = {u for j in self.jobs.values() if j.state in ("queued", "running") for u in j.uploads}
+            taken = {u for j in self.jobs.values() if j.state not in ENDED for u in j.uploads}
             old = [u for u, (_, t) in self.uploads.items() if u not in taken and time.time() - t > UPLOAD_TTL]
             for u in old:
                 self._drop_upload(u)
@@ -225,6 +265,24 @@ class App:
                 return self._pipelines[key]
         return factory(None, path)
 
+    def cancel(self, job_id: str) -> dict | None:
+        """Stop a job: a queued one is cancelled at once, a running one at its next frame or
+        stage (its status says ``cancelling`` until then); an ended one is left as it is.
+        Its status, or None for no such job."""
+        with self.lock:
+            job = self.jobs.get(job_id)
+            if job is None:
+                return None
+            if job.state not in ENDED:
+                job.cancel_asked.set()
+                if job.state == "queued":   # the worker skips it when it comes up
+                    job.state = "cancelled"
+                    for uid in job.uploads:
+                        self._drop_upload(uid)
+        if job.state == "cancelled":
+            self._forget_old_jobs()
+        return self.status(job_id)
+
     def status(self, job_id: str) -> dict | None:
         with self.lock:
             job = self.jobs.get(job_id)
@@ -233,9 +291,15 @@ class App:
             # Jobs before this one in the queue, the running one included.
             ahead = 0 if job.state != "queued" else sum(
                 1 for j in self.order[: self.order.index(job_id)] if self.jobs[j].state in ("queued", "running"))
+        now = time.monotonic()
+        stage_left, left = job.stage_left(now), job.left(now)
         return {"id": job.id, "state": job.state, "stage": job.stage, "done": job.done, "total": job.total,
                 "progress": round(job.progress(), 4), "error": job.error, "notes": job.notes,
                 "ahead": ahead, "name": job.name,
+                "cancelling": job.state == "running" and job.cancel_asked.is_set(),
+                "stage_seconds": None if job.stage_at is None or job.state != "running" else round(now - job.stage_at, 1),
+                "stage_left": None if stage_left is None else round(stage_left, 1),
+                "left": None if left is None else round(left, 1),
                 "skeleton": f"/api/jobs/{job.id}/skeleton.mp4" if job.skeleton else None,
                 "video": f"/api/jobs/{job.id}/video.mp4" if job.video else None}
 
@@ -245,10 +309,17 @@ class App:
             if job_id is None:
                 return
             job = self.jobs[job_id]
-            job.state = "running"
+            with self.lock:
+                if job.state != "queued":     # cancelled while it waited
+                    continue
+                job.state, job.started_at = "running", time.monotonic()
             try:
                 self._run(job)
                 job.state, job.stage = "done", "done"
+            except Cancelled:
+                shutil.rmtree(self.workdir / "jobs" / job.id, ignore_errors=True)   # no partial file stays
+                job.skeleton = job.video = None
+                job.state = "cancelled"
             except InputError as err:
                 job.state, job.error = "error", f"{PROG}: error: {self._public(str(err))}"
             except Exception as err:   # a bug, not bad input: one line on the page, the trace in the log
@@ -272,7 +343,7 @@ class App:
         o = job.options
         out = self.workdir / "jobs" / job.id
         out.mkdir()
-        job.stage = "features"
+        job.enter("features")
         dancer = o.get("dancer", "default")
         if dancer == "upload":
             if not o.get("dancer_upload"):
@@ -285,28 +356,33 @@ class App:
             pipe = self._pipeline("local", local)
         else:
             pipe = self._pipeline(dancer)
+        job.check()
         with resources.as_file(demo_song()) as demo:
             song = demo if o["music"] == "demo" else self._upload(o["music"], "song")
             music = load_music(song)
             job.notes = [self._public(f"{song}: {n}") for n in music.notes]
+            job.check()
             timings = _StageTimings(job, {"features": "dance", "generation": "skeleton"})
             music, poses = pipe.generate(music, style=self._style_of(o), seed=o["seed"], timings=timings)
-            _skeleton_preview(out / ".skeleton.mp4", poses, music)
+            _skeleton_preview(out / ".skeleton.mp4", poses, music, check=job.check)
             os.replace(out / ".skeleton.mp4", out / "skeleton.mp4")
             job.skeleton = out / "skeleton.mp4"
             result = pipe.result(music, poses, size=o["size"], preview=o.get("preview", "none"))
-            job.stage, job.total = "frames", result.n_frames
+            job.total = result.n_frames
+            job.enter("frames")
 
             def advance(n: int) -> None:
+                job.check()              # a cancel stops the rendering here, between two frames
                 job.done += n
                 if job.done >= job.total:
-                    job.stage = "encoding"   # the song is muxed after the last frame
+                    job.enter("encoding")   # the song is muxed after the last frame
             result.save(out / "video.mp4", progress=advance)
+        job.check()
         job.video = out / "video.mp4"
 
     def _forget_old_jobs(self) -> None:
         with self.lock:
-            finished = [j for j in self.order if self.jobs[j].state in ("done", "error")]
+            finished = [j for j in self.order if self.jobs[j].state in ENDED]
             for j in finished[:-KEEP_FINISHED]:
                 self.order.remove(j)
                 del self.jobs[j]
@@ -319,7 +395,7 @@ class App:
 PREVIEW_SIZE = 128
 
 
-def _skeleton_preview(path: Path, poses, music) -> None:
+def _skeleton_preview(path: Path, poses, music, check=None) -> None:
     """The stick figure with the song, small and quickly encoded: it is there to be seen first
     (a 70 s song in 5.6 s on 2 busy cores against 9.7 s at 256 px, 2026-12-15)."""
     import numpy as np
@@ -330,6 +406,8 @@ def _skeleton_preview(path: Path, poses, music) -> None:
     scale = np.asarray([PREVIEW_SIZE / w, PREVIEW_SIZE / h], np.float32)
     with VideoWriter(path, poses.fps, (PREVIEW_SIZE, PREVIEW_SIZE), music=music, preset="ultrafast") as out:
         for kp, cf in zip(poses.keypoints, poses.confidence):
+            if check is not None:
+                check()
             out.write(draw_skeleton(kp * scale, cf, (PREVIEW_SIZE, PREVIEW_SIZE)))
 
 

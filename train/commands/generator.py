@@ -18,6 +18,7 @@ LOSS_WEIGHTS = {
     "lambda_speed": "the per-joint speed L1",
     "lambda_kinetic": "the whole-body log-speed L1 (velocity, speed and kinetic all 0 = the paper's losses only)",
     "lambda_adv": "the music- and style-conditioned sequence discriminator (0: off)",
+    "lambda_style": "the contrastive style loss (Eq. 5) on the style embeddings",
     "lambda_style_cls": "the style critic's cross-entropy on the output (0: off)",
     "lambda_spread": "the L1 on each joint's range over the window (0: off)",
     "lambda_travel": "the L1 on how far each joint gets in travel_lags frames",

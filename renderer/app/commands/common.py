@@ -1,10 +1,9 @@
 """Arguments and progress reporting shared by the ``dance2video`` subcommands."""
 from __future__ import annotations
 
-import sys
 import time
 
-from tqdm import tqdm
+from renderer.app.progress import Progress
 
 STYLE_HELP = ("a style name (see `dance2video styles`), a mix like 'popping:0.7,locking:0.3', "
               "a reference pose clip REF.npz or a reference dancer video REF.mp4")
@@ -74,9 +73,30 @@ def check_output(path, suffixes=(".mp4", ".m4v", ".mov"), inputs=()):
         raise InputError(path, "output is a folder")
 
 
-def progress(total: int, desc: str):
-    return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False,
-                disable=not sys.stderr.isatty())
+def add_quiet_arg(p):
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress on stderr (by default: a bar on a terminal, otherwise a line "
+                        "every few seconds with the stage, percent and time left)")
+
+
+def progress(args=None) -> Progress:
+    """The command's progress reporter (renderer/app/progress.py); silent with --quiet."""
+    return Progress("dance2video", quiet=bool(getattr(args, "quiet", False)))
+
+
+def save_with_progress(result, output, progress: Progress):
+    """``result.save(output)`` (a renderer.app.pipeline.DanceResult) with its frames counted on
+    ``progress``; after the last frame the sound track is encoded and the file closed."""
+    n = result.n_frames
+    progress.stage("rendering", total=n)
+
+    def step(k: int) -> None:
+        progress.update(k)
+        if progress.done >= n:
+            progress.stage("encoding the sound track" if result.music is not None else "closing the video")
+    path = result.save(output, progress=step)
+    progress.stage(None)
+    return path
 
 
 def summary(path, duration: float, frames: int, started: float, timings=None) -> str:

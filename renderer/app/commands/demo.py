@@ -14,6 +14,8 @@ def add_arguments(p):
     p.add_argument("--style", default="popping", help="style name or mix (default: popping)")
     p.add_argument("--preview", choices=("none", "skeleton", "side-by-side"), default="side-by-side",
                    help="show the skeleton beside the dancer (default side-by-side)")
+    from renderer.app.commands import common
+    common.add_quiet_arg(p)
 
 
 def run(args):
@@ -21,6 +23,8 @@ def run(args):
     from renderer.app.commands.make import make_video
     from renderer.app.pipeline import Pipeline, demo_song
     common.check_output(args.output)
-    pipe = Pipeline.from_pretrained()
-    with resources.as_file(demo_song()) as song:
-        make_video(pipe, song, args.output, args.style, seed=0, preview=args.preview)
+    with common.progress(args) as progress:
+        progress.stage("loading the models")
+        pipe = Pipeline.from_pretrained()
+        with resources.as_file(demo_song()) as song:
+            make_video(pipe, song, args.output, args.style, seed=0, preview=args.preview, progress=progress)

@@ -5,6 +5,7 @@ dancer's frame -> frames rendered one by one -> H.264 + AAC mp4, as long as the 
 """
 from __future__ import annotations
 
+import contextlib
 import time
 
 from generator.contract.constants import FPS
@@ -22,13 +23,19 @@ def add_arguments(p):
     p.add_argument("--room", metavar="DANCER_DIR", default=None,
                    help="place the dancer back in the full frame of its room (the dancer folder that "
                         "'dance2video-train prepare' wrote); default: dancer-centred frames")
+    common.add_quiet_arg(p)
 
 
-def make_video(pipe, music, output, style, seed, size=None, fps=FPS, preview="none", poses_out=None, room=None):
+def make_video(pipe, music, output, style, seed, size=None, fps=FPS, preview="none", poses_out=None, room=None,
+               progress=None):
+    """``progress``: a renderer.app.progress.Progress (default: a new one on stderr)."""
     started = time.perf_counter()
-    result = pipe(music, style=style, seed=seed, size=size, fps=fps, preview=preview, room=room)
-    with common.progress(result.n_frames, "rendering") as bar:
-        result.save(output, progress=bar.update)
+    with contextlib.ExitStack() as stack:
+        if progress is None:
+            progress = stack.enter_context(common.progress())
+        progress.stage("music features and dance")
+        result = pipe(music, style=style, seed=seed, size=size, fps=fps, preview=preview, room=room)
+        common.save_with_progress(result, output, progress)
     if poses_out:   # only once the video is complete: an interrupted make leaves no side output
         result.poses.save(poses_out)
     print(common.summary(output, result.music.duration, result.n_frames, started, result.timings))
@@ -44,7 +51,10 @@ def run(args):
     common.check_output(args.output, inputs=(args.music,))
     if args.poses_out:
         common.check_output(args.poses_out, (".npz",), inputs=(args.music, args.output))
-    music = load_music(args.music)  # bad audio fails before the models load
-    pipe = Pipeline.from_pretrained(args.generator, args.dancer, device=args.device, precision=args.precision)
-    make_video(pipe, music, args.output, args.style, args.seed, args.size, args.fps, args.preview,
-               args.poses_out, args.room)
+    with common.progress(args) as progress:
+        progress.stage("reading the song")
+        music = load_music(args.music)  # bad audio fails before the models load
+        progress.stage("loading the models")
+        pipe = Pipeline.from_pretrained(args.generator, args.dancer, device=args.device, precision=args.precision)
+        make_video(pipe, music, args.output, args.style, args.seed, args.size, args.fps, args.preview,
+                   args.poses_out, args.room, progress=progress)

@@ -11,6 +11,7 @@ def add_arguments(p):
     p.add_argument("-o", "--output", required=True, metavar="OUT.mp4", help="output video")
     p.add_argument("--music", default=None, help="song to mux in (cut or padded to the poses' length)")
     common.add_render_args(p)
+    common.add_quiet_arg(p)
 
 
 def run(args):
@@ -21,11 +22,13 @@ def run(args):
     started = time.perf_counter()
     common.check_number("--size", args.size, 16, 2048)
     common.check_output(args.output, inputs=(args.poses, args.music))
-    poses = PoseSequence.load(args.poses)
-    music = load_music(args.music) if args.music else None
-    renderer = Renderer.from_pretrained(args.dancer, device=args.device, precision=args.precision)
-    size = int(args.size or renderer.size)
-    result = DanceResult(music, poses, renderer.normalize_poses(poses), renderer, size, args.preview, Timings())
-    with common.progress(len(poses), "rendering") as bar:
-        result.save(args.output, progress=bar.update)
+    with common.progress(args) as progress:
+        progress.stage("reading the poses and the song")
+        poses = PoseSequence.load(args.poses)
+        music = load_music(args.music) if args.music else None
+        progress.stage("loading the dancer")
+        renderer = Renderer.from_pretrained(args.dancer, device=args.device, precision=args.precision)
+        size = int(args.size or renderer.size)
+        result = DanceResult(music, poses, renderer.normalize_poses(poses), renderer, size, args.preview, Timings())
+        common.save_with_progress(result, args.output, progress)
     print(common.summary(args.output, poses.duration, len(poses), started, result.timings))
