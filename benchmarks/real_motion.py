@@ -119,7 +119,8 @@ def generated_rows(gen, styles, songs, seconds: float, real: list[dict], log) ->
                 ref = reference_for(style, [r])   # that sequence alone
                 ref.name = f"{r['name']} (own music)"
                 own.append({"style": style, "music": r["name"].split("/")[-1] + " own", **st,
-                            "ratios": ratios(st, ref), "verdict": judge(st, ref), "reference": ref})
+                            "ratios": ratios(st, ref), "verdict": judge(st, ref), "reference": ref,
+                            "poses": poses, "features": r["features"]})
         log(f"generated {style}")
     return rows, own, refs
 
