@@ -84,21 +84,27 @@ def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.nd
 
 
 def lock_feet(kp: np.ndarray, contacts: np.ndarray, ease_frames: int = 3) -> np.ndarray:
-    """Hold each weight-bearing foot where its contact began (ankle and toe move together),
-    easing in and out over ``ease_frames``, and re-solve the knee so that thigh and shin keep
-    their lengths. ``kp`` (T, 21, 2) in any units; returns a new array."""
+    """Hold each weight-bearing foot where its contact began (ankle and toe move together) and
+    re-solve the knee so that thigh and shin keep their lengths. When the contact ends, the
+    foot returns to its own path over as many frames as it was held (up to the next contact),
+    so it moves no faster than it drifted: no snap. ``kp`` (T, 21, 2) in any units; returns a
+    new array."""
     out = np.asarray(kp, np.float64).copy()
     T = len(out)
     for f, (hip, knee, ankle, toe) in enumerate(FEET):
         shift = np.zeros((T, 2))
-        for a, b in _runs(contacts[:, f]):
+        runs = _runs(contacts[:, f])
+        for r, (a, b) in enumerate(runs):
             hold = out[a, ankle].copy()
-            w = np.ones(b - a)
+            shift[a:b] = hold - out[a:b, ankle]
             ramp = min(ease_frames, (b - a) // 2)
             if ramp > 0:
-                w[:ramp] = np.linspace(0, 1, ramp + 1)[1:]
-                w[len(w) - ramp:] = np.minimum(w[len(w) - ramp:], np.linspace(1, 0, ramp + 1)[:-1])
-            shift[a:b] = (hold - out[a:b, ankle]) * w[:, None]
+                shift[a:a + ramp] *= np.linspace(0, 1, ramp + 1)[1:, None]
+            nxt = runs[r + 1][0] if r + 1 < len(runs) else T
+            n = min(b - a, nxt - b)
+            if n > 0:   # release: the held offset fades out after the contact
+                fade = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, n + 1) / (n + 1))
+                shift[b:b + n] = shift[b - 1] * fade[:, None]
         moved = np.flatnonzero(np.abs(shift).sum(1) > 0)
         if len(moved) == 0:
             continue

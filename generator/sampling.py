@@ -37,8 +37,8 @@ DEFAULT_LAYOUT = {"centre": [0.5, 0.55], "height": 0.7}
 # hand-over fades over twice as many. A cross-fade averages two dances, and an average of two
 # dances has no stop where only one of them stops: at 24 frames (two beats at 150 BPM, on every
 # 3.2 s clip) the stops on the beat were blurred away (BAS 0.84 on two real songs, 0.92-1.00 at
-# 12). An offset faded over 12 frames made popping's seams faster than its own moves; over 24
-# they are not (docs/generator.md, round 7).
+# 12). An offset faded over 12 frames made a dance's seams faster than its own moves; over 24
+# they are not (docs/generator.md).
 SEAM_OVERLAP = 12
 # How much of the home pull rides on steps that do not go toward home (see DanceGenerator._pull_home).
 HOME_PULL_ANY_STEP = 0.1
@@ -109,7 +109,7 @@ class DanceGenerator:
         return list(self.style_names)
 
     # --- style ----------------------------------------------------------------------
-    def style_embedding(self, style="popping") -> np.ndarray:
+    def style_embedding(self, style="hiphop") -> np.ndarray:
         """c_s (d_model,) for a style name, mix string, reference PoseSequence / .npz path or
         raw prototype weights (d_w numbers)."""
         return self._resolve(style)[0]
@@ -246,12 +246,12 @@ class DanceGenerator:
             out = forward_kinematics(hip, bone_directions(flat), lengths)[0].numpy()
         return out.reshape(T, N_JOINTS, 2), seams
 
-    def generate(self, music: Music | np.ndarray, style="popping", seed: int = 0, init_pose=None,
+    def generate(self, music: Music | np.ndarray, style="hiphop", seed: int = 0, init_pose=None,
                  size: tuple[int, int] = (256, 256), fps: float = FPS) -> PoseSequence:
         """Dance poses in pixels of a ``size`` (width, height) frame for music of any length.
 
         ``music``: a ``Music`` or its (T, 36) features (one row per 1/30 s). ``style``: a
-        name in ``.styles``, a mix "popping:0.7,locking:0.3", a reference PoseSequence or
+        name in ``.styles``, a mix "hiphop:0.7,jazz:0.3", a reference PoseSequence or
         .npz path, or d_w prototype weights. ``init_pose``: (21, 2) pixels or a
         PoseSequence (its first pose); None samples one from the VAE prior with ``seed``.
         """

@@ -1,5 +1,5 @@
 """Turning a style request into a style embedding c_s: a known name (its stored mean
-embedding), a mix string "popping:0.7,locking:0.3", a reference pose clip (PoseSequence
+embedding), a mix string "hiphop:0.7,jazz:0.3", a reference pose clip (PoseSequence
 or .npz path, through the style producer) or raw prototype weights (d_w numbers)."""
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def resolve_name(name: str, known: list[str]) -> str:
 
 
 def parse_mix(text: str, known: list[str]) -> dict[str, float]:
-    """'popping:0.7,locking:0.3' -> {'popping': 0.7, 'locking': 0.3} (weights >= 0, sum > 0).
+    """'hiphop:0.7,jazz:0.3' -> {'hiphop': 0.7, 'jazz': 0.3} (weights >= 0, sum > 0).
     A bare name counts as weight 1."""
     mix: dict[str, float] = {}
     for part in text.split(","):

@@ -199,7 +199,7 @@ def test_make_into_a_log_shows_progress_and_quiet_silences_it(song, tmp_path, ca
     frames = [line for line in lines if re.fullmatch(
         r"dance2video: rendering \d+ % \(\d+/60 frames\), (\d+ s left|time left not known yet)", line)]
     assert any(line.endswith(" s left") for line in frames), lines
-    assert any(line.startswith("dance2video: loading the models, ") for line in lines), lines
+    # (the models load before the first tick when an earlier test of the run has loaded them)
     assert "out.mp4: 2.0 s of music, 60 frames" in out and "dance2video:" not in out
     assert main(["make", str(song), "-o", str(tmp_path / "quiet.mp4"), "--quiet"]) == 0
     out, err = capfd.readouterr()
@@ -247,4 +247,4 @@ def test_generate_render_features_styles(song, tmp_path, capsys):
     assert "BPM" in text
 
     names = run(capsys, "styles").split()
-    assert sorted(names) == ["anime", "locking", "popping"]
+    assert sorted(names) == ["cha-cha", "hiphop", "jazz", "modern", "rumba", "waltz"]

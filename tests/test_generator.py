@@ -205,6 +205,7 @@ def test_bad_style_lists_known_ones(generator):
 
 def test_long_generation_has_bounded_seams(generator):
     gen, _, _ = generator
+    gen.pin_feet = False      # the hand-over alone: pinned feet would calm the rest of this toy dance
     T = 3 * 60 * 30  # three minutes
     from scipy.ndimage import gaussian_filter1d
     feats = gaussian_filter1d(np.random.default_rng(5).normal(0, 3, (T, 36)), 4, axis=0).astype(np.float32)
@@ -220,7 +221,7 @@ def test_long_generation_has_bounded_seams(generator):
         with pytest.raises(AssertionError, match="seam"):
             check_seams(gen.generate(feats, "popping", seed=0))
     finally:
-        gen.overlap = kept
+        gen.overlap, gen.pin_feet = kept, True
 
 
 def test_home_pull_holds_a_travelling_dancer_near_home_and_never_slides_a_still_one():
@@ -266,8 +267,8 @@ def frame_motion(kp: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(kp, axis=0), axis=-1).max(-1)
 
 
-def test_shipped_default_knows_the_three_styles():
+def test_shipped_default_knows_the_real_styles():
     gen = DanceGenerator.from_pretrained()
-    assert set(gen.styles) == {"popping", "locking", "anime"}
+    assert set(gen.styles) == {"cha-cha", "rumba", "waltz", "hiphop", "jazz", "modern"}
     seq = gen.generate(np.zeros((45, 36), np.float32), "locking", seed=0)
     assert seq.keypoints.shape == (45, 21, 2) and np.isfinite(seq.keypoints).all()

@@ -2,7 +2,7 @@
 streamed rendering -> H.264 + AAC mp4 with the original song, exactly as long as the music.
 
     pipe = Pipeline.from_pretrained()
-    result = pipe("song.mp3", style="locking", seed=0)
+    result = pipe("song.mp3", style="jazz", seed=0)
     result.save("out.mp4")
 """
 from __future__ import annotations
@@ -137,7 +137,7 @@ class Pipeline:
     def styles(self) -> list[str]:
         return list(self.generator.styles)
 
-    def generate(self, music: str | os.PathLike | Music, style="popping", seed: int = 0,
+    def generate(self, music: str | os.PathLike | Music, style="hiphop", seed: int = 0,
                  fps: float = FPS, timings: Timings | None = None) -> tuple[Music, PoseSequence]:
         timings = timings or Timings()
         t0 = time.perf_counter()
@@ -153,7 +153,7 @@ class Pipeline:
         timings.add("generation", time.perf_counter() - t0)
         return music, poses
 
-    def __call__(self, music: str | os.PathLike | Music, style="popping", seed: int = 0,
+    def __call__(self, music: str | os.PathLike | Music, style="hiphop", seed: int = 0,
                  size: int | None = None, fps: float = FPS, preview: str = "none",
                  room: str | os.PathLike | None = None) -> DanceResult:
         """``room``: a dancer folder (from ``prepare``): the dancer-centred frames are placed

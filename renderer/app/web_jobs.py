@@ -236,7 +236,7 @@ class App:
     def _style_of(self, o: dict, check_only: bool = False):
         mode = o.get("style_mode", "name")
         if mode == "name":
-            return str(o.get("style") or "popping")
+            return str(o.get("style") or "hiphop")
         if mode == "mix":
             mix = o.get("mix") or {}
             try:

@@ -5,11 +5,11 @@ import time
 
 from renderer.app.progress import Progress
 
-STYLE_HELP = ("a style name (see `dance2video styles`), a mix like 'popping:0.7,locking:0.3', "
+STYLE_HELP = ("a style name (see `dance2video styles`), a mix like 'hiphop:0.7,jazz:0.3', "
               "a reference pose clip REF.npz or a reference dancer video REF.mp4")
 
 
-def add_style_args(p, default="popping"):
+def add_style_args(p, default="hiphop"):
     p.add_argument("--style", default=default, help=f"{STYLE_HELP} (default: {default})")
     p.add_argument("--seed", type=int, default=0, help="random seed: same seed, same dance (default 0)")
     p.add_argument("--generator", metavar="W.safetensors", default=None,

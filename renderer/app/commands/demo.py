@@ -11,7 +11,7 @@ from importlib import resources
 def add_arguments(p):
     p.add_argument("-o", "--output", default="dance2video_demo.mp4", metavar="OUT.mp4",
                    help="output video (default: dance2video_demo.mp4 in the current folder)")
-    p.add_argument("--style", default="popping", help="style name or mix (default: popping)")
+    p.add_argument("--style", default="hiphop", help="style name or mix (default: hiphop)")
     p.add_argument("--preview", choices=("none", "skeleton", "side-by-side"), default="side-by-side",
                    help="show the skeleton beside the dancer (default side-by-side)")
     from renderer.app.commands import common
