@@ -298,9 +298,19 @@ def test_lock_feet_holds_a_sliding_planted_foot_and_keeps_the_bones():
             length = np.linalg.norm(locked[:, J[a_]] - locked[:, J[b_]], axis=-1)
             assert length.std() / length.mean() < 1e-3, (a_, b_)
             np.testing.assert_allclose(length, np.linalg.norm(kp[:, J[a_]] - kp[:, J[b_]], axis=-1), atol=1e-9)
-        free = ~contacts[:, f]
         foot = [J[knee], J[ankle], J[toe]]
-        np.testing.assert_array_equal(locked[free][:, foot], kp[free][:, foot])    # no contact: untouched
+        runs_f = _runs(contacts[:, f])
+        release = np.zeros(len(kp), bool)       # after a contact the foot returns over as many frames as it was held
+        for r, (a, b) in enumerate(runs_f):
+            nxt = runs_f[r + 1][0] if r + 1 < len(runs_f) else len(kp)
+            release[b:b + min(b - a, nxt - b)] = True
+            off = np.abs(locked[b - 1:nxt, J[ankle], 0] - kp[b - 1:nxt, J[ankle], 0])
+            assert (np.diff(off) <= 1e-12).all(), "the held offset must only shrink after the contact"
+            step = np.abs(np.diff(locked[b - 1:nxt, J[ankle], 0])).max(initial=0.0)
+            own = np.abs(np.diff(kp[b - 1:nxt, J[ankle], 0])).max(initial=0.0)
+            assert step <= own + 0.002 * 2, f"the foot snaps back: {step:.4f} a frame vs its own {own:.4f}"
+        free = ~contacts[:, f] & ~release
+        np.testing.assert_array_equal(locked[free][:, foot], kp[free][:, foot])    # away from contacts: untouched
     assert runs >= 6
     leg_joints = [J[n] for leg in legs for n in leg[1:]]
     others = [j for j in range(N_JOINTS) if j not in leg_joints]
