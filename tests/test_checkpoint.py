@@ -355,3 +355,23 @@ def test_generator_training_killed_and_resumed_ends_like_an_uninterrupted_run(tm
     deterministic = ["step", "epoch", "lr", "loss", "rcon", "val_loss"]
     assert _log_columns(killed / "log.csv", deterministic) == _log_columns(tmp_path / "reference" / "log.csv",
                                                                            deterministic)
+
+
+def test_training_into_a_log_prints_a_progress_line_every_few_seconds(tmp_path, capsys, monkeypatch):
+    """`dance2video-train ... 2> log`: stderr is not a terminal, so no bar but plain lines
+    (step, percent, time left), here every 0 s instead of every 4."""
+    import torch
+    import train.loop as loop
+    monkeypatch.setattr(loop, "PROGRESS_INTERVAL", 0.0)
+    model = torch.nn.Linear(2, 1)
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    run = loop.TrainingRun(tmp_path / "run", 3, {"model": model}, {"opt": opt}, ["step", "loss"],
+                           write_weights=lambda step: None, save_every=100, desc="generator")
+    step = 0
+    while run.keep_going(step):
+        step += 1
+        run.end_step(step, {"step": step, "loss": 1.0 / step}, postfix={"loss": f"{1.0 / step:.2f}"})
+    run.finish(step)
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("generator: step")]
+    assert [ln.split(" (")[0] for ln in lines] == ["generator: step 1/3", "generator: step 2/3", "generator: step 3/3"]
+    assert all(ln.endswith(" left") and "loss" in ln for ln in lines)

@@ -24,6 +24,8 @@ import train.distributed as distributed
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.runlog import CsvLog, StopFlag
 
+PROGRESS_INTERVAL = 4.0   # seconds between progress lines when stderr is not a terminal
+
 
 def seed_everything(seed: int, threads: int | None = None) -> None:
     """Torch's global RNG (model init, dropout, noise) and its CPU thread count."""
@@ -79,6 +81,7 @@ class TrainingRun:
         self._saved_at = -1
         self._stopping = False
         self.log = self.bar = self.board = None
+        self._lines = False
 
     def resume(self) -> int:
         """Restore the newest checkpoint (models, optimizers, schedulers, RNG); the step it was at."""
@@ -97,6 +100,9 @@ class TrainingRun:
         self.board = _tensorboard(self.run_dir) if self.dist.is_main else None
         show = sys.stderr.isatty() if self.progress is None else self.progress
         self.bar = tqdm(total=self.total, initial=step, desc=self.desc, file=sys.stderr, disable=not show)
+        # off a terminal (a log file, a script): a plain line every few seconds instead of a bar
+        self._lines = self.progress is None and not show and self.dist.is_main
+        self._first_step, self._started, self._last_line = step, time.monotonic(), time.monotonic()
 
     def keep_going(self, step: int) -> bool:
         if self.log is None:
@@ -110,6 +116,8 @@ class TrainingRun:
         self.bar.update(1)
         if postfix:
             self.bar.set_postfix(**postfix)
+        if self._lines and time.monotonic() - self._last_line >= PROGRESS_INTERVAL:
+            self._progress_line(step, postfix)
         if row is not None:
             self.log.write(row)
             if self.board is not None:
@@ -120,6 +128,16 @@ class TrainingRun:
         self._stopping = distributed.any_rank(self._stop.requested, self.dist) or out_of_time
         if step % self.save_every == 0 or step == self.total or self._stopping:
             self.save(step)
+
+    def _progress_line(self, step: int, postfix: dict | None) -> None:
+        from renderer.app.progress import duration
+        now = time.monotonic()
+        done = step - self._first_step
+        left = (now - self._started) * (self.total - step) / max(done, 1)
+        extra = "".join(f", {k} {v}" for k, v in (postfix or {}).items())
+        print(f"{self.desc}: step {step}/{self.total} ({100 * step // max(self.total, 1)} %){extra}, "
+              f"{duration(left)} left", file=sys.stderr, flush=True)
+        self._last_line = now
 
     def save(self, step: int) -> None:
         save_checkpoint(self.run_dir, step, self.models, self.optimizers, self.schedulers, extra=self.extra)
