@@ -75,7 +75,7 @@ def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.nd
     straightened toward the ankle."""
     d = ankle - hip
     dist = np.linalg.norm(d, axis=-1).clip(1e-9)
-    dist_c = np.minimum(dist, (l1 + l2) * 0.9999)
+    dist_c = np.maximum(np.minimum(dist, (l1 + l2) * 0.9999), 1e-9)
     along = (l1 ** 2 - l2 ** 2 + dist_c ** 2) / (2 * dist_c)
     across = np.sqrt(np.maximum(l1 ** 2 - along ** 2, 0.0))
     u = d / dist[:, None]

@@ -158,9 +158,10 @@ def test_every_style_moves_like_its_real_dancers_rigidly_on_the_beat(gen, songs,
         check_music_matters(kp, dances[style, 1])
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: on a real song the shipped rumba and waltz are not yet named their "
-                   "dance by the judge of real dancers (measured: rumba -> cha-cha, waltz -> jazz on supertux_chipdisko); "
-                   "strict, so a generator that passes turns this into a failure to remove the mark")
+@pytest.mark.xfail(strict=True, reason="known gap: this judge of motion statistics (speed and acceleration histograms) names "
+                   "the shipped cha-cha, rumba and waltz 'modern' on supertux_chipdisko and on the held-out "
+                   "sequences' own music (benchmarks/real_motion.py's 1D-conv judge names rumba and waltz right, "
+                   "cha-cha not); strict, so a generator that passes turns this into a failure to remove the mark")
 def test_ballroom_styles_look_like_their_dance(judge, dances):
     check_ballroom_named(judge, {s: dances[s, 0] for s in BALLROOM})
 
