@@ -2,7 +2,7 @@
 # The shipped generator (generator/weights/default.safetensors), rebuilt from the project's own
 # commands. Needs the development data (DATA: the ballroom motion capture in dance_with_music/
 # and real_motion/) and Debian's game-music packages (apt-get download). On a 2-core AMD EPYC
-# (AVX2) the data set takes ~6 min, stage 1 ~25 min and stage 2 ~10 min with two threads.
+# (AVX2) the data set takes ~6 min, stage 1 ~25 min, stage 2 ~20 min, stage 3 ~7 min (the other core busy).
 set -euo pipefail
 DATA=${DATA:-../shared/data}
 OUT=${OUT:-runs/default-generator}
@@ -22,8 +22,12 @@ dance2video-train generator --data "$OUT/data/set" -o "$OUT/stage1" --init "$STA
 
 # 3. Stage 2: styles pushed apart (contrastive and critic terms up) and poses spread wider.
 dance2video-train generator --data "$OUT/data/set" -o "$OUT/stage2" --init "$OUT/stage1/generator.safetensors" \
-    --steps 1000 --lambda-style 3 --lambda-style-cls 3 --lambda-spread 8 --critics-judge target --seed 3 \
-    --threads 2 --export "$OUT/default.safetensors"
+    --steps 1000 --lambda-style 3 --lambda-style-cls 3 --lambda-spread 8 --critics-judge target --seed 3 --threads 2
 
-# 4. Judge it beside real dancers before shipping (copy it over generator/weights/ if it is better).
+# 4. Stage 3: wider still (~7 min on one thread).
+dance2video-train generator --data "$OUT/data/set" -o "$OUT/stage3" --init "$OUT/stage2/generator.safetensors" \
+    --steps 600 --lambda-style 3 --lambda-style-cls 3 --lambda-spread 16 --critics-judge target --seed 5 \
+    --threads 1 --export "$OUT/default.safetensors"
+
+# 5. Judge it beside real dancers before shipping (copy it over generator/weights/ if it is better).
 python benchmarks/real_motion.py --data "$DATA" --weights "$OUT/default.safetensors"
