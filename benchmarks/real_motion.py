@@ -1,4 +1,4 @@
-"""How the generator moves beside real dancers (issue 30 item 2: a judge against real dancers).
+"""How the generator moves beside real dancers.
 
     python benchmarks/real_motion.py [--data ../shared/data] [--weights PATH] [--styles a,b]
         [--seconds 30] [--quick] [--plot OUT.png] [--json OUT.json]

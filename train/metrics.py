@@ -326,7 +326,7 @@ def whole_body_motion(poses, fps: float = FPS) -> dict:
 
 
 # --- motion against real dancers --------------------------------------------------------
-# The measures of issue 30, in the units of ../shared/hooks/motion-check (its smoothing, body
+# How real dancers are measured, in the units of the motion check (its smoothing, body
 # height and speeds are the reference): pixel poses (T, 21, 2), x right, y down, smoothed over
 # time with a Gaussian of sigma 2 frames, divided by the clip's body height (top of the head
 # to the lowest foot point, median over frames). Speeds are in body heights per second.
@@ -450,7 +450,7 @@ def contact_labels(kp, cf: np.ndarray | None = None, fps: float = FPS,
 
 def real_motion_stats(kp, cf: np.ndarray | None = None, fps: float = FPS,
                       sigma_frames: float = REAL_SMOOTH_FRAMES, ground_window_s: float | None = None) -> dict:
-    """How a dance moves, in the units real dancers are measured in (issue 30):
+    """How a dance moves, in the units real dancers are measured in:
 
     - ``hip``, ``wrists``, ``ankles``: median speed of the mid hip / of both wrists / of both
       ankles over frames (forward differences, as motion-check), body heights per second;
