@@ -465,3 +465,17 @@ def test_a_drifting_camera_is_held_still(tmp_path):
     fixed = camera.camera_motion(np.repeat(cv2.cvtColor(room, cv2.COLOR_RGB2GRAY)[None], 5, 0),
                                  np.zeros((5, *room.shape[:2]), bool), 1.0)
     assert fixed[1]["camera"] == "fixed" and np.array_equal(fixed[0], camera.identity(5))
+
+
+def test_prepare_stages_print_progress_lines_off_a_terminal(capsys, monkeypatch):
+    """`dance2video-train prepare VIDEO -o DIR 2> log`: each frame pass reports stage, percent and
+    time left as plain lines (here every 0 s instead of every 4 s); quiet when progress is off."""
+    import renderer.app.progress as progress
+    from train.prepare import _counted
+    monkeypatch.setattr(progress, "INTERVAL", 0.0)
+    assert list(_counted(iter(range(5)), "writing frames", 5, True)) == [0, 1, 2, 3, 4]
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if "writing frames" in ln]
+    assert lines and all(ln.startswith("dance2video-train prepare: writing frames") for ln in lines), lines
+    assert any("100 %" in ln or "(5/5" in ln for ln in lines), lines
+    assert list(_counted(iter(range(3)), "camera motion", 3, False)) == [0, 1, 2]
+    assert "camera motion" not in capsys.readouterr().err

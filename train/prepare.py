@@ -21,7 +21,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from tqdm import tqdm
 
 from generator.contract.errors import InputError
 
@@ -123,6 +122,17 @@ def crop_boxes(boxes: np.ndarray, kept: np.ndarray, fps: float, cfg: PrepareConf
     return np.concatenate([centres - half, centres + half], 1).astype(np.float32), mode
 
 
+def _counted(frames, stage: str, total: int, progress: bool):
+    """``frames`` passed through, with a bar on a terminal and elsewhere (a log, a script) a
+    line every few seconds: stage, percent, time left (``renderer.app.progress``)."""
+    from renderer.app.progress import Progress
+    with Progress("dance2video-train prepare", quiet=not progress) as p:
+        p.stage(stage, total=total)
+        for frame in frames:
+            yield frame
+            p.update(1)
+
+
 # --- pass 1b: the camera's own motion ---------------------------------------------------------
 
 def camera_pass(video: Path, cfg: PrepareConfig, kept, kp, cf, people, progress: bool) -> tuple[np.ndarray, dict]:
@@ -132,8 +142,7 @@ def camera_pass(video: Path, cfg: PrepareConfig, kept, kp, cf, people, progress:
     from renderer.detect.backends import person_mask
     warps = camera.identity(len(kept))
     frames, hidden, scale = [], [], None
-    bar = tqdm(read_video(video, cfg.max_frames), desc="camera motion", unit="frame", total=len(kept),
-               disable=None if progress else True)
+    bar = _counted(read_video(video, cfg.max_frames), "camera motion", len(kept), progress)
     for t, frame in enumerate(bar):
         if t >= len(kept) or not kept[t]:
             continue
@@ -195,8 +204,7 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
     if has_masks:
         (tmp / "masks").mkdir()
     k = 0
-    bar = tqdm(read_video(video, cfg.max_frames), desc="writing frames", unit="frame", total=len(kept),
-               disable=None if progress else True)
+    bar = _counted(read_video(video, cfg.max_frames), "writing frames", len(kept), progress)
     for t, frame in enumerate(bar):
         if t >= len(kept) or not kept[t]:
             continue
