@@ -38,11 +38,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
 
 from generator import DanceGenerator, load_music, music_features  # noqa: E402
-from generator.contract.constants import SAMPLE_RATE  # noqa: E402
 from generator.contract.errors import InputError  # noqa: E402
 from generator.contract.files import atomic_path  # noqa: E402
 from generator.contract.skeleton import J  # noqa: E402
-from generator.music import music_from_array  # noqa: E402
 from generator.style import STYLE_ALIASES  # noqa: E402
 from renderer.labelmap import draw_skeleton  # noqa: E402
 
@@ -138,12 +136,8 @@ def real_poses(motion, layout: dict, start: float, tiles: int, step: float) -> t
 
 def own_music(motion, n_frames: int):
     """Music features of the stretch of a ballroom sequence's own song that it covers."""
-    song = load_music(motion.music)
-    a = int(round(motion.music_offset_s * SAMPLE_RATE))
-    seg = song.samples[a: a + int(round(n_frames / FPS * SAMPLE_RATE))]
-    if len(seg) < SAMPLE_RATE:
-        return None
-    return music_features(music_from_array(seg, SAMPLE_RATE, str(motion.music), min_seconds=0.0))
+    from train.real_motion import music_segment
+    return music_segment(load_music(motion.music), motion.music_offset_s, n_frames / FPS)
 
 
 def main(argv=None) -> None:

@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from generator.contract.constants import FPS, SAMPLE_RATE  # noqa: E402
+from generator.contract.constants import FPS  # noqa: E402
 from train.motion_judge import (  # noqa: E402
     aggregate, dance_stats, generated_table, is_ballroom, judge, judge_style, jsonable, ratios, real_table,
     reference_for, summary_table,
@@ -41,15 +41,10 @@ PLOT_SECONDS = 20.0
 
 
 def music_segment(path, start_s: float, seconds: float | None):
-    """Music features of ``seconds`` of a song from ``start_s`` (the whole rest for None)."""
-    from generator.music import load_music, music_features, music_from_array
-    song = load_music(path)
-    a = int(round(start_s * SAMPLE_RATE))
-    b = len(song.samples) if seconds is None else a + int(round(seconds * SAMPLE_RATE))
-    seg = song.samples[a:b]
-    if len(seg) < SAMPLE_RATE:
-        return None
-    return music_features(music_from_array(seg, SAMPLE_RATE, str(path), min_seconds=0.0))
+    """Music features of ``seconds`` of the song at ``path`` from ``start_s`` (to its end for None)."""
+    from generator.music import load_music
+    from train.real_motion import music_segment as segment
+    return segment(load_music(path), start_s, seconds)
 
 
 def real_clips(data: Path, quick: bool, log) -> list[dict]:
@@ -214,7 +209,7 @@ def main(argv=None) -> int:
             r["judged"] = judge_net.predict(r["poses"])
     results = [judge_style(s, [r for r in rows + own if r["style"] == s], refs[s]) for s in styles]
 
-    print(f"Real dancers (front view; medians over clips; speeds in body heights/s; BAS vs half-beat control):")
+    print("Real dancers (front view; medians over clips; speeds in body heights/s; BAS vs half-beat control):")
     print(real_table(groups))
     print(f"\nGenerated ({Path(gen.source).name}, seed 0, first {seconds:g} s of each song; "
           f"x = ratio to the style's real reference):")

@@ -332,6 +332,7 @@ def whole_body_motion(poses, fps: float = FPS) -> dict:
 # to the lowest foot point, median over frames). Speeds are in body heights per second.
 
 from generator.contract.skeleton import J  # noqa: E402
+from generator.feet import ContactRule  # noqa: E402
 
 REAL_SMOOTH_FRAMES = 2.0
 _HEAD_TOP = ("nose", "r_ear", "l_ear")
@@ -341,9 +342,11 @@ _WRISTS = ("r_wrist", "l_wrist")
 FEET = (("r_ankle", "r_big_toe"), ("l_ankle", "l_big_toe"))
 # A foot bears weight when its lowest point is this close to the ground line (body heights)
 # and it moves up or down slower than this (body heights per second).
-CONTACT_HEIGHT = 0.05
-CONTACT_VERTICAL_SPEED = 0.1
-GROUND_PERCENTILE = 95      # the ground line: this percentile of the lowest foot point's y
+# One rule with generator.feet (which pins feet at generation): its numbers, here measured on
+# poses with confidences and, optionally, a ground line that drifts.
+CONTACT_HEIGHT = ContactRule.ground_band
+CONTACT_VERTICAL_SPEED = ContactRule.vertical_speed
+GROUND_PERCENTILE = ContactRule.ground_percentile   # the ground line: this percentile of the lowest foot point's y
 REACH_PERCENTILE = 95
 # Skating is a ratio to the ankles' median speed; below this (body heights/s) the feet hardly
 # move at all and the ratio would be noise over noise (the ankle-speed figure tells that case).

@@ -28,9 +28,10 @@ from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, N_JOINTS
 from generator.feet import contact_labels, lock_feet
 from train.metrics import dance_beats, music_beats, motion_speed
+from train.real_motion import LAYOUT_CENTRE, LAYOUT_HEIGHT
 
 HIP = J["mid_hip"]
-LAYOUT = {"centre": (0.5, 0.6035), "height": 0.6325}   # where the shipped generator's dancers stand
+LAYOUT = {"centre": LAYOUT_CENTRE, "height": LAYOUT_HEIGHT}   # where the shipped generator's dancers stand
 
 
 @dataclass

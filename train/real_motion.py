@@ -329,6 +329,20 @@ def resample(motion: RealMotion, fps: float) -> RealMotion:
     return replace(motion, fps=fps, joints=joints.reshape(n, N_JOINTS, 3), confidence=cf)
 
 
+def music_segment(song, start_s: float, seconds: float | None) -> np.ndarray | None:
+    """Music features (T, 36) of ``seconds`` of a loaded song (``generator.music.Music``) from
+    ``start_s`` (to its end for None): the stretch a ballroom sequence was danced to. None when
+    less than a second of audio is there."""
+    from generator.contract.constants import SAMPLE_RATE
+    from generator.music import music_features, music_from_array
+    a = int(round(start_s * SAMPLE_RATE))
+    b = len(song.samples) if seconds is None else a + int(round(seconds * SAMPLE_RATE))
+    seg = song.samples[a:b]
+    if len(seg) < SAMPLE_RATE:
+        return None
+    return music_features(music_from_array(seg, SAMPLE_RATE, str(song.source), min_seconds=0.0))
+
+
 # --- the camera ---------------------------------------------------------------------------
 
 def facing(motion: RealMotion, frames: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -180,18 +180,14 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
 def _ballroom_items(dst: Path, motions: list, size: int, log=print) -> list[dict]:
     """Each ballroom sequence as danced, with the stretch of its own song it covers (front
     view; the offset is the data's own, unverified: docs/ballroom_sync.md)."""
-    from generator.music import music_from_array
-    from generator.contract.constants import SAMPLE_RATE
-    from train.real_motion import project
+    from train.real_motion import music_segment, project
     items = []
     for m in motions:
         poses = project(m, 0.0, FPS, (size, size))
         song = load_music(m.music)
-        a = int(round(m.music_offset_s * SAMPLE_RATE))
-        seg = song.samples[a: a + len(poses) * (SAMPLE_RATE // FPS)]
-        if len(seg) < SAMPLE_RATE:
+        features = music_segment(song, m.music_offset_s, len(poses) / FPS)
+        if features is None:
             continue
-        features = music_features(music_from_array(seg, SAMPLE_RATE, m.music, min_seconds=0.0))
         n = min(len(features), len(poses))
         key = "ballroom_" + m.name.split("/")[-1]
         save_features(dst / "features" / f"{key}.npz", features[:n], song)
