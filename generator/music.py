@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from generator import spectral
-from generator.contract.constants import BEAT, CHROMA, FPS, HOP_LENGTH, MFCC, MIN_SECONDS, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
+from generator.contract.constants import (BEAT, CHROMA, FPS, HOP_LENGTH, MAX_SECONDS, MAX_SOURCE_RATE, MFCC,
+                                         MIN_SECONDS, MIN_SOURCE_RATE, N_FEATURES, ONSET, PITCH, RMS,
+                                         SAMPLE_RATE)
 from generator.contract.errors import InputError, quiet_native_stderr
 
 TARGET_RMS = 0.1          # loudness normalization target (about -20 dBFS), as the paper's ffmpeg step
@@ -113,10 +115,23 @@ class AudioSource:
         self.decoded_frames = 0
         self.notes: list[str] = []
         self._blocks, self._close = blocks, close
+        # Checked before any sample is decoded or resampled: 441 kB of samples "at 8 Hz" would be
+        # 7.6 h, 3.6 GB at SAMPLE_RATE.
+        if not MIN_SOURCE_RATE <= self.rate <= MAX_SOURCE_RATE:
+            close()
+            raise InputError(path, f"audio sample rate {self.rate} Hz is out of range "
+                                   f"[{MIN_SOURCE_RATE}, {MAX_SOURCE_RATE}]")
+        if self.declared_frames > MAX_SECONDS * self.rate:
+            close()
+            raise InputError(path, f"audio is {self.declared_frames / self.rate:.0f} s long "
+                                   f"(at most {MAX_SECONDS:.0f} s)")
 
     def __iter__(self):
+        limit = (MAX_SECONDS + 1) * self.rate   # a header may understate the length
         for block in self._blocks:
             self.decoded_frames += len(block)
+            if self.decoded_frames > limit:
+                raise InputError(self.path, f"audio is longer than {MAX_SECONDS:.0f} s")
             yield block
         self._check_length()
 
@@ -270,6 +285,11 @@ def music_from_array(samples: np.ndarray, sample_rate: int, source: str = "<arra
         raise InputError(source, "audio holds no samples")
     if not _all_finite(y):
         raise InputError(source, "audio contains NaN or infinite samples")
+    if not MIN_SOURCE_RATE <= sample_rate <= MAX_SOURCE_RATE:
+        raise InputError(source, f"audio sample rate {sample_rate} Hz is out of range "
+                                 f"[{MIN_SOURCE_RATE}, {MAX_SOURCE_RATE}]")
+    if len(y) > MAX_SECONDS * sample_rate:
+        raise InputError(source, f"audio is {len(y) / sample_rate:.0f} s long (at most {MAX_SECONDS:.0f} s)")
     if sample_rate != SAMPLE_RATE:
         import soxr
         y = soxr.resample(np.asarray(y, np.float32), sample_rate, SAMPLE_RATE)

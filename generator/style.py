@@ -14,6 +14,7 @@ from generator.contract.errors import InputError
 from generator.contract.poses import PoseSequence
 
 MAX_REFERENCE_WINDOWS = 16
+MAX_REFERENCE_SECONDS = 600.0   # a reference clip's length, checked before it is resampled
 # Names of styles that real motion replaced: the older files' street styles came from a rule
 # choreographer; the shipped generator learns the same kinds of dance from real dancers.
 STYLE_ALIASES = {"popping": "hiphop", "locking": "jazz", "anime": "modern"}
@@ -58,6 +59,10 @@ def check_name(name: str, known: list[str]) -> None:
 def normalized_clip(poses: PoseSequence, fps: float) -> np.ndarray:
     """A reference clip as (T, 42) body-centred units at the model's fps."""
     poses = poses.validate()
+    # 75 kB of zeros can declare 130,000 frames at 1 fps: resampled to 30 fps, 6 GB.
+    if poses.duration > MAX_REFERENCE_SECONDS:
+        raise InputError(poses.meta.get("source"), f"reference clip is {poses.duration:.0f} s long "
+                                                   f"(at most {MAX_REFERENCE_SECONDS:.0f} s)")
     if abs(poses.fps - fps) > 1e-6:
         poses = poses.resample(fps)
     poses = poses.fill_gaps()
@@ -89,6 +94,7 @@ def style_embedding(style, names: list[str], means: np.ndarray, producer, window
         return reference_embedding(producer, normalized_clip(style, fps), window), style.style or "reference"
     if isinstance(style, (os.PathLike, Path)) or (isinstance(style, str) and style.lower().endswith(".npz")):
         poses = PoseSequence.load(style)
+        poses.meta = dict(poses.meta, source=str(style))
         return reference_embedding(producer, normalized_clip(poses, fps), window), Path(style).stem
     if isinstance(style, str):
         if ":" in style or "," in style:

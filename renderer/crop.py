@@ -112,24 +112,32 @@ class Room:
 
     @classmethod
     def from_folder(cls, folder) -> "Room":
-        import json
         from pathlib import Path
         from generator.contract.errors import InputError
+        from generator.contract.inputs import inside_folder, read_image, read_json
         folder = Path(folder)
         meta_path = folder / "meta.json"
+        if not folder.is_dir():
+            raise InputError(folder, "not a dancer folder (not a folder)")
+        if not meta_path.exists():
+            raise InputError(folder, "not a dancer folder (no meta.json)")
+        meta = read_json(meta_path, "dancer folder's meta.json")
         try:
-            meta = json.loads(meta_path.read_text())
+            if not isinstance(meta, dict):
+                raise TypeError
             boxes = np.asarray(meta["crop_boxes"], np.float64).reshape(-1, 4)
-            scale = float(meta["background_full_scale"])
-            name = str(meta["background_full"])
-        except FileNotFoundError:
-            raise InputError(folder, "not a dancer folder (no meta.json)") from None
+            scale = meta["background_full_scale"]
+            if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+                raise TypeError
+            scale = float(scale)
+            name = meta["background_full"]
         except (ValueError, KeyError, TypeError):
             raise InputError(meta_path, "has no full-frame plate and crop boxes (prepare it again with this "
                                         "version of dance2video-train prepare)") from None
-        plate = cv2.imread(str(folder / name), cv2.IMREAD_COLOR)
-        if plate is None or not len(boxes) or not np.isfinite(boxes).all() or not 0 < scale <= 1:
-            raise InputError(folder / name, "missing or unreadable full-frame plate")
+        if not len(boxes) or not np.isfinite(boxes).all() or not 0 < scale <= 1:
+            raise InputError(meta_path, "crop_boxes must be finite and background_full_scale within (0, 1]")
+        path = inside_folder(folder, name, "background_full", "full-frame plate")
+        plate = read_image(path, cv2.IMREAD_COLOR)   # pixel limit checked on the header first
         return cls(cv2.cvtColor(plate, cv2.COLOR_BGR2RGB), np.median(boxes, 0), scale)
 
     def paste(self, frame: np.ndarray) -> np.ndarray:

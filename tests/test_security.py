@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ import torch
 
 from generator.contract.constants import SAMPLE_RATE
 from generator.contract.errors import InputError
-from generator.contract.files import atomic_path
+from generator.contract.files import STALE_SECONDS, TEMP_PREFIX, atomic_path
 from generator.contract.poses import PoseSequence
 from generator.contract.weights import load_weights, read_metadata, save_weights
 from renderer.app.cli import main
@@ -192,8 +193,14 @@ def test_sigterm_removes_the_temporary_and_sigkill_leftovers_are_swept(tmp_path)
     proc.kill()
     proc.wait(30)
     assert leftovers(tmp_path) == [tmp.parent.name]          # no handler runs on SIGKILL ...
+    with atomic_path(tmp_path / "other.mp4") as t:           # (a fresh one is kept: its pid may be reused)
+        t.write_bytes(b"x")
+    assert leftovers(tmp_path) == [tmp.parent.name]
+    old = time.time() - STALE_SECONDS - 60
+    for p in (tmp, tmp.parent):
+        os.utime(p, (old, old))
     live, live_tmp = _start_writer(tmp_path / "busy.mp4")   # (a live writer's temporary is not stale)
-    with atomic_path(tmp_path / "other.mp4") as t:           # ... the next write into the folder sweeps it
+    with atomic_path(tmp_path / "other.mp4") as t:           # ... a later write into the folder sweeps it
         t.write_bytes(b"x")
     assert leftovers(tmp_path) == [live_tmp.parent.name] and (tmp_path / "other.mp4").read_bytes() == b"x"
     live.kill()
@@ -203,7 +210,7 @@ def test_sigterm_removes_the_temporary_and_sigkill_leftovers_are_swept(tmp_path)
 def test_temporary_lives_in_a_private_folder(tmp_path):
     with atomic_path(tmp_path / "poses.npz") as tmp:
         folder = tmp.parent
-        assert folder.parent == tmp_path and folder.name.startswith(".poses.npz.")
+        assert folder.parent == tmp_path and folder.name.startswith(TEMP_PREFIX)
         assert folder.stat().st_mode & 0o777 == 0o700 and not tmp.exists()
         tmp.write_bytes(b"x")
     assert not folder.exists() and (tmp_path / "poses.npz").read_bytes() == b"x"

@@ -44,6 +44,7 @@ from safetensors.torch import save_file
 from generator.contract.errors import InputError
 
 from generator.contract.files import atomic_path
+from generator.contract.inputs import loads_json
 from train.runlog import CsvLog, StopFlag
 
 __all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "prepare_run_dir", "CsvLog", "StopFlag",
@@ -91,23 +92,39 @@ def _encode(obj: Any, path: str, tensors: dict[str, torch.Tensor]) -> Any:
                     f"stored without pickle")
 
 
-def _decode(obj: Any, tensors: dict[str, torch.Tensor]) -> Any:
+def _decode(obj: Any, tensors: dict[str, torch.Tensor], used: set | None = None) -> Any:
+    """The state from its JSON. Each tensor is referenced once (``_encode`` gives every
+    occurrence its own key): a 9 MB file whose JSON names one tensor a thousand times as an
+    array would otherwise copy it a thousand times."""
+    used = set() if used is None else used
+
+    def tensor(key) -> torch.Tensor:
+        if not isinstance(key, str) or key not in tensors:
+            raise KeyError(f"no tensor {key!r:.80}")
+        if key in used:
+            raise ValueError(f"tensor {key!r:.80} is referenced more than once")
+        used.add(key)
+        return tensors[key]
     if isinstance(obj, list):
-        return [_decode(v, tensors) for v in obj]
+        return [_decode(v, tensors, used) for v in obj]
     if not isinstance(obj, dict):
         return obj
     if "__tensor__" in obj:
-        return tensors[obj["__tensor__"]]
+        return tensor(obj["__tensor__"])
     if "__ndarray__" in obj:
-        raw = tensors[obj["__ndarray__"]].numpy().tobytes()
-        return np.frombuffer(raw, np.dtype(obj["dtype"])).reshape(obj["shape"]).copy()
+        t = tensor(obj["__ndarray__"])
+        dtype = np.dtype(obj["dtype"])
+        if dtype.hasobject or not isinstance(obj["shape"], list):
+            raise ValueError(f"array {obj['__ndarray__']!r:.80} has dtype {dtype} and shape {obj['shape']!r:.80}")
+        raw = t.numpy().tobytes()
+        return np.frombuffer(raw, dtype).reshape(obj["shape"]).copy()
     if "__generator__" in obj:
-        return {"__generator_state__": _decode(obj["__generator__"], tensors)}
+        return {"__generator_state__": _decode(obj["__generator__"], tensors, used)}
     if "__items__" in obj:
-        return {_decode(k, tensors): _decode(v, tensors) for k, v in obj["__items__"]}
+        return {_decode(k, tensors, used): _decode(v, tensors, used) for k, v in obj["__items__"]}
     if "__tuple__" in obj:
-        return tuple(_decode(v, tensors) for v in obj["__tuple__"])
-    return {k: _decode(v, tensors) for k, v in obj.items()}
+        return tuple(_decode(v, tensors, used) for v in obj["__tuple__"])
+    return {k: _decode(v, tensors, used) for k, v in obj.items()}
 
 
 def _digest(tensors: dict[str, torch.Tensor], state_json: str) -> str:
@@ -210,8 +227,10 @@ def _read(path: Path, kind: str) -> tuple[int, dict[str, Any]]:
         raise InputError(path, "checkpoint is damaged (checksum mismatch)")
     try:
         step = int(meta["step"])
-        state = _decode(json.loads(state_json), tensors)
-    except (KeyError, ValueError, TypeError, RecursionError) as err:
+        state = _decode(loads_json(state_json, path, "checkpoint state"), tensors)
+    except (KeyError, ValueError, TypeError, RecursionError, AttributeError) as err:
+        if isinstance(err, InputError):
+            raise
         raise InputError(path, f"checkpoint metadata is damaged ({type(err).__name__}: {err})") from None
     expected = {"run": ("models", "optimizers", "schedulers", "extra", "rng"), "rng": ("rng",)}[kind]
     if not isinstance(state, dict) or not all(isinstance(state.get(k), dict) for k in expected):

@@ -26,6 +26,8 @@ import numpy as np
 MAX_BYTES = 1 << 30          # a pickle larger than this is refused before it is parsed
 MAX_STACK = 100_000          # values on the stack + marks: a bound against hostile nesting
 MAX_MEMO = 1_000_000
+MAX_OBJECTS = 1_000_000      # values built in all (a memo reference counts as one more)
+ARRAY_BYTES_FREE = 1 << 20   # arrays and bytes built: at most twice the pickle's size plus this
 
 
 class PickleRefused(pickle.UnpicklingError):
@@ -97,6 +99,32 @@ def _shape(obj) -> tuple[int, ...]:
     return obj
 
 
+class _Budget:
+    """What one ``loads`` may build: objects, and array bytes bounded by the pickle's own size
+    (a memo reference to one bytes value, used as the data of many arrays, would copy it each
+    time: 181 bytes of shared references took 6.8 GB)."""
+
+    def __init__(self, n_bytes: int):
+        self.objects = 0
+        # Twice the input: protocol-2 data is text first (encode), then an array of it.
+        self.array_bytes = 2 * n_bytes + ARRAY_BYTES_FREE
+        self.limit_bytes = self.array_bytes
+
+    def count(self, k: int = 1) -> None:
+        self.objects += k
+        if self.objects > MAX_OBJECTS:
+            raise PickleRefused(f"pickle builds more than {MAX_OBJECTS} values")
+
+    def take_bytes(self, k: int) -> None:
+        self.array_bytes -= k
+        if self.array_bytes < 0:
+            raise PickleRefused(f"pickle's arrays hold more than {self.limit_bytes} bytes: more than its own "
+                                "data (shared references)")
+
+
+_budget: _Budget | None = None   # set for the duration of one loads() (the reader is not re-entrant)
+
+
 def _array(data, dtype: np.dtype, shape: tuple[int, ...], fortran: bool) -> np.ndarray:
     """An array from bytes already in the stream: its size must match the declared shape."""
     if isinstance(data, str):          # protocol 2 / Python 2 pickles: bytes as latin-1 text
@@ -108,6 +136,8 @@ def _array(data, dtype: np.dtype, shape: tuple[int, ...], fortran: bool) -> np.n
         n *= d
     if n * dtype.itemsize != len(data):
         raise PickleRefused(f"array of shape {shape} {dtype} does not match its {len(data)} data bytes")
+    if _budget is not None:
+        _budget.take_bytes(len(data))
     return np.frombuffer(bytes(data), dtype).reshape(shape, order="F" if fortran else "C").copy()
 
 
@@ -135,6 +165,8 @@ def _reduce(func, args):
     if func is _ENCODE:
         if len(args) != 2 or not isinstance(args[0], str) or args[1] not in ("latin1", "latin-1"):
             raise PickleRefused("refusing _codecs.encode other than str -> latin1 bytes")
+        if _budget is not None:
+            _budget.take_bytes(len(args[0]))
         return args[0].encode("latin1")
     raise PickleRefused(f"refusing to call {func!r}")
 
@@ -161,8 +193,8 @@ def _build(obj, state):
     raise PickleRefused(f"refusing BUILD on a {type(obj).__name__}")
 
 
-def _hashable(key):
-    key = _finish(key)
+def _hashable(key, done: dict | None = None):
+    key = _finish(key, done=done)
     if isinstance(key, (str, int, float, bool, bytes)) or key is None:
         return key
     if isinstance(key, tuple) and all(isinstance(k, (str, int, float, bool, bytes)) or k is None for k in key):
@@ -170,8 +202,10 @@ def _hashable(key):
     raise PickleRefused(f"refusing dict key of type {type(key).__name__}")
 
 
-def _finish(obj, depth: int = 0):
-    """A value as it goes into a container or out: built arrays resolved, helpers refused."""
+def _finish(obj, depth: int = 0, done: dict | None = None):
+    """A value as it goes into a container or out: built arrays resolved, helpers refused.
+    A tuple shared through the memo is finished once and shared again (``done``, by id):
+    finishing each reference anew would build 2**n tuples from n doublings."""
     if isinstance(obj, _PendingArray) and obj.value is not None:
         return obj.value
     if isinstance(obj, _PendingDtype):
@@ -181,16 +215,35 @@ def _finish(obj, depth: int = 0):
     if isinstance(obj, tuple):
         if depth > 100:
             raise PickleRefused("pickle nests tuples too deeply")
-        return tuple(_finish(v, depth + 1) for v in obj)
+        done = {} if done is None else done
+        hit = done.get(id(obj))
+        if hit is not None:
+            return hit[1]
+        if _budget is not None:
+            _budget.count(len(obj) + 1)
+        out = tuple(_finish(v, depth + 1, done) for v in obj)
+        done[id(obj)] = (obj, out)   # the original is kept alive so that its id stays its own
+        return out
     return obj
 
 
 def loads(data: bytes):
     """The object pickled in ``data``: dicts, lists, tuples, str, bytes, numbers, None,
     numeric numpy arrays and scalars. ``PickleRefused`` for anything else."""
+    global _budget
     data = bytes(data)
     if len(data) > MAX_BYTES:
         raise PickleRefused(f"refusing a pickle of {len(data)} bytes (at most {MAX_BYTES})")
+    _budget = _Budget(len(data))
+    try:
+        return _parse(data)
+    finally:
+        _budget = None
+
+
+def _parse(data: bytes):
+    budget = _budget
+    finished: dict = {}           # id -> (tuple, its finished copy), shared by every container
     pos, n = 0, len(data)
     stack: list = []
     marks: list[int] = []
@@ -210,6 +263,7 @@ def loads(data: bytes):
     def push(v):
         if len(stack) + len(marks) >= MAX_STACK:
             raise PickleRefused("pickle nests too deeply")
+        budget.count()
         stack.append(v)
 
     def pop():
@@ -250,12 +304,12 @@ def loads(data: bytes):
         if not isinstance(d, dict) or len(items) % 2:
             raise PickleRefused("refusing SETITEMS on something other than a dict")
         for k, v in zip(items[0::2], items[1::2]):
-            d[_hashable(k)] = _finish(v)
+            d[_hashable(k, finished)] = _finish(v, done=finished)
 
     def appends(lst, items):
         if not isinstance(lst, list):
             raise PickleRefused("refusing APPENDS on something other than a list")
-        lst.extend(_finish(v) for v in items)
+        lst.extend(_finish(v, done=finished) for v in items)
 
     while True:
         op = take(1)
@@ -267,7 +321,7 @@ def loads(data: bytes):
         elif op == b".":                                     # STOP
             if len(stack) != 1 or marks:
                 raise PickleRefused("pickle ends with a malformed stack")
-            return _finish(stack[0])
+            return _finish(stack[0], done=finished)
         elif op == b"(":                                     # MARK
             if len(marks) >= MAX_STACK:
                 raise PickleRefused("pickle nests too deeply")
@@ -283,7 +337,7 @@ def loads(data: bytes):
             setitems(d, pop_mark())
             push(d)
         elif op == b"l":                                     # LIST
-            push([_finish(v) for v in pop_mark()])
+            push([_finish(v, done=finished) for v in pop_mark()])
         elif op == b"t":                                     # TUPLE
             push(tuple(pop_mark()))
         elif op in (b"\x85", b"\x86", b"\x87"):              # TUPLE1-3

@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from types import ModuleType
 
+from generator.contract import files
 from generator.contract.errors import InputError
 
 EXIT_BAD_INPUT = 2
@@ -17,9 +19,14 @@ def run_main(parser: argparse.ArgumentParser, argv=None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     prog = parser.prog
+    files.install_stop_handler()   # SIGTERM unwinds the command: partial outputs go, status 143
     try:
         result = args.func(args)
         return int(result or 0)
+    except files.Interrupted as err:
+        return _stopped(prog, err.signum)
+    except KeyboardInterrupt:
+        return _stopped(prog, signal.SIGINT)
     except InputError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
     except OSError as err:   # disk full (ENOSPC), permissions, missing folders...: one line, exit 2
@@ -27,10 +34,16 @@ def run_main(parser: argparse.ArgumentParser, argv=None) -> int:
         print(f"{prog}: error: {where}{' '.join(str(err.strerror or err).split())}", file=sys.stderr)
     except MemoryError:
         print(f"{prog}: error: out of memory", file=sys.stderr)
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
-        return 130
+    if files.stop_signal is not None:   # a stop signal, then an error while unwinding: still a stop
+        return _stopped(prog, files.stop_signal)
     return EXIT_BAD_INPUT
+
+
+def _stopped(prog: str, signum: int) -> int:
+    """A command ended by SIGTERM or Ctrl-C: its partial outputs removed, one quiet line, 128 + signal."""
+    files.remove_active()
+    print(f"{prog}: stopped by {signal.Signals(signum).name}", file=sys.stderr)
+    return 128 + int(signum)
 
 
 def add_module_commands(subparsers, commands: dict[str, ModuleType]) -> None:

@@ -67,6 +67,12 @@ class Nested:
     schema: str
 
 
+@dataclass(frozen=True)
+class Maybe:
+    """The spec, or null."""
+    spec: Any
+
+
 LAMBDA = Float(0.0, 1e4)
 
 SCHEMAS: dict[str, dict[str, Any]] = {
@@ -99,10 +105,25 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "texture_channels": Int(0, 64), "texture_size": Int(16, 2048), "input_rank": Int(0, 1024),
         "fine_skip": Bool(),
     },
+    # The weights' other metadata entries (``load_weights``' extra), by kind: what the loaders
+    # read from them is typed here; the rest gets the generic check.
+    "extra.renderer": {"dancer": Nested("extra.dancer")},
+    "extra.dancer": {"pose_stats": Maybe(Nested("pose_stats"))},
+    # renderer.posenorm.PoseStats
+    "pose_stats": {"far_y": Float(-1e5, 1e5), "near_y": Float(-1e5, 1e5), "far_height": Float(0.0, 1e5),
+                   "near_height": Float(0.0, 1e5), "centre_x": Float(-1e5, 1e5),
+                   "size": List(Int(1, 1 << 14), 2, 2)},
+    "extra.generator": {"styles": List(Str(), 1, 1024), "layout": Maybe(Nested("layout"))},
+    "layout": {"centre": List(Float(-10.0, 10.0), 2, 2), "height": Float(1e-3, 10.0)},
 }
+EXTRA_DEPTH = 8                  # nesting of a metadata entry (a training summary nests ~4 deep)
+EXTRA_STR = 1 << 16
+EXTRA_LIST = 1 << 16
 
 
 def _fail(source, where: str, problem: str):
+    if where.startswith("metadata "):
+        raise InputError(source, f"weights {where}: {problem}")
     raise InputError(source, f"weights config {where}: {problem}")
 
 
@@ -111,7 +132,10 @@ def _is_int(v) -> bool:
 
 
 def _check_value(source, where: str, spec, v, depth: int = 0) -> None:
-    if isinstance(spec, Int):
+    if isinstance(spec, Maybe):
+        if v is not None:
+            _check_value(source, where, spec.spec, v, depth)
+    elif isinstance(spec, Int):
         if not _is_int(v):
             _fail(source, where, f"must be an integer, got {type(v).__name__} {v!r:.40}")
         if not spec.lo <= v <= spec.hi:
@@ -145,7 +169,7 @@ def _check_value(source, where: str, spec, v, depth: int = 0) -> None:
 
 
 def _check_generic(source, where: str, v, depth: int) -> None:
-    if depth > 4:
+    if depth > (EXTRA_DEPTH if where.startswith("metadata ") else 4):
         _fail(source, where, "nests too deeply")
     if v is None or isinstance(v, bool):
         return
@@ -156,10 +180,14 @@ def _check_generic(source, where: str, v, depth: int) -> None:
         if not math.isfinite(v) or abs(v) > GENERIC_FLOAT:
             _fail(source, where, f"{v} is not a finite number of at most {GENERIC_FLOAT:g}")
     elif isinstance(v, str):
-        _check_value(source, where, Str(), v)
+        if where.startswith("metadata "):   # notes, recipes: longer text than a config's names
+            if len(v) > EXTRA_STR:
+                _fail(source, where, f"is a string of {len(v)} characters (at most {EXTRA_STR})")
+        else:
+            _check_value(source, where, Str(), v)
     elif isinstance(v, list):
-        if len(v) > GENERIC_LIST:
-            _fail(source, where, f"has {len(v)} items (at most {GENERIC_LIST})")
+        if len(v) > (EXTRA_LIST if where.startswith("metadata ") else GENERIC_LIST):
+            _fail(source, where, f"has {len(v)} items (at most {EXTRA_LIST if where.startswith('metadata ') else GENERIC_LIST})")
         for i, item in enumerate(v):
             _check_generic(source, f"{where}[{i}]", item, depth + 1)
     elif isinstance(v, dict):
@@ -175,6 +203,15 @@ def _check_mapping(source, prefix: str, schema: dict, d: dict, depth: int) -> No
         if not isinstance(key, str) or len(key) > GENERIC_STR:
             _fail(source, prefix + str(key)[:40], "is not a short field name")
         _check_value(source, prefix + key, schema.get(key), v, depth)
+
+
+def check_extra(kind: str, extra: dict, source: str | os.PathLike | None = None) -> dict:
+    """The weights' metadata entries besides the config: typed where a loader reads them
+    (a ``dancer`` entry that is a list must not reach ``.get``), generic elsewhere."""
+    schema = SCHEMAS.get(f"extra.{kind}", {})
+    for key, v in extra.items():
+        _check_value(source, f"metadata {key}", schema.get(key), v, 0)
+    return extra
 
 
 def check_config(kind: str, config: dict, source: str | os.PathLike | None = None) -> dict:

@@ -8,17 +8,40 @@ import os
 import re
 import shutil
 import signal
+import stat
 import tempfile
 import threading
 from pathlib import Path
 
 from generator.contract.errors import InputError
 
-# Temporaries of outputs being written now: a SIGTERM handler removes them before the process
-# dies (SIGINT unwinds as KeyboardInterrupt through atomic_path's own cleanup).
+# Temporaries of outputs being written now; whatever an interrupted command leaves in this set
+# is removed by ``remove_active`` before it exits.
 _ACTIVE: set[Path] = set()
 _LOCK = threading.Lock()
-_STALE = re.compile(r"\.(?P<name>.+)\.(?P<pid>\d+)\.[A-Za-z0-9_]{8}")
+# A temporary's private folder has a name only this project makes: ``.dance2video-partial.<pid>.<8>``
+# (a user's ``.photos.2023.holidays`` must never look like one).
+TEMP_PREFIX = ".dance2video-partial."
+_STALE = re.compile(re.escape(TEMP_PREFIX) + r"(?P<pid>\d+)\.[A-Za-z0-9_]{8}")
+STALE_SECONDS = 15 * 60          # a dead writer's temporary is swept only once it is this old
+
+
+class Interrupted(SystemExit):
+    """SIGTERM (or another stop signal) in the middle of a command: it unwinds like an error
+    (every ``finally`` removes its partial output), and exits 128 + the signal if nobody
+    catches it. Not an ``Exception``, so no ``except Exception`` swallows it."""
+
+    def __init__(self, signum: int):
+        super().__init__(128 + signum)
+        self.signum = signum
+
+
+def remove_active() -> None:
+    """Remove the temporaries of outputs still being written (a command that is stopping)."""
+    with _LOCK:
+        active = list(_ACTIVE)
+    for tmp in active:
+        _remove(tmp)
 
 
 def _remove(path: Path) -> None:
@@ -26,15 +49,18 @@ def _remove(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
+stop_signal: int | None = None    # the stop signal this process received, if any
+
+
 def _on_sigterm(signum, frame) -> None:
-    with _LOCK:
-        active = list(_ACTIVE)
-    for tmp in active:
-        _remove(tmp)
-    raise SystemExit(128 + signum)   # unwinds: other partial outputs are removed by their finally blocks
+    global stop_signal
+    stop_signal = signum
+    # Raise, not remove first: an encoder still closing its file into the temporary would then
+    # fail with an OSError and the command would end as if the input were bad (status 2).
+    raise Interrupted(signum)
 
 
-def _install_sigterm_handler() -> None:
+def install_stop_handler() -> None:
     """Once, from the main thread, and only where SIGTERM would kill the process outright: a
     program with its own handler (a training's StopFlag saves and stops) keeps its own."""
     if threading.current_thread() is not threading.main_thread():
@@ -44,6 +70,7 @@ def _install_sigterm_handler() -> None:
             signal.signal(signal.SIGTERM, _on_sigterm)
         except ValueError:
             pass
+
 
 
 def _pid_alive(pid: int) -> bool:
@@ -58,24 +85,39 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def sweep_stale(parent: Path, name: str | None = None) -> list[Path]:
-    """Remove ``.NAME.<pid>.<random>`` temporaries in ``parent`` (of output ``name`` only, if
-    given) whose process is gone (a SIGKILL leaves them; no handler can run). Returns them."""
+def _newest_mtime(folder: Path) -> float:
+    newest = folder.lstat().st_mtime
+    for entry in folder.iterdir():
+        newest = max(newest, entry.lstat().st_mtime)
+    return newest
+
+
+def sweep_stale(parent: Path, min_age: float = STALE_SECONDS) -> list[Path]:
+    """Remove the private temporary folders in ``parent`` that this project made
+    (``.dance2video-partial.<pid>.<random>``, a real folder of this user, mode 0700) whose
+    process is gone and which nothing touched for ``min_age`` seconds (a SIGKILL leaves them;
+    no handler can run). Anything else is left alone. Returns what was removed."""
+    import time
     removed = []
     try:
         entries = list(parent.iterdir())
     except OSError:
         return removed
+    now = time.time()
     for entry in entries:
         m = _STALE.fullmatch(entry.name)
-        if m and name in (None, m.group("name")) and not _pid_alive(int(m.group("pid"))):
-            try:
-                if entry.is_symlink() or not entry.is_dir():
-                    continue   # ours are always private folders; anything else is not ours to remove
-                shutil.rmtree(entry)
-                removed.append(entry)
-            except OSError:
-                pass
+        if not m or _pid_alive(int(m.group("pid"))):
+            continue
+        try:
+            st = entry.lstat()
+            if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o777 != 0o700:
+                continue   # ours are always private folders of this user
+            if now - _newest_mtime(entry) < min_age:
+                continue
+            shutil.rmtree(entry)
+            removed.append(entry)
+        except OSError:
+            pass
     return removed
 
 
@@ -85,10 +127,11 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
 
     Works for files and for folders (whatever the body creates at the yielded path). The
     temporary keeps the final suffix so that tools choosing a format by extension work.
-    It lies in a private folder ``.NAME.<pid>.<random>`` (mode 0700, made by mkdtemp) beside
-    ``path``: no other user can put a symlink where the body opens its file by name. On
-    SIGTERM the temporary is removed before the process exits (status 143); temporaries left
-    by a SIGKILLed run are swept by the next atomic write into that folder.
+    It lies in a private folder ``.dance2video-partial.<pid>.<random>`` (mode 0700, made by
+    mkdtemp) beside ``path``: no other user can put a symlink where the body opens its file by
+    name. On SIGTERM the command unwinds (``Interrupted``) and the temporary is removed before
+    the process exits (status 143); temporaries left by a SIGKILLed run are swept by a later
+    atomic write into that folder once they are old (``STALE_SECONDS``).
     """
     path = Path(path)
     parent = path.parent if str(path.parent) else Path(".")
@@ -99,9 +142,9 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     suffix = path.suffix if suffix is None else suffix
     if path.is_dir() and suffix:
         raise InputError(path, "is a folder; give the output file a name")
-    sweep_stale(parent)   # any output's leftovers: a later good run into the folder removes them
-    _install_sigterm_handler()
-    private = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", dir=parent))
+    sweep_stale(parent)   # old leftovers of killed runs: a later good run into the folder removes them
+    install_stop_handler()
+    private = Path(tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}.", dir=parent))
     if not _STALE.fullmatch(private.name):   # mkdtemp's random part is 8 characters of [a-z0-9_]
         private.rmdir()
         raise RuntimeError(f"unexpected temporary name {private.name}")

@@ -224,6 +224,9 @@ class PoseSequence:
         if fps <= 0:
             raise ValueError(f"fps must be positive, got {fps}")
         n = int(round(len(self) * fps / self.fps)) if n_frames is None else int(n_frames)
+        if not 0 <= n <= MAX_FRAMES:   # checked before the index arrays are made
+            raise InputError(self.meta.get("source"), f"resampling to {fps:g} fps would give {n} frames "
+                                                      f"(at most {MAX_FRAMES})")
         src = np.arange(n) * self.fps / fps
         i0 = np.clip(np.floor(src).astype(int), 0, len(self) - 1)
         i1 = np.clip(i0 + 1, 0, len(self) - 1)

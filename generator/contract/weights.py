@@ -15,10 +15,11 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-from generator.contract.config_check import check_config
+from generator.contract.config_check import check_config, check_extra
 from generator.contract.constants import N_FEATURES
 from generator.contract.errors import InputError
 from generator.contract.files import atomic_path
+from generator.contract.inputs import loads_json
 
 FORMAT = "dance2video"
 FORMAT_VERSION = 1
@@ -98,15 +99,15 @@ def load_weights(path: str | os.PathLike, kind: str,
                                f"(this build reads up to {FORMAT_VERSION})")
     if meta.get("kind") != kind:
         raise InputError(path, f"holds a {meta.get('kind')!r} model, expected a {kind!r} model")
-    try:
-        config = json.loads(meta["config"])
-        extra = {k: json.loads(v) for k, v in meta.items()
-                 if k not in ("format", "format_version", "kind", "config")}
-    except (KeyError, ValueError, RecursionError) as err:   # ValueError: bad JSON, or a 5000-digit number
-        raise InputError(path, f"weights metadata is damaged ({type(err).__name__}: {err})") from None
+    if "config" not in meta:
+        raise InputError(path, "weights metadata is damaged (no config)")
+    config = loads_json(meta["config"], path, "weights config")
+    extra = {k: loads_json(v, path, f"weights metadata {k[:40]}") for k, v in meta.items()
+             if k not in ("format", "format_version", "kind", "config")}
     if not isinstance(config, dict):
         raise InputError(path, f"weights metadata is damaged (config is a {type(config).__name__}, not a mapping)")
     check_config(kind, config, path)   # types and bounds, before anything is built from it
+    check_extra(kind, extra, path)
     try:
         tensors = {}
         with safe_open(str(path), framework="pt") as f:

@@ -192,7 +192,9 @@ def style_from_file(style):
         p = Path(style)
         suffix = p.suffix.lower()
         if suffix == ".npz":
-            return PoseSequence.load(p)
+            poses = PoseSequence.load(p)
+            poses.meta = dict(poses.meta, source=str(p))   # errors about the clip name its file
+            return poses
         if suffix in (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v"):
             from renderer.detect.extract import poses_from_video
             return poses_from_video(p)

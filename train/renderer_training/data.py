@@ -2,7 +2,6 @@
 stick-figure labels drawn when asked."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
@@ -11,18 +10,16 @@ import torch
 import torch.nn.functional as F
 
 from generator.contract.errors import InputError
+from generator.contract.inputs import inside_folder, read_image, read_json
 from generator.contract.poses import PoseSequence
 from renderer.exemplar import ExemplarBank
 from renderer.labelmap import label_map
 
 
 def read_meta(path: Path) -> dict:
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return {}
-    try:
-        meta = json.loads(path.read_bytes())
-    except (ValueError, RecursionError) as err:
-        raise InputError(path, f"not valid JSON ({str(err)[:80]})") from None
+    meta = read_json(path, "dancer folder's meta.json")   # a regular file, size and nesting bounded
     if not isinstance(meta, dict):
         raise InputError(path, f"must hold a JSON object, got {type(meta).__name__}")
     return meta
@@ -48,6 +45,8 @@ class DancerFrames:
         self.folder, self.size, self.label_mode = folder, size, label_mode
         poses = PoseSequence.load(folder / "poses.npz")
         paths = sorted((folder / "frames").glob("*.png")) + sorted((folder / "frames").glob("*.jpg"))
+        # Each frame a regular file inside the folder (a symlink out of it or a FIFO is refused).
+        paths = [inside_folder(folder, str(p.relative_to(folder)), "frames", "frame") for p in paths]
         if len(paths) != len(poses):
             raise InputError(folder, f"{len(paths)} frames but {len(poses)} poses")
         self.meta = read_meta(folder / "meta.json")
@@ -66,9 +65,7 @@ class DancerFrames:
         self._background: np.ndarray | None = None
 
     def _read(self, path: Path) -> np.ndarray:
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            raise InputError(path, "cannot read image")
+        img = read_image(path, cv2.IMREAD_COLOR)   # pixel limit checked on the header first
         if img.shape[:2] != (self.size, self.size):
             img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -81,9 +78,10 @@ class DancerFrames:
         out = np.zeros((len(frame_paths), self.size, self.size), np.uint8)
         for k, frame in enumerate(frame_paths):
             path = folder / (frame.stem + ".png")
-            m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-            if m is None:
+            if not path.exists():
                 raise InputError(path, "missing or unreadable mask (masks/ must hold one per frame)")
+            path = inside_folder(self.folder, str(path.relative_to(self.folder)), "masks", "mask")
+            m = read_image(path, cv2.IMREAD_GRAYSCALE)
             if m.shape != (self.size, self.size):
                 m = cv2.resize(m, (self.size, self.size), interpolation=cv2.INTER_NEAREST)
             out[k] = cv2.dilate((m > 0).astype(np.uint8), kernel)
@@ -96,15 +94,19 @@ class DancerFrames:
         boxes, name = self.meta.get("crop_boxes"), self.meta.get("background_full")
         if self.meta.get("crop_mode") not in ("zoom", "follow") or not boxes or not name:
             return None
-        path = folder / str(name)
+        path = inside_folder(folder, name, "background_full", "full-frame background plate")
         try:
             boxes = np.asarray(boxes, np.float32).reshape(n, 4)
-            scale = float(self.meta.get("background_full_scale", 1.0))
+            scale = self.meta.get("background_full_scale", 1.0)
+            if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale <= 1:
+                raise TypeError
+            scale = float(scale)
         except (ValueError, TypeError):
-            raise InputError(folder / "meta.json", f"crop_boxes must be {n} boxes of 4 numbers") from None
-        full = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if full is None:
-            raise InputError(path, "missing or unreadable full-frame background plate")
+            raise InputError(folder / "meta.json", f"crop_boxes must be {n} boxes of 4 numbers and "
+                                                   "background_full_scale a number within (0, 1]") from None
+        if not np.isfinite(boxes).all():
+            raise InputError(folder / "meta.json", "crop_boxes must be finite")
+        full = read_image(path, cv2.IMREAD_COLOR)
         from renderer.detect.backends import crop_square
         full = cv2.cvtColor(full, cv2.COLOR_BGR2RGB)
         return np.stack([crop_square(full, b * scale, self.size)[0] for b in boxes])
@@ -163,7 +165,8 @@ class DancerFrames:
         """(S, S) bool: where the dancer is in frame t: masks/ as prepare wrote it (not dilated),
         else where the frame differs from the empty room."""
         path = self.folder / "masks" / f"{t:06d}.png"
-        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.exists() else None
+        m = read_image(inside_folder(self.folder, f"masks/{t:06d}.png", "masks", "mask"), cv2.IMREAD_GRAYSCALE) \
+            if path.exists() else None
         if m is not None:
             return cv2.resize(m, (self.size, self.size), interpolation=cv2.INTER_NEAREST) > 127
         room = self.plates[t] if self.plates is not None else self.background()
@@ -183,7 +186,7 @@ class DancerFrames:
         if self._background is None:
             path = self.folder / "background.png"
             if path.exists():
-                self._background = self._read(path)
+                self._background = self._read(inside_folder(self.folder, "background.png", "background", "plate"))
             else:
                 pick = np.linspace(0, len(self.images) - 1, min(len(self.images), 101)).astype(int)
                 self._background = np.median(self.images[pick], axis=0).astype(np.uint8)

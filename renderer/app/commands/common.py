@@ -51,6 +51,14 @@ def _same_file(a, b) -> bool:
     return a.resolve() == b.resolve()
 
 
+def inputs_of(args) -> tuple:
+    """Every file a command reads, as named on its command line: the song, a reference clip
+    given to --style, the weights files, the poses (an output must be none of them)."""
+    import os
+    named = (getattr(args, name, None) for name in ("music", "style", "dancer", "generator", "poses"))
+    return tuple(v for v in named if isinstance(v, str) and v and os.path.lexists(v))
+
+
 def check_output(path, suffixes=(".mp4", ".m4v", ".mov"), inputs=()):
     """Fail before the slow work if the output cannot be written, or would overwrite an input."""
     import os

@@ -32,9 +32,9 @@ def run(args):
         raise InputError(None, f"--size must be between 16 and 2048, got {args.size}")
     started = time.perf_counter()
     common.check_number("--seed", args.seed, 0, 2**63 - 1)
-    common.check_output(args.output, (".npz",), inputs=(args.music,))
+    common.check_output(args.output, (".npz",), inputs=common.inputs_of(args))
     if args.preview_video:
-        common.check_output(args.preview_video, inputs=(args.music, args.output))
+        common.check_output(args.preview_video, inputs=common.inputs_of(args) + (args.output,))
     music = load_music(args.music)
     gen = DanceGenerator.from_pretrained(args.generator)
     poses = gen.generate(music_features(music), style=style_from_file(args.style), seed=args.seed,

@@ -48,9 +48,9 @@ def run(args):
     common.check_number("--fps", args.fps, 1, 120)
     common.check_number("--seed", args.seed, 0, 2**63 - 1)
     common.check_number("--size", args.size, 16, 2048)
-    common.check_output(args.output, inputs=(args.music,))
+    common.check_output(args.output, inputs=common.inputs_of(args))
     if args.poses_out:
-        common.check_output(args.poses_out, (".npz",), inputs=(args.music, args.output))
+        common.check_output(args.poses_out, (".npz",), inputs=common.inputs_of(args) + (args.output,))
     with common.progress(args) as progress:
         progress.stage("reading the song")
         music = load_music(args.music)  # bad audio fails before the models load

@@ -21,7 +21,7 @@ def run(args):
     from renderer.render import Renderer
     started = time.perf_counter()
     common.check_number("--size", args.size, 16, 2048)
-    common.check_output(args.output, inputs=(args.poses, args.music))
+    common.check_output(args.output, inputs=common.inputs_of(args))
     with common.progress(args) as progress:
         progress.stage("reading the poses and the song")
         poses = PoseSequence.load(args.poses)
