@@ -34,6 +34,9 @@ def clip_starts(meta: dict, n: int, path: Path) -> set[int]:
     return set(starts)
 
 
+VAL_GAP_FRAMES = 4   # frames between the last trained and the first validation frame
+
+
 class DancerFrames:
     """A dancer folder in memory at the training size: frames, poses and stick-figure labels."""
 
@@ -193,10 +196,13 @@ class DancerFrames:
         return self._background
 
     def split(self, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
-        """Pair ends for training and consecutive frame indices held out for validation."""
+        """Pair ends for training and consecutive frame indices held out for validation. The
+        VAL_GAP_FRAMES frames just before the validation ones are in neither: a frame's
+        neighbours are near copies of it, and training on them would score memory as skill."""
         n_val = int(round(len(self.images) * val_fraction))
         first_val = len(self.images) - n_val
-        return self.pair_ends[self.pair_ends < first_val], np.arange(first_val, len(self.images))
+        last_train = first_val - VAL_GAP_FRAMES if n_val else first_val
+        return self.pair_ends[self.pair_ends < last_train], np.arange(first_val, len(self.images))
 
     def batch(self, ends: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """(labels, images), each (B, 2, C, S, S) in [-1, 1], for pairs ending at ``ends``."""

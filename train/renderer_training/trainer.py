@@ -144,7 +144,7 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
     if ncfg.exemplar_channels:                 # chosen from the training frames only
-        n_train = val_idx[0] if len(val_idx) else len(data.images)
+        n_train = int(train_ends.max()) + 1
         data.build_bank(cfg.exemplar_count, np.arange(n_train), exemplar_window(cfg.exemplar_window_s,
                                                                                 data.poses.fps, n_train))
     n_frozen = freeze(gen, tuple(cfg.freeze)) if cfg.freeze else 0
