@@ -155,7 +155,7 @@ def test_option_errors_are_one_line_and_name_the_uploaded_file(server, tmp_path)
     assert s["error"].startswith("dance2video: error: my_dancer.safetensors: ") and "\n" not in s["error"], s
     assert str(srv.app.workdir) not in s["error"]
     assert srv.app._style_of({"style_mode": "mix", "mix": {"popping": 0.7, "locking": 0.3, "anime": 0}}) == \
-        "popping:0.7,locking:0.3"
+        "hiphop:0.7,jazz:0.3"    # the old names, resolved to the listed styles
 
 
 @pytest.mark.slow
@@ -510,7 +510,7 @@ def test_serve_command_prints_its_address_and_refuses_a_busy_port():
     finally:
         proc.terminate()
         proc.wait(30)
-    assert proc.returncode == 0
+    assert proc.returncode == 128 + 15    # SIGTERM: stopped, not failed
     assert set(Path(tempfile.gettempdir()).glob("dance2video-web-*")) == before    # its files went with it
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))

@@ -3,6 +3,10 @@ job ends), a queue with one worker thread (one video renders at a time), and eac
 through the pipeline's public API: features -> dance -> skeleton preview -> frames -> encoding.
 Errors are the CLI's one-line messages, naming an uploaded file by its own name.
 
+Bounded: at most MAX_WAITING jobs queued or running and MAX_PENDING_UPLOADS uploads no job
+took yet (``Busy``, a 429, beyond). Styles and dancers are listed names or uploads: nothing the
+page sends is ever opened as a path on this machine.
+
 A job can be cancelled (``App.cancel``: the page's stop button): a queued one never starts; a
 running one stops at the next frame or stage (the rendering threads end with it, so the CPU is
 free at once), and its partial files are removed. The status tells the time left in the
@@ -33,11 +37,17 @@ ENDED = ("done", "error", "cancelled")     # a job's states once it is over
 STAGE_END = {"features": 0.04, "dance": 0.07, "skeleton": 0.12, "frames": 0.97, "encoding": 1.0}
 KEEP_FINISHED = 8              # finished jobs whose videos stay downloadable
 UPLOAD_TTL = 3600.0            # an upload no job took is deleted after this long (s)
+MAX_WAITING = 8                # jobs queued or running at once
+MAX_PENDING_UPLOADS = 8        # uploads that no job has taken yet
 log = logging.getLogger("dance2video.web")
 
 
 class Cancelled(Exception):
     """Raised inside a job's work when its cancel was asked for."""
+
+
+class Busy(InputError):
+    """The queue or the uploads are full: try again later (HTTP 429)."""
 
 
 @dataclass
@@ -121,14 +131,13 @@ def safe_name(name: str) -> str:
 class App:
     """Uploads, the job queue and the worker; ``Handler`` is its HTTP face."""
 
-    def __init__(self, workdir: Path, max_upload_mb: float = 200.0, allow_local_files: bool = True,
-                 pipeline_factory=None):
+    def __init__(self, workdir: Path, max_upload_mb: float = 200.0, pipeline_factory=None):
         self.workdir = Path(workdir)
         (self.workdir / "uploads").mkdir(parents=True, exist_ok=True)
         (self.workdir / "jobs").mkdir(exist_ok=True)
         self.max_upload = int(max_upload_mb * 1e6)
-        self.allow_local_files = allow_local_files
         self.loopback_only = False        # set by web.make_server: refuse a foreign Host header
+        self.token: str | None = None     # set by web.make_server off loopback: the access token
         self.lock = threading.Lock()
         self.uploads: dict[str, tuple[Path, float]] = {}
         self.jobs: dict[str, Job] = {}
@@ -149,7 +158,7 @@ class App:
 
     def options(self) -> dict:
         return {"styles": self.styles(), "dancers": list(SHIPPED_DANCERS), "previews": list(PREVIEWS),
-                "max_upload_mb": self.max_upload / 1e6, "local_files": self.allow_local_files}
+                "max_upload_mb": self.max_upload / 1e6}
 
     def save_upload(self, name: str, length: int, stream) -> str:
         name = safe_name(name)
@@ -159,6 +168,11 @@ class App:
         if length <= 0:
             raise InputError(name, "upload is empty (0 bytes)")
         self._sweep_uploads()
+        with self.lock:
+            taken = {u for j in self.jobs.values() if j.state not in ENDED for u in j.uploads}
+            if len(set(self.uploads) - taken) >= MAX_PENDING_UPLOADS:
+                raise Busy(name, f"{MAX_PENDING_UPLOADS} uploads are waiting for their job already; "
+                                 "start a job with them or try again later")
         uid = uuid.uuid4().hex
         folder = self.workdir / "uploads" / uid
         folder.mkdir()
@@ -218,13 +232,15 @@ class App:
             raise InputError(None, f"preview must be one of {', '.join(PREVIEWS)}")
         self._style_of(o, check_only=True)
         dancer = o.get("dancer", "default")
-        if dancer == "local" and not self.allow_local_files:
-            raise InputError(None, "local dancer files are allowed only when the page is served on 127.0.0.1")
-        if dancer not in SHIPPED_DANCERS + ("upload", "local"):
-            raise InputError(None, f"unknown dancer {dancer!r}")
+        if not isinstance(dancer, str) or dancer not in SHIPPED_DANCERS + ("upload",):
+            raise InputError(None, f"unknown dancer {str(dancer)[:40]!r}: choose {', '.join(SHIPPED_DANCERS)} "
+                                   "or upload a weights file")
         job = Job(uuid.uuid4().hex[:12], o, uploads)
         job.name = "dance2video_" + Path(self._music_name(o)).stem + ".mp4"
         with self.lock:
+            waiting = sum(1 for j in self.jobs.values() if j.state in ("queued", "running"))
+            if waiting >= MAX_WAITING:
+                raise Busy(None, f"{waiting} jobs are waiting already; try again when one has ended")
             self.jobs[job.id] = job
             self.order.append(job.id)
         self.queue.put(job.id)
@@ -234,14 +250,24 @@ class App:
         return "demo_song.ogg" if o["music"] == "demo" else self._upload(o["music"], "song").name
 
     def _style_of(self, o: dict, check_only: bool = False):
+        """The style as the pipeline takes it: a listed name, a mix of listed names, or an
+        uploaded reference clip (a name is never looked up as a file here)."""
+        from generator.style import resolve_name
         mode = o.get("style_mode", "name")
         if mode == "name":
-            return str(o.get("style") or "hiphop")
+            styles = self.styles()
+            name = o.get("style") or ("hiphop" if "hiphop" in styles or not styles else styles[0])
+            if not isinstance(name, str):
+                raise InputError(None, "style must be a name")
+            return resolve_name(name[:64], styles)
         if mode == "mix":
             mix = o.get("mix") or {}
             try:
-                parts = [f"{k}:{float(v):g}" for k, v in mix.items() if float(v) > 0]
-            except (TypeError, ValueError, AttributeError):
+                parts = [f"{resolve_name(str(k)[:64], self.styles())}:{float(v):g}"
+                         for k, v in mix.items() if float(v) > 0]
+            except (TypeError, ValueError, AttributeError) as err:
+                if isinstance(err, InputError):
+                    raise
                 raise InputError(None, "style mix weights must be numbers") from None
             if not parts:
                 raise InputError(None, "style mix has no positive weight: move a slider")
@@ -349,11 +375,6 @@ class App:
             if not o.get("dancer_upload"):
                 raise InputError(None, "choose a dancer weights file (.safetensors) to upload")
             pipe = self._pipeline("upload", str(self._upload(o["dancer_upload"], "dancer weights")))
-        elif dancer == "local":
-            local = str(o.get("dancer_path") or "").strip()
-            if not local:
-                raise InputError(None, "give the path of a dancer weights file (.safetensors) on this machine")
-            pipe = self._pipeline("local", local)
         else:
             pipe = self._pipeline(dancer)
         job.check()
