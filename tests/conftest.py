@@ -27,3 +27,37 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+class ImportFailed(pytest.Item):
+    """Stands for the tests of a module that failed to import: it fails, the run goes on."""
+
+    def __init__(self, *, error: BaseException, **kwargs):
+        super().__init__(**kwargs)
+        self.error = error
+
+    def runtest(self):
+        raise self.error
+
+    def repr_failure(self, excinfo, style=None):
+        return f"{self.path.name} failed to import, so none of its tests ran:\n{self.error}"
+
+    def reportinfo(self):
+        return self.path, None, f"{self.path.name}::import"
+
+
+class GuardedModule(pytest.Module):
+    """A test module whose import error (a fault at import time, a missing dependency) fails
+    its own tests instead of aborting the whole run as a collection error."""
+
+    def collect(self):
+        try:
+            return super().collect()
+        except Exception as err:   # pytest.skip's exception is a BaseException: skips still skip
+            return [ImportFailed.from_parent(self, name="import", error=err)]
+
+
+def pytest_pycollect_makemodule(module_path, parent):
+    if module_path.name.startswith("test_"):
+        return GuardedModule.from_parent(parent, path=module_path)
+    return None

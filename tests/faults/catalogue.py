@@ -294,7 +294,7 @@ FAULTS: dict[str, Fault] = {
                                  (P("generator.contract.weights", "check_config", _no_config_check),
                                   P("generator.sampling", "build_checked", _no_build_budget),
                                   P("renderer.render", "build_checked", _no_build_budget)),
-                                 ("tests/test_security.py", "tests/test_config_bombs.py")),
+                                 ("tests/test_config_bombs.py",)),
     # The 5 the suite missed.
     "forearms 30 % long": Fault("the dancer's forearms are too long",
                                 (P("generator.sampling", "bone_lengths", _long_forearms),),
