@@ -30,6 +30,10 @@ class ContactRule:
     min_frames: int = 3            # shorter contacts are noise, not a step
 
 
+DEFAULT_FOOT_SLIDE = 0.05   # body heights/s, for a generator file that names no per-style slide
+RELEASE_S = 0.3   # a held foot is back on its own path within a step's time
+
+
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, stop) of each run of True."""
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
@@ -83,25 +87,34 @@ def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.nd
     return hip + u * along[:, None] + n * (across * bend)[:, None]
 
 
-def lock_feet(kp: np.ndarray, contacts: np.ndarray, ease_frames: int = 3) -> np.ndarray:
+def lock_feet(kp: np.ndarray, contacts: np.ndarray, ease_frames: int = 3, axes: tuple[int, ...] = (0, 1),
+              max_speed: float = 0.0, max_release: int | None = None) -> np.ndarray:
     """Hold each weight-bearing foot where its contact began (ankle and toe move together) and
-    re-solve the knee so that thigh and shin keep their lengths. When the contact ends, the
-    foot returns to its own path over as many frames as it was held (up to the next contact),
-    so it moves no faster than it drifted: no snap. ``kp`` (T, 21, 2) in any units; returns a
-    new array."""
+    re-solve the knee so that thigh and shin keep their lengths.
+
+    ``axes``: which coordinates are held; (0,) holds the foot from sliding along the floor and
+    lets it rise and roll (heel lifts, a bent knee). ``max_speed``: how far (kp units a frame)
+    a held foot may still slide each frame (0 = it stands; a waltz glides). When the contact ends, the foot returns to
+    its own path over as many frames as it was held (at most ``max_release``, up to the next
+    contact): no snap. A held foot the leg cannot reach is drawn in along the leg to the
+    farthest point it reaches, so no bone stretches. ``kp`` (T, 21, 2) in any units; returns
+    a new array."""
     out = np.asarray(kp, np.float64).copy()
     T = len(out)
+    keep = np.zeros(2)
+    keep[list(axes)] = 1.0
     for f, (hip, knee, ankle, toe) in enumerate(FEET):
         shift = np.zeros((T, 2))
         runs = _runs(contacts[:, f])
         for r, (a, b) in enumerate(runs):
-            hold = out[a, ankle].copy()
-            shift[a:b] = hold - out[a:b, ankle]
+            step = np.diff(out[a:b, ankle], axis=0)
+            slid = np.concatenate([np.zeros((1, 2)), np.cumsum(np.clip(step, -max_speed, max_speed), 0)])
+            shift[a:b] = (slid - (out[a:b, ankle] - out[a, ankle])) * keep
             ramp = min(ease_frames, (b - a) // 2)
             if ramp > 0:
                 shift[a:a + ramp] *= np.linspace(0, 1, ramp + 1)[1:, None]
             nxt = runs[r + 1][0] if r + 1 < len(runs) else T
-            n = min(b - a, nxt - b)
+            n = min(b - a, nxt - b, max_release or T)
             if n > 0:   # release: the held offset fades out after the contact
                 fade = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, n + 1) / (n + 1))
                 shift[b:b + n] = shift[b - 1] * fade[:, None]
@@ -113,7 +126,55 @@ def lock_feet(kp: np.ndarray, contacts: np.ndarray, ease_frames: int = 3) -> np.
         cross = (k - h)[:, 0] * (an - h)[:, 1] - (k - h)[:, 1] * (an - h)[:, 0]
         bend = np.where(cross >= 0, -1.0, 1.0)
         new_ankle = an + shift[moved]
+        reach = new_ankle - h
+        dist = np.linalg.norm(reach, axis=-1)
+        limit = (l1 + l2) * 0.999
+        far = dist > limit
+        new_ankle[far] = h[far] + reach[far] * (limit[far] / dist[far])[:, None]
         out[moved, knee] = _two_bone_knee(h, new_ankle, l1, l2, bend)
+        out[moved, toe] += new_ankle - an
         out[moved, ankle] = new_ankle
-        out[moved, toe] += shift[moved]
     return out.astype(np.asarray(kp).dtype)
+
+
+def ground_feet(kp: np.ndarray, fps: float, window_s: float = 6.0, max_lift: float = 0.12,
+                smooth_frames: float = 1.5) -> np.ndarray:
+    """Rest the body on its lower foot: each frame is moved up or down so that its lowest foot
+    point sits on the ground line (this percentile of the lowest point over a ``window_s``
+    window, as the judge finds it). A regressed dance bobs as a whole, both feet off the floor
+    at once (real dancers keep a foot on it in ~90 % of frames); gaps above ``max_lift`` body
+    heights are taken as jumps and keep what exceeds it. ``kp`` (T, 21, 2) in body heights,
+    y down; returns a new array."""
+    kp = np.asarray(kp, np.float64)
+    T = len(kp)
+    lowest = np.max([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], axis=0)   # (T,)
+    half = max(1, int(round(window_s * fps / 2)))
+    pct = ContactRule.ground_percentile
+    ground = np.array([np.percentile(lowest[max(0, i - half):i + half + 1], pct) for i in range(T)])
+    gap = ground - lowest                       # > 0: the lower foot floats above the floor
+    shift = np.where(gap > max_lift, max_lift, gap)
+    shift = gaussian_filter1d(shift, smooth_frames, mode="nearest") if T > 1 else shift
+    out = kp.copy()
+    out[..., 1] += shift[:, None]
+    return out
+
+
+def contact_slide(kp: np.ndarray, fps: float, rule: ContactRule | None = None) -> float:
+    """Median sideways speed (body heights a second) of weight-bearing feet: how far a real
+    dancer of a style lets a standing foot slide (ballroom glides, a street dancer plants).
+    ``kp`` (T, 21, 2) in body heights; NaN where no foot bears weight."""
+    rule = rule or ContactRule()
+    contacts = contact_labels(kp, fps, rule)
+    smooth = gaussian_filter1d(np.asarray(kp, np.float64), rule.smooth_frames, axis=0, mode="nearest")
+    vx = np.stack([np.abs(np.gradient(smooth[:, a, 0])) * fps for _, _, a, _ in FEET], 1)
+    return float(np.median(vx[contacts])) if contacts.any() else float("nan")
+
+
+def plant_feet(kp: np.ndarray, fps: float, slide: float, rule: ContactRule | None = None) -> np.ndarray:
+    """The generator's foot step: rest the body on its lower foot (``ground_feet``), then hold
+    every weight-bearing foot from sliding along the floor faster than ``slide`` body heights
+    a second (the style's real dancers' ``contact_slide``), its rise and roll left free."""
+    rule = rule or ContactRule()
+    out = ground_feet(kp, fps)
+    return lock_feet(out, contact_labels(out, fps, rule), axes=(0,), max_speed=slide / fps,
+                     max_release=int(round(RELEASE_S * fps)))

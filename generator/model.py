@@ -77,6 +77,7 @@ class GeneratorConfig:
     lambda_style_cls: float = 0.0  # weight of the style critic's cross-entropy on the output (training only,
                                    # train.motion_gan.MotionStyleClassifier)
     lambda_spread: float = 0.0    # L1 on each joint's range over the window (spread_l1; our addition)
+    lambda_feet: float = 0.0      # feet on the floor and standing feet still (feet_l1; our addition)
     lambda_spectrum: float = 0.0  # L1 on the log magnitude spectrum of each joint's motion (spectrum_log_l1;
                                   # our addition): phase-free, so travel and steps pay where they fall
     lambda_root: float = 1.0      # weight of the mid hip's own path in the pose L1 (pose_l1; our addition)
@@ -456,6 +457,36 @@ def kinetic_log_l1(speed, true_speed, mask, eps: float):
     return (err * frames).sum() / frames.sum().clamp_min(1.0)
 
 
+_FOOT_POINTS = [J[n] for n in ("r_ankle", "r_big_toe", "l_ankle", "l_big_toe")]
+FEET_GROUND_BAND = 0.05     # body heights: a foot this near the floor bears weight (generator.feet.ContactRule)
+
+
+def feet_l1(pred, target, vel_mask, fps: float):
+    """Feet that stand on the floor, phase-free like the spread term: (1) how high the lower
+    foot floats above the target's floor line (its 95th-percentile lowest point in the
+    window), as a sorted distribution against the target's; (2) how fast weight-bearing feet
+    (softly: near that floor) slide sideways, beyond the target's own. A regressed dance
+    otherwise bobs as a whole with straight legs and both feet off the floor, and its
+    standing feet skate."""
+    B, T, _ = pred.shape
+    p, t = pred.view(B, T, -1, 2), target.view(B, T, -1, 2)
+    foot_y = lambda x: x[:, :, _FOOT_POINTS, 1].view(B, T, 2, 2).amax(-1)   # noqa: E731  (B, T, 2) lowest point, y down
+    fp, ft = foot_y(p), foot_y(t)
+    floor = torch.quantile(ft.amax(-1), 0.95, dim=1)[:, None]
+    gap_p = (floor - fp.amax(-1)).sort(dim=1).values
+    gap_t = (floor - ft.amax(-1)).sort(dim=1).values
+    floating = (gap_p - gap_t).abs().mean()
+
+    def slide(x, fy):
+        near = torch.sigmoid((FEET_GROUND_BAND - (floor[..., None] - fy)) / 0.01)[:, 1:]      # (B, T-1, 2)
+        ankles = x[:, :, [_FOOT_POINTS[0], _FOOT_POINTS[2]], 0]
+        vx = (ankles[:, 1:] - ankles[:, :-1]).abs() * fps
+        w = near * vel_mask[:, :, _FOOT_POINTS[::2]]
+        return (w * vx).sum((1, 2)) / w.sum((1, 2)).clamp_min(1.0)
+    skating = torch.relu(slide(p, fp) - slide(t, ft)).mean()
+    return floating + skating
+
+
 def spread_l1(pred, target, mask):
     """L1 between how far each joint ranges over the window (its standard deviation in time;
     the hip's own position, the other joints' relative to the hip) in the output and the target.
@@ -613,13 +644,14 @@ class DanceModel(nn.Module):
         travel = sum(travel_l1(pred, dance, mask, k) for k in cfg.travel_lags if k < T) / max(1, len(cfg.travel_lags))
         # spectrum eps: half the kinetic term's "stopped" speed, so a still joint's spectrum is not all noise
         return {"kinetic": kinetic_log_l1(speed, true_speed, vel_mask, cfg.kinetic_eps), "travel": travel,
-                "spread": spread_l1(pred, dance, mask),
+                "spread": spread_l1(pred, dance, mask), "feet": feet_l1(pred, dance, vel_mask, cfg.fps),
                 "spectrum": spectrum_log_l1(pred, dance, mask, cfg.kinetic_eps / 2)}
 
     def _weighted(self, terms: dict) -> torch.Tensor:
         cfg = self.cfg
         return (cfg.lambda_kinetic * terms["kinetic"] + cfg.lambda_travel * terms["travel"]
-                + cfg.lambda_spread * terms["spread"] + cfg.lambda_spectrum * terms["spectrum"])
+                + cfg.lambda_spread * terms["spread"] + cfg.lambda_spectrum * terms["spectrum"]
+                + cfg.lambda_feet * terms["feet"])
 
     def forward(self, music, dance, mask, reference, style_ids=None, contrastive: bool = True) -> dict:
         """Training losses (Eq. 6). music (B,T,36), dance (B,T,42) target, mask (B,T,21),

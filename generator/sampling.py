@@ -23,7 +23,7 @@ from generator.model import KINEMATIC_TREE, DanceModel, GeneratorConfig, bone_di
 from generator.music import FeatureStats, Music, music_features
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, MIRROR, N_JOINTS, TORSO_TO_HEIGHT
-from generator.feet import lock_feet, planted
+from generator.feet import DEFAULT_FOOT_SLIDE, plant_feet
 from generator.style import style_embedding
 from generator.contract.config_check import build_checked
 from generator.contract.weights import load_into, load_weights, save_weights
@@ -72,7 +72,8 @@ def save_generator(path, model: DanceModel, stats: FeatureStats, style_names: li
 
 class DanceGenerator:
     def __init__(self, model: DanceModel, stats: FeatureStats, style_names: list[str], style_means: np.ndarray,
-                 layout: dict | None = None, source: str = "<memory>", overlap: int = SEAM_OVERLAP):
+                 layout: dict | None = None, source: str = "<memory>", overlap: int = SEAM_OVERLAP,
+                 foot_slide: list[float] | None = None):
         self.model = model.eval()
         self.cfg: GeneratorConfig = model.cfg
         self.stats = stats
@@ -80,6 +81,8 @@ class DanceGenerator:
         self.style_means = np.asarray(style_means, np.float32)
         self.layout = dict(layout or DEFAULT_LAYOUT)
         self.pin_feet = True
+        # per style: how fast (body heights/s) its real dancers' weight-bearing feet slide
+        self.foot_slide = None if foot_slide is None else np.asarray(foot_slide, np.float64)
         self.source = source
         self.overlap = int(overlap)
         self.home_pull = float(model.cfg.home_pull)
@@ -102,7 +105,10 @@ class DanceGenerator:
             raise InputError(path, f"generator file lacks {err}") from None
         if means.shape != (len(names), cfg.d_model):
             raise InputError(path, f"style_means has shape {tuple(means.shape)} for {len(names)} styles")
-        return cls(model, stats, names, means, extra.get("layout"), str(path))
+        slide = extra.get("foot_slide")
+        if slide is not None and len(slide) != len(names):
+            raise InputError(path, f"foot_slide has {len(slide)} entries for {len(names)} styles")
+        return cls(model, stats, names, means, extra.get("layout"), str(path), foot_slide=slide)
 
     @property
     def styles(self) -> list[str]:
@@ -177,6 +183,17 @@ class DanceGenerator:
         share = np.concatenate([[0.0], np.cumsum(carry) / carry.sum()])   # 0 -> 1 over the clip
         clip[:, 0::2] -= (self.home_pull * offset * share)[:, None].astype(np.float32)
 
+    def foot_slide_for(self, c_s: np.ndarray) -> float:
+        """The foot-slide speed for a style embedding: the styles' own, weighted by the convex
+        mix of style means nearest to ``c_s`` (non-negative least squares with the weights
+        summing to one): a named style gets its own, a mix its mix, a reference its neighbours'."""
+        if self.foot_slide is None:
+            return DEFAULT_FOOT_SLIDE
+        from scipy.optimize import nnls
+        A = np.vstack([self.style_means.T.astype(np.float64), 10.0 * np.ones(len(self.style_means))])
+        w, _ = nnls(A, np.concatenate([np.asarray(c_s, np.float64), [10.0]]))
+        return float((w * self.foot_slide).sum() / max(w.sum(), 1e-9))
+
     @torch.inference_mode()
     def generate_normalized(self, features: np.ndarray, c_s: np.ndarray, seed: int = 0, init_pose=None,
                             size=(256, 256)) -> tuple[np.ndarray, list[int]]:
@@ -196,8 +213,8 @@ class DanceGenerator:
         try:
             mirror = int(seed) % 2 == 1
             out, seams = self._generate_clips(features, c_s, seed, init_pose, size, mirror)
-            if self.pin_feet:   # a standing foot that creeps is pinned (the knee bends to keep it there)
-                out = lock_feet(out, planted(out, self.cfg.fps)).astype(np.float32)
+            if self.pin_feet:   # the body rests on a foot, and a standing foot slides no more than the style's dancers'
+                out = plant_feet(out, self.cfg.fps, self.foot_slide_for(c_s)).astype(np.float32)
             return (mirror_normalized(out) if mirror else out), seams
         finally:
             torch.set_num_threads(threads)

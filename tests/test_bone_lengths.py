@@ -94,8 +94,6 @@ def test_bones_keep_their_length_over_the_whole_song(dances, bones=RIGID_BONES):
         assert np.allclose(first, last, rtol=0.01), f"{key}: bones creep over the song"
 
 
-@pytest.mark.xfail(strict=True, reason="generator.feet.lock_feet holds a planted foot the leg cannot reach and "
-                   "stretches the shin (up to ~20 % in a few % of frames); strict: passes once fixed")
 def test_shins_keep_their_length_when_a_foot_is_held(dances):
     test_bones_keep_their_length_over_the_whole_song(dances, SHINS)
 

@@ -122,6 +122,22 @@ def load_synthetic(root: str | os.PathLike, split: str | None = "train") -> list
     return clips
 
 
+def synthetic_foot_slide(root: str | os.PathLike) -> dict[str, float] | None:
+    """The set's per-style foot-slide speeds (``index.json`` "foot_slide", written by the
+    real teacher), or None when the set names none."""
+    index_path = Path(root) / "index.json"
+    try:
+        table = json.loads(index_path.read_text()).get("foot_slide")
+    except (OSError, ValueError, AttributeError, RecursionError) as err:
+        raise InputError(index_path, f"not a synthetic data-set index ({type(err).__name__}: {err})") from None
+    if table is None:
+        return None
+    if not isinstance(table, dict) or not all(isinstance(k, str) and isinstance(v, (int, float))
+                                              and 0.0 <= v <= 10.0 for k, v in table.items()):
+        raise InputError(index_path, "foot_slide must map style names to speeds 0..10")
+    return {k: float(v) for k, v in table.items()}
+
+
 # --- the ballroom mocap set (Tang et al. 2018) ---------------------------------------
 
 BALLROOM_STYLES = {"C": "cha-cha", "R": "rumba", "W": "waltz"}

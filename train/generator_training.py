@@ -300,6 +300,9 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     pair_rng = torch.Generator().manual_seed(tcfg.seed + 1)
     meta = {"train_config": asdict(tcfg), "source": source, "data": str(data),
             "train_songs": sorted({c.song for c in train_clips}), "layout": pixel_layout(train_clips)}
+    slide = datasets.synthetic_foot_slide(data) if source == "synthetic" else None
+    if slide and all(n in slide for n in names):
+        meta["foot_slide"] = [slide[n] for n in names]
     path = run_dir / WEIGHTS_NAME
     run = TrainingRun(run_dir, total, models, optimizers, LOG_FIELDS, schedulers={"sched": sched, "pairs": pair_rng},
                       write_weights=lambda step: _write_weights(path, model, windows, names, train_clips, meta),

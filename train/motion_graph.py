@@ -54,6 +54,10 @@ class MotionGraphConfig:
     temperature: float = 0.04
     lock_feet: bool = False         # real clips keep their own feet (ballroom glides); the generator pins them
     min_wrist_speed: float = 0.15   # body heights/s: clips whose wrists move less are left out (nearly still)
+    # Street styles dance from the livelier part of their clips: the least energetic share of
+    # each pool's segments is never drawn (the G1 and AIST++ jazz clips move hips and feet
+    # less than half as much as street dancers filmed to these songs).
+    calm_share: dict = field(default_factory=lambda: {"hiphop": 0.7, "jazz": 0.7})
 
 
 @dataclass
@@ -195,6 +199,7 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
     if style not in pools:
         raise ValueError(f"no real motion of style {style!r}; known: {', '.join(sorted(pools))}")
     pool, rng = pools[style], np.random.default_rng(seed)
+    lively = pool.energy_rank >= cfg.calm_share.get(style, 0.0)
     T = len(features)
     grid = beat_grid(features)
     music_rank = _beat_energy(features, grid)
@@ -230,7 +235,7 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
             cost += cfg.home_weight * np.maximum(wander, 0.0)
             if recent:
                 cost[recent] += cfg.repeat_weight
-            cost = np.where(ok, cost, np.inf)
+            cost = np.where(ok & lively, cost, np.inf)
             if best is None or cost.min() < best[0].min():
                 best = (cost, n, stretch)
         if best is None:        # no segment fits this beat (e.g. a tempo outside every clip's pace)

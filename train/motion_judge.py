@@ -55,6 +55,24 @@ BONE_CV_WORST_MAX = 0.08
 GROUND_WINDOW_S = 2.0
 
 
+def foot_slide_by_style(motions, fps: float = FPS) -> dict[str, float]:
+    """Style -> how fast its real dancers' weight-bearing feet slide sideways (body heights a
+    second; the median over its clips, seen from the front, of the skating figure's
+    numerator). The generator's foot step lets a standing foot slide this fast and no faster."""
+    from train.metrics import SKATING_MIN_ANKLE_SPEED
+    from train.real_motion import project
+    per: dict[str, list[float]] = {}
+    for m in motions:
+        st = real_motion_stats(*_arrays(project(m, 0.0, fps)), fps, ground_window_s=GROUND_WINDOW_S)
+        if math.isfinite(st["skating"]):
+            per.setdefault(m.style, []).append(st["skating"] * max(st["ankles"], SKATING_MIN_ANKLE_SPEED))
+    return {s: round(float(np.median(v)), 4) for s, v in sorted(per.items())}
+
+
+def _arrays(poses):
+    return poses.keypoints, poses.confidence
+
+
 def dance_stats(poses, features: np.ndarray | None = None, fps: float = FPS) -> dict:
     """``real_motion_stats`` (windowed ground line) plus, with music ``features`` of the same
     frames, ``bas`` (BAS over music beats) and ``ctl`` (the same for the dance shifted by half

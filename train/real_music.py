@@ -131,6 +131,7 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
         raise InputError(out, "exists; choose a new folder")
     if teacher == "real":
         from train.motion_graph import build_pools, dance_to_music
+        from train.motion_judge import foot_slide_by_style
         from train.real_motion import HELD_OUT_BALLROOM, real_motion_library
         if motions is None:
             if motion_root is None:
@@ -170,7 +171,7 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
             log(f"{k + 1}/{len(rows)} {row['id']} ({split})")
         items += _ballroom_items(dst, [m for m in motions if m.source == "ballroom"], size, log)
         index = {"kind": KIND, "version": VERSION, "fps": FPS, "styles": styles, "items": items,
-                 "source": source, "dancer": None,
+                 "source": source, "dancer": None, **({"foot_slide": foot_slide_by_style(motions)} if motions else {}),
                  "config": {"seeds": seeds, "val_fraction": val_fraction, "size": size,
                             "max_seconds": max_seconds, "teacher": teacher}}
         (dst / "index.json").write_text(json.dumps(index, indent=1))

@@ -86,7 +86,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "lambda_style": LAMBDA, "lambda_velocity": LAMBDA, "lambda_speed": LAMBDA, "lambda_kinetic": LAMBDA,
         "kinetic_eps": Float(0.0, 1.0), "margin": Float(0.0, 100.0), "residual_init": Bool(),
         "style_gain": Float(0.0, 1e3), "styles": List(Str(), 0, 1024),
-        "kinematic": Bool(), "lambda_adv": LAMBDA, "lambda_style_cls": LAMBDA, "lambda_spread": LAMBDA, "lambda_accel": LAMBDA, "lambda_root": LAMBDA, "lambda_spectrum": LAMBDA, "lambda_travel": LAMBDA, "travel_lags": List(Int(1, 3600), 0, 8),
+        "kinematic": Bool(), "lambda_adv": LAMBDA, "lambda_style_cls": LAMBDA, "lambda_spread": LAMBDA, "lambda_feet": LAMBDA, "lambda_accel": LAMBDA, "lambda_root": LAMBDA, "lambda_spectrum": LAMBDA, "lambda_travel": LAMBDA, "travel_lags": List(Int(1, 3600), 0, 8),
         "z_noise": Int(0, 1024), "best_of": Int(1, 64),
         "noise_posterior": Bool(), "lambda_kl_noise": LAMBDA, "noise_spans": Int(1, 64), "lambda_prior": LAMBDA,
         "moves": Int(0, 4096), "move_codebook": Str(("mean", "medoid")), "move_guide": Str(("motion", "shape")), "lambda_moves": LAMBDA, "lambda_follow": LAMBDA,
@@ -113,7 +113,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "pose_stats": {"far_y": Float(-1e5, 1e5), "near_y": Float(-1e5, 1e5), "far_height": Float(0.0, 1e5),
                    "near_height": Float(0.0, 1e5), "centre_x": Float(-1e5, 1e5),
                    "size": List(Int(1, 1 << 14), 2, 2)},
-    "extra.generator": {"styles": List(Str(), 1, 1024), "layout": Maybe(Nested("layout"))},
+    "extra.generator": {"styles": List(Str(), 1, 1024), "layout": Maybe(Nested("layout")),
+                        "foot_slide": Maybe(List(Float(0.0, 10.0), 1, 1024))},
     "layout": {"centre": List(Float(-10.0, 10.0), 2, 2), "height": Float(1e-3, 10.0)},
 }
 EXTRA_DEPTH = 8                  # nesting of a metadata entry (a training summary nests ~4 deep)

@@ -21,6 +21,7 @@ LOSS_WEIGHTS = {
     "lambda_style": "the contrastive style loss (Eq. 5) on the style embeddings",
     "lambda_style_cls": "the style critic's cross-entropy on the output (0: off)",
     "lambda_spread": "the L1 on each joint's range over the window (0: off)",
+    "lambda_feet": "feet on the floor and standing feet still (0: off)",
     "lambda_travel": "the L1 on how far each joint gets in travel_lags frames",
     "lambda_accel": "the L1 on each joint's acceleration magnitude (0: off)",
     "lambda_spectrum": "the L1 on the log magnitude spectrum of each joint's motion (0: off)",

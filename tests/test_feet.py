@@ -1,0 +1,171 @@
+"""The generator's foot step (generator.feet) and its training term (generator.model.feet_l1):
+a dance that floats rests on a foot, a standing foot slides no faster than its style's real
+dancers let it, no bone stretches, and the training term sees floating and skating."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from generator.contract.skeleton import J
+from generator.feet import FEET, contact_labels, contact_slide, ground_feet, lock_feet, plant_feet
+from generator.model import feet_l1
+
+FPS = 30.0
+
+
+def stander(T: int = 240) -> np.ndarray:
+    """(T, 21, 2) body heights, y down, floor at y = 0.5: a body standing with straight legs,
+    feet apart on the floor, arms swinging."""
+    kp = np.zeros((T, 21, 2))
+    pose = {"nose": (0, -0.45), "neck": (0, -0.31), "mid_hip": (0, 0), "r_shoulder": (-0.1, -0.31),
+            "l_shoulder": (0.1, -0.31), "r_elbow": (-0.15, -0.17), "l_elbow": (0.15, -0.17),
+            "r_wrist": (-0.17, -0.03), "l_wrist": (0.17, -0.03), "r_hip": (-0.05, 0), "l_hip": (0.05, 0),
+            "r_knee": (-0.07, 0.25), "l_knee": (0.07, 0.25), "r_ankle": (-0.08, 0.48), "l_ankle": (0.08, 0.48),
+            "r_big_toe": (-0.1, 0.5), "l_big_toe": (0.1, 0.5)}
+    for name, xy in pose.items():
+        kp[:, J[name]] = xy
+    t = np.arange(T) / FPS
+    kp[:, J["r_wrist"], 1] += 0.05 * np.sin(2 * np.pi * t)
+    return kp
+
+
+def _leg_lengths(kp):
+    return np.stack([np.linalg.norm(kp[:, k] - kp[:, h], axis=-1) for h, k, _, _ in FEET] +
+                    [np.linalg.norm(kp[:, a] - kp[:, k], axis=-1) for _, k, a, _ in FEET], 1)
+
+
+def test_a_dance_that_bobs_as_a_whole_is_put_back_on_its_feet():
+    kp = stander()
+    t = np.arange(len(kp)) / FPS
+    lift = 0.06 * (0.5 - 0.5 * np.cos(2 * np.pi * 2 * t))          # both feet leave the floor twice a second
+    floating = kp.copy()
+    floating[..., 1] -= lift[:, None]
+    assert contact_labels(floating, FPS).mean() < 0.6
+    grounded = ground_feet(floating, FPS)
+    lowest = np.max([np.maximum(grounded[:, a, 1], grounded[:, t_, 1]) for _, _, a, t_ in FEET], 0)
+    assert np.abs(lowest - 0.5).max() < 0.01                          # the lower foot on the floor line
+    np.testing.assert_allclose(_leg_lengths(grounded), _leg_lengths(floating), atol=1e-9)   # a translation
+    assert contact_labels(grounded, FPS).mean() > 0.9
+
+
+def test_a_jump_keeps_what_exceeds_the_float_allowance():
+    kp = stander()
+    jump = np.zeros(len(kp))
+    jump[100:115] = 0.3 * np.sin(np.linspace(0, np.pi, 15))          # a real jump, 0.3 body heights
+    kp[..., 1] -= jump[:, None]
+    grounded = ground_feet(kp, FPS, max_lift=0.12)
+    hip_y = grounded[:, J["mid_hip"], 1]
+    assert hip_y[100:115].min() < -0.15                               # still in the air
+
+
+def _sliding_stander(speed: float, T: int = 240) -> np.ndarray:
+    """Both feet on the floor, sliding sideways at ``speed`` body heights/s (the body stays)."""
+    kp = stander(T)
+    dx = speed * np.arange(T) / FPS
+    for side in "rl":
+        for j in ("ankle", "big_toe"):
+            kp[:, J[f"{side}_{j}"], 0] += dx
+        kp[:, J[f"{side}_knee"], 0] += dx / 2     # the knee follows half-way so the leg stays a leg
+    return kp
+
+
+def test_a_standing_foot_slides_no_faster_than_allowed_and_no_bone_stretches():
+    kp = _sliding_stander(0.3)
+    contacts = contact_labels(kp, FPS)
+    assert contacts[:, 0].mean() > 0.9
+    held = lock_feet(kp, contacts, axes=(0,), max_speed=0.05 / FPS)
+    inner = slice(10, 200)
+    speed = np.abs(np.diff(held[inner, J["r_ankle"], 0])) * FPS
+    assert speed.max() <= 0.05 + 1e-6
+    assert contact_slide(held, FPS) < 0.06 < 0.25 < contact_slide(kp, FPS)
+    # vertical motion is not held: the foot's y is its own (but for a leg drawn in to its reach)
+    np.testing.assert_allclose(held[:, J["r_ankle"], 1], kp[:, J["r_ankle"], 1], atol=2e-3)
+    before, after = _leg_lengths(kp), _leg_lengths(held)
+    assert np.abs(after - before).max() < 2e-3 * before.max()
+
+
+def test_a_held_foot_the_leg_cannot_reach_is_drawn_in_not_stretched():
+    kp = _sliding_stander(0.6)                                        # far more than a leg can reach
+    held = lock_feet(kp, contact_labels(kp, FPS), axes=(0,), max_speed=0.0)
+    shin = np.linalg.norm(held[:, J["r_ankle"]] - held[:, J["r_knee"]], axis=-1)
+    thigh = np.linalg.norm(held[:, J["r_knee"]] - held[:, J["r_hip"]], axis=-1)
+    shin0 = np.linalg.norm(kp[:, J["r_ankle"]] - kp[:, J["r_knee"]], axis=-1)
+    thigh0 = np.linalg.norm(kp[:, J["r_knee"]] - kp[:, J["r_hip"]], axis=-1)
+    np.testing.assert_allclose(shin, shin0, rtol=1e-6)
+    np.testing.assert_allclose(thigh, thigh0, rtol=1e-6)
+
+
+def test_plant_feet_lets_a_glide_glide_and_plants_a_street_foot():
+    kp = _sliding_stander(0.12)
+    glide = plant_feet(kp, FPS, slide=0.14)                           # a waltz's real feet slide ~0.14
+    plant = plant_feet(kp, FPS, slide=0.02)                           # a street dancer's ~0.02
+    assert contact_slide(glide, FPS) > 0.09
+    assert contact_slide(plant, FPS) < 0.03
+
+
+def test_feet_term_sees_floating_and_skating():
+    kp = stander(120)
+    target = torch.from_numpy(kp.reshape(1, 120, 42)).float()
+    vel_mask = torch.ones(1, 119, 21)
+    assert float(feet_l1(target, target, vel_mask, FPS)) < 1e-6
+    t = torch.arange(120) / FPS
+    float_up = target.clone().view(1, 120, 21, 2)
+    float_up[..., 1] -= (0.05 * (0.5 - 0.5 * torch.cos(2 * np.pi * 2 * t)))[None, :, None]
+    skate = torch.from_numpy(_sliding_stander(0.3, 120).reshape(1, 120, 42)).float()
+    floating = float(feet_l1(float_up.reshape(1, 120, 42), target, vel_mask, FPS))
+    skating = float(feet_l1(skate, target, vel_mask, FPS))
+    assert floating > 0.01 and skating > 0.05
+    # and its gradient leads back to the floor
+    x = float_up.reshape(1, 120, 42).clone().requires_grad_(True)
+    opt = torch.optim.Adam([x], lr=0.003)
+    for _ in range(60):
+        opt.zero_grad()
+        feet_l1(x, target, vel_mask, FPS).backward()
+        opt.step()
+    assert float(feet_l1(x, target, vel_mask, FPS).detach()) < 0.5 * floating
+
+
+def test_named_styles_get_their_own_slide_and_a_file_without_a_table_a_default():
+    from generator.feet import DEFAULT_FOOT_SLIDE
+    from generator.sampling import DanceGenerator
+    gen = DanceGenerator.from_pretrained()
+    table = gen.foot_slide
+    if table is None:
+        assert gen.foot_slide_for(gen.style_means[0]) == DEFAULT_FOOT_SLIDE
+        table = np.linspace(0.01, 0.2, len(gen.style_names))
+        gen.foot_slide = table
+    for i, _ in enumerate(gen.style_names):
+        assert abs(gen.foot_slide_for(gen.style_means[i]) - table[i]) < 1e-3
+    mix = 0.5 * (gen.style_means[0] + gen.style_means[1])
+    assert min(table[0], table[1]) - 1e-9 <= gen.foot_slide_for(mix) <= max(table[0], table[1]) + 1e-9
+
+
+def test_the_slide_table_travels_from_the_data_set_to_the_weights_file(tmp_path):
+    import json
+
+    import pytest
+
+    from generator.contract.errors import InputError
+    from generator.model import DanceModel, GeneratorConfig
+    from generator.music import FeatureStats
+    from generator.sampling import DanceGenerator, save_generator
+    from train.datasets import synthetic_foot_slide
+    (tmp_path / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "items": [],
+                                                     "foot_slide": {"waltz": 0.14, "hiphop": 0.02}}))
+    assert synthetic_foot_slide(tmp_path) == {"waltz": 0.14, "hiphop": 0.02}
+    (tmp_path / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "items": [],
+                                                     "foot_slide": {"waltz": "fast"}}))
+    with pytest.raises(InputError, match="foot_slide"):
+        synthetic_foot_slide(tmp_path)
+    cfg = GeneratorConfig(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),
+                          d_w=8, style_heads=2, lstm_hidden=32, lstm_layers=1, window=40, dropout=0.0)
+    stats = FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32))
+    means = np.random.default_rng(0).normal(size=(2, 32)).astype(np.float32)
+    path = tmp_path / "g.safetensors"
+    save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra={"foot_slide": [0.14, 0.02]})
+    gen = DanceGenerator.from_pretrained(path)
+    assert gen.foot_slide_for(means[0]) == pytest.approx(0.14, abs=1e-3)
+    assert gen.foot_slide_for(means[1]) == pytest.approx(0.02, abs=1e-3)
+    save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra={"foot_slide": [0.14]})
+    with pytest.raises(InputError, match="foot_slide"):
+        DanceGenerator.from_pretrained(path)
