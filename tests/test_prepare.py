@@ -479,3 +479,15 @@ def test_prepare_stages_print_progress_lines_off_a_terminal(capsys, monkeypatch)
     assert any("100 %" in ln or "(5/5" in ln for ln in lines), lines
     assert list(_counted(iter(range(3)), "camera motion", 3, False)) == [0, 1, 2]
     assert "camera motion" not in capsys.readouterr().err
+
+
+def test_every_pass_of_prepare_reports_progress_off_a_terminal(clip, tmp_path, capsys, monkeypatch):
+    """Finding the dancer (the longest pass on a real video), the camera pass and writing
+    frames each print their own progress lines to a log."""
+    import renderer.app.progress as progress
+    monkeypatch.setattr(progress, "INTERVAL", 0.0)
+    code, err = _run_cli(["prepare", str(clip["video"]), "-o", str(tmp_path / "d"), "--size", "48",
+                          "--openpose-json", str(clip["gappy"]), "--max-gap", "8"], capsys)
+    assert code == 0, err
+    for stage in ("finding the dancer", "camera motion", "writing frames"):
+        assert any(ln.startswith(f"dance2video-train prepare: {stage}") for ln in err.splitlines()), (stage, err)

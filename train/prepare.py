@@ -270,7 +270,10 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
     own_backend = backend is None
     backend = make_backend(openpose_json) if own_backend else backend
     try:
-        kp, cf, found, people, src_size, stats = track_video(video, backend, cfg.track, cfg.max_frames, progress)
+        total = min(info["frames"], cfg.max_frames) if cfg.max_frames else info["frames"]
+        kp, cf, found, people, src_size, stats = track_video(
+            video, backend, cfg.track, cfg.max_frames, progress,
+            counted=lambda frames: _counted(frames, "finding the dancer", total, progress))
     finally:
         if own_backend:
             backend.close()

@@ -328,9 +328,10 @@ __all__ = ["DancerTracker", "TrackConfig", "choose_dancer", "interpolate_gaps", 
 # --- following the dancer through a whole video -----------------------------------------
 
 def track_video(video, backend: PoseBackend, tc: TrackConfig, max_frames: int | None = None,
-                progress: bool = True):
+                progress: bool = True, counted=None):
     """Follow one dancer through a video: (kp (T,21,2), cf (T,21), found (T,), people
-    [Person|None], (w, h), stats)."""
+    [Person|None], (w, h), stats). ``counted(frames)``: wraps the frame iterator to report
+    progress (the caller's own progress lines); default a tqdm bar on a terminal."""
     people: list[Person | None] = []
     size, tracker, pending, stats = None, None, [], {}
     seed_at = None
@@ -339,8 +340,9 @@ def track_video(video, backend: PoseBackend, tc: TrackConfig, max_frames: int | 
         if not any(dets):
             raise InputError(backend.folder, "no person in any OpenPose frame")
         seed_at, seed, stats["people_tracks"] = choose_dancer(dets, tc)
-    bar = tqdm(read_video(video, max_frames), desc="finding the dancer", unit="frame",
-               disable=None if progress else True)
+    frames = read_video(video, max_frames)
+    bar = counted(frames) if counted is not None else tqdm(frames, desc="finding the dancer", unit="frame",
+                                                           disable=None if progress else True)
     for t, frame in enumerate(bar):
         size = (frame.shape[1], frame.shape[0])
         if tracker is None and seed_at is not None:
