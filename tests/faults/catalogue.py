@@ -265,7 +265,7 @@ FAULTS: dict[str, Fault] = {
                             (P("generator.sampling", "DanceGenerator._resolve", _one_style),),
                             ("tests/test_generator.py",)),
     "half-beat shift": Fault("moves land between the beats", (P(*GENERATE, _poses_after(_half_beat_late)),),
-                             ("tests/test_ballroom_sync.py",)),
+                             ("tests/test_dance_quality.py::test_every_style_moves_like_its_real_dancers_rigidly_on_the_beat",)),
     "blank frame": Fault("black frames flash in the video", (P("renderer.render", "to_uint8", _blank_every_seventh),),
                          ("tests/test_renderer.py",)),
     "streams out of order": Fault("the video jumps back and forth",
