@@ -34,7 +34,7 @@ LADDER = ((1.0, 1), (0.75, 1), (0.5, 1), (0.5, 2), (0.25, 2), (0.25, 3))
 BUDGET = 0.7          # a rung fits if a frame renders within this share of its time
 MAX_LAG = 0.8         # s past its music a frame may leave; later ones are dropped, and the rung falls
 LOOKAHEAD_FRAMES = 6  # music heard after a frame before it is danced (0.2 s)
-HOP_FRAMES = 3        # frames danced a step
+HOP_FRAMES = 6        # frames danced a step (features and dance cost ~25 ms a step)
 
 
 @dataclass
@@ -151,6 +151,11 @@ class LiveSession:
         reader = threading.Thread(target=read, name="live-audio", daemon=True)
         drawer = threading.Thread(target=render, name="live-render", daemon=True)
         received = 0
+        import torch
+        threads = torch.get_num_threads()
+        # one thread for the renderer, the other core for features and dance: more intra-op
+        # threads only fight the conductor for the same cores
+        torch.set_num_threads(1)
         try:
             self._choose_rung()
             reader.start()
@@ -178,6 +183,7 @@ class LiveSession:
             halt.set()
             raise
         finally:
+            torch.set_num_threads(threads)
             poses_q.put(None)
             if drawer.is_alive():
                 drawer.join(timeout=None if not halt.is_set() else 5.0)

@@ -97,23 +97,28 @@ class AudioStream:
             container.close()
 
     def blocks(self, stop):
-        """(block, play_time) pairs, ``play_time`` the wall clock at which the block's first
-        sample plays; ``stop()`` true ends early."""
+        """(block, play_time) pairs of at most 20 ms each, ``play_time`` the wall clock at which
+        the block's first sample played; a paced block is handed out once its last sample has
+        played (never early). ``stop()`` true ends early."""
         start, played = None, 0
-        for block in self._blocks:
-            if stop():
-                return
-            block = np.ascontiguousarray(block, np.float32)
-            if not np.isfinite(block).all():
-                block = np.nan_to_num(block, nan=0.0, posinf=0.0, neginf=0.0)
-            now = time.perf_counter()
-            if start is None:
-                start = now
-            due = start + played / self.rate
-            if self.pace and due > now:
-                time.sleep(due - now)
-            yield block, max(due, now) if self.pace else now
-            played += len(block)
+        piece = max(1, self.rate // 50)
+        for big in self._blocks:
+            big = np.ascontiguousarray(big, np.float32)
+            if not np.isfinite(big).all():
+                big = np.nan_to_num(big, nan=0.0, posinf=0.0, neginf=0.0)
+            for i in range(0, len(big), piece):
+                if stop():
+                    return
+                block = big[i:i + piece]
+                now = time.perf_counter()
+                if start is None:
+                    start = now
+                first = start + played / self.rate
+                end = first + len(block) / self.rate
+                if self.pace and end > now:
+                    time.sleep(end - now)
+                yield block, first if self.pace else max(first, now - len(block) / self.rate)
+                played += len(block)
 
 
 class Mono:
