@@ -202,15 +202,16 @@ def test_a_preset_trains_from_scratch_and_refuses_other_architecture_flags(drawn
     from train.renderer_training import preset
     net, changes = preset("quality")
     assert (net.ngf, net.ngf_local, changes.exemplars, changes.label_mode) == (24, 16, True, "fields")
-    for extra in (["--init", str(tmp_path / "w.safetensors")], ["--ngf", "16"], ["--no-exemplars"]):
+    for extra in (["--init", str(tmp_path / "w.safetensors")], ["--input-rank", "4"], ["--no-exemplars"]):
         assert main(["renderer", "--data", str(drawn_folder), "-o", str(tmp_path / "run"), "--preset", "quality",
                      *extra]) == 2
         assert "--preset" in capsys.readouterr().err
         assert not (tmp_path / "run").exists()
-    # the face enhancer and the figure SSIM term go with a preset
+    # the face enhancer and the figure SSIM term (a recipe's setting) go with a preset
+    recipe = tmp_path / "face.toml"
+    recipe.write_text('command = "renderer"\n[[stage]]\nfigure_ssim_weight = 20.0\nexemplar_count = 4\n')
     assert main(["renderer", "--data", str(drawn_folder), "-o", str(tmp_path / "face"), "--preset", "realtime",
-                 "--face-window", "0.25", "--figure-ssim-weight", "20", "--steps", "2", "--no-gan",
-                 "--exemplar-count", "4"]) == 0
+                 "--face-window", "0.25", "--recipe", str(recipe), "--steps", "2", "--no-gan"]) == 0
     config = json.loads((tmp_path / "face" / "config.json").read_text())
     assert config["renderer"]["net"]["face_window"] == 0.25 and config["train"]["losses"]["figure_ssim_weight"] == 20
     with open(tmp_path / "face" / "log.csv") as f:

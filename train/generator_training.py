@@ -238,13 +238,14 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
           mcfg: GeneratorConfig | None = None, source: str = "synthetic", resume: bool = False,
           export: str | Path | None = None, progress: bool | None = None,
           clips: tuple[list[DanceClip], list[DanceClip]] | None = None, init: str | Path | None = None,
-          fresh_decoder: bool = False, refit_moves: bool = False) -> Path:
+          fresh_decoder: bool = False, refit_moves: bool = False, recipe: dict | None = None) -> Path:
     """Train; returns RUN_DIR/generator.safetensors. ``export``: also write the fp16 file.
     ``clips``: (train, val) clips to use instead of loading ``data``. ``init``: a generator file
     to start from (a fresh optimiser; the critics learn alone for CRITIC_WARMUP steps);
     ``fresh_decoder``: with ``init``, the Bi-LSTM decoder starts afresh (the rest from the file);
     ``refit_moves``: with ``init``, the move vocabulary is fitted anew to this data set's
-    windows (new dances, new moves) instead of kept from the file."""
+    windows (new dances, new moves) instead of kept from the file. ``recipe``: the recipe name,
+    hash and stage that the weights' metadata records."""
     tcfg, mcfg = tcfg or GeneratorTrainConfig(), mcfg or GeneratorConfig()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -300,6 +301,8 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     pair_rng = torch.Generator().manual_seed(tcfg.seed + 1)
     meta = {"train_config": asdict(tcfg), "source": source, "data": str(data),
             "train_songs": sorted({c.song for c in train_clips}), "layout": pixel_layout(train_clips)}
+    if recipe is not None:
+        meta["recipe"] = recipe
     slide = datasets.synthetic_foot_slide(data) if source == "synthetic" else None
     if slide and all(n in slide for n in names):
         meta["foot_slide"] = [slide[n] for n in names]

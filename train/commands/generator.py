@@ -5,7 +5,12 @@ TensorBoard when installed), checkpoints every --save-every steps and on Ctrl-C/
 and writes RUN_DIR/generator.safetensors (config, feature standardisation, per-style mean
 style embeddings). --export also writes the fp16 file that ships with the package.
 
+The architecture, the rarer loss weights and the noise and move inputs are set by a recipe
+(recipes/NAME.toml, listed with their meaning in recipes/README.md); a flag given here
+overrides the recipe's value.
+
 Example:  dance2video-train generator --data data/synth -o runs/gen --steps 3000 --export gen16.safetensors
+          dance2video-train generator --data DATA/set -o runs/default-generator --recipe default-generator --stage 1
 """
 from __future__ import annotations
 
@@ -31,11 +36,14 @@ LOSS_WEIGHTS = {
 
 
 def add_arguments(p) -> None:
+    import argparse
     from generator.model import GeneratorConfig
+    from train import recipes
     from train.generator_training import SOURCES, GeneratorTrainConfig
     t, m = GeneratorTrainConfig(), GeneratorConfig()
     p.add_argument("--data", required=True, metavar="DIR", help="data set folder")
     p.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="run folder (created)")
+    recipes.add_recipe_arguments(p)
     p.add_argument("--source", default="synthetic", choices=SOURCES,
                    help="data set kind (default synthetic: a 'dance2video-train synth' folder)")
     p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its checkpoint")
@@ -47,67 +55,77 @@ def add_arguments(p) -> None:
     p.add_argument("--lr", type=float, default=t.lr, help=f"peak learning rate (default {t.lr})")
     p.add_argument("--init", metavar="W.safetensors", default=None,
                    help="start from a trained generator file (fresh optimiser): its architecture, and its loss "
-                        "weights where no flag sets them; with --z-noise it gains a noise input")
-    p.add_argument("--fresh-decoder", action="store_true",
-                   help="with --init: the Bi-LSTM decoder starts afresh, the music encoder, pose VAE and style "
-                        "producer from the file (a trained decoder learns a new input such as --moves slowly)")
-    p.add_argument("--refit-moves", action="store_true",
-                   help="with --init: fit the move vocabulary anew to this data set (the file's moves are another "
-                        "data set's)")
-    p.add_argument("--window", type=int, default=None, help=f"frames a window / generated clip (default {m.window})")
-    p.add_argument("--d-model", type=int, default=None, help=f"model width (default {m.d_model})")
-    p.add_argument("--no-contrastive", action="store_true", help="leave out the contrastive style loss (Eq. 5)")
-    for name, what in LOSS_WEIGHTS.items():
-        p.add_argument("--" + name.replace("_", "-"), type=float, default=None,
-                       help=f"weight of {what} (default {getattr(m, name)})")
-    p.add_argument("--kinetic-eps", type=float, default=None,
-                   help=f"body heights a frame below which the kinetic term counts the body as stopped "
-                        f"(default {m.kinetic_eps})")
-    p.add_argument("--travel-lags", type=int, nargs="+", default=None, metavar="FRAMES",
-                   help=f"the travel term's lags in frames (default {' '.join(map(str, m.travel_lags))})")
+                        "weights where no setting changes them")
     p.add_argument("--paper", action="store_true",
                    help="the paper's model and losses only (Eq. 6): none of our additions (residual initial pose, "
                         "style gain, velocity/speed/kinetic/travel terms, kinematic output, discriminator)")
-    p.add_argument("--kinematic", action="store_true",
-                   help="output the mid hip and bone directions, joints by forward kinematics (rigid limbs)")
-    p.add_argument("--z-noise", type=int, default=m.z_noise,
-                   help=f"size of the per-clip noise input (default {m.z_noise}: none)")
-    p.add_argument("--best-of", type=int, default=m.best_of,
-                   help=f"noise draws per window; the loss takes the closest (default {m.best_of})")
-    p.add_argument("--noise-posterior", action="store_true",
-                   help="draw the training noise from an encoder of the target dance (a conditional VAE), so "
-                        "that each noise draw stands for one dance of the music; needs --z-noise")
-    p.add_argument("--noise-spans", type=int, default=None,
-                   help="draw the noise afresh for each of this many spans of a clip (default 1: one a clip)")
-    p.add_argument("--lambda-prior", type=float, default=None,
-                   help="weight of the whole-body speed, travel, spread and spectrum terms on the dance of a prior "
-                        "draw too (default 0)")
-    p.add_argument("--lambda-kl-noise", type=float, default=None,
-                   help=f"weight of that encoder's KL to N(0, I) (default {m.lambda_kl_noise})")
-    p.add_argument("--moves", type=int, default=None,
-                   help="a move vocabulary of this many codes, one drawn for each noise span (needs --z-noise and "
-                        "--noise-spans > 1; default 0: off)")
-    p.add_argument("--move-codebook", choices=("mean", "medoid"), default=None,
-                   help="a move's code: its k-means centroid (mean, the default) or the training span nearest it "
-                        "(medoid: a real move, whose steps and speed a mean averages away)")
-    p.add_argument("--move-guide", choices=("motion", "shape"), default=None,
-                   help="what the decoder is shown of a move: its joints about the span's first mid hip (motion, the "
-                        "default) or about each frame's own (shape: the hip's path is left to the decoder)")
-    p.add_argument("--lambda-moves", type=float, default=None,
-                   help=f"weight of the move prior's cross-entropy (default {m.lambda_moves})")
-    p.add_argument("--lambda-follow", type=float, default=None,
-                   help="weight of the L1 between a prior draw's body shape and its drawn moves' centroids (default 0)")
-    p.add_argument("--home-pull", type=float, default=None,
-                   help="long-term generation: the fraction of the hips' sideways offset from where the song began "
-                        "that each clip takes back home, while it moves (0: clips chain freely and the hips "
-                        "random-walk over a song; default 0, or the --init file's)")
-    p.add_argument("--critics-judge", choices=("prior", "target"), default="prior",
-                   help="with --noise-posterior or --moves: the critics judge the dance of a prior draw (default: "
-                        "what generation dances) or of the target's own noise / moves")
+    p.add_argument("--lambda-feet", type=float, default=None,
+                   help=f"weight of {LOSS_WEIGHTS['lambda_feet']} (default {m.lambda_feet})")
     p.add_argument("--save-every", type=int, default=t.save_every, help=f"checkpoint every N steps (default {t.save_every})")
     p.add_argument("--threads", type=int, default=t.threads, help=f"torch CPU threads (default {t.threads})")
     p.add_argument("--seed", type=int, default=t.seed, help=f"random seed (default {t.seed})")
     p.add_argument("--export", metavar="W.safetensors", default=None, help="also write the fp16 shipped file here")
+    recipes.capture_settings(p, recipe_settings(argparse.ArgumentParser(add_help=False), m))
+
+
+def recipe_settings(r, m):
+    """The settings a recipe sets and no flag shows (the model's architecture, its rarer loss
+    terms, the noise and move inputs), declared as flags of a parser that is never shown."""
+    r.add_argument("--fresh-decoder", action="store_true",
+                   help="with init: the Bi-LSTM decoder starts afresh, the music encoder, pose VAE and style "
+                        "producer from the file (a trained decoder learns a new input such as moves slowly)")
+    r.add_argument("--refit-moves", action="store_true",
+                   help="with init: fit the move vocabulary anew to this data set (the file's moves are another "
+                        "data set's)")
+    r.add_argument("--window", type=int, default=None, help=f"frames a window / generated clip (default {m.window})")
+    r.add_argument("--d-model", type=int, default=None, help=f"model width (default {m.d_model})")
+    r.add_argument("--no-contrastive", action="store_true", help="leave out the contrastive style loss (Eq. 5)")
+    for name, what in LOSS_WEIGHTS.items():
+        if name != "lambda_feet":
+            r.add_argument("--" + name.replace("_", "-"), type=float, default=None,
+                           help=f"weight of {what} (default {getattr(m, name)})")
+    r.add_argument("--kinetic-eps", type=float, default=None,
+                   help=f"body heights a frame below which the kinetic term counts the body as stopped "
+                        f"(default {m.kinetic_eps})")
+    r.add_argument("--travel-lags", type=int, nargs="+", default=None, metavar="FRAMES",
+                   help=f"the travel term's lags in frames (default {' '.join(map(str, m.travel_lags))})")
+    r.add_argument("--kinematic", action="store_true",
+                   help="output the mid hip and bone directions, joints by forward kinematics (rigid limbs)")
+    r.add_argument("--z-noise", type=int, default=m.z_noise,
+                   help=f"size of the per-clip noise input (default {m.z_noise}: none)")
+    r.add_argument("--best-of", type=int, default=m.best_of,
+                   help=f"noise draws per window; the loss takes the closest (default {m.best_of})")
+    r.add_argument("--noise-posterior", action="store_true",
+                   help="draw the training noise from an encoder of the target dance (a conditional VAE), so "
+                        "that each noise draw stands for one dance of the music; needs z_noise")
+    r.add_argument("--noise-spans", type=int, default=None,
+                   help="draw the noise afresh for each of this many spans of a clip (default 1: one a clip)")
+    r.add_argument("--lambda-prior", type=float, default=None,
+                   help="weight of the whole-body speed, travel, spread and spectrum terms on the dance of a prior "
+                        "draw too (default 0)")
+    r.add_argument("--lambda-kl-noise", type=float, default=None,
+                   help=f"weight of that encoder's KL to N(0, I) (default {m.lambda_kl_noise})")
+    r.add_argument("--moves", type=int, default=None,
+                   help="a move vocabulary of this many codes, one drawn for each noise span (needs z_noise and "
+                        "noise_spans > 1; default 0: off)")
+    r.add_argument("--move-codebook", choices=("mean", "medoid"), default=None,
+                   help="a move's code: its k-means centroid (mean, the default) or the training span nearest it "
+                        "(medoid: a real move, whose steps and speed a mean averages away)")
+    r.add_argument("--move-guide", choices=("motion", "shape"), default=None,
+                   help="what the decoder is shown of a move: its joints about the span's first mid hip (motion, the "
+                        "default) or about each frame's own (shape: the hip's path is left to the decoder)")
+    r.add_argument("--lambda-moves", type=float, default=None,
+                   help=f"weight of the move prior's cross-entropy (default {m.lambda_moves})")
+    r.add_argument("--lambda-follow", type=float, default=None,
+                   help="weight of the L1 between a prior draw's body shape and its drawn moves' centroids (default 0)")
+    r.add_argument("--home-pull", type=float, default=None,
+                   help="long-term generation: the fraction of the hips' sideways offset from where the song began "
+                        "that each clip takes back home, while it moves (0: clips chain freely and the hips "
+                        "random-walk over a song; default 0, or the init file's)")
+    r.add_argument("--critics-judge", choices=("prior", "target"), default="prior",
+                   help="with noise_posterior or moves: the critics judge the dance of a prior draw (default: "
+                        "what generation dances) or of the target's own noise / moves")
+    return r
 
 
 def run(args) -> int:
@@ -116,6 +134,10 @@ def run(args) -> int:
     from train.checkpoint import prepare_run_dir, stopped_status
     from train.generator_training import GeneratorTrainConfig, init_config, train
     from dataclasses import replace
+    from generator.sampling import DEFAULT_WEIGHTS
+    from train import recipes
+    from train.generator_training import WEIGHTS_NAME
+    recipe, stage = recipes.apply(args, "generator", "output", WEIGHTS_NAME, DEFAULT_WEIGHTS)
     if args.refit_moves and args.init is None:
         raise InputError(None, "--refit-moves needs --init (without it the moves are fitted anyway)")
     if args.fresh_decoder and args.init is None:
@@ -167,6 +189,7 @@ def run(args) -> int:
                        noise_posterior=args.noise_posterior or base.noise_posterior, **given)
     prepare_run_dir(args.output, args.resume, args.overwrite)
     path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export,
-                 init=args.init, fresh_decoder=args.fresh_decoder, refit_moves=args.refit_moves)
+                 init=args.init, fresh_decoder=args.fresh_decoder, refit_moves=args.refit_moves,
+                 recipe=recipe.stamp(stage) if recipe else None)
     print(f"{path}" + (f" (fp16: {args.export})" if args.export else ""), file=sys.stderr)
     return stopped_status()

@@ -101,9 +101,11 @@ class FramePair(torch.nn.Module):
 
 
 def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, init: str | Path | None = None,
-          resume: bool = False, vgg_weights: str | Path | None = None, progress: bool = True) -> Path:
+          resume: bool = False, vgg_weights: str | Path | None = None, progress: bool = True,
+          recipe: dict | None = None) -> Path:
     """Train on a dancer folder (from ``init`` weights: fine-tune); returns RUN_DIR/renderer.safetensors.
-    ``cfg`` is not changed: the network this run trains is saved in RUN_DIR/config.json."""
+    ``cfg`` is not changed: the network this run trains is saved in RUN_DIR/config.json. ``recipe``:
+    the recipe name, hash and stage that the weights' metadata records."""
     cfg = deepcopy(cfg)
     if not 0 <= cfg.augment <= 2:
         raise InputError(None, f"augment must be between 0 and 2, got {cfg.augment}")
@@ -177,7 +179,8 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
                       LOG_FIELDS, save_every=cfg.save_every, dist=dist, desc="renderer", progress=progress,
                       budget_s=cfg.budget_s, clock=cfg.budget_clock, extra={"epoch": 0},
                       write_weights=lambda step: export(gen, rcfg, data, run_dir / WEIGHTS_NAME,
-                                                        training={"step": step, "init": str(init) if init else None}))
+                                                        training={"step": step, "init": str(init) if init else None,
+                                                                  **({"recipe": recipe} if recipe else {})}))
     step = run.resume() if resume else 0
     (run_dir / "config.json").write_text(json.dumps({"train": asdict(cfg), "renderer": rcfg.to_dict(),
                                                       "init": str(init) if init else None,
