@@ -53,7 +53,7 @@ NEUTRAL[[P["r_hip"], P["l_hip"]]] = 5
 NEUTRAL[[P["r_knee"], P["l_knee"]]] = 4
 
 # Bones whose length forward() keeps fixed (the spans across the body are not among them).
-RIGID_LIMBS = tuple(l for l in LIMBS if l not in {
+RIGID_LIMBS = tuple(limb for limb in LIMBS if limb not in {
     (J["neck"], J["r_shoulder"]), (J["neck"], J["l_shoulder"]), (J["mid_hip"], J["r_hip"]),
     (J["mid_hip"], J["l_hip"]), (J["nose"], J["r_ear"]), (J["nose"], J["l_ear"])})
 
@@ -160,6 +160,6 @@ def forward(params: np.ndarray, body: Body = Body(), size: tuple[int, int] = (25
 
 def bone_lengths(keypoints: np.ndarray, limbs=RIGID_LIMBS) -> np.ndarray:
     """(T, L) lengths of the given bones."""
-    a = np.array([l[0] for l in limbs])
-    b = np.array([l[1] for l in limbs])
+    a = np.array([limb[0] for limb in limbs])
+    b = np.array([limb[1] for limb in limbs])
     return np.linalg.norm(keypoints[..., a, :] - keypoints[..., b, :], axis=-1)
