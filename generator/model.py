@@ -12,6 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from generator.contract import config_check
 from generator.contract.constants import N_FEATURES
 from generator.contract.skeleton import J, LIMBS, N_JOINTS
 
@@ -145,6 +146,9 @@ class GeneratorConfig:
         d["conv_channels"] = list(self.conv_channels)
         d["travel_lags"] = list(self.travel_lags)
         return d
+
+
+config_check.register("generator", GeneratorConfig)   # the weights' config schema, from these fields
 
 
 def sinusoidal_positions(T: int, d: int, device=None) -> torch.Tensor:

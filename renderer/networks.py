@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from generator.contract import config_check
 from renderer.exemplar import EXEMPLAR_CHANNELS
 from renderer.labelmap import BODY_PARTS, label_channels
 
@@ -77,6 +78,9 @@ class RendererNetConfig:
     def network_outputs(self) -> int:
         """Channels of the final conv: the image, plus alpha when compositing."""
         return self.output_channels + int(self.composite)
+
+
+config_check.register("renderer.net", RendererNetConfig)   # the weights' config schema, from these fields
 
 
 @dataclass

@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from generator.contract import config_check
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J
 
@@ -74,6 +75,9 @@ class PoseStats:
         d = dict(d)
         d["size"] = tuple(int(v) for v in d["size"])
         return cls(**{k: float(v) if k != "size" else v for k, v in d.items()})
+
+
+config_check.register("pose_stats", PoseStats)   # the dancer metadata's schema, from these fields
 
 
 class PoseNormalizer:

@@ -27,6 +27,7 @@ import torch
 
 from generator.contract.errors import InputError
 from generator.contract.poses import PoseSequence
+from generator.contract import config_check
 from generator.contract.config_check import build_checked
 from generator.contract.weights import load_into, load_weights
 
@@ -61,6 +62,9 @@ class RendererConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+config_check.register("renderer", RendererConfig, nested={"net": "renderer.net"})
 
 
 @lru_cache(maxsize=1)

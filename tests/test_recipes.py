@@ -5,17 +5,14 @@ from __future__ import annotations
 
 import csv
 import json
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from renderer_fixtures import make_dancer_folder
 
 from train import recipes
 from train.cli import main
-
-sys.path.insert(0, str(Path(__file__).parent))
-from renderer_fixtures import make_dancer_folder  # noqa: E402
 
 TINY_RENDERER = ["--size", "64", "--steps", "1", "--max-minutes", "0", "--threads", "1"]
 TINY_GENERATOR = ["--steps", "1", "--batch-size", "2", "--threads", "1"]

@@ -5,7 +5,9 @@ reach a constructor (tens of GB), nor ``ngf: "16"`` a TypeError traceback. ``che
 holds one schema per config dataclass (kept here, not as field metadata, so that adding a
 field to a dataclass needs no change here): known fields get their own type and bounds;
 fields this module does not know get a generic check (ints bounded, floats finite, bools
-bool, short strings, short lists). ``build_checked`` then builds the network on
+bool, short strings, short lists). Each config dataclass registers itself (``register``, where
+it is defined): its schema is then derived from its fields' types, with the ranges below, and a
+range naming no field fails at import, so the two cannot drift. ``build_checked`` then builds the network on
 a torch function mode that counts every tensor its constructors ask for and stops before
 the count passes a bound (no memory taken), and checks its tensor shapes against
 the file. The renderer's full-resolution activation (frame size squared times its widest
@@ -103,7 +105,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "outer_kernel": Int(1, 15), "upsample": Str(("transpose", "resize")), "padding": Str(("reflect", "zeros")),
         "local_enhancer": Bool(), "ngf_local": Int(1, 256), "composite": Bool(), "background_size": Int(16, 2048),
         "texture_channels": Int(0, 64), "texture_size": Int(16, 2048), "input_rank": Int(0, 1024),
-        "fine_skip": Bool(),
+        "fine_skip": Bool(), "exemplar_channels": Int(0, 64), "face_window": Float(0.0, 1.0),
+        "ngf_face": Int(1, 256),
     },
     # The weights' other metadata entries (``load_weights``' extra), by kind: what the loaders
     # read from them is typed here; the rest gets the generic check.
@@ -117,6 +120,51 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                         "foot_slide": Maybe(List(Float(0.0, 10.0), 1, 1024))},
     "layout": {"centre": List(Float(-10.0, 10.0), 2, 2), "height": Float(1e-3, 10.0)},
 }
+OLD_NAMES = {"renderer": ("generator",)}   # entries files written before a rename still hold
+DEFAULTS: dict[str, dict[str, Any]] = {}   # a registered config's field defaults, by schema name
+UNBOUNDED: dict[str, list[str]] = {}       # its number fields without a range (they get the generic one)
+
+
+def _spec_of(annotation: str):
+    """The spec of a field of this annotation (as ``from __future__ import annotations`` keeps it)."""
+    kind = annotation.replace(" ", "").split("|")[0]
+    if kind == "bool":
+        return Bool()
+    if kind == "int":
+        return Int(-GENERIC_INT, GENERIC_INT)
+    if kind == "float":
+        return Float(-GENERIC_FLOAT, GENERIC_FLOAT)
+    if kind == "str":
+        return Str()
+    if kind.startswith(("tuple", "list")):
+        return List(None)
+    return None   # anything else: the generic check
+
+
+def register(name: str, cls, nested: dict[str, str] | None = None) -> None:
+    """Derive schema ``name`` from the dataclass ``cls``: each field checked as its type says,
+    within its range in SCHEMAS (``nested``: fields that hold another registered config).
+    A range for a field ``cls`` lacks raises here, when the dataclass's module is imported."""
+    import dataclasses
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    limits = SCHEMAS.get(name, {})
+    stale = sorted(set(limits) - set(fields) - set(OLD_NAMES.get(name, ())))
+    if stale:
+        raise RuntimeError(f"config_check: {name} ranges name no field of {cls.__name__}: {', '.join(stale)}")
+    nested = nested or {}
+    schema = {k: v for k, v in limits.items() if k not in fields}     # old names
+    for key, f in fields.items():
+        schema[key] = Nested(nested[key]) if key in nested else limits.get(key, _spec_of(str(f.type)))
+    SCHEMAS[name] = schema
+    UNBOUNDED[name] = [k for k, f in fields.items()
+                       if k not in limits and k not in nested and isinstance(_spec_of(str(f.type)), (Int, Float))]
+    DEFAULTS[name] = {k: f.default for k, f in fields.items() if f.default is not dataclasses.MISSING}
+
+
+def _default(name: str, key: str, fallback):
+    return DEFAULTS.get(name, {}).get(key, fallback)
+
+
 EXTRA_DEPTH = 8                  # nesting of a metadata entry (a training summary nests ~4 deep)
 EXTRA_STR = 1 << 16
 EXTRA_LIST = 1 << 16
@@ -221,16 +269,19 @@ def check_config(kind: str, config: dict, source: str | os.PathLike | None = Non
         raise InputError(source, f"weights config is a {type(config).__name__}, not a mapping")
     _check_mapping(source, "", SCHEMAS.get(kind, {}), config, 0)
     if kind == "generator":   # relations the constructors assert on
-        d_model = config.get("d_model", 64)
+        d_model = config.get("d_model", _default("generator", "d_model", 64))
         for heads in ("n_heads", "style_heads"):
-            n = config.get(heads, 4)
+            n = config.get(heads, _default("generator", heads, 4))
             if d_model % n:
                 _fail(source, heads, f"d_model {d_model} is not a multiple of {n}")
     net = config.get("net", config.get("generator")) if kind == "renderer" else None
     if isinstance(net, dict):
-        g, size = net, config.get("size", 256)
-        widest = max(g.get("ngf", 16), g.get("ngf_local", 8) if g.get("local_enhancer") else 0,
-                     g.get("label_channels", 3) + g.get("output_channels", 3) + g.get("texture_channels", 0))
+        g, size = net, config.get("size", _default("renderer", "size", 256))
+
+        def get(key, fallback):
+            return g.get(key, _default("renderer.net", key, fallback))
+        widest = max(get("ngf", 16), get("ngf_local", 8) if get("local_enhancer", False) else 0,
+                     get("label_channels", 3) + get("output_channels", 3) + get("texture_channels", 0))
         if size * size * widest * 4 > MAX_ACTIVATION_BYTES:
             _fail(source, "size", f"{size} px frames with {widest} channels need activations of "
                                   f"{size * size * widest * 4 >> 20} MB (at most {MAX_ACTIVATION_BYTES >> 20} MB)")
