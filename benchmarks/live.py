@@ -26,7 +26,7 @@ MOTION = ("hip", "wrists", "ankles", "spread")
 
 def compare(song: str, seconds: float, style: str, dancer: str | None, seed: int = 0) -> dict:
     import soundfile as sf
-    from generator.music import music_features, music_from_array, load_music
+    from generator.music import music_features, load_music
     from generator.sampling import DanceGenerator
     from renderer.app.live import LiveSession
     from renderer.app.live_io import AudioStream, LiveMp4

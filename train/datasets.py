@@ -126,6 +126,8 @@ def synthetic_foot_slide(root: str | os.PathLike) -> dict[str, float] | None:
     """The set's per-style foot-slide speeds (``index.json`` "foot_slide", written by the
     real teacher), or None when the set names none."""
     index_path = Path(root) / "index.json"
+    if not index_path.is_file():    # clips handed over in memory, or a folder without an index
+        return None
     try:
         table = json.loads(index_path.read_text()).get("foot_slide")
     except (OSError, ValueError, AttributeError, RecursionError) as err:

@@ -87,7 +87,6 @@ class LiveSession:
     def _fit_normalizer(self):
         """The dancer's pose normalization, fitted once on a short dance of the style to the
         mean music (live cannot wait for the song to fit it on)."""
-        from generator.contract.poses import PoseSequence
         if self.renderer.target_stats is None:
             return None
         from renderer.posenorm import PoseNormalizer
