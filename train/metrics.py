@@ -442,6 +442,15 @@ def _foot_tracks(norm: np.ndarray, cf: np.ndarray, fps: float, ground_window_s: 
     return np.stack(labels, 1), np.stack(velocity, 1)
 
 
+def contact_sideways_speeds(kp, cf: np.ndarray | None = None, fps: float = FPS,
+                            ground_window_s: float | None = None) -> np.ndarray:
+    """Sideways speed (body heights/s) of each weight-bearing (foot, frame): the samples whose
+    median is the skating figure's numerator."""
+    norm, cf = _in_body_heights(kp, cf, REAL_SMOOTH_FRAMES)
+    contact, foot_v = _foot_tracks(norm, cf, fps, ground_window_s)
+    return np.abs(foot_v[..., 0])[contact]
+
+
 def contact_labels(kp, cf: np.ndarray | None = None, fps: float = FPS,
                    sigma_frames: float = REAL_SMOOTH_FRAMES, ground_window_s: float | None = None) -> np.ndarray:
     """(T, 2) bool, (right, left) foot weight-bearing: its lowest point (ankle or big toe) within

@@ -55,22 +55,23 @@ BONE_CV_WORST_MAX = 0.08
 GROUND_WINDOW_S = 2.0
 
 
+FOOT_SLIDE_PERCENTILE = 90
+
+
 def foot_slide_by_style(motions, fps: float = FPS) -> dict[str, float]:
-    """Style -> how fast its real dancers' weight-bearing feet slide sideways (body heights a
-    second; the median over its clips, seen from the front, of the skating figure's
-    numerator). The generator's foot step lets a standing foot slide this fast and no faster."""
-    from train.metrics import SKATING_MIN_ANKLE_SPEED
+    """Style -> how fast its real dancers' weight-bearing feet slide sideways at most (body
+    heights a second: the ``FOOT_SLIDE_PERCENTILE``th percentile of a clip's contact frames,
+    seen from the front; the median over the style's clips). The generator's foot step lets
+    a standing foot slide this fast and no faster: a waltz glides, a street dancer plants."""
+    from train.metrics import contact_sideways_speeds
     from train.real_motion import project
     per: dict[str, list[float]] = {}
     for m in motions:
-        st = real_motion_stats(*_arrays(project(m, 0.0, fps)), fps, ground_window_s=GROUND_WINDOW_S)
-        if math.isfinite(st["skating"]):
-            per.setdefault(m.style, []).append(st["skating"] * max(st["ankles"], SKATING_MIN_ANKLE_SPEED))
+        poses = project(m, 0.0, fps)
+        v = contact_sideways_speeds(poses.keypoints, poses.confidence, fps, ground_window_s=GROUND_WINDOW_S)
+        if len(v):
+            per.setdefault(m.style, []).append(float(np.percentile(v, FOOT_SLIDE_PERCENTILE)))
     return {s: round(float(np.median(v)), 4) for s, v in sorted(per.items())}
-
-
-def _arrays(poses):
-    return poses.keypoints, poses.confidence
 
 
 def dance_stats(poses, features: np.ndarray | None = None, fps: float = FPS) -> dict:
