@@ -20,7 +20,7 @@ from generator.sampling import save_generator
 from generator.style import normalized_clip, reference_embedding
 import train.distributed as distributed
 from train.loop import TrainingRun, seed_everything, warmup_cosine
-from train.datasets import DanceClip, stratified_split
+from train.datasets import DanceClip, stratified_split, synthetic_foot_slide
 from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discriminator_loss, generator_adv_loss
 from train.windows import Augment, ClipWindows
 
@@ -303,7 +303,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
             "train_songs": sorted({c.song for c in train_clips}), "layout": pixel_layout(train_clips)}
     if recipe is not None:
         meta["recipe"] = recipe
-    slide = datasets.synthetic_foot_slide(data) if source == "synthetic" else None
+    slide = synthetic_foot_slide(data) if source == "synthetic" else None
     if slide and all(n in slide for n in names):
         meta["foot_slide"] = [slide[n] for n in names]
     path = run_dir / WEIGHTS_NAME

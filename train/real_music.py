@@ -109,7 +109,8 @@ def _rule_dancer(features, style, seed, size):
 
 def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_fraction: float = 0.08,
                    size: int = 256, max_seconds: float = 240.0, teacher: str = "real",
-                   motion_root: str | Path | None = None, motions: list | None = None, log=print) -> dict:
+                   motion_root: str | Path | None = None, motions: list | None = None,
+                   graph=None, log=print) -> dict:
     """Features of every corpus song and ``seeds`` dances per style, as a data set for
     ``dance2video-train generator``. Songs longer than ``max_seconds`` are cut (their rest
     adds little but time).
@@ -118,7 +119,8 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
     song's beats (``train.motion_graph``, clips from ``train.real_motion`` under
     ``motion_root``; held-out ballroom sequences never enter), and every training ballroom
     sequence is added with its own music. "rule": the rule choreographer's styles.
-    ``motions``: the real clips to use instead of loading them from ``motion_root``."""
+    ``motions``: the real clips to use instead of loading them from ``motion_root``; ``graph``:
+    the teacher's ``MotionGraphConfig`` (default: its defaults)."""
     corpus = Path(corpus)
     try:
         rows = json.loads((corpus / "corpus.json").read_text())["songs"]
@@ -140,9 +142,9 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
         motions = [m for m in motions if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
         if not motions:
             raise InputError(motion_root, "no real motion found (see ../shared/data/real_motion)")
-        pools = build_pools(motions)
+        pools = build_pools(motions, graph)
         styles = sorted(pools)
-        dancer = lambda features, style, seed, size: dance_to_music(pools, features, style, seed, (size, size))
+        dancer = lambda features, style, seed, size: dance_to_music(pools, features, style, seed, (size, size), graph)  # noqa: E731
         source = "real music (train/real_music.json) danced by real dancers' clips retimed onto its beats (train.motion_graph)"
         log(f"{len(motions)} real clips, styles {', '.join(styles)}: "
             + ", ".join(f"{k} {len(p.clip)} segments" for k, p in pools.items()))

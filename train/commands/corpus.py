@@ -28,6 +28,9 @@ def add_arguments(p) -> None:
     p.add_argument("--motion-root", metavar="DIR", default="../shared/data",
                    help="folder holding real_motion/ and dance_with_music/ (default ../shared/data)")
     p.add_argument("--max-seconds", type=float, default=240.0, help="cut songs to this length (default 240)")
+    p.add_argument("--street-calm-share", type=float, default=None, metavar="F",
+                   help="share of the least energetic hiphop and jazz segments the real teacher never draws "
+                        "(default 0.7; 0: all)")
 
 
 def run(args) -> int:
@@ -48,8 +51,14 @@ def run(args) -> int:
         corpus = out / "corpus"
         index = build_corpus(corpus, args.debs, log=log)
         log(f"{corpus}: {len(index['songs'])} songs, {index['minutes']} min")
+    graph = None
+    if args.street_calm_share is not None:
+        if not 0.0 <= args.street_calm_share < 1.0:
+            raise InputError(None, f"--street-calm-share must be in [0, 1), got {args.street_calm_share:g}")
+        from train.motion_graph import MotionGraphConfig
+        graph = MotionGraphConfig(calm_share={s: args.street_calm_share for s in MotionGraphConfig().calm_share})
     data = write_real_set(corpus, out / "set", seeds=args.seeds, max_seconds=args.max_seconds,
-                          teacher=args.teacher, motion_root=args.motion_root, log=log)
+                          teacher=args.teacher, motion_root=args.motion_root, graph=graph, log=log)
     splits = [i["split"] for i in data["items"]]
     log(f"{out / 'set'}: {splits.count('train')} train / {splits.count('val')} val dances in {time.time() - start:.0f} s")
     return 0
