@@ -43,6 +43,8 @@ SEAM_OVERLAP = 12
 # How much of the home pull rides on steps that do not go toward home (see DanceGenerator._pull_home).
 HOME_PULL_ANY_STEP = 0.1
 TORSO_BONE = KINEMATIC_TREE.index((J["mid_hip"], J["neck"]))
+# each KINEMATIC_TREE bone's mirror twin (itself for the spine and head)
+MIRROR_BONES = [KINEMATIC_TREE.index((MIRROR[a], MIRROR[b])) for a, b in KINEMATIC_TREE]
 
 
 def mirror_normalized(poses: np.ndarray) -> np.ndarray:
@@ -231,8 +233,10 @@ class DanceGenerator:
         lengths = bone_lengths(self.model.pose_vae.decode(z)) if self.cfg.kinematic else None
         if lengths is not None and init_pose is None:
             # A drawn pose picks the dancer's proportions, not its size: the body is scaled to
-            # height 1 as normalize measures it (the VAE's draws shrink and grow by up to 20 %).
+            # height 1 as normalize measures it (the VAE's draws shrink and grow by up to 20 %),
+            # and a bone is as long as its mirror twin (a draw's left and right differ by chance).
             lengths = lengths * (1.0 / TORSO_TO_HEIGHT) / lengths[..., TORSO_BONE:TORSO_BONE + 1]
+            lengths = 0.5 * (lengths + lengths[..., MIRROR_BONES])
         start, seams, prev_stop = 0, [], 0
         while True:
             stop = min(T, start + W)

@@ -35,6 +35,10 @@ RIGID_BONES = [b for b in REAL_BONES if b not in SHINS] + [
     ("r_wrist", "r_hand"), ("l_wrist", "l_hand"), ("nose", "r_ear"), ("nose", "l_ear"),
     ("r_ankle", "r_big_toe"), ("l_ankle", "l_big_toe"), ("neck", "nose")]
 MAX_DRIFT = 0.03
+# forearm over upper arm (the legs are left out: the generator keeps the 2D lengths of its first
+# drawn pose, whose thigh is often foreshortened by a bent hip; docs/limitations.md)
+LIMB_PAIRS = [(("r_shoulder", "r_elbow"), ("r_elbow", "r_wrist")), (("l_shoulder", "l_elbow"), ("l_elbow", "l_wrist"))]
+PROPORTION_TOLERANCE = 0.25
 SEEDS = range(6)
 STYLES = ("hiphop", "waltz")
 
@@ -80,6 +84,14 @@ def test_every_bone_is_as_long_as_the_real_dancers(dances):
     bad = {f"{key}: {a}-{b}": f"{worst[i, k]:.2f}x" for i, key in enumerate(dances)
            for k, (a, b) in enumerate(REAL_BONES) if abs(worst[i, k] - 1) > SEED_TOLERANCE}
     assert not bad, f"a dance whose bones are no human's: {bad}"
+    # and each limb's proportions: the far bone over the near one, against the real dancers'
+    for near, far in LIMB_PAIRS:
+        i, k = list(REAL_BONES).index(near), list(REAL_BONES).index(far)
+        real = reference[k] / reference[i]
+        for key, row in zip(dances, per_dance):
+            got = row[k] / row[i]
+            assert abs(got / real - 1) <= PROPORTION_TOLERANCE, \
+                f"{key}: {'-'.join(far)} is {got:.2f}x {'-'.join(near)} (real dancers {real:.2f}x)"
 
 
 def test_bones_keep_their_length_over_the_whole_song(dances, bones=RIGID_BONES):

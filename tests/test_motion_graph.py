@@ -188,7 +188,7 @@ def test_segments_stretch_only_within_the_bounds():
     0.9 s ones can be retimed onto a beat (~1.2x; the short ones would need ~2.6x or more),
     and only they are danced. A dancer whose every move takes 0.3 s has nothing that fits: the
     dance is not stretched past the bounds but is the full length, finite, standing still."""
-    cfg = MotionGraphConfig()
+    cfg = MotionGraphConfig(calm_share={})      # every segment may be drawn (the street share is tested below)
     features = click_track(12.0, 60.0)
     assert np.diff(music_beats(features)) == pytest.approx(1.0, abs=0.05)
 
@@ -211,6 +211,23 @@ def test_segments_stretch_only_within_the_bounds():
     assert dance.meta["segments"] == []
     assert np.ptp(dance.keypoints, axis=0).max() < 1e-3                  # held, not sped up
     assert (dance.confidence > 0).all()
+
+
+def test_a_street_style_dances_only_its_livelier_segments():
+    """calm_share 0.5: no segment from the calmer half of the pool (by energy rank) is drawn;
+    with 0 the calm ones are danced too."""
+    features = click_track(20.0, 100.0)
+    pool = build_pools([dancer(moves=(0.5,), name="synthetic/a"), dancer(moves=(0.8,), name="synthetic/b")],
+                       MotionGraphConfig(calm_share={}))
+    for share in (0.5, 0.0):
+        cfg = MotionGraphConfig(calm_share={"hiphop": share})
+        dance = dance_to_music(pool, features, "hiphop", seed=1, cfg=cfg)
+        ranks = pool["hiphop"].energy_rank[_picks(pool["hiphop"], dance)]
+        assert len(ranks) >= 10
+        if share:
+            assert ranks.min() >= share
+        else:
+            assert ranks.min() < 0.5
 
 
 # --- feet ------------------------------------------------------------------------------------------

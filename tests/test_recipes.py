@@ -116,12 +116,13 @@ def test_the_generator_recipes_run_every_stage_at_a_tiny_scale(dance_set, tmp_pa
     from generator.sampling import DEFAULT_WEIGHTS
     out = tmp_path / "default-generator"
     # stage 1 starts from the earlier default (kept in git history): the shipped file stands in
-    for stage, extra in ((1, ["--init", str(DEFAULT_WEIGHTS)]), (2, []), (3, [])):
+    for stage, extra in ((1, ["--init", str(DEFAULT_WEIGHTS)]), (2, []), (3, []), (4, [])):
         assert main(["generator", "--data", str(dance_set), "-o", str(out), "--recipe", "default-generator",
                      "--stage", str(stage), *TINY_GENERATOR, *extra]) == 0, stage
     from generator.contract.weights import load_weights
     _, config, extra = load_weights(out / "default.safetensors", "generator")
-    assert config["lambda_spread"] == 16.0 and extra["recipe"]["stage"] == 3 and extra["train_config"]["seed"] == 5
+    assert config["lambda_spread"] == 16.0 and config["lambda_feet"] == 10.0
+    assert extra["recipe"]["stage"] == 4 and extra["train_config"]["seed"] == 13
     paper = tmp_path / "paper"
     assert main(["generator", "--data", str(dance_set), "-o", str(paper), "--recipe", "paper", *TINY_GENERATOR]) == 0
     _, config, _ = load_weights(paper / "paper.safetensors", "generator")

@@ -218,7 +218,7 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
                 continue
             span = (grid[j + n] - grid[j]) / FPS
             stretch = span / duration
-            ok = (stretch >= cfg.min_stretch) & (stretch <= cfg.max_stretch)
+            ok = (stretch >= cfg.min_stretch) & (stretch <= cfg.max_stretch) & lively
             if not ok.any():
                 continue
             cost = cfg.stretch_weight * np.abs(np.log(stretch))
@@ -235,7 +235,7 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
             cost += cfg.home_weight * np.maximum(wander, 0.0)
             if recent:
                 cost[recent] += cfg.repeat_weight
-            cost = np.where(ok & lively, cost, np.inf)
+            cost = np.where(ok, cost, np.inf)
             if best is None or cost.min() < best[0].min():
                 best = (cost, n, stretch)
         if best is None:        # no segment fits this beat (e.g. a tempo outside every clip's pace)
