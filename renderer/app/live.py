@@ -109,6 +109,11 @@ class LiveSession:
                 return wall + (sample - first) / SAMPLE_RATE
         return self._play[0][1] if self._play else time.perf_counter()
 
+    def music_played_at(self, frame: int) -> float:
+        """Wall clock (``time.perf_counter``) at which the music of output frame ``frame``
+        played: a sink that shows frames (the page) measures their latency from it."""
+        return self._played_at(frame * self.step_frames * HOP_LENGTH)
+
     # --- run -----------------------------------------------------------------------------
     def run(self, audio, sinks, seconds: float | None = None, stop=lambda: False) -> LiveStats:
         from renderer.app.live_io import Mono

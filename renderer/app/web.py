@@ -25,6 +25,7 @@ import logging
 import os
 import re
 import secrets
+import select
 import shutil
 import socket
 import sys
@@ -183,6 +184,16 @@ class Handler(BaseHTTPRequestHandler):
             self._body(body)
         elif url.path == "/api/options":
             self._json(self.app.options())
+        elif url.path == "/api/demo_song.ogg":   # the page's live mode plays it beside the dancer
+            from renderer.app.pipeline import demo_song
+            with resources.as_file(demo_song()) as song:
+                self._send_file(song, None, "audio/ogg")
+        elif m := re.fullmatch(JOB_URL + r"/live\.mjpeg", url.path):
+            job = self.app.jobs.get(m.group(1))
+            if job is None or job.live is None:
+                self._json({"error": "no such live session"}, HTTPStatus.NOT_FOUND)
+            else:
+                self._live_stream(job)
         elif m := re.fullmatch(JOB_URL, url.path):
             st = self.app.status(m.group(1))
             self._json(st) if st else self._json({"error": "no such job"}, HTTPStatus.NOT_FOUND)
@@ -196,8 +207,51 @@ class Handler(BaseHTTPRequestHandler):
         else:
             self._json({"error": "not found"}, HTTPStatus.NOT_FOUND)
 
-    def _send_file(self, path: Path, download: str | None) -> None:
-        """The mp4, with byte ranges (the browser's player seeks with them)."""
+    def _live_stream(self, job) -> None:
+        """A live job's frames as they are made: ``multipart/x-mixed-replace`` of JPEGs, the
+        latest frame each time (a slow viewer skips frames rather than falling behind). The
+        last viewer going away (a closed tab: a broken pipe, or the socket closed while
+        waiting) stops the session, so the CPU is free."""
+        from renderer.app.live_web import BOUNDARY
+        view = job.live
+        self.close_connection = True
+        self.send_response(HTTPStatus.OK)
+        self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={BOUNDARY}")
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        if self.command == "HEAD":
+            return
+        view.join()
+        last = -1
+        try:
+            while True:
+                try:
+                    got = view.next_frame(last)
+                except StopIteration:
+                    self.wfile.write(f"--{BOUNDARY}--\r\n".encode())
+                    break
+                if got is None:
+                    if self._client_gone():
+                        break
+                    continue
+                last = got[0]
+                self.wfile.write(view.part(*got))
+        except OSError:     # broken pipe, reset, or silent past CLIENT_TIMEOUT: the viewer has gone
+            pass
+        finally:
+            if view.leave() == 0 and not view.ended:
+                self.app.cancel(job.id)
+
+    def _client_gone(self) -> bool:
+        """The client closed its side (readable with nothing to read)."""
+        try:
+            readable, _, _ = select.select([self.connection], [], [], 0)
+            return bool(readable) and self.connection.recv(1, socket.MSG_PEEK) == b""
+        except OSError:
+            return True
+
+    def _send_file(self, path: Path, download: str | None, ctype: str = "video/mp4") -> None:
+        """The mp4 (or the demo song), with byte ranges (the browser's player seeks with them)."""
         size = path.stat().st_size
         start, end = 0, size - 1
         m = re.fullmatch(r"bytes=(\d*)-(\d*)", self.headers.get("Range", ""))
@@ -215,7 +269,7 @@ class Handler(BaseHTTPRequestHandler):
             self.send_header("Content-Range", f"bytes {start}-{end}/{size}")
         else:
             self.send_response(HTTPStatus.OK)
-        self.send_header("Content-Type", "video/mp4")
+        self.send_header("Content-Type", ctype)
         self.send_header("Accept-Ranges", "bytes")
         self.send_header("Content-Length", str(end - start + 1))
         if download:
@@ -267,7 +321,8 @@ class Handler(BaseHTTPRequestHandler):
         if self._refused(changes_state=True, length=length):
             return
         try:
-            if url.path == "/api/jobs" and not self.headers.get("Content-Type", "").lower().startswith("application/json"):
+            if url.path in ("/api/jobs", "/api/live") and \
+                    not self.headers.get("Content-Type", "").lower().startswith("application/json"):
                 raise InputError(None, "job options must be sent as application/json")
             if url.path == "/api/upload":
                 name = parse_qs(url.query).get("name", ["upload"])[0]
@@ -275,7 +330,7 @@ class Handler(BaseHTTPRequestHandler):
                     self._discard(length)
                 uid = self.app.save_upload(name, length, self.rfile)
                 self._json({"upload": uid})
-            elif url.path == "/api/jobs":
+            elif url.path in ("/api/jobs", "/api/live"):    # a video job, or a live session
                 if not 0 < length <= 1 << 16:
                     raise InputError(None, "job options missing or too large")
                 try:
@@ -283,7 +338,8 @@ class Handler(BaseHTTPRequestHandler):
                     assert isinstance(options, dict)
                 except (ValueError, AssertionError):
                     raise InputError(None, "job options are not a JSON object") from None
-                self._json(self.app.status(self.app.submit(options).id))
+                kind = "live" if url.path == "/api/live" else "video"
+                self._json(self.app.status(self.app.submit(options, kind).id))
             elif m := re.fullmatch(JOB_URL + "/cancel", url.path):   # the same as DELETE on the job
                 if length > 0:
                     self._discard(length)

@@ -67,6 +67,8 @@ class Job:
     cancel_asked: threading.Event = field(default_factory=threading.Event)
     started_at: float | None = None     # time.monotonic() when it began running
     stage_at: float | None = None       # ... when its current stage began
+    kind: str = "video"                 # "video", or "live": a live session (renderer/app/live_web.py)
+    live: object = None                 # a live job's LiveView: its latest frame for the page
 
     def enter(self, stage: str) -> None:
         """The job's next stage begins (checked against a cancel first)."""
@@ -212,8 +214,9 @@ class App:
         return entry[0]
 
     # ---- jobs ------------------------------------------------------------------------------
-    def submit(self, options: dict) -> Job:
-        """Check the options (one-line InputError) and queue the job."""
+    def submit(self, options: dict, kind: str = "video") -> Job:
+        """Check the options (one-line InputError) and queue the job (``kind`` "live": a live
+        session, shown as it is made; it waits and counts like any job)."""
         o = dict(options)
         uploads = [str(o[k]) for k in ("music", "reference", "dancer_upload") if o.get(k) not in (None, "", "demo")]
         for k, what in (("music", "song"), ("reference", "reference clip"), ("dancer_upload", "dancer weights")):
@@ -235,8 +238,13 @@ class App:
         if not isinstance(dancer, str) or dancer not in SHIPPED_DANCERS + ("upload",):
             raise InputError(None, f"unknown dancer {str(dancer)[:40]!r}: choose {', '.join(SHIPPED_DANCERS)} "
                                    "or upload a weights file")
-        job = Job(uuid.uuid4().hex[:12], o, uploads)
+        if kind == "live":
+            self._check_live(o)
+        job = Job(uuid.uuid4().hex[:12], o, uploads, kind=kind)
         job.name = "dance2video_" + Path(self._music_name(o)).stem + ".mp4"
+        if kind == "live":
+            from renderer.app.live_web import LiveView
+            job.live = LiveView(job)
         with self.lock:
             waiting = sum(1 for j in self.jobs.values() if j.state in ("queued", "running"))
             if waiting >= MAX_WAITING:
@@ -245,6 +253,20 @@ class App:
             self.order.append(job.id)
         self.queue.put(job.id)
         return job
+
+    def _check_live(self, o: dict) -> None:
+        """A live session's song is opened now, so that a bad one is refused at the start (a
+        4xx with the one-line message), not after the wait in the queue."""
+        from generator.music import open_audio
+        if not 32 <= o["size"] <= 512:
+            raise InputError(None, f"live size must be between 32 and 512 pixels, got {o['size']}")
+        if o["music"] != "demo":
+            song = self._upload(o["music"], "song")
+            try:
+                source = open_audio(song)
+            except InputError as err:
+                raise InputError(None, self._public(str(err))) from None
+            source.close()
 
     def _music_name(self, o: dict) -> str:
         return "demo_song.ogg" if o["music"] == "demo" else self._upload(o["music"], "song").name
@@ -291,6 +313,16 @@ class App:
                 return self._pipelines[key]
         return factory(None, path)
 
+    def live_models(self, dancer: str, upload=None):
+        """The generator and renderer of a live session: the same loaded pipeline a job uses."""
+        if dancer == "upload":
+            if not upload:
+                raise InputError(None, "choose a dancer weights file (.safetensors) to upload")
+            pipe = self._pipeline("upload", str(self._upload(upload, "dancer weights")))
+        else:
+            pipe = self._pipeline(dancer)
+        return pipe.generator, pipe.renderer
+
     def cancel(self, job_id: str) -> dict | None:
         """Stop a job: a queued one is cancelled at once, a running one at its next frame or
         stage (its status says ``cancelling`` until then); an ended one is left as it is.
@@ -327,7 +359,9 @@ class App:
                 "stage_left": None if stage_left is None else round(stage_left, 1),
                 "left": None if left is None else round(left, 1),
                 "skeleton": f"/api/jobs/{job.id}/skeleton.mp4" if job.skeleton else None,
-                "video": f"/api/jobs/{job.id}/video.mp4" if job.video else None}
+                "video": f"/api/jobs/{job.id}/video.mp4" if job.video else None,
+                "kind": job.kind,
+                "live": None if job.live is None else dict(job.live.summary(), stream=f"/api/jobs/{job.id}/live.mjpeg")}
 
     def _work(self) -> None:
         while True:
@@ -340,7 +374,11 @@ class App:
                     continue
                 job.state, job.started_at = "running", time.monotonic()
             try:
-                self._run(job)
+                if job.kind == "live":
+                    from renderer.app.live_web import run_live
+                    run_live(self, job)
+                else:
+                    self._run(job)
                 job.state, job.stage = "done", "done"
             except Cancelled:
                 shutil.rmtree(self.workdir / "jobs" / job.id, ignore_errors=True)   # no partial file stays
