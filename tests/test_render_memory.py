@@ -57,7 +57,23 @@ def test_frames_handed_out_are_not_kept(streams):
         short, long = _most_alive(renderer, 20, streams), _most_alive(renderer, 40, streams)
     finally:
         torch.set_num_threads(before)
-    assert long <= short <= 2, f"{streams} stream(s): {short} of 20 and {long} of 40 frames kept alive"
+    # The same small bound for either length: not growing with the song. (Not long <= short: with
+    # two streams which of the last frames a worker still holds is down to thread timing, so 1 of
+    # 20 then 2 of 40 happens on a loaded machine; a renderer that held frames keeps 20 and 40.)
+    assert max(short, long) <= 2, f"{streams} stream(s): {short} of 20 and {long} of 40 frames kept alive"
+
+
+def _glibc_mallopt():
+    """glibc's mallopt, or None on another C library."""
+    import ctypes
+    try:
+        return ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return None
+
+
+M_MMAP_THRESHOLD = -3                 # glibc's malloc.h
+DEFAULT_MMAP_THRESHOLD = 128 * 1024
 
 
 @pytest.mark.skipif(not os.path.exists(STATM), reason="reads resident memory from Linux's /proc")
@@ -66,10 +82,19 @@ def test_twice_the_song_needs_no_more_memory(streams=1):
     renderer = Renderer.from_pretrained("fast", device="cpu")
     before = torch.get_num_threads()
     torch.set_num_threads(1)
+    # glibc raises its mmap threshold after big blocks are freed, and then keeps freed frames in
+    # the heap, where the resident size says nothing about what is alive (40 frames "rose" 18
+    # to 40 frames above 20 on a loaded machine, a clean renderer). A fixed threshold below a
+    # frame maps each frame on its own and unmaps it when it is freed: resident = alive.
+    mallopt = _glibc_mallopt()
+    if mallopt is not None:
+        mallopt(M_MMAP_THRESHOLD, 64 * 1024)
     try:
         _growth(renderer, 20, streams)             # warm-up: tuning, caches, the allocator's pools
         short, long = _growth(renderer, 20, streams), _growth(renderer, 40, streams)
     finally:
         torch.set_num_threads(before)
+        if mallopt is not None:
+            mallopt(M_MMAP_THRESHOLD, DEFAULT_MMAP_THRESHOLD)
     assert long - short < 8 * FRAME_BYTES, \
         f"{streams} stream(s): 40 frames rose {(long - short) / FRAME_BYTES:.1f} frames' memory above 20 frames"
