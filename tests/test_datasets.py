@@ -13,7 +13,7 @@ import torch
 from generator.contract.constants import BEAT, FPS, SAMPLE_RATE
 from train.mocap import from_ballroom_mocap, mocap_to_joints3d
 from generator.contract.poses import PoseSequence
-from generator.contract.skeleton import DERIVED_CONFIDENCE, J, from_coco17
+from generator.contract.skeleton import DERIVED_CONFIDENCE, J
 from train.datasets import (DanceClip, ballroom_index, load_aist, load_ballroom,
                             load_openpose_folder, safe_unpickle, stratified_split)
 from train.windows import Augment, ClipWindows, make_toy_clips, mirror_normalized, warp_window
@@ -192,8 +192,24 @@ def test_aist_loader(tmp_path):
     (clip,) = load_aist(tmp_path, "train", view=1)
     assert clip.style == "popping" and clip.song == "mPO0"
     assert len(clip) == 60 and clip.features.shape == (60, 36)        # 2 s of poses at 30 fps
-    expected, _ = from_coco17(np.stack([_coco_pose(2 * k) + 1000 for k in range(60)]))
-    np.testing.assert_allclose(clip.poses.keypoints, expected, atol=1e-3)
+    # The expected poses written out by hand, not through from_coco17 (the converter load_aist
+    # runs): _coco_pose's pixels under AIST++'s COCO-17 numbering (0 nose, 3/4 left/right ear,
+    # 5/6 shoulders, 7/8 elbows, 9/10 wrists, 11/12 hips, 13/14 knees, 15/16 ankles, left
+    # first); neck and mid hip the shoulders' and hips' midpoints; a hand a quarter forearm past
+    # its wrist (e.g. l_wrist (420, 420) + 0.25 * ((420, 420) - (430, 340)) = (417.5, 440)).
+    frame0 = {"nose": (500, 200), "l_ear": (480, 195), "r_ear": (520, 195), "neck": (500, 260),
+              "l_shoulder": (450, 260), "r_shoulder": (550, 260), "l_elbow": (430, 340), "r_elbow": (570, 340),
+              "l_wrist": (420, 420), "r_wrist": (580, 420), "l_hand": (417.5, 440), "r_hand": (582.5, 440),
+              "mid_hip": (500, 450), "l_hip": (470, 450), "r_hip": (530, 450), "l_knee": (470, 580),
+              "r_knee": (530, 580), "l_ankle": (470, 700), "r_ankle": (530, 700)}
+    assert set(frame0) | {"l_big_toe", "r_big_toe"} == set(J)
+    # view 1 is view 0 moved 1000 px right and down; the 60 fps clip kept at 30 fps, every
+    # second frame, and _coco_pose(t) moves t px right: frame k is 1000 + 2 k px right
+    expected = np.zeros((60, len(J), 2), np.float32)
+    for name, (x, y) in frame0.items():
+        expected[:, J[name]] = np.stack([x + 1000 + 2 * np.arange(60), np.full(60, y + 1000)], 1)
+    np.testing.assert_allclose(clip.poses.keypoints, expected, atol=1e-3)   # the toes: missing, at 0
+    assert np.all(clip.poses.confidence[:, [J["l_big_toe"], J["r_big_toe"]]] == 0)
     (test,) = load_aist(tmp_path, "test")
     assert test.style == "locking" and test.poses.keypoints[0, J["nose"], 0] == pytest.approx(500)
     assert len(load_aist(tmp_path, None)) == 2

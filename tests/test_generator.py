@@ -158,6 +158,21 @@ def test_generate_one_second_and_every_style_form(generator, tmp_path):
         gen.generate(feats, "anime", init_pose=np.zeros((5, 2)))
 
 
+def _mirrored_by_hand(poses: np.ndarray) -> np.ndarray:
+    """The mirror image of body-centred poses (..., 21, 2), written out here rather than taken
+    from generator.sampling.mirror_normalized (the function an odd seed runs through, so a
+    check built with it passes whatever it does): x -> -x, and each l_ joint trades places
+    with the r_ joint of the same name."""
+    from generator.contract.skeleton import JOINTS
+    out = np.array(poses, np.float32, copy=True)
+    out[..., 0] *= -1
+    for name in JOINTS:
+        if name.startswith("l_"):
+            left, right = J[name], J["r_" + name[2:]]
+            out[..., [left, right], :] = out[..., [right, left], :]
+    return out
+
+
 def test_an_odd_seed_dances_the_mirror_image_from_the_given_pose():
     """Seed parity picks the side that leads: with one initial pose, seeds 0 and 1 both start
     on it, and seed 1 is exactly the mirror image of what the model dances from that pose
@@ -171,11 +186,13 @@ def test_an_odd_seed_dances_the_mirror_image_from_the_given_pose():
     pixels = lambda normed: normed * scale + centre    # noqa: E731
     left, _ = gen.generate_normalized(feats, c_s, seed=0, init_pose=pixels(start))
     right, _ = gen.generate_normalized(feats, c_s, seed=1, init_pose=pixels(start))
-    from_mirror, _ = gen.generate_normalized(feats, c_s, seed=0, init_pose=pixels(mirror_normalized(start)))
+    from_mirror, _ = gen.generate_normalized(feats, c_s, seed=0, init_pose=pixels(_mirrored_by_hand(start)))
     assert np.abs(right[0] - start).mean() < 0.06 and np.abs(left[0] - start).mean() < 0.06
-    np.testing.assert_allclose(right, mirror_normalized(from_mirror), atol=1e-4)
+    np.testing.assert_allclose(right, _mirrored_by_hand(from_mirror), atol=1e-4)
     assert np.abs(right - left).mean() > 0.02                   # body heights: another dance
-    np.testing.assert_allclose(mirror_normalized(mirror_normalized(right)), right)
+    # and the generator's own mirror is that one: the left wrist goes where the right was, x negated
+    np.testing.assert_allclose(mirror_normalized(right), _mirrored_by_hand(right))
+    np.testing.assert_allclose(mirror_normalized(right)[:, J["l_wrist"]], right[:, J["r_wrist"]] * [-1, 1])
 
 
 def test_every_seed_dances_a_body_of_one_height():
