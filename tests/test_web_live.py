@@ -259,12 +259,12 @@ def test_page_live_mode_in_a_real_browser(real, tmp_path):
         driver.find_element(By.ID, "live").click()
         wait.until(lambda d: "sound" in d.find_element(By.ID, "live_info").text or d.find_element(By.ID, "error").text)
         assert driver.find_element(By.ID, "error").text == ""
-        time.sleep(1.5)
+        time.sleep(2.5)     # the page steps the song back in line within a second or so of its start
         info = driver.find_element(By.ID, "live_info").text
         playing = driver.execute_script("const a = document.getElementById('live_audio'); return [a.paused, a.currentTime]")
         assert playing[0] is False and playing[1] > 0.5, playing
         offset_ms = float(info.split("dancer ")[1].split(" ms")[0].replace("\u2212", "-").replace("+", ""))
-        assert abs(offset_ms) < 150, info
+        assert abs(offset_ms) < 60, info
         shot = (tmp_path if not os.environ.get("DANCE2VIDEO_SCREENSHOT") else
                 __import__("pathlib").Path(__file__).resolve().parents[1] / "docs" / "img") / "web_live.png"
         driver.execute_script("window.scrollTo(0, 0)")
