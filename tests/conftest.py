@@ -20,6 +20,30 @@ def write_drum_song(path, seconds: float, sample_rate: int, swell: bool = False)
     return path
 
 
+def crop_by_hand(image: np.ndarray, box, out_size: int) -> np.ndarray:
+    """(out_size, out_size, C) float64: the square ``box`` (x0, y0, x1, y1, continuous pixel
+    coordinates: pixel i covers [i, i + 1)) of ``image`` resampled bilinearly, edges repeated.
+    An independent reference for renderer.detect.backends.crop_square (cv2.warpAffine with a
+    pre-shrink), so checks of code that crops do not get their expected value from it: output
+    pixel j's centre j + 0.5 lies at x0 + (j + 0.5) / scale in the image, i.e. at pixel index
+    x0 + (j + 0.5) / scale - 0.5. Meant for boxes at most ~1.5x the output (no area filter)."""
+    x0, y0, x1, _ = (float(v) for v in box)
+    scale = out_size / (x1 - x0)
+    centres = (np.arange(out_size) + 0.5) / scale - 0.5
+    img = np.asarray(image, np.float64)
+
+    def taps(coords, n):
+        lo = np.floor(coords)
+        w = coords - lo
+        lo = lo.astype(int)
+        return np.clip(lo, 0, n - 1), np.clip(lo + 1, 0, n - 1), w
+
+    ya, yb, wy = taps(y0 + centres, img.shape[0])
+    xa, xb, wx = taps(x0 + centres, img.shape[1])
+    rows = img[ya] * (1 - wy)[:, None, None] + img[yb] * wy[:, None, None]
+    return rows[:, xa] * (1 - wx)[None, :, None] + rows[:, xb] * wx[None, :, None]
+
+
 @pytest.fixture
 def one_thread():
     """Tiny models run fastest on one thread, above all on a shared 2-core machine."""

@@ -132,11 +132,14 @@ def test_crop_frames_and_background(clip, tmp_path):
     # the plate shows the room where the dancer stood, not the dancer's clothes
     plate = cv2.cvtColor(cv2.imread(str(out / "background.png")), cv2.COLOR_BGR2RGB).astype(np.float32)
     room = background(get_appearance("ava"), SIZE)
-    from renderer.detect.backends import crop_square
-    room_crop, _ = crop_square(room, (x0, y0, x1, y1), 96)
+    # the room seen through the crop box, resampled here: not with crop_square, which prepare
+    # crops the frames (and so the plate) with, and which would move with a wrong crop
+    from conftest import crop_by_hand
+    room_crop = crop_by_hand(room, (x0, y0, x1, y1), 96)
     first = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB).astype(np.float32)
     assert np.abs(plate - room_crop).mean() < 0.4 * np.abs(first - room_crop).mean()
-    assert np.abs(plate - room_crop).mean() < 6.0
+    # 2.5 levels on average is the video's own coding noise; a crop 1.5 px off gives 4.6
+    assert np.abs(plate - room_crop).mean() < 3.5
 
 
 def test_one_euro_smooths_still_and_follows_motion():

@@ -123,8 +123,8 @@ def test_a_small_fine_tune_raises_the_held_out_figure_psnr(tmp_path):
 def test_a_moving_crop_trains_against_each_frames_view_of_the_room(tmp_path):
     """DancerFrames of a zooming crop gives every frame the full plate seen through its own
     box, and a composite generator with nothing drawn (alpha 0) returns exactly that view."""
+    from conftest import crop_by_hand
     from renderer.networks import build_net, net_input
-    from renderer.detect.backends import crop_square
     from train.renderer_training.data import DancerFrames
     from train.renderer_training.samples import set_plate
     size, n = 32, 6
@@ -139,8 +139,11 @@ def test_a_moving_crop_trains_against_each_frames_view_of_the_room(tmp_path):
     (folder / "meta.json").write_text(json.dumps(meta))
     data = DancerFrames(folder, size)
     plates = data.plate_batch(np.arange(n))
-    want = np.stack([crop_square(full, np.asarray(b) * 0.5, size)[0] for b in boxes])
-    assert np.abs(((plates.permute(0, 2, 3, 1).numpy() + 1) * 127.5) - want).max() < 1.0
+    # Each frame's view resampled here (not with crop_square, the crop DancerFrames itself runs):
+    # box t at half scale is (5 + 4 t, 2.5) - (35 + 4 t, 32.5), 30 px of the plate to 32.
+    want = np.stack([crop_by_hand(full, np.asarray(b) * 0.5, size) for b in boxes])
+    diff = np.abs(((plates.permute(0, 2, 3, 1).numpy() + 1) * 127.5) - want)
+    assert diff.max() < 2.0 and diff.mean() < 0.5     # uint8 rounding and cv2's 1/32-pixel taps
     assert np.abs(want[0].astype(int) - want[-1]).mean() > 10      # the views differ: one plate would not do
     gen = build_net(RendererNetConfig(ngf=4, n_downsample=1, n_blocks=1, outer_kernel=3, composite=True,
                                           background_size=size))
