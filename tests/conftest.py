@@ -85,3 +85,11 @@ def pytest_pycollect_makemodule(module_path, parent):
     if module_path.name.startswith("test_"):
         return GuardedModule.from_parent(parent, path=module_path)
     return None
+
+
+def interruptible() -> None:
+    """``preexec_fn`` for a child that a test sends Ctrl-C: SIGINT as a terminal delivers it. A
+    test run started in the background (nohup, a CI runner) ignores SIGINT, and a child would
+    inherit that and never see the signal."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -25,6 +25,7 @@ import soundfile as sf
 import hostile_inputs as hostile
 from generator.contract.constants import SAMPLE_RATE
 from generator.contract.files import STALE_SECONDS, TEMP_PREFIX, atomic_path, sweep_stale
+from conftest import interruptible
 
 ROOT = Path(__file__).resolve().parents[1]
 CAP_BYTES = 4 << 30          # address space of the child (torch maps ~1 GB it never touches)
@@ -370,7 +371,8 @@ def test_stop_signal_while_encoding_exits_128_plus_signal_and_leaves_nothing(tmp
     and the command ended with 2, the bad-input status."""
     out = tmp_path / "out.mp4"
     proc = subprocess.Popen([sys.executable, "-c", WRITER, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=ROOT, env=dict(os.environ, OMP_NUM_THREADS="1"))
+                            text=True, cwd=ROOT, env=dict(os.environ, OMP_NUM_THREADS="1"),
+                            preexec_fn=interruptible)
     assert proc.stdout.readline().strip() == "writing"
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=60)

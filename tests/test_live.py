@@ -14,6 +14,7 @@ import pytest
 import soundfile as sf
 
 from generator.contract.constants import FPS, SAMPLE_RATE
+from conftest import interruptible
 
 LIVE = [sys.executable, "-m", "renderer.app.cli", "live"]
 ENV = dict(os.environ, OMP_NUM_THREADS="1")
@@ -91,7 +92,8 @@ def test_ctrl_c_leaves_a_playable_mp4(tmp_path):
     from renderer.video import read_video
     song, out = tmp_path / "clicks.wav", tmp_path / "live.mp4"
     click_song(song, 30.0)
-    p = subprocess.Popen(LIVE + [str(song), "-o", str(out), "-q"], stderr=subprocess.PIPE, env=ENV)
+    p = subprocess.Popen(LIVE + [str(song), "-o", str(out), "-q"], stderr=subprocess.PIPE, env=ENV,
+                         preexec_fn=interruptible)
     time.sleep(9.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=30)
