@@ -150,7 +150,9 @@ def ground_feet(kp: np.ndarray, fps: float, window_s: float = 6.0, max_lift: flo
     lowest = np.max([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], axis=0)   # (T,)
     half = max(1, int(round(window_s * fps / 2)))
     pct = ContactRule.ground_percentile
-    ground = np.array([np.percentile(lowest[max(0, i - half):i + half + 1], pct) for i in range(T)])
+    # one percentile call over every window (the song's ends see their own frames mirrored in)
+    padded = np.pad(lowest, half, mode="reflect") if T > half else np.pad(lowest, half, mode="edge")
+    ground = np.percentile(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), pct, axis=1)
     gap = ground - lowest                       # > 0: the lower foot floats above the floor
     shift = np.where(gap > max_lift, max_lift, gap)
     shift = gaussian_filter1d(shift, smooth_frames, mode="nearest") if T > 1 else shift
