@@ -486,11 +486,13 @@ def test_prepare_stages_print_progress_lines_off_a_terminal(capsys, monkeypatch)
 
 def test_every_pass_of_prepare_reports_progress_off_a_terminal(clip, tmp_path, capsys, monkeypatch):
     """Finding the dancer (the longest pass on a real video), the camera pass and writing
-    frames each print their own progress lines to a log."""
+    frames each print their own progress lines to a log. The README's ``-o dancers/me`` in a
+    fresh checkout: the folders above the dancer folder are made."""
     import renderer.app.progress as progress
     monkeypatch.setattr(progress, "INTERVAL", 0.0)
-    code, err = _run_cli(["prepare", str(clip["video"]), "-o", str(tmp_path / "d"), "--size", "48",
+    code, err = _run_cli(["prepare", str(clip["video"]), "-o", str(tmp_path / "dancers" / "me"), "--size", "48",
                           "--openpose-json", str(clip["gappy"]), "--max-gap", "8"], capsys)
     assert code == 0, err
+    assert (tmp_path / "dancers" / "me" / "meta.json").is_file()
     for stage in ("finding the dancer", "camera motion", "writing frames"):
         assert any(ln.startswith(f"dance2video-train prepare: {stage}") for ln in err.splitlines()), (stage, err)

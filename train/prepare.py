@@ -72,8 +72,14 @@ def check_video(path: Path) -> dict:
 
 
 def _check_output(out_dir: Path) -> None:
+    """Refuse an output that is a file or a foreign folder, before any work; make the folders
+    above it (``-o dancers/me`` in a fresh checkout), as a training run makes its run folder."""
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(out_dir, "exists and is not a folder")
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(out_dir, f"cannot make its folder ({err.strerror})") from None
     if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / "meta.json").is_file():
         raise InputError(out_dir, "exists, is not empty and is not a dancer folder; choose another -o")
 
