@@ -92,7 +92,9 @@ def test_a_flag_given_overrides_the_recipe_and_the_weights_name_the_recipe(dance
     assert extra["training"]["recipe"]["name"] == "mine" and len(extra["training"]["recipe"]["sha256"]) == 64
 
 
-def test_the_dancer_recipes_run_every_stage_at_a_tiny_scale(dancer, tmp_path):
+def test_the_dancer_recipes_run_every_stage_at_a_tiny_scale(dancer, tmp_path, capsys, monkeypatch):
+    import train.loop as loop
+    monkeypatch.setattr(loop, "PROGRESS_INTERVAL", 0.0)   # a line each step instead of every 4 s
     out = tmp_path / "default-dancer"
     n = len(recipes.load("default-dancer", "renderer", settings("renderer")).stages)
     for stage in range(1, n + 1):
@@ -106,6 +108,8 @@ def test_the_dancer_recipes_run_every_stage_at_a_tiny_scale(dancer, tmp_path):
     assert main(["renderer", "--data", str(dancer), "-o", str(quick), "--recipe", "person-quick",
                  "--init", str(out / "default.safetensors"), *TINY_RENDERER]) == 0
     assert json.loads((quick / "config.json").read_text())["train"]["budget_clock"] == "cpu"
+    # `... --recipe person-quick 2> log`: the training says how far it is, off a terminal too
+    assert any(ln.startswith("renderer: step") for ln in capsys.readouterr().err.splitlines())
     quality = tmp_path / "quality"
     assert main(["renderer", "--data", str(dancer), "-o", str(quality), "--recipe", "person-quality",
                  *TINY_RENDERER]) == 0

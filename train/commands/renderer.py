@@ -12,7 +12,6 @@ Recipe:        dance2video-train renderer --data DANCER_DIR -o RUN_DIR --recipe 
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import torch
@@ -196,7 +195,7 @@ def run(args) -> int:
         cfg.net, cfg.changes = preset(args.preset)
         cfg.changes.face_window = args.face_window
     path = train(args.data, args.out, cfg, init=args.init, resume=args.resume, vgg_weights=args.vgg_weights,
-                 progress=os.isatty(2), recipe=recipe.stamp(stage) if recipe else None)
+                 progress=None, recipe=recipe.stamp(stage) if recipe else None)   # None: a bar on a terminal, else lines
     if args.export_fp16:
         from generator.contract.weights import load_weights, save_weights
         from renderer.render import KIND

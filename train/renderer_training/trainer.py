@@ -101,7 +101,7 @@ class FramePair(torch.nn.Module):
 
 
 def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, init: str | Path | None = None,
-          resume: bool = False, vgg_weights: str | Path | None = None, progress: bool = True,
+          resume: bool = False, vgg_weights: str | Path | None = None, progress: bool | None = None,
           recipe: dict | None = None) -> Path:
     """Train on a dancer folder (from ``init`` weights: fine-tune); returns RUN_DIR/renderer.safetensors.
     ``cfg`` is not changed: the network this run trains is saved in RUN_DIR/config.json. ``recipe``:
