@@ -56,22 +56,6 @@ def contact_labels(kp: np.ndarray, fps: float, rule: ContactRule | None = None) 
     return out
 
 
-def planted(kp: np.ndarray, fps: float, rule: ContactRule | None = None, max_slide: float = 0.3) -> np.ndarray:
-    """(T, 2) bool: weight-bearing frames (``contact_labels``) whose foot also moves sideways
-    slower than ``max_slide`` body heights a second: a foot that means to stand. A foot that
-    glides faster (a ballroom slide, a step along the floor) is left to move."""
-    rule = rule or ContactRule()
-    contacts = contact_labels(kp, fps, rule)
-    smooth = gaussian_filter1d(np.asarray(kp, np.float64), rule.smooth_frames, axis=0, mode="nearest")
-    for f, (_, _, a, t) in enumerate(FEET):
-        vx = np.abs(np.gradient((smooth[:, a, 0] + smooth[:, t, 0]) / 2)) * fps
-        contacts[:, f] &= vx < max_slide
-        for lo, hi in _runs(contacts[:, f]):
-            if hi - lo < rule.min_frames:
-                contacts[lo:hi, f] = False
-    return contacts
-
-
 def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.ndarray,
                    bend: np.ndarray) -> np.ndarray:
     """Knee positions (N, 2) with |hip-knee| = l1 and |knee-ankle| = l2 on the ``bend`` side
@@ -161,21 +145,11 @@ def ground_feet(kp: np.ndarray, fps: float, window_s: float = 6.0, max_lift: flo
     return out
 
 
-def contact_slide(kp: np.ndarray, fps: float, rule: ContactRule | None = None) -> float:
-    """Median sideways speed (body heights a second) of weight-bearing feet: how far a real
-    dancer of a style lets a standing foot slide (ballroom glides, a street dancer plants).
-    ``kp`` (T, 21, 2) in body heights; NaN where no foot bears weight."""
-    rule = rule or ContactRule()
-    contacts = contact_labels(kp, fps, rule)
-    smooth = gaussian_filter1d(np.asarray(kp, np.float64), rule.smooth_frames, axis=0, mode="nearest")
-    vx = np.stack([np.abs(np.gradient(smooth[:, a, 0])) * fps for _, _, a, _ in FEET], 1)
-    return float(np.median(vx[contacts])) if contacts.any() else float("nan")
-
-
 def plant_feet(kp: np.ndarray, fps: float, slide: float, rule: ContactRule | None = None) -> np.ndarray:
     """The generator's foot step: rest the body on its lower foot (``ground_feet``), then hold
     every weight-bearing foot from sliding along the floor faster than ``slide`` body heights
-    a second (the style's real dancers' ``contact_slide``), its rise and roll left free."""
+    a second (measured from the style's real dancers by ``train.motion_judge.foot_slide_by_style``),
+    its rise and roll left free."""
     rule = rule or ContactRule()
     out = ground_feet(kp, fps)
     return lock_feet(out, contact_labels(out, fps, rule), axes=(0,), max_speed=slide / fps,

@@ -648,7 +648,8 @@ class DanceModel(nn.Module):
         travel = sum(travel_l1(pred, dance, mask, k) for k in cfg.travel_lags if k < T) / max(1, len(cfg.travel_lags))
         # spectrum eps: half the kinetic term's "stopped" speed, so a still joint's spectrum is not all noise
         return {"kinetic": kinetic_log_l1(speed, true_speed, vel_mask, cfg.kinetic_eps), "travel": travel,
-                "spread": spread_l1(pred, dance, mask), "feet": feet_l1(pred, dance, vel_mask, cfg.fps),
+                "spread": spread_l1(pred, dance, mask),
+                "feet": feet_l1(pred, dance, vel_mask, cfg.fps) if cfg.lambda_feet > 0 else pred.new_zeros(()),
                 "spectrum": spectrum_log_l1(pred, dance, mask, cfg.kinetic_eps / 2)}
 
     def _weighted(self, terms: dict) -> torch.Tensor:

@@ -7,10 +7,16 @@ import numpy as np
 import torch
 
 from generator.contract.skeleton import J
-from generator.feet import FEET, contact_labels, contact_slide, ground_feet, lock_feet, plant_feet
+from generator.feet import FEET, contact_labels, ground_feet, lock_feet, plant_feet
 from generator.model import feet_l1
 
 FPS = 30.0
+
+
+def contact_slide(kp: np.ndarray, fps: float) -> float:
+    """Median sideways speed of weight-bearing feet, as the real-motion judge measures it."""
+    from train.metrics import contact_sideways_speeds
+    return float(np.median(contact_sideways_speeds(kp, None, fps)))
 
 
 def stander(T: int = 240) -> np.ndarray:
