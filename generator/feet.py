@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from generator.contract import config_check
+from generator.contract.config_check import Float, List
 from generator.contract.skeleton import J
 
 # (hip, knee, ankle, toe) of each foot, right first as in the contract's order
@@ -28,10 +30,13 @@ class ContactRule:
     ground_percentile: float = 95.0   # the ground line: this percentile of the lowest foot point (y down)
     smooth_frames: float = 2.0
     min_frames: int = 3            # shorter contacts are noise, not a step
+    ground_window_s: float | None = None   # the ground line over a centred window (None: the whole dance)
 
 
 DEFAULT_FOOT_SLIDE = 0.05   # body heights/s, for a generator file that names no per-style slide
 RELEASE_S = 0.3   # a held foot is back on its own path within a step's time
+LIFT_FIRST = 0.2  # share of a step's time at each end spent rising or landing, not travelling
+STEP_CONTACT = ContactRule(ground_window_s=2.0)   # the foot step finds the floor as the judge does
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -40,15 +45,31 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)))
 
 
+def foot_heights(kp: np.ndarray, fps: float, rule: ContactRule | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 2) height of each foot's lowest point above the ground line (body heights; the
+    ground as ``rule`` finds it) and (T, 2) its vertical speed (body heights/s), on the
+    poses smoothed by ``rule.smooth_frames``. ``kp`` (T, 21, 2) in body heights, y down."""
+    rule = rule or ContactRule()
+    kp = gaussian_filter1d(np.asarray(kp, np.float64), rule.smooth_frames, axis=0, mode="nearest")
+    lowest = np.stack([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], 1)   # (T, 2)
+    low = lowest.max(1)
+    if rule.ground_window_s is None or len(low) < 3:
+        ground = np.percentile(low, rule.ground_percentile)
+    else:   # as the judge finds it (train.motion_judge.GROUND_WINDOW_S): a floor that drifts with the camera
+        half = max(1, int(round(rule.ground_window_s * fps / 2)))
+        padded = np.pad(low, half, mode="reflect") if len(low) > half else np.pad(low, half, mode="edge")
+        ground = np.percentile(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1),
+                               rule.ground_percentile, axis=1)[:, None]
+    vy = np.abs(np.gradient(lowest, axis=0)) * fps if len(lowest) > 1 else np.zeros_like(lowest)
+    return ground - lowest, vy
+
+
 def contact_labels(kp: np.ndarray, fps: float, rule: ContactRule | None = None) -> np.ndarray:
     """(T, 2) bool: the right and left foot bear weight. ``kp`` (T, 21, 2) in body heights
     (``skeleton.normalize``'s units, y down)."""
     rule = rule or ContactRule()
-    kp = gaussian_filter1d(np.asarray(kp, np.float64), rule.smooth_frames, axis=0, mode="nearest")
-    lowest = np.stack([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], 1)   # (T, 2)
-    ground = np.percentile(lowest.max(1), rule.ground_percentile)
-    vy = np.abs(np.gradient(lowest, axis=0)) * fps
-    out = (lowest > ground - rule.ground_band) & (vy < rule.vertical_speed)
+    height, vy = foot_heights(kp, fps, rule)
+    out = (height < rule.ground_band) & (vy < rule.vertical_speed)
     for f in range(2):
         for a, b in _runs(out[:, f]):
             if b - a < rule.min_frames:
@@ -69,6 +90,26 @@ def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.nd
     u = d / dist[:, None]
     n = np.stack([-u[:, 1], u[:, 0]], -1)
     return hip + u * along[:, None] + n * (across * bend)[:, None]
+
+
+def _move_ankle(out: np.ndarray, f: int, frames: np.ndarray, new_ankle: np.ndarray) -> None:
+    """Put foot ``f``'s ankle at ``new_ankle`` (N, 2) in ``frames`` (in place): the toe moves
+    with it, the knee is re-solved so that thigh and shin keep their lengths, and a point the
+    leg cannot reach is drawn in along the leg to the farthest point it reaches."""
+    hip, knee, ankle, toe = FEET[f]
+    h, k, an = out[frames, hip], out[frames, knee], out[frames, ankle]
+    l1, l2 = np.linalg.norm(k - h, axis=-1), np.linalg.norm(an - k, axis=-1)
+    cross = (k - h)[:, 0] * (an - h)[:, 1] - (k - h)[:, 1] * (an - h)[:, 0]
+    bend = np.where(cross >= 0, -1.0, 1.0)
+    new_ankle = np.array(new_ankle, np.float64)
+    reach = new_ankle - h
+    dist = np.linalg.norm(reach, axis=-1)
+    limit = (l1 + l2) * 0.999
+    far = dist > limit
+    new_ankle[far] = h[far] + reach[far] * (limit[far] / dist[far])[:, None]
+    out[frames, knee] = _two_bone_knee(h, new_ankle, l1, l2, bend)
+    out[frames, toe] += new_ankle - an
+    out[frames, ankle] = new_ankle
 
 
 def lock_feet(kp: np.ndarray, contacts: np.ndarray, ease_frames: int = 3, axes: tuple[int, ...] = (0, 1),
@@ -103,22 +144,107 @@ def lock_feet(kp: np.ndarray, contacts: np.ndarray, ease_frames: int = 3, axes: 
                 fade = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, n + 1) / (n + 1))
                 shift[b:b + n] = shift[b - 1] * fade[:, None]
         moved = np.flatnonzero(np.abs(shift).sum(1) > 0)
-        if len(moved) == 0:
-            continue
-        h, k, an = out[moved, hip], out[moved, knee], out[moved, ankle]
-        l1, l2 = np.linalg.norm(k - h, axis=-1), np.linalg.norm(an - k, axis=-1)
-        cross = (k - h)[:, 0] * (an - h)[:, 1] - (k - h)[:, 1] * (an - h)[:, 0]
-        bend = np.where(cross >= 0, -1.0, 1.0)
-        new_ankle = an + shift[moved]
-        reach = new_ankle - h
-        dist = np.linalg.norm(reach, axis=-1)
-        limit = (l1 + l2) * 0.999
-        far = dist > limit
-        new_ankle[far] = h[far] + reach[far] * (limit[far] / dist[far])[:, None]
-        out[moved, knee] = _two_bone_knee(h, new_ankle, l1, l2, bend)
-        out[moved, toe] += new_ankle - an
-        out[moved, ankle] = new_ankle
+        if len(moved):
+            _move_ankle(out, f, moved, out[moved, ankle] + shift[moved])
     return out.astype(np.asarray(kp).dtype)
+
+
+@dataclass
+class FootStep:
+    """How a dancer's feet move between holds (``step_feet``), per style in a generator file.
+
+    ``stance_slide``: body heights a second a weight-bearing foot may still slide (its real
+    dancers' slow standing feet, ``train.foot_fit``); ``lag``: body heights a held foot may
+    trail its own path before it steps (fit so that the feet move as fast as the style's
+    real dancers' do)."""
+    stance_slide: float = 0.01
+    lag: float = 0.05
+    step_s: float = 0.2            # one step's time in the air
+    lift: float = 0.07             # body heights at a step's top, plus lift_per_length x its length
+    lift_per_length: float = 0.5
+    max_lift: float = 0.12
+
+
+# a generator file's "foot_step": one value a style for each field
+config_check.register_table("foot_step", FootStep, List(Float(0.0, 10.0), 1, 1024))
+
+
+def _step_paths(x: np.ndarray, contacts: np.ndarray, airborne: np.ndarray, fps: float,
+                step: FootStep) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T, 2) new sideways ankle positions, (T, 2) lifts (up = negative y) and (T, 2) bool
+    "standing" of both feet.
+
+    Each foot is a small machine over the frames: standing, it slides toward its own path by
+    at most ``stance_slide``; once it trails by more than ``lag`` it steps: it rises on an arc
+    and lands, ``step_s`` later, where its path is then. A foot the model lifts itself
+    (``airborne``) closes the gap while it is up; near the floor it stays where it is. One foot
+    steps at a time unless the other trails twice as far."""
+    T = len(x)
+    k_step = max(2, int(round(step.step_s * fps)))
+    slide = step.stance_slide / fps
+    catch_up = 3.0 * step.lag / k_step
+    xs = x.tolist()
+    cont = contacts.tolist()
+    up = airborne.tolist()
+    new_x = [[0.0, 0.0] for _ in range(T)]
+    lift = np.zeros((T, 2))
+    standing = np.zeros((T, 2), bool)
+    pos = [xs[0][0], xs[0][1]] if T else [0.0, 0.0]
+    busy = [0, 0]                       # frames left of a step under way
+    for t in range(T):
+        for f in (0, 1):
+            if busy[f]:
+                busy[f] -= 1
+                continue
+            lag = xs[t][f] - pos[f]
+            if not up[t][f]:
+                other_up = busy[1 - f] > 0
+                if abs(lag) > step.lag and t + 1 < T and (not other_up or abs(lag) > 2 * step.lag):
+                    k = min(k_step, T - t)
+                    target = xs[t + k - 1][f]
+                    u = np.arange(1, k + 1) / k
+                    # the foot leaves the floor before it travels and lands before it stops
+                    ease = 0.5 - 0.5 * np.cos(np.pi * np.clip((u - LIFT_FIRST) / (1 - 2 * LIFT_FIRST), 0, 1))
+                    for i in range(k):
+                        new_x[t + i][f] = pos[f] + (target - pos[f]) * ease[i]
+                    height = min(step.lift + step.lift_per_length * abs(target - pos[f]), step.max_lift)
+                    lift[t:t + k, f] = -height * np.sin(np.pi * u)
+                    pos[f] = target
+                    busy[f] = k - 1
+                    continue
+                if cont[t][f]:
+                    pos[f] += max(-slide, min(slide, lag))
+                    standing[t, f] = True
+            else:
+                pos[f] += max(-catch_up, min(catch_up, lag))
+            new_x[t][f] = pos[f]
+    return np.asarray(new_x, np.float64).reshape(T, 2), lift, standing
+
+
+def step_feet(kp: np.ndarray, fps: float, step: FootStep, rule: ContactRule | None = None) -> np.ndarray:
+    """The generator's foot step: rest the body on its lower foot (``ground_feet``), then make
+    the feet stand and step as people's do. A regressed foot drifts along the floor all the
+    time (a viewer sees it skate, and no step); here a weight-bearing foot holds (sliding no
+    faster than ``step.stance_slide``) and, when the body has left it ``step.lag`` behind,
+    lifts and steps to where the model's foot is (``_step_paths``). Rise and roll stay the
+    model's; knees are re-solved, bones keep their lengths. ``kp`` (T, 21, 2) in body
+    heights, y down; returns a new array."""
+    out = ground_feet(kp, fps)
+    if len(out) < 2:
+        return out
+    rule = rule or STEP_CONTACT
+    contacts = contact_labels(out, fps, rule)
+    airborne = foot_heights(out, fps, rule)[0] > rule.ground_band
+    ankles = [a for _, _, a, _ in FEET]
+    new_x, lift, standing = _step_paths(out[:, ankles, 0], contacts, airborne, fps, step)
+    for f, (_, _, a, toe) in enumerate(FEET):
+        new = np.stack([new_x[:, f], out[:, a, 1] + lift[:, f]], 1)
+        moved = np.flatnonzero(np.abs(new - out[:, a]).sum(1) > 1e-9)
+        if len(moved):
+            _move_ankle(out, f, moved, new[moved])
+        for r0, r1 in _runs(standing[:, f]):   # a standing foot does not turn on the floor: the toe stays put too
+            out[r0:r1, toe] = out[r0:r1, a] + (out[r0, toe] - out[r0, a])
+    return out
 
 
 def ground_feet(kp: np.ndarray, fps: float, window_s: float = 6.0, max_lift: float = 0.12,

@@ -13,8 +13,11 @@ frames of an offline song see.
 - Hand-over: a clip stops growing at the model's window; the next starts at the stillest
   shown frame of the last ``2 * overlap`` (the offline seam rule), from that pose through the
   initial-pose VAE encoder, with a new noise draw: the offline long-term generation, in time.
-- Feet: the offline foot step (``generator.feet.plant_feet``) runs over the recent frames and
-  the look-ahead; bones are put back to the first clip's lengths after the fades.
+- Feet: the foot lock (``generator.feet.plant_feet``: the body rests on its lower foot, a
+  standing foot slides no faster than the style's real dancers' do) runs over the recent
+  frames and the look-ahead; bones are put back to the first clip's lengths after the fades.
+  The offline stepping machine (``step_feet``) decides each step from the whole dance before
+  it, so a window re-run every tick would step differently each time: live keeps the lock.
 - Travel: each step pulls the hips a little toward where the dance began, only while they move
   (``home_pull`` of the model, spread over a window), so the dancer does not wander off.
 

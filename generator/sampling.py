@@ -11,6 +11,8 @@ back home, moved in step with the clip's own hip motion, mostly its steps toward
 while the hips are still, so planted feet do not slide). Memory stays flat in the song's length (one clip at a time)."""
 from __future__ import annotations
 
+import dataclasses
+
 import os
 from pathlib import Path
 
@@ -23,7 +25,7 @@ from generator.model import KINEMATIC_TREE, DanceModel, GeneratorConfig, bone_di
 from generator.music import FeatureStats, Music, music_features
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, MIRROR, N_JOINTS, TORSO_TO_HEIGHT
-from generator.feet import DEFAULT_FOOT_SLIDE, plant_feet
+from generator.feet import DEFAULT_FOOT_SLIDE, FootStep, plant_feet, step_feet
 from generator.style import style_embedding
 from generator.contract.config_check import build_checked
 from generator.contract.weights import load_into, load_weights, save_weights
@@ -75,7 +77,7 @@ def save_generator(path, model: DanceModel, stats: FeatureStats, style_names: li
 class DanceGenerator:
     def __init__(self, model: DanceModel, stats: FeatureStats, style_names: list[str], style_means: np.ndarray,
                  layout: dict | None = None, source: str = "<memory>", overlap: int = SEAM_OVERLAP,
-                 foot_slide: list[float] | None = None):
+                 foot_slide: list[float] | None = None, foot_step: dict | None = None):
         self.model = model.eval()
         self.cfg: GeneratorConfig = model.cfg
         self.stats = stats
@@ -85,6 +87,8 @@ class DanceGenerator:
         self.pin_feet = True
         # per style: how fast (body heights/s) its real dancers' weight-bearing feet slide
         self.foot_slide = None if foot_slide is None else np.asarray(foot_slide, np.float64)
+        # per style: how its feet stand and step (FootStep fields -> one value a style), fit to its real dancers
+        self.foot_step = None if foot_step is None else {k: np.asarray(v, np.float64) for k, v in foot_step.items()}
         self.source = source
         self.overlap = int(overlap)
         self.home_pull = float(model.cfg.home_pull)
@@ -110,7 +114,16 @@ class DanceGenerator:
         slide = extra.get("foot_slide")
         if slide is not None and len(slide) != len(names):
             raise InputError(path, f"foot_slide has {len(slide)} entries for {len(names)} styles")
-        return cls(model, stats, names, means, extra.get("layout"), str(path), foot_slide=slide)
+        step = extra.get("foot_step")
+        if step is not None:
+            fields = {f.name for f in dataclasses.fields(FootStep)}
+            if not isinstance(step, dict) or not set(step) <= fields:
+                raise InputError(path, f"foot_step must map FootStep fields ({', '.join(sorted(fields))}) to per-style values")
+            for k, v in step.items():
+                if not isinstance(v, list) or len(v) != len(names) or not all(
+                        isinstance(x, (int, float)) and 0 <= x <= 10 for x in v):
+                    raise InputError(path, f"foot_step {k} must list {len(names)} numbers 0..10, one a style")
+        return cls(model, stats, names, means, extra.get("layout"), str(path), foot_slide=slide, foot_step=step)
 
     @property
     def styles(self) -> list[str]:
@@ -185,16 +198,29 @@ class DanceGenerator:
         share = np.concatenate([[0.0], np.cumsum(carry) / carry.sum()])   # 0 -> 1 over the clip
         clip[:, 0::2] -= (self.home_pull * offset * share)[:, None].astype(np.float32)
 
-    def foot_slide_for(self, c_s: np.ndarray) -> float:
-        """The foot-slide speed for a style embedding: the styles' own, weighted by the convex
-        mix of style means nearest to ``c_s`` (non-negative least squares with the weights
-        summing to one): a named style gets its own, a mix its mix, a reference its neighbours'."""
-        if self.foot_slide is None:
-            return DEFAULT_FOOT_SLIDE
+    def _style_weights(self, c_s: np.ndarray) -> np.ndarray:
+        """The convex mix of style means nearest to ``c_s`` (non-negative least squares with
+        the weights summing to one): a named style is itself, a mix its mix, a reference its
+        neighbours."""
         from scipy.optimize import nnls
         A = np.vstack([self.style_means.T.astype(np.float64), 10.0 * np.ones(len(self.style_means))])
         w, _ = nnls(A, np.concatenate([np.asarray(c_s, np.float64), [10.0]]))
-        return float((w * self.foot_slide).sum() / max(w.sum(), 1e-9))
+        return w / max(w.sum(), 1e-9)
+
+    def foot_slide_for(self, c_s: np.ndarray) -> float:
+        """The foot-slide speed for a style embedding (files without a foot step): the styles'
+        own, weighted by ``_style_weights``."""
+        if self.foot_slide is None:
+            return DEFAULT_FOOT_SLIDE
+        return float((self._style_weights(c_s) * self.foot_slide).sum())
+
+    def foot_step_for(self, c_s: np.ndarray) -> FootStep | None:
+        """The foot step for a style embedding: each field the styles' values weighted by
+        ``_style_weights``; None for a file that has none (it gets the older foot lock)."""
+        if self.foot_step is None:
+            return None
+        w = self._style_weights(c_s)
+        return FootStep(**{k: float((w * v).sum()) for k, v in self.foot_step.items()})
 
     @torch.inference_mode()
     def generate_normalized(self, features: np.ndarray, c_s: np.ndarray, seed: int = 0, init_pose=None,
@@ -215,8 +241,10 @@ class DanceGenerator:
         try:
             mirror = int(seed) % 2 == 1
             out, seams = self._generate_clips(features, c_s, seed, init_pose, size, mirror)
-            if self.pin_feet:   # the body rests on a foot, and a standing foot slides no more than the style's dancers'
-                out = plant_feet(out, self.cfg.fps, self.foot_slide_for(c_s)).astype(np.float32)
+            if self.pin_feet:   # the body rests on a foot; feet stand and step as the style's dancers' do
+                step = self.foot_step_for(c_s)
+                out = (step_feet(out, self.cfg.fps, step) if step is not None
+                       else plant_feet(out, self.cfg.fps, self.foot_slide_for(c_s))).astype(np.float32)
             return (mirror_normalized(out) if mirror else out), seams
         finally:
             torch.set_num_threads(threads)

@@ -119,6 +119,16 @@ def check_ballroom_named(judge, dances: dict[str, np.ndarray]) -> None:
     assert not wrong, f"ballroom style not recognised: the judge named {wrong}"
 
 
+def check_feet_planted(kp: np.ndarray, real_clips: list, style: str) -> None:
+    """A weight-bearing foot slides (over the ankles' speed: the skating figure) no more than
+    the style's real dancers' do (the median over its real clips, measured alike)."""
+    from train.motion_judge import GROUND_WINDOW_S
+    g = real_motion_stats(kp, ground_window_s=GROUND_WINDOW_S)["skating"]
+    r = float(np.nanmedian([real_motion_stats(p.keypoints, p.confidence, ground_window_s=GROUND_WINDOW_S)["skating"]
+                            for p in real_clips]))
+    assert g <= r, f"{style}'s standing feet skate: skating {g:.2f} vs its real dancers' {r:.2f}"
+
+
 def check_music_matters(a: np.ndarray, b: np.ndarray) -> None:
     """Same style and seed, another song: another dance (speed curves differ)."""
     from train.metrics import motion_speed
@@ -155,6 +165,7 @@ def test_every_style_moves_like_its_real_dancers_rigidly_on_the_beat(gen, songs,
         check_moves_like_real(kp, real[style], style)
         check_rigid(kp)
         check_on_beat(songs[0], kp)
+        check_feet_planted(kp, real[style], style)
         check_music_matters(kp, dances[style, 1])
 
 
@@ -193,6 +204,14 @@ def test_stretching_limbs_off_beat_and_ignored_music_are_caught(songs, dances):
         check_on_beat(songs[0], half_beat_shift(songs[0], kp))
     with pytest.raises(AssertionError, match="music ignored"):
         check_music_matters(kp, kp)
+
+
+def test_skating_feet_are_caught(gen, songs, real, monkeypatch):
+    """The shipped dance without its foot step (the network's own feet glide with the body)."""
+    monkeypatch.setattr(gen, "pin_feet", False)
+    for style in ("cha-cha", "hiphop"):
+        with pytest.raises(AssertionError, match="skate"):
+            check_feet_planted(gen.generate(songs[0], style=style, seed=0).keypoints, real[style], style)
 
 
 def test_a_style_blind_generator_is_caught(gen, songs, judge, monkeypatch):

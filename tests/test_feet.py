@@ -175,3 +175,122 @@ def test_the_slide_table_travels_from_the_data_set_to_the_weights_file(tmp_path)
     save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra={"foot_slide": [0.14]})
     with pytest.raises(InputError, match="foot_slide"):
         DanceGenerator.from_pretrained(path)
+
+
+# --- the foot step: stand, then step -----------------------------------------------------
+
+def _travelling_skater(speed: float = 0.25, T: int = 300) -> np.ndarray:
+    """The regressed dance's fault: the whole body travels sideways at ``speed`` body heights/s
+    and both feet glide along with it, never leaving the floor."""
+    kp = stander(T)
+    kp[..., 0] += (speed * np.arange(T) / FPS)[:, None]
+    return kp
+
+
+def _lifted(kp: np.ndarray, f: int) -> np.ndarray:
+    """Frames where foot ``f`` is clearly off the floor (its ankle 0.03 body heights up)."""
+    _, _, a, _ = FEET[f]
+    return kp[:, a, 1] < np.median(kp[:, a, 1]) - 0.03
+
+
+def test_a_gliding_foot_stands_then_steps_and_keeps_up_with_the_body():
+    from generator.feet import FootStep, step_feet
+    kp = _travelling_skater()
+    step = FootStep(stance_slide=0.005, lag=0.05)
+    out = step_feet(kp, FPS, step)
+    before, after = contact_slide(kp, FPS), contact_slide(out, FPS)
+    assert before > 0.2 and after < 0.3 * before                     # standing feet no longer glide
+    for f, (_, _, a, _) in enumerate(FEET):
+        lifted = _lifted(out, f)
+        starts = np.flatnonzero(np.diff(lifted.astype(int)) == 1)
+        assert len(starts) >= 6                                       # it steps, ~10 s of travel
+        trail = np.abs(out[:, a, 0] - kp[:, a, 0])
+        assert trail.max() < step.lag + 0.25 * step.step_s + 0.02     # never left behind
+    # one foot in the air at a time: a walk, not a hop
+    assert not (_lifted(out, 0) & _lifted(out, 1)).any()
+    np.testing.assert_allclose(_leg_lengths(out), _leg_lengths(kp), rtol=1e-6)
+
+
+def test_a_shorter_lag_steps_more_often_and_moves_the_ankles_faster():
+    from generator.feet import FootStep, step_feet
+    from train.metrics import real_motion_stats
+    kp = _travelling_skater()
+    short, long_ = (step_feet(kp, FPS, FootStep(stance_slide=0.005, lag=lag)) for lag in (0.03, 0.09))
+    steps = lambda out: sum(int((np.diff(_lifted(out, f).astype(int)) == 1).sum()) for f in range(2))  # noqa: E731
+    assert steps(short) > 1.2 * steps(long_)
+    assert real_motion_stats(short)["ankles"] > real_motion_stats(long_)["ankles"]
+
+
+def test_the_lag_is_fit_to_the_ankle_speed_asked_for():
+    from generator.feet import FootStep, step_feet
+    from train.calibrate import CalibrationConfig, fit_lag, median_stat
+    dances = [_travelling_skater(0.25), _travelling_skater(0.3)]
+    cfg = CalibrationConfig(iterations=10)
+    lo = median_stat([step_feet(d, FPS, FootStep(0.005, 0.2)) for d in dances], "ankles")
+    hi = median_stat([step_feet(d, FPS, FootStep(0.005, 0.02)) for d in dances], "ankles")
+    target = 0.5 * (lo + hi)
+    lag, got = fit_lag(dances, 0.005, target, cfg)
+    assert abs(got - target) < 0.15 * target
+    assert 0.02 < lag < 0.2
+    faster, _ = fit_lag(dances, 0.005, 0.9 * hi, cfg)
+    assert faster < lag                                               # faster feet: shorter lag
+
+
+def test_a_file_with_a_foot_step_table_steps_and_a_bad_table_is_refused(tmp_path):
+    import pytest
+    from generator.contract.errors import InputError
+    from generator.model import DanceModel, GeneratorConfig
+    from generator.music import FeatureStats
+    from generator.sampling import DanceGenerator, save_generator
+    cfg = GeneratorConfig(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),
+                          d_w=8, style_heads=2, lstm_hidden=32, lstm_layers=1, window=40, dropout=0.0)
+    stats = FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32))
+    means = np.random.default_rng(0).normal(size=(2, 32)).astype(np.float32)
+    path = tmp_path / "g.safetensors"
+    table = {"stance_slide": [0.01, 0.001], "lag": [0.04, 0.03]}
+    save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra={"foot_step": table})
+    gen = DanceGenerator.from_pretrained(path)
+    assert gen.foot_step_for(means[0]).lag == pytest.approx(0.04, abs=1e-3)
+    assert gen.foot_step_for(means[1]).stance_slide == pytest.approx(0.001, abs=1e-4)
+    for bad in ({"lag": [0.04]}, {"stride": [1, 2]}, {"lag": ["far", 0.03]}):
+        save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra={"foot_step": bad})
+        with pytest.raises(InputError, match="foot_step"):
+            DanceGenerator.from_pretrained(path)
+
+
+def test_calibrate_writes_a_file_whose_feet_step(tmp_path, capsys):
+    """`dance2video-train calibrate` on the shipped generator, one training song: the file it
+    writes carries a foot step for every style, and bad input exits 2 with one line."""
+    import json
+    import os
+    from pathlib import Path
+
+    import pytest
+
+    from generator.music import load_music, music_features
+    from generator.sampling import DanceGenerator
+    from train.cli import main
+    shared = Path(os.environ.get("DANCE2VIDEO_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+    if not (shared / "real_motion").is_dir() or not (shared / "music").is_dir():
+        if os.environ.get("CI"):
+            pytest.fail(f"shared data not found under {shared}")
+        pytest.skip(f"shared data not found under {shared}")
+    root = tmp_path / "set"
+    (root / "features").mkdir(parents=True)
+    features = music_features(load_music(shared / "music" / "supertux_chipdisko.ogg"))[:300]
+    np.savez_compressed(root / "features" / "song.npz", features=features)
+    item = {"song": "song", "style": "hiphop", "split": "train", "features": "features/song.npz", "dance": "dances/x.npz"}
+    (root / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30, "items": [item]}))
+    out = tmp_path / "calibrated.safetensors"
+    assert main(["calibrate", "--weights", "default", "--data", str(root), "--motion-root", str(shared),
+                 "-o", str(out), "--songs", "1"]) == 0
+    gen = DanceGenerator.from_pretrained(out)
+    assert gen.foot_step is not None and all(len(v) == len(gen.styles) for v in gen.foot_step.values())
+    assert 0.015 <= gen.foot_step_for(gen.style_embedding("hiphop")).lag <= 0.25
+    capsys.readouterr()
+    (root / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30,
+                                                 "items": [{**item, "split": "val"}]}))
+    assert main(["calibrate", "--weights", "default", "--data", str(root), "--motion-root", str(shared),
+                 "-o", str(tmp_path / "never.safetensors")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no training song" in err[0] and not (tmp_path / "never.safetensors").exists()

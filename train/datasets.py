@@ -96,9 +96,8 @@ def _segment_features(music, start_s: float, n_frames: int) -> np.ndarray:
 
 # --- the synthetic set ----------------------------------------------------------------
 
-def load_synthetic(root: str | os.PathLike, split: str | None = "train") -> list[DanceClip]:
-    """Clips of a ``dance2video-train synth`` folder; ``split`` "train", "val" or None (all)."""
-    _check_split(split, ("train", "val", None))
+def read_synthetic_index(root: str | os.PathLike) -> tuple[Path, dict]:
+    """(root, the checked ``index.json``) of a ``dance2video-train synth`` / ``corpus`` set."""
     root = Path(root)
     index_path = root / "index.json"
     try:
@@ -112,6 +111,14 @@ def load_synthetic(root: str | os.PathLike, split: str | None = "train") -> list
         raise InputError(index_path, f"index items must be a list of objects with string {', '.join(required)}")
     if index.get("kind") != "dance2video-synth":
         raise InputError(index_path, f"index kind is {index.get('kind')!r}, expected 'dance2video-synth'")
+    return root, index
+
+
+def load_synthetic(root: str | os.PathLike, split: str | None = "train") -> list[DanceClip]:
+    """Clips of a ``dance2video-train synth`` folder; ``split`` "train", "val" or None (all)."""
+    _check_split(split, ("train", "val", None))
+    root, index = read_synthetic_index(root)
+    items = index["items"]
     clips = []
     for item in items:
         if split is not None and item.get("split") != split:

@@ -117,7 +117,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                    "near_height": Float(0.0, 1e5), "centre_x": Float(-1e5, 1e5),
                    "size": List(Int(1, 1 << 14), 2, 2)},
     "extra.generator": {"styles": List(Str(), 1, 1024), "layout": Maybe(Nested("layout")),
-                        "foot_slide": Maybe(List(Float(0.0, 10.0), 1, 1024))},
+                        "foot_slide": Maybe(List(Float(0.0, 10.0), 1, 1024)),
+                        "foot_step": Maybe(Nested("foot_step"))},
     "layout": {"centre": List(Float(-10.0, 10.0), 2, 2), "height": Float(1e-3, 10.0)},
 }
 OLD_NAMES = {"renderer": ("generator",)}   # entries files written before a rename still hold
@@ -159,6 +160,13 @@ def register(name: str, cls, nested: dict[str, str] | None = None) -> None:
     UNBOUNDED[name] = [k for k, f in fields.items()
                        if k not in limits and k not in nested and isinstance(_spec_of(str(f.type)), (Int, Float))]
     DEFAULTS[name] = {k: f.default for k, f in fields.items() if f.default is not dataclasses.MISSING}
+
+
+def register_table(name: str, cls, spec) -> None:
+    """Schema ``name`` of a table keyed by the fields of the dataclass ``cls``, each holding
+    ``spec`` (e.g. a list of one value a style)."""
+    import dataclasses
+    SCHEMAS[name] = {f.name: spec for f in dataclasses.fields(cls)}
 
 
 def _default(name: str, key: str, fallback):
