@@ -89,35 +89,21 @@ class GeneratorConfig:
                                   # speed term it is sign-free, so stepping left or right both pay, but jitter
                                   # on the spot does not: it makes the hips travel and the feet step
     travel_lags: tuple = (10, 30)
-    z_noise: int = 0              # per-clip noise fed to the decoder (our addition); with best_of > 1 the
-    best_of: int = 1              # training loss takes the best of that many noise draws per window
-                                  # (best-of-many sample objective), so different draws learn different
-                                  # dances (which way to step, which arm leads) instead of their mean
-    noise_posterior: bool = False  # a conditional VAE over the window (our addition): in training the noise is
-                                   # drawn from an encoder of the target dance, so each draw stands for a dance
-                                   # of this music, and a KL term keeps the encoder near N(0, I), which
-                                   # generation samples from
-    lambda_kl_noise: float = 1e-3  # weight of that KL (a sum over the noise, like lambda_kl_init's)
+    z_noise: int = 0              # width of the decoder's move guide (our addition; 0 with no move vocabulary)
     lambda_prior: float = 0.0     # weight of the terms any dance of the music must meet (whole-body log speed,
-                                  # travel, spread, spectrum) on the dance of a prior draw: only the
-                                  # posterior's dance is compared with the target, so without it a prior
-                                  # draw may dance less
-    noise_spans: int = 1          # the noise is drawn afresh for each of this many spans of a clip and
-                                  # eased from one to the next (1: one draw a clip), so it can say which
-                                  # move comes when, not only an offset that holds for the whole clip
+                                  # travel, spread, spectrum) on the dance of moves drawn from the prior: only
+                                  # the target's own moves' dance is compared with the target, so without it a
+                                  # prior draw may dance less
+    noise_spans: int = 1          # spans of a clip, each danced to a move of its own (with moves > 0),
+                                  # so the moves say which move comes when
     moves: int = 0                # a move vocabulary of this many codes (our addition; 0: off): in training each
-                                  # span's noise input is the target's move there (its nearest k-means centroid
-                                  # of span motion, as a guide), and a prior learns p(move | music, style,
-                                  # previous move); generation draws the moves from it with the seed
-    move_codebook: str = "mean"   # what a move's code is: "mean", its k-means centroid, or "medoid", the training
-                                  # span nearest that centroid (a real move: a mean of steps to the left and to the
-                                  # right stands still, and a dance that follows it moves less than the data)
-    move_guide: str = "motion"    # what the decoder is shown of a move: "motion", its code's joints about the span's
-                                  # first mid hip, or "shape", about each frame's own mid hip (the hip's path left to
-                                  # the decoder, as without moves, so a move says how the body is held, not where it goes)
+                                  # span's guide is the target's move there (the training span nearest its
+                                  # k-means centroid of span motion: a real move, since a mean of steps to the
+                                  # left and to the right stands still), and a prior learns p(move | music,
+                                  # style, previous move); generation draws the moves from it with the seed
     lambda_moves: float = 1.0     # weight of that prior's cross-entropy
     lambda_follow: float = 0.0    # weight of an L1 between the body shape (joints about each frame's mid hip) of a
-                                  # prior draw's dance and of its drawn moves' centroids: the dance that generation
+                                  # prior draw's dance and of its drawn moves' codes: the dance that generation
                                   # makes must dance the moves it drew
     home_pull: float = 0.0        # long-term generation (our addition): each clip after the first takes this
                                   # fraction of the mid hip's sideways offset from where the song began back home,
@@ -134,7 +120,6 @@ class GeneratorConfig:
         known.setdefault("lambda_kinetic", 0.0)
         known.setdefault("kinematic", False)
         known.setdefault("z_noise", 0)
-        known.setdefault("noise_posterior", False)
         if "conv_channels" in known:
             known["conv_channels"] = tuple(known["conv_channels"])
         if "travel_lags" in known:
@@ -254,47 +239,13 @@ class StyleEmbeddingProducer(nn.Module):
         return self.embed_weights(attn), attn
 
 
-class NoisePosterior(nn.Module):
-    """q(noise | dance, music): the target window (B, T, 42) and its music (B, T, 36) -> mean and
-    log-variance of the noise, (B, z_noise) or, with ``noise_spans`` > 1, (B, spans, z_noise).
-    It sees the joints about the window's first mid hip, their velocities and the music (a move
-    is told apart by when it falls on the music, not only by its shape); used in training only."""
-
-    POOL = 8   # spans of the window a one-draw noise is read from
-
-    def __init__(self, cfg: GeneratorConfig, width: int = 64):
-        super().__init__()
-        self.spans = cfg.noise_spans
-        self.net = nn.Sequential(
-            nn.Conv1d(2 * POSE_DIM + cfg.n_features, width, 5, stride=2, padding=2), nn.GELU(),
-            nn.Conv1d(width, width, 5, stride=2, padding=2), nn.GELU(),
-            nn.AdaptiveAvgPool1d(self.spans if self.spans > 1 else self.POOL),
-            nn.Conv1d(width, width, 3, padding=1), nn.GELU())
-        self.head = (nn.Conv1d(width, 2 * cfg.z_noise, 1) if self.spans > 1
-                     else nn.Sequential(nn.Flatten(), nn.Linear(width * self.POOL, 2 * cfg.z_noise)))
-        head = self.head if self.spans > 1 else self.head[1]
-        nn.init.zeros_(head.weight)   # starts as the prior: mean 0, variance 1
-        nn.init.zeros_(head.bias)
-
-    def forward(self, dance: torch.Tensor, music: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        B, T, _ = dance.shape
-        hip = dance.view(B, T, -1, 2)[:, :1, J["mid_hip"]]
-        # body heights scaled to about the unit size of the standardised music features
-        rel = (dance.view(B, T, -1, 2) - hip[:, :, None]).flatten(2) * 5
-        vel = torch.cat([torch.zeros_like(dance[:, :1]), dance[:, 1:] - dance[:, :-1]], 1) * 100
-        h = self.head(self.net(torch.cat([rel, vel, music], -1).transpose(1, 2)))
-        if self.spans > 1:
-            h = h.transpose(1, 2)                                   # (B, spans, 2 z_noise)
-        mean, logvar = h.chunk(2, dim=-1)
-        return mean, logvar.clamp(-8.0, 4.0)
-
-
 class MoveVocabulary(nn.Module):
     """A discrete choice of move for each span of a clip (``noise_spans`` of them).
 
-    A move is the nearest of ``moves`` centroids (``codebook``, k-means of training spans, set by
-    ``train.generator_training``) to a span's motion: its joints about the span's first mid hip
-    at a few frames. The decoder's noise input is that centroid as a guide, its joints at each
+    A move is the nearest of ``moves`` codes (``codebook``: for each k-means cluster of training
+    spans, the member span nearest its centroid; set by ``train.generator_training``) to a span's
+    motion: its joints about the span's first mid hip at a few frames. The decoder's guide input
+    (``z_noise`` wide) is that code, its joints at each
     frame of the span (interpolated, through a linear map), so the decoder learns to dance the
     move it is given (a learned embedding of the move index was ignored, docs/generator.md
     round 10). The prior, a GRU over spans, learns p(move | the span's music, the style, the
@@ -306,7 +257,6 @@ class MoveVocabulary(nn.Module):
     def __init__(self, cfg: GeneratorConfig, width: int = 64):
         super().__init__()
         self.spans, self.n = cfg.noise_spans, cfg.moves
-        self.shape_guide = cfg.move_guide == "shape"
         self.embed = nn.Embedding(cfg.moves + 1, cfg.z_noise)   # the prior's previous move; last row: none
         self.guide_proj = nn.Linear(POSE_DIM, cfg.z_noise)
         self.context = nn.Linear(2 * cfg.d_model, width)
@@ -331,12 +281,9 @@ class MoveVocabulary(nn.Module):
 
     def guide(self, codes: torch.Tensor, T: int) -> torch.Tensor:
         """(B, spans) moves -> (B, T, z_noise): each frame's joints of its span's code (about the
-        span's first mid hip, or with ``move_guide`` "shape" about the frame's own), through the linear map."""
+        span's first mid hip), through the linear map."""
         B = len(codes)
-        cent = self.codebook[codes]
-        if self.shape_guide:
-            cent = self.body_shape(cent).flatten(-3)
-        cent = cent.view(B, self.spans, self.SAMPLES, POSE_DIM)
+        cent = self.codebook[codes].view(B, self.spans, self.SAMPLES, POSE_DIM)
         parts = []
         for s, (a, b) in enumerate(self._span_edges(T)):
             parts.append(F.interpolate(cent[:, s].transpose(1, 2), size=b - a, mode="linear",
@@ -378,11 +325,6 @@ class MoveVocabulary(nn.Module):
         return torch.stack(codes, 1)
 
 
-def gaussian_kl(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
-    """KL(N(mean, exp(logvar)) || N(0, I)), summed over the latent, averaged over the batch."""
-    return 0.5 * (mean.pow(2) + logvar.exp() - logvar - 1).flatten(1).sum(-1).mean()
-
-
 class DanceDecoder(nn.Module):
     """z_m + c_s at every frame, z_init repeated and concatenated -> Bi-LSTM -> (B, T, 42)."""
 
@@ -398,17 +340,14 @@ class DanceDecoder(nn.Module):
             nn.init.orthogonal_(self.style_proj.weight, gain=cfg.style_gain)
             nn.init.zeros_(self.style_proj.bias)
 
-    def forward(self, z_m, c_s, z_init, noise=None):
+    def forward(self, z_m, c_s, z_init, guide=None):
+        """guide (B, T, z_noise): the move guide of every frame (``MoveVocabulary.guide``)."""
         T = z_m.shape[1]
         if self.style_proj is not None:
             c_s = self.style_proj(c_s)
         parts = [z_m + c_s[:, None, :], z_init[:, None, :].expand(-1, T, -1)]
-        if noise is not None and noise.dim() == 3 and noise.shape[1] == T:   # a noise for every frame
-            parts.append(noise)
-        elif noise is not None and noise.dim() == 3:     # one draw a span, eased linearly from span to span
-            parts.append(F.interpolate(noise.transpose(1, 2), size=T, mode="linear").transpose(1, 2))
-        elif noise is not None:
-            parts.append(noise[:, None, :].expand(-1, T, -1))
+        if guide is not None:
+            parts.append(guide)
         x = torch.cat(parts, dim=-1)
         return self.out(self.lstm(x)[0])
 
@@ -589,42 +528,37 @@ class DanceModel(nn.Module):
         self.style_producer = StyleEmbeddingProducer(cfg)
         self.decoder = DanceDecoder(cfg)
         # last, so a file or checkpoint without it keeps its parameter order
-        self.noise_posterior = NoisePosterior(cfg) if cfg.noise_posterior and cfg.z_noise else None
         self.moves = None
         if cfg.moves:
-            if not cfg.z_noise or cfg.noise_spans < 2 or cfg.noise_posterior:
-                raise ValueError("a move vocabulary needs z_noise > 0, noise_spans > 1 and no noise_posterior")
+            if not cfg.z_noise or cfg.noise_spans < 2:
+                raise ValueError("a move vocabulary needs z_noise > 0 (its guide's width) and noise_spans > 1")
             self.moves = MoveVocabulary(cfg)
+        elif cfg.z_noise:
+            raise ValueError("z_noise is the width of a move vocabulary's guide: it needs moves > 0")
 
     def draw_noise(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """What a generated clip's noise input is drawn from: uniforms (B, spans) that pick the
-        moves of a move vocabulary, else N(0, I) of ``noise_shape``."""
-        if self.moves is not None:
-            return torch.rand((batch, self.cfg.noise_spans), generator=generator)
-        return torch.randn(self.noise_shape(batch), generator=generator)
-
-    def noise_shape(self, batch: int) -> tuple[int, ...]:
-        spans = self.cfg.noise_spans
-        return (batch, spans, self.cfg.z_noise) if spans > 1 else (batch, self.cfg.z_noise)
+        moves of the move vocabulary."""
+        return torch.rand((batch, self.cfg.noise_spans), generator=generator)
 
     def generate_clip(self, music: torch.Tensor, c_s: torch.Tensor, z_init: torch.Tensor,
                       lengths: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """(B, T, 36), (B, d), (B, z) -> poses (B, T, 42). With ``residual_init`` the Bi-LSTM
         predicts motion about the decoded initial pose, so a clip starts where it is told.
         ``lengths`` (B, 20): the bones of a kinematic model (default: the initial pose's), so
-        that every clip of a long song keeps one body. ``noise`` (B, z_noise): which of the
-        dances the model knows for this music (default zeros); with a move vocabulary, (B, spans)
-        uniforms that draw its moves (default 0.5: near each span's median move)."""
+        that every clip of a long song keeps one body. ``noise``: with a move vocabulary, (B, spans)
+        uniforms that draw its moves (default 0.5: near each span's median move); else unused."""
         z_m = self.music_encoder(music)
+        guide = None
         if self.moves is not None:
             uniform = noise if noise is not None else z_m.new_full((len(z_m), self.cfg.noise_spans), 0.5)
-            noise = self.moves.guide(self.moves.sample(z_m, c_s, uniform), z_m.shape[1])
-        return self.decode(z_m, c_s, z_init, lengths, noise)
+            guide = self.moves.guide(self.moves.sample(z_m, c_s, uniform), z_m.shape[1])
+        return self.decode(z_m, c_s, z_init, lengths, guide)
 
-    def decode(self, z_m, c_s, z_init, lengths=None, noise=None) -> torch.Tensor:
-        if self.cfg.z_noise and noise is None:
-            noise = z_m.new_zeros(self.noise_shape(z_m.shape[0]))
-        out = self.decoder(z_m, c_s, z_init, noise if self.cfg.z_noise else None)
+    def decode(self, z_m, c_s, z_init, lengths=None, guide=None) -> torch.Tensor:
+        """Poses (B, T, 42) from the music encoding, style embedding, initial-pose latent and (with
+        a move vocabulary) the move guide (B, T, z_noise)."""
+        out = self.decoder(z_m, c_s, z_init, guide)
         if not self.cfg.kinematic:
             if self.cfg.residual_init:
                 out = out + self.pose_vae.decode(z_init)[:, None, :]
@@ -675,34 +609,18 @@ class DanceModel(nn.Module):
             # The decoder dances the target's own moves; the prior learns to choose them, and
             # "pred_prior" (moves drawn from it, what generation does) is left for the critics.
             codes = self.moves.codes(dance)
-            pred = self.decode(z_m, c_s, z_init, noise=self.moves.guide(codes, T))
+            pred = self.decode(z_m, c_s, z_init, guide=self.moves.guide(codes, T))
             logits = self.moves.logits(z_m, c_s, codes)
             extra["moves"] = F.cross_entropy(logits.flatten(0, 1), codes.flatten())
             with torch.no_grad():
                 drawn = self.moves.sample(z_m, c_s, torch.rand(codes.shape, device=dance.device))
-            extra["pred_prior"] = self.decode(z_m, c_s, z_init, noise=self.moves.guide(drawn, T))
+            extra["pred_prior"] = self.decode(z_m, c_s, z_init, guide=self.moves.guide(drawn, T))
             # The body's shape about each frame's own mid hip: the travel is left to the travel terms
-            # (a centroid's hip path is the mean of its cluster's steps, which cancel out).
+            # (the guide shows the hip's path; the shape alone is what a move must hold).
             follow = self.moves.body_shape(self.moves.span_motion(extra["pred_prior"])) - self.moves.body_shape(self.moves.codebook[drawn])
             extra["follow"] = follow.abs().mean()
-        elif self.noise_posterior is not None:
-            # Conditional VAE: the losses that compare with the target see a draw from q(noise | dance),
-            # and "pred_prior" (a draw from N(0, I), what generation uses) is left for the critics.
-            mean, logvar = self.noise_posterior(dance, music)
-            noise = mean + torch.randn_like(mean) * (0.5 * logvar).exp()
-            pred = self.decode(z_m, c_s, z_init, noise=noise)
-            kl_noise = gaussian_kl(mean, logvar)
-            extra = {"kl_noise": kl_noise, "pred_prior": self.decode(z_m, c_s, z_init, noise=torch.randn_like(mean))}
-        elif cfg.z_noise and cfg.best_of > 1:
-            # Best of many: each window keeps the noise draw that came closest to its dance.
-            preds = torch.stack([self.decode(z_m, c_s, z_init, noise=torch.randn(self.noise_shape(B), device=dance.device))
-                                 for _ in range(cfg.best_of)])
-            m = mask.repeat_interleave(2, dim=-1)
-            per = ((preds - dance[None]).abs() * m[None]).sum((2, 3)) / m.sum((1, 2)).clamp_min(1.0)[None]
-            pred = preds[per.argmin(0), torch.arange(B)]
         else:
-            noise = torch.randn(self.noise_shape(B), device=dance.device) if cfg.z_noise else None
-            pred = self.decode(z_m, c_s, z_init, noise=noise)
+            pred = self.decode(z_m, c_s, z_init)
         rcon = pose_l1(pred, dance, mask, cfg.lambda_root)
         vel_mask = mask[:, 1:] * mask[:, :-1]
         vel = masked_l1(pred[:, 1:] - pred[:, :-1], dance[:, 1:] - dance[:, :-1], vel_mask) * cfg.fps / 10
@@ -716,8 +634,6 @@ class DanceModel(nn.Module):
         total = total + self._weighted(free)
         accel = accel_l1(pred, dance, mask) * cfg.fps ** 2 / 100
         total = total + cfg.lambda_accel * accel
-        if "kl_noise" in extra:
-            total = total + cfg.lambda_kl_noise * extra["kl_noise"]
         if "moves" in extra:
             total = total + cfg.lambda_moves * extra["moves"] + cfg.lambda_follow * extra["follow"]
         if "pred_prior" in extra and cfg.lambda_prior > 0:

@@ -32,49 +32,10 @@ def test_train_resume_and_export(tmp_path):
     assert (tmp_path / "fp16.safetensors").stat().st_size < path.stat().st_size
 
 
-def test_a_resumed_run_can_add_a_noise_input_and_starts_as_the_trained_model(tmp_path):
-    """Resuming with --z-noise N on a run trained without noise widens the LSTM's input weights
-    (and their Adam moments) with zero columns: the resumed model is the trained one (any noise,
-    same dance) until it learns to use the noise; a smaller N than the run's is refused."""
-    import pytest
-    from generator.contract.errors import InputError
-    from train.checkpoint import read_checkpoint
-    from train.generator_training import widen_noise_input
-    clips, val = make_toy_clips(2, 4.0), make_toy_clips(1, 4.0, seed=3)
-    tcfg = dict(batch_size=6, save_every=2, eval_every=2, val_batches=1, warmup=1)
-    before = torch.get_num_threads()
-    try:
-        train("toy", tmp_path, GeneratorTrainConfig(steps=2, **tcfg), GeneratorConfig(**SMALL), clips=(clips, val))
-        noisy = GeneratorConfig(**SMALL, z_noise=4)
-        from generator.model import DanceModel
-        assert widen_noise_input(tmp_path, DanceModel(noisy))
-        assert not widen_noise_input(tmp_path, DanceModel(noisy))      # already wide: untouched
-        _, state = read_checkpoint(tmp_path / "checkpoint.safetensors")
-        w = state["models"]["model"]["decoder.lstm.weight_ih_l0"]
-        assert w.shape[1] == SMALL["d_model"] + SMALL["z_init"] + 4 and float(w[:, -4:].abs().max()) == 0.0
-        # The widened checkpoint resumes; at its first step the noise changes nothing yet.
-        model = DanceModel(noisy)
-        model.load_state_dict(state["models"]["model"])
-        music = torch.randn(1, 40, 36)
-        z = torch.zeros(1, SMALL["z_init"])
-        c_s = torch.zeros(1, SMALL["d_model"])
-        with torch.no_grad():
-            a = model.generate_clip(music, c_s, z, noise=torch.randn(1, 4))
-            b = model.generate_clip(music, c_s, z, noise=torch.randn(1, 4))
-        torch.testing.assert_close(a, b)
-        path = train("toy", tmp_path, GeneratorTrainConfig(steps=4, **tcfg), GeneratorConfig(**SMALL, z_noise=4, best_of=2),
-                     clips=(clips, val), resume=True)
-        assert DanceGenerator.from_pretrained(path).cfg.z_noise == 4
-        with pytest.raises(InputError, match="z-noise"):
-            widen_noise_input(tmp_path, DanceModel(GeneratorConfig(**SMALL, z_noise=2)))
-    finally:
-        torch.set_num_threads(before)
-
-
-def test_init_from_a_generator_file_starts_as_that_model_with_a_noise_input_and_encoder(tmp_path):
-    """--init: a trained file seeds a new run; a noise input it lacks grows zero columns and the
-    noise encoder starts as the prior, so the new model dances as the file's for any noise; a
-    file of another architecture is refused with its name."""
+def test_init_from_a_generator_file_starts_as_that_model_with_a_move_vocabulary(tmp_path):
+    """--init: a trained file seeds a new run; a move guide input it lacks grows zero columns, so
+    the new model dances as the file's whatever moves it draws; a file of another architecture is
+    refused with its name."""
     import pytest
     from generator.contract.errors import InputError
     from generator.model import DanceModel
@@ -88,16 +49,15 @@ def test_init_from_a_generator_file_starts_as_that_model_with_a_noise_input_and_
     finally:
         torch.set_num_threads(before)
     trained = DanceGenerator.from_pretrained(path).model
-    model = DanceModel(GeneratorConfig(**SMALL, z_noise=4, noise_posterior=True))
+    model = DanceModel(GeneratorConfig(**SMALL, z_noise=4, noise_spans=2, moves=2))
+    model.moves.codebook.normal_()
     load_init(model, path)
     music, z, c_s = torch.randn(1, 40, 36), torch.randn(1, SMALL["z_init"]), torch.randn(1, SMALL["d_model"])
     model.eval()
     with torch.no_grad():
         want = trained.generate_clip(music, c_s, z)
         for _ in range(2):
-            torch.testing.assert_close(model.generate_clip(music, c_s, z, noise=torch.randn(1, 4)), want)
-        mean, logvar = model.noise_posterior(want, music)
-    assert float(mean.abs().max()) == 0.0 and float(logvar.abs().max()) == 0.0
+            torch.testing.assert_close(model.generate_clip(music, c_s, z, noise=model.draw_noise(1)), want)
     with pytest.raises(InputError, match="generator.safetensors.*do not fit"):
         load_init(DanceModel(GeneratorConfig(**{**SMALL, "lstm_hidden": 16})), path)
 
@@ -125,68 +85,6 @@ def fit(model, music, dance, mask, styles, steps: int):
         loss.backward()
         opt.step()
     return model
-
-
-def test_a_noise_posterior_learns_the_two_dances_of_one_music():
-    """One music, two dances (the wrists rise or fall on the same beat): an L1 model without a
-    noise encoder learns their mean, whatever its noise: still wrists. With one (a conditional
-    VAE, a draw for each eighth of the clip), noise drawn from N(0, I) dances: the wrists of each
-    draw keep to one of the two dances span by span, and two draws differ."""
-    from generator.model import DanceModel
-    from generator.contract.skeleton import J
-    T = 40
-    music, dance, mask, styles, wave = two_dances_of_one_music(T)
-    losses = dict(lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=0.0)
-
-    def wrists(posterior: bool) -> torch.Tensor:
-        torch.manual_seed(0)
-        model = fit(DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_posterior=posterior,
-                                               noise_spans=8, lambda_kl_noise=1e-4, **losses)),
-                    music, dance, mask, styles, 300)
-        model.eval()
-        with torch.no_grad():
-            c_s, _ = model.style_producer(dance[:1])
-            z_init = model.pose_vae.encode(dance[:1, 0])[0]
-            draws = [model.generate_clip(music[:1], c_s, z_init, noise=torch.randn(model.noise_shape(1)))
-                     for _ in range(8)]
-        return torch.stack(draws)[:, 0].view(8, T, 21, 2)[:, :, J["l_wrist"], 1]   # (draws, T)
-
-    still = wave.abs().mean()             # how far still wrists are from either dance
-    off = lambda w: torch.minimum((w - wave).abs(), (w + wave).abs()).mean(1)   # noqa: E731
-    plain, cvae = wrists(False), wrists(True)
-    assert float(off(plain).min()) > 0.9 * still                   # every draw: the mean, still wrists
-    assert float(off(cvae).mean()) < 0.6 * still and float(off(cvae).max()) < 0.75 * still, off(cvae)  # they dance
-    assert float((cvae[0] - cvae[1:]).abs().mean(1).min()) > 0.5 * still   # and no two alike
-
-
-def test_the_prior_term_makes_a_prior_draw_move_like_the_posterior_draw():
-    """With a weak KL the noise encoder drifts from N(0, I): the dance of a prior draw (what
-    generation uses) then misses the whole-body terms (speed, spread) that the posterior's dance,
-    the only one compared with the target, meets. --lambda-prior puts those terms on the prior
-    draw too, and its dance then meets them as well as the posterior's."""
-    import dataclasses
-    from generator.model import DanceModel
-    T = 40
-    music, dance, mask, styles, _ = two_dances_of_one_music(T)
-
-    def terms(lambda_prior: float) -> tuple[float, float]:
-        torch.manual_seed(0)
-        cfg = GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_posterior=True, noise_spans=8,
-                              lambda_kl_noise=1e-6, lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=1.0,
-                              lambda_spread=1.0, lambda_prior=lambda_prior)
-        model = fit(DanceModel(cfg), music, dance, mask, styles, 150)
-        model.cfg = dataclasses.replace(cfg, lambda_prior=1.0)      # report the prior term either way
-        torch.manual_seed(1)
-        with torch.no_grad():
-            out = [model(music, dance, mask, dance, styles) for _ in range(4)]
-        prior = sum(float(o["prior"]) for o in out) / 4
-        posterior = sum(float(model._weighted(o)) for o in out) / 4
-        return prior, posterior
-
-    (prior_off, posterior_off), (prior_on, posterior_on) = terms(0.0), terms(1.0)
-    assert prior_off > 1.8 * posterior_off, (prior_off, posterior_off)     # the prior draw dances less
-    assert prior_on < 1.2 * posterior_on, (prior_on, posterior_on)         # trained: as well as the posterior's
-    assert prior_on < 0.6 * prior_off
 
 
 def test_a_move_vocabulary_learns_the_two_dances_of_one_music_and_a_draw_picks_one():
@@ -224,10 +122,10 @@ def test_a_move_vocabulary_learns_the_two_dances_of_one_music_and_a_draw_picks_o
     assert (up < down).any() and (down < up).any(), (up, down)               # and the draws dance both
 
 
-def test_a_medoid_move_is_a_real_step_where_a_mean_move_stands_still():
-    """--move-codebook medoid: each code is a training span itself, so a move of steps to the
-    left and to the right still steps; the k-means centroid of the same spans is their mean,
-    whose hips stay on the spot."""
+def test_a_move_is_a_real_step_not_the_mean_of_its_cluster():
+    """Each code is a training span itself (the member nearest its k-means centroid), so a move of
+    steps to the left and to the right still steps, where the centroid of the same spans, their
+    mean, would keep the hips on the spot."""
     from generator.model import DanceModel
     from generator.contract.skeleton import J
     from train.generator_training import fit_moves
@@ -241,35 +139,35 @@ def test_a_medoid_move_is_a_real_step_where_a_mean_move_stands_still():
     dance = dance + 0.002 * torch.randn(dance.shape, generator=gen)
     dance = dance.flatten(2)
     hip = J["mid_hip"]
-    for kind, steps in (("mean", False), ("medoid", True)):
-        model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_spans=spans, moves=1,
-                                           move_codebook=kind))
-        fit_moves(model, dance, seed=0)
-        code = model.moves.codebook[0].view(model.moves.SAMPLES, 21, 2)
-        travel = float((code[-1, hip, 0] - code[0, hip, 0]).abs())
-        motion = model.moves.span_motion(dance).flatten(0, 1)
-        is_a_span = bool((motion - model.moves.codebook[0]).abs().max(-1).values.min() < 1e-6)
-        assert is_a_span == steps, kind
-        assert (travel > 0.05) == steps, (kind, travel)
+    model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_spans=spans, moves=1))
+    fit_moves(model, dance, seed=0)
+    code = model.moves.codebook[0].view(model.moves.SAMPLES, 21, 2)
+    motion = model.moves.span_motion(dance).flatten(0, 1)
+    assert float((motion - model.moves.codebook[0]).abs().max(-1).values.min()) < 1e-6     # a span itself
+    assert float((code[-1, hip, 0] - code[0, hip, 0]).abs()) > 0.05                         # that steps
+    assert float((motion.mean(0).view(-1, 21, 2)[-1, hip, 0] - motion.mean(0).view(-1, 21, 2)[0, hip, 0]).abs()) < 0.05
 
 
-def test_a_shape_guide_shows_the_body_and_leaves_the_hips_path_to_the_decoder():
-    """--move-guide shape: two moves that hold the body alike, one on the spot and one stepping
-    sideways, give the decoder the same guide; the motion guide tells them apart."""
+def test_the_prior_term_puts_the_free_terms_on_a_dance_of_drawn_moves():
+    """--lambda-prior: with a move vocabulary the loss also holds the whole-body terms (speed,
+    travel, spread, spectrum) of the dance of moves drawn from the prior, at that weight."""
     from generator.model import DanceModel
     T = 40
+    music, dance, mask, styles, _ = two_dances_of_one_music(T)
     torch.manual_seed(0)
-    body = torch.randn(1, 21, 2).expand(5, 21, 2) * 0.1       # 5 sampled frames of one held pose
-    step = torch.zeros(5, 1, 2)
-    step[:, 0, 0] = torch.linspace(0, 0.3, 5)                 # the whole body moves right
-    codes = torch.stack([body.flatten(), (body + step).flatten()])
-    for guide, same in (("shape", True), ("motion", False)):
-        model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_spans=2, moves=2,
-                                           move_guide=guide))
-        model.moves.codebook.copy_(codes)
+    model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_spans=4, moves=2,
+                                       lambda_spread=1.0, lambda_prior=0.0))
+    model.moves.codebook.normal_()
+    model.eval()
+    losses = []
+    for weight in (0.0, 2.0):
+        model.cfg.lambda_prior = weight
+        torch.manual_seed(1)
         with torch.no_grad():
-            a, b = model.moves.guide(torch.tensor([[0, 0]]), T), model.moves.guide(torch.tensor([[1, 1]]), T)
-        assert torch.allclose(a, b, atol=1e-6) == same, guide
+            losses.append(model(music, dance, mask, dance, styles))
+    off, on = losses
+    assert "prior" not in off and float(on["prior"]) > 0
+    torch.testing.assert_close(on["loss"], off["loss"] + 2.0 * on["prior"])
 
 
 def test_a_fresh_decoder_starts_afresh_and_keeps_the_rest_of_the_init_file(tmp_path):

@@ -342,22 +342,6 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[int, dict[str, Any]]:
     return _read(Path(path), "run")
 
 
-def rewrite_checkpoint(run_dir: str | os.PathLike, edit) -> bool:
-    """Let ``edit(state)`` change the newest readable checkpoint of ``run_dir`` in place; when it
-    returns True the state is written back atomically (the old file becomes the previous one).
-    Returns whether it was written (False too for a run with no checkpoint). For surgery a
-    resumed run needs (a model that grows an input)."""
-    run_dir = Path(run_dir)
-    found = _read_newest(run_dir / CHECKPOINT, run_dir / PREVIOUS, "run")
-    if found is None:
-        return False
-    step, state, _ = found
-    if not edit(state):
-        return False
-    _write_rotating(run_dir / CHECKPOINT, run_dir / PREVIOUS, "run", step, state)
-    return True
-
-
 def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Module],
                     optimizers: dict[str, torch.optim.Optimizer], schedulers: dict[str, Any] | None = None,
                     optional: tuple[str, ...] = ()) -> tuple[int, dict[str, Any]] | None:

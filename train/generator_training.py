@@ -25,7 +25,7 @@ from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discrim
 from train.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "kl_noise", "prior", "moves", "follow", "style", "adv", "disc", "style_cls", "critic")
+LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "prior", "moves", "follow", "style", "adv", "disc", "style_cls", "critic")
 CRITIC_WARMUP = 200
 WEIGHTS_NAME = "generator.safetensors"
 LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]
@@ -47,8 +47,8 @@ class GeneratorTrainConfig:
     contrastive: bool = True
     seed: int = 0
     threads: int = 1
-    critics_judge: str = "prior"   # with a noise encoder or moves: the critics judge the dance of a prior draw
-                                   # ("prior", what generation dances) or of the target's own noise / moves
+    critics_judge: str = "prior"   # with moves: the critics judge the dance of moves drawn from the prior
+                                   # ("prior", what generation dances) or of the target's own moves
 
 
 def load_clips(data: str | Path, source: str, cache_dir: str | Path | None = None
@@ -145,54 +145,24 @@ def style_means(model: DanceModel, clips: list[DanceClip], names: list[str]) -> 
     return np.stack([np.mean(embs[n], axis=0) for n in names]).astype(np.float32)
 
 
-NEW_NOISE_STD = 0.02   # new noise columns of a conditional VAE started from a file (the shipped LSTM's own: 0.09)
-NEW_MOVE_STD = 0.09    # ... and of a move vocabulary's guide: the LSTM's own scale, so it is heard from the start
+NEW_MOVE_STD = 0.09    # new guide columns of a move vocabulary started from a file without one: the LSTM's
+                       # own scale, so it is heard from the start
 NOISE_INPUTS = ("decoder.lstm.weight_ih_l0", "decoder.lstm.weight_ih_l0_reverse")
-
-
-def widen_noise_input(run_dir: str | Path, model: DanceModel) -> bool:
-    """Give a checkpoint trained with fewer noise inputs (``z_noise``) than ``model`` the missing
-    ones: the first LSTM layer's input weights (and their Adam moments) grow zero columns for
-    them, so the resumed model starts as the trained one and learns to use the noise. Returns
-    whether the checkpoint changed (it is left as it is when it already fits)."""
-    from train.checkpoint import rewrite_checkpoint
-    order = [name for name, _ in model.named_parameters()]   # the optimiser's parameter indices
-    own = model.state_dict()
-
-    def edit(state) -> bool:
-        weights, changed = state["models"]["model"], False
-        for name in NOISE_INPUTS:
-            have, want = weights[name].shape[1], own[name].shape[1]
-            if have == want:
-                continue
-            if have > want:
-                raise InputError(Path(run_dir), f"{name} has {have} inputs, more than this run's {want} "
-                                                f"(a smaller --z-noise than the run was trained with)")
-            pad = lambda t: torch.cat([t, t.new_zeros(t.shape[0], want - have)], 1)   # noqa: E731
-            weights[name] = pad(weights[name])
-            moments = state["optimizers"]["opt"]["state"].get(order.index(name), {})
-            for key in ("exp_avg", "exp_avg_sq"):
-                if key in moments:
-                    moments[key] = pad(moments[key])
-            changed = True
-        return changed
-
-    return rewrite_checkpoint(run_dir, edit)
 
 
 MOVE_FIT_WINDOWS = 4000   # windows whose spans the move vocabulary is clustered from
 
 
 def fit_moves(model: DanceModel, dance: torch.Tensor, seed: int = 0) -> None:
-    """Set the move vocabulary's centroids: k-means of the span motion of training windows
-    ``dance`` (N, T, 42)."""
+    """Set the move vocabulary's codes: k-means of the span motion of training windows ``dance``
+    (N, T, 42), and for each cluster its member span nearest the centroid (a real move: a mean of
+    steps to the left and to the right would stand still)."""
     from sklearn.cluster import KMeans
     motion = model.moves.span_motion(dance).flatten(0, 1).numpy()
     km = KMeans(n_clusters=model.cfg.moves, n_init=3, random_state=seed).fit(motion)
-    codes = km.cluster_centers_
-    if model.cfg.move_codebook == "medoid":   # each cluster's member span nearest its centroid
-        members = [np.flatnonzero(km.labels_ == k) for k in range(len(codes))]
-        codes = np.stack([motion[m[np.argmin(((motion[m] - c) ** 2).sum(1))]] for m, c in zip(members, codes)])
+    centres = km.cluster_centers_
+    members = [np.flatnonzero(km.labels_ == k) for k in range(len(centres))]
+    codes = np.stack([motion[m[np.argmin(((motion[m] - c) ** 2).sum(1))]] for m, c in zip(members, centres)])
     model.moves.codebook.copy_(torch.from_numpy(codes.astype(np.float32)))
 
 
@@ -212,15 +182,14 @@ def init_config(path: str | Path) -> GeneratorConfig:
 
 def load_init(model: DanceModel, path: str | Path, new_noise_std: float = 0.0) -> None:
     """Start ``model`` from a trained generator file: every tensor is copied; a narrower noise
-    input (``z_noise``) grows columns of N(0, ``new_noise_std``) (0: zeros, the file's model
-    exactly) and the noise encoder, when the file has none, keeps its initialisation (it starts
-    as the prior)."""
+    guide input (``z_noise``) grows columns of N(0, ``new_noise_std``) (0: zeros, the file's
+    model exactly) and the move vocabulary, when the file has none, keeps its initialisation."""
     from generator.contract.weights import load_weights
     tensors, _, _ = load_weights(path, "generator")
     theirs = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
     own = model.state_dict()
     unexpected = sorted(set(theirs) - set(own))
-    missing = sorted(k for k in set(own) - set(theirs) if not k.startswith(("noise_posterior.", "moves.")))
+    missing = sorted(k for k in set(own) - set(theirs) if not k.startswith("moves."))
     if unexpected or missing:
         raise InputError(Path(path), f"weights do not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
     for name, t in theirs.items():
@@ -274,9 +243,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     # --- model and optimiser ----------------------------------------------------------
     model = DanceModel(mcfg)
     if init is not None:
-        # Zero noise columns and a prior-like encoder are a saddle (neither gets a gradient):
-        # a new conditional VAE starts with small random ones.
-        load_init(model, init, new_noise_std=NEW_MOVE_STD if mcfg.moves else NEW_NOISE_STD if mcfg.noise_posterior else 0.0)
+        load_init(model, init, new_noise_std=NEW_MOVE_STD if mcfg.moves else 0.0)
         if fresh_decoder:   # a trained Bi-LSTM learns a new input slowly (it learnt to ignore the moves)
             model.decoder = DanceDecoder(mcfg)
     if model.moves is not None and not resume and (refit_moves or not model.moves.codebook.any()):
@@ -311,8 +278,6 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
                       write_weights=lambda step: _write_weights(path, model, windows, names, train_clips, meta),
                       save_every=tcfg.save_every, dist=dist, desc="generator", progress=progress,
                       extra={"styles": names, "critic_steps": 0, "disc_steps": 0}, optional=("critic", "opt_c"))
-    if resume and mcfg.z_noise:
-        widen_noise_input(run_dir, model)
     step = run.resume() if resume else 0
     # The critic learns for CRITIC_WARMUP steps before the generator is judged by it; its count
     # is saved with each checkpoint (a run that adds the critic when resuming starts at 0).
@@ -331,7 +296,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
         B, T = batch["poses"].shape[:2]
         real = batch["poses"].reshape(B, T, -1)[share]
         music, style = batch["features"][share], batch["style"][share]
-        # with a noise encoder or moves: the dance of a prior draw, unless told to judge the target's own
+        # with moves: the dance of moves drawn from the prior, unless told to judge the target's own
         judged = out["pred"] if tcfg.critics_judge == "target" else out.get("pred_prior", out["pred"])
         if critic is not None and run.extra["critic_steps"] >= CRITIC_WARMUP:
             out["style_cls"] = F.cross_entropy(critic_net(judged, mcfg.fps), style.long())

@@ -89,9 +89,11 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "kinetic_eps": Float(0.0, 1.0), "margin": Float(0.0, 100.0), "residual_init": Bool(),
         "style_gain": Float(0.0, 1e3), "styles": List(Str(), 0, 1024),
         "kinematic": Bool(), "lambda_adv": LAMBDA, "lambda_style_cls": LAMBDA, "lambda_spread": LAMBDA, "lambda_feet": LAMBDA, "lambda_accel": LAMBDA, "lambda_root": LAMBDA, "lambda_spectrum": LAMBDA, "lambda_travel": LAMBDA, "travel_lags": List(Int(1, 3600), 0, 8),
-        "z_noise": Int(0, 1024), "best_of": Int(1, 64),
-        "noise_posterior": Bool(), "lambda_kl_noise": LAMBDA, "noise_spans": Int(1, 64), "lambda_prior": LAMBDA,
-        "moves": Int(0, 4096), "move_codebook": Str(("mean", "medoid")), "move_guide": Str(("motion", "shape")), "lambda_moves": LAMBDA, "lambda_follow": LAMBDA,
+        "z_noise": Int(0, 1024), "noise_spans": Int(1, 64), "lambda_prior": LAMBDA,
+        "moves": Int(0, 4096), "lambda_moves": LAMBDA, "lambda_follow": LAMBDA,
+        # fields of removed experiments that files written before 2026-12-24 still hold (ignored on load)
+        "best_of": Int(1, 64), "noise_posterior": Bool(), "lambda_kl_noise": LAMBDA,
+        "move_codebook": Str(("mean", "medoid")), "move_guide": Str(("motion", "shape")),
         "home_pull": Float(0.0, 1.0),
     },
     # renderer.render.RendererConfig (kind "renderer")
@@ -120,7 +122,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                         "foot_slide": Maybe(List(Float(0.0, 10.0), 1, 1024))},
     "layout": {"centre": List(Float(-10.0, 10.0), 2, 2), "height": Float(1e-3, 10.0)},
 }
-OLD_NAMES = {"renderer": ("generator",)}   # entries files written before a rename still hold
+OLD_NAMES = {"renderer": ("generator",),   # entries files written before a rename or a removal still hold
+             "generator": ("best_of", "noise_posterior", "lambda_kl_noise", "move_codebook", "move_guide")}
 DEFAULTS: dict[str, dict[str, Any]] = {}   # a registered config's field defaults, by schema name
 UNBOUNDED: dict[str, list[str]] = {}       # its number fields without a range (they get the generic one)
 

@@ -92,28 +92,15 @@ def recipe_settings(r, m):
     r.add_argument("--kinematic", action="store_true",
                    help="output the mid hip and bone directions, joints by forward kinematics (rigid limbs)")
     r.add_argument("--z-noise", type=int, default=m.z_noise,
-                   help=f"size of the per-clip noise input (default {m.z_noise}: none)")
-    r.add_argument("--best-of", type=int, default=m.best_of,
-                   help=f"noise draws per window; the loss takes the closest (default {m.best_of})")
-    r.add_argument("--noise-posterior", action="store_true",
-                   help="draw the training noise from an encoder of the target dance (a conditional VAE), so "
-                        "that each noise draw stands for one dance of the music; needs z_noise")
+                   help=f"width of the move vocabulary's guide input to the decoder (default {m.z_noise}: none)")
     r.add_argument("--noise-spans", type=int, default=None,
-                   help="draw the noise afresh for each of this many spans of a clip (default 1: one a clip)")
+                   help="spans of a clip, each danced to a move of its own (default 1)")
     r.add_argument("--lambda-prior", type=float, default=None,
-                   help="weight of the whole-body speed, travel, spread and spectrum terms on the dance of a prior "
-                        "draw too (default 0)")
-    r.add_argument("--lambda-kl-noise", type=float, default=None,
-                   help=f"weight of that encoder's KL to N(0, I) (default {m.lambda_kl_noise})")
+                   help="weight of the whole-body speed, travel, spread and spectrum terms on the dance of moves "
+                        "drawn from the prior too (default 0)")
     r.add_argument("--moves", type=int, default=None,
-                   help="a move vocabulary of this many codes, one drawn for each noise span (needs z_noise and "
+                   help="a move vocabulary of this many codes, one drawn for each span (needs z_noise and "
                         "noise_spans > 1; default 0: off)")
-    r.add_argument("--move-codebook", choices=("mean", "medoid"), default=None,
-                   help="a move's code: its k-means centroid (mean, the default) or the training span nearest it "
-                        "(medoid: a real move, whose steps and speed a mean averages away)")
-    r.add_argument("--move-guide", choices=("motion", "shape"), default=None,
-                   help="what the decoder is shown of a move: its joints about the span's first mid hip (motion, the "
-                        "default) or about each frame's own (shape: the hip's path is left to the decoder)")
     r.add_argument("--lambda-moves", type=float, default=None,
                    help=f"weight of the move prior's cross-entropy (default {m.lambda_moves})")
     r.add_argument("--lambda-follow", type=float, default=None,
@@ -123,8 +110,8 @@ def recipe_settings(r, m):
                         "that each clip takes back home, while it moves (0: clips chain freely and the hips "
                         "random-walk over a song; default 0, or the init file's)")
     r.add_argument("--critics-judge", choices=("prior", "target"), default="prior",
-                   help="with noise_posterior or moves: the critics judge the dance of a prior draw (default: "
-                        "what generation dances) or of the target's own noise / moves")
+                   help="with moves: the critics judge the dance of moves drawn from the prior (default: what "
+                        "generation dances) or of the target's own moves")
     return r
 
 
@@ -169,14 +156,13 @@ def run(args) -> int:
         raise InputError(None, "--home-pull must be between 0 and 1")
     if args.noise_spans is not None and args.noise_spans < 1:
         raise InputError(None, "--noise-spans must be at least 1")
-    if args.noise_posterior and max(args.z_noise, base.z_noise) < 1:
-        raise InputError(None, "--noise-posterior needs a noise input (--z-noise N)")
-    if args.moves is not None and args.moves > 0 and (max(args.z_noise, base.z_noise) < 1 or
-                                                      (args.noise_spans or base.noise_spans) < 2):
-        raise InputError(None, "--moves needs a noise input (--z-noise N) and --noise-spans of 2 or more")
-    if args.moves is not None and args.moves > 0 and (args.noise_posterior or base.noise_posterior):
-        raise InputError(None, "--moves and --noise-posterior are two ways to choose the noise: use one")
-    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "lambda_kl_noise", "noise_spans", "lambda_prior", "moves", "move_codebook", "move_guide", "lambda_moves", "lambda_follow", "home_pull")
+    moves = base.moves if args.moves is None else args.moves
+    if (moves > 0) != (max(args.z_noise, base.z_noise) > 0):
+        raise InputError(None, "--moves and --z-noise go together: a move vocabulary's guide (--z-noise N) "
+                               "needs --moves N, and --moves a guide")
+    if moves > 0 and (args.noise_spans or base.noise_spans) < 2:
+        raise InputError(None, "--moves needs --noise-spans of 2 or more")
+    given = {name: getattr(args, name) for name in (*LOSS_WEIGHTS, "kinetic_eps", "noise_spans", "lambda_prior", "moves", "lambda_moves", "lambda_follow", "home_pull")
              if getattr(args, name) is not None}
     if args.travel_lags is not None:
         given["travel_lags"] = tuple(args.travel_lags)
@@ -185,8 +171,7 @@ def run(args) -> int:
                                lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=0.0)
     else:
         mcfg = replace(base, window=args.window, d_model=args.d_model, kinematic=args.kinematic or base.kinematic,
-                       z_noise=max(args.z_noise, base.z_noise), best_of=args.best_of,
-                       noise_posterior=args.noise_posterior or base.noise_posterior, **given)
+                       z_noise=max(args.z_noise, base.z_noise), **given)
     prepare_run_dir(args.output, args.resume, args.overwrite)
     path = train(args.data, args.output, tcfg, mcfg, source=args.source, resume=args.resume, export=args.export,
                  init=args.init, fresh_decoder=args.fresh_decoder, refit_moves=args.refit_moves,
