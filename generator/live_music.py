@@ -157,14 +157,3 @@ class LiveFeatures:
         self.rows[lo:, BEAT] = 0.0
         self.rows[self.beats.beats_between(lo, n), BEAT] = 1.0
         self._flags_fixed = max(lo, n - self.fixed_after)
-
-    def lookahead_rows(self, extra: int) -> np.ndarray:
-        """The rows so far plus ``extra`` predicted rows past the audio's edge: the last row
-        held and the predicted beats flagged (a look-ahead beyond the audio received)."""
-        n = len(self.rows)
-        if extra <= 0 or n == 0:
-            return self.rows
-        ahead = np.repeat(self.rows[-1:], extra, axis=0)
-        ahead[:, BEAT] = 0.0
-        ahead[self.beats.beats_between(n, n + extra) - n, BEAT] = 1.0
-        return np.concatenate([self.rows, ahead])

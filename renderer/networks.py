@@ -14,7 +14,7 @@ matching); the temporal discriminator is the same class fed two consecutive fram
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 
 import torch
 import torch.nn.functional as F
@@ -476,6 +476,3 @@ def count_macs(model: nn.Module, example: torch.Tensor) -> int:
             h.remove()
     return total
 
-
-def config_dict(cfg) -> dict:
-    return asdict(cfg)

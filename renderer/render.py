@@ -102,12 +102,6 @@ def precision_candidates(precision: str, device: torch.device) -> tuple[str, ...
     return (precision,)
 
 
-def resolve_precision(precision: str, device: torch.device) -> torch.dtype | None:
-    """The autocast dtype (float32 = no autocast); None where it is left to measurement."""
-    candidates = precision_candidates(precision, device)
-    return DTYPES[candidates[0]] if len(candidates) == 1 else None
-
-
 class Renderer:
     """A trained dancer: ``render(poses)`` streams RGB uint8 frames."""
 

@@ -318,11 +318,6 @@ def test_windows_deterministic_augmented_and_aligned():
     ds.set_epoch(1)
     assert any(not torch.equal(ds[i]["poses"], a["poses"]) for i in (5,))
     plain = ClipWindows(clips[:4], window=40, stride=20)
-    w = plain.style_weights()
-    per_style = {}
-    for (ci, _), wi in zip(plain.index, w.tolist()):
-        per_style[clips[ci].style] = per_style.get(clips[ci].style, 0) + wi
-    assert all(v == pytest.approx(1.0) for v in per_style.values()) and len(per_style) == 3
     flipped = ClipWindows(clips[:4], window=40, stride=20, augment=Augment(mirror=1.0, scale=(1, 1), warp=(1, 1)))
     p, q = plain[2], flipped[2]
     torch.testing.assert_close(torch.from_numpy(mirror_normalized(p["poses"].numpy(), p["confidence"].numpy())[0]),

@@ -16,7 +16,7 @@ from renderer.networks import (DiscriminatorConfig, RendererNetConfig, Multiscal
                                count_macs, net_input)
 from renderer.posenorm import PoseNormalizer, PoseStats
 from renderer import autotune
-from renderer.render import KIND, Renderer, RendererConfig, resolve_precision
+from renderer.render import KIND, Renderer, RendererConfig, precision_candidates
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -216,10 +216,10 @@ def test_corrupt_weights_file_is_a_clear_error(tmp_path):
 
 def test_precision_auto_is_measured_and_cached(tmp_path, monkeypatch):
     cpu = torch.device("cpu")
-    assert resolve_precision("auto", cpu) is None                       # left to measurement
-    assert resolve_precision("fp32", cpu) == torch.float32 and resolve_precision("fp16", cpu) == torch.bfloat16
+    assert precision_candidates("auto", cpu) == ("fp32", "bf16")         # left to measurement
+    assert precision_candidates("fp32", cpu) == ("fp32",) and precision_candidates("fp16", cpu) == ("bf16",)
     with pytest.raises(InputError):
-        resolve_precision("int8", cpu)
+        precision_candidates("int8", cpu)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     path = _weights(tmp_path)
     r = Renderer.from_pretrained(path, "cpu", "auto")

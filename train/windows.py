@@ -89,13 +89,6 @@ class ClipWindows(torch.utils.data.Dataset):
                       for s in range(0, len(c) - self.window + 1, self.stride)]
         self.skipped = [c.song for c in clips if len(c) < self.window]
 
-    def style_weights(self) -> torch.Tensor:
-        """Per-item weights that give every style the same total (for WeightedRandomSampler:
-        the ballroom set has 4x more waltz windows than cha-cha)."""
-        styles = [self.clips[ci].style for ci, _ in self.index]
-        counts = {s: styles.count(s) for s in set(styles)}
-        return torch.tensor([1.0 / counts[s] for s in styles], dtype=torch.float64)
-
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 

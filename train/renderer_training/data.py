@@ -210,13 +210,6 @@ class DancerFrames:
         images = torch.from_numpy(self.images[idx]).permute(0, 1, 4, 2, 3).float() / 127.5 - 1
         return torch.from_numpy(self.labels(idx)), images
 
-    def figure_masks(self, ends: np.ndarray) -> torch.Tensor | None:
-        """(B, 2, 1, S, S) 0/1 figure masks for the same pairs, or None if the folder has none."""
-        if self.masks is None:
-            return None
-        idx = np.stack([ends - 1, ends], 1)
-        return torch.from_numpy(self.masks[idx]).unsqueeze(2).float()
-
 
 def random_view(rng: np.random.Generator, size: int, strength: float) -> tuple[np.ndarray, bool]:
     """A random 2x3 map of the frame (zoom up to 8 %, turn up to 4 degrees, shift up to 5 % of
