@@ -1,10 +1,10 @@
 """Do the ballroom music offsets verify? Estimate each sequence's (offset, fps) from its
-kinetic beats (train.ballroom_sync) and judge the estimate on held-out sequences.
+kinetic beats (train.evaluation.ballroom_sync) and judge the estimate on held-out sequences.
 
     python benchmarks/ballroom_sync.py --data ../shared/data/dance_with_music [--seed 0]
         [--estimates-cache DIR]   # also write every sequence's estimate to DIR/ballroom_sync.json
 
-Protocol (docs/ballroom_sync.md): per style, half the sequences (train.datasets.stratified_split,
+Protocol (docs/ballroom_sync.md): per style, half the sequences (train.data.datasets.stratified_split,
 test_fraction 0.5) choose the settings (motion signal x music signal x frame-rate range) by the
 BAS margin of the later half of each dance fitted on its first half; the other half is judged.
 A style verifies when, on its judged sequences, the later-half BAS at the first-half estimate
@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
 
-from train.ballroom_sync import (
+from train.evaluation.ballroom_sync import (
     SyncSettings,
     bas_at,
     estimate,
@@ -35,7 +35,7 @@ from train.ballroom_sync import (
     motion_track,
     music_track,
 )
-from train.datasets import ballroom_index, stratified_split
+from train.data.datasets import ballroom_index, stratified_split
 
 STYLES = ("cha-cha", "rumba", "waltz")
 MARGIN = 0.15

@@ -7,7 +7,7 @@ row is a strip of skeletons every ``--step`` s in the same fixed frame (so trave
 figure moving across tiles), with a ghost of the first pose, and the beat-by-beat path of the
 mid hip and ankles drawn under it.
 
-The real row (``train.real_motion``, projected from the front into the generator's own pixel
+The real row (``train.data.real_motion``, projected from the front into the generator's own pixel
 layout) is, for a ballroom dance (cha-cha, rumba, waltz), the held-out ballroom sequence of
 that dance with the most motion; with ``--ballroom-own-music`` (the default) the generated row
 then dances to that sequence's own stretch of its song, so both rows share the music. For
@@ -85,7 +85,7 @@ def row_start(n_frames: int, start: float, tiles: int, step: float, fps: float =
 
 def motion_amount(motion) -> float:
     """Mean joint speed of a real clip in body heights a second (scale-free, any source)."""
-    from train.real_motion import body_height
+    from train.data.real_motion import body_height
     j = motion.joints
     return float(np.linalg.norm(np.diff(j, axis=0), axis=-1).mean() * motion.fps / max(body_height(j), 1e-9))
 
@@ -93,7 +93,7 @@ def motion_amount(motion) -> float:
 def load_real(data: Path, log=print) -> list:
     """The held-out ballroom sequences and every other (non-ballroom) real clip, at FPS; [] where
     ``data`` holds none."""
-    from train.real_motion import HELD_OUT_BALLROOM, SOURCES, load_ballroom_motion, real_motion_library, resample
+    from train.data.real_motion import HELD_OUT_BALLROOM, SOURCES, load_ballroom_motion, real_motion_library, resample
     clips = []
     if (data / "dance_with_music").is_dir():
         clips += [resample(m, FPS) for m in load_ballroom_motion(data / "dance_with_music", list(HELD_OUT_BALLROOM))]
@@ -123,7 +123,7 @@ def real_poses(motion, layout: dict, start: float, tiles: int, step: float) -> t
     moved sideways so the mid hip's median x over the shown tiles is the centre's, so a dancer
     that travels over a long clip (the ballroom) is in frame where it is shown, as the generated
     dancer is. Heights stay as projected: the floor where the layout puts it, jumps as rises."""
-    from train.real_motion import project
+    from train.data.real_motion import project
     poses = project(motion, 0.0, FPS, FRAME, centre=tuple(layout["centre"]), height=float(layout["height"]))
     kp = poses.keypoints.copy()
     shown = row_start(len(kp), start, tiles, step)
@@ -136,7 +136,7 @@ def real_poses(motion, layout: dict, start: float, tiles: int, step: float) -> t
 
 def own_music(motion, n_frames: int):
     """Music features of the stretch of a ballroom sequence's own song that it covers."""
-    from train.real_motion import music_segment
+    from train.data.real_motion import music_segment
     return music_segment(load_music(motion.music), motion.music_offset_s, n_frames / FPS)
 
 

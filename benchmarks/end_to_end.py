@@ -43,7 +43,7 @@ def make_song(seconds: float, path: Path) -> str:
                     break
         y, source = np.concatenate(parts)[:n], "shared/data/music, concatenated"
     else:
-        from train.synthetic.music import make_song as synth
+        from train.data.synthetic.music import make_song as synth
         y, source = synth(seed=0, seconds=seconds).samples[:n], "procedural"
     sf.write(str(path), y, SAMPLE_RATE)
     return source

@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
 
-from train.evaluate import (EvalConfig, EvalData, Pair, RealDances, judge_for, load_data,  # noqa: E402
+from train.evaluation.evaluate import (EvalConfig, EvalData, Pair, RealDances, judge_for, load_data,  # noqa: E402
                             load_generator, reference_stats, score_method)
 
 

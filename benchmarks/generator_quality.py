@@ -26,13 +26,13 @@ SIGMA = 0.1      # seconds
 
 
 def beat_scores(features, kp, fps=30.0):
-    from train.metrics import beat_align_score, dance_beats, music_beats
+    from train.evaluation.metrics import beat_align_score, dance_beats, music_beats
     mb, db = music_beats(features, fps), dance_beats(kp, fps)
     return beat_align_score(mb, db, SIGMA, "music"), beat_align_score(mb, db, SIGMA, "dance")
 
 
 def half_beat_shift(features, kp, fps=30.0):
-    from train.metrics import music_beats
+    from train.evaluation.metrics import music_beats
     mb = music_beats(features, fps)
     period = float(np.median(np.diff(mb))) if len(mb) > 1 else 0.5
     return np.roll(kp, int(round(period * fps / 2)), axis=0)
@@ -77,7 +77,7 @@ def embedding_report(args) -> None:
     import torch
     torch.set_num_threads(args.threads)
     from generator.sampling import DanceGenerator
-    from train.generator_training import load_clips
+    from train.generator_training.trainer import load_clips
     train_clips, val_clips = load_clips(args.data, args.source)
     print(f"{args.source}: {len(train_clips)} training and {len(val_clips)} held-out dances, "
           f"styles {', '.join(sorted({c.style for c in train_clips}))}")
@@ -96,7 +96,7 @@ def speed_plot(path, clip, gens: dict, seconds: float = 10.0) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from train.metrics import motion_speed, music_beats
+    from train.evaluation.metrics import motion_speed, music_beats
     n = int(seconds * 30)
     beats = music_beats(clip.features)
     fig, axs = plt.subplots(len(gens), 1, figsize=(12, 2.5 * len(gens)), squeeze=False)
@@ -121,11 +121,11 @@ REAL_SONGS = REPO.parent / "shared" / "data" / "music"
 
 def real_song_report(args) -> None:
     """Whole-body motion on real songs never trained on, per song and style, against the
-    rule choreographies of the same songs (train.motion_report)."""
+    rule choreographies of the same songs (train.evaluation.motion_report)."""
     from generator import load_music, music_features
     from generator.sampling import DanceGenerator
-    from train.motion_report import RATIO_KEYS, fit_judge, format_table, motion_plot, song_rows
-    from train.synthetic.choreography import choreograph
+    from train.evaluation.motion_report import RATIO_KEYS, fit_judge, format_table, motion_plot, song_rows
+    from train.data.synthetic.choreography import choreograph
     songs = sorted(Path(args.real_songs).glob("*.ogg"))
     if not songs:
         print(f"skipped: no real songs in {args.real_songs}")
@@ -168,7 +168,7 @@ def real_song_report(args) -> None:
 def seed_distances(gen, feats, style) -> tuple[float, float, float]:
     """How far apart two dances of the same music and style are (mean joint distance in body
     heights): the generator's seeds 0 / 2 and 0 / 1, and two rule choreographers."""
-    from train.synthetic.choreography import choreograph
+    from train.data.synthetic.choreography import choreograph
     kp = [gen.generate(feats, style=style, seed=s).keypoints for s in (0, 2, 1)]
     rule = [choreograph(feats, style, seed=s).keypoints for s in (0, 1)]
     far = lambda a, b: float(np.abs(normed(a) - normed(b)).mean())   # noqa: E731
@@ -207,12 +207,12 @@ def main() -> None:
     import torch
     torch.set_num_threads(args.threads)
     from generator.sampling import DanceGenerator
-    from train.datasets import load_synthetic
+    from train.data.datasets import load_synthetic
     gen = DanceGenerator.from_pretrained(args.weights)
     train_clips, val_clips = load_synthetic(args.data, "train"), load_synthetic(args.data, "val")
     styles = gen.styles
 
-    from train.motion_report import motion_classifier, motion_statistics
+    from train.evaluation.motion_report import motion_classifier, motion_statistics
     judge = motion_classifier(train_clips)   # independent: ground-truth training dances only
 
     def judged(kp):  # majority over windows
@@ -280,7 +280,7 @@ def main() -> None:
 
 
 def normed(kp: np.ndarray) -> np.ndarray:
-    from train.metrics import normalized_keypoints
+    from train.evaluation.metrics import normalized_keypoints
     return normalized_keypoints(kp)
 
 

@@ -31,7 +31,7 @@ def compare(song: str, seconds: float, style: str, dancer: str | None, seed: int
     from renderer.app.live import LiveSession
     from renderer.app.live_io import AudioStream, LiveMp4
     from renderer.render import Renderer
-    from train.motion_judge import dance_stats
+    from train.evaluation.motion_judge import dance_stats
     gen = DanceGenerator.from_pretrained()
     renderer = Renderer.from_pretrained(dancer, precision="fp32")
     with tempfile.TemporaryDirectory() as tmp:

@@ -132,7 +132,7 @@ def prepare_clip(video: Path, out: Path, sheet: bool = False) -> list[tuple[str,
     from renderer.video import VideoWriter
     from renderer.detect.tracking import appearance_distance, torso_histogram
     from renderer.detect.backends import Person
-    from train.prepare import prepare_dancer
+    from train.data.prepare import prepare_dancer
     name = video.stem
     dancer = out / f"{name}_dancer"
     if dancer.exists():

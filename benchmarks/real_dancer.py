@@ -211,7 +211,7 @@ def render_held_out(weights: Path, judge: Judge, threads: int, warp_alone: bool 
 
 def train_config(args, start: str):
     from renderer.networks import DiscriminatorConfig
-    from train.losses import LossConfig
+    from train.renderer_training.losses import LossConfig
     from train.renderer_training import RendererTrainConfig
     losses = LossConfig(gan=args.gan, temporal_gan=args.gan, figure_mse_weight=args.figure_mse_weight,
                         figure_ssim_weight=args.figure_ssim_weight, part_weight=args.part_weight,
@@ -314,7 +314,7 @@ def main(argv=None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     folder = args.work / "dancer"
     if not (folder / "meta.json").exists():
-        from train.prepare import prepare_dancer
+        from train.data.prepare import prepare_dancer
         meta = prepare_dancer(args.video, folder, progress=False)
         print(f"prepared: {meta['frames_kept']} of {meta['frames_total']} frames kept "
               f"({meta['frames_kept'] / meta['frames_total']:.1%}); {meta['seconds']['total']} s", flush=True)

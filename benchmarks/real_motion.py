@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 from generator.contract.constants import FPS  # noqa: E402
-from train.motion_judge import (  # noqa: E402
+from train.evaluation.motion_judge import (  # noqa: E402
     aggregate, dance_stats, generated_table, is_ballroom, judge, judge_style, jsonable, ratios, real_table,
     reference_for, summary_table,
 )
@@ -43,14 +43,14 @@ PLOT_SECONDS = 20.0
 def music_segment(path, start_s: float, seconds: float | None):
     """Music features of ``seconds`` of the song at ``path`` from ``start_s`` (to its end for None)."""
     from generator.music import load_music
-    from train.real_motion import music_segment as segment
+    from train.data.real_motion import music_segment as segment
     return segment(load_music(path), start_s, seconds)
 
 
 def real_clips(data: Path, quick: bool, log) -> list[dict]:
     """Every real clip projected from the front (30 fps, 256 px), measured; the held-out
     ballroom sequences with their own music's features."""
-    from train.real_motion import HELD_OUT_BALLROOM, load_ballroom_motion, project, real_motion_library
+    from train.data.real_motion import HELD_OUT_BALLROOM, load_ballroom_motion, project, real_motion_library
     out = []
     if (data / "dance_with_music").is_dir():
         seqs = load_ballroom_motion(data / "dance_with_music", names=list(HELD_OUT_BALLROOM))
@@ -127,8 +127,8 @@ def fit_style_judge(data: Path, styles: list[str], quick: bool, log):
     """The independent judge (train.style_judge), trained on real dancers only: every clip of
     the library except the held-out ballroom sequences, seen from JUDGE_VIEWS, labelled by
     its style. Styles the library lacks are not judged."""
-    from train.real_motion import HELD_OUT_BALLROOM, project, real_motion_library
-    from train.style_judge import StyleJudge, StyleJudgeConfig
+    from train.data.real_motion import HELD_OUT_BALLROOM, project, real_motion_library
+    from train.evaluation.style_judge import StyleJudge, StyleJudgeConfig
     clips = [m for m in real_motion_library(data) if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
     dances, labels = [], []
     for m in clips:
@@ -143,8 +143,8 @@ def fit_style_judge(data: Path, styles: list[str], quick: bool, log):
 def speed_plot(path: Path, gen_row: dict, real_row: dict | None) -> None:
     """Two panels: body speed (body heights/s) over the first PLOT_SECONDS, beats as lines."""
     import cv2
-    from train.metrics import body_speed, music_beats
-    from train.plots import PALETTE, Axes, save_png
+    from train.evaluation.metrics import body_speed, music_beats
+    from train.evaluation.plots import PALETTE, Axes, save_png
     n = int(PLOT_SECONDS * FPS)
     panels = [(f"generated {gen_row['style']} on {gen_row['music']}", gen_row["poses"], gen_row["features"])]
     if real_row is not None:

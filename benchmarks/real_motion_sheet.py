@@ -1,5 +1,5 @@
 """A contact sheet of the real human motion sources in the project's 21-joint skeleton: is
-every source upright, the right way round and at one scale once ``train.real_motion``
+every source upright, the right way round and at one scale once ``train.data.real_motion``
 has loaded it and ``project`` has filmed it?
 
 One row per (clip, yaw): ~8 evenly spaced frames of the clip drawn as the renderer's own
@@ -34,8 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, i
 
 from generator.contract.skeleton import JOINTS, LIMBS, STANDING_POSE, J, N_JOINTS  # noqa: E402
 from renderer.labelmap import draw_skeleton  # noqa: E402
-from train.plots import _text, hstack, labelled_rows, save_png  # noqa: E402
-from train.real_motion import (FEET, LAYOUT_HEIGHT, RealMotion, body_height, facing, left_direction,  # noqa: E402
+from train.evaluation.plots import _text, hstack, labelled_rows, save_png  # noqa: E402
+from train.data.real_motion import (FEET, LAYOUT_HEIGHT, RealMotion, body_height, facing, left_direction,  # noqa: E402
                                load_aistpp, load_ballroom_motion, load_cmu_bvh, load_g1, project, resample,
                                standing_height)
 
@@ -187,7 +187,7 @@ def print_tables(found: dict[str, list[RealMotion]]) -> None:
         heights = [body_height(m.joints) for m in clips]
         ratio = [h / standing_height(m.joints) for h, m in zip(heights, clips)]
         print(f"\n== {source}: {len(clips)} clips, {sum(m.duration for m in clips) / 60:.1f} min; "
-              f"body height (train.real_motion.body_height, per clip) {np.min(heights):.3g}-{np.max(heights):.3g} "
+              f"body height (train.data.real_motion.body_height, per clip) {np.min(heights):.3g}-{np.max(heights):.3g} "
               f"source units, {np.min(ratio):.2f}-{np.max(ratio):.2f} of the standing height")
         print(f"  {'limb':<22}{'len/H':>7}{'CV med':>8}{'CV max':>8}")
         for name, rel, cv_med, cv_max in bone_stats(clips):

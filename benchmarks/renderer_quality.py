@@ -4,7 +4,7 @@
     python benchmarks/renderer_quality.py evaluate --weights W.safetensors --appearance ava [--strip S.png]
 
 ``make-dancer`` writes a dancer folder (frames/, masks/, poses.npz, background.png, meta.json)
-of the synthetic world's choreographed dances drawn by ``train.synthetic.dancer.draw_dancer``.
+of the synthetic world's choreographed dances drawn by ``train.data.synthetic.dancer.draw_dancer``.
 ``evaluate`` renders dances the model never saw (other seeds) and compares each frame with
 draw_dancer's picture of the same pose: full-frame SSIM and PSNR, PSNR on the figure's pixels
 (ground-truth mask dilated 5 px) and, pooled over frames, on its outline, shirt pattern and the
@@ -27,10 +27,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from generator.contract.poses import PoseSequence  # noqa: E402
 from renderer.render import Renderer  # noqa: E402
-from train.synthetic.appearance import background, get_appearance  # noqa: E402
-from train.synthetic.choreography import choreograph  # noqa: E402
-from train.synthetic.dancer import draw_dancer  # noqa: E402
-from train.synthetic.music import make_song  # noqa: E402
+from train.data.synthetic.appearance import background, get_appearance  # noqa: E402
+from train.data.synthetic.choreography import choreograph  # noqa: E402
+from train.data.synthetic.dancer import draw_dancer  # noqa: E402
+from train.data.synthetic.music import make_song  # noqa: E402
 
 STYLES = ("popping", "locking", "anime")
 

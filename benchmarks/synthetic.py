@@ -16,9 +16,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
 
 from generator.music import music_features  # noqa: E402
-from train.synthetic.choreography import choreograph  # noqa: E402
-from train.synthetic.dancer import APPEARANCES, draw_dancer  # noqa: E402
-from train.synthetic.music import make_song  # noqa: E402
+from train.data.synthetic.choreography import choreograph  # noqa: E402
+from train.data.synthetic.dancer import APPEARANCES, draw_dancer  # noqa: E402
+from train.data.synthetic.music import make_song  # noqa: E402
 
 
 def timed(fn, *args, **kw):

@@ -23,13 +23,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from generator.contract.skeleton import to_body25  # noqa: E402
 from renderer.video import VideoWriter  # noqa: E402
-from train.prepare import PrepareConfig, prepare_dancer  # noqa: E402
+from train.data.prepare import PrepareConfig, prepare_dancer  # noqa: E402
 
 
 def film_drawn_dancer(folder: Path, frames: int, size: int, fps: float = 25.0) -> tuple[Path, Path]:
     """A drawn dancer waving her arms, as a video and as OpenPose JSON (one file a frame)."""
-    from train.synthetic.body import NEUTRAL, P, forward
-    from train.synthetic.dancer import draw_dancer
+    from train.data.synthetic.body import NEUTRAL, P, forward
+    from train.data.synthetic.dancer import draw_dancer
     folder.mkdir(parents=True, exist_ok=True)
     video, json_dir = folder / "dancer.mp4", folder / "openpose"
     json_dir.mkdir(exist_ok=True)

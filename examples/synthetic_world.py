@@ -14,10 +14,10 @@ import numpy as np
 from generator.music import music_features
 from renderer.labelmap import draw_skeleton
 from renderer.video import VideoWriter
-from train.synthetic.choreography import choreograph
-from train.synthetic.dancer import APPEARANCES, draw_dancer
-from train.synthetic.moves import STYLES
-from train.synthetic.music import make_song
+from train.data.synthetic.choreography import choreograph
+from train.data.synthetic.dancer import APPEARANCES, draw_dancer
+from train.data.synthetic.moves import STYLES
+from train.data.synthetic.music import make_song
 
 SIZE = (256, 256)
 

@@ -74,9 +74,9 @@ class GeneratorConfig:
     kinematic: bool = False       # the decoder outputs the mid hip and 20 bone directions; forward kinematics
                                   # with the bone lengths of the clip's initial pose gives the joints, so limbs
                                   # cannot stretch (our addition)
-    lambda_adv: float = 0.0       # weight of the sequence discriminator's loss (training only, train.motion_gan)
+    lambda_adv: float = 0.0       # weight of the sequence discriminator's loss (training only, train.generator_training.motion_gan)
     lambda_style_cls: float = 0.0  # weight of the style critic's cross-entropy on the output (training only,
-                                   # train.motion_gan.MotionStyleClassifier)
+                                   # train.generator_training.motion_gan.MotionStyleClassifier)
     lambda_spread: float = 0.0    # L1 on each joint's range over the window (spread_l1; our addition)
     lambda_feet: float = 0.0      # feet on the floor and standing feet still (feet_l1; our addition)
     lambda_spectrum: float = 0.0  # L1 on the log magnitude spectrum of each joint's motion (spectrum_log_l1;

@@ -2,7 +2,7 @@
 
     python tests/fuzz_loaders.py --seconds 20            # each target 20 s, in its own process
     python tests/fuzz_loaders.py --target weights --seconds 600
-    python tests/fuzz_loaders.py --target pickle --seconds 60   # AIST++ pickles (train.pkl_reader)
+    python tests/fuzz_loaders.py --target pickle --seconds 60   # AIST++ pickles (train.data.pkl_reader)
     python tests/fuzz_loaders.py --target config --seconds 60   # renderer configs in weights files
 
 A finding is any exception other than InputError (atheris saves the input as crash-*
@@ -42,7 +42,7 @@ def _seeds(target: str, folder: Path) -> list[bytes]:
         return [b'{"version": 1.3, "people": [{"pose_keypoints_2d": [' + b", ".join([b"0.5"] * 75) + b"]}]}"]
     if target in ("weights", "checkpoint"):
         from generator.contract.weights import save_weights
-        from train.checkpoint import CHECKPOINT, save_checkpoint
+        from train.run.checkpoint import CHECKPOINT, save_checkpoint
         model = torch.nn.Linear(3, 2)
         if target == "weights":
             save_weights(folder / "w.safetensors", model.state_dict(), "generator", {"width": 3})
@@ -73,7 +73,7 @@ def _loader(target: str):
     from generator.contract.poses import PoseSequence, read_openpose_frame
     from generator.contract.weights import load_weights
     from renderer.video import read_video, video_info
-    from train.checkpoint import load_checkpoint
+    from train.run.checkpoint import load_checkpoint
 
     def video(path):
         video_info(path)
@@ -81,7 +81,7 @@ def _loader(target: str):
             pass
     from generator.contract.errors import InputError
     from renderer.render import Renderer
-    from train import pkl_reader
+    from train.data import pkl_reader
 
     def pickle_(path):
         try:
@@ -108,8 +108,8 @@ def fuzz_one(target: str, seconds: int, out: Path) -> None:
         import generator.contract.poses  # noqa: F401
         import generator.contract.weights  # noqa: F401
         import renderer.video  # noqa: F401
-        import train.checkpoint  # noqa: F401
-        import train.pkl_reader  # noqa: F401
+        import train.run.checkpoint  # noqa: F401
+        import train.data.pkl_reader  # noqa: F401
         import generator.contract.config_check  # noqa: F401
         import renderer.render  # noqa: F401
     from generator.contract.errors import InputError

@@ -17,7 +17,7 @@ from typing import Callable
 import torch
 
 from generator.contract.errors import InputError
-from train.checkpoint import CHECKPOINT, PREVIOUS, read_checkpoint
+from train.run.checkpoint import CHECKPOINT, PREVIOUS, read_checkpoint
 
 
 def _in_one_thread(target: Callable[[], object]) -> None:

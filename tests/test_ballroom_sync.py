@@ -1,4 +1,4 @@
-"""train.ballroom_sync on synthetic ballroom folders whose true offset and frame rate are known:
+"""train.evaluation.ballroom_sync on synthetic ballroom folders whose true offset and frame rate are known:
 a dance whose limbs stop on every beat of an irregular click track, stored at 23.4 fps while
 the loader assumes 25, placed 6.37 s into the song."""
 import json
@@ -9,8 +9,8 @@ import pytest
 import soundfile as sf
 
 from generator.contract.constants import FPS, SAMPLE_RATE
-from train import ballroom_sync as bs
-from train.datasets import ballroom_index
+from train.evaluation import ballroom_sync as bs
+from train.data.datasets import ballroom_index
 
 TRUE_FPS, TRUE_OFFSET, SONG_S, DANCE_S = 23.4, 6.37, 44.0, 24.0
 

@@ -20,7 +20,7 @@ import torch
 
 from generator.contract.errors import InputError
 from kill_resume import CheckpointWatcher  # noqa: E402
-from train.checkpoint import (CHECKPOINT, PREVIOUS, CsvLog, StopFlag, load_checkpoint, read_checkpoint,
+from train.run.checkpoint import (CHECKPOINT, PREVIOUS, CsvLog, StopFlag, load_checkpoint, read_checkpoint,
                               save_checkpoint)
 
 STEPS = 48
@@ -28,7 +28,7 @@ STEPS = 48
 
 def _tiny_training(run_dir: str, resume: bool, step_delay: float, report_fd: int) -> None:
     from generator.contract.weights import save_weights
-    from train.distributed import batches, init, make_loader
+    from train.run.distributed import batches, init, make_loader
 
     def report(text: str) -> None:
         os.write(report_fd, (text + "\n").encode())
@@ -295,7 +295,7 @@ def test_renderer_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp
 
     from generator.contract.weights import load_weights
     from renderer.networks import DiscriminatorConfig, RendererNetConfig
-    from train.losses import LossConfig
+    from train.renderer_training.losses import LossConfig
     from train.renderer_training import WEIGHTS_NAME, RendererTrainConfig, train
 
     dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
@@ -331,8 +331,8 @@ def test_generator_training_killed_and_resumed_ends_like_an_uninterrupted_run(tm
 
     from generator.model import GeneratorConfig
     from generator.contract.weights import load_weights
-    from train.generator_training import GeneratorTrainConfig, train
-    from train.windows import make_toy_clips
+    from train.generator_training.trainer import GeneratorTrainConfig, train
+    from train.data.windows import make_toy_clips
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     split = (clips[:-1], clips[-1:])
@@ -361,7 +361,7 @@ def test_training_into_a_log_prints_a_progress_line_every_few_seconds(tmp_path, 
     """`dance2video-train ... 2> log`: stderr is not a terminal, so no bar but plain lines
     (step, percent, time left), here every 0 s instead of every 4."""
     import torch
-    import train.loop as loop
+    import train.run.loop as loop
     monkeypatch.setattr(loop, "PROGRESS_INTERVAL", 0.0)
     model = torch.nn.Linear(2, 1)
     opt = torch.optim.SGD(model.parameters(), lr=0.1)

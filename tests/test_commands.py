@@ -130,8 +130,8 @@ def test_make_takes_the_style_from_a_reference_video(song, tmp_path, capsys):
     need(mediapipe_available(), "MediaPipe (the 'pose' extra) is not installed")
     from generator.music import load_music, music_features
     from renderer.video import VideoWriter
-    from train.synthetic.choreography import choreograph
-    from train.synthetic.dancer import draw_dancer
+    from train.data.synthetic.choreography import choreograph
+    from train.data.synthetic.dancer import draw_dancer
     ref = tmp_path / "ref.mp4"
     dance = choreograph(music_features(load_music(song)), "anime", seed=1, size=(192, 192))
     with VideoWriter(ref, 30, (192, 192)) as w:

@@ -19,8 +19,8 @@ import torch
 
 from generator.music import load_music, music_features
 from generator.sampling import DanceGenerator
-from train.metrics import bone_length_cv, real_motion_stats
-from train.motion_report import beat_scores
+from train.evaluation.metrics import bone_length_cv, real_motion_stats
+from train.evaluation.motion_report import beat_scores
 
 SHARED = Path(os.environ.get("DANCE2VIDEO_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 SONGS = ("supertux_chipdisko", "hyperrogue_domina_hunting")
@@ -57,7 +57,7 @@ def songs():
 def real():
     """Style -> the real clips it was taught from, front view (ballroom: the held-out sequences)."""
     _need_shared()
-    from train.real_motion import HELD_OUT_BALLROOM, load_ballroom_motion, project, real_motion_library
+    from train.data.real_motion import HELD_OUT_BALLROOM, load_ballroom_motion, project, real_motion_library
     clips = real_motion_library(SHARED, sources=("cmu", "aistpp", "g1"))
     clips += load_ballroom_motion(SHARED / "dance_with_music", names=list(HELD_OUT_BALLROOM))
     out: dict[str, list] = {}
@@ -72,18 +72,18 @@ def judge(real):
     statistics of 4 s windows of real dancers only (the training ballroom sequences and the
     other sources), never of a generator's output."""
     from types import SimpleNamespace
-    from train.motion_report import motion_classifier
-    from train.real_motion import HELD_OUT_BALLROOM, load_ballroom_motion, project
+    from train.evaluation.motion_report import motion_classifier
+    from train.data.real_motion import HELD_OUT_BALLROOM, load_ballroom_motion, project
     seqs = [m for m in load_ballroom_motion(SHARED / "dance_with_music") if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
     clips = [SimpleNamespace(poses=project(m, 0.0), style=m.style) for m in seqs]
     clips += [SimpleNamespace(poses=p, style=s) for s, ps in real.items() if s not in BALLROOM for p in ps]
-    from train.motion_report import JUDGE_WINDOW
+    from train.evaluation.motion_report import JUDGE_WINDOW
     model = motion_classifier([c for c in clips if len(c.poses) >= JUDGE_WINDOW])
     return lambda kp: _vote(model, kp)
 
 
 def _vote(model, kp) -> str:
-    from train.motion_report import motion_statistics
+    from train.evaluation.motion_report import motion_statistics
     votes = list(model.predict(motion_statistics(kp)))
     return max(set(votes), key=votes.count)
 
@@ -121,7 +121,7 @@ def check_ballroom_named(judge, dances: dict[str, np.ndarray]) -> None:
 
 def check_music_matters(a: np.ndarray, b: np.ndarray) -> None:
     """Same style and seed, another song: another dance (speed curves differ)."""
-    from train.metrics import motion_speed
+    from train.evaluation.metrics import motion_speed
     n = min(len(a), len(b))
     corr = float(np.corrcoef(motion_speed(a[:n]), motion_speed(b[:n]))[0, 1])
     assert corr < 0.8, f"music ignored: the two songs' dances move alike (speed correlation {corr:.2f})"
@@ -188,7 +188,7 @@ def test_stretching_limbs_off_beat_and_ignored_music_are_caught(songs, dances):
     stretched[:, 4] += (stretched[:, 4] - stretched[:, 3]) * 0.3 * np.sin(np.arange(len(kp)) / 5)[:, None]
     with pytest.raises(AssertionError, match="stretch"):
         check_rigid(stretched)
-    from train.motion_report import half_beat_shift
+    from train.evaluation.motion_report import half_beat_shift
     with pytest.raises(AssertionError, match="beat"):
         check_on_beat(songs[0], half_beat_shift(songs[0], kp))
     with pytest.raises(AssertionError, match="music ignored"):

@@ -11,12 +11,12 @@ import soundfile as sf
 import torch
 
 from generator.contract.constants import BEAT, FPS, SAMPLE_RATE
-from train.mocap import from_ballroom_mocap, mocap_to_joints3d
+from train.data.mocap import from_ballroom_mocap, mocap_to_joints3d
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import DERIVED_CONFIDENCE, J
-from train.datasets import (DanceClip, ballroom_index, load_aist, load_ballroom,
+from train.data.datasets import (DanceClip, ballroom_index, load_aist, load_ballroom,
                             load_openpose_folder, safe_unpickle, stratified_split)
-from train.windows import Augment, ClipWindows, make_toy_clips, mirror_normalized, warp_window
+from train.data.windows import Augment, ClipWindows, make_toy_clips, mirror_normalized, warp_window
 
 # The shared data sits beside the checkout (../shared/data), wherever the clone is.
 BALLROOM = Path(os.environ.get("DANCE2VIDEO_BALLROOM",
@@ -134,7 +134,7 @@ def test_ballroom_index_and_split():
 def test_ballroom_clip_real_data():
     (clip,) = load_ballroom(BALLROOM, split=None, names=["DANCE_W_24"])
     seq = next(s for s in ballroom_index(BALLROOM) if s.name == "DANCE_W_24")
-    from train.datasets import read_ballroom_skeletons
+    from train.data.datasets import read_ballroom_skeletons
     assert len(read_ballroom_skeletons(seq.folder)[0]) == seq.frames == 229
     assert isinstance(clip, DanceClip) and clip.style == "waltz" and clip.song == "DANCE_W_24"
     assert clip.poses.fps == FPS and clip.features.shape == (len(clip.poses), 36)
@@ -148,7 +148,7 @@ def test_ballroom_clip_real_data():
 
 @needs_ballroom
 def test_ballroom_first_frame_faces_camera():
-    from train.datasets import read_ballroom_skeletons
+    from train.data.datasets import read_ballroom_skeletons
     s, _ = read_ballroom_skeletons(BALLROOM / "DANCE_C_2")
     kp, _ = from_ballroom_mocap(s[:50], view="front")
     assert (kp[:, J["l_shoulder"], 0] > kp[:, J["r_shoulder"], 0]).all()
@@ -338,7 +338,7 @@ def test_toy_clips_styles_differ():
 
 def test_synthetic_loader(tmp_path):
     from generator.music import music_from_array, save_features
-    from train.datasets import load_synthetic
+    from train.data.datasets import load_synthetic
     clips = make_toy_clips(2, 2.0, styles=("popping",))
     music = music_from_array(np.sin(np.arange(2 * SAMPLE_RATE) * 0.05).astype(np.float32), SAMPLE_RATE)
     items = []

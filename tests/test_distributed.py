@@ -1,7 +1,7 @@
 """2-process DDP on CPU (gloo): ranks agree, and the run matches 1 process with the same global batch.
 
 Workers are forked processes given torchrun's environment (RANK, WORLD_SIZE, LOCAL_RANK,
-MASTER_ADDR, MASTER_PORT), so ``train.distributed.init`` takes the same path as under torchrun.
+MASTER_ADDR, MASTER_PORT), so ``train.run.distributed.init`` takes the same path as under torchrun.
 """
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ import pytest
 import torch
 
 from generator.contract.weights import load_weights, save_weights
-from train.checkpoint import load_checkpoint, save_checkpoint
-from train.distributed import (Dist, MixedPrecision, all_reduce_mean, any_rank, barrier, batches, cleanup, init,
+from train.run.checkpoint import load_checkpoint, save_checkpoint
+from train.run.distributed import (Dist, MixedPrecision, all_reduce_mean, any_rank, barrier, batches, cleanup, init,
                                make_loader, split_batch, unwrap, wrap_model)
 
 GLOBAL_BATCH = 8
@@ -195,7 +195,7 @@ def test_ranks_that_see_different_checkpoints_refuse_to_resume(tmp_path):
 def _uses_distributed(module_name: str) -> bool:
     import importlib.util
     spec = importlib.util.find_spec(module_name)
-    return spec is not None and "train.distributed" in Path(spec.origin).read_text()
+    return spec is not None and "train.run.distributed" in Path(spec.origin).read_text()
 
 
 def _train_and_dump_rank_weights(module_name: str, body, out_dir: str) -> None:
@@ -203,9 +203,9 @@ def _train_and_dump_rank_weights(module_name: str, body, out_dir: str) -> None:
     with each parameter's value when the trainer wrapped its model for DDP ("init." keys)."""
     import importlib
 
-    import train.distributed as distributed
+    import train.run.distributed as distributed
     importlib.import_module(module_name)
-    module = importlib.import_module("train.loop")   # where both trainers' checkpoints are saved
+    module = importlib.import_module("train.run.loop")   # where both trainers' checkpoints are saved
     original, original_wrap = module.save_checkpoint, distributed.wrap_model
     initial: dict[int, torch.Tensor] = {}
 
@@ -264,11 +264,11 @@ def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: l
 
 @pytest.mark.parametrize("local_enhancer", [False, True])   # the enhancer leaves its global net's output layer unused
 def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enhancer):
-    assert _uses_distributed("train.renderer_training.trainer"), "the renderer trainer no longer uses train.distributed (DDP)"
+    assert _uses_distributed("train.renderer_training.trainer"), "the renderer trainer no longer uses train.run.distributed (DDP)"
     from renderer_fixtures import make_dancer_folder
 
     from renderer.networks import DiscriminatorConfig, RendererNetConfig
-    from train.losses import LossConfig
+    from train.renderer_training.losses import LossConfig
     from train.renderer_training import RendererTrainConfig, train
 
     dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
@@ -284,16 +284,16 @@ def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enha
 
 
 def test_generator_training_on_two_ranks_matches_one_process(tmp_path):
-    assert _uses_distributed("train.generator_training"), "train.generator_training no longer uses train.distributed (DDP)"
+    assert _uses_distributed("train.generator_training.trainer"), "train.generator_training.trainer no longer uses train.run.distributed (DDP)"
     from generator.model import GeneratorConfig
-    from train.generator_training import GeneratorTrainConfig, train
-    from train.windows import make_toy_clips
+    from train.generator_training.trainer import GeneratorTrainConfig, train
+    from train.data.windows import make_toy_clips
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
                 style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, dropout=0.0)
     tcfg = GeneratorTrainConfig(steps=4, batch_size=8, warmup=2, save_every=4, eval_every=100, threads=1)
-    _compare_one_and_two_ranks(tmp_path, "train.generator_training",
+    _compare_one_and_two_ranks(tmp_path, "train.generator_training.trainer",
                                lambda run: train("toy", run, tcfg, GeneratorConfig(**mcfg), progress=False,
                                                  clips=(clips, [])), ["loss", "rcon"],
                                # Not exact: the model draws its random frame and VAE noise per row on

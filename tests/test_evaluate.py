@@ -9,9 +9,9 @@ import torch
 from generator.contract.constants import BEAT, N_FEATURES, RMS
 from generator.contract.poses import PoseSequence
 from test_metrics import FPS, standing_pose
-from train.baselines import LSTMBaseline, MelodyNet, TrainBudget, make_pair
+from train.evaluation.baselines import LSTMBaseline, MelodyNet, TrainBudget, make_pair
 from train.cli import main
-from train.style_judge import StyleJudge, StyleJudgeConfig
+from train.evaluation.style_judge import StyleJudge, StyleJudgeConfig
 
 STYLES = {"sway": (0, 40.0), "bounce": (1, 15.0)}   # axis of motion, amplitude in pixels
 

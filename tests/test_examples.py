@@ -55,7 +55,7 @@ def test_three_styles(song, tmp_path):
 
 
 def test_style_from_reference(song, tmp_path):
-    from train.synthetic.choreography import choreograph
+    from train.data.synthetic.choreography import choreograph
     from generator import load_music, music_features
     ref = choreograph(music_features(load_music(song)), "locking", seed=0)
     ref.save(tmp_path / "ref.npz")
@@ -81,7 +81,7 @@ def test_fine_tune_new_dancer(tmp_path, capsys):
 
 def test_synthetic_world(tmp_path, capsys):
     import cv2
-    from train.synthetic.moves import STYLES
+    from train.data.synthetic.moves import STYLES
     run_example("synthetic_world.py", "--out", tmp_path, "--seconds", "2")
     sheet = cv2.imread(str(tmp_path / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[1] == 3 * len(STYLES) * 256 and sheet.std() > 10

@@ -20,7 +20,7 @@ SIZE = 96
 def _drawn(seed: int, frames: int, size: int = SIZE):
     """A drawn dancer ('ava': striped shirt, jeans) dancing: poses, frames, masks."""
     from test_real_dancer import _drawn_dance
-    from train.synthetic.dancer import draw_dancer
+    from train.data.synthetic.dancer import draw_dancer
     seq = _drawn_dance("ava", seed, frames, size)
     drawn = [draw_dancer(seq.keypoints[t], seq.confidence[t], "ava", (size, size), return_mask=True)
              for t in range(frames)]
@@ -63,7 +63,7 @@ def test_a_frame_warped_onto_its_own_pose_is_itself():
 def test_the_warp_brings_the_dancer_to_a_new_pose():
     """An exemplar in another pose, bent onto the target pose, matches the target's real
     picture far better than the exemplar as it is (what the nearest-frame baseline pastes)."""
-    from train.synthetic.appearance import background, get_appearance
+    from train.data.synthetic.appearance import background, get_appearance
     seq, frames, masks = _drawn(1004, 40)
     room = background(get_appearance("ava"), (SIZE, SIZE)).astype(np.float64)
     gains = []
@@ -98,7 +98,7 @@ def test_the_bank_spreads_over_poses_and_never_lends_a_frame_its_own_neighbours(
 
 def _train_tiny(folder: Path, run: Path, exemplars: bool, steps: int = 2) -> Path:
     from renderer.networks import RendererNetConfig
-    from train.losses import LossConfig
+    from train.renderer_training.losses import LossConfig
     from train.renderer_training import RendererTrainConfig, train
     from train.renderer_training.surgery import NetChanges
     cfg = RendererTrainConfig(size=SIZE // 2, steps=steps, lr=2e-3, val_fraction=0.2, exemplar_count=4,

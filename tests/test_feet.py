@@ -15,7 +15,7 @@ FPS = 30.0
 
 def contact_slide(kp: np.ndarray, fps: float) -> float:
     """Median sideways speed of weight-bearing feet, as the real-motion judge measures it."""
-    from train.metrics import contact_sideways_speeds
+    from train.evaluation.metrics import contact_sideways_speeds
     return float(np.median(contact_sideways_speeds(kp, None, fps)))
 
 
@@ -155,7 +155,7 @@ def test_the_slide_table_travels_from_the_data_set_to_the_weights_file(tmp_path)
     from generator.model import DanceModel, GeneratorConfig
     from generator.music import FeatureStats
     from generator.sampling import DanceGenerator, save_generator
-    from train.datasets import synthetic_foot_slide
+    from train.data.datasets import synthetic_foot_slide
     (tmp_path / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "items": [],
                                                      "foot_slide": {"waltz": 0.14, "hiphop": 0.02}}))
     assert synthetic_foot_slide(tmp_path) == {"waltz": 0.14, "hiphop": 0.02}

@@ -305,11 +305,11 @@ def test_dancer_folder_meta_json(tmp_path):
     run()
 
 
-# --- train.datasets: the synthetic index and AIST++ pickles --------------------------------------
+# --- train.data.datasets: the synthetic index and AIST++ pickles --------------------------------------
 
 def test_datasets_loaders(tmp_path):
     import pickle
-    from train import datasets
+    from train.data import datasets
     index = tmp_path / "index.json"
     for text in ["[" * 100000, '{"kind": "dance2video-synth", "items": 5}', '{"kind": "dance2video-synth", "items": ["x"]}',
                  '{"kind": "dance2video-synth", "items": [{"split": "train"}]}', "[]"]:
@@ -328,9 +328,9 @@ def test_datasets_loaders(tmp_path):
 # --- AIST++ pickles: the opcode parser, never an unpickler ---------------------------------------
 
 def _strict_pickle_load(path: Path) -> None:
-    """``train.pkl_reader`` alone: anything but ``PickleRefused`` (or a result) is a finding
+    """``train.data.pkl_reader`` alone: anything but ``PickleRefused`` (or a result) is a finding
     (``_aist_keypoints`` maps many exception types to InputError and would hide them)."""
-    from train import pkl_reader
+    from train.data import pkl_reader
     try:
         pkl_reader.loads(path.read_bytes())
     except pkl_reader.PickleRefused as err:
@@ -393,7 +393,7 @@ def test_npz_multi_member_bombs(tmp_path):
 # --- run checkpoints ---------------------------------------------------------------------------
 
 def test_checkpoint_loader(tmp_path):
-    from train.checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
+    from train.run.checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
     model = torch.nn.Linear(3, 2)
     opt = torch.optim.Adam(model.parameters())
     model(torch.ones(1, 3)).sum().backward()

@@ -7,8 +7,8 @@ import torch
 
 from generator.model import GeneratorConfig
 from generator.sampling import DanceGenerator
-from train.generator_training import GeneratorTrainConfig, train
-from train.windows import make_toy_clips
+from train.generator_training.trainer import GeneratorTrainConfig, train
+from train.data.windows import make_toy_clips
 
 SMALL = dict(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),
              d_w=8, style_heads=2, lstm_hidden=32, lstm_layers=1, window=40, dropout=0.0)
@@ -39,7 +39,7 @@ def test_init_from_a_generator_file_starts_as_that_model_with_a_move_vocabulary(
     import pytest
     from generator.contract.errors import InputError
     from generator.model import DanceModel
-    from train.generator_training import load_init
+    from train.generator_training.trainer import load_init
     clips, val = make_toy_clips(2, 4.0), make_toy_clips(1, 4.0, seed=3)
     before = torch.get_num_threads()
     try:
@@ -94,7 +94,7 @@ def test_a_move_vocabulary_learns_the_two_dances_of_one_music_and_a_draw_picks_o
     cross-entropy falls. A model whose decoder ignores the code would dance the mean."""
     from generator.model import DanceModel
     from generator.contract.skeleton import J
-    from train.generator_training import fit_moves
+    from train.generator_training.trainer import fit_moves
     T = 40
     music, dance, mask, styles, wave = two_dances_of_one_music(T)
     torch.manual_seed(0)
@@ -128,7 +128,7 @@ def test_a_move_is_a_real_step_not_the_mean_of_its_cluster():
     mean, would keep the hips on the spot."""
     from generator.model import DanceModel
     from generator.contract.skeleton import J
-    from train.generator_training import fit_moves
+    from train.generator_training.trainer import fit_moves
     T, spans = 40, 2
     t = torch.linspace(0, 1, T)
     gen = torch.Generator().manual_seed(0)

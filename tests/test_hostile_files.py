@@ -94,7 +94,7 @@ def make_cases(tmp: Path) -> dict[str, tuple[str, str]]:
     cases["11 wav of 70 minutes at 1 kHz"] = ("music", wav_of_minutes(tmp / "long.wav").name)
     # 12: a checkpoint whose JSON names one 8 MB tensor as an array a thousand times.
     from safetensors.torch import save_file
-    from train.checkpoint import FORMAT, _digest
+    from train.run.checkpoint import FORMAT, _digest
     tensors = {"blob": torch.zeros(8 << 20, dtype=torch.uint8)}
     ref = {"__ndarray__": "blob", "dtype": "|u1", "shape": [8 << 20]}
     state = json.dumps({"models": {}, "optimizers": {}, "schedulers": {}, "extra": {"x": [ref] * 1000}, "rng": {}})
@@ -162,12 +162,12 @@ CHILD = textwrap.dedent("""
     tmp, cases = Path(sys.argv[1]), json.loads(sys.argv[2])
 
     def pickle_small(p):   # shared references are fine when they stay shared: tiny, quick
-        from train.pkl_reader import loads
+        from train.data.pkl_reader import loads
         loads(p.read_bytes())
         raise InputError(p, "accepted, and stayed small")
 
     def pickle(p):
-        from train.pkl_reader import loads, PickleRefused
+        from train.data.pkl_reader import loads, PickleRefused
         try:
             loads(p.read_bytes())
         except PickleRefused as err:
@@ -185,7 +185,7 @@ CHILD = textwrap.dedent("""
         load_music(p)
 
     def checkpoint(p):
-        from train.checkpoint import read_checkpoint
+        from train.run.checkpoint import read_checkpoint
         read_checkpoint(p)
 
     def room(p):

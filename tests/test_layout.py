@@ -22,6 +22,17 @@ FORBIDDEN = [
     ("renderer.detect", "renderer", (), ("renderer.detect", "renderer.video"),
      "pose detection needs only the contract and video I/O"),
     ("train", "train.commands", ("train.commands", "=train.cli"), (), "only the CLI loads the commands"),
+    # train's roles, bottom up: run and data stand alone, evaluation measures the data, the
+    # corpus is danced by a teacher and measured, each training stands on run and data.
+    ("train.run", "train", (), ("train.run",), "a training run knows no model and no data set"),
+    ("train.data", "train", (), ("train.data",), "the data sets stand on nothing else of train"),
+    ("train.evaluation", "train", (), ("train.evaluation", "train.data"), "measuring needs only the data"),
+    ("train.corpus", "train", (), ("train.corpus", "train.data", "train.evaluation"),
+     "the corpus is built from the data and measured, never trained"),
+    ("train.generator_training", "train", (), ("train.generator_training", "train.data", "train.run"),
+     "the generator's training needs only data and the run (no evaluation, no renderer training)"),
+    ("train.renderer_training", "train", (), ("train.renderer_training", "train.run"),
+     "the renderer's training needs only the run (its dancer folder reader is its own)"),
     ("renderer", "renderer.app.commands", ("renderer.app.commands", "=renderer.app.cli"), (),
      "only the CLI loads the commands"),
 ]
@@ -194,6 +205,30 @@ def test_planted_upward_and_lazy_imports_are_caught(tmp_path):
     assert "renderer.detect.backends imports renderer.app" in found
     assert "renderer.detect.backends imports renderer.video" not in found
     assert "train.trainer imports train.commands" in found
+
+
+def test_planted_imports_across_train_roles_are_caught(tmp_path):
+    files = {f"train/{p}/__init__.py": "" for p in ("run", "data", "evaluation", "corpus", "generator_training",
+                                                    "renderer_training")}
+    root = _tree(tmp_path, {
+        **files,
+        "train/run/loop.py": "from train.data import datasets\n",                            # run -> data
+        "train/data/datasets.py": "def f():\n    from train.evaluation import metrics\n",   # data -> evaluation
+        "train/evaluation/metrics.py": "", "train/evaluation/judge.py": "from train.data import datasets\n",
+        "train/evaluation/report.py": "from train.corpus import graph\n",                   # evaluation -> corpus
+        "train/corpus/graph.py": "from train.evaluation import metrics\nfrom train.data import datasets\n",
+        "train/generator_training/trainer.py": "from train.run import loop\nfrom train.evaluation import metrics\n",
+        "train/renderer_training/trainer.py": "from train.generator_training import trainer\n",
+    })
+    found = "\n".join(layering_violations(root))
+    assert "train.run.loop imports train.data.datasets" in found
+    assert "train.data.datasets imports train.evaluation.metrics" in found
+    assert "train.evaluation.report imports train.corpus.graph" in found
+    assert "train.generator_training.trainer imports train.evaluation.metrics" in found
+    assert "train.renderer_training.trainer imports train.generator_training.trainer" in found
+    for allowed in ("train.evaluation.judge imports", "train.corpus.graph imports",
+                    "train.generator_training.trainer imports train.run"):
+        assert allowed not in found
 
 
 def test_planted_cycle_and_string_import_are_caught(tmp_path):

@@ -14,7 +14,7 @@ import pytest
 librosa = pytest.importorskip("librosa")
 
 from generator.music import music_features  # noqa: E402
-from train.synthetic.music import make_song  # noqa: E402
+from train.data.synthetic.music import make_song  # noqa: E402
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "features.py"
 

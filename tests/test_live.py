@@ -116,7 +116,7 @@ def test_live_dance_moves_on_the_beat(generator):
     from generator.music import load_music, music_features
     from renderer.app.pipeline import demo_song
     from importlib import resources
-    from train.motion_judge import dance_stats
+    from train.evaluation.motion_judge import dance_stats
     with resources.as_file(demo_song()) as path:
         music = load_music(path)
     y = music.samples / music.gain

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from train import metrics
+from train.evaluation import metrics
 from generator.contract.constants import BEAT, N_FEATURES, RMS
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, N_JOINTS

@@ -1,5 +1,5 @@
-"""The real-motion teacher (``train.motion_graph``), the foot lock (``generator.feet``) and the
-real-teacher data set (``train.real_music.write_real_set``), all on synthetic inputs: a 3D
+"""The real-motion teacher (``train.corpus.motion_graph``), the foot lock (``generator.feet``) and the
+real-teacher data set (``train.corpus.real_music.write_real_set``), all on synthetic inputs: a 3D
 dancer who bounces and side-steps at its own pace, click tracks, a 2D stick figure walking."""
 from __future__ import annotations
 
@@ -14,10 +14,10 @@ from generator.contract.errors import InputError
 from generator.contract.skeleton import J, N_JOINTS
 from generator.feet import _runs, contact_labels, lock_feet
 from generator.music import music_features, music_from_array
-from train.metrics import music_beats, real_motion_stats, whole_body_motion
-from train.motion_graph import MotionGraphConfig, build_pools, dance_to_music
-from train.motion_report import beat_scores
-from train.real_motion import HELD_OUT_BALLROOM, RealMotion, project
+from train.evaluation.metrics import music_beats, real_motion_stats, whole_body_motion
+from train.corpus.motion_graph import MotionGraphConfig, build_pools, dance_to_music
+from train.evaluation.motion_report import beat_scores
+from train.data.real_motion import HELD_OUT_BALLROOM, RealMotion, project
 from test_real_music import fake_deb  # noqa: F401  (the fixture: a .deb of two drum songs)
 
 THIGH, SHIN = 0.408, 0.374          # metres, a 1.7 m dancer (the contract's standing pose)
@@ -339,8 +339,8 @@ def test_lock_feet_holds_a_sliding_planted_foot_and_keeps_the_bones():
 def test_a_real_teacher_set_from_synthetic_motions(tmp_path, fake_deb, one_thread):  # noqa: F811
     from generator.contract.poses import PoseSequence
     from generator.music import load_features
-    from train.datasets import load_synthetic
-    from train.real_music import build_corpus, write_real_set
+    from train.data.datasets import load_synthetic
+    from train.corpus.real_music import build_corpus, write_real_set
     debs, manifest = fake_deb
     build_corpus(tmp_path / "corpus", debs, manifest, log=lambda m: None)
     song = write_drum_song(tmp_path / "ballroom.wav", 8.0, SAMPLE_RATE)
@@ -377,7 +377,7 @@ def test_a_real_teacher_set_from_synthetic_motions(tmp_path, fake_deb, one_threa
 
 
 def test_the_real_teacher_needs_motions_or_their_folder(tmp_path):
-    from train.real_music import write_real_set
+    from train.corpus.real_music import write_real_set
     corpus = tmp_path / "corpus"
     corpus.mkdir()
     (corpus / "corpus.json").write_text(json.dumps({"songs": []}))

@@ -1,5 +1,5 @@
-"""The measures against real dancers (train.metrics, 'motion against real dancers') and the
-judge's rules (train.motion_judge), on small synthetic stick figures made here."""
+"""The measures against real dancers (train.evaluation.metrics, 'motion against real dancers') and the
+judge's rules (train.evaluation.motion_judge), on small synthetic stick figures made here."""
 import importlib.machinery
 import importlib.util
 from pathlib import Path
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from generator.contract.skeleton import J, N_JOINTS
-from train.metrics import body_height, body_speed, contact_labels, gaussian_smooth, real_motion_stats
-from train.motion_judge import (
+from train.evaluation.metrics import body_height, body_speed, contact_labels, gaussian_smooth, real_motion_stats
+from train.evaluation.motion_judge import (
     BALLROOM_BAND, REAL_STREET, REAL_STREET_MEAN, ballroom_reference, dance_stats, judge, judge_style,
     reference_for, street_reference,
 )

@@ -17,7 +17,7 @@ from renderer.video import VideoWriter
 from train import cli
 from renderer.detect.tracking import one_euro
 from renderer.detect.backends import mediapipe_available
-from train.prepare import PrepareConfig, prepare_dancer
+from train.data.prepare import PrepareConfig, prepare_dancer
 
 SIZE = (160, 120)
 T = 36
@@ -27,7 +27,7 @@ GAP_LONG = range(22, 33)    # 11 frames: left out
 
 def _people(t: int):
     """Dancer A (waving, standing left) and a smaller B walking across in front of A."""
-    from train.synthetic.body import NEUTRAL, P, forward
+    from train.data.synthetic.body import NEUTRAL, P, forward
     q = NEUTRAL.copy()
     q[P["r_shoulder"]] = 60 + 50 * np.sin(t / 3)
     q[P["l_shoulder"]] = 30 + 20 * np.cos(t / 4)
@@ -39,7 +39,7 @@ def _people(t: int):
 
 
 def _frame(t: int) -> np.ndarray:
-    from train.synthetic.dancer import draw_dancer
+    from train.data.synthetic.dancer import draw_dancer
     a, b = _people(t)
     img = draw_dancer(a, None, "ava", SIZE)
     img_b, mask_b = draw_dancer(b, None, "ben", SIZE, return_mask=True)
@@ -115,7 +115,7 @@ def test_short_gaps_filled_long_gaps_left_out(clip, tmp_path):
 
 
 def test_crop_frames_and_background(clip, tmp_path):
-    from train.synthetic.appearance import background, get_appearance
+    from train.data.synthetic.appearance import background, get_appearance
     out = tmp_path / "dancer"
     meta = prepare_dancer(clip["video"], out, openpose_json=clip["full"],
                           config=PrepareConfig(size=96, crop_mode="fixed"), progress=False)
@@ -251,7 +251,7 @@ def test_mediapipe_prepare_keeps_the_larger_drawn_dancer(clip, tmp_path):
 
 @needs_mediapipe
 def test_mediapipe_video_without_a_person(tmp_path, capsys):
-    from train.synthetic.appearance import background, get_appearance
+    from train.data.synthetic.appearance import background, get_appearance
     room = background(get_appearance("ava"), (256, 256))
     video = tmp_path / "room.mp4"
     with VideoWriter(video, 25, (256, 256)) as w:
@@ -276,7 +276,7 @@ def test_crop_square_matches_slicing_and_maps_points():
 
 
 def test_background_plate_is_the_median_of_visible_pixels():
-    from train.prepare import background_plate
+    from train.data.prepare import background_plate
     values = [10, 200, 30, 40, 250]
     crops = [np.full((4, 4, 3), v, np.uint8) for v in values]
     masks = [np.zeros((4, 4), np.uint8) for _ in values]
@@ -291,8 +291,8 @@ def test_background_plate_is_the_median_of_visible_pixels():
 @needs_mediapipe
 def test_mediapipe_finds_a_small_person_in_a_big_frame():
     from renderer.detect.backends import MediaPipeBackend
-    from train.synthetic.body import NEUTRAL, forward
-    from train.synthetic.dancer import draw_dancer
+    from train.data.synthetic.body import NEUTRAL, forward
+    from train.data.synthetic.dancer import draw_dancer
     kp = forward(NEUTRAL[None], size=(128, 128))[0]
     frame = np.full((720, 1280, 3), 200, np.uint8)
     frame[500:596, 900:996] = cv2.resize(draw_dancer(kp, None, "ava", (128, 128)), (96, 96),
@@ -320,7 +320,7 @@ def _moving_dancer(tmp_path, size, n, pose_at):
 
 
 def test_a_travelling_dancer_gets_a_following_crop(tmp_path):
-    from train.synthetic.body import NEUTRAL, forward
+    from train.data.synthetic.body import NEUTRAL, forward
     size, n = (480, 120), 30
     video, folder, truth = _moving_dancer(tmp_path, size, n, lambda t: forward(
         NEUTRAL[None], size=size, centre_x=60 + 360 * t / (n - 1))[0])
@@ -343,7 +343,7 @@ def test_the_zooming_crop_follows_and_fills_and_maps_back(tmp_path):
     """A dancer who walks across and towards the camera (growing 2x): the default crop keeps
     her whole, filling most of it in every frame, its size changes smoothly, and the poses
     map back to the source exactly through the per-frame boxes."""
-    from train.synthetic.body import NEUTRAL, forward
+    from train.data.synthetic.body import NEUTRAL, forward
     size, n = (480, 240), 40
 
     def pose(t):
@@ -422,8 +422,8 @@ def test_a_drifting_camera_is_held_still(tmp_path):
     the room: prepare finds the camera's path, so the room's plate is sharp, every frame's room
     lines up with it, and the poses are still in the folder (in the camera's reference view)."""
     from renderer.detect import camera
-    from train.synthetic.body import NEUTRAL, forward
-    from train.synthetic.dancer import draw_dancer
+    from train.data.synthetic.body import NEUTRAL, forward
+    from train.data.synthetic.dancer import draw_dancer
     size, n = (240, 180), 40
     rng = np.random.default_rng(0)
     room = cv2.GaussianBlur(rng.integers(0, 255, (size[1] + 40, size[0] + 40, 3)).astype(np.uint8), (0, 0), 2)
@@ -474,7 +474,7 @@ def test_prepare_stages_print_progress_lines_off_a_terminal(capsys, monkeypatch)
     """`dance2video-train prepare VIDEO -o DIR 2> log`: each frame pass reports stage, percent and
     time left as plain lines (here every 0 s instead of every 4 s); quiet when progress is off."""
     import renderer.app.progress as progress
-    from train.prepare import _counted
+    from train.data.prepare import _counted
     monkeypatch.setattr(progress, "INTERVAL", 0.0)
     assert list(_counted(iter(range(5)), "writing frames", 5, True)) == [0, 1, 2, 3, 4]
     lines = [ln for ln in capsys.readouterr().err.splitlines() if "writing frames" in ln]

@@ -41,8 +41,8 @@ def _beats(frames: int) -> np.ndarray:
 
 def _drawn_dance(appearance: str, seed: int, frames: int, size: int) -> PoseSequence:
     """A dance of the synthetic world the shipped dancer never saw (as benchmarks/renderer_quality)."""
-    from train.synthetic.appearance import get_appearance
-    from train.synthetic.choreography import choreograph
+    from train.data.synthetic.appearance import get_appearance
+    from train.data.synthetic.choreography import choreograph
     seq = choreograph(_beats(frames), STYLES[seed % 3], seed=seed, size=(size, size),
                       body=get_appearance(appearance).body())
     return seq.slice(0, frames)
@@ -52,7 +52,7 @@ def test_shipped_dancer_keeps_its_figure_psnr():
     """27.3 dB measured on these frames (26.4 over the full quality check); the round-2 'fast'
     dancer, visibly blurrier, gets 19.9 here: a blob near the skeleton does not pass."""
     from renderer.render import Renderer
-    from train.synthetic.dancer import draw_dancer
+    from train.data.synthetic.dancer import draw_dancer
     torch.set_num_threads(1)
     r = Renderer.from_pretrained(WEIGHTS, device="cpu", precision="fp32")
     scores = []
@@ -66,8 +66,8 @@ def test_shipped_dancer_keeps_its_figure_psnr():
 
 
 def _drawn_folder(folder: Path, appearance: str, seed: int, n: int, size: int) -> Path:
-    from train.synthetic.appearance import background, get_appearance
-    from train.synthetic.dancer import draw_dancer
+    from train.data.synthetic.appearance import background, get_appearance
+    from train.data.synthetic.dancer import draw_dancer
     seq = _drawn_dance(appearance, seed, n, size)
     (folder / "frames").mkdir(parents=True)
     (folder / "masks").mkdir()
@@ -99,7 +99,7 @@ def _held_out_figure_psnr(weights: Path, folder: Path, val: np.ndarray) -> float
 def test_a_small_fine_tune_raises_the_held_out_figure_psnr(tmp_path):
     """A tiny renderer trained on dancer 'ava' is fine-tuned on 'ben' (other clothes, other
     body): on ben's last frames, never trained on, the figure PSNR must rise clearly."""
-    from train.losses import LossConfig
+    from train.renderer_training.losses import LossConfig
     from train.renderer_training import RendererTrainConfig, train
     torch.set_num_threads(1)
     size, n = 40, 32

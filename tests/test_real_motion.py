@@ -1,4 +1,4 @@
-"""Real human motion in the 21-joint skeleton (``train.real_motion``): the BVH reader's
+"""Real human motion in the 21-joint skeleton (``train.data.real_motion``): the BVH reader's
 forward kinematics, each source's loader on tiny files written here, the camera, and (when
 ``../shared/data`` is present, required under CI=true) every real clip."""
 from __future__ import annotations
@@ -12,11 +12,11 @@ import pytest
 
 from generator.contract.errors import InputError
 from generator.contract.skeleton import DERIVED_CONFIDENCE, JOINTS, N_JOINTS, STANDING_POSE, J
-from train.real_motion import (COCO17, HELD_OUT_BALLROOM, LAYOUT_CENTRE, LAYOUT_HEIGHT, SOURCES,
+from train.data.real_motion import (COCO17, HELD_OUT_BALLROOM, LAYOUT_CENTRE, LAYOUT_HEIGHT, SOURCES,
                                STANDING_FLOOR, RealMotion, body_height, level_floor, load_aistpp,
                                load_cmu_bvh, load_g1, project, real_motion_library, resample,
                                standing_height)
-from train.real_motion_bvh import BvhError, forward_kinematics, parse_bvh, read_bvh
+from train.data.real_motion_bvh import BvhError, forward_kinematics, parse_bvh, read_bvh
 
 # The shared data sits beside the checkout (../shared/data); DANCE2VIDEO_SHARED_DATA elsewhere.
 SHARED = Path(os.environ.get("DANCE2VIDEO_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))

@@ -14,7 +14,7 @@ import torch
 from conftest import write_drum_song
 from generator.contract.constants import SAMPLE_RATE
 from generator.contract.errors import InputError
-from train.real_music import MANIFEST, build_corpus, read_manifest, training_songs, write_real_set
+from train.corpus.real_music import MANIFEST, build_corpus, read_manifest, training_songs, write_real_set
 
 VALIDATION = {"calmrace-ks.ogg", "hr-domina-hunting.ogg", "chipdisko.ogg"}
 
@@ -58,7 +58,7 @@ def fake_deb(tmp_path):
 
 
 def test_corpus_from_a_deb_to_a_training_set(tmp_path, fake_deb, one_thread):
-    from train.datasets import load_synthetic
+    from train.data.datasets import load_synthetic
     debs, manifest = fake_deb
     index = build_corpus(tmp_path / "corpus", debs, manifest, log=lambda m: None)
     assert [r["id"] for r in index["songs"]] == ["fake_a", "fake_b"]            # the excluded song stays out
@@ -105,9 +105,9 @@ def test_kinematic_output_keeps_every_bone_and_trains(one_thread):
 def test_the_discriminator_learns_to_tell_a_frozen_dance(one_thread):
     """Trained 120 steps on toy dances against frozen copies of them, it scores the
     real ones higher; a planted fault (no training) leaves it unable to."""
-    from train.motion_gan import MotionDiscriminator, discriminator_loss
-    from train.windows import make_toy_clips
-    from train.metrics import normalized_keypoints
+    from train.generator_training.motion_gan import MotionDiscriminator, discriminator_loss
+    from train.data.windows import make_toy_clips
+    from train.evaluation.metrics import normalized_keypoints
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=1)
     real = torch.tensor(np.stack([normalized_keypoints(c.poses)[:60].reshape(60, -1) for c in clips]), dtype=torch.float32)
     frozen = real[:, :1].expand_as(real).clone()
@@ -139,8 +139,8 @@ def test_adversarial_training_logs_and_resumes_with_its_discriminator(tmp_path, 
     import csv
     from generator.model import GeneratorConfig
     from generator.sampling import DanceGenerator
-    from train.generator_training import GeneratorTrainConfig, train
-    from train.windows import make_toy_clips
+    from train.generator_training.trainer import GeneratorTrainConfig, train
+    from train.data.windows import make_toy_clips
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
                 style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, kinematic=True, lambda_adv=0.1,
@@ -148,7 +148,7 @@ def test_adversarial_training_logs_and_resumes_with_its_discriminator(tmp_path, 
     run = tmp_path / "run"
     train("toy", run, GeneratorTrainConfig(steps=4, batch_size=4, warmup=1, save_every=2, threads=1),
           GeneratorConfig(**mcfg), progress=False, clips=(clips[:-1], clips[-1:]))
-    from train.checkpoint import read_checkpoint
+    from train.run.checkpoint import read_checkpoint
     step, state = read_checkpoint(run / "checkpoint.safetensors")
     assert step == 4 and "disc" in state["models"] and "opt_d" in state["optimizers"]
     train("toy", run, GeneratorTrainConfig(steps=6, batch_size=4, warmup=1, save_every=2, threads=1),
@@ -163,9 +163,9 @@ def test_adversarial_training_logs_and_resumes_with_its_discriminator(tmp_path, 
 def _rule_windows(styles=("popping", "locking", "anime"), n_songs=2, frames=90, hop=45):
     """(windows (N, frames, 42) in body heights, style ids) of rule dances to procedural songs."""
     from generator.music import music_features
-    from train.metrics import normalized_keypoints
-    from train.synthetic.choreography import choreograph
-    from train.synthetic.music import make_song
+    from train.evaluation.metrics import normalized_keypoints
+    from train.data.synthetic.choreography import choreograph
+    from train.data.synthetic.music import make_song
     xs, ys = [], []
     for k in range(n_songs):
         f = music_features(make_song(930 + k, 9.0, tempo=110.0 + 10 * k).music())
@@ -181,7 +181,7 @@ def test_the_style_critic_learns_the_styles_from_motion_alone(one_thread):
     """Trained on rule dances (no style input), its loss falls and it names the style of dances
     to another song (most windows of 3 s); untrained, it cannot (the planted fault)."""
     import torch.nn.functional as F
-    from train.motion_gan import MotionStyleClassifier
+    from train.generator_training.motion_gan import MotionStyleClassifier
     x, y = _rule_windows(n_songs=4)
     x_test, y_test = _rule_windows(n_songs=5)
     x_test, y_test = x_test[len(x):], y_test[len(y):]          # the fifth song's windows only

@@ -11,7 +11,7 @@ import pytest
 import torch
 from renderer_fixtures import make_dancer_folder
 
-from train import recipes
+from train.run import recipes
 from train.cli import main
 
 TINY_RENDERER = ["--size", "64", "--steps", "1", "--max-minutes", "0", "--threads", "1"]
@@ -93,7 +93,7 @@ def test_a_flag_given_overrides_the_recipe_and_the_weights_name_the_recipe(dance
 
 
 def test_the_dancer_recipes_run_every_stage_at_a_tiny_scale(dancer, tmp_path, capsys, monkeypatch):
-    import train.loop as loop
+    import train.run.loop as loop
     monkeypatch.setattr(loop, "PROGRESS_INTERVAL", 0.0)   # a line each step instead of every 4 s
     out = tmp_path / "default-dancer"
     n = len(recipes.load("default-dancer", "renderer", settings("renderer")).stages)

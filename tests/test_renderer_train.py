@@ -14,7 +14,7 @@ from generator.contract.weights import load_weights
 from renderer.networks import RendererNetConfig
 from renderer.render import Renderer
 from train.cli import main as train_main
-from train.losses import LossConfig
+from train.renderer_training.losses import LossConfig
 from train.renderer_training import RendererTrainConfig, train
 from train.renderer_training.surgery import NetChanges, freeze, parameter_groups
 
@@ -52,7 +52,7 @@ def test_tiny_renderer_overfits(dancer, tmp_path):
 
 
 def test_figure_term_weighs_the_dancer_not_the_background():
-    from train.losses import reconstruction_loss
+    from train.renderer_training.losses import reconstruction_loss
     real = torch.zeros(1, 3, 16, 16)
     mask = torch.zeros(1, 1, 16, 16)
     mask[..., 4:8, 4:8] = 1

@@ -15,7 +15,7 @@ import pytest
 import torch
 from torch.optim.optimizer import register_optimizer_step_post_hook
 
-from train.checkpoint import CHECKPOINT, read_checkpoint
+from train.run.checkpoint import CHECKPOINT, read_checkpoint
 
 STEPS, STOP_AFTER = 6, 3
 
@@ -80,7 +80,7 @@ def _check_resumed_like_straight(straight: Path, resumed: Path, done_after_resum
 def test_renderer_training_resumed_does_only_the_steps_left(tmp_path):
     from renderer_fixtures import make_dancer_folder
     from renderer.networks import RendererNetConfig
-    from train.losses import LossConfig
+    from train.renderer_training.losses import LossConfig
     from train.renderer_training import WEIGHTS_NAME, RendererTrainConfig, train
     dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
     cfg = RendererTrainConfig(size=32, steps=STEPS, batch_size=2, val_fraction=0.0, save_every=STOP_AFTER,
@@ -101,8 +101,8 @@ def test_renderer_training_resumed_does_only_the_steps_left(tmp_path):
 @pytest.mark.usefixtures("one_thread")
 def test_generator_training_resumed_does_only_the_steps_left(tmp_path):
     from generator.model import GeneratorConfig
-    from train.generator_training import GeneratorTrainConfig, train
-    from train.windows import make_toy_clips
+    from train.generator_training.trainer import GeneratorTrainConfig, train
+    from train.data.windows import make_toy_clips
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     split = (clips[:-1], clips[-1:])
     mcfg = GeneratorConfig(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4),

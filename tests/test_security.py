@@ -29,7 +29,7 @@ from generator.contract.poses import PoseSequence
 from generator.contract.weights import load_weights, read_metadata, save_weights
 from renderer.app.cli import main
 from train.cli import main as train_main
-from train.pkl_reader import PickleRefused, loads
+from train.data.pkl_reader import PickleRefused, loads
 import hostile_inputs as hostile  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -298,7 +298,7 @@ def test_failed_make_leaves_neither_video_nor_poses_out(tmp_path, capfd, monkeyp
 # --- 7. training runs ----------------------------------------------------------------------------
 
 def test_run_folder_with_a_checkpoint_needs_resume_or_overwrite(tmp_path, capfd):
-    from train.checkpoint import CHECKPOINT, prepare_run_dir, save_checkpoint
+    from train.run.checkpoint import CHECKPOINT, prepare_run_dir, save_checkpoint
     run, data = tmp_path / "run", tmp_path / "data"
     data.mkdir()
     model = torch.nn.Linear(2, 2)
@@ -316,7 +316,7 @@ def test_run_folder_with_a_checkpoint_needs_resume_or_overwrite(tmp_path, capfd)
 
 
 def test_stopped_training_exits_non_zero():
-    from train.checkpoint import StopFlag, stopped_status
+    from train.run.checkpoint import StopFlag, stopped_status
     with StopFlag() as stop:
         assert stopped_status() == 0
         stop.request(signal.SIGTERM)
@@ -326,7 +326,7 @@ def test_stopped_training_exits_non_zero():
 
 
 def test_log_seconds_keep_counting_across_resume(tmp_path):
-    from train.checkpoint import CsvLog
+    from train.run.checkpoint import CsvLog
     path = tmp_path / "log.csv"
     with CsvLog(path, ["step", "seconds"]) as log:
         for step in (1, 2, 3):

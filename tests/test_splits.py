@@ -18,7 +18,7 @@ NEAR_COPY_FRAMES = 3   # frames this close to a validation frame count as the sa
 def test_renderer_trains_on_no_validation_frame_nor_its_neighbours(tmp_path, monkeypatch):
     from renderer_fixtures import make_dancer_folder
     from renderer.networks import RendererNetConfig
-    from train.losses import LossConfig
+    from train.renderer_training.losses import LossConfig
     from train.renderer_training import RendererTrainConfig, train, trainer
     trained, validated = set(), set()
     batch, evaluate = trainer._batch, trainer.evaluate
@@ -45,7 +45,7 @@ def test_renderer_trains_on_no_validation_frame_nor_its_neighbours(tmp_path, mon
 
 def test_generator_validation_songs_never_train(tmp_path):
     from train.cli import main as train_main
-    from train.generator_training import load_clips
+    from train.generator_training.trainer import load_clips
     assert train_main(["synth", "--out", str(tmp_path / "set"), "--songs", "4", "--seconds", "2",
                        "--dancer-frames", "0"]) == 0
     train, val = load_clips(tmp_path / "set", "synthetic")

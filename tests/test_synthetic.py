@@ -7,15 +7,15 @@ import json
 import numpy as np
 import pytest
 
-from train import metrics
+from train.evaluation import metrics
 from generator.music import music_features, tempo_and_beats, load_features
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, normalize
-from train.synthetic.body import FLOOR_FRACTION, HEIGHT_FRACTION, P, bone_lengths, forward, NEUTRAL
-from train.synthetic.choreography import MAX_STEP, choreograph, choreograph_params
-from train.synthetic.dancer import APPEARANCES, draw_dancer
-from train.synthetic.moves import STYLES
-from train.synthetic.music import make_song
+from train.data.synthetic.body import FLOOR_FRACTION, HEIGHT_FRACTION, P, bone_lengths, forward, NEUTRAL
+from train.data.synthetic.choreography import MAX_STEP, choreograph, choreograph_params
+from train.data.synthetic.dancer import APPEARANCES, draw_dancer
+from train.data.synthetic.moves import STYLES
+from train.data.synthetic.music import make_song
 
 SIZE = (256, 256)
 

@@ -178,7 +178,7 @@ class PoseSequence:
         """Read an OpenPose output folder (one ``*_keypoints.json`` a frame, BODY_25).
 
         Several people in a frame: the one with the highest summed confidence is kept
-        (tracking across frames is the job of ``train.prepare``).
+        (tracking across frames is the job of ``train.data.prepare``).
         """
         folder = Path(folder)
         if not folder.is_dir():

@@ -1,7 +1,7 @@
 """Build the real-music training set: recorded songs from Debian game-music packages
-(``train/real_music.json`` lists each with its licence), danced by the rule choreographer
+(``train/corpus/real_music.json`` lists each with its licence), danced by the rule choreographer
 in every style by several dancers: by default real dancers' clips retimed onto each song's
-beats (``train.motion_graph`` over ``train.real_motion``), plus the ballroom mocap with its
+beats (``train.corpus.motion_graph`` over ``train.data.real_motion``), plus the ballroom mocap with its
 own music; ``--teacher rule`` for the rule choreographer instead.
 
   DIR/corpus/songs/*.ogg, corpus.json   the songs (rebuilt from apt, or from --debs)
@@ -35,7 +35,7 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from generator.contract.errors import InputError
-    from train.real_music import build_corpus, write_real_set
+    from train.corpus.real_music import build_corpus, write_real_set
     if not 1 <= args.seeds <= 16:
         raise InputError(None, f"--seeds must be between 1 and 16, got {args.seeds}")
     if not 10 <= args.max_seconds <= 3600:
@@ -55,7 +55,7 @@ def run(args) -> int:
     if args.street_calm_share is not None:
         if not 0.0 <= args.street_calm_share < 1.0:
             raise InputError(None, f"--street-calm-share must be in [0, 1), got {args.street_calm_share:g}")
-        from train.motion_graph import MotionGraphConfig
+        from train.corpus.motion_graph import MotionGraphConfig
         graph = MotionGraphConfig(calm_share={s: args.street_calm_share for s in MotionGraphConfig().calm_share})
     data = write_real_set(corpus, out / "set", seeds=args.seeds, max_seconds=args.max_seconds,
                           teacher=args.teacher, motion_root=args.motion_root, graph=graph, log=log)

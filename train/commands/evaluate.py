@@ -18,7 +18,7 @@ import sys
 
 
 def add_arguments(p) -> None:
-    from train.evaluate import EvalConfig
+    from train.evaluation.evaluate import EvalConfig
     c = EvalConfig()
     p.add_argument("--generator", default=None, metavar="W",
                    help="generator .safetensors to judge ('default' = the shipped one; omit for none)")
@@ -67,8 +67,8 @@ def run(args) -> int:
     import torch
 
     from generator.contract.errors import InputError
-    from train.evaluate import BASELINES, EvalConfig
-    from train.evaluate_report import run_evaluation
+    from train.evaluation.evaluate import BASELINES, EvalConfig
+    from train.evaluation.evaluate_report import run_evaluation
 
     torch.set_num_threads(max(1, args.threads))
     if args.baselines == "all":

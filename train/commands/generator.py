@@ -38,8 +38,8 @@ LOSS_WEIGHTS = {
 def add_arguments(p) -> None:
     import argparse
     from generator.model import GeneratorConfig
-    from train import recipes
-    from train.generator_training import SOURCES, GeneratorTrainConfig
+    from train.run import recipes
+    from train.generator_training.trainer import SOURCES, GeneratorTrainConfig
     t, m = GeneratorTrainConfig(), GeneratorConfig()
     p.add_argument("--data", required=True, metavar="DIR", help="data set folder")
     p.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="run folder (created)")
@@ -118,12 +118,12 @@ def recipe_settings(r, m):
 def run(args) -> int:
     from generator.contract.errors import InputError
     from generator.model import GeneratorConfig
-    from train.checkpoint import prepare_run_dir, stopped_status
-    from train.generator_training import GeneratorTrainConfig, init_config, train
+    from train.run.checkpoint import prepare_run_dir, stopped_status
+    from train.generator_training.trainer import GeneratorTrainConfig, init_config, train
     from dataclasses import replace
     from generator.sampling import DEFAULT_WEIGHTS
-    from train import recipes
-    from train.generator_training import WEIGHTS_NAME
+    from train.run import recipes
+    from train.generator_training.trainer import WEIGHTS_NAME
     recipe, stage = recipes.apply(args, "generator", "output", WEIGHTS_NAME, DEFAULT_WEIGHTS)
     if args.refit_moves and args.init is None:
         raise InputError(None, "--refit-moves needs --init (without it the moves are fitted anyway)")

@@ -15,7 +15,7 @@ from generator.contract.errors import InputError
 
 
 def add_arguments(p) -> None:
-    from train.prepare import PrepareConfig
+    from train.data.prepare import PrepareConfig
     c = PrepareConfig()
     p.add_argument("video", help="the dancer's video (any format FFmpeg reads)")
     p.add_argument("-o", "--out", required=True, metavar="DANCER_DIR", help="dancer folder to write")
@@ -37,7 +37,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from train.prepare import PrepareConfig, prepare_dancer
+    from train.data.prepare import PrepareConfig, prepare_dancer
     if args.size < 16 or args.size > 4096:
         raise InputError(None, f"--size must be between 16 and 4096, got {args.size}")
     if args.max_gap < 0:

@@ -26,8 +26,8 @@ FINE_TUNE_STEPS = 1000
 def add_arguments(p) -> None:
     # Defaults come from the dataclasses the trainer takes, so the CLI and the API agree.
     from renderer.networks import DiscriminatorConfig, RendererNetConfig
-    from train import recipes
-    from train.losses import LossConfig
+    from train.run import recipes
+    from train.renderer_training.losses import LossConfig
     from train.renderer_training import PRESETS, RendererTrainConfig
     t, n, d, lc = RendererTrainConfig(), RendererNetConfig(), DiscriminatorConfig(), LossConfig()
     p.add_argument("--data", required=True, help="dancer folder (frames/, poses.npz, meta.json)")
@@ -137,12 +137,12 @@ def recipe_settings(r, t, n, d, lc):
 
 def run(args) -> int:
     from renderer.networks import DiscriminatorConfig, RendererNetConfig
-    from train.losses import LossConfig
-    from train.checkpoint import prepare_run_dir, stopped_status
+    from train.renderer_training.losses import LossConfig
+    from train.run.checkpoint import prepare_run_dir, stopped_status
     from train.renderer_training import RendererTrainConfig, WEIGHTS_NAME, train
     from train.renderer_training.surgery import NetChanges
     from renderer.render import DEFAULT_WEIGHTS
-    from train import recipes
+    from train.run import recipes
 
     recipe, stage = recipes.apply(args, "renderer", "out", WEIGHTS_NAME, DEFAULT_WEIGHTS)
     if args.part_weight < 0:

@@ -15,8 +15,8 @@ import time
 
 
 def add_arguments(p) -> None:
-    from train.synthetic.appearance import APPEARANCES
-    from train.synthetic.dataset import SynthConfig
+    from train.data.synthetic.appearance import APPEARANCES
+    from train.data.synthetic.dataset import SynthConfig
     c = SynthConfig()
     p.add_argument("--out", "-o", required=True, metavar="DIR", help="folder to write (must be new, or an earlier set)")
     p.add_argument("--songs", type=int, default=c.songs, help=f"number of songs (default {c.songs}); each gets 3 dances")
@@ -30,7 +30,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from train.synthetic.dataset import SynthConfig, make_synthetic_set
+    from train.data.synthetic.dataset import SynthConfig, make_synthetic_set
     cfg = SynthConfig(songs=args.songs, seconds=args.seconds, dancer_frames=args.dancer_frames,
                       dancer=args.dancer, seed=args.seed, size=args.size)
     start = time.time()

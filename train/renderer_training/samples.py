@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from renderer.networks import RendererNetConfig, net_input
-from train.losses import psnr, ssim
+from train.renderer_training.losses import psnr, ssim
 from train.renderer_training.data import DancerFrames, resize_to
 
 

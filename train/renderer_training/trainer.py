@@ -21,9 +21,9 @@ import torch.nn.functional as F
 from generator.contract.errors import InputError
 from renderer.networks import DiscriminatorConfig, RendererNetConfig, MultiscaleDiscriminator, build_net, net_input
 from renderer.render import RendererConfig
-import train.distributed as distributed
-from train.loop import TrainingRun, linear_decay, seed_everything, set_lr
-from train.losses import (LossConfig, VGG19Features, VGGLoss, feature_matching_loss, lsgan_loss, psnr,
+import train.run.distributed as distributed
+from train.run.loop import TrainingRun, linear_decay, seed_everything, set_lr
+from train.renderer_training.losses import (LossConfig, VGG19Features, VGGLoss, feature_matching_loss, lsgan_loss, psnr,
                          reconstruction_loss, ssim, ssim_loss)
 from train.renderer_training.data import DancerFrames, resize_to, view_pair
 from train.renderer_training.export import export

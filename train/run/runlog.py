@@ -1,6 +1,6 @@
 """A CSV log that survives resuming, and the stop signals a training loop obeys.
 
-Both are re-exported by ``train.checkpoint`` (the trainers import them from there).
+Both are re-exported by ``train.run.checkpoint`` (the trainers import them from there).
 """
 from __future__ import annotations
 
@@ -127,7 +127,7 @@ class StopFlag:
     """SIGTERM/SIGINT set ``.requested`` so the loop can checkpoint and exit; a second signal exits now.
     ``StopFlag.last_signal`` keeps the signal, so the command can exit with 128 + its number.
 
-    Under torchrun, combine ranks with ``train.distributed.any_rank(stop.requested, dist)`` so
+    Under torchrun, combine ranks with ``train.run.distributed.any_rank(stop.requested, dist)`` so
     all ranks stop at the same step. ``restore()`` (or leaving the ``with`` block) puts the
     previous handlers back. Outside the main thread no handler can be installed; the flag
     then only changes through ``request()``.

@@ -24,7 +24,7 @@ from typing import Any
 
 from generator.contract.errors import InputError
 
-RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes"
+RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
 RECIPE_KEYS = ("command", "about", "output", "cost", "data", "stage")   # a recipe's top-level keys
 STAGE_NOTES = ("about", "dataset", "cost")   # what a stage says about itself (not settings)
 DATA_KEYS = ("about", "build", "use")        # a data set: what it is, the command that builds it, the folder

@@ -1,6 +1,6 @@
 """Music-to-dance training data: one record type, ``DanceClip``, and loaders that all give
 lists of them at the project fps (synthetic set, ballroom mocap, AIST++, OpenPose + audio
-folders). Fixed-length training windows with augmentation live in ``train.windows``."""
+folders). Fixed-length training windows with augmentation live in ``train.data.windows``."""
 from __future__ import annotations
 
 import hashlib
@@ -16,11 +16,11 @@ import numpy as np
 from generator.contract import skeleton
 from generator.contract.constants import FPS, HOP_LENGTH, N_FEATURES, SAMPLE_RATE
 from generator.contract.errors import InputError
-from train.mocap import NOMINAL_FPS, from_ballroom_mocap
+from train.data.mocap import NOMINAL_FPS, from_ballroom_mocap
 from generator.music import load_features, load_music, music_features, music_from_array
 from generator.contract.poses import PoseSequence
 
-from train import pkl_reader
+from train.data import pkl_reader
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".m4a", ".aac")
 MIN_CLIP_FRAMES = FPS  # shorter clips (after alignment) are of no use for training
@@ -275,7 +275,7 @@ MAX_PKL_BYTES = 256 << 20   # an AIST++ keypoints2d file is a few MB
 
 
 def safe_unpickle(data: bytes):
-    """A dict of numpy arrays from pickle bytes, read by ``train.pkl_reader`` (no pickle
+    """A dict of numpy arrays from pickle bytes, read by ``train.data.pkl_reader`` (no pickle
     machinery: only the opcodes and exact numpy names such a dict needs; all else refused)."""
     return pkl_reader.loads(data)
 

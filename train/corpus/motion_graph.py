@@ -1,8 +1,8 @@
 """A teacher made of real motion: a motion graph of real dancers' clips (as ChoreoMaster
 builds one), cut at their kinematic beats and retimed so that those beats land on a song's.
 
-Each clip of ``train.real_motion`` is seen from a few camera angles and cut into segments
-between consecutive kinematic beats (minima of the whole-body speed, ``train.metrics.
+Each clip of ``train.data.real_motion`` is seen from a few camera angles and cut into segments
+between consecutive kinematic beats (minima of the whole-body speed, ``train.evaluation.metrics.
 dance_beats``). A dance to a song is a walk through the segments of one style: at each music
 beat the next segment is drawn with a probability that falls with
 
@@ -27,8 +27,8 @@ from generator.contract.constants import FPS, ONSET, RMS
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, N_JOINTS
 from generator.feet import contact_labels, lock_feet
-from train.metrics import dance_beats, music_beats, motion_speed
-from train.real_motion import LAYOUT_CENTRE, LAYOUT_HEIGHT
+from train.evaluation.metrics import dance_beats, music_beats, motion_speed
+from train.data.real_motion import LAYOUT_CENTRE, LAYOUT_HEIGHT
 
 HIP = J["mid_hip"]
 LAYOUT = {"centre": LAYOUT_CENTRE, "height": LAYOUT_HEIGHT}   # where the shipped generator's dancers stand
@@ -97,7 +97,7 @@ def _interp(x: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def to_body_units(poses: PoseSequence, layout: dict = LAYOUT) -> np.ndarray:
-    """Pixels of ``train.real_motion.project`` (placed by ``layout``) -> body heights, y down."""
+    """Pixels of ``train.data.real_motion.project`` (placed by ``layout``) -> body heights, y down."""
     w, h = poses.size
     centre = np.array([layout["centre"][0] * w, layout["centre"][1] * h])
     return (poses.keypoints.astype(np.float64) - centre) / (layout["height"] * h)
@@ -111,12 +111,12 @@ def to_pixels(kp: np.ndarray, size: tuple[int, int], layout: dict = LAYOUT) -> n
 
 def build_pools(motions, cfg: MotionGraphConfig | None = None, project=None) -> dict[str, StylePool]:
     """Style -> the segments of its clips, every clip seen from each of ``cfg.views``.
-    ``project(motion, yaw_deg)`` -> PoseSequence at FPS (default ``train.real_motion.project``)."""
+    ``project(motion, yaw_deg)`` -> PoseSequence at FPS (default ``train.data.real_motion.project``)."""
     cfg = cfg or MotionGraphConfig()
     if project is None:
-        from train.real_motion import project
+        from train.data.real_motion import project
     pools: dict[str, StylePool] = {}
-    from train.metrics import real_motion_stats
+    from train.evaluation.metrics import real_motion_stats
     for motion in motions:
         front = project(motion, 0.0)
         if real_motion_stats(front.keypoints, front.confidence)["wrists"] < cfg.min_wrist_speed:
@@ -281,6 +281,6 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
         out, conf = out[near], conf[near]
     if cfg.lock_feet:
         out = lock_feet(out, contact_labels(out, FPS))
-    meta = {"generator": "real-motion graph (train.motion_graph)", "seed": int(seed),
+    meta = {"generator": "real-motion graph (train.corpus.motion_graph)", "seed": int(seed),
             "segments": [pool.clips[pool.clip[s]].name + f":{pool.start[s]:.0f}" for s in picks[:400]]}
     return PoseSequence(to_pixels(out, size, layout), conf, FPS, size, style, meta)

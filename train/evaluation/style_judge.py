@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from generator.contract.constants import FPS
-from train.metrics import normalized_keypoints
+from train.evaluation.metrics import normalized_keypoints
 from generator.contract.skeleton import J, N_JOINTS
 from generator.contract.weights import load_into, load_weights, save_weights
 

@@ -15,7 +15,7 @@ initial pose to (T, 21, 2) body-centred poses (``generator.contract.skeleton.nor
   previous pose into the next pose (absolute, so errors do not integrate). Trained with
   teacher forcing on noisy previous poses.
 * ``RuleBaseline`` — the synthetic world's rule-based choreographer
-  (``train.synthetic.choreography.choreograph``), a retrieval-like baseline that needs no
+  (``train.data.synthetic.choreography.choreograph``), a retrieval-like baseline that needs no
   training; it only knows the synthetic world's styles.
 """
 from __future__ import annotations
@@ -27,11 +27,11 @@ import torch
 from torch import nn
 
 from generator.contract.constants import BEAT, N_FEATURES
-from train.metrics import normalized_keypoints
+from train.evaluation.metrics import normalized_keypoints
 from generator.music import FeatureStats
 from generator.contract.skeleton import N_JOINTS
 from generator.contract.weights import load_into, load_weights, save_weights
-from train.synthetic.choreography import choreograph
+from train.data.synthetic.choreography import choreograph
 
 POSE = 2 * N_JOINTS
 

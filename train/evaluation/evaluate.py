@@ -1,11 +1,11 @@
 """Table 1 of the paper, measured: every method dances the held-out songs of a data set and
-is scored with ``train.metrics`` and an independent style judge (``train.style_judge``,
+is scored with ``train.evaluation.metrics`` and an independent style judge (``train.evaluation.style_judge``,
 trained on the real training dances only).
 
 Rows: the real dances (reference), the LSTM of Shlizerman et al. 2018, MelodyNet (Tang et
 al. 2018), the synthetic world's rule-based choreographer (synthetic set only), and the
 paper's model with and without the contrastive loss (generator files). Dancing2Music is
-not implemented. ``train.evaluate_report`` writes report.md and the figures.
+not implemented. ``train.evaluation.evaluate_report`` writes report.md and the figures.
 """
 from __future__ import annotations
 
@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from train import metrics
+from train.evaluation import metrics
 from generator.contract.constants import FPS
 from generator.contract.errors import InputError
 
-from train.baselines import LSTMBaseline, MelodyNet, Pair, RuleBaseline, TrainBudget, make_pair
-from train.style_judge import StyleJudge, StyleJudgeConfig
+from train.evaluation.baselines import LSTMBaseline, MelodyNet, Pair, RuleBaseline, TrainBudget, make_pair
+from train.evaluation.style_judge import StyleJudge, StyleJudgeConfig
 
 BASELINES = ("lstm", "melodynet", "rule")
 
@@ -53,13 +53,13 @@ class EvalData:
 
 def load_data(root: str | Path, cfg: EvalConfig, cache_dir: str | None = None, log=print) -> EvalData:
     """Synthetic set (index.json: split train / val) or the ballroom folder (its own split)."""
-    from train import datasets
+    from train.data import datasets
     root = Path(root)
     if (root / "index.json").is_file():
         name, train_clips, test_clips = "synthetic", datasets.load_synthetic(root, "train"), \
             datasets.load_synthetic(root, "val")
         if "real music" in str(json.loads((root / "index.json").read_text()).get("source", "")):
-            name = "real-music (rule dances of real songs)"     # train.real_music's set
+            name = "real-music (rule dances of real songs)"     # train.corpus.real_music's set
     elif root.is_dir() and any(p.name.startswith("DANCE_") for p in root.iterdir()):
         name = "ballroom"
         train_clips = datasets.load_ballroom(root, "train", cache_dir=cache_dir)
@@ -148,7 +148,7 @@ def train_baselines(data: EvalData, cfg: EvalConfig, log=print, store: str | Non
         elif b == "melodynet":
             methods.append(Wrapped("MelodyNet", _fit_or_load(MelodyNet, data, budget, store, log), data.styles))
         elif b == "rule":
-            from train.synthetic.choreography import STYLES
+            from train.data.synthetic.choreography import STYLES
             if set(data.styles) - set(STYLES):
                 log(f"rule-based choreographer knows only {list(STYLES)}; row left out on {data.name}")
                 continue
@@ -257,9 +257,9 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
 
 
 def whole_body_row(features: np.ndarray, kp: np.ndarray, sigma: float) -> dict:
-    """Whole-body motion of one dance (train.metrics.whole_body_motion) and its BAS over
+    """Whole-body motion of one dance (train.evaluation.metrics.whole_body_motion) and its BAS over
     music beats when shifted by half a beat (the control an on-beat dance must lose to)."""
-    from train.motion_report import half_beat_shift
+    from train.evaluation.motion_report import half_beat_shift
     mb = metrics.music_beats(features)
     row = metrics.whole_body_motion(kp)
     row["bas_control"] = metrics.beat_align_score(mb, metrics.dance_beats(half_beat_shift(features, kp)), sigma, "music")

@@ -8,7 +8,7 @@ left-handed capture (the ballroom set) projects the same way as a right-handed o
 
 Sources (see ``../shared/data/real_motion/README.md``; its facts were checked on the files):
 
-- ballroom mocap (Tang et al. 2018), 23 points -> ``train.mocap``; its music and offset;
+- ballroom mocap (Tang et al. 2018), 23 points -> ``train.data.mocap``; its music and offset;
 - CMU subject 5, modern dance, BVH on iClone's CC_Base rig (60 fps, cm; frame 0 a T-pose);
 - AIST++ keypoints3d, COCO-17 (60 fps, cm), read by the safe pickle reader;
 - G1 Moves, 30 robot bodies (60 fps, m, z up, right-handed: left hip at +x facing -y).
@@ -37,7 +37,7 @@ SOURCES = ("ballroom", "cmu", "aistpp", "g1")
 LAYOUT_CENTRE = (0.5, 0.6035)
 LAYOUT_HEIGHT = 0.6325
 # Ballroom sequences never trained on: per dance about one in five, by the project's
-# stratified split (train.datasets.stratified_split, seed 0, test fraction 0.2).
+# stratified split (train.data.datasets.stratified_split, seed 0, test fraction 0.2).
 HELD_OUT_BALLROOM = ("DANCE_C_4", "DANCE_R_7", "DANCE_W_12", "DANCE_W_23", "DANCE_W_26", "DANCE_W_28",
                      "DANCE_W_8")
 
@@ -150,8 +150,8 @@ def load_ballroom_motion(root: str | os.PathLike, names: list[str] | None = None
     root travels); units as in the data (metres scale is irrelevant: the camera scales).
     The root track's height drifts (0.18 body heights over a median sequence, up to 0.32,
     while the feet keep their height relative to the root): ``level_floor`` takes it out."""
-    from train.datasets import ballroom_index, read_ballroom_skeletons
-    from train.mocap import mocap_to_joints3d
+    from train.data.datasets import ballroom_index, read_ballroom_skeletons
+    from train.data.mocap import mocap_to_joints3d
     out = []
     for seq in ballroom_index(root):
         if names is not None and seq.name not in names:
@@ -191,7 +191,7 @@ def load_cmu_bvh(path: str | os.PathLike, style: str = "modern") -> RealMotion:
     so dropping it costs nothing either way). Ears and nose come
     from the eyes in the head's own frame (so they follow the head when it bends back or
     turns upside down): ears behind and beside the eyes, the nose ahead and below."""
-    from train.real_motion_bvh import BvhError, forward_kinematics, read_bvh
+    from train.data.real_motion_bvh import BvhError, forward_kinematics, read_bvh
     path = Path(path)
     try:
         bvh = read_bvh(path)
@@ -232,7 +232,7 @@ _AIST_NAME = re.compile(r"g([A-Z]{2})_s[A-Za-z]+_c[A-Za-z0-9]+_d\d+_m[A-Z]{2}\d+
 def load_aistpp(path: str | os.PathLike) -> RealMotion:
     """One AIST++ ``keypoints3d/NAME.pkl`` (COCO-17, cm, y up), through the safe pickle reader;
     ``keypoints3d_optim`` where present (the annotators' smoothed fit)."""
-    from train.pkl_reader import PickleRefused, loads
+    from train.data.pkl_reader import PickleRefused, loads
     path = Path(path)
     m = _AIST_NAME.fullmatch(path.stem)
     try:

@@ -1,7 +1,7 @@
 """The real-music training corpus: recorded songs from Debian game-music packages, each
 danced by the rule choreographer in every style with several dancers.
 
-``train/real_music.json`` (the manifest) lists every song: package, version, path inside
+``train/corpus/real_music.json`` (the manifest) lists every song: package, version, path inside
 the package, licence (from the package's copyright file), length. ``build_corpus``
 rebuilds the songs from apt (``apt-get download`` + ``dpkg-deb -x``; or from a folder of
 .deb files already downloaded) and ``write_real_set`` writes a data set in the layout of
@@ -24,8 +24,8 @@ from generator.contract.constants import FPS
 from generator.contract.errors import InputError
 from generator.contract.files import atomic_path
 from generator.music import load_music, music_features, save_features, tempo_and_beats
-from train.synthetic.choreography import choreograph
-from train.synthetic.moves import STYLES
+from train.data.synthetic.choreography import choreograph
+from train.data.synthetic.moves import STYLES
 
 MANIFEST = Path(__file__).with_name("real_music.json")
 KIND = "dance2video-synth"    # the data-set index kind the generator trainer reads
@@ -116,7 +116,7 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
     adds little but time).
 
     ``teacher`` "real": the dances are walks through real dancers' clips retimed onto the
-    song's beats (``train.motion_graph``, clips from ``train.real_motion`` under
+    song's beats (``train.corpus.motion_graph``, clips from ``train.data.real_motion`` under
     ``motion_root``; held-out ballroom sequences never enter), and every training ballroom
     sequence is added with its own music. "rule": the rule choreographer's styles.
     ``motions``: the real clips to use instead of loading them from ``motion_root``; ``graph``:
@@ -132,9 +132,9 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
     if out.exists():
         raise InputError(out, "exists; choose a new folder")
     if teacher == "real":
-        from train.motion_graph import build_pools, dance_to_music
-        from train.motion_judge import foot_slide_by_style
-        from train.real_motion import HELD_OUT_BALLROOM, real_motion_library
+        from train.corpus.motion_graph import build_pools, dance_to_music
+        from train.evaluation.motion_judge import foot_slide_by_style
+        from train.data.real_motion import HELD_OUT_BALLROOM, real_motion_library
         if motions is None:
             if motion_root is None:
                 raise InputError(None, "the real teacher needs motion_root (the folder of real_motion/ and dance_with_music/)")
@@ -145,12 +145,12 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
         pools = build_pools(motions, graph)
         styles = sorted(pools)
         dancer = lambda features, style, seed, size: dance_to_music(pools, features, style, seed, (size, size), graph)  # noqa: E731
-        source = "real music (train/real_music.json) danced by real dancers' clips retimed onto its beats (train.motion_graph)"
+        source = "real music (train/corpus/real_music.json) danced by real dancers' clips retimed onto its beats (train.corpus.motion_graph)"
         log(f"{len(motions)} real clips, styles {', '.join(styles)}: "
             + ", ".join(f"{k} {len(p.clip)} segments" for k, p in pools.items()))
     else:
         styles, dancer, motions = list(STYLES), _rule_dancer, []
-        source = "real music (train/real_music.json) danced by the rule choreographer"
+        source = "real music (train/corpus/real_music.json) danced by the rule choreographer"
     items = []
     with atomic_path(out, suffix="") as dst:
         for sub in ("features", "dances"):
@@ -183,7 +183,7 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
 def _ballroom_items(dst: Path, motions: list, size: int, log=print) -> list[dict]:
     """Each ballroom sequence as danced, with the stretch of its own song it covers (front
     view; the offset is the data's own, unverified: docs/ballroom_sync.md)."""
-    from train.real_motion import music_segment, project
+    from train.data.real_motion import music_segment, project
     items = []
     for m in motions:
         poses = project(m, 0.0, FPS, (size, size))

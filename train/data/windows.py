@@ -13,7 +13,7 @@ from generator.contract.constants import BEAT, FPS, N_FEATURES, ONSET, RMS
 from generator.music import FeatureStats
 from generator.sampling import mirror_normalized as mirror_poses
 from generator.contract.poses import PoseSequence
-from train.datasets import DanceClip
+from train.data.datasets import DanceClip
 
 
 @dataclass

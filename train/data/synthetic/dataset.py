@@ -19,12 +19,12 @@ from generator.contract.errors import InputError
 from generator.contract.files import atomic_path
 from generator.music import music_features, save_features
 from generator.contract.poses import PoseSequence
-from train.synthetic.appearance import APPEARANCES, DEFAULT_APPEARANCE, background, get_appearance
-from train.synthetic.body import FLOOR_FRACTION, forward
-from train.synthetic.choreography import choreograph, choreograph_params
-from train.synthetic.dancer import draw_dancer
-from train.synthetic.moves import STYLES
-from train.synthetic.music import make_song
+from train.data.synthetic.appearance import APPEARANCES, DEFAULT_APPEARANCE, background, get_appearance
+from train.data.synthetic.body import FLOOR_FRACTION, forward
+from train.data.synthetic.choreography import choreograph, choreograph_params
+from train.data.synthetic.dancer import draw_dancer
+from train.data.synthetic.moves import STYLES
+from train.data.synthetic.music import make_song
 
 KIND, VERSION = "dance2video-synth", 1
 PNG = [cv2.IMWRITE_PNG_COMPRESSION, 3]

@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from generator.contract.constants import FPS
-from train.metrics import real_motion_stats
+from train.evaluation.metrics import real_motion_stats
 
 STAT_KEYS = ("hip", "wrists", "ankles", "spread", "reach", "skating", "contact_fraction",
              "bone_cv_median", "bone_cv_worst")
@@ -63,8 +63,8 @@ def foot_slide_by_style(motions, fps: float = FPS) -> dict[str, float]:
     heights a second: the ``FOOT_SLIDE_PERCENTILE``th percentile of a clip's contact frames,
     seen from the front; the median over the style's clips). The generator's foot step lets
     a standing foot slide this fast and no faster: a waltz glides, a street dancer plants."""
-    from train.metrics import contact_sideways_speeds
-    from train.real_motion import project
+    from train.evaluation.metrics import contact_sideways_speeds
+    from train.data.real_motion import project
     per: dict[str, list[float]] = {}
     for m in motions:
         poses = project(m, 0.0, fps)
@@ -83,7 +83,7 @@ def dance_stats(poses, features: np.ndarray | None = None, fps: float = FPS) -> 
     out = real_motion_stats(kp, cf, fps, ground_window_s=GROUND_WINDOW_S)
     out["bas"] = out["ctl"] = float("nan")
     if features is not None:
-        from train.motion_report import beat_scores
+        from train.evaluation.motion_report import beat_scores
         n = min(len(features), len(kp))
         b = beat_scores(np.asarray(features)[:n], np.asarray(kp)[:n], fps)
         out["bas"], out["ctl"] = b["bas_music"], b["ctl_music"]

@@ -115,7 +115,7 @@ STYLES = tuple(MOVES)
 EASING = {"popping": (2.4, 1.15), "locking": (1.2, 2.6), "anime": (2.0, 2.0)}
 # An asymmetric easing moves the minimum of the smoothed speed (where the paper's
 # detector puts the dance beat) off the key pose; keys are shifted by this many frames
-# (measured with train.metrics.dance_beats) so that the slow-down lands on the beat.
+# (measured with train.evaluation.metrics.dance_beats) so that the slow-down lands on the beat.
 KEY_SHIFT = {"popping": -2.5, "locking": 2.0, "anime": 0.25}
 # Peak mean joint speed (body heights/s) between two beats at the loudest music: popping
 # is controlled, locking big and fast, anime in between.

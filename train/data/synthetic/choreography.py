@@ -19,8 +19,8 @@ from scipy.special import betainc
 from generator.contract.constants import FPS, ONSET, RMS
 from generator.music import beats_from_features
 from generator.contract.poses import PoseSequence
-from train.synthetic.body import HEIGHT_FRACTION, N_PARAMS, NEUTRAL, P, Body, clip_pose, forward
-from train.synthetic.moves import EASING, GROOVE, GROOVE_EASING, HOLD_ACCENT, KEY_SHIFT, LOUD_PEAK_SPEED, MOVES, STYLES, Move
+from train.data.synthetic.body import HEIGHT_FRACTION, N_PARAMS, NEUTRAL, P, Body, clip_pose, forward
+from train.data.synthetic.moves import EASING, GROOVE, GROOVE_EASING, HOLD_ACCENT, KEY_SHIFT, LOUD_PEAK_SPEED, MOVES, STYLES, Move
 
 MAX_STEP = 0.10        # no joint moves more than this many body heights in one frame
 MIN_PEAK_SPEED = 0.07  # body heights per second: the least mean joint speed between beats

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from generator.contract.constants import FPS
-from train.metrics import beat_align_score, dance_beats, music_beats, normalized_keypoints, whole_body_motion
+from train.evaluation.metrics import beat_align_score, dance_beats, music_beats, normalized_keypoints, whole_body_motion
 
 SIGMA = 0.1
 RATIO_KEYS = ("hip_range_x", "hip_range_y", "hip_speed", "ankle_speed", "joint_speed")
@@ -69,7 +69,7 @@ def song_rows(gen, features: np.ndarray, song: str, styles, seeds: int = 2, judg
               fps: float = FPS) -> list[MotionRow]:
     """Rows for one song: per style, the generated dance (seed 0) and the mean of ``seeds``
     rule choreographies; generated rows carry their ratios to the choreographies."""
-    from train.synthetic.choreography import choreograph
+    from train.data.synthetic.choreography import choreograph
     rows = []
     for style in styles:
         rule_kp = [choreograph(features, style, seed=s).keypoints for s in range(seeds)]
@@ -180,7 +180,7 @@ def fit_judge(data: str, max_dances: int = 120):
     (rule) training dances only; returns kp -> majority style over 4 s windows. The dances are
     drawn evenly from each style (a plain stride over a set listed song by song, style by style,
     can miss a style altogether)."""
-    from train.datasets import load_synthetic
+    from train.data.datasets import load_synthetic
     model = motion_classifier(balanced_sample(load_synthetic(data, "train"), max_dances))
 
     def judge(kp):

@@ -45,7 +45,7 @@ from generator.contract.errors import InputError
 
 from generator.contract.files import atomic_path
 from generator.contract.inputs import loads_json
-from train.runlog import CsvLog, StopFlag
+from train.run.runlog import CsvLog, StopFlag
 
 __all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "prepare_run_dir", "CsvLog", "StopFlag",
            "CHECKPOINT", "PREVIOUS"]

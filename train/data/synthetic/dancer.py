@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 
 from generator.contract.skeleton import J
-from train.synthetic.appearance import APPEARANCES, DEFAULT_APPEARANCE, Appearance, background, get_appearance
-from train.synthetic.body import FLOOR_FRACTION, HEIGHT_FRACTION, Body
+from train.data.synthetic.appearance import APPEARANCES, DEFAULT_APPEARANCE, Appearance, background, get_appearance
+from train.data.synthetic.body import FLOOR_FRACTION, HEIGHT_FRACTION, Body
 
 __all__ = ["draw_dancer", "APPEARANCES", "DEFAULT_APPEARANCE", "Appearance"]
 

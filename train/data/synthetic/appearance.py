@@ -12,7 +12,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from train.synthetic.body import FLOOR_FRACTION, Body
+from train.data.synthetic.body import FLOOR_FRACTION, Body
 
 RGB = tuple[int, int, int]
 

@@ -1,13 +1,13 @@
 """Music offset and frame rate of each ballroom mocap sequence, estimated from the data.
 
-The ballroom set (``train.datasets.load_ballroom``) says where each dance sits in its song
+The ballroom set (``train.data.datasets.load_ballroom``) says where each dance sits in its song
 (config ``start_position``) and, implicitly, at what rate its skeleton frames were stored;
 both are doubtful (docs/ballroom_sync.md). This module estimates them by aligning the
 dance's kinetic beats with the music and judges the estimate without fooling itself:
 
 * **Signals.** Music: the beats of the project's tracker (``generator.music.tempo_and_beats``,
   the beats every BAS here is measured against) as Gaussian impulses, or the onset envelope.
-  Motion: the dance beats of the loader's own 2D poses (``train.metrics.dance_beats``) as
+  Motion: the dance beats of the loader's own 2D poses (``train.evaluation.metrics.dance_beats``) as
   impulses, or the negative 3D joint speed (dance beats are speed minima). Both on a
   ``GRID_HZ`` = 90 Hz grid (hop ``HOP_LENGTH / 3``: 11.1 ms offset steps).
 * **Search.** For each candidate frame rate (a log grid around the loader's rate, then a
@@ -37,12 +37,12 @@ from scipy.signal import fftconvolve
 
 from generator.contract.constants import FPS, HOP_LENGTH, SAMPLE_RATE
 from generator.contract.errors import InputError
-from train.metrics import beat_align_score, dance_beats
-from train.mocap import from_ballroom_mocap, mocap_to_joints3d
+from train.evaluation.metrics import beat_align_score, dance_beats
+from train.data.mocap import from_ballroom_mocap, mocap_to_joints3d
 from generator.music import load_music, onset_envelope, track_beats
 from generator.contract.poses import PoseSequence
 
-from train.datasets import BallroomSequence, ballroom_index, read_ballroom_skeletons
+from train.data.datasets import BallroomSequence, ballroom_index, read_ballroom_skeletons
 
 GRID_HZ = SAMPLE_RATE / (HOP_LENGTH / 3)   # 90 Hz: offsets in steps of 11.1 ms
 CACHE_NAME = "ballroom_sync.json"

@@ -9,15 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
-from train import metrics
+from train.evaluation import metrics
 from generator.contract.constants import FPS
 from generator.contract.files import atomic_path
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J
 from renderer.labelmap import draw_skeleton
 
-from train import plots
-from train.evaluate import (EvalConfig, RealDances, judge_for, load_data, load_generator, reference_stats,
+from train.evaluation import plots
+from train.evaluation.evaluate import (EvalConfig, RealDances, judge_for, load_data, load_generator, reference_stats,
                        score_method, scores_json, train_baselines)
 
 # The paper's Table 1 (beat hit, style consistency FID, diversity FID); "-" = not given.
@@ -149,7 +149,7 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
     lines += ["", "## How each column is measured", "",
               f"- **Beat hit Ba/Bm**: music beats Bm = librosa's beat tracker on the onset envelope (the features' "
               f"beat flags); dance beats = local minima of the mean joint speed that lie at least 50% below the "
-              f"peak of the previous 0.35 s (`train.metrics.dance_beats`); Ba = music beats matched one-to-one "
+              f"peak of the previous 0.35 s (`train.evaluation.metrics.dance_beats`); Ba = music beats matched one-to-one "
               f"by a dance beat within ±{cfg.tolerance:g} s; summed over all songs, then Ba/Bm. Bd = all dance beats (a jittery dance has many; see BAS over dance beats).",
               f"- **BAS** (σ = {cfg.sigma:g} s): mean of exp(-d²/2σ²) to the nearest beat of the other kind, "
               "averaged over music beats (Bailando) or over dance beats (AIST++/FACT); mean over songs.",
@@ -165,7 +165,7 @@ def report_markdown(rows, data, cfg, command, timings, notes, figures) -> str:
               f"- **FID_k / Div_k**: 63-d 2D kinetic features (per joint: horizontal and vertical kinetic energy, "
               f"mean |acceleration|) of {cfg.kinetic_clip:g} s clips, standardised by the real training clips; "
               "Fréchet distance to the real training clips / mean pairwise distance (Bailando's recipe in 2D).",
-              "- The style judge (`train.style_judge`) is a 1D-conv net trained on the real training dances only "
+              "- The style judge (`train.evaluation.style_judge`) is a 1D-conv net trained on the real training dances only "
               f"({cfg.judge_steps} steps); it shares nothing with the generators judged.",
               "- The paper's numbers are from its own data set and its own (unpublished) encoder; they are "
               "given for reference only and are not on the same scale as ours.", "", "## Timings (2-core CPU)", ""]
@@ -214,7 +214,7 @@ def run_evaluation(data_dir, out_dir, cfg: EvalConfig, generator: str | None = N
         dances[m.name] = d
         timings[f"evaluate {m.name}"] = s.seconds
     if data.name == "ballroom":
-        notes.append("Ballroom: the music offset of the mocap is unverified (see train.datasets.load_ballroom), "
+        notes.append("Ballroom: the music offset of the mocap is unverified (see train.data.datasets.load_ballroom), "
                      "so the beat columns of the real dances there are not ground truth.")
     figures = []
     with atomic_path(out_dir, suffix="") as tmp:

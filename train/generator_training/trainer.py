@@ -18,11 +18,11 @@ from generator.contract.errors import InputError
 from generator.model import DanceDecoder, DanceModel, GeneratorConfig
 from generator.sampling import save_generator
 from generator.style import normalized_clip, reference_embedding
-import train.distributed as distributed
-from train.loop import TrainingRun, seed_everything, warmup_cosine
-from train.datasets import DanceClip, stratified_split, synthetic_foot_slide
-from train.motion_gan import MotionDiscriminator, MotionStyleClassifier, discriminator_loss, generator_adv_loss
-from train.windows import Augment, ClipWindows
+import train.run.distributed as distributed
+from train.run.loop import TrainingRun, seed_everything, warmup_cosine
+from train.data.datasets import DanceClip, stratified_split, synthetic_foot_slide
+from train.generator_training.motion_gan import MotionDiscriminator, MotionStyleClassifier, discriminator_loss, generator_adv_loss
+from train.data.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
 LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "prior", "moves", "follow", "style", "adv", "disc", "style_cls", "critic")
@@ -54,7 +54,7 @@ class GeneratorTrainConfig:
 def load_clips(data: str | Path, source: str, cache_dir: str | Path | None = None
                ) -> tuple[list[DanceClip], list[DanceClip]]:
     """(train clips, held-out clips) of a data set; ``cache_dir`` keeps ballroom music features."""
-    from train import datasets
+    from train.data import datasets
     if source == "synthetic":
         return datasets.load_synthetic(data, "train"), datasets.load_synthetic(data, "val")
     if source == "ballroom":
@@ -252,13 +252,13 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     models, optimizers = {"model": model}, {"opt": opt}
     disc = disc_net = None
-    if mcfg.lambda_adv > 0:     # the sequence discriminator (train.motion_gan)
+    if mcfg.lambda_adv > 0:     # the sequence discriminator (train.generator_training.motion_gan)
         disc = MotionDiscriminator(len(names))
         disc_net = distributed.wrap_model(disc, dist)
         opt_d = torch.optim.Adam(disc.parameters(), lr=disc.cfg.lr, betas=disc.cfg.betas)
         models["disc"], optimizers["opt_d"] = disc, opt_d
     critic = critic_net = None
-    if mcfg.lambda_style_cls > 0:   # the style critic (train.motion_gan), trained on the choreographies only
+    if mcfg.lambda_style_cls > 0:   # the style critic (train.generator_training.motion_gan), trained on the choreographies only
         critic = MotionStyleClassifier(len(names))
         critic_net = distributed.wrap_model(critic, dist)
         opt_c = torch.optim.Adam(critic.parameters(), lr=critic.cfg.lr, betas=critic.cfg.betas)

@@ -20,9 +20,9 @@ from typing import Any, Callable
 
 import torch
 
-import train.distributed as distributed
-from train.checkpoint import load_checkpoint, save_checkpoint
-from train.runlog import CsvLog, StopFlag
+import train.run.distributed as distributed
+from train.run.checkpoint import load_checkpoint, save_checkpoint
+from train.run.runlog import CsvLog, StopFlag
 
 PROGRESS_INTERVAL = 4.0   # seconds between progress lines when stderr is not a terminal
 
