@@ -210,7 +210,7 @@ def render_held_out(weights: Path, judge: Judge, threads: int, warp_alone: bool 
 # --- fine-tuning in stages -------------------------------------------------------------------
 
 def train_config(args, start: str):
-    from renderer.networks import DiscriminatorConfig
+    from train.renderer_training.discriminators import DiscriminatorConfig
     from train.renderer_training.losses import LossConfig
     from train.renderer_training import RendererTrainConfig
     losses = LossConfig(gan=args.gan, temporal_gan=args.gan, figure_mse_weight=args.figure_mse_weight,

@@ -1,139 +1,30 @@
 """The paper's music-to-dance model (sections 4.1-4.3): a transformer music encoder, an
 initial-pose VAE, a style embedding producer (2-D convs + GRU over motion differences,
-attention over a learnable style memory) and a Bi-LSTM dance decoder, with the losses of
-Eq. 1-6. Poses are body-centred normalized units (``generator.contract.skeleton.normalize``),
-flattened to 42 numbers a frame (x0, y0, x1, y1, ...)."""
+attention over a learnable style memory) and a Bi-LSTM dance decoder; ``DanceModel.forward``
+is the training step's loss (Eq. 6). Poses are body-centred normalized units
+(``generator.contract.skeleton.normalize``), flattened to 42 numbers a frame (x0, y0, x1, y1, ...).
+
+The config is ``generator.config``, the loss terms ``generator.losses``, the bones
+``generator.kinematics``; their names are imported here too, where callers have found them."""
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from generator.contract import config_check
-from generator.contract.constants import N_FEATURES
-from generator.contract.skeleton import J, LIMBS, N_JOINTS
+from generator.config import GeneratorConfig
+from generator.contract.skeleton import J, N_JOINTS
+from generator.kinematics import (KINEMATIC_TREE, POSE_DIM, bone_directions, bone_lengths,  # noqa: F401
+                                  forward_kinematics)
+from generator.losses import (accel_l1, contrastive_loss, feet_l1, kinetic_log_l1, masked_l1,  # noqa: F401
+                              pose_l1, spectrum_log_l1, spread_l1, travel_l1)
 
-POSE_DIM = 2 * N_JOINTS
-
-
-def _kinematic_tree() -> tuple[tuple[int, int], ...]:
-    """(parent, child) bones in an order where each parent is placed before its child,
-    rooted at the mid hip (the LIMBS tree, with neck -> mid hip turned round)."""
-    edges = [(a, b) for a, b in LIMBS]
-    placed, order = {J["mid_hip"]}, []
-    while len(order) < len(edges):
-        for a, b in edges:
-            if (a, b) in order or (b, a) in order:
-                continue
-            if a in placed:
-                order.append((a, b))
-                placed.add(b)
-            elif b in placed:
-                order.append((b, a))
-                placed.add(a)
-    return tuple(order)
-
-
-KINEMATIC_TREE = _kinematic_tree()
-
-
-@dataclass
-class GeneratorConfig:
-    n_features: int = N_FEATURES
-    d_model: int = 64             # music encoder width = GRU size of the style producer (d_gru)
-    n_heads: int = 4
-    n_layers: int = 2
-    d_ff: int = 128
-    dropout: float = 0.1
-    z_init: int = 16              # initial-pose latent size
-    vae_hidden: int = 128
-    conv_channels: tuple = (16, 16)
-    d_w: int = 16                 # prototypes in the style memory W (d_w x d_gru)
-    style_heads: int = 4
-    lstm_hidden: int = 64
-    lstm_layers: int = 2
-    window: int = 120             # frames per training window and per generated clip (4 s)
-    fps: float = 30.0
-    lambda_rcon_init: float = 1.0
-    lambda_kl_init: float = 2e-4   # L1 is a mean over 42 numbers, KL a sum over z: a larger weight collapses z_init
-    lambda_style: float = 0.5
-    lambda_velocity: float = 1.0  # L1 on frame-to-frame motion (our addition; see docs/generator.md)
-    lambda_speed: float = 1.0     # L1 on each joint's speed |v| (our addition): unlike velocity, its
-                                  # best constant guess is not 0, so the dance keeps moving in time
-    lambda_kinetic: float = 0.2   # L1 on log of the body's mean joint speed per frame (our addition): the
-                                  # whole-body speed is predictable from the music where single joints are
-                                  # not, and its log makes the near-stops on the beats count
-    kinetic_eps: float = 0.002    # body heights a frame (0.06 heights/s): speeds below this are "stopped"
-    margin: float = 1.0           # contrastive margin m of Eq. 5
-    residual_init: bool = True    # poses = VAE-decoded initial pose + the Bi-LSTM's output (our addition)
-    style_gain: float = 8.0       # c_s goes through a linear map (orthogonal init, this gain) before it is
-                                  # added to z_m; 0 = added as is (without it the decoder ignored c_s)
-    kinematic: bool = False       # the decoder outputs the mid hip and 20 bone directions; forward kinematics
-                                  # with the bone lengths of the clip's initial pose gives the joints, so limbs
-                                  # cannot stretch (our addition)
-    lambda_adv: float = 0.0       # weight of the sequence discriminator's loss (training only, train.generator_training.motion_gan)
-    lambda_style_cls: float = 0.0  # weight of the style critic's cross-entropy on the output (training only,
-                                   # train.generator_training.motion_gan.MotionStyleClassifier)
-    lambda_spread: float = 0.0    # L1 on each joint's range over the window (spread_l1; our addition)
-    lambda_feet: float = 0.0      # feet on the floor and standing feet still (feet_l1; our addition)
-    lambda_spectrum: float = 0.0  # L1 on the log magnitude spectrum of each joint's motion (spectrum_log_l1;
-                                  # our addition): phase-free, so travel and steps pay where they fall
-    lambda_root: float = 1.0      # weight of the mid hip's own path in the pose L1 (pose_l1; our addition)
-    lambda_accel: float = 0.0     # L1 on each joint's |acceleration| (our addition): the speed and kinetic terms
-                                  # pay for speed, the position L1 for leaving the mean pose, so without it the
-                                  # cheapest speed is jitter on the spot (hip power above 4 Hz: 33 % vs 1 %)
-    lambda_travel: float = 0.0    # L1 on how far each joint gets in travel_lags frames (our addition): like the
-                                  # speed term it is sign-free, so stepping left or right both pay, but jitter
-                                  # on the spot does not: it makes the hips travel and the feet step
-    travel_lags: tuple = (10, 30)
-    z_noise: int = 0              # width of the decoder's move guide (our addition; 0 with no move vocabulary)
-    lambda_prior: float = 0.0     # weight of the terms any dance of the music must meet (whole-body log speed,
-                                  # travel, spread, spectrum) on the dance of moves drawn from the prior: only
-                                  # the target's own moves' dance is compared with the target, so without it a
-                                  # prior draw may dance less
-    noise_spans: int = 1          # spans of a clip, each danced to a move of its own (with moves > 0),
-                                  # so the moves say which move comes when
-    moves: int = 0                # a move vocabulary of this many codes (our addition; 0: off): in training each
-                                  # span's guide is the target's move there (the training span nearest its
-                                  # k-means centroid of span motion: a real move, since a mean of steps to the
-                                  # left and to the right stands still), and a prior learns p(move | music,
-                                  # style, previous move); generation draws the moves from it with the seed
-    lambda_moves: float = 1.0     # weight of that prior's cross-entropy
-    lambda_follow: float = 0.0    # weight of an L1 between the body shape (joints about each frame's mid hip) of a
-                                  # prior draw's dance and of its drawn moves' codes: the dance that generation
-                                  # makes must dance the moves it drew
-    home_pull: float = 0.0        # long-term generation (our addition): each clip after the first takes this
-                                  # fraction of the mid hip's sideways offset from where the song began back home,
-                                  # on the clip's own steps toward home (0: clips chain freely and the hips
-                                  # random-walk over a song; see DanceGenerator._pull_home)
-    styles: list = field(default_factory=list)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "GeneratorConfig":
-        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        known.setdefault("residual_init", False)  # files written before these options existed
-        known.setdefault("style_gain", 0.0)
-        known.setdefault("lambda_speed", 0.0)
-        known.setdefault("lambda_kinetic", 0.0)
-        known.setdefault("kinematic", False)
-        known.setdefault("z_noise", 0)
-        if "conv_channels" in known:
-            known["conv_channels"] = tuple(known["conv_channels"])
-        if "travel_lags" in known:
-            known["travel_lags"] = tuple(known["travel_lags"])
-        return cls(**known)
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["conv_channels"] = list(self.conv_channels)
-        d["travel_lags"] = list(self.travel_lags)
-        return d
-
-
-config_check.register("generator", GeneratorConfig)   # the weights' config schema, from these fields
+__all__ = ["GeneratorConfig", "DanceModel", "MusicEncoder", "InitialPoseVAE", "StyleEmbeddingProducer",
+           "MoveVocabulary", "DanceDecoder", "POSE_DIM", "KINEMATIC_TREE", "bone_directions", "bone_lengths",
+           "forward_kinematics", "accel_l1", "contrastive_loss", "feet_l1", "kinetic_log_l1", "masked_l1",
+           "pose_l1", "spectrum_log_l1", "spread_l1", "travel_l1"]
 
 
 def sinusoidal_positions(T: int, d: int, device=None) -> torch.Tensor:
@@ -243,7 +134,7 @@ class MoveVocabulary(nn.Module):
     """A discrete choice of move for each span of a clip (``noise_spans`` of them).
 
     A move is the nearest of ``moves`` codes (``codebook``: for each k-means cluster of training
-    spans, the member span nearest its centroid; set by ``train.generator_training``) to a span's
+    spans, the member span nearest its centroid; set by ``train.generator_training.trainer``) to a span's
     motion: its joints about the span's first mid hip at a few frames. The decoder's guide input
     (``z_noise`` wide) is that code, its joints at each
     frame of the span (interpolated, through a linear map), so the decoder learns to dance the
@@ -350,173 +241,6 @@ class DanceDecoder(nn.Module):
             parts.append(guide)
         x = torch.cat(parts, dim=-1)
         return self.out(self.lstm(x)[0])
-
-
-def contrastive_loss(emb: torch.Tensor, styles: torch.Tensor, margin: float = 1.0) -> torch.Tensor:
-    """Eq. 5 averaged over all pairs in the batch: Y = 0 for a pair of the same style."""
-    n = emb.shape[0]
-    if n < 2:
-        return emb.sum() * 0
-    i, j = torch.triu_indices(n, n, offset=1, device=emb.device)
-    dist = (emb[i] - emb[j]).pow(2).sum(-1).add(1e-9).sqrt()
-    y = (styles[i] != styles[j]).float()
-    return (0.5 * (1 - y) * dist.pow(2) + 0.5 * y * F.relu(margin - dist).pow(2)).mean()
-
-
-def masked_l1(pred, target, mask):
-    """Mean |pred - target| over present joints; mask (B, T, 21) of 0/1."""
-    m = mask.repeat_interleave(2, dim=-1)
-    return ((pred - target).abs() * m).sum() / m.sum().clamp_min(1.0)
-
-
-def pose_l1(pred, target, mask, root_weight: float = 1.0):
-    """L1 of the dance: the joints about the mid hip, plus ``root_weight`` x the mid hip's own
-    path. At 1 it is ``masked_l1`` of the joints as they are. Which way a dancer travels is
-    a guess given the music (and a mirrored window travels the other way), so an L1 on the
-    hip's path pulls it to the spot; below 1 the path is left more to the sign-free travel,
-    spread and speed terms."""
-    if root_weight == 1.0:
-        return masked_l1(pred, target, mask)
-    hip = J["mid_hip"]
-    B, T, _ = pred.shape
-    p, t = pred.view(B, T, -1, 2), target.view(B, T, -1, 2)
-    rel = lambda x: x - x[:, :, hip:hip + 1]    # noqa: E731
-    m = mask * mask[:, :, hip:hip + 1]          # a joint counts about the hip where both are present
-    m[:, :, hip] = 0
-    joints = ((rel(p) - rel(t)).abs() * m[..., None]).sum()
-    root = ((p[:, :, hip] - t[:, :, hip]).abs() * mask[:, :, hip:hip + 1]).sum()
-    n = 2 * (m.sum() + mask[:, :, hip].sum())
-    return (joints + root_weight * root) / n.clamp_min(1.0)
-
-
-def kinetic_log_l1(speed, true_speed, mask, eps: float):
-    """L1 between log(eps + mean joint speed) curves (B, T-1) of two dances: joint speeds
-    (B, T-1, 21), mask of joints present in both frames."""
-    n = mask.sum(-1)
-    k_pred = (speed * mask).sum(-1) / n.clamp_min(1.0)
-    k_true = (true_speed * mask).sum(-1) / n.clamp_min(1.0)
-    err = ((k_pred + eps).log() - (k_true + eps).log()).abs()
-    frames = (n > 0).float()
-    return (err * frames).sum() / frames.sum().clamp_min(1.0)
-
-
-_FOOT_POINTS = [J[n] for n in ("r_ankle", "r_big_toe", "l_ankle", "l_big_toe")]
-FEET_GROUND_BAND = 0.05     # body heights: a foot this near the floor bears weight (generator.feet.ContactRule)
-
-
-def feet_l1(pred, target, vel_mask, fps: float):
-    """Feet that stand on the floor, phase-free like the spread term: (1) how high the lower
-    foot floats above the target's floor line (its 95th-percentile lowest point in the
-    window), as a sorted distribution against the target's; (2) how fast weight-bearing feet
-    (softly: near that floor) slide sideways, beyond the target's own. A regressed dance
-    otherwise bobs as a whole with straight legs and both feet off the floor, and its
-    standing feet skate."""
-    B, T, _ = pred.shape
-    p, t = pred.view(B, T, -1, 2), target.view(B, T, -1, 2)
-    foot_y = lambda x: x[:, :, _FOOT_POINTS, 1].view(B, T, 2, 2).amax(-1)   # noqa: E731  (B, T, 2) lowest point, y down
-    fp, ft = foot_y(p), foot_y(t)
-    floor = torch.quantile(ft.amax(-1), 0.95, dim=1)[:, None]
-    gap_p = (floor - fp.amax(-1)).sort(dim=1).values
-    gap_t = (floor - ft.amax(-1)).sort(dim=1).values
-    floating = (gap_p - gap_t).abs().mean()
-
-    def slide(x, fy):
-        near = torch.sigmoid((FEET_GROUND_BAND - (floor[..., None] - fy)) / 0.01)[:, 1:]      # (B, T-1, 2)
-        ankles = x[:, :, [_FOOT_POINTS[0], _FOOT_POINTS[2]], 0]
-        vx = (ankles[:, 1:] - ankles[:, :-1]).abs() * fps
-        w = near * vel_mask[:, :, _FOOT_POINTS[::2]]
-        return (w * vx).sum((1, 2)) / w.sum((1, 2)).clamp_min(1.0)
-    skating = torch.relu(slide(p, fp) - slide(t, ft)).mean()
-    return floating + skating
-
-
-def spread_l1(pred, target, mask):
-    """L1 between how far each joint ranges over the window (its standard deviation in time;
-    the hip's own position, the other joints' relative to the hip) in the output and the target.
-    Sign- and phase-free like the speed term: big key poses and wide travel pay wherever they
-    fall, so the output cannot shrink to the mean pose of an uncertain choreography."""
-    B, T, _ = pred.shape
-    hip = J["mid_hip"]
-    m = mask[..., None]
-
-    def spread(x):
-        j = x.view(B, T, -1, 2)
-        rel = torch.cat([j[:, :, :hip] - j[:, :, hip:hip + 1], j[:, :, hip:hip + 1],
-                         j[:, :, hip + 1:] - j[:, :, hip:hip + 1]], 2)
-        n = m.sum(1).clamp_min(1.0)
-        mean = (rel * m).sum(1) / n
-        return (((rel - mean[:, None]) ** 2 * m).sum(1) / n + 1e-6).sqrt()   # (B, 21, 2)
-
-    present = (mask.sum(1) > 1).float()[..., None]
-    return ((spread(pred) - spread(target)).abs() * present).sum() / (2 * present.sum()).clamp_min(1.0)
-
-
-def travel_l1(pred, target, mask, lag: int):
-    """L1 between how far each joint gets in ``lag`` frames, |x(t + lag) - x(t)|, of two
-    dances (B, T, 42); mask (B, T, 21)."""
-    B, T, _ = pred.shape
-    d_pred = (pred[:, lag:] - pred[:, :-lag]).view(B, T - lag, -1, 2).norm(dim=-1)
-    d_true = (target[:, lag:] - target[:, :-lag]).view(B, T - lag, -1, 2).norm(dim=-1)
-    m = mask[:, lag:] * mask[:, :-lag]
-    return ((d_pred - d_true).abs() * m).sum() / m.sum().clamp_min(1.0)
-
-
-def accel_l1(pred, target, mask):
-    """L1 between each joint's acceleration magnitude |x(t+1) - 2 x(t) + x(t-1)| in two dances
-    (B, T, 42), per frame; mask (B, T, 21). Sign-free like the speed term, so a hit may fall a
-    frame early or late, but shaking on the spot pays for every frame it shakes."""
-    B, T, _ = pred.shape
-    if T < 3:
-        return pred.sum() * 0
-    def magnitude(x):
-        return (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).view(B, T - 2, -1, 2).norm(dim=-1)
-    m = mask[:, 2:] * mask[:, 1:-1] * mask[:, :-2]
-    return ((magnitude(pred) - magnitude(target)).abs() * m).sum() / m.sum().clamp_min(1.0)
-
-
-def spectrum_log_l1(pred, target, mask, eps: float):
-    """L1 between the log magnitude spectra of each joint's motion over the window, per
-    coordinate: |rfft| of the frame-to-frame velocity (B, T-1, 42), eps in body heights a frame.
-    Phase-free: how much each joint moves at each rate (slow travel, the bounce on the beat,
-    no shake above it) pays wherever in the window it happens; per-frame terms pay only for
-    the right frame, so a step of uncertain timing is cheapest left out."""
-    B, T, _ = pred.shape
-    if T < 4:
-        return pred.sum() * 0
-    m = (mask[:, 1:] * mask[:, :-1]).repeat_interleave(2, dim=-1)
-    def spectrum(x):
-        return torch.fft.rfft((x[:, 1:] - x[:, :-1]) * m, dim=1).abs() / math.sqrt(T - 1)
-    present = (m.sum(1) > 1).float()[:, None]                     # (B, 1, 42)
-    err = ((spectrum(pred) + eps).log() - (spectrum(target) + eps).log()).abs() * present
-    return err.sum() / (present.sum() * (T // 2)).clamp_min(1.0)
-
-
-def bone_lengths(pose: torch.Tensor) -> torch.Tensor:
-    """(..., 42) poses -> (..., 20) lengths of the KINEMATIC_TREE bones."""
-    p = pose.unflatten(-1, (N_JOINTS, 2))
-    a = torch.tensor([e[0] for e in KINEMATIC_TREE], device=pose.device)
-    b = torch.tensor([e[1] for e in KINEMATIC_TREE], device=pose.device)
-    return (p[..., b, :] - p[..., a, :]).norm(dim=-1)
-
-
-def forward_kinematics(root: torch.Tensor, directions: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-    """Mid hip (B, T, 2), bone directions (B, T, 20, 2) (any length > 0), bone lengths (B, 20)
-    -> (B, T, 42) joints; every bone keeps its length in every frame."""
-    unit = directions / directions.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-    joints = [None] * N_JOINTS
-    joints[J["mid_hip"]] = root
-    for k, (a, b) in enumerate(KINEMATIC_TREE):
-        joints[b] = joints[a] + unit[:, :, k] * lengths[:, None, k, None]
-    return torch.stack(joints, dim=2).flatten(2)
-
-
-def bone_directions(pose: torch.Tensor) -> torch.Tensor:
-    """(..., 42) poses -> (..., 20, 2) unit bone vectors along KINEMATIC_TREE."""
-    p = pose.unflatten(-1, (N_JOINTS, 2))
-    a = [e[0] for e in KINEMATIC_TREE]
-    b = [e[1] for e in KINEMATIC_TREE]
-    d = p[..., b, :] - p[..., a, :]
-    return d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
 
 
 class DanceModel(nn.Module):

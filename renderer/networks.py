@@ -1,4 +1,4 @@
-"""Generator and discriminator factories: a simplified pix2pixHD (Wang et al. 2018) with the
+"""The renderer's image networks: a simplified pix2pixHD (Wang et al. 2018) with the
 Everybody-Dance-Now temporal input (Chan et al. 2019).
 
 ``GlobalGenerator``: 7x7 (configurable) conv, ``n_downsample`` stride-2 convs, residual blocks
@@ -8,9 +8,8 @@ is the label map concatenated with the previously generated frame. ``LocalEnhanc
 global generator run at half resolution for 2x output. ``CompositeGenerator`` has either one
 draw only the dancer (colour and alpha) over a learned background plate of the dancer's room,
 since the camera is fixed (as in EDN's footage): the room then costs the network nothing and
-cannot flicker. ``MultiscaleDiscriminator`` runs
-``num_d`` PatchGANs on an image pyramid and returns every layer's features (for feature
-matching); the temporal discriminator is the same class fed two consecutive frames.
+cannot flicker. The discriminators, which only training needs, are
+``train.renderer_training.discriminators``.
 """
 from __future__ import annotations
 
@@ -81,15 +80,6 @@ class RendererNetConfig:
 
 
 config_check.register("renderer.net", RendererNetConfig)   # the weights' config schema, from these fields
-
-
-@dataclass
-class DiscriminatorConfig:
-    input_channels: int = 6       # label + image (temporal D: 2 labels + 2 images)
-    ndf: int = 16
-    n_layers: int = 3
-    num_d: int = 2
-    max_channels: int = 128
 
 
 class InstanceNorm(nn.Module):
@@ -413,46 +403,6 @@ def blank_frame(label: torch.Tensor, cfg: RendererNetConfig) -> torch.Tensor:
     if label.is_contiguous(memory_format=torch.channels_last):
         blank = blank.contiguous(memory_format=torch.channels_last)
     return blank
-
-
-class NLayerDiscriminator(nn.Module):
-    """PatchGAN (70x70 at n_layers 3) returning the output of every layer."""
-
-    def __init__(self, cfg: DiscriminatorConfig):
-        super().__init__()
-        ch = lambda i: min(cfg.ndf * 2 ** i, cfg.max_channels)  # noqa: E731
-        layers = [nn.Sequential(nn.Conv2d(cfg.input_channels, cfg.ndf, 4, 2, 2), nn.LeakyReLU(0.2, True))]
-        for i in range(1, cfg.n_layers):
-            layers.append(nn.Sequential(nn.Conv2d(ch(i - 1), ch(i), 4, 2, 2), _norm(ch(i)), nn.LeakyReLU(0.2, True)))
-        last = cfg.n_layers
-        layers.append(nn.Sequential(nn.Conv2d(ch(last - 1), ch(last), 4, 1, 2), _norm(ch(last)), nn.LeakyReLU(0.2, True)))
-        layers.append(nn.Conv2d(ch(last), 1, 4, 1, 2))
-        self.layers = nn.ModuleList(layers)
-
-    def forward(self, x) -> list[torch.Tensor]:
-        feats = []
-        for layer in self.layers:
-            x = layer(x)
-            feats.append(x)
-        return feats
-
-
-class MultiscaleDiscriminator(nn.Module):
-    """``num_d`` PatchGANs at scales 1, 1/2, 1/4...; returns one feature list per scale
-    (the last item of each list is that scale's real/fake map)."""
-
-    def __init__(self, cfg: DiscriminatorConfig):
-        super().__init__()
-        self.cfg = cfg
-        self.nets = nn.ModuleList(NLayerDiscriminator(cfg) for _ in range(cfg.num_d))
-
-    def forward(self, x) -> list[list[torch.Tensor]]:
-        out = []
-        for i, net in enumerate(self.nets):
-            if i:
-                x = F.avg_pool2d(x, 3, stride=2, padding=1, count_include_pad=False)
-            out.append(net(x))
-        return out
 
 
 def count_macs(model: nn.Module, example: torch.Tensor) -> int:

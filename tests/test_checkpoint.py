@@ -294,7 +294,8 @@ def test_renderer_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp
     from renderer_fixtures import make_dancer_folder
 
     from generator.contract.weights import load_weights
-    from renderer.networks import DiscriminatorConfig, RendererNetConfig
+    from renderer.networks import RendererNetConfig
+    from train.renderer_training.discriminators import DiscriminatorConfig
     from train.renderer_training.losses import LossConfig
     from train.renderer_training import WEIGHTS_NAME, RendererTrainConfig, train
 

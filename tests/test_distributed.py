@@ -267,7 +267,8 @@ def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enha
     assert _uses_distributed("train.renderer_training.trainer"), "the renderer trainer no longer uses train.run.distributed (DDP)"
     from renderer_fixtures import make_dancer_folder
 
-    from renderer.networks import DiscriminatorConfig, RendererNetConfig
+    from renderer.networks import RendererNetConfig
+    from train.renderer_training.discriminators import DiscriminatorConfig
     from train.renderer_training.losses import LossConfig
     from train.renderer_training import RendererTrainConfig, train
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from train.evaluation import metrics
+from train.evaluation import distances, metrics
 from generator.contract.constants import BEAT, N_FEATURES, RMS
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, N_JOINTS
@@ -103,22 +103,22 @@ def test_dance_that_follows_the_loudness_correlates_one():
 def test_frechet_identical_and_shifted_gaussians():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(20000, 4))
-    assert metrics.frechet_distance(a, a) == pytest.approx(0.0, abs=1e-6)
+    assert distances.frechet_distance(a, a) == pytest.approx(0.0, abs=1e-6)
     shift = np.array([1.0, -2.0, 0.5, 0.0])
     b = rng.normal(size=(20000, 4)) + shift
-    assert metrics.frechet_distance(a, b) == pytest.approx((shift ** 2).sum(), rel=0.03)
+    assert distances.frechet_distance(a, b) == pytest.approx((shift ** 2).sum(), rel=0.03)
     # closed form with different diagonal covariances: sum (sqrt s1 - sqrt s2)^2
     s1, s2 = np.array([1.0, 4.0]), np.array([9.0, 1.0])
-    got = metrics.frechet_from_stats([0, 0], np.diag(s1), [3, 0], np.diag(s2))
+    got = distances.frechet_from_stats([0, 0], np.diag(s1), [3, 0], np.diag(s2))
     assert got == pytest.approx(9 + ((np.sqrt(s1) - np.sqrt(s2)) ** 2).sum(), rel=1e-9)
 
 
 def test_diversity_is_the_spread():
     rng = np.random.default_rng(1)
     same = [np.ones((10, 3)) * k for k in range(4)]      # initial pose ignored
-    assert metrics.diversity_fid(same) == pytest.approx(0.0, abs=1e-9)
+    assert distances.diversity_fid(same) == pytest.approx(0.0, abs=1e-9)
     spread = [rng.normal(scale=2.0, size=(4000, 3))]
-    assert metrics.diversity_fid(spread) == pytest.approx(3 * 4.0, rel=0.05)
+    assert distances.diversity_fid(spread) == pytest.approx(3 * 4.0, rel=0.05)
 
 
 def test_kinetic_features_of_circular_motion():
@@ -141,14 +141,14 @@ def test_kinetic_features_of_circular_motion():
 def test_fid_k_and_div_k():
     rng = np.random.default_rng(2)
     real = rng.normal(size=(3000, 6)) * 3 + 5
-    assert metrics.fid_k(real, real) == pytest.approx(0.0, abs=1e-6)
+    assert distances.fid_k(real, real) == pytest.approx(0.0, abs=1e-6)
     gen = real + 3 * np.array([1, 0, 0, 0, 0, 0])      # one std shift after standardising
-    assert metrics.fid_k(real, gen) == pytest.approx(1.0, rel=0.02)
+    assert distances.fid_k(real, gen) == pytest.approx(1.0, rel=0.02)
     pts = np.array([[0, 0], [3, 4]], float)
-    assert metrics.mean_pairwise_distance(pts) == pytest.approx(5.0)
+    assert distances.mean_pairwise_distance(pts) == pytest.approx(5.0)
 
 
 def test_style_accuracy():
-    assert metrics.style_accuracy(["a", "b", "c", "a"], ["a", "b", "a", "a"]) == 0.75
+    assert distances.style_accuracy(["a", "b", "c", "a"], ["a", "b", "a", "a"]) == 0.75
     with pytest.raises(ValueError):
-        metrics.style_accuracy([], [])
+        distances.style_accuracy([], [])

@@ -12,8 +12,8 @@ from generator.contract.errors import InputError
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, N_JOINTS
 from generator.contract.weights import save_weights
-from renderer.networks import (DiscriminatorConfig, RendererNetConfig, MultiscaleDiscriminator, build_net,
-                               count_macs, net_input)
+from renderer.networks import RendererNetConfig, build_net, count_macs, net_input
+from train.renderer_training.discriminators import DiscriminatorConfig, MultiscaleDiscriminator
 from renderer.posenorm import PoseNormalizer, PoseStats
 from renderer import autotune
 from renderer.render import KIND, Renderer, RendererConfig, precision_candidates

@@ -25,7 +25,8 @@ FINE_TUNE_STEPS = 1000
 
 def add_arguments(p) -> None:
     # Defaults come from the dataclasses the trainer takes, so the CLI and the API agree.
-    from renderer.networks import DiscriminatorConfig, RendererNetConfig
+    from renderer.networks import RendererNetConfig
+    from train.renderer_training.discriminators import DiscriminatorConfig
     from train.run import recipes
     from train.renderer_training.losses import LossConfig
     from train.renderer_training import PRESETS, RendererTrainConfig
@@ -136,7 +137,8 @@ def recipe_settings(r, t, n, d, lc):
 
 
 def run(args) -> int:
-    from renderer.networks import DiscriminatorConfig, RendererNetConfig
+    from renderer.networks import RendererNetConfig
+    from train.renderer_training.discriminators import DiscriminatorConfig
     from train.renderer_training.losses import LossConfig
     from train.run.checkpoint import prepare_run_dir, stopped_status
     from train.renderer_training import RendererTrainConfig, WEIGHTS_NAME, train

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train.evaluation import metrics
+from train.evaluation import distances, metrics
 from generator.contract.constants import FPS
 from generator.contract.errors import InputError
 
@@ -234,7 +234,7 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
         emb[p.style].append(ref.standardise(judge.window_embeddings(kp)))
         kin += kinetic_clips(kp, int(cfg.kinetic_clip * FPS))
         motion.append(whole_body_row(p.features, kp, cfg.sigma))
-    fids = [metrics.frechet_distance(np.concatenate(v), ref.embeddings[s])
+    fids = [distances.frechet_distance(np.concatenate(v), ref.embeddings[s])
             for s, v in emb.items() if v and s in ref.embeddings and sum(map(len, v)) >= 2]
     div = None
     if not isinstance(method, RealDances):
@@ -243,11 +243,11 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
             groups.append(np.stack([ref.standardise(judge.window_embeddings(method.dance(p, seed=cfg.seed + 1 + k)))
                                     .mean(0)
                                     for k in range(cfg.diversity_poses)]))
-        div = metrics.diversity_fid(groups)
+        div = distances.diversity_fid(groups)
     kin = np.stack(kin)
     scores = Scores(method.name, ba / max(bm, 1), _mean(bas_m), _mean(bas_d), _mean(corr),
-                    float(np.mean(fids)), div, metrics.style_accuracy(predicted, [p.style for p in data.test]),
-                    metrics.fid_k(ref.kinetic, kin), metrics.diversity_k(ref.kinetic, kin),
+                    float(np.mean(fids)), div, distances.style_accuracy(predicted, [p.style for p in data.test]),
+                    distances.fid_k(ref.kinetic, kin), distances.diversity_k(ref.kinetic, kin),
                     time.perf_counter() - t0, {"Ba": ba, "Bm": bm, "Bd": bd,
                                                "motion": {k: _mean([m[k] for m in motion]) for k in motion[0]}})
     log(f"{method.name}: beat hit {scores.beat_hit:.1%}, BAS {scores.bas_music:.3f}/{scores.bas_dance:.3f}, "

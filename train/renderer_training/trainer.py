@@ -19,7 +19,8 @@ import torch
 import torch.nn.functional as F
 
 from generator.contract.errors import InputError
-from renderer.networks import DiscriminatorConfig, RendererNetConfig, MultiscaleDiscriminator, build_net, net_input
+from renderer.networks import RendererNetConfig, build_net, net_input
+from train.renderer_training.discriminators import DiscriminatorConfig, MultiscaleDiscriminator
 from renderer.render import RendererConfig
 import train.run.distributed as distributed
 from train.run.loop import TrainingRun, linear_decay, seed_everything, set_lr
