@@ -16,7 +16,7 @@ from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import DERIVED_CONFIDENCE, J
 from train.data.datasets import (DanceClip, ballroom_index, load_aist, load_ballroom,
                             load_openpose_folder, safe_unpickle, stratified_split)
-from train.data.windows import Augment, ClipWindows, make_toy_clips, mirror_normalized, warp_window
+from train.data.windows import Augment, ClipWindows, make_toy_clips, mirror_with_confidence, warp_window
 
 # The shared data sits beside the checkout (../shared/data), wherever the clone is.
 BALLROOM = Path(os.environ.get("DANCE2VIDEO_BALLROOM",
@@ -274,10 +274,10 @@ def test_openpose_folder_loader(tmp_path):
 def test_mirror_twice_is_identity():
     clip = make_toy_clips(1, 2.0, styles=("locking",))[0]
     kp, cf, _ = (*clip.poses.normalized()[:1], clip.poses.confidence, None)
-    once = mirror_normalized(kp, cf)
+    once = mirror_with_confidence(kp, cf)
     assert not np.allclose(once[0], kp)
     assert once[0][0, J["l_wrist"], 0] == pytest.approx(-kp[0, J["r_wrist"], 0])
-    twice = mirror_normalized(*once)
+    twice = mirror_with_confidence(*once)
     np.testing.assert_array_equal(twice[0], kp)
     np.testing.assert_array_equal(twice[1], cf)
 
@@ -320,7 +320,7 @@ def test_windows_deterministic_augmented_and_aligned():
     plain = ClipWindows(clips[:4], window=40, stride=20)
     flipped = ClipWindows(clips[:4], window=40, stride=20, augment=Augment(mirror=1.0, scale=(1, 1), warp=(1, 1)))
     p, q = plain[2], flipped[2]
-    torch.testing.assert_close(torch.from_numpy(mirror_normalized(p["poses"].numpy(), p["confidence"].numpy())[0]),
+    torch.testing.assert_close(torch.from_numpy(mirror_with_confidence(p["poses"].numpy(), p["confidence"].numpy())[0]),
                                q["poses"])
     torch.testing.assert_close(p["features"], q["features"])              # the music is unchanged
 

@@ -27,7 +27,7 @@ class Augment:
         return cls(0.0, (1.0, 1.0), (1.0, 1.0))
 
 
-def mirror_normalized(kp: np.ndarray, cf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def mirror_with_confidence(kp: np.ndarray, cf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Left-right flip of body-centred poses: x -> -x and left/right joints swapped (the
     music is unchanged). Its own inverse."""
     return mirror_poses(kp), cf[..., skeleton.MIRROR].copy()
@@ -112,7 +112,7 @@ class ClipWindows(torch.utils.data.Dataset):
             f, k, c = warp_window(feats, kp, cf, src_start, rate, self.window)
         k = k * (a.scale[0] + (a.scale[1] - a.scale[0]) * u[1])
         if u[2] < a.mirror:
-            k, c = mirror_normalized(k, c)
+            k, c = mirror_with_confidence(k, c)
         return {"features": torch.from_numpy(np.ascontiguousarray(f, np.float32)),
                 "poses": torch.from_numpy(np.ascontiguousarray(k, np.float32)),
                 "confidence": torch.from_numpy(np.ascontiguousarray(c, np.float32)),
