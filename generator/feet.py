@@ -3,7 +3,7 @@ such a foot still and bends the knee to reach it (two-bone IK in the image plane
 
 A 2D dance whose joints come from a regression (or from blending two clips) lets a standing
 foot drift a little every frame; a viewer sees it skate. The rule is the one the real-motion
-judge uses (train.metrics): a foot bears weight where its lowest point is within
+judge uses (train.evaluation.metrics): a foot bears weight where its lowest point is within
 ``ground_band`` body heights of the ground line and it moves up or down by less than
 ``vertical_speed`` body heights a second.
 """
@@ -55,7 +55,7 @@ def foot_heights(kp: np.ndarray, fps: float, rule: ContactRule | None = None) ->
     low = lowest.max(1)
     if rule.ground_window_s is None or len(low) < 3:
         ground = np.percentile(low, rule.ground_percentile)
-    else:   # as the judge finds it (train.motion_judge.GROUND_WINDOW_S): a floor that drifts with the camera
+    else:   # as the judge finds it (train.evaluation.motion_judge.GROUND_WINDOW_S): a floor that drifts with the camera
         half = max(1, int(round(rule.ground_window_s * fps / 2)))
         padded = np.pad(low, half, mode="reflect") if len(low) > half else np.pad(low, half, mode="edge")
         ground = np.percentile(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1),
@@ -154,7 +154,7 @@ class FootStep:
     """How a dancer's feet move between holds (``step_feet``), per style in a generator file.
 
     ``stance_slide``: body heights a second a weight-bearing foot may still slide (its real
-    dancers' slow standing feet, ``train.foot_fit``); ``lag``: body heights a held foot may
+    dancers' slow standing feet, ``train.evaluation.calibrate``); ``lag``: body heights a held foot may
     trail its own path before it steps (fit so that the feet move as fast as the style's
     real dancers' do)."""
     stance_slide: float = 0.01
@@ -274,7 +274,7 @@ def ground_feet(kp: np.ndarray, fps: float, window_s: float = 6.0, max_lift: flo
 def plant_feet(kp: np.ndarray, fps: float, slide: float, rule: ContactRule | None = None) -> np.ndarray:
     """The generator's foot step: rest the body on its lower foot (``ground_feet``), then hold
     every weight-bearing foot from sliding along the floor faster than ``slide`` body heights
-    a second (measured from the style's real dancers by ``train.motion_judge.foot_slide_by_style``),
+    a second (measured from the style's real dancers by ``train.evaluation.motion_judge.foot_slide_by_style``),
     its rise and roll left free."""
     rule = rule or ContactRule()
     out = ground_feet(kp, fps)

@@ -1,154 +1,30 @@
 """The paper's music-to-dance model (sections 4.1-4.3): a transformer music encoder, an
 initial-pose VAE, a style embedding producer (2-D convs + GRU over motion differences,
-attention over a learnable style memory) and a Bi-LSTM dance decoder, with the losses of
-Eq. 1-6. Poses are body-centred normalized units (``generator.contract.skeleton.normalize``),
-flattened to 42 numbers a frame (x0, y0, x1, y1, ...)."""
+attention over a learnable style memory) and a Bi-LSTM dance decoder; ``DanceModel.forward``
+is the training step's loss (Eq. 6). Poses are body-centred normalized units
+(``generator.contract.skeleton.normalize``), flattened to 42 numbers a frame (x0, y0, x1, y1, ...).
+
+The config is ``generator.config``, the loss terms ``generator.losses``, the bones
+``generator.kinematics``; their names are imported here too, where callers have found them."""
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from generator.contract import config_check
-from generator.contract.constants import N_FEATURES
-from generator.contract.skeleton import J, LIMBS, N_JOINTS
+from generator.config import GeneratorConfig
+from generator.contract.skeleton import J, N_JOINTS
+from generator.kinematics import (KINEMATIC_TREE, POSE_DIM, bone_directions, bone_lengths,  # noqa: F401
+                                  forward_kinematics)
+from generator.losses import (accel_l1, contrastive_loss, feet_l1, kinetic_log_l1, masked_l1,  # noqa: F401
+                              pose_l1, spectrum_log_l1, spread_l1, travel_l1)
 
-POSE_DIM = 2 * N_JOINTS
-
-
-def _kinematic_tree() -> tuple[tuple[int, int], ...]:
-    """(parent, child) bones in an order where each parent is placed before its child,
-    rooted at the mid hip (the LIMBS tree, with neck -> mid hip turned round)."""
-    edges = [(a, b) for a, b in LIMBS]
-    placed, order = {J["mid_hip"]}, []
-    while len(order) < len(edges):
-        for a, b in edges:
-            if (a, b) in order or (b, a) in order:
-                continue
-            if a in placed:
-                order.append((a, b))
-                placed.add(b)
-            elif b in placed:
-                order.append((b, a))
-                placed.add(a)
-    return tuple(order)
-
-
-KINEMATIC_TREE = _kinematic_tree()
-
-
-@dataclass
-class GeneratorConfig:
-    n_features: int = N_FEATURES
-    d_model: int = 64             # music encoder width = GRU size of the style producer (d_gru)
-    n_heads: int = 4
-    n_layers: int = 2
-    d_ff: int = 128
-    dropout: float = 0.1
-    z_init: int = 16              # initial-pose latent size
-    vae_hidden: int = 128
-    conv_channels: tuple = (16, 16)
-    d_w: int = 16                 # prototypes in the style memory W (d_w x d_gru)
-    style_heads: int = 4
-    lstm_hidden: int = 64
-    lstm_layers: int = 2
-    window: int = 120             # frames per training window and per generated clip (4 s)
-    fps: float = 30.0
-    lambda_rcon_init: float = 1.0
-    lambda_kl_init: float = 2e-4   # L1 is a mean over 42 numbers, KL a sum over z: a larger weight collapses z_init
-    lambda_style: float = 0.5
-    lambda_velocity: float = 1.0  # L1 on frame-to-frame motion (our addition; see docs/generator.md)
-    lambda_speed: float = 1.0     # L1 on each joint's speed |v| (our addition): unlike velocity, its
-                                  # best constant guess is not 0, so the dance keeps moving in time
-    lambda_kinetic: float = 0.2   # L1 on log of the body's mean joint speed per frame (our addition): the
-                                  # whole-body speed is predictable from the music where single joints are
-                                  # not, and its log makes the near-stops on the beats count
-    kinetic_eps: float = 0.002    # body heights a frame (0.06 heights/s): speeds below this are "stopped"
-    margin: float = 1.0           # contrastive margin m of Eq. 5
-    residual_init: bool = True    # poses = VAE-decoded initial pose + the Bi-LSTM's output (our addition)
-    style_gain: float = 8.0       # c_s goes through a linear map (orthogonal init, this gain) before it is
-                                  # added to z_m; 0 = added as is (without it the decoder ignored c_s)
-    kinematic: bool = False       # the decoder outputs the mid hip and 20 bone directions; forward kinematics
-                                  # with the bone lengths of the clip's initial pose gives the joints, so limbs
-                                  # cannot stretch (our addition)
-    lambda_adv: float = 0.0       # weight of the sequence discriminator's loss (training only, train.motion_gan)
-    lambda_style_cls: float = 0.0  # weight of the style critic's cross-entropy on the output (training only,
-                                   # train.motion_gan.MotionStyleClassifier)
-    lambda_spread: float = 0.0    # L1 on each joint's range over the window (spread_l1; our addition)
-    lambda_feet: float = 0.0      # feet on the floor and standing feet still (feet_l1; our addition)
-    lambda_spectrum: float = 0.0  # L1 on the log magnitude spectrum of each joint's motion (spectrum_log_l1;
-                                  # our addition): phase-free, so travel and steps pay where they fall
-    lambda_root: float = 1.0      # weight of the mid hip's own path in the pose L1 (pose_l1; our addition)
-    lambda_accel: float = 0.0     # L1 on each joint's |acceleration| (our addition): the speed and kinetic terms
-                                  # pay for speed, the position L1 for leaving the mean pose, so without it the
-                                  # cheapest speed is jitter on the spot (hip power above 4 Hz: 33 % vs 1 %)
-    lambda_travel: float = 0.0    # L1 on how far each joint gets in travel_lags frames (our addition): like the
-                                  # speed term it is sign-free, so stepping left or right both pay, but jitter
-                                  # on the spot does not: it makes the hips travel and the feet step
-    travel_lags: tuple = (10, 30)
-    z_noise: int = 0              # per-clip noise fed to the decoder (our addition); with best_of > 1 the
-    best_of: int = 1              # training loss takes the best of that many noise draws per window
-                                  # (best-of-many sample objective), so different draws learn different
-                                  # dances (which way to step, which arm leads) instead of their mean
-    noise_posterior: bool = False  # a conditional VAE over the window (our addition): in training the noise is
-                                   # drawn from an encoder of the target dance, so each draw stands for a dance
-                                   # of this music, and a KL term keeps the encoder near N(0, I), which
-                                   # generation samples from
-    lambda_kl_noise: float = 1e-3  # weight of that KL (a sum over the noise, like lambda_kl_init's)
-    lambda_prior: float = 0.0     # weight of the terms any dance of the music must meet (whole-body log speed,
-                                  # travel, spread, spectrum) on the dance of a prior draw: only the
-                                  # posterior's dance is compared with the target, so without it a prior
-                                  # draw may dance less
-    noise_spans: int = 1          # the noise is drawn afresh for each of this many spans of a clip and
-                                  # eased from one to the next (1: one draw a clip), so it can say which
-                                  # move comes when, not only an offset that holds for the whole clip
-    moves: int = 0                # a move vocabulary of this many codes (our addition; 0: off): in training each
-                                  # span's noise input is the target's move there (its nearest k-means centroid
-                                  # of span motion, as a guide), and a prior learns p(move | music, style,
-                                  # previous move); generation draws the moves from it with the seed
-    move_codebook: str = "mean"   # what a move's code is: "mean", its k-means centroid, or "medoid", the training
-                                  # span nearest that centroid (a real move: a mean of steps to the left and to the
-                                  # right stands still, and a dance that follows it moves less than the data)
-    move_guide: str = "motion"    # what the decoder is shown of a move: "motion", its code's joints about the span's
-                                  # first mid hip, or "shape", about each frame's own mid hip (the hip's path left to
-                                  # the decoder, as without moves, so a move says how the body is held, not where it goes)
-    lambda_moves: float = 1.0     # weight of that prior's cross-entropy
-    lambda_follow: float = 0.0    # weight of an L1 between the body shape (joints about each frame's mid hip) of a
-                                  # prior draw's dance and of its drawn moves' centroids: the dance that generation
-                                  # makes must dance the moves it drew
-    home_pull: float = 0.0        # long-term generation (our addition): each clip after the first takes this
-                                  # fraction of the mid hip's sideways offset from where the song began back home,
-                                  # on the clip's own steps toward home (0: clips chain freely and the hips
-                                  # random-walk over a song; see DanceGenerator._pull_home)
-    styles: list = field(default_factory=list)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "GeneratorConfig":
-        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        known.setdefault("residual_init", False)  # files written before these options existed
-        known.setdefault("style_gain", 0.0)
-        known.setdefault("lambda_speed", 0.0)
-        known.setdefault("lambda_kinetic", 0.0)
-        known.setdefault("kinematic", False)
-        known.setdefault("z_noise", 0)
-        known.setdefault("noise_posterior", False)
-        if "conv_channels" in known:
-            known["conv_channels"] = tuple(known["conv_channels"])
-        if "travel_lags" in known:
-            known["travel_lags"] = tuple(known["travel_lags"])
-        return cls(**known)
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["conv_channels"] = list(self.conv_channels)
-        d["travel_lags"] = list(self.travel_lags)
-        return d
-
-
-config_check.register("generator", GeneratorConfig)   # the weights' config schema, from these fields
+__all__ = ["GeneratorConfig", "DanceModel", "MusicEncoder", "InitialPoseVAE", "StyleEmbeddingProducer",
+           "MoveVocabulary", "DanceDecoder", "POSE_DIM", "KINEMATIC_TREE", "bone_directions", "bone_lengths",
+           "forward_kinematics", "accel_l1", "contrastive_loss", "feet_l1", "kinetic_log_l1", "masked_l1",
+           "pose_l1", "spectrum_log_l1", "spread_l1", "travel_l1"]
 
 
 def sinusoidal_positions(T: int, d: int, device=None) -> torch.Tensor:
@@ -254,47 +130,13 @@ class StyleEmbeddingProducer(nn.Module):
         return self.embed_weights(attn), attn
 
 
-class NoisePosterior(nn.Module):
-    """q(noise | dance, music): the target window (B, T, 42) and its music (B, T, 36) -> mean and
-    log-variance of the noise, (B, z_noise) or, with ``noise_spans`` > 1, (B, spans, z_noise).
-    It sees the joints about the window's first mid hip, their velocities and the music (a move
-    is told apart by when it falls on the music, not only by its shape); used in training only."""
-
-    POOL = 8   # spans of the window a one-draw noise is read from
-
-    def __init__(self, cfg: GeneratorConfig, width: int = 64):
-        super().__init__()
-        self.spans = cfg.noise_spans
-        self.net = nn.Sequential(
-            nn.Conv1d(2 * POSE_DIM + cfg.n_features, width, 5, stride=2, padding=2), nn.GELU(),
-            nn.Conv1d(width, width, 5, stride=2, padding=2), nn.GELU(),
-            nn.AdaptiveAvgPool1d(self.spans if self.spans > 1 else self.POOL),
-            nn.Conv1d(width, width, 3, padding=1), nn.GELU())
-        self.head = (nn.Conv1d(width, 2 * cfg.z_noise, 1) if self.spans > 1
-                     else nn.Sequential(nn.Flatten(), nn.Linear(width * self.POOL, 2 * cfg.z_noise)))
-        head = self.head if self.spans > 1 else self.head[1]
-        nn.init.zeros_(head.weight)   # starts as the prior: mean 0, variance 1
-        nn.init.zeros_(head.bias)
-
-    def forward(self, dance: torch.Tensor, music: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        B, T, _ = dance.shape
-        hip = dance.view(B, T, -1, 2)[:, :1, J["mid_hip"]]
-        # body heights scaled to about the unit size of the standardised music features
-        rel = (dance.view(B, T, -1, 2) - hip[:, :, None]).flatten(2) * 5
-        vel = torch.cat([torch.zeros_like(dance[:, :1]), dance[:, 1:] - dance[:, :-1]], 1) * 100
-        h = self.head(self.net(torch.cat([rel, vel, music], -1).transpose(1, 2)))
-        if self.spans > 1:
-            h = h.transpose(1, 2)                                   # (B, spans, 2 z_noise)
-        mean, logvar = h.chunk(2, dim=-1)
-        return mean, logvar.clamp(-8.0, 4.0)
-
-
 class MoveVocabulary(nn.Module):
     """A discrete choice of move for each span of a clip (``noise_spans`` of them).
 
-    A move is the nearest of ``moves`` centroids (``codebook``, k-means of training spans, set by
-    ``train.generator_training``) to a span's motion: its joints about the span's first mid hip
-    at a few frames. The decoder's noise input is that centroid as a guide, its joints at each
+    A move is the nearest of ``moves`` codes (``codebook``: for each k-means cluster of training
+    spans, the member span nearest its centroid; set by ``train.generator_training.trainer``) to a span's
+    motion: its joints about the span's first mid hip at a few frames. The decoder's guide input
+    (``z_noise`` wide) is that code, its joints at each
     frame of the span (interpolated, through a linear map), so the decoder learns to dance the
     move it is given (a learned embedding of the move index was ignored, docs/generator.md
     round 10). The prior, a GRU over spans, learns p(move | the span's music, the style, the
@@ -306,7 +148,6 @@ class MoveVocabulary(nn.Module):
     def __init__(self, cfg: GeneratorConfig, width: int = 64):
         super().__init__()
         self.spans, self.n = cfg.noise_spans, cfg.moves
-        self.shape_guide = cfg.move_guide == "shape"
         self.embed = nn.Embedding(cfg.moves + 1, cfg.z_noise)   # the prior's previous move; last row: none
         self.guide_proj = nn.Linear(POSE_DIM, cfg.z_noise)
         self.context = nn.Linear(2 * cfg.d_model, width)
@@ -331,12 +172,9 @@ class MoveVocabulary(nn.Module):
 
     def guide(self, codes: torch.Tensor, T: int) -> torch.Tensor:
         """(B, spans) moves -> (B, T, z_noise): each frame's joints of its span's code (about the
-        span's first mid hip, or with ``move_guide`` "shape" about the frame's own), through the linear map."""
+        span's first mid hip), through the linear map."""
         B = len(codes)
-        cent = self.codebook[codes]
-        if self.shape_guide:
-            cent = self.body_shape(cent).flatten(-3)
-        cent = cent.view(B, self.spans, self.SAMPLES, POSE_DIM)
+        cent = self.codebook[codes].view(B, self.spans, self.SAMPLES, POSE_DIM)
         parts = []
         for s, (a, b) in enumerate(self._span_edges(T)):
             parts.append(F.interpolate(cent[:, s].transpose(1, 2), size=b - a, mode="linear",
@@ -378,11 +216,6 @@ class MoveVocabulary(nn.Module):
         return torch.stack(codes, 1)
 
 
-def gaussian_kl(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
-    """KL(N(mean, exp(logvar)) || N(0, I)), summed over the latent, averaged over the batch."""
-    return 0.5 * (mean.pow(2) + logvar.exp() - logvar - 1).flatten(1).sum(-1).mean()
-
-
 class DanceDecoder(nn.Module):
     """z_m + c_s at every frame, z_init repeated and concatenated -> Bi-LSTM -> (B, T, 42)."""
 
@@ -398,186 +231,16 @@ class DanceDecoder(nn.Module):
             nn.init.orthogonal_(self.style_proj.weight, gain=cfg.style_gain)
             nn.init.zeros_(self.style_proj.bias)
 
-    def forward(self, z_m, c_s, z_init, noise=None):
+    def forward(self, z_m, c_s, z_init, guide=None):
+        """guide (B, T, z_noise): the move guide of every frame (``MoveVocabulary.guide``)."""
         T = z_m.shape[1]
         if self.style_proj is not None:
             c_s = self.style_proj(c_s)
         parts = [z_m + c_s[:, None, :], z_init[:, None, :].expand(-1, T, -1)]
-        if noise is not None and noise.dim() == 3 and noise.shape[1] == T:   # a noise for every frame
-            parts.append(noise)
-        elif noise is not None and noise.dim() == 3:     # one draw a span, eased linearly from span to span
-            parts.append(F.interpolate(noise.transpose(1, 2), size=T, mode="linear").transpose(1, 2))
-        elif noise is not None:
-            parts.append(noise[:, None, :].expand(-1, T, -1))
+        if guide is not None:
+            parts.append(guide)
         x = torch.cat(parts, dim=-1)
         return self.out(self.lstm(x)[0])
-
-
-def contrastive_loss(emb: torch.Tensor, styles: torch.Tensor, margin: float = 1.0) -> torch.Tensor:
-    """Eq. 5 averaged over all pairs in the batch: Y = 0 for a pair of the same style."""
-    n = emb.shape[0]
-    if n < 2:
-        return emb.sum() * 0
-    i, j = torch.triu_indices(n, n, offset=1, device=emb.device)
-    dist = (emb[i] - emb[j]).pow(2).sum(-1).add(1e-9).sqrt()
-    y = (styles[i] != styles[j]).float()
-    return (0.5 * (1 - y) * dist.pow(2) + 0.5 * y * F.relu(margin - dist).pow(2)).mean()
-
-
-def masked_l1(pred, target, mask):
-    """Mean |pred - target| over present joints; mask (B, T, 21) of 0/1."""
-    m = mask.repeat_interleave(2, dim=-1)
-    return ((pred - target).abs() * m).sum() / m.sum().clamp_min(1.0)
-
-
-def pose_l1(pred, target, mask, root_weight: float = 1.0):
-    """L1 of the dance: the joints about the mid hip, plus ``root_weight`` x the mid hip's own
-    path. At 1 it is ``masked_l1`` of the joints as they are. Which way a dancer travels is
-    a guess given the music (and a mirrored window travels the other way), so an L1 on the
-    hip's path pulls it to the spot; below 1 the path is left more to the sign-free travel,
-    spread and speed terms."""
-    if root_weight == 1.0:
-        return masked_l1(pred, target, mask)
-    hip = J["mid_hip"]
-    B, T, _ = pred.shape
-    p, t = pred.view(B, T, -1, 2), target.view(B, T, -1, 2)
-    rel = lambda x: x - x[:, :, hip:hip + 1]    # noqa: E731
-    m = mask * mask[:, :, hip:hip + 1]          # a joint counts about the hip where both are present
-    m[:, :, hip] = 0
-    joints = ((rel(p) - rel(t)).abs() * m[..., None]).sum()
-    root = ((p[:, :, hip] - t[:, :, hip]).abs() * mask[:, :, hip:hip + 1]).sum()
-    n = 2 * (m.sum() + mask[:, :, hip].sum())
-    return (joints + root_weight * root) / n.clamp_min(1.0)
-
-
-def kinetic_log_l1(speed, true_speed, mask, eps: float):
-    """L1 between log(eps + mean joint speed) curves (B, T-1) of two dances: joint speeds
-    (B, T-1, 21), mask of joints present in both frames."""
-    n = mask.sum(-1)
-    k_pred = (speed * mask).sum(-1) / n.clamp_min(1.0)
-    k_true = (true_speed * mask).sum(-1) / n.clamp_min(1.0)
-    err = ((k_pred + eps).log() - (k_true + eps).log()).abs()
-    frames = (n > 0).float()
-    return (err * frames).sum() / frames.sum().clamp_min(1.0)
-
-
-_FOOT_POINTS = [J[n] for n in ("r_ankle", "r_big_toe", "l_ankle", "l_big_toe")]
-FEET_GROUND_BAND = 0.05     # body heights: a foot this near the floor bears weight (generator.feet.ContactRule)
-
-
-def feet_l1(pred, target, vel_mask, fps: float):
-    """Feet that stand on the floor, phase-free like the spread term: (1) how high the lower
-    foot floats above the target's floor line (its 95th-percentile lowest point in the
-    window), as a sorted distribution against the target's; (2) how fast weight-bearing feet
-    (softly: near that floor) slide sideways, beyond the target's own. A regressed dance
-    otherwise bobs as a whole with straight legs and both feet off the floor, and its
-    standing feet skate."""
-    B, T, _ = pred.shape
-    p, t = pred.view(B, T, -1, 2), target.view(B, T, -1, 2)
-    foot_y = lambda x: x[:, :, _FOOT_POINTS, 1].view(B, T, 2, 2).amax(-1)   # noqa: E731  (B, T, 2) lowest point, y down
-    fp, ft = foot_y(p), foot_y(t)
-    floor = torch.quantile(ft.amax(-1), 0.95, dim=1)[:, None]
-    gap_p = (floor - fp.amax(-1)).sort(dim=1).values
-    gap_t = (floor - ft.amax(-1)).sort(dim=1).values
-    floating = (gap_p - gap_t).abs().mean()
-
-    def slide(x, fy):
-        near = torch.sigmoid((FEET_GROUND_BAND - (floor[..., None] - fy)) / 0.01)[:, 1:]      # (B, T-1, 2)
-        ankles = x[:, :, [_FOOT_POINTS[0], _FOOT_POINTS[2]], 0]
-        vx = (ankles[:, 1:] - ankles[:, :-1]).abs() * fps
-        w = near * vel_mask[:, :, _FOOT_POINTS[::2]]
-        return (w * vx).sum((1, 2)) / w.sum((1, 2)).clamp_min(1.0)
-    skating = torch.relu(slide(p, fp) - slide(t, ft)).mean()
-    return floating + skating
-
-
-def spread_l1(pred, target, mask):
-    """L1 between how far each joint ranges over the window (its standard deviation in time;
-    the hip's own position, the other joints' relative to the hip) in the output and the target.
-    Sign- and phase-free like the speed term: big key poses and wide travel pay wherever they
-    fall, so the output cannot shrink to the mean pose of an uncertain choreography."""
-    B, T, _ = pred.shape
-    hip = J["mid_hip"]
-    m = mask[..., None]
-
-    def spread(x):
-        j = x.view(B, T, -1, 2)
-        rel = torch.cat([j[:, :, :hip] - j[:, :, hip:hip + 1], j[:, :, hip:hip + 1],
-                         j[:, :, hip + 1:] - j[:, :, hip:hip + 1]], 2)
-        n = m.sum(1).clamp_min(1.0)
-        mean = (rel * m).sum(1) / n
-        return (((rel - mean[:, None]) ** 2 * m).sum(1) / n + 1e-6).sqrt()   # (B, 21, 2)
-
-    present = (mask.sum(1) > 1).float()[..., None]
-    return ((spread(pred) - spread(target)).abs() * present).sum() / (2 * present.sum()).clamp_min(1.0)
-
-
-def travel_l1(pred, target, mask, lag: int):
-    """L1 between how far each joint gets in ``lag`` frames, |x(t + lag) - x(t)|, of two
-    dances (B, T, 42); mask (B, T, 21)."""
-    B, T, _ = pred.shape
-    d_pred = (pred[:, lag:] - pred[:, :-lag]).view(B, T - lag, -1, 2).norm(dim=-1)
-    d_true = (target[:, lag:] - target[:, :-lag]).view(B, T - lag, -1, 2).norm(dim=-1)
-    m = mask[:, lag:] * mask[:, :-lag]
-    return ((d_pred - d_true).abs() * m).sum() / m.sum().clamp_min(1.0)
-
-
-def accel_l1(pred, target, mask):
-    """L1 between each joint's acceleration magnitude |x(t+1) - 2 x(t) + x(t-1)| in two dances
-    (B, T, 42), per frame; mask (B, T, 21). Sign-free like the speed term, so a hit may fall a
-    frame early or late, but shaking on the spot pays for every frame it shakes."""
-    B, T, _ = pred.shape
-    if T < 3:
-        return pred.sum() * 0
-    def magnitude(x):
-        return (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).view(B, T - 2, -1, 2).norm(dim=-1)
-    m = mask[:, 2:] * mask[:, 1:-1] * mask[:, :-2]
-    return ((magnitude(pred) - magnitude(target)).abs() * m).sum() / m.sum().clamp_min(1.0)
-
-
-def spectrum_log_l1(pred, target, mask, eps: float):
-    """L1 between the log magnitude spectra of each joint's motion over the window, per
-    coordinate: |rfft| of the frame-to-frame velocity (B, T-1, 42), eps in body heights a frame.
-    Phase-free: how much each joint moves at each rate (slow travel, the bounce on the beat,
-    no shake above it) pays wherever in the window it happens; per-frame terms pay only for
-    the right frame, so a step of uncertain timing is cheapest left out."""
-    B, T, _ = pred.shape
-    if T < 4:
-        return pred.sum() * 0
-    m = (mask[:, 1:] * mask[:, :-1]).repeat_interleave(2, dim=-1)
-    def spectrum(x):
-        return torch.fft.rfft((x[:, 1:] - x[:, :-1]) * m, dim=1).abs() / math.sqrt(T - 1)
-    present = (m.sum(1) > 1).float()[:, None]                     # (B, 1, 42)
-    err = ((spectrum(pred) + eps).log() - (spectrum(target) + eps).log()).abs() * present
-    return err.sum() / (present.sum() * (T // 2)).clamp_min(1.0)
-
-
-def bone_lengths(pose: torch.Tensor) -> torch.Tensor:
-    """(..., 42) poses -> (..., 20) lengths of the KINEMATIC_TREE bones."""
-    p = pose.unflatten(-1, (N_JOINTS, 2))
-    a = torch.tensor([e[0] for e in KINEMATIC_TREE], device=pose.device)
-    b = torch.tensor([e[1] for e in KINEMATIC_TREE], device=pose.device)
-    return (p[..., b, :] - p[..., a, :]).norm(dim=-1)
-
-
-def forward_kinematics(root: torch.Tensor, directions: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-    """Mid hip (B, T, 2), bone directions (B, T, 20, 2) (any length > 0), bone lengths (B, 20)
-    -> (B, T, 42) joints; every bone keeps its length in every frame."""
-    unit = directions / directions.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-    joints = [None] * N_JOINTS
-    joints[J["mid_hip"]] = root
-    for k, (a, b) in enumerate(KINEMATIC_TREE):
-        joints[b] = joints[a] + unit[:, :, k] * lengths[:, None, k, None]
-    return torch.stack(joints, dim=2).flatten(2)
-
-
-def bone_directions(pose: torch.Tensor) -> torch.Tensor:
-    """(..., 42) poses -> (..., 20, 2) unit bone vectors along KINEMATIC_TREE."""
-    p = pose.unflatten(-1, (N_JOINTS, 2))
-    a = [e[0] for e in KINEMATIC_TREE]
-    b = [e[1] for e in KINEMATIC_TREE]
-    d = p[..., b, :] - p[..., a, :]
-    return d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
 
 
 class DanceModel(nn.Module):
@@ -589,42 +252,37 @@ class DanceModel(nn.Module):
         self.style_producer = StyleEmbeddingProducer(cfg)
         self.decoder = DanceDecoder(cfg)
         # last, so a file or checkpoint without it keeps its parameter order
-        self.noise_posterior = NoisePosterior(cfg) if cfg.noise_posterior and cfg.z_noise else None
         self.moves = None
         if cfg.moves:
-            if not cfg.z_noise or cfg.noise_spans < 2 or cfg.noise_posterior:
-                raise ValueError("a move vocabulary needs z_noise > 0, noise_spans > 1 and no noise_posterior")
+            if not cfg.z_noise or cfg.noise_spans < 2:
+                raise ValueError("a move vocabulary needs z_noise > 0 (its guide's width) and noise_spans > 1")
             self.moves = MoveVocabulary(cfg)
+        elif cfg.z_noise:
+            raise ValueError("z_noise is the width of a move vocabulary's guide: it needs moves > 0")
 
     def draw_noise(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """What a generated clip's noise input is drawn from: uniforms (B, spans) that pick the
-        moves of a move vocabulary, else N(0, I) of ``noise_shape``."""
-        if self.moves is not None:
-            return torch.rand((batch, self.cfg.noise_spans), generator=generator)
-        return torch.randn(self.noise_shape(batch), generator=generator)
-
-    def noise_shape(self, batch: int) -> tuple[int, ...]:
-        spans = self.cfg.noise_spans
-        return (batch, spans, self.cfg.z_noise) if spans > 1 else (batch, self.cfg.z_noise)
+        moves of the move vocabulary."""
+        return torch.rand((batch, self.cfg.noise_spans), generator=generator)
 
     def generate_clip(self, music: torch.Tensor, c_s: torch.Tensor, z_init: torch.Tensor,
                       lengths: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """(B, T, 36), (B, d), (B, z) -> poses (B, T, 42). With ``residual_init`` the Bi-LSTM
         predicts motion about the decoded initial pose, so a clip starts where it is told.
         ``lengths`` (B, 20): the bones of a kinematic model (default: the initial pose's), so
-        that every clip of a long song keeps one body. ``noise`` (B, z_noise): which of the
-        dances the model knows for this music (default zeros); with a move vocabulary, (B, spans)
-        uniforms that draw its moves (default 0.5: near each span's median move)."""
+        that every clip of a long song keeps one body. ``noise``: with a move vocabulary, (B, spans)
+        uniforms that draw its moves (default 0.5: near each span's median move); else unused."""
         z_m = self.music_encoder(music)
+        guide = None
         if self.moves is not None:
             uniform = noise if noise is not None else z_m.new_full((len(z_m), self.cfg.noise_spans), 0.5)
-            noise = self.moves.guide(self.moves.sample(z_m, c_s, uniform), z_m.shape[1])
-        return self.decode(z_m, c_s, z_init, lengths, noise)
+            guide = self.moves.guide(self.moves.sample(z_m, c_s, uniform), z_m.shape[1])
+        return self.decode(z_m, c_s, z_init, lengths, guide)
 
-    def decode(self, z_m, c_s, z_init, lengths=None, noise=None) -> torch.Tensor:
-        if self.cfg.z_noise and noise is None:
-            noise = z_m.new_zeros(self.noise_shape(z_m.shape[0]))
-        out = self.decoder(z_m, c_s, z_init, noise if self.cfg.z_noise else None)
+    def decode(self, z_m, c_s, z_init, lengths=None, guide=None) -> torch.Tensor:
+        """Poses (B, T, 42) from the music encoding, style embedding, initial-pose latent and (with
+        a move vocabulary) the move guide (B, T, z_noise)."""
+        out = self.decoder(z_m, c_s, z_init, guide)
         if not self.cfg.kinematic:
             if self.cfg.residual_init:
                 out = out + self.pose_vae.decode(z_init)[:, None, :]
@@ -675,34 +333,18 @@ class DanceModel(nn.Module):
             # The decoder dances the target's own moves; the prior learns to choose them, and
             # "pred_prior" (moves drawn from it, what generation does) is left for the critics.
             codes = self.moves.codes(dance)
-            pred = self.decode(z_m, c_s, z_init, noise=self.moves.guide(codes, T))
+            pred = self.decode(z_m, c_s, z_init, guide=self.moves.guide(codes, T))
             logits = self.moves.logits(z_m, c_s, codes)
             extra["moves"] = F.cross_entropy(logits.flatten(0, 1), codes.flatten())
             with torch.no_grad():
                 drawn = self.moves.sample(z_m, c_s, torch.rand(codes.shape, device=dance.device))
-            extra["pred_prior"] = self.decode(z_m, c_s, z_init, noise=self.moves.guide(drawn, T))
+            extra["pred_prior"] = self.decode(z_m, c_s, z_init, guide=self.moves.guide(drawn, T))
             # The body's shape about each frame's own mid hip: the travel is left to the travel terms
-            # (a centroid's hip path is the mean of its cluster's steps, which cancel out).
+            # (the guide shows the hip's path; the shape alone is what a move must hold).
             follow = self.moves.body_shape(self.moves.span_motion(extra["pred_prior"])) - self.moves.body_shape(self.moves.codebook[drawn])
             extra["follow"] = follow.abs().mean()
-        elif self.noise_posterior is not None:
-            # Conditional VAE: the losses that compare with the target see a draw from q(noise | dance),
-            # and "pred_prior" (a draw from N(0, I), what generation uses) is left for the critics.
-            mean, logvar = self.noise_posterior(dance, music)
-            noise = mean + torch.randn_like(mean) * (0.5 * logvar).exp()
-            pred = self.decode(z_m, c_s, z_init, noise=noise)
-            kl_noise = gaussian_kl(mean, logvar)
-            extra = {"kl_noise": kl_noise, "pred_prior": self.decode(z_m, c_s, z_init, noise=torch.randn_like(mean))}
-        elif cfg.z_noise and cfg.best_of > 1:
-            # Best of many: each window keeps the noise draw that came closest to its dance.
-            preds = torch.stack([self.decode(z_m, c_s, z_init, noise=torch.randn(self.noise_shape(B), device=dance.device))
-                                 for _ in range(cfg.best_of)])
-            m = mask.repeat_interleave(2, dim=-1)
-            per = ((preds - dance[None]).abs() * m[None]).sum((2, 3)) / m.sum((1, 2)).clamp_min(1.0)[None]
-            pred = preds[per.argmin(0), torch.arange(B)]
         else:
-            noise = torch.randn(self.noise_shape(B), device=dance.device) if cfg.z_noise else None
-            pred = self.decode(z_m, c_s, z_init, noise=noise)
+            pred = self.decode(z_m, c_s, z_init)
         rcon = pose_l1(pred, dance, mask, cfg.lambda_root)
         vel_mask = mask[:, 1:] * mask[:, :-1]
         vel = masked_l1(pred[:, 1:] - pred[:, :-1], dance[:, 1:] - dance[:, :-1], vel_mask) * cfg.fps / 10
@@ -716,8 +358,6 @@ class DanceModel(nn.Module):
         total = total + self._weighted(free)
         accel = accel_l1(pred, dance, mask) * cfg.fps ** 2 / 100
         total = total + cfg.lambda_accel * accel
-        if "kl_noise" in extra:
-            total = total + cfg.lambda_kl_noise * extra["kl_noise"]
         if "moves" in extra:
             total = total + cfg.lambda_moves * extra["moves"] + cfg.lambda_follow * extra["follow"]
         if "pred_prior" in extra and cfg.lambda_prior > 0:

@@ -15,7 +15,7 @@ FPS = 30.0
 
 def contact_slide(kp: np.ndarray, fps: float) -> float:
     """Median sideways speed of weight-bearing feet, as the real-motion judge measures it."""
-    from train.metrics import contact_sideways_speeds
+    from train.evaluation.metrics import contact_sideways_speeds
     return float(np.median(contact_sideways_speeds(kp, None, fps)))
 
 
@@ -155,7 +155,7 @@ def test_the_slide_table_travels_from_the_data_set_to_the_weights_file(tmp_path)
     from generator.model import DanceModel, GeneratorConfig
     from generator.music import FeatureStats
     from generator.sampling import DanceGenerator, save_generator
-    from train.datasets import synthetic_foot_slide
+    from train.data.datasets import synthetic_foot_slide
     (tmp_path / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "items": [],
                                                      "foot_slide": {"waltz": 0.14, "hiphop": 0.02}}))
     assert synthetic_foot_slide(tmp_path) == {"waltz": 0.14, "hiphop": 0.02}
@@ -213,7 +213,7 @@ def test_a_gliding_foot_stands_then_steps_and_keeps_up_with_the_body():
 
 def test_a_shorter_lag_steps_more_often_and_moves_the_ankles_faster():
     from generator.feet import FootStep, step_feet
-    from train.metrics import real_motion_stats
+    from train.evaluation.metrics import real_motion_stats
     kp = _travelling_skater()
     short, long_ = (step_feet(kp, FPS, FootStep(stance_slide=0.005, lag=lag)) for lag in (0.03, 0.09))
     steps = lambda out: sum(int((np.diff(_lifted(out, f).astype(int)) == 1).sum()) for f in range(2))  # noqa: E731
@@ -223,7 +223,7 @@ def test_a_shorter_lag_steps_more_often_and_moves_the_ankles_faster():
 
 def test_the_lag_is_fit_to_the_ankle_speed_asked_for():
     from generator.feet import FootStep, step_feet
-    from train.calibrate import CalibrationConfig, fit_lag, median_stat
+    from train.evaluation.calibrate import CalibrationConfig, fit_lag, median_stat
     dances = [_travelling_skater(0.25), _travelling_skater(0.3)]
     cfg = CalibrationConfig(iterations=10)
     lo = median_stat([step_feet(d, FPS, FootStep(0.005, 0.2)) for d in dances], "ankles")

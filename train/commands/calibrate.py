@@ -1,6 +1,6 @@
 """Calibrate a generator file's foot step to real dancers and write the file with it: per
 style, how fast its standing feet may slide and how far the body may leave a standing foot
-before it steps (``train.calibrate``). The network's weights are unchanged. About a minute.
+before it steps (``train.evaluation.calibrate``). The network's weights are unchanged. About a minute.
 
 Example:
   dance2video-train calibrate --weights runs/gen/generator.safetensors --data data/real/set \\
@@ -13,7 +13,7 @@ import sys
 
 
 def add_arguments(p) -> None:
-    from train.calibrate import CalibrationConfig
+    from train.evaluation.calibrate import CalibrationConfig
     c = CalibrationConfig()
     p.add_argument("--weights", required=True, metavar="W", help="generator .safetensors ('default' = the shipped one)")
     p.add_argument("--data", required=True, metavar="DIR", help="the data set it was trained on (its training songs are danced)")
@@ -31,9 +31,9 @@ def run(args) -> int:
     from generator.contract.weights import load_weights, save_weights
     from generator.music import load_features
     from generator.sampling import KIND, DanceGenerator
-    from train.datasets import read_synthetic_index
-    from train.calibrate import CalibrationConfig, calibrate
-    from train.real_motion import HELD_OUT_BALLROOM, real_motion_library
+    from train.data.datasets import read_synthetic_index
+    from train.evaluation.calibrate import CalibrationConfig, calibrate
+    from train.data.real_motion import HELD_OUT_BALLROOM, real_motion_library
 
     if args.songs < 1:
         raise InputError(None, f"--songs must be at least 1, got {args.songs}")
