@@ -169,56 +169,71 @@ class FootStep:
 config_check.register_table("foot_step", FootStep, List(Float(0.0, 10.0), 1, 1024))
 
 
-def _step_paths(x: np.ndarray, contacts: np.ndarray, airborne: np.ndarray, fps: float,
-                step: FootStep) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(T, 2) new sideways ankle positions, (T, 2) lifts (up = negative y) and (T, 2) bool
-    "standing" of both feet.
+class FootStepper:
+    """Both feet as small machines that run forward over the frames (offline over a whole
+    dance, live a few frames a tick, keeping their state between calls).
 
-    Each foot is a small machine over the frames: standing, it slides toward its own path by
-    at most ``stance_slide``; once it trails by more than ``lag`` it steps: it rises on an arc
-    and lands, ``step_s`` later, where its path is then. A foot the model lifts itself
-    (``airborne``) closes the gap while it is up; near the floor it stays where it is. One foot
-    steps at a time unless the other trails twice as far."""
-    T = len(x)
-    k_step = max(2, int(round(step.step_s * fps)))
-    slide = step.stance_slide / fps
-    catch_up = 3.0 * step.lag / k_step
-    xs = x.tolist()
-    cont = contacts.tolist()
-    up = airborne.tolist()
-    new_x = [[0.0, 0.0] for _ in range(T)]
-    lift = np.zeros((T, 2))
-    standing = np.zeros((T, 2), bool)
-    pos = [xs[0][0], xs[0][1]] if T else [0.0, 0.0]
-    busy = [0, 0]                       # frames left of a step under way
-    for t in range(T):
-        for f in (0, 1):
-            if busy[f]:
-                busy[f] -= 1
-                continue
-            lag = xs[t][f] - pos[f]
-            if not up[t][f]:
-                other_up = busy[1 - f] > 0
-                if abs(lag) > step.lag and t + 1 < T and (not other_up or abs(lag) > 2 * step.lag):
-                    k = min(k_step, T - t)
-                    target = xs[t + k - 1][f]
-                    u = np.arange(1, k + 1) / k
-                    # the foot leaves the floor before it travels and lands before it stops
-                    ease = 0.5 - 0.5 * np.cos(np.pi * np.clip((u - LIFT_FIRST) / (1 - 2 * LIFT_FIRST), 0, 1))
-                    for i in range(k):
-                        new_x[t + i][f] = pos[f] + (target - pos[f]) * ease[i]
-                    height = min(step.lift + step.lift_per_length * abs(target - pos[f]), step.max_lift)
-                    lift[t:t + k, f] = -height * np.sin(np.pi * u)
-                    pos[f] = target
-                    busy[f] = k - 1
+    Standing, a foot slides toward its own path by at most ``stance_slide``; once it trails by
+    more than ``lag`` it steps: it rises on an arc and lands, ``step_s`` later, where its path
+    is then (the frames after the ones given, when there are any, say where). A foot the
+    model lifts itself (``airborne``) closes the gap while it is up; near the floor it stays
+    where it is. One foot steps at a time unless the other trails twice as far."""
+
+    def __init__(self, step: FootStep, fps: float):
+        self.step = step
+        self.k_step = max(2, int(round(step.step_s * fps)))
+        self.slide = step.stance_slide / fps
+        self.catch_up = 3.0 * step.lag / self.k_step
+        self.pos: list[float] | None = None
+        self.plan: list[list[tuple[float, float]]] = [[], []]   # (x, lift) of a step's frames still to come
+        self.was_standing = [False, False]
+
+    def advance(self, x: np.ndarray, contacts: np.ndarray, airborne: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The next ``n = len(contacts)`` frames: ``x`` (n + m, 2) sideways ankle positions of
+        the model's feet for them and ``m`` frames after; ``contacts``, ``airborne`` (n, 2).
+        Returns (n, 2) new ankle x, (n, 2) lifts (up = negative y), (n, 2) bool standing, and
+        (n, 2) bool "a standing spell begins here"."""
+        step, n = self.step, len(contacts)
+        xs, cont, up = x.tolist(), contacts.tolist(), airborne.tolist()
+        if self.pos is None:
+            self.pos = [xs[0][0], xs[0][1]] if n else [0.0, 0.0]
+        pos, plan = self.pos, self.plan
+        new_x = [[0.0, 0.0] for _ in range(n)]
+        lift = np.zeros((n, 2))
+        standing = np.zeros((n, 2), bool)
+        begins = np.zeros((n, 2), bool)
+        for t in range(n):
+            for f in (0, 1):
+                if plan[f]:
+                    new_x[t][f], lift[t, f] = plan[f].pop(0)
+                    self.was_standing[f] = False
                     continue
-                if cont[t][f]:
-                    pos[f] += max(-slide, min(slide, lag))
-                    standing[t, f] = True
-            else:
-                pos[f] += max(-catch_up, min(catch_up, lag))
-            new_x[t][f] = pos[f]
-    return np.asarray(new_x, np.float64).reshape(T, 2), lift, standing
+                lag = xs[t][f] - pos[f]
+                if not up[t][f]:
+                    other_up = bool(plan[1 - f])
+                    if abs(lag) > step.lag and t + 1 < len(xs) and (not other_up or abs(lag) > 2 * step.lag):
+                        k = min(self.k_step, len(xs) - t)
+                        target = xs[t + k - 1][f]
+                        u = np.arange(1, k + 1) / k
+                        # the foot leaves the floor before it travels and lands before it stops
+                        ease = 0.5 - 0.5 * np.cos(np.pi * np.clip((u - LIFT_FIRST) / (1 - 2 * LIFT_FIRST), 0, 1))
+                        height = min(step.lift + step.lift_per_length * abs(target - pos[f]), step.max_lift)
+                        plan[f] = [(pos[f] + (target - pos[f]) * e, -height * np.sin(np.pi * v))
+                                   for e, v in zip(ease, u)]
+                        pos[f] = target
+                        new_x[t][f], lift[t, f] = plan[f].pop(0)
+                        self.was_standing[f] = False
+                        continue
+                    if cont[t][f]:
+                        pos[f] += max(-self.slide, min(self.slide, lag))
+                        standing[t, f] = True
+                        begins[t, f] = not self.was_standing[f]
+                else:
+                    pos[f] += max(-self.catch_up, min(self.catch_up, lag))
+                self.was_standing[f] = bool(standing[t, f])
+                new_x[t][f] = pos[f]
+        return np.asarray(new_x, np.float64).reshape(n, 2), lift, standing, begins
 
 
 def step_feet(kp: np.ndarray, fps: float, step: FootStep, rule: ContactRule | None = None) -> np.ndarray:
@@ -226,24 +241,38 @@ def step_feet(kp: np.ndarray, fps: float, step: FootStep, rule: ContactRule | No
     the feet stand and step as people's do. A regressed foot drifts along the floor all the
     time (a viewer sees it skate, and no step); here a weight-bearing foot holds (sliding no
     faster than ``step.stance_slide``) and, when the body has left it ``step.lag`` behind,
-    lifts and steps to where the model's foot is (``_step_paths``). Rise and roll stay the
+    lifts and steps to where the model's foot is (``FootStepper``). Rise and roll stay the
     model's; knees are re-solved, bones keep their lengths. ``kp`` (T, 21, 2) in body
     heights, y down; returns a new array."""
     out = ground_feet(kp, fps)
     if len(out) < 2:
         return out
-    rule = rule or STEP_CONTACT
-    contacts = contact_labels(out, fps, rule)
-    airborne = foot_heights(out, fps, rule)[0] > rule.ground_band
+    return apply_steps(out, 0, len(out), FootStepper(step, fps), fps, rule or STEP_CONTACT, [None, None])
+
+
+def apply_steps(out: np.ndarray, start: int, stop: int, stepper: FootStepper, fps: float,
+                 rule: ContactRule, toe_hold: list) -> np.ndarray:
+    """Run ``stepper`` over frames [start, stop) of ``out`` (grounded poses; frames after
+    ``stop`` are the look-ahead), moving ankles, knees and toes in place. A standing foot's
+    toe keeps where it was against the ankle when the foot set down (``toe_hold``: that
+    offset per foot, carried between calls)."""
+    contacts = contact_labels(out, fps, rule)[start:stop]
+    airborne = (foot_heights(out, fps, rule)[0] > rule.ground_band)[start:stop]
     ankles = [a for _, _, a, _ in FEET]
-    new_x, lift, standing = _step_paths(out[:, ankles, 0], contacts, airborne, fps, step)
+    new_x, lift, standing, begins = stepper.advance(out[start:, ankles, 0], contacts, airborne)
     for f, (_, _, a, toe) in enumerate(FEET):
-        new = np.stack([new_x[:, f], out[:, a, 1] + lift[:, f]], 1)
-        moved = np.flatnonzero(np.abs(new - out[:, a]).sum(1) > 1e-9)
-        if len(moved):
-            _move_ankle(out, f, moved, new[moved])
-        for r0, r1 in _runs(standing[:, f]):   # a standing foot does not turn on the floor: the toe stays put too
-            out[r0:r1, toe] = out[r0:r1, a] + (out[r0, toe] - out[r0, a])
+        frames = np.arange(start, stop)
+        new = np.stack([new_x[:, f], out[start:stop, a, 1] + lift[:, f]], 1)
+        moved = np.abs(new - out[start:stop, a]).sum(1) > 1e-9
+        if moved.any():
+            _move_ankle(out, f, frames[moved], new[moved])
+        for i in range(stop - start):   # a standing foot does not turn on the floor: the toe stays put too
+            if begins[i, f] or (standing[i, f] and toe_hold[f] is None):
+                toe_hold[f] = out[start + i, toe] - out[start + i, a]
+            if standing[i, f]:
+                out[start + i, toe] = out[start + i, a] + toe_hold[f]
+            else:
+                toe_hold[f] = None
     return out
 
 
@@ -272,8 +301,8 @@ def ground_feet(kp: np.ndarray, fps: float, window_s: float = 6.0, max_lift: flo
 
 
 def plant_feet(kp: np.ndarray, fps: float, slide: float, rule: ContactRule | None = None) -> np.ndarray:
-    """The generator's foot step: rest the body on its lower foot (``ground_feet``), then hold
-    every weight-bearing foot from sliding along the floor faster than ``slide`` body heights
+    """The foot lock (live dancing, and files without a foot step): rest the body on its lower
+    foot (``ground_feet``), then hold every weight-bearing foot from sliding along the floor faster than ``slide`` body heights
     a second (measured from the style's real dancers by ``train.evaluation.motion_judge.foot_slide_by_style``),
     its rise and roll left free."""
     rule = rule or ContactRule()

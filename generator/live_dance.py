@@ -13,11 +13,11 @@ frames of an offline song see.
 - Hand-over: a clip stops growing at the model's window; the next starts at the stillest
   shown frame of the last ``2 * overlap`` (the offline seam rule), from that pose through the
   initial-pose VAE encoder, with a new noise draw: the offline long-term generation, in time.
-- Feet: the foot lock (``generator.feet.plant_feet``: the body rests on its lower foot, a
-  standing foot slides no faster than the style's real dancers' do) runs over the recent
-  frames and the look-ahead; bones are put back to the first clip's lengths after the fades.
-  The offline stepping machine (``step_feet``) decides each step from the whole dance before
-  it, so a window re-run every tick would step differently each time: live keeps the lock.
+- Feet: the body rests on its lower foot over the recent frames and the look-ahead, then the
+  offline foot step's machine (``generator.feet.FootStepper``) runs on over the new frames,
+  its state kept between ticks, so a foot stands and steps as offline (a step's landing is
+  taken from the look-ahead). A file without a foot step gets the foot lock
+  (``plant_feet``) over that window. Bones are put back to the first clip's lengths first.
 - Travel: each step pulls the hips a little toward where the dance began, only while they move
   (``home_pull`` of the model, spread over a window), so the dancer does not wander off.
 
@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from generator.contract.skeleton import J, N_JOINTS, TORSO_TO_HEIGHT
-from generator.feet import plant_feet
+from generator.feet import STEP_CONTACT, FootStepper, apply_steps, ground_feet, plant_feet
 from generator.model import KINEMATIC_TREE, bone_directions, bone_lengths, forward_kinematics
 from generator.sampling import DanceGenerator, mirror_normalized
 
@@ -62,6 +62,10 @@ class LiveDancer:
                 lengths = lengths * (1.0 / TORSO_TO_HEIGHT) / lengths[..., TORSO_BONE:TORSO_BONE + 1]
         self.lengths = lengths
         self.slide = generator.foot_slide_for(self.c_s)
+        step = generator.foot_step_for(self.c_s)
+        self.stepper = None if step is None else FootStepper(step, self.cfg.fps)
+        self._toe_hold: list = [None, None]
+        self._last_grounded = None   # the last shown frame, on its feet but before the foot step
         self._noise = self._draw_noise()
         self.clip_start = 0
         self.raw = np.zeros((0, 2 * N_JOINTS), np.float32)     # shown frames, before feet and fades
@@ -192,6 +196,8 @@ class LiveDancer:
             flat = torch.from_numpy(span)[None]
             hip = flat.unflatten(-1, (N_JOINTS, 2))[:, :, J["mid_hip"]]
             span = forward_kinematics(hip, bone_directions(flat), self.lengths)[0].numpy().reshape(len(span), -1)
+        if self.gen.pin_feet and self.stepper is not None:
+            return self._step(span, len(back), n)
         if self.gen.pin_feet and len(span) >= 8:
             span = plant_feet(span.reshape(-1, N_JOINTS, 2), self.cfg.fps, self.slide)
             span = np.asarray(span, np.float32).reshape(-1, 2 * N_JOINTS)
@@ -201,6 +207,18 @@ class LiveDancer:
             fade = (0.5 + 0.5 * np.cos(np.pi * np.arange(1, n + 1) / (n + 6)))[:, None].astype(np.float32)
             new = new + fade * offset
         return new.astype(np.float32)
+
+    def _step(self, span: np.ndarray, first: int, n: int) -> np.ndarray:
+        """Frames [first, first + n) of ``span`` (recent shown frames, new, look-ahead) on their
+        feet, continuous with the last shown frame, then stepped by the kept machine."""
+        kp = ground_feet(span.reshape(-1, N_JOINTS, 2), self.cfg.fps)
+        if self._last_grounded is not None:   # the floor found over a moved window may differ at the last shown frame
+            offset = self._last_grounded - kp[first - 1]
+            fade = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, len(kp) - first + 1) / (n + 6))
+            kp[first:] += np.where(np.arange(len(kp) - first) < n + 6, fade, 0.0)[:, None, None] * offset
+        self._last_grounded = kp[first + n - 1].copy()
+        apply_steps(kp, first, first + n, self.stepper, self.cfg.fps, STEP_CONTACT, self._toe_hold)
+        return kp[first:first + n].reshape(n, -1).astype(np.float32)
 
     def to_pixels(self, poses: np.ndarray, size=(256, 256)) -> np.ndarray:
         """Body-centred poses -> pixels of a ``size`` frame (the generator's layout)."""

@@ -108,25 +108,49 @@ def generator():
     return DanceGenerator.from_pretrained()
 
 
-def test_live_dance_moves_on_the_beat(generator):
-    """The live dance (features and steps as live runs them, without waiting) against the same
-    dance shifted by half a beat, on the demo song."""
+def _live_dance(generator, style="hiphop"):
+    """The live dance of the demo song, features and steps as live runs them, without waiting:
+    (pixels (T, 21, 2), the song's offline features, the dancer)."""
     from generator.live_dance import LiveDancer
     from generator.live_music import LiveFeatures
     from generator.music import load_music, music_features
     from renderer.app.pipeline import demo_song
     from importlib import resources
-    from train.evaluation.motion_judge import dance_stats
     with resources.as_file(demo_song()) as path:
         music = load_music(path)
     y = music.samples / music.gain
-    lf, dancer = LiveFeatures(), LiveDancer(generator, "hiphop", 0, lookahead=6, hop=6)
+    lf, dancer = LiveFeatures(), LiveDancer(generator, style, 0, lookahead=6, hop=6)
     out = []
     for i in range(0, len(y), 6 * 735):
         lf.push(y[i:i + 6 * 735])
         out.append(dancer.step(generator.stats.apply(lf.update())))
     live = dancer.to_pixels(np.concatenate(out))
-    feats = music_features(music)[: len(live)]
+    return live, music_features(music)[: len(live)], dancer
+
+
+def test_live_dance_moves_on_the_beat(generator):
+    """The live dance against the same dance shifted by half a beat, on the demo song."""
+    from train.evaluation.motion_judge import dance_stats
+    live, feats, _ = _live_dance(generator)
     s = dance_stats(live, feats)
     assert s["wrists"] > 0.1 and s["hip"] > 0.03          # it dances
     assert s["bas"] > s["ctl"]                             # on the beat rather than between
+
+
+def test_live_feet_stand_and_step_as_offline(generator):
+    """The live dance keeps the offline foot step's machine between ticks: its standing feet
+    barely slide (as offline), and its ankles move about as fast as the offline dance's;
+    the same live dance with the feet left to the network skates."""
+    from train.evaluation.motion_judge import dance_stats
+    live, feats, dancer = _live_dance(generator, "rumba")
+    assert dancer.stepper is not None                      # the shipped file has a foot step
+    offline = generator.generate(feats, style="rumba", seed=0).keypoints
+    s_live, s_off = dance_stats(live, feats), dance_stats(offline, feats)
+    assert s_live["skating"] <= max(0.4, 1.5 * s_off["skating"]), (s_live["skating"], s_off["skating"])
+    assert 0.6 < s_live["ankles"] / s_off["ankles"] < 1.5, (s_live["ankles"], s_off["ankles"])
+    generator.pin_feet = False
+    try:
+        loose, _, _ = _live_dance(generator, "rumba")
+    finally:
+        generator.pin_feet = True
+    assert dance_stats(loose, feats)["skating"] > s_live["skating"] + 0.2
