@@ -13,6 +13,7 @@ sigma 0.1 s). The in-sample numbers (estimate vs config, shifted, random, wrong 
 printed beside it: a search over thousands of offsets finds a high in-sample BAS in any song,
 which the wrong-song column measures.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -45,8 +46,8 @@ def candidate_settings() -> list[SyncSettings]:
     out = []
     for motion in ("kinetic", "speed"):
         for music in ("beats", "onset"):
-            out.append(SyncSettings(motion=motion, music=music))                                # rate within +-10 %
-            out.append(SyncSettings(motion=motion, music=music, fps_span=0.5, fps_steps=201))   # 0.61x-1.65x
+            out.append(SyncSettings(motion=motion, music=music))  # rate within +-10 %
+            out.append(SyncSettings(motion=motion, music=music, fps_span=0.5, fps_steps=201))  # 0.61x-1.65x
     return out
 
 
@@ -100,17 +101,33 @@ def main(argv=None) -> int:
         wrong = [musics[m] for m in rng.permutation(others)[: args.wrong_songs]]
         rows.append(judge_sequence(tracks[n], musics[n], best, wrong, seed=args.seed + i))
         r = rows[-1]
-        print(f"  {n:11s} fps {r['fps']:6.3f} (loader {tracks[n].base_fps:5.2f}) offset {r['offset_s']:7.2f} s "
-              f"(config {tracks[n].config_offset_s:6.2f}) conf {r['confidence']:.2f} | BAS est {r['estimated']:.2f} "
-              f"shift {r['shifted']:.2f} config {r['config']:.2f} random {r['random_mean']:.2f} "
-              f"wrong song {r['wrong_song']:.2f} | later half {r['later_estimated']:.2f} shift "
-              f"{r['later_shifted']:.2f} random {r['later_random_mean']:.2f}", flush=True)
+        print(
+            f"  {n:11s} fps {r['fps']:6.3f} (loader {tracks[n].base_fps:5.2f}) offset {r['offset_s']:7.2f} s "
+            f"(config {tracks[n].config_offset_s:6.2f}) conf {r['confidence']:.2f} | BAS est {r['estimated']:.2f} "
+            f"shift {r['shifted']:.2f} config {r['config']:.2f} random {r['random_mean']:.2f} "
+            f"wrong song {r['wrong_song']:.2f} | later half {r['later_estimated']:.2f} shift "
+            f"{r['later_shifted']:.2f} random {r['later_random_mean']:.2f}",
+            flush=True,
+        )
 
-    cols = ["ceiling", "estimated", "shifted", "config", "random_mean", "random_p95", "wrong_song",
-            "later_estimated", "later_shifted", "later_random_mean", "confidence"]
+    cols = [
+        "ceiling",
+        "estimated",
+        "shifted",
+        "config",
+        "random_mean",
+        "random_p95",
+        "wrong_song",
+        "later_estimated",
+        "later_shifted",
+        "later_random_mean",
+        "confidence",
+    ]
     print("\njudged half, BAS over music beats (sigma 0.1 s), mean per style:")
-    print("| style | n | ceiling | estimate (in-sample) | half-beat shift | config | random mean / p95 | wrong song "
-          "(in-sample) | later half at first-half estimate | its shift | its random | confidence | verifies |")
+    print(
+        "| style | n | ceiling | estimate (in-sample) | half-beat shift | config | random mean / p95 | wrong song "
+        "(in-sample) | later half at first-half estimate | its shift | its random | confidence | verifies |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     verdicts = {}
     for style in STYLES:
@@ -118,15 +135,20 @@ def main(argv=None) -> int:
         if not rs:
             continue
         m = {c: float(np.nanmean([r[c] for r in rs])) for c in cols}
-        ok = (m["later_estimated"] >= m["later_shifted"] + MARGIN and
-              m["later_estimated"] >= m["later_random_mean"] + MARGIN)
+        ok = (
+            m["later_estimated"] >= m["later_shifted"] + MARGIN
+            and m["later_estimated"] >= m["later_random_mean"] + MARGIN
+        )
         verdicts[style] = ok
-        print(f"| {style} | {len(rs)} | {m['ceiling']:.2f} | {m['estimated']:.3f} | {m['shifted']:.3f} | {m['config']:.3f} | "
-              f"{m['random_mean']:.3f} / {m['random_p95']:.3f} | {m['wrong_song']:.3f} | {m['later_estimated']:.3f} | "
-              f"{m['later_shifted']:.3f} | {m['later_random_mean']:.3f} | {m['confidence']:.2f} | "
-              f"{'yes' if ok else 'no'} |")
-    print(f"\nverified styles: {', '.join(s for s, v in verdicts.items() if v) or 'none'}; "
-          f"wall {time.time() - t0:.0f} s")
+        print(
+            f"| {style} | {len(rs)} | {m['ceiling']:.2f} | {m['estimated']:.3f} | {m['shifted']:.3f} | {m['config']:.3f} | "
+            f"{m['random_mean']:.3f} / {m['random_p95']:.3f} | {m['wrong_song']:.3f} | {m['later_estimated']:.3f} | "
+            f"{m['later_shifted']:.3f} | {m['later_random_mean']:.3f} | {m['confidence']:.2f} | "
+            f"{'yes' if ok else 'no'} |"
+        )
+    print(
+        f"\nverified styles: {', '.join(s for s, v in verdicts.items() if v) or 'none'}; wall {time.time() - t0:.0f} s"
+    )
     if args.estimates_cache:
         est = estimate_ballroom_sync(args.data, args.estimates_cache, best)
         print(f"{len(est)} estimates in {Path(args.estimates_cache) / 'ballroom_sync.json'}")

@@ -26,6 +26,7 @@ clip's start where it is too short for that.
 ``--seeds 0,2`` draws a row for each seed (even seeds: the same side leads), to see whether
 two seeds dance two dances.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,7 +36,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the packages, in a checkout not installed
 
 from generator import DanceGenerator, load_music, music_features  # noqa: E402
 from generator.contract.errors import InputError  # noqa: E402
@@ -46,7 +47,7 @@ from renderer.labelmap import draw_skeleton  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = 160
-FRAME = (256, 256)      # the pixel frame poses are made in; tiles draw it at SIZE
+FRAME = (256, 256)  # the pixel frame poses are made in; tiles draw it at SIZE
 FPS = 30.0
 BALLROOM = ("cha-cha", "rumba", "waltz")
 
@@ -65,7 +66,7 @@ def strip(kp: np.ndarray, fps: float, start: float, tiles: int, step: float, lab
         tile = np.where(drawn.any(-1, keepdims=True), drawn, tile)
         # the path of the hip and ankles up to this tile
         for j, colour in ((J["mid_hip"], (0, 0, 0)), (J["r_ankle"], (200, 0, 0)), (J["l_ankle"], (0, 0, 200))):
-            pts = (kp[first:t + 1, j] * scale).astype(np.int32)
+            pts = (kp[first : t + 1, j] * scale).astype(np.int32)
             if len(pts) > 1:
                 cv2.polylines(tile, [pts.reshape(-1, 1, 2)], False, colour, 1, cv2.LINE_AA)
         cv2.putText(tile, f"{t / fps:.1f}s", (4, SIZE - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
@@ -86,6 +87,7 @@ def row_start(n_frames: int, start: float, tiles: int, step: float, fps: float =
 def motion_amount(motion) -> float:
     """Mean joint speed of a real clip in body heights a second (scale-free, any source)."""
     from train.data.real_motion import body_height
+
     j = motion.joints
     return float(np.linalg.norm(np.diff(j, axis=0), axis=-1).mean() * motion.fps / max(body_height(j), 1e-9))
 
@@ -94,6 +96,7 @@ def load_real(data: Path, log=print) -> list:
     """The held-out ballroom sequences and every other (non-ballroom) real clip, at FPS; [] where
     ``data`` holds none."""
     from train.data.real_motion import HELD_OUT_BALLROOM, SOURCES, load_ballroom_motion, real_motion_library, resample
+
     clips = []
     if (data / "dance_with_music").is_dir():
         clips += [resample(m, FPS) for m in load_ballroom_motion(data / "dance_with_music", list(HELD_OUT_BALLROOM))]
@@ -124,6 +127,7 @@ def real_poses(motion, layout: dict, start: float, tiles: int, step: float) -> t
     that travels over a long clip (the ballroom) is in frame where it is shown, as the generated
     dancer is. Heights stay as projected: the floor where the layout puts it, jumps as rises."""
     from train.data.real_motion import project
+
     poses = project(motion, 0.0, FPS, FRAME, centre=tuple(layout["centre"]), height=float(layout["height"]))
     kp = poses.keypoints.copy()
     shown = row_start(len(kp), start, tiles, step)
@@ -137,18 +141,26 @@ def real_poses(motion, layout: dict, start: float, tiles: int, step: float) -> t
 def own_music(motion, n_frames: int):
     """Music features of the stretch of a ballroom sequence's own song that it covers."""
     from train.data.real_motion import music_segment
+
     return music_segment(load_music(motion.music), motion.music_offset_s, n_frames / FPS)
 
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--song", default=str(REPO.parent / "shared" / "data" / "music" / "supertux_chipdisko.ogg"))
-    p.add_argument("--data", default=str(REPO.parent / "shared" / "data"),
-                   help="the real motion (dance_with_music/, real_motion/); default ../shared/data")
+    p.add_argument(
+        "--data",
+        default=str(REPO.parent / "shared" / "data"),
+        help="the real motion (dance_with_music/, real_motion/); default ../shared/data",
+    )
     p.add_argument("--weights", default=None, help="generator file (default: the shipped one)")
     p.add_argument("--styles", default=None, help="comma-separated generator styles (default: all it knows)")
-    p.add_argument("--ballroom-own-music", action=argparse.BooleanOptionalAction, default=True,
-                   help="a ballroom style's generated row dances to its real sequence's own music (default on)")
+    p.add_argument(
+        "--ballroom-own-music",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="a ballroom style's generated row dances to its real sequence's own music (default on)",
+    )
     p.add_argument("--start", type=float, default=20.0)
     p.add_argument("--tiles", type=int, default=10)
     p.add_argument("--step", type=float, default=0.4)
@@ -168,8 +180,9 @@ def main(argv=None) -> None:
     for style in styles:
         real = pick_real(clips, style)
         ballroom = real is not None and real.source == "ballroom"
-        real_kp, real_start = (real_poses(real, gen.layout, args.start, args.tiles, args.step)
-                               if real is not None else (None, 0.0))
+        real_kp, real_start = (
+            real_poses(real, gen.layout, args.start, args.tiles, args.step) if real is not None else (None, 0.0)
+        )
         feats, music_name = None, song.stem
         if ballroom and args.ballroom_own_music and real.music is not None:
             feats = own_music(real, len(real_kp))

@@ -4,6 +4,7 @@ shipped demo song, style popping, seed 0, side-by-side preview) and four of its 
 
     python benchmarks/demo_strip.py [--out docs/img/demo_strip.png] [--times 2 5 8 11]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -15,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the packages, in a checkout not installed
 
 from generator.contract.files import atomic_path
 from renderer import Pipeline
@@ -34,7 +35,7 @@ def main(argv=None) -> None:
         result = pipe(song, style=args.style, seed=args.seed, preview="side-by-side")
     wanted = {min(int(round(t * result.fps)), result.n_frames - 1): i for i, t in enumerate(args.times)}
     picked = [None] * 4
-    for t, frame in enumerate(result.frames()):   # the temporal chain needs every frame before
+    for t, frame in enumerate(result.frames()):  # the temporal chain needs every frame before
         if t in wanted:
             picked[wanted[t]] = frame
         if all(f is not None for f in picked):
@@ -43,8 +44,10 @@ def main(argv=None) -> None:
     with atomic_path(args.out, suffix=".png") as tmp:
         if not cv2.imwrite(str(tmp), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)):
             raise SystemExit(f"{args.out}: could not write the PNG")
-    print(f"{args.out}: {grid.shape[1]}x{grid.shape[0]}, frames {sorted(wanted)} of {result.n_frames} "
-          f"(style {args.style}, seed {args.seed}), {time.perf_counter() - started:.1f} s")
+    print(
+        f"{args.out}: {grid.shape[1]}x{grid.shape[0]}, frames {sorted(wanted)} of {result.n_frames} "
+        f"(style {args.style}, seed {args.seed}), {time.perf_counter() - started:.1f} s"
+    )
 
 
 if __name__ == "__main__":

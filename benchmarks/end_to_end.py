@@ -5,6 +5,7 @@ is its own.
     python benchmarks/end_to_end.py                      # 30 s, 60 s, 5 min; fp32 and bf16
     python benchmarks/end_to_end.py --lengths 60,600 --precisions fp32 [--dancer fast]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the packages, in a checkout not installed
 
 SHARED_MUSIC = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "music"
 
@@ -28,10 +29,12 @@ def make_song(seconds: float, path: Path) -> str:
     when present, else the project's own procedural music."""
     import soundfile as sf
     from generator.contract.constants import SAMPLE_RATE
+
     songs = sorted(SHARED_MUSIC.glob("*.ogg")) if SHARED_MUSIC.is_dir() else []
     n = int(seconds * SAMPLE_RATE)
     if songs:
         import soxr
+
         parts, have = [], 0
         while have < n:
             for s in songs:
@@ -44,6 +47,7 @@ def make_song(seconds: float, path: Path) -> str:
         y, source = np.concatenate(parts)[:n], "shared/data/music, concatenated"
     else:
         from train.data.synthetic.music import make_song as synth
+
         y, source = synth(seed=0, seconds=seconds).samples[:n], "procedural"
     sf.write(str(path), y, SAMPLE_RATE)
     return source
@@ -51,6 +55,7 @@ def make_song(seconds: float, path: Path) -> str:
 
 def run_one(song: str, precision: str, out: str, dancer: str | None = None) -> dict:
     from renderer import Pipeline
+
     t0 = time.perf_counter()
     pipe = Pipeline.from_pretrained(dancer=dancer, precision=precision)
     load = time.perf_counter() - t0
@@ -62,7 +67,7 @@ def run_one(song: str, precision: str, out: str, dancer: str | None = None) -> d
     stats["duration"] = result.music.duration
     stats["frames"] = result.n_frames
     stats["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    stats["plan"] = pipe.renderer.tune().reason()   # what the renderer ran as (auto: measured or cached)
+    stats["plan"] = pipe.renderer.tune().reason()  # what the renderer ran as (auto: measured or cached)
     return stats
 
 
@@ -77,6 +82,7 @@ def main(argv=None):
         print(json.dumps(run_one(*args.one, dancer=args.dancer)))
         return
     import torch
+
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for seconds in [float(s) for s in args.lengths.split(",")]:
@@ -85,22 +91,39 @@ def main(argv=None):
             for precision in args.precisions.split(","):
                 out = Path(tmp) / f"out_{int(seconds)}_{precision}.mp4"
                 cmd = [sys.executable, __file__, "--one", str(song), precision, str(out)]
-                r = subprocess.run(cmd + (["--dancer", args.dancer] if args.dancer else []),
-                                   capture_output=True, text=True, check=True)
+                r = subprocess.run(
+                    cmd + (["--dancer", args.dancer] if args.dancer else []), capture_output=True, text=True, check=True
+                )
                 stats = json.loads(r.stdout.strip().splitlines()[-1])
                 stats.update(seconds=seconds, precision=precision, source=source)
                 rows.append(stats)
                 print(f"done {seconds:g} s {precision}: {stats['total']:.1f} s", file=sys.stderr)
     from renderer.autotune import cpu_model
-    print(f"\nmachine: {cpu_model()}, {torch.get_num_threads()} threads, CPU capability "
-          f"{torch.backends.cpu.get_cpu_capability()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
-    head = ["song s", "prec", "features", "generation", "rendering", "encoding", "load", "total s", "RTF", "peak RSS MB"]
+
+    print(
+        f"\nmachine: {cpu_model()}, {torch.get_num_threads()} threads, CPU capability "
+        f"{torch.backends.cpu.get_cpu_capability()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
+    )
+    head = [
+        "song s",
+        "prec",
+        "features",
+        "generation",
+        "rendering",
+        "encoding",
+        "load",
+        "total s",
+        "RTF",
+        "peak RSS MB",
+    ]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for r in rows:
-        print(f"| {r['seconds']:g} | {r['precision']} | {r.get('features', 0):.1f} | {r.get('generation', 0):.1f} | "
-              f"{r.get('rendering', 0):.1f} | {r.get('encoding', 0):.1f} | {r['load models']:.1f} | {r['total']:.1f} | "
-              f"{r['total'] / r['duration']:.2f} | {r['peak_rss_mb']:.0f} |")
+        print(
+            f"| {r['seconds']:g} | {r['precision']} | {r.get('features', 0):.1f} | {r.get('generation', 0):.1f} | "
+            f"{r.get('rendering', 0):.1f} | {r.get('encoding', 0):.1f} | {r['load models']:.1f} | {r['total']:.1f} | "
+            f"{r['total'] / r['duration']:.2f} | {r['peak_rss_mb']:.0f} |"
+        )
     for prec in dict.fromkeys(r["precision"] for r in rows):
         print(f"\n{prec}: ran as " + next(r["plan"] for r in rows if r["precision"] == prec))
 

@@ -9,6 +9,7 @@ The held-out dances of the set are repeated (with their own music) until there a
 (or loaded with --judge) and timed apart: it is trained once per data set, not per model.
 Prints wall and CPU seconds.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -21,8 +22,17 @@ sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
 
-from train.evaluation.evaluate import (EvalConfig, EvalData, Pair, RealDances, judge_for, load_data,  # noqa: E402
-                            load_generator, reference_stats, score_method)
+from train.evaluation.evaluate import (  # noqa: E402
+    EvalConfig,
+    EvalData,
+    Pair,
+    RealDances,
+    judge_for,
+    load_data,
+    load_generator,
+    reference_stats,
+    score_method,
+)
 
 
 def main() -> int:
@@ -40,8 +50,11 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     cfg = EvalConfig(songs=None, seconds=30.0, diversity_poses=args.diversity_poses)
     data = load_data(args.data, cfg, log=lambda m: None)
-    test = [Pair(f"{p.song}#{k}", p.style, p.features, p.keypoints)
-            for k in range(-(-args.songs // len(data.test))) for p in data.test][: args.songs]
+    test = [
+        Pair(f"{p.song}#{k}", p.style, p.features, p.keypoints)
+        for k in range(-(-args.songs // len(data.test)))
+        for p in data.test
+    ][: args.songs]
     data = EvalData(data.name, data.styles, data.train, test, data.source)
     t0, c0 = time.perf_counter(), time.process_time()
     judge = judge_for(data, cfg, args.judge, log=lambda m: None)
@@ -51,9 +64,11 @@ def main() -> int:
     score_method(method, data, judge, ref, cfg, log=lambda m: None)
     t2, c2 = time.perf_counter(), time.process_time()
     seconds = sum(len(p.features) for p in test) / 30.0
-    print(f"| step | wall s | CPU s |\n|---|---|---|\n| style judge + references ({len(data.train)} dances) "
-          f"| {t1 - t0:.1f} | {c1 - c0:.1f} |\n| score {method.name} on {len(test)} songs ({seconds:.0f} s of "
-          f"music) + diversity 5 x {args.diversity_poses} | {t2 - t1:.1f} | {c2 - c1:.1f} |")
+    print(
+        f"| step | wall s | CPU s |\n|---|---|---|\n| style judge + references ({len(data.train)} dances) "
+        f"| {t1 - t0:.1f} | {c1 - c0:.1f} |\n| score {method.name} on {len(test)} songs ({seconds:.0f} s of "
+        f"music) + diversity 5 x {args.diversity_poses} | {t2 - t1:.1f} | {c2 - c1:.1f} |"
+    )
     return 0
 
 

@@ -10,6 +10,7 @@ included); its CPU time and peak RSS come from os.wait4. Warm = load_music +
 music_features again in this process. RTF = song seconds per wall second. The machine
 is shared, so CPU seconds are the steadier number; wall is what a user waits.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,39 +48,46 @@ def synth_song(seconds: float, bpm: float = 124.0, seed: int = 0, sr: int = SAMP
     beats = np.arange(0.0, seconds - 0.2, beat)
     for k, b in enumerate(beats):
         i = int(b * sr)
-        y[i:i + len(kick)] += kick
+        y[i : i + len(kick)] += kick
         if k % 2 == 1:
-            y[i:i + len(snare)] += snare
+            y[i : i + len(snare)] += snare
         for h in (i, i + int(beat * sr / 2)):
-            y[h:h + len(hat)] += hat
-    roots = [55.0, 43.65, 65.41, 49.0]                   # A1 F1 C2 G1, one per bar
+            y[h : h + len(hat)] += hat
+    roots = [55.0, 43.65, 65.41, 49.0]  # A1 F1 C2 G1, one per bar
     bar = int(4 * beat * sr)
     tt = np.arange(bar) / sr
     env = np.minimum(1, tt / 0.01) * np.exp(-tt / (2 * beat))
     for j, start in enumerate(range(0, n, bar)):
         f = roots[j % 4]
         seg = 0.3 * np.sin(2 * np.pi * f * tt) + 0.08 * sum(np.sin(2 * np.pi * f * 4 * r * tt) for r in (1, 1.26, 1.5))
-        y[start:start + bar] += (seg * env)[: len(y) - start]
+        y[start : start + bar] += (seg * env)[: len(y) - start]
     return (0.3 * y[:n]).astype(np.float32), beats
 
 
 def write_wav(path: Path, y: np.ndarray) -> None:
     import soundfile as sf
+
     sf.write(str(path), y, SAMPLE_RATE, subtype="PCM_16")
 
 
 # The child reports its own high-water mark: ru_maxrss would include the forked copy of
 # this (large) benchmark process, since it survives execve.
-_COLD = ("import sys\nfrom renderer.app.cli import main\ncode = main(sys.argv[1:])\n"
-         "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
-         "print('VMHWM', hwm[0].split()[1] if hwm else 0, file=sys.stderr)\nsys.exit(code)")
+_COLD = (
+    "import sys\nfrom renderer.app.cli import main\ncode = main(sys.argv[1:])\n"
+    "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
+    "print('VMHWM', hwm[0].split()[1] if hwm else 0, file=sys.stderr)\nsys.exit(code)"
+)
 
 
 def cold_run(audio: Path, out: Path) -> dict:
     """A fresh CLI process: wall, CPU (os.wait4) and peak RSS (VmHWM) of that process alone."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-c", _COLD, "features", str(audio), "-o", str(out)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _COLD, "features", str(audio), "-o", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     stdout = proc.stdout.read().decode()
@@ -88,8 +96,12 @@ def cold_run(audio: Path, out: Path) -> dict:
     if proc.returncode != 0:
         raise RuntimeError(f"features failed on {audio}: {stderr.strip()}")
     hwm = [line.split()[1] for line in stderr.splitlines() if line.startswith("VMHWM")]
-    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime,
-            "rss_mb": int(hwm[0]) / 1024 if hwm else float("nan"), "stdout": stdout.strip()}
+    return {
+        "wall": wall,
+        "cpu": usage.ru_utime + usage.ru_stime,
+        "rss_mb": int(hwm[0]) / 1024 if hwm else float("nan"),
+        "stdout": stdout.strip(),
+    }
 
 
 def warm_run(audio: Path, repeats: int = 2, impl=None) -> dict:
@@ -103,7 +115,7 @@ def warm_run(audio: Path, repeats: int = 2, impl=None) -> dict:
         m = music.load_music(audio)
         feats = impl(m)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
+        peak = tracemalloc.get_traced_memory()[1] / 2**20
         tracemalloc.stop()
         del m
         if best is None or wall < best["wall"]:
@@ -127,6 +139,7 @@ def librosa_features(m: music.Music) -> np.ndarray:
     import librosa
     import soxr
     from generator.contract.constants import HOP_LENGTH as hop, N_FEATURES, FPS
+
     T = m.n_frames()
     feats = np.zeros((T, N_FEATURES), np.float32)
     for start, stop, a, b, seg in music._segments(m, FPS):
@@ -136,33 +149,49 @@ def librosa_features(m: music.Music) -> np.ndarray:
         log_mel = librosa.power_to_db(mel, ref=1.0, amin=1e-10, top_db=None)
         out = np.zeros((n, N_FEATURES), np.float32)
         out[:, 0:20] = fit(librosa.feature.mfcc(S=log_mel, sr=SAMPLE_RATE, n_mfcc=20)).T
-        y_cqt = soxr.resample(m.samples[a * hop: b * hop + hop], SAMPLE_RATE, FPS * music.CQT_HOP)
-        y_cqt = y_cqt.astype(np.float32)[music.CQT_HOP // 2:]
-        cqt = np.abs(librosa.cqt(y=y_cqt, sr=FPS * music.CQT_HOP, hop_length=music.CQT_HOP,
-                                 fmin=librosa.note_to_hz("C1"), n_bins=84, bins_per_octave=12))
-        out[:, 20:32] = fit(librosa.feature.chroma_cqt(C=cqt, sr=FPS * music.CQT_HOP, hop_length=music.CQT_HOP,
-                                                       bins_per_octave=12, n_chroma=12)).T
+        y_cqt = soxr.resample(m.samples[a * hop : b * hop + hop], SAMPLE_RATE, FPS * music.CQT_HOP)
+        y_cqt = y_cqt.astype(np.float32)[music.CQT_HOP // 2 :]
+        cqt = np.abs(
+            librosa.cqt(
+                y=y_cqt,
+                sr=FPS * music.CQT_HOP,
+                hop_length=music.CQT_HOP,
+                fmin=librosa.note_to_hz("C1"),
+                n_bins=84,
+                bins_per_octave=12,
+            )
+        )
+        out[:, 20:32] = fit(
+            librosa.feature.chroma_cqt(
+                C=cqt, sr=FPS * music.CQT_HOP, hop_length=music.CQT_HOP, bins_per_octave=12, n_chroma=12
+            )
+        ).T
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            f0 = librosa.yin(seg, fmin=music.PITCH_FMIN, fmax=music.PITCH_FMAX, sr=SAMPLE_RATE,
-                             frame_length=2048, hop_length=hop)
+            f0 = librosa.yin(
+                seg, fmin=music.PITCH_FMIN, fmax=music.PITCH_FMAX, sr=SAMPLE_RATE, frame_length=2048, hop_length=hop
+            )
         out[:, 32] = fit(librosa.hz_to_midi(np.clip(f0, music.PITCH_FMIN, music.PITCH_FMAX))) / 127.0
         out[:, 33] = fit(librosa.feature.rms(y=seg, frame_length=2048, hop_length=hop)[0])
         out[:, 34] = fit(librosa.onset.onset_strength(S=log_mel, sr=SAMPLE_RATE, hop_length=hop))
-        feats[start:stop] = out[start - a: stop - a]
+        feats[start:stop] = out[start - a : stop - a]
     _, frames = librosa.beat.beat_track(onset_envelope=feats[:, 34], sr=SAMPLE_RATE, hop_length=hop)
     feats[np.asarray(frames, int), 35] = 1.0
     return feats
 
 
 def row(name, seconds, cold, warm):
-    return (f"{name:<24} {seconds:>7.0f} {cold['wall']:>7.2f} {cold['cpu']:>7.2f} {cold['rss_mb']:>7.0f} "
-            f"{warm['wall']:>7.2f} {warm['cpu']:>7.2f} {seconds / warm['wall']:>7.0f} {seconds / warm['cpu']:>7.0f} "
-            f"{warm['traced_mb']:>7.0f}")
+    return (
+        f"{name:<24} {seconds:>7.0f} {cold['wall']:>7.2f} {cold['cpu']:>7.2f} {cold['rss_mb']:>7.0f} "
+        f"{warm['wall']:>7.2f} {warm['cpu']:>7.2f} {seconds / warm['wall']:>7.0f} {seconds / warm['cpu']:>7.0f} "
+        f"{warm['traced_mb']:>7.0f}"
+    )
 
 
-HEADER = (f"{'input':<24} {'song s':>7} {'cold s':>7} {'cold cpu':>7} {'RSS MB':>7} {'warm s':>7} "
-          f"{'warm cpu':>7} {'RTF':>7} {'RTF cpu':>7} {'heap MB':>7}")
+HEADER = (
+    f"{'input':<24} {'song s':>7} {'cold s':>7} {'cold cpu':>7} {'RSS MB':>7} {'warm s':>7} "
+    f"{'warm cpu':>7} {'RTF':>7} {'RTF cpu':>7} {'heap MB':>7}"
+)
 
 
 def main(argv=None) -> int:
@@ -191,14 +220,18 @@ def main(argv=None) -> int:
             write_wav(path, y)
             del y
             cold = cold_run(path, out)
-            print(f"{'synthetic 1 h (cold only)':<24} {3600:>7} {cold['wall']:>7.2f} {cold['cpu']:>7.2f} "
-                  f"{cold['rss_mb']:>7.0f}   -> RTF {3600 / cold['wall']:.0f} wall, {3600 / cold['cpu']:.0f} CPU",
-                  flush=True)
+            print(
+                f"{'synthetic 1 h (cold only)':<24} {3600:>7} {cold['wall']:>7.2f} {cold['cpu']:>7.2f} "
+                f"{cold['rss_mb']:>7.0f}   -> RTF {3600 / cold['wall']:.0f} wall, {3600 / cold['cpu']:.0f} CPU",
+                flush=True,
+            )
         print("\nbeats on the synthetic songs (true tempo 124 BPM):")
         for name, (path, truth) in truths.items():
             tempo, beats = music.tempo_and_beats(music.load_music(path))
-            print(f"  {name:<18} tempo {tempo:6.1f} BPM, {len(beats)} beats for {len(truth)} true, "
-                  f"F-measure (70 ms) {beat_accuracy(beats, truth):.3f}")
+            print(
+                f"  {name:<18} tempo {tempo:6.1f} BPM, {len(beats)} beats for {len(truth)} true, "
+                f"F-measure (70 ms) {beat_accuracy(beats, truth):.3f}"
+            )
         songs = sorted(args.songs.glob("*.ogg")) if args.songs.is_dir() else []
         if songs:
             print(f"\nreal songs ({args.songs}):")
@@ -208,8 +241,11 @@ def main(argv=None) -> int:
                 warm = warm_run(song, repeats=1)
                 tempo, beats = music.track_beats(warm["features"][:, 34])
                 secs = len(warm["features"]) / 30
-                print(f"  {song.name:<32} {secs:>6.1f} {tempo:>7.1f} {len(beats):>6} {cold['wall']:>7.2f} "
-                      f"{cold['cpu']:>8.2f} {warm['wall']:>7.2f}", flush=True)
+                print(
+                    f"  {song.name:<32} {secs:>6.1f} {tempo:>7.1f} {len(beats):>6} {cold['wall']:>7.2f} "
+                    f"{cold['cpu']:>8.2f} {warm['wall']:>7.2f}",
+                    flush=True,
+                )
         if args.compare_librosa:
             print("\nlibrosa implementation (previous code), warm, and largest |difference| per feature group:")
             for name, (path, _) in truths.items():
@@ -217,11 +253,13 @@ def main(argv=None) -> int:
                 ref = warm_run(path, repeats=1, impl=librosa_features)
                 seconds = len(ours["features"]) / 30
                 d = np.abs(ours["features"] - ref["features"])
-                print(f"  {name:<18} librosa warm {ref['wall']:.2f} s wall {ref['cpu']:.2f} s CPU, "
-                      f"ours {ours['wall']:.2f} s wall {ours['cpu']:.2f} s CPU; max diff MFCC "
-                      f"{d[:, :20].max():.1e}, chroma {d[:, 20:32].max():.1e}, pitch {d[:, 32].max():.1e}, "
-                      f"RMS {d[:, 33].max():.1e}, onset {d[:, 34].max():.1e}, beat flags differing "
-                      f"{int(d[:, 35].sum())}")
+                print(
+                    f"  {name:<18} librosa warm {ref['wall']:.2f} s wall {ref['cpu']:.2f} s CPU, "
+                    f"ours {ours['wall']:.2f} s wall {ours['cpu']:.2f} s CPU; max diff MFCC "
+                    f"{d[:, :20].max():.1e}, chroma {d[:, 20:32].max():.1e}, pitch {d[:, 32].max():.1e}, "
+                    f"RMS {d[:, 33].max():.1e}, onset {d[:, 34].max():.1e}, beat flags differing "
+                    f"{int(d[:, 35].sum())}"
+                )
     print(f"\nthis process peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     return 0
 

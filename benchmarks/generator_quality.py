@@ -12,6 +12,7 @@
 - kNN (k = 5) accuracy of style embeddings of held-out 4 s windows against the training
   windows, for the model and (optionally) a model trained without the contrastive loss.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,17 +23,19 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-SIGMA = 0.1      # seconds
+SIGMA = 0.1  # seconds
 
 
 def beat_scores(features, kp, fps=30.0):
     from train.evaluation.metrics import beat_align_score, dance_beats, music_beats
+
     mb, db = music_beats(features, fps), dance_beats(kp, fps)
     return beat_align_score(mb, db, SIGMA, "music"), beat_align_score(mb, db, SIGMA, "dance")
 
 
 def half_beat_shift(features, kp, fps=30.0):
     from train.evaluation.metrics import music_beats
+
     mb = music_beats(features, fps)
     period = float(np.median(np.diff(mb))) if len(mb) > 1 else 0.5
     return np.roll(kp, int(round(period * fps / 2)), axis=0)
@@ -42,11 +45,12 @@ def window_embeddings(gen, clips):
     """Style embeddings of consecutive 4 s windows of each clip -> (embeddings, style labels)."""
     from generator.style import normalized_clip
     import torch
+
     embs, labels = [], []
     for c in clips:
         x = normalized_clip(c.poses, 30.0)
         starts = range(0, len(x) - gen.cfg.window + 1, gen.cfg.window)
-        batch = torch.from_numpy(np.stack([x[s:s + gen.cfg.window] for s in starts])).float()
+        batch = torch.from_numpy(np.stack([x[s : s + gen.cfg.window] for s in starts])).float()
         with torch.inference_mode():
             embs.append(gen.model.style_producer(batch)[0].numpy())
         labels += [c.style] * len(batch)
@@ -55,6 +59,7 @@ def window_embeddings(gen, clips):
 
 def knn_accuracy(gen, train_clips, val_clips, k=5) -> float:
     from sklearn.neighbors import KNeighborsClassifier
+
     xt, yt = window_embeddings(gen, train_clips)
     xv, yv = window_embeddings(gen, val_clips)
     return float((KNeighborsClassifier(k).fit(xt, yt).predict(xv) == yv).mean())
@@ -64,6 +69,7 @@ def silhouette(gen, clips) -> float:
     """Mean silhouette of held-out window embeddings by style (1 = tight, far-apart clusters;
     0 = overlapping); kNN saturates at 100 % long before this does."""
     from sklearn.metrics import silhouette_score
+
     x, y = window_embeddings(gen, clips)
     return float(silhouette_score(x, y))
 
@@ -75,28 +81,36 @@ def embedding_report(args) -> None:
         print(f"skipped: no {args.source} data at {args.data}")
         return
     import torch
+
     torch.set_num_threads(args.threads)
     from generator.sampling import DanceGenerator
     from train.generator_training.trainer import load_clips
+
     train_clips, val_clips = load_clips(args.data, args.source)
-    print(f"{args.source}: {len(train_clips)} training and {len(val_clips)} held-out dances, "
-          f"styles {', '.join(sorted({c.style for c in train_clips}))}")
+    print(
+        f"{args.source}: {len(train_clips)} training and {len(val_clips)} held-out dances, "
+        f"styles {', '.join(sorted({c.style for c in train_clips}))}"
+    )
     for name, path in (("model", args.weights), ("no contrastive", args.ablation)):
         if path is None and name != "model":
             continue
         gen = DanceGenerator.from_pretrained(path)
         for k in (1, 5):
-            print(f"kNN({k}) style-embedding accuracy, {name:<15} {100 * knn_accuracy(gen, train_clips, val_clips, k):5.1f}%"
-                  "  held-out 4 s windows")
+            print(
+                f"kNN({k}) style-embedding accuracy, {name:<15} {100 * knn_accuracy(gen, train_clips, val_clips, k):5.1f}%"
+                "  held-out 4 s windows"
+            )
         print(f"silhouette of held-out embeddings, {name:<15} {silhouette(gen, val_clips):6.3f}")
 
 
 def speed_plot(path, clip, gens: dict, seconds: float = 10.0) -> None:
     """Body speed (mean joint speed) over time: ground truth vs each generator, music beats as lines."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from train.evaluation.metrics import motion_speed, music_beats
+
     n = int(seconds * 30)
     beats = music_beats(clip.features)
     fig, axs = plt.subplots(len(gens), 1, figsize=(12, 2.5 * len(gens)), squeeze=False)
@@ -126,6 +140,7 @@ def real_song_report(args) -> None:
     from generator.sampling import DanceGenerator
     from train.evaluation.motion_report import RATIO_KEYS, fit_judge, format_table, motion_plot, song_rows
     from train.data.synthetic.choreography import choreograph
+
     songs = sorted(Path(args.real_songs).glob("*.ogg"))
     if not songs:
         print(f"skipped: no real songs in {args.real_songs}")
@@ -139,8 +154,13 @@ def real_song_report(args) -> None:
         apart += [(style, *seed_distances(gen, feats, style)) for style in gen.styles]
         if args.motion_plot and path == songs[0]:
             style = gen.styles[0]
-            motion_plot(args.motion_plot, feats, gen.generate(feats, style=style, seed=0).keypoints,
-                        choreograph(feats, style, seed=0).keypoints, f"{path.stem}, {style}")
+            motion_plot(
+                args.motion_plot,
+                feats,
+                gen.generate(feats, style=style, seed=0).keypoints,
+                choreograph(feats, style, seed=0).keypoints,
+                f"{path.stem}, {style}",
+            )
     print(f"generator {gen.source}; real songs of {args.real_songs} (never trained on); rule = mean of 2 dancers")
     print(format_table(rows))
     gen_rows = [r for r in rows if r.who == "generated"]
@@ -150,51 +170,73 @@ def real_song_report(args) -> None:
         rule = [r for r in rows if r.who == "rule" and r.style == style]
         ratio = {k: np.mean([r.ratios[k] for r in rs]) for k in RATIO_KEYS}
         acc = f"{np.mean([r.judged == style for r in rs]):.0%}" if judge else "n/a"
-        if judge:   # the same judge on the rule dances of these songs
+        if judge:  # the same judge on the rule dances of these songs
             verdicts = [v for r in rule for v in r.judged.split("/")]
             acc += f" (rule dances {np.mean([v == style for v in verdicts]):.0%})"
-        print(f"  {style:8s} BAS music {np.mean([r.bas_music for r in rs]):.2f} (rule {np.mean([r.bas_music for r in rule]):.2f}, "
-              f"control {np.mean([r.ctl_music for r in rs]):.2f}) | hip range x {ratio['hip_range_x']:.2f}x "
-              f"y {ratio['hip_range_y']:.2f}x, hip speed {ratio['hip_speed']:.2f}x, ankle speed {ratio['ankle_speed']:.2f}x, "
-              f"joint speed {ratio['joint_speed']:.2f}x | bone CV median {np.median([r.bone_cv_median for r in rs]):.3f} "
-              f"worst {max(r.bone_cv_worst for r in rs):.3f} | judge {acc}")
+        print(
+            f"  {style:8s} BAS music {np.mean([r.bas_music for r in rs]):.2f} (rule {np.mean([r.bas_music for r in rule]):.2f}, "
+            f"control {np.mean([r.ctl_music for r in rs]):.2f}) | hip range x {ratio['hip_range_x']:.2f}x "
+            f"y {ratio['hip_range_y']:.2f}x, hip speed {ratio['hip_speed']:.2f}x, ankle speed {ratio['ankle_speed']:.2f}x, "
+            f"joint speed {ratio['joint_speed']:.2f}x | bone CV median {np.median([r.bone_cv_median for r in rs]):.3f} "
+            f"worst {max(r.bone_cv_worst for r in rs):.3f} | judge {acc}"
+        )
     print("\nsame music, two seeds, mean pose distance in body heights (mean over songs):")
     for style in gen.styles:
         d = np.mean([a[1:] for a in apart if a[0] == style], axis=0)
-        print(f"  {style:8s} generated seeds 0 / 2 {d[0]:.3f} (same side leads), 0 / 1 {d[1]:.3f} (mirror image) | "
-              f"rule dancers 0 / 1 {d[2]:.3f}")
+        print(
+            f"  {style:8s} generated seeds 0 / 2 {d[0]:.3f} (same side leads), 0 / 1 {d[1]:.3f} (mirror image) | "
+            f"rule dancers 0 / 1 {d[2]:.3f}"
+        )
 
 
 def seed_distances(gen, feats, style) -> tuple[float, float, float]:
     """How far apart two dances of the same music and style are (mean joint distance in body
     heights): the generator's seeds 0 / 2 and 0 / 1, and two rule choreographers."""
     from train.data.synthetic.choreography import choreograph
+
     kp = [gen.generate(feats, style=style, seed=s).keypoints for s in (0, 2, 1)]
     rule = [choreograph(feats, style, seed=s).keypoints for s in (0, 1)]
-    far = lambda a, b: float(np.abs(normed(a) - normed(b)).mean())   # noqa: E731
+    far = lambda a, b: float(np.abs(normed(a) - normed(b)).mean())  # noqa: E731
     return far(kp[0], kp[1]), far(kp[0], kp[2]), far(*rule)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--real-songs", default=None, metavar="DIR",
-                   help=f"measure whole-body motion on the real songs (.ogg) of DIR instead (e.g. {REAL_SONGS})")
-    p.add_argument("--judge-data", default=None, metavar="DIR",
-                   help="data set whose training dances train the independent style judge (real-song mode)")
+    p.add_argument(
+        "--real-songs",
+        default=None,
+        metavar="DIR",
+        help=f"measure whole-body motion on the real songs (.ogg) of DIR instead (e.g. {REAL_SONGS})",
+    )
+    p.add_argument(
+        "--judge-data",
+        default=None,
+        metavar="DIR",
+        help="data set whose training dances train the independent style judge (real-song mode)",
+    )
     p.add_argument("--motion-plot", metavar="PNG", help="real-song mode: hip/wrist/ankle speed plot of the first song")
     p.add_argument("--data", default="/work/data/synth")
     p.add_argument("--weights", default=None, help="generator file (default: the shipped one)")
     p.add_argument("--ablation", default=None, help="a generator trained with --no-contrastive")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--source", default="synthetic", choices=("synthetic", "ballroom", "aist", "openpose"),
-                   help="data set kind; other than synthetic, only the style-embedding kNN is measured "
-                        "(their beats and styles have no ground truth to judge against)")
-    p.add_argument("--speed-plot", metavar="PNG", help="also plot the body speed of a generated and the "
-                   "ground-truth dance of the first held-out song, with its music beats")
+    p.add_argument(
+        "--source",
+        default="synthetic",
+        choices=("synthetic", "ballroom", "aist", "openpose"),
+        help="data set kind; other than synthetic, only the style-embedding kNN is measured "
+        "(their beats and styles have no ground truth to judge against)",
+    )
+    p.add_argument(
+        "--speed-plot",
+        metavar="PNG",
+        help="also plot the body speed of a generated and the "
+        "ground-truth dance of the first held-out song, with its music beats",
+    )
     p.add_argument("--compare", metavar="W", help="a second generator drawn in the speed plot")
     args = p.parse_args()
     if args.real_songs:
         import torch
+
         torch.set_num_threads(args.threads)
         real_song_report(args)
         return
@@ -205,15 +247,18 @@ def main() -> None:
         print(f"skipped: no synthetic set at {args.data}")
         return
     import torch
+
     torch.set_num_threads(args.threads)
     from generator.sampling import DanceGenerator
     from train.data.datasets import load_synthetic
+
     gen = DanceGenerator.from_pretrained(args.weights)
     train_clips, val_clips = load_synthetic(args.data, "train"), load_synthetic(args.data, "val")
     styles = gen.styles
 
     from train.evaluation.motion_report import motion_classifier, motion_statistics
-    judge = motion_classifier(train_clips)   # independent: ground-truth training dances only
+
+    judge = motion_classifier(train_clips)  # independent: ground-truth training dances only
 
     def judged(kp):  # majority over windows
         votes = list(judge.predict(motion_statistics(kp)))
@@ -242,7 +287,7 @@ def main() -> None:
             dance_ok += pred == style
             win_ok += sum(v == style for v in votes)
             win_n += len(votes)
-            other = gen.generate(feats, style=style, seed=1).keypoints       # an odd seed: the mirror image
+            other = gen.generate(feats, style=style, seed=1).keypoints  # an odd seed: the mirror image
             d_seed.append(np.abs(normed(kp) - normed(other)).mean())
             same_side = gen.generate(feats, style=style, seed=2).keypoints
             d_seed_side.append(np.abs(normed(kp) - normed(same_side)).mean())
@@ -252,26 +297,44 @@ def main() -> None:
                 res["gt_bas_m"].append(m), res["gt_bas_d"].append(d)
                 gt_ok += judged(gt)[0] == style
         for i, a in enumerate(styles):
-            for b in styles[i + 1:]:
+            for b in styles[i + 1 :]:
                 d_style.append(np.abs(normed(generated[a]) - normed(generated[b])).mean())
     n = len(songs) * len(styles)
     mean = {k: float(np.nanmean(v)) for k, v in res.items()}
     rows = [
-        (f"BAS over music beats (sigma {SIGMA} s)", f"{mean['gen_bas_m']:.3f}", f"ground truth {mean['gt_bas_m']:.3f}, "
-         f"ratio {mean['gen_bas_m'] / mean['gt_bas_m']:.0%}; half-beat-shifted control {mean['ctl_bas_m']:.3f}"),
-        (f"BAS over dance beats (sigma {SIGMA} s)", f"{mean['gen_bas_d']:.3f}", f"ground truth {mean['gt_bas_d']:.3f}, "
-         f"ratio {mean['gen_bas_d'] / mean['gt_bas_d']:.0%}; half-beat-shifted control {mean['ctl_bas_d']:.3f}"),
-        ("style accuracy, generated dances", f"{dance_ok / n:.0%}", f"{dance_ok}/{n} dances; {win_ok / win_n:.0%} of "
-         f"{win_n} 4 s windows; the classifier on ground-truth val dances: {gt_ok}/{len(val_clips)}"),
+        (
+            f"BAS over music beats (sigma {SIGMA} s)",
+            f"{mean['gen_bas_m']:.3f}",
+            f"ground truth {mean['gt_bas_m']:.3f}, "
+            f"ratio {mean['gen_bas_m'] / mean['gt_bas_m']:.0%}; half-beat-shifted control {mean['ctl_bas_m']:.3f}",
+        ),
+        (
+            f"BAS over dance beats (sigma {SIGMA} s)",
+            f"{mean['gen_bas_d']:.3f}",
+            f"ground truth {mean['gt_bas_d']:.3f}, "
+            f"ratio {mean['gen_bas_d'] / mean['gt_bas_d']:.0%}; half-beat-shifted control {mean['ctl_bas_d']:.3f}",
+        ),
+        (
+            "style accuracy, generated dances",
+            f"{dance_ok / n:.0%}",
+            f"{dance_ok}/{n} dances; {win_ok / win_n:.0%} of "
+            f"{win_n} 4 s windows; the classifier on ground-truth val dances: {gt_ok}/{len(val_clips)}",
+        ),
         ("pose distance, same music other style", f"{np.mean(d_style):.3f}", "body heights, mean |a - b| per joint"),
-        ("pose distance, same style seeds 0 / 1", f"{np.mean(d_seed):.3f}", "body heights (seed 1 dances the mirror image)"),
+        (
+            "pose distance, same style seeds 0 / 1",
+            f"{np.mean(d_seed):.3f}",
+            "body heights (seed 1 dances the mirror image)",
+        ),
         ("pose distance, same style seeds 0 / 2", f"{np.mean(d_seed_side):.3f}", "body heights (the same side leads)"),
         ("kNN(5) style-embedding accuracy", f"{knn_accuracy(gen, train_clips, val_clips):.1%}", "held-out 4 s windows"),
         ("silhouette of style embeddings", f"{silhouette(gen, val_clips):.3f}", "held-out 4 s windows, by style"),
     ]
     if args.ablation:
         abl = DanceGenerator.from_pretrained(args.ablation)
-        rows.append(("  kNN(5), trained without contrastive loss", f"{knn_accuracy(abl, train_clips, val_clips):.1%}", ""))
+        rows.append(
+            ("  kNN(5), trained without contrastive loss", f"{knn_accuracy(abl, train_clips, val_clips):.1%}", "")
+        )
         rows.append(("  silhouette, without contrastive loss", f"{silhouette(abl, val_clips):.3f}", ""))
     print(f"generator {gen.source}; {len(songs)} held-out songs x {len(styles)} styles")
     width = max(len(r[0]) for r in rows)
@@ -281,6 +344,7 @@ def main() -> None:
 
 def normed(kp: np.ndarray) -> np.ndarray:
     from train.evaluation.metrics import normalized_keypoints
+
     return normalized_keypoints(kp)
 
 

@@ -9,6 +9,7 @@ fresh subprocesses (flat means the same), and the joint jumps at clip hand-overs
 one. Features: a .npz, else the first song of a synthetic set, else the shipped demo song,
 tiled to length.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 def source_features(args) -> np.ndarray:
     from generator.music import load_features, load_music, music_features
+
     if args.features:
         return load_features(args.features)
     index = Path(args.data) / "index.json"
@@ -53,8 +55,10 @@ def child(args) -> None:
     """Generate once and print JSON: peak RSS and seam statistics (run in a fresh process)."""
     import resource
     import torch
+
     torch.set_num_threads(args.threads)
     from generator.sampling import DanceGenerator
+
     gen = DanceGenerator.from_pretrained(args.weights)
     feats = tiled(source_features(args), int(args.child_seconds * 30))
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -67,11 +71,22 @@ def child(args) -> None:
     handover = np.concatenate([motion[seams - 1], motion[seams]]) if len(seams) else np.zeros(1)
     fade = np.zeros(len(motion), bool)
     for s in seams:
-        fade[s - 1:s + gen.overlap] = True
-    print(json.dumps({"seconds": seconds, "rss_before_mb": before / 1024, "rss_peak_mb": peak / 1024,
-                      "frames": len(kp), "seams": len(seams), "median_motion": float(np.median(motion)),
-                      "handover_max": float(handover.max()), "fade_max": float(motion[fade].max()) if fade.any() else 0.0,
-                      "p99_motion_elsewhere": float(np.percentile(motion[~fade], 99))}))
+        fade[s - 1 : s + gen.overlap] = True
+    print(
+        json.dumps(
+            {
+                "seconds": seconds,
+                "rss_before_mb": before / 1024,
+                "rss_peak_mb": peak / 1024,
+                "frames": len(kp),
+                "seams": len(seams),
+                "median_motion": float(np.median(motion)),
+                "handover_max": float(handover.max()),
+                "fade_max": float(motion[fade].max()) if fade.any() else 0.0,
+                "p99_motion_elsewhere": float(np.percentile(motion[~fade], 99)),
+            }
+        )
+    )
 
 
 def main() -> None:
@@ -87,8 +102,10 @@ def main() -> None:
     if args.child_seconds is not None:
         return child(args)
     import torch
+
     torch.set_num_threads(args.threads)
     from generator.sampling import DanceGenerator
+
     gen = DanceGenerator.from_pretrained(args.weights)
     feats = tiled(source_features(args), 60 * 30)
     gen.generate(feats[:300], style="popping")  # warm-up
@@ -101,23 +118,59 @@ def main() -> None:
     rows = [("generate 60 s (features given)", f"{best * 1000:.0f} ms", f"{60 / best:.0f}x real time")]
     runs = {}
     for seconds in (60.0, args.minutes * 60):
-        cmd = [sys.executable, __file__, "--child-seconds", str(seconds), "--threads", str(args.threads),
-               "--data", args.data] + (["--weights", args.weights] if args.weights else []) + \
-              (["--features", args.features] if args.features else [])
+        cmd = (
+            [
+                sys.executable,
+                __file__,
+                "--child-seconds",
+                str(seconds),
+                "--threads",
+                str(args.threads),
+                "--data",
+                args.data,
+            ]
+            + (["--weights", args.weights] if args.weights else [])
+            + (["--features", args.features] if args.features else [])
+        )
         out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
         runs[seconds] = json.loads(out)
     short, long = runs[60.0], runs[args.minutes * 60]
-    rows.append(("peak RSS, 1 min song", f"{short['rss_peak_mb']:.0f} MB",
-                 f"+{short['rss_peak_mb'] - short['rss_before_mb']:.0f} MB during generate"))
-    rows.append((f"peak RSS, {args.minutes:g} min song", f"{long['rss_peak_mb']:.0f} MB",
-                 f"+{long['rss_peak_mb'] - long['rss_before_mb']:.0f} MB during generate"))
-    rows.append((f"generate {args.minutes:g} min", f"{long['seconds']:.1f} s",
-                 f"{args.minutes * 60 / long['seconds']:.0f}x real time, {long['seams']} seams"))
+    rows.append(
+        (
+            "peak RSS, 1 min song",
+            f"{short['rss_peak_mb']:.0f} MB",
+            f"+{short['rss_peak_mb'] - short['rss_before_mb']:.0f} MB during generate",
+        )
+    )
+    rows.append(
+        (
+            f"peak RSS, {args.minutes:g} min song",
+            f"{long['rss_peak_mb']:.0f} MB",
+            f"+{long['rss_peak_mb'] - long['rss_before_mb']:.0f} MB during generate",
+        )
+    )
+    rows.append(
+        (
+            f"generate {args.minutes:g} min",
+            f"{long['seconds']:.1f} s",
+            f"{args.minutes * 60 / long['seconds']:.0f}x real time, {long['seams']} seams",
+        )
+    )
     med = long["median_motion"]
-    rows.append(("seam: largest hand-over jump", f"{long['handover_max']:.2f} px",
-                 f"{long['handover_max'] / med:.2f}x median frame motion ({med:.2f} px)"))
-    rows.append(("seam: largest jump inside fades", f"{long['fade_max']:.2f} px",
-                 f"p99 of motion elsewhere {long['p99_motion_elsewhere']:.2f} px"))
+    rows.append(
+        (
+            "seam: largest hand-over jump",
+            f"{long['handover_max']:.2f} px",
+            f"{long['handover_max'] / med:.2f}x median frame motion ({med:.2f} px)",
+        )
+    )
+    rows.append(
+        (
+            "seam: largest jump inside fades",
+            f"{long['fade_max']:.2f} px",
+            f"p99 of motion elsewhere {long['p99_motion_elsewhere']:.2f} px",
+        )
+    )
     width = max(len(r[0]) for r in rows)
     print(f"generator: {gen.source} (window {gen.cfg.window} frames, {args.threads} threads)")
     for name, value, note in rows:

@@ -8,6 +8,7 @@ rendering and H.264 encoding into a throw-away mp4). Latency: from the music of 
 start playing to the frame leaving the encoder. The motion columns are the live dance's over
 the offline dance's (1 = the same); BAS is against the beats tracked on the whole song.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,6 +33,7 @@ def compare(song: str, seconds: float, style: str, dancer: str | None, seed: int
     from renderer.app.live_io import AudioStream, LiveMp4
     from renderer.render import Renderer
     from train.evaluation.motion_judge import dance_stats
+
     gen = DanceGenerator.from_pretrained()
     renderer = Renderer.from_pretrained(dancer, precision="fp32")
     with tempfile.TemporaryDirectory() as tmp:
@@ -52,8 +54,9 @@ def compare(song: str, seconds: float, style: str, dancer: str | None, seed: int
     n = min(len(live), len(offline), len(feats))
     s_live, s_off = dance_stats(live[:n], feats[:n]), dance_stats(offline[:n], feats[:n])
     row = session.stats.summary(30, renderer.size)
-    row.update({f"bas_{k}": v for k, v in (("live", s_live["bas"]), ("control", s_live["ctl"]),
-                                            ("offline", s_off["bas"]))})
+    row.update(
+        {f"bas_{k}": v for k, v in (("live", s_live["bas"]), ("control", s_live["ctl"]), ("offline", s_off["bas"]))}
+    )
     row.update({k: s_live[k] / s_off[k] for k in MOTION})
     return row
 
@@ -67,8 +70,17 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     cpu = subprocess.run(["sh", "-c", "lscpu | grep 'Model name'"], capture_output=True, text=True).stdout.strip()
     print(f"{cpu}; {os.cpu_count()} CPUs; load {os.getloadavg()[0]:.1f}")
-    cols = ("latency_median_s", "latency_p95_s", "fps_held", "size", "dropped", "frames",
-            "bas_live", "bas_control", "bas_offline") + MOTION
+    cols = (
+        "latency_median_s",
+        "latency_p95_s",
+        "fps_held",
+        "size",
+        "dropped",
+        "frames",
+        "bas_live",
+        "bas_control",
+        "bas_offline",
+    ) + MOTION
     print("| song | " + " | ".join(cols) + " |")
     print("|---" * (len(cols) + 1) + "|")
     for song in args.music:

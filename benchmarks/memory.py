@@ -9,6 +9,7 @@ The song is the shipped demo song looped to length (real music, so features and 
 realistic). Frames are rendered and encoded one at a time, so memory should stay flat: what
 grows with the song is the song itself (kept for muxing), its features and the poses.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,6 +29,7 @@ def looped_song(seconds: float, path: Path) -> Path:
     import soundfile as sf
     from renderer.app.pipeline import demo_song
     from importlib import resources
+
     with resources.as_file(demo_song()) as song:
         y, rate = sf.read(str(song), dtype="float32", always_2d=True)
     n = int(seconds * rate)
@@ -37,6 +39,7 @@ def looped_song(seconds: float, path: Path) -> Path:
 
 def child(song: str, out: str, render_seconds: float | None, dancer: str | None) -> None:
     from renderer import Pipeline
+
     t0 = time.perf_counter()
     pipe = Pipeline.from_pretrained(dancer=dancer)
     load = time.perf_counter() - t0
@@ -46,15 +49,29 @@ def child(song: str, out: str, render_seconds: float | None, dancer: str | None)
     result = pipe.result(music, poses)
     result.save(out)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"peak_rss_mb": peak, "frames": len(poses), "music_s": music.duration, "load_s": load,
-                      "wall_s": time.perf_counter() - t0, "stages": result.timings.seconds}))
+    print(
+        json.dumps(
+            {
+                "peak_rss_mb": peak,
+                "frames": len(poses),
+                "music_s": music.duration,
+                "load_s": load,
+                "wall_s": time.perf_counter() - t0,
+                "stages": result.timings.seconds,
+            }
+        )
+    )
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--lengths", type=float, nargs="+", default=[60, 600], help="song lengths in seconds")
-    p.add_argument("--render-seconds", type=float, default=None,
-                   help="render only this much of each song (features and dance still cover all of it)")
+    p.add_argument(
+        "--render-seconds",
+        type=float,
+        default=None,
+        help="render only this much of each song (features and dance still cover all of it)",
+    )
     p.add_argument("--dancer", default=None, help="renderer weights or 'fast' (default: the shipped default)")
     p.add_argument("--child", nargs=2, metavar=("SONG", "OUT"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -62,9 +79,14 @@ def main(argv=None) -> int:
         child(*args.child, args.render_seconds, args.dancer)
         return 0
     from renderer.autotune import cpu_model
-    print(f"CPU {cpu_model()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; dancer {args.dancer or 'default'}"
-          + (f"; first {args.render_seconds:g} s rendered" if args.render_seconds else "; whole songs rendered"))
-    print("\n| song | frames rendered | wall | rendering | encoding | peak RSS | vs the first |\n|---|---|---|---|---|---|---|")
+
+    print(
+        f"CPU {cpu_model()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; dancer {args.dancer or 'default'}"
+        + (f"; first {args.render_seconds:g} s rendered" if args.render_seconds else "; whole songs rendered")
+    )
+    print(
+        "\n| song | frames rendered | wall | rendering | encoding | peak RSS | vs the first |\n|---|---|---|---|---|---|---|"
+    )
     first = None
     with tempfile.TemporaryDirectory() as tmp:
         for seconds in args.lengths:
@@ -81,9 +103,12 @@ def main(argv=None) -> int:
             res = json.loads(r.stdout.strip().splitlines()[-1])
             first = first or res["peak_rss_mb"]
             st = res["stages"]
-            print(f"| {seconds / 60:g} min | {res['frames']} | {res['wall_s']:.1f} s | {st.get('rendering', 0):.1f} s | "
-                  f"{st.get('encoding', 0):.1f} s | {res['peak_rss_mb']:.0f} MB | "
-                  f"{res['peak_rss_mb'] - first:+.0f} MB |", flush=True)
+            print(
+                f"| {seconds / 60:g} min | {res['frames']} | {res['wall_s']:.1f} s | {st.get('rendering', 0):.1f} s | "
+                f"{st.get('encoding', 0):.1f} s | {res['peak_rss_mb']:.0f} MB | "
+                f"{res['peak_rss_mb'] - first:+.0f} MB |",
+                flush=True,
+            )
     return 0
 
 

@@ -11,6 +11,7 @@
 
     python benchmarks/prepare.py [--data ../shared/data/people] [--out /tmp/d2v_prepare]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,9 +33,23 @@ from renderer.detect.backends import MediaPipeBackend, mediapipe_available  # no
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "people"
 # COCO-17 index of each of our joints that COCO annotates (COCO has eyes, we have none)
-COCO_OF = {"nose": 0, "l_ear": 3, "r_ear": 4, "l_shoulder": 5, "r_shoulder": 6, "l_elbow": 7,
-           "r_elbow": 8, "l_wrist": 9, "r_wrist": 10, "l_hip": 11, "r_hip": 12, "l_knee": 13,
-           "r_knee": 14, "l_ankle": 15, "r_ankle": 16}
+COCO_OF = {
+    "nose": 0,
+    "l_ear": 3,
+    "r_ear": 4,
+    "l_shoulder": 5,
+    "r_shoulder": 6,
+    "l_elbow": 7,
+    "r_elbow": 8,
+    "l_wrist": 9,
+    "r_wrist": 10,
+    "l_hip": 11,
+    "r_hip": 12,
+    "l_knee": 13,
+    "r_knee": 14,
+    "l_ankle": 15,
+    "r_ankle": 16,
+}
 
 
 def rgb(path: Path) -> np.ndarray:
@@ -48,8 +63,13 @@ def save(path: Path, image: np.ndarray) -> None:
 def overlay(image: np.ndarray, person) -> np.ndarray:
     out = image.copy()
     h, w = out.shape[:2]
-    draw_skeleton(person.keypoints, np.where(person.confidence >= 0.3, person.confidence, 0), (w, h), image=out,
-                  width=max(2, int(round(max(h, w) / 160))))
+    draw_skeleton(
+        person.keypoints,
+        np.where(person.confidence >= 0.3, person.confidence, 0),
+        (w, h),
+        image=out,
+        width=max(2, int(round(max(h, w) / 160))),
+    )
     return out
 
 
@@ -109,6 +129,7 @@ def fast_blurred(video: Path, out: Path, speed: int = 4, width: int = 320) -> Pa
     """A harder clip from a real one: ``speed`` times faster, each frame the mean of ``speed``
     source frames (real motion blur), shrunk to ``width`` pixels (a small, fast dancer)."""
     from renderer.video import VideoWriter, read_video, video_info
+
     info = video_info(video)
     path = out / f"{video.stem}_fast{speed}_blur_{width}.mp4"
     buf, writer = [], None
@@ -133,10 +154,12 @@ def prepare_clip(video: Path, out: Path, sheet: bool = False) -> list[tuple[str,
     from renderer.detect.tracking import appearance_distance, torso_histogram
     from renderer.detect.backends import Person
     from train.data.prepare import prepare_dancer
+
     name = video.stem
     dancer = out / f"{name}_dancer"
     if dancer.exists():
         import shutil
+
         shutil.rmtree(dancer)
     wall, cpu = time.perf_counter(), time.process_time()
     meta = prepare_dancer(video, dancer, progress=False)
@@ -160,25 +183,35 @@ def prepare_clip(video: Path, out: Path, sheet: bool = False) -> list[tuple[str,
                 im = draw_skeleton(seq.keypoints[k], seq.confidence[k], seq.size, image=f.copy())
                 w.write(im)
                 if k % max(1, len(frames) // 12) == 0 and len(tiles) < 12:
-                    cv2.putText(im, str(meta["source_frames"][k]), (4, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55,
-                                (255, 255, 0), 2)
+                    cv2.putText(
+                        im, str(meta["source_frames"][k]), (4, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 0), 2
+                    )
                     tiles.append(im)
         tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % 6)
-        save(out / f"{name}_sheet.png",
-             np.concatenate([np.concatenate(tiles[i:i + 6], 1) for i in range(0, len(tiles), 6)], 0))
+        save(
+            out / f"{name}_sheet.png",
+            np.concatenate([np.concatenate(tiles[i : i + 6], 1) for i in range(0, len(tiles), 6)], 0),
+        )
         save(out / f"{name}_background.png", np.concatenate([frames[0], rgb(dancer / "background.png")], 1))
     left = ", ".join(f"{k} {v}" for k, v in meta["frames_left_out"].items() if v) or "none"
     tr = meta["tracking"]
     return [
-        (f"{name}: frames kept / total", f"{meta['frames_kept']} / {meta['frames_total']} "
-                                         f"({meta['frames_kept'] / meta['frames_total']:.1%}; left out: {left}; "
-                                         f"{meta['frames_filled']} filled)"),
-        (f"{name}: people tracks at the start / paint-out retries / second chances",
-         f"{tr.get('people_tracks')} / {tr['painted_out_retries']} / {tr.get('second_chance', 0)}"),
+        (
+            f"{name}: frames kept / total",
+            f"{meta['frames_kept']} / {meta['frames_total']} "
+            f"({meta['frames_kept'] / meta['frames_total']:.1%}; left out: {left}; "
+            f"{meta['frames_filled']} filled)",
+        ),
+        (
+            f"{name}: people tracks at the start / paint-out retries / second chances",
+            f"{tr.get('people_tracks')} / {tr['painted_out_retries']} / {tr.get('second_chance', 0)}",
+        ),
         (f"{name}: largest hip jump between source frames (body heights)", f"{jumps.max():.3f}"),
         (f"{name}: largest torso colour distance to frame 0", f"{colour:.3f}"),
-        (f"{name}: crop {meta['crop_mode']}, figure extent / crop side (median)",
-         f"{np.median(np.ptp(seq.keypoints[..., 1], 1)) / size:.2f}"),
+        (
+            f"{name}: crop {meta['crop_mode']}, figure extent / crop side (median)",
+            f"{np.median(np.ptp(seq.keypoints[..., 1], 1)) / size:.2f}",
+        ),
         (f"{name}: wall s / CPU s", f"{wall:.1f} / {cpu:.1f}"),
     ]
 

@@ -20,6 +20,7 @@ resolution (``prepare``'s background_full.png: the longer side 640 px by default
         --work /work/runs/real_taiji [--start default,scratch] [--minutes 3,10,20,30] [--threads 1]
         [--ceiling]      # also: the real person over the plate, exact and blurred; the crop round trip
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,6 +49,7 @@ METRICS = ("full_ssim", "full_psnr", "mask_psnr", "mask_ssim", "body_ssim", "fac
 
 
 # --- the held-out frames in source coordinates -------------------------------------------
+
 
 class Judge:
     """The held-out frames of a dancer folder, in the source video's full-frame coordinates at
@@ -97,8 +99,9 @@ class Judge:
         m = cv2.imread(str(self.folder / "masks" / f"{t:06d}.png"), cv2.IMREAD_GRAYSCALE)
         if m is None:
             raise SystemExit(f"{self.folder}: masks/{t:06d}.png missing (prepare with MediaPipe)")
-        full = paste_back(m.astype(np.float32), self.boxes[t], np.zeros(self.plate.shape[:2], np.float32),
-                          self.scale, feather=1e-3)
+        full = paste_back(
+            m.astype(np.float32), self.boxes[t], np.zeros(self.plate.shape[:2], np.float32), self.scale, feather=1e-3
+        )
         if self.maps is not None:
             full = camera.to_source(full, self.maps[t], cv2.BORDER_CONSTANT)
         return cv2.dilate((full > 127).astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
@@ -132,18 +135,30 @@ class Judge:
     def score(self, frames: np.ndarray) -> dict[str, float]:
         """The mean of each figure over the held-out frames for (N, H, W, 3) uint8 predictions."""
         from skimage.metrics import structural_similarity
+
         rows = []
         for k, (pred, real) in enumerate(zip(frames, self.real)):
             ssim_full, smap = structural_similarity(real, pred, channel_axis=2, data_range=255, full=True)
             mse = ((real.astype(np.float64) - pred) ** 2).mean(-1)
             m = self.masks[k]
-            crop = lambda im, b: im[b[1]:b[3], b[0]:b[2]]  # noqa: E731
-            ssim_crop = lambda b: structural_similarity(crop(real, b), crop(pred, b), channel_axis=2,  # noqa: E731
-                                                        data_range=255, win_size=7)
-            rows.append({"full_ssim": ssim_full, "full_psnr": 10 * np.log10(255 ** 2 / max(mse.mean(), 1e-10)),
-                         "mask_psnr": 10 * np.log10(255 ** 2 / max(mse[m].mean(), 1e-10)),
-                         "mask_ssim": float(smap.mean(-1)[m].mean()),
-                         "body_ssim": ssim_crop(self.body[k]), "face_ssim": ssim_crop(self.face[k])})
+            crop = lambda im, b: im[b[1] : b[3], b[0] : b[2]]  # noqa: E731
+            ssim_crop = lambda b: structural_similarity(
+                crop(real, b),
+                crop(pred, b),
+                channel_axis=2,  # noqa: E731
+                data_range=255,
+                win_size=7,
+            )
+            rows.append(
+                {
+                    "full_ssim": ssim_full,
+                    "full_psnr": 10 * np.log10(255**2 / max(mse.mean(), 1e-10)),
+                    "mask_psnr": 10 * np.log10(255**2 / max(mse[m].mean(), 1e-10)),
+                    "mask_ssim": float(smap.mean(-1)[m].mean()),
+                    "body_ssim": ssim_crop(self.body[k]),
+                    "face_ssim": ssim_crop(self.face[k]),
+                }
+            )
         return {key: float(np.mean([r[key] for r in rows])) for key in METRICS}
 
 
@@ -162,15 +177,18 @@ def ceiling_rows(judge: Judge) -> list[dict]:
         plates = judge.to_source(np.repeat(judge.plate[None], len(judge.val), 0))
         pasted = np.stack([np.where(m[..., None], p, q) for m, p, q in zip(judge.masks, person, plates)])
         rows.append(reference_row(judge, f"ceiling: real person on the plate, blur {sigma} px", pasted))
-    crops = [cv2.cvtColor(cv2.imread(str(judge.folder / "frames" / f"{t:06d}.png")), cv2.COLOR_BGR2RGB)
-             for t in judge.val]
-    trip = judge.to_source(np.stack([paste_back(c, judge.boxes[t], judge.plate, judge.scale)
-                                     for c, t in zip(crops, judge.val)]))
+    crops = [
+        cv2.cvtColor(cv2.imread(str(judge.folder / "frames" / f"{t:06d}.png")), cv2.COLOR_BGR2RGB) for t in judge.val
+    ]
+    trip = judge.to_source(
+        np.stack([paste_back(c, judge.boxes[t], judge.plate, judge.scale) for c, t in zip(crops, judge.val)])
+    )
     rows.append(reference_row(judge, "ceiling: the prepared crops pasted back", trip))
     return rows
 
 
 # --- rendering the held-out frames with a trained renderer ---------------------------------
+
 
 def render_held_out(weights: Path, judge: Judge, threads: int, warp_alone: bool = False) -> np.ndarray:
     """The held-out frames rendered in one temporal chain from their real poses, each pasted
@@ -179,14 +197,16 @@ def render_held_out(weights: Path, judge: Judge, threads: int, warp_alone: bool 
     from train.renderer_training.data import DancerFrames
     from train.renderer_training.samples import generate_sequence
     from train.renderer_training.surgery import load_init
+
     torch.set_num_threads(threads)
     from generator.contract.weights import load_weights
     from renderer.exemplar import ExemplarBank, split_bank
     from renderer.render import KIND
+
     gen, rcfg = load_init(weights)
     gen = gen.float().eval().to(memory_format=torch.channels_last)
     data = DancerFrames(judge.folder, rcfg.size, rcfg.label_mode)
-    if rcfg.net.exemplar_channels:    # the bank stored in the weights, no frames excluded
+    if rcfg.net.exemplar_channels:  # the bank stored in the weights, no frames excluded
         data.bank = ExemplarBank.from_state(split_bank(load_weights(weights, KIND)[0])[1], rcfg.size)
     idx = judge.val
     labels = torch.from_numpy(data.labels(idx))
@@ -195,8 +215,8 @@ def render_held_out(weights: Path, judge: Judge, threads: int, warp_alone: bool 
             plates = data.plate_batch(idx)
             crops = []
             for t in range(len(idx)):
-                gen.plate = None if plates is None else plates[t:t + 1]
-                crops.append(gen.under(labels[t:t + 1]))
+                gen.plate = None if plates is None else plates[t : t + 1]
+                crops.append(gen.under(labels[t : t + 1]))
             crops = torch.cat(crops)
         else:
             crops = generate_sequence(gen, labels, rcfg.net, data.plate_batch(idx))
@@ -209,23 +229,42 @@ def render_held_out(weights: Path, judge: Judge, threads: int, warp_alone: bool 
 
 # --- fine-tuning in stages -------------------------------------------------------------------
 
+
 def train_config(args, start: str):
     from train.renderer_training.discriminators import DiscriminatorConfig
     from train.renderer_training.losses import LossConfig
     from train.renderer_training import RendererTrainConfig
-    losses = LossConfig(gan=args.gan, temporal_gan=args.gan, figure_mse_weight=args.figure_mse_weight,
-                        figure_ssim_weight=args.figure_ssim_weight, part_weight=args.part_weight,
-                        face_weight=args.face_weight)
-    return RendererTrainConfig(size=args.size, steps=args.steps, lr=args.lr, val_fraction=HELD_OUT, seed=args.seed,
-                       exemplar_count=args.exemplar_count, exemplar_window_s=args.exemplar_window,
-                       augment=args.augment,
-                       budget_clock="cpu", save_every=10 ** 9, sample_every=10 ** 9, val_every=10 ** 9,
-                       discriminator=DiscriminatorConfig(), losses=losses)
+
+    losses = LossConfig(
+        gan=args.gan,
+        temporal_gan=args.gan,
+        figure_mse_weight=args.figure_mse_weight,
+        figure_ssim_weight=args.figure_ssim_weight,
+        part_weight=args.part_weight,
+        face_weight=args.face_weight,
+    )
+    return RendererTrainConfig(
+        size=args.size,
+        steps=args.steps,
+        lr=args.lr,
+        val_fraction=HELD_OUT,
+        seed=args.seed,
+        exemplar_count=args.exemplar_count,
+        exemplar_window_s=args.exemplar_window,
+        augment=args.augment,
+        budget_clock="cpu",
+        save_every=10**9,
+        sample_every=10**9,
+        val_every=10**9,
+        discriminator=DiscriminatorConfig(),
+        losses=losses,
+    )
 
 
 def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
     from train.renderer_training import WEIGHTS_NAME, train
     from train.renderer_training.surgery import NetChanges, load_init
+
     run = args.work / f"run_{start}"
     rows, done = [], 0.0
     for minutes in args.minutes:
@@ -236,12 +275,13 @@ def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
         if start == "default":
             cfg.changes = NetChanges(exemplars=args.exemplars, face_window=args.face_window or None)
             train(folder, run, cfg, init=args.init, resume=resume, progress=False)
-        else:   # the shipped architecture, random weights
+        else:  # the shipped architecture, random weights
             _, rcfg = load_init(args.init)
             widths = {k: v for k, v in (("ngf", args.ngf), ("ngf_local", args.ngf_local)) if v}
             cfg.net = replace(rcfg.net, **widths)
-            cfg.changes = NetChanges(label_mode=rcfg.label_mode, exemplars=args.exemplars,
-                                     face_window=args.face_window or None)
+            cfg.changes = NetChanges(
+                label_mode=rcfg.label_mode, exemplars=args.exemplars, face_window=args.face_window or None
+            )
             train(folder, run, cfg, resume=resume, progress=False)
         done += (time.process_time() - t0) / 60
         step = int(np.loadtxt(run / "log.csv", delimiter=",", skiprows=1, usecols=0, ndmin=1)[-1])
@@ -251,16 +291,23 @@ def run_start(args, start: str, folder: Path, judge: Judge) -> list[dict]:
         print(_row(row), flush=True)
         np.save(args.work / f"pred_{start}_{minutes:g}.npy", pred)
     if args.warp_alone:
-        row = {"start": f"{start}: its bank's warp alone", "cpu_min": 0, "steps": 0,
-               **judge.score(render_held_out(run / WEIGHTS_NAME, judge, args.threads, warp_alone=True))}
+        row = {
+            "start": f"{start}: its bank's warp alone",
+            "cpu_min": 0,
+            "steps": 0,
+            **judge.score(render_held_out(run / WEIGHTS_NAME, judge, args.threads, warp_alone=True)),
+        }
         rows.append(row)
         print(_row(row), flush=True)
     return rows
 
 
 def _row(r: dict) -> str:
-    return (f"| {r['start']} | {r['cpu_min']} | {r['steps']} | " + " | ".join(
-        f"{r[k]:.2f}" if "psnr" in k else f"{r[k]:.3f}" for k in METRICS) + " |")
+    return (
+        f"| {r['start']} | {r['cpu_min']} | {r['steps']} | "
+        + " | ".join(f"{r[k]:.2f}" if "psnr" in k else f"{r[k]:.3f}" for k in METRICS)
+        + " |"
+    )
 
 
 def strip(judge: Judge, pred: np.ndarray, path: Path, n: int = 4) -> None:
@@ -273,6 +320,7 @@ def strip(judge: Judge, pred: np.ndarray, path: Path, n: int = 4) -> None:
         cx, cy = (x0 + x1) // 2, (y0 + y1) // 2
         box = (cx - side // 2, cy - side // 2, cx + side - side // 2, cy + side - side // 2)
         from renderer.detect.backends import crop_square
+
         tiles = [crop_square(im, box, 256)[0] for im in (judge.real[k], pred[k], judge.near[k])]
         rows.append(np.concatenate(tiles, 1))
     cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
@@ -296,18 +344,32 @@ def main(argv=None) -> int:
     ap.add_argument("--face-weight", type=float, default=10.0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0, help="training seed (data order, views, initial weights)")
-    ap.add_argument("--exemplars", action=argparse.BooleanOptionalAction, default=None,
-                    help="condition on the nearest bank frame warped onto the pose (renderer.exemplar)")
+    ap.add_argument(
+        "--exemplars",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="condition on the nearest bank frame warped onto the pose (renderer.exemplar)",
+    )
     ap.add_argument("--exemplar-count", type=int, default=64)
-    ap.add_argument("--exemplar-window", type=float, default=1.0,
-                    help="seconds: a training frame's exemplar is never this close to it")
+    ap.add_argument(
+        "--exemplar-window",
+        type=float,
+        default=1.0,
+        help="seconds: a training frame's exemplar is never this close to it",
+    )
     ap.add_argument("--augment", type=float, default=0.0, help="random view strength (0: off)")
     ap.add_argument("--ngf", type=int, default=0, help="scratch: global network width (0: the shipped one's)")
     ap.add_argument("--ngf-local", type=int, default=0, help="scratch: local enhancer width (0: the shipped one's)")
-    ap.add_argument("--warp-alone", action="store_true",
-                    help="also score the trained run's exemplar bank alone: the nearest frame warped, no network")
-    ap.add_argument("--ceiling", action="store_true",
-                    help="also print what the figures can reach: the real person over the plate, the crop round trip")
+    ap.add_argument(
+        "--warp-alone",
+        action="store_true",
+        help="also score the trained run's exemplar bank alone: the nearest frame warped, no network",
+    )
+    ap.add_argument(
+        "--ceiling",
+        action="store_true",
+        help="also print what the figures can reach: the real person over the plate, the crop round trip",
+    )
     args = ap.parse_args(argv)
     args.minutes = [float(m) for m in args.minutes.split(",")]
     torch.set_num_threads(args.threads)
@@ -315,16 +377,25 @@ def main(argv=None) -> int:
     folder = args.work / "dancer"
     if not (folder / "meta.json").exists():
         from train.data.prepare import prepare_dancer
+
         meta = prepare_dancer(args.video, folder, progress=False)
-        print(f"prepared: {meta['frames_kept']} of {meta['frames_total']} frames kept "
-              f"({meta['frames_kept'] / meta['frames_total']:.1%}); {meta['seconds']['total']} s", flush=True)
+        print(
+            f"prepared: {meta['frames_kept']} of {meta['frames_total']} frames kept "
+            f"({meta['frames_kept'] / meta['frames_total']:.1%}); {meta['seconds']['total']} s",
+            flush=True,
+        )
     judge = Judge(folder, args.video)
-    print(f"held out: frames {judge.first_val}..{judge.val[-1]} ({len(judge.val)}); judged at "
-          f"{judge.plate.shape[1]}x{judge.plate.shape[0]}", flush=True)
+    print(
+        f"held out: frames {judge.first_val}..{judge.val[-1]} ({len(judge.val)}); judged at "
+        f"{judge.plate.shape[1]}x{judge.plate.shape[0]}",
+        flush=True,
+    )
     header = "| start | CPU min | steps | " + " | ".join(METRICS) + " |"
     print(header + "\n|" + "---|" * (3 + len(METRICS)), flush=True)
-    base = [reference_row(judge, "plate baseline", judge.to_source(np.repeat(judge.plate[None], len(judge.val), 0))),
-            reference_row(judge, "nearest pose baseline", judge.near)]
+    base = [
+        reference_row(judge, "plate baseline", judge.to_source(np.repeat(judge.plate[None], len(judge.val), 0))),
+        reference_row(judge, "nearest pose baseline", judge.near),
+    ]
     if args.ceiling:
         base += ceiling_rows(judge)
     for r in base:
@@ -333,8 +404,11 @@ def main(argv=None) -> int:
     for start in [s for s in args.start.split(",") if s.strip() != "none"]:
         got = run_start(args, start.strip(), folder, judge)
         rows += got
-        strip(judge, np.load(args.work / f"pred_{start.strip()}_{args.minutes[-1]:g}.npy"),
-              args.work / f"strip_{start.strip()}.png")
+        strip(
+            judge,
+            np.load(args.work / f"pred_{start.strip()}_{args.minutes[-1]:g}.npy"),
+            args.work / f"strip_{start.strip()}.png",
+        )
     (args.work / "results.json").write_text(json.dumps(rows, indent=1))
     return 0
 

@@ -17,6 +17,7 @@ body heights and seconds):
 dancer (a held-out sequence of that dance, or an AIST++ clip), music beats as grey lines.
 Without ``DATA`` it says so and exits 0.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,8 +34,17 @@ import numpy as np  # noqa: E402
 
 from generator.contract.constants import FPS  # noqa: E402
 from train.evaluation.motion_judge import (  # noqa: E402
-    aggregate, dance_stats, generated_table, is_ballroom, judge, judge_style, jsonable, ratios, real_table,
-    reference_for, summary_table,
+    aggregate,
+    dance_stats,
+    generated_table,
+    is_ballroom,
+    judge,
+    judge_style,
+    jsonable,
+    ratios,
+    real_table,
+    reference_for,
+    summary_table,
 )
 
 PLOT_SECONDS = 20.0
@@ -44,6 +54,7 @@ def music_segment(path, start_s: float, seconds: float | None):
     """Music features of ``seconds`` of the song at ``path`` from ``start_s`` (to its end for None)."""
     from generator.music import load_music
     from train.data.real_motion import music_segment as segment
+
     return segment(load_music(path), start_s, seconds)
 
 
@@ -51,10 +62,11 @@ def real_clips(data: Path, quick: bool, log) -> list[dict]:
     """Every real clip projected from the front (30 fps, 256 px), measured; the held-out
     ballroom sequences with their own music's features."""
     from train.data.real_motion import HELD_OUT_BALLROOM, load_ballroom_motion, project, real_motion_library
+
     out = []
     if (data / "dance_with_music").is_dir():
         seqs = load_ballroom_motion(data / "dance_with_music", names=list(HELD_OUT_BALLROOM))
-        if quick:   # one sequence a dance
+        if quick:  # one sequence a dance
             seqs = [m for i, m in enumerate(seqs) if m.style not in {s.style for s in seqs[:i]}]
         for m in seqs:
             poses = project(m, 0.0, FPS)
@@ -62,19 +74,40 @@ def real_clips(data: Path, quick: bool, log) -> list[dict]:
             n = min(len(poses), len(feats)) if feats is not None else len(poses)
             poses = poses.slice(0, n)
             feats = None if feats is None else feats[:n]
-            out.append({"name": m.name, "source": m.source, "style": m.style, "held_out": True,
-                        "poses": poses, "features": feats, **dance_stats(poses, feats)})
+            out.append(
+                {
+                    "name": m.name,
+                    "source": m.source,
+                    "style": m.style,
+                    "held_out": True,
+                    "poses": poses,
+                    "features": feats,
+                    **dance_stats(poses, feats),
+                }
+            )
     sources = [s for s in ("cmu", "aistpp", "g1") if (data / "real_motion").is_dir()]
     if sources:
         clips = real_motion_library(data, sources=sources)
-        if quick:   # three clips per (source, style)
+        if quick:  # three clips per (source, style)
             seen: dict = {}
-            clips = [m for m in clips if seen.setdefault((m.source, m.style), []).append(m) or
-                     len(seen[(m.source, m.style)]) <= 3]
+            clips = [
+                m
+                for m in clips
+                if seen.setdefault((m.source, m.style), []).append(m) or len(seen[(m.source, m.style)]) <= 3
+            ]
         for m in clips:
             poses = project(m, 0.0, FPS)
-            out.append({"name": m.name, "source": m.source, "style": m.style, "held_out": False,
-                        "poses": poses, "features": None, **dance_stats(poses)})
+            out.append(
+                {
+                    "name": m.name,
+                    "source": m.source,
+                    "style": m.style,
+                    "held_out": False,
+                    "poses": poses,
+                    "features": None,
+                    **dance_stats(poses),
+                }
+            )
     log(f"{len(out)} real clips measured")
     return out
 
@@ -86,8 +119,13 @@ def group_keys(real: list[dict]) -> list[tuple[str, str]]:
 
 def real_groups(real: list[dict]) -> list[tuple[str, dict]]:
     keys = group_keys(real)
-    return [(f"{src} {style}" + (" (held out)" if src == "ballroom" else ""),
-             aggregate([r for r in real if (r["source"], r["style"]) == (src, style)])) for src, style in keys]
+    return [
+        (
+            f"{src} {style}" + (" (held out)" if src == "ballroom" else ""),
+            aggregate([r for r in real if (r["source"], r["style"]) == (src, style)]),
+        )
+        for src, style in keys
+    ]
 
 
 def generated_rows(gen, styles, songs, seconds: float, real: list[dict], log) -> tuple[list[dict], list[dict], dict]:
@@ -103,19 +141,37 @@ def generated_rows(gen, styles, songs, seconds: float, real: list[dict], log) ->
         for song, feats in song_feats.items():
             poses = gen.generate(feats, style=style, seed=0)
             st = dance_stats(poses, feats)
-            rows.append({"style": style, "music": song, **st, "ratios": ratios(st, refs[style]),
-                         "verdict": judge(st, refs[style]), "poses": poses, "features": feats})
+            rows.append(
+                {
+                    "style": style,
+                    "music": song,
+                    **st,
+                    "ratios": ratios(st, refs[style]),
+                    "verdict": judge(st, refs[style]),
+                    "poses": poses,
+                    "features": feats,
+                }
+            )
         if is_ballroom(style):
             for r in real:
                 if r["source"] != "ballroom" or r["style"] != style or r["features"] is None:
                     continue
                 poses = gen.generate(r["features"], style=style, seed=0)
                 st = dance_stats(poses, r["features"])
-                ref = reference_for(style, [r])   # that sequence alone
+                ref = reference_for(style, [r])  # that sequence alone
                 ref.name = f"{r['name']} (own music)"
-                own.append({"style": style, "music": r["name"].split("/")[-1] + " own", **st,
-                            "ratios": ratios(st, ref), "verdict": judge(st, ref), "reference": ref,
-                            "poses": poses, "features": r["features"]})
+                own.append(
+                    {
+                        "style": style,
+                        "music": r["name"].split("/")[-1] + " own",
+                        **st,
+                        "ratios": ratios(st, ref),
+                        "verdict": judge(st, ref),
+                        "reference": ref,
+                        "poses": poses,
+                        "features": r["features"],
+                    }
+                )
         log(f"generated {style}")
     return rows, own, refs
 
@@ -129,6 +185,7 @@ def fit_style_judge(data: Path, styles: list[str], quick: bool, log):
     its style. Styles the library lacks are not judged."""
     from train.data.real_motion import HELD_OUT_BALLROOM, project, real_motion_library
     from train.evaluation.style_judge import StyleJudge, StyleJudgeConfig
+
     clips = [m for m in real_motion_library(data) if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
     dances, labels = [], []
     for m in clips:
@@ -145,25 +202,36 @@ def speed_plot(path: Path, gen_row: dict, real_row: dict | None) -> None:
     import cv2
     from train.evaluation.metrics import body_speed, music_beats
     from train.evaluation.plots import PALETTE, Axes, save_png
+
     n = int(PLOT_SECONDS * FPS)
     panels = [(f"generated {gen_row['style']} on {gen_row['music']}", gen_row["poses"], gen_row["features"])]
     if real_row is not None:
-        panels.append((f"real {real_row['name']}" + ("" if real_row["features"] is not None else " (no music)"),
-                       real_row["poses"], real_row["features"]))
+        panels.append(
+            (
+                f"real {real_row['name']}" + ("" if real_row["features"] is not None else " (no music)"),
+                real_row["poses"],
+                real_row["features"],
+            )
+        )
     curves = [body_speed(p.keypoints[:n], p.confidence[:n]) for _, p, _ in panels]
     span = min(PLOT_SECONDS, max(len(c) + 1 for c in curves) / FPS)
     images = []
     for (title, _, feats), c in zip(panels, curves):
         # each panel its own scale (the beat grid is what is read here); the median says how much
         top = max(1e-3, float(np.percentile(c, 99.5))) * 1.1
-        ax = Axes((0, span), (0, top), size=(1000, 300),
-                  title=f"{title}: whole-body speed, median {np.median(c):.3f} body heights/s",
-                  xlabel="seconds (grey: music beats)", ylabel="body heights / s")
+        ax = Axes(
+            (0, span),
+            (0, top),
+            size=(1000, 300),
+            title=f"{title}: whole-body speed, median {np.median(c):.3f} body heights/s",
+            xlabel="seconds (grey: music beats)",
+            ylabel="body heights / s",
+        )
         if feats is not None:
             for b in music_beats(feats[:n], FPS):
                 x, _ = ax.px(b, 0)
                 cv2.line(ax.img, (x, ax.t + 1), (x, ax.h - ax.b - 1), (170, 170, 170), 1)
-        t = (np.arange(len(c)) + 1.0) / FPS   # the speed between frames t and t+1
+        t = (np.arange(len(c)) + 1.0) / FPS  # the speed between frames t and t+1
         ax.line(t, np.minimum(c, top), PALETTE[0], "body speed")
         images.append(ax.img)
     save_png(path, np.concatenate(images, 0))
@@ -188,8 +256,10 @@ def main(argv=None) -> int:
     log = lambda s: print(f"[{time.time() - t0:5.1f} s] {s}", file=sys.stderr, flush=True)  # noqa: E731
 
     import torch
+
     torch.set_num_threads(1)
     from generator import DanceGenerator
+
     gen = DanceGenerator.from_pretrained(args.weights)
     styles = gen.styles if not args.styles else [s.strip() for s in args.styles.split(",") if s.strip()]
     unknown = [s for s in styles if s not in gen.styles]
@@ -211,32 +281,47 @@ def main(argv=None) -> int:
 
     print("Real dancers (front view; medians over clips; speeds in body heights/s; BAS vs half-beat control):")
     print(real_table(groups))
-    print(f"\nGenerated ({Path(gen.source).name}, seed 0, first {seconds:g} s of each song; "
-          f"x = ratio to the style's real reference):")
+    print(
+        f"\nGenerated ({Path(gen.source).name}, seed 0, first {seconds:g} s of each song; "
+        f"x = ratio to the style's real reference):"
+    )
     print(generated_table(rows) if rows else "(no songs)")
     if own:
         print("\nBallroom styles on each held-out sequence's own music, beside that sequence:")
         print(generated_table(own))
     for s in styles:
         r = refs[s]
-        print(f"  reference of {s}: {r.name}: " + ", ".join(f"{k} {v:.3f}" for k, v in r.mean.items())
-              + f", skating {r.skating:.2f}" + (f" (n={r.n})" if r.n else ""))
-    print("\nEach style beside the real clips it was taught from (median over generated items / median over "
-          "that style's real clips, held-out ballroom for ballroom styles):")
+        print(
+            f"  reference of {s}: {r.name}: "
+            + ", ".join(f"{k} {v:.3f}" for k, v in r.mean.items())
+            + f", skating {r.skating:.2f}"
+            + (f" (n={r.n})" if r.n else "")
+        )
+    print(
+        "\nEach style beside the real clips it was taught from (median over generated items / median over "
+        "that style's real clips, held-out ballroom for ballroom styles):"
+    )
     for st in styles:
         mine = aggregate([r for r in rows + own if r["style"] == st])
         theirs = aggregate([r for r in real if r["style"] == st and (r["held_out"] or not is_ballroom(st))])
         if theirs.get("hip") is None or not np.isfinite(theirs.get("hip", np.nan)):
             continue
-        print(f"  {st:<9}" + "  ".join(f"{k} {mine[k]:.3f}/{theirs[k]:.3f} = {mine[k] / max(theirs[k], 1e-9):.2f}x"
-                                       for k in ("hip", "wrists", "ankles", "spread"))
-              + f"  skating {mine['skating']:.2f} vs {theirs['skating']:.2f}")
+        print(
+            f"  {st:<9}"
+            + "  ".join(
+                f"{k} {mine[k]:.3f}/{theirs[k]:.3f} = {mine[k] / max(theirs[k], 1e-9):.2f}x"
+                for k in ("hip", "wrists", "ankles", "spread")
+            )
+            + f"  skating {mine['skating']:.2f} vs {theirs['skating']:.2f}"
+        )
     print("\nThe independent style judge (trained on real dancers only) names the generated dances:")
     for st in styles:
         named = [r["judged"] for r in rows + own if r["style"] == st and r.get("judged")]
         if named:
-            print(f"  {st:<9}{sum(n == st for n in named)}/{len(named)} named {st}"
-                  + ("" if all(n == st for n in named) else f" (else {', '.join(sorted({n for n in named if n != st}))})"))
+            print(
+                f"  {st:<9}{sum(n == st for n in named)}/{len(named)} named {st}"
+                + ("" if all(n == st for n in named) else f" (else {', '.join(sorted({n for n in named if n != st}))})")
+            )
     held = [r for r in real if r.get("judged")]
     if held:
         print(f"  (held-out real ballroom: {sum(r['judged'] == r['style'] for r in held)}/{len(held)} named right)")
@@ -251,19 +336,30 @@ def main(argv=None) -> int:
         if is_ballroom(first["style"]):
             real_row = next((r for r in real if r["source"] == "ballroom" and r["style"] == first["style"]), None)
         else:
-            real_row = next((r for r in real if r["source"] == "aistpp" and r["style"] == "hiphop"),
-                            next((r for r in real if r["source"] == "aistpp"), None))
+            real_row = next(
+                (r for r in real if r["source"] == "aistpp" and r["style"] == "hiphop"),
+                next((r for r in real if r["source"] == "aistpp"), None),
+            )
         speed_plot(Path(args.plot), first, real_row)
         print(f"\nplot: {args.plot}")
     if args.json:
         drop = ("poses", "features")
-        doc = {"config": {"data": str(data), "weights": gen.source, "styles": styles, "seconds": seconds,
-                          "quick": args.quick, "songs": [p.stem for p in songs]},
-               "real_clips": [{k: v for k, v in r.items() if k not in drop} for r in real],
-               "real_groups": [{"group": g, **a} for g, a in groups],
-               "generated": [{k: v for k, v in r.items() if k not in drop} for r in rows],
-               "own_music": [{k: v for k, v in r.items() if k not in drop} for r in own],
-               "references": refs, "summary": results}
+        doc = {
+            "config": {
+                "data": str(data),
+                "weights": gen.source,
+                "styles": styles,
+                "seconds": seconds,
+                "quick": args.quick,
+                "songs": [p.stem for p in songs],
+            },
+            "real_clips": [{k: v for k, v in r.items() if k not in drop} for r in real],
+            "real_groups": [{"group": g, **a} for g, a in groups],
+            "generated": [{k: v for k, v in r.items() if k not in drop} for r in rows],
+            "own_music": [{k: v for k, v in r.items() if k not in drop} for r in own],
+            "references": refs,
+            "summary": results,
+        }
         Path(args.json).write_text(json.dumps(jsonable(doc), indent=1))
         print(f"json: {args.json}")
     log("done")

@@ -20,6 +20,7 @@ for sources from forward kinematics or rigid mocap), and orientation checks per 
 
 Without the data (or a source's folder) it says so and skips it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,14 +31,26 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the packages, in a checkout not installed
 
 from generator.contract.skeleton import JOINTS, LIMBS, STANDING_POSE, J, N_JOINTS  # noqa: E402
 from renderer.labelmap import draw_skeleton  # noqa: E402
 from train.evaluation.plots import _text, hstack, labelled_rows, save_png  # noqa: E402
-from train.data.real_motion import (FEET, LAYOUT_HEIGHT, RealMotion, body_height, facing, left_direction,  # noqa: E402
-                               load_aistpp, load_ballroom_motion, load_cmu_bvh, load_g1, project, resample,
-                               standing_height)
+from train.data.real_motion import (
+    FEET,
+    LAYOUT_HEIGHT,
+    RealMotion,
+    body_height,
+    facing,
+    left_direction,  # noqa: E402
+    load_aistpp,
+    load_ballroom_motion,
+    load_cmu_bvh,
+    load_g1,
+    project,
+    resample,
+    standing_height,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 UP = np.array([0.0, 1.0, 0.0])
@@ -65,9 +78,10 @@ def load_sources(data: Path) -> dict[str, list[RealMotion]]:
     if (data / "dance_with_music").is_dir():
         found["ballroom"] = load_ballroom_motion(data / "dance_with_music")
     for source, folder, pattern, load in (
-            ("cmu", rm / "cmu_modern_dance", "*.bvh", load_cmu_bvh),
-            ("aistpp", rm / "aistpp_sample" / "keypoints3d", "*.pkl", load_aistpp),
-            ("g1", rm / "g1_moves", "*.npz", load_g1)):
+        ("cmu", rm / "cmu_modern_dance", "*.bvh", load_cmu_bvh),
+        ("aistpp", rm / "aistpp_sample" / "keypoints3d", "*.pkl", load_aistpp),
+        ("g1", rm / "g1_moves", "*.npz", load_g1),
+    ):
         files = sorted(folder.glob(pattern)) if folder.is_dir() else []
         if files:
             found[source] = [load(p) for p in files]
@@ -78,7 +92,7 @@ def load_sources(data: Path) -> dict[str, list[RealMotion]]:
 
 
 def shown_clips(source: str, clips: list[RealMotion]) -> list[RealMotion]:
-    if source == "ballroom":   # the first sequence of each dance
+    if source == "ballroom":  # the first sequence of each dance
         out = {}
         for m in clips:
             out.setdefault(m.style, m)
@@ -89,6 +103,7 @@ def shown_clips(source: str, clips: list[RealMotion]) -> list[RealMotion]:
 
 # --- the sheet ---------------------------------------------------------------------------
 
+
 def composite(tile: np.ndarray, kp: np.ndarray, cf: np.ndarray, size: int) -> None:
     drawn = draw_skeleton(kp, cf, (size, size))
     np.copyto(tile, drawn, where=drawn.any(-1, keepdims=True))
@@ -97,7 +112,7 @@ def composite(tile: np.ndarray, kp: np.ndarray, cf: np.ndarray, size: int) -> No
 def clip_row(m: RealMotion, yaw: float, frames: int, size: int) -> list[np.ndarray]:
     seq = project(m, yaw, size=(size, size))
     kp, cf = seq.keypoints, seq.confidence
-    lowest = kp[:, FEET, 1].max(1)                        # y down: the lowest foot point
+    lowest = kp[:, FEET, 1].max(1)  # y down: the lowest foot point
     floor = float(np.percentile(lowest, 90))
     tiles = []
     for t in np.linspace(0, len(kp) - 1, frames).round().astype(int):
@@ -122,15 +137,20 @@ def legend(size: int, width: int) -> np.ndarray:
     _text(tile, "R", (8, size // 2), 0.45)
     _text(tile, "L", (size - 18, size // 2), 0.45)
     note = np.full((size, width - size - 8, 3), 255, np.uint8)
-    for k, s in enumerate(("legend: the contract's standing pose; image right = dancer's left (front view)",
-                           "rows: clip and camera yaw (deg from the front, + toward the dancer's left)",
-                           "tiles: one scale per clip, shifted to centre the mid hip; grey line = the clip's floor,",
-                           f"pale line = {LAYOUT_HEIGHT} tile heights above it (median head level)")):
+    for k, s in enumerate(
+        (
+            "legend: the contract's standing pose; image right = dancer's left (front view)",
+            "rows: clip and camera yaw (deg from the front, + toward the dancer's left)",
+            "tiles: one scale per clip, shifted to centre the mid hip; grey line = the clip's floor,",
+            f"pale line = {LAYOUT_HEIGHT} tile heights above it (median head level)",
+        )
+    ):
         _text(note, s, (4, 22 + 20 * k), 0.45)
     return hstack([tile, note])
 
 
 # --- the numbers -------------------------------------------------------------------------
+
 
 def bone_stats(clips: list[RealMotion]) -> list[tuple[str, float, float, float]]:
     """(limb, median length / body height, median and max over clips of the length's CV)."""
@@ -161,14 +181,16 @@ def orientation_checks(m: RealMotion) -> dict[str, float]:
         "head up": np.mean(kp[:, J["nose"], 1] < kp[:, J["mid_hip"], 1]),
     }
     fwd0, left0 = facing(m)
-    sign = 1.0 if np.dot(np.cross(left0, UP), fwd0) > 0 else -1.0   # the clip's handedness
-    fwd = sign * np.cross(left_direction(j), UP)                      # per-frame facing
+    sign = 1.0 if np.dot(np.cross(left0, UP), fwd0) > 0 else -1.0  # the clip's handedness
+    fwd = sign * np.cross(left_direction(j), UP)  # per-frame facing
     ears = (j[:, J["l_ear"]] + j[:, J["r_ear"]]) / 2
     out["nose ahead"] = np.mean(np.sum((j[:, J["nose"]] - ears) * fwd, -1) > 0)
     toes = [np.sum((j[:, J[f"{s}_big_toe"]] - j[:, J[f"{s}_ankle"]]) * fwd, -1) > 0 for s in "lr"]
     out["toes ahead"] = np.mean(toes)
-    hands = [np.sum((j[:, J[f"{s}_hand"]] - j[:, J[f"{s}_wrist"]])
-                    * (j[:, J[f"{s}_wrist"]] - j[:, J[f"{s}_elbow"]]), -1) > 0 for s in "lr"]
+    hands = [
+        np.sum((j[:, J[f"{s}_hand"]] - j[:, J[f"{s}_wrist"]]) * (j[:, J[f"{s}_wrist"]] - j[:, J[f"{s}_elbow"]]), -1) > 0
+        for s in "lr"
+    ]
     out["hand past"] = np.mean(hands)
     h = body_height(j)
     low = j[:, FEET, 1].min(1)
@@ -186,9 +208,11 @@ def print_tables(found: dict[str, list[RealMotion]]) -> None:
     for source, clips in found.items():
         heights = [body_height(m.joints) for m in clips]
         ratio = [h / standing_height(m.joints) for h, m in zip(heights, clips)]
-        print(f"\n== {source}: {len(clips)} clips, {sum(m.duration for m in clips) / 60:.1f} min; "
-              f"body height (train.data.real_motion.body_height, per clip) {np.min(heights):.3g}-{np.max(heights):.3g} "
-              f"source units, {np.min(ratio):.2f}-{np.max(ratio):.2f} of the standing height")
+        print(
+            f"\n== {source}: {len(clips)} clips, {sum(m.duration for m in clips) / 60:.1f} min; "
+            f"body height (train.data.real_motion.body_height, per clip) {np.min(heights):.3g}-{np.max(heights):.3g} "
+            f"source units, {np.min(ratio):.2f}-{np.max(ratio):.2f} of the standing height"
+        )
         print(f"  {'limb':<22}{'len/H':>7}{'CV med':>8}{'CV max':>8}")
         for name, rel, cv_med, cv_max in bone_stats(clips):
             print(f"  {name:<22}{rel:7.3f}{cv_med:8.3f}{cv_max:8.3f}")

@@ -11,6 +11,7 @@ draw_dancer's picture of the same pose: full-frame SSIM and PSNR, PSNR on the fi
 rest of its inside, body-crop SSIM; on a slow dance, the mean frame-to-frame
 change of the static background (smoothing on and off) against the ground truth's.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,6 +42,7 @@ def dances(appearance: str, n_songs: int, seconds: float, seed: int, size: int) 
     for i in range(n_songs):
         song = make_song(seed + i, seconds)
         from generator.music import music_features
+
         feats = music_features(song.music())
         out.append(choreograph(feats, STYLES[(seed + i) % 3], seed=seed + i, size=(size, size), body=body))
     return out
@@ -62,16 +64,27 @@ def make_dancer(out: Path, appearance: str, n_songs: int, seconds: float, seed: 
     kp = np.concatenate([s.keypoints for s in seqs])
     cf = np.concatenate([s.confidence for s in seqs])
     PoseSequence(kp, cf, 30.0, (size, size), None, {"appearance": appearance}).save(out / "poses.npz")
-    cv2.imwrite(str(out / "background.png"), cv2.cvtColor(background(get_appearance(appearance), (size, size)),
-                                                          cv2.COLOR_RGB2BGR))
-    (out / "meta.json").write_text(json.dumps({
-        "source": f"draw_dancer({appearance}), {n_songs} choreographed songs of {seconds}s, seed {seed}",
-        "fps": 30, "size": [size, size], "crop_box": [0, 0, size, size], "appearance": appearance,
-        "clip_starts": starts}))
+    cv2.imwrite(
+        str(out / "background.png"),
+        cv2.cvtColor(background(get_appearance(appearance), (size, size)), cv2.COLOR_RGB2BGR),
+    )
+    (out / "meta.json").write_text(
+        json.dumps(
+            {
+                "source": f"draw_dancer({appearance}), {n_songs} choreographed songs of {seconds}s, seed {seed}",
+                "fps": 30,
+                "size": [size, size],
+                "crop_box": [0, 0, size, size],
+                "appearance": appearance,
+                "clip_starts": starts,
+            }
+        )
+    )
     print(f"{out}: {t} frames")
 
 
 # --- metrics ----------------------------------------------------------------------------------
+
 
 def ssim_map(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """SSIM map (Gaussian window 11, sigma 1.5) on [0, 255] RGB, averaged over channels."""
@@ -79,15 +92,15 @@ def ssim_map(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
     blur = lambda x: cv2.GaussianBlur(x, (11, 11), 1.5)  # noqa: E731
     ma, mb = blur(a), blur(b)
-    va, vb, cov = blur(a * a) - ma ** 2, blur(b * b) - mb ** 2, blur(a * b) - ma * mb
-    s = ((2 * ma * mb + c1) * (2 * cov + c2)) / ((ma ** 2 + mb ** 2 + c1) * (va + vb + c2))
+    va, vb, cov = blur(a * a) - ma**2, blur(b * b) - mb**2, blur(a * b) - ma * mb
+    s = ((2 * ma * mb + c1) * (2 * cov + c2)) / ((ma**2 + mb**2 + c1) * (va + vb + c2))
     return s.mean(-1)
 
 
 def psnr(a: np.ndarray, b: np.ndarray, where: np.ndarray | None = None) -> float:
     d = (a.astype(np.float64) - b.astype(np.float64)) ** 2
     mse = d.mean() if where is None else d[where].mean()
-    return float(10 * np.log10(255 ** 2 / max(mse, 1e-10)))
+    return float(10 * np.log10(255**2 / max(mse, 1e-10)))
 
 
 def figure_regions(truth: np.ndarray, mask: np.ndarray, plain: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -116,8 +129,12 @@ def frame_metrics(gen: np.ndarray, truth: np.ndarray, mask: np.ndarray, plain: n
     ys, xs = np.nonzero(fig)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     sq = ((gen.astype(np.float64) - truth) ** 2).mean(-1)
-    out = {"ssim": float(smap.mean()), "psnr": psnr(gen, truth), "figure_psnr": psnr(gen, truth, fig),
-           "body_ssim": float(ssim_map(gen[y0:y1, x0:x1], truth[y0:y1, x0:x1]).mean())}
+    out = {
+        "ssim": float(smap.mean()),
+        "psnr": psnr(gen, truth),
+        "figure_psnr": psnr(gen, truth, fig),
+        "body_ssim": float(ssim_map(gen[y0:y1, x0:x1], truth[y0:y1, x0:x1]).mean()),
+    }
     for name, where in regions.items():
         out[f"sse_{name}"], out[f"n_{name}"] = float(sq[where].sum()), float(where.sum())
     return out
@@ -126,7 +143,7 @@ def frame_metrics(gen: np.ndarray, truth: np.ndarray, mask: np.ndarray, plain: n
 def pooled_psnr(rows: list[dict], region: str) -> float:
     """PSNR of one figure region over all frames (pooled squared error)."""
     mse = sum(r[f"sse_{region}"] for r in rows) / max(1.0, sum(r[f"n_{region}"] for r in rows))
-    return float(10 * np.log10(255 ** 2 / max(mse, 1e-10)))
+    return float(10 * np.log10(255**2 / max(mse, 1e-10)))
 
 
 def background_change(frames: list[np.ndarray], masks: list[np.ndarray]) -> float:
@@ -139,8 +156,15 @@ def background_change(frames: list[np.ndarray], masks: list[np.ndarray]) -> floa
     return float(np.mean(vals))
 
 
-def evaluate(weights: str | None, appearance: str, seed: int, n_songs: int, seconds: float, strip: Path | None,
-             precision: str = "fp32") -> dict:
+def evaluate(
+    weights: str | None,
+    appearance: str,
+    seed: int,
+    n_songs: int,
+    seconds: float,
+    strip: Path | None,
+    precision: str = "fp32",
+) -> dict:
     r = Renderer.from_pretrained(weights, device="cpu", precision=precision)
     size = r.size
     look = get_appearance(appearance)
@@ -151,13 +175,15 @@ def evaluate(weights: str | None, appearance: str, seed: int, n_songs: int, seco
     for i, seq in enumerate(dances(appearance, n_songs, seconds, seed, size)):
         for t, gen in enumerate(r.render(seq)):
             truth, mask = draw_dancer(seq.keypoints[t], seq.confidence[t], appearance, (size, size), return_mask=True)
-            untextured = None if plain is None else draw_dancer(seq.keypoints[t], seq.confidence[t], plain, (size, size))
+            untextured = (
+                None if plain is None else draw_dancer(seq.keypoints[t], seq.confidence[t], plain, (size, size))
+            )
             rows.append(frame_metrics(gen, truth, mask, untextured))
             n_frames += 1
             if strip is not None and i == 0 and t % 45 == 20 and len(strip_cols) < 6:
                 strip_cols.append(np.concatenate([gen, truth], 0))
     result = {k: float(np.mean([r_[k] for r_ in rows])) for k in rows[0] if not k.startswith(("sse_", "n_"))}
-    for region in ("outline", "pattern", "inside"):   # where the figure's error sits
+    for region in ("outline", "pattern", "inside"):  # where the figure's error sits
         if f"sse_{region}" in rows[0]:
             result[f"{region}_psnr"] = pooled_psnr(rows, region)
     result["frames"] = n_frames
@@ -201,11 +227,12 @@ def main(argv=None) -> int:
         make_dancer(args.out, args.appearance, args.songs, args.seconds, args.seed, args.size)
         return 0
     import torch
+
     torch.set_num_threads(args.threads)
     res = evaluate(args.weights, args.appearance, args.seed, args.songs, args.seconds, args.strip, args.precision)
     print("| metric | value |\n|---|---|")
     for k, v in res.items():
-        if k.startswith("bg_change"):   # shown in 1/255 units, the goal's unit
+        if k.startswith("bg_change"):  # shown in 1/255 units, the goal's unit
             print(f"| {k} (x 1/255) | {v * 255:.4f} |")
         else:
             print(f"| {k} | {v:.4f} |" if isinstance(v, float) else f"| {k} | {v} |")

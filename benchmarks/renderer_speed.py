@@ -12,6 +12,7 @@ Frames are made one by one as ``Renderer.render`` makes them (each from the prev
 the numbers are per-frame latency, not batch throughput. Also times a few alternative widths
 (--sweep) to show why the default architecture was chosen.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,8 +44,9 @@ SWEEP = {
 }
 
 
-def time_frames(net, cfg: RendererNetConfig, size: int, frames: int, channels_last: bool, dtype,
-                mode: str = "rgb", bank=None) -> tuple[float, list]:
+def time_frames(
+    net, cfg: RendererNetConfig, size: int, frames: int, channels_last: bool, dtype, mode: str = "rgb", bank=None
+) -> tuple[float, list]:
     """Median seconds per frame of the sequential (temporal) loop; also the frames made."""
     net = net.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
     fmt = torch.channels_last if channels_last else torch.contiguous_format
@@ -62,10 +64,12 @@ def time_frames(net, cfg: RendererNetConfig, size: int, frames: int, channels_la
 
 def time_split_chain(r: Renderer, size: int, frames: int) -> tuple[float, list]:
     """Seconds per frame of ``renderer.chain`` (labels drawn beforehand, as in ``time_frames``)."""
-    labels = [lab.contiguous(memory_format=torch.channels_last)
-              for lab in dance_labels(frames + 3, size, r.config.label_mode, r.bank)]
+    labels = [
+        lab.contiguous(memory_format=torch.channels_last)
+        for lab in dance_labels(frames + 3, size, r.config.label_mode, r.bank)
+    ]
     chain = SplitChain(r.net, r.config.net)
-    run_chain(chain, labels.__getitem__, 3, True, torch.inference_mode).close()   # warm up
+    run_chain(chain, labels.__getitem__, 3, True, torch.inference_mode).close()  # warm up
     t0 = time.perf_counter()
     outs = list(run_chain(chain, labels.__getitem__, frames + 3, True, torch.inference_mode))
     return (time.perf_counter() - t0) / (frames + 3), outs[3:]
@@ -76,6 +80,7 @@ def dance_labels(n: int, size: int, mode: str, bank=None) -> torch.Tensor:
     (with the dancer's exemplar bank, each also carries its warped exemplar)."""
     from benchmarks.renderer_quality import dances
     from renderer.labelmap import label_map
+
     seq = dances("ava", 1, n / 30 + 1, 7, size)[0]
     out = []
     for t in range(n):
@@ -89,17 +94,23 @@ def dance_labels(n: int, size: int, mode: str, bank=None) -> torch.Tensor:
 def stream_table(r: Renderer, size: int, frames: int, threads: int) -> None:
     """Whole-dance throughput of Renderer.render (labels drawn, frames to uint8 included)."""
     from benchmarks.renderer_quality import dances
+
     seq = r.normalize_poses(dances("ava", 1, frames / 30 + 1, 7, size)[0])
     seq = seq.replace(keypoints=seq.keypoints[:frames], confidence=seq.confidence[:frames])
     print(f"\n| Renderer.render, {frames} frames | threads | fps |\n|---|---|---|")
     with torch.inference_mode():
         t0 = time.perf_counter()
         n = sum(1 for _ in r._render_span(seq, 0, frames, True))
-        print(f"| one chain, frame by frame on {threads} intra-op threads | {threads} | "
-              f"{n / (time.perf_counter() - t0):.1f} |", flush=True)
+        print(
+            f"| one chain, frame by frame on {threads} intra-op threads | {threads} | "
+            f"{n / (time.perf_counter() - t0):.1f} |",
+            flush=True,
+        )
     chain = "split over 2 threads" if r._split_chain() is not None else "frame by frame"
-    for name, kw in ((f"one chain ({chain}: `streams=1`)", dict(streams=1)),
-                     (f"{threads} streams x 1 thread", dict(streams=threads))):
+    for name, kw in (
+        (f"one chain ({chain}: `streams=1`)", dict(streams=1)),
+        (f"{threads} streams x 1 thread", dict(streams=threads)),
+    ):
         t0 = time.perf_counter()
         n = sum(1 for _ in r.render(seq, **kw))
         print(f"| {name} | {threads} | {n / (time.perf_counter() - t0):.1f} |", flush=True)
@@ -118,19 +129,24 @@ def stream_table(r: Renderer, size: int, frames: int, threads: int) -> None:
 def short_song_table(weights, size: int, threads: int, seconds: float = 4.0) -> None:
     """A short song through ``Renderer.render`` (labels, network, uint8 frames), three ways."""
     from benchmarks.renderer_quality import dances
+
     frames = int(seconds * 30)
     r = Renderer.from_pretrained(weights, device="cpu", precision="auto")
     seq = r.normalize_poses(dances("ava", 1, seconds + 1, 7, size)[0]).slice(0, frames)
     plan = r.tune()
     print(f"\n| {seconds:.0f} s song ({frames} frames) through Renderer.render | fps |\n|---|---|")
     old = r.plan
-    for name, p in ((f"old way: one chain on {threads} intra-op threads", autotune.Plan(
-                        plan.precision, plan.channels_last, threads, 1)),
-                    ("one chain on 1 thread", autotune.Plan(plan.precision, plan.channels_last, 1, 1)),
-                    (f"auto ({plan.streams} stream(s), lone chain on {plan.chain_threads} thread(s))", old)):
+    for name, p in (
+        (
+            f"old way: one chain on {threads} intra-op threads",
+            autotune.Plan(plan.precision, plan.channels_last, threads, 1),
+        ),
+        ("one chain on 1 thread", autotune.Plan(plan.precision, plan.channels_last, 1, 1)),
+        (f"auto ({plan.streams} stream(s), lone chain on {plan.chain_threads} thread(s))", old),
+    ):
         r.plan = p
         torch.set_num_threads(threads)
-        list(r.render(seq.slice(0, 8)))                        # warm up
+        list(r.render(seq.slice(0, 8)))  # warm up
         # The old way can crawl on a busy box: a second of its frames tells its speed.
         part = seq.slice(0, 30) if p.chain_threads > 1 else seq
         t0 = time.perf_counter()
@@ -156,10 +172,11 @@ def auto_report(weights, fixed: dict) -> None:
     pick = f"{plan.precision} {plan.layout}"
     best = max(fixed, key=fixed.get)
     ratio = fixed[pick] / fixed[best]
-    print(f"\nauto here: {plan.reason()} (first-use measurement {took:.1f} s, then cached in "
-          f"{autotune.cache_file()})")
-    print(f"auto's pick {pick} runs {fixed[pick]:.1f} fps in the table above; the best fixed choice {best} "
-          f"{fixed[best]:.1f} fps: auto at {100 * ratio:.1f} % ({'within' if ratio >= 0.97 else 'NOT within'} 3 %)")
+    print(f"\nauto here: {plan.reason()} (first-use measurement {took:.1f} s, then cached in {autotune.cache_file()})")
+    print(
+        f"auto's pick {pick} runs {fixed[pick]:.1f} fps in the table above; the best fixed choice {best} "
+        f"{fixed[best]:.1f} fps: auto at {100 * ratio:.1f} % ({'within' if ratio >= 0.97 else 'NOT within'} 3 %)"
+    )
 
 
 def busy_loops(n: int) -> list:
@@ -169,6 +186,7 @@ def busy_loops(n: int) -> list:
 def label_ms(r: Renderer, size: int, n: int = 60) -> float:
     """Milliseconds to draw one label map of the renderer's mode (one thread, numpy/OpenCV)."""
     from benchmarks.renderer_quality import dances
+
     seq = r.normalize_poses(dances("ava", 1, n / 30 + 1, 7, size)[0])
     t0 = time.perf_counter()
     for t in range(n):
@@ -177,7 +195,7 @@ def label_ms(r: Renderer, size: int, n: int = 60) -> float:
 
 
 def psnr(a: list, b: list) -> float:
-    mse = float(np.mean([((x - y) ** 2).mean().item() for x, y in zip(a, b)])) / 4   # [-1,1] -> [0,1]
+    mse = float(np.mean([((x - y) ** 2).mean().item() for x, y in zip(a, b)])) / 4  # [-1,1] -> [0,1]
     return 10 * np.log10(1 / max(mse, 1e-12))
 
 
@@ -187,8 +205,11 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--size", type=int, default=256)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--streams", action="store_true", help="also time Renderer.render end to end: one chain, "
-                   "parallel streams, and two chains batched")
+    p.add_argument(
+        "--streams",
+        action="store_true",
+        help="also time Renderer.render end to end: one chain, parallel streams, and two chains batched",
+    )
     p.add_argument("--sweep", action="store_true", help="also time other generator widths (fp32 channels_last)")
     p.add_argument("--short-only", action="store_true", help="only the short-song table")
     p.add_argument("--busy", type=int, default=0, help="busy loops (other CPU jobs) beside the short-song table")
@@ -208,11 +229,15 @@ def main(argv=None) -> int:
     r = Renderer.from_pretrained(args.weights, device="cpu", precision="fp32")
     cfg, net = r.config.net, r.net
     macs = count_macs(net, torch.zeros(1, cfg.input_channels, args.size, args.size))
-    print(f"CPU capability {torch.backends.cpu.get_cpu_capability()}, fast bf16 (AMX/AVX512-BF16): "
-          f"{cpu_has_fast_bf16()}, threads {args.threads}, torch {torch.__version__}")
-    print(f"generator: {sum(p.numel() for p in net.parameters()) / 1e6:.2f} M parameters, "
-          f"{macs / 1e9:.3f} GMAC per {args.size}x{args.size} frame, label mode {r.config.label_mode!r} "
-          f"({label_ms(r, args.size):.2f} ms/frame to draw), composite {cfg.composite}\n")
+    print(
+        f"CPU capability {torch.backends.cpu.get_cpu_capability()}, fast bf16 (AMX/AVX512-BF16): "
+        f"{cpu_has_fast_bf16()}, threads {args.threads}, torch {torch.__version__}"
+    )
+    print(
+        f"generator: {sum(p.numel() for p in net.parameters()) / 1e6:.2f} M parameters, "
+        f"{macs / 1e9:.3f} GMAC per {args.size}x{args.size} frame, label mode {r.config.label_mode!r} "
+        f"({label_ms(r, args.size):.2f} ms/frame to draw), composite {cfg.composite}\n"
+    )
     print("| precision | layout | ms/frame | fps | GFLOP/s | PSNR vs fp32 (dB) |\n|---|---|---|---|---|---|")
     ref = None
     fixed = {}
@@ -224,13 +249,19 @@ def main(argv=None) -> int:
                 ref = outs
             q = "reference" if outs is ref else (f"{psnr(outs, ref):.1f}" if psnr(outs, ref) < 99 else "identical")
             plain = " (plain way)" if dtype == torch.float32 and not cl else ""
-            print(f"| {name} | {'channels_last' if cl else 'NCHW'}{plain} | {1000 * dt:.1f} | {1 / dt:.1f} | "
-                  f"{2 * macs / dt / 1e9:.1f} | {q} |", flush=True)
+            print(
+                f"| {name} | {'channels_last' if cl else 'NCHW'}{plain} | {1000 * dt:.1f} | {1 / dt:.1f} | "
+                f"{2 * macs / dt / 1e9:.1f} | {q} |",
+                flush=True,
+            )
         if dtype == torch.float32 and args.threads >= 2 and SplitChain.supports(cfg):
             dt, outs = time_split_chain(r, args.size, args.frames)
             used = "`render` uses it for streams=1" if SplitChain.pays_off(cfg) else "`render` does not use it here"
-            print(f"| fp32 | channels_last, split chain on 2 threads ({used}) | {1000 * dt:.1f} | "
-                  f"{1 / dt:.1f} | {2 * macs / dt / 1e9:.1f} | {psnr(outs, ref):.1f} |", flush=True)
+            print(
+                f"| fp32 | channels_last, split chain on 2 threads ({used}) | {1000 * dt:.1f} | "
+                f"{1 / dt:.1f} | {2 * macs / dt / 1e9:.1f} | {psnr(outs, ref):.1f} |",
+                flush=True,
+            )
     auto_report(args.weights, fixed)
     if args.streams:
         stream_table(r, args.size, max(args.frames, 240), args.threads)
@@ -242,8 +273,10 @@ def main(argv=None) -> int:
             proc.kill()
             proc.wait()
     if args.sweep:
-        print("\n| generator (4 downs, 3 blocks, cap 128) | GMAC | ms/frame (fp32 channels_last) | fps | GFLOP/s |"
-              "\n|---|---|---|---|---|")
+        print(
+            "\n| generator (4 downs, 3 blocks, cap 128) | GMAC | ms/frame (fp32 channels_last) | fps | GFLOP/s |"
+            "\n|---|---|---|---|---|"
+        )
         for label, kw in SWEEP.items():
             c = RendererNetConfig(**kw)
             n = build_net(c).eval()

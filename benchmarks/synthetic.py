@@ -4,6 +4,7 @@
 
 Goal (issue 3): 1,000 dancer frames at 256x256 in at most 60 s on 2 cores.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the packages, in a checkout not installed
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the packages, in a checkout not installed
 
 from generator.music import music_features  # noqa: E402
 from train.data.synthetic.choreography import choreograph  # noqa: E402
@@ -47,8 +48,13 @@ def main() -> None:
     for t in range(args.frames):
         draw_dancer(kp[t], None, names[t % len(names)], size, return_mask=True)
     t_draw = time.perf_counter() - start
-    rows.append((f"draw_dancer x {args.frames} at {args.size}x{args.size} (+ mask)", t_draw,
-                 f"{1000 * t_draw / args.frames:.1f} ms/frame; goal <= 60 s per 1000"))
+    rows.append(
+        (
+            f"draw_dancer x {args.frames} at {args.size}x{args.size} (+ mask)",
+            t_draw,
+            f"{1000 * t_draw / args.frames:.1f} ms/frame; goal <= 60 s per 1000",
+        )
+    )
     width = max(len(r[0]) for r in rows)
     print(f"{'what':<{width}}  {'seconds':>8}  notes")
     for what, sec, note in rows:

@@ -9,6 +9,7 @@ finds the poses with MediaPipe (the 'pose' extra). The renderer starts from --in
 default the shipped renderer/weights/default.safetensors when it is there, else from
 scratch. Afterwards: dance2video make song.mp3 --dancer OUT/run/renderer.safetensors -o out.mp4
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,6 +31,7 @@ def film_drawn_dancer(folder: Path, frames: int, size: int, fps: float = 25.0) -
     """A drawn dancer waving her arms, as a video and as OpenPose JSON (one file a frame)."""
     from train.data.synthetic.body import NEUTRAL, P, forward
     from train.data.synthetic.dancer import draw_dancer
+
     folder.mkdir(parents=True, exist_ok=True)
     video, json_dir = folder / "dancer.mp4", folder / "openpose"
     json_dir.mkdir(exist_ok=True)
@@ -73,8 +75,14 @@ def main(argv=None) -> int:
 
     init = args.init if args.init is not None else (DEFAULT_WEIGHTS if DEFAULT_WEIGHTS.is_file() else None)
     every = max(1, args.steps)
-    cfg = RendererTrainConfig(size=args.size, steps=args.steps, lr=args.lr if init is not None else 2e-4,
-                      save_every=every, sample_every=every, val_every=every)
+    cfg = RendererTrainConfig(
+        size=args.size,
+        steps=args.steps,
+        lr=args.lr if init is not None else 2e-4,
+        save_every=every,
+        sample_every=every,
+        val_every=every,
+    )
     weights = train(args.out / "dancer", args.out / "run", cfg, init=init, progress=sys.stderr.isatty())
     t2 = time.perf_counter()
     print(f"fine-tune from {init or 'scratch'}: {args.steps} steps, {t2 - t1:.1f} s")

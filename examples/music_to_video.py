@@ -1,7 +1,8 @@
 """Music to video with the Python API: a song in, an mp4 of the default dancer out.
 
-    python examples/music_to_video.py SONG -o out.mp4 --style locking --seed 0
+python examples/music_to_video.py SONG -o out.mp4 --style locking --seed 0
 """
+
 import argparse
 from importlib import resources
 
@@ -17,9 +18,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     song = args.song or resources.files("renderer") / "assets" / "demo_song.ogg"
 
-    pipe = Pipeline.from_pretrained()               # shipped generator + drawn dancer
+    pipe = Pipeline.from_pretrained()  # shipped generator + drawn dancer
     result = pipe(song, style=args.style, seed=args.seed)
-    result.save(args.output)                        # H.264 + AAC with the song
+    result.save(args.output)  # H.264 + AAC with the song
     print(f"{args.output}: {result.n_frames} frames at {result.fps:g} fps, styles known: {pipe.styles}")
 
 

@@ -3,6 +3,7 @@ dance a song in it.
 
     python examples/style_from_reference.py REF.npz SONG -o out.mp4
 """
+
 import argparse
 from importlib import resources
 
@@ -23,15 +24,17 @@ def main(argv=None):
     song = args.song or resources.files("renderer") / "assets" / "demo_song.ogg"
 
     pipe = Pipeline.from_pretrained()
-    reference = style_from_file(args.reference)        # PoseSequence from .npz or from video
+    reference = style_from_file(args.reference)  # PoseSequence from .npz or from video
     assert isinstance(reference, PoseSequence)
     result = pipe(song, style=reference, seed=args.seed)
     result.save(args.output)
     # Where the reference's style embedding lies among the named styles' embeddings.
     ref = pipe.generator.style_embedding(reference)
     dist = {name: float(np.linalg.norm(ref - pipe.generator.style_embedding(name))) for name in pipe.styles}
-    print(f"{args.output}: reference {args.reference} is closest to {min(dist, key=dist.get)} "
-          f"(embedding distances: {', '.join(f'{n} {d:.2f}' for n, d in sorted(dist.items(), key=lambda x: x[1]))})")
+    print(
+        f"{args.output}: reference {args.reference} is closest to {min(dist, key=dist.get)} "
+        f"(embedding distances: {', '.join(f'{n} {d:.2f}' for n, d in sorted(dist.items(), key=lambda x: x[1]))})"
+    )
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ and a short skeleton video per style with its procedural song (plus one drawn-da
 
     python examples/synthetic_world.py --out synthetic_world_out [--seconds 10] [--seed 0]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -69,14 +70,15 @@ def main() -> None:
         with VideoWriter(path, fps=dance.fps, size=SIZE, music=music) as video:
             for t in range(len(dance)):
                 frame = draw_skeleton(dance.keypoints[t], dance.confidence[t], SIZE)
-                if t in beats:   # a dot on every music beat, to see the hits land
+                if t in beats:  # a dot on every music beat, to see the hits land
                     cv2.circle(frame, (240, 16), 7, (255, 255, 255), -1, cv2.LINE_AA)
                 video.write(label(frame, style))
         print(f"wrote {path} ({len(dance)} frames; moves: {', '.join(dance.meta['moves'])})")
 
     name = list(APPEARANCES)[args.seed % len(APPEARANCES)]
-    dance = choreograph(features, STYLES[args.seed % len(STYLES)], seed=args.seed, size=SIZE,
-                        body=APPEARANCES[name].body())
+    dance = choreograph(
+        features, STYLES[args.seed % len(STYLES)], seed=args.seed, size=SIZE, body=APPEARANCES[name].body()
+    )
     path = out / f"dancer_{name}_{dance.style}.mp4"
     with VideoWriter(path, fps=dance.fps, size=SIZE, music=music) as video:
         for kp, cf in zip(dance.keypoints, dance.confidence):

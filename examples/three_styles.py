@@ -1,7 +1,8 @@
 """The same music danced in three styles, side by side in one video.
 
-    python examples/three_styles.py SONG -o three_styles.mp4
+python examples/three_styles.py SONG -o three_styles.mp4
 """
+
 import argparse
 from importlib import resources
 
@@ -25,7 +26,7 @@ def main(argv=None):
     results = [pipe(music, style=s, seed=args.seed) for s in args.styles.split(",")]
     size = results[0].size
     with VideoWriter(args.output, results[0].fps, (size * len(results), size), music=music) as out:
-        for frames in zip(*(r.frames() for r in results)):   # all streams advance together
+        for frames in zip(*(r.frames() for r in results)):  # all streams advance together
             out.write(np.concatenate(frames, axis=1))
     print(f"{args.output}: {args.styles} side by side, {results[0].n_frames} frames")
 

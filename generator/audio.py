@@ -1,6 +1,7 @@
 """Music in: decoding any common audio file (or a video's sound track) block by block, mixing
 to mono at ``SAMPLE_RATE``, the input checks (length, rate, NaN, silence) and the loudness
 normalization; ``Music`` is what every later step reads. The features are ``generator.music``'s."""
+
 from __future__ import annotations
 
 import logging
@@ -10,24 +11,23 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.contract.constants import (FPS, MAX_SECONDS, MAX_SOURCE_RATE, MIN_SECONDS, MIN_SOURCE_RATE,
-                                         SAMPLE_RATE)
+from generator.contract.constants import FPS, MAX_SECONDS, MAX_SOURCE_RATE, MIN_SECONDS, MIN_SOURCE_RATE, SAMPLE_RATE
 from generator.contract.errors import InputError, quiet_native_stderr
 
-TARGET_RMS = 0.1          # loudness normalization target (about -20 dBFS), as the paper's ffmpeg step
-SILENCE_RMS = 1e-4        # quieter than this over the whole song is "silent"
+TARGET_RMS = 0.1  # loudness normalization target (about -20 dBFS), as the paper's ffmpeg step
+SILENCE_RMS = 1e-4  # quieter than this over the whole song is "silent"
 
 
 @dataclass
 class Music:
-    samples: np.ndarray        # mono float32 at ``sample_rate``, loudness-normalized
+    samples: np.ndarray  # mono float32 at ``sample_rate``, loudness-normalized
     sample_rate: int = SAMPLE_RATE
     source: str = "<array>"
-    gain: float = 1.0          # factor applied by the loudness normalization
-    channels: int = 1          # of the decoded file (at most 2): the video's sound track keeps them
-    source_rate: int = SAMPLE_RATE   # the file's own sample rate
-    notes: tuple = ()          # what the decoder had to say (a truncated file), one line each
-    stamp: tuple | None = None       # (size, mtime_ns) of the file when decoded
+    gain: float = 1.0  # factor applied by the loudness normalization
+    channels: int = 1  # of the decoded file (at most 2): the video's sound track keeps them
+    source_rate: int = SAMPLE_RATE  # the file's own sample rate
+    notes: tuple = ()  # what the decoder had to say (a truncated file), one line each
+    stamp: tuple | None = None  # (size, mtime_ns) of the file when decoded
 
     @property
     def duration(self) -> float:
@@ -70,11 +70,11 @@ class _SampleBuffer:
             grown = np.empty(max(self.n + len(x), int(len(self.data) * 1.5)), np.float32)
             grown[: self.n] = self.data[: self.n]
             self.data = grown
-        self.data[self.n: self.n + len(x)] = x
+        self.data[self.n : self.n + len(x)] = x
         self.n += len(x)
 
     def result(self) -> np.ndarray:
-        if len(self.data) - self.n > (1 << 20):      # a poor estimate: give the slack back
+        if len(self.data) - self.n > (1 << 20):  # a poor estimate: give the slack back
             return self.data[: self.n].copy()
         return self.data[: self.n]
 
@@ -101,15 +101,17 @@ class AudioSource:
         # 7.6 h, 3.6 GB at SAMPLE_RATE.
         if not MIN_SOURCE_RATE <= self.rate <= MAX_SOURCE_RATE:
             close()
-            raise InputError(path, f"audio sample rate {self.rate} Hz is out of range "
-                                   f"[{MIN_SOURCE_RATE}, {MAX_SOURCE_RATE}]")
+            raise InputError(
+                path, f"audio sample rate {self.rate} Hz is out of range [{MIN_SOURCE_RATE}, {MAX_SOURCE_RATE}]"
+            )
         if self.declared_frames > MAX_SECONDS * self.rate:
             close()
-            raise InputError(path, f"audio is {self.declared_frames / self.rate:.0f} s long "
-                                   f"(at most {MAX_SECONDS:.0f} s)")
+            raise InputError(
+                path, f"audio is {self.declared_frames / self.rate:.0f} s long (at most {MAX_SECONDS:.0f} s)"
+            )
 
     def __iter__(self):
-        limit = (MAX_SECONDS + 1) * self.rate   # a header may understate the length
+        limit = (MAX_SECONDS + 1) * self.rate  # a header may understate the length
         for block in self._blocks:
             self.decoded_frames += len(block)
             if self.decoded_frames > limit:
@@ -120,8 +122,10 @@ class AudioSource:
     def _check_length(self) -> None:
         got, want = self.decoded_frames, self.declared_frames
         if want and want - got > max(TRUNCATION_SECONDS * self.rate, TRUNCATION_FRACTION * want):
-            self.note(f"audio is truncated: only {got / self.rate:.2f} s decodes of the {want / self.rate:.2f} s "
-                      f"its header declares; using those {got / self.rate:.2f} s")
+            self.note(
+                f"audio is truncated: only {got / self.rate:.2f} s decodes of the {want / self.rate:.2f} s "
+                f"its header declares; using those {got / self.rate:.2f} s"
+            )
 
     def note(self, text: str) -> None:
         if text not in self.notes:
@@ -141,6 +145,7 @@ class AudioSource:
 
 def _open_soundfile(path: Path) -> AudioSource | None:
     import soundfile as sf
+
     with quiet_native_stderr():
         try:
             f = sf.SoundFile(str(path))
@@ -171,6 +176,7 @@ def _open_soundfile(path: Path) -> AudioSource | None:
 
 def _open_pyav(path: Path) -> AudioSource:
     import av
+
     try:
         container = av.open(str(path))
     except (av.error.FFmpegError, OSError, ValueError, UnicodeDecodeError) as err:
@@ -186,7 +192,7 @@ def _open_pyav(path: Path) -> AudioSource:
         if stream.duration is not None and stream.time_base is not None:
             seconds = float(stream.duration * stream.time_base)
         else:
-            seconds = float(container.duration or 0) / 1e6   # container duration is in microseconds
+            seconds = float(container.duration or 0) / 1e6  # container duration is in microseconds
         declared = int(min(max(seconds, 0.0), 24 * 3600) * rate)
     except BaseException:
         container.close()
@@ -204,8 +210,10 @@ def _open_pyav(path: Path) -> AudioSource:
         except (av.error.FFmpegError, ValueError) as err:
             if source.decoded_frames == 0:
                 raise InputError(path, f"audio stream cannot be decoded ({err.__class__.__name__})") from None
-            source.note(f"audio stream is damaged after {source.decoded_frames / rate:.2f} s "
-                        f"({err.__class__.__name__}); using the part before it")
+            source.note(
+                f"audio stream is damaged after {source.decoded_frames / rate:.2f} s "
+                f"({err.__class__.__name__}); using the part before it"
+            )
 
     source = AudioSource(path, rate, channels, declared, blocks(), container.close)
     return source
@@ -221,8 +229,8 @@ def open_audio(path: str | os.PathLike) -> AudioSource:
 def _decode_mono(source: AudioSource) -> np.ndarray:
     """The source mixed to mono and resampled to SAMPLE_RATE, streamed into one buffer."""
     import soxr
-    stream = soxr.ResampleStream(source.rate, SAMPLE_RATE, 1, dtype="float32") \
-        if source.rate != SAMPLE_RATE else None
+
+    stream = soxr.ResampleStream(source.rate, SAMPLE_RATE, 1, dtype="float32") if source.rate != SAMPLE_RATE else None
     buf = _SampleBuffer(source.declared_frames * SAMPLE_RATE / source.rate + SAMPLE_RATE)
     for block in source:
         mono = block.mean(axis=1, dtype=np.float32)
@@ -254,8 +262,9 @@ def load_music(path: str | os.PathLike, min_seconds: float = MIN_SECONDS) -> Mus
     return music
 
 
-def music_from_array(samples: np.ndarray, sample_rate: int, source: str = "<array>",
-                     min_seconds: float = MIN_SECONDS) -> Music:
+def music_from_array(
+    samples: np.ndarray, sample_rate: int, source: str = "<array>", min_seconds: float = MIN_SECONDS
+) -> Music:
     """Wrap raw samples ((N,) or (N, channels)) as ``Music``, with the same checks as files.
     The caller's array is never modified."""
     y = np.asarray(samples)
@@ -268,12 +277,14 @@ def music_from_array(samples: np.ndarray, sample_rate: int, source: str = "<arra
     if not _all_finite(y):
         raise InputError(source, "audio contains NaN or infinite samples")
     if not MIN_SOURCE_RATE <= sample_rate <= MAX_SOURCE_RATE:
-        raise InputError(source, f"audio sample rate {sample_rate} Hz is out of range "
-                                 f"[{MIN_SOURCE_RATE}, {MAX_SOURCE_RATE}]")
+        raise InputError(
+            source, f"audio sample rate {sample_rate} Hz is out of range [{MIN_SOURCE_RATE}, {MAX_SOURCE_RATE}]"
+        )
     if len(y) > MAX_SECONDS * sample_rate:
         raise InputError(source, f"audio is {len(y) / sample_rate:.0f} s long (at most {MAX_SECONDS:.0f} s)")
     if sample_rate != SAMPLE_RATE:
         import soxr
+
         y = soxr.resample(np.asarray(y, np.float32), sample_rate, SAMPLE_RATE)
     y = np.array(y, np.float32, copy=not (y is not samples and y.dtype == np.float32))
     return _normalized(y, source, min_seconds)
@@ -283,7 +294,7 @@ _CHECK_BLOCK = 1 << 20  # samples per block of the finiteness and loudness scans
 
 
 def _all_finite(y: np.ndarray) -> bool:
-    return all(np.isfinite(y[i:i + _CHECK_BLOCK]).all() for i in range(0, len(y), _CHECK_BLOCK))
+    return all(np.isfinite(y[i : i + _CHECK_BLOCK]).all() for i in range(0, len(y), _CHECK_BLOCK))
 
 
 def _normalized(y: np.ndarray, source: str, min_seconds: float) -> Music:
@@ -295,8 +306,10 @@ def _normalized(y: np.ndarray, source: str, min_seconds: float) -> Music:
     seconds = len(y) / SAMPLE_RATE
     if seconds < min_seconds:
         raise InputError(source, f"audio is too short ({seconds:.2f} s; at least {min_seconds:g} s needed)")
-    energy = sum(float(np.dot(b, b)) for b in (y[i:i + _CHECK_BLOCK].astype(np.float64)
-                                                for i in range(0, len(y), _CHECK_BLOCK)))
+    energy = sum(
+        float(np.dot(b, b))
+        for b in (y[i : i + _CHECK_BLOCK].astype(np.float64) for i in range(0, len(y), _CHECK_BLOCK))
+    )
     rms = float(np.sqrt(energy / len(y)))
     if rms < SILENCE_RMS:
         raise InputError(source, f"audio is silent (RMS {rms:.1e})")

@@ -4,6 +4,7 @@ librosa 0.11's defaults and tie-breaking (``librosa.feature.tempo`` and
 
 Memory stays flat in song length: the tempogram is averaged over time block by block.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -26,15 +27,21 @@ def mean_tempogram(onset: np.ndarray, win_length: int) -> np.ndarray:
         idx = np.arange(start, stop)[:, None] + np.arange(win_length)[None, :]
         frames = padded[idx] * window
         spec = np.fft.rfft(frames, n=n_pad, axis=1)
-        acf = np.fft.irfft(spec.real ** 2 + spec.imag ** 2, n=n_pad, axis=1)[:, :win_length]
+        acf = np.fft.irfft(spec.real**2 + spec.imag**2, n=n_pad, axis=1)[:, :win_length]
         peak = np.abs(acf).max(axis=1, keepdims=True)
         acf /= np.where(peak < np.finfo(np.float32).tiny, 1.0, peak)
         total += acf.sum(axis=0)
     return total / max(n, 1)
 
 
-def estimate_tempo(onset: np.ndarray, frame_rate: float, start_bpm: float = 120.0,
-                   std_bpm: float = 1.0, ac_size: float = 8.0, max_tempo: float = 320.0) -> float:
+def estimate_tempo(
+    onset: np.ndarray,
+    frame_rate: float,
+    start_bpm: float = 120.0,
+    std_bpm: float = 1.0,
+    ac_size: float = 8.0,
+    max_tempo: float = 320.0,
+) -> float:
     """Global tempo (BPM): the tempogram period that best fits a log-normal prior around
     ``start_bpm`` (``std_bpm`` octaves wide), as ``librosa.feature.tempo``."""
     win_length = int(np.floor(ac_size * frame_rate))
@@ -55,7 +62,7 @@ def _local_score(onset: np.ndarray, frames_per_beat: float) -> np.ndarray:
     full = np.convolve(onset, window)
     k = len(window)
     # librosa's "same" convolution skips the last tap: out[i] = sum_{m<K-1} w[m] x[i+K//2-m]
-    out = full[k // 2: k // 2 + len(onset)].copy()
+    out = full[k // 2 : k // 2 + len(onset)].copy()
     tail = np.arange(len(onset)) + k // 2 - (k - 1)
     ok = (tail >= 0) & (tail < len(onset))
     out[ok] -= window[k - 1] * onset[tail[ok]]
@@ -77,7 +84,7 @@ def _dynamic_program(score: np.ndarray, fpb: float, tightness: float):
         i = np.arange(start, min(n, start + step))
         loc = i[:, None] - d[None, :]
         cand = np.where(loc >= 0, cum[np.maximum(loc, 0)] - penalty[None, :], -np.inf)
-        best = np.argmax(cand, axis=1)          # first maximum = nearest predecessor, as librosa
+        best = np.argmax(cand, axis=1)  # first maximum = nearest predecessor, as librosa
         best_score = cand[np.arange(len(i)), best]
         found = np.isfinite(best_score)
         cum[i] = score[i] + np.where(found, best_score, 0.0)
@@ -106,19 +113,20 @@ def _trim(score: np.ndarray, beats: np.ndarray) -> np.ndarray:
     """Drop leading/trailing frames whose local score is under half the RMS of the
     (smoothed) beat scores."""
     w = np.hanning(5)
-    smooth = np.convolve(score[beats], w)[len(w) // 2: len(score) + len(w) // 2]
-    threshold = 0.5 * np.sqrt(np.mean(smooth ** 2)) if len(smooth) else 0.0
+    smooth = np.convolve(score[beats], w)[len(w) // 2 : len(score) + len(w) // 2]
+    threshold = 0.5 * np.sqrt(np.mean(smooth**2)) if len(smooth) else 0.0
     keep = beats.copy()
     above = np.flatnonzero(score > threshold)
     if len(above) == 0:
         return np.zeros_like(beats)
     keep[: above[0]] = False
-    keep[above[-1] + 1:] = False
+    keep[above[-1] + 1 :] = False
     return keep
 
 
-def beat_track(onset: np.ndarray, frame_rate: float, bpm: float | None = None,
-               start_bpm: float = 120.0, tightness: float = 100.0) -> tuple[float, np.ndarray]:
+def beat_track(
+    onset: np.ndarray, frame_rate: float, bpm: float | None = None, start_bpm: float = 120.0, tightness: float = 100.0
+) -> tuple[float, np.ndarray]:
     """(tempo BPM, beat frame indices) from an onset envelope, as
     ``librosa.beat.beat_track(onset_envelope=..., trim=True)``."""
     onset = np.asarray(onset, np.float64)

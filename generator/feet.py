@@ -7,6 +7,7 @@ judge uses (train.evaluation.metrics): a foot bears weight where its lowest poin
 ``ground_band`` body heights of the ground line and it moves up or down by less than
 ``vertical_speed`` body heights a second.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -19,24 +20,26 @@ from generator.contract.config_check import Float, List
 from generator.contract.skeleton import J
 
 # (hip, knee, ankle, toe) of each foot, right first as in the contract's order
-FEET = ((J["r_hip"], J["r_knee"], J["r_ankle"], J["r_big_toe"]),
-        (J["l_hip"], J["l_knee"], J["l_ankle"], J["l_big_toe"]))
+FEET = (
+    (J["r_hip"], J["r_knee"], J["r_ankle"], J["r_big_toe"]),
+    (J["l_hip"], J["l_knee"], J["l_ankle"], J["l_big_toe"]),
+)
 
 
 @dataclass
 class ContactRule:
-    ground_band: float = 0.05      # body heights above the ground line
-    vertical_speed: float = 0.1    # body heights a second
-    ground_percentile: float = 95.0   # the ground line: this percentile of the lowest foot point (y down)
+    ground_band: float = 0.05  # body heights above the ground line
+    vertical_speed: float = 0.1  # body heights a second
+    ground_percentile: float = 95.0  # the ground line: this percentile of the lowest foot point (y down)
     smooth_frames: float = 2.0
-    min_frames: int = 3            # shorter contacts are noise, not a step
-    ground_window_s: float | None = None   # the ground line over a centred window (None: the whole dance)
+    min_frames: int = 3  # shorter contacts are noise, not a step
+    ground_window_s: float | None = None  # the ground line over a centred window (None: the whole dance)
 
 
-DEFAULT_FOOT_SLIDE = 0.05   # body heights/s, for a generator file that names no per-style slide
-RELEASE_S = 0.3   # a held foot is back on its own path within a step's time
+DEFAULT_FOOT_SLIDE = 0.05  # body heights/s, for a generator file that names no per-style slide
+RELEASE_S = 0.3  # a held foot is back on its own path within a step's time
 LIFT_FIRST = 0.2  # share of a step's time at each end spent rising or landing, not travelling
-STEP_CONTACT = ContactRule(ground_window_s=2.0)   # the foot step finds the floor as the judge does
+STEP_CONTACT = ContactRule(ground_window_s=2.0)  # the foot step finds the floor as the judge does
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -51,15 +54,16 @@ def foot_heights(kp: np.ndarray, fps: float, rule: ContactRule | None = None) ->
     poses smoothed by ``rule.smooth_frames``. ``kp`` (T, 21, 2) in body heights, y down."""
     rule = rule or ContactRule()
     kp = gaussian_filter1d(np.asarray(kp, np.float64), rule.smooth_frames, axis=0, mode="nearest")
-    lowest = np.stack([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], 1)   # (T, 2)
+    lowest = np.stack([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], 1)  # (T, 2)
     low = lowest.max(1)
     if rule.ground_window_s is None or len(low) < 3:
         ground = np.percentile(low, rule.ground_percentile)
-    else:   # as the judge finds it (train.evaluation.motion_judge.GROUND_WINDOW_S): a floor that drifts with the camera
+    else:  # as the judge finds it (train.evaluation.motion_judge.GROUND_WINDOW_S): a floor that drifts with the camera
         half = max(1, int(round(rule.ground_window_s * fps / 2)))
         padded = np.pad(low, half, mode="reflect") if len(low) > half else np.pad(low, half, mode="edge")
-        ground = np.percentile(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1),
-                               rule.ground_percentile, axis=1)[:, None]
+        ground = np.percentile(
+            np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), rule.ground_percentile, axis=1
+        )[:, None]
     vy = np.abs(np.gradient(lowest, axis=0)) * fps if len(lowest) > 1 else np.zeros_like(lowest)
     return ground - lowest, vy
 
@@ -77,16 +81,15 @@ def contact_labels(kp: np.ndarray, fps: float, rule: ContactRule | None = None) 
     return out
 
 
-def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.ndarray,
-                   bend: np.ndarray) -> np.ndarray:
+def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.ndarray, bend: np.ndarray) -> np.ndarray:
     """Knee positions (N, 2) with |hip-knee| = l1 and |knee-ankle| = l2 on the ``bend`` side
     (+1 / -1, the sign of the original knee's cross product); a leg too short to reach is
     straightened toward the ankle."""
     d = ankle - hip
     dist = np.linalg.norm(d, axis=-1).clip(1e-9)
     dist_c = np.maximum(np.minimum(dist, (l1 + l2) * 0.9999), 1e-9)
-    along = (l1 ** 2 - l2 ** 2 + dist_c ** 2) / (2 * dist_c)
-    across = np.sqrt(np.maximum(l1 ** 2 - along ** 2, 0.0))
+    along = (l1**2 - l2**2 + dist_c**2) / (2 * dist_c)
+    across = np.sqrt(np.maximum(l1**2 - along**2, 0.0))
     u = d / dist[:, None]
     n = np.stack([-u[:, 1], u[:, 0]], -1)
     return hip + u * along[:, None] + n * (across * bend)[:, None]
@@ -112,8 +115,14 @@ def _move_ankle(out: np.ndarray, f: int, frames: np.ndarray, new_ankle: np.ndarr
     out[frames, ankle] = new_ankle
 
 
-def lock_feet(kp: np.ndarray, contacts: np.ndarray, ease_frames: int = 3, axes: tuple[int, ...] = (0, 1),
-              max_speed: float = 0.0, max_release: int | None = None) -> np.ndarray:
+def lock_feet(
+    kp: np.ndarray,
+    contacts: np.ndarray,
+    ease_frames: int = 3,
+    axes: tuple[int, ...] = (0, 1),
+    max_speed: float = 0.0,
+    max_release: int | None = None,
+) -> np.ndarray:
     """Hold each weight-bearing foot where its contact began (ankle and toe move together) and
     re-solve the knee so that thigh and shin keep their lengths.
 
@@ -137,12 +146,12 @@ def lock_feet(kp: np.ndarray, contacts: np.ndarray, ease_frames: int = 3, axes: 
             shift[a:b] = (slid - (out[a:b, ankle] - out[a, ankle])) * keep
             ramp = min(ease_frames, (b - a) // 2)
             if ramp > 0:
-                shift[a:a + ramp] *= np.linspace(0, 1, ramp + 1)[1:, None]
+                shift[a : a + ramp] *= np.linspace(0, 1, ramp + 1)[1:, None]
             nxt = runs[r + 1][0] if r + 1 < len(runs) else T
             n = min(b - a, nxt - b, max_release or T)
-            if n > 0:   # release: the held offset fades out after the contact
+            if n > 0:  # release: the held offset fades out after the contact
                 fade = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, n + 1) / (n + 1))
-                shift[b:b + n] = shift[b - 1] * fade[:, None]
+                shift[b : b + n] = shift[b - 1] * fade[:, None]
         moved = np.flatnonzero(np.abs(shift).sum(1) > 0)
         if len(moved):
             _move_ankle(out, f, moved, out[moved, ankle] + shift[moved])
@@ -157,10 +166,11 @@ class FootStep:
     dancers' slow standing feet, ``train.evaluation.calibrate``); ``lag``: body heights a held foot may
     trail its own path before it steps (fit so that the feet move as fast as the style's
     real dancers' do)."""
+
     stance_slide: float = 0.01
     lag: float = 0.05
-    step_s: float = 0.2            # one step's time in the air
-    lift: float = 0.07             # body heights at a step's top, plus lift_per_length x its length
+    step_s: float = 0.2  # one step's time in the air
+    lift: float = 0.07  # body heights at a step's top, plus lift_per_length x its length
     lift_per_length: float = 0.5
     max_lift: float = 0.12
 
@@ -185,11 +195,12 @@ class FootStepper:
         self.slide = step.stance_slide / fps
         self.catch_up = 3.0 * step.lag / self.k_step
         self.pos: list[float] | None = None
-        self.plan: list[list[tuple[float, float]]] = [[], []]   # (x, lift) of a step's frames still to come
+        self.plan: list[list[tuple[float, float]]] = [[], []]  # (x, lift) of a step's frames still to come
         self.was_standing = [False, False]
 
-    def advance(self, x: np.ndarray, contacts: np.ndarray, airborne: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def advance(
+        self, x: np.ndarray, contacts: np.ndarray, airborne: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The next ``n = len(contacts)`` frames: ``x`` (n + m, 2) sideways ankle positions of
         the model's feet for them and ``m`` frames after; ``contacts``, ``airborne`` (n, 2).
         Returns (n, 2) new ankle x, (n, 2) lifts (up = negative y), (n, 2) bool standing, and
@@ -219,8 +230,9 @@ class FootStepper:
                         # the foot leaves the floor before it travels and lands before it stops
                         ease = 0.5 - 0.5 * np.cos(np.pi * np.clip((u - LIFT_FIRST) / (1 - 2 * LIFT_FIRST), 0, 1))
                         height = min(step.lift + step.lift_per_length * abs(target - pos[f]), step.max_lift)
-                        plan[f] = [(pos[f] + (target - pos[f]) * e, -height * np.sin(np.pi * v))
-                                   for e, v in zip(ease, u)]
+                        plan[f] = [
+                            (pos[f] + (target - pos[f]) * e, -height * np.sin(np.pi * v)) for e, v in zip(ease, u)
+                        ]
                         pos[f] = target
                         new_x[t][f], lift[t, f] = plan[f].pop(0)
                         self.was_standing[f] = False
@@ -250,8 +262,9 @@ def step_feet(kp: np.ndarray, fps: float, step: FootStep, rule: ContactRule | No
     return apply_steps(out, 0, len(out), FootStepper(step, fps), fps, rule or STEP_CONTACT, [None, None])
 
 
-def apply_steps(out: np.ndarray, start: int, stop: int, stepper: FootStepper, fps: float,
-                 rule: ContactRule, toe_hold: list) -> np.ndarray:
+def apply_steps(
+    out: np.ndarray, start: int, stop: int, stepper: FootStepper, fps: float, rule: ContactRule, toe_hold: list
+) -> np.ndarray:
     """Run ``stepper`` over frames [start, stop) of ``out`` (grounded poses; frames after
     ``stop`` are the look-ahead), moving ankles, knees and toes in place. A standing foot's
     toe keeps where it was against the ankle when the foot set down (``toe_hold``: that
@@ -266,7 +279,7 @@ def apply_steps(out: np.ndarray, start: int, stop: int, stepper: FootStepper, fp
         moved = np.abs(new - out[start:stop, a]).sum(1) > 1e-9
         if moved.any():
             _move_ankle(out, f, frames[moved], new[moved])
-        for i in range(stop - start):   # a standing foot does not turn on the floor: the toe stays put too
+        for i in range(stop - start):  # a standing foot does not turn on the floor: the toe stays put too
             if begins[i, f] or (standing[i, f] and toe_hold[f] is None):
                 toe_hold[f] = out[start + i, toe] - out[start + i, a]
             if standing[i, f]:
@@ -276,8 +289,9 @@ def apply_steps(out: np.ndarray, start: int, stop: int, stepper: FootStepper, fp
     return out
 
 
-def ground_feet(kp: np.ndarray, fps: float, window_s: float = 6.0, max_lift: float = 0.12,
-                smooth_frames: float = 1.5) -> np.ndarray:
+def ground_feet(
+    kp: np.ndarray, fps: float, window_s: float = 6.0, max_lift: float = 0.12, smooth_frames: float = 1.5
+) -> np.ndarray:
     """Rest the body on its lower foot: each frame is moved up or down so that its lowest foot
     point sits on the ground line (this percentile of the lowest point over a ``window_s``
     window, as the judge finds it). A regressed dance bobs as a whole, both feet off the floor
@@ -286,13 +300,13 @@ def ground_feet(kp: np.ndarray, fps: float, window_s: float = 6.0, max_lift: flo
     y down; returns a new array."""
     kp = np.asarray(kp, np.float64)
     T = len(kp)
-    lowest = np.max([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], axis=0)   # (T,)
+    lowest = np.max([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], axis=0)  # (T,)
     half = max(1, int(round(window_s * fps / 2)))
     pct = ContactRule.ground_percentile
     # one percentile call over every window (the song's ends see their own frames mirrored in)
     padded = np.pad(lowest, half, mode="reflect") if T > half else np.pad(lowest, half, mode="edge")
     ground = np.percentile(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), pct, axis=1)
-    gap = ground - lowest                       # > 0: the lower foot floats above the floor
+    gap = ground - lowest  # > 0: the lower foot floats above the floor
     shift = np.where(gap > max_lift, max_lift, gap)
     shift = gaussian_filter1d(shift, smooth_frames, mode="nearest") if T > 1 else shift
     out = kp.copy()
@@ -307,5 +321,6 @@ def plant_feet(kp: np.ndarray, fps: float, slide: float, rule: ContactRule | Non
     its rise and roll left free."""
     rule = rule or ContactRule()
     out = ground_feet(kp, fps)
-    return lock_feet(out, contact_labels(out, fps, rule), axes=(0,), max_speed=slide / fps,
-                     max_release=int(round(RELEASE_S * fps)))
+    return lock_feet(
+        out, contact_labels(out, fps, rule), axes=(0,), max_speed=slide / fps, max_release=int(round(RELEASE_S * fps))
+    )

@@ -1,6 +1,7 @@
 """The body as bones: a pose is 42 numbers (x0, y0, x1, y1, ...) of the 21 joints; the
 kinematic tree runs from the mid hip along the contract's limbs, so a pose is also a root, 20
 bone directions and 20 bone lengths, and forward kinematics turns those back into joints."""
+
 from __future__ import annotations
 
 import torch

@@ -24,6 +24,7 @@ frames of an offline song see.
 ``step(features)`` returns the new body-centred poses (n, 21, 2); ``to_pixels`` maps them
 into a frame as ``DanceGenerator.generate`` does.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -34,16 +35,15 @@ from generator.feet import STEP_CONTACT, FootStepper, apply_steps, ground_feet, 
 from generator.model import KINEMATIC_TREE, bone_directions, bone_lengths, forward_kinematics
 from generator.sampling import DanceGenerator, mirror_normalized
 
-FADE_FRAMES = 24           # offset between the shown frame and a new regeneration fades over this
-FEET_CONTEXT = 180         # shown frames the foot step looks back over (its ground line: 6 s)
+FADE_FRAMES = 24  # offset between the shown frame and a new regeneration fades over this
+FEET_CONTEXT = 180  # shown frames the foot step looks back over (its ground line: 6 s)
 TORSO_BONE = KINEMATIC_TREE.index((J["mid_hip"], J["neck"]))
 
 
 class LiveDancer:
     """Forward-in-time dance of a ``DanceGenerator`` in a style, ``hop`` frames a step."""
 
-    def __init__(self, generator: DanceGenerator, style="hiphop", seed: int = 0,
-                 lookahead: int = 6, hop: int = 3):
+    def __init__(self, generator: DanceGenerator, style="hiphop", seed: int = 0, lookahead: int = 6, hop: int = 3):
         self.gen = generator
         self.model = generator.model
         self.cfg = generator.cfg
@@ -58,22 +58,22 @@ class LiveDancer:
         with torch.inference_mode():
             self._z = torch.randn((1, self.cfg.z_init), generator=gen)
             lengths = bone_lengths(self.model.pose_vae.decode(self._z)) if self.cfg.kinematic else None
-            if lengths is not None:   # the body's proportions from the draw, its height 1 (as offline)
-                lengths = lengths * (1.0 / TORSO_TO_HEIGHT) / lengths[..., TORSO_BONE:TORSO_BONE + 1]
+            if lengths is not None:  # the body's proportions from the draw, its height 1 (as offline)
+                lengths = lengths * (1.0 / TORSO_TO_HEIGHT) / lengths[..., TORSO_BONE : TORSO_BONE + 1]
         self.lengths = lengths
         self.slide = generator.foot_slide_for(self.c_s)
         step = generator.foot_step_for(self.c_s)
         self.stepper = None if step is None else FootStepper(step, self.cfg.fps)
         self._toe_hold: list = [None, None]
-        self._last_grounded = None   # the last shown frame, on its feet but before the foot step
+        self._last_grounded = None  # the last shown frame, on its feet but before the foot step
         self._noise = self._draw_noise()
         self.clip_start = 0
-        self.raw = np.zeros((0, 2 * N_JOINTS), np.float32)     # shown frames, before feet and fades
-        self.shown = np.zeros((0, 2 * N_JOINTS), np.float32)   # shown frames, as shown
+        self.raw = np.zeros((0, 2 * N_JOINTS), np.float32)  # shown frames, before feet and fades
+        self.shown = np.zeros((0, 2 * N_JOINTS), np.float32)  # shown frames, as shown
         self.placed = np.zeros((0, 2 * N_JOINTS), np.float32)  # shown frames, pulled home, before feet
-        self._shift = 0.0                                      # sideways pull home, accumulated
+        self._shift = 0.0  # sideways pull home, accumulated
         self.seams: list[int] = []
-        self._old = None        # (first frame, the previous clip's continuation) after a hand-over
+        self._old = None  # (first frame, the previous clip's continuation) after a hand-over
 
     @property
     def done(self) -> int:
@@ -98,26 +98,26 @@ class LiveDancer:
         c = self.done
         edge = min(len(features), c + n + self.lookahead)
         threads = torch.get_num_threads()
-        torch.set_num_threads(1)   # small sequential ops (as DanceGenerator)
+        torch.set_num_threads(1)  # small sequential ops (as DanceGenerator)
         try:
             clip = self._clip(features, edge)
             if c > 2 * self.overlap and self._time_to_hand_over(clip, c, n):
                 # the old clip's continuation as it would have been shown: with its offset fading
-                old = clip[c - self.clip_start: c - self.clip_start + self.overlap]
+                old = clip[c - self.clip_start : c - self.clip_start + self.overlap]
                 old = old + _fade(len(old))[:, None] * (self.raw[c - 1] - clip[c - 1 - self.clip_start])
                 self._hand_over(c - 1)
                 self._old = (c, old)
                 clip = self._clip(features, edge)
         finally:
             torch.set_num_threads(threads)
-        new_raw = clip[c - self.clip_start: c - self.clip_start + n].copy()
-        ahead = clip[c - self.clip_start + n:]
-        if c > 0:   # fade out the jump between the last shown frame and this regeneration
+        new_raw = clip[c - self.clip_start : c - self.clip_start + n].copy()
+        ahead = clip[c - self.clip_start + n :]
+        if c > 0:  # fade out the jump between the last shown frame and this regeneration
             offset = self.raw[c - 1] - clip[c - 1 - self.clip_start]
             fade = _fade(n + len(ahead))[:, None]
             new_raw += fade[:n] * offset
             ahead = ahead + fade[n:] * offset
-        if self._old is not None:   # after a hand-over, cross-fade from the old clip's continuation
+        if self._old is not None:  # after a hand-over, cross-fade from the old clip's continuation
             start, old = self._old
             k = np.arange(c, c + n) - start
             m = len(old)
@@ -138,7 +138,7 @@ class LiveDancer:
         """The clip from ``clip_start``, always a whole window: the model draws its moves per
         fixed share of a clip, so a clip that grew frame by frame would change its moves as it
         grew. Music past ``edge`` (not yet heard) is the last bar heard, repeated."""
-        heard = features[self.clip_start:edge]
+        heard = features[self.clip_start : edge]
         music = continue_music(heard, self.window)
         music = torch.from_numpy(np.ascontiguousarray(music, np.float32))[None]
         return self.model.generate_clip(music, self.style, self._z, self.lengths, self._noise)[0].numpy()
@@ -148,20 +148,20 @@ class LiveDancer:
         over at the last shown frame once it is the stillest of the stretch left (offline seams
         sit at the stillest frame too, where a fresh start does not show); at the latest when
         the clip would run out."""
-        last = self.clip_start + self.window - self.lookahead   # frames past this lack a whole look-ahead
+        last = self.clip_start + self.window - self.lookahead  # frames past this lack a whole look-ahead
         if c + n > last:
             return True
         if c + n <= last - 2 * self.overlap:
             return False
         s = self.clip_start
-        poses = np.concatenate([self.raw[c - 2:c], clip[c - s: last - s]])
-        motion = np.abs(np.diff(poses, axis=0)).max(-1)     # motion[0]: into frame c - 1
+        poses = np.concatenate([self.raw[c - 2 : c], clip[c - s : last - s]])
+        motion = np.abs(np.diff(poses, axis=0)).max(-1)  # motion[0]: into frame c - 1
         return int(np.argmin(motion)) == 0
 
     def _hand_over(self, s: int) -> None:
         """The next clip starts at shown frame ``s``, from its pose through the VAE encoder and
         with a new noise draw (the offline hand-over)."""
-        self._z = self.model.pose_vae.encode(torch.from_numpy(self.raw[s:s + 1]))[0]
+        self._z = self.model.pose_vae.encode(torch.from_numpy(self.raw[s : s + 1]))[0]
         self._noise = self._draw_noise()
         self.clip_start = s
         self.seams.append(s)
@@ -175,10 +175,10 @@ class LiveDancer:
         placed = frames.copy()
         if pull > 0 and self.done > 0:
             home = self.placed[0, hip_x]
-            prev = self.raw[-1, hip_x:hip_x + 2]
+            prev = self.raw[-1, hip_x : hip_x + 2]
             for i in range(len(frames)):
-                step = float(np.hypot(*(frames[i, hip_x:hip_x + 2] - prev)))
-                prev = frames[i, hip_x:hip_x + 2]
+                step = float(np.hypot(*(frames[i, hip_x : hip_x + 2] - prev)))
+                prev = frames[i, hip_x : hip_x + 2]
                 offset = frames[i, hip_x] + self._shift - home
                 self._shift -= pull * offset * min(1.0, step / 0.01) / self.window
                 placed[i, 0::2] += np.float32(self._shift)
@@ -201,8 +201,8 @@ class LiveDancer:
         if self.gen.pin_feet and len(span) >= 8:
             span = plant_feet(span.reshape(-1, N_JOINTS, 2), self.cfg.fps, self.slide)
             span = np.asarray(span, np.float32).reshape(-1, 2 * N_JOINTS)
-        new = span[len(back): len(back) + n]
-        if len(self.shown):   # the foot step over a moved window may differ at the last shown frame
+        new = span[len(back) : len(back) + n]
+        if len(self.shown):  # the foot step over a moved window may differ at the last shown frame
             offset = self.shown[-1] - span[len(back) - 1]
             fade = (0.5 + 0.5 * np.cos(np.pi * np.arange(1, n + 1) / (n + 6)))[:, None].astype(np.float32)
             new = new + fade * offset
@@ -212,13 +212,13 @@ class LiveDancer:
         """Frames [first, first + n) of ``span`` (recent shown frames, new, look-ahead) on their
         feet, continuous with the last shown frame, then stepped by the kept machine."""
         kp = ground_feet(span.reshape(-1, N_JOINTS, 2), self.cfg.fps)
-        if self._last_grounded is not None:   # the floor found over a moved window may differ at the last shown frame
+        if self._last_grounded is not None:  # the floor found over a moved window may differ at the last shown frame
             offset = self._last_grounded - kp[first - 1]
             fade = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, len(kp) - first + 1) / (n + 6))
             kp[first:] += np.where(np.arange(len(kp) - first) < n + 6, fade, 0.0)[:, None, None] * offset
         self._last_grounded = kp[first + n - 1].copy()
         apply_steps(kp, first, first + n, self.stepper, self.cfg.fps, STEP_CONTACT, self._toe_hold)
-        return kp[first:first + n].reshape(n, -1).astype(np.float32)
+        return kp[first : first + n].reshape(n, -1).astype(np.float32)
 
     def to_pixels(self, poses: np.ndarray, size=(256, 256)) -> np.ndarray:
         """Body-centred poses -> pixels of a ``size`` frame (the generator's layout)."""
@@ -237,6 +237,7 @@ def continue_music(rows: np.ndarray, length: int) -> np.ndarray:
     beat period read from its beat flags; two seconds where it flags too few): a guess at the
     music not heard yet that keeps its beat, loudness and timbre."""
     from generator.contract.constants import BEAT
+
     rows = np.asarray(rows, np.float32)
     if len(rows) >= length:
         return rows[:length]

@@ -16,6 +16,7 @@ same columns as ``generator.music.music_features``:
   fixed once it is ``fixed_after`` frames behind the newest frame (a window that moves with
   the music: a tempo change is followed within that window).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -24,11 +25,11 @@ from generator.beats import estimate_tempo
 from generator.contract.constants import BEAT, FPS, HOP_LENGTH, N_FEATURES, ONSET, SAMPLE_RATE
 from generator.music import CQT_HOP, TARGET_RMS, _chunk_features
 
-CONTEXT_FRAMES = 12      # audio left of the new frames: the C1 CQT filter's half width (~0.26 s)
-RECOMPUTE_FRAMES = 8     # rows nearest the audio's edge, computed again as more arrives
-MAX_GAIN = 100.0         # the gain of near-silence (RMS 1e-3): noise is not pumped up to music
-KEEP_SECONDS = 12.0      # audio kept for analysis (memory flat in the song's length)
-TEMPO_WINDOW_S = 8.0     # onset history a tempo and phase estimate looks at
+CONTEXT_FRAMES = 12  # audio left of the new frames: the C1 CQT filter's half width (~0.26 s)
+RECOMPUTE_FRAMES = 8  # rows nearest the audio's edge, computed again as more arrives
+MAX_GAIN = 100.0  # the gain of near-silence (RMS 1e-3): noise is not pumped up to music
+KEEP_SECONDS = 12.0  # audio kept for analysis (memory flat in the song's length)
+TEMPO_WINDOW_S = 8.0  # onset history a tempo and phase estimate looks at
 MIN_BPM, MAX_BPM = 60.0, 200.0
 
 
@@ -39,14 +40,14 @@ class LiveBeats:
         self.fps = float(fps)
         self.window = int(round(window_s * fps))
         self.bpm = 0.0
-        self.period = 0.0        # frames per beat
-        self.anchor = None       # a beat position (fractional frame)
+        self.period = 0.0  # frames per beat
+        self.anchor = None  # a beat position (fractional frame)
 
     def update(self, onset: np.ndarray) -> None:
         """Re-estimate from the whole envelope so far ``onset`` (only its last window is read)."""
-        env = np.asarray(onset[-self.window:], np.float64)
+        env = np.asarray(onset[-self.window :], np.float64)
         if len(env) < 2 * self.fps or env.std() < 1e-6:
-            return                               # too little music, or silence: keep the last estimate
+            return  # too little music, or silence: keep the last estimate
         bpm = estimate_tempo(env.astype(np.float32), self.fps)
         bpm = float(np.clip(bpm, MIN_BPM, MAX_BPM))
         lag = self.fps * 60.0 / bpm
@@ -78,7 +79,7 @@ class LiveBeats:
             return np.zeros(0, np.int64)
         first = np.ceil((start - self.anchor) / self.period)
         pos = self.anchor + np.arange(first, first + (stop - start) / self.period + 2) * self.period
-        frames = np.floor(pos + 0.5).astype(np.int64)   # envelope frame k is centred mid-frame
+        frames = np.floor(pos + 0.5).astype(np.int64)  # envelope frame k is centred mid-frame
         return frames[(frames >= start) & (frames < stop)]
 
 
@@ -88,12 +89,12 @@ class LiveFeatures:
     def __init__(self, fixed_after: int = 24, max_gain: float = MAX_GAIN):
         self.hop = HOP_LENGTH
         self._audio = np.zeros(0, np.float32)
-        self._audio_start = 0         # absolute sample index of _audio[0]
-        self.received = 0             # samples pushed
+        self._audio_start = 0  # absolute sample index of _audio[0]
+        self.received = 0  # samples pushed
         self._energy = 0.0
         self.max_gain = float(max_gain)
         self.rows = np.zeros((0, N_FEATURES), np.float32)
-        self.final = 0                # rows [0, final) are done (no longer recomputed)
+        self.final = 0  # rows [0, final) are done (no longer recomputed)
         self.beats = LiveBeats()
         self.fixed_after = int(fixed_after)
         self._flags_fixed = 0
@@ -116,7 +117,7 @@ class LiveFeatures:
         self.received += len(y)
         self._audio = np.concatenate([self._audio, y])
         keep = int(KEEP_SECONDS * SAMPLE_RATE)
-        if len(self._audio) > 2 * keep:       # drop old audio in big steps (no copy per push)
+        if len(self._audio) > 2 * keep:  # drop old audio in big steps (no copy per push)
             cut = len(self._audio) - keep
             self._audio, self._audio_start = self._audio[cut:], self._audio_start + cut
 
@@ -128,6 +129,7 @@ class LiveFeatures:
         """All feature rows so far (T, 36), T = ``available_frames()``; rows past ``final`` may
         still change on the next update."""
         import soxr
+
         stop = self.available_frames()
         start = max(0, min(self.final, stop))
         if stop <= start:
@@ -135,15 +137,15 @@ class LiveFeatures:
         a = max(0, start - CONTEXT_FRAMES)
         hop = self.hop
         lo = a * hop - self._audio_start
-        if lo < 0:       # cannot happen with KEEP_SECONDS >> context; kept safe
+        if lo < 0:  # cannot happen with KEEP_SECONDS >> context; kept safe
             a, lo = -(-self._audio_start // hop), (-(-self._audio_start // hop)) * hop - self._audio_start
-        y = self._audio[lo: lo + (stop - a) * hop + hop] * np.float32(self.gain)
-        seg = y[hop // 2: (stop - a) * hop + hop // 2]
+        y = self._audio[lo : lo + (stop - a) * hop + hop] * np.float32(self.gain)
+        seg = y[hop // 2 : (stop - a) * hop + hop // 2]
         seg_cqt = soxr.resample(y, SAMPLE_RATE, FPS * CQT_HOP).astype(np.float32)
-        part = _chunk_features(seg, seg_cqt[CQT_HOP // 2:], stop - a)
+        part = _chunk_features(seg, seg_cqt[CQT_HOP // 2 :], stop - a)
         rows = np.zeros((stop, N_FEATURES), np.float32)
-        rows[: start] = self.rows[: start]
-        rows[start:stop] = part[start - a:]
+        rows[:start] = self.rows[:start]
+        rows[start:stop] = part[start - a :]
         rows[: self._flags_fixed, BEAT] = self.rows[: self._flags_fixed, BEAT]
         self.final = max(self.final, stop - RECOMPUTE_FRAMES)
         self.rows = rows

@@ -1,6 +1,7 @@
 """The dance model's loss terms (Eq. 1-6 and our additions): each compares a generated dance
 (B, T, 42) with the target of the same music, over the joints present (mask (B, T, 21)).
 ``DanceModel.forward`` weighs them with the ``GeneratorConfig`` lambdas."""
+
 from __future__ import annotations
 
 import math
@@ -39,11 +40,11 @@ def pose_l1(pred, target, mask, root_weight: float = 1.0):
     hip = J["mid_hip"]
     B, T, _ = pred.shape
     p, t = pred.view(B, T, -1, 2), target.view(B, T, -1, 2)
-    rel = lambda x: x - x[:, :, hip:hip + 1]    # noqa: E731
-    m = mask * mask[:, :, hip:hip + 1]          # a joint counts about the hip where both are present
+    rel = lambda x: x - x[:, :, hip : hip + 1]  # noqa: E731
+    m = mask * mask[:, :, hip : hip + 1]  # a joint counts about the hip where both are present
     m[:, :, hip] = 0
     joints = ((rel(p) - rel(t)).abs() * m[..., None]).sum()
-    root = ((p[:, :, hip] - t[:, :, hip]).abs() * mask[:, :, hip:hip + 1]).sum()
+    root = ((p[:, :, hip] - t[:, :, hip]).abs() * mask[:, :, hip : hip + 1]).sum()
     n = 2 * (m.sum() + mask[:, :, hip].sum())
     return (joints + root_weight * root) / n.clamp_min(1.0)
 
@@ -60,7 +61,7 @@ def kinetic_log_l1(speed, true_speed, mask, eps: float):
 
 
 _FOOT_POINTS = [J[n] for n in ("r_ankle", "r_big_toe", "l_ankle", "l_big_toe")]
-FEET_GROUND_BAND = 0.05     # body heights: a foot this near the floor bears weight (generator.feet.ContactRule)
+FEET_GROUND_BAND = 0.05  # body heights: a foot this near the floor bears weight (generator.feet.ContactRule)
 
 
 def feet_l1(pred, target, vel_mask, fps: float):
@@ -72,7 +73,7 @@ def feet_l1(pred, target, vel_mask, fps: float):
     standing feet skate."""
     B, T, _ = pred.shape
     p, t = pred.view(B, T, -1, 2), target.view(B, T, -1, 2)
-    foot_y = lambda x: x[:, :, _FOOT_POINTS, 1].view(B, T, 2, 2).amax(-1)   # noqa: E731  (B, T, 2) lowest point, y down
+    foot_y = lambda x: x[:, :, _FOOT_POINTS, 1].view(B, T, 2, 2).amax(-1)  # noqa: E731  (B, T, 2) lowest point, y down
     fp, ft = foot_y(p), foot_y(t)
     floor = torch.quantile(ft.amax(-1), 0.95, dim=1)[:, None]
     gap_p = (floor - fp.amax(-1)).sort(dim=1).values
@@ -80,11 +81,12 @@ def feet_l1(pred, target, vel_mask, fps: float):
     floating = (gap_p - gap_t).abs().mean()
 
     def slide(x, fy):
-        near = torch.sigmoid((FEET_GROUND_BAND - (floor[..., None] - fy)) / 0.01)[:, 1:]      # (B, T-1, 2)
+        near = torch.sigmoid((FEET_GROUND_BAND - (floor[..., None] - fy)) / 0.01)[:, 1:]  # (B, T-1, 2)
         ankles = x[:, :, [_FOOT_POINTS[0], _FOOT_POINTS[2]], 0]
         vx = (ankles[:, 1:] - ankles[:, :-1]).abs() * fps
         w = near * vel_mask[:, :, _FOOT_POINTS[::2]]
         return (w * vx).sum((1, 2)) / w.sum((1, 2)).clamp_min(1.0)
+
     skating = torch.relu(slide(p, fp) - slide(t, ft)).mean()
     return floating + skating
 
@@ -100,11 +102,17 @@ def spread_l1(pred, target, mask):
 
     def spread(x):
         j = x.view(B, T, -1, 2)
-        rel = torch.cat([j[:, :, :hip] - j[:, :, hip:hip + 1], j[:, :, hip:hip + 1],
-                         j[:, :, hip + 1:] - j[:, :, hip:hip + 1]], 2)
+        rel = torch.cat(
+            [
+                j[:, :, :hip] - j[:, :, hip : hip + 1],
+                j[:, :, hip : hip + 1],
+                j[:, :, hip + 1 :] - j[:, :, hip : hip + 1],
+            ],
+            2,
+        )
         n = m.sum(1).clamp_min(1.0)
         mean = (rel * m).sum(1) / n
-        return (((rel - mean[:, None]) ** 2 * m).sum(1) / n + 1e-6).sqrt()   # (B, 21, 2)
+        return (((rel - mean[:, None]) ** 2 * m).sum(1) / n + 1e-6).sqrt()  # (B, 21, 2)
 
     present = (mask.sum(1) > 1).float()[..., None]
     return ((spread(pred) - spread(target)).abs() * present).sum() / (2 * present.sum()).clamp_min(1.0)
@@ -127,8 +135,10 @@ def accel_l1(pred, target, mask):
     B, T, _ = pred.shape
     if T < 3:
         return pred.sum() * 0
+
     def magnitude(x):
         return (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).view(B, T - 2, -1, 2).norm(dim=-1)
+
     m = mask[:, 2:] * mask[:, 1:-1] * mask[:, :-2]
     return ((magnitude(pred) - magnitude(target)).abs() * m).sum() / m.sum().clamp_min(1.0)
 
@@ -143,8 +153,10 @@ def spectrum_log_l1(pred, target, mask, eps: float):
     if T < 4:
         return pred.sum() * 0
     m = (mask[:, 1:] * mask[:, :-1]).repeat_interleave(2, dim=-1)
+
     def spectrum(x):
         return torch.fft.rfft((x[:, 1:] - x[:, :-1]) * m, dim=1).abs() / math.sqrt(T - 1)
-    present = (m.sum(1) > 1).float()[:, None]                     # (B, 1, 42)
+
+    present = (m.sum(1) > 1).float()[:, None]  # (B, 1, 42)
     err = ((spectrum(pred) + eps).log() - (spectrum(target) + eps).log()).abs() * present
     return err.sum() / (present.sum() * (T // 2)).clamp_min(1.0)

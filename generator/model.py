@@ -6,6 +6,7 @@ is the training step's loss (Eq. 6). Poses are body-centred normalized units
 
 The config is ``generator.config``, the loss terms ``generator.losses``, the bones
 ``generator.kinematics``; their names are imported here too, where callers have found them."""
+
 from __future__ import annotations
 
 import math
@@ -16,15 +17,48 @@ from torch import nn
 
 from generator.config import GeneratorConfig
 from generator.contract.skeleton import J, N_JOINTS
-from generator.kinematics import (KINEMATIC_TREE, POSE_DIM, bone_directions, bone_lengths,  # noqa: F401
-                                  forward_kinematics)
-from generator.losses import (accel_l1, contrastive_loss, feet_l1, kinetic_log_l1, masked_l1,  # noqa: F401
-                              pose_l1, spectrum_log_l1, spread_l1, travel_l1)
+from generator.kinematics import (
+    KINEMATIC_TREE,
+    POSE_DIM,
+    bone_directions,
+    bone_lengths,  # noqa: F401
+    forward_kinematics,
+)
+from generator.losses import (
+    accel_l1,
+    contrastive_loss,
+    feet_l1,
+    kinetic_log_l1,
+    masked_l1,  # noqa: F401
+    pose_l1,
+    spectrum_log_l1,
+    spread_l1,
+    travel_l1,
+)
 
-__all__ = ["GeneratorConfig", "DanceModel", "MusicEncoder", "InitialPoseVAE", "StyleEmbeddingProducer",
-           "MoveVocabulary", "DanceDecoder", "POSE_DIM", "KINEMATIC_TREE", "bone_directions", "bone_lengths",
-           "forward_kinematics", "accel_l1", "contrastive_loss", "feet_l1", "kinetic_log_l1", "masked_l1",
-           "pose_l1", "spectrum_log_l1", "spread_l1", "travel_l1"]
+__all__ = [
+    "GeneratorConfig",
+    "DanceModel",
+    "MusicEncoder",
+    "InitialPoseVAE",
+    "StyleEmbeddingProducer",
+    "MoveVocabulary",
+    "DanceDecoder",
+    "POSE_DIM",
+    "KINEMATIC_TREE",
+    "bone_directions",
+    "bone_lengths",
+    "forward_kinematics",
+    "accel_l1",
+    "contrastive_loss",
+    "feet_l1",
+    "kinetic_log_l1",
+    "masked_l1",
+    "pose_l1",
+    "spectrum_log_l1",
+    "spread_l1",
+    "travel_l1",
+]
 
 
 def sinusoidal_positions(T: int, d: int, device=None) -> torch.Tensor:
@@ -42,8 +76,9 @@ class MusicEncoder(nn.Module):
     def __init__(self, cfg: GeneratorConfig):
         super().__init__()
         self.inp = nn.Linear(cfg.n_features, cfg.d_model)
-        layer = nn.TransformerEncoderLayer(cfg.d_model, cfg.n_heads, cfg.d_ff, cfg.dropout,
-                                           batch_first=True, norm_first=True)
+        layer = nn.TransformerEncoderLayer(
+            cfg.d_model, cfg.n_heads, cfg.d_ff, cfg.dropout, batch_first=True, norm_first=True
+        )
         self.encoder = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(cfg.d_model)
 
@@ -58,10 +93,8 @@ class InitialPoseVAE(nn.Module):
     def __init__(self, cfg: GeneratorConfig):
         super().__init__()
         h, z = cfg.vae_hidden, cfg.z_init
-        self.encoder = nn.Sequential(nn.Linear(POSE_DIM, h), nn.SiLU(), nn.Linear(h, h), nn.SiLU(),
-                                     nn.Linear(h, 2 * z))
-        self.decoder = nn.Sequential(nn.Linear(z, h), nn.SiLU(), nn.Linear(h, h), nn.SiLU(),
-                                     nn.Linear(h, POSE_DIM))
+        self.encoder = nn.Sequential(nn.Linear(POSE_DIM, h), nn.SiLU(), nn.Linear(h, h), nn.SiLU(), nn.Linear(h, 2 * z))
+        self.decoder = nn.Sequential(nn.Linear(z, h), nn.SiLU(), nn.Linear(h, h), nn.SiLU(), nn.Linear(h, POSE_DIM))
 
     def encode(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mu, logvar = self.encoder(pose).chunk(2, dim=-1)
@@ -105,11 +138,11 @@ class StyleEmbeddingProducer(nn.Module):
 
     def motion(self, clip: torch.Tensor) -> torch.Tensor:
         """z_motion (B, d_gru) of clips (B, T, 42), T >= 2."""
-        diff = (clip[:, 1:] - clip[:, :-1]).abs() * self.motion_scale       # (B, T-1, 42)
+        diff = (clip[:, 1:] - clip[:, :-1]).abs() * self.motion_scale  # (B, T-1, 42)
         B, T1, _ = diff.shape
-        x = diff.view(B, T1, N_JOINTS, 2).permute(0, 3, 1, 2)               # (B, 2, T-1, 21)
-        x = self.convs(x)                                                   # (B, C, T', 21)
-        x = x.permute(0, 2, 1, 3).flatten(2)                                # (B, T', C*21)
+        x = diff.view(B, T1, N_JOINTS, 2).permute(0, 3, 1, 2)  # (B, 2, T-1, 21)
+        x = self.convs(x)  # (B, C, T', 21)
+        x = x.permute(0, 2, 1, 3).flatten(2)  # (B, T', C*21)
         _, h = self.gru(x)
         return h[-1]
 
@@ -118,8 +151,8 @@ class StyleEmbeddingProducer(nn.Module):
         B, d = z_motion.shape
         dh = d // self.heads
         q = self.q(z_motion).view(B, self.heads, 1, dh)
-        k = self.k(self.memory).view(-1, self.heads, dh).transpose(0, 1)    # (h, d_w, dh)
-        logits = (q @ k.transpose(-1, -2)).squeeze(2) / math.sqrt(dh)       # (B, h, d_w)
+        k = self.k(self.memory).view(-1, self.heads, dh).transpose(0, 1)  # (h, d_w, dh)
+        logits = (q @ k.transpose(-1, -2)).squeeze(2) / math.sqrt(dh)  # (B, h, d_w)
         return logits.softmax(-1).mean(1)
 
     def embed_weights(self, attn: torch.Tensor) -> torch.Tensor:
@@ -143,12 +176,12 @@ class MoveVocabulary(nn.Module):
     previous move); generation draws the moves from it with uniform numbers, one a span, so a
     seed chooses which moves are danced, where the music leaves the choice open."""
 
-    SAMPLES = 5   # frames of a span its motion is read at
+    SAMPLES = 5  # frames of a span its motion is read at
 
     def __init__(self, cfg: GeneratorConfig, width: int = 64):
         super().__init__()
         self.spans, self.n = cfg.noise_spans, cfg.moves
-        self.embed = nn.Embedding(cfg.moves + 1, cfg.z_noise)   # the prior's previous move; last row: none
+        self.embed = nn.Embedding(cfg.moves + 1, cfg.z_noise)  # the prior's previous move; last row: none
         self.guide_proj = nn.Linear(POSE_DIM, cfg.z_noise)
         self.context = nn.Linear(2 * cfg.d_model, width)
         self.gru = nn.GRU(width + cfg.z_noise, width, batch_first=True)
@@ -177,15 +210,16 @@ class MoveVocabulary(nn.Module):
         cent = self.codebook[codes].view(B, self.spans, self.SAMPLES, POSE_DIM)
         parts = []
         for s, (a, b) in enumerate(self._span_edges(T)):
-            parts.append(F.interpolate(cent[:, s].transpose(1, 2), size=b - a, mode="linear",
-                                       align_corners=True).transpose(1, 2))
-        return self.guide_proj(torch.cat(parts, 1) * 5)   # body heights scaled to about unit size
+            parts.append(
+                F.interpolate(cent[:, s].transpose(1, 2), size=b - a, mode="linear", align_corners=True).transpose(1, 2)
+            )
+        return self.guide_proj(torch.cat(parts, 1) * 5)  # body heights scaled to about unit size
 
     @staticmethod
     def body_shape(motion: torch.Tensor) -> torch.Tensor:
         """Span motion (..., SAMPLES * 42) -> the joints about each sampled frame's own mid hip."""
         joints = motion.unflatten(-1, (-1, N_JOINTS, 2))
-        return joints - joints[..., J["mid_hip"]:J["mid_hip"] + 1, :]
+        return joints - joints[..., J["mid_hip"] : J["mid_hip"] + 1, :]
 
     def codes(self, dance: torch.Tensor) -> torch.Tensor:
         """(B, T, 42) -> (B, spans) the index of each span's nearest move."""
@@ -208,9 +242,9 @@ class MoveVocabulary(nn.Module):
         prev = torch.full((len(ctx),), self.n, dtype=torch.long, device=ctx.device)
         codes = []
         for s in range(self.spans):
-            out, h = self.gru(torch.cat([ctx[:, s:s + 1], self.embed(prev)[:, None]], -1), h)
+            out, h = self.gru(torch.cat([ctx[:, s : s + 1], self.embed(prev)[:, None]], -1), h)
             cdf = self.head(out[:, 0]).softmax(-1).cumsum(-1)
-            prev = torch.searchsorted(cdf, uniform[:, s:s + 1].clamp(max=1 - 1e-6) * cdf[:, -1:]).flatten()
+            prev = torch.searchsorted(cdf, uniform[:, s : s + 1].clamp(max=1 - 1e-6) * cdf[:, -1:]).flatten()
             prev = prev.clamp(max=self.n - 1)
             codes.append(prev)
         return torch.stack(codes, 1)
@@ -221,8 +255,14 @@ class DanceDecoder(nn.Module):
 
     def __init__(self, cfg: GeneratorConfig):
         super().__init__()
-        self.lstm = nn.LSTM(cfg.d_model + cfg.z_init + cfg.z_noise, cfg.lstm_hidden, cfg.lstm_layers, batch_first=True,
-                            bidirectional=True, dropout=cfg.dropout if cfg.lstm_layers > 1 else 0.0)
+        self.lstm = nn.LSTM(
+            cfg.d_model + cfg.z_init + cfg.z_noise,
+            cfg.lstm_hidden,
+            cfg.lstm_layers,
+            batch_first=True,
+            bidirectional=True,
+            dropout=cfg.dropout if cfg.lstm_layers > 1 else 0.0,
+        )
         self.out = nn.Linear(2 * cfg.lstm_hidden, POSE_DIM)
         self.style_proj = None
         if cfg.style_gain > 0:
@@ -265,8 +305,14 @@ class DanceModel(nn.Module):
         moves of the move vocabulary."""
         return torch.rand((batch, self.cfg.noise_spans), generator=generator)
 
-    def generate_clip(self, music: torch.Tensor, c_s: torch.Tensor, z_init: torch.Tensor,
-                      lengths: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+    def generate_clip(
+        self,
+        music: torch.Tensor,
+        c_s: torch.Tensor,
+        z_init: torch.Tensor,
+        lengths: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """(B, T, 36), (B, d), (B, z) -> poses (B, T, 42). With ``residual_init`` the Bi-LSTM
         predicts motion about the decoded initial pose, so a clip starts where it is told.
         ``lengths`` (B, 20): the bones of a kinematic model (default: the initial pose's), so
@@ -305,16 +351,23 @@ class DanceModel(nn.Module):
         true_speed = (dance[:, 1:] - dance[:, :-1]).view(B, T - 1, -1, 2).norm(dim=-1)
         travel = sum(travel_l1(pred, dance, mask, k) for k in cfg.travel_lags if k < T) / max(1, len(cfg.travel_lags))
         # spectrum eps: half the kinetic term's "stopped" speed, so a still joint's spectrum is not all noise
-        return {"kinetic": kinetic_log_l1(speed, true_speed, vel_mask, cfg.kinetic_eps), "travel": travel,
-                "spread": spread_l1(pred, dance, mask),
-                "feet": feet_l1(pred, dance, vel_mask, cfg.fps) if cfg.lambda_feet > 0 else pred.new_zeros(()),
-                "spectrum": spectrum_log_l1(pred, dance, mask, cfg.kinetic_eps / 2)}
+        return {
+            "kinetic": kinetic_log_l1(speed, true_speed, vel_mask, cfg.kinetic_eps),
+            "travel": travel,
+            "spread": spread_l1(pred, dance, mask),
+            "feet": feet_l1(pred, dance, vel_mask, cfg.fps) if cfg.lambda_feet > 0 else pred.new_zeros(()),
+            "spectrum": spectrum_log_l1(pred, dance, mask, cfg.kinetic_eps / 2),
+        }
 
     def _weighted(self, terms: dict) -> torch.Tensor:
         cfg = self.cfg
-        return (cfg.lambda_kinetic * terms["kinetic"] + cfg.lambda_travel * terms["travel"]
-                + cfg.lambda_spread * terms["spread"] + cfg.lambda_spectrum * terms["spectrum"]
-                + cfg.lambda_feet * terms["feet"])
+        return (
+            cfg.lambda_kinetic * terms["kinetic"]
+            + cfg.lambda_travel * terms["travel"]
+            + cfg.lambda_spread * terms["spread"]
+            + cfg.lambda_spectrum * terms["spectrum"]
+            + cfg.lambda_feet * terms["feet"]
+        )
 
     def forward(self, music, dance, mask, reference, style_ids=None, contrastive: bool = True) -> dict:
         """Training losses (Eq. 6). music (B,T,36), dance (B,T,42) target, mask (B,T,21),
@@ -341,7 +394,9 @@ class DanceModel(nn.Module):
             extra["pred_prior"] = self.decode(z_m, c_s, z_init, guide=self.moves.guide(drawn, T))
             # The body's shape about each frame's own mid hip: the travel is left to the travel terms
             # (the guide shows the hip's path; the shape alone is what a move must hold).
-            follow = self.moves.body_shape(self.moves.span_motion(extra["pred_prior"])) - self.moves.body_shape(self.moves.codebook[drawn])
+            follow = self.moves.body_shape(self.moves.span_motion(extra["pred_prior"])) - self.moves.body_shape(
+                self.moves.codebook[drawn]
+            )
             extra["follow"] = follow.abs().mean()
         else:
             pred = self.decode(z_m, c_s, z_init)
@@ -356,15 +411,26 @@ class DanceModel(nn.Module):
         total = total + cfg.lambda_speed * speed_l1
         free = self._free_terms(pred, dance, mask)
         total = total + self._weighted(free)
-        accel = accel_l1(pred, dance, mask) * cfg.fps ** 2 / 100
+        accel = accel_l1(pred, dance, mask) * cfg.fps**2 / 100
         total = total + cfg.lambda_accel * accel
         if "moves" in extra:
             total = total + cfg.lambda_moves * extra["moves"] + cfg.lambda_follow * extra["follow"]
         if "pred_prior" in extra and cfg.lambda_prior > 0:
             extra["prior"] = self._weighted(self._free_terms(extra["pred_prior"], dance, mask))
             total = total + cfg.lambda_prior * extra["prior"]
-        out = {**extra, **free, "rcon": rcon, "rcon_init": rcon_init, "kl_init": kl_init, "velocity": vel,
-               "speed": speed_l1, "accel": accel, "pred": pred, "c_s": c_s, "attn": attn}
+        out = {
+            **extra,
+            **free,
+            "rcon": rcon,
+            "rcon_init": rcon_init,
+            "kl_init": kl_init,
+            "velocity": vel,
+            "speed": speed_l1,
+            "accel": accel,
+            "pred": pred,
+            "c_s": c_s,
+            "attn": attn,
+        }
         if style_ids is not None:
             style = contrastive_loss(c_s, style_ids, cfg.margin)
             out["style"] = style

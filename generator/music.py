@@ -7,6 +7,7 @@ analysed in chunks so memory stays flat; only the onset envelope (one float a fr
 global, for beat tracking. Decoding's names (``load_music``, ``Music``, ...) are imported
 here too, where callers have always found them.
 """
+
 from __future__ import annotations
 
 import functools
@@ -17,20 +18,26 @@ from pathlib import Path
 import numpy as np
 
 from generator import spectral
-from generator.audio import (SILENCE_RMS, TARGET_RMS, AudioSource, Music, load_music,  # noqa: F401
-                             music_from_array, open_audio)
-from generator.contract.constants import (BEAT, CHROMA, FPS, HOP_LENGTH, MFCC, N_FEATURES, ONSET, PITCH, RMS,
-                                         SAMPLE_RATE)
+from generator.audio import (
+    SILENCE_RMS,  # noqa: F401
+    TARGET_RMS,  # noqa: F401
+    AudioSource,  # noqa: F401
+    Music,
+    load_music,  # noqa: F401
+    music_from_array,  # noqa: F401
+    open_audio,  # noqa: F401
+)
+from generator.contract.constants import BEAT, CHROMA, FPS, HOP_LENGTH, MFCC, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
 from generator.contract.errors import InputError
 
-CHUNK_SECONDS = 60.0      # analysis chunk; context on each side keeps chunk seams exact
+CHUNK_SECONDS = 60.0  # analysis chunk; context on each side keeps chunk seams exact
 CONTEXT_SECONDS = 3.0
 # The contract's hop 735 = 3*5*7^2 has no factor 2, so a CQT cannot halve the rate octave
 # by octave (librosa took 4.5 s a minute of music). Chroma therefore runs at fps*768 Hz
 # with a hop of 768 = 3*2^8: the same frame grid, ten times faster.
 CQT_HOP = 768
-CQT_FMIN = 32.703195662574764         # C1
-PITCH_FMIN, PITCH_FMAX = 65.0, 2093.0   # C2..C7
+CQT_FMIN = 32.703195662574764  # C1
+PITCH_FMIN, PITCH_FMAX = 65.0, 2093.0  # C2..C7
 N_FFT = 2048
 N_MELS = 128
 
@@ -85,7 +92,7 @@ def _segments(music: Music, fps: float):
     for start in range(0, T, chunk):
         stop = min(T, start + chunk)
         a, b = max(0, start - ctx), min(T, stop + ctx)
-        seg = y[a * hop + hop // 2: b * hop + hop // 2]   # half a hop in: frames centred mid-frame
+        seg = y[a * hop + hop // 2 : b * hop + hop // 2]  # half a hop in: frames centred mid-frame
         if len(seg) < hop:
             seg = np.pad(seg, (0, hop - len(seg)))
         yield start, stop, a, b, seg
@@ -96,14 +103,15 @@ def music_features(music: Music, fps: float = FPS) -> np.ndarray:
     CQT, 32 pitch (MIDI/127, YIN), 33 RMS, 34 onset strength, 35 beat flag (1 where a
     tracked beat falls in the frame's interval)."""
     import soxr
+
     y, hop = music.samples, HOP_LENGTH
     T = music.n_frames(fps)
     feats = np.zeros((T, N_FEATURES), np.float32)
     for start, stop, a, b, seg in _segments(music, fps):
         # a*hop samples at SAMPLE_RATE are exactly a*CQT_HOP at fps*CQT_HOP: the same grid.
-        seg_cqt = soxr.resample(y[a * hop: b * hop + hop], SAMPLE_RATE, FPS * CQT_HOP).astype(np.float32)
-        part = _chunk_features(seg, seg_cqt[CQT_HOP // 2:], b - a)
-        feats[start:stop] = part[start - a: stop - a]
+        seg_cqt = soxr.resample(y[a * hop : b * hop + hop], SAMPLE_RATE, FPS * CQT_HOP).astype(np.float32)
+        part = _chunk_features(seg, seg_cqt[CQT_HOP // 2 :], b - a)
+        feats[start:stop] = part[start - a : stop - a]
     feats[:, BEAT] = beat_flags(feats[:, ONSET], T, fps)
     return feats
 
@@ -116,7 +124,7 @@ def onset_envelope(music: Music, fps: float = FPS) -> np.ndarray:
         log_mel = spectral.power_to_db(_mel_basis() @ spectral.power_spectrogram(seg, N_FFT, HOP_LENGTH))
         env = spectral.onset_strength(log_mel, n_fft=N_FFT, hop=HOP_LENGTH)[: b - a]
         env = np.pad(env, (0, b - a - len(env)), mode="edge")
-        out[start:stop] = env[start - a: stop - a]
+        out[start:stop] = env[start - a : stop - a]
     return out
 
 
@@ -126,6 +134,7 @@ def track_beats(onset_envelope: np.ndarray, fps: float = FPS) -> tuple[float, np
     The tracker's tempo is a whole number of frames per beat (120 or 128.6 BPM at 30 fps,
     nothing between); the tempo returned is refined from the tracked beats themselves."""
     from generator.beats import beat_track, tempo_from_beats
+
     tempo, frames = beat_track(np.asarray(onset_envelope, np.float32), frame_rate=fps)
     # Envelope frame k is centred on the middle of video frame k.
     times = (np.asarray(frames, np.float64) + 0.5) / fps
@@ -154,6 +163,7 @@ def tempo_and_beats(music: Music, fps: float = FPS) -> tuple[float, np.ndarray]:
 class FeatureStats:
     """Per-feature standardisation (mean, std over training frames), saved with a model.
     The beat flag is left as 0/1."""
+
     mean: np.ndarray
     std: np.ndarray
 
@@ -169,6 +179,7 @@ class FeatureStats:
 
     def to_tensors(self, prefix: str = "feature_stats.") -> dict:
         import torch
+
         return {prefix + "mean": torch.from_numpy(self.mean), prefix + "std": torch.from_numpy(self.std)}
 
     @classmethod
@@ -178,15 +189,23 @@ class FeatureStats:
 
 def save_features(path: str | os.PathLike, features: np.ndarray, music: Music, fps: float = FPS) -> None:
     from generator.contract.files import atomic_path
+
     with atomic_path(path, suffix=".npz") as tmp:
-        np.savez_compressed(tmp, features=features.astype(np.float32), fps=np.float64(fps),
-                            sample_rate=np.int64(SAMPLE_RATE), hop_length=np.int64(HOP_LENGTH),
-                            beats=beats_from_features(features, fps), source=np.asarray(music.source),
-                            duration=np.float64(music.duration))
+        np.savez_compressed(
+            tmp,
+            features=features.astype(np.float32),
+            fps=np.float64(fps),
+            sample_rate=np.int64(SAMPLE_RATE),
+            hop_length=np.int64(HOP_LENGTH),
+            beats=beats_from_features(features, fps),
+            source=np.asarray(music.source),
+            duration=np.float64(music.duration),
+        )
 
 
 def load_features(path: str | os.PathLike) -> np.ndarray:
-    from generator.contract.poses import read_npz   # the same checked .npz reader (no huge allocations from headers)
+    from generator.contract.poses import read_npz  # the same checked .npz reader (no huge allocations from headers)
+
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "features file not found")

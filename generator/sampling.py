@@ -9,6 +9,7 @@ last one left the hips, so over a song the clips' travel adds up like a random w
 ``home_pull`` > 0 each clip takes that fraction of the hip's offset from where the song began
 back home, moved in step with the clip's own hip motion, mostly its steps toward home (none
 while the hips are still, so planted feet do not slide). Memory stays flat in the song's length (one clip at a time)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -21,7 +22,14 @@ import torch
 
 from generator.contract.constants import FPS
 from generator.contract.errors import InputError
-from generator.model import KINEMATIC_TREE, DanceModel, GeneratorConfig, bone_directions, bone_lengths, forward_kinematics
+from generator.model import (
+    KINEMATIC_TREE,
+    DanceModel,
+    GeneratorConfig,
+    bone_directions,
+    bone_lengths,
+    forward_kinematics,
+)
 from generator.music import FeatureStats, Music, music_features
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, MIRROR, N_JOINTS, TORSO_TO_HEIGHT
@@ -60,9 +68,16 @@ def mirror_normalized(poses: np.ndarray) -> np.ndarray:
     return out.reshape(p.shape)
 
 
-def save_generator(path, model: DanceModel, stats: FeatureStats, style_names: list[str],
-                   style_means: np.ndarray, layout: dict | None = None, extra: dict | None = None,
-                   dtype: torch.dtype | None = None) -> None:
+def save_generator(
+    path,
+    model: DanceModel,
+    stats: FeatureStats,
+    style_names: list[str],
+    style_means: np.ndarray,
+    layout: dict | None = None,
+    extra: dict | None = None,
+    dtype: torch.dtype | None = None,
+) -> None:
     """One safetensors file: model weights, feature standardisation, per-style mean embeddings."""
     tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     tensors.update(stats.to_tensors())
@@ -75,9 +90,18 @@ def save_generator(path, model: DanceModel, stats: FeatureStats, style_names: li
 
 
 class DanceGenerator:
-    def __init__(self, model: DanceModel, stats: FeatureStats, style_names: list[str], style_means: np.ndarray,
-                 layout: dict | None = None, source: str = "<memory>", overlap: int = SEAM_OVERLAP,
-                 foot_slide: list[float] | None = None, foot_step: dict | None = None):
+    def __init__(
+        self,
+        model: DanceModel,
+        stats: FeatureStats,
+        style_names: list[str],
+        style_means: np.ndarray,
+        layout: dict | None = None,
+        source: str = "<memory>",
+        overlap: int = SEAM_OVERLAP,
+        foot_slide: list[float] | None = None,
+        foot_step: dict | None = None,
+    ):
         self.model = model.eval()
         self.cfg: GeneratorConfig = model.cfg
         self.stats = stats
@@ -100,8 +124,9 @@ class DanceGenerator:
         path = DEFAULT_WEIGHTS if path is None else Path(path)
         tensors, config, extra = load_weights(path, KIND)
         cfg = GeneratorConfig.from_dict(config)
-        model = build_checked(path, lambda: DanceModel(cfg), {k[6:]: v for k, v in tensors.items()
-                                                              if k.startswith("model.")})
+        model = build_checked(
+            path, lambda: DanceModel(cfg), {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
+        )
         load_into(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, path)
         try:
             stats = FeatureStats.from_tensors(tensors)
@@ -118,10 +143,15 @@ class DanceGenerator:
         if step is not None:
             fields = {f.name for f in dataclasses.fields(FootStep)}
             if not isinstance(step, dict) or not set(step) <= fields:
-                raise InputError(path, f"foot_step must map FootStep fields ({', '.join(sorted(fields))}) to per-style values")
+                raise InputError(
+                    path, f"foot_step must map FootStep fields ({', '.join(sorted(fields))}) to per-style values"
+                )
             for k, v in step.items():
-                if not isinstance(v, list) or len(v) != len(names) or not all(
-                        isinstance(x, (int, float)) and 0 <= x <= 10 for x in v):
+                if (
+                    not isinstance(v, list)
+                    or len(v) != len(names)
+                    or not all(isinstance(x, (int, float)) and 0 <= x <= 10 for x in v)
+                ):
                     raise InputError(path, f"foot_step {k} must list {len(names)} numbers 0..10, one a style")
         return cls(model, stats, names, means, extra.get("layout"), str(path), foot_slide=slide, foot_step=step)
 
@@ -136,8 +166,9 @@ class DanceGenerator:
         return self._resolve(style)[0]
 
     def _resolve(self, style):
-        return style_embedding(style, self.style_names, self.style_means, self.model.style_producer,
-                             self.cfg.window, self.cfg.fps)
+        return style_embedding(
+            style, self.style_names, self.style_means, self.model.style_producer, self.cfg.window, self.cfg.fps
+        )
 
     # --- poses <-> pixels -----------------------------------------------------------
     def _pixel_frame(self, size) -> tuple[np.ndarray, float]:
@@ -167,8 +198,9 @@ class DanceGenerator:
         else:
             feats = np.asarray(music, np.float32)
         if feats.ndim != 2 or feats.shape[1] != self.cfg.n_features or len(feats) == 0:
-            raise InputError(None, f"music features must have shape (T, {self.cfg.n_features}) with T > 0, "
-                                   f"got {feats.shape}")
+            raise InputError(
+                None, f"music features must have shape (T, {self.cfg.n_features}) with T > 0, got {feats.shape}"
+            )
         if not np.isfinite(feats).all():
             raise InputError(None, "music features contain NaN or infinite values")
         return self.stats.apply(feats)
@@ -179,7 +211,7 @@ class DanceGenerator:
         lo, hi = max(start + 1, stop - 2 * self.overlap), max(start + 1, stop - self.overlap)
         if hi <= lo:
             return hi
-        motion = np.abs(out[lo:hi + 1] - out[lo - 1:hi]).max(-1)   # frame s-1 -> s
+        motion = np.abs(out[lo : hi + 1] - out[lo - 1 : hi]).max(-1)  # frame s-1 -> s
         return lo + int(np.argmin(motion))
 
     def _pull_home(self, clip: np.ndarray, first: np.ndarray, here: np.ndarray) -> None:
@@ -190,12 +222,12 @@ class DanceGenerator:
         planted feet do not slide. Only x: the hips' height is the bounce and the knees, not travel."""
         hip_x = 2 * J["mid_hip"]
         offset = here[hip_x] - first[hip_x]
-        step = np.diff(clip[:, hip_x:hip_x + 2], axis=0)
+        step = np.diff(clip[:, hip_x : hip_x + 2], axis=0)
         # toward home, and a tenth on every step, so a clip that only steps away still takes its share
         carry = np.maximum(0.0, -np.sign(offset) * step[:, 0]) + HOME_PULL_ANY_STEP * np.linalg.norm(step, axis=-1)
         if len(carry) == 0 or carry.sum() <= 1e-9:
             return
-        share = np.concatenate([[0.0], np.cumsum(carry) / carry.sum()])   # 0 -> 1 over the clip
+        share = np.concatenate([[0.0], np.cumsum(carry) / carry.sum()])  # 0 -> 1 over the clip
         clip[:, 0::2] -= (self.home_pull * offset * share)[:, None].astype(np.float32)
 
     def _style_weights(self, c_s: np.ndarray) -> np.ndarray:
@@ -203,6 +235,7 @@ class DanceGenerator:
         the weights summing to one): a named style is itself, a mix its mix, a reference its
         neighbours."""
         from scipy.optimize import nnls
+
         A = np.vstack([self.style_means.T.astype(np.float64), 10.0 * np.ones(len(self.style_means))])
         w, _ = nnls(A, np.concatenate([np.asarray(c_s, np.float64), [10.0]]))
         return w / max(w.sum(), 1e-9)
@@ -223,8 +256,9 @@ class DanceGenerator:
         return FootStep(**{k: float((w * v).sum()) for k, v in self.foot_step.items()})
 
     @torch.inference_mode()
-    def generate_normalized(self, features: np.ndarray, c_s: np.ndarray, seed: int = 0, init_pose=None,
-                            size=(256, 256)) -> tuple[np.ndarray, list[int]]:
+    def generate_normalized(
+        self, features: np.ndarray, c_s: np.ndarray, seed: int = 0, init_pose=None, size=(256, 256)
+    ) -> tuple[np.ndarray, list[int]]:
         """(T, 36) standardised features -> ((T, 21, 2) body-centred poses, seam frames).
 
         Each clip after the first starts at a seam frame s from the pose already generated
@@ -241,10 +275,13 @@ class DanceGenerator:
         try:
             mirror = int(seed) % 2 == 1
             out, seams = self._generate_clips(features, c_s, seed, init_pose, size, mirror)
-            if self.pin_feet:   # the body rests on a foot; feet stand and step as the style's dancers' do
+            if self.pin_feet:  # the body rests on a foot; feet stand and step as the style's dancers' do
                 step = self.foot_step_for(c_s)
-                out = (step_feet(out, self.cfg.fps, step) if step is not None
-                       else plant_feet(out, self.cfg.fps, self.foot_slide_for(c_s))).astype(np.float32)
+                out = (
+                    step_feet(out, self.cfg.fps, step)
+                    if step is not None
+                    else plant_feet(out, self.cfg.fps, self.foot_slide_for(c_s))
+                ).astype(np.float32)
             return (mirror_normalized(out) if mirror else out), seams
         finally:
             torch.set_num_threads(threads)
@@ -263,24 +300,24 @@ class DanceGenerator:
             # A drawn pose picks the dancer's proportions, not its size: the body is scaled to
             # height 1 as normalize measures it (the VAE's draws shrink and grow by up to 20 %),
             # and a bone is as long as its mirror twin (a draw's left and right differ by chance).
-            lengths = lengths * (1.0 / TORSO_TO_HEIGHT) / lengths[..., TORSO_BONE:TORSO_BONE + 1]
+            lengths = lengths * (1.0 / TORSO_TO_HEIGHT) / lengths[..., TORSO_BONE : TORSO_BONE + 1]
             lengths = 0.5 * (lengths + lengths[..., MIRROR_BONES])
         start, seams, prev_stop = 0, [], 0
         while True:
             stop = min(T, start + W)
             if start > 0:
-                z = self.model.pose_vae.encode(torch.from_numpy(out[start:start + 1]))[0]
+                z = self.model.pose_vae.encode(torch.from_numpy(out[start : start + 1]))[0]
             music = torch.from_numpy(features[start:stop])[None]
             noise = self.model.draw_noise(1, noise_gen) if self.cfg.z_noise else None
             clip = self.model.generate_clip(music, style, z, lengths, noise)[0].numpy()
             if start > 0:
-                n = min(2 * self.overlap, len(clip))   # the offset fades slowly (no catch-up) and blurs no stop
-                fade = (0.5 + 0.5 * np.cos(np.pi * np.arange(n) / n))[:, None]   # 1 -> 0
+                n = min(2 * self.overlap, len(clip))  # the offset fades slowly (no catch-up) and blurs no stop
+                fade = (0.5 + 0.5 * np.cos(np.pi * np.arange(n) / n))[:, None]  # 1 -> 0
                 clip[:n] += fade * (out[start] - clip[0])
                 # ... and cross-fade from the previous clip's own continuation.
                 m = min(self.overlap, prev_stop - start, len(clip))
-                w = (0.5 - 0.5 * np.cos(np.pi * np.arange(m) / m))[:, None]      # 0 -> 1
-                clip[:m] = (1 - w) * out[start:start + m] + w * clip[:m]
+                w = (0.5 - 0.5 * np.cos(np.pi * np.arange(m) / m))[:, None]  # 0 -> 1
+                clip[:m] = (1 - w) * out[start : start + m] + w * clip[:m]
             if start > 0 and self.home_pull > 0:
                 self._pull_home(clip, out[0], out[start])
             out[start:stop] = clip
@@ -289,14 +326,21 @@ class DanceGenerator:
                 break
             start = self._next_start(out, start, stop)
             seams.append(start)
-        if lengths is not None and seams:   # the fades blend joints: put the bones back to length
+        if lengths is not None and seams:  # the fades blend joints: put the bones back to length
             flat = torch.from_numpy(out)[None]
             hip = flat.unflatten(-1, (N_JOINTS, 2))[:, :, J["mid_hip"]]
             out = forward_kinematics(hip, bone_directions(flat), lengths)[0].numpy()
         return out.reshape(T, N_JOINTS, 2), seams
 
-    def generate(self, music: Music | np.ndarray, style="hiphop", seed: int = 0, init_pose=None,
-                 size: tuple[int, int] = (256, 256), fps: float = FPS) -> PoseSequence:
+    def generate(
+        self,
+        music: Music | np.ndarray,
+        style="hiphop",
+        seed: int = 0,
+        init_pose=None,
+        size: tuple[int, int] = (256, 256),
+        fps: float = FPS,
+    ) -> PoseSequence:
         """Dance poses in pixels of a ``size`` (width, height) frame for music of any length.
 
         ``music``: a ``Music`` or its (T, 36) features (one row per 1/30 s). ``style``: a
@@ -309,9 +353,14 @@ class DanceGenerator:
         normed, seams = self.generate_normalized(feats, c_s, seed, init_pose, size)
         centre, scale = self._pixel_frame(size)
         kp = normed * scale + centre
-        seq = PoseSequence(kp.astype(np.float32), np.ones(kp.shape[:2], np.float32), self.cfg.fps, size,
-                           style=label, meta={"generator": self.source, "seed": int(seed), "style": label,
-                                                   "seams": seams})
+        seq = PoseSequence(
+            kp.astype(np.float32),
+            np.ones(kp.shape[:2], np.float32),
+            self.cfg.fps,
+            size,
+            style=label,
+            meta={"generator": self.source, "seed": int(seed), "style": label, "seams": seams},
+        )
         if abs(fps - self.cfg.fps) > 1e-6:
             seq = seq.resample(fps)
         return seq

@@ -7,6 +7,7 @@ Why not librosa itself: importing its beat, pitch and onset modules compiles num
 wait 5-35 s. These functions give the same numbers (checked against librosa 0.11 by
 ``benchmarks/features.py --compare-librosa``) with nothing to compile.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,8 +23,7 @@ def frame_view(y: np.ndarray, frame_length: int, hop: int, pad: int) -> np.ndarr
     if len(yp) < frame_length:
         yp = np.pad(yp, (0, frame_length - len(yp)))
     n = 1 + (len(yp) - frame_length) // hop
-    return np.lib.stride_tricks.as_strided(yp, (n, frame_length), (yp.strides[0] * hop, yp.strides[0]),
-                                           writeable=False)
+    return np.lib.stride_tricks.as_strided(yp, (n, frame_length), (yp.strides[0] * hop, yp.strides[0]), writeable=False)
 
 
 def hann(n: int) -> np.ndarray:
@@ -40,8 +40,8 @@ def power_spectrogram(y: np.ndarray, n_fft: int, hop: int) -> np.ndarray:
     window = hann(n_fft)
     out = np.empty((n_fft // 2 + 1, len(frames)), np.float32)
     for a in range(0, len(frames), BLOCK_FRAMES):
-        spec = np.fft.rfft(frames[a:a + BLOCK_FRAMES] * window, axis=1)
-        out[:, a:a + BLOCK_FRAMES] = (spec.real ** 2 + spec.imag ** 2).T
+        spec = np.fft.rfft(frames[a : a + BLOCK_FRAMES] * window, axis=1)
+        out[:, a : a + BLOCK_FRAMES] = (spec.real**2 + spec.imag**2).T
     return out
 
 
@@ -59,8 +59,9 @@ def _mel_to_hz(m):
     return np.where(m >= 15.0, 1000.0 * np.exp(logstep * (m - 15.0)), m * (200.0 / 3))
 
 
-def mel_filterbank(sr: float, n_fft: int, n_mels: int = 128, fmin: float = 0.0,
-                   fmax: float | None = None) -> np.ndarray:
+def mel_filterbank(
+    sr: float, n_fft: int, n_mels: int = 128, fmin: float = 0.0, fmax: float | None = None
+) -> np.ndarray:
     """Slaney-normalized triangular mel filters (n_mels, n_fft//2 + 1) float32."""
     fmax = sr / 2 if fmax is None else fmax
     fft_freqs = np.fft.rfftfreq(n_fft, 1.0 / sr)
@@ -109,6 +110,7 @@ def onset_strength(log_mel: np.ndarray, n_fft: int, hop: int) -> np.ndarray:
 
 # --- constant-Q transform (librosa.cqt's multirate algorithm) --------------------------
 
+
 def _cqt_basis(freqs: np.ndarray, sr: float, alpha: float, sparsity: float = 0.01):
     """Frequency-domain Hann-windowed wavelets for one octave (librosa's __vqt_filter_fft):
     returns (basis (n, n_fft//2 + 1) complex64, n_fft)."""
@@ -122,7 +124,7 @@ def _cqt_basis(freqs: np.ndarray, sr: float, alpha: float, sparsity: float = 0.0
         sig *= 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(len(sig)) / len(sig))
         sig /= np.abs(sig).sum()
         start = (n_fft - len(sig)) // 2
-        basis[i, start:start + len(sig)] = sig
+        basis[i, start : start + len(sig)] = sig
     basis *= lengths[:, None] / n_fft
     fft_basis = np.fft.fft(basis, axis=1)[:, : n_fft // 2 + 1]
     # Drop the smallest coefficients holding ``sparsity`` of each row's L1 mass.
@@ -134,13 +136,15 @@ def _cqt_basis(freqs: np.ndarray, sr: float, alpha: float, sparsity: float = 0.0
     return fft_basis.astype(np.complex64), n_fft
 
 
-def cqt_magnitude(y: np.ndarray, sr: float, hop: int, fmin: float, n_bins: int = 84,
-                  bins_per_octave: int = 12) -> np.ndarray:
+def cqt_magnitude(
+    y: np.ndarray, sr: float, hop: int, fmin: float, n_bins: int = 84, bins_per_octave: int = 12
+) -> np.ndarray:
     """|CQT| (n_bins, 1 + len(y)//hop) float32, as ``np.abs(librosa.cqt(y, sr=sr,
     hop_length=hop, fmin=fmin, n_bins=n_bins, bins_per_octave=bins_per_octave))``: each
     octave is analysed at the highest rate it needs, halving the signal (soxr HQ) and the
     hop between octaves, so ``hop`` must be divisible by 2**(octaves - 1)."""
     import soxr
+
     n_oct = int(np.ceil(n_bins / bins_per_octave))
     if hop % (2 ** (n_oct - 1)):
         raise ValueError(f"CQT hop {hop} must be divisible by 2**{n_oct - 1}")
@@ -181,32 +185,34 @@ def chroma_from_cqt(C: np.ndarray, bins_per_octave: int = 12) -> np.ndarray:
 
 # --- YIN pitch ------------------------------------------------------------------------
 
-def yin(y: np.ndarray, fmin: float, fmax: float, sr: float, frame_length: int, hop: int,
-        trough_threshold: float = 0.1) -> np.ndarray:
+
+def yin(
+    y: np.ndarray, fmin: float, fmax: float, sr: float, frame_length: int, hop: int, trough_threshold: float = 0.1
+) -> np.ndarray:
     """Fundamental frequency (Hz) per centred frame, ``librosa.yin`` (0.11): cumulative
     mean normalized difference, first trough under the threshold (else the global
     minimum), refined by parabolic interpolation."""
-    frames = frame_view(y, frame_length, hop, frame_length // 2)   # float32, as librosa
+    frames = frame_view(y, frame_length, hop, frame_length // 2)  # float32, as librosa
     min_period = int(np.floor(sr / fmax))
     max_period = min(int(np.ceil(sr / fmin)), frame_length - 1)
     out = np.empty(len(frames), np.float32)
     for a in range(0, len(frames), BLOCK_FRAMES):
-        period = _yin_period(frames[a:a + BLOCK_FRAMES], min_period, max_period, trough_threshold)
-        out[a:a + BLOCK_FRAMES] = sr / period
+        period = _yin_period(frames[a : a + BLOCK_FRAMES], min_period, max_period, trough_threshold)
+        out[a : a + BLOCK_FRAMES] = sr / period
     return out
 
 
 def _yin_period(frames: np.ndarray, min_period: int, max_period: int, threshold: float) -> np.ndarray:
     n_pad = 2 * frames.shape[1]  # >= 2 L - 1: linear, not circular, autocorrelation
     spec = np.fft.rfft(frames, n=n_pad, axis=1)
-    acf = np.fft.irfft(spec.real ** 2 + spec.imag ** 2, n=n_pad, axis=1)[:, : max_period + 1]
+    acf = np.fft.irfft(spec.real**2 + spec.imag**2, n=n_pad, axis=1)[:, : max_period + 1]
     acf = acf.astype(np.float64)
     energy = np.cumsum(np.square(frames[:, :max_period], dtype=np.float64), axis=1)
     diff = np.zeros((len(frames), max_period + 1))
     diff[:, 1:] = 2 * (acf[:, :1] - acf[:, 1:]) - energy
     numerator = diff[:, min_period:]
     cummean = np.cumsum(diff[:, 1:], axis=1) / np.arange(1, max_period + 1)
-    denominator = cummean[:, min_period - 1:]
+    denominator = cummean[:, min_period - 1 :]
     d = numerator / (denominator + np.finfo(np.float64).tiny)
     # Parabolic interpolation offsets (0 at the ends and where the fit would jump a bin).
     a = d[:, 2:] + d[:, :-2] - 2 * d[:, 1:-1]

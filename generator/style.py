@@ -1,6 +1,7 @@
 """Turning a style request into a style embedding c_s: a known name (its stored mean
 embedding), a mix string "hiphop:0.7,jazz:0.3", a reference pose clip (PoseSequence
 or .npz path, through the style producer) or raw prototype weights (d_w numbers)."""
+
 from __future__ import annotations
 
 import os
@@ -14,7 +15,7 @@ from generator.contract.errors import InputError
 from generator.contract.poses import PoseSequence
 
 MAX_REFERENCE_WINDOWS = 16
-MAX_REFERENCE_SECONDS = 600.0   # a reference clip's length, checked before it is resampled
+MAX_REFERENCE_SECONDS = 600.0  # a reference clip's length, checked before it is resampled
 # Names of styles that real motion replaced: the older files' street styles came from a rule
 # choreographer; the shipped generator learns the same kinds of dance from real dancers.
 STYLE_ALIASES = {"popping": "hiphop", "locking": "jazz", "anime": "modern"}
@@ -61,8 +62,10 @@ def normalized_clip(poses: PoseSequence, fps: float) -> np.ndarray:
     poses = poses.validate()
     # 75 kB of zeros can declare 130,000 frames at 1 fps: resampled to 30 fps, 6 GB.
     if poses.duration > MAX_REFERENCE_SECONDS:
-        raise InputError(poses.meta.get("source"), f"reference clip is {poses.duration:.0f} s long "
-                                                   f"(at most {MAX_REFERENCE_SECONDS:.0f} s)")
+        raise InputError(
+            poses.meta.get("source"),
+            f"reference clip is {poses.duration:.0f} s long (at most {MAX_REFERENCE_SECONDS:.0f} s)",
+        )
     if abs(poses.fps - fps) > 1e-6:
         poses = poses.resample(fps)
     poses = poses.fill_gaps()
@@ -82,13 +85,14 @@ def reference_embedding(producer, clip: np.ndarray, window: int) -> np.ndarray:
     n = min(MAX_REFERENCE_WINDOWS, max(1, T // window))
     w = min(window, T)
     starts = np.linspace(0, T - w, n).round().astype(int)
-    batch = torch.from_numpy(np.stack([clip[s:s + w] for s in starts])).float()
+    batch = torch.from_numpy(np.stack([clip[s : s + w] for s in starts])).float()
     c_s, _ = producer(batch)
     return c_s.mean(0).numpy()
 
 
-def style_embedding(style, names: list[str], means: np.ndarray, producer, window: int,
-                  fps: float) -> tuple[np.ndarray, str]:
+def style_embedding(
+    style, names: list[str], means: np.ndarray, producer, window: int, fps: float
+) -> tuple[np.ndarray, str]:
     """Return (c_s (d,), a short label) for any of the four style forms."""
     if isinstance(style, PoseSequence):
         return reference_embedding(producer, normalized_clip(style, fps), window), style.style or "reference"
@@ -107,8 +111,9 @@ def style_embedding(style, names: list[str], means: np.ndarray, producer, window
     weights = np.asarray(style, np.float32).reshape(-1)
     d_w = producer.memory.shape[0]
     if weights.shape[0] != d_w or not np.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:
-        raise InputError(None, f"prototype weights must be {d_w} finite numbers >= 0 with a positive sum, "
-                               f"got shape {weights.shape}")
+        raise InputError(
+            None, f"prototype weights must be {d_w} finite numbers >= 0 with a positive sum, got shape {weights.shape}"
+        )
     with torch.inference_mode():
         c = producer.embed_weights(torch.from_numpy(weights / weights.sum())[None])[0].numpy()
     return c, "prototypes"

@@ -8,8 +8,10 @@ def __getattr__(name):
     # Lazy, so that light commands (`dance2video features`) start without importing torch.
     if name in ("Pipeline", "DanceResult"):
         from renderer.app import pipeline
+
         return getattr(pipeline, name)
     if name == "Renderer":
         from renderer.render import Renderer
+
         return Renderer
     raise AttributeError(f"module 'renderer' has no attribute {name!r}")

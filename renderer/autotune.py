@@ -14,6 +14,7 @@ The winner is kept in a small JSON file under the user cache folder
 torch version and weights file (by content), so later runs start at once. An unreadable or
 unwritable cache only means measuring again.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -31,22 +32,23 @@ import numpy as np
 import torch
 
 CACHE_VERSION = 1
-MAX_ENTRIES = 64          # the oldest entries go first (tests make many throw-away weights files)
-WARM_FRAMES = 2           # the first frames of a candidate pay for oneDNN's primitive set-up
+MAX_ENTRIES = 64  # the oldest entries go first (tests make many throw-away weights files)
+WARM_FRAMES = 2  # the first frames of a candidate pay for oneDNN's primitive set-up
 TIMED_FRAMES = 5
-ROUNDS = 2                # candidates are timed in turn, twice: a burst of other work hits all of them
+ROUNDS = 2  # candidates are timed in turn, twice: a burst of other work hits all of them
 
 
 @dataclass
 class Plan:
     """How to run: autocast precision, memory layout, intra-op threads of a lone chain, and the
     number of parallel streams for a dance long enough to cut. ``fps`` holds what was measured."""
+
     precision: str = "fp32"
     channels_last: bool = True
     chain_threads: int = 1
     streams: int = 1
     fps: dict = field(default_factory=dict)
-    source: str = "fixed"          # "measured", "cache" or "fixed" (nothing was left to measure)
+    source: str = "fixed"  # "measured", "cache" or "fixed" (nothing was left to measure)
 
     @property
     def layout(self) -> str:
@@ -56,8 +58,10 @@ class Plan:
         """One line: what was chosen, and the measured frames per second behind it."""
         measured = ", ".join(f"{k} {v:.1f}" for k, v in self.fps.items())
         how = {"measured": "measured now", "cache": "measured earlier (cached)", "fixed": "not measured"}[self.source]
-        return (f"{self.precision} {self.layout}, lone chain on {self.chain_threads} thread(s), "
-                f"{self.streams} stream(s); {how}" + (f": fps {measured}" if measured else ""))
+        return (
+            f"{self.precision} {self.layout}, lone chain on {self.chain_threads} thread(s), "
+            f"{self.streams} stream(s); {how}" + (f": fps {measured}" if measured else "")
+        )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -66,14 +70,21 @@ class Plan:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Plan":
-        plan = cls(str(d["precision"]), bool(d["channels_last"]), int(d["chain_threads"]), int(d["streams"]),
-                   {str(k): float(v) for k, v in dict(d["fps"]).items()}, "cache")
+        plan = cls(
+            str(d["precision"]),
+            bool(d["channels_last"]),
+            int(d["chain_threads"]),
+            int(d["streams"]),
+            {str(k): float(v) for k, v in dict(d["fps"]).items()},
+            "cache",
+        )
         if plan.precision not in ("fp32", "bf16", "fp16") or plan.chain_threads < 1 or plan.streams < 1:
             raise ValueError("bad plan")
         return plan
 
 
 # --- the cache ---------------------------------------------------------------------------------
+
 
 def cache_file() -> Path:
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
@@ -142,6 +153,7 @@ def save_plan(key: str, plan: Plan, path: Path | None = None) -> bool:
 
 # --- measuring ---------------------------------------------------------------------------------
 
+
 def time_chain(run: Callable[[], Iterable], fastest: bool = True) -> float:
     """Frames per second of ``run()`` (an iterator of frames) after its warm-up frames: from the
     fastest frame (other work on the machine only ever adds time, so the fastest frame is the
@@ -172,7 +184,7 @@ def time_streams(run: Callable[[], Iterable], streams: int, frames: int) -> floa
             for _ in it:
                 pass
             done.append(time.perf_counter())
-        except BaseException as err:   # re-raised by the caller
+        except BaseException as err:  # re-raised by the caller
             failures.append(err)
             barrier.abort()
 
@@ -196,8 +208,9 @@ def time_streams(run: Callable[[], Iterable], streams: int, frames: int) -> floa
     return streams * (frames - WARM_FRAMES) / max(max(done) - t0, 1e-9)
 
 
-def measure(configure: Callable[[str, bool], None], chain: Callable[[int], Iterable], precisions: Iterable[str],
-            threads: int) -> Plan:
+def measure(
+    configure: Callable[[str, bool], None], chain: Callable[[int], Iterable], precisions: Iterable[str], threads: int
+) -> Plan:
     """Time every precision x layout on one chain of one thread, then the execution choices
     with the winner. ``configure(precision, channels_last)`` sets the renderer up;
     ``chain(n)`` iterates n frames of one chain (each from the one before). Candidates are
@@ -210,7 +223,7 @@ def measure(configure: Callable[[str, bool], None], chain: Callable[[int], Itera
         for r in range(ROUNDS):
             for name, run in candidates.items():
                 if r and best[name] < 0.5 * max(best.values()):
-                    continue           # far behind after a round: not worth the time again
+                    continue  # far behind after a round: not worth the time again
                 best[name] = max(best.get(name, 0.0), run())
         return best
 
@@ -218,12 +231,14 @@ def measure(configure: Callable[[str, bool], None], chain: Callable[[int], Itera
         def timed() -> float:
             torch.set_num_threads(n)
             return run()
+
         return timed
 
     def layout(p: str, cl: bool) -> Callable[[], float]:
         def timed() -> float:
             configure(p, cl)
             return time_chain(lambda: chain(frames))
+
         return timed
 
     try:
@@ -235,12 +250,20 @@ def measure(configure: Callable[[str, bool], None], chain: Callable[[int], Itera
         streams = chain_threads = 1
         if threads > 1:
             # Whole-run throughput here: what matters is how the threads share the cores.
-            runs = best_of({(1, 1): on_threads(1, lambda: time_chain(lambda: chain(frames), False)),
-                            (threads, 1): on_threads(threads, lambda: time_chain(lambda: chain(frames), False)),
-                            (1, threads): on_threads(1, lambda: time_streams(lambda: chain(frames), threads, frames))})
-            fps.update({"chain on 1 thread": round(runs[(1, 1)], 1),
-                        f"chain on {threads} threads": round(runs[(threads, 1)], 1),
-                        f"{threads} streams": round(runs[(1, threads)], 1)})
+            runs = best_of(
+                {
+                    (1, 1): on_threads(1, lambda: time_chain(lambda: chain(frames), False)),
+                    (threads, 1): on_threads(threads, lambda: time_chain(lambda: chain(frames), False)),
+                    (1, threads): on_threads(1, lambda: time_streams(lambda: chain(frames), threads, frames)),
+                }
+            )
+            fps.update(
+                {
+                    "chain on 1 thread": round(runs[(1, 1)], 1),
+                    f"chain on {threads} threads": round(runs[(threads, 1)], 1),
+                    f"{threads} streams": round(runs[(1, threads)], 1),
+                }
+            )
             # Streams win near-ties and a wide chain must win clearly: with another job on a
             # core, a stream only slows down while a chain's OpenMP team waits on a preempted thread.
             streams = threads if runs[(1, threads)] >= 0.97 * max(runs.values()) else 1
@@ -255,6 +278,7 @@ def measurement_poses(size: int, n: int):
     but the label maps should look like the ones it was trained on)."""
     from generator.contract.poses import PoseSequence
     from generator.contract.skeleton import J, N_JOINTS, STANDING_POSE
+
     kp = np.zeros((n, N_JOINTS, 2), np.float32)
     for name, (x, y) in STANDING_POSE.items():
         kp[:, J[name]] = (0.15 * size + 0.7 * size * x, 0.2 * size + 0.7 * size * y)

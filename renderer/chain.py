@@ -11,6 +11,7 @@ Only the previous-frame part of the input convs stays on the chain's critical pa
 no idle OpenMP team spins on a core the other thread needs. The frames are the plain network's
 up to float rounding (``tests/test_renderer_chain.py``).
 """
+
 from __future__ import annotations
 
 import queue
@@ -27,7 +28,7 @@ from renderer.networks import BodyTexture, CompositeGenerator, RendererNetConfig
 
 def _full_weight(conv: nn.Module) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d]:
     """Weight, bias and the KxK conv of an input conv, a factorised one (1x1 then KxK) folded back."""
-    if isinstance(conv, nn.Sequential):    # input_rank: the 1x1 conv commutes with the padding
+    if isinstance(conv, nn.Sequential):  # input_rank: the 1x1 conv commutes with the padding
         reduce, kxk = conv
         w = torch.einsum("orhw,ri->oihw", kxk.weight, reduce.weight[:, :, 0, 0])
         return w, kxk.bias, kxk
@@ -35,8 +36,15 @@ def _full_weight(conv: nn.Module) -> tuple[torch.Tensor, torch.Tensor, nn.Conv2d
 
 
 def _conv_like(template: nn.Conv2d, weight: torch.Tensor, bias: torch.Tensor | None) -> nn.Conv2d:
-    conv = nn.Conv2d(weight.shape[1], weight.shape[0], template.kernel_size, template.stride, template.padding,
-                     bias=bias is not None, padding_mode=template.padding_mode)
+    conv = nn.Conv2d(
+        weight.shape[1],
+        weight.shape[0],
+        template.kernel_size,
+        template.stride,
+        template.padding,
+        bias=bias is not None,
+        padding_mode=template.padding_mode,
+    )
     with torch.no_grad():
         conv.weight.copy_(weight)
         if bias is not None:
@@ -49,8 +57,8 @@ def split_input_conv(conv: nn.Module, cfg: RendererNetConfig) -> tuple[nn.Conv2d
     channels are [label, previous frame, texture]."""
     w, b, kxk = _full_weight(conv)
     lc, pc = cfg.label_channels, cfg.output_channels
-    static = torch.cat([w[:, :lc], w[:, lc + pc:]], 1)
-    return _conv_like(kxk, static, b), _conv_like(kxk, w[:, lc:lc + pc], None)
+    static = torch.cat([w[:, :lc], w[:, lc + pc :]], 1)
+    return _conv_like(kxk, static, b), _conv_like(kxk, w[:, lc : lc + pc], None)
 
 
 class SplitChain:
@@ -104,8 +112,9 @@ class SplitChain:
         """The local branch's half-resolution features (they do not wait for the global net)."""
         return self.core.down[3:](fine)
 
-    def finish(self, fine: torch.Tensor, local: torch.Tensor, coarse: torch.Tensor,
-               under: tuple | None = None) -> torch.Tensor:
+    def finish(
+        self, fine: torch.Tensor, local: torch.Tensor, coarse: torch.Tensor, under: tuple | None = None
+    ) -> torch.Tensor:
         out = self.core.combine(fine, local, coarse)
         if self.composite is None:
             return out
@@ -119,8 +128,13 @@ class _Stopped(Exception):
     """The reader went away or the other thread failed: wind down."""
 
 
-def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, smoothing: bool,
-              context: Callable[[], AbstractContextManager]) -> Iterator[torch.Tensor]:
+def run_chain(
+    chain: SplitChain,
+    labels: Callable[[int], torch.Tensor],
+    n: int,
+    smoothing: bool,
+    context: Callable[[], AbstractContextManager],
+) -> Iterator[torch.Tensor]:
     """Frames 0..n-1 as (1, 3, S, S) fp32 tensors in [-1, 1], each made from the one before
     (``smoothing``) or from a blank frame. ``labels(t)`` gives frame t's label map; it is
     called on the main chain thread, ``LABELS_AHEAD`` frames ahead, in the time the global
@@ -128,11 +142,11 @@ def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, 
     both threads (inference mode and autocast are per thread in torch)."""
     stop = threading.Event()
     failures: list[BaseException] = []
-    previous_frames: queue.Queue = queue.Queue(maxsize=2)   # main -> helper, for the global generator
-    full_parts: queue.Queue = queue.Queue(maxsize=2)         # helper -> main, the next frame's label part (+ under)
-    coarse_parts: queue.Queue = queue.Queue(maxsize=2)       # helper -> main, the global features
-    frames: queue.Queue = queue.Queue(maxsize=8)             # main -> reader
-    label_maps: queue.Queue = queue.Queue(maxsize=LABELS_AHEAD + 1)   # main -> helper
+    previous_frames: queue.Queue = queue.Queue(maxsize=2)  # main -> helper, for the global generator
+    full_parts: queue.Queue = queue.Queue(maxsize=2)  # helper -> main, the next frame's label part (+ under)
+    coarse_parts: queue.Queue = queue.Queue(maxsize=2)  # helper -> main, the global features
+    frames: queue.Queue = queue.Queue(maxsize=8)  # main -> reader
+    label_maps: queue.Queue = queue.Queue(maxsize=LABELS_AHEAD + 1)  # main -> helper
 
     def get(q: queue.Queue):
         while not stop.is_set():
@@ -157,9 +171,10 @@ def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, 
                     work()
             except _Stopped:
                 pass
-            except BaseException as err:   # the reader raises it
+            except BaseException as err:  # the reader raises it
                 failures.append(err)
                 stop.set()
+
         return run
 
     def helper() -> None:
@@ -183,7 +198,7 @@ def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, 
                 previous = blank
             put(previous_frames, previous)
             fine = chain.fine(full, previous)
-            if t + LABELS_AHEAD < n:    # drawn here, while the helper runs the global generator
+            if t + LABELS_AHEAD < n:  # drawn here, while the helper runs the global generator
                 put(label_maps, labels(t + LABELS_AHEAD))
             local = chain.local(fine)
             frame = chain.finish(fine, local, get(coarse_parts), under).float().clamp_(-1, 1)
@@ -191,9 +206,11 @@ def run_chain(chain: SplitChain, labels: Callable[[int], torch.Tensor], n: int, 
             previous = frame if smoothing else None
 
     threads_before = torch.get_num_threads()
-    torch.set_num_threads(1)          # one intra-op thread each: no OpenMP team spins idle
-    workers = [threading.Thread(target=guarded(helper), daemon=True, name="render-helper"),
-               threading.Thread(target=guarded(main), daemon=True, name="render-chain")]
+    torch.set_num_threads(1)  # one intra-op thread each: no OpenMP team spins idle
+    workers = [
+        threading.Thread(target=guarded(helper), daemon=True, name="render-helper"),
+        threading.Thread(target=guarded(main), daemon=True, name="render-chain"),
+    ]
     try:
         for w in workers:
             w.start()

@@ -7,6 +7,7 @@ such a crop placed back into the full frame over the room's plate (with a feathe
 so a rendered dance can be shown where the dancer stood, and so quality can be judged in
 the source video's own coordinates (a zooming crop must not flatter the figures).
 """
+
 from __future__ import annotations
 
 import cv2
@@ -23,8 +24,15 @@ def _interp(values: np.ndarray, ok: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t, idx, values[idx, i]) for i in range(values.shape[1])], 1)
 
 
-def follow_zoom_boxes(boxes: np.ndarray, ok: np.ndarray, fps: float, margin: float = 1.15,
-                      sigma_s: float = 0.4, zoom_sigma_s: float = 1.0, min_side: float = 16.0) -> np.ndarray:
+def follow_zoom_boxes(
+    boxes: np.ndarray,
+    ok: np.ndarray,
+    fps: float,
+    margin: float = 1.15,
+    sigma_s: float = 0.4,
+    zoom_sigma_s: float = 1.0,
+    min_side: float = 16.0,
+) -> np.ndarray:
     """(T, 4) square crop boxes (x0, y0, x1, y1) in source pixels from per-frame dancer boxes
     (NaN rows or ``ok`` False where unknown).
 
@@ -45,7 +53,7 @@ def follow_zoom_boxes(boxes: np.ndarray, ok: np.ndarray, fps: float, margin: flo
     side = np.maximum(np.maximum(side, min_side), np.where(ok, raw_side, 0))  # never cut the figure
     centre = gaussian_filter1d(centre, sigma_s * fps, axis=0, mode="nearest")
     half = side[:, None] / 2
-    lo = np.where(ok[:, None], boxes[:, 2:] - half, centre)   # centre range that keeps the box inside
+    lo = np.where(ok[:, None], boxes[:, 2:] - half, centre)  # centre range that keeps the box inside
     hi = np.where(ok[:, None], boxes[:, :2] + half, centre)
     centre = np.clip(centre, np.minimum(lo, hi), np.maximum(lo, hi))
     return np.concatenate([centre - half, centre + half], 1).astype(np.float32)
@@ -69,23 +77,29 @@ def crop_weight(size: int, feather: float = 0.04) -> np.ndarray:
     return np.minimum(ramp[:, None], ramp[None, :])
 
 
-def paste_back(crop: np.ndarray, box, plate: np.ndarray, scale: float = 1.0, feather: float = 0.04,
-               weight: np.ndarray | None = None) -> np.ndarray:
+def paste_back(
+    crop: np.ndarray,
+    box,
+    plate: np.ndarray,
+    scale: float = 1.0,
+    feather: float = 0.04,
+    weight: np.ndarray | None = None,
+) -> np.ndarray:
     """The (S, S, C) ``crop`` of source box ``box`` placed into a copy of ``plate`` (the full
     frame, whose pixels are source pixels times ``scale``). ``weight``: an optional (S, S)
     0..1 map of where the crop counts (default: all of it, feathered at the edges)."""
     s = crop.shape[0]
     h, w = plate.shape[:2]
     bx = np.asarray(box, np.float64) * scale
-    k = s / (bx[2] - bx[0])                       # crop pixels per plate pixel
+    k = s / (bx[2] - bx[0])  # crop pixels per plate pixel
     # plate pixel centre (x + 0.5) lies at crop position (x + 0.5 - x0) * k, i.e. index that - 0.5
     m = np.float64([[k, 0, (0.5 - bx[0]) * k - 0.5], [0, k, (0.5 - bx[1]) * k - 0.5]])
     flags = cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR
-    warped = cv2.warpAffine(crop.astype(np.float32), m, (w, h), flags=flags,
-                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    warped = cv2.warpAffine(
+        crop.astype(np.float32), m, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
     wt = crop_weight(s, feather) if weight is None else np.asarray(weight, np.float32) * crop_weight(s, feather)
-    wt = cv2.warpAffine(wt, m, (w, h), flags=flags,
-                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    wt = cv2.warpAffine(wt, m, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     if warped.ndim == 3:
         wt = wt[..., None]
     out = wt * warped.reshape(wt.shape[:2] + warped.shape[2:]) + (1 - wt) * plate.astype(np.float32)
@@ -102,7 +116,7 @@ class Room:
 
     def __init__(self, plate: np.ndarray, box, scale: float):
         h, w = plate.shape[:2]
-        self.plate = np.ascontiguousarray(plate[:h - h % 2, :w - w % 2])   # H.264 wants even sides
+        self.plate = np.ascontiguousarray(plate[: h - h % 2, : w - w % 2])  # H.264 wants even sides
         self.box, self.scale = np.asarray(box, np.float64), float(scale)
 
     @property
@@ -115,6 +129,7 @@ class Room:
         from pathlib import Path
         from generator.contract.errors import InputError
         from generator.contract.inputs import inside_folder, read_image, read_json
+
         folder = Path(folder)
         meta_path = folder / "meta.json"
         if not folder.is_dir():
@@ -132,12 +147,15 @@ class Room:
             scale = float(scale)
             name = meta["background_full"]
         except (ValueError, KeyError, TypeError):
-            raise InputError(meta_path, "has no full-frame plate and crop boxes (prepare it again with this "
-                                        "version of dance2video-train prepare)") from None
+            raise InputError(
+                meta_path,
+                "has no full-frame plate and crop boxes (prepare it again with this "
+                "version of dance2video-train prepare)",
+            ) from None
         if not len(boxes) or not np.isfinite(boxes).all() or not 0 < scale <= 1:
             raise InputError(meta_path, "crop_boxes must be finite and background_full_scale within (0, 1]")
         path = inside_folder(folder, name, "background_full", "full-frame plate")
-        plate = read_image(path, cv2.IMREAD_COLOR)   # pixel limit checked on the header first
+        plate = read_image(path, cv2.IMREAD_COLOR)  # pixel limit checked on the header first
         return cls(cv2.cvtColor(plate, cv2.COLOR_BGR2RGB), np.median(boxes, 0), scale)
 
     def paste(self, frame: np.ndarray) -> np.ndarray:

@@ -14,6 +14,7 @@ learned masks and a U-Net).
 The bank is chosen from the training frames by farthest-point sampling over poses and is
 stored in the renderer's weights file, so rendering needs nothing else.
 """
+
 from __future__ import annotations
 
 import threading
@@ -24,16 +25,16 @@ import numpy as np
 
 from generator.contract.skeleton import J, N_JOINTS
 
-EXEMPLAR_CHANNELS = 4   # warped RGB (premultiplied by coverage) and the coverage, in [-1, 1]
-STATE_PREFIX = "exemplar."   # the bank's tensors in a renderer weights file
+EXEMPLAR_CHANNELS = 4  # warped RGB (premultiplied by coverage) and the coverage, in [-1, 1]
+STATE_PREFIX = "exemplar."  # the bank's tensors in a renderer weights file
 BANK_FIELDS = ("images", "parts", "keypoints", "confidence", "frames")
 
 
 @dataclass(frozen=True)
 class Part:
     name: str
-    frame: tuple[int, ...]                    # joints whose positions fix the part's affine map
-    bones: tuple[tuple[int, int], ...]        # segments whose nearness assigns pixels to the part
+    frame: tuple[int, ...]  # joints whose positions fix the part's affine map
+    bones: tuple[tuple[int, int], ...]  # segments whose nearness assigns pixels to the part
 
 
 def _bones(*pairs: tuple[str, str]) -> tuple[tuple[int, int], ...]:
@@ -46,19 +47,50 @@ PARTS = (
     Part("l_thigh", (J["l_hip"], J["l_knee"]), _bones(("l_hip", "l_knee"))),
     Part("r_shin", (J["r_knee"], J["r_ankle"]), _bones(("r_knee", "r_ankle"), ("r_ankle", "r_big_toe"))),
     Part("l_shin", (J["l_knee"], J["l_ankle"]), _bones(("l_knee", "l_ankle"), ("l_ankle", "l_big_toe"))),
-    Part("torso", (J["neck"], J["r_shoulder"], J["l_shoulder"], J["mid_hip"], J["r_hip"], J["l_hip"]),
-         _bones(("neck", "mid_hip"), ("r_shoulder", "r_hip"), ("l_shoulder", "l_hip"),
-                ("r_shoulder", "l_shoulder"), ("r_hip", "l_hip"))),
-    Part("head", (J["neck"], J["nose"], J["r_ear"], J["l_ear"]),
-         _bones(("nose", "r_ear"), ("nose", "l_ear"), ("r_ear", "l_ear"))),
+    Part(
+        "torso",
+        (J["neck"], J["r_shoulder"], J["l_shoulder"], J["mid_hip"], J["r_hip"], J["l_hip"]),
+        _bones(
+            ("neck", "mid_hip"),
+            ("r_shoulder", "r_hip"),
+            ("l_shoulder", "l_hip"),
+            ("r_shoulder", "l_shoulder"),
+            ("r_hip", "l_hip"),
+        ),
+    ),
+    Part(
+        "head",
+        (J["neck"], J["nose"], J["r_ear"], J["l_ear"]),
+        _bones(("nose", "r_ear"), ("nose", "l_ear"), ("r_ear", "l_ear")),
+    ),
     Part("r_upper_arm", (J["r_shoulder"], J["r_elbow"]), _bones(("r_shoulder", "r_elbow"))),
     Part("l_upper_arm", (J["l_shoulder"], J["l_elbow"]), _bones(("l_shoulder", "l_elbow"))),
     Part("r_forearm", (J["r_elbow"], J["r_wrist"]), _bones(("r_elbow", "r_wrist"), ("r_wrist", "r_hand"))),
     Part("l_forearm", (J["l_elbow"], J["l_wrist"]), _bones(("l_elbow", "l_wrist"), ("l_wrist", "l_hand"))),
 )
-_CORE = np.array([J[n] for n in ("neck", "r_shoulder", "l_shoulder", "mid_hip", "r_hip", "l_hip", "r_elbow",
-                                 "l_elbow", "r_wrist", "l_wrist", "r_knee", "l_knee", "r_ankle", "l_ankle", "nose")])
-MIN_BONE = 1.0   # pixels: a shorter bone gives no direction to map
+_CORE = np.array(
+    [
+        J[n]
+        for n in (
+            "neck",
+            "r_shoulder",
+            "l_shoulder",
+            "mid_hip",
+            "r_hip",
+            "l_hip",
+            "r_elbow",
+            "l_elbow",
+            "r_wrist",
+            "l_wrist",
+            "r_knee",
+            "l_knee",
+            "r_ankle",
+            "l_ankle",
+            "nose",
+        )
+    ]
+)
+MIN_BONE = 1.0  # pixels: a shorter bone gives no direction to map
 LAYER_CACHE = 8  # bank frames whose cut-out parts are kept ready
 PART_REACH = 0.75  # spines: mask pixels farther from every bone belong to no part
 MIN_TORSO_DET = 0.05  # a torso map squashing its area below this (or mirroring it) is not trusted
@@ -138,8 +170,11 @@ def part_affines(src_kp, src_cf, dst_kp, dst_cf) -> list[np.ndarray | None]:
     for part in PARTS:
         seen = [j for j in part.frame if src_cf[j] > 0 and dst_cf[j] > 0]
         if len(part.frame) == 2:
-            m = _bone_affine(src_kp[list(part.frame)], dst_kp[list(part.frame)], width_scale) \
-                if len(seen) == 2 else None
+            m = (
+                _bone_affine(src_kp[list(part.frame)], dst_kp[list(part.frame)], width_scale)
+                if len(seen) == 2
+                else None
+            )
         elif part.name == "head":
             m = _similarity(src_kp[seen], dst_kp[seen])
         else:
@@ -147,7 +182,7 @@ def part_affines(src_kp, src_cf, dst_kp, dst_cf) -> list[np.ndarray | None]:
             # a side view puts the torso joints nearly on a line: shear, blow-up or a mirror
             # follow; the spine's own map is then the safer guess
             det = None if m is None else float(np.linalg.det(m[:, :2]))
-            if det is None or not (MIN_TORSO_DET * width_scale ** 2 <= det <= width_scale ** 2 / MIN_TORSO_DET):
+            if det is None or not (MIN_TORSO_DET * width_scale**2 <= det <= width_scale**2 / MIN_TORSO_DET):
                 spine = [J["neck"], J["mid_hip"]]
                 ok = all(src_cf[j] > 0 and dst_cf[j] > 0 for j in spine)
                 m = _bone_affine(src_kp[spine], dst_kp[spine], width_scale) if ok else None
@@ -174,8 +209,9 @@ class ExemplarBank:
     (training excludes a frame's neighbours, so the network learns to mend an imperfect warp).
     """
 
-    def __init__(self, images: np.ndarray, parts: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
-                 frames: np.ndarray):
+    def __init__(
+        self, images: np.ndarray, parts: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray, frames: np.ndarray
+    ):
         self.images, self.parts = np.ascontiguousarray(images, np.uint8), np.ascontiguousarray(parts, np.uint8)
         self.keypoints, self.confidence = np.asarray(keypoints, np.float32), np.asarray(confidence, np.float32)
         self.frames = np.asarray(frames, np.int64)
@@ -185,7 +221,7 @@ class ExemplarBank:
         self.size = self.images.shape[1]
         self._desc, self._seen = pose_descriptor(self.keypoints, self.confidence)
         self._layers: dict[int, list] = {}
-        self._lock = threading.Lock()   # several render streams share one bank
+        self._lock = threading.Lock()  # several render streams share one bank
 
     @classmethod
     def choose(cls, images, masks, keypoints, confidence, count: int, candidates=None) -> "ExemplarBank":
@@ -219,8 +255,14 @@ class ExemplarBank:
         missing = [n for n in BANK_FIELDS if STATE_PREFIX + n not in tensors]
         if missing:
             raise ValueError(f"exemplar bank incomplete: no {', '.join(missing)}")
-        arr = {n: np.asarray(tensors[STATE_PREFIX + n].numpy() if hasattr(tensors[STATE_PREFIX + n], "numpy")
-                             else tensors[STATE_PREFIX + n]) for n in BANK_FIELDS}
+        arr = {
+            n: np.asarray(
+                tensors[STATE_PREFIX + n].numpy()
+                if hasattr(tensors[STATE_PREFIX + n], "numpy")
+                else tensors[STATE_PREFIX + n]
+            )
+            for n in BANK_FIELDS
+        }
         kinds = {"images": "u", "parts": "u", "frames": "i", "keypoints": "f", "confidence": "f"}
         for name, kind in kinds.items():
             if arr[name].dtype.kind != kind or (kind == "u" and arr[name].dtype.itemsize != 1):
@@ -228,8 +270,13 @@ class ExemplarBank:
         if arr["images"].ndim != 4:
             raise ValueError(f"exemplar bank: images has shape {arr['images'].shape}, want (K, S, S, 3)")
         k = len(arr["images"])
-        want = {"images": (k, size, size, 3), "parts": (k, size, size), "keypoints": (k, N_JOINTS, 2),
-                "confidence": (k, N_JOINTS), "frames": (k,)}
+        want = {
+            "images": (k, size, size, 3),
+            "parts": (k, size, size),
+            "keypoints": (k, N_JOINTS, 2),
+            "confidence": (k, N_JOINTS),
+            "frames": (k,),
+        }
         for name, shape in want.items():
             if arr[name].shape != shape:
                 raise ValueError(f"exemplar bank: {name} has shape {arr[name].shape}, want {shape}")
@@ -239,8 +286,9 @@ class ExemplarBank:
             raise ValueError("exemplar bank: keypoints are not finite")
         return cls(arr["images"], arr["parts"], arr["keypoints"], arr["confidence"], arr["frames"])
 
-    def nearest(self, keypoints: np.ndarray, confidence: np.ndarray, exclude: int | None = None,
-                window: int = 0) -> int:
+    def nearest(
+        self, keypoints: np.ndarray, confidence: np.ndarray, exclude: int | None = None, window: int = 0
+    ) -> int:
         """Index of the bank frame nearest in pose; ``exclude``: a source frame whose
         neighbours within ``window`` frames may not be picked (unless nothing else is left)."""
         desc, seen = pose_descriptor(keypoints, confidence)
@@ -281,8 +329,9 @@ class ExemplarBank:
             self._layers[k] = layers
         return layers
 
-    def warp(self, keypoints: np.ndarray, confidence: np.ndarray, exclude: int | None = None,
-             window: int = 0) -> np.ndarray:
+    def warp(
+        self, keypoints: np.ndarray, confidence: np.ndarray, exclude: int | None = None, window: int = 0
+    ) -> np.ndarray:
         """(4, S, S) float32 in [-1, 1]: the nearest exemplar warped part by part onto the pose
         (RGB premultiplied by coverage, then the coverage). Each part is warped only over the
         box its own box maps to."""
@@ -302,8 +351,9 @@ class ExemplarBank:
             # source crop -> full frame -> destination box: shift in, map, shift out
             shifted = m.astype(np.float64).copy()
             shifted[:, 2] += m[:, :2] @ np.float64([x0, y0]) - np.float64([dx0, dy0])
-            warped = cv2.warpAffine(img, shifted, (int(dx1 - dx0), int(dy1 - dy0)), flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_CONSTANT)
+            warped = cv2.warpAffine(
+                img, shifted, (int(dx1 - dx0), int(dy1 - dy0)), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+            )
             box = out[dy0:dy1, dx0:dx1]
             box *= 1.0 - warped[..., 3:4]
             box += warped

@@ -11,6 +11,7 @@ size), so a limb's outline is a threshold of a local value; and every pixel's co
 in the body's own frame (origin at the neck, axes along and across the spine, unit the
 spine length), which clothing patterns and body parts follow as the dancer turns and leans.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -30,8 +31,8 @@ BODY_PARTS = {
     "r_leg": (13, 14, 15),
     "l_leg": (17, 18, 19),
 }
-FIELD_REACH = 0.1       # distance ramps fall to 0 at this fraction of the image size
-BODY_FRAME_SPAN = 2.0   # body-frame coordinates are clipped at +-2 spine lengths, then scaled to +-1
+FIELD_REACH = 0.1  # distance ramps fall to 0 at this fraction of the image size
+BODY_FRAME_SPAN = 2.0  # body-frame coordinates are clipped at +-2 spine lengths, then scaled to +-1
 
 
 def limb_width(size: tuple[int, int]) -> int:
@@ -42,9 +43,14 @@ def _pts(kp: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(kp, np.float64) * (1 << SUBPIXEL_BITS)).astype(np.int32)
 
 
-def draw_skeleton(keypoints: np.ndarray, confidence: np.ndarray, size: tuple[int, int],
-                  image: np.ndarray | None = None, width: int | None = None,
-                  joints: bool = True) -> np.ndarray:
+def draw_skeleton(
+    keypoints: np.ndarray,
+    confidence: np.ndarray,
+    size: tuple[int, int],
+    image: np.ndarray | None = None,
+    width: int | None = None,
+    joints: bool = True,
+) -> np.ndarray:
     """Draw one pose (21, 2) as a coloured stick figure; returns (H, W, 3) uint8 RGB.
 
     ``image`` (RGB uint8) is drawn over in place when given, else a black canvas is used.
@@ -59,13 +65,15 @@ def draw_skeleton(keypoints: np.ndarray, confidence: np.ndarray, size: tuple[int
             cv2.line(canvas, tuple(p[a]), tuple(p[b]), colour, width, cv2.LINE_AA, SUBPIXEL_BITS)
     if joints:
         for j in np.flatnonzero(present):
-            cv2.circle(canvas, tuple(p[j]), (width + 1) << (SUBPIXEL_BITS - 1), (255, 255, 255), -1,
-                       cv2.LINE_AA, SUBPIXEL_BITS)
+            cv2.circle(
+                canvas, tuple(p[j]), (width + 1) << (SUBPIXEL_BITS - 1), (255, 255, 255), -1, cv2.LINE_AA, SUBPIXEL_BITS
+            )
     return canvas
 
 
-def draw_limb_channels(keypoints: np.ndarray, confidence: np.ndarray, size: tuple[int, int],
-                       width: int | None = None) -> np.ndarray:
+def draw_limb_channels(
+    keypoints: np.ndarray, confidence: np.ndarray, size: tuple[int, int], width: int | None = None
+) -> np.ndarray:
     """One float32 channel per limb, (N_LIMBS, H, W) in [0, 1]."""
     w, h = int(size[0]), int(size[1])
     width = limb_width(size) if width is None else width
@@ -112,7 +120,7 @@ def part_distance_ramps(keypoints: np.ndarray, confidence: np.ndarray, size: tup
             ys = np.arange(y0, y1, dtype=np.float32)[:, None] - pa[1]
             t = np.clip((xs * d[0] + ys * d[1]) * (1.0 / max(float(d @ d), 1e-6)), 0.0, 1.0)
             ex, ey = xs - t * d[0], ys - t * d[1]
-            view = d2[y0 - uy0:y1 - uy0, x0 - ux0:x1 - ux0]
+            view = d2[y0 - uy0 : y1 - uy0, x0 - ux0 : x1 - ux0]
             np.minimum(view, ex * ex + ey * ey, out=view)
         np.sqrt(d2, out=d2)
         out[g, uy0:uy1, ux0:ux1] = 1.0 - d2 * (1.0 / reach)
@@ -152,8 +160,7 @@ def label_channels(mode: str) -> int:
     raise ValueError(f"label mode must be one of {', '.join(LABEL_MODES)}, got {mode!r}")
 
 
-def label_map(keypoints: np.ndarray, confidence: np.ndarray, size: tuple[int, int],
-              mode: str = "rgb") -> np.ndarray:
+def label_map(keypoints: np.ndarray, confidence: np.ndarray, size: tuple[int, int], mode: str = "rgb") -> np.ndarray:
     """The network input for one pose: (C, H, W) float32 in [-1, 1]."""
     if mode in ("rgb", "fields"):
         img = draw_skeleton(keypoints, confidence, size, joints=False)

@@ -11,6 +11,7 @@ since the camera is fixed (as in EDN's footage): the room then costs the network
 cannot flicker. The discriminators, which only training needs, are
 ``train.renderer_training.discriminators``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
@@ -23,32 +24,32 @@ from generator.contract import config_check
 from renderer.exemplar import EXEMPLAR_CHANNELS
 from renderer.labelmap import BODY_PARTS, label_channels
 
-EXEMPLAR_ALPHA_BIAS = -1.5   # alpha 0.05 at first over a warped exemplar
-HEAD_RAMP_CHANNEL = label_channels("rgb") + list(BODY_PARTS).index("head")   # in "fields" labels
+EXEMPLAR_ALPHA_BIAS = -1.5  # alpha 0.05 at first over a warped exemplar
+HEAD_RAMP_CHANNEL = label_channels("rgb") + list(BODY_PARTS).index("head")  # in "fields" labels
 
 
 @dataclass
 class RendererNetConfig:
-    label_channels: int = 3       # 3 for an RGB stick figure, 20 for one channel per limb
+    label_channels: int = 3  # 3 for an RGB stick figure, 20 for one channel per limb
     output_channels: int = 3
-    temporal: bool = True         # EDN: input also holds the previous generated frame
+    temporal: bool = True  # EDN: input also holds the previous generated frame
     ngf: int = 8
     n_downsample: int = 4
     n_blocks: int = 3
-    max_channels: int = 128       # cap, so deep levels stay cheap
-    outer_kernel: int = 5         # first and last conv (pix2pixHD: 7; 5 is as good here and faster)
-    upsample: str = "transpose"   # "transpose" (pix2pixHD) or "resize" (nearest + 3x3 conv)
-    padding: str = "reflect"      # "reflect" (pix2pixHD) or "zeros" (a little faster)
+    max_channels: int = 128  # cap, so deep levels stay cheap
+    outer_kernel: int = 5  # first and last conv (pix2pixHD: 7; 5 is as good here and faster)
+    upsample: str = "transpose"  # "transpose" (pix2pixHD) or "resize" (nearest + 3x3 conv)
+    padding: str = "reflect"  # "reflect" (pix2pixHD) or "zeros" (a little faster)
     local_enhancer: bool = False  # 2x output with a full-resolution branch
     ngf_local: int = 8
-    composite: bool = False       # draw the dancer (RGB + alpha) over a learned background plate
-    background_size: int = 256    # the plate's side (= the frame size) when composite
-    texture_channels: int = 0     # > 0: a learned texture in the body frame ("fields" labels only)
+    composite: bool = False  # draw the dancer (RGB + alpha) over a learned background plate
+    background_size: int = 256  # the plate's side (= the frame size) when composite
+    texture_channels: int = 0  # > 0: a learned texture in the body frame ("fields" labels only)
     texture_size: int = 256
-    input_rank: int = 0           # > 0: the first convs see the input through a 1x1 conv to this many channels
-    fine_skip: bool = False       # local enhancer: a 1x1 conv from its first full-res features to its last
-    exemplar_channels: int = 0    # of label_channels, the last ones: a bank frame warped onto the pose
-    face_window: float = 0.0      # > 0: EDN's face enhancer on a window of this share of the side
+    input_rank: int = 0  # > 0: the first convs see the input through a 1x1 conv to this many channels
+    fine_skip: bool = False  # local enhancer: a 1x1 conv from its first full-res features to its last
+    exemplar_channels: int = 0  # of label_channels, the last ones: a bank frame warped onto the pose
+    face_window: float = 0.0  # > 0: EDN's face enhancer on a window of this share of the side
     ngf_face: int = 16
 
     @property
@@ -79,7 +80,7 @@ class RendererNetConfig:
         return self.output_channels + int(self.composite)
 
 
-config_check.register("renderer.net", RendererNetConfig)   # the weights' config schema, from these fields
+config_check.register("renderer.net", RendererNetConfig)  # the weights' config schema, from these fields
 
 
 class InstanceNorm(nn.Module):
@@ -92,7 +93,7 @@ class InstanceNorm(nn.Module):
     first shifted by one of its own values, which keeps it as exact as instance_norm. Small maps
     (the bottleneck) take torch's two-pass var_mean instead: there one kernel launch dominates."""
 
-    SMALL = 1024    # H * W at or below which var_mean is faster
+    SMALL = 1024  # H * W at or below which var_mean is faster
 
     def __init__(self, eps: float = 1e-5):
         super().__init__()
@@ -119,8 +120,12 @@ class ResnetBlock(nn.Module):
     def __init__(self, channels: int, padding_mode: str = "reflect"):
         super().__init__()
         self.block = nn.Sequential(
-            _conv(channels, channels, 3, padding_mode=padding_mode), _norm(channels), nn.ReLU(True),
-            _conv(channels, channels, 3, padding_mode=padding_mode), _norm(channels))
+            _conv(channels, channels, 3, padding_mode=padding_mode),
+            _norm(channels),
+            nn.ReLU(True),
+            _conv(channels, channels, 3, padding_mode=padding_mode),
+            _norm(channels),
+        )
 
     def forward(self, x):
         return x + self.block(x)
@@ -132,8 +137,10 @@ def _input_conv(cfg: RendererNetConfig, cout: int, padding_mode: str) -> nn.Modu
     conv is the costliest layer at full resolution, and its weights are close to low rank."""
     if not cfg.input_rank or cfg.input_rank >= cfg.network_inputs:
         return _conv(cfg.network_inputs, cout, cfg.outer_kernel, padding_mode=padding_mode)
-    return nn.Sequential(nn.Conv2d(cfg.network_inputs, cfg.input_rank, 1, bias=False),
-                         _conv(cfg.input_rank, cout, cfg.outer_kernel, padding_mode=padding_mode))
+    return nn.Sequential(
+        nn.Conv2d(cfg.network_inputs, cfg.input_rank, 1, bias=False),
+        _conv(cfg.input_rank, cout, cfg.outer_kernel, padding_mode=padding_mode),
+    )
 
 
 def _up(cin: int, cout: int, mode: str, padding_mode: str) -> list[nn.Module]:
@@ -145,7 +152,7 @@ def _up(cin: int, cout: int, mode: str, padding_mode: str) -> list[nn.Module]:
 
 
 def _channels(cfg: RendererNetConfig, level: int, ngf: int | None = None) -> int:
-    return min((ngf or cfg.ngf) * 2 ** level, cfg.max_channels)
+    return min((ngf or cfg.ngf) * 2**level, cfg.max_channels)
 
 
 class GlobalGenerator(nn.Module):
@@ -185,16 +192,26 @@ class LocalEnhancer(nn.Module):
         self.global_net = GlobalGenerator(cfg)
         ngl, ngg = cfg.ngf_local, cfg.ngf
         self.down = nn.Sequential(
-            _input_conv(cfg, ngl, pm), _norm(ngl), nn.ReLU(True),
-            _conv(ngl, ngg, 3, stride=2, padding_mode=pm), _norm(ngg), nn.ReLU(True))
+            _input_conv(cfg, ngl, pm),
+            _norm(ngl),
+            nn.ReLU(True),
+            _conv(ngl, ngg, 3, stride=2, padding_mode=pm),
+            _norm(ngg),
+            nn.ReLU(True),
+        )
         self.up = nn.Sequential(
-            ResnetBlock(ngg, pm), ResnetBlock(ngg, pm),
-            *_up(ngg, ngl, cfg.upsample, pm), _norm(ngl), nn.ReLU(True),
-            _conv(ngl, cfg.network_outputs, cfg.outer_kernel, padding_mode=pm), nn.Tanh())
+            ResnetBlock(ngg, pm),
+            ResnetBlock(ngg, pm),
+            *_up(ngg, ngl, cfg.upsample, pm),
+            _norm(ngl),
+            nn.ReLU(True),
+            _conv(ngl, cfg.network_outputs, cfg.outer_kernel, padding_mode=pm),
+            nn.Tanh(),
+        )
         self.skip = nn.Conv2d(ngl, ngl, 1) if cfg.fine_skip else None
 
     def forward(self, x):
-        half = F.avg_pool2d(x, 2)   # = area resize, as the half-size training stage sees its input
+        half = F.avg_pool2d(x, 2)  # = area resize, as the half-size training stage sees its input
         fine = self.down[:3](x)
         return self.combine(fine, self.down[3:](fine), self.global_net.head(half))
 
@@ -222,18 +239,23 @@ class BodyTexture(nn.Module):
         self.texture = nn.Parameter(0.1 * torch.randn(1, cfg.texture_channels, cfg.texture_size, cfg.texture_size))
 
     def forward(self, x):
-        return self.net(torch.cat([x, self.sample(x[:, :self.cfg.label_channels])], 1))
+        return self.net(torch.cat([x, self.sample(x[:, : self.cfg.label_channels])], 1))
 
     def sample(self, label: torch.Tensor) -> torch.Tensor:
         """The texture at each pixel's body-frame coordinates, the last two figure channels."""
         lc = self.cfg.figure_channels
-        grid = label[:, lc - 2:lc].permute(0, 2, 3, 1)      # (across, along) -> grid (x, y) in [-1, 1]
-        tex = F.grid_sample(self.texture.expand(label.shape[0], -1, -1, -1), grid, mode="bilinear",
-                            padding_mode="border", align_corners=False)
+        grid = label[:, lc - 2 : lc].permute(0, 2, 3, 1)  # (across, along) -> grid (x, y) in [-1, 1]
+        tex = F.grid_sample(
+            self.texture.expand(label.shape[0], -1, -1, -1),
+            grid,
+            mode="bilinear",
+            padding_mode="border",
+            align_corners=False,
+        )
         return tex.contiguous(memory_format=torch.channels_last)
 
 
-FACE_FEATHER = 0.15   # of the window: the face residual fades out over its outer 15 %
+FACE_FEATHER = 0.15  # of the window: the face residual fades out over its outer 15 %
 
 
 class FaceEnhancer(nn.Module):
@@ -249,11 +271,19 @@ class FaceEnhancer(nn.Module):
         self.cfg = cfg
         w, cin = cfg.ngf_face, cfg.output_channels + cfg.label_channels
         self.net = nn.Sequential(
-            _conv(cin, w, 3), _norm(w), nn.ReLU(True),
-            _conv(w, 2 * w, 3, stride=2), _norm(2 * w), nn.ReLU(True),
-            ResnetBlock(2 * w, "reflect"), ResnetBlock(2 * w, "reflect"),
-            *_up(2 * w, w, "resize", "reflect"), _norm(w), nn.ReLU(True),
-            _conv(w, cfg.output_channels, 3))
+            _conv(cin, w, 3),
+            _norm(w),
+            nn.ReLU(True),
+            _conv(w, 2 * w, 3, stride=2),
+            _norm(2 * w),
+            nn.ReLU(True),
+            ResnetBlock(2 * w, "reflect"),
+            ResnetBlock(2 * w, "reflect"),
+            *_up(2 * w, w, "resize", "reflect"),
+            _norm(w),
+            nn.ReLU(True),
+            _conv(w, cfg.output_channels, 3),
+        )
         with torch.no_grad():
             self.net[-1].weight.zero_()
             self.net[-1].bias.zero_()
@@ -265,7 +295,7 @@ class FaceEnhancer(nn.Module):
         """Top-left corners (B, 2) as (x, y) of each frame's face window, and whether the frame
         shows a head at all (B,): the centroid of the head ramp's inner half."""
         side, win = label.shape[-1], self.window(label.shape[-1])
-        head = label[:, HEAD_RAMP_CHANNEL].float().clamp_min(0)            # (B, H, W)
+        head = label[:, HEAD_RAMP_CHANNEL].float().clamp_min(0)  # (B, H, W)
         mass = head.sum((1, 2))
         ys = torch.arange(head.shape[1], dtype=head.dtype, device=head.device)
         xs = torch.arange(head.shape[2], dtype=head.dtype, device=head.device)
@@ -277,14 +307,14 @@ class FaceEnhancer(nn.Module):
 
     @staticmethod
     def crop(img: torch.Tensor, corners: torch.Tensor, win: int) -> torch.Tensor:
-        return torch.stack([img[b, :, y:y + win, x:x + win] for b, (x, y) in enumerate(corners.tolist())])
+        return torch.stack([img[b, :, y : y + win, x : x + win] for b, (x, y) in enumerate(corners.tolist())])
 
     def forward(self, frame: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
         side, win = frame.shape[-1], self.window(frame.shape[-1])
         corners, seen = self.boxes(label)
         if not bool(seen.any()):
             return frame
-        x = torch.cat([self.crop(frame, corners, win), self.crop(label[:, :self.cfg.label_channels], corners, win)], 1)
+        x = torch.cat([self.crop(frame, corners, win), self.crop(label[:, : self.cfg.label_channels], corners, win)], 1)
         res = self.net(x.contiguous(memory_format=torch.channels_last))
         res = res * _feather(win, frame) * seen[:, None, None, None]
         pads = [F.pad(r, (x0, side - x0 - win, y0, side - y0 - win)) for r, (x0, y0) in zip(res, corners.tolist())]
@@ -311,7 +341,7 @@ class CompositeGenerator(nn.Module):
         # A crop that follows the dancer sees another part of the room every frame: training sets
         # this to each frame's own view of the room's plate (B, C, S, S) in place of the parameter.
         self.plate: torch.Tensor | None = None
-        if cfg.exemplar_channels:   # start nearly transparent: the warped exemplar shows through
+        if cfg.exemplar_channels:  # start nearly transparent: the warped exemplar shows through
             core = net.net if isinstance(net, BodyTexture) else net
             out = core.up[-2] if isinstance(core, LocalEnhancer) else core.out[0]
             with torch.no_grad():
@@ -342,7 +372,7 @@ class CompositeGenerator(nn.Module):
         if not self.cfg.exemplar_channels:
             return None
         fc = self.cfg.figure_channels
-        warped, cover = 0.5 * (x[:, fc:fc + 3] + 1), 0.5 * (x[:, fc + 3:fc + 4] + 1)   # premultiplied
+        warped, cover = 0.5 * (x[:, fc : fc + 3] + 1), 0.5 * (x[:, fc + 3 : fc + 4] + 1)  # premultiplied
         return 2 * (warped + 0.5 * (self.room(x.shape[-2:]) + 1) * (1 - cover)) - 1
 
     def blend(self, out: torch.Tensor, under: torch.Tensor | None = None) -> torch.Tensor:
@@ -365,7 +395,7 @@ def build_net(cfg: RendererNetConfig) -> nn.Module:
         raise ValueError(f"the face window is a share of the frame side, 0 to 0.5, got {cfg.face_window}")
     net = LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
     if cfg.texture_channels:
-        if cfg.figure_channels != label_channels("fields"):   # its last two channels: the body frame
+        if cfg.figure_channels != label_channels("fields"):  # its last two channels: the body frame
             raise ValueError("a body texture needs the 'fields' label mode (body-frame coordinates)")
         net = BodyTexture(net, cfg)
     return CompositeGenerator(net, cfg) if cfg.composite else net
@@ -425,4 +455,3 @@ def count_macs(model: nn.Module, example: torch.Tensor) -> int:
         for h in handles:
             h.remove()
     return total
-

@@ -7,6 +7,7 @@ So a far-away tall source lands on the target's far ankle line at the target's f
 and a near source on the target's near line and height. Horizontal motion is kept relative
 to each dancer's median position, scaled the same way.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -19,9 +20,9 @@ from generator.contract.skeleton import J
 
 ANKLES = (J["r_ankle"], J["l_ankle"], J["r_big_toe"], J["l_big_toe"])
 HEAD = (J["nose"], J["r_ear"], J["l_ear"], J["neck"])
-NEAR_FAR_PERCENTILE = 5.0   # robust extremes of the ankle line
-BAND = 0.15                 # frames within this share of the near-far range count as "near"/"far"
-TALLEST_PERCENTILE = 90.0   # EDN takes the tallest pose near each line; a high percentile is robust
+NEAR_FAR_PERCENTILE = 5.0  # robust extremes of the ankle line
+BAND = 0.15  # frames within this share of the near-far range count as "near"/"far"
+TALLEST_PERCENTILE = 90.0  # EDN takes the tallest pose near each line; a high percentile is robust
 
 
 def ground_and_height(seq: PoseSequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -44,6 +45,7 @@ def ground_and_height(seq: PoseSequence) -> tuple[np.ndarray, np.ndarray, np.nda
 class PoseStats:
     """Where a dancer stands: far/near ankle lines (pixels, y down), her height at each, and
     her median horizontal position; all in her own frame of ``size``."""
+
     far_y: float
     near_y: float
     far_height: float
@@ -62,8 +64,14 @@ class PoseStats:
         band = max(BAND * (near - far), 0.01 * seq.size[1])
         far_h = np.percentile(h[g <= far + band], TALLEST_PERCENTILE)
         near_h = np.percentile(h[g >= near - band], TALLEST_PERCENTILE)
-        return cls(float(far), float(near), float(far_h), float(near_h),
-                   float(np.median(feet_x[ok])), (int(seq.size[0]), int(seq.size[1])))
+        return cls(
+            float(far),
+            float(near),
+            float(far_h),
+            float(near_h),
+            float(np.median(feet_x[ok])),
+            (int(seq.size[0]), int(seq.size[1])),
+        )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -77,7 +85,7 @@ class PoseStats:
         return cls(**{k: float(v) if k != "size" else v for k, v in d.items()})
 
 
-config_check.register("pose_stats", PoseStats)   # the dancer metadata's schema, from these fields
+config_check.register("pose_stats", PoseStats)  # the dancer metadata's schema, from these fields
 
 
 class PoseNormalizer:

@@ -11,6 +11,7 @@ threads of a lone chain and the number of streams are chosen by timing them on t
 first use (``renderer.autotune``, cached): CPU flags do not tell, bf16 was measured slower than
 fp32 for this small-channel network even on an AMX Xeon. On CUDA "auto" is bf16.
 """
+
 from __future__ import annotations
 
 import os
@@ -45,19 +46,19 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safeten
 SHIPPED_DANCERS = {"default": DEFAULT_WEIGHTS, "fast": DEFAULT_WEIGHTS.with_name("fast.safetensors")}
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
-CHUNK = 120          # frames a stream renders in one go (with ``warmup`` frames before each chunk)
-MIN_CHUNK = 30       # a short dance is cut into one chunk per stream, but none under a second
+CHUNK = 120  # frames a stream renders in one go (with ``warmup`` frames before each chunk)
+MIN_CHUNK = 30  # a short dance is cut into one chunk per stream, but none under a second
 
 
 @dataclass
 class RendererConfig:
     net: RendererNetConfig = field(default_factory=RendererNetConfig)
-    size: int = 256               # square frames, the training size
-    label_mode: str = "rgb"       # renderer.labelmap mode
+    size: int = 256  # square frames, the training size
+    label_mode: str = "rgb"  # renderer.labelmap mode
 
     @classmethod
     def from_dict(cls, d: dict) -> "RendererConfig":
-        net = d["net"] if "net" in d else d["generator"]   # "generator": files written before 2026-12-15
+        net = d["net"] if "net" in d else d["generator"]  # "generator": files written before 2026-12-15
         return cls(RendererNetConfig.from_dict(net), int(d["size"]), str(d["label_mode"]))
 
     def to_dict(self) -> dict:
@@ -105,9 +106,16 @@ def precision_candidates(precision: str, device: torch.device) -> tuple[str, ...
 class Renderer:
     """A trained dancer: ``render(poses)`` streams RGB uint8 frames."""
 
-    def __init__(self, net: torch.nn.Module, config: RendererConfig, target_stats: PoseStats | None = None,
-                 device: str = "auto", precision: str = "auto", source: str | None = None,
-                 bank: ExemplarBank | None = None):
+    def __init__(
+        self,
+        net: torch.nn.Module,
+        config: RendererConfig,
+        target_stats: PoseStats | None = None,
+        device: str = "auto",
+        precision: str = "auto",
+        source: str | None = None,
+        bank: ExemplarBank | None = None,
+    ):
         if bool(config.net.exemplar_channels) != (bank is not None):
             raise ValueError("a renderer with exemplar channels needs its exemplar bank, and only it")
         self.config = config
@@ -115,7 +123,7 @@ class Renderer:
         self.device = resolve_device(device)
         self.requested_precision = precision
         self._precisions = precision_candidates(precision, self.device)
-        self.dtype = DTYPES[self._precisions[0]]          # until ``tune`` has measured
+        self.dtype = DTYPES[self._precisions[0]]  # until ``tune`` has measured
         self.memory_format = torch.channels_last
         self.target_stats = target_stats
         self.source = source
@@ -147,8 +155,9 @@ class Renderer:
                 plan = autotune.load_plan(key) if key else None
                 if plan is None:
                     poses = autotune.measurement_poses(self.size, autotune.WARM_FRAMES + autotune.TIMED_FRAMES)
-                    plan = autotune.measure(self._configure, lambda n: self._timed_chain(poses, n),
-                                            self._precisions, threads)
+                    plan = autotune.measure(
+                        self._configure, lambda n: self._timed_chain(poses, n), self._precisions, threads
+                    )
                     if key:
                         autotune.save_plan(key, plan)
             self._configure(plan.precision, plan.channels_last)
@@ -165,8 +174,9 @@ class Renderer:
         yield from self._render_span(poses, 0, n, True)
 
     @classmethod
-    def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "auto",
-                        precision: str = "auto") -> "Renderer":
+    def from_pretrained(
+        cls, path: str | os.PathLike | None = None, device: str = "auto", precision: str = "auto"
+    ) -> "Renderer":
         """Load a renderer weights file (None: the shipped default dancer; "fast": the shipped
         real-time one; a file of that name in the working folder wins)."""
         if path is None or (str(path) in SHIPPED_DANCERS and not Path(path).exists()):
@@ -210,9 +220,15 @@ class Renderer:
         return torch.from_numpy(lab)[None]
 
     # --- frames ---------------------------------------------------------------------------
-    @torch.inference_mode()   # torch's decorator re-enters the mode on each resume; a ``with`` here would leak
-    def render(self, poses: PoseSequence, smoothing: bool = True, streams: int | None = None,
-               chunk: int | None = None, warmup: int = 3) -> Iterator[np.ndarray]:
+    @torch.inference_mode()  # torch's decorator re-enters the mode on each resume; a ``with`` here would leak
+    def render(
+        self,
+        poses: PoseSequence,
+        smoothing: bool = True,
+        streams: int | None = None,
+        chunk: int | None = None,
+        warmup: int = 3,
+    ) -> Iterator[np.ndarray]:
         """RGB uint8 frames (size x size x 3) one by one, in order. ``smoothing=False`` feeds a
         blank previous frame every time (EDN off), for comparison.
 
@@ -237,7 +253,7 @@ class Renderer:
         if streams is None:
             streams = plan.streams
             if chunk is None and 1 < streams and n < streams * CHUNK:
-                chunk = max(MIN_CHUNK, -(-n // streams))   # a short song: every stream gets a share
+                chunk = max(MIN_CHUNK, -(-n // streams))  # a short song: every stream gets a share
         chunk = chunk or CHUNK
         if streams == 1 or n <= chunk:
             chain = self._split_chain()
@@ -253,8 +269,12 @@ class Renderer:
         """The two-thread single chain (``renderer.chain``), where it helps: a CPU with two or
         more threads and a temporal local-enhancer model whose input is mostly label map."""
         cfg = self.config.net
-        if (self.device.type != "cpu" or torch.get_num_threads() < 2 or not SplitChain.supports(cfg)
-                or not SplitChain.pays_off(cfg)):
+        if (
+            self.device.type != "cpu"
+            or torch.get_num_threads() < 2
+            or not SplitChain.supports(cfg)
+            or not SplitChain.pays_off(cfg)
+        ):
             return None
         if self._chain is None:
             self._chain = SplitChain(self.net, cfg)
@@ -262,7 +282,7 @@ class Renderer:
 
     def _lone_chain(self, poses: PoseSequence, n: int, smoothing: bool, threads: int) -> Iterator[np.ndarray]:
         threads_before = torch.get_num_threads()
-        torch.set_num_threads(threads)     # on a busy box a chain on 2 threads ran 13x slower than on 1
+        torch.set_num_threads(threads)  # on a busy box a chain on 2 threads ran 13x slower than on 1
         try:
             yield from self._render_span(poses, 0, n, smoothing)
         finally:
@@ -286,8 +306,9 @@ class Renderer:
         with self._autocast():
             return self.net(net_input(lab, previous, self.config.net)).float()
 
-    def _render_span(self, poses: PoseSequence, start: int, stop: int, smoothing: bool,
-                     warmup: int = 0) -> Iterator[np.ndarray]:
+    def _render_span(
+        self, poses: PoseSequence, start: int, stop: int, smoothing: bool, warmup: int = 0
+    ) -> Iterator[np.ndarray]:
         """Frames start..stop-1 of one chain, first settling over ``warmup`` earlier frames."""
         previous = None
         for t in range(max(0, start - warmup), stop):
@@ -296,11 +317,12 @@ class Renderer:
             if t >= start:
                 yield to_uint8(out[0])
 
-    def _render_parallel(self, poses: PoseSequence, smoothing: bool, streams: int, chunk: int,
-                         warmup: int) -> Iterator[np.ndarray]:
+    def _render_parallel(
+        self, poses: PoseSequence, smoothing: bool, streams: int, chunk: int, warmup: int
+    ) -> Iterator[np.ndarray]:
         n = len(poses)
         spans = [(a, min(n, a + chunk)) for a in range(0, n, chunk)]
-        queues = [queue.Queue(maxsize=chunk) for _ in range(streams)]   # a worker runs at most a chunk ahead
+        queues = [queue.Queue(maxsize=chunk) for _ in range(streams)]  # a worker runs at most a chunk ahead
         stop = threading.Event()
 
         def put(q: queue.Queue, item) -> bool:
@@ -319,11 +341,11 @@ class Renderer:
                         for frame in self._render_span(poses, a, b, smoothing, warmup):
                             if not put(queues[k], frame):
                                 return
-            except BaseException as err:   # handed to the reading thread, which raises it
+            except BaseException as err:  # handed to the reading thread, which raises it
                 put(queues[k], _WorkerError(err))
 
         threads_before = torch.get_num_threads()
-        torch.set_num_threads(1)           # one intra-op thread per stream: 2 x 1 beats 1 x 2 here
+        torch.set_num_threads(1)  # one intra-op thread per stream: 2 x 1 beats 1 x 2 here
         workers = [threading.Thread(target=work, args=(k,), daemon=True, name=f"render-{k}") for k in range(streams)]
         try:
             for w in workers:

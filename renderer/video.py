@@ -1,5 +1,6 @@
 """Video in and out with PyAV: H.264 frames streamed to disk, the song muxed in as AAC,
 written atomically; and frame-by-frame decoding of any video."""
+
 from __future__ import annotations
 
 import os
@@ -15,9 +16,9 @@ from generator.contract.errors import InputError
 from generator.contract.files import atomic_path
 from generator.music import Music
 
-AUDIO_RATE = 44100         # the sound track's rate where the song's own is not an AAC rate
+AUDIO_RATE = 44100  # the sound track's rate where the song's own is not an AAC rate
 AAC_RATES = (96000, 88200, 64000, 48000, 44100, 32000, 24000, 22050, 16000, 12000, 11025, 8000)
-_BLOCK = 1024              # AAC frame size
+_BLOCK = 1024  # AAC frame size
 
 
 class VideoWriter:
@@ -32,8 +33,15 @@ class VideoWriter:
     that a browser can play it while it loads.
     """
 
-    def __init__(self, path: str | os.PathLike, fps: float, size: tuple[int, int],
-                 music: Music | None = None, crf: int = 20, preset: str = "veryfast"):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        fps: float,
+        size: tuple[int, int],
+        music: Music | None = None,
+        crf: int = 20,
+        preset: str = "veryfast",
+    ):
         self.path = Path(path)
         self.fps = Fraction(fps).limit_denominator(1001)
         self.width, self.height = (int(size[0]) // 2 * 2, int(size[1]) // 2 * 2)
@@ -44,11 +52,11 @@ class VideoWriter:
 
     def __enter__(self) -> "VideoWriter":
         import av
+
         self._atomic = atomic_path(self.path, suffix=".mp4")
         self._tmp = self._atomic.__enter__()
         try:
-            self._container = av.open(str(self._tmp), mode="w", format="mp4",
-                                      options={"movflags": "+faststart"})
+            self._container = av.open(str(self._tmp), mode="w", format="mp4", options={"movflags": "+faststart"})
             self._video = self._container.add_stream("libx264", rate=self.fps)
             self._video.width, self._video.height = self.width, self.height
             self._video.pix_fmt = "yuv420p"
@@ -56,7 +64,7 @@ class VideoWriter:
             self._video.thread_count = 1
             if self.music is not None:
                 self._source = self.music.original_audio()
-                if self._source is not None:    # its notes were told when the song was loaded
+                if self._source is not None:  # its notes were told when the song was loaded
                     self._source.notes = list(self.music.notes)
                 channels = self._source.channels if self._source is not None else 1
                 rate = self._source.rate if self._source is not None else AUDIO_RATE
@@ -75,6 +83,7 @@ class VideoWriter:
 
     def write(self, rgb: np.ndarray) -> None:
         import av
+
         rgb = np.ascontiguousarray(rgb[: self.height, : self.width], dtype=np.uint8)
         frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
         for packet in self._video.encode(frame):
@@ -85,29 +94,33 @@ class VideoWriter:
         """The analysed mono samples at the song's original loudness (peak-limited to 1)."""
         src = self.music.samples
         scale = 1.0 / max(self.music.gain, 1e-12)
-        peak = max((float(np.abs(src[i:i + (1 << 20)]).max()) for i in range(0, len(src), 1 << 20)), default=0.0)
+        peak = max((float(np.abs(src[i : i + (1 << 20)]).max()) for i in range(0, len(src), 1 << 20)), default=0.0)
         if peak * scale > 1.0:
             scale = 1.0 / peak
         for i in range(0, len(src), 1 << 16):
-            yield src[i:i + (1 << 16), None] * np.float32(scale)
+            yield src[i : i + (1 << 16), None] * np.float32(scale)
 
     def _write_audio(self) -> None:
         """The song at ``audio_rate``, cut or padded to the video's length, streamed in blocks
         (memory flat in song length)."""
         import av
         import soxr
+
         if self._source is not None:
             blocks, in_rate, channels = iter(self._source), self._source.rate, self._source.channels
         else:
             blocks, in_rate, channels = self._mono_blocks(), self.music.sample_rate, 1
         n = int(round(self.frames / float(self.fps) * self.audio_rate))
-        stream = soxr.ResampleStream(in_rate, self.audio_rate, channels, dtype="float32") \
-            if in_rate != self.audio_rate else None
+        stream = (
+            soxr.ResampleStream(in_rate, self.audio_rate, channels, dtype="float32")
+            if in_rate != self.audio_rate
+            else None
+        )
         pending = np.zeros((0, channels), np.float32)
         written, ended = 0, False
         while written < n:
             if len(pending) < _BLOCK:
-                if ended:                              # the song ended: pad with silence
+                if ended:  # the song ended: pad with silence
                     pending = np.concatenate([pending, np.zeros((_BLOCK - len(pending), channels), np.float32)])
                 else:
                     chunk = next(blocks, None)
@@ -118,10 +131,11 @@ class VideoWriter:
                     pending = np.concatenate([pending, np.clip(chunk, -1.0, 1.0)])
                     continue
             take = pending[: min(_BLOCK, n - written)]
-            pending = pending[len(take):]
+            pending = pending[len(take) :]
             # Packed float: one row of interleaved samples.
-            frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(take.reshape(1, -1)), format="flt",
-                                               layout=self.audio_layout)
+            frame = av.AudioFrame.from_ndarray(
+                np.ascontiguousarray(take.reshape(1, -1)), format="flt", layout=self.audio_layout
+            )
             frame.sample_rate = self.audio_rate
             frame.pts = written
             for packet in self._audio.encode(frame):
@@ -159,6 +173,7 @@ class VideoWriter:
 def read_video(path: str | os.PathLike, max_frames: int | None = None) -> Iterator[np.ndarray]:
     """Yield RGB uint8 frames (H, W, 3) one by one. ``InputError`` for unreadable files."""
     import av
+
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "video file not found")
@@ -184,6 +199,7 @@ def read_video(path: str | os.PathLike, max_frames: int | None = None) -> Iterat
 def video_info(path: str | os.PathLike) -> dict:
     """fps, frame count estimate, (width, height) and whether it has sound."""
     import av
+
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "video file not found")
@@ -192,12 +208,16 @@ def video_info(path: str | os.PathLike) -> dict:
             if not c.streams.video:
                 raise InputError(path, "file has no video stream")
             v = c.streams.video[0]
-            if v.codec_context is None:   # e.g. a damaged header naming a codec FFmpeg has no decoder for
+            if v.codec_context is None:  # e.g. a damaged header naming a codec FFmpeg has no decoder for
                 raise InputError(path, "video stream cannot be decoded (no decoder for its codec)")
             fps = float(v.average_rate or v.guessed_rate or 0) or 30.0
             frames = v.frames or int(round(float(c.duration or 0) / 1e6 * fps))
-            return {"fps": fps, "frames": frames, "size": (v.codec_context.width, v.codec_context.height),
-                    "has_audio": bool(c.streams.audio)}
+            return {
+                "fps": fps,
+                "frames": frames,
+                "size": (v.codec_context.width, v.codec_context.height),
+                "has_audio": bool(c.streams.audio),
+            }
     except InputError:
         raise
     except (av.error.FFmpegError, OSError, ValueError) as err:

@@ -1,4 +1,5 @@
 """Fixtures shared by the test files."""
+
 import numpy as np
 import pytest
 import torch
@@ -8,6 +9,7 @@ def write_drum_song(path, seconds: float, sample_rate: int, swell: bool = False)
     """A kick drum on every half second (120 BPM) over a 110 Hz bass line (``swell``: whose
     loudness rises and falls every 2 s); written as a WAV file at ``path``."""
     import soundfile as sf
+
     t = np.arange(int(seconds * sample_rate)) / sample_rate
     y = 0.2 * np.sin(2 * np.pi * 110 * t)
     if swell:
@@ -15,7 +17,7 @@ def write_drum_song(path, seconds: float, sample_rate: int, swell: bool = False)
     for b in np.arange(0, seconds, 0.5):
         i = int(b * sample_rate)
         n = min(2000, len(y) - i)
-        y[i:i + n] += 0.8 * np.sin(2 * np.pi * 60 * t[:n]) * np.exp(-t[:n] * 40)
+        y[i : i + n] += 0.8 * np.sin(2 * np.pi * 60 * t[:n]) * np.exp(-t[:n] * 40)
     sf.write(path, y.astype(np.float32), sample_rate)
     return path
 
@@ -77,7 +79,7 @@ class GuardedModule(pytest.Module):
     def collect(self):
         try:
             return super().collect()
-        except Exception as err:   # pytest.skip's exception is a BaseException: skips still skip
+        except Exception as err:  # pytest.skip's exception is a BaseException: skips still skip
             return [ImportFailed.from_parent(self, name="import", error=err)]
 
 
@@ -92,4 +94,5 @@ def interruptible() -> None:
     test run started in the background (nohup, a CI runner) ignores SIGINT, and a child would
     inherit that and never see the signal."""
     import signal
+
     signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -4,6 +4,7 @@ A training runs in a forked process (torch already imported, so it starts at onc
 thread, so two runs of the same config compute bit for bit the same. Progress is read from
 the run's CSV log (one row per step); every checkpoint file that appears is loaded.
 """
+
 from __future__ import annotations
 
 import multiprocessing
@@ -26,7 +27,7 @@ def _in_one_thread(target: Callable[[], object]) -> None:
 
 
 def start(target: Callable[[], object]) -> multiprocessing.Process:
-    torch.optim.AdamW([torch.zeros(1, requires_grad=True)])   # lazy optimizer imports once, before forking
+    torch.optim.AdamW([torch.zeros(1, requires_grad=True)])  # lazy optimizer imports once, before forking
     proc = multiprocessing.get_context("fork").Process(target=_in_one_thread, args=(target,))
     proc.start()
     return proc
@@ -35,7 +36,7 @@ def start(target: Callable[[], object]) -> multiprocessing.Process:
 def logged_steps(log: Path, column: str = "step") -> int:
     """The last step of the complete rows of a CSV log (0 when none)."""
     try:
-        lines = log.read_text().split("\n")[1:-1]   # header off, and the last (unterminated) piece
+        lines = log.read_text().split("\n")[1:-1]  # header off, and the last (unterminated) piece
     except FileNotFoundError:
         return 0
     last = 0
@@ -57,7 +58,7 @@ class CheckpointWatcher:
         for name in (CHECKPOINT, PREVIOUS):
             try:
                 self.snapshot.write_bytes((self.run_dir / name).read_bytes())
-            except FileNotFoundError:   # not written yet, or between the two renames of a save
+            except FileNotFoundError:  # not written yet, or between the two renames of a save
                 continue
             try:
                 read_checkpoint(self.snapshot)
@@ -66,8 +67,9 @@ class CheckpointWatcher:
                 self.bad.append(f"{name}: {err}")
 
 
-def wait_for(proc: multiprocessing.Process, done: Callable[[], bool], idle: Callable[[], None],
-             timeout: float = 120.0) -> None:
+def wait_for(
+    proc: multiprocessing.Process, done: Callable[[], bool], idle: Callable[[], None], timeout: float = 120.0
+) -> None:
     end = time.time() + timeout
     while not done() and proc.is_alive():
         idle()
@@ -75,8 +77,15 @@ def wait_for(proc: multiprocessing.Process, done: Callable[[], bool], idle: Call
         assert time.time() < end, "the training made no progress"
 
 
-def kill_and_resume(train: Callable[[bool], Callable[[], object]], run_dir: Path, log: Path, steps: int,
-                    watch: CheckpointWatcher, kills: int = 3, seed: int = 0) -> dict:
+def kill_and_resume(
+    train: Callable[[bool], Callable[[], object]],
+    run_dir: Path,
+    log: Path,
+    steps: int,
+    watch: CheckpointWatcher,
+    kills: int = 3,
+    seed: int = 0,
+) -> dict:
     """SIGKILL ``kills`` times at random steps (and random moments within them), then SIGTERM once
     (the loop must save and exit 0), then run to the end. ``train(resume)`` gives the child's body."""
     rng = random.Random(seed)
@@ -87,7 +96,7 @@ def kill_and_resume(train: Callable[[bool], Callable[[], object]], run_dir: Path
         # last steps take a few ms: a kill aimed at them can come after the run has ended).
         target = rng.randint(1, max(1, steps // 2))
         wait_for(proc, lambda: logged_steps(log) >= target, watch)
-        time.sleep(rng.uniform(0, 0.05))   # anywhere: mid-step, mid-save, mid-log
+        time.sleep(rng.uniform(0, 0.05))  # anywhere: mid-step, mid-save, mid-log
         os.kill(proc.pid, signal.SIGKILL)
         proc.join(30)
         assert proc.exitcode == -signal.SIGKILL, f"the run ended on its own (exit {proc.exitcode}) before the kill"

@@ -1,4 +1,5 @@
 """Small drawn dancer folders for the renderer tests: a thick stick figure over a gradient."""
+
 from __future__ import annotations
 
 import json
@@ -54,10 +55,11 @@ def make_dancer_folder(folder: Path, n: int = 12, size: int = 32, seed: int = 0,
     for t in range(n):
         img = draw(seq.keypoints[t], seq.confidence[t], size)
         cv2.imwrite(str(folder / "frames" / f"{t:06d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-        if masks:   # the figure = where the drawing differs from the empty background
+        if masks:  # the figure = where the drawing differs from the empty background
             figure = np.abs(img.astype(int) - background(size)).sum(-1) > 0
             cv2.imwrite(str(folder / "masks" / f"{t:06d}.png"), figure.astype(np.uint8) * 255)
     seq.save(folder / "poses.npz")
-    (folder / "meta.json").write_text(json.dumps({"source": "test", "fps": 30, "size": [size, size],
-                                                  "crop_box": [0, 0, size, size]}))
+    (folder / "meta.json").write_text(
+        json.dumps({"source": "test", "fps": 30, "size": [size, size], "crop_box": [0, 0, size, size]})
+    )
     return folder

@@ -1,6 +1,7 @@
 """train.evaluation.ballroom_sync on synthetic ballroom folders whose true offset and frame rate are known:
 a dance whose limbs stop on every beat of an irregular click track, stored at 23.4 fps while
 the loader assumes 25, placed 6.37 s into the song."""
+
 import json
 import os
 
@@ -40,12 +41,12 @@ def dance_on(beats: np.ndarray, fps: float = TRUE_FPS, offset: float = TRUE_OFFS
     t = offset + np.arange(int(seconds * fps)) / fps
     j = np.clip(np.searchsorted(beats, t, side="right") - 1, 0, len(beats) - 2)
     p = np.clip((t - beats[j]) / (beats[j + 1] - beats[j]), 0, 1)
-    stroke = 0.5 - 0.5 * np.cos(np.pi * p)                    # 0 -> 1, zero speed at both ends
-    g = np.where(j % 2 == 0, stroke, 1 - stroke)               # up on even beats, down on odd
+    stroke = 0.5 - 0.5 * np.cos(np.pi * p)  # 0 -> 1, zero speed at both ends
+    g = np.where(j % 2 == 0, stroke, 1 - stroke)  # up on even beats, down on odd
     s = np.repeat(t_pose()[None], len(t), 0)
-    for idx in (4, 5, 6, 22, 13, 14, 15, 21):                  # elbows, forearms, wrists
+    for idx in (4, 5, 6, 22, 13, 14, 15, 21):  # elbows, forearms, wrists
         s[:, idx, 1] += 40 * g * (1 if idx in (4, 5, 6, 22) else -1)
-    for idx in (9, 10, 11):                                    # left foot kicks forward
+    for idx in (9, 10, 11):  # left foot kicks forward
         s[:, idx, 2] += 30 * g
     return s, np.zeros((len(t), 3))
 
@@ -56,16 +57,18 @@ def write_sequence(root, name, beats, music_beats=None, **kw):
     folder = root / name
     folder.mkdir(parents=True)
     s, c = dance_on(beats, **kw)
-    folder.joinpath("skeletons.json").write_text(json.dumps(
-        {"length": len(s), "center": c.round(3).tolist(), "skeletons": s.round(3).tolist()}))
+    folder.joinpath("skeletons.json").write_text(
+        json.dumps({"length": len(s), "center": c.round(3).tolist(), "skeletons": s.round(3).tolist()})
+    )
     start = round((TRUE_OFFSET + 2.0) * 25)
-    folder.joinpath("config.json").write_text(json.dumps(
-        {"start_position": start, "end_position": start + int(len(s) * 25 / TRUE_FPS)}))
+    folder.joinpath("config.json").write_text(
+        json.dumps({"start_position": start, "end_position": start + int(len(s) * 25 / TRUE_FPS)})
+    )
     y = np.random.default_rng(1).normal(0, 0.003, int(SONG_S * SAMPLE_RATE))
     click = np.random.default_rng(2).normal(0, 0.5, 300) * np.exp(-np.arange(300) / 60)
-    for b in (beats if music_beats is None else music_beats):
+    for b in beats if music_beats is None else music_beats:
         i = int(b * SAMPLE_RATE)
-        y[i:i + 300] += click[: len(y[i:i + 300])]
+        y[i : i + 300] += click[: len(y[i : i + 300])]
     sf.write(folder / "audio.mp3", y.astype(np.float32), SAMPLE_RATE, format="WAV")
     return folder
 
@@ -82,7 +85,7 @@ def synthetic(tmp_path_factory):
     root = tmp_path_factory.mktemp("ballroom")
     beats, other = irregular_beats(0), irregular_beats(7)
     write_sequence(root, "DANCE_C_1", beats)
-    for i, seed in enumerate((7, 3, 11)):                           # danced to other music
+    for i, seed in enumerate((7, 3, 11)):  # danced to other music
         write_sequence(root, f"DANCE_C_{i + 2}", irregular_beats(seed), music_beats=beats)
     seqs = {s.name: s for s in ballroom_index(root)}
     return root, beats, other, {n: bs.motion_track(s) for n, s in seqs.items()}
@@ -108,7 +111,7 @@ def test_bas_at_the_truth_beats_the_controls(synthetic):
     true = bs.bas_at(track, music, TRUE_FPS, TRUE_OFFSET)
     assert true > 0.8
     assert bs.bas_at(track, music, TRUE_FPS, TRUE_OFFSET, shift=0.25) < true - 0.5
-    assert bs.bas_at(track, music, 25.0, TRUE_OFFSET + 2.0) < true - 0.3       # the config's alignment
+    assert bs.bas_at(track, music, 25.0, TRUE_OFFSET + 2.0) < true - 0.3  # the config's alignment
 
 
 def test_judge_tells_a_synced_dance_from_one_danced_to_other_music(synthetic):
@@ -118,7 +121,7 @@ def test_judge_tells_a_synced_dance_from_one_danced_to_other_music(synthetic):
     assert good["later_estimated"] >= good["later_shifted"] + 0.3
     assert good["later_estimated"] >= good["later_random_mean"] + 0.3
     assert good["estimated"] >= good["wrong_song"] + 0.2
-    assert good["ceiling"] == pytest.approx(1.0, abs=0.1)      # a dance beat on every music beat
+    assert good["ceiling"] == pytest.approx(1.0, abs=0.1)  # a dance beat on every music beat
     assert abs(good["later_offset_change_s"]) < 0.06
     # The same search on dances that follow other beats: the in-sample peak is there (the
     # search finds one in any song), but on average the later half at the first-half
@@ -144,15 +147,16 @@ def test_estimates_cached_per_file_stamp_and_settings(synthetic, tmp_path, monke
     real = bs.estimate
     monkeypatch.setattr(bs, "estimate", lambda *a, **k: calls.append(1) or real(*a, **k))
     assert bs.estimate_ballroom_sync(root, tmp_path, settings, names=["DANCE_C_1"]) == first
-    assert calls == []                                              # served from the cache
-    bs.estimate_ballroom_sync(root, tmp_path, bs.SyncSettings(motion="speed", music="onset", sigma=0.06),
-                              names=["DANCE_C_1"])
-    assert len(calls) == 1                                          # other settings: recomputed
+    assert calls == []  # served from the cache
+    bs.estimate_ballroom_sync(
+        root, tmp_path, bs.SyncSettings(motion="speed", music="onset", sigma=0.06), names=["DANCE_C_1"]
+    )
+    assert len(calls) == 1  # other settings: recomputed
     cfg = root / "DANCE_C_1" / "config.json"
     st = cfg.stat()
     os.utime(cfg, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     bs.estimate_ballroom_sync(root, tmp_path, settings, names=["DANCE_C_1"])
-    assert len(calls) == 2                                          # a changed file: recomputed
+    assert len(calls) == 2  # a changed file: recomputed
 
 
 def test_bad_settings_refused():

@@ -8,6 +8,7 @@ the front view as the training set is): per clip, a bone's 95th-percentile lengt
 (its full length, seen when it is not foreshortened) over 3.3 x the median neck-to-mid-hip
 length; then the median over the 79 clips. They do not come from the generator.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,21 +20,32 @@ from generator.contract.skeleton import J
 # bone -> its length in body heights in the real training clips (see the module docstring)
 REAL_BONES = {
     ("neck", "mid_hip"): 0.311,
-    ("neck", "r_shoulder"): 0.101, ("neck", "l_shoulder"): 0.101,
-    ("r_shoulder", "r_elbow"): 0.153, ("l_shoulder", "l_elbow"): 0.156,
-    ("r_elbow", "r_wrist"): 0.151, ("l_elbow", "l_wrist"): 0.155,
-    ("r_hip", "r_knee"): 0.287, ("l_hip", "l_knee"): 0.286,
-    ("r_knee", "r_ankle"): 0.244, ("l_knee", "l_ankle"): 0.229,
+    ("neck", "r_shoulder"): 0.101,
+    ("neck", "l_shoulder"): 0.101,
+    ("r_shoulder", "r_elbow"): 0.153,
+    ("l_shoulder", "l_elbow"): 0.156,
+    ("r_elbow", "r_wrist"): 0.151,
+    ("l_elbow", "l_wrist"): 0.155,
+    ("r_hip", "r_knee"): 0.287,
+    ("l_hip", "l_knee"): 0.286,
+    ("r_knee", "r_ankle"): 0.244,
+    ("l_knee", "l_ankle"): 0.229,
 }
 # The 10th-90th percentile of the clips' own lengths spans about +-25 % of these (bodies and
 # the data sets' joint conventions differ), so a dance whose median bone is 25 % off is no one's.
 MEDIAN_TOLERANCE = 0.25
-SEED_TOLERANCE = 0.40    # one seed draws one dancer's proportions: wider, but not a 1.3x arm on top
+SEED_TOLERANCE = 0.40  # one seed draws one dancer's proportions: wider, but not a 1.3x arm on top
 # Every bone keeps its length through a song (pixels, first frame to last), hands and ears too.
 SHINS = [("r_knee", "r_ankle"), ("l_knee", "l_ankle")]
 RIGID_BONES = [b for b in REAL_BONES if b not in SHINS] + [
-    ("r_wrist", "r_hand"), ("l_wrist", "l_hand"), ("nose", "r_ear"), ("nose", "l_ear"),
-    ("r_ankle", "r_big_toe"), ("l_ankle", "l_big_toe"), ("neck", "nose")]
+    ("r_wrist", "r_hand"),
+    ("l_wrist", "l_hand"),
+    ("nose", "r_ear"),
+    ("nose", "l_ear"),
+    ("r_ankle", "r_big_toe"),
+    ("l_ankle", "l_big_toe"),
+    ("neck", "nose"),
+]
 MAX_DRIFT = 0.03
 # forearm over upper arm (the legs are left out: the generator keeps the 2D lengths of its first
 # drawn pose, whose thigh is often foreshortened by a bent hip; docs/limitations.md)
@@ -55,14 +67,18 @@ def dances(tmp_path_factory):
     from conftest import write_drum_song
     from generator.music import SAMPLE_RATE, load_music, music_features
     from generator.sampling import DanceGenerator
+
     song = write_drum_song(tmp_path_factory.mktemp("song") / "drums.wav", 20.0, SAMPLE_RATE, swell=True)
     features = music_features(load_music(song))
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         gen = DanceGenerator.from_pretrained()
-        return {(style, seed): gen.generate(features, style=style, seed=seed).keypoints
-                for style in STYLES for seed in SEEDS}
+        return {
+            (style, seed): gen.generate(features, style=style, seed=seed).keypoints
+            for style in STYLES
+            for seed in SEEDS
+        }
     finally:
         torch.set_num_threads(before)
 
@@ -81,8 +97,12 @@ def test_every_bone_is_as_long_as_the_real_dancers(dances):
     off = {f"{a}-{b}": f"{r:.2f}x" for (a, b), r in zip(REAL_BONES, ratio) if abs(r - 1) > MEDIAN_TOLERANCE}
     assert not off, f"bones unlike the real dancers' (median over {len(dances)} dances): {off}"
     worst = per_dance / reference
-    bad = {f"{key}: {a}-{b}": f"{worst[i, k]:.2f}x" for i, key in enumerate(dances)
-           for k, (a, b) in enumerate(REAL_BONES) if abs(worst[i, k] - 1) > SEED_TOLERANCE}
+    bad = {
+        f"{key}: {a}-{b}": f"{worst[i, k]:.2f}x"
+        for i, key in enumerate(dances)
+        for k, (a, b) in enumerate(REAL_BONES)
+        if abs(worst[i, k] - 1) > SEED_TOLERANCE
+    }
     assert not bad, f"a dance whose bones are no human's: {bad}"
     # and each limb's proportions: the far bone over the near one, against the real dancers'
     for near, far in LIMB_PAIRS:
@@ -90,8 +110,9 @@ def test_every_bone_is_as_long_as_the_real_dancers(dances):
         real = reference[k] / reference[i]
         for key, row in zip(dances, per_dance):
             got = row[k] / row[i]
-            assert abs(got / real - 1) <= PROPORTION_TOLERANCE, \
+            assert abs(got / real - 1) <= PROPORTION_TOLERANCE, (
                 f"{key}: {'-'.join(far)} is {got:.2f}x {'-'.join(near)} (real dancers {real:.2f}x)"
+            )
 
 
 def test_bones_keep_their_length_over_the_whole_song(dances, bones=RIGID_BONES):
@@ -99,8 +120,9 @@ def test_bones_keep_their_length_over_the_whole_song(dances, bones=RIGID_BONES):
         lengths = _lengths(kp, bones)
         drift = (lengths.max(0) - lengths.min(0)) / np.median(lengths, 0)
         worst = int(np.argmax(drift))
-        assert drift[worst] <= MAX_DRIFT, \
+        assert drift[worst] <= MAX_DRIFT, (
             f"{key}: {'-'.join(bones[worst])} changes by {100 * drift[worst]:.1f} % over the song"
+        )
         # and no slow creep either: the last seconds' lengths are the first seconds'
         first, last = np.median(lengths[:60], 0), np.median(lengths[-60:], 0)
         assert np.allclose(first, last, rtol=0.01), f"{key}: bones creep over the song"

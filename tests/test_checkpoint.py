@@ -4,6 +4,7 @@ The child training loop (a forked process) uses every kind of state a real train
 has: dropout (torch RNG), numpy and python ``random`` noise, AdamW, an LR schedule, shuffled
 data over several epochs and a CSV log.
 """
+
 from __future__ import annotations
 
 import multiprocessing
@@ -20,8 +21,15 @@ import torch
 
 from generator.contract.errors import InputError
 from kill_resume import CheckpointWatcher  # noqa: E402
-from train.run.checkpoint import (CHECKPOINT, PREVIOUS, CsvLog, StopFlag, load_checkpoint, read_checkpoint,
-                              save_checkpoint)
+from train.run.checkpoint import (
+    CHECKPOINT,
+    PREVIOUS,
+    CsvLog,
+    StopFlag,
+    load_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+)
 
 STEPS = 48
 
@@ -39,10 +47,17 @@ def _tiny_training(run_dir: str, resume: bool, step_delay: float, report_fd: int
     np.random.seed(seed)
     random.seed(seed)
     dist = init(device="cpu")
-    data = torch.utils.data.TensorDataset(torch.linspace(-2, 2, 80).unsqueeze(1),
-                                          torch.sin(torch.linspace(-6, 6, 80)).unsqueeze(1))
-    model = torch.nn.Sequential(torch.nn.Linear(1, 64), torch.nn.Tanh(), torch.nn.Dropout(0.2),
-                                torch.nn.Linear(64, 64), torch.nn.Tanh(), torch.nn.Linear(64, 1))
+    data = torch.utils.data.TensorDataset(
+        torch.linspace(-2, 2, 80).unsqueeze(1), torch.sin(torch.linspace(-6, 6, 80)).unsqueeze(1)
+    )
+    model = torch.nn.Sequential(
+        torch.nn.Linear(1, 64),
+        torch.nn.Tanh(),
+        torch.nn.Dropout(0.2),
+        torch.nn.Linear(64, 64),
+        torch.nn.Tanh(),
+        torch.nn.Linear(64, 1),
+    )
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=STEPS)
     loader = make_loader(data, dist, batch_size=8, seed=seed)
@@ -63,7 +78,7 @@ def _tiny_training(run_dir: str, resume: bool, step_delay: float, report_fd: int
         log.write({"step": step + 1, "epoch": epoch, "loss": f"{loss.item():.6f}"})
         report(f"step {step + 1}")
         time.sleep(step_delay)
-        stopping = stop.requested   # read once: a signal between two reads would skip the save
+        stopping = stop.requested  # read once: a signal between two reads would skip the save
         if (step + 1) % 3 == 0 or stopping:
             save_checkpoint(run_dir, step + 1, {"model": model}, {"opt": opt}, {"sched": sched}, {"epoch": epoch})
         if stopping:
@@ -77,7 +92,7 @@ class _Child:
     """The tiny training in a forked process (starts in milliseconds: torch is already imported)."""
 
     def __init__(self, run_dir: Path, resume: bool, delay: float = 0.0):
-        torch.optim.AdamW([torch.zeros(1, requires_grad=True)])   # its lazy imports, once, before forking
+        torch.optim.AdamW([torch.zeros(1, requires_grad=True)])  # its lazy imports, once, before forking
         self.read_fd, write_fd = os.pipe()
         ctx = multiprocessing.get_context("fork")
         self.proc = ctx.Process(target=_tiny_training, args=(str(run_dir), resume, delay, write_fd))
@@ -111,6 +126,7 @@ class _Child:
 
 def _final_weights(run_dir: Path) -> dict[str, torch.Tensor]:
     from generator.contract.weights import load_weights
+
     return load_weights(run_dir / "tiny.safetensors", "tiny")[0]
 
 
@@ -134,7 +150,7 @@ def test_sigkill_at_random_moments_then_resume_matches_uninterrupted_run(tmp_pat
         target = rng.randint(2, STEPS - 4)
         for line in child.lines(watch):
             if line.startswith("step") and int(line.split()[1]) >= target:
-                time.sleep(rng.uniform(0, 0.01))   # land anywhere: mid-step, mid-save, mid-log
+                time.sleep(rng.uniform(0, 0.01))  # land anywhere: mid-step, mid-save, mid-log
                 break
         child.signal(signal.SIGKILL)
         child.finish(watch)
@@ -200,7 +216,9 @@ def test_round_trip_restores_everything(tmp_path):
     for p in model2.parameters():
         p.data.zero_()
     assert load_checkpoint(tmp_path, {"m": model2}, {"o": opt2}, {"s": sched2, "g": gen2}) == (
-        3, {"epoch": 2, "best": 0.5})
+        3,
+        {"epoch": 2, "best": 0.5},
+    )
     for key, value in model.state_dict().items():
         assert torch.equal(value, model2.state_dict()[key])
     assert _same(opt.state_dict(), opt2.state_dict())
@@ -208,7 +226,7 @@ def test_round_trip_restores_everything(tmp_path):
     got = (torch.rand(4), np.random.rand(3), random.random(), torch.rand(2, generator=gen2))
     assert torch.equal(got[0], expect[0]) and np.array_equal(got[1], expect[1]) and got[2] == expect[2]
     assert torch.equal(got[3], expect[3])
-    with open(tmp_path / CHECKPOINT, "rb") as f:   # a plain safetensors file, no pickle inside
+    with open(tmp_path / CHECKPOINT, "rb") as f:  # a plain safetensors file, no pickle inside
         header = f.read(8)
     assert int.from_bytes(header, "little") < (tmp_path / CHECKPOINT).stat().st_size
 
@@ -219,15 +237,16 @@ def test_damaged_newest_falls_back_and_foreign_files_are_refused(tmp_path):
     save_checkpoint(tmp_path, 1, {"m": model}, {"o": opt})
     save_checkpoint(tmp_path, 2, {"m": model}, {"o": opt})
     data = bytearray((tmp_path / CHECKPOINT).read_bytes())
-    data[-3] ^= 0xFF                                  # one flipped bit in a tensor
+    data[-3] ^= 0xFF  # one flipped bit in a tensor
     (tmp_path / CHECKPOINT).write_bytes(bytes(data))
     with pytest.warns(UserWarning, match="previous checkpoint"):
         assert load_checkpoint(tmp_path, {"m": model}, {"o": opt})[0] == 1
-    (tmp_path / PREVIOUS).write_bytes(data[: len(data) // 2])   # truncated
+    (tmp_path / PREVIOUS).write_bytes(data[: len(data) // 2])  # truncated
     with pytest.raises(InputError, match="no readable checkpoint"):
         load_checkpoint(tmp_path, {"m": model}, {"o": opt})
 
     from generator.contract.weights import save_weights
+
     other = tmp_path / "other"
     other.mkdir()
     save_weights(other / CHECKPOINT, model.state_dict(), "renderer", {})
@@ -252,7 +271,7 @@ def test_csv_log_resumes_without_duplicate_header_or_rows(tmp_path):
         log.write({"step": step, "loss": step / 10})
     log.close()
     with open(path, "a") as f:
-        f.write("6,0.")                                # a row cut by SIGKILL
+        f.write("6,0.")  # a row cut by SIGKILL
     log = CsvLog(path, ["step", "loss"])
     log.rewind(3)
     log.write({"step": 4, "loss": 9})
@@ -267,7 +286,7 @@ def _signal_self_twice(report_fd: int) -> None:
     os.kill(os.getpid(), signal.SIGTERM)
     assert stop.requested and stop.signal == signal.SIGTERM
     os.write(report_fd, b"requested\n")
-    os.kill(os.getpid(), signal.SIGTERM)   # the second one ends the process at once
+    os.kill(os.getpid(), signal.SIGTERM)  # the second one ends the process at once
     time.sleep(5)
     os.write(report_fd, b"alive\n")
 
@@ -289,6 +308,7 @@ def test_stop_flag_first_signal_requests_second_signal_exits():
 
 # --- the real trainings ------------------------------------------------------------------------
 
+
 def test_renderer_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp_path):
     import kill_resume
     from renderer_fixtures import make_dancer_folder
@@ -300,10 +320,18 @@ def test_renderer_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp
     from train.renderer_training import WEIGHTS_NAME, RendererTrainConfig, train
 
     dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
-    cfg = RendererTrainConfig(size=32, steps=8, batch_size=2, val_fraction=0.0, save_every=2, log_every=1,
-                      sample_every=1000, losses=LossConfig(gan_start=3),   # GAN terms and both optimizers
-                      net=RendererNetConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32),
-                      discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16))
+    cfg = RendererTrainConfig(
+        size=32,
+        steps=8,
+        batch_size=2,
+        val_fraction=0.0,
+        save_every=2,
+        log_every=1,
+        sample_every=1000,
+        losses=LossConfig(gan_start=3),  # GAN terms and both optimizers
+        net=RendererNetConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32),
+        discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16),
+    )
 
     def run(run_dir, resume):
         return lambda: train(dancer, run_dir, cfg, resume=resume, progress=False)
@@ -311,18 +339,21 @@ def test_renderer_training_killed_and_resumed_ends_like_an_uninterrupted_run(tmp
     kill_resume.run_once(run(tmp_path / "reference", False))
     killed = tmp_path / "killed"
     watch = kill_resume.CheckpointWatcher(killed, tmp_path / "snapshot.safetensors")
-    kill_resume.kill_and_resume(lambda resume: run(killed, resume), killed, killed / "log.csv", cfg.steps, watch,
-                                kills=2, seed=5)
+    kill_resume.kill_and_resume(
+        lambda resume: run(killed, resume), killed, killed / "log.csv", cfg.steps, watch, kills=2, seed=5
+    )
     want = load_weights(tmp_path / "reference" / WEIGHTS_NAME, "renderer")[0]
     got = load_weights(killed / WEIGHTS_NAME, "renderer")[0]
     kill_resume.assert_same_tensors(got, want)
     deterministic = ["step", "size", "lr", "loss_g", "l1", "gan", "loss_d", "train_ssim"]
-    assert _log_columns(killed / "log.csv", deterministic) == _log_columns(tmp_path / "reference" / "log.csv",
-                                                                           deterministic)
+    assert _log_columns(killed / "log.csv", deterministic) == _log_columns(
+        tmp_path / "reference" / "log.csv", deterministic
+    )
 
 
 def _log_columns(path: Path, columns: list[str]) -> list[list[str]]:
     import csv
+
     with open(path, newline="") as f:
         return [[row[c] for c in columns] for row in csv.DictReader(f)]
 
@@ -337,25 +368,39 @@ def test_generator_training_killed_and_resumed_ends_like_an_uninterrupted_run(tm
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     split = (clips[:-1], clips[-1:])
-    mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
-                style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, dropout=0.1)   # dropout: RNG in the loop
+    mcfg = dict(
+        d_model=16,
+        n_heads=2,
+        n_layers=1,
+        d_ff=32,
+        z_init=4,
+        vae_hidden=16,
+        conv_channels=(4, 4),
+        d_w=4,
+        style_heads=2,
+        lstm_hidden=16,
+        lstm_layers=1,
+        window=30,
+        dropout=0.1,
+    )  # dropout: RNG in the loop
     tcfg = GeneratorTrainConfig(steps=10, batch_size=4, warmup=2, save_every=2, eval_every=3, val_batches=1, threads=1)
 
     def run(run_dir, resume):
-        return lambda: train("toy", run_dir, tcfg, GeneratorConfig(**mcfg), resume=resume, progress=False,
-                             clips=split)
+        return lambda: train("toy", run_dir, tcfg, GeneratorConfig(**mcfg), resume=resume, progress=False, clips=split)
 
     kill_resume.run_once(run(tmp_path / "reference", False))
     killed = tmp_path / "killed"
     watch = kill_resume.CheckpointWatcher(killed, tmp_path / "snapshot.safetensors")
-    kill_resume.kill_and_resume(lambda resume: run(killed, resume), killed, killed / "log.csv", tcfg.steps, watch,
-                                kills=2, seed=11)
+    kill_resume.kill_and_resume(
+        lambda resume: run(killed, resume), killed, killed / "log.csv", tcfg.steps, watch, kills=2, seed=11
+    )
     want = load_weights(tmp_path / "reference" / "generator.safetensors", "generator")[0]
     got = load_weights(killed / "generator.safetensors", "generator")[0]
     kill_resume.assert_same_tensors(got, want)
     deterministic = ["step", "epoch", "lr", "loss", "rcon", "val_loss"]
-    assert _log_columns(killed / "log.csv", deterministic) == _log_columns(tmp_path / "reference" / "log.csv",
-                                                                           deterministic)
+    assert _log_columns(killed / "log.csv", deterministic) == _log_columns(
+        tmp_path / "reference" / "log.csv", deterministic
+    )
 
 
 def test_training_into_a_log_prints_a_progress_line_every_few_seconds(tmp_path, capsys, monkeypatch):
@@ -363,11 +408,20 @@ def test_training_into_a_log_prints_a_progress_line_every_few_seconds(tmp_path, 
     (step, percent, time left), here every 0 s instead of every 4."""
     import torch
     import train.run.loop as loop
+
     monkeypatch.setattr(loop, "PROGRESS_INTERVAL", 0.0)
     model = torch.nn.Linear(2, 1)
     opt = torch.optim.SGD(model.parameters(), lr=0.1)
-    run = loop.TrainingRun(tmp_path / "run", 3, {"model": model}, {"opt": opt}, ["step", "loss"],
-                           write_weights=lambda step: None, save_every=100, desc="generator")
+    run = loop.TrainingRun(
+        tmp_path / "run",
+        3,
+        {"model": model},
+        {"opt": opt},
+        ["step", "loss"],
+        write_weights=lambda step: None,
+        save_every=100,
+        desc="generator",
+    )
     step = 0
     while run.keep_going(step):
         step += 1

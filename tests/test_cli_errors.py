@@ -1,5 +1,6 @@
 """`dance2video features` on good and bad input: exit 2, one stderr line, no traceback,
 no output file."""
+
 from __future__ import annotations
 
 import subprocess
@@ -39,7 +40,7 @@ def make_input(tmp_path, kind):
         sf.write(str(path), np.full(2 * SR, np.nan, np.float32), SR, subtype="FLOAT")
     elif kind == "truncated":
         sf.write(str(path), song(2.0), SR)
-        path.write_bytes(path.read_bytes()[:60])      # header claims more than is there
+        path.write_bytes(path.read_bytes()[:60])  # header claims more than is there
     elif kind == "folder":
         path = tmp_path / "a_folder"
         path.mkdir()
@@ -57,7 +58,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capfd, kind):
     assert lines[0].startswith("dance2video: error: ") and str(src) in lines[0]
     assert "Traceback" not in captured.err and captured.out == ""
     assert not out.exists()
-    assert {p.name for p in tmp_path.iterdir()} <= {src.name}     # no output, no temporary
+    assert {p.name for p in tmp_path.iterdir()} <= {src.name}  # no output, no temporary
 
 
 def test_bad_input_keeps_an_existing_output(tmp_path, capfd):
@@ -89,8 +90,12 @@ def test_real_command_line(tmp_path):
     """The installed entry point, in a fresh process: bad input -> status 2, one line."""
     src = make_input(tmp_path, "text")
     out = tmp_path / "f.npz"
-    proc = subprocess.run([sys.executable, "-m", "renderer.app.cli", "features", str(src), "-o", str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "renderer.app.cli", "features", str(src), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     assert str(src) in proc.stderr and not out.exists()

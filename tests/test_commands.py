@@ -5,6 +5,7 @@ installed console script, in a fresh process), generate --preview-video, render 
 features and styles. Each output is opened and checked: the streams, every frame, the dancer
 in the picture, the poses against the video. A 2 s song keeps the whole file near a minute.
 """
+
 from __future__ import annotations
 
 import os
@@ -23,7 +24,7 @@ from renderer.app.cli import main
 
 SECONDS = 2.0
 FRAMES = int(SECONDS * 30)
-AAC_TAIL_S = 0.05    # decoded AAC ends on whole 1024-sample frames: up to ~2 of them past the end
+AAC_TAIL_S = 0.05  # decoded AAC ends on whole 1024-sample frames: up to ~2 of them past the end
 
 
 def need(ok: bool, reason: str) -> None:
@@ -94,6 +95,7 @@ def made(song, tmp_path_factory):
         assert main([str(a) for a in args]) == 0
         outs[preview] = video(out)
     from renderer.render import Renderer
+
     poses = PoseSequence.load(folder / "poses.npz")
     return outs, poses, Renderer.from_pretrained().normalize_poses(poses)
 
@@ -101,37 +103,39 @@ def made(song, tmp_path_factory):
 def test_make_writes_the_dancer_dancing_the_song(made):
     outs, poses, dancer = made
     frames, fps, sound = outs["none"]
-    assert fps == 30 and len(frames) == FRAMES == len(poses)        # one frame per pose, the song's length
+    assert fps == 30 and len(frames) == FRAMES == len(poses)  # one frame per pose, the song's length
     assert 0 <= sound - SECONDS < AAC_TAIL_S
     assert frames.shape[1:] == (256, 256, 3)
     assert_dancer_on_poses(frames, dancer)
     motion = np.abs(np.diff(frames.astype(np.float32), axis=0)).mean(axis=(1, 2, 3))
-    assert motion.mean() > 0.05, "the picture stands still"          # a repeated frame scores ~0.01
+    assert motion.mean() > 0.05, "the picture stands still"  # a repeated frame scores ~0.01
 
 
 def test_make_previews(made):
     outs, _, dancer = made
     plain, skeleton, side = outs["none"][0], outs["skeleton"][0], outs["side-by-side"][0]
     assert skeleton.shape == plain.shape and side.shape == (FRAMES, 256, 512, 3)
-    drawn = np.abs(skeleton.astype(int) - plain).sum(-1) > 120          # the stick figure over the dancer
+    drawn = np.abs(skeleton.astype(int) - plain).sum(-1) > 120  # the stick figure over the dancer
     assert 0.003 < drawn.mean() < 0.2
     ys, xs = np.nonzero(drawn[30])
     kp = dancer.keypoints[30] * 256 / dancer.size[0]
     assert abs(xs.mean() - kp[:, 0].mean()) < 20 and abs(ys.mean() - kp[:, 1].mean()) < 30
     err = ((side[:, :, 256:].astype(np.float64) - plain) ** 2).mean()
-    assert 10 * np.log10(255 ** 2 / err) > 30                            # the dancer on the right
-    stick = side[:, :, :256].max(-1) > 40                                # the stick figure on black on the left
+    assert 10 * np.log10(255**2 / err) > 30  # the dancer on the right
+    stick = side[:, :, :256].max(-1) > 40  # the stick figure on black on the left
     assert 0.003 < stick.mean() < 0.2
     np.testing.assert_array_less(np.abs(np.nonzero(stick[30])[1].mean() - kp[:, 0].mean()), 20)
 
 
 def test_make_takes_the_style_from_a_reference_video(song, tmp_path, capsys):
     from renderer.detect.backends import mediapipe_available
+
     need(mediapipe_available(), "MediaPipe (the 'pose' extra) is not installed")
     from generator.music import load_music, music_features
     from renderer.video import VideoWriter
     from train.data.synthetic.choreography import choreograph
     from train.data.synthetic.dancer import draw_dancer
+
     ref = tmp_path / "ref.mp4"
     dance = choreograph(music_features(load_music(song)), "anime", seed=1, size=(192, 192))
     with VideoWriter(ref, 30, (192, 192)) as w:
@@ -149,15 +153,16 @@ def test_progress_off_a_terminal_is_a_line_every_interval():
     import io
 
     from renderer.app.progress import Progress
+
     now = [100.0]
     log = io.StringIO()
     p = Progress(stream=log, tty=False, interval=5.0, clock=lambda: now[0], ticker=False)
     p.stage("loading the models")
     now[0] += 3.0
     p.update(0)
-    assert log.getvalue() == ""                        # a short command prints no progress
+    assert log.getvalue() == ""  # a short command prints no progress
     p.stage("rendering", total=160)
-    for _ in range(160):                               # 16 frames a second: 10 s of frames
+    for _ in range(160):  # 16 frames a second: 10 s of frames
         now[0] += 0.0625
         p.update(1)
     p.stage("encoding the sound track")
@@ -166,16 +171,18 @@ def test_progress_off_a_terminal_is_a_line_every_interval():
     p.close()
     lines = log.getvalue().splitlines()
     # 5 s of work after the start (3 s loading, 2 s rendering), then 5 s later, then 6 s later.
-    assert lines == ["dance2video: rendering 20 % (32/160 frames), 8 s left",
-                     "dance2video: rendering 70 % (112/160 frames), 3 s left",
-                     "dance2video: encoding the sound track, 6 s so far"], lines
+    assert lines == [
+        "dance2video: rendering 20 % (32/160 frames), 8 s left",
+        "dance2video: rendering 70 % (112/160 frames), 3 s left",
+        "dance2video: encoding the sound track, 6 s so far",
+    ], lines
     quiet = io.StringIO()
     with Progress(stream=quiet, tty=False, quiet=True, interval=0.0) as q:
         q.stage("rendering", total=3)
         q.update(3)
     assert quiet.getvalue() == ""
     bar = io.StringIO()
-    with Progress(stream=bar, tty=True) as b:          # a terminal: the tqdm bar, as before
+    with Progress(stream=bar, tty=True) as b:  # a terminal: the tqdm bar, as before
         b.stage("rendering", total=3)
         b.update(3)
     assert bar.getvalue().startswith("\rrendering:   0%|") and "dance2video:" not in bar.getvalue()
@@ -188,6 +195,7 @@ def test_make_into_a_log_shows_progress_and_quiet_silences_it(song, tmp_path, ca
     import time
 
     import renderer.app.progress as progress
+
     monkeypatch.setattr(progress, "INTERVAL", 0.2)
     started = time.monotonic()
     assert main(["make", str(song), "-o", str(tmp_path / "out.mp4"), "--style", "locking"]) == 0
@@ -195,9 +203,12 @@ def test_make_into_a_log_shows_progress_and_quiet_silences_it(song, tmp_path, ca
     out, err = capfd.readouterr()
     lines = err.splitlines()
     assert all(line.startswith("dance2video: ") for line in lines), lines
-    assert len(lines) >= wall / 0.2 / 3, (wall, lines)   # the ticker prints while any stage runs
-    frames = [line for line in lines if re.fullmatch(
-        r"dance2video: rendering \d+ % \(\d+/60 frames\), (\d+ s left|time left not known yet)", line)]
+    assert len(lines) >= wall / 0.2 / 3, (wall, lines)  # the ticker prints while any stage runs
+    frames = [
+        line
+        for line in lines
+        if re.fullmatch(r"dance2video: rendering \d+ % \(\d+/60 frames\), (\d+ s left|time left not known yet)", line)
+    ]
     assert any(line.endswith(" s left") for line in frames), lines
     # (the models load before the first tick when an earlier test of the run has loaded them)
     assert "out.mp4: 2.0 s of music, 60 frames" in out and "dance2video:" not in out
@@ -209,25 +220,35 @@ def test_make_into_a_log_shows_progress_and_quiet_silences_it(song, tmp_path, ca
 def test_demo_runs_from_the_installed_command(tmp_path):
     exe = Path(sys.executable).with_name("dance2video")
     cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "renderer.app.cli"]
-    r = subprocess.run(cmd + ["demo", "-o", str(tmp_path / "demo.mp4")], capture_output=True, text=True,
-                       timeout=600)
+    r = subprocess.run(cmd + ["demo", "-o", str(tmp_path / "demo.mp4")], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert "real-time factor" in r.stdout
     frames, fps, sound = video(tmp_path / "demo.mp4")
-    assert frames.shape[2] == 2 * frames.shape[1] == 512                 # side by side by default
+    assert frames.shape[2] == 2 * frames.shape[1] == 512  # side by side by default
     assert len(frames) > 10 * fps and 0 <= sound - len(frames) / fps < AAC_TAIL_S
     assert figure(frames[len(frames) // 2, :, 256:]).mean() > 0.01
 
 
 def test_generate_render_features_styles(song, tmp_path, capsys):
     poses_path, skel = tmp_path / "g.npz", tmp_path / "skel.mp4"
-    run(capsys, "generate", song, "-o", poses_path, "--style", "popping:0.5,anime:0.5", "--seed", "3",
-        "--preview-video", skel)
+    run(
+        capsys,
+        "generate",
+        song,
+        "-o",
+        poses_path,
+        "--style",
+        "popping:0.5,anime:0.5",
+        "--seed",
+        "3",
+        "--preview-video",
+        skel,
+    )
     poses = PoseSequence.load(poses_path)
     assert len(poses) == FRAMES and poses.size == (256, 256) and np.isfinite(poses.keypoints).all()
     frames, _, sound = video(skel)
     assert len(frames) == FRAMES and sound > 0
-    lit = frames.max(-1) > 40                                            # limbs drawn where the joints are
+    lit = frames.max(-1) > 40  # limbs drawn where the joints are
     kp = poses.keypoints[FRAMES // 2]
     assert lit[FRAMES // 2].mean() > 0.003
     assert abs(np.nonzero(lit[FRAMES // 2])[1].mean() - kp[:, 0].mean()) < 20
@@ -237,13 +258,14 @@ def test_generate_render_features_styles(song, tmp_path, capsys):
     frames, fps, sound = video(out)
     assert frames.shape == (FRAMES, 128, 128, 3) and 0 <= sound - SECONDS < AAC_TAIL_S
     from renderer.render import Renderer
+
     assert_dancer_on_poses(frames, Renderer.from_pretrained().normalize_poses(poses))
 
     feats = tmp_path / "f.npz"
     text = run(capsys, "features", song, "-o", feats)
     with np.load(feats, allow_pickle=False) as f:
         assert f["features"].shape == (FRAMES, 36) and np.isfinite(f["features"]).all()
-        assert f["features"][:, 35].sum() >= 2                             # the drum's beats are flagged
+        assert f["features"][:, 35].sum() >= 2  # the drum's beats are flagged
     assert "BPM" in text
 
     names = run(capsys, "styles").split()

@@ -1,5 +1,6 @@
 """The weights' config schemas come from the config dataclasses: every field is checked as its
 type says, every number has a range, and a range that names no field fails at import."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -13,8 +14,12 @@ from renderer.networks import RendererNetConfig
 from renderer.posenorm import PoseStats
 from renderer.render import RendererConfig
 
-CONFIGS = {"generator": GeneratorConfig, "renderer.net": RendererNetConfig, "renderer": RendererConfig,
-           "pose_stats": PoseStats}
+CONFIGS = {
+    "generator": GeneratorConfig,
+    "renderer.net": RendererNetConfig,
+    "renderer": RendererConfig,
+    "pose_stats": PoseStats,
+}
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
@@ -39,7 +44,7 @@ def test_a_field_without_a_written_range_is_still_checked_by_its_type():
         for bad in ({"width": 65}, {"sharp": "yes"}, {"name": 3}):
             with pytest.raises(InputError):
                 config_check.check_config("toy", bad)
-        config_check.SCHEMAS["toy"] = {"depth": config_check.Int(1, 4)}   # a range for a field Toy lacks
+        config_check.SCHEMAS["toy"] = {"depth": config_check.Int(1, 4)}  # a range for a field Toy lacks
         with pytest.raises(RuntimeError, match="depth"):
             config_check.register("toy", Toy)
     finally:

@@ -8,6 +8,7 @@ planted-fault tests below show that a frozen, damped, stretched, off-beat or sty
 is caught (a check that cannot fail is not a check). The real references come from
 ``../shared/data`` (skipped without it, a failure under CI=true).
 """
+
 from __future__ import annotations
 
 import os
@@ -58,6 +59,7 @@ def real():
     """Style -> the real clips it was taught from, front view (ballroom: the held-out sequences)."""
     _need_shared()
     from train.data.real_motion import HELD_OUT_BALLROOM, load_ballroom_motion, project, real_motion_library
+
     clips = real_motion_library(SHARED, sources=("cmu", "aistpp", "g1"))
     clips += load_ballroom_motion(SHARED / "dance_with_music", names=list(HELD_OUT_BALLROOM))
     out: dict[str, list] = {}
@@ -74,21 +76,27 @@ def judge(real):
     from types import SimpleNamespace
     from train.evaluation.motion_report import motion_classifier
     from train.data.real_motion import HELD_OUT_BALLROOM, load_ballroom_motion, project
-    seqs = [m for m in load_ballroom_motion(SHARED / "dance_with_music") if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
+
+    seqs = [
+        m for m in load_ballroom_motion(SHARED / "dance_with_music") if m.name.split("/")[-1] not in HELD_OUT_BALLROOM
+    ]
     clips = [SimpleNamespace(poses=project(m, 0.0), style=m.style) for m in seqs]
     clips += [SimpleNamespace(poses=p, style=s) for s, ps in real.items() if s not in BALLROOM for p in ps]
     from train.evaluation.motion_report import JUDGE_WINDOW
+
     model = motion_classifier([c for c in clips if len(c.poses) >= JUDGE_WINDOW])
     return lambda kp: _vote(model, kp)
 
 
 def _vote(model, kp) -> str:
     from train.evaluation.motion_report import motion_statistics
+
     votes = list(model.predict(motion_statistics(kp)))
     return max(set(votes), key=votes.count)
 
 
 # --- the checks ------------------------------------------------------------------------
+
 
 def check_moves_like_real(kp: np.ndarray, real_clips: list, style: str) -> None:
     """Hips, wrists, ankles and pose spread each at least MIN_RATIO of the median over the real
@@ -102,15 +110,17 @@ def check_moves_like_real(kp: np.ndarray, real_clips: list, style: str) -> None:
 
 def check_rigid(kp: np.ndarray) -> None:
     cv = bone_length_cv(kp)
-    assert np.nanmedian(cv) <= 0.02 and np.nanmax(cv) <= 0.08, \
+    assert np.nanmedian(cv) <= 0.02 and np.nanmax(cv) <= 0.08, (
         f"limbs stretch: bone CV median {np.nanmedian(cv):.3f}, worst {np.nanmax(cv):.3f}"
+    )
 
 
 def check_on_beat(features: np.ndarray, kp: np.ndarray) -> None:
     """Its stops land on the song's beats clearly more than on the half-beats between them."""
     b = beat_scores(features, kp)
-    assert b["bas_music"] >= b["ctl_music"] + 0.1, \
+    assert b["bas_music"] >= b["ctl_music"] + 0.1, (
         f"not on the beat: BAS {b['bas_music']:.2f} vs half-beat control {b['ctl_music']:.2f}"
+    )
 
 
 def check_ballroom_named(judge, dances: dict[str, np.ndarray]) -> None:
@@ -123,15 +133,23 @@ def check_feet_planted(kp: np.ndarray, real_clips: list, style: str) -> None:
     """A weight-bearing foot slides (over the ankles' speed: the skating figure) no more than
     the style's real dancers' do (the median over its real clips, measured alike)."""
     from train.evaluation.motion_judge import GROUND_WINDOW_S
+
     g = real_motion_stats(kp, ground_window_s=GROUND_WINDOW_S)["skating"]
-    r = float(np.nanmedian([real_motion_stats(p.keypoints, p.confidence, ground_window_s=GROUND_WINDOW_S)["skating"]
-                            for p in real_clips]))
+    r = float(
+        np.nanmedian(
+            [
+                real_motion_stats(p.keypoints, p.confidence, ground_window_s=GROUND_WINDOW_S)["skating"]
+                for p in real_clips
+            ]
+        )
+    )
     assert g <= r, f"{style}'s standing feet skate: skating {g:.2f} vs its real dancers' {r:.2f}"
 
 
 def check_music_matters(a: np.ndarray, b: np.ndarray) -> None:
     """Same style and seed, another song: another dance (speed curves differ)."""
     from train.evaluation.metrics import motion_speed
+
     n = min(len(a), len(b))
     corr = float(np.corrcoef(motion_speed(a[:n]), motion_speed(b[:n]))[0, 1])
     assert corr < 0.8, f"music ignored: the two songs' dances move alike (speed correlation {corr:.2f})"
@@ -145,6 +163,7 @@ def damped(kp: np.ndarray, factor: float) -> np.ndarray:
 
 # --- on the shipped weights ------------------------------------------------------------
 
+
 def test_the_shipped_generator_knows_the_ballroom_and_street_styles(gen):
     assert set(BALLROOM) <= set(gen.styles)
     assert {"hiphop", "jazz", "modern"} <= set(gen.styles)
@@ -155,8 +174,9 @@ def test_the_shipped_generator_knows_the_ballroom_and_street_styles(gen):
 
 @pytest.fixture(scope="module")
 def dances(gen, songs):
-    return {(style, k): gen.generate(f, style=style, seed=0).keypoints
-            for style in gen.styles for k, f in enumerate(songs)}
+    return {
+        (style, k): gen.generate(f, style=style, seed=0).keypoints for style in gen.styles for k, f in enumerate(songs)
+    }
 
 
 def test_every_style_moves_like_its_real_dancers_rigidly_on_the_beat(gen, songs, real, dances):
@@ -169,10 +189,13 @@ def test_every_style_moves_like_its_real_dancers_rigidly_on_the_beat(gen, songs,
         check_music_matters(kp, dances[style, 1])
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: this judge of motion statistics (speed and acceleration histograms) names "
-                   "the shipped cha-cha, rumba and waltz 'modern' on supertux_chipdisko and on the held-out "
-                   "sequences' own music (benchmarks/real_motion.py's 1D-conv judge names rumba and waltz right, "
-                   "cha-cha not); strict, so a generator that passes turns this into a failure to remove the mark")
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap: this judge of motion statistics (speed and acceleration histograms) names "
+    "the shipped cha-cha, rumba and waltz 'modern' on supertux_chipdisko and on the held-out "
+    "sequences' own music (benchmarks/real_motion.py's 1D-conv judge names rumba and waltz right, "
+    "cha-cha not); strict, so a generator that passes turns this into a failure to remove the mark",
+)
 def test_ballroom_styles_look_like_their_dance(judge, dances):
     check_ballroom_named(judge, {s: dances[s, 0] for s in BALLROOM})
 
@@ -184,9 +207,10 @@ def test_the_judge_names_held_out_real_ballroom(judge, real):
 
 # --- planted faults: each check catches its fault --------------------------------------
 
+
 def test_a_damped_or_frozen_dance_is_caught(real, dances):
     kp = dances["rumba", 0]
-    check_moves_like_real(kp, real["rumba"], "rumba")              # the dance itself passes ...
+    check_moves_like_real(kp, real["rumba"], "rumba")  # the dance itself passes ...
     with pytest.raises(AssertionError, match="less than half"):
         check_moves_like_real(damped(kp, 0.3), real["rumba"], "rumba")
     with pytest.raises(AssertionError, match="less than half"):
@@ -200,6 +224,7 @@ def test_stretching_limbs_off_beat_and_ignored_music_are_caught(songs, dances):
     with pytest.raises(AssertionError, match="stretch"):
         check_rigid(stretched)
     from train.evaluation.motion_report import half_beat_shift
+
     with pytest.raises(AssertionError, match="beat"):
         check_on_beat(songs[0], half_beat_shift(songs[0], kp))
     with pytest.raises(AssertionError, match="music ignored"):

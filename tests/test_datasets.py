@@ -1,5 +1,6 @@
 """Data sources for generator training: ballroom mocap conversion, the loaders, the
 restricted unpickler, windows and augmentation."""
+
 import json
 import os
 import pickle
@@ -14,16 +15,27 @@ from generator.contract.constants import BEAT, FPS, SAMPLE_RATE
 from train.data.mocap import from_ballroom_mocap, mocap_to_joints3d
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import DERIVED_CONFIDENCE, J
-from train.data.datasets import (DanceClip, ballroom_index, load_aist, load_ballroom,
-                            load_openpose_folder, safe_unpickle, stratified_split)
+from train.data.datasets import (
+    DanceClip,
+    ballroom_index,
+    load_aist,
+    load_ballroom,
+    load_openpose_folder,
+    safe_unpickle,
+    stratified_split,
+)
 from train.data.windows import Augment, ClipWindows, make_toy_clips, mirror_with_confidence, warp_window
 
 # The shared data sits beside the checkout (../shared/data), wherever the clone is.
-BALLROOM = Path(os.environ.get("DANCE2VIDEO_BALLROOM",
-                               Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dance_with_music"))
+BALLROOM = Path(
+    os.environ.get(
+        "DANCE2VIDEO_BALLROOM", Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dance_with_music"
+    )
+)
 
 
 # --- ballroom mocap -> 2D ----------------------------------------------------------------
+
 
 def t_pose() -> np.ndarray:
     """A T-pose in the mocap's point layout: facing +z, the dancer's left at +x, y up (cm)."""
@@ -58,8 +70,8 @@ def test_t_pose_front_view_known_pixels():
     assert kp[J["neck"]] == pytest.approx([100, kp[J["l_shoulder"], 1]], abs=1e-3)
     assert kp[J["mid_hip"], 0] == pytest.approx(100, abs=1e-3)
     assert kp[J["l_ankle"], 1] - kp[J["neck"], 1] == pytest.approx((145 - 8) * scale, abs=1e-3)  # y down
-    assert kp[J["nose"], 0] == pytest.approx(100, abs=1e-3)          # facing the camera
-    assert kp[J["nose"], 1] > kp[J["l_ear"], 1]                      # a little below the ears
+    assert kp[J["nose"], 0] == pytest.approx(100, abs=1e-3)  # facing the camera
+    assert kp[J["nose"], 1] > kp[J["l_ear"], 1]  # a little below the ears
     assert cf[J["l_wrist"]] == 1.0 and cf[J["neck"]] == DERIVED_CONFIDENCE
     assert cf[J["nose"]] == DERIVED_CONFIDENCE and cf[J["l_hand"]] == DERIVED_CONFIDENCE
 
@@ -93,10 +105,11 @@ def test_mocap_travel():
     j0, _ = mocap_to_joints3d(s, centre, travel=0.0)
     assert np.allclose(j0[2], j0[0])
     kp, _ = from_ballroom_mocap(s, (256, 256), center=centre, travel=1.0)
-    assert kp[2, J["mid_hip"], 0] > kp[0, J["mid_hip"], 0]       # moving to its left = image right
+    assert kp[2, J["mid_hip"], 0] > kp[0, J["mid_hip"], 0]  # moving to its left = image right
 
 
 # --- the real ballroom set (skipped when absent) -----------------------------------------
+
 
 @pytest.fixture
 def ballroom_data():
@@ -135,6 +148,7 @@ def test_ballroom_clip_real_data():
     (clip,) = load_ballroom(BALLROOM, split=None, names=["DANCE_W_24"])
     seq = next(s for s in ballroom_index(BALLROOM) if s.name == "DANCE_W_24")
     from train.data.datasets import read_ballroom_skeletons
+
     assert len(read_ballroom_skeletons(seq.folder)[0]) == seq.frames == 229
     assert isinstance(clip, DanceClip) and clip.style == "waltz" and clip.song == "DANCE_W_24"
     assert clip.poses.fps == FPS and clip.features.shape == (len(clip.poses), 36)
@@ -149,6 +163,7 @@ def test_ballroom_clip_real_data():
 @needs_ballroom
 def test_ballroom_first_frame_faces_camera():
     from train.data.datasets import read_ballroom_skeletons
+
     s, _ = read_ballroom_skeletons(BALLROOM / "DANCE_C_2")
     kp, _ = from_ballroom_mocap(s[:50], view="front")
     assert (kp[:, J["l_shoulder"], 0] > kp[:, J["r_shoulder"], 0]).all()
@@ -157,10 +172,30 @@ def test_ballroom_first_frame_faces_camera():
 
 # --- AIST++ ---------------------------------------------------------------------------------
 
+
 def _coco_pose(t: int) -> np.ndarray:
-    base = np.array([[500, 200], [490, 190], [510, 190], [480, 195], [520, 195], [450, 260],
-                     [550, 260], [430, 340], [570, 340], [420, 420], [580, 420], [470, 450],
-                     [530, 450], [470, 580], [530, 580], [470, 700], [530, 700]], np.float32)
+    base = np.array(
+        [
+            [500, 200],
+            [490, 190],
+            [510, 190],
+            [480, 195],
+            [520, 195],
+            [450, 260],
+            [550, 260],
+            [430, 340],
+            [570, 340],
+            [420, 420],
+            [580, 420],
+            [470, 450],
+            [530, 450],
+            [470, 580],
+            [530, 580],
+            [470, 700],
+            [530, 700],
+        ],
+        np.float32,
+    )
     out = np.concatenate([base + [t, 0], np.full((17, 1), 0.9)], 1)
     return out
 
@@ -168,7 +203,7 @@ def _coco_pose(t: int) -> np.ndarray:
 def _click_wav(path: Path, seconds: float) -> None:
     y = np.zeros(int(seconds * SAMPLE_RATE), np.float32)
     for k in range(0, len(y), SAMPLE_RATE // 2):
-        y[k:k + 200] = 0.8 * np.hanning(200)
+        y[k : k + 200] = 0.8 * np.hanning(200)
     y += np.random.default_rng(0).normal(0, 0.01, len(y)).astype(np.float32)
     sf.write(path, y, SAMPLE_RATE)
 
@@ -178,8 +213,11 @@ def _fake_aist(root: Path, with_splits: bool) -> None:
     (root / "wav").mkdir()
     for name, music in (("gPO_sBM_cAll_d01_mPO0_ch01", "mPO0"), ("gLO_sBM_cAll_d02_mLO1_ch02", "mLO1")):
         kp = np.stack([np.stack([_coco_pose(t) + v * 1000 for t in range(120)]) for v in range(2)])
-        (root / "keypoints2d" / f"{name}.pkl").write_bytes(pickle.dumps(
-            {"keypoints2d": kp.astype(np.float32), "det_scores": np.ones((2, 120)), "timestamps": np.arange(120)}))
+        (root / "keypoints2d" / f"{name}.pkl").write_bytes(
+            pickle.dumps(
+                {"keypoints2d": kp.astype(np.float32), "det_scores": np.ones((2, 120)), "timestamps": np.arange(120)}
+            )
+        )
         _click_wav(root / "wav" / f"{music}.wav", 3.0)
     if with_splits:
         (root / "splits").mkdir()
@@ -191,24 +229,40 @@ def test_aist_loader(tmp_path):
     _fake_aist(tmp_path, with_splits=True)
     (clip,) = load_aist(tmp_path, "train", view=1)
     assert clip.style == "popping" and clip.song == "mPO0"
-    assert len(clip) == 60 and clip.features.shape == (60, 36)        # 2 s of poses at 30 fps
+    assert len(clip) == 60 and clip.features.shape == (60, 36)  # 2 s of poses at 30 fps
     # The expected poses written out by hand, not through from_coco17 (the converter load_aist
     # runs): _coco_pose's pixels under AIST++'s COCO-17 numbering (0 nose, 3/4 left/right ear,
     # 5/6 shoulders, 7/8 elbows, 9/10 wrists, 11/12 hips, 13/14 knees, 15/16 ankles, left
     # first); neck and mid hip the shoulders' and hips' midpoints; a hand a quarter forearm past
     # its wrist (e.g. l_wrist (420, 420) + 0.25 * ((420, 420) - (430, 340)) = (417.5, 440)).
-    frame0 = {"nose": (500, 200), "l_ear": (480, 195), "r_ear": (520, 195), "neck": (500, 260),
-              "l_shoulder": (450, 260), "r_shoulder": (550, 260), "l_elbow": (430, 340), "r_elbow": (570, 340),
-              "l_wrist": (420, 420), "r_wrist": (580, 420), "l_hand": (417.5, 440), "r_hand": (582.5, 440),
-              "mid_hip": (500, 450), "l_hip": (470, 450), "r_hip": (530, 450), "l_knee": (470, 580),
-              "r_knee": (530, 580), "l_ankle": (470, 700), "r_ankle": (530, 700)}
+    frame0 = {
+        "nose": (500, 200),
+        "l_ear": (480, 195),
+        "r_ear": (520, 195),
+        "neck": (500, 260),
+        "l_shoulder": (450, 260),
+        "r_shoulder": (550, 260),
+        "l_elbow": (430, 340),
+        "r_elbow": (570, 340),
+        "l_wrist": (420, 420),
+        "r_wrist": (580, 420),
+        "l_hand": (417.5, 440),
+        "r_hand": (582.5, 440),
+        "mid_hip": (500, 450),
+        "l_hip": (470, 450),
+        "r_hip": (530, 450),
+        "l_knee": (470, 580),
+        "r_knee": (530, 580),
+        "l_ankle": (470, 700),
+        "r_ankle": (530, 700),
+    }
     assert set(frame0) | {"l_big_toe", "r_big_toe"} == set(J)
     # view 1 is view 0 moved 1000 px right and down; the 60 fps clip kept at 30 fps, every
     # second frame, and _coco_pose(t) moves t px right: frame k is 1000 + 2 k px right
     expected = np.zeros((60, len(J), 2), np.float32)
     for name, (x, y) in frame0.items():
         expected[:, J[name]] = np.stack([x + 1000 + 2 * np.arange(60), np.full(60, y + 1000)], 1)
-    np.testing.assert_allclose(clip.poses.keypoints, expected, atol=1e-3)   # the toes: missing, at 0
+    np.testing.assert_allclose(clip.poses.keypoints, expected, atol=1e-3)  # the toes: missing, at 0
     assert np.all(clip.poses.confidence[:, [J["l_big_toe"], J["r_big_toe"]]] == 0)
     (test,) = load_aist(tmp_path, "test")
     assert test.style == "locking" and test.poses.keypoints[0, J["nose"], 0] == pytest.approx(500)
@@ -229,8 +283,7 @@ class _Evil:
 
 def test_restricted_unpickler_refuses_code(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    for payload in (pickle.dumps(_Evil()), pickle.dumps({"keypoints2d": _Evil()}),
-                    b"cbuiltins\neval\n(S'1+1'\ntR."):
+    for payload in (pickle.dumps(_Evil()), pickle.dumps({"keypoints2d": _Evil()}), b"cbuiltins\neval\n(S'1+1'\ntR."):
         with pytest.raises(pickle.UnpicklingError, match="refusing"):
             safe_unpickle(payload)
     assert not (tmp_path / "owned.txt").exists()
@@ -254,6 +307,7 @@ def test_restricted_unpickler_reads_numpy_of_any_protocol():
 
 # --- OpenPose JSON + audio folders ---------------------------------------------------------
 
+
 def test_openpose_folder_loader(tmp_path):
     clip_dir = tmp_path / "clip_a"
     clip_dir.mkdir()
@@ -270,6 +324,7 @@ def test_openpose_folder_loader(tmp_path):
 
 
 # --- windows and augmentation ------------------------------------------------------------
+
 
 def test_mirror_twice_is_identity():
     clip = make_toy_clips(1, 2.0, styles=("locking",))[0]
@@ -302,7 +357,9 @@ def test_windows_deterministic_augmented_and_aligned():
     for c in clips:  # a marker shared by music and dance: feature 0 and the nose's x both = t
         c.features[:, 0] = np.arange(n)
         c.poses.keypoints[:, J["nose"], 0] = 128 + 0.1 * np.arange(n)
-    ds = ClipWindows(clips, window=40, stride=20, augment=Augment(mirror=0.5, scale=(0.8, 1.2), warp=(1.2, 1.2)), seed=3)
+    ds = ClipWindows(
+        clips, window=40, stride=20, augment=Augment(mirror=0.5, scale=(0.8, 1.2), warp=(1.2, 1.2)), seed=3
+    )
     assert len(ds) == len(clips) * len(range(0, n - 40 + 1, 20))
     assert set(ds.style_to_id) == {"popping", "locking", "anime"}
     a, b = ds[5], ds[5]
@@ -311,18 +368,19 @@ def test_windows_deterministic_augmented_and_aligned():
     item = ds[7]
     assert item["features"].shape == (40, 36) and item["poses"].shape == (40, 21, 2)
     t_music = item["features"][:, 0].numpy() * ds.stats.std[0] + ds.stats.mean[0]
-    np.testing.assert_allclose(np.diff(t_music), 1.2, atol=1e-3)           # stretched in time
+    np.testing.assert_allclose(np.diff(t_music), 1.2, atol=1e-3)  # stretched in time
     nose = item["poses"][:, J["nose"], 0].numpy()
-    slope, icpt = np.polyfit(t_music, nose, 1)                            # the dance moved with it
+    slope, icpt = np.polyfit(t_music, nose, 1)  # the dance moved with it
     assert np.abs(nose - (slope * t_music + icpt)).max() < 1e-4
     ds.set_epoch(1)
     assert any(not torch.equal(ds[i]["poses"], a["poses"]) for i in (5,))
     plain = ClipWindows(clips[:4], window=40, stride=20)
     flipped = ClipWindows(clips[:4], window=40, stride=20, augment=Augment(mirror=1.0, scale=(1, 1), warp=(1, 1)))
     p, q = plain[2], flipped[2]
-    torch.testing.assert_close(torch.from_numpy(mirror_with_confidence(p["poses"].numpy(), p["confidence"].numpy())[0]),
-                               q["poses"])
-    torch.testing.assert_close(p["features"], q["features"])              # the music is unchanged
+    torch.testing.assert_close(
+        torch.from_numpy(mirror_with_confidence(p["poses"].numpy(), p["confidence"].numpy())[0]), q["poses"]
+    )
+    torch.testing.assert_close(p["features"], q["features"])  # the music is unchanged
 
 
 def test_toy_clips_styles_differ():
@@ -339,6 +397,7 @@ def test_toy_clips_styles_differ():
 def test_synthetic_loader(tmp_path):
     from generator.music import music_from_array, save_features
     from train.data.datasets import load_synthetic
+
     clips = make_toy_clips(2, 2.0, styles=("popping",))
     music = music_from_array(np.sin(np.arange(2 * SAMPLE_RATE) * 0.05).astype(np.float32), SAMPLE_RATE)
     items = []
@@ -347,11 +406,20 @@ def test_synthetic_loader(tmp_path):
         (tmp_path / "dances").mkdir(exist_ok=True)
         save_features(tmp_path / "features" / f"{c.song}.npz", c.features, music)
         c.poses.save(tmp_path / "dances" / f"{c.song}_popping.npz")
-        items.append({"song": c.song, "style": "popping", "split": split, "audio": f"songs/{c.song}.wav",
-                      "features": f"features/{c.song}.npz", "dance": f"dances/{c.song}_popping.npz",
-                      "beats": f"songs/{c.song}.beats.json"})
-    (tmp_path / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30,
-                                                      "styles": ["popping"], "items": items}))
+        items.append(
+            {
+                "song": c.song,
+                "style": "popping",
+                "split": split,
+                "audio": f"songs/{c.song}.wav",
+                "features": f"features/{c.song}.npz",
+                "dance": f"dances/{c.song}_popping.npz",
+                "beats": f"songs/{c.song}.beats.json",
+            }
+        )
+    (tmp_path / "index.json").write_text(
+        json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30, "styles": ["popping"], "items": items})
+    )
     (train,) = load_synthetic(tmp_path, "train")
     (val,) = load_synthetic(tmp_path, "val")
     assert train.song == clips[0].song and val.song == clips[1].song and train.style == "popping"

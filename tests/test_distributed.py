@@ -3,6 +3,7 @@
 Workers are forked processes given torchrun's environment (RANK, WORLD_SIZE, LOCAL_RANK,
 MASTER_ADDR, MASTER_PORT), so ``train.run.distributed.init`` takes the same path as under torchrun.
 """
+
 from __future__ import annotations
 
 import json
@@ -16,8 +17,20 @@ import torch
 
 from generator.contract.weights import load_weights, save_weights
 from train.run.checkpoint import load_checkpoint, save_checkpoint
-from train.run.distributed import (Dist, MixedPrecision, all_reduce_mean, any_rank, barrier, batches, cleanup, init,
-                               make_loader, split_batch, unwrap, wrap_model)
+from train.run.distributed import (
+    Dist,
+    MixedPrecision,
+    all_reduce_mean,
+    any_rank,
+    barrier,
+    batches,
+    cleanup,
+    init,
+    make_loader,
+    split_batch,
+    unwrap,
+    wrap_model,
+)
 
 GLOBAL_BATCH = 8
 STEPS = 12
@@ -31,13 +44,19 @@ def free_port() -> int:
 
 def run_ranks(target, world: int, *args, timeout: float = 120) -> None:
     """Run ``target(*args)`` in ``world`` forked processes with torchrun's environment."""
-    torch.optim.AdamW([torch.zeros(1, requires_grad=True)])   # lazy imports once, before forking
+    torch.optim.AdamW([torch.zeros(1, requires_grad=True)])  # lazy imports once, before forking
     port = free_port()
     ctx = multiprocessing.get_context("fork")
     procs = []
     for rank in range(world):
-        env = {"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank), "LOCAL_WORLD_SIZE": str(world),
-               "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)}
+        env = {
+            "RANK": str(rank),
+            "WORLD_SIZE": str(world),
+            "LOCAL_RANK": str(rank),
+            "LOCAL_WORLD_SIZE": str(world),
+            "MASTER_ADDR": "127.0.0.1",
+            "MASTER_PORT": str(port),
+        }
         proc = ctx.Process(target=_with_env, args=(env, target, args))
         proc.start()
         procs.append(proc)
@@ -99,8 +118,11 @@ def test_two_cpu_ranks_hold_identical_weights_and_match_one_process(tmp_path):
     two.mkdir()
     run_ranks(_tiny_ddp_training, 1, str(one), STEPS)
     run_ranks(_tiny_ddp_training, 2, str(two), STEPS)
-    ref, rank0, rank1 = _weights(one / "rank0.safetensors"), _weights(two / "rank0.safetensors"), \
-        _weights(two / "rank1.safetensors")
+    ref, rank0, rank1 = (
+        _weights(one / "rank0.safetensors"),
+        _weights(two / "rank0.safetensors"),
+        _weights(two / "rank1.safetensors"),
+    )
     for key in ref:
         assert torch.equal(rank0[key], rank1[key]), f"ranks disagree on {key}"
         torch.testing.assert_close(rank0[key], ref[key], rtol=1e-4, atol=1e-5)
@@ -116,7 +138,7 @@ def test_a_stop_on_one_rank_stops_all_and_ddp_resume_ends_where_uninterrupted_ru
     whole.mkdir()
     split.mkdir()
     run_ranks(_tiny_ddp_training, 2, str(whole), STEPS)
-    run_ranks(_tiny_ddp_training, 2, str(split), STEPS, 5)          # rank 1 asks to stop after step 5
+    run_ranks(_tiny_ddp_training, 2, str(split), STEPS, 5)  # rank 1 asks to stop after step 5
     first = [json.loads((split / f"losses{r}.json").read_text()) for r in range(2)]
     assert [len(f["losses"]) for f in first] == [5, 5], "both ranks stop at the same step"
     assert (split / "rng.rank1.safetensors").is_file()
@@ -146,6 +168,7 @@ def test_single_process_without_torchrun_environment(monkeypatch):
 
 def test_bad_launch_environment_is_a_clear_error(monkeypatch):
     from generator.contract.errors import InputError
+
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("RANK", "0")
     monkeypatch.delenv("MASTER_ADDR", raising=False)
@@ -173,6 +196,7 @@ def test_sampler_order_depends_only_on_seed_and_epoch_and_ranks_partition_it():
 
 def _load_from_own_folder(base: str) -> None:
     from generator.contract.errors import InputError
+
     init(device="cpu")
     model, rank = torch.nn.Linear(2, 2), int(os.environ["RANK"])
     try:
@@ -184,7 +208,7 @@ def _load_from_own_folder(base: str) -> None:
 def test_ranks_that_see_different_checkpoints_refuse_to_resume(tmp_path):
     model = torch.nn.Linear(2, 2)
     save_checkpoint(tmp_path / "node0", 4, {"m": model}, {"o": torch.optim.SGD(model.parameters(), 0.1)})
-    (tmp_path / "node1").mkdir()                  # as if the run folder were not shared between nodes
+    (tmp_path / "node1").mkdir()  # as if the run folder were not shared between nodes
     run_ranks(_load_from_own_folder, 2, str(tmp_path))
     for rank in range(2):
         assert "file system all nodes share" in (tmp_path / f"refused{rank}").read_text()
@@ -192,8 +216,10 @@ def test_ranks_that_see_different_checkpoints_refuse_to_resume(tmp_path):
 
 # --- the real trainings under 2 gloo ranks ------------------------------------------------------
 
+
 def _uses_distributed(module_name: str) -> bool:
     import importlib.util
+
     spec = importlib.util.find_spec(module_name)
     return spec is not None and "train.run.distributed" in Path(spec.origin).read_text()
 
@@ -204,8 +230,9 @@ def _train_and_dump_rank_weights(module_name: str, body, out_dir: str) -> None:
     import importlib
 
     import train.run.distributed as distributed
+
     importlib.import_module(module_name)
-    module = importlib.import_module("train.run.loop")   # where both trainers' checkpoints are saved
+    module = importlib.import_module("train.run.loop")  # where both trainers' checkpoints are saved
     original, original_wrap = module.save_checkpoint, distributed.wrap_model
     initial: dict[int, torch.Tensor] = {}
 
@@ -216,8 +243,14 @@ def _train_and_dump_rank_weights(module_name: str, body, out_dir: str) -> None:
     def save_and_dump(run_dir, step, models, *args, **kwargs):
         rank = int(os.environ.get("RANK", "0"))
         tensors = {f"{name}.{k}": v for name, m in models.items() for k, v in unwrap(m).state_dict().items()}
-        tensors.update({f"init.{name}.{k}": initial[id(p)] for name, m in models.items()
-                        for k, p in unwrap(m).named_parameters() if id(p) in initial})
+        tensors.update(
+            {
+                f"init.{name}.{k}": initial[id(p)]
+                for name, m in models.items()
+                for k, p in unwrap(m).named_parameters()
+                if id(p) in initial
+            }
+        )
         save_weights(Path(out_dir) / f"rank{rank}.safetensors", tensors, "tiny", {"step": step})
         return original(run_dir, step, models, *args, **kwargs)
 
@@ -226,8 +259,15 @@ def _train_and_dump_rank_weights(module_name: str, body, out_dir: str) -> None:
     body()
 
 
-def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: list[str], weight_atol: float,
-                               loss_rtol: float = 1e-3, drift: float = 0.6) -> None:
+def _compare_one_and_two_ranks(
+    tmp_path,
+    module_name: str,
+    body,
+    loss_columns: list[str],
+    weight_atol: float,
+    loss_rtol: float = 1e-3,
+    drift: float = 0.6,
+) -> None:
     """Ranks agree exactly; weights and logged losses match 1 process. ``weight_atol``: Adam turns the
     rounding noise of near-zero gradients (e.g. conv biases before InstanceNorm) into steps of up to lr,
     so single weights can differ by a few lr where losses agree to 1e-5; that bound alone is as far as
@@ -239,21 +279,24 @@ def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: l
     two.mkdir()
     run_ranks(_train_and_dump_rank_weights, 1, module_name, lambda: body(one / "run"), str(one))
     run_ranks(_train_and_dump_rank_weights, 2, module_name, lambda: body(two / "run"), str(two))
-    ref, rank0, rank1 = (_weights(p) for p in (one / "rank0.safetensors", two / "rank0.safetensors",
-                                                 two / "rank1.safetensors"))
+    ref, rank0, rank1 = (
+        _weights(p) for p in (one / "rank0.safetensors", two / "rank0.safetensors", two / "rank1.safetensors")
+    )
     moved = apart = 0.0
     for key in ref:
         if key.rsplit(".", 1)[-1] in ("running_mean", "running_var") or key.startswith("init."):
-            continue   # BatchNorm statistics are per rank on CPU (no SyncBatchNorm); rank 0's are saved
+            continue  # BatchNorm statistics are per rank on CPU (no SyncBatchNorm); rank 0's are saved
         assert torch.equal(rank0[key], rank1[key]), f"ranks disagree on {key}"
         torch.testing.assert_close(rank0[key], ref[key], rtol=0, atol=weight_atol)
         if f"init.{key}" in ref:
             moved += float(((ref[key].double() - ref[f"init.{key}"].double()) ** 2).sum())
             apart += float(((rank0[key].double() - ref[key].double()) ** 2).sum())
     assert moved > 0, "no parameter was seen at its start"
-    assert apart ** 0.5 < drift * moved ** 0.5, \
-        f"2 ranks end {apart ** 0.5:.3g} from 1 process, which moved the weights {moved ** 0.5:.3g}"
+    assert apart**0.5 < drift * moved**0.5, (
+        f"2 ranks end {apart**0.5:.3g} from 1 process, which moved the weights {moved**0.5:.3g}"
+    )
     import csv
+
     logs = []
     for run in (one / "run", two / "run"):
         with open(run / "log.csv", newline="") as f:
@@ -262,9 +305,11 @@ def _compare_one_and_two_ranks(tmp_path, module_name: str, body, loss_columns: l
     torch.testing.assert_close(torch.tensor(logs[1]), torch.tensor(logs[0]), rtol=loss_rtol, atol=1e-5)
 
 
-@pytest.mark.parametrize("local_enhancer", [False, True])   # the enhancer leaves its global net's output layer unused
+@pytest.mark.parametrize("local_enhancer", [False, True])  # the enhancer leaves its global net's output layer unused
 def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enhancer):
-    assert _uses_distributed("train.renderer_training.trainer"), "the renderer trainer no longer uses train.run.distributed (DDP)"
+    assert _uses_distributed("train.renderer_training.trainer"), (
+        "the renderer trainer no longer uses train.run.distributed (DDP)"
+    )
     from renderer_fixtures import make_dancer_folder
 
     from renderer.networks import RendererNetConfig
@@ -274,29 +319,69 @@ def test_renderer_training_on_two_ranks_matches_one_process(tmp_path, local_enha
 
     dancer = make_dancer_folder(tmp_path / "dancer", n=10, size=32)
     # lr 5x the default and 8 steps: gradients that differ from one process's would show in the losses.
-    cfg = RendererTrainConfig(size=32, steps=8, batch_size=4, lr=1e-3, val_fraction=0.0, save_every=8, log_every=1,
-                      sample_every=1000, losses=LossConfig(gan_start=2),
-                      net=RendererNetConfig(ngf=8, n_downsample=2, n_blocks=1, outer_kernel=3, max_channels=32,
-                                                local_enhancer=local_enhancer, ngf_local=4),
-                      discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16))
-    _compare_one_and_two_ranks(tmp_path, "train.renderer_training.trainer",
-                               lambda run: train(dancer, run, cfg, progress=False), ["loss_g", "l1", "loss_d"],
-                               weight_atol=2 * cfg.steps * cfg.lr, loss_rtol=1e-2)   # GAN steps amplify rounding
+    cfg = RendererTrainConfig(
+        size=32,
+        steps=8,
+        batch_size=4,
+        lr=1e-3,
+        val_fraction=0.0,
+        save_every=8,
+        log_every=1,
+        sample_every=1000,
+        losses=LossConfig(gan_start=2),
+        net=RendererNetConfig(
+            ngf=8,
+            n_downsample=2,
+            n_blocks=1,
+            outer_kernel=3,
+            max_channels=32,
+            local_enhancer=local_enhancer,
+            ngf_local=4,
+        ),
+        discriminator=DiscriminatorConfig(ndf=8, n_layers=2, num_d=1, max_channels=16),
+    )
+    _compare_one_and_two_ranks(
+        tmp_path,
+        "train.renderer_training.trainer",
+        lambda run: train(dancer, run, cfg, progress=False),
+        ["loss_g", "l1", "loss_d"],
+        weight_atol=2 * cfg.steps * cfg.lr,
+        loss_rtol=1e-2,
+    )  # GAN steps amplify rounding
 
 
 def test_generator_training_on_two_ranks_matches_one_process(tmp_path):
-    assert _uses_distributed("train.generator_training.trainer"), "train.generator_training.trainer no longer uses train.run.distributed (DDP)"
+    assert _uses_distributed("train.generator_training.trainer"), (
+        "train.generator_training.trainer no longer uses train.run.distributed (DDP)"
+    )
     from generator.model import GeneratorConfig
     from train.generator_training.trainer import GeneratorTrainConfig, train
     from train.data.windows import make_toy_clips
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
-    mcfg = dict(d_model=16, n_heads=2, n_layers=1, d_ff=32, z_init=4, vae_hidden=16, conv_channels=(4, 4), d_w=4,
-                style_heads=2, lstm_hidden=16, lstm_layers=1, window=30, dropout=0.0)
+    mcfg = dict(
+        d_model=16,
+        n_heads=2,
+        n_layers=1,
+        d_ff=32,
+        z_init=4,
+        vae_hidden=16,
+        conv_channels=(4, 4),
+        d_w=4,
+        style_heads=2,
+        lstm_hidden=16,
+        lstm_layers=1,
+        window=30,
+        dropout=0.0,
+    )
     tcfg = GeneratorTrainConfig(steps=4, batch_size=8, warmup=2, save_every=4, eval_every=100, threads=1)
-    _compare_one_and_two_ranks(tmp_path, "train.generator_training.trainer",
-                               lambda run: train("toy", run, tcfg, GeneratorConfig(**mcfg), progress=False,
-                                                 clips=(clips, [])), ["loss", "rcon"],
-                               # Not exact: the model draws its random frame and VAE noise per row on
-                               # each rank, and BatchNorm (style producer) sees the rank's share.
-                               weight_atol=2 * tcfg.steps * tcfg.lr, loss_rtol=0.1)
+    _compare_one_and_two_ranks(
+        tmp_path,
+        "train.generator_training.trainer",
+        lambda run: train("toy", run, tcfg, GeneratorConfig(**mcfg), progress=False, clips=(clips, [])),
+        ["loss", "rcon"],
+        # Not exact: the model draws its random frame and VAE noise per row on
+        # each rank, and BatchNorm (style producer) sees the rank's share.
+        weight_atol=2 * tcfg.steps * tcfg.lr,
+        loss_rtol=0.1,
+    )

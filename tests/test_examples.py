@@ -1,4 +1,5 @@
 """Every script in examples/ runs on small inputs (and a new script without a test fails here)."""
+
 from __future__ import annotations
 
 import runpy
@@ -30,7 +31,7 @@ def run_example(name, *args):
     sys.argv = [name, *map(str, args)]
     try:
         runpy.run_path(str(EXAMPLES / name), run_name="__main__")
-    except SystemExit as done:       # a script that ends with ``raise SystemExit(main())``
+    except SystemExit as done:  # a script that ends with ``raise SystemExit(main())``
         assert done.code in (0, None), f"{name} exited with {done.code}"
     finally:
         sys.argv = argv
@@ -57,6 +58,7 @@ def test_three_styles(song, tmp_path):
 def test_style_from_reference(song, tmp_path):
     from train.data.synthetic.choreography import choreograph
     from generator import load_music, music_features
+
     ref = choreograph(music_features(load_music(song)), "locking", seed=0)
     ref.save(tmp_path / "ref.npz")
     out = tmp_path / "c.mp4"
@@ -72,6 +74,7 @@ def test_fine_tune_new_dancer(tmp_path, capsys):
     assert f"weights: {weights}" in text and "fine-tune from" in text
     from renderer.render import Renderer
     from generator.contract.poses import PoseSequence
+
     r = Renderer.from_pretrained(weights, device="cpu", precision="fp32")
     assert r.size == 256
     poses = PoseSequence.load(tmp_path / "dancer" / "poses.npz")
@@ -82,6 +85,7 @@ def test_fine_tune_new_dancer(tmp_path, capsys):
 def test_synthetic_world(tmp_path, capsys):
     import cv2
     from train.data.synthetic.moves import STYLES
+
     run_example("synthetic_world.py", "--out", tmp_path, "--seconds", "2")
     sheet = cv2.imread(str(tmp_path / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[1] == 3 * len(STYLES) * 256 and sheet.std() > 10
@@ -91,6 +95,11 @@ def test_synthetic_world(tmp_path, capsys):
 
 
 def test_every_example_has_a_test():
-    tested = {"music_to_video.py", "three_styles.py", "style_from_reference.py", "fine_tune_new_dancer.py",
-              "synthetic_world.py"}
+    tested = {
+        "music_to_video.py",
+        "three_styles.py",
+        "style_from_reference.py",
+        "fine_tune_new_dancer.py",
+        "synthetic_world.py",
+    }
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested

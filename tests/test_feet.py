@@ -1,6 +1,7 @@
 """The generator's foot step (generator.feet) and its training term (generator.model.feet_l1):
 a dance that floats rests on a foot, a standing foot slides no faster than its style's real
 dancers let it, no bone stretches, and the training term sees floating and skating."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,6 +17,7 @@ FPS = 30.0
 def contact_slide(kp: np.ndarray, fps: float) -> float:
     """Median sideways speed of weight-bearing feet, as the real-motion judge measures it."""
     from train.evaluation.metrics import contact_sideways_speeds
+
     return float(np.median(contact_sideways_speeds(kp, None, fps)))
 
 
@@ -23,11 +25,25 @@ def stander(T: int = 240) -> np.ndarray:
     """(T, 21, 2) body heights, y down, floor at y = 0.5: a body standing with straight legs,
     feet apart on the floor, arms swinging."""
     kp = np.zeros((T, 21, 2))
-    pose = {"nose": (0, -0.45), "neck": (0, -0.31), "mid_hip": (0, 0), "r_shoulder": (-0.1, -0.31),
-            "l_shoulder": (0.1, -0.31), "r_elbow": (-0.15, -0.17), "l_elbow": (0.15, -0.17),
-            "r_wrist": (-0.17, -0.03), "l_wrist": (0.17, -0.03), "r_hip": (-0.05, 0), "l_hip": (0.05, 0),
-            "r_knee": (-0.07, 0.25), "l_knee": (0.07, 0.25), "r_ankle": (-0.08, 0.48), "l_ankle": (0.08, 0.48),
-            "r_big_toe": (-0.1, 0.5), "l_big_toe": (0.1, 0.5)}
+    pose = {
+        "nose": (0, -0.45),
+        "neck": (0, -0.31),
+        "mid_hip": (0, 0),
+        "r_shoulder": (-0.1, -0.31),
+        "l_shoulder": (0.1, -0.31),
+        "r_elbow": (-0.15, -0.17),
+        "l_elbow": (0.15, -0.17),
+        "r_wrist": (-0.17, -0.03),
+        "l_wrist": (0.17, -0.03),
+        "r_hip": (-0.05, 0),
+        "l_hip": (0.05, 0),
+        "r_knee": (-0.07, 0.25),
+        "l_knee": (0.07, 0.25),
+        "r_ankle": (-0.08, 0.48),
+        "l_ankle": (0.08, 0.48),
+        "r_big_toe": (-0.1, 0.5),
+        "l_big_toe": (0.1, 0.5),
+    }
     for name, xy in pose.items():
         kp[:, J[name]] = xy
     t = np.arange(T) / FPS
@@ -36,32 +52,35 @@ def stander(T: int = 240) -> np.ndarray:
 
 
 def _leg_lengths(kp):
-    return np.stack([np.linalg.norm(kp[:, k] - kp[:, h], axis=-1) for h, k, _, _ in FEET] +
-                    [np.linalg.norm(kp[:, a] - kp[:, k], axis=-1) for _, k, a, _ in FEET], 1)
+    return np.stack(
+        [np.linalg.norm(kp[:, k] - kp[:, h], axis=-1) for h, k, _, _ in FEET]
+        + [np.linalg.norm(kp[:, a] - kp[:, k], axis=-1) for _, k, a, _ in FEET],
+        1,
+    )
 
 
 def test_a_dance_that_bobs_as_a_whole_is_put_back_on_its_feet():
     kp = stander()
     t = np.arange(len(kp)) / FPS
-    lift = 0.06 * (0.5 - 0.5 * np.cos(2 * np.pi * 2 * t))          # both feet leave the floor twice a second
+    lift = 0.06 * (0.5 - 0.5 * np.cos(2 * np.pi * 2 * t))  # both feet leave the floor twice a second
     floating = kp.copy()
     floating[..., 1] -= lift[:, None]
     assert contact_labels(floating, FPS).mean() < 0.6
     grounded = ground_feet(floating, FPS)
     lowest = np.max([np.maximum(grounded[:, a, 1], grounded[:, t_, 1]) for _, _, a, t_ in FEET], 0)
-    assert np.abs(lowest - 0.5).max() < 0.01                          # the lower foot on the floor line
-    np.testing.assert_allclose(_leg_lengths(grounded), _leg_lengths(floating), atol=1e-9)   # a translation
+    assert np.abs(lowest - 0.5).max() < 0.01  # the lower foot on the floor line
+    np.testing.assert_allclose(_leg_lengths(grounded), _leg_lengths(floating), atol=1e-9)  # a translation
     assert contact_labels(grounded, FPS).mean() > 0.9
 
 
 def test_a_jump_keeps_what_exceeds_the_float_allowance():
     kp = stander()
     jump = np.zeros(len(kp))
-    jump[100:115] = 0.3 * np.sin(np.linspace(0, np.pi, 15))          # a real jump, 0.3 body heights
+    jump[100:115] = 0.3 * np.sin(np.linspace(0, np.pi, 15))  # a real jump, 0.3 body heights
     kp[..., 1] -= jump[:, None]
     grounded = ground_feet(kp, FPS, max_lift=0.12)
     hip_y = grounded[:, J["mid_hip"], 1]
-    assert hip_y[100:115].min() < -0.15                               # still in the air
+    assert hip_y[100:115].min() < -0.15  # still in the air
 
 
 def _sliding_stander(speed: float, T: int = 240) -> np.ndarray:
@@ -71,7 +90,7 @@ def _sliding_stander(speed: float, T: int = 240) -> np.ndarray:
     for side in "rl":
         for j in ("ankle", "big_toe"):
             kp[:, J[f"{side}_{j}"], 0] += dx
-        kp[:, J[f"{side}_knee"], 0] += dx / 2     # the knee follows half-way so the leg stays a leg
+        kp[:, J[f"{side}_knee"], 0] += dx / 2  # the knee follows half-way so the leg stays a leg
     return kp
 
 
@@ -91,7 +110,7 @@ def test_a_standing_foot_slides_no_faster_than_allowed_and_no_bone_stretches():
 
 
 def test_a_held_foot_the_leg_cannot_reach_is_drawn_in_not_stretched():
-    kp = _sliding_stander(0.6)                                        # far more than a leg can reach
+    kp = _sliding_stander(0.6)  # far more than a leg can reach
     held = lock_feet(kp, contact_labels(kp, FPS), axes=(0,), max_speed=0.0)
     shin = np.linalg.norm(held[:, J["r_ankle"]] - held[:, J["r_knee"]], axis=-1)
     thigh = np.linalg.norm(held[:, J["r_knee"]] - held[:, J["r_hip"]], axis=-1)
@@ -103,8 +122,8 @@ def test_a_held_foot_the_leg_cannot_reach_is_drawn_in_not_stretched():
 
 def test_plant_feet_lets_a_glide_glide_and_plants_a_street_foot():
     kp = _sliding_stander(0.12)
-    glide = plant_feet(kp, FPS, slide=0.14)                           # a waltz's real feet slide ~0.14
-    plant = plant_feet(kp, FPS, slide=0.02)                           # a street dancer's ~0.02
+    glide = plant_feet(kp, FPS, slide=0.14)  # a waltz's real feet slide ~0.14
+    plant = plant_feet(kp, FPS, slide=0.02)  # a street dancer's ~0.02
     assert contact_slide(glide, FPS) > 0.09
     assert contact_slide(plant, FPS) < 0.03
 
@@ -134,6 +153,7 @@ def test_feet_term_sees_floating_and_skating():
 def test_named_styles_get_their_own_slide_and_a_file_without_a_table_a_default():
     from generator.feet import DEFAULT_FOOT_SLIDE
     from generator.sampling import DanceGenerator
+
     gen = DanceGenerator.from_pretrained()
     table = gen.foot_slide
     if table is None:
@@ -156,15 +176,31 @@ def test_the_slide_table_travels_from_the_data_set_to_the_weights_file(tmp_path)
     from generator.music import FeatureStats
     from generator.sampling import DanceGenerator, save_generator
     from train.data.datasets import synthetic_foot_slide
-    (tmp_path / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "items": [],
-                                                     "foot_slide": {"waltz": 0.14, "hiphop": 0.02}}))
+
+    (tmp_path / "index.json").write_text(
+        json.dumps({"kind": "dance2video-synth", "items": [], "foot_slide": {"waltz": 0.14, "hiphop": 0.02}})
+    )
     assert synthetic_foot_slide(tmp_path) == {"waltz": 0.14, "hiphop": 0.02}
-    (tmp_path / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "items": [],
-                                                     "foot_slide": {"waltz": "fast"}}))
+    (tmp_path / "index.json").write_text(
+        json.dumps({"kind": "dance2video-synth", "items": [], "foot_slide": {"waltz": "fast"}})
+    )
     with pytest.raises(InputError, match="foot_slide"):
         synthetic_foot_slide(tmp_path)
-    cfg = GeneratorConfig(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),
-                          d_w=8, style_heads=2, lstm_hidden=32, lstm_layers=1, window=40, dropout=0.0)
+    cfg = GeneratorConfig(
+        d_model=32,
+        n_heads=2,
+        n_layers=1,
+        d_ff=64,
+        z_init=8,
+        vae_hidden=64,
+        conv_channels=(8, 8),
+        d_w=8,
+        style_heads=2,
+        lstm_hidden=32,
+        lstm_layers=1,
+        window=40,
+        dropout=0.0,
+    )
     stats = FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32))
     means = np.random.default_rng(0).normal(size=(2, 32)).astype(np.float32)
     path = tmp_path / "g.safetensors"
@@ -178,6 +214,7 @@ def test_the_slide_table_travels_from_the_data_set_to_the_weights_file(tmp_path)
 
 
 # --- the foot step: stand, then step -----------------------------------------------------
+
 
 def _travelling_skater(speed: float = 0.25, T: int = 300) -> np.ndarray:
     """The regressed dance's fault: the whole body travels sideways at ``speed`` body heights/s
@@ -195,17 +232,18 @@ def _lifted(kp: np.ndarray, f: int) -> np.ndarray:
 
 def test_a_gliding_foot_stands_then_steps_and_keeps_up_with_the_body():
     from generator.feet import FootStep, step_feet
+
     kp = _travelling_skater()
     step = FootStep(stance_slide=0.005, lag=0.05)
     out = step_feet(kp, FPS, step)
     before, after = contact_slide(kp, FPS), contact_slide(out, FPS)
-    assert before > 0.2 and after < 0.3 * before                     # standing feet no longer glide
+    assert before > 0.2 and after < 0.3 * before  # standing feet no longer glide
     for f, (_, _, a, _) in enumerate(FEET):
         lifted = _lifted(out, f)
         starts = np.flatnonzero(np.diff(lifted.astype(int)) == 1)
-        assert len(starts) >= 6                                       # it steps, ~10 s of travel
+        assert len(starts) >= 6  # it steps, ~10 s of travel
         trail = np.abs(out[:, a, 0] - kp[:, a, 0])
-        assert trail.max() < step.lag + 0.25 * step.step_s + 0.02     # never left behind
+        assert trail.max() < step.lag + 0.25 * step.step_s + 0.02  # never left behind
     # one foot in the air at a time: a walk, not a hop
     assert not (_lifted(out, 0) & _lifted(out, 1)).any()
     np.testing.assert_allclose(_leg_lengths(out), _leg_lengths(kp), rtol=1e-6)
@@ -214,6 +252,7 @@ def test_a_gliding_foot_stands_then_steps_and_keeps_up_with_the_body():
 def test_a_shorter_lag_steps_more_often_and_moves_the_ankles_faster():
     from generator.feet import FootStep, step_feet
     from train.evaluation.metrics import real_motion_stats
+
     kp = _travelling_skater()
     short, long_ = (step_feet(kp, FPS, FootStep(stance_slide=0.005, lag=lag)) for lag in (0.03, 0.09))
     steps = lambda out: sum(int((np.diff(_lifted(out, f).astype(int)) == 1).sum()) for f in range(2))  # noqa: E731
@@ -224,6 +263,7 @@ def test_a_shorter_lag_steps_more_often_and_moves_the_ankles_faster():
 def test_the_lag_is_fit_to_the_ankle_speed_asked_for():
     from generator.feet import FootStep, step_feet
     from train.evaluation.calibrate import CalibrationConfig, fit_lag, median_stat
+
     dances = [_travelling_skater(0.25), _travelling_skater(0.3)]
     cfg = CalibrationConfig(iterations=10)
     lo = median_stat([step_feet(d, FPS, FootStep(0.005, 0.2)) for d in dances], "ankles")
@@ -233,7 +273,7 @@ def test_the_lag_is_fit_to_the_ankle_speed_asked_for():
     assert abs(got - target) < 0.15 * target
     assert 0.02 < lag < 0.2
     faster, _ = fit_lag(dances, 0.005, 0.9 * hi, cfg)
-    assert faster < lag                                               # faster feet: shorter lag
+    assert faster < lag  # faster feet: shorter lag
 
 
 def test_a_file_with_a_foot_step_table_steps_and_a_bad_table_is_refused(tmp_path):
@@ -242,8 +282,22 @@ def test_a_file_with_a_foot_step_table_steps_and_a_bad_table_is_refused(tmp_path
     from generator.model import DanceModel, GeneratorConfig
     from generator.music import FeatureStats
     from generator.sampling import DanceGenerator, save_generator
-    cfg = GeneratorConfig(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),
-                          d_w=8, style_heads=2, lstm_hidden=32, lstm_layers=1, window=40, dropout=0.0)
+
+    cfg = GeneratorConfig(
+        d_model=32,
+        n_heads=2,
+        n_layers=1,
+        d_ff=64,
+        z_init=8,
+        vae_hidden=64,
+        conv_channels=(8, 8),
+        d_w=8,
+        style_heads=2,
+        lstm_hidden=32,
+        lstm_layers=1,
+        window=40,
+        dropout=0.0,
+    )
     stats = FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32))
     means = np.random.default_rng(0).normal(size=(2, 32)).astype(np.float32)
     path = tmp_path / "g.safetensors"
@@ -270,7 +324,10 @@ def test_calibrate_writes_a_file_whose_feet_step(tmp_path, capsys):
     from generator.music import load_music, music_features
     from generator.sampling import DanceGenerator
     from train.cli import main
-    shared = Path(os.environ.get("DANCE2VIDEO_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+
+    shared = Path(
+        os.environ.get("DANCE2VIDEO_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data")
+    )
     if not (shared / "real_motion").is_dir() or not (shared / "music").is_dir():
         if os.environ.get("CI"):
             pytest.fail(f"shared data not found under {shared}")
@@ -279,18 +336,57 @@ def test_calibrate_writes_a_file_whose_feet_step(tmp_path, capsys):
     (root / "features").mkdir(parents=True)
     features = music_features(load_music(shared / "music" / "supertux_chipdisko.ogg"))[:300]
     np.savez_compressed(root / "features" / "song.npz", features=features)
-    item = {"song": "song", "style": "hiphop", "split": "train", "features": "features/song.npz", "dance": "dances/x.npz"}
-    (root / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30, "items": [item]}))
+    item = {
+        "song": "song",
+        "style": "hiphop",
+        "split": "train",
+        "features": "features/song.npz",
+        "dance": "dances/x.npz",
+    }
+    (root / "index.json").write_text(
+        json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30, "items": [item]})
+    )
     out = tmp_path / "calibrated.safetensors"
-    assert main(["calibrate", "--weights", "default", "--data", str(root), "--motion-root", str(shared),
-                 "-o", str(out), "--songs", "1"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                "--weights",
+                "default",
+                "--data",
+                str(root),
+                "--motion-root",
+                str(shared),
+                "-o",
+                str(out),
+                "--songs",
+                "1",
+            ]
+        )
+        == 0
+    )
     gen = DanceGenerator.from_pretrained(out)
     assert gen.foot_step is not None and all(len(v) == len(gen.styles) for v in gen.foot_step.values())
     assert 0.015 <= gen.foot_step_for(gen.style_embedding("hiphop")).lag <= 0.25
     capsys.readouterr()
-    (root / "index.json").write_text(json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30,
-                                                 "items": [{**item, "split": "val"}]}))
-    assert main(["calibrate", "--weights", "default", "--data", str(root), "--motion-root", str(shared),
-                 "-o", str(tmp_path / "never.safetensors")]) == 2
+    (root / "index.json").write_text(
+        json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30, "items": [{**item, "split": "val"}]})
+    )
+    assert (
+        main(
+            [
+                "calibrate",
+                "--weights",
+                "default",
+                "--data",
+                str(root),
+                "--motion-root",
+                str(shared),
+                "-o",
+                str(tmp_path / "never.safetensors"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no training song" in err[0] and not (tmp_path / "never.safetensors").exists()

@@ -1,5 +1,6 @@
 """The music-to-dance model: it learns, its style producer separates styles, and inference
 handles any length and every style form with bounded seams."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -12,6 +13,7 @@ from generator.contract.skeleton import J
 from generator.music import FeatureStats
 from generator.sampling import DanceGenerator, save_generator
 
+
 @pytest.fixture(autouse=True, scope="module")
 def one_thread():
     """Tiny models run fastest on one thread (and do not fight other work for the cores)."""
@@ -21,8 +23,21 @@ def one_thread():
     torch.set_num_threads(before)
 
 
-SMALL = dict(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),
-             d_w=8, style_heads=2, lstm_hidden=32, lstm_layers=1, window=60, dropout=0.0)
+SMALL = dict(
+    d_model=32,
+    n_heads=2,
+    n_layers=1,
+    d_ff=64,
+    z_init=8,
+    vae_hidden=64,
+    conv_channels=(8, 8),
+    d_w=8,
+    style_heads=2,
+    lstm_hidden=32,
+    lstm_layers=1,
+    window=60,
+    dropout=0.0,
+)
 
 
 def toy_dance(music: np.ndarray, style: int, rng) -> np.ndarray:
@@ -69,18 +84,18 @@ def centroid_accuracy(emb: np.ndarray, labels: np.ndarray) -> float:
 
 def test_kinetic_loss_judges_the_whole_body_speed_curve():
     T = 30
-    stops = np.where(np.arange(T) % 10 == 0, 0.0, 0.02)                # the body stops every 10 frames
+    stops = np.where(np.arange(T) % 10 == 0, 0.0, 0.02)  # the body stops every 10 frames
     true = torch.from_numpy(np.repeat(stops[:, None], 21, 1)).float()[None]
     mask = torch.ones(1, T, 21)
     # the same body speed carried by other joints: 11 of them faster, the other 10 still
     other_joints = true.clone()
     other_joints[..., ::2] *= 21 / 11
     other_joints[..., 1::2] = 0
-    never_stops = torch.full_like(true, float(stops.mean()))            # the mean speed, no stops
-    loss = lambda s: float(kinetic_log_l1(s, true, mask, 0.002))       # noqa: E731
+    never_stops = torch.full_like(true, float(stops.mean()))  # the mean speed, no stops
+    loss = lambda s: float(kinetic_log_l1(s, true, mask, 0.002))  # noqa: E731
     assert loss(true) == 0 and loss(other_joints) < 1e-6
     assert loss(never_stops) > 0.3
-    assert float(kinetic_log_l1(never_stops, true, torch.zeros(1, T, 21), 0.002)) == 0   # nothing present
+    assert float(kinetic_log_l1(never_stops, true, torch.zeros(1, T, 21), 0.002)) == 0  # nothing present
 
 
 def test_style_producer_separates_two_styles():
@@ -139,8 +154,14 @@ def test_generate_one_second_and_every_style_form(generator, tmp_path):
     feats = np.random.default_rng(3).normal(0, 1, (30, 36)).astype(np.float32)
     ref = gen.generate(np.random.default_rng(4).normal(0, 1, (90, 36)).astype(np.float32), "locking", seed=1)
     ref.save(tmp_path / "ref.npz")
-    forms = ["popping", "popping:0.7,locking:0.3", ref, str(tmp_path / "ref.npz"), tmp_path / "ref.npz",
-             np.ones(SMALL["d_w"])]
+    forms = [
+        "popping",
+        "popping:0.7,locking:0.3",
+        ref,
+        str(tmp_path / "ref.npz"),
+        tmp_path / "ref.npz",
+        np.ones(SMALL["d_w"]),
+    ]
     for style in forms:
         seq = gen.generate(feats, style=style, seed=0, size=(320, 240))
         assert seq.keypoints.shape == (30, 21, 2) and seq.size == (320, 240)
@@ -164,6 +185,7 @@ def _mirrored_by_hand(poses: np.ndarray) -> np.ndarray:
     check built with it passes whatever it does): x -> -x, and each l_ joint trades places
     with the r_ joint of the same name."""
     from generator.contract.skeleton import JOINTS
+
     out = np.array(poses, np.float32, copy=True)
     out[..., 0] *= -1
     for name in JOINTS:
@@ -178,18 +200,19 @@ def test_an_odd_seed_dances_the_mirror_image_from_the_given_pose():
     on it, and seed 1 is exactly the mirror image of what the model dances from that pose
     mirrored (the dance seed 0 gives when it is handed the mirrored pose)."""
     from generator.sampling import mirror_normalized
+
     gen = DanceGenerator.from_pretrained()
     feats = gen.stats.apply(np.random.default_rng(7).normal(0, 1, (90, 36)).astype(np.float32))
     c_s = gen.style_embedding("locking")
     start = gen.generate_normalized(feats, c_s, seed=0)[0][0]
     centre, scale = gen._pixel_frame((256, 256))
-    pixels = lambda normed: normed * scale + centre    # noqa: E731
+    pixels = lambda normed: normed * scale + centre  # noqa: E731
     left, _ = gen.generate_normalized(feats, c_s, seed=0, init_pose=pixels(start))
     right, _ = gen.generate_normalized(feats, c_s, seed=1, init_pose=pixels(start))
     from_mirror, _ = gen.generate_normalized(feats, c_s, seed=0, init_pose=pixels(_mirrored_by_hand(start)))
     assert np.abs(right[0] - start).mean() < 0.06 and np.abs(left[0] - start).mean() < 0.06
     np.testing.assert_allclose(right, _mirrored_by_hand(from_mirror), atol=1e-4)
-    assert np.abs(right - left).mean() > 0.02                   # body heights: another dance
+    assert np.abs(right - left).mean() > 0.02  # body heights: another dance
     # and the generator's own mirror is that one: the left wrist goes where the right was, x negated
     np.testing.assert_allclose(mirror_normalized(right), _mirrored_by_hand(right))
     np.testing.assert_allclose(mirror_normalized(right)[:, J["l_wrist"]], right[:, J["r_wrist"]] * [-1, 1])
@@ -200,12 +223,15 @@ def test_every_seed_dances_a_body_of_one_height():
     file's pose VAE, drawn poses' torsos range over +-20 %, so without the rescale one seed
     danced a body 0.8x and another 1.15x the height of the dances it learned from."""
     from generator.contract.skeleton import J, TORSO_TO_HEIGHT
+
     gen = DanceGenerator.from_pretrained()
     feats = gen.stats.apply(np.random.default_rng(7).normal(0, 1, (150, 36)).astype(np.float32))
     c_s = gen.style_embedding("popping")
-    torsos = [np.linalg.norm(d[:, J["neck"]] - d[:, J["mid_hip"]], axis=-1)
-              for d in (gen.generate_normalized(feats, c_s, seed=seed)[0] for seed in range(6))]
-    np.testing.assert_allclose([t.max() for t in torsos], 1 / TORSO_TO_HEIGHT, rtol=0.01)   # rigid, height 1
+    torsos = [
+        np.linalg.norm(d[:, J["neck"]] - d[:, J["mid_hip"]], axis=-1)
+        for d in (gen.generate_normalized(feats, c_s, seed=seed)[0] for seed in range(6))
+    ]
+    np.testing.assert_allclose([t.max() for t in torsos], 1 / TORSO_TO_HEIGHT, rtol=0.01)  # rigid, height 1
     np.testing.assert_allclose([t.min() for t in torsos], 1 / TORSO_TO_HEIGHT, rtol=0.01)
 
 
@@ -222,15 +248,16 @@ def test_bad_style_lists_known_ones(generator):
 
 def test_long_generation_has_bounded_seams(generator):
     gen, _, _ = generator
-    gen.pin_feet = False      # the hand-over alone: pinned feet would calm the rest of this toy dance
+    gen.pin_feet = False  # the hand-over alone: pinned feet would calm the rest of this toy dance
     T = 3 * 60 * 30  # three minutes
     from scipy.ndimage import gaussian_filter1d
+
     feats = gaussian_filter1d(np.random.default_rng(5).normal(0, 3, (T, 36)), 4, axis=0).astype(np.float32)
     seq = gen.generate(feats, "popping", seed=0)
     assert len(seq) == T and np.isfinite(seq.keypoints).all()
     assert len(seq.meta["seams"]) > 10
     motion = np.median(frame_motion(seq.keypoints))
-    assert motion > 1.0, f"the dance hardly moves ({motion:.2f} px a frame): seams are not tested"   # still: 0 <= 0
+    assert motion > 1.0, f"the dance hardly moves ({motion:.2f} px a frame): seams are not tested"  # still: 0 <= 0
     check_seams(seq)
     # Planted fault: the hand-over without its fades (1 frame) jumps; the check sees it.
     gen.overlap, kept = 1, gen.overlap
@@ -246,18 +273,26 @@ def test_home_pull_holds_a_travelling_dancer_near_home_and_never_slides_a_still_
     every clip steps the same way walks off the floor; ``home_pull`` takes it back home, and
     only while it moves (a body standing still stays put: the feet do not slide)."""
     cfg = GeneratorConfig(**{**SMALL, "z_init": 42})
-    gen = DanceGenerator(DanceModel(cfg), FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32)),
-                         ["popping"], np.zeros((1, cfg.d_model), np.float32))
+    gen = DanceGenerator(
+        DanceModel(cfg),
+        FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32)),
+        ["popping"],
+        np.zeros((1, cfg.d_model), np.float32),
+    )
     step = np.zeros((cfg.window, 42), np.float32)
-    step[:, 0::2] = np.clip(np.arange(cfg.window) / (cfg.window / 2), 0, 1)[:, None] * 0.1   # step right, then stand
+    step[:, 0::2] = np.clip(np.arange(cfg.window) / (cfg.window / 2), 0, 1)[:, None] * 0.1  # step right, then stand
     # Each clip starts exactly where it is told (an identity pose "VAE") and steps 0.1 to the right.
     gen.model.pose_vae.encode = lambda pose: (pose, None)
-    gen.model.generate_clip = lambda music, c_s, z, lengths=None, noise=None: (z[:, None] + torch.from_numpy(step))[:, :music.shape[1]]
+    gen.model.generate_clip = lambda music, c_s, z, lengths=None, noise=None: (z[:, None] + torch.from_numpy(step))[
+        :, : music.shape[1]
+    ]
     feats, start = np.zeros((40 * cfg.window, 36), np.float32), np.zeros((21, 2), np.float32)
 
     def hip_path(pull):
         gen.home_pull = pull
-        return gen.generate_normalized(feats, np.zeros(cfg.d_model, np.float32), seed=0, init_pose=start)[0][:, J["mid_hip"], 0]
+        return gen.generate_normalized(feats, np.zeros(cfg.d_model, np.float32), seed=0, init_pose=start)[0][
+            :, J["mid_hip"], 0
+        ]
 
     free, pulled = hip_path(0.0), hip_path(0.5)
     assert np.ptp(free) > 3.0, f"without the pull the clips' steps should add up ({np.ptp(free):.2f})"
@@ -274,8 +309,9 @@ def check_seams(seq) -> None:
     motion, seams = frame_motion(seq.keypoints), np.asarray(seq.meta["seams"])
     at = np.maximum(motion[seams - 1], motion[seams])
     rest = np.setdiff1d(np.arange(len(motion)), np.concatenate([seams - 1, seams]))
-    assert at.max() <= np.percentile(motion[rest], 99), \
+    assert at.max() <= np.percentile(motion[rest], 99), (
         f"seam jump {at.max():.1f} px, the dance's own 99th percentile {np.percentile(motion[rest], 99):.1f} px"
+    )
     assert np.percentile(at, 95) <= np.percentile(motion[rest], 95), "seams jump more than the dance moves"
 
 

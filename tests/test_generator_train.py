@@ -1,4 +1,5 @@
 """The generator trainer: trains on windows, logs, checkpoints, resumes, exports fp16."""
+
 from __future__ import annotations
 
 import csv
@@ -10,8 +11,21 @@ from generator.sampling import DanceGenerator
 from train.generator_training.trainer import GeneratorTrainConfig, train
 from train.data.windows import make_toy_clips
 
-SMALL = dict(d_model=32, n_heads=2, n_layers=1, d_ff=64, z_init=8, vae_hidden=64, conv_channels=(8, 8),
-             d_w=8, style_heads=2, lstm_hidden=32, lstm_layers=1, window=40, dropout=0.0)
+SMALL = dict(
+    d_model=32,
+    n_heads=2,
+    n_layers=1,
+    d_ff=64,
+    z_init=8,
+    vae_hidden=64,
+    conv_channels=(8, 8),
+    d_w=8,
+    style_heads=2,
+    lstm_hidden=32,
+    lstm_layers=1,
+    window=40,
+    dropout=0.0,
+)
 
 
 def test_train_resume_and_export(tmp_path):
@@ -20,8 +34,15 @@ def test_train_resume_and_export(tmp_path):
     tcfg = dict(batch_size=6, save_every=2, eval_every=2, val_batches=1, warmup=1)
     try:
         train("toy", tmp_path, GeneratorTrainConfig(steps=2, **tcfg), GeneratorConfig(**SMALL), clips=(clips, val))
-        path = train("toy", tmp_path, GeneratorTrainConfig(steps=4, **tcfg), GeneratorConfig(**SMALL), clips=(clips, val),
-                     resume=True, export=tmp_path / "fp16.safetensors")
+        path = train(
+            "toy",
+            tmp_path,
+            GeneratorTrainConfig(steps=4, **tcfg),
+            GeneratorConfig(**SMALL),
+            clips=(clips, val),
+            resume=True,
+            export=tmp_path / "fp16.safetensors",
+        )
     finally:
         torch.set_num_threads(before)
     rows = list(csv.DictReader(open(tmp_path / "log.csv")))
@@ -40,12 +61,17 @@ def test_init_from_a_generator_file_starts_as_that_model_with_a_move_vocabulary(
     from generator.contract.errors import InputError
     from generator.model import DanceModel
     from train.generator_training.trainer import load_init
+
     clips, val = make_toy_clips(2, 4.0), make_toy_clips(1, 4.0, seed=3)
     before = torch.get_num_threads()
     try:
-        path = train("toy", tmp_path / "a", GeneratorTrainConfig(steps=2, batch_size=6, save_every=2, eval_every=2,
-                                                                 val_batches=1, warmup=1),
-                     GeneratorConfig(**SMALL), clips=(clips, val))
+        path = train(
+            "toy",
+            tmp_path / "a",
+            GeneratorTrainConfig(steps=2, batch_size=6, save_every=2, eval_every=2, val_batches=1, warmup=1),
+            GeneratorConfig(**SMALL),
+            clips=(clips, val),
+        )
     finally:
         torch.set_num_threads(before)
     trained = DanceGenerator.from_pretrained(path).model
@@ -66,6 +92,7 @@ def two_dances_of_one_music(T: int = 40, B: int = 8):
     """One music, two dances: the wrists and elbows rise or fall on the same beat (half the
     batch each way) over a spread-out still body. Returns music, dance, mask, style ids, wave."""
     from generator.contract.skeleton import J
+
     torch.manual_seed(0)
     music = torch.randn(1, T, 36).expand(B, -1, -1)
     wave = 0.3 * torch.sin(2 * torch.pi * torch.arange(T) / 20)
@@ -95,14 +122,24 @@ def test_a_move_vocabulary_learns_the_two_dances_of_one_music_and_a_draw_picks_o
     from generator.model import DanceModel
     from generator.contract.skeleton import J
     from train.generator_training.trainer import fit_moves
+
     T = 40
     music, dance, mask, styles, wave = two_dances_of_one_music(T)
     torch.manual_seed(0)
-    model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_spans=8, moves=4,
-                                       lambda_velocity=0.0, lambda_speed=0.0, lambda_kinetic=0.0))
+    model = DanceModel(
+        GeneratorConfig(
+            **{**SMALL, "window": T},
+            z_noise=4,
+            noise_spans=8,
+            moves=4,
+            lambda_velocity=0.0,
+            lambda_speed=0.0,
+            lambda_kinetic=0.0,
+        )
+    )
     fit_moves(model, dance, seed=0)
     codes = model.moves.codes(dance)
-    assert not torch.equal(codes[0], codes[1]) and torch.equal(codes[0], codes[2])   # the two dances' moves
+    assert not torch.equal(codes[0], codes[1]) and torch.equal(codes[0], codes[2])  # the two dances' moves
     with torch.no_grad():
         first = float(model(music, dance, mask, dance, styles)["moves"])
     fit(model, music, dance, mask, styles, 300)
@@ -112,14 +149,15 @@ def test_a_move_vocabulary_learns_the_two_dances_of_one_music_and_a_draw_picks_o
         c_s, _ = model.style_producer(dance[:1])
         z_init = model.pose_vae.encode(dance[:1, 0])[0]
         g = torch.Generator().manual_seed(0)
-        draws = torch.stack([model.generate_clip(music[:1], c_s, z_init, noise=model.draw_noise(1, g))[0]
-                             for _ in range(8)])
+        draws = torch.stack(
+            [model.generate_clip(music[:1], c_s, z_init, noise=model.draw_noise(1, g))[0] for _ in range(8)]
+        )
     w = draws.view(8, T, 21, 2)[:, :, J["l_wrist"], 1]
     still = wave.abs().mean()
     up, down = (w - wave).abs().mean(1), (w + wave).abs().mean(1)
     assert last < 0.5 * first, (first, last)
-    assert float(torch.minimum(up, down).max()) < 0.5 * still, (up, down)    # every draw: one whole dance
-    assert (up < down).any() and (down < up).any(), (up, down)               # and the draws dance both
+    assert float(torch.minimum(up, down).max()) < 0.5 * still, (up, down)  # every draw: one whole dance
+    assert (up < down).any() and (down < up).any(), (up, down)  # and the draws dance both
 
 
 def test_a_move_is_a_real_step_not_the_mean_of_its_cluster():
@@ -129,13 +167,14 @@ def test_a_move_is_a_real_step_not_the_mean_of_its_cluster():
     from generator.model import DanceModel
     from generator.contract.skeleton import J
     from train.generator_training.trainer import fit_moves
+
     T, spans = 40, 2
     t = torch.linspace(0, 1, T)
     gen = torch.Generator().manual_seed(0)
     base = torch.randn(1, 1, 21, 2, generator=gen) * 0.1
     side = torch.tensor([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])[:, None, None]
     dance = base.expand(6, T, 21, 2).clone()
-    dance[..., 0] += 0.2 * side * t[None, :, None]            # the whole body steps left or right
+    dance[..., 0] += 0.2 * side * t[None, :, None]  # the whole body steps left or right
     dance = dance + 0.002 * torch.randn(dance.shape, generator=gen)
     dance = dance.flatten(2)
     hip = J["mid_hip"]
@@ -143,8 +182,8 @@ def test_a_move_is_a_real_step_not_the_mean_of_its_cluster():
     fit_moves(model, dance, seed=0)
     code = model.moves.codebook[0].view(model.moves.SAMPLES, 21, 2)
     motion = model.moves.span_motion(dance).flatten(0, 1)
-    assert float((motion - model.moves.codebook[0]).abs().max(-1).values.min()) < 1e-6     # a span itself
-    assert float((code[-1, hip, 0] - code[0, hip, 0]).abs()) > 0.05                         # that steps
+    assert float((motion - model.moves.codebook[0]).abs().max(-1).values.min()) < 1e-6  # a span itself
+    assert float((code[-1, hip, 0] - code[0, hip, 0]).abs()) > 0.05  # that steps
     assert float((motion.mean(0).view(-1, 21, 2)[-1, hip, 0] - motion.mean(0).view(-1, 21, 2)[0, hip, 0]).abs()) < 0.05
 
 
@@ -152,11 +191,15 @@ def test_the_prior_term_puts_the_free_terms_on_a_dance_of_drawn_moves():
     """--lambda-prior: with a move vocabulary the loss also holds the whole-body terms (speed,
     travel, spread, spectrum) of the dance of moves drawn from the prior, at that weight."""
     from generator.model import DanceModel
+
     T = 40
     music, dance, mask, styles, _ = two_dances_of_one_music(T)
     torch.manual_seed(0)
-    model = DanceModel(GeneratorConfig(**{**SMALL, "window": T}, z_noise=4, noise_spans=4, moves=2,
-                                       lambda_spread=1.0, lambda_prior=0.0))
+    model = DanceModel(
+        GeneratorConfig(
+            **{**SMALL, "window": T}, z_noise=4, noise_spans=4, moves=2, lambda_spread=1.0, lambda_prior=0.0
+        )
+    )
     model.moves.codebook.normal_()
     model.eval()
     losses = []
@@ -177,15 +220,27 @@ def test_a_fresh_decoder_starts_afresh_and_keeps_the_rest_of_the_init_file(tmp_p
     tcfg = dict(batch_size=6, save_every=1, eval_every=1, val_batches=1, warmup=1)
     before = torch.get_num_threads()
     try:
-        first = train("toy", tmp_path / "a", GeneratorTrainConfig(steps=2, **tcfg), GeneratorConfig(**SMALL),
-                      clips=(clips, val))
-        second = train("toy", tmp_path / "b", GeneratorTrainConfig(steps=1, lr=1e-12, **tcfg),
-                       GeneratorConfig(**SMALL), clips=(clips, val), init=first, fresh_decoder=True)
+        first = train(
+            "toy", tmp_path / "a", GeneratorTrainConfig(steps=2, **tcfg), GeneratorConfig(**SMALL), clips=(clips, val)
+        )
+        second = train(
+            "toy",
+            tmp_path / "b",
+            GeneratorTrainConfig(steps=1, lr=1e-12, **tcfg),
+            GeneratorConfig(**SMALL),
+            clips=(clips, val),
+            init=first,
+            fresh_decoder=True,
+        )
     finally:
         torch.set_num_threads(before)
     a, b = (DanceGenerator.from_pretrained(p).model.state_dict() for p in (first, second))
     for name in a:
-        if name.startswith(("music_encoder.", "pose_vae.", "style_producer.")) and "running_" not in name and "num_batches" not in name:
+        if (
+            name.startswith(("music_encoder.", "pose_vae.", "style_producer."))
+            and "running_" not in name
+            and "num_batches" not in name
+        ):
             torch.testing.assert_close(a[name], b[name], atol=1e-6, rtol=0)
     moved = [name for name in a if name.startswith("decoder.") and (a[name] - b[name]).abs().max() > 1e-3]
     assert "decoder.lstm.weight_ih_l0" in moved and "decoder.out.weight" in moved

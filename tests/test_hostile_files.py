@@ -6,6 +6,7 @@ temporaries, an output onto a --style reference, and SIGTERM while a video is be
 
 The loaders run in one child process under a memory cap (RLIMIT_AS), so a bomb fails fast
 instead of eating the machine, and the child's own peak RSS must stay under 1.5 GB."""
+
 from __future__ import annotations
 
 import json
@@ -28,11 +29,12 @@ from generator.contract.files import STALE_SECONDS, TEMP_PREFIX, atomic_path, sw
 from conftest import interruptible
 
 ROOT = Path(__file__).resolve().parents[1]
-CAP_BYTES = 4 << 30          # address space of the child (torch maps ~1 GB it never touches)
-PEAK_RSS = 1536 << 20        # what the issue allows a hostile input to take
+CAP_BYTES = 4 << 30  # address space of the child (torch maps ~1 GB it never touches)
+PEAK_RSS = 1536 << 20  # what the issue allows a hostile input to take
 
 
 # --- hostile files -----------------------------------------------------------------------------
+
 
 def pickle_of_shared_tuples(levels: int = 40) -> bytes:
     """t[k+1] = (t[k], t[k]) through the memo, each appended to a list: 2**40 tuples if every
@@ -66,6 +68,7 @@ def wav_of_minutes(path: Path, minutes: float = 70, rate: int = 1000) -> Path:
 def long_reference(path: Path, frames: int = 130_000) -> Path:
     """75 kB of poses at 1 fps: 36 hours of reference clip, 6 GB when resampled to 30 fps."""
     from generator.contract.poses import PoseSequence
+
     PoseSequence(np.full((frames, 21, 2), 100, np.float32), np.ones((frames, 21), np.float32), 1.0).save(path)
     return path
 
@@ -83,6 +86,7 @@ def make_cases(tmp: Path) -> dict[str, tuple[str, str]]:
     import cv2
     import torch
     from generator.contract.weights import save_weights
+
     cases = {}
     (tmp / "shared_tuples.pkl").write_bytes(pickle_of_shared_tuples())
     (tmp / "shared_arrays.pkl").write_bytes(pickle_of_shared_array_data())
@@ -95,12 +99,22 @@ def make_cases(tmp: Path) -> dict[str, tuple[str, str]]:
     # 12: a checkpoint whose JSON names one 8 MB tensor as an array a thousand times.
     from safetensors.torch import save_file
     from train.run.checkpoint import FORMAT, _digest
+
     tensors = {"blob": torch.zeros(8 << 20, dtype=torch.uint8)}
     ref = {"__ndarray__": "blob", "dtype": "|u1", "shape": [8 << 20]}
     state = json.dumps({"models": {}, "optimizers": {}, "schedulers": {}, "extra": {"x": [ref] * 1000}, "rng": {}})
-    save_file(tensors, str(tmp / "checkpoint.safetensors"), metadata={
-        "format": FORMAT, "format_version": "1", "kind": "run", "step": "1", "state": state,
-        "sha256": _digest(tensors, state)})
+    save_file(
+        tensors,
+        str(tmp / "checkpoint.safetensors"),
+        metadata={
+            "format": FORMAT,
+            "format_version": "1",
+            "kind": "run",
+            "step": "1",
+            "state": state,
+            "sha256": _digest(tensors, state),
+        },
+    )
     cases["12 checkpoint naming one tensor 1000 times"] = ("checkpoint", "checkpoint.safetensors")
     # 13: PNG headers that declare 12,000 x 12,000 and 100,000 x 1 pixels.
     (tmp / "huge.png").write_bytes(hostile.png_claiming(12000, 12000))
@@ -135,15 +149,32 @@ def make_cases(tmp: Path) -> dict[str, tuple[str, str]]:
         cases[f"14 {name}"] = ("room", name)
     weights = dict(hostile.RENDERER_CONFIG, generator=dict(hostile.RENDERER_CONFIG["generator"]))
     from renderer.render import build_net, RendererConfig
+
     net = build_net(RendererConfig.from_dict(weights).net)
-    for name, extra in (("dancer_list", {"dancer": [1, 2]}), ("pose_stats_str", {"dancer": {"pose_stats": "tall"}}),
-                        ("pose_stats_size", {"dancer": {"pose_stats": {"far_y": 1, "near_y": 2, "far_height": 3,
-                                                                       "near_height": 4, "centre_x": 5,
-                                                                       "size": [10**12, 1]}}})):
+    for name, extra in (
+        ("dancer_list", {"dancer": [1, 2]}),
+        ("pose_stats_str", {"dancer": {"pose_stats": "tall"}}),
+        (
+            "pose_stats_size",
+            {
+                "dancer": {
+                    "pose_stats": {
+                        "far_y": 1,
+                        "near_y": 2,
+                        "far_height": 3,
+                        "near_height": 4,
+                        "centre_x": 5,
+                        "size": [10**12, 1],
+                    }
+                }
+            },
+        ),
+    ):
         save_weights(tmp / f"{name}.safetensors", net.state_dict(), "renderer", weights, extra=extra)
         cases[f"14 renderer weights {name}"] = ("renderer", f"{name}.safetensors")
     # A metadata entry nested 100,000 deep (written by hand: no writer of ours makes one).
     from safetensors import safe_open
+
     with safe_open(str(tmp / "dancer_list.safetensors"), framework="pt") as f:
         meta = dict(f.metadata())
         tensors = {k: f.get_tensor(k) for k in f.keys()}
@@ -222,14 +253,20 @@ def loader_results(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("hostile")
     cases = make_cases(tmp)
     code = CHILD.format(cap=CAP_BYTES)
-    out = subprocess.run([sys.executable, "-c", code, str(tmp), json.dumps(cases)], capture_output=True, text=True,
-                         cwd=ROOT, timeout=120, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(tmp), json.dumps(cases)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     results = json.loads(out.stdout.strip().splitlines()[-1])
     return tmp, cases, results
 
 
-EXPECTED = {   # a word of each refusal: the one-line error names the problem
+EXPECTED = {  # a word of each refusal: the one-line error names the problem
     "9 pickle of shared tuples": "accepted, and stayed small",
     "9 pickle of shared array data": "more than its own data",
     "10 long pose reference": "at most 600 s",
@@ -282,6 +319,7 @@ def test_hostile_files_are_left_as_they_were(loader_results):
 def test_good_room_folder_still_loads(tmp_path):
     import cv2
     from renderer.crop import Room
+
     folder = room_folder(tmp_path / "room", "plates/full.png")
     (folder / "plates").mkdir()
     cv2.imwrite(str(folder / "plates" / "full.png"), np.full((64, 96, 3), 80, np.uint8))
@@ -290,38 +328,42 @@ def test_good_room_folder_still_loads(tmp_path):
 
 # --- 6. the sweep of temporaries ---------------------------------------------------------------
 
+
 def test_sweep_removes_only_its_own_old_temporaries(tmp_path):
-    photos = tmp_path / ".photos.2023.holidays"      # issue #32: deleted by the old sweep
+    photos = tmp_path / ".photos.2023.holidays"  # issue #32: deleted by the old sweep
     photos.mkdir()
     (photos / "beach.jpg").write_bytes(b"jpeg")
-    dead_pid = 2 ** 22 + 12345                       # above any pid_max: never a live process
+    dead_pid = 2**22 + 12345  # above any pid_max: never a live process
     old = time.time() - STALE_SECONDS - 60
     ours_old = tmp_path / f"{TEMP_PREFIX}{dead_pid}.abcd1234"
     ours_new = tmp_path / f"{TEMP_PREFIX}{dead_pid}.efgh5678"
-    lookalike = tmp_path / f"{TEMP_PREFIX}{dead_pid}.ijkl9012"   # not a private folder: a user's
+    lookalike = tmp_path / f"{TEMP_PREFIX}{dead_pid}.ijkl9012"  # not a private folder: a user's
     for folder in (ours_old, ours_new, lookalike):
         folder.mkdir(mode=0o700)
         (folder / "out.mp4").write_bytes(b"partial")
     lookalike.chmod(0o755)
     for p in (ours_old, ours_old / "out.mp4", lookalike, lookalike / "out.mp4", photos):
         os.utime(p, (old, old))
-    plain = tmp_path / f"{TEMP_PREFIX}{dead_pid}.mnop3456"        # a file of that name is not ours
+    plain = tmp_path / f"{TEMP_PREFIX}{dead_pid}.mnop3456"  # a file of that name is not ours
     plain.write_bytes(b"a user's file")
     os.utime(plain, (old, old))
     assert sweep_stale(tmp_path) == [ours_old]
     with atomic_path(tmp_path / "out.mp4") as tmp:
         tmp.write_bytes(b"video")
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        [photos.name, ours_new.name, lookalike.name, plain.name, "out.mp4"])
+        [photos.name, ours_new.name, lookalike.name, plain.name, "out.mp4"]
+    )
     assert (photos / "beach.jpg").read_bytes() == b"jpeg"
 
 
 # --- 7. an output onto an input given to --style -----------------------------------------------
 
+
 @pytest.mark.parametrize("command", ["make", "generate"])
 def test_output_onto_the_style_reference_is_refused(tmp_path, capfd, command):
     from generator.contract.poses import PoseSequence
     from renderer.app.cli import main
+
     song = tmp_path / "song.wav"
     t = np.arange(2 * SAMPLE_RATE) / SAMPLE_RATE
     sf.write(str(song), (0.2 * np.sin(2 * np.pi * 330 * t)).astype(np.float32), SAMPLE_RATE)
@@ -332,7 +374,7 @@ def test_output_onto_the_style_reference_is_refused(tmp_path, capfd, command):
     os.symlink(ref, link)
     for out in (ref, link):
         args = [command, str(song), "-o", str(out), "--style", str(ref)]
-        if command == "make":   # the poses side output onto the reference, the video elsewhere
+        if command == "make":  # the poses side output onto the reference, the video elsewhere
             args = [command, str(song), "-o", str(tmp_path / "v.mp4"), "--style", str(ref), "--poses-out", str(out)]
         assert main(args) == 2
         err = capfd.readouterr().err.strip()
@@ -370,9 +412,15 @@ def test_stop_signal_while_encoding_exits_128_plus_signal_and_leaves_nothing(tmp
     """The old handler removed the temporary first, so the encoder's close failed with an OSError
     and the command ended with 2, the bad-input status."""
     out = tmp_path / "out.mp4"
-    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=ROOT, env=dict(os.environ, OMP_NUM_THREADS="1"),
-                            preexec_fn=interruptible)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+        preexec_fn=interruptible,
+    )
     assert proc.stdout.readline().strip() == "writing"
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=60)

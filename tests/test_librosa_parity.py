@@ -3,6 +3,7 @@
 librosa 0.11 is the reference: the same mel/MFCC, multirate CQT chroma, YIN pitch, RMS,
 onset strength and beat tracker, called with the contract's hop on the same frame grid.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -31,11 +32,11 @@ def both():
 def test_spectral_columns_match_librosa(both):
     ours, ref = both
     assert ours.shape == ref.shape
-    np.testing.assert_allclose(ours[:, 0:20], ref[:, 0:20], atol=0.02)          # MFCC (values ~1-300)
-    np.testing.assert_allclose(ours[:, 20:32], ref[:, 20:32], atol=1e-4)        # chroma CQT
-    np.testing.assert_allclose(ours[:, 32], ref[:, 32], atol=1e-4)              # pitch
-    np.testing.assert_allclose(ours[:, 33], ref[:, 33], rtol=1e-3, atol=1e-6)   # RMS
-    np.testing.assert_allclose(ours[:, 34], ref[:, 34], rtol=1e-3, atol=1e-3)   # onset strength
+    np.testing.assert_allclose(ours[:, 0:20], ref[:, 0:20], atol=0.02)  # MFCC (values ~1-300)
+    np.testing.assert_allclose(ours[:, 20:32], ref[:, 20:32], atol=1e-4)  # chroma CQT
+    np.testing.assert_allclose(ours[:, 32], ref[:, 32], atol=1e-4)  # pitch
+    np.testing.assert_allclose(ours[:, 33], ref[:, 33], rtol=1e-3, atol=1e-6)  # RMS
+    np.testing.assert_allclose(ours[:, 34], ref[:, 34], rtol=1e-3, atol=1e-3)  # onset strength
 
 
 def test_beats_match_librosa(both):

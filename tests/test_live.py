@@ -1,5 +1,6 @@
 """Live: latency bounded, frames in step with the music, bad standard input refused in one
 line, Ctrl-C leaves a playable mp4, and the live dance moves on the beat."""
+
 from __future__ import annotations
 
 import json
@@ -31,7 +32,7 @@ def click_song(path, seconds: float, bpm: float = 120.0, sr: int = SAMPLE_RATE, 
     for b in times:
         i = int(b * sr)
         n = min(len(y) - i, int(0.03 * sr))
-        y[i:i + n] += 0.8 * np.exp(-np.arange(n) / (0.005 * sr)) * np.sin(2 * np.pi * 1000 * np.arange(n) / sr)
+        y[i : i + n] += 0.8 * np.exp(-np.arange(n) / (0.005 * sr)) * np.sin(2 * np.pi * 1000 * np.arange(n) / sr)
     if path is not None:
         sf.write(path, y.astype(np.float32), sr)
     return y.astype(np.float32), np.asarray(times)
@@ -39,23 +40,30 @@ def click_song(path, seconds: float, bpm: float = 120.0, sr: int = SAMPLE_RATE, 
 
 def test_tempo_follows_a_change():
     from generator.live_music import LiveFeatures
+
     y, _ = click_song(None, 16, bpm=100, change_at=8.0, bpm2=140)
     lf = LiveFeatures()
     seen = {}
     for i in range(0, len(y), 4410):
-        lf.push(y[i:i + 4410])
+        lf.push(y[i : i + 4410])
         lf.update()
         seen[round((i + 4410) / SAMPLE_RATE, 1)] = lf.beats.bpm
     assert abs(seen[7.0] - 100) < 5
-    assert abs(seen[16.0] - 140) < 6      # recovered within 8 s of the change
+    assert abs(seen[16.0] - 140) < 6  # recovered within 8 s of the change
 
 
 def test_file_live_mp4_latency_and_timing(tmp_path):
     from renderer.video import read_video, video_info
+
     song, out, stats = tmp_path / "clicks.wav", tmp_path / "live.mp4", tmp_path / "stats.json"
     click_song(song, 4.0)
-    r = subprocess.run(LIVE + [str(song), "-o", str(out), "--stats-out", str(stats), "-q"],
-                       capture_output=True, text=True, env=ENV, timeout=120)
+    r = subprocess.run(
+        LIVE + [str(song), "-o", str(out), "--stats-out", str(stats), "-q"],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     s = json.loads(stats.read_text())
     assert s["latency_median_s"] < 0.8 and s["latency_p95_s"] < 1.5
@@ -68,8 +76,7 @@ def test_file_live_mp4_latency_and_timing(tmp_path):
 
 def test_stdin_garbage_is_one_line_exit_2(tmp_path):
     out = tmp_path / "x.mp4"
-    r = subprocess.run(LIVE + ["-", "-o", str(out)], input=os.urandom(20000), capture_output=True, env=ENV,
-                       timeout=60)
+    r = subprocess.run(LIVE + ["-", "-o", str(out)], input=os.urandom(20000), capture_output=True, env=ENV, timeout=60)
     assert r.returncode == 2
     lines = r.stderr.decode().strip().splitlines()
     assert len(lines) == 1 and "<stdin>" in lines[0], lines
@@ -79,8 +86,13 @@ def test_stdin_garbage_is_one_line_exit_2(tmp_path):
 def test_y4m_on_stdout_from_raw_pcm(tmp_path):
     y, _ = click_song(None, 2.0, sr=16000)
     pcm = (np.clip(y, -1, 1) * 32767).astype("<i2").tobytes()
-    r = subprocess.run(LIVE + ["-", "--rate", "16000", "--channels", "1", "-o", "-", "-q", "--no-pace"],
-                       input=pcm, capture_output=True, env=ENV, timeout=60)
+    r = subprocess.run(
+        LIVE + ["-", "--rate", "16000", "--channels", "1", "-o", "-", "-q", "--no-pace"],
+        input=pcm,
+        capture_output=True,
+        env=ENV,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr.decode()
     head, _, body = r.stdout.partition(b"\n")
     assert head.startswith(b"YUV4MPEG2 W256 H256 F30:1")
@@ -90,10 +102,12 @@ def test_y4m_on_stdout_from_raw_pcm(tmp_path):
 
 def test_ctrl_c_leaves_a_playable_mp4(tmp_path):
     from renderer.video import read_video
+
     song, out = tmp_path / "clicks.wav", tmp_path / "live.mp4"
     click_song(song, 30.0)
-    p = subprocess.Popen(LIVE + [str(song), "-o", str(out), "-q"], stderr=subprocess.PIPE, env=ENV,
-                         preexec_fn=interruptible)
+    p = subprocess.Popen(
+        LIVE + [str(song), "-o", str(out), "-q"], stderr=subprocess.PIPE, env=ENV, preexec_fn=interruptible
+    )
     time.sleep(9.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=30)
@@ -105,6 +119,7 @@ def test_ctrl_c_leaves_a_playable_mp4(tmp_path):
 @pytest.fixture(scope="module")
 def generator():
     from generator.sampling import DanceGenerator
+
     return DanceGenerator.from_pretrained()
 
 
@@ -116,13 +131,14 @@ def _live_dance(generator, style="hiphop"):
     from generator.music import load_music, music_features
     from renderer.app.pipeline import demo_song
     from importlib import resources
+
     with resources.as_file(demo_song()) as path:
         music = load_music(path)
     y = music.samples / music.gain
     lf, dancer = LiveFeatures(), LiveDancer(generator, style, 0, lookahead=6, hop=6)
     out = []
     for i in range(0, len(y), 6 * 735):
-        lf.push(y[i:i + 6 * 735])
+        lf.push(y[i : i + 6 * 735])
         out.append(dancer.step(generator.stats.apply(lf.update())))
     live = dancer.to_pixels(np.concatenate(out))
     return live, music_features(music)[: len(live)], dancer
@@ -131,10 +147,11 @@ def _live_dance(generator, style="hiphop"):
 def test_live_dance_moves_on_the_beat(generator):
     """The live dance against the same dance shifted by half a beat, on the demo song."""
     from train.evaluation.motion_judge import dance_stats
+
     live, feats, _ = _live_dance(generator)
     s = dance_stats(live, feats)
-    assert s["wrists"] > 0.1 and s["hip"] > 0.03          # it dances
-    assert s["bas"] > s["ctl"]                             # on the beat rather than between
+    assert s["wrists"] > 0.1 and s["hip"] > 0.03  # it dances
+    assert s["bas"] > s["ctl"]  # on the beat rather than between
 
 
 def test_live_feet_stand_and_step_as_offline(generator):
@@ -142,8 +159,9 @@ def test_live_feet_stand_and_step_as_offline(generator):
     barely slide (as offline), and its ankles move about as fast as the offline dance's;
     the same live dance with the feet left to the network skates."""
     from train.evaluation.motion_judge import dance_stats
+
     live, feats, dancer = _live_dance(generator, "rumba")
-    assert dancer.stepper is not None                      # the shipped file has a foot step
+    assert dancer.stepper is not None  # the shipped file has a foot step
     offline = generator.generate(feats, style="rumba", seed=0).keypoints
     s_live, s_off = dance_stats(live, feats), dance_stats(offline, feats)
     assert s_live["skating"] <= max(0.4, 1.5 * s_off["skating"]), (s_live["skating"], s_off["skating"])

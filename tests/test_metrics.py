@@ -1,4 +1,5 @@
 """Each metric against a case whose answer is known in closed form."""
+
 import numpy as np
 import pytest
 
@@ -8,19 +9,35 @@ from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, N_JOINTS
 
 FPS = 30
-BEAT_FRAMES = 16          # 112.5 BPM; even, so half a beat is a whole frame
+BEAT_FRAMES = 16  # 112.5 BPM; even, so half a beat is a whole frame
 BEAT_S = BEAT_FRAMES / FPS
 
 
 def standing_pose(height=200.0, x0=128.0, y0=230.0):
     """A plausible upright figure in pixels (feet at y0)."""
     rel = {  # (x, y) as fractions of height, y up from the feet
-        "nose": (0, .93), "neck": (0, .82), "r_shoulder": (-.11, .8), "r_elbow": (-.15, .64),
-        "r_wrist": (-.16, .5), "l_shoulder": (.11, .8), "l_elbow": (.15, .64), "l_wrist": (.16, .5),
-        "mid_hip": (0, .53), "r_hip": (-.06, .53), "r_knee": (-.07, .28), "r_ankle": (-.07, .04),
-        "l_hip": (.06, .53), "l_knee": (.07, .28), "l_ankle": (.07, .04), "r_ear": (-.03, .95),
-        "l_ear": (.03, .95), "r_hand": (-.16, .45), "l_hand": (.16, .45), "r_big_toe": (-.09, 0),
-        "l_big_toe": (.09, 0)}
+        "nose": (0, 0.93),
+        "neck": (0, 0.82),
+        "r_shoulder": (-0.11, 0.8),
+        "r_elbow": (-0.15, 0.64),
+        "r_wrist": (-0.16, 0.5),
+        "l_shoulder": (0.11, 0.8),
+        "l_elbow": (0.15, 0.64),
+        "l_wrist": (0.16, 0.5),
+        "mid_hip": (0, 0.53),
+        "r_hip": (-0.06, 0.53),
+        "r_knee": (-0.07, 0.28),
+        "r_ankle": (-0.07, 0.04),
+        "l_hip": (0.06, 0.53),
+        "l_knee": (0.07, 0.28),
+        "l_ankle": (0.07, 0.04),
+        "r_ear": (-0.03, 0.95),
+        "l_ear": (0.03, 0.95),
+        "r_hand": (-0.16, 0.45),
+        "l_hand": (0.16, 0.45),
+        "r_big_toe": (-0.09, 0),
+        "l_big_toe": (0.09, 0),
+    }
     p = np.zeros((N_JOINTS, 2), np.float32)
     for name, (x, y) in rel.items():
         p[J[name]] = (x0 + x * height, y0 - y * height)
@@ -58,7 +75,7 @@ def test_half_beat_shift_gives_analytic_score(sigma):
     n = 10 * FPS
     dance = metrics.dance_beats(swaying_dance(n, shift_s=BEAT_S / 2))
     music = beat_times(n)
-    expected = np.exp(-(BEAT_S / 2) ** 2 / (2 * sigma ** 2))
+    expected = np.exp(-((BEAT_S / 2) ** 2) / (2 * sigma**2))
     assert metrics.beat_align_score(music, dance, sigma=sigma) == pytest.approx(expected, rel=1e-6)
     assert metrics.beat_hit_rate(music, dance, tolerance=0.1) == (0, len(music))
 
@@ -91,7 +108,7 @@ def test_dance_that_follows_the_loudness_correlates_one():
     f = np.zeros((n, N_FEATURES), np.float32)
     f[:, RMS] = rms
     kp = standing_pose()[None].repeat(n, 0)
-    kp[..., 0] += np.cumsum(rms * 60)[:, None]      # travels right at a speed proportional to RMS
+    kp[..., 0] += np.cumsum(rms * 60)[:, None]  # travels right at a speed proportional to RMS
     corr = metrics.intensity_correlation(f, kp, window=1.0)
     assert corr > 0.99
     # a dance at constant speed carries no intensity information
@@ -106,7 +123,7 @@ def test_frechet_identical_and_shifted_gaussians():
     assert distances.frechet_distance(a, a) == pytest.approx(0.0, abs=1e-6)
     shift = np.array([1.0, -2.0, 0.5, 0.0])
     b = rng.normal(size=(20000, 4)) + shift
-    assert distances.frechet_distance(a, b) == pytest.approx((shift ** 2).sum(), rel=0.03)
+    assert distances.frechet_distance(a, b) == pytest.approx((shift**2).sum(), rel=0.03)
     # closed form with different diagonal covariances: sum (sqrt s1 - sqrt s2)^2
     s1, s2 = np.array([1.0, 4.0]), np.array([9.0, 1.0])
     got = distances.frechet_from_stats([0, 0], np.diag(s1), [3, 0], np.diag(s2))
@@ -115,7 +132,7 @@ def test_frechet_identical_and_shifted_gaussians():
 
 def test_diversity_is_the_spread():
     rng = np.random.default_rng(1)
-    same = [np.ones((10, 3)) * k for k in range(4)]      # initial pose ignored
+    same = [np.ones((10, 3)) * k for k in range(4)]  # initial pose ignored
     assert distances.diversity_fid(same) == pytest.approx(0.0, abs=1e-9)
     spread = [rng.normal(scale=2.0, size=(4000, 3))]
     assert distances.diversity_fid(spread) == pytest.approx(3 * 4.0, rel=0.05)
@@ -135,14 +152,14 @@ def test_kinetic_features_of_circular_motion():
     f = np.sin(w / FPS) / (w / FPS)
     np.testing.assert_allclose(k[:, 0], 0.5 * (w * r * f) ** 2 / 2, rtol=0.01)
     np.testing.assert_allclose(k[:, 1], 0.5 * (w * r * f) ** 2 / 2, rtol=0.01)
-    np.testing.assert_allclose(k[:, 2], w ** 2 * r * f ** 2, rtol=0.01)
+    np.testing.assert_allclose(k[:, 2], w**2 * r * f**2, rtol=0.01)
 
 
 def test_fid_k_and_div_k():
     rng = np.random.default_rng(2)
     real = rng.normal(size=(3000, 6)) * 3 + 5
     assert distances.fid_k(real, real) == pytest.approx(0.0, abs=1e-6)
-    gen = real + 3 * np.array([1, 0, 0, 0, 0, 0])      # one std shift after standardising
+    gen = real + 3 * np.array([1, 0, 0, 0, 0, 0])  # one std shift after standardising
     assert distances.fid_k(real, gen) == pytest.approx(1.0, rel=0.02)
     pts = np.array([[0, 0], [3, 4]], float)
     assert distances.mean_pairwise_distance(pts) == pytest.approx(5.0)

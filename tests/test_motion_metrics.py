@@ -1,5 +1,6 @@
 """The measures against real dancers (train.evaluation.metrics, 'motion against real dancers') and the
 judge's rules (train.evaluation.motion_judge), on small synthetic stick figures made here."""
+
 import importlib.machinery
 import importlib.util
 from pathlib import Path
@@ -10,12 +11,19 @@ import pytest
 from generator.contract.skeleton import J, N_JOINTS
 from train.evaluation.metrics import body_height, body_speed, contact_labels, gaussian_smooth, real_motion_stats
 from train.evaluation.motion_judge import (
-    BALLROOM_BAND, REAL_STREET, REAL_STREET_MEAN, ballroom_reference, dance_stats, judge, judge_style,
-    reference_for, street_reference,
+    BALLROOM_BAND,
+    REAL_STREET,
+    REAL_STREET_MEAN,
+    ballroom_reference,
+    dance_stats,
+    judge,
+    judge_style,
+    reference_for,
+    street_reference,
 )
 
 FPS = 30.0
-H = 200.0            # body height of the stick figure, pixels: ear top at y=100, feet at y=300
+H = 200.0  # body height of the stick figure, pixels: ear top at y=100, feet at y=300
 GROUND = 300.0
 MOTION_CHECK = Path(__file__).resolve().parents[2] / "shared" / "hooks" / "motion-check"
 
@@ -24,11 +32,26 @@ def stick(T: int, hip_x=None, hip_y=None) -> np.ndarray:
     """(T, 21, 2) pixel poses of a standing stick figure, head top (ears) at y = 100 and the
     lowest foot points (ankles, big toes) at y = 300 when the hip is at (128, 200)."""
     base = {
-        "nose": (128, 105), "r_ear": (120, 100), "l_ear": (136, 100), "neck": (128, 130),
-        "r_shoulder": (108, 135), "r_elbow": (104, 165), "r_wrist": (102, 192), "r_hand": (101, 200),
-        "l_shoulder": (148, 135), "l_elbow": (152, 165), "l_wrist": (154, 192), "l_hand": (155, 200),
-        "mid_hip": (128, 200), "r_hip": (116, 200), "r_knee": (116, 250), "r_ankle": (116, 300),
-        "l_hip": (140, 200), "l_knee": (140, 250), "l_ankle": (140, 300), "r_big_toe": (106, 300),
+        "nose": (128, 105),
+        "r_ear": (120, 100),
+        "l_ear": (136, 100),
+        "neck": (128, 130),
+        "r_shoulder": (108, 135),
+        "r_elbow": (104, 165),
+        "r_wrist": (102, 192),
+        "r_hand": (101, 200),
+        "l_shoulder": (148, 135),
+        "l_elbow": (152, 165),
+        "l_wrist": (154, 192),
+        "l_hand": (155, 200),
+        "mid_hip": (128, 200),
+        "r_hip": (116, 200),
+        "r_knee": (116, 250),
+        "r_ankle": (116, 300),
+        "l_hip": (140, 200),
+        "l_knee": (140, 250),
+        "l_ankle": (140, 300),
+        "r_big_toe": (106, 300),
         "l_big_toe": (150, 300),
     }
     kp = np.zeros((T, N_JOINTS, 2))
@@ -54,7 +77,7 @@ def dancer(T: int = 300, amplitude: float = 1.0, period_s: float = 1.0) -> np.nd
     """A rigid stick figure that dances: the hip sways sideways and the arms swing, all as
     1 - cos (speed zero every half period, on frames), scaled by ``amplitude``."""
     t = np.arange(T) / FPS
-    phase = (1 - np.cos(2 * np.pi * t / period_s)) / 2          # 0..1, still at every half period
+    phase = (1 - np.cos(2 * np.pi * t / period_s)) / 2  # 0..1, still at every half period
     kp = stick(T, hip_x=128 + amplitude * 40 * phase)
     _rotate_chain(kp, ["r_shoulder", "r_elbow", "r_wrist", "r_hand"], amplitude * 1.2 * phase)
     _rotate_chain(kp, ["l_shoulder", "l_elbow", "l_wrist", "l_hand"], -amplitude * 1.2 * phase)
@@ -70,6 +93,7 @@ def beat_features(T: int, every: int = 15) -> np.ndarray:
 
 
 # --- speeds, heights, spread --------------------------------------------------------------
+
 
 def test_body_height_of_a_known_stick_figure():
     kp = stick(10)
@@ -121,7 +145,7 @@ def _gain(freq_hz: float) -> float:
 
 
 def test_spread_of_limbs_oscillating_at_a_known_amplitude():
-    T, f, A = 300, 0.5, 0.1              # 10 s, whole periods; amplitude 0.1 body heights
+    T, f, A = 300, 0.5, 0.1  # 10 s, whole periods; amplitude 0.1 body heights
     kp = stick(T)
     for name in ("r_wrist", "l_wrist", "r_ankle", "l_ankle"):
         kp[:, J[name], 0] += A * H * np.sin(2 * np.pi * f * np.arange(T) / FPS)
@@ -145,10 +169,11 @@ def test_gaussian_smooth_matches_a_plain_kernel():
 
 # --- feet ------------------------------------------------------------------------------------
 
+
 def test_a_foot_sliding_on_the_ground_skates():
     T = 120
     kp = stick(T)
-    slide = 0.3 * H * np.arange(T) / FPS           # the right foot slides sideways on the floor
+    slide = 0.3 * H * np.arange(T) / FPS  # the right foot slides sideways on the floor
     for n in ("r_ankle", "r_big_toe"):
         kp[:, J[n], 0] += slide
     s = real_motion_stats(kp)
@@ -172,15 +197,16 @@ def test_a_planted_foot_does_not_skate_while_the_other_steps():
         kp[:, J[n], 1] -= lift
     kp[:, J["r_knee"]] = (kp[:, J["r_hip"]] + kp[:, J["r_ankle"]]) / 2
     labels = contact_labels(kp)
-    assert labels[:, 1].all()                           # the planted left foot, every frame
+    assert labels[:, 1].all()  # the planted left foot, every frame
     smooth_lift = gaussian_smooth(lift)
-    assert not labels[smooth_lift > 0.1 * H, 0].any()   # the stepping foot up in the air
+    assert not labels[smooth_lift > 0.1 * H, 0].any()  # the stepping foot up in the air
     s = real_motion_stats(kp)
     assert s["skating"] < 0.05
     assert s["ankles"] >= 0
 
 
 # --- motion-check -----------------------------------------------------------------------------
+
 
 def _motion_check():
     if not MOTION_CHECK.is_file():
@@ -197,7 +223,7 @@ def test_the_same_figures_as_motion_check(tmp_path):
     rng = np.random.default_rng(3)
     T = 200
     kp = stick(T) + np.cumsum(rng.normal(0, 1.5, (T, N_JOINTS, 2)), 0)
-    kp += np.cumsum(rng.normal(0, 2.0, (T, 1, 2)), 0)            # the whole body wanders too
+    kp += np.cumsum(rng.normal(0, 2.0, (T, 1, 2)), 0)  # the whole body wanders too
     np.savez(tmp_path / "d.npz", keypoints=kp.astype(np.float32), fps=np.float32(FPS))
     theirs = mc.motion(str(tmp_path / "d.npz"))
     ours = real_motion_stats(kp.astype(np.float32))
@@ -207,6 +233,7 @@ def test_the_same_figures_as_motion_check(tmp_path):
 
 
 # --- the judge -------------------------------------------------------------------------------
+
 
 def test_the_dancer_is_on_the_beat_and_its_shift_is_not():
     kp = dancer(300)
@@ -241,8 +268,14 @@ def test_a_ballroom_dance_off_the_beat_fails():
 
 def test_street_rules_on_the_real_figures():
     ref = street_reference([{"skating": 0.5}])
-    real = {**REAL_STREET_MEAN, "skating": 0.4, "bone_cv_median": 0.0, "bone_cv_worst": 0.0,
-            "bas": float("nan"), "ctl": float("nan")}
+    real = {
+        **REAL_STREET_MEAN,
+        "skating": 0.4,
+        "bone_cv_median": 0.0,
+        "bone_cv_worst": 0.0,
+        "bas": float("nan"),
+        "ctl": float("nan"),
+    }
     assert judge(real, ref).passed
     damped = {**real, **{k: 0.3 * v for k, v in REAL_STREET_MEAN.items()}}
     assert set(judge(damped, ref).failed) == {"hip", "wrists", "ankles", "spread"}
@@ -254,13 +287,23 @@ def test_street_rules_on_the_real_figures():
 
 
 def test_references_by_kind():
-    rows = [{"source": "aistpp", "style": "hiphop", "skating": 0.2},
-            {"source": "g1", "style": "jazz", "skating": 0.6},
-            {"source": "cmu", "style": "modern", "skating": 0.1},
-            {"source": "ballroom", "style": "waltz", "held_out": True, "skating": 0.7,
-             "hip": 0.1, "wrists": 0.2, "ankles": 0.1, "spread": 0.08}]
-    assert reference_for("popping", rows).skating == pytest.approx(0.4)    # every street clip
-    assert reference_for("modern", rows).skating == pytest.approx(0.1)     # the same style
+    rows = [
+        {"source": "aistpp", "style": "hiphop", "skating": 0.2},
+        {"source": "g1", "style": "jazz", "skating": 0.6},
+        {"source": "cmu", "style": "modern", "skating": 0.1},
+        {
+            "source": "ballroom",
+            "style": "waltz",
+            "held_out": True,
+            "skating": 0.7,
+            "hip": 0.1,
+            "wrists": 0.2,
+            "ankles": 0.1,
+            "spread": 0.08,
+        },
+    ]
+    assert reference_for("popping", rows).skating == pytest.approx(0.4)  # every street clip
+    assert reference_for("modern", rows).skating == pytest.approx(0.1)  # the same style
     w = reference_for("waltz", rows)
     assert w.kind == "ballroom" and w.mean["hip"] == pytest.approx(0.1) and w.skating == pytest.approx(0.7)
 

@@ -1,4 +1,5 @@
 """Music loading and features on synthetic audio with known content."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -7,8 +8,17 @@ import pytest
 from generator import music
 from generator.contract.constants import BEAT, CHROMA, FPS, MFCC, N_FEATURES, ONSET, PITCH, RMS, SAMPLE_RATE
 from generator.contract.errors import InputError
-from generator.music import (FeatureStats, load_features, load_music, music_features, music_from_array,
-                             onset_envelope, save_features, tempo_and_beats, track_beats)
+from generator.music import (
+    FeatureStats,
+    load_features,
+    load_music,
+    music_features,
+    music_from_array,
+    onset_envelope,
+    save_features,
+    tempo_and_beats,
+    track_beats,
+)
 
 SR = SAMPLE_RATE
 
@@ -21,7 +31,7 @@ def click_track(times, seconds, sr=SR, seed=0):
     burst = (rng.normal(0, 1, n) * np.exp(-np.arange(n) / (0.002 * sr))).astype(np.float32)
     for t in times:
         i = int(round(t * sr))
-        y[i:i + n] += burst[: len(y) - i]
+        y[i : i + n] += burst[: len(y) - i]
     return y
 
 
@@ -32,7 +42,7 @@ def tone(freq, seconds, sr=SR, amp=0.3):
 
 @pytest.fixture(scope="module")
 def clicks_120():
-    times = np.arange(0.5, 10.0, 0.5)               # 120 BPM, one click every 15 frames
+    times = np.arange(0.5, 10.0, 0.5)  # 120 BPM, one click every 15 frames
     m = music_from_array(click_track(times, 10.5), SR)
     return times, m, music_features(m)
 
@@ -51,7 +61,7 @@ def test_click_track_gives_beats_at_its_tempo(clicks_120):
     tempo, beat_times = track_beats(f[:, ONSET])
     assert tempo == pytest.approx(120.0, rel=0.03)
     flagged = np.flatnonzero(f[:, BEAT] > 0.5)
-    assert np.all(np.abs(np.diff(flagged) - 15) <= 1)          # inter-beat interval within a frame
+    assert np.all(np.abs(np.diff(flagged) - 15) <= 1)  # inter-beat interval within a frame
     assert len(flagged) >= len(times) - 2
     click_frames = np.floor(times * FPS).astype(int)
     assert all(np.min(np.abs(click_frames - b)) <= 1 for b in flagged)
@@ -59,7 +69,7 @@ def test_click_track_gives_beats_at_its_tempo(clicks_120):
 
 
 def test_click_lands_in_its_frame():
-    t = (60 + 0.3) / FPS                             # a third into frame 60
+    t = (60 + 0.3) / FPS  # a third into frame 60
     f = music_features(music_from_array(click_track([t], 4.0), SR))
     assert int(np.argmax(f[:, ONSET])) == 60
     assert int(np.argmax(f[:, RMS])) in (60, 61)
@@ -79,8 +89,8 @@ def test_pure_tone_pitch_and_chroma(freq, midi, pitch_class):
     inner = f[5:-5]
     assert np.median(inner[:, PITCH]) * 127 == pytest.approx(midi, abs=0.1)
     assert np.mean(np.argmax(inner[:, CHROMA], axis=1) == pitch_class) > 0.95
-    assert np.allclose(inner[:, CHROMA].max(axis=1), 1.0)      # each frame scaled to max 1
-    assert np.allclose(inner[:, RMS], 0.1, rtol=0.02)          # RMS-normalized to 0.1
+    assert np.allclose(inner[:, CHROMA].max(axis=1), 1.0)  # each frame scaled to max 1
+    assert np.allclose(inner[:, RMS], 0.1, rtol=0.02)  # RMS-normalized to 0.1
 
 
 def test_louder_copy_gives_same_features():
@@ -109,19 +119,22 @@ def test_stereo_and_other_rates_are_mixed_and_resampled():
     assert np.sqrt(np.mean(m.samples.astype(np.float64) ** 2)) == pytest.approx(0.1, rel=1e-4)
     copy = stereo.copy()
     music_from_array(copy[:, 0], 44100)
-    assert np.array_equal(copy, stereo)                        # caller's array untouched
+    assert np.array_equal(copy, stereo)  # caller's array untouched
     f32 = tone(440, 1.5)
     before = f32.copy()
     music_from_array(f32, SR)
     assert np.array_equal(f32, before)
 
 
-@pytest.mark.parametrize("samples,problem", [
-    (np.zeros(3 * SR, np.float32), "silent"),
-    (tone(440, 0.5), "too short"),
-    (np.full(2 * SR, np.nan, np.float32), "NaN"),
-    (np.zeros(0, np.float32), "no samples"),
-])
+@pytest.mark.parametrize(
+    "samples,problem",
+    [
+        (np.zeros(3 * SR, np.float32), "silent"),
+        (tone(440, 0.5), "too short"),
+        (np.full(2 * SR, np.nan, np.float32), "NaN"),
+        (np.zeros(0, np.float32), "no samples"),
+    ],
+)
 def test_bad_arrays_rejected(samples, problem):
     with pytest.raises(InputError, match=problem):
         music_from_array(samples, SR, source="song.wav")
@@ -131,15 +144,17 @@ def _write(path, y, sr):
     suffix = path.suffix
     if suffix in (".wav", ".flac", ".ogg", ".mp3"):
         import soundfile as sf
+
         fmt = {".wav": "WAV", ".flac": "FLAC", ".ogg": "OGG", ".mp3": "MP3"}[suffix]
         sf.write(str(path), y, sr, format=fmt)
-    else:                                            # .m4a: AAC in MP4, via PyAV
+    else:  # .m4a: AAC in MP4, via PyAV
         import av
+
         with av.open(str(path), "w", format="mp4") as c:
             s = c.add_stream("aac", rate=sr)
             s.layout = "mono"
             for i in range(0, len(y), 1024):
-                fr = av.AudioFrame.from_ndarray(y[None, i:i + 1024].copy(), format="flt", layout="mono")
+                fr = av.AudioFrame.from_ndarray(y[None, i : i + 1024].copy(), format="flt", layout="mono")
                 fr.sample_rate, fr.pts = sr, i
                 for p in s.encode(fr):
                     c.mux(p)
@@ -153,7 +168,7 @@ def test_decodes_common_formats(tmp_path, suffix):
     _write(path, tone(440, 2.0, sr=44100), 44100)
     m = load_music(path)
     assert m.sample_rate == SR and m.source == str(path)
-    assert m.duration == pytest.approx(2.0, abs=0.08)           # codecs may pad a frame
+    assert m.duration == pytest.approx(2.0, abs=0.08)  # codecs may pad a frame
     f = music_features(m)
     assert np.median(f[10:-10, PITCH]) * 127 == pytest.approx(69, abs=0.15)
 
@@ -175,15 +190,25 @@ def _bad_file(tmp_path, kind):
     elif kind == "nan":
         path = tmp_path / "nan.wav"
         import soundfile as sf
+
         sf.write(str(path), np.full(2 * SR, np.nan, np.float32), SR, subtype="FLOAT")
     elif kind == "missing":
         pass
     return path
 
 
-@pytest.mark.parametrize("kind,problem", [
-    ("empty", "empty"), ("text", "not a readable audio"), ("garbage", "not a readable audio|no audio|cannot be decoded"),
-    ("silent", "silent"), ("short", "too short"), ("nan", "NaN"), ("missing", "not found")])
+@pytest.mark.parametrize(
+    "kind,problem",
+    [
+        ("empty", "empty"),
+        ("text", "not a readable audio"),
+        ("garbage", "not a readable audio|no audio|cannot be decoded"),
+        ("silent", "silent"),
+        ("short", "too short"),
+        ("nan", "NaN"),
+        ("missing", "not found"),
+    ],
+)
 def test_bad_files_rejected_naming_the_file(tmp_path, kind, problem):
     path = _bad_file(tmp_path, kind)
     with pytest.raises(InputError, match=problem) as err:
@@ -212,7 +237,7 @@ def test_feature_stats_standardise_and_round_trip(clicks_120):
     z = stats.apply(f)
     keep = [c for c in range(N_FEATURES) if c != BEAT and f[:, c].std() > 1e-4]
     assert np.allclose(z[:, keep].mean(0), 0, atol=1e-4) and np.allclose(z[:, keep].std(0), 1, atol=1e-3)
-    assert np.array_equal(z[:, BEAT], f[:, BEAT])              # the beat flag stays 0/1
+    assert np.array_equal(z[:, BEAT], f[:, BEAT])  # the beat flag stays 0/1
     back = FeatureStats.from_tensors(stats.to_tensors())
     assert np.array_equal(back.mean, stats.mean) and np.array_equal(back.std, stats.std)
     assert np.isfinite(FeatureStats.fit([f[:, :] * 0]).apply(f)).all()
@@ -228,15 +253,16 @@ def test_truncated_mp3_decodes_what_is_there_and_says_so(tmp_path, caplog):
     """Half of an mp3 whose header (Xing) declares 5 s: libsndfile's short reads must not be
     padded with stale samples (soundfile.blocks did: 5.0 s with repeated audio)."""
     import soundfile as sf
+
     sr = 22050
     t = np.arange(5 * sr) / sr
-    chirp = (0.3 * np.sin(2 * np.pi * (200 * t + 80 * t ** 2))).astype(np.float32)   # 200 -> 1000 Hz
+    chirp = (0.3 * np.sin(2 * np.pi * (200 * t + 80 * t**2))).astype(np.float32)  # 200 -> 1000 Hz
     whole = tmp_path / "whole.mp3"
     sf.write(str(whole), np.stack([chirp, chirp], 1), sr, format="MP3")
     data = whole.read_bytes()
     cut = tmp_path / "cut.mp3"
     cut.write_bytes(data[: len(data) // 2])
-    assert sf.info(str(cut)).duration == pytest.approx(5.0, abs=0.05)   # the header still says 5 s
+    assert sf.info(str(cut)).duration == pytest.approx(5.0, abs=0.05)  # the header still says 5 s
     full = load_music(whole)
     assert full.duration == pytest.approx(5.0, abs=0.05) and full.notes == ()
     with caplog.at_level("WARNING", logger="dance2video"):

@@ -1,4 +1,5 @@
 """End to end: music in, mp4 with the song out, on the shipped models."""
+
 from __future__ import annotations
 
 import subprocess
@@ -54,8 +55,23 @@ def test_pipeline_writes_mp4_as_long_as_the_song(pipe, song, tmp_path):
 
 def test_api_and_cli_give_the_same_poses(pipe, song, tmp_path):
     out = tmp_path / "p.npz"
-    subprocess.run([sys.executable, "-m", "renderer.app.cli", "generate", str(song), "-o", str(out),
-                    "--style", "anime", "--seed", "7"], check=True, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "renderer.app.cli",
+            "generate",
+            str(song),
+            "-o",
+            str(out),
+            "--style",
+            "anime",
+            "--seed",
+            "7",
+        ],
+        check=True,
+        capture_output=True,
+    )
     cli = PoseSequence.load(out)
     _, api = pipe.generate(song, style="anime", seed=7)
     np.testing.assert_allclose(cli.keypoints, api.keypoints, atol=1e-4)
@@ -89,8 +105,7 @@ def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "renderer.app.cli", *map(str, args)], capture_output=True, text=True)
 
 
-@pytest.mark.parametrize("case", ["bad_audio", "unknown_style", "missing_weights", "foreign_weights",
-                                  "unwritable"])
+@pytest.mark.parametrize("case", ["bad_audio", "unknown_style", "missing_weights", "foreign_weights", "unwritable"])
 def test_bad_input_through_the_pipeline(case, song, tmp_path):
     out = tmp_path / "out.mp4"
     args = ["make", song, "-o", out]
@@ -104,6 +119,7 @@ def test_bad_input_through_the_pipeline(case, song, tmp_path):
         args += ["--dancer", tmp_path / "nope.safetensors"]
     elif case == "foreign_weights":
         from safetensors.numpy import save_file
+
         foreign = tmp_path / "foreign.safetensors"
         save_file({"w": np.zeros(3, np.float32)}, str(foreign))
         args += ["--generator", foreign]

@@ -1,4 +1,5 @@
 """PoseSequence: file round trips, resampling, gap filling, smoothing, validation."""
+
 from __future__ import annotations
 
 import json
@@ -22,8 +23,14 @@ def moving_path(seconds: np.ndarray, seed=0) -> np.ndarray:
 def moving_sequence(T=60, fps=30.0, seed=0):
     """``moving_path`` sampled at ``fps``, all confidences 0.9."""
     kp = moving_path(np.arange(T) / fps, seed)
-    return PoseSequence(kp.astype(np.float32), np.full((T, N_JOINTS), 0.9, np.float32), fps, (256, 240),
-                        style="popping", meta={"source": "test", "n": 3})
+    return PoseSequence(
+        kp.astype(np.float32),
+        np.full((T, N_JOINTS), 0.9, np.float32),
+        fps,
+        (256, 240),
+        style="popping",
+        meta={"source": "test", "n": 3},
+    )
 
 
 def test_npz_round_trip(tmp_path):
@@ -35,7 +42,7 @@ def test_npz_round_trip(tmp_path):
     assert np.array_equal(back.keypoints, seq.keypoints) and np.array_equal(back.confidence, seq.confidence)
     assert back.fps == 30.0 and back.size == (256, 240) and back.style == "popping"
     assert back.meta == {"source": "test", "n": 3}
-    assert not list(tmp_path.glob(".*"))                  # no temporary left behind
+    assert not list(tmp_path.glob(".*"))  # no temporary left behind
 
 
 def test_openpose_json_round_trip(tmp_path):
@@ -65,7 +72,7 @@ def test_openpose_keeps_the_most_confident_person(tmp_path):
     strong[:, :2], strong[:, 2] = 99, 0.9
     people = [{"pose_keypoints_2d": weak.ravel().tolist()}, {"pose_keypoints_2d": strong.ravel().tolist()}]
     (folder / "000_keypoints.json").write_text(json.dumps({"people": people}))
-    (folder / "001_keypoints.json").write_text(json.dumps({"people": []}))   # nobody: all missing
+    (folder / "001_keypoints.json").write_text(json.dumps({"people": []}))  # nobody: all missing
     seq = PoseSequence.from_openpose_json(folder)
     assert np.allclose(seq.keypoints[0, J["neck"]], 99) and seq.confidence[1].max() == 0
     (folder / "002_keypoints.json").write_text("{not json")
@@ -87,7 +94,7 @@ def test_resample_30_25_30_keeps_smooth_motion():
     assert np.abs(down.keypoints - moving_path(np.arange(75) / 25.0)).max() < 0.05
     back = down.resample(30.0)
     assert len(back) == 90
-    assert np.abs(back.keypoints[:-6] - seq.keypoints[:-6]).max() < 0.5   # px, on ~20 px motions
+    assert np.abs(back.keypoints[:-6] - seq.keypoints[:-6]).max() < 0.5  # px, on ~20 px motions
     assert seq.resample(30.0, n_frames=10).keypoints.shape == (10, N_JOINTS, 2)
 
 
@@ -104,9 +111,9 @@ def test_resample_drops_joints_missing_on_either_side():
 def test_fill_gaps_interpolates_short_runs_only():
     seq = moving_sequence(T=40)
     seq.keypoints[:, J["nose"]] = np.arange(40)[:, None] * np.array([1.0, 2.0])
-    seq.confidence[10:13, J["nose"]] = 0                      # 3 missing frames
-    seq.confidence[20:35, J["nose"]] = 0                      # 15 missing frames: too long
-    seq.confidence[0:2, J["neck"]] = 0                        # at the start: no left neighbour
+    seq.confidence[10:13, J["nose"]] = 0  # 3 missing frames
+    seq.confidence[20:35, J["nose"]] = 0  # 15 missing frames: too long
+    seq.confidence[0:2, J["neck"]] = 0  # at the start: no left neighbour
     out = seq.fill_gaps(max_gap=5)
     assert np.allclose(out.keypoints[10:13, J["nose"]], np.arange(10, 13)[:, None] * np.array([1.0, 2.0]))
     assert np.allclose(out.confidence[10:13, J["nose"]], 0.45)
@@ -119,7 +126,7 @@ def test_smooth_reduces_jitter_and_ignores_missing():
     seq = moving_sequence(T=120)
     noisy = seq.replace(seq.keypoints + rng.normal(0, 3, seq.keypoints.shape).astype(np.float32))
     noisy.confidence[50, J["l_knee"]] = 0
-    noisy.keypoints[50, J["l_knee"]] = 0                      # a missing joint must not pull to 0
+    noisy.keypoints[50, J["l_knee"]] = 0  # a missing joint must not pull to 0
     out = noisy.smooth(2.0)
     err_before = np.abs(noisy.keypoints - seq.keypoints)[5:-5].mean()
     err_after = np.abs(out.keypoints - seq.keypoints)[5:-5].mean()
@@ -181,9 +188,15 @@ def test_load_rejects_bad_files(tmp_path):
     np.savez(tmp_path / "nan.npz", keypoints=np.full((4, 21, 2), np.nan, np.float32))
     np.savez(tmp_path / "fps.npz", keypoints=np.zeros((4, 21, 2), np.float32), fps=np.float64(-1))
     np.savez(tmp_path / "names.npz", keypoints=np.zeros((4, 21, 2), np.float32), joints=np.asarray(["a"] * 21))
-    for name, problem in [("text.npz", "not a readable"), ("nokp.npz", "keypoints"), ("joints.npz", "17 joints"),
-                          ("nan.npz", "NaN"), ("fps.npz", "fps"), ("names.npz", "joint names"),
-                          ("absent.npz", "not found")]:
+    for name, problem in [
+        ("text.npz", "not a readable"),
+        ("nokp.npz", "keypoints"),
+        ("joints.npz", "17 joints"),
+        ("nan.npz", "NaN"),
+        ("fps.npz", "fps"),
+        ("names.npz", "joint names"),
+        ("absent.npz", "not found"),
+    ]:
         with pytest.raises(InputError, match=problem) as err:
             PoseSequence.load(tmp_path / name)
         assert str(err.value).startswith(str(tmp_path / name))

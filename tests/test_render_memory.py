@@ -3,6 +3,7 @@ parallel streams. Two measures: how many of the frames already handed out are st
 (a weak reference to each; the caller drops it), which must not grow with the song, and the
 process's resident memory read after every frame (Linux's /proc/self/statm) on one chain:
 each frame is 192 KiB, so a renderer that held them would grow by the extra frames'."""
+
 from __future__ import annotations
 
 import gc
@@ -16,7 +17,6 @@ FRAME_BYTES = 256 * 256 * 3
 STATM = "/proc/self/statm"
 
 
-
 def _resident() -> int:
     with open(STATM) as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
@@ -25,6 +25,7 @@ def _resident() -> int:
 def _growth(renderer, n: int, streams: int) -> int:
     """Most the resident memory rose above its level before rendering ``n`` frames."""
     from renderer_fixtures import dance
+
     poses = dance(n, 256, seed=1)
     start = _resident()
     highest, count = start, 0
@@ -38,6 +39,7 @@ def _growth(renderer, n: int, streams: int) -> int:
 def _most_alive(renderer, n: int, streams: int) -> int:
     """Most frames handed out earlier and still alive while a song of ``n`` frames renders."""
     from renderer_fixtures import dance
+
     handed_out, most = [], 0
     for frame in renderer.render(dance(n, 256, seed=1), streams=streams, chunk=10):
         handed_out.append(weakref.ref(frame))
@@ -50,6 +52,7 @@ def _most_alive(renderer, n: int, streams: int) -> int:
 @pytest.mark.parametrize("streams", [1, 2])
 def test_frames_handed_out_are_not_kept(streams):
     from renderer.render import Renderer
+
     renderer = Renderer.from_pretrained("fast", device="cpu")
     before = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -66,19 +69,21 @@ def test_frames_handed_out_are_not_kept(streams):
 def _glibc_mallopt():
     """glibc's mallopt, or None on another C library."""
     import ctypes
+
     try:
         return ctypes.CDLL("libc.so.6").mallopt
     except (OSError, AttributeError):
         return None
 
 
-M_MMAP_THRESHOLD = -3                 # glibc's malloc.h
+M_MMAP_THRESHOLD = -3  # glibc's malloc.h
 DEFAULT_MMAP_THRESHOLD = 128 * 1024
 
 
 @pytest.mark.skipif(not os.path.exists(STATM), reason="reads resident memory from Linux's /proc")
 def test_twice_the_song_needs_no_more_memory(streams=1):
     from renderer.render import Renderer
+
     renderer = Renderer.from_pretrained("fast", device="cpu")
     before = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -90,11 +95,12 @@ def test_twice_the_song_needs_no_more_memory(streams=1):
     if mallopt is not None:
         mallopt(M_MMAP_THRESHOLD, 64 * 1024)
     try:
-        _growth(renderer, 20, streams)             # warm-up: tuning, caches, the allocator's pools
+        _growth(renderer, 20, streams)  # warm-up: tuning, caches, the allocator's pools
         short, long = _growth(renderer, 20, streams), _growth(renderer, 40, streams)
     finally:
         torch.set_num_threads(before)
         if mallopt is not None:
             mallopt(M_MMAP_THRESHOLD, DEFAULT_MMAP_THRESHOLD)
-    assert long - short < 8 * FRAME_BYTES, \
+    assert long - short < 8 * FRAME_BYTES, (
         f"{streams} stream(s): 40 frames rose {(long - short) / FRAME_BYTES:.1f} frames' memory above 20 frames"
+    )

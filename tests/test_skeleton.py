@@ -1,4 +1,5 @@
 """The 21-joint skeleton: conversions on hand-made frames with known answers."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,7 +24,7 @@ def hand_frame(mcp_xy, conf=0.7):
     hand = np.zeros((21, 3), np.float32)
     for idx, xy in zip((5, 9, 13, 17), mcp_xy):
         hand[idx] = (*xy, conf)
-    hand[0] = (1, 1, conf)      # the wrist is not used for the hand point
+    hand[0] = (1, 1, conf)  # the wrist is not used for the hand point
     return hand
 
 
@@ -39,8 +40,17 @@ def test_body25_known_joints():
     body = body25_frame()
     kp, cf = sk.from_body25(body)
     assert kp.shape == (21, 2) and cf.shape == (21,)
-    for ours, theirs in [("nose", 0), ("neck", 1), ("r_wrist", 4), ("mid_hip", 8), ("l_ankle", 14),
-                         ("r_ear", 17), ("l_ear", 18), ("r_big_toe", 22), ("l_big_toe", 19)]:
+    for ours, theirs in [
+        ("nose", 0),
+        ("neck", 1),
+        ("r_wrist", 4),
+        ("mid_hip", 8),
+        ("l_ankle", 14),
+        ("r_ear", 17),
+        ("l_ear", 18),
+        ("r_big_toe", 22),
+        ("l_big_toe", 19),
+    ]:
         assert np.allclose(kp[J[ours]], body[theirs, :2]), ours
         assert cf[J[ours]] == pytest.approx(body[theirs, 2])
     # No hand keypoints: the hand extends the forearm by a quarter, at lowered confidence.
@@ -53,7 +63,7 @@ def test_body25_hands_from_hand_keypoints():
     body = body25_frame()
     right = hand_frame([(100, 200), (110, 200), (120, 210), (130, 210)])
     left = hand_frame([(300, 40), (310, 44), (0, 0), (0, 0)], conf=0.6)
-    left[13, 2] = left[17, 2] = 0        # two roots unseen: mean of the two seen
+    left[13, 2] = left[17, 2] = 0  # two roots unseen: mean of the two seen
     kp, cf = sk.from_body25(body, right, left)
     assert np.allclose(kp[J["r_hand"]], (115, 205)) and cf[J["r_hand"]] == pytest.approx(0.7)
     assert np.allclose(kp[J["l_hand"]], (305, 42)) and cf[J["l_hand"]] == pytest.approx(0.6)
@@ -66,12 +76,12 @@ def test_body25_hands_from_hand_keypoints():
 
 def test_body25_missing_and_nan_joints():
     body = body25_frame()
-    body[22, 2] = 0                      # right big toe unseen
-    body[3] = (np.nan, 5, 0.9)           # right elbow NaN: treated as missing
+    body[22, 2] = 0  # right big toe unseen
+    body[3] = (np.nan, 5, 0.9)  # right elbow NaN: treated as missing
     kp, cf = sk.from_body25(body[None])  # leading batch axis works
     assert cf[0, J["r_big_toe"]] == 0 and np.all(kp[0, J["r_big_toe"]] == 0)
     assert cf[0, J["r_elbow"]] == 0 and np.isfinite(kp).all()
-    assert cf[0, J["r_hand"]] == 0       # no elbow, so no derived hand
+    assert cf[0, J["r_hand"]] == 0  # no elbow, so no derived hand
     with pytest.raises(ValueError, match="BODY_25"):
         sk.from_body25(np.zeros((18, 3)))
 
@@ -87,9 +97,25 @@ def test_to_body25_round_trip():
 
 def coco_frame():
     c = np.zeros((17, 3), np.float32)
-    pts = {5: (60, 40), 6: (40, 40), 7: (70, 60), 8: (30, 60), 9: (72, 80), 10: (28, 80),
-           11: (56, 100), 12: (44, 100), 13: (57, 130), 14: (43, 130), 15: (58, 160), 16: (42, 160),
-           0: (50, 20), 3: (55, 18), 4: (45, 18), 1: (52, 17), 2: (48, 17)}
+    pts = {
+        5: (60, 40),
+        6: (40, 40),
+        7: (70, 60),
+        8: (30, 60),
+        9: (72, 80),
+        10: (28, 80),
+        11: (56, 100),
+        12: (44, 100),
+        13: (57, 130),
+        14: (43, 130),
+        15: (58, 160),
+        16: (42, 160),
+        0: (50, 20),
+        3: (55, 18),
+        4: (45, 18),
+        1: (52, 17),
+        2: (48, 17),
+    }
     for i, xy in pts.items():
         c[i] = (*xy, 0.8)
     c[6, 2] = 0.6
@@ -131,6 +157,7 @@ def test_mediapipe33():
 
 def test_mirror_twice_is_identity_and_matches_a_flipped_image():
     from renderer.labelmap import draw_skeleton
+
     kp, cf = sk.from_body25(body25_frame())
     kp = kp * 0.3 + 10
     cf[J["l_big_toe"]] = 0
@@ -153,8 +180,8 @@ def test_normalize_round_trip():
     cf[2, J["l_knee"]] = 0
     normed, centre, scale = sk.normalize(kp, cf)
     torso = np.linalg.norm(normed[:, J["neck"]] - normed[:, J["mid_hip"]], axis=-1)
-    assert np.median(torso) * sk.TORSO_TO_HEIGHT == pytest.approx(1.0, rel=1e-5)   # height 1
-    assert np.allclose(np.median(normed[:, J["mid_hip"]], axis=0), 0, atol=1e-6)   # centred
+    assert np.median(torso) * sk.TORSO_TO_HEIGHT == pytest.approx(1.0, rel=1e-5)  # height 1
+    assert np.allclose(np.median(normed[:, J["mid_hip"]], axis=0), 0, atol=1e-6)  # centred
     assert np.all(normed[2, J["l_knee"]] == 0)
     back = sk.denormalize(normed, centre, scale)
     assert np.allclose(back[cf > 0], kp[cf > 0], atol=1e-3)

@@ -1,5 +1,6 @@
 """generator.spectral and generator.beats (the numpy re-implementations of librosa's
 algorithms) on signals whose answers are known."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -36,7 +37,7 @@ def test_power_spectrogram_peak_and_parseval():
 def test_mel_filters_have_unit_area():
     fb = spectral.mel_filterbank(SR, 2048, 128)
     assert fb.shape == (128, 1025) and (fb >= 0).all()
-    area = fb.sum(axis=1) * SR / 2048          # Slaney normalization: each triangle has area 1 (Hz)
+    area = fb.sum(axis=1) * SR / 2048  # Slaney normalization: each triangle has area 1 (Hz)
     assert np.allclose(area[5:-5], 1.0, rtol=0.05)
     centres = np.argmax(fb, axis=1)
     assert np.all(np.diff(centres) >= 0)
@@ -50,15 +51,15 @@ def test_dct_is_orthonormal():
 
 
 def test_rms_of_a_sine():
-    r = spectral.rms(sine(28 * SR / 2048, 1.0, amp=0.8), 2048, 735)   # whole periods a frame
+    r = spectral.rms(sine(28 * SR / 2048, 1.0, amp=0.8), 2048, 735)  # whole periods a frame
     assert np.allclose(r[3:-3], 0.8 / np.sqrt(2), rtol=1e-3)
-    assert r[0] < r[5]                          # the zero-padded edge frame is quieter
+    assert r[0] < r[5]  # the zero-padded edge frame is quieter
 
 
 @pytest.mark.parametrize("freq", [82.4, 220.0, 659.3, 1760.0])
 def test_yin_finds_the_fundamental(freq):
     f0 = spectral.yin(sine(freq, 0.6), 65, 2093, SR, 2048, 735)
-    assert np.median(f0[2:-2]) == pytest.approx(freq, rel=0.006)   # a tenth of a semitone
+    assert np.median(f0[2:-2]) == pytest.approx(freq, rel=0.006)  # a tenth of a semitone
 
 
 def test_yin_prefers_fundamental_over_harmonics():
@@ -71,18 +72,18 @@ def test_cqt_peaks_at_the_note():
     y = sine(440.0, 2.0, sr=sr)
     C = spectral.cqt_magnitude(y, sr, hop, fmin=32.703195662574764)
     assert C.shape == (84, 1 + len(y) // hop)
-    assert np.argmax(np.median(C[:, 10:-10], axis=1)) == 45   # A4 is 45 semitones above C1
+    assert np.argmax(np.median(C[:, 10:-10], axis=1)) == 45  # A4 is 45 semitones above C1
     chroma = spectral.chroma_from_cqt(C)
-    assert np.all(np.argmax(chroma[:, 10:-10], axis=0) == 9)   # pitch class A
+    assert np.all(np.argmax(chroma[:, 10:-10], axis=0) == 9)  # pitch class A
     with pytest.raises(ValueError, match="divisible"):
         spectral.cqt_magnitude(y, sr, 735, fmin=32.7)
 
 
 def test_onset_strength_is_delayed_positive_flux():
     log_mel = np.zeros((4, 10), np.float32)
-    log_mel[:, 5:] = 10.0                        # a step at frame 5
+    log_mel[:, 5:] = 10.0  # a step at frame 5
     env = spectral.onset_strength(log_mel, n_fft=2048, hop=735)
-    assert env.shape == (10,) and env[6] == pytest.approx(10.0)   # shifted by one frame, as librosa
+    assert env.shape == (10,) and env[6] == pytest.approx(10.0)  # shifted by one frame, as librosa
     assert np.count_nonzero(env) == 1
 
 
@@ -104,7 +105,7 @@ def test_tempo_and_beats_of_an_impulse_train(period, bpm):
 
 def test_beat_tracker_bridges_a_missing_beat_and_handles_silence():
     onset = impulse_train(15)
-    onset[10 + 15 * 20] = 0.01                   # one beat with no onset
+    onset[10 + 15 * 20] = 0.01  # one beat with no onset
     _, frames = beats.beat_track(onset, 30.0)
     assert 10 + 15 * 20 in frames
     assert beats.beat_track(np.zeros(100, np.float32), 30.0) == (0.0, pytest.approx(np.zeros(0)))

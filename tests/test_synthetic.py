@@ -1,5 +1,6 @@
 """The synthetic world: songs with true beats, a rule-based choreographer in three styles
 and a drawn dancer (the issue's "Done means" checks, on small sets)."""
+
 from __future__ import annotations
 
 import json
@@ -32,8 +33,9 @@ def songs():
 
 @pytest.fixture(scope="module")
 def dances(songs):
-    return [[choreograph(F, style, seed=100 * i + k) for k, style in enumerate(STYLES)]
-            for i, (_, F) in enumerate(songs)]
+    return [
+        [choreograph(F, style, seed=100 * i + k) for k, style in enumerate(STYLES)] for i, (_, F) in enumerate(songs)
+    ]
 
 
 def test_song_is_deterministic_and_has_bars():
@@ -53,8 +55,8 @@ def test_sections_differ_in_loudness():
     song = make_song(3, 40.0)
     rms = {}
     for start, stop, name, _ in song.sections:
-        seg = song.samples[int(start * song.sample_rate): int(stop * song.sample_rate)]
-        rms.setdefault(name, []).append(np.sqrt(np.mean(seg ** 2)))
+        seg = song.samples[int(start * song.sample_rate) : int(stop * song.sample_rate)]
+        rms.setdefault(name, []).append(np.sqrt(np.mean(seg**2)))
     assert "chorus" in rms and "verse" in rms
     assert np.mean(rms["chorus"]) > 1.3 * np.mean(rms["verse"])
 
@@ -82,7 +84,7 @@ def motion_histogram(dance: PoseSequence) -> np.ndarray:
     """Simple motion statistics: per-joint histograms of speed and acceleration."""
     kp, _, _ = normalize(dance.keypoints, dance.confidence)
     speed = np.linalg.norm(np.diff(kp, axis=0), axis=-1) * dance.fps
-    accel = np.linalg.norm(np.diff(kp, 2, axis=0), axis=-1) * dance.fps ** 2
+    accel = np.linalg.norm(np.diff(kp, 2, axis=0), axis=-1) * dance.fps**2
     out = []
     for x, edges in ((speed, np.geomspace(0.01, 10, 13)), (accel, np.geomspace(0.3, 300, 13))):
         for j in range(x.shape[1]):
@@ -105,7 +107,7 @@ def test_a_plain_classifier_tells_the_styles_apart_on_unseen_songs(dances):
         return np.array(X), np.array(y)
 
     X_train, y_train = dataset(range(300, 312), 0, 8.0)
-    X_new, y_new = dataset(range(400, 404), 77, 10.0)      # unseen songs and dancers
+    X_new, y_new = dataset(range(400, 404), 77, 10.0)  # unseen songs and dancers
     X_test = np.concatenate([X_new, [motion_histogram(d) for per_style in dances for d in per_style]])
     y_test = np.concatenate([y_new, [STYLES.index(d.style) for per_style in dances for d in per_style]])
     clf = make_pipeline(StandardScaler(), LogisticRegression(max_iter=3000, C=0.5)).fit(X_train, y_train)
@@ -186,9 +188,28 @@ def test_drawn_dancer_is_deterministic_and_appearances_differ():
 
 def test_synth_command_writes_the_data_set_layout(tmp_path):
     from train.cli import main
+
     out = tmp_path / "synth"
-    assert main(["synth", "--out", str(out), "--songs", "2", "--seconds", "4", "--dancer-frames", "6",
-                 "--dancer", "ben", "--seed", "3"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--out",
+                str(out),
+                "--songs",
+                "2",
+                "--seconds",
+                "4",
+                "--dancer-frames",
+                "6",
+                "--dancer",
+                "ben",
+                "--seed",
+                "3",
+            ]
+        )
+        == 0
+    )
     index = json.loads((out / "index.json").read_text())
     assert index["kind"] == "dance2video-synth" and index["styles"] == list(STYLES)
     assert len(index["items"]) == 6 and {i["split"] for i in index["items"]} == {"train", "val"}

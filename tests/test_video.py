@@ -1,4 +1,5 @@
 """renderer.video: H.264 + AAC writing (atomic, song at its own loudness) and reading."""
+
 from __future__ import annotations
 
 import av
@@ -25,7 +26,7 @@ def test_write_read_round_trip_with_music(tmp_path):
     assert np.abs(back[30].astype(int) - frames[30].astype(int)).mean() < 4
     with av.open(str(path)) as c:
         audio = np.concatenate([f.to_ndarray().reshape(-1) for f in c.decode(audio=0)])
-    assert len(audio) / 44100 == pytest.approx(1.5, abs=0.05)       # cut to the video's length
+    assert len(audio) / 44100 == pytest.approx(1.5, abs=0.05)  # cut to the video's length
     assert np.sqrt(np.mean(audio[4000:-4000] ** 2)) == pytest.approx(0.3 / np.sqrt(2), rel=0.05)
     assert [p.name for p in tmp_path.iterdir()] == ["a.mp4"]
 
@@ -48,6 +49,7 @@ def test_unreadable_videos(tmp_path):
 
 def _stereo_song(path, sr, seconds=2.0):
     import soundfile as sf
+
     t = np.arange(int(seconds * sr)) / sr
     y = np.stack([0.3 * np.sin(2 * np.pi * 440 * t), 0.2 * np.sin(2 * np.pi * 660 * t)], 1).astype(np.float32)
     sf.write(str(path), y, sr)
@@ -72,25 +74,27 @@ def _peak_hz(x, sr):
 @pytest.mark.parametrize("sr, out_rate", [(48000, 48000), (22050, 22050), (37800, 44100)])
 def test_stereo_song_stays_stereo_at_its_rate(tmp_path, sr, out_rate):
     from generator.music import load_music
+
     _stereo_song(tmp_path / "song.wav", sr)
     music = load_music(tmp_path / "song.wav")
     assert (music.channels, music.source_rate) == (2, sr)
     rate, channels, audio = _mux(tmp_path, music)
-    assert (rate, channels) == (out_rate, 2)         # 37.8 kHz is no AAC rate: 44.1 kHz
-    mid = audio[:, rate // 4: rate]
+    assert (rate, channels) == (out_rate, 2)  # 37.8 kHz is no AAC rate: 44.1 kHz
+    mid = audio[:, rate // 4 : rate]
     # Each side keeps its own tone and loudness (the file's own, not the analysis loudness).
     assert _peak_hz(mid[0], rate) == pytest.approx(440, abs=3)
     assert _peak_hz(mid[1], rate) == pytest.approx(660, abs=3)
-    assert np.sqrt(np.mean(mid ** 2, axis=1)) == pytest.approx([0.3 / np.sqrt(2), 0.2 / np.sqrt(2)], rel=0.05)
+    assert np.sqrt(np.mean(mid**2, axis=1)) == pytest.approx([0.3 / np.sqrt(2), 0.2 / np.sqrt(2)], rel=0.05)
     assert audio.shape[1] / rate == pytest.approx(1.5, abs=0.05)
 
 
 def test_changed_song_file_falls_back_to_the_analysed_mono(tmp_path):
     from generator.music import load_music
+
     _stereo_song(tmp_path / "song.wav", 48000)
     music = load_music(tmp_path / "song.wav")
-    (tmp_path / "song.wav").unlink()                 # e.g. an upload deleted before the mux
+    (tmp_path / "song.wav").unlink()  # e.g. an upload deleted before the mux
     rate, channels, audio = _mux(tmp_path, music)
     assert (rate, channels) == (44100, 1)
-    assert _peak_hz(audio[0, rate // 4: rate], rate) in (pytest.approx(440, abs=3), pytest.approx(660, abs=3))
-    assert np.sqrt(np.mean(audio[0, rate // 4: rate] ** 2)) > 0.05
+    assert _peak_hz(audio[0, rate // 4 : rate], rate) in (pytest.approx(440, abs=3), pytest.approx(660, abs=3))
+    assert np.sqrt(np.mean(audio[0, rate // 4 : rate] ** 2)) > 0.05

@@ -1,5 +1,6 @@
 """`dance2video serve`: the page in a real headless Chromium (Debian's, driven by Selenium
 through Debian's chromedriver: no browser download), and the server's rules without one."""
+
 from __future__ import annotations
 
 import json
@@ -25,8 +26,9 @@ CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 
 def _song(path: Path, seconds=4.0, sr=44100):
     import soundfile as sf
+
     t = np.arange(int(seconds * sr)) / sr
-    beat = (np.sin(2 * np.pi * 2 * t) > 0.6).astype(np.float32)          # 120 BPM pulses
+    beat = (np.sin(2 * np.pi * 2 * t) > 0.6).astype(np.float32)  # 120 BPM pulses
     left = 0.3 * np.sin(2 * np.pi * 220 * t) * (0.3 + beat)
     right = 0.2 * np.sin(2 * np.pi * 330 * t) * (0.3 + beat)
     sf.write(str(path), np.stack([left, right], 1).astype(np.float32), sr)
@@ -77,6 +79,7 @@ def test_binds_to_loopback_by_default():
     import inspect
 
     from renderer.app.commands import serve
+
     p = argparse.ArgumentParser()
     serve.add_arguments(p)
     args = p.parse_args([])
@@ -86,18 +89,20 @@ def test_binds_to_loopback_by_default():
 
 def test_upload_limit_gives_one_line_error_and_keeps_nothing(server):
     srv, base = server
-    status, body = _post(f"{base}/api/upload?name=big.wav", b"\0" * 1_200_000)    # limit 1 MB
-    assert status == 413 and body["error"] == \
-        "dance2video: error: big.wav: upload is larger than the 1 MB limit (1.2 MB)"
+    status, body = _post(f"{base}/api/upload?name=big.wav", b"\0" * 1_200_000)  # limit 1 MB
+    assert (
+        status == 413 and body["error"] == "dance2video: error: big.wav: upload is larger than the 1 MB limit (1.2 MB)"
+    )
     assert list((srv.app.workdir / "uploads").iterdir()) == []
     status, body = _post(f"{base}/api/upload?name=../../evil.wav", b"x" * 10)
     assert status == 200
-    (path, _), = srv.app.uploads.values()
+    ((path, _),) = srv.app.uploads.values()
     assert path.parent.parent == srv.app.workdir / "uploads" and path.name == "evil.wav"
 
 
 class _HeldPipeline:
     """A stand-in pipeline whose dance waits for the test, then fails like bad input."""
+
     styles = ["popping"]
     started, release = threading.Event(), threading.Event()
 
@@ -118,19 +123,20 @@ def test_jobs_run_one_at_a_time_and_uploads_are_deleted(server, tmp_path):
     ids = []
     for name in ("a.wav", "b.wav"):
         _, up = _post(f"{base}/api/upload?name={name}", _song(tmp_path / name, 1.0, 8000).read_bytes())
-        status, job = _post(f"{base}/api/jobs", json.dumps({"music": up["upload"], "style": "popping"}).encode(),
-                            "application/json")
+        status, job = _post(
+            f"{base}/api/jobs", json.dumps({"music": up["upload"], "style": "popping"}).encode(), "application/json"
+        )
         assert status == 200, job
         ids.append(job["id"])
     assert _HeldPipeline.started.wait(30)
     first = _wait_state(base, ids[0], ("running",))
     second = _wait_state(base, ids[1], ("queued",))
-    assert first["stage"] == "features" and second["ahead"] == 1    # the second waits its turn
+    assert first["stage"] == "features" and second["ahead"] == 1  # the second waits its turn
     _HeldPipeline.release.set()
     for job_id, name in zip(ids, ("a.wav", "b.wav")):
         s = _wait_state(base, job_id, ("error", "done"))
         assert s["error"] == f"dance2video: error: {name}: stand-in failure"
-    assert list((srv.app.workdir / "uploads").iterdir()) == []      # deleted when the job ended
+    assert list((srv.app.workdir / "uploads").iterdir()) == []  # deleted when the job ended
 
 
 def test_option_errors_are_one_line_and_name_the_uploaded_file(server, tmp_path):
@@ -140,6 +146,7 @@ def test_option_errors_are_one_line_and_name_the_uploaded_file(server, tmp_path)
 
     def job(**options):
         return _post(f"{base}/api/jobs", json.dumps(options).encode(), "application/json")
+
     for options, error in [
         ({}, "choose a song to upload or the demo song"),
         ({"music": "demo", "style_mode": "mix", "mix": {"popping": 0, "anime": 0}}, "style mix has no positive weight"),
@@ -154,8 +161,10 @@ def test_option_errors_are_one_line_and_name_the_uploaded_file(server, tmp_path)
     s = _wait_state(base, body["id"], ("error", "done"), timeout=120)
     assert s["error"].startswith("dance2video: error: my_dancer.safetensors: ") and "\n" not in s["error"], s
     assert str(srv.app.workdir) not in s["error"]
-    assert srv.app._style_of({"style_mode": "mix", "mix": {"popping": 0.7, "locking": 0.3, "anime": 0}}) == \
-        "hiphop:0.7,jazz:0.3"    # the old names, resolved to the listed styles
+    assert (
+        srv.app._style_of({"style_mode": "mix", "mix": {"popping": 0.7, "locking": 0.3, "anime": 0}})
+        == "hiphop:0.7,jazz:0.3"
+    )  # the old names, resolved to the listed styles
 
 
 @pytest.mark.slow
@@ -164,15 +173,27 @@ def test_reference_clip_job_with_preview_and_size(server, tmp_path):
     import av
 
     from generator import DanceGenerator, load_music, music_features
+
     srv, base = server
     song = _song(tmp_path / "s.wav", 1.5)
     clip = DanceGenerator.from_pretrained().generate(music_features(load_music(song)), style="anime", seed=3)
     clip.save(tmp_path / "ref.npz")
     _, up_song = _post(f"{base}/api/upload?name=s.wav", song.read_bytes())
     _, up_ref = _post(f"{base}/api/upload?name=ref.npz", (tmp_path / "ref.npz").read_bytes())
-    status, body = _post(f"{base}/api/jobs", json.dumps({
-        "music": up_song["upload"], "style_mode": "reference", "reference": up_ref["upload"],
-        "preview": "skeleton", "size": 64, "seed": 1}).encode(), "application/json")
+    status, body = _post(
+        f"{base}/api/jobs",
+        json.dumps(
+            {
+                "music": up_song["upload"],
+                "style_mode": "reference",
+                "reference": up_ref["upload"],
+                "preview": "skeleton",
+                "size": 64,
+                "seed": 1,
+            }
+        ).encode(),
+        "application/json",
+    )
     assert status == 200, body
     s = _wait_state(base, body["id"], ("error", "done"), timeout=240)
     assert s["state"] == "done" and s["progress"] == 1.0, s
@@ -186,6 +207,7 @@ def test_reference_clip_job_with_preview_and_size(server, tmp_path):
 class _SlowPipeline:
     """A stand-in pipeline whose video takes 20 s of frames (one per 10 ms, written as they
     come to a partial file), to be cancelled."""
+
     styles = ["popping", "locking"]
     frames_seen = 0
 
@@ -194,6 +216,7 @@ class _SlowPipeline:
 
     def generate(self, music, style, seed, timings):
         from generator.contract.poses import PoseSequence
+
         timings.add("features", 0.0)
         kp = np.full((4, 21, 2), 128.0, np.float32) + np.arange(21, dtype=np.float32)[None, :, None]
         timings.add("generation", 0.0)
@@ -249,9 +272,9 @@ def test_cancel_stops_a_running_job_and_a_queued_one(server, tmp_path):
     assert s["state"] == "cancelled" and s["video"] is None, s
     seen = _SlowPipeline.frames_seen
     time.sleep(0.3)
-    assert _SlowPipeline.frames_seen == seen < 1000           # the work stopped: the CPU is free
+    assert _SlowPipeline.frames_seen == seen < 1000  # the work stopped: the CPU is free
     assert srv.app.status(ids[1])["state"] == "cancelled" and srv.app.jobs[ids[1]].done == 0
-    assert not (srv.app.workdir / "jobs" / running).exists()   # no partial file stays
+    assert not (srv.app.workdir / "jobs" / running).exists()  # no partial file stays
     assert list((srv.app.workdir / "uploads").iterdir()) == []
     # An ended job stays as it ended; no such job is a 404; the worker goes on with new jobs.
     assert _delete(f"{base}/api/jobs/{running}")[1]["state"] == "cancelled"
@@ -269,8 +292,12 @@ def test_requests_from_other_pages_and_foreign_hosts_are_refused(server):
     _, job = _post(f"{base}/api/jobs", json.dumps({"music": "demo"}).encode(), "application/json")
     job_id = job["id"]
     evil = {"Origin": "http://evil.example", "Content-Type": "text/plain"}
-    for method, path, data in (("POST", "/api/jobs", b'{"music": "demo"}'), ("POST", "/api/upload?name=a.wav", b"x"),
-                               ("DELETE", f"/api/jobs/{job_id}", None), ("POST", f"/api/jobs/{job_id}/cancel", b"")):
+    for method, path, data in (
+        ("POST", "/api/jobs", b'{"music": "demo"}'),
+        ("POST", "/api/upload?name=a.wav", b"x"),
+        ("DELETE", f"/api/jobs/{job_id}", None),
+        ("POST", f"/api/jobs/{job_id}/cancel", b""),
+    ):
         status, _, body = _http(base + path, method, data, evil)
         assert status == 403 and "another page (http://evil.example)" in json.loads(body)["error"], (method, path)
     assert srv.app.status(job_id)["state"] in ("queued", "running") and len(srv.app.jobs) == 1
@@ -280,8 +307,7 @@ def test_requests_from_other_pages_and_foreign_hosts_are_refused(server):
         assert status == 403, method
     # The page itself (same origin, loopback names) is answered.
     for host in (f"127.0.0.1:{port}", f"localhost:{port}"):
-        status, _, body = _http(f"{base}/api/jobs/{job_id}", "DELETE", None,
-                                {"Host": host, "Origin": f"http://{host}"})
+        status, _, body = _http(f"{base}/api/jobs/{job_id}", "DELETE", None, {"Host": host, "Origin": f"http://{host}"})
         assert status == 200, body
     assert _wait_state(base, job_id, ("cancelled", "done", "error"))["state"] == "cancelled"
 
@@ -289,15 +315,24 @@ def test_requests_from_other_pages_and_foreign_hosts_are_refused(server):
 @pytest.mark.parametrize("server", [_HeldPipeline], indirect=True)
 def test_head_is_answered_wherever_get_is(server, tmp_path):
     from renderer.app.web_jobs import Job
+
     srv, base = server
     video = tmp_path / "v.mp4"
     video.write_bytes(b"\0\0\0\x18ftypmp42" + b"x" * 1000)
     job = Job("0123456789ab", {}, [], state="done", stage="done", video=video)
     srv.app.jobs[job.id] = job
     srv.app.order.append(job.id)
-    for path in ("/", "/index.html", "/api/options", f"/api/jobs/{job.id}", f"/api/jobs/{job.id}/video.mp4",
-                 f"/api/jobs/{job.id}/video.mp4?download=1", f"/api/jobs/{job.id}/skeleton.mp4",
-                 "/api/jobs/ffffffffffff", "/nowhere"):
+    for path in (
+        "/",
+        "/index.html",
+        "/api/options",
+        f"/api/jobs/{job.id}",
+        f"/api/jobs/{job.id}/video.mp4",
+        f"/api/jobs/{job.id}/video.mp4?download=1",
+        f"/api/jobs/{job.id}/skeleton.mp4",
+        "/api/jobs/ffffffffffff",
+        "/nowhere",
+    ):
         g_status, g_headers, g_body = _http(base + path)
         h_status, h_headers, h_body = _http(base + path, "HEAD")
         assert (h_status, h_body) == (g_status, b""), path
@@ -313,8 +348,13 @@ def _cli_error_line(tmp_path, name: str, data: bytes) -> str:
     folder = tmp_path / "cli"
     folder.mkdir()
     (folder / name).write_bytes(data)
-    out = subprocess.run([sys.executable, "-m", "renderer.app.cli", "features", name, "-o", "f.npz"], cwd=folder,
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "renderer.app.cli", "features", name, "-o", "f.npz"],
+        cwd=folder,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2
     return out.stderr.strip()
 
@@ -328,15 +368,25 @@ def _browser(tmp_path):
     if missing:
         reason = "browser test needs " + ", ".join(missing) + " (.ci/run installs them)"
         if os.environ.get("CI"):
-            pytest.fail(reason)      # CI has them all: a skip there would hide a broken install
+            pytest.fail(reason)  # CI has them all: a skip there would hide a broken install
         pytest.skip(reason)
     from selenium.webdriver.chrome.service import Service
+
     opts = webdriver.ChromeOptions()
     opts.binary_location = CHROMIUM
-    for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--autoplay-policy=no-user-gesture-required", "--window-size=1280,900",
-                 f"--user-data-dir={tmp_path / 'chromium-profile'}"):
+    for flag in (
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--autoplay-policy=no-user-gesture-required",
+        "--window-size=1280,900",
+        f"--user-data-dir={tmp_path / 'chromium-profile'}",
+    ):
         opts.add_argument(flag)
     opts.set_capability("goog:loggingPrefs", {"performance": "ALL"})
     return webdriver.Chrome(options=opts, service=Service(CHROMEDRIVER))
@@ -347,35 +397,43 @@ def _viewport(driver, base, width, height, reload=True):
     it unless told not to (then it is laid out again as it is)."""
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
+
     mobile = width < 760
-    driver.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", {
-        "width": width, "height": height, "deviceScaleFactor": 2 if mobile else 1, "mobile": mobile})
+    driver.execute_cdp_cmd(
+        "Emulation.setDeviceMetricsOverride",
+        {"width": width, "height": height, "deviceScaleFactor": 2 if mobile else 1, "mobile": mobile},
+    )
     driver.execute_cdp_cmd("Emulation.setTouchEmulationEnabled", {"enabled": mobile})
     if not reload:
         return
     driver.get(base + "/")
     WebDriverWait(driver, 60, poll_frequency=0.1).until(
-        lambda d: len(d.find_elements(By.CSS_SELECTOR, "#style option")) >= 1)
+        lambda d: len(d.find_elements(By.CSS_SELECTOR, "#style option")) >= 1
+    )
 
 
 def _fits(driver, width, ids=("music", "style", "dancer", "seed", "size", "preview", "go")):
     """Nothing is wider than the screen and each control is shown whole inside its width
     (big enough for a thumb on a phone)."""
-    vw, scroll, bad = driver.execute_script("""
+    vw, scroll, bad = driver.execute_script(
+        """
         const vw = window.innerWidth, bad = [];
         for (const id of arguments[0]) {
           const e = document.getElementById(id), b = e.getBoundingClientRect();
           if (!(b.width > 0 && b.height > 0) || b.left < 0 || b.right > vw + 0.5
               || getComputedStyle(e).visibility === "hidden") bad.push(id + " " + JSON.stringify(b));
         }
-        return [vw, document.documentElement.scrollWidth, bad];""", list(ids))
+        return [vw, document.documentElement.scrollWidth, bad];""",
+        list(ids),
+    )
     assert vw == width, (vw, width)
     assert scroll <= vw, f"the page is {scroll} px wide in a {vw} px window"
     assert bad == [], bad
     if width < 760:
         heights = driver.execute_script(
             "return arguments[0].map((id) => document.getElementById(id).getBoundingClientRect().height)",
-            [i for i in ids if i in ("go", "stop")])
+            [i for i in ids if i in ("go", "stop")],
+        )
         assert min(heights) >= 44, heights
 
 
@@ -395,6 +453,7 @@ def test_page_makes_a_video_in_a_real_browser(server, tmp_path):
     and a bad file's one-line error. Both: nothing wider than the screen."""
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
+
     srv, base = server
     srv.app.max_upload = 50_000_000
     styles = srv.app.styles()
@@ -412,8 +471,9 @@ def test_page_makes_a_video_in_a_real_browser(server, tmp_path):
         _fits(driver, 390, ids=("music", "style_mix", "go"))
         driver.find_element(By.CSS_SELECTOR, "input[name=style_mode][value=name]").click()
         for vid in ("skeleton", "result"):
-            assert driver.execute_script(f"const v = document.getElementById('{vid}'); return [v.muted, v.controls]") \
-                == [False, True], vid
+            assert driver.execute_script(
+                f"const v = document.getElementById('{vid}'); return [v.muted, v.controls]"
+            ) == [False, True], vid
         driver.find_element(By.ID, "music").send_keys(str(song))
         driver.find_element(By.CSS_SELECTOR, f"#style option[value={styles[-1]}]").click()
         driver.find_element(By.ID, "go").click()
@@ -422,8 +482,12 @@ def test_page_makes_a_video_in_a_real_browser(server, tmp_path):
         # The skeleton preview comes first, while the frames are still being rendered.
         wait.until(lambda d: d.find_element(By.ID, "skeleton").get_attribute("src"))
         assert not driver.find_element(By.ID, "result").get_attribute("src")
-        wait.until(lambda d: d.execute_script("return document.getElementById('result').readyState") >= 1
-                   or d.find_element(By.ID, "error").text)
+        wait.until(
+            lambda d: (
+                d.execute_script("return document.getElementById('result').readyState") >= 1
+                or d.find_element(By.ID, "error").text
+            )
+        )
         assert driver.find_element(By.ID, "error").text == ""
         duration = driver.execute_script("return document.getElementById('result').duration")
         assert duration == pytest.approx(4.0, abs=0.1)
@@ -432,7 +496,7 @@ def test_page_makes_a_video_in_a_real_browser(server, tmp_path):
             v.play().then(() => setTimeout(() => done([v.currentTime, v.paused, v.videoWidth, v.muted, null]), 1200),
                           (e) => done([0, true, 0, v.muted, String(e)]));""")
         assert played[4] is None and played[0] > 0.5 and not played[1] and played[2] == 256, played
-        assert played[3] is False                                  # it plays with the music
+        assert played[3] is False  # it plays with the music
         assert driver.find_element(By.ID, "status").text == "done"
         assert float(driver.find_element(By.ID, "bar").get_attribute("value")) == 1.0
         assert not driver.find_element(By.ID, "stop").is_displayed()
@@ -488,8 +552,11 @@ def test_page_makes_a_video_in_a_real_browser(server, tmp_path):
         assert driver.find_element(By.ID, "error").text == expected
         # Nothing was fetched from anywhere but the page's own server.
         # (chrome:// URLs are the browser's own UI, inside the binary.)
-        outside = {u for u in _requested_urls(driver) if u.split(":")[0] in ("http", "https", "ws", "wss")
-                   and not u.startswith(base + "/")}
+        outside = {
+            u
+            for u in _requested_urls(driver)
+            if u.split(":")[0] in ("http", "https", "ws", "wss") and not u.startswith(base + "/")
+        }
         assert outside == set()
     finally:
         driver.quit()
@@ -498,9 +565,11 @@ def test_page_makes_a_video_in_a_real_browser(server, tmp_path):
 def test_serve_command_prints_its_address_and_refuses_a_busy_port():
     import socket
     import tempfile
+
     before = set(Path(tempfile.gettempdir()).glob("dance2video-web-*"))
-    proc = subprocess.Popen([sys.executable, "-m", "renderer.app.cli", "serve", "--port", "0"],
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "renderer.app.cli", "serve", "--port", "0"], stderr=subprocess.PIPE, text=True
+    )
     try:
         line = proc.stderr.readline()
         assert line.startswith("dance2video: serving on http://127.0.0.1:"), line
@@ -510,14 +579,18 @@ def test_serve_command_prints_its_address_and_refuses_a_busy_port():
     finally:
         proc.terminate()
         proc.wait(30)
-    assert proc.returncode == 128 + 15    # SIGTERM: stopped, not failed
-    assert set(Path(tempfile.gettempdir()).glob("dance2video-web-*")) == before    # its files went with it
+    assert proc.returncode == 128 + 15  # SIGTERM: stopped, not failed
+    assert set(Path(tempfile.gettempdir()).glob("dance2video-web-*")) == before  # its files went with it
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        out = subprocess.run([sys.executable, "-m", "renderer.app.cli", "serve", "--port", str(port)],
-                             capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            [sys.executable, "-m", "renderer.app.cli", "serve", "--port", str(port)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert out.returncode == 2
     assert out.stderr.strip() == f"dance2video: error: 127.0.0.1:{port}: cannot listen there (Address already in use)"
     assert set(Path(tempfile.gettempdir()).glob("dance2video-web-*")) == before

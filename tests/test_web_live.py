@@ -2,6 +2,7 @@
 dancer as it is made, paced to the song's clock; a stop or a closed tab ends it and frees the
 CPU; it answers only the page itself (Host, Origin, JSON) and counts against the job cap; a
 bad song is refused at the start with one line. One real headless Chromium screenshot (slow)."""
+
 from __future__ import annotations
 
 import http.client
@@ -42,15 +43,21 @@ def _request(port, method, path, body=None, headers=None):
 
 
 def _upload(port, path):
-    status, body = _request(port, "POST", f"/api/upload?name={path.name}", path.read_bytes(),
-                            {"Content-Type": "application/octet-stream"})
+    status, body = _request(
+        port, "POST", f"/api/upload?name={path.name}", path.read_bytes(), {"Content-Type": "application/octet-stream"}
+    )
     assert status == 200, body
     return body["upload"]
 
 
 def _start(port, options, headers=None):
-    return _request(port, "POST", "/api/live", json.dumps(options).encode(),
-                    dict({"Content-Type": "application/json"}, **(headers or {})))
+    return _request(
+        port,
+        "POST",
+        "/api/live",
+        json.dumps(options).encode(),
+        dict({"Content-Type": "application/json"}, **(headers or {})),
+    )
 
 
 def _wait(srv, job_id, states, timeout=30.0):
@@ -88,7 +95,7 @@ class _Viewer(threading.Thread):
                 jpeg = fp.read(int(headers["content-length"]))
                 assert jpeg[:2] == b"\xff\xd8"
                 self.parts.append((time.perf_counter(), int(headers["x-frame"]), float(headers["x-latency"])))
-        except (OSError, ValueError):   # the test closed the connection
+        except (OSError, ValueError):  # the test closed the connection
             return
 
     def wait_frames(self, n, timeout=60.0):
@@ -106,6 +113,7 @@ def _live_threads():
 
 
 # --- the real dancer -----------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def real(tmp_path_factory):
@@ -153,7 +161,7 @@ def test_a_closed_tab_ends_the_session(real):
     _, job = _start(port, {"music": _upload(port, _song(songs / "tab.wav", 4.0)), "style": "hiphop"})
     viewer = _Viewer(port, job["live"]["stream"])
     viewer.wait_frames(3)
-    viewer.response.close()        # the tab goes: its connection closes under the server
+    viewer.response.close()  # the tab goes: its connection closes under the server
     viewer.conn.close()
     s = _wait(srv, job["id"], ("cancelled", "done", "error"), timeout=10)
     assert s["state"] == "cancelled" and s["live"]["frames"] < 4 * FPS - 10, s
@@ -165,8 +173,10 @@ def test_a_closed_tab_ends_the_session(real):
 
 # --- the rules, with a stand-in pipeline (nothing renders) ---------------------------------------
 
+
 class _HeldPipeline:
     """A video job's dance waits until the test releases it: it holds the worker."""
+
     styles = ["hiphop", "jazz"]
     release = threading.Event()
 
@@ -191,10 +201,12 @@ def test_only_the_page_itself_starts_a_live_session(held):
     srv, port, _ = held
     host = {"Host": f"127.0.0.1:{port}"}
     body = json.dumps({"music": "demo"}).encode()
-    for headers in (dict(host, **{"Origin": "http://evil.example", "Content-Type": "application/json"}),
-                    dict(host, **{"Sec-Fetch-Site": "cross-site", "Content-Type": "application/json"}),
-                    dict(host, **{"Content-Type": "text/plain"}),
-                    {"Host": f"rebind.example:{port}", "Content-Type": "application/json"}):
+    for headers in (
+        dict(host, **{"Origin": "http://evil.example", "Content-Type": "application/json"}),
+        dict(host, **{"Sec-Fetch-Site": "cross-site", "Content-Type": "application/json"}),
+        dict(host, **{"Content-Type": "text/plain"}),
+        {"Host": f"rebind.example:{port}", "Content-Type": "application/json"},
+    ):
         status, answer = _request(port, "POST", "/api/live", body, headers)
         assert status == 403 and answer["error"].startswith("dance2video: error: "), (headers, answer)
     assert srv.app.jobs == {}
@@ -208,16 +220,18 @@ def test_only_the_page_itself_starts_a_live_session(held):
 
 def test_live_sessions_count_against_the_job_cap(held):
     srv, port, tmp = held
-    _, video = _request(port, "POST", "/api/jobs", json.dumps({"music": "demo"}).encode(),
-                        {"Content-Type": "application/json"})
-    assert _wait(srv, video["id"], ("running",))["state"] == "running"     # it holds the worker
+    _, video = _request(
+        port, "POST", "/api/jobs", json.dumps({"music": "demo"}).encode(), {"Content-Type": "application/json"}
+    )
+    assert _wait(srv, video["id"], ("running",))["state"] == "running"  # it holds the worker
     lives = [_start(port, {"music": "demo"})[1]["id"] for _ in range(MAX_WAITING - 1)]
     assert [srv.app.status(j)["state"] for j in lives] == ["queued"] * (MAX_WAITING - 1)
     assert srv.app.status(lives[-1])["ahead"] == MAX_WAITING - 1
     status, answer = _start(port, {"music": "demo"})
     assert status == 429 and "jobs are waiting already" in answer["error"], answer
-    status, _ = _request(port, "POST", "/api/jobs", json.dumps({"music": "demo"}).encode(),
-                         {"Content-Type": "application/json"})
+    status, _ = _request(
+        port, "POST", "/api/jobs", json.dumps({"music": "demo"}).encode(), {"Content-Type": "application/json"}
+    )
     assert status == 429
     # A queued live session is cancelled like a job; then there is room again.
     status, answer = _request(port, "DELETE", f"/api/jobs/{lives[0]}")
@@ -239,6 +253,7 @@ def test_a_bad_song_is_refused_at_the_start_in_one_line(held):
 
 # --- the page in a real browser ------------------------------------------------------------------
 
+
 @pytest.mark.slow
 def test_page_live_mode_in_a_real_browser(real, tmp_path):
     """The Live button with an uploaded song: the canvas shows the dancer, the song plays in
@@ -247,6 +262,7 @@ def test_page_live_mode_in_a_real_browser(real, tmp_path):
 
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
+
     srv, port, songs = real
     base = f"http://127.0.0.1:{port}"
     song = _song(songs / "browser.wav", 6.0)
@@ -259,14 +275,19 @@ def test_page_live_mode_in_a_real_browser(real, tmp_path):
         driver.find_element(By.ID, "live").click()
         wait.until(lambda d: "sound" in d.find_element(By.ID, "live_info").text or d.find_element(By.ID, "error").text)
         assert driver.find_element(By.ID, "error").text == ""
-        time.sleep(2.5)     # the page steps the song back in line within a second or so of its start
+        time.sleep(2.5)  # the page steps the song back in line within a second or so of its start
         info = driver.find_element(By.ID, "live_info").text
-        playing = driver.execute_script("const a = document.getElementById('live_audio'); return [a.paused, a.currentTime]")
+        playing = driver.execute_script(
+            "const a = document.getElementById('live_audio'); return [a.paused, a.currentTime]"
+        )
         assert playing[0] is False and playing[1] > 0.5, playing
         offset_ms = float(info.split("dancer ")[1].split(" ms")[0].replace("\u2212", "-").replace("+", ""))
         assert abs(offset_ms) < 60, info
-        shot = (tmp_path if not os.environ.get("DANCE2VIDEO_SCREENSHOT") else
-                __import__("pathlib").Path(__file__).resolve().parents[1] / "docs" / "img") / "web_live.png"
+        shot = (
+            tmp_path
+            if not os.environ.get("DANCE2VIDEO_SCREENSHOT")
+            else __import__("pathlib").Path(__file__).resolve().parents[1] / "docs" / "img"
+        ) / "web_live.png"
         driver.execute_script("window.scrollTo(0, 0)")
         assert driver.save_screenshot(str(shot))
         print(f"screenshot: {shot}; {info}")

@@ -1,6 +1,7 @@
 """The page serves its own routes only: GETs (and HEADs) of files elsewhere on the machine,
 by '..', absolute, percent-encoded, doubled-slash or symlinked paths, get 400/403/404 and none
 of the file's bytes."""
+
 from __future__ import annotations
 
 import http.client
@@ -54,11 +55,24 @@ def test_no_path_reaches_a_file_outside_the_page(server, tmp_path):
     up_link = os.path.relpath(link, assets)
     deep = "/.." * 12
     paths = [
-        f"/{up}", f"/{up_link}", f"/static/{up}", f"/api/{up}", f"/api/jobs/{up}",
-        f"//{secret}", f"/{secret}", str(secret), f"{deep}{secret}",
-        f"/{_encoded(up)}", f"/%2e%2e/%2e%2e/{up}", f"/{up.replace('/', '%2f')}", f"/..%5c..%5c{up}",
-        f"/{up}?download=1", f"/./{up}", f"/{up}%00.mp4",
-        f"{deep}/etc/passwd", f"/{_encoded(deep[1:])}/etc/passwd",
+        f"/{up}",
+        f"/{up_link}",
+        f"/static/{up}",
+        f"/api/{up}",
+        f"/api/jobs/{up}",
+        f"//{secret}",
+        f"/{secret}",
+        str(secret),
+        f"{deep}{secret}",
+        f"/{_encoded(up)}",
+        f"/%2e%2e/%2e%2e/{up}",
+        f"/{up.replace('/', '%2f')}",
+        f"/..%5c..%5c{up}",
+        f"/{up}?download=1",
+        f"/./{up}",
+        f"/{up}%00.mp4",
+        f"{deep}/etc/passwd",
+        f"/{_encoded(deep[1:])}/etc/passwd",
     ]
     for method in ("GET", "HEAD"):
         for path in paths:

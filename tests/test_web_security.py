@@ -3,6 +3,7 @@ allowed Host names and callers with its access token; a change of state needs a 
 octet-stream body from the page itself; styles and dancers are listed names or uploads, never
 paths on this machine; the queue and the waiting uploads are capped (429); a slow client is
 dropped."""
+
 from __future__ import annotations
 
 import http.client
@@ -20,6 +21,7 @@ from renderer.app.web_jobs import MAX_PENDING_UPLOADS, MAX_WAITING
 
 class _HeldPipeline:
     """Every job waits until the test releases it (nothing renders)."""
+
     styles = ["hiphop", "jazz"]
     release = threading.Event()
     seen_styles: list = []
@@ -74,12 +76,14 @@ def _request(port, method, path, body: bytes | None = None, headers: dict | None
 
 
 def _json_post(port, path, obj, headers=None):
-    status, _, body = _request(port, "POST", path, json.dumps(obj).encode(),
-                               dict({"Content-Type": "application/json"}, **(headers or {})))
+    status, _, body = _request(
+        port, "POST", path, json.dumps(obj).encode(), dict({"Content-Type": "application/json"}, **(headers or {}))
+    )
     return status, json.loads(body)
 
 
 # --- 1. Host allow-list and the access token off loopback -------------------------------------
+
 
 def test_off_loopback_the_token_is_required_and_foreign_hosts_refused(network):
     srv, port = network
@@ -88,12 +92,14 @@ def test_off_loopback_the_token_is_required_and_foreign_hosts_refused(network):
     assert _request(port, "GET", "/", headers=local)[0] == 401
     assert _request(port, "GET", "/?token=wrong", headers=local)[0] == 401
     status, headers, _ = _request(port, "GET", "/?token=s3cret-token", headers=local)
-    assert status == 303 and headers["Location"] == "/"        # the token leaves the address bar ...
+    assert status == 303 and headers["Location"] == "/"  # the token leaves the address bar ...
     cookie = headers["Set-Cookie"].split(";")[0]
     assert cookie == f"{TOKEN_COOKIE}=s3cret-token" and "HttpOnly" in headers["Set-Cookie"]
-    status, _, page = _request(port, "GET", "/", headers=dict(local, Cookie=cookie))   # ... for a cookie
+    status, _, page = _request(port, "GET", "/", headers=dict(local, Cookie=cookie))  # ... for a cookie
     assert status == 200 and b"<title>dance2video</title>" in page
-    assert _request(port, "GET", "/api/options", headers=dict(local, **{"X-Dance2video-Token": "s3cret-token"}))[0] == 200
+    assert (
+        _request(port, "GET", "/api/options", headers=dict(local, **{"X-Dance2video-Token": "s3cret-token"}))[0] == 200
+    )
     # DNS rebinding: even with the token, another site's name is refused; an IP address is not a name.
     for host in (f"evil.example:{port}", f"attacker.localhost.evil.example:{port}"):
         assert _request(port, "GET", "/api/options", headers={"Host": host, "Cookie": cookie})[0] == 403, host
@@ -116,7 +122,7 @@ def test_serve_off_loopback_prints_an_address_with_the_token(tmp_path):
     try:
         assert srv.app.token and len(srv.app.token) >= 24
         other = make_server("0.0.0.0", 0, workdir=tmp_path / "w2", pipeline_factory=_HeldPipeline)
-        assert other.app.token != srv.app.token        # a new one each start
+        assert other.app.token != srv.app.token  # a new one each start
         other.server_close()
         other.app.close()
     finally:
@@ -125,6 +131,7 @@ def test_serve_off_loopback_prints_an_address_with_the_token(tmp_path):
 
 
 # --- 2. cross-site requests ---------------------------------------------------------------------
+
 
 def test_a_cross_site_form_or_text_body_starts_nothing(loopback):
     srv, port = loopback
@@ -137,15 +144,17 @@ def test_a_cross_site_form_or_text_body_starts_nothing(loopback):
     status, _ = _json_post(port, "/api/jobs", {"music": "demo"}, dict(host, **{"Sec-Fetch-Site": "cross-site"}))
     assert status == 403
     assert srv.app.jobs == {} and srv.app.uploads == {}
-    status, job = _json_post(port, "/api/jobs", {"music": "demo"}, host)   # the page itself
+    status, job = _json_post(port, "/api/jobs", {"music": "demo"}, host)  # the page itself
     assert status == 200, job
 
 
 # --- 3. no server paths from the page --------------------------------------------------------------
 
+
 def test_style_and_dancer_are_names_or_uploads_never_paths(loopback, tmp_path):
     from generator.contract.poses import PoseSequence
     import numpy as np
+
     srv, port = loopback
     ref = tmp_path / "private_clip.npz"
     PoseSequence(np.full((40, 21, 2), 100, np.float32), None, 30.0).save(ref)
@@ -164,11 +173,12 @@ def test_style_and_dancer_are_names_or_uploads_never_paths(loopback, tmp_path):
         status, body = _json_post(port, "/api/jobs", dict({"music": "demo"}, **options))
         assert status == 400 and error in body["error"] and "\n" not in body["error"], (options, body)
     assert srv.app.jobs == {} and _HeldPipeline.seen_styles == []
-    status, body = _json_post(port, "/api/jobs", {"music": "demo", "style": "locking"})   # an old name
+    status, body = _json_post(port, "/api/jobs", {"music": "demo", "style": "locking"})  # an old name
     assert status == 200, body
 
 
 # --- 4. bounded queue, uploads and slow clients --------------------------------------------------
+
 
 def test_queue_and_waiting_uploads_are_capped(loopback):
     srv, port = loopback
@@ -198,18 +208,20 @@ def test_queue_and_waiting_uploads_are_capped(loopback):
 
 def test_a_silent_client_is_dropped(loopback):
     srv, port = loopback
-    srv.RequestHandlerClass.timeout = 0.5      # CLIENT_TIMEOUT, shortened for the test
+    srv.RequestHandlerClass.timeout = 0.5  # CLIENT_TIMEOUT, shortened for the test
     with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
-        s.sendall(b"POST /api/upload?name=a.wav HTTP/1.1\r\nHost: 127.0.0.1\r\n"
-                  b"Content-Type: application/octet-stream\r\nContent-Length: 100000\r\n\r\nRIFF")
+        s.sendall(
+            b"POST /api/upload?name=a.wav HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+            b"Content-Type: application/octet-stream\r\nContent-Length: 100000\r\n\r\nRIFF"
+        )
         started = time.time()
         data = s.recv(1000)
         while data:
             data = s.recv(1000)
-        assert time.time() - started < 8        # the server hung up on it
-    assert list((srv.app.workdir / "uploads").iterdir()) == []   # and kept nothing of it
+        assert time.time() - started < 8  # the server hung up on it
+    assert list((srv.app.workdir / "uploads").iterdir()) == []  # and kept nothing of it
     with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
-        s.sendall(b"GET /api/opt")             # half a request line, then silence
+        s.sendall(b"GET /api/opt")  # half a request line, then silence
         started = time.time()
-        assert s.recv(1000) == b""             # closed, not waited on
+        assert s.recv(1000) == b""  # closed, not waited on
         assert time.time() - started < 8

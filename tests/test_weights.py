@@ -1,4 +1,5 @@
 """Weights files: safetensors with the config in the metadata; clear errors for bad files."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -58,14 +59,19 @@ def test_clear_errors(tmp_path):
     text = tmp_path / "text.safetensors"
     text.write_text("these are not weights\n")
     future = tmp_path / "future.safetensors"
-    save_file({"w": torch.zeros(2)}, str(future), metadata={"format": "dance2video", "format_version": "99",
-                                                               "kind": "tiny", "config": "{}"})
-    cases = [(good, "renderer", "holds a 'tiny' model, expected a 'renderer'"),
-             (truncated, "tiny", "truncated|not a readable"),
-             (foreign, "tiny", "not a dance2video weights file"),
-             (text, "tiny", "not a readable safetensors"),
-             (future, "tiny", "version '99' is not supported"),
-             (tmp_path / "absent.safetensors", "tiny", "not found")]
+    save_file(
+        {"w": torch.zeros(2)},
+        str(future),
+        metadata={"format": "dance2video", "format_version": "99", "kind": "tiny", "config": "{}"},
+    )
+    cases = [
+        (good, "renderer", "holds a 'tiny' model, expected a 'renderer'"),
+        (truncated, "tiny", "truncated|not a readable"),
+        (foreign, "tiny", "not a dance2video weights file"),
+        (text, "tiny", "not a readable safetensors"),
+        (future, "tiny", "version '99' is not supported"),
+        (tmp_path / "absent.safetensors", "tiny", "not found"),
+    ]
     for path, kind, problem in cases:
         with pytest.raises(InputError, match=problem) as err:
             load_weights(path, kind)

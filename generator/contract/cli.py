@@ -1,4 +1,5 @@
 """What both command-line tools share: one-line errors with exit status 2."""
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,7 @@ def run_main(parser: argparse.ArgumentParser, argv=None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     prog = parser.prog
-    files.install_stop_handler()   # SIGTERM unwinds the command: partial outputs go, status 143
+    files.install_stop_handler()  # SIGTERM unwinds the command: partial outputs go, status 143
     try:
         result = args.func(args)
         return int(result or 0)
@@ -29,12 +30,12 @@ def run_main(parser: argparse.ArgumentParser, argv=None) -> int:
         return _stopped(prog, signal.SIGINT)
     except InputError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
-    except OSError as err:   # disk full (ENOSPC), permissions, missing folders...: one line, exit 2
+    except OSError as err:  # disk full (ENOSPC), permissions, missing folders...: one line, exit 2
         where = f"{' '.join(str(err.filename).split())}: " if err.filename else ""
         print(f"{prog}: error: {where}{' '.join(str(err.strerror or err).split())}", file=sys.stderr)
     except MemoryError:
         print(f"{prog}: error: out of memory", file=sys.stderr)
-    if files.stop_signal is not None:   # a stop signal, then an error while unwinding: still a stop
+    if files.stop_signal is not None:  # a stop signal, then an error while unwinding: still a stop
         return _stopped(prog, files.stop_signal)
     return EXIT_BAD_INPUT
 
@@ -51,8 +52,12 @@ def add_module_commands(subparsers, commands: dict[str, ModuleType]) -> None:
     and a one-line docstring used as its help (the modules import their heavy parts lazily)."""
     for name, module in commands.items():
         doc = (module.__doc__ or "").strip()
-        p = subparsers.add_parser(name, help=doc.splitlines()[0] if doc else None, description=doc,
-                                  formatter_class=argparse.RawDescriptionHelpFormatter)
+        p = subparsers.add_parser(
+            name,
+            help=doc.splitlines()[0] if doc else None,
+            description=doc,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         module.add_arguments(p)
         p.set_defaults(func=module.run)
 
@@ -67,7 +72,9 @@ def build_parser(prog: str, description: str, commands: dict[str, ModuleType]) -
 
 def entry_point(prog: str, description: str, commands: dict[str, ModuleType]):
     """``main(argv=None) -> int`` of a command with these subcommands (what pyproject's scripts call)."""
+
     def main(argv=None) -> int:
         return run_main(build_parser(prog, description, commands), argv)
+
     main.__doc__ = f"The ``{prog}`` command."
     return main

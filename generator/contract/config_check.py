@@ -17,6 +17,7 @@ pixels, so these two bounds bound the work of a frame.
 Schemas are named by the weights ``kind`` (the renderer's config nests its network's), so
 this module imports neither ``renderer`` nor ``train``.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,7 +28,7 @@ from typing import Any, Callable
 from generator.contract.constants import N_FEATURES
 from generator.contract.errors import InputError
 
-MAX_PARAMS = 50_000_000          # 200 MB in fp32: far beyond any model of this project
+MAX_PARAMS = 50_000_000  # 200 MB in fp32: far beyond any model of this project
 MAX_ACTIVATION_BYTES = 128 << 20  # a renderer's full-resolution activation, fp32 (shipped: 5 MB)
 GENERIC_INT = 1 << 20
 GENERIC_FLOAT = 1e9
@@ -72,6 +73,7 @@ class Nested:
 @dataclass(frozen=True)
 class Maybe:
     """The spec, or null."""
+
     spec: Any
 
 
@@ -80,34 +82,85 @@ LAMBDA = Float(0.0, 1e4)
 SCHEMAS: dict[str, dict[str, Any]] = {
     # generator.model.GeneratorConfig (kind "generator")
     "generator": {
-        "n_features": Int(N_FEATURES, N_FEATURES), "d_model": Int(4, 1024), "n_heads": Int(1, 64),
-        "n_layers": Int(1, 32), "d_ff": Int(1, 8192), "dropout": Float(0.0, 1.0), "z_init": Int(1, 1024),
-        "vae_hidden": Int(1, 8192), "conv_channels": List(Int(1, 1024), 1, 8), "d_w": Int(1, 1024),
-        "style_heads": Int(1, 64), "lstm_hidden": Int(1, 4096), "lstm_layers": Int(1, 16),
-        "window": Int(2, 3600), "fps": Float(1.0, 240.0), "lambda_rcon_init": LAMBDA, "lambda_kl_init": LAMBDA,
-        "lambda_style": LAMBDA, "lambda_velocity": LAMBDA, "lambda_speed": LAMBDA, "lambda_kinetic": LAMBDA,
-        "kinetic_eps": Float(0.0, 1.0), "margin": Float(0.0, 100.0), "residual_init": Bool(),
-        "style_gain": Float(0.0, 1e3), "styles": List(Str(), 0, 1024),
-        "kinematic": Bool(), "lambda_adv": LAMBDA, "lambda_style_cls": LAMBDA, "lambda_spread": LAMBDA, "lambda_feet": LAMBDA, "lambda_accel": LAMBDA, "lambda_root": LAMBDA, "lambda_spectrum": LAMBDA, "lambda_travel": LAMBDA, "travel_lags": List(Int(1, 3600), 0, 8),
-        "z_noise": Int(0, 1024), "noise_spans": Int(1, 64), "lambda_prior": LAMBDA,
-        "moves": Int(0, 4096), "lambda_moves": LAMBDA, "lambda_follow": LAMBDA,
+        "n_features": Int(N_FEATURES, N_FEATURES),
+        "d_model": Int(4, 1024),
+        "n_heads": Int(1, 64),
+        "n_layers": Int(1, 32),
+        "d_ff": Int(1, 8192),
+        "dropout": Float(0.0, 1.0),
+        "z_init": Int(1, 1024),
+        "vae_hidden": Int(1, 8192),
+        "conv_channels": List(Int(1, 1024), 1, 8),
+        "d_w": Int(1, 1024),
+        "style_heads": Int(1, 64),
+        "lstm_hidden": Int(1, 4096),
+        "lstm_layers": Int(1, 16),
+        "window": Int(2, 3600),
+        "fps": Float(1.0, 240.0),
+        "lambda_rcon_init": LAMBDA,
+        "lambda_kl_init": LAMBDA,
+        "lambda_style": LAMBDA,
+        "lambda_velocity": LAMBDA,
+        "lambda_speed": LAMBDA,
+        "lambda_kinetic": LAMBDA,
+        "kinetic_eps": Float(0.0, 1.0),
+        "margin": Float(0.0, 100.0),
+        "residual_init": Bool(),
+        "style_gain": Float(0.0, 1e3),
+        "styles": List(Str(), 0, 1024),
+        "kinematic": Bool(),
+        "lambda_adv": LAMBDA,
+        "lambda_style_cls": LAMBDA,
+        "lambda_spread": LAMBDA,
+        "lambda_feet": LAMBDA,
+        "lambda_accel": LAMBDA,
+        "lambda_root": LAMBDA,
+        "lambda_spectrum": LAMBDA,
+        "lambda_travel": LAMBDA,
+        "travel_lags": List(Int(1, 3600), 0, 8),
+        "z_noise": Int(0, 1024),
+        "noise_spans": Int(1, 64),
+        "lambda_prior": LAMBDA,
+        "moves": Int(0, 4096),
+        "lambda_moves": LAMBDA,
+        "lambda_follow": LAMBDA,
         # fields of removed experiments that files written before 2026-12-24 still hold (ignored on load)
-        "best_of": Int(1, 64), "noise_posterior": Bool(), "lambda_kl_noise": LAMBDA,
-        "move_codebook": Str(("mean", "medoid")), "move_guide": Str(("motion", "shape")),
+        "best_of": Int(1, 64),
+        "noise_posterior": Bool(),
+        "lambda_kl_noise": LAMBDA,
+        "move_codebook": Str(("mean", "medoid")),
+        "move_guide": Str(("motion", "shape")),
         "home_pull": Float(0.0, 1.0),
     },
     # renderer.render.RendererConfig (kind "renderer")
-    "renderer": {"size": Int(16, 2048), "label_mode": Str(("rgb", "limbs", "fields")),
-                 "net": Nested("renderer.net"),
-                 "generator": Nested("renderer.net")},   # the name of "net" in files written before 2026-12-15
+    "renderer": {
+        "size": Int(16, 2048),
+        "label_mode": Str(("rgb", "limbs", "fields")),
+        "net": Nested("renderer.net"),
+        "generator": Nested("renderer.net"),
+    },  # the name of "net" in files written before 2026-12-15
     # renderer.networks.RendererNetConfig
     "renderer.net": {
-        "label_channels": Int(1, 64), "output_channels": Int(1, 4), "temporal": Bool(), "ngf": Int(1, 256),
-        "n_downsample": Int(0, 8), "n_blocks": Int(0, 32), "max_channels": Int(1, 1024),
-        "outer_kernel": Int(1, 15), "upsample": Str(("transpose", "resize")), "padding": Str(("reflect", "zeros")),
-        "local_enhancer": Bool(), "ngf_local": Int(1, 256), "composite": Bool(), "background_size": Int(16, 2048),
-        "texture_channels": Int(0, 64), "texture_size": Int(16, 2048), "input_rank": Int(0, 1024),
-        "fine_skip": Bool(), "exemplar_channels": Int(0, 64), "face_window": Float(0.0, 1.0),
+        "label_channels": Int(1, 64),
+        "output_channels": Int(1, 4),
+        "temporal": Bool(),
+        "ngf": Int(1, 256),
+        "n_downsample": Int(0, 8),
+        "n_blocks": Int(0, 32),
+        "max_channels": Int(1, 1024),
+        "outer_kernel": Int(1, 15),
+        "upsample": Str(("transpose", "resize")),
+        "padding": Str(("reflect", "zeros")),
+        "local_enhancer": Bool(),
+        "ngf_local": Int(1, 256),
+        "composite": Bool(),
+        "background_size": Int(16, 2048),
+        "texture_channels": Int(0, 64),
+        "texture_size": Int(16, 2048),
+        "input_rank": Int(0, 1024),
+        "fine_skip": Bool(),
+        "exemplar_channels": Int(0, 64),
+        "face_window": Float(0.0, 1.0),
         "ngf_face": Int(1, 256),
     },
     # The weights' other metadata entries (``load_weights``' extra), by kind: what the loaders
@@ -115,18 +168,28 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "extra.renderer": {"dancer": Nested("extra.dancer")},
     "extra.dancer": {"pose_stats": Maybe(Nested("pose_stats"))},
     # renderer.posenorm.PoseStats
-    "pose_stats": {"far_y": Float(-1e5, 1e5), "near_y": Float(-1e5, 1e5), "far_height": Float(0.0, 1e5),
-                   "near_height": Float(0.0, 1e5), "centre_x": Float(-1e5, 1e5),
-                   "size": List(Int(1, 1 << 14), 2, 2)},
-    "extra.generator": {"styles": List(Str(), 1, 1024), "layout": Maybe(Nested("layout")),
-                        "foot_slide": Maybe(List(Float(0.0, 10.0), 1, 1024)),
-                        "foot_step": Maybe(Nested("foot_step"))},
+    "pose_stats": {
+        "far_y": Float(-1e5, 1e5),
+        "near_y": Float(-1e5, 1e5),
+        "far_height": Float(0.0, 1e5),
+        "near_height": Float(0.0, 1e5),
+        "centre_x": Float(-1e5, 1e5),
+        "size": List(Int(1, 1 << 14), 2, 2),
+    },
+    "extra.generator": {
+        "styles": List(Str(), 1, 1024),
+        "layout": Maybe(Nested("layout")),
+        "foot_slide": Maybe(List(Float(0.0, 10.0), 1, 1024)),
+        "foot_step": Maybe(Nested("foot_step")),
+    },
     "layout": {"centre": List(Float(-10.0, 10.0), 2, 2), "height": Float(1e-3, 10.0)},
 }
-OLD_NAMES = {"renderer": ("generator",),   # entries files written before a rename or a removal still hold
-             "generator": ("best_of", "noise_posterior", "lambda_kl_noise", "move_codebook", "move_guide")}
-DEFAULTS: dict[str, dict[str, Any]] = {}   # a registered config's field defaults, by schema name
-UNBOUNDED: dict[str, list[str]] = {}       # its number fields without a range (they get the generic one)
+OLD_NAMES = {
+    "renderer": ("generator",),  # entries files written before a rename or a removal still hold
+    "generator": ("best_of", "noise_posterior", "lambda_kl_noise", "move_codebook", "move_guide"),
+}
+DEFAULTS: dict[str, dict[str, Any]] = {}  # a registered config's field defaults, by schema name
+UNBOUNDED: dict[str, list[str]] = {}  # its number fields without a range (they get the generic one)
 
 
 def _spec_of(annotation: str):
@@ -142,7 +205,7 @@ def _spec_of(annotation: str):
         return Str()
     if kind.startswith(("tuple", "list")):
         return List(None)
-    return None   # anything else: the generic check
+    return None  # anything else: the generic check
 
 
 def register(name: str, cls, nested: dict[str, str] | None = None) -> None:
@@ -150,18 +213,22 @@ def register(name: str, cls, nested: dict[str, str] | None = None) -> None:
     within its range in SCHEMAS (``nested``: fields that hold another registered config).
     A range for a field ``cls`` lacks raises here, when the dataclass's module is imported."""
     import dataclasses
+
     fields = {f.name: f for f in dataclasses.fields(cls)}
     limits = SCHEMAS.get(name, {})
     stale = sorted(set(limits) - set(fields) - set(OLD_NAMES.get(name, ())))
     if stale:
         raise RuntimeError(f"config_check: {name} ranges name no field of {cls.__name__}: {', '.join(stale)}")
     nested = nested or {}
-    schema = {k: v for k, v in limits.items() if k not in fields}     # old names
+    schema = {k: v for k, v in limits.items() if k not in fields}  # old names
     for key, f in fields.items():
         schema[key] = Nested(nested[key]) if key in nested else limits.get(key, _spec_of(str(f.type)))
     SCHEMAS[name] = schema
-    UNBOUNDED[name] = [k for k, f in fields.items()
-                       if k not in limits and k not in nested and isinstance(_spec_of(str(f.type)), (Int, Float))]
+    UNBOUNDED[name] = [
+        k
+        for k, f in fields.items()
+        if k not in limits and k not in nested and isinstance(_spec_of(str(f.type)), (Int, Float))
+    ]
     DEFAULTS[name] = {k: f.default for k, f in fields.items() if f.default is not dataclasses.MISSING}
 
 
@@ -169,6 +236,7 @@ def register_table(name: str, cls, spec) -> None:
     """Schema ``name`` of a table keyed by the fields of the dataclass ``cls``, each holding
     ``spec`` (e.g. a list of one value a style)."""
     import dataclasses
+
     SCHEMAS[name] = {f.name: spec for f in dataclasses.fields(cls)}
 
 
@@ -176,7 +244,7 @@ def _default(name: str, key: str, fallback):
     return DEFAULTS.get(name, {}).get(key, fallback)
 
 
-EXTRA_DEPTH = 8                  # nesting of a metadata entry (a training summary nests ~4 deep)
+EXTRA_DEPTH = 8  # nesting of a metadata entry (a training summary nests ~4 deep)
 EXTRA_STR = 1 << 16
 EXTRA_LIST = 1 << 16
 
@@ -224,7 +292,7 @@ def _check_value(source, where: str, spec, v, depth: int = 0) -> None:
         if not isinstance(v, dict):
             _fail(source, where, f"must be a mapping, got {type(v).__name__}")
         _check_mapping(source, where + ".", SCHEMAS[spec.schema], v, depth + 1)
-    else:   # no schema for this field: the generic check
+    else:  # no schema for this field: the generic check
         _check_generic(source, where, v, depth)
 
 
@@ -240,14 +308,18 @@ def _check_generic(source, where: str, v, depth: int) -> None:
         if not math.isfinite(v) or abs(v) > GENERIC_FLOAT:
             _fail(source, where, f"{v} is not a finite number of at most {GENERIC_FLOAT:g}")
     elif isinstance(v, str):
-        if where.startswith("metadata "):   # notes, recipes: longer text than a config's names
+        if where.startswith("metadata "):  # notes, recipes: longer text than a config's names
             if len(v) > EXTRA_STR:
                 _fail(source, where, f"is a string of {len(v)} characters (at most {EXTRA_STR})")
         else:
             _check_value(source, where, Str(), v)
     elif isinstance(v, list):
         if len(v) > (EXTRA_LIST if where.startswith("metadata ") else GENERIC_LIST):
-            _fail(source, where, f"has {len(v)} items (at most {EXTRA_LIST if where.startswith('metadata ') else GENERIC_LIST})")
+            _fail(
+                source,
+                where,
+                f"has {len(v)} items (at most {EXTRA_LIST if where.startswith('metadata ') else GENERIC_LIST})",
+            )
         for i, item in enumerate(v):
             _check_generic(source, f"{where}[{i}]", item, depth + 1)
     elif isinstance(v, dict):
@@ -279,7 +351,7 @@ def check_config(kind: str, config: dict, source: str | os.PathLike | None = Non
     if not isinstance(config, dict):
         raise InputError(source, f"weights config is a {type(config).__name__}, not a mapping")
     _check_mapping(source, "", SCHEMAS.get(kind, {}), config, 0)
-    if kind == "generator":   # relations the constructors assert on
+    if kind == "generator":  # relations the constructors assert on
         d_model = config.get("d_model", _default("generator", "d_model", 64))
         for heads in ("n_heads", "style_heads"):
             n = config.get(heads, _default("generator", heads, 4))
@@ -291,11 +363,19 @@ def check_config(kind: str, config: dict, source: str | os.PathLike | None = Non
 
         def get(key, fallback):
             return g.get(key, _default("renderer.net", key, fallback))
-        widest = max(get("ngf", 16), get("ngf_local", 8) if get("local_enhancer", False) else 0,
-                     get("label_channels", 3) + get("output_channels", 3) + get("texture_channels", 0))
+
+        widest = max(
+            get("ngf", 16),
+            get("ngf_local", 8) if get("local_enhancer", False) else 0,
+            get("label_channels", 3) + get("output_channels", 3) + get("texture_channels", 0),
+        )
         if size * size * widest * 4 > MAX_ACTIVATION_BYTES:
-            _fail(source, "size", f"{size} px frames with {widest} channels need activations of "
-                                  f"{size * size * widest * 4 >> 20} MB (at most {MAX_ACTIVATION_BYTES >> 20} MB)")
+            _fail(
+                source,
+                "size",
+                f"{size} px frames with {widest} channels need activations of "
+                f"{size * size * widest * 4 >> 20} MB (at most {MAX_ACTIVATION_BYTES >> 20} MB)",
+            )
     return config
 
 
@@ -333,20 +413,25 @@ def _budget_mode(limit: int):
 
         def __torch_function__(self, func, types, args=(), kwargs=None):
             kwargs = kwargs or {}
-            if func in factories:        # known before the call: counted before it allocates
-                size = kwargs.get("size", args[0] if len(args) == 1 or func in (torch.full, torch.empty_strided)
-                                  else args)
+            if func in factories:  # known before the call: counted before it allocates
+                size = kwargs.get(
+                    "size", args[0] if len(args) == 1 or func in (torch.full, torch.empty_strided) else args
+                )
                 try:
                     self.add(_numel((size,) if isinstance(size, int) else size))
                 except (TypeError, ValueError):
                     pass
-            elif func in clones and args and isinstance(args[0], torch.Tensor):   # deepcopy of layers
+            elif func in clones and args and isinstance(args[0], torch.Tensor):  # deepcopy of layers
                 self.add(args[0].numel())
             out = func(*args, **kwargs)
-            if func not in factories and func not in clones and isinstance(out, torch.Tensor) \
-                    and out.layout == torch.strided:
+            if (
+                func not in factories
+                and func not in clones
+                and isinstance(out, torch.Tensor)
+                and out.layout == torch.strided
+            ):
                 ptrs = {a.untyped_storage().data_ptr() for a in args if isinstance(a, torch.Tensor)}
-                if out.untyped_storage().data_ptr() not in ptrs:   # new memory (in-place ops return self)
+                if out.untyped_storage().data_ptr() not in ptrs:  # new memory (in-place ops return self)
                     self.add(out.numel())
             return out
 
@@ -357,19 +442,33 @@ def build_checked(source, build: Callable[[], Any], tensors: dict | None = None,
     """``build()`` with every tensor its constructors create counted before it is allocated:
     refuse a network of more than ``max_params`` numbers, a config its constructors reject,
     and tensor shapes that differ from ``tensors`` (the file's). Returns the built network."""
-    bad = (ValueError, TypeError, RuntimeError, AssertionError, KeyError, IndexError, ZeroDivisionError,
-           OverflowError, NotImplementedError, MemoryError)
+    bad = (
+        ValueError,
+        TypeError,
+        RuntimeError,
+        AssertionError,
+        KeyError,
+        IndexError,
+        ZeroDivisionError,
+        OverflowError,
+        NotImplementedError,
+        MemoryError,
+    )
     try:
         with _budget_mode(max_params):
             net = build()
     except _OverBudget as err:
-        raise InputError(source, f"weights config asks for a network of more than {max_params:,} numbers "
-                                 f"({err.args[0]:,} asked)") from None
+        raise InputError(
+            source, f"weights config asks for a network of more than {max_params:,} numbers ({err.args[0]:,} asked)"
+        ) from None
     except bad as err:
         raise InputError(source, f"weights config does not build a network ({type(err).__name__}: {err})") from None
     if tensors is not None:
         for name, t in net.state_dict().items():
             if name in tensors and tuple(tensors[name].shape) != tuple(t.shape):
-                raise InputError(source, f"weights do not fit the model: {name} has shape "
-                                         f"{tuple(tensors[name].shape)}, model wants {tuple(t.shape)}")
+                raise InputError(
+                    source,
+                    f"weights do not fit the model: {name} has shape "
+                    f"{tuple(tensors[name].shape)}, model wants {tuple(t.shape)}",
+                )
     return net

@@ -3,6 +3,7 @@
 Every loader raises ``InputError`` naming the file and the problem; the CLIs print its
 message on one line and exit with status 2 (atomic writing is in generator.contract.files).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -23,6 +24,7 @@ def quiet_native_stderr():
     """Silence file descriptor 2 for the block: native libraries (libsndfile's mp3 resync notes,
     MediaPipe's C++ logs) write there directly, which would break the one-line errors."""
     import sys
+
     sys.stderr.flush()
     try:
         saved = os.dup(2)

@@ -1,6 +1,7 @@
 """Atomic file writing: outputs are written under a temporary name in a private folder and
 renamed only when complete, so a failure (an error, Ctrl-C, SIGTERM, a full disk) never leaves
 a partial file; a killed run's leftovers are swept by the next write."""
+
 from __future__ import annotations
 
 import contextlib
@@ -23,7 +24,7 @@ _LOCK = threading.Lock()
 # (a user's ``.photos.2023.holidays`` must never look like one).
 TEMP_PREFIX = ".dance2video-partial."
 _STALE = re.compile(re.escape(TEMP_PREFIX) + r"(?P<pid>\d+)\.[A-Za-z0-9_]{8}")
-STALE_SECONDS = 15 * 60          # a dead writer's temporary is swept only once it is this old
+STALE_SECONDS = 15 * 60  # a dead writer's temporary is swept only once it is this old
 
 
 class Interrupted(SystemExit):
@@ -45,11 +46,10 @@ def remove_active() -> None:
 
 
 def _remove(path: Path) -> None:
-    shutil.rmtree(path, ignore_errors=True) if path.is_dir() and not path.is_symlink() else \
-        path.unlink(missing_ok=True)
+    shutil.rmtree(path, ignore_errors=True) if path.is_dir() and not path.is_symlink() else path.unlink(missing_ok=True)
 
 
-stop_signal: int | None = None    # the stop signal this process received, if any
+stop_signal: int | None = None  # the stop signal this process received, if any
 
 
 def _on_sigterm(signum, frame) -> None:
@@ -72,7 +72,6 @@ def install_stop_handler() -> None:
             pass
 
 
-
 def _pid_alive(pid: int) -> bool:
     if pid == os.getpid():
         return True
@@ -81,7 +80,7 @@ def _pid_alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     except (PermissionError, OverflowError):
-        return True   # someone else's process (or a number no pid can be): leave it
+        return True  # someone else's process (or a number no pid can be): leave it
     return True
 
 
@@ -98,6 +97,7 @@ def sweep_stale(parent: Path, min_age: float = STALE_SECONDS) -> list[Path]:
     process is gone and which nothing touched for ``min_age`` seconds (a SIGKILL leaves them;
     no handler can run). Anything else is left alone. Returns what was removed."""
     import time
+
     removed = []
     try:
         entries = list(parent.iterdir())
@@ -111,7 +111,7 @@ def sweep_stale(parent: Path, min_age: float = STALE_SECONDS) -> list[Path]:
         try:
             st = entry.lstat()
             if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o777 != 0o700:
-                continue   # ours are always private folders of this user
+                continue  # ours are always private folders of this user
             if now - _newest_mtime(entry) < min_age:
                 continue
             shutil.rmtree(entry)
@@ -142,10 +142,10 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     suffix = path.suffix if suffix is None else suffix
     if path.is_dir() and suffix:
         raise InputError(path, "is a folder; give the output file a name")
-    sweep_stale(parent)   # old leftovers of killed runs: a later good run into the folder removes them
+    sweep_stale(parent)  # old leftovers of killed runs: a later good run into the folder removes them
     install_stop_handler()
     private = Path(tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}.", dir=parent))
-    if not _STALE.fullmatch(private.name):   # mkdtemp's random part is 8 characters of [a-z0-9_]
+    if not _STALE.fullmatch(private.name):  # mkdtemp's random part is 8 characters of [a-z0-9_]
         private.rmdir()
         raise RuntimeError(f"unexpected temporary name {private.name}")
     tmp = private / (path.name if path.name.endswith(suffix) else path.name + suffix)
@@ -154,9 +154,9 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     try:
         yield tmp
         if path.is_dir() and not path.is_symlink():
-            if not tmp.is_dir():   # never delete a folder to put a file in its place
+            if not tmp.is_dir():  # never delete a folder to put a file in its place
                 raise InputError(path, "is a folder; give the output file a name")
-            shutil.rmtree(path)    # a folder output replaces the previous one
+            shutil.rmtree(path)  # a folder output replaces the previous one
         os.replace(tmp, path)
     finally:
         with _LOCK:

@@ -3,6 +3,7 @@ would hang the reader or never end), a bounded size, JSON of bounded nesting, a 
 inside a folder's metadata that stays inside that folder, and an image whose header declares
 at most ``MAX_IMAGE_PIXELS`` before a single pixel is decoded. Any failure is the one-line
 ``InputError`` naming the file and the field."""
+
 from __future__ import annotations
 
 import json
@@ -12,9 +13,9 @@ from pathlib import Path
 
 from generator.contract.errors import InputError
 
-MAX_JSON_BYTES = 16 << 20        # a meta.json or an OpenPose frame
-MAX_JSON_DEPTH = 64              # arrays/objects inside each other (ours nest 3 deep)
-MAX_IMAGE_PIXELS = 4096 * 2304   # 4K in any aspect, with a margin: ~28 MB as RGB
+MAX_JSON_BYTES = 16 << 20  # a meta.json or an OpenPose frame
+MAX_JSON_DEPTH = 64  # arrays/objects inside each other (ours nest 3 deep)
+MAX_IMAGE_PIXELS = 4096 * 2304  # 4K in any aspect, with a margin: ~28 MB as RGB
 MAX_IMAGE_SIDE = 8192
 MAX_IMAGE_BYTES = 256 << 20
 
@@ -44,8 +45,10 @@ def inside_folder(folder: str | os.PathLike, name, field: str, what: str = "file
     if not isinstance(name, str) or not name or len(name) > 4096 or "\0" in name:
         raise InputError(folder / "meta.json", f"{field} must be a file name inside the folder, got {name!r:.80}")
     if os.path.isabs(name) or name.startswith("~") or ".." in Path(name).parts:
-        raise InputError(folder / "meta.json", f"{field} {name!r:.200} leads outside the folder "
-                                               "(paths in a dancer folder are relative to it)")
+        raise InputError(
+            folder / "meta.json",
+            f"{field} {name!r:.200} leads outside the folder (paths in a dancer folder are relative to it)",
+        )
     path = folder / name
     try:
         real, root = path.resolve(strict=True), folder.resolve(strict=True)
@@ -89,7 +92,7 @@ def loads_json(text: str | bytes, source, what: str = "JSON"):
         raise InputError(source, f"{what} nests deeper than {MAX_JSON_DEPTH} levels")
     try:
         return json.loads(text)
-    except (ValueError, RecursionError) as err:   # ValueError: bad JSON, or a 5000-digit number
+    except (ValueError, RecursionError) as err:  # ValueError: bad JSON, or a 5000-digit number
         raise InputError(source, f"{what} is not valid JSON ({' '.join(str(err).split())[:80]})") from None
 
 
@@ -106,9 +109,10 @@ def image_size(path: str | os.PathLike) -> tuple[int, int]:
     """(width, height) an image file declares, read from its header only (Pillow opens lazily)."""
     import warnings
     from PIL import Image, UnidentifiedImageError
+
     path = regular_file(path, "image", MAX_IMAGE_BYTES)
     try:
-        with warnings.catch_warnings():   # Pillow's own bomb warning would break the one-line error
+        with warnings.catch_warnings():  # Pillow's own bomb warning would break the one-line error
             warnings.simplefilter("ignore")
             with Image.open(path) as img:
                 return int(img.size[0]), int(img.size[1])
@@ -122,14 +126,16 @@ def check_image(path: str | os.PathLike, max_pixels: int = MAX_IMAGE_PIXELS) -> 
     """The header's (width, height), refused above the pixel limit before anything is decoded."""
     w, h = image_size(path)
     if w <= 0 or h <= 0 or w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > max_pixels:
-        raise InputError(path, f"image of {w} x {h} pixels is too large (at most {max_pixels} pixels, "
-                               f"{MAX_IMAGE_SIDE} a side)")
+        raise InputError(
+            path, f"image of {w} x {h} pixels is too large (at most {max_pixels} pixels, {MAX_IMAGE_SIDE} a side)"
+        )
     return w, h
 
 
 def read_image(path: str | os.PathLike, flags: int | None = None, max_pixels: int = MAX_IMAGE_PIXELS):
     """``cv2.imread`` after the header's size passed ``check_image``; InputError if unreadable."""
     import cv2
+
     check_image(path, max_pixels)
     img = cv2.imread(str(path), cv2.IMREAD_COLOR if flags is None else flags)
     if img is None:

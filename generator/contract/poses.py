@@ -1,5 +1,6 @@
 """``PoseSequence``: 21-joint 2D poses over time, the pose ``.npz`` contract, OpenPose JSON
 folders, resampling, gap filling and smoothing."""
+
 from __future__ import annotations
 
 import json
@@ -17,15 +18,15 @@ from generator.contract.files import atomic_path
 from generator.contract.skeleton import JOINTS, N_JOINTS
 
 MAX_FRAMES = 10 * 60 * 60 * 120  # ten hours at 120 fps: a bound against hostile headers
-MAX_SIZE = 1 << 14               # widest/tallest frame a pose may claim (canvases are drawn at this size)
-MAX_NPZ_MEMBER = 1 << 30         # bytes one array of an .npz may decompress to
-MAX_NPZ_MEMBERS = 64             # arrays in one .npz (a pose file has 7)
-MAX_NPZ_TOTAL = 1 << 30          # bytes all arrays of an .npz may decompress to together
-NPZ_RATIO_FREE = 32 << 20        # above this total, the arrays may be at most NPZ_MAX_RATIO x the file
-NPZ_MAX_RATIO = 20               # (float pose data compresses ~1.1-4x; a bomb ~1000x)
-MAX_COORD = 1e5                  # pixels: farther than this from the frame is a broken file
+MAX_SIZE = 1 << 14  # widest/tallest frame a pose may claim (canvases are drawn at this size)
+MAX_NPZ_MEMBER = 1 << 30  # bytes one array of an .npz may decompress to
+MAX_NPZ_MEMBERS = 64  # arrays in one .npz (a pose file has 7)
+MAX_NPZ_TOTAL = 1 << 30  # bytes all arrays of an .npz may decompress to together
+NPZ_RATIO_FREE = 32 << 20  # above this total, the arrays may be at most NPZ_MAX_RATIO x the file
+NPZ_MAX_RATIO = 20  # (float pose data compresses ~1.1-4x; a bomb ~1000x)
+MAX_COORD = 1e5  # pixels: farther than this from the frame is a broken file
 MIN_FPS, MAX_FPS = 1.0, 1000.0
-MAX_JSON_BYTES = 16 << 20        # one OpenPose frame file
+MAX_JSON_BYTES = 16 << 20  # one OpenPose frame file
 
 
 def read_npz(path: str | os.PathLike, what: str = "pose .npz") -> dict[str, np.ndarray]:
@@ -47,33 +48,48 @@ def read_npz(path: str | os.PathLike, what: str = "pose .npz") -> dict[str, np.n
             if total > MAX_NPZ_TOTAL or (total > NPZ_RATIO_FREE and total > NPZ_MAX_RATIO * packed):
                 raise InputError(path, f"its arrays would decompress to {total} bytes from a {packed}-byte file")
             for info in members:
-                if info.file_size > MAX_NPZ_MEMBER or (info.file_size > 64 << 20
-                                                       and info.file_size > 200 * max(info.compress_size, 1)):
+                if info.file_size > MAX_NPZ_MEMBER or (
+                    info.file_size > 64 << 20 and info.file_size > 200 * max(info.compress_size, 1)
+                ):
                     raise InputError(path, f"{info.filename} would decompress to {info.file_size} bytes")
                 with z.open(info) as member:
                     version = np.lib.format.read_magic(member)
-                    header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                              else np.lib.format.read_array_header_2_0)(member, max_header_size=10000)
+                    header = (
+                        np.lib.format.read_array_header_1_0
+                        if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0
+                    )(member, max_header_size=10000)
                     shape, _, dtype = header
                     if dtype.hasobject:
                         raise InputError(path, f"{info.filename} holds Python objects (pickles are not read)")
                     if int(np.prod(shape, dtype=object)) * dtype.itemsize > info.file_size:
-                        raise InputError(path, f"{info.filename} declares shape {shape}, more than its "
-                                               f"{info.file_size} bytes hold")
+                        raise InputError(
+                            path, f"{info.filename} declares shape {shape}, more than its {info.file_size} bytes hold"
+                        )
                 with z.open(info) as member:
                     arrays[info.filename[:-4]] = np.lib.format.read_array(member, allow_pickle=False)
         return arrays
     except InputError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError, KeyError, TypeError,
-            OverflowError, MemoryError, NotImplementedError) as err:
+    except (
+        OSError,
+        ValueError,
+        zipfile.BadZipFile,
+        zlib.error,
+        EOFError,
+        KeyError,
+        TypeError,
+        OverflowError,
+        MemoryError,
+        NotImplementedError,
+    ) as err:
         raise InputError(path, f"not a readable {what} file ({type(err).__name__}: {err})") from None
 
 
 @dataclass
 class PoseSequence:
-    keypoints: np.ndarray            # (T, 21, 2) float32 pixels, x right, y down
-    confidence: np.ndarray           # (T, 21) float32 in [0, 1], 0 = missing
+    keypoints: np.ndarray  # (T, 21, 2) float32 pixels, x right, y down
+    confidence: np.ndarray  # (T, 21) float32 in [0, 1], 0 = missing
     fps: float = 30.0
     size: tuple[int, int] = (256, 256)  # (width, height)
     style: str | None = None
@@ -124,9 +140,14 @@ class PoseSequence:
     # --- files ----------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
         self.validate()
-        arrays = dict(keypoints=self.keypoints, confidence=self.confidence,
-                      fps=np.float64(self.fps), size=np.asarray(self.size, np.int64),
-                      joints=np.asarray(JOINTS), meta=np.asarray(json.dumps(self.meta)))
+        arrays = dict(
+            keypoints=self.keypoints,
+            confidence=self.confidence,
+            fps=np.float64(self.fps),
+            size=np.asarray(self.size, np.int64),
+            joints=np.asarray(JOINTS),
+            meta=np.asarray(json.dumps(self.meta)),
+        )
         if self.style is not None:
             arrays["style"] = np.asarray(self.style)
         with atomic_path(path, suffix=".npz") as tmp:
@@ -143,15 +164,17 @@ class PoseSequence:
                 raise InputError(path, "not a pose file: no 'keypoints' array")
             kp = z["keypoints"]
             if kp.ndim != 3 or kp.shape[0] > MAX_FRAMES or kp.dtype.kind not in "fiu":
-                raise InputError(path, f"keypoints must be numbers of shape (T, {N_JOINTS}, 2), "
-                                       f"got {kp.dtype} {kp.shape}")
+                raise InputError(
+                    path, f"keypoints must be numbers of shape (T, {N_JOINTS}, 2), got {kp.dtype} {kp.shape}"
+                )
             cf = z["confidence"] if "confidence" in z else np.ones(kp.shape[:2], np.float32)
             if cf.dtype.kind not in "fiub":
                 raise InputError(path, f"confidence must be numbers, got {cf.dtype}")
             fps = float(z["fps"]) if "fps" in z else 30.0
             if "size" in z and (z["size"].dtype.kind not in "iu" or z["size"].size != 2):
-                raise InputError(path, f"size must be two integers (width, height), got {z['size'].dtype} "
-                                       f"{z['size'].shape}")
+                raise InputError(
+                    path, f"size must be two integers (width, height), got {z['size'].dtype} {z['size'].shape}"
+                )
             size = tuple(int(v) for v in z["size"]) if "size" in z else (256, 256)
             if "joints" in z and tuple(str(j) for j in z["joints"]) != JOINTS:
                 raise InputError(path, "joint names differ from the 21-joint skeleton of the contract")
@@ -163,18 +186,25 @@ class PoseSequence:
             raise InputError(path, f"not a readable pose .npz file ({type(err).__name__}: {err})") from None
         if len(size) != 2:
             raise InputError(path, f"size must be (width, height), got {size}")
-        if kp.dtype.kind in "iu" and kp.size and np.abs(kp).max() > MAX_COORD:   # before float32 rounds it
+        if kp.dtype.kind in "iu" and kp.size and np.abs(kp).max() > MAX_COORD:  # before float32 rounds it
             raise InputError(path, f"keypoints reach {int(np.abs(kp).max())} px (at most {MAX_COORD:g})")
         try:
-            seq = cls(kp.astype(np.float32), np.asarray(cf, np.float32), fps, size, style,
-                      meta if isinstance(meta, dict) else {})
+            seq = cls(
+                kp.astype(np.float32),
+                np.asarray(cf, np.float32),
+                fps,
+                size,
+                style,
+                meta if isinstance(meta, dict) else {},
+            )
         except (ValueError, TypeError) as err:
             raise InputError(path, f"pose arrays are malformed ({err})") from None
         return seq.validate(path)
 
     @classmethod
-    def from_openpose_json(cls, folder: str | os.PathLike, fps: float = 30.0,
-                           size: tuple[int, int] | None = None) -> "PoseSequence":
+    def from_openpose_json(
+        cls, folder: str | os.PathLike, fps: float = 30.0, size: tuple[int, int] | None = None
+    ) -> "PoseSequence":
         """Read an OpenPose output folder (one ``*_keypoints.json`` a frame, BODY_25).
 
         Several people in a frame: the one with the highest summed confidence is kept
@@ -211,10 +241,14 @@ class PoseSequence:
 
     # --- transforms -----------------------------------------------------------------
     def replace(self, keypoints=None, confidence=None, fps=None, **kw) -> "PoseSequence":
-        return PoseSequence(self.keypoints if keypoints is None else keypoints,
-                            self.confidence if confidence is None else confidence,
-                            self.fps if fps is None else fps, kw.get("size", self.size),
-                            kw.get("style", self.style), dict(kw.get("meta", self.meta)))
+        return PoseSequence(
+            self.keypoints if keypoints is None else keypoints,
+            self.confidence if confidence is None else confidence,
+            self.fps if fps is None else fps,
+            kw.get("size", self.size),
+            kw.get("style", self.style),
+            dict(kw.get("meta", self.meta)),
+        )
 
     def resample(self, fps: float, n_frames: int | None = None) -> "PoseSequence":
         """Linear interpolation in time onto frames at ``fps`` (frame t at t/fps seconds).
@@ -224,9 +258,10 @@ class PoseSequence:
         if fps <= 0:
             raise ValueError(f"fps must be positive, got {fps}")
         n = int(round(len(self) * fps / self.fps)) if n_frames is None else int(n_frames)
-        if not 0 <= n <= MAX_FRAMES:   # checked before the index arrays are made
-            raise InputError(self.meta.get("source"), f"resampling to {fps:g} fps would give {n} frames "
-                                                      f"(at most {MAX_FRAMES})")
+        if not 0 <= n <= MAX_FRAMES:  # checked before the index arrays are made
+            raise InputError(
+                self.meta.get("source"), f"resampling to {fps:g} fps would give {n} frames (at most {MAX_FRAMES})"
+            )
         src = np.arange(n) * self.fps / fps
         i0 = np.clip(np.floor(src).astype(int), 0, len(self) - 1)
         i1 = np.clip(i0 + 1, 0, len(self) - 1)
@@ -247,13 +282,14 @@ class PoseSequence:
                 gap = b - a - 1
                 if 0 < gap <= max_gap:
                     w = (np.arange(1, gap + 1) / (gap + 1))[:, None]
-                    kp[a + 1:b, j] = kp[a, j] * (1 - w) + kp[b, j] * w
-                    cf[a + 1:b, j] = 0.5 * min(cf[a, j], cf[b, j])
+                    kp[a + 1 : b, j] = kp[a, j] * (1 - w) + kp[b, j] * w
+                    cf[a + 1 : b, j] = 0.5 * min(cf[a, j], cf[b, j])
         return self.replace(kp, cf)
 
     def smooth(self, sigma_frames: float = 1.0) -> "PoseSequence":
         """Gaussian smoothing in time that ignores missing joints (normalized convolution)."""
         from scipy.ndimage import gaussian_filter1d
+
         if sigma_frames <= 0:
             return self.replace()
         w = (self.confidence > 0).astype(np.float64)
@@ -292,6 +328,15 @@ def read_openpose_frame(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
             lh = None if lh is None else np.asarray(lh, np.float32).reshape(21, 3)
             out.append(skeleton.from_body25(body, rh, lh))
         return out
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError, OverflowError,
-            RecursionError, AttributeError) as err:
+    except (
+        OSError,
+        UnicodeDecodeError,
+        json.JSONDecodeError,
+        KeyError,
+        TypeError,
+        ValueError,
+        OverflowError,
+        RecursionError,
+        AttributeError,
+    ) as err:
         raise InputError(path, f"not a readable OpenPose BODY_25 JSON file ({type(err).__name__}: {err})") from None

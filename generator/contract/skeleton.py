@@ -6,30 +6,58 @@ Every converter returns ``(keypoints (..., 21, 2) float32, confidence (..., 21) 
 A joint the source lacks is derived where geometry allows, with its confidence scaled by
 ``DERIVED_CONFIDENCE``, or left missing (confidence 0, coordinates 0).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 JOINTS = (
-    "nose", "neck", "r_shoulder", "r_elbow", "r_wrist",
-    "l_shoulder", "l_elbow", "l_wrist", "mid_hip", "r_hip",
-    "r_knee", "r_ankle", "l_hip", "l_knee", "l_ankle",
-    "r_ear", "l_ear", "r_hand", "l_hand", "r_big_toe", "l_big_toe",
+    "nose",
+    "neck",
+    "r_shoulder",
+    "r_elbow",
+    "r_wrist",
+    "l_shoulder",
+    "l_elbow",
+    "l_wrist",
+    "mid_hip",
+    "r_hip",
+    "r_knee",
+    "r_ankle",
+    "l_hip",
+    "l_knee",
+    "l_ankle",
+    "r_ear",
+    "l_ear",
+    "r_hand",
+    "l_hand",
+    "r_big_toe",
+    "l_big_toe",
 )
 N_JOINTS = len(JOINTS)
 J = {name: i for i, name in enumerate(JOINTS)}
 
 # (parent, child) pairs; each limb has one fixed colour (RGB) used by every drawing.
 LIMBS = (
-    (J["neck"], J["nose"]), (J["nose"], J["r_ear"]), (J["nose"], J["l_ear"]),
-    (J["neck"], J["r_shoulder"]), (J["r_shoulder"], J["r_elbow"]), (J["r_elbow"], J["r_wrist"]),
+    (J["neck"], J["nose"]),
+    (J["nose"], J["r_ear"]),
+    (J["nose"], J["l_ear"]),
+    (J["neck"], J["r_shoulder"]),
+    (J["r_shoulder"], J["r_elbow"]),
+    (J["r_elbow"], J["r_wrist"]),
     (J["r_wrist"], J["r_hand"]),
-    (J["neck"], J["l_shoulder"]), (J["l_shoulder"], J["l_elbow"]), (J["l_elbow"], J["l_wrist"]),
+    (J["neck"], J["l_shoulder"]),
+    (J["l_shoulder"], J["l_elbow"]),
+    (J["l_elbow"], J["l_wrist"]),
     (J["l_wrist"], J["l_hand"]),
     (J["neck"], J["mid_hip"]),
-    (J["mid_hip"], J["r_hip"]), (J["r_hip"], J["r_knee"]), (J["r_knee"], J["r_ankle"]),
+    (J["mid_hip"], J["r_hip"]),
+    (J["r_hip"], J["r_knee"]),
+    (J["r_knee"], J["r_ankle"]),
     (J["r_ankle"], J["r_big_toe"]),
-    (J["mid_hip"], J["l_hip"]), (J["l_hip"], J["l_knee"]), (J["l_knee"], J["l_ankle"]),
+    (J["mid_hip"], J["l_hip"]),
+    (J["l_hip"], J["l_knee"]),
+    (J["l_knee"], J["l_ankle"]),
     (J["l_ankle"], J["l_big_toe"]),
 )
 N_LIMBS = len(LIMBS)
@@ -38,6 +66,7 @@ N_LIMBS = len(LIMBS)
 def _limb_colours() -> tuple[tuple[int, int, int], ...]:
     """Evenly spaced hues, as OpenPose draws: neighbouring limbs are easy to tell apart."""
     import colorsys
+
     out = []
     for i in range(N_LIMBS):
         r, g, b = colorsys.hsv_to_rgb(i / N_LIMBS, 1.0, 1.0)
@@ -56,8 +85,7 @@ HAND_EXTENSION = 0.25
 
 
 def _empty(shape_prefix) -> tuple[np.ndarray, np.ndarray]:
-    return (np.zeros((*shape_prefix, N_JOINTS, 2), np.float32),
-            np.zeros((*shape_prefix, N_JOINTS), np.float32))
+    return (np.zeros((*shape_prefix, N_JOINTS, 2), np.float32), np.zeros((*shape_prefix, N_JOINTS), np.float32))
 
 
 def _midpoint(kp, cf, a, b, out_kp, out_cf, dst):
@@ -102,8 +130,9 @@ _BODY25_EXTRA = {"r_ear": 17, "l_ear": 18, "r_big_toe": 22, "l_big_toe": 19}
 _HAND_MCP = (5, 9, 13, 17)
 
 
-def from_body25(body: np.ndarray, right_hand: np.ndarray | None = None,
-                left_hand: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def from_body25(
+    body: np.ndarray, right_hand: np.ndarray | None = None, left_hand: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """OpenPose BODY_25 (..., 25, 3) [x, y, c] (+ optional hands (..., 21, 3))."""
     xy, c = _split(body, 25, "BODY_25")
     kp, cf = _empty(xy.shape[:-2])
@@ -135,9 +164,23 @@ def to_body25(kp: np.ndarray, cf: np.ndarray) -> np.ndarray:
     return out
 
 
-_COCO = {"nose": 0, "l_ear": 3, "r_ear": 4, "l_shoulder": 5, "r_shoulder": 6, "l_elbow": 7,
-         "r_elbow": 8, "l_wrist": 9, "r_wrist": 10, "l_hip": 11, "r_hip": 12, "l_knee": 13,
-         "r_knee": 14, "l_ankle": 15, "r_ankle": 16}
+_COCO = {
+    "nose": 0,
+    "l_ear": 3,
+    "r_ear": 4,
+    "l_shoulder": 5,
+    "r_shoulder": 6,
+    "l_elbow": 7,
+    "r_elbow": 8,
+    "l_wrist": 9,
+    "r_wrist": 10,
+    "l_hip": 11,
+    "r_hip": 12,
+    "l_knee": 13,
+    "r_knee": 14,
+    "l_ankle": 15,
+    "r_ankle": 16,
+}
 
 
 def from_coco17(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -154,10 +197,25 @@ def from_coco17(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return kp, cf
 
 
-_MEDIAPIPE = {"nose": 0, "l_ear": 7, "r_ear": 8, "l_shoulder": 11, "r_shoulder": 12,
-              "l_elbow": 13, "r_elbow": 14, "l_wrist": 15, "r_wrist": 16, "l_hip": 23,
-              "r_hip": 24, "l_knee": 25, "r_knee": 26, "l_ankle": 27, "r_ankle": 28,
-              "l_big_toe": 31, "r_big_toe": 32}
+_MEDIAPIPE = {
+    "nose": 0,
+    "l_ear": 7,
+    "r_ear": 8,
+    "l_shoulder": 11,
+    "r_shoulder": 12,
+    "l_elbow": 13,
+    "r_elbow": 14,
+    "l_wrist": 15,
+    "r_wrist": 16,
+    "l_hip": 23,
+    "r_hip": 24,
+    "l_knee": 25,
+    "r_knee": 26,
+    "l_ankle": 27,
+    "r_ankle": 28,
+    "l_big_toe": 31,
+    "r_big_toe": 32,
+}
 _MEDIAPIPE_HAND = {"l_hand": (17, 19), "r_hand": (18, 20)}  # pinky and index knuckles
 
 
@@ -203,8 +261,9 @@ def body_centre(kp: np.ndarray, cf: np.ndarray) -> np.ndarray:
     return np.median(kp[ok, J["mid_hip"]], axis=0).astype(np.float32)
 
 
-def normalize(kp: np.ndarray, cf: np.ndarray, centre: np.ndarray | None = None,
-              scale: float | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+def normalize(
+    kp: np.ndarray, cf: np.ndarray, centre: np.ndarray | None = None, scale: float | None = None
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Pixels -> body-centred units (height 1, mid hip at 0, y down). Missing joints stay 0.
 
     One centre and scale for the whole sequence, so travel and size changes survive.
@@ -231,9 +290,26 @@ def mirror(kp: np.ndarray, cf: np.ndarray, width: float) -> tuple[np.ndarray, np
 
 
 # A standing pose in a 1 x 1 box (x right, y down), feet at y = 1: a neutral body to draw.
-STANDING_POSE = {"nose": (0.5, 0.08), "neck": (0.5, 0.2), "r_shoulder": (0.4, 0.2), "r_elbow": (0.36, 0.36),
-                  "r_wrist": (0.34, 0.5), "l_shoulder": (0.6, 0.2), "l_elbow": (0.64, 0.36), "l_wrist": (0.66, 0.5),
-                  "mid_hip": (0.5, 0.52), "r_hip": (0.44, 0.52), "r_knee": (0.43, 0.76), "r_ankle": (0.42, 0.98),
-                  "l_hip": (0.56, 0.52), "l_knee": (0.57, 0.76), "l_ankle": (0.58, 0.98), "r_ear": (0.47, 0.07),
-                  "l_ear": (0.53, 0.07), "r_hand": (0.335, 0.54), "l_hand": (0.665, 0.54), "r_big_toe": (0.4, 1.0),
-                  "l_big_toe": (0.6, 1.0)}
+STANDING_POSE = {
+    "nose": (0.5, 0.08),
+    "neck": (0.5, 0.2),
+    "r_shoulder": (0.4, 0.2),
+    "r_elbow": (0.36, 0.36),
+    "r_wrist": (0.34, 0.5),
+    "l_shoulder": (0.6, 0.2),
+    "l_elbow": (0.64, 0.36),
+    "l_wrist": (0.66, 0.5),
+    "mid_hip": (0.5, 0.52),
+    "r_hip": (0.44, 0.52),
+    "r_knee": (0.43, 0.76),
+    "r_ankle": (0.42, 0.98),
+    "l_hip": (0.56, 0.52),
+    "l_knee": (0.57, 0.76),
+    "l_ankle": (0.58, 0.98),
+    "r_ear": (0.47, 0.07),
+    "l_ear": (0.53, 0.07),
+    "r_hand": (0.335, 0.54),
+    "l_hand": (0.665, 0.54),
+    "r_big_toe": (0.4, 1.0),
+    "l_big_toe": (0.6, 1.0),
+}

@@ -4,6 +4,7 @@ Metadata keys: ``format`` = "dance2video", ``format_version``, ``kind`` (which m
 ``config`` (JSON of the model's dataclass config) and any extra JSON strings. Nothing is
 ever unpickled.
 """
+
 from __future__ import annotations
 
 import json
@@ -25,12 +26,21 @@ FORMAT = "dance2video"
 FORMAT_VERSION = 1
 
 
-def save_weights(path: str | os.PathLike, tensors: dict[str, torch.Tensor], kind: str,
-                 config: dict[str, Any], extra: dict[str, Any] | None = None,
-                 dtype: torch.dtype | None = None) -> None:
+def save_weights(
+    path: str | os.PathLike,
+    tensors: dict[str, torch.Tensor],
+    kind: str,
+    config: dict[str, Any],
+    extra: dict[str, Any] | None = None,
+    dtype: torch.dtype | None = None,
+) -> None:
     """Write tensors (optionally cast, e.g. to fp16 for shipping) atomically."""
-    meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "kind": kind,
-            "config": json.dumps(config, sort_keys=True)}
+    meta = {
+        "format": FORMAT,
+        "format_version": str(FORMAT_VERSION),
+        "kind": kind,
+        "config": json.dumps(config, sort_keys=True),
+    }
     for k, v in (extra or {}).items():
         meta[k] = json.dumps(strip_paths(v), sort_keys=True)
     out, seen = {}, set()
@@ -39,7 +49,7 @@ def save_weights(path: str | os.PathLike, tensors: dict[str, torch.Tensor], kind
         if dtype is not None and t.is_floating_point():
             t = t.to(dtype)
         t = t.contiguous()
-        if t.untyped_storage().data_ptr() in seen:   # tied weights: safetensors refuses shared storage
+        if t.untyped_storage().data_ptr() in seen:  # tied weights: safetensors refuses shared storage
             t = t.clone()
         seen.add(t.untyped_storage().data_ptr())
         out[name] = t
@@ -54,8 +64,12 @@ def strip_paths(value):
         return {k: strip_paths(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [strip_paths(v) for v in value]
-    if isinstance(value, str) and len(value) > 1 and (os.path.isabs(value) or value.startswith("~")) \
-            and "\n" not in value:
+    if (
+        isinstance(value, str)
+        and len(value) > 1
+        and (os.path.isabs(value) or value.startswith("~"))
+        and "\n" not in value
+    ):
         return os.path.basename(value.rstrip("/\\")) or value
     return value
 
@@ -82,8 +96,9 @@ def read_metadata(path: str | os.PathLike) -> dict[str, str]:
         raise InputError(path, f"not a readable safetensors weights file ({err})") from None
 
 
-def load_weights(path: str | os.PathLike, kind: str,
-                 dtype: torch.dtype = torch.float32) -> tuple[dict[str, torch.Tensor], dict, dict]:
+def load_weights(
+    path: str | os.PathLike, kind: str, dtype: torch.dtype = torch.float32
+) -> tuple[dict[str, torch.Tensor], dict, dict]:
     """Return (tensors, config, extra metadata) after checking format, version, kind, the
     config's types and bounds (``generator.contract.config_check``) and that every tensor is finite."""
     path = Path(path)
@@ -95,18 +110,24 @@ def load_weights(path: str | os.PathLike, kind: str,
     except ValueError:
         version = -1
     if version < 1 or version > FORMAT_VERSION:
-        raise InputError(path, f"weights format version {meta.get('format_version')!r} is not supported "
-                               f"(this build reads up to {FORMAT_VERSION})")
+        raise InputError(
+            path,
+            f"weights format version {meta.get('format_version')!r} is not supported "
+            f"(this build reads up to {FORMAT_VERSION})",
+        )
     if meta.get("kind") != kind:
         raise InputError(path, f"holds a {meta.get('kind')!r} model, expected a {kind!r} model")
     if "config" not in meta:
         raise InputError(path, "weights metadata is damaged (no config)")
     config = loads_json(meta["config"], path, "weights config")
-    extra = {k: loads_json(v, path, f"weights metadata {k[:40]}") for k, v in meta.items()
-             if k not in ("format", "format_version", "kind", "config")}
+    extra = {
+        k: loads_json(v, path, f"weights metadata {k[:40]}")
+        for k, v in meta.items()
+        if k not in ("format", "format_version", "kind", "config")
+    }
     if not isinstance(config, dict):
         raise InputError(path, f"weights metadata is damaged (config is a {type(config).__name__}, not a mapping)")
-    check_config(kind, config, path)   # types and bounds, before anything is built from it
+    check_config(kind, config, path)  # types and bounds, before anything is built from it
     check_extra(kind, extra, path)
     try:
         tensors = {}
@@ -131,6 +152,9 @@ def load_into(module: torch.nn.Module, tensors: dict[str, torch.Tensor], path) -
         raise InputError(path, f"weights do not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
     for name, t in tensors.items():
         if tuple(t.shape) != tuple(own[name].shape):
-            raise InputError(path, f"weights do not fit the model: {name} has shape {tuple(t.shape)}, "
-                                   f"model wants {tuple(own[name].shape)}")
+            raise InputError(
+                path,
+                f"weights do not fit the model: {name} has shape {tuple(t.shape)}, "
+                f"model wants {tuple(own[name].shape)}",
+            )
     module.load_state_dict(tensors)

@@ -16,6 +16,7 @@ allows, and where frames still come later than ``MAX_LAG`` behind it drops to th
 (a lower size, then a lower frame rate, repeating frames: the video's own rate stays) and
 says so. Frames it skips to catch up are counted as dropped.
 """
+
 from __future__ import annotations
 
 import queue
@@ -31,10 +32,10 @@ from generator.contract.errors import InputError
 
 # (share of the output size, share of the output frame rate), best first
 LADDER = ((1.0, 1), (0.75, 1), (0.5, 1), (0.5, 2), (0.25, 2), (0.25, 3))
-BUDGET = 0.7          # a rung fits if a frame renders within this share of its time
-MAX_LAG = 0.8         # s past its music a frame may leave; later ones are dropped, and the rung falls
+BUDGET = 0.7  # a rung fits if a frame renders within this share of its time
+MAX_LAG = 0.8  # s past its music a frame may leave; later ones are dropped, and the rung falls
 LOOKAHEAD_FRAMES = 6  # music heard after a frame before it is danced (0.2 s)
-HOP_FRAMES = 6        # frames danced a step (features and dance cost ~25 ms a step)
+HOP_FRAMES = 6  # frames danced a step (features and dance cost ~25 ms a step)
 
 
 @dataclass
@@ -51,28 +52,45 @@ class LiveStats:
     def summary(self, fps: float, size: int) -> dict:
         lat = np.asarray(self.latencies, np.float64)
         held = fps / self.rung[1]
-        return {"frames": self.frames, "rendered": self.rendered, "dropped": self.dropped,
-                "music_s": round(self.seconds, 2), "fps_held": round(held, 2),
-                "size": int(round(size * self.rung[0] / 16) * 16),
-                "latency_median_s": float(np.median(lat)) if len(lat) else float("nan"),
-                "latency_p95_s": float(np.percentile(lat, 95)) if len(lat) else float("nan"),
-                "latency_max_s": float(lat.max()) if len(lat) else float("nan")}
+        return {
+            "frames": self.frames,
+            "rendered": self.rendered,
+            "dropped": self.dropped,
+            "music_s": round(self.seconds, 2),
+            "fps_held": round(held, 2),
+            "size": int(round(size * self.rung[0] / 16) * 16),
+            "latency_median_s": float(np.median(lat)) if len(lat) else float("nan"),
+            "latency_p95_s": float(np.percentile(lat, 95)) if len(lat) else float("nan"),
+            "latency_max_s": float(lat.max()) if len(lat) else float("nan"),
+        }
 
 
 class LiveSession:
     """Music in (an ``AudioStream``), frames out to ``sinks`` (objects with ``write(rgb)``,
     ``add_audio(block)`` and ``close()``), until the music ends, ``stop()`` or ``seconds``."""
 
-    def __init__(self, generator, renderer, style="hiphop", seed: int = 0, size: int = 256, fps: float = FPS,
-                 lookahead: int = LOOKAHEAD_FRAMES, hop: int = HOP_FRAMES, say=None, keep_poses: bool = False,
-                 rung: int | None = None):
+    def __init__(
+        self,
+        generator,
+        renderer,
+        style="hiphop",
+        seed: int = 0,
+        size: int = 256,
+        fps: float = FPS,
+        lookahead: int = LOOKAHEAD_FRAMES,
+        hop: int = HOP_FRAMES,
+        say=None,
+        keep_poses: bool = False,
+        rung: int | None = None,
+    ):
         from generator.live_dance import LiveDancer
         from generator.live_music import LiveFeatures
+
         if abs(fps - FPS) > 1e-6 and FPS % fps:
             raise InputError(None, f"--fps must divide {FPS} (30, 15, 10, ...), got {fps:g}")
         self.gen, self.renderer = generator, renderer
         self.size, self.fps = int(size), float(fps)
-        self.step_frames = int(round(FPS / fps))    # generator frames per output frame
+        self.step_frames = int(round(FPS / fps))  # generator frames per output frame
         self.features = LiveFeatures()
         self.dancer = LiveDancer(generator, style, seed, lookahead=lookahead, hop=hop)
         self.say = say or (lambda text: print(f"dance2video live: {text}", file=sys.stderr, flush=True))
@@ -81,7 +99,7 @@ class LiveSession:
         self.poses = [] if keep_poses else None
         self._style = style
         self._normalizer = self._fit_normalizer()
-        self._play = []     # (first sample at SAMPLE_RATE, wall clock it played) per block
+        self._play = []  # (first sample at SAMPLE_RATE, wall clock it played) per block
 
     # --- poses into the dancer's frame ---------------------------------------------------
     def _fit_normalizer(self):
@@ -90,6 +108,7 @@ class LiveSession:
         if self.renderer.target_stats is None:
             return None
         from renderer.posenorm import PoseNormalizer
+
         mean = np.tile(self.gen.stats.mean[None], (4 * FPS, 1))
         mean[::15, -1] = 1.0
         calib = self.gen.generate(mean, style=self._style, seed=0, size=(self.renderer.size,) * 2)
@@ -97,6 +116,7 @@ class LiveSession:
 
     def _dancer_frame(self, poses_px: np.ndarray):
         from generator.contract.poses import PoseSequence
+
         s = self.renderer.size
         seq = PoseSequence(poses_px, np.ones(poses_px.shape[:2], np.float32), FPS, (s, s))
         return seq if self._normalizer is None else self._normalizer.apply(seq)
@@ -117,6 +137,7 @@ class LiveSession:
     # --- run -----------------------------------------------------------------------------
     def run(self, audio, sinks, seconds: float | None = None, stop=lambda: False) -> LiveStats:
         from renderer.app.live_io import Mono
+
         started = time.perf_counter()
         poses_q: queue.Queue = queue.Queue()
         blocks_q: queue.Queue = queue.Queue(maxsize=64)
@@ -140,7 +161,7 @@ class LiveSession:
                             break
                         except queue.Full:
                             continue
-            except BaseException as err:   # handed to the conductor, which raises it
+            except BaseException as err:  # handed to the conductor, which raises it
                 errors.append(err)
             finally:
                 blocks_q.put(None)
@@ -156,6 +177,7 @@ class LiveSession:
         drawer = threading.Thread(target=render, name="live-render", daemon=True)
         received = 0
         import torch
+
         threads = torch.get_num_threads()
         # one thread for the renderer, the other core for features and dance: more intra-op
         # threads only fight the conductor for the same cores
@@ -210,7 +232,7 @@ class LiveSession:
             return
         std = self.gen.stats.apply(rows)
         n = self.dancer.ready(len(rows))
-        if final:   # the music ended: dance its last frames without a look-ahead
+        if final:  # the music ended: dance its last frames without a look-ahead
             n = max(0, len(rows) - self.dancer.done)
         if n <= 0:
             return
@@ -227,11 +249,12 @@ class LiveSession:
     # --- rendering -----------------------------------------------------------------------
     def _frame_time(self, size: int, n: int = 4) -> float:
         import torch
+
         kp = np.tile(np.asarray([[0.5, 0.5]], np.float32), (21, 1)) * self.renderer.size
         kp += np.random.default_rng(0).normal(0, 20, kp.shape).astype(np.float32)
         lab = self._label(kp, np.ones(21, np.float32), size)
         prev = None
-        self.renderer.render_frame(lab, None)     # warm-up (and the renderer's own tuning)
+        self.renderer.render_frame(lab, None)  # warm-up (and the renderer's own tuning)
         t0 = time.perf_counter()
         with torch.inference_mode():
             for _ in range(n):
@@ -247,7 +270,7 @@ class LiveSession:
         else:
             self._rung = len(LADDER) - 1
             for k, rung in enumerate(LADDER):
-                per_frame = self._frame_time(self._rung_size(rung)) + 0.004   # + encoding
+                per_frame = self._frame_time(self._rung_size(rung)) + 0.004  # + encoding
                 if per_frame * self.fps / rung[1] <= BUDGET:
                     self._rung = k
                     break
@@ -258,12 +281,15 @@ class LiveSession:
         share, every = LADDER[self._rung]
         size, fps = self._rung_size(LADDER[self._rung]), self.fps / every
         if (share, every) != LADDER[0] or why:
-            self.say(f"{why}rendering {size} px at {fps:g} fps (this machine cannot keep "
-                     f"{self._rung_size(LADDER[0])} px at {self.fps:g} fps in time)")
+            self.say(
+                f"{why}rendering {size} px at {fps:g} fps (this machine cannot keep "
+                f"{self._rung_size(LADDER[0])} px at {self.fps:g} fps in time)"
+            )
 
     def _label(self, kp: np.ndarray, cf: np.ndarray, size: int):
         import torch
         from renderer.labelmap import label_map
+
         r = self.renderer
         if size == r.size:
             return r.label(kp, cf, (r.size, r.size))
@@ -274,6 +300,7 @@ class LiveSession:
         import cv2
         import torch
         from renderer.render import to_uint8
+
         prev, last, prev_size = None, None, None
         late_run = 0
         with torch.inference_mode():
@@ -284,18 +311,18 @@ class LiveSession:
                 t, kp, cf, played = item
                 if t % self.step_frames:
                     continue
-                k = t // self.step_frames            # output frame index
+                k = t // self.step_frames  # output frame index
                 share, every = LADDER[self._rung]
                 size = self._rung_size((share, every))
                 now = time.perf_counter()
                 draw = (k % every == 0) or last is None
                 if draw and last is not None and now - played > MAX_LAG and poses_q.qsize() > 0:
-                    draw = False                     # behind: skip to catch up
+                    draw = False  # behind: skip to catch up
                     self.stats.dropped += 1
                     late_run += 1
                 if draw:
                     if prev_size != size:
-                        prev = None                  # a new size starts a new temporal chain
+                        prev = None  # a new size starts a new temporal chain
                     out = self.renderer.render_frame(self._label(kp, cf, size), prev).clamp_(-1, 1)
                     prev, prev_size = out, size
                     frame = to_uint8(out[0])

@@ -1,6 +1,7 @@
 """Live input and output: audio blocks from a file played at its own speed or from standard
 input (anything PyAV decodes, or raw PCM); an mp4 written as it goes (fragmented, so that the
 file so far plays after Ctrl-C or a kill) and a YUV4MPEG2 stream flushed frame by frame."""
+
 from __future__ import annotations
 
 import sys
@@ -14,8 +15,8 @@ from generator.contract.errors import InputError
 
 STDIN = "<stdin>"
 AAC_RATES = (96000, 88200, 64000, 48000, 44100, 32000, 24000, 22050, 16000, 12000, 11025, 8000)
-PCM_BLOCK = 2048          # frames a read of raw PCM asks for
-PROBE_BYTES = 32768       # what PyAV may read of standard input to find its format
+PCM_BLOCK = 2048  # frames a read of raw PCM asks for
+PROBE_BYTES = 32768  # what PyAV may read of standard input to find its format
 
 
 class AudioStream:
@@ -38,6 +39,7 @@ class AudioStream:
         else:
             from generator.music import open_audio
             from pathlib import Path
+
             path = Path(source)
             if not path.is_file():
                 raise InputError(path, "audio file not found")
@@ -45,6 +47,7 @@ class AudioStream:
             self.rate, self.channels = self._source.rate, self._source.channels
             self._blocks = iter(self._source)
         from generator.contract.constants import MAX_SOURCE_RATE, MIN_SOURCE_RATE
+
         if not MIN_SOURCE_RATE <= self.rate <= MAX_SOURCE_RATE:
             raise InputError(self.name, f"audio sample rate {self.rate} Hz is out of range")
         self.channels = min(2, self.channels)
@@ -63,14 +66,18 @@ class AudioStream:
 
     def _pyav(self, f):
         import av
+
         try:
             container = av.open(f, mode="r", options={"probesize": str(PROBE_BYTES)})
             if not container.streams.audio:
                 raise InputError(STDIN, "standard input holds no audio stream")
             stream = container.streams.audio[0]
         except (av.error.FFmpegError, OSError, ValueError, UnicodeDecodeError) as err:
-            raise InputError(STDIN, f"not an audio stream FFmpeg can decode ({err.__class__.__name__}); "
-                                    "for raw PCM give --rate and --channels") from None
+            raise InputError(
+                STDIN,
+                f"not an audio stream FFmpeg can decode ({err.__class__.__name__}); "
+                "for raw PCM give --rate and --channels",
+            ) from None
         self.rate = int(stream.codec_context.sample_rate or stream.rate or 0)
         self.channels = 1 if (stream.codec_context.channels or 1) == 1 else 2
         if self.rate <= 0:
@@ -79,8 +86,8 @@ class AudioStream:
 
     def _decode(self, container, stream):
         import av
-        resampler = av.AudioResampler(format="flt", layout="mono" if self.channels == 1 else "stereo",
-                                      rate=self.rate)
+
+        resampler = av.AudioResampler(format="flt", layout="mono" if self.channels == 1 else "stereo", rate=self.rate)
         got = 0
         try:
             for frame in container.decode(stream):
@@ -91,8 +98,10 @@ class AudioStream:
         except (av.error.FFmpegError, ValueError) as err:
             if got == 0:
                 raise InputError(STDIN, f"audio stream cannot be decoded ({err.__class__.__name__})") from None
-            self.notes.append(f"{STDIN}: audio stream is cut or damaged after {got / self.rate:.2f} s "
-                              f"({err.__class__.__name__}); stopping there")
+            self.notes.append(
+                f"{STDIN}: audio stream is cut or damaged after {got / self.rate:.2f} s "
+                f"({err.__class__.__name__}); stopping there"
+            )
         finally:
             container.close()
 
@@ -109,7 +118,7 @@ class AudioStream:
             for i in range(0, len(big), piece):
                 if stop():
                     return
-                block = big[i:i + piece]
+                block = big[i : i + piece]
                 now = time.perf_counter()
                 if start is None:
                     start = now
@@ -126,6 +135,7 @@ class Mono:
 
     def __init__(self, rate: int):
         import soxr
+
         self._stream = soxr.ResampleStream(rate, SAMPLE_RATE, 1, dtype="float32") if rate != SAMPLE_RATE else None
 
     def __call__(self, block: np.ndarray) -> np.ndarray:
@@ -139,11 +149,13 @@ class LiveMp4:
 
     def __init__(self, path, fps: float, size: tuple[int, int], rate: int, channels: int):
         import av
+
         self.path = str(path)
         self.fps = Fraction(fps).limit_denominator(1001)
         self.width, self.height = int(size[0]) // 2 * 2, int(size[1]) // 2 * 2
-        self._c = av.open(self.path, mode="w", format="mp4",
-                          options={"movflags": "frag_keyframe+empty_moov+default_base_moof"})
+        self._c = av.open(
+            self.path, mode="w", format="mp4", options={"movflags": "frag_keyframe+empty_moov+default_base_moof"}
+        )
         self._v = self._c.add_stream("libx264", rate=self.fps)
         self._v.width, self._v.height, self._v.pix_fmt = self.width, self.height, "yuv420p"
         self._v.options = {"crf": "23", "preset": "veryfast", "tune": "zerolatency", "g": str(int(round(fps)))}
@@ -156,8 +168,12 @@ class LiveMp4:
         self._a.layout = self.layout
         self._a.options = {"aac_coder": "fast"}
         import soxr
-        self._rs = soxr.ResampleStream(self.in_rate, self.audio_rate, self.channels, dtype="float32") \
-            if self.in_rate != self.audio_rate else None
+
+        self._rs = (
+            soxr.ResampleStream(self.in_rate, self.audio_rate, self.channels, dtype="float32")
+            if self.in_rate != self.audio_rate
+            else None
+        )
         self._pending = np.zeros((0, self.channels), np.float32)
         self.frames = 0
         self._audio_written = 0
@@ -170,6 +186,7 @@ class LiveMp4:
 
     def write(self, rgb: np.ndarray) -> None:
         import av
+
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb[: self.height, : self.width]), format="rgb24")
         frame.pts = self.frames
         for packet in self._v.encode(frame):
@@ -179,16 +196,19 @@ class LiveMp4:
 
     def _flush_audio(self, upto: int, pad: bool = False) -> None:
         import av
+
         while self._audio_written < upto:
             n = min(1024, upto - self._audio_written)
             if len(self._pending) < n:
                 if not pad:
                     return
-                self._pending = np.concatenate([self._pending, np.zeros((n - len(self._pending), self.channels),
-                                                                        np.float32)])
+                self._pending = np.concatenate(
+                    [self._pending, np.zeros((n - len(self._pending), self.channels), np.float32)]
+                )
             take, self._pending = self._pending[:n], self._pending[n:]
-            frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(take.reshape(1, -1)), format="flt",
-                                               layout=self.layout)
+            frame = av.AudioFrame.from_ndarray(
+                np.ascontiguousarray(take.reshape(1, -1)), format="flt", layout=self.layout
+            )
             frame.sample_rate, frame.pts = self.audio_rate, self._audio_written
             for packet in self._a.encode(frame):
                 self._c.mux(packet)
@@ -212,16 +232,18 @@ class Y4mOut:
         self.stream = stream
         self.width, self.height = int(size[0]) // 2 * 2, int(size[1]) // 2 * 2
         f = Fraction(fps).limit_denominator(1001)
-        self.stream.write(f"YUV4MPEG2 W{self.width} H{self.height} F{f.numerator}:{f.denominator} "
-                          f"Ip A1:1 C420jpeg\n".encode())
+        self.stream.write(
+            f"YUV4MPEG2 W{self.width} H{self.height} F{f.numerator}:{f.denominator} Ip A1:1 C420jpeg\n".encode()
+        )
         self.stream.flush()
         self.frames = 0
 
-    def add_audio(self, block) -> None:   # a y4m stream has no sound
+    def add_audio(self, block) -> None:  # a y4m stream has no sound
         pass
 
     def write(self, rgb: np.ndarray) -> None:
         import cv2
+
         yuv = cv2.cvtColor(np.ascontiguousarray(rgb[: self.height, : self.width]), cv2.COLOR_RGB2YUV_I420)
         self.stream.write(b"FRAME\n" + yuv.tobytes())
         self.stream.flush()

@@ -13,6 +13,7 @@ at a time), counts against the same cap, and a stop (``DELETE /api/jobs/ID``) en
 next frame. So does its last viewer going away (a closed tab), and no viewer at all within
 ``NO_VIEWER_S`` of its first frame.
 """
+
 from __future__ import annotations
 
 import threading
@@ -20,7 +21,7 @@ import time
 
 BOUNDARY = "frame"
 JPEG_QUALITY = 80
-NO_VIEWER_S = 10.0     # a session nobody watches is stopped after this long
+NO_VIEWER_S = 10.0  # a session nobody watches is stopped after this long
 
 
 class LiveView:
@@ -28,10 +29,10 @@ class LiveView:
 
     def __init__(self, job, fps: float = 30.0):
         self.job, self.fps = job, float(fps)
-        self.session = None          # set when the session starts (frames' latency is measured on it)
+        self.session = None  # set when the session starts (frames' latency is measured on it)
         self.cond = threading.Condition()
         self.jpeg: bytes | None = None
-        self.index = -1              # the latest frame's index (frame k shows music time k / fps)
+        self.index = -1  # the latest frame's index (frame k shows music time k / fps)
         self.latency: float | None = None
         self.latencies: list[float] = []
         self.ended = False
@@ -40,12 +41,13 @@ class LiveView:
         self.first_at: float | None = None
 
     # --- the sink ---------------------------------------------------------------------------
-    def add_audio(self, block) -> None:   # the page plays the song itself
+    def add_audio(self, block) -> None:  # the page plays the song itself
         pass
 
     def write(self, rgb) -> None:
         import cv2
-        self.job.check()                  # a stop ends the session here, between two frames
+
+        self.job.check()  # a stop ends the session here, between two frames
         now = time.perf_counter()
         index = self.index + 1
         latency = now - self.session.music_played_at(index) if self.session is not None else None
@@ -59,7 +61,7 @@ class LiveView:
         if self.first_at is None:
             self.first_at = now
         if not self.seen_viewer and now - self.first_at > NO_VIEWER_S:
-            self.job.cancel_asked.set()   # nobody opened the stream: free the CPU
+            self.job.cancel_asked.set()  # nobody opened the stream: free the CPU
 
     def close(self) -> None:
         with self.cond:
@@ -82,8 +84,9 @@ class LiveView:
         """(index, jpeg, latency) of the latest frame past ``after``; None if none came within
         ``timeout``; ``StopIteration`` once the session has ended and the last frame was seen."""
         with self.cond:
-            self.cond.wait_for(lambda: self.index > after or self.ended or self.job.state not in ("queued", "running"),
-                               timeout)
+            self.cond.wait_for(
+                lambda: self.index > after or self.ended or self.job.state not in ("queued", "running"), timeout
+            )
             if self.index > after:
                 return self.index, self.jpeg, self.latency
             if self.ended or self.job.state not in ("queued", "running"):
@@ -91,18 +94,24 @@ class LiveView:
             return None
 
     def part(self, index: int, jpeg: bytes, latency: float | None) -> bytes:
-        head = (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n"
-                f"X-Frame: {index}\r\nX-Music-Time: {index / self.fps:.3f}\r\n"
-                f"X-Latency: {'' if latency is None else f'{latency:.3f}'}\r\n\r\n")
+        head = (
+            f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n"
+            f"X-Frame: {index}\r\nX-Music-Time: {index / self.fps:.3f}\r\n"
+            f"X-Latency: {'' if latency is None else f'{latency:.3f}'}\r\n\r\n"
+        )
         return head.encode() + jpeg + b"\r\n"
 
     def summary(self) -> dict:
         import numpy as np
-        lat = np.asarray(self.latencies[-300:], np.float64)   # the last 10 s or so
-        return {"frames": self.index + 1, "fps": self.fps,
-                "latency_s": None if self.latency is None else round(self.latency, 3),
-                "latency_median_s": round(float(np.median(lat)), 3) if len(lat) else None,
-                "latency_p95_s": round(float(np.percentile(lat, 95)), 3) if len(lat) else None}
+
+        lat = np.asarray(self.latencies[-300:], np.float64)  # the last 10 s or so
+        return {
+            "frames": self.index + 1,
+            "fps": self.fps,
+            "latency_s": None if self.latency is None else round(self.latency, 3),
+            "latency_median_s": round(float(np.median(lat)), 3) if len(lat) else None,
+            "latency_p95_s": round(float(np.percentile(lat, 95)), 3) if len(lat) else None,
+        }
 
 
 def run_live(app, job) -> None:
@@ -114,6 +123,7 @@ def run_live(app, job) -> None:
     from renderer.app.live import LiveSession
     from renderer.app.live_io import AudioStream
     from renderer.app.pipeline import demo_song, style_from_file
+
     o = job.options
     view = job.live
     job.enter("features")
@@ -125,8 +135,15 @@ def run_live(app, job) -> None:
         declared = getattr(getattr(audio, "_source", None), "declared_frames", 0)
         job.total = int(declared / audio.rate * FPS) if declared else 0
         size = int(o.get("size") or renderer.size)
-        session = LiveSession(gen, renderer, style_from_file(app._style_of(o)), o["seed"], size, FPS,
-                              say=lambda text: job.notes.append(text))
+        session = LiveSession(
+            gen,
+            renderer,
+            style_from_file(app._style_of(o)),
+            o["seed"],
+            size,
+            FPS,
+            say=lambda text: job.notes.append(text),
+        )
         view.session, view.fps = session, session.fps
         job.enter("live")
         try:

@@ -13,6 +13,7 @@ A command that ends within ``interval`` prints no progress at all (a failing one
 its single error line). ``quiet`` prints nothing. The time left is the stage's measured
 speed so far: elapsed * (total - done) / done.
 """
+
 from __future__ import annotations
 
 import sys
@@ -20,7 +21,7 @@ import threading
 import time
 from typing import Callable, TextIO
 
-INTERVAL = 4.0        # seconds between lines off a terminal (the promise is "at least every 5 s")
+INTERVAL = 4.0  # seconds between lines off a terminal (the promise is "at least every 5 s")
 
 
 def duration(seconds: float) -> str:
@@ -36,9 +37,17 @@ def duration(seconds: float) -> str:
 class Progress:
     """``with Progress(quiet=args.quiet) as p: p.stage("rendering", total=n); p.update(1) ...``"""
 
-    def __init__(self, prog: str = "dance2video", *, quiet: bool = False, stream: TextIO | None = None,
-                 tty: bool | None = None, interval: float | None = None,
-                 clock: Callable[[], float] = time.monotonic, ticker: bool = True):
+    def __init__(
+        self,
+        prog: str = "dance2video",
+        *,
+        quiet: bool = False,
+        stream: TextIO | None = None,
+        tty: bool | None = None,
+        interval: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        ticker: bool = True,
+    ):
         self.prog, self.quiet, self.clock = prog, quiet, clock
         self.interval = float(INTERVAL if interval is None else interval)
         self.stream = stream if stream is not None else sys.stderr
@@ -68,6 +77,7 @@ class Progress:
             self._stage_start = self.clock()
             if self.tty and not self.quiet and self.total > 0:
                 from tqdm import tqdm
+
                 self._bar = tqdm(total=self.total, desc=name, unit=unit, file=self.stream, leave=False)
 
     def update(self, n: int = 1) -> None:
@@ -115,7 +125,7 @@ class Progress:
             self._last = now
             try:
                 print(self.line(), file=self.stream, flush=True)
-            except (OSError, ValueError):   # a closed or broken stderr must not stop the work
+            except (OSError, ValueError):  # a closed or broken stderr must not stop the work
                 self.quiet = True
 
     def _tick(self) -> None:

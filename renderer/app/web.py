@@ -16,6 +16,7 @@ access token it printed at start (as Jupyter does: ``?token=`` once, then a cook
 must carry a JSON or octet-stream body, which no cross-site form can send. Slow clients time
 out, connections are capped, and the queue and uploads are bounded (429, 413).
 """
+
 from __future__ import annotations
 
 import hmac
@@ -46,9 +47,9 @@ LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
 JOB_URL = r"/api/jobs/([0-9a-f]{12})"
 TOKEN_COOKIE = "dance2video_token"
 TOKEN_HEADER = "X-Dance2video-Token"
-POST_TYPES = ("application/json", "application/octet-stream")   # never sent by a cross-site form
-CLIENT_TIMEOUT = 30.0          # seconds a client may stay silent (headers or body)
-MAX_CONNECTIONS = 32           # open connections at once; more are turned away
+POST_TYPES = ("application/json", "application/octet-stream")  # never sent by a cross-site form
+CLIENT_TIMEOUT = 30.0  # seconds a client may stay silent (headers or body)
+MAX_CONNECTIONS = 32  # open connections at once; more are turned away
 
 
 def _host_name(host: str) -> str:
@@ -79,9 +80,9 @@ def _is_ip(name: str) -> bool:
 class Handler(BaseHTTPRequestHandler):
     app: App = None
     server_version = "dance2video"
-    timeout = CLIENT_TIMEOUT   # a slow client (headers or body) is dropped, not waited for
+    timeout = CLIENT_TIMEOUT  # a slow client (headers or body) is dropped, not waited for
 
-    def log_message(self, fmt, *args):   # one quiet line a request, on the server's log
+    def log_message(self, fmt, *args):  # one quiet line a request, on the server's log
         log.debug("%s %s", self.address_string(), fmt % args)
 
     def _json(self, obj, status=HTTPStatus.OK) -> None:
@@ -128,8 +129,10 @@ class Handler(BaseHTTPRequestHandler):
         if not self._host_allowed(host):
             return HTTPStatus.FORBIDDEN, f"this server answers only to this machine's own names, not to Host {host!r}"
         if not self._token_ok():
-            return HTTPStatus.UNAUTHORIZED, ("this page needs the access token that 'dance2video serve' printed "
-                                             "when it started: open the address it printed (with ?token=...)")
+            return HTTPStatus.UNAUTHORIZED, (
+                "this page needs the access token that 'dance2video serve' printed "
+                "when it started: open the address it printed (with ?token=...)"
+            )
         if not changes_state:
             return None
         origin = self.headers.get("Origin")
@@ -139,8 +142,10 @@ class Handler(BaseHTTPRequestHandler):
             return HTTPStatus.FORBIDDEN, "a request from another page cannot change anything here"
         ctype = self.headers.get("Content-Type", "").split(";")[0].strip().lower()
         if self.command == "POST" and ctype not in POST_TYPES:
-            return HTTPStatus.FORBIDDEN, (f"a change must be sent as {' or '.join(POST_TYPES)}, not "
-                                          f"{ctype or 'without a content type'} (as a form of another page would)")
+            return HTTPStatus.FORBIDDEN, (
+                f"a change must be sent as {' or '.join(POST_TYPES)}, not "
+                f"{ctype or 'without a content type'} (as a form of another page would)"
+            )
         return None
 
     def _refused(self, changes_state: bool, length: int = 0) -> bool:
@@ -178,14 +183,18 @@ class Handler(BaseHTTPRequestHandler):
             self.send_response(HTTPStatus.OK)
             self.send_header("Content-Type", "text/html; charset=utf-8")
             self.send_header("Content-Length", str(len(body)))
-            self.send_header("Content-Security-Policy", "default-src 'self'; style-src 'self' 'unsafe-inline'; "
-                                                        "script-src 'self' 'unsafe-inline'; media-src 'self' blob:")
+            self.send_header(
+                "Content-Security-Policy",
+                "default-src 'self'; style-src 'self' 'unsafe-inline'; "
+                "script-src 'self' 'unsafe-inline'; media-src 'self' blob:",
+            )
             self.end_headers()
             self._body(body)
         elif url.path == "/api/options":
             self._json(self.app.options())
-        elif url.path == "/api/demo_song.ogg":   # the page's live mode plays it beside the dancer
+        elif url.path == "/api/demo_song.ogg":  # the page's live mode plays it beside the dancer
             from renderer.app.pipeline import demo_song
+
             with resources.as_file(demo_song()) as song:
                 self._send_file(song, None, "audio/ogg")
         elif m := re.fullmatch(JOB_URL + r"/live\.mjpeg", url.path):
@@ -213,6 +222,7 @@ class Handler(BaseHTTPRequestHandler):
         last viewer going away (a closed tab: a broken pipe, or the socket closed while
         waiting) stops the session, so the CPU is free."""
         from renderer.app.live_web import BOUNDARY
+
         view = job.live
         self.close_connection = True
         self.send_response(HTTPStatus.OK)
@@ -236,7 +246,7 @@ class Handler(BaseHTTPRequestHandler):
                     continue
                 last = got[0]
                 self.wfile.write(view.part(*got))
-        except OSError:     # broken pipe, reset, or silent past CLIENT_TIMEOUT: the viewer has gone
+        except OSError:  # broken pipe, reset, or silent past CLIENT_TIMEOUT: the viewer has gone
             pass
         finally:
             if view.leave() == 0 and not view.ended:
@@ -321,8 +331,9 @@ class Handler(BaseHTTPRequestHandler):
         if self._refused(changes_state=True, length=length):
             return
         try:
-            if url.path in ("/api/jobs", "/api/live") and \
-                    not self.headers.get("Content-Type", "").lower().startswith("application/json"):
+            if url.path in ("/api/jobs", "/api/live") and not self.headers.get("Content-Type", "").lower().startswith(
+                "application/json"
+            ):
                 raise InputError(None, "job options must be sent as application/json")
             if url.path == "/api/upload":
                 name = parse_qs(url.query).get("name", ["upload"])[0]
@@ -330,7 +341,7 @@ class Handler(BaseHTTPRequestHandler):
                     self._discard(length)
                 uid = self.app.save_upload(name, length, self.rfile)
                 self._json({"upload": uid})
-            elif url.path in ("/api/jobs", "/api/live"):    # a video job, or a live session
+            elif url.path in ("/api/jobs", "/api/live"):  # a video job, or a live session
                 if not 0 < length <= 1 << 16:
                     raise InputError(None, "job options missing or too large")
                 try:
@@ -340,7 +351,7 @@ class Handler(BaseHTTPRequestHandler):
                     raise InputError(None, "job options are not a JSON object") from None
                 kind = "live" if url.path == "/api/live" else "video"
                 self._json(self.app.status(self.app.submit(options, kind).id))
-            elif m := re.fullmatch(JOB_URL + "/cancel", url.path):   # the same as DELETE on the job
+            elif m := re.fullmatch(JOB_URL + "/cancel", url.path):  # the same as DELETE on the job
                 if length > 0:
                     self._discard(length)
                 self._cancel(m.group(1))
@@ -353,12 +364,13 @@ class Handler(BaseHTTPRequestHandler):
         except InputError as err:
             too_big = "limit" in str(err) and url.path == "/api/upload"
             self._error(err, HTTPStatus.REQUEST_ENTITY_TOO_LARGE if too_big else HTTPStatus.BAD_REQUEST)
-        except OSError:   # the client went silent (CLIENT_TIMEOUT) or away: drop it, keep nothing
+        except OSError:  # the client went silent (CLIENT_TIMEOUT) or away: drop it, keep nothing
             self.close_connection = True
 
 
 class Server(ThreadingHTTPServer):
     """At most MAX_CONNECTIONS open connections: slow clients cannot take every thread."""
+
     daemon_threads = True
 
     def __init__(self, address, handler, allowed_hosts=()):
@@ -386,13 +398,19 @@ class Server(ThreadingHTTPServer):
         finally:
             self.slots.release()
 
-    def handle_error(self, request, client_address):   # a broken connection: the log, not stderr
+    def handle_error(self, request, client_address):  # a broken connection: the log, not stderr
         log.debug("connection from %s failed", client_address, exc_info=True)
 
 
-def make_server(host: str = "127.0.0.1", port: int = 7860, max_upload_mb: float = 200.0,
-                workdir: str | os.PathLike | None = None, pipeline_factory=None, token: str | None = None,
-                allow_hosts: tuple[str, ...] = ()):
+def make_server(
+    host: str = "127.0.0.1",
+    port: int = 7860,
+    max_upload_mb: float = 200.0,
+    workdir: str | os.PathLike | None = None,
+    pipeline_factory=None,
+    token: str | None = None,
+    allow_hosts: tuple[str, ...] = (),
+):
     """The HTTP server and its app (``server.serve_forever()``; port 0 picks a free one). Off
     loopback an access token is required (``token``, or a new random one: ``server.app.token``)."""
     try:
@@ -416,15 +434,18 @@ def make_server(host: str = "127.0.0.1", port: int = 7860, max_upload_mb: float 
     return server
 
 
-def serve(host: str = "127.0.0.1", port: int = 7860, max_upload_mb: float = 200.0,
-          allow_hosts: tuple[str, ...] = ()) -> None:
+def serve(
+    host: str = "127.0.0.1", port: int = 7860, max_upload_mb: float = 200.0, allow_hosts: tuple[str, ...] = ()
+) -> None:
     import signal
 
     from generator.contract.files import Interrupted
+
     server = make_server(host, port, max_upload_mb, allow_hosts=allow_hosts)
 
-    def stop(signum, frame):   # SIGTERM ends it like Ctrl-C (status 143): uploads and videos are removed
+    def stop(signum, frame):  # SIGTERM ends it like Ctrl-C (status 143): uploads and videos are removed
         raise Interrupted(signum)
+
     signal.signal(signal.SIGTERM, stop)
     h, p = server.server_address[:2]
     shown = f"[{h}]" if ":" in h else h

@@ -12,6 +12,7 @@ running one stops at the next frame or stage (the rendering threads end with it,
 free at once), and its partial files are removed. The status tells the time left in the
 current stage from that stage's measured speed (elapsed / fraction done).
 """
+
 from __future__ import annotations
 
 import logging
@@ -32,13 +33,13 @@ PROG = "dance2video"
 SHIPPED_DANCERS = ("default", "fast")
 PREVIEWS = ("none", "skeleton", "side-by-side")
 STAGES = ("queued", "features", "dance", "skeleton", "frames", "encoding", "done")
-ENDED = ("done", "error", "cancelled")     # a job's states once it is over
+ENDED = ("done", "error", "cancelled")  # a job's states once it is over
 # Share of the progress bar each stage ends at (rendering frames is most of the time).
 STAGE_END = {"features": 0.04, "dance": 0.07, "skeleton": 0.12, "frames": 0.97, "encoding": 1.0}
-KEEP_FINISHED = 8              # finished jobs whose videos stay downloadable
-UPLOAD_TTL = 3600.0            # an upload no job took is deleted after this long (s)
-MAX_WAITING = 8                # jobs queued or running at once
-MAX_PENDING_UPLOADS = 8        # uploads that no job has taken yet
+KEEP_FINISHED = 8  # finished jobs whose videos stay downloadable
+UPLOAD_TTL = 3600.0  # an upload no job took is deleted after this long (s)
+MAX_WAITING = 8  # jobs queued or running at once
+MAX_PENDING_UPLOADS = 8  # uploads that no job has taken yet
 log = logging.getLogger("dance2video.web")
 
 
@@ -55,7 +56,7 @@ class Job:
     id: str
     options: dict
     uploads: list[str]
-    state: str = "queued"           # queued, running, done, error, cancelled
+    state: str = "queued"  # queued, running, done, error, cancelled
     stage: str = "queued"
     done: int = 0
     total: int = 0
@@ -65,10 +66,10 @@ class Job:
     video: Path | None = None
     name: str = "dance2video.mp4"
     cancel_asked: threading.Event = field(default_factory=threading.Event)
-    started_at: float | None = None     # time.monotonic() when it began running
-    stage_at: float | None = None       # ... when its current stage began
-    kind: str = "video"                 # "video", or "live": a live session (renderer/app/live_web.py)
-    live: object = None                 # a live job's LiveView: its latest frame for the page
+    started_at: float | None = None  # time.monotonic() when it began running
+    stage_at: float | None = None  # ... when its current stage began
+    kind: str = "video"  # "video", or "live": a live session (renderer/app/live_web.py)
+    live: object = None  # a live job's LiveView: its latest frame for the page
 
     def enter(self, stage: str) -> None:
         """The job's next stage begins (checked against a cancel first)."""
@@ -113,6 +114,7 @@ class _StageTimings:
 
     def __init__(self, job: Job, after: dict):
         from renderer.app.pipeline import Timings
+
         self.inner, self.job, self.after = Timings(), job, after
 
     def add(self, stage: str, dt: float) -> None:
@@ -138,8 +140,8 @@ class App:
         (self.workdir / "uploads").mkdir(parents=True, exist_ok=True)
         (self.workdir / "jobs").mkdir(exist_ok=True)
         self.max_upload = int(max_upload_mb * 1e6)
-        self.loopback_only = False        # set by web.make_server: refuse a foreign Host header
-        self.token: str | None = None     # set by web.make_server off loopback: the access token
+        self.loopback_only = False  # set by web.make_server: refuse a foreign Host header
+        self.token: str | None = None  # set by web.make_server off loopback: the access token
         self.lock = threading.Lock()
         self.uploads: dict[str, tuple[Path, float]] = {}
         self.jobs: dict[str, Job] = {}
@@ -159,22 +161,30 @@ class App:
         return self._styles
 
     def options(self) -> dict:
-        return {"styles": self.styles(), "dancers": list(SHIPPED_DANCERS), "previews": list(PREVIEWS),
-                "max_upload_mb": self.max_upload / 1e6}
+        return {
+            "styles": self.styles(),
+            "dancers": list(SHIPPED_DANCERS),
+            "previews": list(PREVIEWS),
+            "max_upload_mb": self.max_upload / 1e6,
+        }
 
     def save_upload(self, name: str, length: int, stream) -> str:
         name = safe_name(name)
         if length > self.max_upload:
-            raise InputError(name, f"upload is larger than the {self.max_upload / 1e6:g} MB limit "
-                                   f"({length / 1e6:.1f} MB)")
+            raise InputError(
+                name, f"upload is larger than the {self.max_upload / 1e6:g} MB limit ({length / 1e6:.1f} MB)"
+            )
         if length <= 0:
             raise InputError(name, "upload is empty (0 bytes)")
         self._sweep_uploads()
         with self.lock:
             taken = {u for j in self.jobs.values() if j.state not in ENDED for u in j.uploads}
             if len(set(self.uploads) - taken) >= MAX_PENDING_UPLOADS:
-                raise Busy(name, f"{MAX_PENDING_UPLOADS} uploads are waiting for their job already; "
-                                 "start a job with them or try again later")
+                raise Busy(
+                    name,
+                    f"{MAX_PENDING_UPLOADS} uploads are waiting for their job already; "
+                    "start a job with them or try again later",
+                )
         uid = uuid.uuid4().hex
         folder = self.workdir / "uploads" / uid
         folder.mkdir()
@@ -236,14 +246,17 @@ class App:
         self._style_of(o, check_only=True)
         dancer = o.get("dancer", "default")
         if not isinstance(dancer, str) or dancer not in SHIPPED_DANCERS + ("upload",):
-            raise InputError(None, f"unknown dancer {str(dancer)[:40]!r}: choose {', '.join(SHIPPED_DANCERS)} "
-                                   "or upload a weights file")
+            raise InputError(
+                None,
+                f"unknown dancer {str(dancer)[:40]!r}: choose {', '.join(SHIPPED_DANCERS)} or upload a weights file",
+            )
         if kind == "live":
             self._check_live(o)
         job = Job(uuid.uuid4().hex[:12], o, uploads, kind=kind)
         job.name = "dance2video_" + Path(self._music_name(o)).stem + ".mp4"
         if kind == "live":
             from renderer.app.live_web import LiveView
+
             job.live = LiveView(job)
         with self.lock:
             waiting = sum(1 for j in self.jobs.values() if j.state in ("queued", "running"))
@@ -258,6 +271,7 @@ class App:
         """A live session's song is opened now, so that a bad one is refused at the start (a
         4xx with the one-line message), not after the wait in the queue."""
         from generator.music import open_audio
+
         if not 32 <= o["size"] <= 512:
             raise InputError(None, f"live size must be between 32 and 512 pixels, got {o['size']}")
         if o["music"] != "demo":
@@ -275,6 +289,7 @@ class App:
         """The style as the pipeline takes it: a listed name, a mix of listed names, or an
         uploaded reference clip (a name is never looked up as a file here)."""
         from generator.style import resolve_name
+
         mode = o.get("style_mode", "name")
         if mode == "name":
             styles = self.styles()
@@ -285,8 +300,9 @@ class App:
         if mode == "mix":
             mix = o.get("mix") or {}
             try:
-                parts = [f"{resolve_name(str(k)[:64], self.styles())}:{float(v):g}"
-                         for k, v in mix.items() if float(v) > 0]
+                parts = [
+                    f"{resolve_name(str(k)[:64], self.styles())}:{float(v):g}" for k, v in mix.items() if float(v) > 0
+                ]
             except (TypeError, ValueError, AttributeError) as err:
                 if isinstance(err, InputError):
                     raise
@@ -305,9 +321,10 @@ class App:
         factory = self._pipeline_factory
         if factory is None:
             from renderer.app.pipeline import Pipeline
+
             factory = Pipeline.from_pretrained
         if key in SHIPPED_DANCERS:
-            with self._load_lock:       # the page (styles) and the worker may both ask first
+            with self._load_lock:  # the page (styles) and the worker may both ask first
                 if key not in self._pipelines:
                     self._pipelines[key] = factory(None, key)
                 return self._pipelines[key]
@@ -333,7 +350,7 @@ class App:
                 return None
             if job.state not in ENDED:
                 job.cancel_asked.set()
-                if job.state == "queued":   # the worker skips it when it comes up
+                if job.state == "queued":  # the worker skips it when it comes up
                     job.state = "cancelled"
                     for uid in job.uploads:
                         self._drop_upload(uid)
@@ -347,21 +364,35 @@ class App:
             if job is None:
                 return None
             # Jobs before this one in the queue, the running one included.
-            ahead = 0 if job.state != "queued" else sum(
-                1 for j in self.order[: self.order.index(job_id)] if self.jobs[j].state in ("queued", "running"))
+            ahead = (
+                0
+                if job.state != "queued"
+                else sum(
+                    1 for j in self.order[: self.order.index(job_id)] if self.jobs[j].state in ("queued", "running")
+                )
+            )
         now = time.monotonic()
         stage_left, left = job.stage_left(now), job.left(now)
-        return {"id": job.id, "state": job.state, "stage": job.stage, "done": job.done, "total": job.total,
-                "progress": round(job.progress(), 4), "error": job.error, "notes": job.notes,
-                "ahead": ahead, "name": job.name,
-                "cancelling": job.state == "running" and job.cancel_asked.is_set(),
-                "stage_seconds": None if job.stage_at is None or job.state != "running" else round(now - job.stage_at, 1),
-                "stage_left": None if stage_left is None else round(stage_left, 1),
-                "left": None if left is None else round(left, 1),
-                "skeleton": f"/api/jobs/{job.id}/skeleton.mp4" if job.skeleton else None,
-                "video": f"/api/jobs/{job.id}/video.mp4" if job.video else None,
-                "kind": job.kind,
-                "live": None if job.live is None else dict(job.live.summary(), stream=f"/api/jobs/{job.id}/live.mjpeg")}
+        return {
+            "id": job.id,
+            "state": job.state,
+            "stage": job.stage,
+            "done": job.done,
+            "total": job.total,
+            "progress": round(job.progress(), 4),
+            "error": job.error,
+            "notes": job.notes,
+            "ahead": ahead,
+            "name": job.name,
+            "cancelling": job.state == "running" and job.cancel_asked.is_set(),
+            "stage_seconds": None if job.stage_at is None or job.state != "running" else round(now - job.stage_at, 1),
+            "stage_left": None if stage_left is None else round(stage_left, 1),
+            "left": None if left is None else round(left, 1),
+            "skeleton": f"/api/jobs/{job.id}/skeleton.mp4" if job.skeleton else None,
+            "video": f"/api/jobs/{job.id}/video.mp4" if job.video else None,
+            "kind": job.kind,
+            "live": None if job.live is None else dict(job.live.summary(), stream=f"/api/jobs/{job.id}/live.mjpeg"),
+        }
 
     def _work(self) -> None:
         while True:
@@ -370,23 +401,24 @@ class App:
                 return
             job = self.jobs[job_id]
             with self.lock:
-                if job.state != "queued":     # cancelled while it waited
+                if job.state != "queued":  # cancelled while it waited
                     continue
                 job.state, job.started_at = "running", time.monotonic()
             try:
                 if job.kind == "live":
                     from renderer.app.live_web import run_live
+
                     run_live(self, job)
                 else:
                     self._run(job)
                 job.state, job.stage = "done", "done"
             except Cancelled:
-                shutil.rmtree(self.workdir / "jobs" / job.id, ignore_errors=True)   # no partial file stays
+                shutil.rmtree(self.workdir / "jobs" / job.id, ignore_errors=True)  # no partial file stays
                 job.skeleton = job.video = None
                 job.state = "cancelled"
             except InputError as err:
                 job.state, job.error = "error", f"{PROG}: error: {self._public(str(err))}"
-            except Exception as err:   # a bug, not bad input: one line on the page, the trace in the log
+            except Exception as err:  # a bug, not bad input: one line on the page, the trace in the log
                 log.exception("job %s failed", job.id)
                 text = self._public(" ".join(str(err).split()))
                 job.state, job.error = "error", f"{PROG}: internal error: {err.__class__.__name__}: {text}"
@@ -404,6 +436,7 @@ class App:
         from generator.music import load_music
 
         from renderer.app.pipeline import demo_song
+
         o = job.options
         out = self.workdir / "jobs" / job.id
         out.mkdir()
@@ -431,10 +464,11 @@ class App:
             job.enter("frames")
 
             def advance(n: int) -> None:
-                job.check()              # a cancel stops the rendering here, between two frames
+                job.check()  # a cancel stops the rendering here, between two frames
                 job.done += n
                 if job.done >= job.total:
-                    job.enter("encoding")   # the song is muxed after the last frame
+                    job.enter("encoding")  # the song is muxed after the last frame
+
             result.save(out / "video.mp4", progress=advance)
         job.check()
         job.video = out / "video.mp4"
@@ -461,6 +495,7 @@ def _skeleton_preview(path: Path, poses, music, check=None) -> None:
 
     from renderer.labelmap import draw_skeleton
     from renderer.video import VideoWriter
+
     w, h = poses.size
     scale = np.asarray([PREVIEW_SIZE / w, PREVIEW_SIZE / h], np.float32)
     with VideoWriter(path, poses.fps, (PREVIEW_SIZE, PREVIEW_SIZE), music=music, preset="ultrafast") as out:
@@ -468,5 +503,3 @@ def _skeleton_preview(path: Path, poses, music, check=None) -> None:
             if check is not None:
                 check()
             out.write(draw_skeleton(kp * scale, cf, (PREVIEW_SIZE, PREVIEW_SIZE)))
-
-

@@ -10,6 +10,7 @@ Backends: ``MediaPipeBackend`` (legacy ``mediapipe.solutions.pose``, model compl
 whose model ships inside the wheel) and ``OpenPoseJsonBackend`` (a folder of OpenPose
 BODY_25 ``*_keypoints.json`` files, hand keypoints used when present).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -26,16 +27,17 @@ from generator.contract.errors import InputError, quiet_native_stderr
 from generator.contract.poses import read_openpose_frame
 from generator.contract.skeleton import from_mediapipe33
 
-MEDIAPIPE_INSTALL = ('pip install --no-deps mediapipe==0.10.14 && '
-                     'pip install absl-py attrs flatbuffers matplotlib "protobuf>=4.25.3,<5"')
+MEDIAPIPE_INSTALL = (
+    'pip install --no-deps mediapipe==0.10.14 && pip install absl-py attrs flatbuffers matplotlib "protobuf>=4.25.3,<5"'
+)
 MASK_SIZE = 96  # person masks are kept this small between the two passes of prepare
 
 
 @dataclass
 class Person:
-    keypoints: np.ndarray              # (21, 2) frame pixels
-    confidence: np.ndarray             # (21,) in [0, 1]
-    mask: np.ndarray | None = None     # (h, w) float32 in [0, 1] covering mask_box
+    keypoints: np.ndarray  # (21, 2) frame pixels
+    confidence: np.ndarray  # (21,) in [0, 1]
+    mask: np.ndarray | None = None  # (h, w) float32 in [0, 1] covering mask_box
     mask_box: tuple[float, float, float, float] | None = None  # x0, y0, x1, y1 in frame pixels
 
     def __iter__(self):
@@ -60,8 +62,9 @@ def square_around(box, scale: float) -> tuple[float, float, float, float]:
     return cx - half, cy - half, cx + half, cy + half
 
 
-def crop_square(frame: np.ndarray, box, out_size: int, border=cv2.BORDER_REPLICATE,
-                interpolation=cv2.INTER_AREA) -> tuple[np.ndarray, float]:
+def crop_square(
+    frame: np.ndarray, box, out_size: int, border=cv2.BORDER_REPLICATE, interpolation=cv2.INTER_AREA
+) -> tuple[np.ndarray, float]:
     """Crop square ``box`` (may reach outside the frame) resized to out_size; returns
     (crop, scale) with crop position = (frame position - box origin) * scale."""
     x0, y0, x1, y1 = box
@@ -80,14 +83,15 @@ def crop_square(frame: np.ndarray, box, out_size: int, border=cv2.BORDER_REPLICA
     if shrink >= 2 and interpolation == cv2.INTER_AREA:
         # warpAffine has no area filter: pre-shrink so that sampling does not alias
         nx, ny = max(1, part.shape[1] // shrink), max(1, part.shape[0] // shrink)
-        part = part[:ny * shrink, :nx * shrink]  # whole blocks, so each small pixel is one block
+        part = part[: ny * shrink, : nx * shrink]  # whole blocks, so each small pixel is one block
         small = cv2.resize(part, (nx, ny), interpolation=cv2.INTER_AREA)
         sx, sy = small.shape[1] / part.shape[1], small.shape[0] / part.shape[0]
         part = small
     # continuous coordinates (pixel j covers [j, j + 1)) map as (x - x0) * scale; in pixel
     # indices, and through the pre-shrink, that is:
-    m = np.float32([[scale / sx, 0, (0.5 / sx + ix0 - x0) * scale - 0.5],
-                    [0, scale / sy, (0.5 / sy + iy0 - y0) * scale - 0.5]])
+    m = np.float32(
+        [[scale / sx, 0, (0.5 / sx + ix0 - x0) * scale - 0.5], [0, scale / sy, (0.5 / sy + iy0 - y0) * scale - 0.5]]
+    )
     out = cv2.warpAffine(part, m, (out_size, out_size), flags=cv2.INTER_LINEAR, borderMode=border)
     return out, scale
 
@@ -110,8 +114,9 @@ class PoseBackend:
     def detect(self, frame_rgb: np.ndarray, index: int | None = None) -> list[Person]:
         raise InputError(None, f"pose backend {self.name!r} cannot detect")
 
-    def detect_in(self, frame_rgb: np.ndarray, index: int | None, box,
-                  avoid: Avoid | None = None, track: bool = True) -> list[Person]:
+    def detect_in(
+        self, frame_rgb: np.ndarray, index: int | None, box, avoid: Avoid | None = None, track: bool = True
+    ) -> list[Person]:
         """People whose pose box overlaps ``box`` (default: filter whole-frame detections)."""
         out = []
         for p in self.detect(frame_rgb, index):
@@ -156,16 +161,22 @@ def _quiet_native_stderr():
 
 def _import_mediapipe_pose():
     if not mediapipe_available():
-        raise InputError(None, f"MediaPipe is not installed (needed to find poses in a video; or pass "
-                               f"--openpose-json DIR). Install it with: {MEDIAPIPE_INSTALL}")
+        raise InputError(
+            None,
+            f"MediaPipe is not installed (needed to find poses in a video; or pass "
+            f"--openpose-json DIR). Install it with: {MEDIAPIPE_INSTALL}",
+        )
     os.environ.setdefault("GLOG_minloglevel", "2")
     # protobuf 4 warns on every call of MediaPipe's legacy solution API; nothing to act on
     warnings.filterwarnings("ignore", message=r"SymbolDatabase\.GetPrototype\(\) is deprecated")
     try:
         from mediapipe.python.solutions import pose as mp_pose
     except Exception as err:  # a broken install: name it, with the fix
-        raise InputError(None, f"MediaPipe is installed but does not import ({type(err).__name__}: {err}); "
-                               f"reinstall it with: {MEDIAPIPE_INSTALL}") from None
+        raise InputError(
+            None,
+            f"MediaPipe is installed but does not import ({type(err).__name__}: {err}); "
+            f"reinstall it with: {MEDIAPIPE_INSTALL}",
+        ) from None
     return mp_pose
 
 
@@ -182,8 +193,13 @@ class MediaPipeBackend(PoseBackend):
     name = "mediapipe"
     single_person = True
 
-    def __init__(self, max_people: int = 2, crop_size: int = 384, segmentation: bool = True,
-                 min_detection_confidence: float = 0.5):
+    def __init__(
+        self,
+        max_people: int = 2,
+        crop_size: int = 384,
+        segmentation: bool = True,
+        min_detection_confidence: float = 0.5,
+    ):
         self._mp_pose = _import_mediapipe_pose()
         self.max_people, self.crop_size, self.segmentation = max_people, crop_size, segmentation
         self._min_det = min_detection_confidence
@@ -191,9 +207,14 @@ class MediaPipeBackend(PoseBackend):
         self._video = None
 
     def _make(self, static: bool):
-        return self._mp_pose.Pose(static_image_mode=static, model_complexity=1,
-                                  enable_segmentation=self.segmentation, smooth_segmentation=not static,
-                                  min_detection_confidence=self._min_det, min_tracking_confidence=0.5)
+        return self._mp_pose.Pose(
+            static_image_mode=static,
+            model_complexity=1,
+            enable_segmentation=self.segmentation,
+            smooth_segmentation=not static,
+            min_detection_confidence=self._min_det,
+            min_tracking_confidence=0.5,
+        )
 
     def _run(self, model, image: np.ndarray, origin=(0.0, 0.0), scale: float = 1.0) -> Person | None:
         with _quiet_native_stderr():
@@ -206,8 +227,9 @@ class MediaPipeBackend(PoseBackend):
         kp, cf = from_mediapipe33(pts)
         mask = box = None
         if result.segmentation_mask is not None:
-            mask = cv2.resize(np.asarray(result.segmentation_mask, np.float32), (MASK_SIZE, MASK_SIZE),
-                              interpolation=cv2.INTER_AREA)
+            mask = cv2.resize(
+                np.asarray(result.segmentation_mask, np.float32), (MASK_SIZE, MASK_SIZE), interpolation=cv2.INTER_AREA
+            )
             box = (origin[0], origin[1], origin[0] + w / scale, origin[1] + h / scale)
         return Person(kp, cf, mask, box)
 
@@ -297,13 +319,20 @@ def mirror_joints(kp: np.ndarray, cf: np.ndarray, width: float) -> tuple[np.ndar
     """Joints found in a mirrored image, in the unmirrored one (continuous x -> width - x;
     left and right swapped, since the detector names the mirrored person's sides)."""
     from generator.contract.skeleton import MIRROR
+
     out = kp[list(MIRROR)].copy()
     out[:, 0] = width - out[:, 0]
     return out, cf[list(MIRROR)].copy()
 
 
-def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0, limb_width: float = 0.12,
-                origin=(0.0, 0.0), scale: float = 1.0) -> np.ndarray:
+def person_mask(
+    person: Person,
+    shape: tuple[int, int],
+    dilate: float = 0.0,
+    limb_width: float = 0.12,
+    origin=(0.0, 0.0),
+    scale: float = 1.0,
+) -> np.ndarray:
     """(H, W) bool pixels of a person in an image whose pixel = (frame pixel - origin) *
     scale: the segmentation mask when the backend gave one, else the skeleton drawn with a
     filled torso, a head disk and limbs ``limb_width`` of the height thick. ``dilate``
@@ -321,6 +350,7 @@ def person_mask(person: Person, shape: tuple[int, int], dilate: float = 0.0, lim
         out = (cv2.warpAffine(person.mask, m, (w, h), flags=cv2.INTER_LINEAR) > 0.5).astype(np.uint8)
     else:
         from generator.contract.skeleton import LIMBS, J
+
         ok = person.confidence > 0.05
         thick = max(2, int(height * limb_width))
         for a, b in LIMBS:
@@ -349,6 +379,7 @@ def _coarse_mask(person: Person, shape: tuple[int, int], dilate: float, factor: 
 class Avoid:
     """People to paint out of a crop (grown by ``dilate`` of their height), sparing the
     pixels of ``keep`` (the dancer's last skeleton, drawn thin)."""
+
     people: list[Person]
     keep: Person | None = None
     dilate: float = 0.02

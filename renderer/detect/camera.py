@@ -16,16 +16,17 @@ source frame into the reference view, ``to_reference`` moves points there, and
 frame against the real one where the camera really was). ``background_plate`` (the room's
 median with the dancer masked out) serves both this module's reference and ``prepare``'s plates.
 """
+
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-ANALYSIS_SIDE = 320        # the longer side of the grey frames the camera is followed on
-STILL_BELOW_PX = 0.5       # largest motion (source pixels) under which the camera counts as fixed
-MAX_CORNERS = 400          # room corners followed from the reference into each frame
-MIN_AGREEING = 12          # RANSAC inliers a frame's map needs (else it keeps its neighbour's)
-AGREEING_SHARE = 0.3       # ... and at least this share of the corners followed
+ANALYSIS_SIDE = 320  # the longer side of the grey frames the camera is followed on
+STILL_BELOW_PX = 0.5  # largest motion (source pixels) under which the camera counts as fixed
+MAX_CORNERS = 400  # room corners followed from the reference into each frame
+MIN_AGREEING = 12  # RANSAC inliers a frame's map needs (else it keeps its neighbour's)
+AGREEING_SHARE = 0.3  # ... and at least this share of the corners followed
 
 
 def identity(n: int) -> np.ndarray:
@@ -39,10 +40,10 @@ def background_plate(frames: list[np.ndarray], masks: list[np.ndarray]) -> tuple
     grey = frames[0].ndim == 2
     # (H, W, C, N): the sort runs along memory
     stack = np.stack([f[..., None] if grey else f for f in frames], -1).astype(np.uint16)
-    hidden = np.stack(masks, -1) > 0                     # (H, W, N)
+    hidden = np.stack(masks, -1) > 0  # (H, W, N)
     stack[np.broadcast_to(hidden[:, :, None], stack.shape)] = 256  # sorts after every real value
     stack.sort(axis=-1)
-    n = (~hidden).sum(-1)                                # frames a pixel is visible in
+    n = (~hidden).sum(-1)  # frames a pixel is visible in
     seen = n > 0
     pick = lambda i: np.take_along_axis(stack, np.broadcast_to(i[:, :, None, None], (*stack.shape[:3], 1)), -1)[..., 0]
     lo, hi = pick(np.maximum((n - 1) // 2, 0)), pick(np.maximum(n // 2, 0))
@@ -60,8 +61,14 @@ def _median_room(frames: np.ndarray, hidden: np.ndarray) -> tuple[np.ndarray, np
     return room, cv2.erode(seen, np.ones((7, 7), np.uint8)) > 0
 
 
-def _align(template: np.ndarray, room_seen: np.ndarray, frames: np.ndarray, visible: np.ndarray,
-           init: np.ndarray, threshold: float) -> tuple[np.ndarray, int]:
+def _align(
+    template: np.ndarray,
+    room_seen: np.ndarray,
+    frames: np.ndarray,
+    visible: np.ndarray,
+    init: np.ndarray,
+    threshold: float,
+) -> tuple[np.ndarray, int]:
     """Maps template -> each frame: corners of the template's room followed into the frame by
     pyramidal Lucas-Kanade (from where the last frame's map puts them: a camera moves smoothly),
     those on the dancer dropped, and a rotation + scale + shift fitted through RANSAC, so a second
@@ -77,15 +84,17 @@ def _align(template: np.ndarray, room_seen: np.ndarray, frames: np.ndarray, visi
     h, w = template.shape
     for t in range(len(frames)):
         guess = (pts @ last[:, :2].T + last[:, 2]).astype(np.float32)
-        found, status, _ = cv2.calcOpticalFlowPyrLK(template, frames[t], pts, guess.copy(), winSize=(21, 21),
-                                                    maxLevel=3, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        found, status, _ = cv2.calcOpticalFlowPyrLK(
+            template, frames[t], pts, guess.copy(), winSize=(21, 21), maxLevel=3, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
+        )
         ok = status.ravel() == 1
         xi, yi = np.clip(found[:, 0].round(), 0, w - 1).astype(int), np.clip(found[:, 1].round(), 0, h - 1).astype(int)
         ok &= visible[t][yi, xi]
         m = None
         if ok.sum() >= MIN_AGREEING:
-            m, inliers = cv2.estimateAffinePartial2D(pts[ok], found[ok], method=cv2.RANSAC,
-                                                     ransacReprojThreshold=threshold, maxIters=2000, confidence=0.999)
+            m, inliers = cv2.estimateAffinePartial2D(
+                pts[ok], found[ok], method=cv2.RANSAC, ransacReprojThreshold=threshold, maxIters=2000, confidence=0.999
+            )
             if m is not None and int(inliers.sum()) < max(MIN_AGREEING, AGREEING_SHARE * ok.sum()):
                 m = None
         if m is None:
@@ -109,22 +118,39 @@ def camera_motion(frames: np.ndarray, hidden: np.ndarray, scale: float) -> tuple
     template, seen = _median_room(frames[pick], hidden[pick])
     for threshold in (3.0, 1.0):
         warps, failed = _align(template, seen, frames, ~hidden, warps, threshold)
-        held = np.stack([cv2.warpAffine(frames[t], warps[t], frames.shape[2:0:-1],
-                                        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP) for t in pick])
-        gone = np.stack([cv2.warpAffine(hidden[t].astype(np.uint8), warps[t], frames.shape[2:0:-1],
-                                        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=1)
-                         for t in pick]).astype(bool)
+        held = np.stack(
+            [
+                cv2.warpAffine(frames[t], warps[t], frames.shape[2:0:-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+                for t in pick
+            ]
+        )
+        gone = np.stack(
+            [
+                cv2.warpAffine(
+                    hidden[t].astype(np.uint8),
+                    warps[t],
+                    frames.shape[2:0:-1],
+                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                    borderValue=1,
+                )
+                for t in pick
+            ]
+        ).astype(bool)
         template, seen = _median_room(held, gone)
     src = warps.copy()
-    src[:, :, 2] /= scale       # a rotation or zoom is the same at any scale; a shift scales with it
+    src[:, :, 2] /= scale  # a rotation or zoom is the same at any scale; a shift scales with it
     h, w = np.array(frames.shape[1:]) / scale
     corners = np.array([[0, 0], [w, 0], [0, h], [w, h]], np.float32)
     moved = np.einsum("nij,kj->nki", src[:, :, :2], corners) + src[:, None, :, 2] - corners
-    reach = float(np.linalg.norm(moved, axis=-1).max()) if n else 0.0     # the most any pixel moves
+    reach = float(np.linalg.norm(moved, axis=-1).max()) if n else 0.0  # the most any pixel moves
     turn = float(np.degrees(np.abs(np.arctan2(src[:, 1, 0], src[:, 0, 0])).max())) if n else 0.0
     still = reach < STILL_BELOW_PX
-    info = {"camera": "fixed" if still else "stabilised", "largest_motion_px": round(reach, 2),
-            "largest_turn_deg": round(turn, 3), "alignment_failed": int(failed)}
+    info = {
+        "camera": "fixed" if still else "stabilised",
+        "largest_motion_px": round(reach, 2),
+        "largest_turn_deg": round(turn, 3),
+        "alignment_failed": int(failed),
+    }
     return (identity(n) if still else src.astype(np.float32)), info
 
 
@@ -135,15 +161,17 @@ def scaled(warp: np.ndarray, scale: float) -> np.ndarray:
     return out
 
 
-def stabilise(frame: np.ndarray, warp: np.ndarray, border: int = cv2.BORDER_REPLICATE,
-              interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+def stabilise(
+    frame: np.ndarray, warp: np.ndarray, border: int = cv2.BORDER_REPLICATE, interpolation: int = cv2.INTER_LINEAR
+) -> np.ndarray:
     """A source frame resampled into the reference view (same size)."""
     h, w = frame.shape[:2]
     return cv2.warpAffine(frame, warp, (w, h), flags=interpolation | cv2.WARP_INVERSE_MAP, borderMode=border)
 
 
-def to_source(image: np.ndarray, warp: np.ndarray, border: int = cv2.BORDER_REPLICATE,
-              interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+def to_source(
+    image: np.ndarray, warp: np.ndarray, border: int = cv2.BORDER_REPLICATE, interpolation: int = cv2.INTER_LINEAR
+) -> np.ndarray:
     """A reference-view image resampled into a frame's own view (same size)."""
     h, w = image.shape[:2]
     return cv2.warpAffine(image, warp, (w, h), flags=interpolation, borderMode=border)

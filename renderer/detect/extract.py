@@ -1,6 +1,7 @@
 """Poses of the dancer in a video, for taking a style from a reference video
 (``--style REF.mp4``). The same detector and one-dancer tracking as
 ``dance2video-train prepare``, without writing a data set."""
+
 from __future__ import annotations
 
 import os
@@ -19,8 +20,9 @@ MAX_REFERENCE_SECONDS = 30.0  # a style needs a few seconds of dance, not a whol
 MAX_GAP_FRAMES = 8
 
 
-def poses_from_video(path: str | os.PathLike, max_seconds: float = MAX_REFERENCE_SECONDS,
-                     progress: bool = False) -> PoseSequence:
+def poses_from_video(
+    path: str | os.PathLike, max_seconds: float = MAX_REFERENCE_SECONDS, progress: bool = False
+) -> PoseSequence:
     """The tracked dancer's 21-joint poses, gaps of up to 8 frames filled, at the project fps."""
     path = Path(path)
     info = video_info(path)

@@ -6,6 +6,7 @@ Identity is held by two cues: motion continuity (a new pose must lie close to th
 one, relative to body height) and appearance (a colour histogram of the torso, which
 tells apart two people who touch or cross).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -20,21 +21,40 @@ from generator.contract.skeleton import J
 from renderer.detect.backends import Avoid, OpenPoseJsonBackend, Person, PoseBackend, pose_box, square_around
 from renderer.video import read_video
 
-CORE_JOINTS = np.array([J[n] for n in ("nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder",
-                                       "l_elbow", "l_wrist", "mid_hip", "r_hip", "r_knee", "r_ankle",
-                                       "l_hip", "l_knee", "l_ankle")])
+CORE_JOINTS = np.array(
+    [
+        J[n]
+        for n in (
+            "nose",
+            "neck",
+            "r_shoulder",
+            "r_elbow",
+            "r_wrist",
+            "l_shoulder",
+            "l_elbow",
+            "l_wrist",
+            "mid_hip",
+            "r_hip",
+            "r_knee",
+            "r_ankle",
+            "l_hip",
+            "l_knee",
+            "l_ankle",
+        )
+    ]
+)
 TORSO = [J["r_shoulder"], J["l_shoulder"], J["l_hip"], J["r_hip"]]
 
 
 @dataclass
 class TrackConfig:
-    min_confidence: float = 0.3   # a joint below this counts as missing
-    search_scale: float = 1.6     # the crop searched around the last box, times its longer side
-    max_jump: float = 0.25        # median joint move between frames, in body heights
+    min_confidence: float = 0.3  # a joint below this counts as missing
+    search_scale: float = 1.6  # the crop searched around the last box, times its longer side
+    max_jump: float = 0.25  # median joint move between frames, in body heights
     max_appearance: float = 0.55  # Bhattacharyya distance of torso colours to the track's
-    lost_after: int = 10          # missing this many frames: search the whole frame again
-    seed_frames: int = 6          # frames with people looked at to choose the dancer
-    avoid_frames: int = 12        # paint out someone mistaken for the dancer this long
+    lost_after: int = 10  # missing this many frames: search the whole frame again
+    seed_frames: int = 6  # frames with people looked at to choose the dancer
+    avoid_frames: int = 12  # paint out someone mistaken for the dancer this long
 
 
 def box_height(box) -> float:
@@ -99,8 +119,11 @@ def link_tracks(detections: list[list[Person]], cfg: TrackConfig) -> list[list[t
                 tracks[k].append((t, people[i]))
                 used_p.add(i)
                 used_t.add(k)
-        tracks += [[(t, p)] for i, p in enumerate(people)
-                   if i not in used_p and pose_box(p.keypoints, p.confidence, cfg.min_confidence) is not None]
+        tracks += [
+            [(t, p)]
+            for i, p in enumerate(people)
+            if i not in used_p and pose_box(p.keypoints, p.confidence, cfg.min_confidence) is not None
+        ]
     return tracks
 
 
@@ -127,8 +150,14 @@ class DancerTracker:
         self.appearance = torso_histogram(seed_frame, seed)
         self.others: list[Person] = []  # people recently mistaken for the dancer, painted out
         self.others_age = 0
-        self.stats = {"painted_out_retries": 0, "rejected": 0, "whole_frame_searches": 0, "reacquired": 0,
-                      "second_chance": 0, "sides_unswapped": 0}
+        self.stats = {
+            "painted_out_retries": 0,
+            "rejected": 0,
+            "whole_frame_searches": 0,
+            "reacquired": 0,
+            "second_chance": 0,
+            "sides_unswapped": 0,
+        }
 
     def _accept(self, frame: np.ndarray, people: list[Person], whole_frame: bool) -> Person | None:
         allowed = min(self.cfg.max_jump * (1 + self.missing), 1.5)
@@ -162,6 +191,7 @@ class DancerTracker:
         far rarer, so a pose that continues the last one much better with its sides exchanged
         has them exchanged."""
         from generator.contract.skeleton import MIRROR
+
         mirrored = Person(p.keypoints[list(MIRROR)], p.confidence[list(MIRROR)], p.mask, p.mask_box)
         d, d_swap = (pose_distance(q, self.last, self.cfg.min_confidence) for q in (p, mirrored))
         if d > 0.05 and d_swap < 0.5 * d:
@@ -237,8 +267,7 @@ def gap_runs(found: np.ndarray) -> list[tuple[int, int, bool]]:
     return runs
 
 
-def label_frames(found: np.ndarray, cf: np.ndarray, max_gap: int, min_conf: float,
-                 min_core: int) -> np.ndarray:
+def label_frames(found: np.ndarray, cf: np.ndarray, max_gap: int, min_conf: float, min_core: int) -> np.ndarray:
     """One label a frame; ``cf`` is the confidence after gap filling."""
     labels = np.where(found, OK, NONE).astype(object)
     seen = np.flatnonzero(found)
@@ -265,9 +294,9 @@ def interpolate_gaps(kp: np.ndarray, cf: np.ndarray, max_gap: int, min_conf: flo
             if 0 < gap <= max_gap:
                 i = np.arange(1, gap + 1)
                 w = (i / (gap + 1))[:, None]
-                kp[a + 1:b, j] = kp[a, j] * (1 - w) + kp[b, j] * w
+                kp[a + 1 : b, j] = kp[a, j] * (1 - w) + kp[b, j] * w
                 middle = 2 * np.minimum(i, gap + 1 - i) / (gap + 1)
-                cf[a + 1:b, j] = np.maximum(min_conf, min(cf[a, j], cf[b, j]) * (1 - 0.5 * middle))
+                cf[a + 1 : b, j] = np.maximum(min_conf, min(cf[a, j], cf[b, j]) * (1 - 0.5 * middle))
     return kp, cf
 
 
@@ -278,13 +307,16 @@ def segments(kept: np.ndarray) -> list[tuple[int, int]]:
 
 # --- smoothing ---------------------------------------------------------------------------
 
-def one_euro(x: np.ndarray, valid: np.ndarray, fps: float, min_cutoff: float = 1.0,
-             beta: float = 6.0, d_cutoff: float = 4.0) -> np.ndarray:
+
+def one_euro(
+    x: np.ndarray, valid: np.ndarray, fps: float, min_cutoff: float = 1.0, beta: float = 6.0, d_cutoff: float = 4.0
+) -> np.ndarray:
     """One Euro filter (Casiez et al. 2012) along axis 0 of x (T, N, 2), per point.
 
     The cutoff rises with speed: still joints are smoothed hard, fast ones follow with
     little lag. Units of ``beta`` are those of x per second. Invalid samples are held.
     """
+
     def alpha(cutoff):
         tau = 1.0 / (2 * np.pi * cutoff)
         return 1.0 / (1.0 + tau * fps)
@@ -311,8 +343,16 @@ def one_euro(x: np.ndarray, valid: np.ndarray, fps: float, min_cutoff: float = 1
     return out.astype(np.float32)
 
 
-def smooth_track(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, fps: float, height: float,
-                 min_cutoff: float, beta: float, d_cutoff: float) -> np.ndarray:
+def smooth_track(
+    kp: np.ndarray,
+    cf: np.ndarray,
+    kept: np.ndarray,
+    fps: float,
+    height: float,
+    min_cutoff: float,
+    beta: float,
+    d_cutoff: float,
+) -> np.ndarray:
     """One Euro over each run of kept frames, in body-height units."""
     out = kp.copy()
     for a, b in segments(kept):
@@ -321,14 +361,25 @@ def smooth_track(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, fps: float, h
     return np.where((cf > 0)[..., None], out, 0).astype(np.float32)
 
 
-__all__ = ["DancerTracker", "TrackConfig", "choose_dancer", "interpolate_gaps", "label_frames", "link_tracks", "one_euro", "segments",
-           "smooth_track"]
+__all__ = [
+    "DancerTracker",
+    "TrackConfig",
+    "choose_dancer",
+    "interpolate_gaps",
+    "label_frames",
+    "link_tracks",
+    "one_euro",
+    "segments",
+    "smooth_track",
+]
 
 
 # --- following the dancer through a whole video -----------------------------------------
 
-def track_video(video, backend: PoseBackend, tc: TrackConfig, max_frames: int | None = None,
-                progress: bool = True, counted=None):
+
+def track_video(
+    video, backend: PoseBackend, tc: TrackConfig, max_frames: int | None = None, progress: bool = True, counted=None
+):
     """Follow one dancer through a video: (kp (T,21,2), cf (T,21), found (T,), people
     [Person|None], (w, h), stats). ``counted(frames)``: wraps the frame iterator to report
     progress (the caller's own progress lines); default a tqdm bar on a terminal."""
@@ -341,8 +392,11 @@ def track_video(video, backend: PoseBackend, tc: TrackConfig, max_frames: int | 
             raise InputError(backend.folder, "no person in any OpenPose frame")
         seed_at, seed, stats["people_tracks"] = choose_dancer(dets, tc)
     frames = read_video(video, max_frames)
-    bar = counted(frames) if counted is not None else tqdm(frames, desc="finding the dancer", unit="frame",
-                                                           disable=None if progress else True)
+    bar = (
+        counted(frames)
+        if counted is not None
+        else tqdm(frames, desc="finding the dancer", unit="frame", disable=None if progress else True)
+    )
     for t, frame in enumerate(bar):
         size = (frame.shape[1], frame.shape[0])
         if tracker is None and seed_at is not None:

@@ -10,6 +10,7 @@ A fault counts as caught when at least one of its tests fails (or errors) with i
 run that aborts (a crash, a collection error, a timeout) is shown as such, not as caught.
 Exit status 0 when every fault is caught.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,13 +30,27 @@ FAILED = re.compile(r"^(FAILED|ERROR) (\S+)", re.M)
 
 def run_selection(tests: tuple[str, ...], fault: str | None, timeout: float) -> tuple[str, str, float]:
     """(outcome, first failing test, seconds) of one pytest run of ``tests`` with ``fault`` planted."""
-    env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"),
-               PYTHONPATH=os.pathsep.join([str(SITE), str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    env = dict(
+        os.environ,
+        OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"),
+        PYTHONPATH=os.pathsep.join([str(SITE), str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    )
     env.pop("DANCE2VIDEO_FAULT", None)
     if fault:
         env["DANCE2VIDEO_FAULT"] = fault
-    cmd = [sys.executable, "-m", "pytest", "-p", "tests.faults.plugin", "-q", "-x", "-rfE",
-           "-p", "no:cacheprovider", *tests]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pytest",
+        "-p",
+        "tests.faults.plugin",
+        "-q",
+        "-x",
+        "-rfE",
+        "-p",
+        "no:cacheprovider",
+        *tests,
+    ]
     start = time.monotonic()
     try:
         proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)

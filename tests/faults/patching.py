@@ -6,6 +6,7 @@ faulty replacement. Nothing in the project's files changes; the patches live onl
 processes that load this module (the pytest plugin, and through ``site/sitecustomize.py`` the
 command-line children a test starts).
 """
+
 from __future__ import annotations
 
 import importlib.abc
@@ -18,8 +19,8 @@ from typing import Any, Callable
 @dataclass(frozen=True)
 class Patch:
     module: str
-    attribute: str                  # "name" or "Class.method"
-    make: Callable[[Any], Any]      # original -> replacement
+    attribute: str  # "name" or "Class.method"
+    make: Callable[[Any], Any]  # original -> replacement
 
 
 def _apply(patch: Patch, module) -> None:
@@ -44,7 +45,7 @@ class _ApplyOnImport(importlib.abc.MetaPathFinder):
     def find_spec(self, fullname, path, target=None):
         if fullname not in self.pending:
             return None
-        sys.meta_path.remove(self)          # find the real spec without coming back here
+        sys.meta_path.remove(self)  # find the real spec without coming back here
         try:
             spec = importlib.util.find_spec(fullname)
         finally:
@@ -58,6 +59,7 @@ class _ApplyOnImport(importlib.abc.MetaPathFinder):
             exec_module(module)
             for patch in patches:
                 _apply(patch, module)
+
         loader.exec_module = exec_then_patch
         return spec
 

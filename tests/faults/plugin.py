@@ -1,5 +1,6 @@
 """pytest plugin: ``python -m pytest -p tests.faults.plugin`` with DANCE2VIDEO_FAULT=NAME[,NAME]
 plants those faults (``tests.faults.catalogue``) before any test module is imported."""
+
 from __future__ import annotations
 
 import os
@@ -9,6 +10,7 @@ def pytest_configure(config):
     names = os.environ.get("DANCE2VIDEO_FAULT", "")
     if names:
         from tests.faults.catalogue import install_named
+
         install_named(names)
 
 

@@ -6,6 +6,7 @@ Example:
   dance2video-train calibrate --weights runs/gen/generator.safetensors --data data/real/set \\
       --motion-root ../shared/data -o runs/gen/calibrated.safetensors
 """
+
 from __future__ import annotations
 
 import json
@@ -14,11 +15,18 @@ import sys
 
 def add_arguments(p) -> None:
     from train.evaluation.calibrate import CalibrationConfig
+
     c = CalibrationConfig()
     p.add_argument("--weights", required=True, metavar="W", help="generator .safetensors ('default' = the shipped one)")
-    p.add_argument("--data", required=True, metavar="DIR", help="the data set it was trained on (its training songs are danced)")
-    p.add_argument("--motion-root", default="../shared/data", metavar="DIR",
-                   help="folder holding real_motion/ and dance_with_music/ (default ../shared/data)")
+    p.add_argument(
+        "--data", required=True, metavar="DIR", help="the data set it was trained on (its training songs are danced)"
+    )
+    p.add_argument(
+        "--motion-root",
+        default="../shared/data",
+        metavar="DIR",
+        help="folder holding real_motion/ and dance_with_music/ (default ../shared/data)",
+    )
     p.add_argument("-o", "--out", required=True, metavar="W", help="generator file to write (may be --weights itself)")
     p.add_argument("--songs", type=int, default=c.songs, help=f"training songs danced for the fit (default {c.songs})")
     p.add_argument("--fp16", action="store_true", help="write fp16 tensors (the shipped form)")

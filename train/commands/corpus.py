@@ -11,6 +11,7 @@ The songs of ../shared/data/music are excluded: they are the real-song validatio
 
 Example:  dance2video-train corpus --out data/real --motion-root ../shared/data --seeds 2
 """
+
 from __future__ import annotations
 
 import sys
@@ -23,19 +24,32 @@ def add_arguments(p) -> None:
     p.add_argument("--debs", metavar="DIR", help="folder of already downloaded .deb files (default: apt-get download)")
     p.add_argument("--corpus", metavar="DIR", help="an existing corpus folder: only write the data set")
     p.add_argument("--seeds", type=int, default=2, help="dancers per song and style (default 2)")
-    p.add_argument("--teacher", choices=("real", "rule"), default="real",
-                   help="who dances the songs: real motion retimed to the beat (default) or the rule choreographer")
-    p.add_argument("--motion-root", metavar="DIR", default="../shared/data",
-                   help="folder holding real_motion/ and dance_with_music/ (default ../shared/data)")
+    p.add_argument(
+        "--teacher",
+        choices=("real", "rule"),
+        default="real",
+        help="who dances the songs: real motion retimed to the beat (default) or the rule choreographer",
+    )
+    p.add_argument(
+        "--motion-root",
+        metavar="DIR",
+        default="../shared/data",
+        help="folder holding real_motion/ and dance_with_music/ (default ../shared/data)",
+    )
     p.add_argument("--max-seconds", type=float, default=240.0, help="cut songs to this length (default 240)")
-    p.add_argument("--street-calm-share", type=float, default=None, metavar="F",
-                   help="share of the least energetic hiphop and jazz segments the real teacher never draws "
-                        "(default 0.7; 0: all)")
+    p.add_argument(
+        "--street-calm-share",
+        type=float,
+        default=None,
+        metavar="F",
+        help="share of the least energetic hiphop and jazz segments the real teacher never draws (default 0.7; 0: all)",
+    )
 
 
 def run(args) -> int:
     from generator.contract.errors import InputError
     from train.corpus.real_music import build_corpus, write_real_set
+
     if not 1 <= args.seeds <= 16:
         raise InputError(None, f"--seeds must be between 1 and 16, got {args.seeds}")
     if not 10 <= args.max_seconds <= 3600:
@@ -56,9 +70,20 @@ def run(args) -> int:
         if not 0.0 <= args.street_calm_share < 1.0:
             raise InputError(None, f"--street-calm-share must be in [0, 1), got {args.street_calm_share:g}")
         from train.corpus.motion_graph import MotionGraphConfig
+
         graph = MotionGraphConfig(calm_share={s: args.street_calm_share for s in MotionGraphConfig().calm_share})
-    data = write_real_set(corpus, out / "set", seeds=args.seeds, max_seconds=args.max_seconds,
-                          teacher=args.teacher, motion_root=args.motion_root, graph=graph, log=log)
+    data = write_real_set(
+        corpus,
+        out / "set",
+        seeds=args.seeds,
+        max_seconds=args.max_seconds,
+        teacher=args.teacher,
+        motion_root=args.motion_root,
+        graph=graph,
+        log=log,
+    )
     splits = [i["split"] for i in data["items"]]
-    log(f"{out / 'set'}: {splits.count('train')} train / {splits.count('val')} val dances in {time.time() - start:.0f} s")
+    log(
+        f"{out / 'set'}: {splits.count('train')} train / {splits.count('val')} val dances in {time.time() - start:.0f} s"
+    )
     return 0

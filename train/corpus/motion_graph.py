@@ -17,6 +17,7 @@ Seams are blended by carrying the pose difference over ``blend_frames`` (no jump
 weight-bearing feet are held still (``generator.feet``). Travel is kept (the hips move as
 the clips do); y stays each clip's own, so the floor stays where it is.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -31,29 +32,29 @@ from train.evaluation.metrics import dance_beats, music_beats, motion_speed
 from train.data.real_motion import LAYOUT_CENTRE, LAYOUT_HEIGHT
 
 HIP = J["mid_hip"]
-LAYOUT = {"centre": LAYOUT_CENTRE, "height": LAYOUT_HEIGHT}   # where the shipped generator's dancers stand
+LAYOUT = {"centre": LAYOUT_CENTRE, "height": LAYOUT_HEIGHT}  # where the shipped generator's dancers stand
 
 
 @dataclass
 class MotionGraphConfig:
-    views: tuple[float, ...] = (0.0, -30.0, 30.0)   # camera yaws each clip is seen from (degrees)
-    min_stretch: float = 0.7        # danced duration / native duration: a person's own pace +-40 %
+    views: tuple[float, ...] = (0.0, -30.0, 30.0)  # camera yaws each clip is seen from (degrees)
+    min_stretch: float = 0.7  # danced duration / native duration: a person's own pace +-40 %
     max_stretch: float = 1.45
     beats_per_segment: tuple[int, ...] = (1, 2)
-    min_segment_s: float = 0.2      # kinematic beats closer than this are one move
+    min_segment_s: float = 0.2  # kinematic beats closer than this are one move
     max_segment_s: float = 1.6
     blend_frames: int = 8
-    jump_cost: float = 0.12         # body heights: a jump to another clip costs this beyond its mismatch
-    velocity_weight: float = 0.05   # per body height a second of motion mismatch at the seam
-    stretch_weight: float = 0.15    # per unit of |log(stretch)|
-    energy_weight: float = 0.6      # per unit of rank difference (0..1)
-    home_radius: float = 0.35       # body heights the hips may wander freely
-    home_weight: float = 1.0        # per body height beyond it
-    repeat_weight: float = 0.3      # a segment danced in the last ``repeat_window`` picks
+    jump_cost: float = 0.12  # body heights: a jump to another clip costs this beyond its mismatch
+    velocity_weight: float = 0.05  # per body height a second of motion mismatch at the seam
+    stretch_weight: float = 0.15  # per unit of |log(stretch)|
+    energy_weight: float = 0.6  # per unit of rank difference (0..1)
+    home_radius: float = 0.35  # body heights the hips may wander freely
+    home_weight: float = 1.0  # per body height beyond it
+    repeat_weight: float = 0.3  # a segment danced in the last ``repeat_window`` picks
     repeat_window: int = 24
     temperature: float = 0.04
-    lock_feet: bool = False         # real clips keep their own feet (ballroom glides); the generator pins them
-    min_wrist_speed: float = 0.15   # body heights/s: clips whose wrists move less are left out (nearly still)
+    lock_feet: bool = False  # real clips keep their own feet (ballroom glides); the generator pins them
+    min_wrist_speed: float = 0.15  # body heights/s: clips whose wrists move less are left out (nearly still)
     # Street styles dance from the livelier part of their clips: the least energetic share of
     # each pool's segments is never drawn (the G1 and AIST++ jazz clips move hips and feet
     # less than half as much as street dancers filmed to these songs).
@@ -63,24 +64,25 @@ class MotionGraphConfig:
 @dataclass
 class _Clip:
     name: str
-    kp: np.ndarray          # (T, 21, 2) body heights, y down, median mid hip at 0
-    cf: np.ndarray          # (T, 21)
+    kp: np.ndarray  # (T, 21, 2) body heights, y down, median mid hip at 0
+    cf: np.ndarray  # (T, 21)
 
 
 @dataclass
 class StylePool:
     """The segments of one style, as arrays over segments."""
+
     clips: list[_Clip] = field(default_factory=list)
-    clip: list[int] = field(default_factory=list)        # segment -> clip index
-    start: list[float] = field(default_factory=list)     # source frames (float, 30 fps)
+    clip: list[int] = field(default_factory=list)  # segment -> clip index
+    start: list[float] = field(default_factory=list)  # source frames (float, 30 fps)
     stop: list[float] = field(default_factory=list)
-    successor: np.ndarray | None = None                  # segment -> the next one of its clip, or -1
-    pose0: np.ndarray | None = None                      # (S, 21, 2) first pose, hip-centred
-    pose1: np.ndarray | None = None                      # (S, 21, 2) last pose, hip-centred
-    vel0: np.ndarray | None = None                       # (S, 21, 2) body heights/s at the start
+    successor: np.ndarray | None = None  # segment -> the next one of its clip, or -1
+    pose0: np.ndarray | None = None  # (S, 21, 2) first pose, hip-centred
+    pose1: np.ndarray | None = None  # (S, 21, 2) last pose, hip-centred
+    vel0: np.ndarray | None = None  # (S, 21, 2) body heights/s at the start
     vel1: np.ndarray | None = None
-    dx: np.ndarray | None = None                         # (S,) the hips' sideways travel
-    energy_rank: np.ndarray | None = None                # (S,) 0 = the calmest segment, 1 = the fastest
+    dx: np.ndarray | None = None  # (S,) the hips' sideways travel
+    energy_rank: np.ndarray | None = None  # (S,) 0 = the calmest segment, 1 = the fastest
 
     @property
     def duration(self) -> np.ndarray:
@@ -117,6 +119,7 @@ def build_pools(motions, cfg: MotionGraphConfig | None = None, project=None) -> 
         from train.data.real_motion import project
     pools: dict[str, StylePool] = {}
     from train.evaluation.metrics import real_motion_stats
+
     for motion in motions:
         front = project(motion, 0.0)
         if real_motion_stats(front.keypoints, front.confidence)["wrists"] < cfg.min_wrist_speed:
@@ -159,8 +162,10 @@ def _index(pool: StylePool) -> None:
             p = _interp(c.kp, np.array([t, t + 1.0]))
             pose[s] = p[0] - p[0, HIP]
             vel[s] = (p[1] - p[0]) * FPS
-        pool.dx[s] = _interp(c.kp[:, HIP, 0], np.array([stop[s]]))[0] - _interp(c.kp[:, HIP, 0], np.array([start[s]]))[0]
-        energy[s] = speeds[clip[s]][int(start[s]):int(np.ceil(stop[s])) + 1].mean()
+        pool.dx[s] = (
+            _interp(c.kp[:, HIP, 0], np.array([stop[s]]))[0] - _interp(c.kp[:, HIP, 0], np.array([start[s]]))[0]
+        )
+        energy[s] = speeds[clip[s]][int(start[s]) : int(np.ceil(stop[s])) + 1].mean()
     pool.energy_rank = np.argsort(np.argsort(energy)) / max(S - 1, 1)
 
 
@@ -174,7 +179,7 @@ def beat_grid(features: np.ndarray, fps: float = FPS) -> np.ndarray:
     T = len(features)
     beats = music_beats(features, fps) * fps - 0.5
     if len(beats) < 2:
-        beats = np.arange(0.0, T, fps * 0.5)    # no beat found: dance at 120 BPM
+        beats = np.arange(0.0, T, fps * 0.5)  # no beat found: dance at 120 BPM
     period = float(np.median(np.diff(beats)))
     before = beats[0] - period * np.arange(int(np.ceil((beats[0] + 1) / period)), 0, -1)
     after = beats[-1] + period * np.arange(1, int(np.ceil((T - beats[-1]) / period)) + 2)
@@ -184,16 +189,27 @@ def beat_grid(features: np.ndarray, fps: float = FPS) -> np.ndarray:
 def _beat_energy(features: np.ndarray, grid: np.ndarray) -> np.ndarray:
     """(len(grid) - 1,) rank (0..1) of each beat interval's loudness + onset strength."""
     f = np.asarray(features, np.float64)
-    level = (f[:, RMS] - f[:, RMS].mean()) / (f[:, RMS].std() + 1e-9) + \
-            (f[:, ONSET] - f[:, ONSET].mean()) / (f[:, ONSET].std() + 1e-9)
-    e = np.array([level[max(0, int(a)):max(int(a) + 1, int(b))].mean() if int(a) < len(f) else 0.0
-                  for a, b in zip(grid[:-1].clip(0), grid[1:].clip(0))])
+    level = (f[:, RMS] - f[:, RMS].mean()) / (f[:, RMS].std() + 1e-9) + (f[:, ONSET] - f[:, ONSET].mean()) / (
+        f[:, ONSET].std() + 1e-9
+    )
+    e = np.array(
+        [
+            level[max(0, int(a)) : max(int(a) + 1, int(b))].mean() if int(a) < len(f) else 0.0
+            for a, b in zip(grid[:-1].clip(0), grid[1:].clip(0))
+        ]
+    )
     return np.argsort(np.argsort(e)) / max(len(e) - 1, 1)
 
 
-def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str, seed: int = 0,
-                   size: tuple[int, int] = (256, 256), cfg: MotionGraphConfig | None = None,
-                   layout: dict = LAYOUT) -> PoseSequence:
+def dance_to_music(
+    pools: dict[str, StylePool],
+    features: np.ndarray,
+    style: str,
+    seed: int = 0,
+    size: tuple[int, int] = (256, 256),
+    cfg: MotionGraphConfig | None = None,
+    layout: dict = LAYOUT,
+) -> PoseSequence:
     """A dance of ``style`` to the music whose (T, 36) features are given, from real clips."""
     cfg = cfg or MotionGraphConfig()
     if style not in pools:
@@ -207,7 +223,7 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
     out = np.zeros((T, N_JOINTS, 2))
     conf = np.zeros((T, N_JOINTS), np.float32)
     recent: list[int] = []
-    cur, root_x, last = -1, 0.0, None      # last: the output pose at the current seam (21, 2)
+    cur, root_x, last = -1, 0.0, None  # last: the output pose at the current seam (21, 2)
     last_vel = np.zeros((N_JOINTS, 2))
     j = 0
     picks = []
@@ -238,14 +254,14 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
             cost = np.where(ok, cost, np.inf)
             if best is None or cost.min() < best[0].min():
                 best = (cost, n, stretch)
-        if best is None:        # no segment fits this beat (e.g. a tempo outside every clip's pace)
+        if best is None:  # no segment fits this beat (e.g. a tempo outside every clip's pace)
             j += 1
             continue
         cost, n, stretch = best
         p = np.exp(-(cost - cost.min()) / cfg.temperature)
         s = int(rng.choice(len(p), p=p / p.sum()))
         picks.append(s)
-        recent = (recent + [s])[-cfg.repeat_window:]
+        recent = (recent + [s])[-cfg.repeat_window :]
         c = pool.clips[pool.clip[s]]
         f0, f1 = int(np.ceil(grid[j])), int(np.ceil(grid[j + n]))
         frames = np.arange(max(f0, 0), min(f1, T))
@@ -255,7 +271,7 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
         start_pose = _interp(c.kp, np.array([pool.start[s]]))[0]
         raw[..., 0] += root_x - start_pose[HIP, 0]
         residual = np.zeros((N_JOINTS, 2))
-        if last is not None:        # carry the seam's difference and let it fade
+        if last is not None:  # carry the seam's difference and let it fade
             start_pose_x = start_pose.copy()
             start_pose_x[:, 0] += root_x - start_pose[HIP, 0]
             residual = last - start_pose_x
@@ -270,17 +286,20 @@ def dance_to_music(pools: dict[str, StylePool], features: np.ndarray, style: str
         last_vel = (end_pose[1] - end_pose[0]) * FPS / stretch[s]
         cur, j = s, j + n
     filled = conf.any(1)
-    if not filled.any():        # no segment fits any beat (a tempo outside every clip's pace): stand still
+    if not filled.any():  # no segment fits any beat (a tempo outside every clip's pace): stand still
         c = pool.clips[pool.clip[0] if pool.clip else 0]
         t0 = np.array([pool.start[0] if pool.clip else 0.0])
         out[:] = _interp(c.kp, t0)[0] - [_interp(c.kp, t0)[0, HIP, 0], 0.0]
         conf[:] = _interp(c.cf, t0)[0]
-    elif not filled.all():      # frames before the first / after the last segment hold the nearest pose
+    elif not filled.all():  # frames before the first / after the last segment hold the nearest pose
         idx = np.flatnonzero(filled)
         near = idx[np.abs(np.arange(T)[:, None] - idx[None]).argmin(1)]
         out, conf = out[near], conf[near]
     if cfg.lock_feet:
         out = lock_feet(out, contact_labels(out, FPS))
-    meta = {"generator": "real-motion graph (train.corpus.motion_graph)", "seed": int(seed),
-            "segments": [pool.clips[pool.clip[s]].name + f":{pool.start[s]:.0f}" for s in picks[:400]]}
+    meta = {
+        "generator": "real-motion graph (train.corpus.motion_graph)",
+        "seed": int(seed),
+        "segments": [pool.clips[pool.clip[s]].name + f":{pool.start[s]:.0f}" for s in picks[:400]],
+    }
     return PoseSequence(to_pixels(out, size, layout), conf, FPS, size, style, meta)

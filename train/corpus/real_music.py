@@ -9,6 +9,7 @@ rebuilds the songs from apt (``apt-get download`` + ``dpkg-deb -x``; or from a f
 generator --data DIR`` trains on it unchanged. Songs marked ``excluded`` in the manifest
 (the real-song validation set of ../shared/data/music) are never copied.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -28,7 +29,7 @@ from train.data.synthetic.choreography import choreograph
 from train.data.synthetic.moves import STYLES
 
 MANIFEST = Path(__file__).with_name("real_music.json")
-KIND = "dance2video-synth"    # the data-set index kind the generator trainer reads
+KIND = "dance2video-synth"  # the data-set index kind the generator trainer reads
 VERSION = 1
 
 
@@ -55,8 +56,14 @@ def _extract_packages(packages: list[str], debs: Path | None, work: Path) -> dic
         deb = next(iter(sorted(debs.glob(f"{package}_*.deb"))), None) if debs else None
         if deb is None:
             try:
-                subprocess.run(["apt-get", "download", package], cwd=work, check=True,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                subprocess.run(
+                    ["apt-get", "download", package],
+                    cwd=work,
+                    check=True,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                )
             except (OSError, subprocess.CalledProcessError) as err:
                 detail = getattr(err, "stderr", "") or str(err)
                 raise InputError(package, f"apt-get download failed: {detail.strip().splitlines()[-1:]}") from None
@@ -67,8 +74,9 @@ def _extract_packages(packages: list[str], debs: Path | None, work: Path) -> dic
     return out
 
 
-def build_corpus(out: str | Path, debs: str | Path | None = None, manifest_path: str | Path = MANIFEST,
-                 log=print) -> dict:
+def build_corpus(
+    out: str | Path, debs: str | Path | None = None, manifest_path: str | Path = MANIFEST, log=print
+) -> dict:
     """Copy every training song of the manifest into ``out/songs/ID.ogg`` (atomically) and
     write ``out/corpus.json`` with each song's measured length and estimated tempo."""
     manifest = read_manifest(manifest_path)
@@ -89,11 +97,21 @@ def build_corpus(out: str | Path, debs: str | Path | None = None, manifest_path:
             shutil.copyfile(src, target)
             music = load_music(target)
             tempo, _ = tempo_and_beats(music)
-            rows.append({**song, "audio": f"songs/{target.name}", "seconds": round(music.duration, 2),
-                         "tempo": round(float(tempo), 2)})
+            rows.append(
+                {
+                    **song,
+                    "audio": f"songs/{target.name}",
+                    "seconds": round(music.duration, 2),
+                    "tempo": round(float(tempo), 2),
+                }
+            )
             log(f"{song['id']}: {music.duration:.1f} s, ~{tempo:.0f} BPM ({song['licence']})")
-        index = {"kind": "dance2video-real-music-corpus", "version": VERSION, "songs": rows,
-                 "minutes": round(sum(r["seconds"] for r in rows) / 60, 1)}
+        index = {
+            "kind": "dance2video-real-music-corpus",
+            "version": VERSION,
+            "songs": rows,
+            "minutes": round(sum(r["seconds"] for r in rows) / 60, 1),
+        }
         (dst / "corpus.json").write_text(json.dumps(index, indent=1))
     return index
 
@@ -107,10 +125,19 @@ def _rule_dancer(features, style, seed, size):
     return choreograph(features, style, seed=seed, size=(size, size))
 
 
-def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_fraction: float = 0.08,
-                   size: int = 256, max_seconds: float = 240.0, teacher: str = "real",
-                   motion_root: str | Path | None = None, motions: list | None = None,
-                   graph=None, log=print) -> dict:
+def write_real_set(
+    corpus: str | Path,
+    out: str | Path,
+    seeds: int = 2,
+    val_fraction: float = 0.08,
+    size: int = 256,
+    max_seconds: float = 240.0,
+    teacher: str = "real",
+    motion_root: str | Path | None = None,
+    motions: list | None = None,
+    graph=None,
+    log=print,
+) -> dict:
     """Features of every corpus song and ``seeds`` dances per style, as a data set for
     ``dance2video-train generator``. Songs longer than ``max_seconds`` are cut (their rest
     adds little but time).
@@ -135,9 +162,12 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
         from train.corpus.motion_graph import build_pools, dance_to_music
         from train.evaluation.motion_judge import foot_slide_by_style
         from train.data.real_motion import HELD_OUT_BALLROOM, real_motion_library
+
         if motions is None:
             if motion_root is None:
-                raise InputError(None, "the real teacher needs motion_root (the folder of real_motion/ and dance_with_music/)")
+                raise InputError(
+                    None, "the real teacher needs motion_root (the folder of real_motion/ and dance_with_music/)"
+                )
             motions = real_motion_library(motion_root)
         motions = [m for m in motions if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
         if not motions:
@@ -146,8 +176,10 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
         styles = sorted(pools)
         dancer = lambda features, style, seed, size: dance_to_music(pools, features, style, seed, (size, size), graph)  # noqa: E731
         source = "real music (train/corpus/real_music.json) danced by real dancers' clips retimed onto its beats (train.corpus.motion_graph)"
-        log(f"{len(motions)} real clips, styles {', '.join(styles)}: "
-            + ", ".join(f"{k} {len(p.clip)} segments" for k, p in pools.items()))
+        log(
+            f"{len(motions)} real clips, styles {', '.join(styles)}: "
+            + ", ".join(f"{k} {len(p.clip)} segments" for k, p in pools.items())
+        )
     else:
         styles, dancer, motions = list(STYLES), _rule_dancer, []
         source = "real music (train/corpus/real_music.json) danced by the rule choreographer"
@@ -167,15 +199,37 @@ def write_real_set(corpus: str | Path, out: str | Path, seeds: int = 2, val_frac
                     dance.meta.update({"song": row["id"], "split": split})
                     name = f"dances/{row['id']}_{style}_{seed}.npz"
                     dance.save(dst / name)
-                    items.append({"song": row["id"], "style": style, "split": split, "features":
-                                  f"features/{row['id']}.npz", "dance": name, "seed": dance_seed,
-                                  "licence": row["licence"], "tempo": row.get("tempo")})
+                    items.append(
+                        {
+                            "song": row["id"],
+                            "style": style,
+                            "split": split,
+                            "features": f"features/{row['id']}.npz",
+                            "dance": name,
+                            "seed": dance_seed,
+                            "licence": row["licence"],
+                            "tempo": row.get("tempo"),
+                        }
+                    )
             log(f"{k + 1}/{len(rows)} {row['id']} ({split})")
         items += _ballroom_items(dst, [m for m in motions if m.source == "ballroom"], size, log)
-        index = {"kind": KIND, "version": VERSION, "fps": FPS, "styles": styles, "items": items,
-                 "source": source, "dancer": None, **({"foot_slide": foot_slide_by_style(motions)} if motions else {}),
-                 "config": {"seeds": seeds, "val_fraction": val_fraction, "size": size,
-                            "max_seconds": max_seconds, "teacher": teacher}}
+        index = {
+            "kind": KIND,
+            "version": VERSION,
+            "fps": FPS,
+            "styles": styles,
+            "items": items,
+            "source": source,
+            "dancer": None,
+            **({"foot_slide": foot_slide_by_style(motions)} if motions else {}),
+            "config": {
+                "seeds": seeds,
+                "val_fraction": val_fraction,
+                "size": size,
+                "max_seconds": max_seconds,
+                "teacher": teacher,
+            },
+        }
         (dst / "index.json").write_text(json.dumps(index, indent=1))
     return index
 
@@ -184,6 +238,7 @@ def _ballroom_items(dst: Path, motions: list, size: int, log=print) -> list[dict
     """Each ballroom sequence as danced, with the stretch of its own song it covers (front
     view; the offset is the data's own, unverified: docs/ballroom_sync.md)."""
     from train.data.real_motion import music_segment, project
+
     items = []
     for m in motions:
         poses = project(m, 0.0, FPS, (size, size))
@@ -197,9 +252,18 @@ def _ballroom_items(dst: Path, motions: list, size: int, log=print) -> list[dict
         poses = poses.slice(0, n)
         poses.meta.update({"song": key, "split": "train"})
         poses.save(dst / "dances" / f"{key}.npz")
-        items.append({"song": key, "style": m.style, "split": "train", "features": f"features/{key}.npz",
-                      "dance": f"dances/{key}.npz", "seed": 0, "licence": "research use (Tang et al. 2018)",
-                      "tempo": None})
+        items.append(
+            {
+                "song": key,
+                "style": m.style,
+                "split": "train",
+                "features": f"features/{key}.npz",
+                "dance": f"dances/{key}.npz",
+                "seed": 0,
+                "licence": "research use (Tang et al. 2018)",
+                "tempo": None,
+            }
+        )
     if motions:
         log(f"{len(items)} ballroom sequences with their own music")
     return items

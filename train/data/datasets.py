@@ -1,6 +1,7 @@
 """Music-to-dance training data: one record type, ``DanceClip``, and loaders that all give
 lists of them at the project fps (synthetic set, ballroom mocap, AIST++, OpenPose + audio
 folders). Fixed-length training windows with augmentation live in ``train.data.windows``."""
+
 from __future__ import annotations
 
 import hashlib
@@ -28,8 +29,8 @@ MIN_CLIP_FRAMES = FPS  # shorter clips (after alignment) are of no use for train
 
 @dataclass
 class DanceClip:
-    features: np.ndarray   # (T, 36) float32 music features at FPS, row t = [t/FPS, (t+1)/FPS)
-    poses: PoseSequence    # T frames at FPS, aligned with the features frame by frame
+    features: np.ndarray  # (T, 36) float32 music features at FPS, row t = [t/FPS, (t+1)/FPS)
+    poses: PoseSequence  # T frames at FPS, aligned with the features frame by frame
     style: str
     song: str
 
@@ -38,15 +39,16 @@ class DanceClip:
         if self.features.ndim != 2 or self.features.shape[1] != N_FEATURES:
             raise ValueError(f"features must be (T, {N_FEATURES}), got {self.features.shape}")
         if len(self.features) != len(self.poses) or abs(self.poses.fps - FPS) > 1e-6:
-            raise ValueError(f"features ({len(self.features)}) and poses ({len(self.poses)} at "
-                             f"{self.poses.fps} fps) must be aligned at {FPS} fps")
+            raise ValueError(
+                f"features ({len(self.features)}) and poses ({len(self.poses)} at "
+                f"{self.poses.fps} fps) must be aligned at {FPS} fps"
+            )
 
     def __len__(self) -> int:
         return len(self.features)
 
 
-def aligned_clip(features: np.ndarray, poses: PoseSequence, style: str, song: str,
-                 fill_gap: int = 10) -> DanceClip:
+def aligned_clip(features: np.ndarray, poses: PoseSequence, style: str, song: str, fill_gap: int = 10) -> DanceClip:
     """Resample ``poses`` to FPS (pose frame 0 = feature frame 0), fill short gaps and cut
     both to their common length."""
     if abs(poses.fps - FPS) > 1e-6:
@@ -64,14 +66,12 @@ def _split_of(key: str, test_fraction: float, seed: int) -> float:
     return int(h[:12], 16) / float(1 << 48)
 
 
-def stratified_split(keys: list[str], groups: list[str], test_fraction: float = 0.2,
-                     seed: int = 0) -> dict[str, str]:
+def stratified_split(keys: list[str], groups: list[str], test_fraction: float = 0.2, seed: int = 0) -> dict[str, str]:
     """key -> "train" | "test": per group, the ``round(n * test_fraction)`` keys (at least one
     when the group has two or more) of lowest hash go to test. Deterministic."""
     out: dict[str, str] = {}
     for g in sorted(set(groups)):
-        members = sorted({k for k, gg in zip(keys, groups) if gg == g},
-                         key=lambda k: _split_of(k, test_fraction, seed))
+        members = sorted({k for k, gg in zip(keys, groups) if gg == g}, key=lambda k: _split_of(k, test_fraction, seed))
         n_test = int(round(len(members) * test_fraction))
         n_test = max(n_test, 1) if len(members) >= 2 else 0
         for i, k in enumerate(members):
@@ -88,13 +88,14 @@ def _segment_features(music, start_s: float, n_frames: int) -> np.ndarray:
     """Features of ``n_frames`` video frames of the song from ``start_s`` seconds on (fewer
     if the song ends first); feature frame k covers start_s + [k, k+1)/FPS."""
     a = int(round(start_s * SAMPLE_RATE))
-    seg = music.samples[a: a + n_frames * HOP_LENGTH]
+    seg = music.samples[a : a + n_frames * HOP_LENGTH]
     if len(seg) < HOP_LENGTH:
         raise InputError(music.source, f"song ends before the dance starts ({start_s:.2f} s)")
     return music_features(music_from_array(seg, SAMPLE_RATE, music.source, min_seconds=0.0))
 
 
 # --- the synthetic set ----------------------------------------------------------------
+
 
 def read_synthetic_index(root: str | os.PathLike) -> tuple[Path, dict]:
     """(root, the checked ``index.json``) of a ``dance2video-train synth`` / ``corpus`` set."""
@@ -107,7 +108,8 @@ def read_synthetic_index(root: str | os.PathLike) -> tuple[Path, dict]:
         raise InputError(index_path, f"not a synthetic data-set index ({type(err).__name__}: {err})") from None
     required = ("split", "features", "dance", "style", "song")
     if not isinstance(items, list) or not all(
-            isinstance(it, dict) and all(isinstance(it.get(k), str) for k in required) for it in items):
+        isinstance(it, dict) and all(isinstance(it.get(k), str) for k in required) for it in items
+    ):
         raise InputError(index_path, f"index items must be a list of objects with string {', '.join(required)}")
     if index.get("kind") != "dance2video-synth":
         raise InputError(index_path, f"index kind is {index.get('kind')!r}, expected 'dance2video-synth'")
@@ -133,7 +135,7 @@ def synthetic_foot_slide(root: str | os.PathLike) -> dict[str, float] | None:
     """The set's per-style foot-slide speeds (``index.json`` "foot_slide", written by the
     real teacher), or None when the set names none."""
     index_path = Path(root) / "index.json"
-    if not index_path.is_file():    # clips handed over in memory, or a folder without an index
+    if not index_path.is_file():  # clips handed over in memory, or a folder without an index
         return None
     try:
         table = json.loads(index_path.read_text()).get("foot_slide")
@@ -141,8 +143,9 @@ def synthetic_foot_slide(root: str | os.PathLike) -> dict[str, float] | None:
         raise InputError(index_path, f"not a synthetic data-set index ({type(err).__name__}: {err})") from None
     if table is None:
         return None
-    if not isinstance(table, dict) or not all(isinstance(k, str) and isinstance(v, (int, float))
-                                              and 0.0 <= v <= 10.0 for k, v in table.items()):
+    if not isinstance(table, dict) or not all(
+        isinstance(k, str) and isinstance(v, (int, float)) and 0.0 <= v <= 10.0 for k, v in table.items()
+    ):
         raise InputError(index_path, "foot_slide must map style names to speeds 0..10")
     return {k: float(v) for k, v in table.items()}
 
@@ -163,12 +166,12 @@ SUBSAMPLED_SPAN_RATIO = 2.5
 
 @dataclass
 class BallroomSequence:
-    name: str            # folder name, e.g. DANCE_W_12
-    style: str           # cha-cha | rumba | waltz
-    frames: int          # skeleton frames
-    fps: float           # skeleton frame rate used (see SUBSAMPLED_SPAN_RATIO)
-    start_s: float       # song time of skeleton frame 0: config start_position / 25
-    span_ratio: float    # config span (song frames) / skeleton frames
+    name: str  # folder name, e.g. DANCE_W_12
+    style: str  # cha-cha | rumba | waltz
+    frames: int  # skeleton frames
+    fps: float  # skeleton frame rate used (see SUBSAMPLED_SPAN_RATIO)
+    start_s: float  # song time of skeleton frame 0: config start_position / 25
+    span_ratio: float  # config span (song frames) / skeleton frames
     folder: Path
 
     @property
@@ -194,8 +197,9 @@ def ballroom_index(root: str | os.PathLike) -> list[BallroomSequence]:
             raise InputError(folder, f"unreadable ballroom sequence ({type(err).__name__}: {err})") from None
         ratio = (end - start) / max(frames, 1)
         fps = frames * NOMINAL_FPS / (end - start) if ratio > SUBSAMPLED_SPAN_RATIO else NOMINAL_FPS
-        out.append(BallroomSequence(folder.name, BALLROOM_STYLES[m.group(1)], frames, fps,
-                                    start / NOMINAL_FPS, ratio, folder))
+        out.append(
+            BallroomSequence(folder.name, BALLROOM_STYLES[m.group(1)], frames, fps, start / NOMINAL_FPS, ratio, folder)
+        )
     if not out:
         raise InputError(root, "no DANCE_* sequences with skeletons.json found")
     return out
@@ -223,10 +227,17 @@ def read_ballroom_skeletons(folder: str | os.PathLike) -> tuple[np.ndarray, np.n
     return s, c
 
 
-def load_ballroom(root: str | os.PathLike, split: str | None = "train", names: list[str] | None = None,
-                  size: tuple[int, int] = (256, 256), view: str | float = "front", travel: float = 1.0,
-                  test_fraction: float = 0.2, seed: int = 0,
-                  cache_dir: str | os.PathLike | None = None) -> list[DanceClip]:
+def load_ballroom(
+    root: str | os.PathLike,
+    split: str | None = "train",
+    names: list[str] | None = None,
+    size: tuple[int, int] = (256, 256),
+    view: str | float = "front",
+    travel: float = 1.0,
+    test_fraction: float = 0.2,
+    seed: int = 0,
+    cache_dir: str | os.PathLike | None = None,
+) -> list[DanceClip]:
     """Ballroom clips at FPS. ``split``: "train" / "test" (song-level, stratified by style,
     deterministic in ``seed``) or None for all; ``names`` restricts to those folders.
 
@@ -245,8 +256,13 @@ def load_ballroom(root: str | os.PathLike, split: str | None = "train", names: l
             continue
         s, c = read_ballroom_skeletons(seq.folder)
         kp, cf = from_ballroom_mocap(s, size, view=view, center=c, travel=travel)
-        meta = {"source": str(seq.folder), "dataset": "ballroom", "mocap_fps": seq.fps,
-                "song_start_s": seq.start_s, "alignment": "config start_position, unverified"}
+        meta = {
+            "source": str(seq.folder),
+            "dataset": "ballroom",
+            "mocap_fps": seq.fps,
+            "song_start_s": seq.start_s,
+            "alignment": "config start_position, unverified",
+        }
         poses = PoseSequence(kp, cf, seq.fps, size, seq.style, meta).resample(FPS)
         features = _cached_features(seq.folder / "audio.mp3", seq.start_s, len(poses), cache_dir)
         clips.append(aligned_clip(features, poses, seq.style, seq.name))
@@ -273,12 +289,21 @@ def _cached_features(audio: Path, start_s: float, n: int, cache_dir) -> np.ndarr
 
 AIST_FPS = 60.0
 AIST_SIZE = (1920, 1080)
-AIST_GENRES = {"BR": "breaking", "PO": "popping", "LO": "locking", "MH": "middle_hiphop",
-               "LH": "la_hiphop", "HO": "house", "WA": "waacking", "KR": "krump",
-               "JS": "street_jazz", "JB": "ballet_jazz"}
+AIST_GENRES = {
+    "BR": "breaking",
+    "PO": "popping",
+    "LO": "locking",
+    "MH": "middle_hiphop",
+    "LH": "la_hiphop",
+    "HO": "house",
+    "WA": "waacking",
+    "KR": "krump",
+    "JS": "street_jazz",
+    "JB": "ballet_jazz",
+}
 _AIST_NAME = re.compile(r"g([A-Z]{2})_s[A-Za-z]+_c[A-Za-z0-9]+_d\d+_(m[A-Z]{2}\d+)_ch\d+")
 
-MAX_PKL_BYTES = 256 << 20   # an AIST++ keypoints2d file is a few MB
+MAX_PKL_BYTES = 256 << 20  # an AIST++ keypoints2d file is a few MB
 
 
 def safe_unpickle(data: bytes):
@@ -296,17 +321,33 @@ def _aist_keypoints(path: Path) -> np.ndarray:
         if not isinstance(kp, np.ndarray) or kp.dtype.kind not in "iuf":
             raise TypeError(f"keypoints2d is a {type(kp).__name__}, not a numeric array")
         kp = kp.astype(np.float32)
-    except (OSError, pickle.UnpicklingError, KeyError, TypeError, ValueError, EOFError,
-            AttributeError, IndexError, LookupError, RecursionError) as err:
+    except (
+        OSError,
+        pickle.UnpicklingError,
+        KeyError,
+        TypeError,
+        ValueError,
+        EOFError,
+        AttributeError,
+        IndexError,
+        LookupError,
+        RecursionError,
+    ) as err:
         raise InputError(path, f"not an AIST++ keypoints2d pickle ({type(err).__name__}: {err})") from None
     if kp.ndim != 4 or kp.shape[2:] != (17, 3):
         raise InputError(path, f"keypoints2d must be (views, T, 17, 3), got {kp.shape}")
     return kp
 
 
-def load_aist(root: str | os.PathLike, split: str | None = "train", view: int = 0,
-              music_dir: str | os.PathLike | None = None, test_fraction: float = 0.2,
-              seed: int = 0, names: list[str] | None = None) -> list[DanceClip]:
+def load_aist(
+    root: str | os.PathLike,
+    split: str | None = "train",
+    view: int = 0,
+    music_dir: str | os.PathLike | None = None,
+    test_fraction: float = 0.2,
+    seed: int = 0,
+    names: list[str] | None = None,
+) -> list[DanceClip]:
     """AIST++ 2D keypoints (COCO-17 at 60 fps, camera ``view``) with their music, at FPS.
 
     Layout: ROOT/keypoints2d/<seq>.pkl, music in ``music_dir`` or ROOT/wav/<music id>.wav,
@@ -348,8 +389,9 @@ def load_aist(root: str | os.PathLike, split: str | None = "train", view: int = 
         if not 0 <= view < kp.shape[0]:
             raise InputError(path, f"view {view} out of range: the file has {kp.shape[0]} views")
         k21, c21 = skeleton.from_coco17(kp[view])
-        poses = PoseSequence(k21, c21, AIST_FPS, AIST_SIZE, style,
-                             {"source": str(path), "dataset": "aist++", "view": view})
+        poses = PoseSequence(
+            k21, c21, AIST_FPS, AIST_SIZE, style, {"source": str(path), "dataset": "aist++", "view": view}
+        )
         if music_id not in features_of:
             audio = _find_audio(music_dir, music_id)
             features_of[music_id] = music_features(load_music(audio))
@@ -360,14 +402,14 @@ def load_aist(root: str | os.PathLike, split: str | None = "train", view: int = 
 
 
 def _find_audio(folder: Path, stem: str | None = None) -> Path:
-    found = [p for p in sorted(folder.glob("*" if stem is None else f"{stem}.*"))
-             if p.suffix.lower() in AUDIO_SUFFIXES]
+    found = [p for p in sorted(folder.glob("*" if stem is None else f"{stem}.*")) if p.suffix.lower() in AUDIO_SUFFIXES]
     if not found:
         raise InputError(folder / (stem or ""), "no audio file (wav, flac, ogg, mp3, m4a) found")
     return found[0]
 
 
 # --- folders of OpenPose JSON + audio ---------------------------------------------------
+
 
 def load_openpose_folder(root: str | os.PathLike, default_style: str = "unknown") -> list[DanceClip]:
     """One clip per ROOT/<clip>/ holding an audio file, a folder of OpenPose BODY_25 JSON

@@ -20,6 +20,7 @@ left) and, for this dancer, tilts it back with the other hand raised: the 3..11 
 left, so the data's axes are left-handed (x, y up, z as Unity uses). Joints 21 and 22 are
 not used. The skeleton points are relative to ``center`` (the root's world position).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,9 +32,19 @@ NOMINAL_FPS = 25.0  # the frame unit of each sequence's config.json (song frames
 
 # Our joint name -> mocap point index (measured points, confidence 1).
 MOCAP_INDEX = {
-    "l_shoulder": 3, "l_elbow": 4, "l_wrist": 6, "l_hip": 7, "l_knee": 8, "l_ankle": 9,
+    "l_shoulder": 3,
+    "l_elbow": 4,
+    "l_wrist": 6,
+    "l_hip": 7,
+    "l_knee": 8,
+    "l_ankle": 9,
     "l_big_toe": 11,
-    "r_shoulder": 12, "r_elbow": 13, "r_wrist": 15, "r_hip": 16, "r_knee": 17, "r_ankle": 18,
+    "r_shoulder": 12,
+    "r_elbow": 13,
+    "r_wrist": 15,
+    "r_hip": 16,
+    "r_knee": 17,
+    "r_ankle": 18,
     "r_big_toe": 20,
 }
 HEAD_LEFT, HEAD_RIGHT, SPINE = 0, 1, 2
@@ -86,8 +97,9 @@ def _nose(s: np.ndarray, forward: np.ndarray) -> np.ndarray:
     return mid + spacing * (NOSE_FORWARD * ahead - NOSE_DOWN * np.array([0.0, 1.0, 0.0]))
 
 
-def mocap_to_joints3d(skeletons: np.ndarray, center: np.ndarray | None = None,
-                      travel: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def mocap_to_joints3d(
+    skeletons: np.ndarray, center: np.ndarray | None = None, travel: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
     """(T, 23, 3) points (+ optional (T, 3) root track) -> (T, 21, 3) joints, (T, 21) confidence.
 
     ``travel`` scales the root's horizontal motion (1 = as danced, 0 = dancing on the spot);
@@ -111,7 +123,8 @@ def mocap_to_joints3d(skeletons: np.ndarray, center: np.ndarray | None = None,
         out[:, J[name]], cf[:, J[name]] = s[:, idx], 1.0
     derived = {
         "neck": (s[:, 3] + s[:, 12]) / 2,
-        "l_ear": s[:, HEAD_LEFT], "r_ear": s[:, HEAD_RIGHT],
+        "l_ear": s[:, HEAD_LEFT],
+        "r_ear": s[:, HEAD_RIGHT],
         "nose": _nose(s, facing_directions(s)),
     }
     for name, pos in derived.items():
@@ -126,8 +139,9 @@ def mocap_to_joints3d(skeletons: np.ndarray, center: np.ndarray | None = None,
     return out, cf
 
 
-def view_axes(skeletons: np.ndarray, view: str | float = "front",
-              reference_frames: int = 25) -> tuple[np.ndarray, np.ndarray]:
+def view_axes(
+    skeletons: np.ndarray, view: str | float = "front", reference_frames: int = 25
+) -> tuple[np.ndarray, np.ndarray]:
     """(camera direction, image-right direction), horizontal unit vectors in mocap axes.
 
     ``view``: "front" (the dancer faces the camera over the opening ``reference_frames``),
@@ -145,8 +159,9 @@ def view_axes(skeletons: np.ndarray, view: str | float = "front",
     return np.cos(th) * f + np.sin(th) * left, np.cos(th) * left - np.sin(th) * f
 
 
-def project(joints3d: np.ndarray, conf: np.ndarray, right: np.ndarray,
-            size: tuple[int, int] = (256, 256), margin: float = 0.08) -> tuple[np.ndarray, float]:
+def project(
+    joints3d: np.ndarray, conf: np.ndarray, right: np.ndarray, size: tuple[int, int] = (256, 256), margin: float = 0.08
+) -> tuple[np.ndarray, float]:
     """Orthographic projection onto (right, up) scaled so every present joint of every frame
     lies inside ``size`` less ``margin`` on each side; one scale and offset for the sequence.
     Returns (keypoints (T, 21, 2) pixels x right y down, pixels per mocap unit)."""
@@ -164,9 +179,14 @@ def project(joints3d: np.ndarray, conf: np.ndarray, right: np.ndarray,
     return np.where(ok[..., None], kp, 0).astype(np.float32), float(scale)
 
 
-def from_ballroom_mocap(skeletons: np.ndarray, size: tuple[int, int] = (256, 256),
-                        view: str | float = "front", center: np.ndarray | None = None,
-                        travel: float = 1.0, margin: float = 0.08) -> tuple[np.ndarray, np.ndarray]:
+def from_ballroom_mocap(
+    skeletons: np.ndarray,
+    size: tuple[int, int] = (256, 256),
+    view: str | float = "front",
+    center: np.ndarray | None = None,
+    travel: float = 1.0,
+    margin: float = 0.08,
+) -> tuple[np.ndarray, np.ndarray]:
     """(T, 23, 3) ballroom mocap (y up) -> (keypoints (T, 21, 2) pixels, confidence (T, 21)).
 
     A fixed orthographic camera (``view_axes``) sees the whole sequence; the figure is scaled

@@ -16,6 +16,7 @@ built from bytes present in the stream (nothing is allocated beyond the input's 
 the stream's length, nesting, memo and item counts are bounded. Anything else is refused
 with ``PickleRefused`` (a ``pickle.UnpicklingError``, the type callers already catch).
 """
+
 from __future__ import annotations
 
 import pickle
@@ -23,11 +24,11 @@ import struct
 
 import numpy as np
 
-MAX_BYTES = 1 << 30          # a pickle larger than this is refused before it is parsed
-MAX_STACK = 100_000          # values on the stack + marks: a bound against hostile nesting
+MAX_BYTES = 1 << 30  # a pickle larger than this is refused before it is parsed
+MAX_STACK = 100_000  # values on the stack + marks: a bound against hostile nesting
 MAX_MEMO = 1_000_000
-MAX_OBJECTS = 1_000_000      # values built in all (a memo reference counts as one more)
-ARRAY_BYTES_FREE = 1 << 20   # arrays and bytes built: at most twice the pickle's size plus this
+MAX_OBJECTS = 1_000_000  # values built in all (a memo reference counts as one more)
+ARRAY_BYTES_FREE = 1 << 20  # arrays and bytes built: at most twice the pickle's size plus this
 
 
 class PickleRefused(pickle.UnpicklingError):
@@ -45,9 +46,10 @@ class _Global:
 
 
 _NDARRAY, _DTYPE, _RECONSTRUCT, _SCALAR, _FROMBUFFER, _ENCODE = (
-    _Global(n) for n in ("numpy.ndarray", "numpy.dtype", "_reconstruct", "scalar", "_frombuffer", "_codecs.encode"))
+    _Global(n) for n in ("numpy.ndarray", "numpy.dtype", "_reconstruct", "scalar", "_frombuffer", "_codecs.encode")
+)
 _GLOBALS = {("numpy", "ndarray"): _NDARRAY, ("numpy", "dtype"): _DTYPE, ("_codecs", "encode"): _ENCODE}
-for _core in ("numpy.core", "numpy._core"):   # numpy 1.x pickles say numpy.core, 2.x numpy._core
+for _core in ("numpy.core", "numpy._core"):  # numpy 1.x pickles say numpy.core, 2.x numpy._core
     _GLOBALS[(f"{_core}.multiarray", "_reconstruct")] = _RECONSTRUCT
     _GLOBALS[(f"{_core}.multiarray", "scalar")] = _SCALAR
     _GLOBALS[(f"{_core}.numeric", "_frombuffer")] = _FROMBUFFER
@@ -58,6 +60,7 @@ _NUMERIC_KINDS = "biufc"
 class _PendingArray:
     """``_reconstruct(ndarray, (0,), b'b')``: an empty array waiting for its BUILD state
     (BUILD fills ``value`` in place, so memo references made before it see the array)."""
+
     value = None
 
 
@@ -93,8 +96,11 @@ def _as_dtype(obj) -> np.dtype:
 def _shape(obj) -> tuple[int, ...]:
     if isinstance(obj, int) and not isinstance(obj, bool):
         obj = (obj,)
-    if not isinstance(obj, tuple) or len(obj) > 32 or not all(
-            isinstance(n, int) and not isinstance(n, bool) and 0 <= n < 1 << 40 for n in obj):
+    if (
+        not isinstance(obj, tuple)
+        or len(obj) > 32
+        or not all(isinstance(n, int) and not isinstance(n, bool) and 0 <= n < 1 << 40 for n in obj)
+    ):
         raise PickleRefused(f"refusing array shape {obj!r}")
     return obj
 
@@ -118,16 +124,17 @@ class _Budget:
     def take_bytes(self, k: int) -> None:
         self.array_bytes -= k
         if self.array_bytes < 0:
-            raise PickleRefused(f"pickle's arrays hold more than {self.limit_bytes} bytes: more than its own "
-                                "data (shared references)")
+            raise PickleRefused(
+                f"pickle's arrays hold more than {self.limit_bytes} bytes: more than its own data (shared references)"
+            )
 
 
-_budget: _Budget | None = None   # set for the duration of one loads() (the reader is not re-entrant)
+_budget: _Budget | None = None  # set for the duration of one loads() (the reader is not re-entrant)
 
 
 def _array(data, dtype: np.dtype, shape: tuple[int, ...], fortran: bool) -> np.ndarray:
     """An array from bytes already in the stream: its size must match the declared shape."""
-    if isinstance(data, str):          # protocol 2 / Python 2 pickles: bytes as latin-1 text
+    if isinstance(data, str):  # protocol 2 / Python 2 pickles: bytes as latin-1 text
         data = data.encode("latin1")
     if not isinstance(data, (bytes, bytearray)):
         raise PickleRefused(f"refusing array data of type {type(data).__name__}")
@@ -222,7 +229,7 @@ def _finish(obj, depth: int = 0, done: dict | None = None):
         if _budget is not None:
             _budget.count(len(obj) + 1)
         out = tuple(_finish(v, depth + 1, done) for v in obj)
-        done[id(obj)] = (obj, out)   # the original is kept alive so that its id stays its own
+        done[id(obj)] = (obj, out)  # the original is kept alive so that its id stays its own
         return out
     return obj
 
@@ -243,7 +250,7 @@ def loads(data: bytes):
 
 def _parse(data: bytes):
     budget = _budget
-    finished: dict = {}           # id -> (tuple, its finished copy), shared by every container
+    finished: dict = {}  # id -> (tuple, its finished copy), shared by every container
     pos, n = 0, len(data)
     stack: list = []
     marks: list[int] = []
@@ -253,7 +260,7 @@ def _parse(data: bytes):
         nonlocal pos
         if k < 0 or pos + k > n:
             raise PickleRefused("pickle is truncated")
-        out = data[pos:pos + k]
+        out = data[pos : pos + k]
         pos += k
         return out
 
@@ -313,59 +320,59 @@ def _parse(data: bytes):
 
     while True:
         op = take(1)
-        if op == b"\x80":                                    # PROTO
+        if op == b"\x80":  # PROTO
             if not 2 <= take(1)[0] <= 5:
                 raise PickleRefused("refusing pickle protocol other than 2-5")
-        elif op == b"\x95":                                  # FRAME (a length hint only)
+        elif op == b"\x95":  # FRAME (a length hint only)
             take(8)
-        elif op == b".":                                     # STOP
+        elif op == b".":  # STOP
             if len(stack) != 1 or marks:
                 raise PickleRefused("pickle ends with a malformed stack")
             return _finish(stack[0], done=finished)
-        elif op == b"(":                                     # MARK
+        elif op == b"(":  # MARK
             if len(marks) >= MAX_STACK:
                 raise PickleRefused("pickle nests too deeply")
             marks.append(len(stack))
         elif op == b"}":
-            push({})                                         # EMPTY_DICT
+            push({})  # EMPTY_DICT
         elif op == b"]":
-            push([])                                         # EMPTY_LIST
+            push([])  # EMPTY_LIST
         elif op == b")":
-            push(())                                         # EMPTY_TUPLE
-        elif op == b"d":                                     # DICT
+            push(())  # EMPTY_TUPLE
+        elif op == b"d":  # DICT
             d = {}
             setitems(d, pop_mark())
             push(d)
-        elif op == b"l":                                     # LIST
+        elif op == b"l":  # LIST
             push([_finish(v, done=finished) for v in pop_mark()])
-        elif op == b"t":                                     # TUPLE
+        elif op == b"t":  # TUPLE
             push(tuple(pop_mark()))
-        elif op in (b"\x85", b"\x86", b"\x87"):              # TUPLE1-3
+        elif op in (b"\x85", b"\x86", b"\x87"):  # TUPLE1-3
             k = op[0] - 0x84
             items = [pop() for _ in range(k)][::-1]
             push(tuple(items))
-        elif op == b"s":                                     # SETITEM
+        elif op == b"s":  # SETITEM
             v, k = pop(), pop()
             setitems(top(), [k, v])
-        elif op == b"u":                                     # SETITEMS
+        elif op == b"u":  # SETITEMS
             items = pop_mark()
             setitems(top(), items)
-        elif op == b"a":                                     # APPEND
+        elif op == b"a":  # APPEND
             v = pop()
             appends(top(), [v])
-        elif op == b"e":                                     # APPENDS
+        elif op == b"e":  # APPENDS
             items = pop_mark()
             appends(top(), items)
         elif op == b"q":
-            memo_put(take(1)[0])                             # BINPUT
+            memo_put(take(1)[0])  # BINPUT
         elif op == b"r":
-            memo_put(unpack("<I"))                           # LONG_BINPUT
+            memo_put(unpack("<I"))  # LONG_BINPUT
         elif op == b"\x94":
-            memo_put(len(memo))                              # MEMOIZE
+            memo_put(len(memo))  # MEMOIZE
         elif op == b"h":
-            memo_get(take(1)[0])                             # BINGET
+            memo_get(take(1)[0])  # BINGET
         elif op == b"j":
-            memo_get(unpack("<I"))                           # LONG_BINGET
+            memo_get(unpack("<I"))  # LONG_BINGET
         elif op == b"N":
             push(None)
         elif op == b"\x88":
@@ -373,50 +380,50 @@ def _parse(data: bytes):
         elif op == b"\x89":
             push(False)
         elif op == b"J":
-            push(unpack("<i"))                               # BININT
+            push(unpack("<i"))  # BININT
         elif op == b"K":
-            push(take(1)[0])                                 # BININT1
+            push(take(1)[0])  # BININT1
         elif op == b"M":
-            push(unpack("<H"))                               # BININT2
-        elif op == b"\x8a":                                  # LONG1 (at most 255 bytes)
+            push(unpack("<H"))  # BININT2
+        elif op == b"\x8a":  # LONG1 (at most 255 bytes)
             push(int.from_bytes(take(take(1)[0]), "little", signed=True))
         elif op == b"G":
-            push(unpack(">d"))                               # BINFLOAT
+            push(unpack(">d"))  # BINFLOAT
         elif op == b"\x8c":
-            push(text(take(take(1)[0])))                     # SHORT_BINUNICODE
+            push(text(take(take(1)[0])))  # SHORT_BINUNICODE
         elif op == b"X":
-            push(text(take(unpack("<I"))))                   # BINUNICODE
+            push(text(take(unpack("<I"))))  # BINUNICODE
         elif op == b"\x8d":
-            push(text(take(unpack("<Q"))))                   # BINUNICODE8
+            push(text(take(unpack("<Q"))))  # BINUNICODE8
         elif op == b"C":
-            push(take(take(1)[0]))                           # SHORT_BINBYTES
+            push(take(take(1)[0]))  # SHORT_BINBYTES
         elif op == b"B":
-            push(take(unpack("<I")))                         # BINBYTES
+            push(take(unpack("<I")))  # BINBYTES
         elif op == b"\x8e":
-            push(take(unpack("<Q")))                         # BINBYTES8
+            push(take(unpack("<Q")))  # BINBYTES8
         elif op == b"\x96":
-            push(bytearray(take(unpack("<Q"))))              # BYTEARRAY8
+            push(bytearray(take(unpack("<Q"))))  # BYTEARRAY8
         elif op == b"U":
-            push(take(take(1)[0]).decode("latin1"))          # SHORT_BINSTRING (Python 2 str)
+            push(take(take(1)[0]).decode("latin1"))  # SHORT_BINSTRING (Python 2 str)
         elif op == b"T":
-            push(take(unpack("<i")).decode("latin1"))        # BINSTRING
-        elif op == b"c":                                     # GLOBAL 'module\nname\n'
+            push(take(unpack("<i")).decode("latin1"))  # BINSTRING
+        elif op == b"c":  # GLOBAL 'module\nname\n'
             end1 = data.find(b"\n", pos, pos + 256)
             end2 = data.find(b"\n", end1 + 1, end1 + 257) if end1 >= 0 else -1
             if end2 < 0:
                 raise PickleRefused("pickle has a malformed GLOBAL")
-            module, name = data[pos:end1].decode("latin1"), data[end1 + 1:end2].decode("latin1")
+            module, name = data[pos:end1].decode("latin1"), data[end1 + 1 : end2].decode("latin1")
             pos = end2 + 1
             push(_lookup(module, name))
-        elif op == b"\x93":                                  # STACK_GLOBAL
+        elif op == b"\x93":  # STACK_GLOBAL
             name, module = pop(), pop()
             if not isinstance(module, str) or not isinstance(name, str):
                 raise PickleRefused("pickle has a malformed STACK_GLOBAL")
             push(_lookup(module, name))
-        elif op == b"R":                                     # REDUCE
+        elif op == b"R":  # REDUCE
             args, func = pop(), pop()
             push(_reduce(func, args))
-        elif op == b"b":                                     # BUILD
+        elif op == b"b":  # BUILD
             state = pop()
             obj = pop()
             push(_build(obj, state))
@@ -425,7 +432,7 @@ def _parse(data: bytes):
 
 
 def _lookup(module: str, name: str) -> _Global:
-    found = _GLOBALS.get((module, name))   # the whole pair: no prefix, no dotted attribute path
+    found = _GLOBALS.get((module, name))  # the whole pair: no prefix, no dotted attribute path
     if found is None:
         raise PickleRefused(f"refusing to unpickle {module}.{name}: only numpy arrays are allowed")
     return found

@@ -10,6 +10,7 @@ crop's pixels, person masks when the backend gives them, and background plates (
 the frames with the dancer masked out).
 The folder appears only when complete.
 """
+
 from __future__ import annotations
 
 import json
@@ -40,19 +41,19 @@ STILL_IMAGE_FORMATS = ("image2", "png_pipe", "jpeg_pipe", "bmp_pipe", "webp_pipe
 
 @dataclass
 class PrepareConfig:
-    size: int = 256                # output frames are size x size
-    max_gap: int = 16              # missing runs up to this many frames are interpolated (~0.6 s)
-    min_core_joints: int = 11      # of the 15 body joints; fewer: a poor pose, left out
-    crop_margin: float = 1.15      # crop side = this times the dancer's largest extent
-    crop_mode: str = "zoom"        # zoom (follows and zooms) | fixed | follow | auto (fixed or follow)
-    follow_sigma_s: float = 0.5    # how slowly a following crop moves (Gaussian, seconds)
-    zoom_sigma_s: float = 1.0      # how slowly a zooming crop changes its size (seconds)
-    full_plate_side: int = 640     # the full-frame plate's longer side (for paste-back), pixels
-    euro_min_cutoff: float = 1.0   # One Euro filter: cutoff of a still joint, Hz
-    euro_beta: float = 6.0         # cutoff rise per body height per second of speed
-    euro_d_cutoff: float = 4.0     # cutoff of the speed estimate, Hz
+    size: int = 256  # output frames are size x size
+    max_gap: int = 16  # missing runs up to this many frames are interpolated (~0.6 s)
+    min_core_joints: int = 11  # of the 15 body joints; fewer: a poor pose, left out
+    crop_margin: float = 1.15  # crop side = this times the dancer's largest extent
+    crop_mode: str = "zoom"  # zoom (follows and zooms) | fixed | follow | auto (fixed or follow)
+    follow_sigma_s: float = 0.5  # how slowly a following crop moves (Gaussian, seconds)
+    zoom_sigma_s: float = 1.0  # how slowly a zooming crop changes its size (seconds)
+    full_plate_side: int = 640  # the full-frame plate's longer side (for paste-back), pixels
+    euro_min_cutoff: float = 1.0  # One Euro filter: cutoff of a still joint, Hz
+    euro_beta: float = 6.0  # cutoff rise per body height per second of speed
+    euro_d_cutoff: float = 4.0  # cutoff of the speed estimate, Hz
     background_frames: int = 60
-    stabilise: bool = True         # hold a drifting or shaking camera still (renderer.detect.camera)
+    stabilise: bool = True  # hold a drifting or shaking camera still (renderer.detect.camera)
     max_frames: int | None = None
     track: TrackConfig = field(default_factory=TrackConfig)
 
@@ -60,6 +61,7 @@ class PrepareConfig:
 def check_video(path: Path) -> dict:
     """video_info, refusing still images (which FFmpeg opens as one-frame videos)."""
     import av
+
     info = video_info(path)
     try:
         with av.open(str(path)) as c:
@@ -88,6 +90,7 @@ def _check_output(out_dir: Path) -> None:
 
 # --- the crop --------------------------------------------------------------------------
 
+
 def dancer_boxes(kp: np.ndarray, cf: np.ndarray, kept: np.ndarray, min_conf: float) -> np.ndarray:
     """Per-frame (T, 4) box of the joints, grown for the head top and the feet; NaN where not kept."""
     boxes = np.full((len(kp), 4), np.nan, np.float32)
@@ -105,8 +108,12 @@ def crop_boxes(boxes: np.ndarray, kept: np.ndarray, fps: float, cfg: PrepareConf
     if cfg.crop_mode == "zoom":
         return follow_zoom_boxes(boxes, ok, fps, cfg.crop_margin, cfg.follow_sigma_s, cfg.zoom_sigma_s), "zoom"
     b = boxes[ok]
-    union = (np.percentile(b[:, 0], 2), np.percentile(b[:, 1], 2), np.percentile(b[:, 2], 98),
-             np.percentile(b[:, 3], 98))
+    union = (
+        np.percentile(b[:, 0], 2),
+        np.percentile(b[:, 1], 2),
+        np.percentile(b[:, 2], 98),
+        np.percentile(b[:, 3], 98),
+    )
     union_side = max(union[2] - union[0], union[3] - union[1]) * cfg.crop_margin
     frame_side = np.percentile(np.maximum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]), 98) * cfg.crop_margin
     mode = cfg.crop_mode if cfg.crop_mode != "auto" else ("follow" if union_side > 1.5 * frame_side else "fixed")
@@ -132,6 +139,7 @@ def _counted(frames, stage: str, total: int, progress: bool):
     """``frames`` passed through, with a bar on a terminal and elsewhere (a log, a script) a
     line every few seconds: stage, percent, time left (``renderer.app.progress``)."""
     from renderer.app.progress import Progress
+
     with Progress("dance2video-train prepare", quiet=not progress) as p:
         p.stage(stage, total=total)
         for frame in frames:
@@ -141,11 +149,13 @@ def _counted(frames, stage: str, total: int, progress: bool):
 
 # --- pass 1b: the camera's own motion ---------------------------------------------------------
 
+
 def camera_pass(video: Path, cfg: PrepareConfig, kept, kp, cf, people, progress: bool) -> tuple[np.ndarray, dict]:
     """Decode again, small and grey, and find each kept frame's camera map (reference -> source
     pixels; ``renderer.detect.camera``) with the dancer masked out. (T, 2, 3), identity where
     not kept or with the camera still."""
     from renderer.detect.backends import person_mask
+
     warps = camera.identity(len(kept))
     frames, hidden, scale = [], [], None
     bar = _counted(read_video(video, cfg.max_frames), "camera motion", len(kept), progress)
@@ -160,11 +170,12 @@ def camera_pass(video: Path, cfg: PrepareConfig, kept, kp, cf, people, progress:
             m |= person_mask(people[t], (h, w), dilate=0.06, scale=scale)
         hidden.append(m.astype(bool))
     found, info = camera.camera_motion(np.stack(frames), np.stack(hidden), scale)
-    warps[np.flatnonzero(kept)[:len(found)]] = found
+    warps[np.flatnonzero(kept)[: len(found)]] = found
     return warps, info
 
 
 # --- pass 2: write the folder ------------------------------------------------------------
+
 
 def _mask_in_crop(person: Person | None, box, size: int, warp: np.ndarray | None = None) -> np.ndarray | None:
     """The backend's person mask warped into the crop (uint8 0/255), if it gave one; ``warp``:
@@ -186,11 +197,23 @@ def _mask_in_crop(person: Person | None, box, size: int, warp: np.ndarray | None
 
 def _skeleton_mask(kp: np.ndarray, cf: np.ndarray, size: int) -> np.ndarray:
     from renderer.detect.backends import person_mask
+
     return person_mask(Person(kp, cf), (size, size), dilate=0.05, limb_width=0.12).astype(np.uint8) * 255
 
 
-def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf, people, labels,
-                 progress: bool, warps: np.ndarray | None = None):
+def write_frames(
+    tmp: Path,
+    video: Path,
+    cfg: PrepareConfig,
+    kept,
+    boxes,
+    kp,
+    cf,
+    people,
+    labels,
+    progress: bool,
+    warps: np.ndarray | None = None,
+):
     """Pass 2: decode again, write frames/ (and masks/) and background.png into ``tmp``.
     ``kp`` and ``boxes`` are in the reference view of the camera (``warps``, reference ->
     source pixels, one a source frame; None: a still camera): each frame is resampled into it
@@ -198,8 +221,11 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
     and whether masks were written."""
     src_index = np.flatnonzero(kept)
     S = cfg.size
-    bg_pick = set(src_index[np.linspace(0, len(src_index) - 1, min(cfg.background_frames, len(src_index)))
-                            .round().astype(int)].tolist())
+    bg_pick = set(
+        src_index[
+            np.linspace(0, len(src_index) - 1, min(cfg.background_frames, len(src_index))).round().astype(int)
+        ].tolist()
+    )
     out_kp = np.zeros((len(src_index), 21, 2), np.float32)
     out_cf = cf[src_index].copy()
     has_masks = all(people[t] is not None and people[t].mask is not None for t in src_index if labels[t] == OK)
@@ -220,8 +246,11 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
         box = boxes[t]
         crop, scale = crop_square(frame, box, S)
         out_kp[k] = np.where((cf[t] > 0)[:, None], (kp[t] - box[:2]) * scale, 0)
-        cv2.imwrite(str(tmp / "frames" / f"{k:06d}.png"), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR),
-                    [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        cv2.imwrite(
+            str(tmp / "frames" / f"{k:06d}.png"),
+            cv2.cvtColor(crop, cv2.COLOR_RGB2BGR),
+            [cv2.IMWRITE_PNG_COMPRESSION, 3],
+        )
         mask = None
         if has_masks:
             mask = _mask_in_crop(people[t], box, S, warp)
@@ -235,8 +264,9 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
             fh, fw = round(frame.shape[0] * full_scale), round(frame.shape[1] * full_scale)
             fulls.append(cv2.resize(frame, (fw, fh), interpolation=cv2.INTER_AREA))
             from renderer.detect.backends import person_mask
+
             fm = person_mask(Person(kp[t], cf[t]), (fh, fw), dilate=0.05, scale=full_scale)
-            if people[t] is not None:   # its mask is in the source view
+            if people[t] is not None:  # its mask is in the source view
                 seg = person_mask(people[t], (fh, fw), dilate=0.04, scale=full_scale).astype(np.uint8)
                 if warp is not None:
                     seg = camera.stabilise(seg, camera.scaled(warp, full_scale), cv2.BORDER_CONSTANT, cv2.INTER_NEAREST)
@@ -260,9 +290,14 @@ def write_frames(tmp: Path, video: Path, cfg: PrepareConfig, kept, boxes, kp, cf
     return out_kp, out_cf, coverage, has_masks, full_scale
 
 
-def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
-                   openpose_json: str | os.PathLike | None = None, config: PrepareConfig | None = None,
-                   backend: PoseBackend | None = None, progress: bool = True) -> dict:
+def prepare_dancer(
+    video: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    openpose_json: str | os.PathLike | None = None,
+    config: PrepareConfig | None = None,
+    backend: PoseBackend | None = None,
+    progress: bool = True,
+) -> dict:
     """Write a dancer folder (frames/, poses.npz, meta.json, background.png [, masks/])
     from ``video``; returns its meta. ``InputError`` for unusable input, leaving nothing."""
     cfg = config or PrepareConfig()
@@ -278,8 +313,13 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
     try:
         total = min(info["frames"], cfg.max_frames) if cfg.max_frames else info["frames"]
         kp, cf, found, people, src_size, stats = track_video(
-            video, backend, cfg.track, cfg.max_frames, progress,
-            counted=lambda frames: _counted(frames, "finding the dancer", total, progress))
+            video,
+            backend,
+            cfg.track,
+            cfg.max_frames,
+            progress,
+            counted=lambda frames: _counted(frames, "finding the dancer", total, progress),
+        )
     finally:
         if own_backend:
             backend.close()
@@ -292,45 +332,61 @@ def prepare_dancer(video: str | os.PathLike, out_dir: str | os.PathLike,
     labels = label_frames(found, cf, cfg.max_gap, tc.min_confidence, cfg.min_core_joints)
     kept = (labels == OK) | (labels == FILLED)
     if not kept.any():
-        raise InputError(video, f"no frame has a usable dancer pose ({int(found.sum())} of {len(found)} frames "
-                                f"had a person, none with {cfg.min_core_joints}+ body joints)")
+        raise InputError(
+            video,
+            f"no frame has a usable dancer pose ({int(found.sum())} of {len(found)} frames "
+            f"had a person, none with {cfg.min_core_joints}+ body joints)",
+        )
     warps, camera_info = None, {"camera": "not stabilised"}
-    if cfg.stabilise and kept.sum() > 1:   # poses, boxes and frames go to the camera's reference view
+    if cfg.stabilise and kept.sum() > 1:  # poses, boxes and frames go to the camera's reference view
         warps, camera_info = camera_pass(video, cfg, kept, kp, cf, people, progress)
         if camera_info["camera"] == "fixed":
             warps = None
         else:
             for t in np.flatnonzero(kept):
                 kp[t] = np.where((cf[t] > 0)[:, None], camera.to_reference(kp[t], warps[t]), 0)
-    kp = smooth_track(kp, cf, kept, fps, body_scale(kp[kept], cf[kept]), cfg.euro_min_cutoff, cfg.euro_beta,
-                      cfg.euro_d_cutoff)
+    kp = smooth_track(
+        kp, cf, kept, fps, body_scale(kp[kept], cf[kept]), cfg.euro_min_cutoff, cfg.euro_beta, cfg.euro_d_cutoff
+    )
     boxes, mode = crop_boxes(dancer_boxes(kp, cf, kept, tc.min_confidence), kept, fps, cfg)
 
     src_index = np.flatnonzero(kept)
     S = cfg.size
     with atomic_path(out_dir, suffix="") as tmp:
-        out_kp, out_cf, coverage, has_masks, full_scale = write_frames(tmp, video, cfg, kept, boxes, kp, cf, people, labels,
-                                                                       progress, warps)
+        out_kp, out_cf, coverage, has_masks, full_scale = write_frames(
+            tmp, video, cfg, kept, boxes, kp, cf, people, labels, progress, warps
+        )
         counts = {lab: int((labels == lab).sum()) for lab in ("ok", "filled", "poor_pose", "long_gap", "no_person")}
         meta = {
-            "source": str(video), "fps": fps, "size": [S, S], "source_size": list(src_size),
-            "crop_box": [round(float(v), 2) for v in np.median(boxes[kept], 0)], "crop_mode": mode,
-            "crop_boxes": boxes[kept].round(2).tolist(),   # one a kept frame, source pixels (camera's reference view)
-            **camera_info,   # camera: fixed | stabilised | not stabilised; how far it moved
-            "camera_maps": None if warps is None else warps[kept].round(5).tolist(),   # reference -> source pixels
-            "background_full": "background_full.png", "background_full_scale": round(float(full_scale), 6),
-            "backend": backend.name, "frames_total": len(found), "frames_kept": int(kept.sum()),
+            "source": str(video),
+            "fps": fps,
+            "size": [S, S],
+            "source_size": list(src_size),
+            "crop_box": [round(float(v), 2) for v in np.median(boxes[kept], 0)],
+            "crop_mode": mode,
+            "crop_boxes": boxes[kept].round(2).tolist(),  # one a kept frame, source pixels (camera's reference view)
+            **camera_info,  # camera: fixed | stabilised | not stabilised; how far it moved
+            "camera_maps": None if warps is None else warps[kept].round(5).tolist(),  # reference -> source pixels
+            "background_full": "background_full.png",
+            "background_full_scale": round(float(full_scale), 6),
+            "backend": backend.name,
+            "frames_total": len(found),
+            "frames_kept": int(kept.sum()),
             "frames_filled": counts["filled"],
             "frames_left_out": {k2: v for k2, v in counts.items() if k2 not in ("ok", "filled")},
             "source_frames": src_index.tolist(),
             "segments": _kept_segments(src_index),  # runs of frames consecutive in the video
             "clip_starts": [a for a, _ in _kept_segments(src_index)],  # the renderer pairs no frames across
-            "background": "background.png", "background_coverage": round(coverage, 4),
-            "masks": "masks" if has_masks else None, "tracking": stats,
-            "seconds": {"tracking": round(t_track, 2), "total": None}, "config": asdict(cfg),
+            "background": "background.png",
+            "background_coverage": round(coverage, 4),
+            "masks": "masks" if has_masks else None,
+            "tracking": stats,
+            "seconds": {"tracking": round(t_track, 2), "total": None},
+            "config": asdict(cfg),
         }
-        PoseSequence(out_kp, out_cf, fps, (S, S), meta={"source": str(video), "source_frames": src_index.tolist()}
-                     ).save(tmp / "poses.npz")
+        PoseSequence(
+            out_kp, out_cf, fps, (S, S), meta={"source": str(video), "source_frames": src_index.tolist()}
+        ).save(tmp / "poses.npz")
         meta["seconds"]["total"] = round(time.perf_counter() - start, 2)
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
     return meta

@@ -16,6 +16,7 @@ Sources (see ``../shared/data/real_motion/README.md``; its facts were checked on
 Joints a source lacks are derived (confidence ``DERIVED_CONFIDENCE``): hand tips past the
 wrist, toes ahead of the ankle along the facing, ears and nose from the head or the neck.
 """
+
 from __future__ import annotations
 
 import os
@@ -38,32 +39,52 @@ LAYOUT_CENTRE = (0.5, 0.6035)
 LAYOUT_HEIGHT = 0.6325
 # Ballroom sequences never trained on: per dance about one in five, by the project's
 # stratified split (train.data.datasets.stratified_split, seed 0, test fraction 0.2).
-HELD_OUT_BALLROOM = ("DANCE_C_4", "DANCE_R_7", "DANCE_W_12", "DANCE_W_23", "DANCE_W_26", "DANCE_W_28",
-                     "DANCE_W_8")
+HELD_OUT_BALLROOM = ("DANCE_C_4", "DANCE_R_7", "DANCE_W_12", "DANCE_W_23", "DANCE_W_26", "DANCE_W_28", "DANCE_W_8")
 
 # Body proportions for derived points, as fractions of the shoulder width (adult averages).
 EAR_UP, EAR_SIDE, NOSE_UP, NOSE_FORWARD = 0.62, 0.20, 0.55, 0.25
 TOE_FORWARD, TOE_DOWN = 0.45, 0.12
 
 G1_STYLES = {
-    "hiphop": ("StepTouch", "Shuffle", "TikTok", "LetsGO", "DWG", "Blunt", "Thrilling", "Woah",
-               "Hype", "Nineties", "WiggleDance"),
+    "hiphop": (
+        "StepTouch",
+        "Shuffle",
+        "TikTok",
+        "LetsGO",
+        "DWG",
+        "Blunt",
+        "Thrilling",
+        "Woah",
+        "Hype",
+        "Nineties",
+        "WiggleDance",
+    ),
     "jazz": ("Broadway", "JazzWalk", "SingleLadies", "Sassy", "LushLife", "Disco", "Salsa"),
     "modern": ("Modern",),
 }
-AIST_STYLES = {"BR": "hiphop", "PO": "hiphop", "LO": "hiphop", "MH": "hiphop", "LH": "hiphop",
-               "HO": "hiphop", "KR": "hiphop", "WA": "hiphop", "JS": "jazz", "JB": "jazz"}
+AIST_STYLES = {
+    "BR": "hiphop",
+    "PO": "hiphop",
+    "LO": "hiphop",
+    "MH": "hiphop",
+    "LH": "hiphop",
+    "HO": "hiphop",
+    "KR": "hiphop",
+    "WA": "hiphop",
+    "JS": "jazz",
+    "JB": "jazz",
+}
 
 
 @dataclass
 class RealMotion:
-    name: str                    # source/clip, e.g. "cmu/005_02"
-    source: str                  # one of SOURCES
+    name: str  # source/clip, e.g. "cmu/005_02"
+    source: str  # one of SOURCES
     style: str
     fps: float
-    joints: np.ndarray           # (T, 21, 3) metres (or the source's unit), y up
-    confidence: np.ndarray       # (T, 21) 1 measured, DERIVED_CONFIDENCE derived
-    music: Path | None = None    # the song it was danced to, where the source has it
+    joints: np.ndarray  # (T, 21, 3) metres (or the source's unit), y up
+    confidence: np.ndarray  # (T, 21) 1 measured, DERIVED_CONFIDENCE derived
+    music: Path | None = None  # the song it was danced to, where the source has it
     music_offset_s: float = 0.0  # song time of frame 0
     meta: dict = field(default_factory=dict)
 
@@ -134,8 +155,9 @@ def level_floor(joints: np.ndarray, fps: float, window_s: float = FLOOR_WINDOW_S
     of the lowest foot point, so a slow drift of the capture's height goes while steps,
     hops and rise and fall (shorter than the window) stay."""
     from numpy.lib.stride_tricks import sliding_window_view
+
     low = joints[:, FEET, 1].min(1)
-    k = max(1, int(round(window_s * fps)) | 1)            # odd, centred
+    k = max(1, int(round(window_s * fps)) | 1)  # odd, centred
     padded = np.pad(low, k // 2, mode="edge")
     floor = np.median(sliding_window_view(padded, k), axis=1)
     out = joints.copy()
@@ -145,6 +167,7 @@ def level_floor(joints: np.ndarray, fps: float, window_s: float = FLOOR_WINDOW_S
 
 # --- sources ----------------------------------------------------------------------------
 
+
 def load_ballroom_motion(root: str | os.PathLike, names: list[str] | None = None) -> list[RealMotion]:
     """The ballroom mocap (``DANCE_*`` folders under ``root``) with its music, as danced (the
     root travels); units as in the data (metres scale is irrelevant: the camera scales).
@@ -152,6 +175,7 @@ def load_ballroom_motion(root: str | os.PathLike, names: list[str] | None = None
     while the feet keep their height relative to the root): ``level_floor`` takes it out."""
     from train.data.datasets import ballroom_index, read_ballroom_skeletons
     from train.data.mocap import mocap_to_joints3d
+
     out = []
     for seq in ballroom_index(root):
         if names is not None and seq.name not in names:
@@ -161,19 +185,39 @@ def load_ballroom_motion(root: str | os.PathLike, names: list[str] | None = None
         if (cf == 0).all(0).any():
             joints = np.nan_to_num(joints)
         joints = level_floor(joints, seq.fps)
-        out.append(RealMotion(f"ballroom/{seq.name}", "ballroom", seq.style, seq.fps, joints, cf,
-                              music=seq.folder / "audio.mp3", music_offset_s=seq.start_s,
-                              meta={"span_ratio": seq.span_ratio}))
+        out.append(
+            RealMotion(
+                f"ballroom/{seq.name}",
+                "ballroom",
+                seq.style,
+                seq.fps,
+                joints,
+                cf,
+                music=seq.folder / "audio.mp3",
+                music_offset_s=seq.start_s,
+                meta={"span_ratio": seq.span_ratio},
+            )
+        )
     return out
 
 
 CMU_JOINTS = {
-    "mid_hip": "CC_Base_Hip", "l_hip": "CC_Base_L_Thigh", "r_hip": "CC_Base_R_Thigh",
-    "l_knee": "CC_Base_L_Calf", "r_knee": "CC_Base_R_Calf", "l_ankle": "CC_Base_L_Foot",
-    "r_ankle": "CC_Base_R_Foot", "l_big_toe": "CC_Base_L_ToeBase", "r_big_toe": "CC_Base_R_ToeBase",
-    "l_shoulder": "CC_Base_L_Upperarm", "r_shoulder": "CC_Base_R_Upperarm",
-    "l_elbow": "CC_Base_L_Forearm", "r_elbow": "CC_Base_R_Forearm",
-    "l_wrist": "CC_Base_L_Hand", "r_wrist": "CC_Base_R_Hand", "neck": "CC_Base_NeckTwist01",
+    "mid_hip": "CC_Base_Hip",
+    "l_hip": "CC_Base_L_Thigh",
+    "r_hip": "CC_Base_R_Thigh",
+    "l_knee": "CC_Base_L_Calf",
+    "r_knee": "CC_Base_R_Calf",
+    "l_ankle": "CC_Base_L_Foot",
+    "r_ankle": "CC_Base_R_Foot",
+    "l_big_toe": "CC_Base_L_ToeBase",
+    "r_big_toe": "CC_Base_R_ToeBase",
+    "l_shoulder": "CC_Base_L_Upperarm",
+    "r_shoulder": "CC_Base_R_Upperarm",
+    "l_elbow": "CC_Base_L_Forearm",
+    "r_elbow": "CC_Base_R_Forearm",
+    "l_wrist": "CC_Base_L_Hand",
+    "r_wrist": "CC_Base_R_Hand",
+    "neck": "CC_Base_NeckTwist01",
 }
 CMU_EYES = ("CC_Base_L_Eye", "CC_Base_R_Eye")
 CMU_HEAD = "CC_Base_Head"  # the skull base, ~11 cm behind the eyes
@@ -181,8 +225,8 @@ CMU_UNIT = 0.01  # centimetres
 # Nose and ears in the head's own frame (left = the eye axis, forward = head joint to the eyes
 # made square to it, up = forward x left), in eye spacings (~6.6 cm on this rig): the nose
 # tip ~3 cm ahead of and ~4 cm below the eyeballs, the ears ~15 cm apart, ~8 cm behind them.
-CMU_NOSE = (0.45, -0.65)              # (forward, up)
-CMU_EAR = (1.1, -1.25, -0.3)          # (side, forward, up)
+CMU_NOSE = (0.45, -0.65)  # (forward, up)
+CMU_EAR = (1.1, -1.25, -0.3)  # (side, forward, up)
 
 
 def load_cmu_bvh(path: str | os.PathLike, style: str = "modern") -> RealMotion:
@@ -192,6 +236,7 @@ def load_cmu_bvh(path: str | os.PathLike, style: str = "modern") -> RealMotion:
     from the eyes in the head's own frame (so they follow the head when it bends back or
     turns upside down): ears behind and beside the eyes, the nose ahead and below."""
     from train.data.real_motion_bvh import BvhError, forward_kinematics, read_bvh
+
     path = Path(path)
     try:
         bvh = read_bvh(path)
@@ -209,21 +254,41 @@ def load_cmu_bvh(path: str | os.PathLike, style: str = "modern") -> RealMotion:
     head, eye_l, eye_r = pos[:, -3], pos[:, -2], pos[:, -1]
     mid = (eye_l + eye_r) / 2
     spacing = np.linalg.norm(eye_l - eye_r, axis=-1, keepdims=True)
-    side = _unit(eye_l - eye_r)                             # to the dancer's left
+    side = _unit(eye_l - eye_r)  # to the dancer's left
     ahead = mid - head
     fwd = _unit(ahead - np.sum(ahead * side, -1, keepdims=True) * side)
-    up = np.cross(fwd, side)                                # right-handed: forward x left = up
+    up = np.cross(fwd, side)  # right-handed: forward x left = up
     nose = mid + spacing * (CMU_NOSE[0] * fwd + CMU_NOSE[1] * up)
     ears = mid + spacing * (CMU_EAR[1] * fwd + CMU_EAR[2] * up)
-    for name, p in (("l_ear", ears + spacing * CMU_EAR[0] * side), ("r_ear", ears - spacing * CMU_EAR[0] * side),
-                    ("nose", nose)):
+    for name, p in (
+        ("l_ear", ears + spacing * CMU_EAR[0] * side),
+        ("r_ear", ears - spacing * CMU_EAR[0] * side),
+        ("nose", nose),
+    ):
         joints[:, J[name]], cf[:, J[name]] = p, DERIVED_CONFIDENCE
     joints, cf = _finish(joints, cf)
     return RealMotion(f"cmu/{path.stem}", "cmu", style, bvh.fps, joints, cf)
 
 
-COCO17 = ("nose", "l_eye", "r_eye", "l_ear", "r_ear", "l_shoulder", "r_shoulder", "l_elbow",
-          "r_elbow", "l_wrist", "r_wrist", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle")
+COCO17 = (
+    "nose",
+    "l_eye",
+    "r_eye",
+    "l_ear",
+    "r_ear",
+    "l_shoulder",
+    "r_shoulder",
+    "l_elbow",
+    "r_elbow",
+    "l_wrist",
+    "r_wrist",
+    "l_hip",
+    "r_hip",
+    "l_knee",
+    "r_knee",
+    "l_ankle",
+    "r_ankle",
+)
 AIST_FPS = 60.0
 AIST_UNIT = 0.01
 _AIST_NAME = re.compile(r"g([A-Z]{2})_s[A-Za-z]+_c[A-Za-z0-9]+_d\d+_m[A-Z]{2}\d+_ch\d+")
@@ -233,6 +298,7 @@ def load_aistpp(path: str | os.PathLike) -> RealMotion:
     """One AIST++ ``keypoints3d/NAME.pkl`` (COCO-17, cm, y up), through the safe pickle reader;
     ``keypoints3d_optim`` where present (the annotators' smoothed fit)."""
     from train.data.pkl_reader import PickleRefused, loads
+
     path = Path(path)
     m = _AIST_NAME.fullmatch(path.stem)
     try:
@@ -253,17 +319,29 @@ def load_aistpp(path: str | os.PathLike) -> RealMotion:
             joints[:, J[name]], cf[:, J[name]] = kp[:, k], 1.0
     joints, cf = _finish(joints, cf)
     style = AIST_STYLES.get(m.group(1), "hiphop") if m else "hiphop"
-    return RealMotion(f"aistpp/{path.stem}", "aistpp", style, AIST_FPS, joints, cf,
-                      meta={"genre": m.group(1) if m else None})
+    return RealMotion(
+        f"aistpp/{path.stem}", "aistpp", style, AIST_FPS, joints, cf, meta={"genre": m.group(1) if m else None}
+    )
 
 
 # Bodies 1-6 / 7-12 are the left / right leg, 16-22 / 23-29 the left / right arm (checked on
 # the geometry: the robot faces -y, its knees bend and its zero-angle forearms point that
 # way, and in its right-handed z-up world the 1-6 side, +x, is then its left). The mid hip
 # is the hips' midpoint as in every other source, not the pelvis body 0 (0.13 m above them).
-G1_BODIES = {"l_hip": 2, "l_knee": 4, "l_ankle": 6, "r_hip": 8, "r_knee": 10,
-             "r_ankle": 12, "l_shoulder": 17, "l_elbow": 19, "l_wrist": 22,
-             "r_shoulder": 24, "r_elbow": 26, "r_wrist": 29}
+G1_BODIES = {
+    "l_hip": 2,
+    "l_knee": 4,
+    "l_ankle": 6,
+    "r_hip": 8,
+    "r_knee": 10,
+    "r_ankle": 12,
+    "l_shoulder": 17,
+    "l_elbow": 19,
+    "l_wrist": 22,
+    "r_shoulder": 24,
+    "r_elbow": 26,
+    "r_wrist": 29,
+}
 
 
 def g1_style(name: str) -> str | None:
@@ -335,6 +413,7 @@ def music_segment(song, start_s: float, seconds: float | None) -> np.ndarray | N
     less than a second of audio is there."""
     from generator.contract.constants import SAMPLE_RATE
     from generator.music import music_features, music_from_array
+
     a = int(round(start_s * SAMPLE_RATE))
     b = len(song.samples) if seconds is None else a + int(round(seconds * SAMPLE_RATE))
     seg = song.samples[a:b]
@@ -344,6 +423,7 @@ def music_segment(song, start_s: float, seconds: float | None) -> np.ndarray | N
 
 
 # --- the camera ---------------------------------------------------------------------------
+
 
 def facing(motion: RealMotion, frames: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(forward, left): the mean horizontal facing and left of the clip (or its first
@@ -364,8 +444,10 @@ HEAD = [J["nose"], J["r_ear"], J["l_ear"]]
 def standing_height(joints: np.ndarray) -> float:
     """Nose to ankle of the body stretched straight, from its median bone lengths: shank and
     thigh (mean of the sides), mid hip to neck, neck to nose."""
+
     def bone(a, b):
         return float(np.median(np.linalg.norm(joints[:, J[a]] - joints[:, J[b]], axis=-1)))
+
     legs = np.mean([bone(f"{s}_ankle", f"{s}_knee") + bone(f"{s}_knee", f"{s}_hip") for s in "lr"])
     return float(legs + bone("mid_hip", "neck") + bone("neck", "nose"))
 
@@ -380,8 +462,15 @@ def body_height(joints: np.ndarray) -> float:
     return float(max(extent, STANDING_FLOOR * standing_height(j)))
 
 
-def project(motion: RealMotion, yaw_deg: float = 0.0, fps: float = FPS, size=(256, 256),
-            centre=LAYOUT_CENTRE, height=LAYOUT_HEIGHT, reference_frames: int | None = None) -> PoseSequence:
+def project(
+    motion: RealMotion,
+    yaw_deg: float = 0.0,
+    fps: float = FPS,
+    size=(256, 256),
+    centre=LAYOUT_CENTRE,
+    height=LAYOUT_HEIGHT,
+    reference_frames: int | None = None,
+) -> PoseSequence:
     """Orthographic view from a camera ``yaw_deg`` around the dancer from the front (positive
     toward the dancer's left); image right is the dancer's left seen from the front. One scale
     and offset for the clip: the body height (``body_height``) is ``height`` of the image

@@ -7,6 +7,7 @@ in degrees applied in the order the file lists them (intrinsic: ``Zrotation Yrot
 Xrotation`` is R = Rz @ Ry @ Rx); a joint's world position is its parent's position plus the
 parent's world rotation applied to (offset + its own translation channels).
 """
+
 from __future__ import annotations
 
 import os
@@ -25,13 +26,13 @@ class BvhError(ValueError):
 
 @dataclass
 class Bvh:
-    names: list[str]              # joints in file order (End Sites are not joints)
-    parents: list[int]            # index of each joint's parent, -1 for the root
-    offsets: np.ndarray           # (J, 3) rest offset from the parent, file units
-    channels: list[list[str]]     # per joint, e.g. ["Xposition", ..., "Zrotation", ...]
-    channel_start: list[int]      # column of each joint's first channel in ``motion``
-    frame_time: float             # seconds per frame
-    motion: np.ndarray            # (F, total channels) float64
+    names: list[str]  # joints in file order (End Sites are not joints)
+    parents: list[int]  # index of each joint's parent, -1 for the root
+    offsets: np.ndarray  # (J, 3) rest offset from the parent, file units
+    channels: list[list[str]]  # per joint, e.g. ["Xposition", ..., "Zrotation", ...]
+    channel_start: list[int]  # column of each joint's first channel in ``motion``
+    frame_time: float  # seconds per frame
+    motion: np.ndarray  # (F, total channels) float64
 
     @property
     def fps(self) -> float:
@@ -74,7 +75,7 @@ def parse_bvh(text: str) -> Bvh:
     names, parents, offsets, channels, starts = [], [], [], [], []
     n_channels = 0
     expect("HIERARCHY")
-    stack: list[int] = []          # joint index per open brace; -2 marks an End Site block
+    stack: list[int] = []  # joint index per open brace; -2 marks an End Site block
     kind = take()
     if kind != "ROOT":
         raise BvhError(f"expected ROOT, got {kind!r}")
@@ -120,15 +121,22 @@ def parse_bvh(text: str) -> Bvh:
     if n_frames < 0:
         raise BvhError(f"Frames must be >= 0, got {n_frames}")
     try:
-        values = np.asarray(tokens[pos:pos + n_frames * n_channels], np.float64)
+        values = np.asarray(tokens[pos : pos + n_frames * n_channels], np.float64)
     except ValueError:
         raise BvhError("MOTION holds a token that is not a number") from None
     if values.size != n_frames * n_channels:
         raise BvhError(f"MOTION holds {values.size} numbers, expected {n_frames} frames x {n_channels} channels")
     if not np.isfinite(values).all():
         raise BvhError("MOTION holds NaN or inf")
-    return Bvh(names, parents, np.asarray(offsets, np.float64), channels, starts, frame_time,
-               values.reshape(n_frames, n_channels))
+    return Bvh(
+        names,
+        parents,
+        np.asarray(offsets, np.float64),
+        channels,
+        starts,
+        frame_time,
+        values.reshape(n_frames, n_channels),
+    )
 
 
 def read_bvh(path: str | os.PathLike) -> Bvh:
@@ -143,7 +151,7 @@ def _axis_rotation(axis: int, degrees: np.ndarray) -> np.ndarray:
     a = np.deg2rad(degrees)
     c, s = np.cos(a), np.sin(a)
     r = np.zeros((len(a), 3, 3))
-    i, j = (axis + 1) % 3, (axis + 2) % 3   # cyclic (y: z, x), else Ry turns the wrong way
+    i, j = (axis + 1) % 3, (axis + 2) % 3  # cyclic (y: z, x), else Ry turns the wrong way
     r[:, axis, axis] = 1.0
     r[:, i, i], r[:, j, j] = c, c
     r[:, i, j], r[:, j, i] = -s, s

@@ -1,5 +1,6 @@
 """Fixed-length training windows over ``DanceClip``s with deterministic augmentation, and a
 tiny in-memory music-and-dance set for tests."""
+
 from __future__ import annotations
 
 import math
@@ -18,9 +19,9 @@ from train.data.datasets import DanceClip
 
 @dataclass
 class Augment:
-    mirror: float = 0.5                        # probability of a left-right flip
-    scale: tuple[float, float] = (0.9, 1.1)    # body size factor range (about the mid hip)
-    warp: tuple[float, float] = (0.9, 1.1)     # time stretch range (source frames per output frame)
+    mirror: float = 0.5  # probability of a left-right flip
+    scale: tuple[float, float] = (0.9, 1.1)  # body size factor range (about the mid hip)
+    warp: tuple[float, float] = (0.9, 1.1)  # time stretch range (source frames per output frame)
 
     @classmethod
     def none(cls) -> "Augment":
@@ -33,8 +34,9 @@ def mirror_with_confidence(kp: np.ndarray, cf: np.ndarray) -> tuple[np.ndarray, 
     return mirror_poses(kp), cf[..., skeleton.MIRROR].copy()
 
 
-def warp_window(features: np.ndarray, kp: np.ndarray, cf: np.ndarray, start: float,
-                rate: float, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def warp_window(
+    features: np.ndarray, kp: np.ndarray, cf: np.ndarray, start: float, rate: float, length: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Output frame i samples source time start + i * rate (linear interpolation), the same
     for music features and poses so they stay aligned. Beat flags are moved, not blurred: a
     source beat frame lands on the output frame whose interval holds its time. A joint is
@@ -66,9 +68,16 @@ class ClipWindows(torch.utils.data.Dataset):
     in any worker and any order; call ``set_epoch`` to draw anew.
     """
 
-    def __init__(self, clips: list[DanceClip], window: int = 120, stride: int | None = None,
-                 style_to_id: dict[str, int] | None = None, augment: Augment | None = None,
-                 stats: FeatureStats | None = None, seed: int = 0):
+    def __init__(
+        self,
+        clips: list[DanceClip],
+        window: int = 120,
+        stride: int | None = None,
+        style_to_id: dict[str, int] | None = None,
+        augment: Augment | None = None,
+        stats: FeatureStats | None = None,
+        seed: int = 0,
+    ):
         if window < 2:
             raise ValueError(f"window must be at least 2 frames, got {window}")
         self.window, self.stride = int(window), int(stride or max(1, window // 2))
@@ -85,8 +94,7 @@ class ClipWindows(torch.utils.data.Dataset):
         for c in clips:
             kp, _, _ = skeleton.normalize(c.poses.keypoints, c.poses.confidence)
             self._poses.append((kp, c.poses.confidence))
-        self.index = [(ci, s) for ci, c in enumerate(clips)
-                      for s in range(0, len(c) - self.window + 1, self.stride)]
+        self.index = [(ci, s) for ci, c in enumerate(clips) for s in range(0, len(c) - self.window + 1, self.stride)]
         self.skipped = [c.song for c in clips if len(c) < self.window]
 
     def set_epoch(self, epoch: int) -> None:
@@ -107,17 +115,19 @@ class ClipWindows(torch.utils.data.Dataset):
         src_start = float(min(start, max(0.0, len(feats) - 1 - span)))
         if rate == 1.0:
             s0 = int(src_start)
-            f, k, c = feats[s0:s0 + self.window], kp[s0:s0 + self.window], cf[s0:s0 + self.window]
+            f, k, c = feats[s0 : s0 + self.window], kp[s0 : s0 + self.window], cf[s0 : s0 + self.window]
         else:
             f, k, c = warp_window(feats, kp, cf, src_start, rate, self.window)
         k = k * (a.scale[0] + (a.scale[1] - a.scale[0]) * u[1])
         if u[2] < a.mirror:
             k, c = mirror_with_confidence(k, c)
-        return {"features": torch.from_numpy(np.ascontiguousarray(f, np.float32)),
-                "poses": torch.from_numpy(np.ascontiguousarray(k, np.float32)),
-                "confidence": torch.from_numpy(np.ascontiguousarray(c, np.float32)),
-                "style": torch.tensor(self.style_to_id[self.clips[ci].style], dtype=torch.long),
-                "clip": torch.tensor(ci, dtype=torch.long)}
+        return {
+            "features": torch.from_numpy(np.ascontiguousarray(f, np.float32)),
+            "poses": torch.from_numpy(np.ascontiguousarray(k, np.float32)),
+            "confidence": torch.from_numpy(np.ascontiguousarray(c, np.float32)),
+            "style": torch.tensor(self.style_to_id[self.clips[ci].style], dtype=torch.long),
+            "clip": torch.tensor(ci, dtype=torch.long),
+        }
 
 
 # --- a tiny music-and-dance set for tests -----------------------------------------------
@@ -155,19 +165,41 @@ def _toy_rest_pose() -> np.ndarray:
     """A standing figure in body heights (y down, mid hip at 0)."""
     J = skeleton.J
     p = np.zeros((skeleton.N_JOINTS, 2), np.float32)
-    pts = {"nose": (0, -0.45), "neck": (0, -0.33), "r_shoulder": (-0.1, -0.33), "r_elbow": (-0.14, -0.17),
-           "r_wrist": (-0.15, -0.02), "l_shoulder": (0.1, -0.33), "l_elbow": (0.14, -0.17),
-           "l_wrist": (0.15, -0.02), "mid_hip": (0, 0), "r_hip": (-0.06, 0), "r_knee": (-0.07, 0.25),
-           "r_ankle": (-0.07, 0.48), "l_hip": (0.06, 0), "l_knee": (0.07, 0.25), "l_ankle": (0.07, 0.48),
-           "r_ear": (-0.03, -0.46), "l_ear": (0.03, -0.46), "r_hand": (-0.15, 0.02), "l_hand": (0.15, 0.02),
-           "r_big_toe": (-0.1, 0.52), "l_big_toe": (0.1, 0.52)}
+    pts = {
+        "nose": (0, -0.45),
+        "neck": (0, -0.33),
+        "r_shoulder": (-0.1, -0.33),
+        "r_elbow": (-0.14, -0.17),
+        "r_wrist": (-0.15, -0.02),
+        "l_shoulder": (0.1, -0.33),
+        "l_elbow": (0.14, -0.17),
+        "l_wrist": (0.15, -0.02),
+        "mid_hip": (0, 0),
+        "r_hip": (-0.06, 0),
+        "r_knee": (-0.07, 0.25),
+        "r_ankle": (-0.07, 0.48),
+        "l_hip": (0.06, 0),
+        "l_knee": (0.07, 0.25),
+        "l_ankle": (0.07, 0.48),
+        "r_ear": (-0.03, -0.46),
+        "l_ear": (0.03, -0.46),
+        "r_hand": (-0.15, 0.02),
+        "l_hand": (0.15, 0.02),
+        "r_big_toe": (-0.1, 0.52),
+        "l_big_toe": (0.1, 0.52),
+    }
     for name, xy in pts.items():
         p[J[name]] = xy
     return p
 
 
-def make_toy_clips(n_songs: int = 3, seconds: float = 8.0, styles: tuple[str, ...] = TOY_STYLES,
-                   seed: int = 0, size: tuple[int, int] = (256, 256)) -> list[DanceClip]:
+def make_toy_clips(
+    n_songs: int = 3,
+    seconds: float = 8.0,
+    styles: tuple[str, ...] = TOY_STYLES,
+    seed: int = 0,
+    size: tuple[int, int] = (256, 256),
+) -> list[DanceClip]:
     """Every style danced to every toy song: moves locked to the beat, one style's moves
     clearly unlike another's. Deterministic in ``seed``; a second of data builds in ~1 ms."""
     rng = np.random.default_rng(seed)

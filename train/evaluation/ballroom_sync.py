@@ -24,6 +24,7 @@ file under a cache folder the caller names (never in the repository). Measured o
 sequences: the estimate does not verify for any style (docs/ballroom_sync.md), so
 ``load_ballroom`` keeps the config alignment.
 """
+
 from __future__ import annotations
 
 import json
@@ -44,7 +45,7 @@ from generator.contract.poses import PoseSequence
 
 from train.data.datasets import BallroomSequence, ballroom_index, read_ballroom_skeletons
 
-GRID_HZ = SAMPLE_RATE / (HOP_LENGTH / 3)   # 90 Hz: offsets in steps of 11.1 ms
+GRID_HZ = SAMPLE_RATE / (HOP_LENGTH / 3)  # 90 Hz: offsets in steps of 11.1 ms
 CACHE_NAME = "ballroom_sync.json"
 CACHE_FORMAT = 1
 POSE_SIZE = (256, 256)
@@ -52,14 +53,14 @@ POSE_SIZE = (256, 256)
 
 @dataclass(frozen=True)
 class SyncSettings:
-    motion: str = "kinetic"    # "kinetic": dance-beat impulses | "speed": negative 3D joint speed
-    music: str = "beats"       # "beats": tracker beat impulses | "onset": onset envelope
-    sigma: float = 0.05        # s, width of the Gaussian impulses
-    fps_span: float = 0.1      # candidate rates: base_fps * exp(linspace(-span, span, fps_steps))
+    motion: str = "kinetic"  # "kinetic": dance-beat impulses | "speed": negative 3D joint speed
+    music: str = "beats"  # "beats": tracker beat impulses | "onset": onset envelope
+    sigma: float = 0.05  # s, width of the Gaussian impulses
+    fps_span: float = 0.1  # candidate rates: base_fps * exp(linspace(-span, span, fps_steps))
     fps_steps: int = 41
     refine_span: float = 0.006  # then best * exp(linspace(-refine_span, refine_span, refine_steps))
     refine_steps: int = 13
-    min_offset: float = -2.0   # s: the dance may start this much before the song
+    min_offset: float = -2.0  # s: the dance may start this much before the song
 
     def __post_init__(self):
         if self.motion not in ("kinetic", "speed") or self.music not in ("beats", "onset"):
@@ -75,12 +76,12 @@ class SyncSettings:
 class SyncEstimate:
     name: str
     style: str
-    offset_s: float          # song time of skeleton frame 0
-    fps: float               # skeleton frame rate
-    score: float             # normalized cross-correlation at the estimate
-    confidence: float        # peak / highest value >= half a beat away (1 = ambiguous)
-    base_fps: float          # the loader's rate (ballroom_index)
-    config_offset_s: float   # config start_position / 25
+    offset_s: float  # song time of skeleton frame 0
+    fps: float  # skeleton frame rate
+    score: float  # normalized cross-correlation at the estimate
+    confidence: float  # peak / highest value >= half a beat away (1 = ambiguous)
+    base_fps: float  # the loader's rate (ballroom_index)
+    config_offset_s: float  # config start_position / 25
 
     def to_json(self) -> dict:
         return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in asdict(self).items()}
@@ -92,10 +93,10 @@ class SyncEstimate:
 
 @dataclass
 class MusicTrack:
-    beats: np.ndarray        # s, the project's beat tracker on the whole song
-    tempo: float             # BPM
-    onset: np.ndarray        # (T,) onset envelope at FPS
-    duration: float          # s
+    beats: np.ndarray  # s, the project's beat tracker on the whole song
+    tempo: float  # BPM
+    onset: np.ndarray  # (T,) onset envelope at FPS
+    duration: float  # s
 
     @property
     def beat_period(self) -> float:
@@ -106,9 +107,9 @@ class MusicTrack:
 class MotionTrack:
     name: str
     style: str
-    keypoints: np.ndarray    # (T, 21, 2) the loader's 2D poses at native frames
-    confidence: np.ndarray   # (T, 21)
-    speed: np.ndarray        # (T,) mean 3D joint speed per native frame (root travel included)
+    keypoints: np.ndarray  # (T, 21, 2) the loader's 2D poses at native frames
+    confidence: np.ndarray  # (T, 21)
+    speed: np.ndarray  # (T,) mean 3D joint speed per native frame (root travel included)
     base_fps: float
     config_offset_s: float
     _beats: dict = field(default_factory=dict, repr=False)
@@ -144,6 +145,7 @@ def motion_track(seq: BallroomSequence) -> MotionTrack:
 
 # --- signals on the common grid ------------------------------------------------------------
 
+
 def _zscore(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, np.float64)
     return (x - x.mean()) / (x.std() + 1e-12)
@@ -169,7 +171,7 @@ def motion_signal(track: MotionTrack, fps: float, settings: SyncSettings, frames
     a, b = frames
     n = int(np.floor((b - a - 1) / fps * GRID_HZ)) + 1
     if settings.motion == "kinetic":
-        t = track.beat_times(track.base_fps) * track.base_fps / fps     # rescaled, not re-measured
+        t = track.beat_times(track.base_fps) * track.base_fps / fps  # rescaled, not re-measured
         t = t[(t >= a / fps) & (t < b / fps)] - a / fps
         return _impulses(t, n, settings.sigma)
     sp = track.speed[a:b]
@@ -189,8 +191,13 @@ def _correlate(motion: np.ndarray, music: np.ndarray, min_offset: float) -> tupl
 
 # --- estimation ----------------------------------------------------------------------------
 
-def estimate(track: MotionTrack, music: MusicTrack, settings: SyncSettings = SyncSettings(),
-             frames: tuple[int, int] | None = None) -> SyncEstimate:
+
+def estimate(
+    track: MotionTrack,
+    music: MusicTrack,
+    settings: SyncSettings = SyncSettings(),
+    frames: tuple[int, int] | None = None,
+) -> SyncEstimate:
     """The (offset of frame 0, fps) whose alignment of the frames ``frames`` (default all)
     with the music correlates best. The dance must end at most 2 s after the song."""
     a, b = frames or (0, track.frames)
@@ -216,17 +223,26 @@ def estimate(track: MotionTrack, music: MusicTrack, settings: SyncSettings = Syn
 
     coarse = track.base_fps * np.exp(np.linspace(-settings.fps_span, settings.fps_span, settings.fps_steps))
     _, f, *_ = search(coarse)
-    score, f, offsets, c, i = search(f * np.exp(np.linspace(-settings.refine_span, settings.refine_span,
-                                                          settings.refine_steps)))
+    score, f, offsets, c, i = search(
+        f * np.exp(np.linspace(-settings.refine_span, settings.refine_span, settings.refine_steps))
+    )
     away = np.abs(offsets - offsets[i]) >= 0.5 * music.beat_period
     second = float(c[away].max()) if away.any() and np.isfinite(c[away]).any() else -np.inf
     conf = score / second if second > 0 else float("inf")
-    return SyncEstimate(track.name, track.style, float(offsets[i]), f, score, min(conf, 1e6),
-                        track.base_fps, track.config_offset_s)
+    return SyncEstimate(
+        track.name, track.style, float(offsets[i]), f, score, min(conf, 1e6), track.base_fps, track.config_offset_s
+    )
 
 
-def bas_at(track: MotionTrack, music: MusicTrack, fps: float, offset: float, part: tuple[float, float] = (0.0, 1.0),
-           shift: float = 0.0, over: str = "music") -> float:
+def bas_at(
+    track: MotionTrack,
+    music: MusicTrack,
+    fps: float,
+    offset: float,
+    part: tuple[float, float] = (0.0, 1.0),
+    shift: float = 0.0,
+    over: str = "music",
+) -> float:
     """BAS (sigma 0.1 s) of the dance played at ``fps`` from song time ``offset``, over the
     music beats under the fraction ``part`` of the dance (and its dance beats), the dance
     moved by ``shift`` s (the control). NaN when that stretch has no beat to average over."""
@@ -245,8 +261,14 @@ def beat_ceiling(track: MotionTrack, music: MusicTrack, fps: float, offset: floa
     return min(1.0, len(track.beat_times(fps)) / len(mb)) if len(mb) else float("nan")
 
 
-def judge_sequence(track: MotionTrack, music: MusicTrack, settings: SyncSettings = SyncSettings(),
-                   wrong_music: list[MusicTrack] = (), n_random: int = 50, seed: int = 0) -> dict:
+def judge_sequence(
+    track: MotionTrack,
+    music: MusicTrack,
+    settings: SyncSettings = SyncSettings(),
+    wrong_music: list[MusicTrack] = (),
+    n_random: int = 50,
+    seed: int = 0,
+) -> dict:
     """Every number of the protocol (module doc) for one sequence; BAS over music beats."""
     rng = np.random.default_rng(seed)
     half = 0.5 * music.beat_period
@@ -261,13 +283,17 @@ def judge_sequence(track: MotionTrack, music: MusicTrack, settings: SyncSettings
 
     rnd_all, rnd_later = randoms(est.fps, (0.0, 1.0)), randoms(early.fps, later)
     out = {
-        "name": track.name, "style": track.style, "fps": est.fps, "offset_s": est.offset_s,
+        "name": track.name,
+        "style": track.style,
+        "fps": est.fps,
+        "offset_s": est.offset_s,
         "confidence": est.confidence,
         "estimated": bas_at(track, music, est.fps, est.offset_s),
         "shifted": bas_at(track, music, est.fps, est.offset_s, shift=half),
         "config": bas_at(track, music, track.base_fps, track.config_offset_s),
         "ceiling": beat_ceiling(track, music, est.fps, est.offset_s),
-        "random_mean": float(np.nanmean(rnd_all)), "random_p95": float(np.nanpercentile(rnd_all, 95)),
+        "random_mean": float(np.nanmean(rnd_all)),
+        "random_p95": float(np.nanpercentile(rnd_all, 95)),
         "later_estimated": bas_at(track, music, early.fps, early.offset_s, later),
         "later_shifted": bas_at(track, music, early.fps, early.offset_s, later, shift=half),
         "later_random_mean": float(np.nanmean(rnd_later)),
@@ -277,7 +303,7 @@ def judge_sequence(track: MotionTrack, music: MusicTrack, settings: SyncSettings
     for other in wrong_music:
         try:
             w = estimate(track, other, settings)
-        except ValueError:   # the dance does not fit in that song
+        except ValueError:  # the dance does not fit in that song
             continue
         wrong.append(bas_at(track, other, w.fps, w.offset_s))
     out["wrong_song"] = float(np.nanmean(wrong)) if wrong else float("nan")
@@ -286,9 +312,13 @@ def judge_sequence(track: MotionTrack, music: MusicTrack, settings: SyncSettings
 
 # --- every sequence, cached -------------------------------------------------------------------
 
+
 def _stamp(folder: Path) -> list:
-    return [[p, st.st_size, st.st_mtime_ns] for p in ("skeletons.json", "config.json", "audio.mp3")
-            for st in [(folder / p).stat()]]
+    return [
+        [p, st.st_size, st.st_mtime_ns]
+        for p in ("skeletons.json", "config.json", "audio.mp3")
+        for st in [(folder / p).stat()]
+    ]
 
 
 def _read_cache(path: Path) -> dict:
@@ -301,9 +331,13 @@ def _read_cache(path: Path) -> dict:
     return data["entries"]
 
 
-def estimate_ballroom_sync(root: str | os.PathLike, cache_dir: str | os.PathLike | None = None,
-                           settings: SyncSettings = SyncSettings(), names: list[str] | None = None,
-                           progress: bool = False) -> dict[str, SyncEstimate]:
+def estimate_ballroom_sync(
+    root: str | os.PathLike,
+    cache_dir: str | os.PathLike | None = None,
+    settings: SyncSettings = SyncSettings(),
+    names: list[str] | None = None,
+    progress: bool = False,
+) -> dict[str, SyncEstimate]:
     """name -> ``SyncEstimate`` for every sequence under ``root`` (or those in ``names``).
     With ``cache_dir`` the estimates are kept in ``cache_dir/ballroom_sync.json``, reused
     while the sequence's files and the settings are unchanged (~3 s a sequence otherwise)."""

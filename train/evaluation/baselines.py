@@ -18,6 +18,7 @@ initial pose to (T, 21, 2) body-centred poses (``generator.contract.skeleton.nor
   (``train.data.synthetic.choreography.choreograph``), a retrieval-like baseline that needs no
   training; it only knows the synthetic world's styles.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -39,10 +40,11 @@ POSE = 2 * N_JOINTS
 @dataclass
 class Pair:
     """One training/evaluation pair: raw music features and the real dance, body-centred."""
+
     song: str
     style: str
-    features: np.ndarray     # (T, 36)
-    keypoints: np.ndarray    # (T, 21, 2) normalized
+    features: np.ndarray  # (T, 36)
+    keypoints: np.ndarray  # (T, 21, 2) normalized
 
 
 def make_pair(song: str, style: str, features: np.ndarray, dance) -> Pair:
@@ -71,12 +73,12 @@ def _batches(pairs: list[Pair], stats: FeatureStats, styles: list[str], budget: 
             T = len(pairs[i].keypoints)
             W = min(budget.window, T)
             a = int(rng.integers(0, T - W + 1))
-            f.append(np.pad(feats[i][a:a + W], ((0, budget.window - W), (0, 0)), mode="edge"))
-            k.append(np.pad(pairs[i].keypoints[a:a + W].reshape(W, POSE), ((0, budget.window - W), (0, 0)),
-                            mode="edge"))
+            f.append(np.pad(feats[i][a : a + W], ((0, budget.window - W), (0, 0)), mode="edge"))
+            k.append(
+                np.pad(pairs[i].keypoints[a : a + W].reshape(W, POSE), ((0, budget.window - W), (0, 0)), mode="edge")
+            )
             s.append(eye[styles.index(pairs[i].style)])
-        yield (torch.from_numpy(np.stack(f)), torch.from_numpy(np.stack(s)),
-               torch.from_numpy(np.stack(k)))
+        yield (torch.from_numpy(np.stack(f)), torch.from_numpy(np.stack(s)), torch.from_numpy(np.stack(k)))
 
 
 def _train(model: nn.Module, loss_fn, pairs, stats, styles, budget: TrainBudget, log=None) -> list[float]:
@@ -124,11 +126,12 @@ def _load(path, kind: str, cfg_cls, net_cls):
 
 # --- Shlizerman et al. 2018 ------------------------------------------------------------
 
+
 @dataclass
 class LSTMConfig:
     hidden: int = 200
     layers: int = 1
-    delay: int = 6           # frames of future audio seen (the paper's time delay)
+    delay: int = 6  # frames of future audio seen (the paper's time delay)
 
 
 class LSTMNet(nn.Module):
@@ -153,8 +156,9 @@ class LSTMBaseline:
         self.net, self.stats, self.styles = net, stats, list(styles)
 
     @classmethod
-    def fit(cls, pairs: list[Pair], styles: list[str], budget: TrainBudget, cfg: LSTMConfig | None = None,
-            log=None) -> "LSTMBaseline":
+    def fit(
+        cls, pairs: list[Pair], styles: list[str], budget: TrainBudget, cfg: LSTMConfig | None = None, log=None
+    ) -> "LSTMBaseline":
         stats = FeatureStats.fit([p.features for p in pairs])
         torch.manual_seed(budget.seed)
         net = LSTMNet(cfg or LSTMConfig(), len(styles))
@@ -182,12 +186,13 @@ class LSTMBaseline:
 
 # --- MelodyNet (Tang et al. 2018) ------------------------------------------------------
 
+
 @dataclass
 class MelodyNetConfig:
-    code: int = 16            # reduced acoustic features
+    code: int = 16  # reduced acoustic features
     audio_hidden: int = 64
     motion_hidden: int = 192
-    teacher_noise: float = 0.05   # body heights of noise on the teacher-forced previous pose
+    teacher_noise: float = 0.05  # body heights of noise on the teacher-forced previous pose
     recon_weight: float = 0.5
 
 
@@ -244,7 +249,7 @@ class MelodyNetModel(nn.Module):
         _, cond = self.condition(feats, style[:, None])
         pose, state, out = first_pose, None, []
         for t in range(feats.shape[1]):
-            h, state = self.motion(torch.cat([cond[:, t:t + 1], pose[:, None]], -1), state)
+            h, state = self.motion(torch.cat([cond[:, t : t + 1], pose[:, None]], -1), state)
             pose = self.to_pose(h[:, 0])
             out.append(pose)
         return torch.stack(out, 1)
@@ -257,8 +262,9 @@ class MelodyNet:
         self.model, self.stats, self.styles, self.start_poses = model, stats, list(styles), start_poses
 
     @classmethod
-    def fit(cls, pairs: list[Pair], styles: list[str], budget: TrainBudget, cfg: MelodyNetConfig | None = None,
-            log=None) -> "MelodyNet":
+    def fit(
+        cls, pairs: list[Pair], styles: list[str], budget: TrainBudget, cfg: MelodyNetConfig | None = None, log=None
+    ) -> "MelodyNet":
         stats = FeatureStats.fit([p.features for p in pairs])
         torch.manual_seed(budget.seed)
         model = MelodyNetModel(cfg or MelodyNetConfig(), len(styles))
@@ -280,7 +286,7 @@ class MelodyNet:
         return cls(model.eval(), stats, styles, starts)
 
     def generate(self, features: np.ndarray, style: str, seed: int = 0, init_pose=None) -> np.ndarray:
-        if init_pose is None:   # a training dance's first pose of that style, chosen by the seed
+        if init_pose is None:  # a training dance's first pose of that style, chosen by the seed
             pool = self.start_poses[style]
             init_pose = pool[np.random.default_rng(seed).integers(len(pool))]
         f = torch.from_numpy(self.stats.apply(features))[None]
@@ -290,6 +296,7 @@ class MelodyNet:
 
 
 # --- the synthetic world's choreographer ----------------------------------------------
+
 
 class RuleBaseline:
     name = "Rule-based"

@@ -18,6 +18,7 @@ style. The network's weights are not touched; the numbers go into the file's met
 The dances are generated once without the foot step, and the step is re-run for each trial
 lag: a calibration costs well under a minute.
 """
+
 from __future__ import annotations
 
 import math
@@ -33,10 +34,10 @@ STANCE_PERCENTILE = 25
 
 @dataclass
 class CalibrationConfig:
-    songs: int = 6               # training songs the dances are generated on
-    seconds: float = 30.0        # from each song's start
-    seeds: tuple = (0, 1)        # dances per song and style (an odd seed is the mirror image)
-    lag_range: tuple = (0.015, 0.25)   # body heights; the bisection stays inside
+    songs: int = 6  # training songs the dances are generated on
+    seconds: float = 30.0  # from each song's start
+    seeds: tuple = (0, 1)  # dances per song and style (an odd seed is the mirror image)
+    lag_range: tuple = (0.015, 0.25)  # body heights; the bisection stays inside
     iterations: int = 12
 
 
@@ -45,6 +46,7 @@ def stance_slide_by_style(motions, fps: float = FPS) -> dict[str, float]:
     from train.evaluation.metrics import contact_sideways_speeds
     from train.evaluation.motion_judge import GROUND_WINDOW_S
     from train.data.real_motion import project
+
     per: dict[str, list[float]] = {}
     for m in motions:
         poses = project(m, 0.0, fps)
@@ -59,8 +61,10 @@ def real_references(motions, styles, fps: float = FPS) -> dict[str, dict]:
     against, from training clips only (``motions`` should hold no held-out sequence)."""
     from train.evaluation.motion_judge import dance_stats, reference_for
     from train.data.real_motion import project
-    rows = [{"source": m.source, "style": m.style, "held_out": True, **dance_stats(project(m, 0.0, fps))}
-            for m in motions]
+
+    rows = [
+        {"source": m.source, "style": m.style, "held_out": True, **dance_stats(project(m, 0.0, fps))} for m in motions
+    ]
     return {s: dict(reference_for(s, rows).mean) for s in styles}
 
 
@@ -69,6 +73,7 @@ def median_stat(dances: list[np.ndarray], key: str, fps: float = FPS) -> float:
     measured as the judge measures it."""
     from train.evaluation.metrics import real_motion_stats
     from train.evaluation.motion_judge import GROUND_WINDOW_S
+
     return float(np.median([real_motion_stats(d, fps=fps, ground_window_s=GROUND_WINDOW_S)[key] for d in dances]))
 
 
@@ -87,19 +92,31 @@ def _bisect(value, lo: float, hi: float, target: float, increasing: bool, iterat
     return best
 
 
-def fit_lag(dances: list[np.ndarray], stance_slide: float, target_ankles: float,
-            config: CalibrationConfig | None = None, fps: float = FPS) -> tuple[float, float]:
+def fit_lag(
+    dances: list[np.ndarray],
+    stance_slide: float,
+    target_ankles: float,
+    config: CalibrationConfig | None = None,
+    fps: float = FPS,
+) -> tuple[float, float]:
     """(lag, the median ankle speed it gives) nearest ``target_ankles`` (a shorter lag steps
     more often: the speed falls as the lag grows)."""
     cfg = config or CalibrationConfig()
-    speed = lambda log_lag: median_stat([step_feet(d, fps, FootStep(stance_slide, math.exp(log_lag)))  # noqa: E731
-                                         for d in dances], "ankles", fps)
+    speed = lambda log_lag: median_stat(
+        [
+            step_feet(d, fps, FootStep(stance_slide, math.exp(log_lag)))  # noqa: E731
+            for d in dances
+        ],
+        "ankles",
+        fps,
+    )
     log_lag, got = _bisect(speed, *(math.log(v) for v in cfg.lag_range), target_ankles, False, cfg.iterations)
     return round(math.exp(log_lag), 4), got
 
 
-def calibrate(gen, features: list[np.ndarray], motions, config: CalibrationConfig | None = None,
-              log=lambda msg: None) -> tuple[dict, dict]:
+def calibrate(
+    gen, features: list[np.ndarray], motions, config: CalibrationConfig | None = None, log=lambda msg: None
+) -> tuple[dict, dict]:
     """(metadata for the generator file: ``foot_step``, FootStep field -> one value per
     ``gen.styles``; a report per style). ``gen``: a ``DanceGenerator``; ``features``: (T, 36)
     features of training songs; ``motions``: the real training clips."""
@@ -120,10 +137,17 @@ def calibrate(gen, features: list[np.ndarray], motions, config: CalibrationConfi
             lag, ankles = fit_lag(raw, slide, hip * ratio, cfg)
             for k, v in asdict(FootStep(slide, lag)).items():
                 meta["foot_step"][k].append(v)
-            report[style] = {"stance_slide": slide, "lag": lag, "hip": round(hip, 4),
-                             "real_ankle_to_hip": round(ratio, 3), "ankles": round(ankles, 4)}
-            log(f"{style}: stance slide {slide:.4f}, lag {lag:.4f} -> ankles {ankles:.3f} "
-                f"(hip {hip:.3f} x real ankle/hip {ratio:.2f})")
+            report[style] = {
+                "stance_slide": slide,
+                "lag": lag,
+                "hip": round(hip, 4),
+                "real_ankle_to_hip": round(ratio, 3),
+                "ankles": round(ankles, 4),
+            }
+            log(
+                f"{style}: stance slide {slide:.4f}, lag {lag:.4f} -> ankles {ankles:.3f} "
+                f"(hip {hip:.3f} x real ankle/hip {ratio:.2f})"
+            )
     finally:
         gen.pin_feet = pin
     return meta, report

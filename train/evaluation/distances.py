@@ -4,6 +4,7 @@ embeddings, FID_k over kinetic features), diversity (Div_k, and the paper's dive
 initial poses) and style accuracy. Plain numpy on (N, D) arrays: the features themselves
 (``train.evaluation.metrics.kinetic_features_2d``, the style judge's embeddings) come from
 elsewhere."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -85,6 +86,7 @@ def diversity_k(real_features: np.ndarray, generated_features: np.ndarray) -> fl
 
 
 # --- style accuracy --------------------------------------------------------------------
+
 
 def style_accuracy(predicted, target) -> float:
     """Fraction of dances whose predicted style (by an independent classifier) is the asked one."""

@@ -7,6 +7,7 @@ al. 2018), the synthetic world's rule-based choreographer (synthetic set only), 
 paper's model with and without the contrastive loss (generator files). Dancing2Music is
 not implemented. ``train.evaluation.evaluate_report`` writes report.md and the figures.
 """
+
 from __future__ import annotations
 
 import json
@@ -28,14 +29,14 @@ BASELINES = ("lstm", "melodynet", "rule")
 
 @dataclass
 class EvalConfig:
-    songs: int | None = 20            # held-out (song, style) pairs scored; None = all
-    seconds: float | None = 30.0      # each held-out dance cut to this length; None = whole
-    tolerance: float = 0.1            # s, beat hit window
-    sigma: float = 0.1                # s, Beat Align Score
-    intensity_window: float = 1.0     # s, sliding window of the intensity curves
-    kinetic_clip: float = 5.0         # s, clips the kinetic features are taken over
-    diversity_songs: int = 5          # songs danced from many initial poses
-    diversity_poses: int = 10         # initial poses (seeds) per diversity song
+    songs: int | None = 20  # held-out (song, style) pairs scored; None = all
+    seconds: float | None = 30.0  # each held-out dance cut to this length; None = whole
+    tolerance: float = 0.1  # s, beat hit window
+    sigma: float = 0.1  # s, Beat Align Score
+    intensity_window: float = 1.0  # s, sliding window of the intensity curves
+    kinetic_clip: float = 5.0  # s, clips the kinetic features are taken over
+    diversity_songs: int = 5  # songs danced from many initial poses
+    diversity_poses: int = 10  # initial poses (seeds) per diversity song
     baselines: tuple = BASELINES
     baseline_steps: int = 300
     judge_steps: int = 400
@@ -44,22 +45,26 @@ class EvalConfig:
 
 @dataclass
 class EvalData:
-    name: str                 # "synthetic" | "ballroom"
+    name: str  # "synthetic" | "ballroom"
     styles: list
-    train: list               # [Pair]
-    test: list                # [Pair]
+    train: list  # [Pair]
+    test: list  # [Pair]
     source: str
 
 
 def load_data(root: str | Path, cfg: EvalConfig, cache_dir: str | None = None, log=print) -> EvalData:
     """Synthetic set (index.json: split train / val) or the ballroom folder (its own split)."""
     from train.data import datasets
+
     root = Path(root)
     if (root / "index.json").is_file():
-        name, train_clips, test_clips = "synthetic", datasets.load_synthetic(root, "train"), \
-            datasets.load_synthetic(root, "val")
+        name, train_clips, test_clips = (
+            "synthetic",
+            datasets.load_synthetic(root, "train"),
+            datasets.load_synthetic(root, "val"),
+        )
         if "real music" in str(json.loads((root / "index.json").read_text()).get("source", "")):
-            name = "real-music (rule dances of real songs)"     # train.corpus.real_music's set
+            name = "real-music (rule dances of real songs)"  # train.corpus.real_music's set
     elif root.is_dir() and any(p.name.startswith("DANCE_") for p in root.iterdir()):
         name = "ballroom"
         train_clips = datasets.load_ballroom(root, "train", cache_dir=cache_dir)
@@ -83,8 +88,10 @@ def load_data(root: str | Path, cfg: EvalConfig, cache_dir: str | None = None, l
 
 # --- methods ---------------------------------------------------------------------------
 
+
 class RealDances:
     """The reference row: the held-out real dance of each (song, style)."""
+
     name = "Real dance"
 
     def __init__(self, test: list[Pair]):
@@ -112,6 +119,7 @@ class GeneratorMethod(Wrapped):
 
 def load_generator(path: str, name: str, styles: list[str], log=print) -> GeneratorMethod | None:
     from generator.sampling import DanceGenerator
+
     gen = DanceGenerator.from_pretrained(None if path == "default" else path)
     missing = sorted(set(styles) - set(gen.styles))
     if missing:
@@ -122,7 +130,9 @@ def load_generator(path: str, name: str, styles: list[str], log=print) -> Genera
 
 def _fit_or_load(cls, data: EvalData, budget: TrainBudget, store: Path | None, log):
     """Train a baseline, or reuse the one an earlier run with the same budget saved in ``store``."""
-    path = None if store is None else store / f"{cls.KIND}-{data.name}-{budget.steps}steps-seed{budget.seed}.safetensors"
+    path = (
+        None if store is None else store / f"{cls.KIND}-{data.name}-{budget.steps}steps-seed{budget.seed}.safetensors"
+    )
     if path is not None and path.is_file():
         model = cls.load(path)
         if model.styles == data.styles:
@@ -149,6 +159,7 @@ def train_baselines(data: EvalData, cfg: EvalConfig, log=print, store: str | Non
             methods.append(Wrapped("MelodyNet", _fit_or_load(MelodyNet, data, budget, store, log), data.styles))
         elif b == "rule":
             from train.data.synthetic.choreography import STYLES
+
             if set(data.styles) - set(STYLES):
                 log(f"rule-based choreographer knows only {list(STYLES)}; row left out on {data.name}")
                 continue
@@ -161,16 +172,18 @@ def train_baselines(data: EvalData, cfg: EvalConfig, log=print, store: str | Non
 
 # --- scoring ---------------------------------------------------------------------------
 
+
 def kinetic_clips(kp: np.ndarray, clip_frames: int) -> list[np.ndarray]:
     """Kinetic features of consecutive clips (the last partial clip dropped unless it is the only one)."""
     starts = list(range(0, max(1, len(kp) - clip_frames + 1), clip_frames))
-    return [metrics.kinetic_features_2d(kp[s:s + clip_frames]) for s in starts if len(kp[s:s + clip_frames]) >= 3]
+    return [metrics.kinetic_features_2d(kp[s : s + clip_frames]) for s in starts if len(kp[s : s + clip_frames]) >= 3]
 
 
 @dataclass
 class Reference:
     """Real training dances seen through the judge: per-style embeddings (standardised by
     the mean and std of all of them, so FIDs are in units of the real spread), kinetic features."""
+
     embeddings: dict
     kinetic: np.ndarray
     mean: np.ndarray
@@ -214,8 +227,9 @@ def _mean(values) -> float:
     return float(v[~np.isnan(v)].mean()) if (~np.isnan(v)).any() else float("nan")
 
 
-def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg: EvalConfig,
-                 log=print) -> tuple[Scores, dict]:
+def score_method(
+    method, data: EvalData, judge: StyleJudge, ref: Reference, cfg: EvalConfig, log=print
+) -> tuple[Scores, dict]:
     """All Table 1 columns for one method; also {(song, style): dance} of its seed-0 dances."""
     t0 = time.perf_counter()
     ba = bm = bd = 0
@@ -234,25 +248,44 @@ def score_method(method, data: EvalData, judge: StyleJudge, ref: Reference, cfg:
         emb[p.style].append(ref.standardise(judge.window_embeddings(kp)))
         kin += kinetic_clips(kp, int(cfg.kinetic_clip * FPS))
         motion.append(whole_body_row(p.features, kp, cfg.sigma))
-    fids = [distances.frechet_distance(np.concatenate(v), ref.embeddings[s])
-            for s, v in emb.items() if v and s in ref.embeddings and sum(map(len, v)) >= 2]
+    fids = [
+        distances.frechet_distance(np.concatenate(v), ref.embeddings[s])
+        for s, v in emb.items()
+        if v and s in ref.embeddings and sum(map(len, v)) >= 2
+    ]
     div = None
     if not isinstance(method, RealDances):
         groups = []
         for p in data.test[: cfg.diversity_songs]:
-            groups.append(np.stack([ref.standardise(judge.window_embeddings(method.dance(p, seed=cfg.seed + 1 + k)))
-                                    .mean(0)
-                                    for k in range(cfg.diversity_poses)]))
+            groups.append(
+                np.stack(
+                    [
+                        ref.standardise(judge.window_embeddings(method.dance(p, seed=cfg.seed + 1 + k))).mean(0)
+                        for k in range(cfg.diversity_poses)
+                    ]
+                )
+            )
         div = distances.diversity_fid(groups)
     kin = np.stack(kin)
-    scores = Scores(method.name, ba / max(bm, 1), _mean(bas_m), _mean(bas_d), _mean(corr),
-                    float(np.mean(fids)), div, distances.style_accuracy(predicted, [p.style for p in data.test]),
-                    distances.fid_k(ref.kinetic, kin), distances.diversity_k(ref.kinetic, kin),
-                    time.perf_counter() - t0, {"Ba": ba, "Bm": bm, "Bd": bd,
-                                               "motion": {k: _mean([m[k] for m in motion]) for k in motion[0]}})
-    log(f"{method.name}: beat hit {scores.beat_hit:.1%}, BAS {scores.bas_music:.3f}/{scores.bas_dance:.3f}, "
+    scores = Scores(
+        method.name,
+        ba / max(bm, 1),
+        _mean(bas_m),
+        _mean(bas_d),
+        _mean(corr),
+        float(np.mean(fids)),
+        div,
+        distances.style_accuracy(predicted, [p.style for p in data.test]),
+        distances.fid_k(ref.kinetic, kin),
+        distances.diversity_k(ref.kinetic, kin),
+        time.perf_counter() - t0,
+        {"Ba": ba, "Bm": bm, "Bd": bd, "motion": {k: _mean([m[k] for m in motion]) for k in motion[0]}},
+    )
+    log(
+        f"{method.name}: beat hit {scores.beat_hit:.1%}, BAS {scores.bas_music:.3f}/{scores.bas_dance:.3f}, "
         f"style FID {scores.style_fid:.2f}, acc {scores.style_accuracy:.0%}, FID_k {scores.fid_k:.2f} "
-        f"({scores.seconds:.0f} s)")
+        f"({scores.seconds:.0f} s)"
+    )
     return scores, dances
 
 
@@ -260,9 +293,12 @@ def whole_body_row(features: np.ndarray, kp: np.ndarray, sigma: float) -> dict:
     """Whole-body motion of one dance (train.evaluation.metrics.whole_body_motion) and its BAS over
     music beats when shifted by half a beat (the control an on-beat dance must lose to)."""
     from train.evaluation.motion_report import half_beat_shift
+
     mb = metrics.music_beats(features)
     row = metrics.whole_body_motion(kp)
-    row["bas_control"] = metrics.beat_align_score(mb, metrics.dance_beats(half_beat_shift(features, kp)), sigma, "music")
+    row["bas_control"] = metrics.beat_align_score(
+        mb, metrics.dance_beats(half_beat_shift(features, kp)), sigma, "music"
+    )
     return row
 
 
@@ -273,10 +309,17 @@ def judge_for(data: EvalData, cfg: EvalConfig, path: str | None = None, log=prin
         if judge.styles != data.styles:
             raise InputError(path, f"style judge knows {judge.styles}, the data set has {data.styles}")
         return judge
-    return StyleJudge.fit([p.keypoints for p in data.train], [p.style for p in data.train],
-                          StyleJudgeConfig(steps=cfg.judge_steps, seed=cfg.seed), log=log)
+    return StyleJudge.fit(
+        [p.keypoints for p in data.train],
+        [p.style for p in data.train],
+        StyleJudgeConfig(steps=cfg.judge_steps, seed=cfg.seed),
+        log=log,
+    )
 
 
 def scores_json(rows: list[Scores], cfg: EvalConfig, data: EvalData) -> str:
-    return json.dumps({"data": data.name, "source": data.source, "config": asdict(cfg),
-                       "rows": [asdict(r) for r in rows]}, indent=1, default=float)
+    return json.dumps(
+        {"data": data.name, "source": data.source, "config": asdict(cfg), "rows": [asdict(r) for r in rows]},
+        indent=1,
+        default=float,
+    )

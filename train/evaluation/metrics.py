@@ -12,6 +12,7 @@ Conventions shared by every function here:
 * Motion magnitude (speed) at frame t: the mean over joints of the central-difference
   velocity |x[t+1] - x[t-1]| / 2 * fps, in body heights per second, lightly Gaussian-smoothed.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ from generator.contract.skeleton import N_JOINTS, normalize
 
 # --- poses -----------------------------------------------------------------------------
 
+
 def normalized_keypoints(poses: PoseSequence | np.ndarray, confidence: np.ndarray | None = None) -> np.ndarray:
     """(T, 21, 2) float64 body-centred keypoints; missing joints are filled from the
     previous frame (or the next) so a dropout does not count as motion."""
@@ -39,7 +41,7 @@ def normalized_keypoints(poses: PoseSequence | np.ndarray, confidence: np.ndarra
         raise ValueError(f"poses must have shape (T, {N_JOINTS}, 2), got {kp.shape}")
     try:
         out, _, _ = normalize(kp, cf)
-    except ValueError:      # no torso anywhere: keep the units it came in
+    except ValueError:  # no torso anywhere: keep the units it came in
         out = np.where((cf > 0)[..., None], kp, 0)
     out = out.astype(np.float64)
     present = cf > 0
@@ -59,12 +61,13 @@ def motion_speed(poses, fps: float = FPS, smooth_frames: float = 1.0) -> np.ndar
     kp = normalized_keypoints(poses)
     if len(kp) < 2:
         return np.zeros(len(kp))
-    vel = np.gradient(kp, axis=0) * fps            # central differences, one-sided at the ends
+    vel = np.gradient(kp, axis=0) * fps  # central differences, one-sided at the ends
     speed = np.linalg.norm(vel, axis=-1).mean(-1)
     return gaussian_filter1d(speed, smooth_frames, mode="nearest") if smooth_frames > 0 else speed
 
 
 # --- beats -----------------------------------------------------------------------------
+
 
 @dataclass
 class DanceBeatConfig:
@@ -72,8 +75,9 @@ class DanceBeatConfig:
     of the motion speed that lies at least ``min_drop`` (a fraction) below the highest speed
     of the preceding ``window`` seconds, where that peak is at least ``min_peak`` heights/s
     (so a dancer standing still has no beats)."""
+
     window: float = 0.35
-    min_drop: float = 0.5       # the speed at least halves: 'drastically slows down'
+    min_drop: float = 0.5  # the speed at least halves: 'drastically slows down'
     min_peak: float = 0.05
     smooth_frames: float = 1.0
 
@@ -87,7 +91,7 @@ def dance_beats(poses, fps: float = FPS, config: DanceBeatConfig | None = None) 
     for t in range(1, len(s) - 1):
         if not (s[t] <= s[t - 1] and s[t] < s[t + 1]):
             continue
-        peak = s[max(0, t - w):t].max()
+        peak = s[max(0, t - w) : t].max()
         if peak >= cfg.min_peak and peak - s[t] >= cfg.min_drop * peak:
             beats.append(t)
     return (np.asarray(beats, np.float64) + 0.5) / fps
@@ -127,8 +131,7 @@ def beat_hit_rate(music: np.ndarray, dance: np.ndarray, tolerance: float = 0.1) 
     return match_beats(music, dance, tolerance), int(len(music))
 
 
-def beat_align_score(music: np.ndarray, dance: np.ndarray, sigma: float = 0.1,
-                     over: str = "music") -> float:
+def beat_align_score(music: np.ndarray, dance: np.ndarray, sigma: float = 0.1, over: str = "music") -> float:
     """Beat Align Score, sigma in seconds.
 
     ``over="music"`` (Bailando): mean over music beats m of exp(-min_d (m - d)^2 / (2 sigma^2)),
@@ -145,17 +148,19 @@ def beat_align_score(music: np.ndarray, dance: np.ndarray, sigma: float = 0.1,
     if len(other) == 0:
         return 0.0
     d2 = ((ref[:, None] - other[None, :]) ** 2).min(axis=1)
-    return float(np.exp(-d2 / (2 * sigma ** 2)).mean())
+    return float(np.exp(-d2 / (2 * sigma**2)).mean())
 
 
 # --- intensity -------------------------------------------------------------------------
+
 
 def sliding_mean(x: np.ndarray, window_frames: int) -> np.ndarray:
     return uniform_filter1d(np.asarray(x, np.float64), max(1, int(window_frames)), mode="nearest")
 
 
-def intensity_curves(features: np.ndarray, poses, fps: float = FPS,
-                     window: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def intensity_curves(
+    features: np.ndarray, poses, fps: float = FPS, window: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
     """(music, dance) intensity, each (T,): the RMS column of the music features and the
     motion speed, each averaged over a centred sliding window of ``window`` seconds (the
     paper's Fig. 4). Both are cut to the shorter length."""
@@ -175,6 +180,7 @@ def intensity_correlation(features: np.ndarray, poses, fps: float = FPS, window:
 
 
 # --- kinetic features (2D) -------------------------------------------------------------
+
 
 def kinetic_features_2d(poses, fps: float = FPS) -> np.ndarray:
     """(63,) kinetic features of a 2D dance, AIST++/Bailando's 72-d kinetic features brought
@@ -202,6 +208,7 @@ def bone_length_cv(poses, confidence: np.ndarray | None = None) -> np.ndarray:
     """(N_LIMBS,) coefficient of variation (std / mean over frames) of each limb's length in
     pixels: 0 for a rigid skeleton. Limbs missing in more than half the frames get NaN."""
     from generator.contract.skeleton import LIMBS
+
     if isinstance(poses, PoseSequence):
         kp, cf = poses.keypoints.astype(np.float64), poses.confidence
     else:
@@ -226,17 +233,22 @@ def whole_body_motion(poses, fps: float = FPS) -> dict:
     - ``bone_cv_median`` / ``bone_cv_worst``: bone-length CV over limbs (0 = rigid).
     """
     from generator.contract.skeleton import J
+
     kp = normalized_keypoints(poses)
     hip = kp[:, J["mid_hip"]]
     lo, hi = np.percentile(hip, [5, 95], axis=0) if len(hip) else (np.zeros(2), np.zeros(2))
     vel = np.linalg.norm(np.gradient(kp, axis=0), axis=-1) * fps if len(kp) >= 2 else np.zeros(kp.shape[:2])
     ankles = [J[n] for n in _ANKLES]
     cv = bone_length_cv(poses)
-    return {"hip_range_x": float(hi[0] - lo[0]), "hip_range_y": float(hi[1] - lo[1]),
-            "hip_speed": float(vel[:, J["mid_hip"]].mean()), "ankle_speed": float(vel[:, ankles].mean()),
-            "joint_speed": float(vel.mean()),
-            "bone_cv_median": float(np.nanmedian(cv)) if np.isfinite(cv).any() else float("nan"),
-            "bone_cv_worst": float(np.nanmax(cv)) if np.isfinite(cv).any() else float("nan")}
+    return {
+        "hip_range_x": float(hi[0] - lo[0]),
+        "hip_range_y": float(hi[1] - lo[1]),
+        "hip_speed": float(vel[:, J["mid_hip"]].mean()),
+        "ankle_speed": float(vel[:, ankles].mean()),
+        "joint_speed": float(vel.mean()),
+        "bone_cv_median": float(np.nanmedian(cv)) if np.isfinite(cv).any() else float("nan"),
+        "bone_cv_worst": float(np.nanmax(cv)) if np.isfinite(cv).any() else float("nan"),
+    }
 
 
 # --- motion against real dancers --------------------------------------------------------
@@ -260,7 +272,7 @@ FEET = (("r_ankle", "r_big_toe"), ("l_ankle", "l_big_toe"))
 # poses with confidences and, optionally, a ground line that drifts.
 CONTACT_HEIGHT = ContactRule.ground_band
 CONTACT_VERTICAL_SPEED = ContactRule.vertical_speed
-GROUND_PERCENTILE = ContactRule.ground_percentile   # the ground line: this percentile of the lowest foot point's y
+GROUND_PERCENTILE = ContactRule.ground_percentile  # the ground line: this percentile of the lowest foot point's y
 REACH_PERCENTILE = 95
 # Skating is a ratio to the ankles' median speed; below this (body heights/s) the feet hardly
 # move at all and the ratio would be noise over noise (the ankle-speed figure tells that case).
@@ -356,8 +368,9 @@ def _foot_tracks(norm: np.ndarray, cf: np.ndarray, fps: float, ground_window_s: 
     return np.stack(labels, 1), np.stack(velocity, 1)
 
 
-def contact_sideways_speeds(kp, cf: np.ndarray | None = None, fps: float = FPS,
-                            ground_window_s: float | None = None) -> np.ndarray:
+def contact_sideways_speeds(
+    kp, cf: np.ndarray | None = None, fps: float = FPS, ground_window_s: float | None = None
+) -> np.ndarray:
     """Sideways speed (body heights/s) of each weight-bearing (foot, frame): the samples whose
     median is the skating figure's numerator."""
     norm, cf = _in_body_heights(kp, cf, REAL_SMOOTH_FRAMES)
@@ -365,8 +378,13 @@ def contact_sideways_speeds(kp, cf: np.ndarray | None = None, fps: float = FPS,
     return np.abs(foot_v[..., 0])[contact]
 
 
-def contact_labels(kp, cf: np.ndarray | None = None, fps: float = FPS,
-                   sigma_frames: float = REAL_SMOOTH_FRAMES, ground_window_s: float | None = None) -> np.ndarray:
+def contact_labels(
+    kp,
+    cf: np.ndarray | None = None,
+    fps: float = FPS,
+    sigma_frames: float = REAL_SMOOTH_FRAMES,
+    ground_window_s: float | None = None,
+) -> np.ndarray:
     """(T, 2) bool, (right, left) foot weight-bearing: its lowest point (ankle or big toe) within
     ``CONTACT_HEIGHT`` body heights of the ground line and its vertical speed under
     ``CONTACT_VERTICAL_SPEED`` body heights/s, measured on the smoothed poses."""
@@ -374,8 +392,13 @@ def contact_labels(kp, cf: np.ndarray | None = None, fps: float = FPS,
     return _foot_tracks(norm, cf, fps, ground_window_s)[0]
 
 
-def real_motion_stats(kp, cf: np.ndarray | None = None, fps: float = FPS,
-                      sigma_frames: float = REAL_SMOOTH_FRAMES, ground_window_s: float | None = None) -> dict:
+def real_motion_stats(
+    kp,
+    cf: np.ndarray | None = None,
+    fps: float = FPS,
+    sigma_frames: float = REAL_SMOOTH_FRAMES,
+    ground_window_s: float | None = None,
+) -> dict:
     """How a dance moves, in the units real dancers are measured in:
 
     - ``hip``, ``wrists``, ``ankles``: median speed of the mid hip / of both wrists / of both
@@ -394,7 +417,7 @@ def real_motion_stats(kp, cf: np.ndarray | None = None, fps: float = FPS,
     hip = J["mid_hip"]
     median_of = lambda names: float(np.median(speed[:, idx])) if (idx := _present(cf, names)) else float("nan")  # noqa: E731
     present = [j for j in range(N_JOINTS) if (cf[:, j] > 0).any()]
-    centred = norm - norm[:, hip:hip + 1]
+    centred = norm - norm[:, hip : hip + 1]
     limbs = _present(cf, _WRISTS + _ANKLES)
     reach = np.linalg.norm(centred[:, limbs], axis=-1).max(1) if limbs else np.full(len(norm), np.nan)
     contact, foot_v = _foot_tracks(norm, cf, fps, ground_window_s)
@@ -403,16 +426,22 @@ def real_motion_stats(kp, cf: np.ndarray | None = None, fps: float = FPS,
     skating = float(np.median(sideways) / max(ankles, SKATING_MIN_ANKLE_SPEED)) if len(sideways) else float("nan")
     cv = bone_length_cv(kp, cf)
     finite = np.isfinite(cv).any()
-    return {"hip": median_of(("mid_hip",)), "wrists": median_of(_WRISTS), "ankles": ankles,
-            "spread": float(centred[:, present].std(0).mean()),
-            "reach": float(np.percentile(reach, REACH_PERCENTILE)),
-            "skating": skating, "contact_fraction": float(contact.mean()),
-            "bone_cv_median": float(np.nanmedian(cv)) if finite else float("nan"),
-            "bone_cv_worst": float(np.nanmax(cv)) if finite else float("nan")}
+    return {
+        "hip": median_of(("mid_hip",)),
+        "wrists": median_of(_WRISTS),
+        "ankles": ankles,
+        "spread": float(centred[:, present].std(0).mean()),
+        "reach": float(np.percentile(reach, REACH_PERCENTILE)),
+        "skating": skating,
+        "contact_fraction": float(contact.mean()),
+        "bone_cv_median": float(np.nanmedian(cv)) if finite else float("nan"),
+        "bone_cv_worst": float(np.nanmax(cv)) if finite else float("nan"),
+    }
 
 
-def body_speed(kp, cf: np.ndarray | None = None, fps: float = FPS,
-               sigma_frames: float = REAL_SMOOTH_FRAMES) -> np.ndarray:
+def body_speed(
+    kp, cf: np.ndarray | None = None, fps: float = FPS, sigma_frames: float = REAL_SMOOTH_FRAMES
+) -> np.ndarray:
     """(T - 1,) whole-body speed: mean over present joints of the forward-difference speed of
     the smoothed poses, body heights per second (the speed-over-time plot's curve)."""
     norm, cf = _in_body_heights(kp, cf, sigma_frames)

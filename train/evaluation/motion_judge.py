@@ -23,6 +23,7 @@ The rules (``judge``):
   projected to 2D do not meet the bone rule: foreshortening alone gives them CVs of 0.2-0.3.
   The rule is for generated dances, whose skeleton is rigid in the image plane.)
 """
+
 from __future__ import annotations
 
 import math
@@ -33,8 +34,17 @@ import numpy as np
 from generator.contract.constants import FPS
 from train.evaluation.metrics import real_motion_stats
 
-STAT_KEYS = ("hip", "wrists", "ankles", "spread", "reach", "skating", "contact_fraction",
-             "bone_cv_median", "bone_cv_worst")
+STAT_KEYS = (
+    "hip",
+    "wrists",
+    "ankles",
+    "spread",
+    "reach",
+    "skating",
+    "contact_fraction",
+    "bone_cv_median",
+    "bone_cv_worst",
+)
 BEAT_KEYS = ("bas", "ctl")
 RATIO_KEYS = ("hip", "wrists", "ankles", "spread")
 BALLROOM_STYLES = ("cha-cha", "rumba", "waltz")
@@ -65,6 +75,7 @@ def foot_slide_by_style(motions, fps: float = FPS) -> dict[str, float]:
     a standing foot slide this fast and no faster: a waltz glides, a street dancer plants."""
     from train.evaluation.metrics import contact_sideways_speeds
     from train.data.real_motion import project
+
     per: dict[str, list[float]] = {}
     for m in motions:
         poses = project(m, 0.0, fps)
@@ -79,11 +90,13 @@ def dance_stats(poses, features: np.ndarray | None = None, fps: float = FPS) -> 
     frames, ``bas`` (BAS over music beats) and ``ctl`` (the same for the dance shifted by half
     a beat); NaN without music."""
     from generator.contract.poses import PoseSequence
+
     kp, cf = (poses.keypoints, poses.confidence) if isinstance(poses, PoseSequence) else (poses, None)
     out = real_motion_stats(kp, cf, fps, ground_window_s=GROUND_WINDOW_S)
     out["bas"] = out["ctl"] = float("nan")
     if features is not None:
         from train.evaluation.motion_report import beat_scores
+
         n = min(len(features), len(kp))
         b = beat_scores(np.asarray(features)[:n], np.asarray(kp)[:n], fps)
         out["bas"], out["ctl"] = b["bas_music"], b["ctl_music"]
@@ -105,6 +118,7 @@ class RealReference:
     """What a style is judged against: ``kind`` "ballroom" or "street"; ``mean`` the figures
     ratios are taken to; ``range`` (street) the real (low, high) per key; ``skating`` the real
     dancers' of the same kind."""
+
     kind: str
     name: str
     mean: dict
@@ -120,8 +134,9 @@ def is_ballroom(style: str) -> bool:
 def ballroom_reference(style: str, held_out: list[dict]) -> RealReference:
     """The held-out ballroom sequences of one dance (their stats rows), median over them."""
     agg = aggregate(held_out)
-    return RealReference("ballroom", f"held-out {style}", {k: agg[k] for k in RATIO_KEYS}, agg["skating"], None,
-                         agg["n"])
+    return RealReference(
+        "ballroom", f"held-out {style}", {k: agg[k] for k in RATIO_KEYS}, agg["skating"], None, agg["n"]
+    )
 
 
 def street_reference(same_kind: list[dict], name: str = "real street") -> RealReference:
@@ -134,8 +149,9 @@ def reference_for(style: str, real: list[dict]) -> RealReference:
     """The reference of ``style`` from real clips' rows (each with ``source``, ``style`` and
     ``held_out`` besides the stats): see the module doc."""
     if is_ballroom(style):
-        return ballroom_reference(style, [r for r in real if r["source"] == "ballroom" and r["style"] == style
-                                          and r.get("held_out", True)])
+        return ballroom_reference(
+            style, [r for r in real if r["source"] == "ballroom" and r["style"] == style and r.get("held_out", True)]
+        )
     same = [r for r in real if r["source"] != "ballroom" and r["style"] == style]
     if same:
         return street_reference(same, f"real street (skating: {style})")
@@ -143,14 +159,16 @@ def reference_for(style: str, real: list[dict]) -> RealReference:
 
 
 def ratios(stats: dict, ref: RealReference) -> dict:
-    return {k: stats[k] / ref.mean[k] if ref.mean.get(k) and math.isfinite(ref.mean[k]) else float("nan")
-            for k in RATIO_KEYS}
+    return {
+        k: stats[k] / ref.mean[k] if ref.mean.get(k) and math.isfinite(ref.mean[k]) else float("nan")
+        for k in RATIO_KEYS
+    }
 
 
 @dataclass
 class Verdict:
     passed: bool
-    checks: list = field(default_factory=list)   # (name, ok, detail)
+    checks: list = field(default_factory=list)  # (name, ok, detail)
 
     @property
     def failed(self) -> list[str]:
@@ -178,15 +196,20 @@ def judge(stats: dict, ref: RealReference) -> Verdict:
             lo, hi = ref.range[k]
             ok = bool(r >= STREET_MIN_RATIO and lo <= v <= hi)
             checks.append((k, ok, f"{v:.3f} = {r:.2f}x of {ref.mean[k]:.3f} (>= {STREET_MIN_RATIO}x, range {lo}-{hi})"))
-    if math.isfinite(stats.get("bas", float("nan"))):     # every dance with music keeps its beat
+    if math.isfinite(stats.get("bas", float("nan"))):  # every dance with music keeps its beat
         bas, ctl = stats["bas"], stats.get("ctl", float("nan"))
         checks.append(("beat", bool(bas >= ctl + BAS_MARGIN), f"BAS {bas:.2f} vs control {ctl:.2f} + {BAS_MARGIN}"))
     if math.isfinite(ref.skating):
         s = stats["skating"]
         checks.append(("skating", bool(s <= ref.skating + 1e-12), f"{s:.2f} vs real {ref.skating:.2f}"))
     med, worst = stats["bone_cv_median"], stats["bone_cv_worst"]
-    checks.append(("bone_cv", bool(med <= BONE_CV_MEDIAN_MAX and worst <= BONE_CV_WORST_MAX),
-                   f"median {med:.3f} (<= {BONE_CV_MEDIAN_MAX}), worst {worst:.3f} (<= {BONE_CV_WORST_MAX})"))
+    checks.append(
+        (
+            "bone_cv",
+            bool(med <= BONE_CV_MEDIAN_MAX and worst <= BONE_CV_WORST_MAX),
+            f"median {med:.3f} (<= {BONE_CV_MEDIAN_MAX}), worst {worst:.3f} (<= {BONE_CV_WORST_MAX})",
+        )
+    )
     return Verdict(all(ok for _, ok, _ in checks), checks)
 
 
@@ -195,25 +218,43 @@ def judge_style(style: str, items: list[dict], ref: RealReference) -> dict:
     the items pass one by one."""
     agg = aggregate(items)
     v = judge(agg, ref)
-    each = [judge(r, r["reference"] if isinstance(r.get("reference"), RealReference) else ref).passed
-            for r in items]
-    return {"style": style, "reference": ref.name, "n": len(items), "items_passed": int(sum(each)),
-            "verdict": v, "median": agg}
+    each = [judge(r, r["reference"] if isinstance(r.get("reference"), RealReference) else ref).passed for r in items]
+    return {
+        "style": style,
+        "reference": ref.name,
+        "n": len(items),
+        "items_passed": int(sum(each)),
+        "verdict": v,
+        "median": agg,
+    }
 
 
 # --- tables --------------------------------------------------------------------------------
+
 
 def _f(x, w=7, p=3) -> str:
     return f"{'-':>{w}}" if x is None or not math.isfinite(x) else f"{x:>{w}.{p}f}"
 
 
-_STAT_HEAD = (f"{'hip':>7}{'wrists':>7}{'ankles':>7}{'spread':>7}{'reach':>7}{'skate':>7}{'contact':>8}"
-              f"{'boneCV':>7}{'BAS':>6}{'ctl':>6}")
+_STAT_HEAD = (
+    f"{'hip':>7}{'wrists':>7}{'ankles':>7}{'spread':>7}{'reach':>7}{'skate':>7}{'contact':>8}"
+    f"{'boneCV':>7}{'BAS':>6}{'ctl':>6}"
+)
 
 
 def _stat_cells(s: dict) -> str:
-    return (_f(s["hip"]) + _f(s["wrists"]) + _f(s["ankles"]) + _f(s["spread"]) + _f(s["reach"]) + _f(s["skating"], 7, 2)
-            + _f(s["contact_fraction"], 8, 2) + _f(s["bone_cv_median"]) + _f(s["bas"], 6, 2) + _f(s["ctl"], 6, 2))
+    return (
+        _f(s["hip"])
+        + _f(s["wrists"])
+        + _f(s["ankles"])
+        + _f(s["spread"])
+        + _f(s["reach"])
+        + _f(s["skating"], 7, 2)
+        + _f(s["contact_fraction"], 8, 2)
+        + _f(s["bone_cv_median"])
+        + _f(s["bas"], 6, 2)
+        + _f(s["ctl"], 6, 2)
+    )
 
 
 def real_table(groups: list[tuple[str, dict]]) -> str:
@@ -229,17 +270,25 @@ def generated_table(rows: list[dict]) -> str:
     lines = [f"{'style':<9}{'music':<24}" + _STAT_HEAD + f"{'x hip':>7}{'x wr':>6}{'x an':>6}{'x sp':>6}  verdict"]
     for r in rows:
         q = r["ratios"]
-        lines.append(f"{r['style']:<9}{r['music'][:23]:<24}" + _stat_cells(r)
-                     + _f(q["hip"], 7, 2) + _f(q["wrists"], 6, 2) + _f(q["ankles"], 6, 2) + _f(q["spread"], 6, 2)
-                     + "  " + r["verdict"].summary())
+        lines.append(
+            f"{r['style']:<9}{r['music'][:23]:<24}"
+            + _stat_cells(r)
+            + _f(q["hip"], 7, 2)
+            + _f(q["wrists"], 6, 2)
+            + _f(q["ankles"], 6, 2)
+            + _f(q["spread"], 6, 2)
+            + "  "
+            + r["verdict"].summary()
+        )
     return "\n".join(lines)
 
 
 def summary_table(results: list[dict]) -> str:
     lines = [f"{'style':<9}{'reference':<34}{'items':>6}{'pass':>6}  verdict on the median"]
     for s in results:
-        lines.append(f"{s['style']:<9}{s['reference'][:33]:<34}{s['n']:>6}{s['items_passed']:>6}  "
-                     f"{s['verdict'].summary()}")
+        lines.append(
+            f"{s['style']:<9}{s['reference'][:33]:<34}{s['n']:>6}{s['items_passed']:>6}  {s['verdict'].summary()}"
+        )
         for name, ok, detail in s["verdict"].checks:
             lines.append(f"{'':<15}{'ok ' if ok else 'NO '} {name:<8} {detail}")
     return "\n".join(lines)

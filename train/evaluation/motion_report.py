@@ -11,6 +11,7 @@ of the same music (several dancers):
   ratio to the choreographies' mean;
 - bone-length CV (median and worst bone).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -33,16 +34,19 @@ def half_beat_shift(features: np.ndarray, kp: np.ndarray, fps: float = FPS) -> n
 def beat_scores(features: np.ndarray, kp: np.ndarray, fps: float = FPS) -> dict:
     mb, db = music_beats(features, fps), dance_beats(kp, fps)
     shifted = dance_beats(half_beat_shift(features, kp, fps), fps)
-    return {"bas_music": beat_align_score(mb, db, SIGMA, "music"), "bas_dance": beat_align_score(mb, db, SIGMA, "dance"),
-            "ctl_music": beat_align_score(mb, shifted, SIGMA, "music"),
-            "ctl_dance": beat_align_score(mb, shifted, SIGMA, "dance")}
+    return {
+        "bas_music": beat_align_score(mb, db, SIGMA, "music"),
+        "bas_dance": beat_align_score(mb, db, SIGMA, "dance"),
+        "ctl_music": beat_align_score(mb, shifted, SIGMA, "music"),
+        "ctl_dance": beat_align_score(mb, shifted, SIGMA, "dance"),
+    }
 
 
 @dataclass
 class MotionRow:
     song: str
     style: str
-    who: str                  # "generated" or "rule"
+    who: str  # "generated" or "rule"
     bas_music: float
     bas_dance: float
     ctl_music: float
@@ -54,8 +58,8 @@ class MotionRow:
     joint_speed: float
     bone_cv_median: float
     bone_cv_worst: float
-    ratios: dict | None = None   # generated / rule mean, for RATIO_KEYS
-    judged: str | None = None    # the independent judge's style
+    ratios: dict | None = None  # generated / rule mean, for RATIO_KEYS
+    judged: str | None = None  # the independent judge's style
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -65,18 +69,20 @@ def motion_row(song: str, style: str, who: str, features: np.ndarray, kp: np.nda
     return MotionRow(song, style, who, **beat_scores(features, kp, fps), **whole_body_motion(kp, fps))
 
 
-def song_rows(gen, features: np.ndarray, song: str, styles, seeds: int = 2, judge=None,
-              fps: float = FPS) -> list[MotionRow]:
+def song_rows(
+    gen, features: np.ndarray, song: str, styles, seeds: int = 2, judge=None, fps: float = FPS
+) -> list[MotionRow]:
     """Rows for one song: per style, the generated dance (seed 0) and the mean of ``seeds``
     rule choreographies; generated rows carry their ratios to the choreographies."""
     from train.data.synthetic.choreography import choreograph
+
     rows = []
     for style in styles:
         rule_kp = [choreograph(features, style, seed=s).keypoints for s in range(seeds)]
         rule = [motion_row(song, style, "rule", features, kp, fps) for kp in rule_kp]
         keys = [k for k in asdict(rule[0]) if isinstance(getattr(rule[0], k), float)]
         mean_rule = MotionRow(song, style, "rule", **{k: float(np.mean([getattr(r, k) for r in rule])) for k in keys})
-        if judge is not None:   # the judge on the ground truth: how far its verdicts can be trusted
+        if judge is not None:  # the judge on the ground truth: how far its verdicts can be trusted
             mean_rule.judged = "/".join(judge(kp) for kp in rule_kp)
         kp = gen.generate(features, style=style, seed=0).keypoints
         row = motion_row(song, style, "generated", features, kp, fps)
@@ -88,8 +94,10 @@ def song_rows(gen, features: np.ndarray, song: str, styles, seeds: int = 2, judg
 
 
 def format_table(rows: list[MotionRow]) -> str:
-    head = ("| song | style | who | BAS music (ctl) | BAS dance (ctl) | hip range x / y | hip speed | ankle speed "
-            "| joint speed | bone CV med / worst | judged |")
+    head = (
+        "| song | style | who | BAS music (ctl) | BAS dance (ctl) | hip range x / y | hip speed | ankle speed "
+        "| joint speed | bone CV med / worst | judged |"
+    )
     lines = [head, "|" + "---|" * 11]
     for r in rows:
         ratio = (lambda k: f" ({r.ratios[k]:.2f}x)") if r.ratios else (lambda k: "")
@@ -98,18 +106,22 @@ def format_table(rows: list[MotionRow]) -> str:
             f"({r.ctl_dance:.2f}) | {r.hip_range_x:.3f}{ratio('hip_range_x')} / {r.hip_range_y:.3f}"
             f"{ratio('hip_range_y')} | {r.hip_speed:.3f}{ratio('hip_speed')} | {r.ankle_speed:.3f}"
             f"{ratio('ankle_speed')} | {r.joint_speed:.3f}{ratio('joint_speed')} | {r.bone_cv_median:.3f} / "
-            f"{r.bone_cv_worst:.3f} | {r.judged or ''} |")
+            f"{r.bone_cv_worst:.3f} | {r.judged or ''} |"
+        )
     return "\n".join(lines)
 
 
-def motion_plot(path, features: np.ndarray, kp: np.ndarray, rule_kp: np.ndarray, title: str,
-                seconds: float = 12.0, fps: float = FPS) -> None:
+def motion_plot(
+    path, features: np.ndarray, kp: np.ndarray, rule_kp: np.ndarray, title: str, seconds: float = 12.0, fps: float = FPS
+) -> None:
     """Speed of the hip and the wrists (body heights/s) of a generated and a rule dance over
     the first ``seconds``, with the music beats as vertical lines."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from generator.contract.skeleton import J
+
     n = int(seconds * fps)
     t = np.arange(n) / fps
     fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
@@ -132,7 +144,7 @@ def motion_plot(path, features: np.ndarray, kp: np.ndarray, rule_kp: np.ndarray,
 
 # --- the independent style judge ---------------------------------------------------------
 
-JUDGE_WINDOW = 120     # frames of a style-statistics window (4 s)
+JUDGE_WINDOW = 120  # frames of a style-statistics window (4 s)
 
 
 def motion_statistics(kp: np.ndarray) -> np.ndarray:
@@ -141,15 +153,24 @@ def motion_statistics(kp: np.ndarray) -> np.ndarray:
     x = normalized_keypoints(kp)
     rows = []
     for s in range(0, len(x) - JUDGE_WINDOW + 1, JUDGE_WINDOW // 2):
-        w = x[s:s + JUDGE_WINDOW]
+        w = x[s : s + JUDGE_WINDOW]
         v = np.linalg.norm(np.diff(w, axis=0), axis=-1) * 30
         a = np.linalg.norm(np.diff(w, 2, axis=0), axis=-1) * 900
         bins_v, bins_a = np.geomspace(0.01, 10, 9), np.geomspace(0.3, 300, 9)
         hv = np.stack([np.histogram(v[:, j], bins_v)[0] for j in range(21)]) / len(v)
         ha = np.stack([np.histogram(a[:, j], bins_a)[0] for j in range(21)]) / len(a)
         rel = w - w[:, 8:9]
-        rows.append(np.concatenate([hv.ravel(), ha.ravel(), rel.mean(0).ravel(), rel.std(0).ravel(),
-                                    [v.mean(), a.mean(), np.percentile(v, 90)]]))
+        rows.append(
+            np.concatenate(
+                [
+                    hv.ravel(),
+                    ha.ravel(),
+                    rel.mean(0).ravel(),
+                    rel.std(0).ravel(),
+                    [v.mean(), a.mean(), np.percentile(v, 90)],
+                ]
+            )
+        )
     return np.asarray(rows)
 
 
@@ -167,6 +188,7 @@ def motion_classifier(clips):
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
+
     xs, ys = [], []
     for c in clips:
         st = motion_statistics(c.poses.keypoints)
@@ -181,9 +203,11 @@ def fit_judge(data: str, max_dances: int = 120):
     drawn evenly from each style (a plain stride over a set listed song by song, style by style,
     can miss a style altogether)."""
     from train.data.datasets import load_synthetic
+
     model = motion_classifier(balanced_sample(load_synthetic(data, "train"), max_dances))
 
     def judge(kp):
         votes = list(model.predict(motion_statistics(kp)))
         return max(set(votes), key=votes.count)
+
     return judge

@@ -1,5 +1,6 @@
 """Small PNG charts drawn with OpenCV (line plots, scatter plots, image strips), so the
 evaluation report needs no plotting library."""
+
 from __future__ import annotations
 
 import os
@@ -7,8 +8,16 @@ import os
 import cv2
 import numpy as np
 
-PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-           (140, 86, 75), (227, 119, 194), (127, 127, 127)]   # RGB
+PALETTE = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+]  # RGB
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
@@ -23,7 +32,7 @@ def _nice_ticks(lo: float, hi: float, n: int = 5) -> np.ndarray:
     mag = 10 ** np.floor(np.log10(raw))
     step = min((m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw), default=10 * mag)
     ticks = np.arange(np.ceil(lo / step) * step, hi + 1e-9, step)
-    return np.where(np.abs(ticks) < 1e-6 * step, 0.0, ticks)   # no "3.5e-18" for zero
+    return np.where(np.abs(ticks) < 1e-6 * step, 0.0, ticks)  # no "3.5e-18" for zero
 
 
 class Axes:
@@ -55,8 +64,10 @@ class Axes:
     def px(self, x, y) -> tuple[int, int]:
         fx = (x - self.xlim[0]) / (self.xlim[1] - self.xlim[0])
         fy = (y - self.ylim[0]) / (self.ylim[1] - self.ylim[0])
-        return (int(round(self.l + fx * (self.w - self.l - self.r))),
-                int(round(self.h - self.b - fy * (self.h - self.t - self.b))))
+        return (
+            int(round(self.l + fx * (self.w - self.l - self.r))),
+            int(round(self.h - self.b - fy * (self.h - self.t - self.b))),
+        )
 
     def line(self, x, y, colour, label=None, thick=2):
         pts = np.array([self.px(a, b) for a, b in zip(x, y)], np.int32)
@@ -101,8 +112,9 @@ def labelled_rows(rows: list[tuple[str, list[np.ndarray]]], label_width: int = 1
     """A grid: one row of equal tiles per (label, tiles)."""
     out = []
     for label, tiles in rows:
-        strip = np.concatenate([np.pad(t, ((gap, gap), (gap // 2, gap // 2), (0, 0)), constant_values=255)
-                                for t in tiles], 1)
+        strip = np.concatenate(
+            [np.pad(t, ((gap, gap), (gap // 2, gap // 2), (0, 0)), constant_values=255) for t in tiles], 1
+        )
         head = np.full((strip.shape[0], label_width, 3), 255, np.uint8)
         _text(head, label, (6, strip.shape[0] // 2 + 5), 0.5)
         out.append(np.concatenate([head, strip], 1))
@@ -111,6 +123,7 @@ def labelled_rows(rows: list[tuple[str, list[np.ndarray]]], label_width: int = 1
 
 def save_png(path: str | os.PathLike, rgb: np.ndarray) -> None:
     from generator.contract.files import atomic_path
+
     with atomic_path(path, suffix=".png") as tmp:
         if not cv2.imwrite(str(tmp), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):
             raise OSError(f"could not write {path}")

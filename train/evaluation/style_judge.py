@@ -6,6 +6,7 @@ mean hip, plus velocities), mean+std pooled over time into a ``dim``-d embedding
 linear classifier on top, trained with cross-entropy. It shares nothing with the generator
 being judged (the paper's own style encoder is part of its model, so it cannot judge it).
 """
+
 from __future__ import annotations
 
 import os
@@ -26,8 +27,8 @@ KIND = "style-judge"
 @dataclass
 class StyleJudgeConfig:
     styles: list = field(default_factory=list)
-    window: int = 120          # frames (4 s at 30 fps)
-    hop: int = 60              # between windows when embedding a whole dance
+    window: int = 120  # frames (4 s at 30 fps)
+    hop: int = 60  # between windows when embedding a whole dance
     channels: int = 64
     dim: int = 32
     steps: int = 400
@@ -47,9 +48,9 @@ def motion_windows(poses, window: int, hop: int, fps: float = FPS) -> np.ndarray
     starts = list(range(0, len(kp) - window + 1, hop)) or [0]
     out = []
     for s in starts:
-        w = kp[s:s + window]
+        w = kp[s : s + window]
         pos = w - w[:, J["mid_hip"]].mean(0)
-        vel = np.gradient(w, axis=0) * fps / 4.0      # about the positions' scale
+        vel = np.gradient(w, axis=0) * fps / 4.0  # about the positions' scale
         out.append(np.concatenate([pos.reshape(window, -1), vel.reshape(window, -1)], 1).T)
     return np.stack(out).astype(np.float32)
 
@@ -60,9 +61,13 @@ class StyleJudgeNet(nn.Module):
         c = cfg.channels
         self.cfg = cfg
         self.conv = nn.Sequential(
-            nn.Conv1d(4 * N_JOINTS, c, 5, padding=2), nn.GELU(),
-            nn.Conv1d(c, c, 5, stride=2, padding=2), nn.GELU(),
-            nn.Conv1d(c, c, 5, stride=2, padding=2), nn.GELU())
+            nn.Conv1d(4 * N_JOINTS, c, 5, padding=2),
+            nn.GELU(),
+            nn.Conv1d(c, c, 5, stride=2, padding=2),
+            nn.GELU(),
+            nn.Conv1d(c, c, 5, stride=2, padding=2),
+            nn.GELU(),
+        )
         self.embed = nn.Linear(2 * c, cfg.dim)
         self.classify = nn.Linear(cfg.dim, max(1, len(cfg.styles)))
 
@@ -84,8 +89,7 @@ class StyleJudge:
         return list(self.cfg.styles)
 
     @classmethod
-    def fit(cls, dances: list, styles: list[str], config: StyleJudgeConfig | None = None,
-            log=None) -> "StyleJudge":
+    def fit(cls, dances: list, styles: list[str], config: StyleJudgeConfig | None = None, log=None) -> "StyleJudge":
         """Train on ground-truth dances (PoseSequences or (T,21,2) arrays) with their style names."""
         cfg = config or StyleJudgeConfig()
         cfg.styles = sorted(set(styles))

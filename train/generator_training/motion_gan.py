@@ -7,6 +7,7 @@ starts, so travel counts), their velocities, the music features and the style, a
 per time step whether it is a real choreography; the generator is trained to fool it
 (hinge loss, spectral norm on every layer; a temporal PatchGAN).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -24,7 +25,7 @@ from generator.contract.skeleton import J
 @dataclass
 class MotionDiscriminatorConfig:
     channels: int = 64
-    layers: int = 4                 # temporal convs; every other one halves the time axis
+    layers: int = 4  # temporal convs; every other one halves the time axis
     kernel: int = 5
     lr: float = 4e-4
     betas: tuple = (0.5, 0.9)
@@ -35,8 +36,9 @@ class MotionDiscriminatorConfig:
         return d
 
 
-def motion_input(dance: torch.Tensor, music: torch.Tensor, style: torch.Tensor, n_styles: int,
-                 fps: float) -> torch.Tensor:
+def motion_input(
+    dance: torch.Tensor, music: torch.Tensor, style: torch.Tensor, n_styles: int, fps: float
+) -> torch.Tensor:
     """(B, C, T) discriminator input: poses relative to the window's first mid hip, velocities
     (body heights per 0.1 s), music features and the style as one-hot."""
     B, T, _ = dance.shape
@@ -57,8 +59,10 @@ def _temporal_convs(channels_in: int, cfg: "MotionDiscriminatorConfig", norm=lam
     """cfg.layers 1-D convs with leaky ReLUs; every other one halves the time axis."""
     layers, ch = [], channels_in
     for i in range(cfg.layers):
-        layers += [norm(nn.Conv1d(ch, cfg.channels, cfg.kernel, stride=2 if i % 2 else 1, padding=cfg.kernel // 2)),
-                   nn.LeakyReLU(0.2)]
+        layers += [
+            norm(nn.Conv1d(ch, cfg.channels, cfg.kernel, stride=2 if i % 2 else 1, padding=cfg.kernel // 2)),
+            nn.LeakyReLU(0.2),
+        ]
         ch = cfg.channels
     return layers
 

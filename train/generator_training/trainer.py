@@ -3,6 +3,7 @@
 Reads top to bottom: data -> model -> optimiser -> step loop (checkpoints, CSV log, val
 loss) -> per-style mean embeddings -> RUN_DIR/generator.safetensors. Data order depends only
 on (seed, epoch), so a resumed run continues exactly where the stopped one was."""
+
 from __future__ import annotations
 
 import time
@@ -21,11 +22,36 @@ from generator.style import normalized_clip, reference_embedding
 import train.run.distributed as distributed
 from train.run.loop import TrainingRun, seed_everything, warmup_cosine
 from train.data.datasets import DanceClip, stratified_split, synthetic_foot_slide
-from train.generator_training.motion_gan import MotionDiscriminator, MotionStyleClassifier, discriminator_loss, generator_adv_loss
+from train.generator_training.motion_gan import (
+    MotionDiscriminator,
+    MotionStyleClassifier,
+    discriminator_loss,
+    generator_adv_loss,
+)
 from train.data.windows import Augment, ClipWindows
 
 SOURCES = ("synthetic", "ballroom", "aist", "openpose")
-LOSS_FIELDS = ("loss", "rcon", "rcon_init", "kl_init", "velocity", "speed", "kinetic", "travel", "spread", "accel", "spectrum", "prior", "moves", "follow", "style", "adv", "disc", "style_cls", "critic")
+LOSS_FIELDS = (
+    "loss",
+    "rcon",
+    "rcon_init",
+    "kl_init",
+    "velocity",
+    "speed",
+    "kinetic",
+    "travel",
+    "spread",
+    "accel",
+    "spectrum",
+    "prior",
+    "moves",
+    "follow",
+    "style",
+    "adv",
+    "disc",
+    "style_cls",
+    "critic",
+)
 CRITIC_WARMUP = 200
 WEIGHTS_NAME = "generator.safetensors"
 LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seconds"]
@@ -34,32 +60,36 @@ LOG_FIELDS = ["step", "epoch", "lr", *LOSS_FIELDS, "val_loss", "val_rcon", "seco
 @dataclass
 class GeneratorTrainConfig:
     steps: int = 3000
-    epochs: int | None = None      # when set, at most this many passes over the windows
+    epochs: int | None = None  # when set, at most this many passes over the windows
     batch_size: int = 16
     lr: float = 2e-3
     weight_decay: float = 0.01
     warmup: int = 100
     grad_clip: float = 1.0
-    stride: int | None = None      # window stride (default: half a window)
+    stride: int | None = None  # window stride (default: half a window)
     save_every: int = 100
     eval_every: int = 100
     val_batches: int = 4
     contrastive: bool = True
     seed: int = 0
     threads: int = 1
-    critics_judge: str = "prior"   # with moves: the critics judge the dance of moves drawn from the prior
-                                   # ("prior", what generation dances) or of the target's own moves
+    critics_judge: str = "prior"  # with moves: the critics judge the dance of moves drawn from the prior
+    # ("prior", what generation dances) or of the target's own moves
 
 
-def load_clips(data: str | Path, source: str, cache_dir: str | Path | None = None
-               ) -> tuple[list[DanceClip], list[DanceClip]]:
+def load_clips(
+    data: str | Path, source: str, cache_dir: str | Path | None = None
+) -> tuple[list[DanceClip], list[DanceClip]]:
     """(train clips, held-out clips) of a data set; ``cache_dir`` keeps ballroom music features."""
     from train.data import datasets
+
     if source == "synthetic":
         return datasets.load_synthetic(data, "train"), datasets.load_synthetic(data, "val")
     if source == "ballroom":
-        return (datasets.load_ballroom(data, "train", cache_dir=cache_dir),
-                datasets.load_ballroom(data, "test", cache_dir=cache_dir))
+        return (
+            datasets.load_ballroom(data, "train", cache_dir=cache_dir),
+            datasets.load_ballroom(data, "test", cache_dir=cache_dir),
+        )
     if source == "aist":
         return datasets.load_aist(data, "train"), datasets.load_aist(data, "val")
     if source == "openpose":
@@ -102,15 +132,22 @@ def reference_order(styles: torch.Tensor, clips: torch.Tensor, g: torch.Generato
     return ref
 
 
-def batch_losses(model: DanceModel, batch: dict, g: torch.Generator, contrastive: bool,
-                 share: slice = slice(None)) -> dict:
+def batch_losses(
+    model: DanceModel, batch: dict, g: torch.Generator, contrastive: bool, share: slice = slice(None)
+) -> dict:
     """Losses of the rows ``share`` of ``batch``; references are paired over the whole batch, so
     every rank of a DDP run pairs exactly as one process does."""
     B, T = batch["poses"].shape[:2]
     dance = batch["poses"].reshape(B, T, -1)
     ref = reference_order(batch["style"], batch["clip"], g)
-    return model(batch["features"][share], dance[share], (batch["confidence"][share] > 0).float(), dance[ref][share],
-                 batch["style"][share], contrastive=contrastive)
+    return model(
+        batch["features"][share],
+        dance[share],
+        (batch["confidence"][share] > 0).float(),
+        dance[ref][share],
+        batch["style"][share],
+        contrastive=contrastive,
+    )
 
 
 @torch.no_grad()
@@ -126,7 +163,7 @@ def _validate(model: DanceModel, val: ClipWindows, tcfg: GeneratorTrainConfig) -
     sums, n = {"loss": 0.0, "rcon": 0.0}, 0
     torch.manual_seed(12345)
     for b in range(0, len(order), tcfg.batch_size):
-        out = batch_losses(model, collate([val[int(i)] for i in order[b:b + tcfg.batch_size]]), g, True)
+        out = batch_losses(model, collate([val[int(i)] for i in order[b : b + tcfg.batch_size]]), g, True)
         for k in sums:
             sums[k] += float(out[k])
         n += 1
@@ -145,12 +182,12 @@ def style_means(model: DanceModel, clips: list[DanceClip], names: list[str]) -> 
     return np.stack([np.mean(embs[n], axis=0) for n in names]).astype(np.float32)
 
 
-NEW_MOVE_STD = 0.09    # new guide columns of a move vocabulary started from a file without one: the LSTM's
-                       # own scale, so it is heard from the start
+NEW_MOVE_STD = 0.09  # new guide columns of a move vocabulary started from a file without one: the LSTM's
+# own scale, so it is heard from the start
 NOISE_INPUTS = ("decoder.lstm.weight_ih_l0", "decoder.lstm.weight_ih_l0_reverse")
 
 
-MOVE_FIT_WINDOWS = 4000   # windows whose spans the move vocabulary is clustered from
+MOVE_FIT_WINDOWS = 4000  # windows whose spans the move vocabulary is clustered from
 
 
 def fit_moves(model: DanceModel, dance: torch.Tensor, seed: int = 0) -> None:
@@ -158,6 +195,7 @@ def fit_moves(model: DanceModel, dance: torch.Tensor, seed: int = 0) -> None:
     (N, T, 42), and for each cluster its member span nearest the centroid (a real move: a mean of
     steps to the left and to the right would stand still)."""
     from sklearn.cluster import KMeans
+
     motion = model.moves.span_motion(dance).flatten(0, 1).numpy()
     km = KMeans(n_clusters=model.cfg.moves, n_init=3, random_state=seed).fit(motion)
     centres = km.cluster_centers_
@@ -176,6 +214,7 @@ def move_windows(windows: ClipWindows, seed: int = 0) -> torch.Tensor:
 def init_config(path: str | Path) -> GeneratorConfig:
     """The config of a generator file that a run starts from (``--init``)."""
     from generator.contract.weights import load_weights
+
     _, config, _ = load_weights(path, "generator")
     return GeneratorConfig.from_dict(config)
 
@@ -185,29 +224,44 @@ def load_init(model: DanceModel, path: str | Path, new_noise_std: float = 0.0) -
     guide input (``z_noise``) grows columns of N(0, ``new_noise_std``) (0: zeros, the file's
     model exactly) and the move vocabulary, when the file has none, keeps its initialisation."""
     from generator.contract.weights import load_weights
+
     tensors, _, _ = load_weights(path, "generator")
     theirs = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
     own = model.state_dict()
     unexpected = sorted(set(theirs) - set(own))
     missing = sorted(k for k in set(own) - set(theirs) if not k.startswith("moves."))
     if unexpected or missing:
-        raise InputError(Path(path), f"weights do not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
+        raise InputError(
+            Path(path), f"weights do not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}"
+        )
     for name, t in theirs.items():
         want = own[name].shape
         if name in NOISE_INPUTS and t.shape[0] == want[0] and t.shape[1] <= want[1]:
             t = torch.cat([t, torch.randn(t.shape[0], want[1] - t.shape[1]) * new_noise_std], 1)
         if t.shape != want:
-            raise InputError(Path(path), f"weights do not fit the model: {name} has shape {tuple(t.shape)}, "
-                                         f"model wants {tuple(want)}")
+            raise InputError(
+                Path(path),
+                f"weights do not fit the model: {name} has shape {tuple(t.shape)}, model wants {tuple(want)}",
+            )
         own[name] = t
     model.load_state_dict(own)
 
 
-def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | None = None,
-          mcfg: GeneratorConfig | None = None, source: str = "synthetic", resume: bool = False,
-          export: str | Path | None = None, progress: bool | None = None,
-          clips: tuple[list[DanceClip], list[DanceClip]] | None = None, init: str | Path | None = None,
-          fresh_decoder: bool = False, refit_moves: bool = False, recipe: dict | None = None) -> Path:
+def train(
+    data: str | Path,
+    run_dir: str | Path,
+    tcfg: GeneratorTrainConfig | None = None,
+    mcfg: GeneratorConfig | None = None,
+    source: str = "synthetic",
+    resume: bool = False,
+    export: str | Path | None = None,
+    progress: bool | None = None,
+    clips: tuple[list[DanceClip], list[DanceClip]] | None = None,
+    init: str | Path | None = None,
+    fresh_decoder: bool = False,
+    refit_moves: bool = False,
+    recipe: dict | None = None,
+) -> Path:
     """Train; returns RUN_DIR/generator.safetensors. ``export``: also write the fp16 file.
     ``clips``: (train, val) clips to use instead of loading ``data``. ``init``: a generator file
     to start from (a fresh optimiser; the critics learn alone for CRITIC_WARMUP steps);
@@ -219,7 +273,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     seed_everything(tcfg.seed, tcfg.threads)
-    dist = distributed.init(device="cpu")     # torchrun: one rank per process (gloo); else a single process
+    dist = distributed.init(device="cpu")  # torchrun: one rank per process (gloo); else a single process
     per_rank = distributed.split_batch(tcfg.batch_size, dist)
     share = slice(dist.rank * per_rank, (dist.rank + 1) * per_rank)
 
@@ -232,11 +286,16 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     style_to_id = {n: i for i, n in enumerate(names)}
     windows = ClipWindows(train_clips, mcfg.window, tcfg.stride, style_to_id, Augment(), seed=tcfg.seed)
     val_clips = [c for c in val_clips if c.style in style_to_id]
-    val = (ClipWindows(val_clips, mcfg.window, mcfg.window // 2, style_to_id, Augment.none(), windows.stats)
-           if val_clips else None)
+    val = (
+        ClipWindows(val_clips, mcfg.window, mcfg.window // 2, style_to_id, Augment.none(), windows.stats)
+        if val_clips
+        else None
+    )
     if len(windows) < tcfg.batch_size:
-        raise InputError(data, f"only {len(windows)} training windows of {mcfg.window} frames; "
-                               f"need at least a batch ({tcfg.batch_size})")
+        raise InputError(
+            data,
+            f"only {len(windows)} training windows of {mcfg.window} frames; need at least a batch ({tcfg.batch_size})",
+        )
     per_epoch = len(windows) // tcfg.batch_size
     total = tcfg.steps if tcfg.epochs is None else min(tcfg.steps, tcfg.epochs * per_epoch)
 
@@ -244,21 +303,25 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
     model = DanceModel(mcfg)
     if init is not None:
         load_init(model, init, new_noise_std=NEW_MOVE_STD if mcfg.moves else 0.0)
-        if fresh_decoder:   # a trained Bi-LSTM learns a new input slowly (it learnt to ignore the moves)
+        if fresh_decoder:  # a trained Bi-LSTM learns a new input slowly (it learnt to ignore the moves)
             model.decoder = DanceDecoder(mcfg)
     if model.moves is not None and not resume and (refit_moves or not model.moves.codebook.any()):
-        fit_moves(model, move_windows(windows, tcfg.seed), tcfg.seed)     # a resumed run gets its codebook from the checkpoint
-    net = distributed.wrap_model(model, dist)   # DDP when world > 1: gradients averaged over ranks
+        fit_moves(
+            model, move_windows(windows, tcfg.seed), tcfg.seed
+        )  # a resumed run gets its codebook from the checkpoint
+    net = distributed.wrap_model(model, dist)  # DDP when world > 1: gradients averaged over ranks
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     models, optimizers = {"model": model}, {"opt": opt}
     disc = disc_net = None
-    if mcfg.lambda_adv > 0:     # the sequence discriminator (train.generator_training.motion_gan)
+    if mcfg.lambda_adv > 0:  # the sequence discriminator (train.generator_training.motion_gan)
         disc = MotionDiscriminator(len(names))
         disc_net = distributed.wrap_model(disc, dist)
         opt_d = torch.optim.Adam(disc.parameters(), lr=disc.cfg.lr, betas=disc.cfg.betas)
         models["disc"], optimizers["opt_d"] = disc, opt_d
     critic = critic_net = None
-    if mcfg.lambda_style_cls > 0:   # the style critic (train.generator_training.motion_gan), trained on the choreographies only
+    if (
+        mcfg.lambda_style_cls > 0
+    ):  # the style critic (train.generator_training.motion_gan), trained on the choreographies only
         critic = MotionStyleClassifier(len(names))
         critic_net = distributed.wrap_model(critic, dist)
         opt_c = torch.optim.Adam(critic.parameters(), lr=critic.cfg.lr, betas=critic.cfg.betas)
@@ -266,18 +329,34 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
 
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: warmup_cosine(step, total, tcfg.warmup))
     pair_rng = torch.Generator().manual_seed(tcfg.seed + 1)
-    meta = {"train_config": asdict(tcfg), "source": source, "data": str(data),
-            "train_songs": sorted({c.song for c in train_clips}), "layout": pixel_layout(train_clips)}
+    meta = {
+        "train_config": asdict(tcfg),
+        "source": source,
+        "data": str(data),
+        "train_songs": sorted({c.song for c in train_clips}),
+        "layout": pixel_layout(train_clips),
+    }
     if recipe is not None:
         meta["recipe"] = recipe
     slide = synthetic_foot_slide(data) if source == "synthetic" else None
     if slide and all(n in slide for n in names):
         meta["foot_slide"] = [slide[n] for n in names]
     path = run_dir / WEIGHTS_NAME
-    run = TrainingRun(run_dir, total, models, optimizers, LOG_FIELDS, schedulers={"sched": sched, "pairs": pair_rng},
-                      write_weights=lambda step: _write_weights(path, model, windows, names, train_clips, meta),
-                      save_every=tcfg.save_every, dist=dist, desc="generator", progress=progress,
-                      extra={"styles": names, "critic_steps": 0, "disc_steps": 0}, optional=("critic", "opt_c"))
+    run = TrainingRun(
+        run_dir,
+        total,
+        models,
+        optimizers,
+        LOG_FIELDS,
+        schedulers={"sched": sched, "pairs": pair_rng},
+        write_weights=lambda step: _write_weights(path, model, windows, names, train_clips, meta),
+        save_every=tcfg.save_every,
+        dist=dist,
+        desc="generator",
+        progress=progress,
+        extra={"styles": names, "critic_steps": 0, "disc_steps": 0},
+        optional=("critic", "opt_c"),
+    )
     step = run.resume() if resume else 0
     # The critic learns for CRITIC_WARMUP steps before the generator is judged by it; its count
     # is saved with each checkpoint (a run that adds the critic when resuming starts at 0).
@@ -289,7 +368,7 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
         epoch, k = divmod(step, per_epoch)
         windows.set_epoch(epoch)
         order = torch.randperm(len(windows), generator=torch.Generator().manual_seed(tcfg.seed * 7919 + epoch))
-        idx = order[k * tcfg.batch_size:(k + 1) * tcfg.batch_size]
+        idx = order[k * tcfg.batch_size : (k + 1) * tcfg.batch_size]
         batch = collate([windows[int(i)] for i in idx])
         out = batch_losses(net, batch, pair_rng, tcfg.contrastive, share)
         loss = out["loss"]
@@ -310,9 +389,10 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
         torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
         opt.step()
         sched.step()
-        if disc is not None:    # then the discriminator, on the same windows
-            out["disc"] = discriminator_loss(disc_net(real, music, style, mcfg.fps),
-                                             disc_net(judged.detach(), music, style, mcfg.fps))
+        if disc is not None:  # then the discriminator, on the same windows
+            out["disc"] = discriminator_loss(
+                disc_net(real, music, style, mcfg.fps), disc_net(judged.detach(), music, style, mcfg.fps)
+            )
             opt_d.zero_grad(set_to_none=True)
             out["disc"].backward()
             opt_d.step()
@@ -325,8 +405,9 @@ def train(data: str | Path, run_dir: str | Path, tcfg: GeneratorTrainConfig | No
             run.extra["critic_steps"] += 1
         step += 1
         row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], "seconds": round(time.time() - started, 1)}
-        row.update({k: round(distributed.all_reduce_mean(out[k].detach(), dist).item(), 5)
-                    for k in LOSS_FIELDS if k in out})
+        row.update(
+            {k: round(distributed.all_reduce_mean(out[k].detach(), dist).item(), 5) for k in LOSS_FIELDS if k in out}
+        )
         postfix = None
         if val is not None and (step % tcfg.eval_every == 0 or step == total):
             v = validate(model, val, tcfg)
@@ -351,6 +432,7 @@ def model_file_fp16(src: str | Path, dst: str | Path, home_pull: float | None = 
     """The shipped form of a trained generator file: the same content in fp16 (and, when
     given, the ``home_pull`` that long-term generation uses; it is not a training setting)."""
     from generator.contract.weights import load_weights, save_weights
+
     tensors, config, extra = load_weights(src, "generator")
     if home_pull is not None:
         config = {**config, "home_pull": float(home_pull)}

@@ -1,5 +1,6 @@
 """A dancer folder in memory for training: frames, poses, masks, the room's plates, and the
 stick-figure labels drawn when asked."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,7 +20,7 @@ from renderer.labelmap import label_map
 def read_meta(path: Path) -> dict:
     if not path.exists() and not path.is_symlink():
         return {}
-    meta = read_json(path, "dancer folder's meta.json")   # a regular file, size and nesting bounded
+    meta = read_json(path, "dancer folder's meta.json")  # a regular file, size and nesting bounded
     if not isinstance(meta, dict):
         raise InputError(path, f"must hold a JSON object, got {type(meta).__name__}")
     return meta
@@ -28,13 +29,14 @@ def read_meta(path: Path) -> dict:
 def clip_starts(meta: dict, n: int, path: Path) -> set[int]:
     """First frames of the clips in the folder (a pair never spans two clips)."""
     starts = meta.get("clip_starts", [0])
-    if not isinstance(starts, list) or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < max(n, 1)
-                                               for s in starts):
+    if not isinstance(starts, list) or not all(
+        isinstance(s, int) and not isinstance(s, bool) and 0 <= s < max(n, 1) for s in starts
+    ):
         raise InputError(path, f"clip_starts must be a list of frame indices below {n}")
     return set(starts)
 
 
-VAL_GAP_FRAMES = 4   # frames between the last trained and the first validation frame
+VAL_GAP_FRAMES = 4  # frames between the last trained and the first validation frame
 
 
 class DancerFrames:
@@ -68,7 +70,7 @@ class DancerFrames:
         self._background: np.ndarray | None = None
 
     def _read(self, path: Path) -> np.ndarray:
-        img = read_image(path, cv2.IMREAD_COLOR)   # pixel limit checked on the header first
+        img = read_image(path, cv2.IMREAD_COLOR)  # pixel limit checked on the header first
         if img.shape[:2] != (self.size, self.size):
             img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -105,12 +107,15 @@ class DancerFrames:
                 raise TypeError
             scale = float(scale)
         except (ValueError, TypeError):
-            raise InputError(folder / "meta.json", f"crop_boxes must be {n} boxes of 4 numbers and "
-                                                   "background_full_scale a number within (0, 1]") from None
+            raise InputError(
+                folder / "meta.json",
+                f"crop_boxes must be {n} boxes of 4 numbers and background_full_scale a number within (0, 1]",
+            ) from None
         if not np.isfinite(boxes).all():
             raise InputError(folder / "meta.json", "crop_boxes must be finite")
         full = read_image(path, cv2.IMREAD_COLOR)
         from renderer.detect.backends import crop_square
+
         full = cv2.cvtColor(full, cv2.COLOR_BGR2RGB)
         return np.stack([crop_square(full, b * scale, self.size)[0] for b in boxes])
 
@@ -120,12 +125,18 @@ class DancerFrames:
             return None
         return torch.from_numpy(self.plates[idx]).movedim(-1, -3).float() / 127.5 - 1
 
-    def part_masks(self, idx: np.ndarray, head: float = 0.09, hand: float = 0.05,
-                   poses: tuple[np.ndarray, np.ndarray] | None = None) -> torch.Tensor:
+    def part_masks(
+        self,
+        idx: np.ndarray,
+        head: float = 0.09,
+        hand: float = 0.05,
+        poses: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> torch.Tensor:
         """(*idx.shape, 1, S, S) 0/1 discs on the head and hands, radius ``head`` / ``hand`` of the
         body height: the parts a viewer recognises a person by, a few % of the figure's pixels.
         ``poses``: (keypoints, confidence) of shape (*idx.shape, 21, ...) to use instead of the folder's."""
         from generator.contract.skeleton import J, body_scale
+
         if getattr(self, "_height", None) is None:
             self._height = body_scale(self.poses.keypoints, self.poses.confidence)
         height = self._height
@@ -156,10 +167,15 @@ class DancerFrames:
             lab = label_map(*moved, size, self.label_mode)
             if self.bank is not None:
                 warp = self.bank.warp(kp[k], cf[k], exclude=int(t), window=self.bank_window)
-                if flat_views is not None:   # all four channels in one warp, channels last
-                    warp = cv2.warpAffine(np.ascontiguousarray(warp.transpose(1, 2, 0)), flat_views[k], size,
-                                          flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                          borderValue=(-1.0,) * 4).transpose(2, 0, 1)
+                if flat_views is not None:  # all four channels in one warp, channels last
+                    warp = cv2.warpAffine(
+                        np.ascontiguousarray(warp.transpose(1, 2, 0)),
+                        flat_views[k],
+                        size,
+                        flags=cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_CONSTANT,
+                        borderValue=(-1.0,) * 4,
+                    ).transpose(2, 0, 1)
                 lab = np.concatenate([lab, warp])
             out.append(lab)
         return np.stack(out).reshape(*np.shape(idx), *out[0].shape)
@@ -168,8 +184,11 @@ class DancerFrames:
         """(S, S) bool: where the dancer is in frame t: masks/ as prepare wrote it (not dilated),
         else where the frame differs from the empty room."""
         path = self.folder / "masks" / f"{t:06d}.png"
-        m = read_image(inside_folder(self.folder, f"masks/{t:06d}.png", "masks", "mask"), cv2.IMREAD_GRAYSCALE) \
-            if path.exists() else None
+        m = (
+            read_image(inside_folder(self.folder, f"masks/{t:06d}.png", "masks", "mask"), cv2.IMREAD_GRAYSCALE)
+            if path.exists()
+            else None
+        )
         if m is not None:
             return cv2.resize(m, (self.size, self.size), interpolation=cv2.INTER_NEAREST) > 127
         room = self.plates[t] if self.plates is not None else self.background()
@@ -178,8 +197,14 @@ class DancerFrames:
 
     def build_bank(self, count: int, candidates: np.ndarray, window: int) -> ExemplarBank:
         """Choose ``count`` exemplars among ``candidates`` (training frames) and use them in labels."""
-        self.bank = ExemplarBank.choose(self.images, self.person_mask, self.poses.keypoints, self.poses.confidence, count,
-                                        candidates=np.asarray(candidates))
+        self.bank = ExemplarBank.choose(
+            self.images,
+            self.person_mask,
+            self.poses.keypoints,
+            self.poses.confidence,
+            count,
+            candidates=np.asarray(candidates),
+        )
         self.bank_window = window
         return self.bank
 
@@ -221,7 +246,7 @@ def random_view(rng: np.random.Generator, size: int, strength: float) -> tuple[n
     shift = 0.05 * strength * size * rng.uniform(-1, 1, 2)
     m = cv2.getRotationMatrix2D(((size - 1) / 2, (size - 1) / 2), turn, zoom)
     m[:, 2] += shift
-    if flip:   # mirror first: x -> size - 1 - x
+    if flip:  # mirror first: x -> size - 1 - x
         m = m @ np.array([[-1, 0, size - 1], [0, 1, 0], [0, 0, 1]], np.float64)
     return m, flip
 
@@ -229,6 +254,7 @@ def random_view(rng: np.random.Generator, size: int, strength: float) -> tuple[n
 def view_pose(keypoints: np.ndarray, confidence: np.ndarray, view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A pose seen through a view map: moved, and with its sides swapped where the map mirrors."""
     from generator.contract.skeleton import MIRROR
+
     kp, cf = np.asarray(keypoints, np.float32), np.asarray(confidence, np.float32)
     if np.linalg.det(view[:, :2]) < 0:
         kp, cf = kp[list(MIRROR)], cf[list(MIRROR)]
@@ -244,24 +270,44 @@ def view_pair(data: "DancerFrames", ends: np.ndarray, rng: np.random.Generator |
     are, views None (and plates None for a folder with one plate: the network's own plate)."""
     idx = np.stack([ends - 1, ends], 1)
     if not strength:
-        return {"images": data.images[idx], "plates": None if data.plates is None else data.plates[idx],
-                "keypoints": data.poses.keypoints[idx], "confidence": data.poses.confidence[idx],
-                "masks": None if data.masks is None else data.masks[idx], "views": None}
-    room = data.plates[idx] if data.plates is not None else np.broadcast_to(data.background(), (*idx.shape, *data.images.shape[1:]))
-    out = {"images": data.images[idx].copy(), "plates": np.array(room),
-           "keypoints": data.poses.keypoints[idx].copy(), "confidence": data.poses.confidence[idx].copy(),
-           "masks": None if data.masks is None else data.masks[idx].copy(),
-           "views": np.zeros((*idx.shape, 2, 3))}
+        return {
+            "images": data.images[idx],
+            "plates": None if data.plates is None else data.plates[idx],
+            "keypoints": data.poses.keypoints[idx],
+            "confidence": data.poses.confidence[idx],
+            "masks": None if data.masks is None else data.masks[idx],
+            "views": None,
+        }
+    room = (
+        data.plates[idx]
+        if data.plates is not None
+        else np.broadcast_to(data.background(), (*idx.shape, *data.images.shape[1:]))
+    )
+    out = {
+        "images": data.images[idx].copy(),
+        "plates": np.array(room),
+        "keypoints": data.poses.keypoints[idx].copy(),
+        "confidence": data.poses.confidence[idx].copy(),
+        "masks": None if data.masks is None else data.masks[idx].copy(),
+        "views": np.zeros((*idx.shape, 2, 3)),
+    }
     s = data.size
     for b in range(len(ends)):
         m, _ = random_view(rng, s, strength)
         out["views"][b] = m
         for f in range(2):
-            out["keypoints"][b, f], out["confidence"][b, f] = view_pose(out["keypoints"][b, f], out["confidence"][b, f], m)
-            for key, interp in (("images", cv2.INTER_LINEAR), ("plates", cv2.INTER_LINEAR), ("masks", cv2.INTER_NEAREST)):
+            out["keypoints"][b, f], out["confidence"][b, f] = view_pose(
+                out["keypoints"][b, f], out["confidence"][b, f], m
+            )
+            for key, interp in (
+                ("images", cv2.INTER_LINEAR),
+                ("plates", cv2.INTER_LINEAR),
+                ("masks", cv2.INTER_NEAREST),
+            ):
                 if out[key] is not None:
-                    out[key][b, f] = cv2.warpAffine(out[key][b, f], m, (s, s), flags=interp,
-                                                    borderMode=cv2.BORDER_REPLICATE)
+                    out[key][b, f] = cv2.warpAffine(
+                        out[key][b, f], m, (s, s), flags=interp, borderMode=cv2.BORDER_REPLICATE
+                    )
     return out
 
 

@@ -2,6 +2,7 @@
 PatchGANs on an image pyramid and returns every layer's features (for feature matching); the
 temporal discriminator is the same class fed two consecutive frames, the face discriminator
 the same on the face window. Nothing of them ships: the weights file holds the generator only."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -15,12 +16,11 @@ from renderer.networks import InstanceNorm
 
 @dataclass
 class DiscriminatorConfig:
-    input_channels: int = 6       # label + image (temporal D: 2 labels + 2 images)
+    input_channels: int = 6  # label + image (temporal D: 2 labels + 2 images)
     ndf: int = 16
     n_layers: int = 3
     num_d: int = 2
     max_channels: int = 128
-
 
 
 class NLayerDiscriminator(nn.Module):
@@ -28,12 +28,14 @@ class NLayerDiscriminator(nn.Module):
 
     def __init__(self, cfg: DiscriminatorConfig):
         super().__init__()
-        ch = lambda i: min(cfg.ndf * 2 ** i, cfg.max_channels)  # noqa: E731
+        ch = lambda i: min(cfg.ndf * 2**i, cfg.max_channels)  # noqa: E731
         layers = [nn.Sequential(nn.Conv2d(cfg.input_channels, cfg.ndf, 4, 2, 2), nn.LeakyReLU(0.2, True))]
         for i in range(1, cfg.n_layers):
             layers.append(nn.Sequential(nn.Conv2d(ch(i - 1), ch(i), 4, 2, 2), InstanceNorm(), nn.LeakyReLU(0.2, True)))
         last = cfg.n_layers
-        layers.append(nn.Sequential(nn.Conv2d(ch(last - 1), ch(last), 4, 1, 2), InstanceNorm(), nn.LeakyReLU(0.2, True)))
+        layers.append(
+            nn.Sequential(nn.Conv2d(ch(last - 1), ch(last), 4, 1, 2), InstanceNorm(), nn.LeakyReLU(0.2, True))
+        )
         layers.append(nn.Conv2d(ch(last), 1, 4, 1, 2))
         self.layers = nn.ModuleList(layers)
 

@@ -1,5 +1,6 @@
 """Renderer losses: LSGAN, discriminator feature matching, optional VGG19 perceptual loss
 (from a local weights file only), L1 and SSIM. Each has a weight and an off switch."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -22,22 +23,22 @@ class LossConfig:
     ssim_window: int = 7
     gan: bool = True
     gan_weight: float = 1.0
-    gan_start: int = 0            # step at which the adversarial terms switch on
+    gan_start: int = 0  # step at which the adversarial terms switch on
     feature_matching: bool = True
     feature_matching_weight: float = 10.0
-    temporal_gan: bool = True     # EDN's temporal discriminator on consecutive pairs
+    temporal_gan: bool = True  # EDN's temporal discriminator on consecutive pairs
     temporal_weight: float = 1.0
-    vgg: bool = False             # switched on when a local VGG19 weights file is given
+    vgg: bool = False  # switched on when a local VGG19 weights file is given
     vgg_weight: float = 10.0
-    figure: bool = True           # extra L1 on the dancer's own pixels (needs the folder's masks/)
+    figure: bool = True  # extra L1 on the dancer's own pixels (needs the folder's masks/)
     figure_weight: float = 20.0
-    figure_mse_weight: float = 0.0   # + squared error on the figure: what figure PSNR measures, so the
-                                     # few large errors (a lost forearm) weigh more than under L1
+    figure_mse_weight: float = 0.0  # + squared error on the figure: what figure PSNR measures, so the
+    # few large errors (a lost forearm) weigh more than under L1
     figure_ssim_weight: float = 0.0  # + 1 - SSIM averaged over the figure: the plain SSIM term is
-                                     # a frame's mean, nine tenths of it an easy background
-    figure_dilate: int = 5        # mask dilation in pixels, as the figure-PSNR metric uses
-    part_weight: float = 0.0      # head and hands count (1 + this) times the rest of the figure
-    face_weight: float = 10.0     # L1 + (1 - SSIM) on the face window (a renderer with a face enhancer)
+    # a frame's mean, nine tenths of it an easy background
+    figure_dilate: int = 5  # mask dilation in pixels, as the figure-PSNR metric uses
+    part_weight: float = 0.0  # head and hands count (1 + this) times the rest of the figure
+    face_weight: float = 10.0  # L1 + (1 - SSIM) on the face window (a renderer with a face enhancer)
 
 
 def lsgan_loss(outputs: list[list[torch.Tensor]], real: bool) -> torch.Tensor:
@@ -81,7 +82,7 @@ def psnr(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 # --- VGG19 perceptual loss -------------------------------------------------------------------
 
 VGG19_LAYOUT = [64, 64, "M", 128, 128, "M", 256, 256, 256, 256, "M", 512, 512, 512, 512, "M", 512]
-VGG_SLICES = (2, 7, 12, 21, 30)      # relu1_1, relu2_1, relu3_1, relu4_1, relu5_1 (torchvision indices)
+VGG_SLICES = (2, 7, 12, 21, 30)  # relu1_1, relu2_1, relu3_1, relu4_1, relu5_1 (torchvision indices)
 VGG_LAYER_WEIGHTS = (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1.0)
 
 
@@ -98,7 +99,7 @@ class VGG19Features(nn.Module):
             else:
                 layers += [nn.Conv2d(cin, v, 3, padding=1), nn.ReLU(inplace=False)]
                 cin = v
-        self.features = nn.Sequential(*layers[:VGG_SLICES[-1]])
+        self.features = nn.Sequential(*layers[: VGG_SLICES[-1]])
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1))
 
@@ -115,6 +116,7 @@ class VGG19Features(nn.Module):
     def from_file(cls, path: str | Path) -> "VGG19Features":
         from safetensors import SafetensorError
         from safetensors.torch import load_file
+
         path = Path(path)
         if not path.is_file():
             raise InputError(path, "VGG19 weights file not found")
@@ -146,8 +148,13 @@ class VGGLoss(nn.Module):
         return sum(w * F.l1_loss(f, r.detach()) for w, f, r in zip(VGG_LAYER_WEIGHTS, fake_f, real_f))
 
 
-def reconstruction_loss(fake: torch.Tensor, real: torch.Tensor, cfg: LossConfig,
-                        vgg: VGGLoss | None = None, figure: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+def reconstruction_loss(
+    fake: torch.Tensor,
+    real: torch.Tensor,
+    cfg: LossConfig,
+    vgg: VGGLoss | None = None,
+    figure: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
     """The non-adversarial terms, weighted; keys name each term for the log. ``figure`` is an
     optional (B, 1, H, W) 0/1 mask of the dancer: the figure is a tenth of the frame, so a plain
     mean spends most of the L1 on a background that is easy anyway."""
@@ -155,15 +162,18 @@ def reconstruction_loss(fake: torch.Tensor, real: torch.Tensor, cfg: LossConfig,
     if cfg.l1 and cfg.l1_weight:
         out["l1"] = cfg.l1_weight * F.l1_loss(fake, real)
     if cfg.figure and (cfg.figure_weight or cfg.figure_mse_weight) and figure is not None:
-        diff, area = fake - real, (figure > 0).sum().clamp_min(1.0)   # figure may carry part weights
-        out["figure"] = (cfg.figure_weight * (diff.abs().mean(1, keepdim=True) * figure).sum()
-                         + cfg.figure_mse_weight * (diff.square().mean(1, keepdim=True) * figure).sum()) / area
+        diff, area = fake - real, (figure > 0).sum().clamp_min(1.0)  # figure may carry part weights
+        out["figure"] = (
+            cfg.figure_weight * (diff.abs().mean(1, keepdim=True) * figure).sum()
+            + cfg.figure_mse_weight * (diff.square().mean(1, keepdim=True) * figure).sum()
+        ) / area
     figure_ssim = cfg.figure and cfg.figure_ssim_weight and figure is not None
-    if figure_ssim or (cfg.ssim and cfg.ssim_weight):   # one SSIM map serves both terms
+    if figure_ssim or (cfg.ssim and cfg.ssim_weight):  # one SSIM map serves both terms
         smap = ssim_map(fake, real, cfg.ssim_window)
     if figure_ssim:
-        out["figure_ssim"] = (cfg.figure_ssim_weight * ((1 - smap.mean(1, keepdim=True)) * figure).sum()
-                              / figure.sum().clamp_min(1.0))
+        out["figure_ssim"] = (
+            cfg.figure_ssim_weight * ((1 - smap.mean(1, keepdim=True)) * figure).sum() / figure.sum().clamp_min(1.0)
+        )
     if cfg.ssim and cfg.ssim_weight:
         out["ssim"] = cfg.ssim_weight * (1.0 - smap.mean())
     if cfg.vgg and vgg is not None and cfg.vgg_weight:

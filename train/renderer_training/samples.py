@@ -1,5 +1,6 @@
 """What a renderer in training makes of held-out frames: sequences generated frame by frame
 (each from the previous generated one), their SSIM / PSNR, and sample grids."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -20,14 +21,15 @@ def set_plate(gen: torch.nn.Module, plate: torch.Tensor | None) -> None:
 
 
 @torch.no_grad()
-def generate_sequence(gen, labels: torch.Tensor, gcfg: RendererNetConfig,
-                      plates: torch.Tensor | None = None) -> torch.Tensor:
+def generate_sequence(
+    gen, labels: torch.Tensor, gcfg: RendererNetConfig, plates: torch.Tensor | None = None
+) -> torch.Tensor:
     """Frames (T, 3, S, S) made one by one, each from the previous generated frame
     (``plates``: each frame's view of the room, for a moving crop)."""
     out, prev = [], None
     for t in range(labels.shape[0]):
-        lab = labels[t:t + 1].contiguous(memory_format=torch.channels_last)
-        set_plate(gen, None if plates is None else resize_to(plates[t:t + 1], lab.shape[-1]))
+        lab = labels[t : t + 1].contiguous(memory_format=torch.channels_last)
+        set_plate(gen, None if plates is None else resize_to(plates[t : t + 1], lab.shape[-1]))
         prev = gen(net_input(lab, prev, gcfg))
         out.append(prev)
     set_plate(gen, None)
@@ -53,10 +55,14 @@ def save_samples(path: Path, gen, data: DancerFrames, idx: np.ndarray, gcfg: Ren
     was = gen.training
     gen.eval()
     with torch.no_grad():
-        plates = data.plate_batch(np.stack([idx - 1, idx], 1))     # the frames data.batch pairs
+        plates = data.plate_batch(np.stack([idx - 1, idx], 1))  # the frames data.batch pairs
         plates = None if plates is None else plates.flatten(0, 1)
-        fake = torch.cat([generate_sequence(gen, labels[i:i + 2], gcfg, None if plates is None else plates[i:i + 2])[1:]
-                          for i in range(0, len(labels), 2)])
+        fake = torch.cat(
+            [
+                generate_sequence(gen, labels[i : i + 2], gcfg, None if plates is None else plates[i : i + 2])[1:]
+                for i in range(0, len(labels), 2)
+            ]
+        )
     gen.train(was)
     rows = [torch.cat([labels[2 * i + 1, :3], fake[i], images[2 * i + 1]], 2) for i in range(len(fake))]
     grid = ((torch.cat(rows, 1) + 1) * 127.5).clamp(0, 255).byte().permute(1, 2, 0).numpy()

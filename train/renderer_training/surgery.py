@@ -1,6 +1,7 @@
 """Weight surgery on a trained renderer network: load one to fine-tune, change its architecture
 with its weights carried over (richer labels, a body texture, a composite output, a fine skip,
 pix2pixHD's local enhancer, factorised input convs), and freeze parts of it."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -19,6 +20,7 @@ from renderer.render import KIND, RendererConfig
 def parameter_groups(gen: torch.nn.Module) -> dict[str, list[str]]:
     """Names of the generator's parameters by part: encoder, bottleneck, decoder."""
     from renderer.networks import net_core
+
     net, prefix = net_core(gen)
     core = getattr(net, "global_net", net)
     prefix += "global_net." if core is not net else ""
@@ -42,8 +44,9 @@ def freeze(gen: torch.nn.Module, names: tuple[str, ...]) -> int:
         else:
             hits = {n for n, _ in gen.named_parameters() if n.startswith(name)}
             if not hits:
-                raise InputError(None, f"--freeze {name!r} matches no generator parameter "
-                                       f"(groups: {', '.join(groups)})")
+                raise InputError(
+                    None, f"--freeze {name!r} matches no generator parameter (groups: {', '.join(groups)})"
+                )
             chosen |= hits
     for n, p in gen.named_parameters():
         if n in chosen:
@@ -55,14 +58,15 @@ def freeze(gen: torch.nn.Module, names: tuple[str, ...]) -> int:
 class NetChanges:
     """Architecture options given for a run. None keeps the init file's (from scratch: the
     config's); with an init file, a change carries its weights over to the new architecture."""
-    label_mode: str | None = None        # richer labels: "rgb" -> "limbs" / "fields"
-    composite: bool | None = None        # draw the dancer over a learned plate of the room
+
+    label_mode: str | None = None  # richer labels: "rgb" -> "limbs" / "fields"
+    composite: bool | None = None  # draw the dancer over a learned plate of the room
     texture_channels: int | None = None  # a learned texture in the body frame
-    input_rank: int | None = None        # factorise the input convs (truncated SVD)
-    fine_skip: bool | None = None        # local enhancer: 1x1 skip to its output conv
-    grow: bool = False                   # wrap a global generator in pix2pixHD's local enhancer
-    exemplars: bool | None = None        # labels also carry a bank frame warped onto the pose
-    face_window: float | None = None     # EDN's face enhancer on this share of the side (0: none)
+    input_rank: int | None = None  # factorise the input convs (truncated SVD)
+    fine_skip: bool | None = None  # local enhancer: 1x1 skip to its output conv
+    grow: bool = False  # wrap a global generator in pix2pixHD's local enhancer
+    exemplars: bool | None = None  # labels also carry a bank frame warped onto the pose
+    face_window: float | None = None  # EDN's face enhancer on this share of the side (0: none)
 
     def apply(self, net: RendererNetConfig) -> RendererNetConfig:
         """A copy of ``net`` with the options given here (label channels follow the label mode
@@ -96,7 +100,7 @@ def load_init(path: str | Path, changes: NetChanges | None = None) -> tuple[torc
         factorize_input_convs(full, net)
         return net, rcfg
     tensors, config, _ = load_weights(path, KIND)
-    tensors, _ = split_bank(tensors)   # a fine-tune chooses its own dancer's exemplars
+    tensors, _ = split_bank(tensors)  # a fine-tune chooses its own dancer's exemplars
     try:
         rcfg = RendererConfig.from_dict(config)
     except (KeyError, TypeError, ValueError) as err:
@@ -136,10 +140,15 @@ def factorize_input_convs(full: torch.nn.Module, low: torch.nn.Module) -> None:
             if name in src:
                 dst.copy_(src[name])
         for name, mod in low.named_modules():
-            if not (isinstance(mod, torch.nn.Sequential) and len(mod) == 2 and isinstance(mod[0], torch.nn.Conv2d)
-                    and mod[0].kernel_size == (1, 1) and f"{name}.weight" in src):
+            if not (
+                isinstance(mod, torch.nn.Sequential)
+                and len(mod) == 2
+                and isinstance(mod[0], torch.nn.Conv2d)
+                and mod[0].kernel_size == (1, 1)
+                and f"{name}.weight" in src
+            ):
                 continue
-            w = src[f"{name}.weight"].float()                       # (out, in, k, k)
+            w = src[f"{name}.weight"].float()  # (out, in, k, k)
             out_c, in_c, kh, kw = w.shape
             u, sv, vt = torch.linalg.svd(w.permute(0, 2, 3, 1).reshape(-1, in_c), full_matrices=False)
             r = mod[0].out_channels
@@ -149,11 +158,12 @@ def factorize_input_convs(full: torch.nn.Module, low: torch.nn.Module) -> None:
     low.load_state_dict(own)
 
 
-ALPHA_BIAS = 2.0   # a carried-over network starts opaque (alpha 0.98): it still draws the whole frame
+ALPHA_BIAS = 2.0  # a carried-over network starts opaque (alpha 0.98): it still draws the whole frame
 
 
-def carry_over(tensors: dict[str, torch.Tensor], old: RendererNetConfig, gen: torch.nn.Module,
-               new: RendererNetConfig, path) -> None:
+def carry_over(
+    tensors: dict[str, torch.Tensor], old: RendererNetConfig, gen: torch.nn.Module, new: RendererNetConfig, path
+) -> None:
     """Load a generator's weights into one with more label channels, a body texture and/or a
     composite output.
 
@@ -162,17 +172,24 @@ def carry_over(tensors: dict[str, torch.Tensor], old: RendererNetConfig, gen: to
     input channels start at zero, so the network computes what it did until training makes
     use of them. A new alpha output starts at zero weight and bias ``ALPHA_BIAS``; a new fine
     skip at zero. Anything else must match."""
-    if (old.label_channels > new.label_channels or old.texture_channels not in (0, new.texture_channels)
-            or old.exemplar_channels > new.exemplar_channels
-            or (old.exemplar_channels and old.figure_channels != new.figure_channels)
-            or (old.composite and not new.composite) or (old.fine_skip and not new.fine_skip)
-            or old.face_window):
-        raise InputError(path, "can only add label channels, exemplars, texture, a composite output, a fine skip "
-                               "or a face enhancer to a trained renderer (one without a face enhancer)")
+    if (
+        old.label_channels > new.label_channels
+        or old.texture_channels not in (0, new.texture_channels)
+        or old.exemplar_channels > new.exemplar_channels
+        or (old.exemplar_channels and old.figure_channels != new.figure_channels)
+        or (old.composite and not new.composite)
+        or (old.fine_skip and not new.fine_skip)
+        or old.face_window
+    ):
+        raise InputError(
+            path,
+            "can only add label channels, exemplars, texture, a composite output, a fine skip "
+            "or a face enhancer to a trained renderer (one without a face enhancer)",
+        )
     prefix, old_prefix = core_prefix(new), core_prefix(old)
     own = gen.state_dict()
-    src = {prefix + k[len(old_prefix):]: v for k, v in tensors.items() if k.startswith(old_prefix)}
-    wrappers = {"background": "background", texture_key(new): texture_key(old)}   # their own tensors
+    src = {prefix + k[len(old_prefix) :]: v for k, v in tensors.items() if k.startswith(old_prefix)}
+    wrappers = {"background": "background", texture_key(new): texture_key(old)}  # their own tensors
     for name, old_name in wrappers.items():
         if old_name in tensors and name in own:
             src[name] = tensors[old_name]
@@ -191,17 +208,19 @@ def carry_over(tensors: dict[str, torch.Tensor], old: RendererNetConfig, gen: to
             t = src[name].to(dst.dtype)
             if t.shape == dst.shape:
                 dst.copy_(t)
-            elif t.dim() == 4 and t.shape[0] == dst.shape[0]:           # an input conv: new input channels
+            elif t.dim() == 4 and t.shape[0] == dst.shape[0]:  # an input conv: new input channels
                 dst.zero_()
                 dst[:, :lo] = t[:, :lo]
-                dst[:, ln:ln + prev] = t[:, lo:lo + prev]
-                dst[:, ln + prev:ln + prev + old.texture_channels] = t[:, lo + prev:]
-            elif t.shape[1:] == dst.shape[1:] and t.shape[0] + 1 == dst.shape[0]:   # output conv: + alpha
+                dst[:, ln : ln + prev] = t[:, lo : lo + prev]
+                dst[:, ln + prev : ln + prev + old.texture_channels] = t[:, lo + prev :]
+            elif t.shape[1:] == dst.shape[1:] and t.shape[0] + 1 == dst.shape[0]:  # output conv: + alpha
                 dst.zero_()
                 dst[:-1] = t
                 if t.dim() == 1:
                     dst[-1] = ALPHA_BIAS
             else:
-                raise InputError(path, f"weights do not fit the model: {name} has shape {tuple(t.shape)}, "
-                                       f"model wants {tuple(dst.shape)}")
+                raise InputError(
+                    path,
+                    f"weights do not fit the model: {name} has shape {tuple(t.shape)}, model wants {tuple(dst.shape)}",
+                )
     gen.load_state_dict(own)

@@ -6,6 +6,7 @@ and a blank previous frame, then frame t from its label and that generated frame
 multi-scale image discriminator and a temporal discriminator on the pair. Fine-tuning starts
 from ``init`` weights (lower learning rate, optional frozen groups). Reads top to bottom.
 """
+
 from __future__ import annotations
 
 import json
@@ -24,23 +25,76 @@ from train.renderer_training.discriminators import DiscriminatorConfig, Multisca
 from renderer.render import RendererConfig
 import train.run.distributed as distributed
 from train.run.loop import TrainingRun, linear_decay, seed_everything, set_lr
-from train.renderer_training.losses import (LossConfig, VGG19Features, VGGLoss, feature_matching_loss, lsgan_loss, psnr,
-                         reconstruction_loss, ssim, ssim_loss)
+from train.renderer_training.losses import (
+    LossConfig,
+    VGG19Features,
+    VGGLoss,
+    feature_matching_loss,
+    lsgan_loss,
+    psnr,
+    reconstruction_loss,
+    ssim,
+    ssim_loss,
+)
 from train.renderer_training.data import DancerFrames, resize_to, view_pair
 from train.renderer_training.export import export
 from train.renderer_training.samples import evaluate, save_samples, set_plate
 from train.renderer_training.surgery import NetChanges, freeze, load_init
 
 WEIGHTS_NAME = "renderer.safetensors"
-EXEMPLAR_WINDOW_SHARE = 0.05   # the exclusion window is at most this share of the training frames
-PRESETS = {"realtime": dict(ngf=8, ngf_local=8), "quality": dict(ngf=24, ngf_local=16)}   # widths (preset())
-TERM_COLUMNS = (("l1", "l1"), ("figure", "figure"), ("figure_ssim", "figure_ssim"), ("ssim", "ssim_loss"),
-                ("vgg", "vgg"), ("gan", "gan"), ("face", "face"), ("face_gan", "face_gan"), ("fm", "fm"),
-                ("temporal", "temporal"))   # reconstruction_loss's terms -> log columns
-MEAN_OVER_RANKS = ("loss_g", "loss_d", "train_ssim", "train_psnr", "l1", "figure", "figure_ssim", "ssim_loss", "vgg",
-                   "gan", "fm", "temporal", "face", "face_gan")
-LOG_FIELDS = ["step", "size", "seconds", "img_per_s", "lr", "loss_g", "l1", "figure", "figure_ssim", "ssim_loss", "vgg",
-              "gan", "fm", "temporal", "face", "face_gan", "loss_d", "train_ssim", "train_psnr", "val_ssim", "val_psnr"]
+EXEMPLAR_WINDOW_SHARE = 0.05  # the exclusion window is at most this share of the training frames
+PRESETS = {"realtime": dict(ngf=8, ngf_local=8), "quality": dict(ngf=24, ngf_local=16)}  # widths (preset())
+TERM_COLUMNS = (
+    ("l1", "l1"),
+    ("figure", "figure"),
+    ("figure_ssim", "figure_ssim"),
+    ("ssim", "ssim_loss"),
+    ("vgg", "vgg"),
+    ("gan", "gan"),
+    ("face", "face"),
+    ("face_gan", "face_gan"),
+    ("fm", "fm"),
+    ("temporal", "temporal"),
+)  # reconstruction_loss's terms -> log columns
+MEAN_OVER_RANKS = (
+    "loss_g",
+    "loss_d",
+    "train_ssim",
+    "train_psnr",
+    "l1",
+    "figure",
+    "figure_ssim",
+    "ssim_loss",
+    "vgg",
+    "gan",
+    "fm",
+    "temporal",
+    "face",
+    "face_gan",
+)
+LOG_FIELDS = [
+    "step",
+    "size",
+    "seconds",
+    "img_per_s",
+    "lr",
+    "loss_g",
+    "l1",
+    "figure",
+    "figure_ssim",
+    "ssim_loss",
+    "vgg",
+    "gan",
+    "fm",
+    "temporal",
+    "face",
+    "face_gan",
+    "loss_d",
+    "train_ssim",
+    "train_psnr",
+    "val_ssim",
+    "val_psnr",
+]
 
 
 def preset(name: str) -> tuple[RendererNetConfig, NetChanges]:
@@ -58,28 +112,28 @@ def preset(name: str) -> tuple[RendererNetConfig, NetChanges]:
 class RendererTrainConfig:
     size: int = 256
     steps: int = 4000
-    batch_size: int = 2             # pairs per step (each pair = 2 generated frames)
+    batch_size: int = 2  # pairs per step (each pair = 2 generated frames)
     lr: float = 2e-4
     beta1: float = 0.5
-    decay_from: float = 0.6         # linear lr decay to 0 over the last 40% of the steps
-    progressive_steps: int = 0      # this many first steps at half size (coarse to fine)
+    decay_from: float = 0.6  # linear lr decay to 0 over the last 40% of the steps
+    progressive_steps: int = 0  # this many first steps at half size (coarse to fine)
     seed: int = 0
     save_every: int = 250
     sample_every: int = 250
     log_every: int = 10
     val_every: int = 250
-    val_fraction: float = 0.05      # the last frames of the folder, never trained on
-    freeze: tuple[str, ...] = ()    # "encoder", "bottleneck", "decoder" or parameter-name prefixes
+    val_fraction: float = 0.05  # the last frames of the folder, never trained on
+    freeze: tuple[str, ...] = ()  # "encoder", "bottleneck", "decoder" or parameter-name prefixes
     texture_lr_scale: float = 50.0  # the body texture's learning rate, in units of lr
-    budget_s: float = 0.0           # stop (and save) after this many seconds; 0 = no limit
-    budget_clock: str = "wall"      # "wall" or "cpu" (this process's CPU time: fair on a shared machine)
-    threads: int | None = None      # torch CPU threads (None: torch's default)
-    exemplar_count: int = 64        # with exemplar channels: bank frames chosen from the training frames
+    budget_s: float = 0.0  # stop (and save) after this many seconds; 0 = no limit
+    budget_clock: str = "wall"  # "wall" or "cpu" (this process's CPU time: fair on a shared machine)
+    threads: int | None = None  # torch CPU threads (None: torch's default)
+    exemplar_count: int = 64  # with exemplar channels: bank frames chosen from the training frames
     exemplar_window_s: float = 1.0  # a training frame's exemplar is never this close to it in time
-                                    # (at most EXEMPLAR_WINDOW_SHARE of the training frames)
-    augment: float = 0.0            # > 0: each pair through a random mirror / zoom / turn / shift (1: full)
-    net: RendererNetConfig = field(default_factory=RendererNetConfig)   # from scratch; with init, the file's
-    changes: NetChanges = field(default_factory=NetChanges)            # architecture options given for this run
+    # (at most EXEMPLAR_WINDOW_SHARE of the training frames)
+    augment: float = 0.0  # > 0: each pair through a random mirror / zoom / turn / shift (1: full)
+    net: RendererNetConfig = field(default_factory=RendererNetConfig)  # from scratch; with init, the file's
+    changes: NetChanges = field(default_factory=NetChanges)  # architecture options given for this run
     discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
     losses: LossConfig = field(default_factory=LossConfig)
 
@@ -91,8 +145,13 @@ class FramePair(torch.nn.Module):
         super().__init__()
         self.gen, self.cfg = gen, cfg
 
-    def forward(self, label0: torch.Tensor, label1: torch.Tensor, plate0: torch.Tensor | None = None,
-                plate1: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self,
+        label0: torch.Tensor,
+        label1: torch.Tensor,
+        plate0: torch.Tensor | None = None,
+        plate1: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         set_plate(self.gen, plate0)
         f0 = self.gen(net_input(label0, None, self.cfg))
         set_plate(self.gen, plate1)
@@ -101,9 +160,16 @@ class FramePair(torch.nn.Module):
         return f0, f1
 
 
-def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, init: str | Path | None = None,
-          resume: bool = False, vgg_weights: str | Path | None = None, progress: bool | None = None,
-          recipe: dict | None = None) -> Path:
+def train(
+    data_dir: str | Path,
+    run_dir: str | Path,
+    cfg: RendererTrainConfig,
+    init: str | Path | None = None,
+    resume: bool = False,
+    vgg_weights: str | Path | None = None,
+    progress: bool | None = None,
+    recipe: dict | None = None,
+) -> Path:
     """Train on a dancer folder (from ``init`` weights: fine-tune); returns RUN_DIR/renderer.safetensors.
     ``cfg`` is not changed: the network this run trains is saved in RUN_DIR/config.json. ``recipe``:
     the recipe name, hash and stage that the weights' metadata records."""
@@ -115,13 +181,13 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     seed_everything(cfg.seed, cfg.threads)
-    dist = distributed.init(device="cpu")     # torchrun: one rank per process, gloo; else a single process
+    dist = distributed.init(device="cpu")  # torchrun: one rank per process, gloo; else a single process
     per_rank = distributed.split_batch(cfg.batch_size, dist)
 
     # --- the network --------------------------------------------------------------------------
-    if init is not None:                       # fine-tune: architecture and label mode from the file
+    if init is not None:  # fine-tune: architecture and label mode from the file
         gen, file_cfg = load_init(init, cfg.changes)
-        rcfg = RendererConfig(file_cfg.net, cfg.size, file_cfg.label_mode)   # the size is this run's
+        rcfg = RendererConfig(file_cfg.net, cfg.size, file_cfg.label_mode)  # the size is this run's
     else:
         label_mode = cfg.changes.label_mode or "rgb"
         net_cfg = replace(replace(cfg.changes, label_mode=label_mode).apply(cfg.net), background_size=cfg.size)
@@ -134,22 +200,25 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
 
     # --- data ---------------------------------------------------------------------------------
     data = DancerFrames(data_dir, cfg.size, rcfg.label_mode, cfg.losses.figure_dilate)
-    if ncfg.composite:                         # a new dancer's room (a resumed run loads its own below)
+    if ncfg.composite:  # a new dancer's room (a resumed run loads its own below)
         if ncfg.background_size != cfg.size:
-            raise InputError(init, f"the renderer's background plate is {ncfg.background_size} px, "
-                                   f"training asks for --size {cfg.size}")
+            raise InputError(
+                init,
+                f"the renderer's background plate is {ncfg.background_size} px, training asks for --size {cfg.size}",
+            )
         plate = torch.from_numpy(data.background()).permute(2, 0, 1)[None].float() / 127.5 - 1
         with torch.no_grad():
             gen.background.copy_(plate)
     if ncfg.composite and (data.plates is not None or cfg.augment):
-        gen.background.requires_grad_(False)   # each frame brings its own view of the room
+        gen.background.requires_grad_(False)  # each frame brings its own view of the room
     train_ends, val_idx = data.split(cfg.val_fraction)
     if len(train_ends) < cfg.batch_size:
         raise InputError(data_dir, f"too few frames to train on ({len(train_ends)} pairs)")
-    if ncfg.exemplar_channels:                 # chosen from the training frames only
+    if ncfg.exemplar_channels:  # chosen from the training frames only
         n_train = int(train_ends.max()) + 1
-        data.build_bank(cfg.exemplar_count, np.arange(n_train), exemplar_window(cfg.exemplar_window_s,
-                                                                                data.poses.fps, n_train))
+        data.build_bank(
+            cfg.exemplar_count, np.arange(n_train), exemplar_window(cfg.exemplar_window_s, data.poses.fps, n_train)
+        )
     n_frozen = freeze(gen, tuple(cfg.freeze)) if cfg.freeze else 0
 
     # --- losses, discriminators, optimisers -----------------------------------------------------
@@ -159,11 +228,23 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         vgg, lc.vgg = VGGLoss(VGG19Features.from_file(vgg_weights)), True
     cin = ncfg.label_channels + ncfg.output_channels
     d_image = MultiscaleDiscriminator(DiscriminatorConfig(**{**asdict(cfg.discriminator), "input_channels": cin}))
-    d_temporal = MultiscaleDiscriminator(DiscriminatorConfig(**{**asdict(cfg.discriminator), "input_channels": 2 * cin}))
-    face = getattr(gen, "face", None)   # EDN's face enhancer, with its own discriminator on the window
-    d_face = None if face is None else MultiscaleDiscriminator(DiscriminatorConfig(
-        input_channels=cin, ndf=cfg.discriminator.ndf, n_layers=2, num_d=1,
-        max_channels=cfg.discriminator.max_channels))
+    d_temporal = MultiscaleDiscriminator(
+        DiscriminatorConfig(**{**asdict(cfg.discriminator), "input_channels": 2 * cin})
+    )
+    face = getattr(gen, "face", None)  # EDN's face enhancer, with its own discriminator on the window
+    d_face = (
+        None
+        if face is None
+        else MultiscaleDiscriminator(
+            DiscriminatorConfig(
+                input_channels=cin,
+                ndf=cfg.discriminator.ndf,
+                n_layers=2,
+                num_d=1,
+                max_channels=cfg.discriminator.max_channels,
+            )
+        )
+    )
     for m in (gen, d_image, d_temporal, d_face):
         if m is not None:
             m.to(memory_format=torch.channels_last).train()
@@ -171,21 +252,49 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
     # of steps to become a pattern at the network's lr, so it gets its own, larger one.
     texture = [p for n, p in gen.named_parameters() if n.endswith("texture") and p.requires_grad]
     rest = [p for n, p in gen.named_parameters() if not n.endswith("texture") and p.requires_grad]
-    opt_g = torch.optim.Adam([{"params": rest, "lr_scale": 1.0}, {"params": texture, "lr_scale": cfg.texture_lr_scale}],
-                             lr=cfg.lr, betas=(cfg.beta1, 0.999))
+    opt_g = torch.optim.Adam(
+        [{"params": rest, "lr_scale": 1.0}, {"params": texture, "lr_scale": cfg.texture_lr_scale}],
+        lr=cfg.lr,
+        betas=(cfg.beta1, 0.999),
+    )
     discriminators = {"D": d_image, "Dt": d_temporal, **({"Df": d_face} if d_face is not None else {})}
-    opt_d = torch.optim.Adam([p for d in discriminators.values() for p in d.parameters()], lr=cfg.lr,
-                             betas=(cfg.beta1, 0.999))
-    run = TrainingRun(run_dir, cfg.steps, {"G": gen, **discriminators}, {"G": opt_g, "D": opt_d},
-                      LOG_FIELDS, save_every=cfg.save_every, dist=dist, desc="renderer", progress=progress,
-                      budget_s=cfg.budget_s, clock=cfg.budget_clock, extra={"epoch": 0},
-                      write_weights=lambda step: export(gen, rcfg, data, run_dir / WEIGHTS_NAME,
-                                                        training={"step": step, "init": str(init) if init else None,
-                                                                  **({"recipe": recipe} if recipe else {})}))
+    opt_d = torch.optim.Adam(
+        [p for d in discriminators.values() for p in d.parameters()], lr=cfg.lr, betas=(cfg.beta1, 0.999)
+    )
+    run = TrainingRun(
+        run_dir,
+        cfg.steps,
+        {"G": gen, **discriminators},
+        {"G": opt_g, "D": opt_d},
+        LOG_FIELDS,
+        save_every=cfg.save_every,
+        dist=dist,
+        desc="renderer",
+        progress=progress,
+        budget_s=cfg.budget_s,
+        clock=cfg.budget_clock,
+        extra={"epoch": 0},
+        write_weights=lambda step: export(
+            gen,
+            rcfg,
+            data,
+            run_dir / WEIGHTS_NAME,
+            training={"step": step, "init": str(init) if init else None, **({"recipe": recipe} if recipe else {})},
+        ),
+    )
     step = run.resume() if resume else 0
-    (run_dir / "config.json").write_text(json.dumps({"train": asdict(cfg), "renderer": rcfg.to_dict(),
-                                                      "init": str(init) if init else None,
-                                                      "frozen_tensors": n_frozen}, indent=1, default=str))
+    (run_dir / "config.json").write_text(
+        json.dumps(
+            {
+                "train": asdict(cfg),
+                "renderer": rcfg.to_dict(),
+                "init": str(init) if init else None,
+                "frozen_tensors": n_frozen,
+            },
+            indent=1,
+            default=str,
+        )
+    )
     # DDP wants one forward per backward: both frames of a pair go through one module call.
     # A local enhancer leaves its global net's output layer unused.
     g_net = distributed.wrap_model(FramePair(gen, ncfg), dist, find_unused_parameters=ncfg.local_enhancer)
@@ -201,10 +310,10 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         epoch, k = divmod(step, ends_per_epoch)
         run.extra["epoch"] = epoch
         order = torch.randperm(len(train_ends), generator=torch.Generator().manual_seed(cfg.seed + epoch))
-        ends = train_ends[order[k * cfg.batch_size:(k + 1) * cfg.batch_size].numpy()]
-        ends = ends[dist.rank * per_rank:(dist.rank + 1) * per_rank]   # this rank's share of the global batch
+        ends = train_ends[order[k * cfg.batch_size : (k + 1) * cfg.batch_size].numpy()]
+        ends = ends[dist.rank * per_rank : (dist.rank + 1) * per_rank]  # this rank's share of the global batch
         size = cfg.size // 2 if step < cfg.progressive_steps else cfg.size
-        view_rng = np.random.default_rng([cfg.seed, step])   # from (seed, step): resumes exactly
+        view_rng = np.random.default_rng([cfg.seed, step])  # from (seed, step): resumes exactly
         labels, images, masks, plates = _batch(data, ends, size, lc.part_weight, cfg.augment, view_rng)
         lr = cfg.lr * linear_decay(step, cfg.steps, cfg.decay_from)
         set_lr((opt_g, opt_d), lr)
@@ -221,8 +330,9 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
             win = face.window(size)
             lab_face, fake_face, real_face = (face.crop(t, corners, win) for t in (lab, fake, real))
             if lc.face_weight:
-                terms["face"] = lc.face_weight * (F.l1_loss(fake_face, real_face)
-                                                  + ssim_loss(fake_face, real_face, lc.ssim_window))
+                terms["face"] = lc.face_weight * (
+                    F.l1_loss(fake_face, real_face) + ssim_loss(fake_face, real_face, lc.ssim_window)
+                )
             if adversarial:
                 d_face.requires_grad_(False)
                 terms["face_gan"] = lc.gan_weight * lsgan_loss(d_face(torch.cat([lab_face, fake_face], 1)), True)
@@ -253,12 +363,15 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
             fake_d = torch.cat([lab, fake.detach()], 1)
             loss_d = 0.5 * (lsgan_loss(d_net(fake_d), False) + lsgan_loss(d_net(torch.cat([lab, real], 1)), True))
             if lc.temporal_gan:
-                loss_d = loss_d + 0.5 * (lsgan_loss(dt_net(pair_fake.detach()), False)
-                                         + lsgan_loss(dt_net(pair_real), True))
+                loss_d = loss_d + 0.5 * (
+                    lsgan_loss(dt_net(pair_fake.detach()), False) + lsgan_loss(dt_net(pair_real), True)
+                )
             if face is not None:
                 d_face.requires_grad_(True)
-                loss_d = loss_d + 0.5 * (lsgan_loss(d_face(torch.cat([lab_face, fake_face.detach()], 1)), False)
-                                         + lsgan_loss(d_face(torch.cat([lab_face, real_face], 1)), True))
+                loss_d = loss_d + 0.5 * (
+                    lsgan_loss(d_face(torch.cat([lab_face, fake_face.detach()], 1)), False)
+                    + lsgan_loss(d_face(torch.cat([lab_face, real_face], 1)), True)
+                )
             opt_d.zero_grad(set_to_none=True)
             loss_d.backward()
             opt_d.step()
@@ -271,15 +384,22 @@ def train(data_dir: str | Path, run_dir: str | Path, cfg: RendererTrainConfig, i
         if step % cfg.log_every == 0 or last:
             now = time.time()
             with torch.no_grad():
-                row = {"step": step, "size": size, "seconds": round(now - t_start, 1),
-                       "img_per_s": round(imgs / max(now - t_last, 1e-6), 2), "lr": lr,
-                       "loss_g": float(loss_g.detach()), "loss_d": float(loss_d.detach()),
-                       "train_ssim": float(ssim(fake, real)), "train_psnr": float(psnr(fake, real))}
+                row = {
+                    "step": step,
+                    "size": size,
+                    "seconds": round(now - t_start, 1),
+                    "img_per_s": round(imgs / max(now - t_last, 1e-6), 2),
+                    "lr": lr,
+                    "loss_g": float(loss_g.detach()),
+                    "loss_d": float(loss_d.detach()),
+                    "train_ssim": float(ssim(fake, real)),
+                    "train_psnr": float(psnr(fake, real)),
+                }
             for key, name in TERM_COLUMNS:
                 if key in terms:
                     row[name] = float(terms[key].detach())
             for key in MEAN_OVER_RANKS:
-                if key in row:   # the mean over ranks = the global batch's value (equal shares)
+                if key in row:  # the mean over ranks = the global batch's value (equal shares)
                     row[key] = float(distributed.all_reduce_mean(torch.tensor(row[key]), dist))
             t_last, imgs = now, 0
             postfix = {"loss": f"{row['loss_g']:.3f}", "ssim": f"{row['train_ssim']:.3f}"}
@@ -301,8 +421,14 @@ def exemplar_window(seconds: float, fps: float, n_train: int) -> int:
     return int(round(min(seconds * fps, EXEMPLAR_WINDOW_SHARE * n_train)))
 
 
-def _batch(data: DancerFrames, ends: np.ndarray, size: int, part_weight: float, augment: float = 0.0,
-           rng: np.random.Generator | None = None):
+def _batch(
+    data: DancerFrames,
+    ends: np.ndarray,
+    size: int,
+    part_weight: float,
+    augment: float = 0.0,
+    rng: np.random.Generator | None = None,
+):
     """Labels and images (B, 2, C, size, size) of the pairs ending at ``ends``, the figure masks
     of both frames stacked (2B, 1, size, size; head and hands weigh 1 + ``part_weight``), or None,
     and each frame's view of the room ([plates t-1, plates t]), or None. ``augment`` > 0: each
@@ -314,7 +440,9 @@ def _batch(data: DancerFrames, ends: np.ndarray, size: int, part_weight: float, 
     images = to(v["images"]).permute(0, 1, 4, 2, 3) / 127.5 - 1
     masks = None if v["masks"] is None else to(v["masks"]).unsqueeze(2)
     plates = None if v["plates"] is None else to(v["plates"]).movedim(-1, -3) / 127.5 - 1
-    parts = data.part_masks(pair, poses=(v["keypoints"], v["confidence"])) if part_weight and masks is not None else None
+    parts = (
+        data.part_masks(pair, poses=(v["keypoints"], v["confidence"])) if part_weight and masks is not None else None
+    )
     b = labels.shape[0]
     labels = resize_to(labels.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()
     images = resize_to(images.flatten(0, 1), size).unflatten(0, (b, 2)).contiguous()

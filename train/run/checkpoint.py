@@ -26,6 +26,7 @@ Typical loop::
         if step % every == 0: save_checkpoint(run, step, {"model": net}, {"opt": opt}, {"sched": sched})
     save_checkpoint(run, step, ...)   # also on stop
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -47,8 +48,16 @@ from generator.contract.files import atomic_path
 from generator.contract.inputs import loads_json
 from train.run.runlog import CsvLog, StopFlag
 
-__all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "prepare_run_dir", "CsvLog", "StopFlag",
-           "CHECKPOINT", "PREVIOUS"]
+__all__ = [
+    "save_checkpoint",
+    "load_checkpoint",
+    "read_checkpoint",
+    "prepare_run_dir",
+    "CsvLog",
+    "StopFlag",
+    "CHECKPOINT",
+    "PREVIOUS",
+]
 
 FORMAT = "dance2video-checkpoint"
 FORMAT_VERSION = 1
@@ -58,6 +67,7 @@ PREVIOUS = "checkpoint.prev.safetensors"
 
 # ---------------------------------------------------------------------------------------------
 # Generic state <-> (JSON, tensors) encoding. Dicts keep non-string keys, tuples stay tuples.
+
 
 def _encode(obj: Any, path: str, tensors: dict[str, torch.Tensor]) -> Any:
     if isinstance(obj, torch.Tensor):
@@ -70,8 +80,9 @@ def _encode(obj: Any, path: str, tensors: dict[str, torch.Tensor]) -> Any:
         tensors[key] = t.contiguous()
         return {"__tensor__": key}
     if isinstance(obj, np.ndarray):
-        ref = _encode(torch.from_numpy(np.frombuffer(np.ascontiguousarray(obj).tobytes(), np.uint8).copy()),
-                      path, tensors)
+        ref = _encode(
+            torch.from_numpy(np.frombuffer(np.ascontiguousarray(obj).tobytes(), np.uint8).copy()), path, tensors
+        )
         return {"__ndarray__": ref["__tensor__"], "dtype": obj.dtype.str, "shape": list(obj.shape)}
     if isinstance(obj, np.generic):
         return obj.item()
@@ -80,16 +91,18 @@ def _encode(obj: Any, path: str, tensors: dict[str, torch.Tensor]) -> Any:
     if isinstance(obj, dict):
         if all(isinstance(k, str) and not k.startswith("__") for k in obj):
             return {k: _encode(v, f"{path}/{k}", tensors) for k, v in obj.items()}
-        return {"__items__": [[_encode(k, f"{path}/key", tensors), _encode(v, f"{path}/{k}", tensors)]
-                              for k, v in obj.items()]}
+        return {
+            "__items__": [
+                [_encode(k, f"{path}/key", tensors), _encode(v, f"{path}/{k}", tensors)] for k, v in obj.items()
+            ]
+        }
     if isinstance(obj, tuple):
         return {"__tuple__": [_encode(v, f"{path}/{i}", tensors) for i, v in enumerate(obj)]}
     if isinstance(obj, list):
         return [_encode(v, f"{path}/{i}", tensors) for i, v in enumerate(obj)]
     if obj is None or isinstance(obj, (bool, int, float, str)):
         return obj
-    raise TypeError(f"checkpoint state at {path!r} holds a {type(obj).__name__}, which cannot be "
-                    f"stored without pickle")
+    raise TypeError(f"checkpoint state at {path!r} holds a {type(obj).__name__}, which cannot be stored without pickle")
 
 
 def _decode(obj: Any, tensors: dict[str, torch.Tensor], used: set | None = None) -> Any:
@@ -105,6 +118,7 @@ def _decode(obj: Any, tensors: dict[str, torch.Tensor], used: set | None = None)
             raise ValueError(f"tensor {key!r:.80} is referenced more than once")
         used.add(key)
         return tensors[key]
+
     if isinstance(obj, list):
         return [_decode(v, tensors, used) for v in obj]
     if not isinstance(obj, dict):
@@ -141,6 +155,7 @@ def _digest(tensors: dict[str, torch.Tensor], state_json: str) -> str:
 # ---------------------------------------------------------------------------------------------
 # RNG states
 
+
 def _rng_state() -> dict[str, Any]:
     state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
     if torch.cuda.is_available() and torch.cuda.is_initialized():
@@ -168,6 +183,7 @@ def _restore_rng(state: dict[str, Any], path: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 # Files
 
+
 def _rank() -> tuple[int, int]:
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         return torch.distributed.get_rank(), torch.distributed.get_world_size()
@@ -187,8 +203,14 @@ def _write_rotating(path: Path, previous: Path, kind: str, step: int, state: dic
     # Temporaries of a killed earlier save are swept by atomic_path (their process is gone).
     tensors: dict[str, torch.Tensor] = {}
     state_json = json.dumps(_encode(state, "", tensors))
-    meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "kind": kind, "step": str(int(step)),
-            "state": state_json, "sha256": _digest(tensors, state_json)}
+    meta = {
+        "format": FORMAT,
+        "format_version": str(FORMAT_VERSION),
+        "kind": kind,
+        "step": str(int(step)),
+        "state": state_json,
+        "sha256": _digest(tensors, state_json),
+    }
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)
         _fsync(tmp)
@@ -209,7 +231,7 @@ def _read(path: Path, kind: str) -> tuple[int, dict[str, Any]]:
             if meta.get("format") != FORMAT:
                 raise InputError(path, f"not a dance2video checkpoint (no '{FORMAT}' format tag)")
             for key in f.keys():
-                tensors[key] = f.get_tensor(key).clone()   # not backed by the mmapped file
+                tensors[key] = f.get_tensor(key).clone()  # not backed by the mmapped file
     except (SafetensorError, OSError, ValueError, RuntimeError) as err:
         if isinstance(err, InputError):
             raise
@@ -260,16 +282,22 @@ def _check_ranks_agree(step: int, run_dir: Path) -> None:
     rank, world = _rank()
     if world <= 1:
         return
-    device = torch.device("cuda", torch.cuda.current_device()) \
-        if torch.distributed.get_backend() == "nccl" else torch.device("cpu")
+    device = (
+        torch.device("cuda", torch.cuda.current_device())
+        if torch.distributed.get_backend() == "nccl"
+        else torch.device("cpu")
+    )
     lo = torch.tensor([step], dtype=torch.int64, device=device)
     hi = lo.clone()
     torch.distributed.all_reduce(lo, op=torch.distributed.ReduceOp.MIN)
     torch.distributed.all_reduce(hi, op=torch.distributed.ReduceOp.MAX)
     if lo.item() != hi.item():
-        raise InputError(run_dir, f"rank {rank} found the checkpoint of step {step}, but the ranks disagree "
-                                  f"(steps {lo.item()}..{hi.item()}; -1 = none): the run folder must be on a "
-                                  f"file system all nodes share")
+        raise InputError(
+            run_dir,
+            f"rank {rank} found the checkpoint of step {step}, but the ranks disagree "
+            f"(steps {lo.item()}..{hi.item()}; -1 = none): the run folder must be on a "
+            f"file system all nodes share",
+        )
 
 
 def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
@@ -280,9 +308,14 @@ def _state_of(obj: Any) -> Any:
     return obj if isinstance(obj, torch.Generator) else obj.state_dict()
 
 
-def save_checkpoint(run_dir: str | os.PathLike, step: int, models: dict[str, torch.nn.Module],
-                    optimizers: dict[str, torch.optim.Optimizer], schedulers: dict[str, Any] | None = None,
-                    extra: dict[str, Any] | None = None) -> Path:
+def save_checkpoint(
+    run_dir: str | os.PathLike,
+    step: int,
+    models: dict[str, torch.nn.Module],
+    optimizers: dict[str, torch.optim.Optimizer],
+    schedulers: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
     """Atomically write the run state at ``step``; returns the path written (call on every rank)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -316,8 +349,11 @@ def prepare_run_dir(run_dir: str | os.PathLike, resume: bool, overwrite: bool = 
     earlier = [p for p in (run_dir / CHECKPOINT, run_dir / PREVIOUS, run_dir / "log.csv") if p.exists()]
     earlier += sorted(run_dir.glob("rng.rank*.safetensors")) if run_dir.is_dir() else []
     if earlier and not (resume or overwrite):
-        raise InputError(run_dir, f"holds an earlier run ({earlier[0].name}): continue it with --resume, "
-                                  f"or start afresh with --overwrite (its checkpoints and log are removed)")
+        raise InputError(
+            run_dir,
+            f"holds an earlier run ({earlier[0].name}): continue it with --resume, "
+            f"or start afresh with --overwrite (its checkpoints and log are removed)",
+        )
     if overwrite and _rank()[0] == 0:
         for p in earlier:
             p.unlink(missing_ok=True)
@@ -332,8 +368,8 @@ def stopped_status() -> int:
         return 0
     import signal
     import sys
-    print(f"stopped by {signal.Signals(sig).name} after saving a checkpoint; continue with --resume",
-          file=sys.stderr)
+
+    print(f"stopped by {signal.Signals(sig).name} after saving a checkpoint; continue with --resume", file=sys.stderr)
     return 128 + int(sig)
 
 
@@ -342,9 +378,13 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[int, dict[str, Any]]:
     return _read(Path(path), "run")
 
 
-def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Module],
-                    optimizers: dict[str, torch.optim.Optimizer], schedulers: dict[str, Any] | None = None,
-                    optional: tuple[str, ...] = ()) -> tuple[int, dict[str, Any]] | None:
+def load_checkpoint(
+    run_dir: str | os.PathLike,
+    models: dict[str, torch.nn.Module],
+    optimizers: dict[str, torch.optim.Optimizer],
+    schedulers: dict[str, Any] | None = None,
+    optional: tuple[str, ...] = (),
+) -> tuple[int, dict[str, Any]] | None:
     """Restore the newest readable checkpoint; (step, extra), or None when the run has none.
 
     ``optional``: models and optimizers a resumed run may add (a new loss term's network); one
@@ -358,8 +398,11 @@ def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Modul
     if found is None:
         return None
     step, state, path = found
-    fresh = {n for n in optional if (n in models or n in optimizers)
-             and n not in state["models"] and n not in state["optimizers"]}
+    fresh = {
+        n
+        for n in optional
+        if (n in models or n in optimizers) and n not in state["models"] and n not in state["optimizers"]
+    }
     if fresh:
         warnings.warn(f"{path}: no saved state for {sorted(fresh)}; they start afresh")
         models = {k: v for k, v in models.items() if k not in fresh}
@@ -372,12 +415,16 @@ def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Modul
         own = _unwrap(model).state_dict()
         missing, unexpected = sorted(set(own) - set(saved)), sorted(set(saved) - set(own))
         if missing or unexpected:
-            raise InputError(path, f"model {name!r} does not fit the checkpoint: missing {missing[:3]}, "
-                                   f"unexpected {unexpected[:3]}")
+            raise InputError(
+                path, f"model {name!r} does not fit the checkpoint: missing {missing[:3]}, unexpected {unexpected[:3]}"
+            )
         for key, t in saved.items():
             if tuple(t.shape) != tuple(own[key].shape):
-                raise InputError(path, f"model {name!r}: {key} has shape {tuple(t.shape)} in the checkpoint, "
-                                       f"the model wants {tuple(own[key].shape)}")
+                raise InputError(
+                    path,
+                    f"model {name!r}: {key} has shape {tuple(t.shape)} in the checkpoint, "
+                    f"the model wants {tuple(own[key].shape)}",
+                )
     for group, objs in (("optimizers", optimizers), ("schedulers", schedulers or {})):
         for name in objs:
             if name not in state[group]:
@@ -393,13 +440,13 @@ def load_checkpoint(run_dir: str | os.PathLike, models: dict[str, torch.nn.Modul
             if isinstance(obj, torch.Generator):
                 obj.set_state(saved["__generator_state__"])
             elif hasattr(obj, "is_enabled") and (not saved or not obj.is_enabled()):
-                continue   # a GradScaler that was or is disabled has no state to restore
+                continue  # a GradScaler that was or is disabled has no state to restore
             else:
                 obj.load_state_dict(saved)
     except (ValueError, KeyError, RuntimeError, TypeError) as err:
         raise InputError(path, f"checkpoint does not fit this run ({err})") from None
     rank, _ = _rank()
-    if rank != 0:   # this rank's own RNG file of the same step (a missing or bad one only warns)
+    if rank != 0:  # this rank's own RNG file of the same step (a missing or bad one only warns)
         candidates = []
         for name in (f"rng.rank{rank}.safetensors", f"rng.rank{rank}.prev.safetensors"):
             try:

@@ -19,6 +19,7 @@ way whatever the world size::
 The per-rank batch is the global batch divided by the world size, so 1 process with batch
 B and N processes with B/N each see the same samples in the same steps.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -43,7 +44,7 @@ class Dist:
     local_rank: int = 0
     device: torch.device = torch.device("cpu")
     is_main: bool = True
-    backend: str | None = None   # None: no process group
+    backend: str | None = None  # None: no process group
 
 
 def _env_int(name: str, default: int) -> int:
@@ -88,8 +89,14 @@ def init(device: str = "auto", backend: str | None = None, timeout_minutes: floa
     backend = backend or ("nccl" if dev.type == "cuda" else "gloo")
     if not tdist.is_initialized():
         kwargs = {"device_id": dev} if backend == "nccl" else {}
-        tdist.init_process_group(backend=backend, init_method="env://", rank=rank, world_size=world,
-                                 timeout=datetime.timedelta(minutes=timeout_minutes), **kwargs)
+        tdist.init_process_group(
+            backend=backend,
+            init_method="env://",
+            rank=rank,
+            world_size=world,
+            timeout=datetime.timedelta(minutes=timeout_minutes),
+            **kwargs,
+        )
     return Dist(rank, world, local_rank, dev, rank == 0, backend)
 
 
@@ -106,8 +113,13 @@ def barrier(dist: Dist) -> None:
             tdist.barrier()
 
 
-def wrap_model(model: torch.nn.Module, dist: Dist, sync_batchnorm: bool = True,
-               find_unused_parameters: bool = False, static_graph: bool = False) -> torch.nn.Module:
+def wrap_model(
+    model: torch.nn.Module,
+    dist: Dist,
+    sync_batchnorm: bool = True,
+    find_unused_parameters: bool = False,
+    static_graph: bool = False,
+) -> torch.nn.Module:
     """Move to the device; DistributedDataParallel when world > 1 (BatchNorm synced on GPUs).
 
     On CPU (gloo) SyncBatchNorm is not available, so BatchNorm statistics stay per rank there;
@@ -122,8 +134,9 @@ def wrap_model(model: torch.nn.Module, dist: Dist, sync_batchnorm: bool = True,
     if sync_batchnorm and dist.device.type == "cuda":
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     ids = [dist.device.index] if dist.device.type == "cuda" else None
-    return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, static_graph=static_graph,
-                                                     find_unused_parameters=find_unused_parameters)
+    return torch.nn.parallel.DistributedDataParallel(
+        model, device_ids=ids, static_graph=static_graph, find_unused_parameters=find_unused_parameters
+    )
 
 
 def unwrap(model: torch.nn.Module) -> torch.nn.Module:
@@ -140,8 +153,7 @@ class ResumableSampler(DistributedSampler):
     """
 
     def __init__(self, dataset, num_replicas: int, rank: int, shuffle: bool, seed: int, drop_last: bool):
-        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed,
-                         drop_last=drop_last)
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last)
         self.skip = 0
 
     def set_epoch(self, epoch: int, skip_batches: int = 0, batch_size: int = 1) -> None:
@@ -150,21 +162,29 @@ class ResumableSampler(DistributedSampler):
 
     def __iter__(self) -> Iterator[int]:
         indices = list(super().__iter__())
-        return iter(indices[self.skip:])
+        return iter(indices[self.skip :])
 
     def __len__(self) -> int:
         return max(0, self.num_samples - self.skip)
 
 
-def make_sampler(dataset, dist: Dist, shuffle: bool = True, seed: int = 0,
-                 drop_last: bool = False) -> ResumableSampler:
+def make_sampler(dataset, dist: Dist, shuffle: bool = True, seed: int = 0, drop_last: bool = False) -> ResumableSampler:
     if len(dataset) == 0:
         raise InputError(None, "the training data set is empty")
     return ResumableSampler(dataset, dist.world, dist.rank, shuffle, seed, drop_last)
 
 
-def make_loader(dataset, dist: Dist, batch_size: int, shuffle: bool = True, seed: int = 0, drop_last: bool = True,
-                num_workers: int = 0, collate_fn=None, pin_memory: bool = False) -> DataLoader:
+def make_loader(
+    dataset,
+    dist: Dist,
+    batch_size: int,
+    shuffle: bool = True,
+    seed: int = 0,
+    drop_last: bool = True,
+    num_workers: int = 0,
+    collate_fn=None,
+    pin_memory: bool = False,
+) -> DataLoader:
     """DataLoader over this rank's share (``batch_size`` per rank) with its own RNG.
 
     The loader's generator is private and reseeded from (seed, epoch) by ``start_epoch``, so
@@ -173,9 +193,17 @@ def make_loader(dataset, dist: Dist, batch_size: int, shuffle: bool = True, seed
     """
     sampler = make_sampler(dataset, dist, shuffle=shuffle, seed=seed, drop_last=drop_last)
     generator = torch.Generator().manual_seed(seed)
-    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, drop_last=drop_last,
-                      num_workers=num_workers, collate_fn=collate_fn, pin_memory=pin_memory,
-                      generator=generator, persistent_workers=False)
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        sampler=sampler,
+        drop_last=drop_last,
+        num_workers=num_workers,
+        collate_fn=collate_fn,
+        pin_memory=pin_memory,
+        generator=generator,
+        persistent_workers=False,
+    )
 
 
 def batches_per_epoch(loader: DataLoader) -> int:
@@ -240,6 +268,7 @@ def split_batch(global_batch: int, dist: Dist) -> int:
 # ---------------------------------------------------------------------------------------------
 # Mixed precision
 
+
 def cpu_has_fast_bf16() -> bool:
     """AMX or AVX512-BF16 present (without them bf16 autocast is far slower than fp32 on CPU)."""
     try:
@@ -283,8 +312,13 @@ class MixedPrecision:
     def backward(self, loss: torch.Tensor) -> None:
         self.scaler.scale(loss).backward()
 
-    def step(self, loss: torch.Tensor | None, optimizer: torch.optim.Optimizer, clip_grad_norm: float | None = None,
-             parameters=None) -> float | None:
+    def step(
+        self,
+        loss: torch.Tensor | None,
+        optimizer: torch.optim.Optimizer,
+        clip_grad_norm: float | None = None,
+        parameters=None,
+    ) -> float | None:
         """backward (if ``loss`` is given), optional gradient clipping, optimizer step, scale update.
 
         Returns the gradient norm before clipping when clipping was asked for.

@@ -10,6 +10,7 @@ Ctrl-C / SIGTERM or a time budget. Each trainer keeps only its data, losses and 
         run.end_step(step, row)       # progress bar, log row, checkpoint + weights every save_every
     run.finish(step)                  # last checkpoint + weights (unless just written), close the log
 """
+
 from __future__ import annotations
 
 import math
@@ -24,7 +25,7 @@ import train.run.distributed as distributed
 from train.run.checkpoint import load_checkpoint, save_checkpoint
 from train.run.runlog import CsvLog, StopFlag
 
-PROGRESS_INTERVAL = 4.0   # seconds between progress lines when stderr is not a terminal
+PROGRESS_INTERVAL = 4.0  # seconds between progress lines when stderr is not a terminal
 
 
 def seed_everything(seed: int, threads: int | None = None) -> None:
@@ -63,15 +64,33 @@ class TrainingRun:
     shared machine). ``optional``: models / optimizers a resumed run may add (see load_checkpoint).
     """
 
-    def __init__(self, run_dir: str | Path, total: int, models: dict[str, torch.nn.Module],
-                 optimizers: dict[str, torch.optim.Optimizer], log_fields: list[str], *,
-                 write_weights: Callable[[int], Any], schedulers: dict[str, Any] | None = None,
-                 save_every: int = 100, dist=None, desc: str = "train", progress: bool | None = None,
-                 extra: dict | None = None, budget_s: float = 0.0, clock: str = "wall",
-                 optional: tuple[str, ...] = ()):
+    def __init__(
+        self,
+        run_dir: str | Path,
+        total: int,
+        models: dict[str, torch.nn.Module],
+        optimizers: dict[str, torch.optim.Optimizer],
+        log_fields: list[str],
+        *,
+        write_weights: Callable[[int], Any],
+        schedulers: dict[str, Any] | None = None,
+        save_every: int = 100,
+        dist=None,
+        desc: str = "train",
+        progress: bool | None = None,
+        extra: dict | None = None,
+        budget_s: float = 0.0,
+        clock: str = "wall",
+        optional: tuple[str, ...] = (),
+    ):
         self.run_dir = Path(run_dir)
         self.total, self.models, self.optimizers, self.schedulers = total, models, optimizers, schedulers
-        self.write_weights, self.save_every, self.extra, self.optional = write_weights, save_every, extra or {}, optional
+        self.write_weights, self.save_every, self.extra, self.optional = (
+            write_weights,
+            save_every,
+            extra or {},
+            optional,
+        )
         self.dist = dist if dist is not None else distributed.init(device="cpu")
         self.log_fields = log_fields
         self.desc, self.progress = desc, progress
@@ -89,12 +108,13 @@ class TrainingRun:
         if not found:
             return 0
         step, extra = found
-        self.extra.update(extra)   # the saved values over the defaults given
+        self.extra.update(extra)  # the saved values over the defaults given
         return step
 
     def start(self, step: int) -> None:
         """Open the log (dropping rows after ``step``: a killed run's unsaved tail) and the bar."""
         from tqdm import tqdm
+
         self.log = CsvLog(self.run_dir / "log.csv", self.log_fields, enabled=self.dist.is_main)
         self.log.rewind(step)
         self.board = _tensorboard(self.run_dir) if self.dist.is_main else None
@@ -131,12 +151,17 @@ class TrainingRun:
 
     def _progress_line(self, step: int, postfix: dict | None) -> None:
         from renderer.app.progress import duration
+
         now = time.monotonic()
         done = step - self._first_step
         left = (now - self._started) * (self.total - step) / max(done, 1)
         extra = "".join(f", {k} {v}" for k, v in (postfix or {}).items())
-        print(f"{self.desc}: step {step}/{self.total} ({100 * step // max(self.total, 1)} %){extra}, "
-              f"{duration(left)} left", file=sys.stderr, flush=True)
+        print(
+            f"{self.desc}: step {step}/{self.total} ({100 * step // max(self.total, 1)} %){extra}, "
+            f"{duration(left)} left",
+            file=sys.stderr,
+            flush=True,
+        )
         self._last_line = now
 
     def save(self, step: int) -> None:

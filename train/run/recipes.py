@@ -13,6 +13,7 @@ stage whose ``init`` is ``"stageK"`` starts from ``RUN_DIR/stageK``'s weights, `
 is the package's own file, and other relative paths are relative to ``RUN_DIR``. A key a
 recipe does not know is a one-line error naming the file and the key.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,22 +26,23 @@ from typing import Any
 from generator.contract.errors import InputError
 
 RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
-RECIPE_KEYS = ("command", "about", "output", "cost", "data", "stage")   # a recipe's top-level keys
-STAGE_NOTES = ("about", "dataset", "cost")   # what a stage says about itself (not settings)
-DATA_KEYS = ("about", "build", "use")        # a data set: what it is, the command that builds it, the folder
+RECIPE_KEYS = ("command", "about", "output", "cost", "data", "stage")  # a recipe's top-level keys
+STAGE_NOTES = ("about", "dataset", "cost")  # what a stage says about itself (not settings)
+DATA_KEYS = ("about", "build", "use")  # a data set: what it is, the command that builds it, the folder
 RUN_ONLY = ("help", "data", "output", "out", "resume", "overwrite", "recipe", "stage", "settings", "func")
-PATH_SETTINGS = ("init", "export", "export_fp16", "vgg_weights")   # resolved against the run folder
+PATH_SETTINGS = ("init", "export", "export_fp16", "vgg_weights")  # resolved against the run folder
 
 
 @dataclass(frozen=True)
 class Setting:
     """One setting a stage may hold: its type (a list of them when ``many``), default, choices."""
+
     kind: type
     default: Any
     many: bool = False
     choices: tuple | None = None
     help: str = ""
-    flag: str | None = None   # the command-line flag, when there is one
+    flag: str | None = None  # the command-line flag, when there is one
 
 
 @dataclass(frozen=True)
@@ -63,15 +65,28 @@ def _setting(action: argparse.Action) -> Setting:
     else:
         kind = action.type if action.type in (int, float) else str
     flag = next((s for s in action.option_strings if s.startswith("--")), None)
-    return Setting(kind, action.default, action.nargs in ("+", "*"), tuple(action.choices) if action.choices else None,
-                   action.help or "", flag)
+    return Setting(
+        kind,
+        action.default,
+        action.nargs in ("+", "*"),
+        tuple(action.choices) if action.choices else None,
+        action.help or "",
+        flag,
+    )
 
 
 def add_recipe_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--recipe", metavar="NAME|FILE",
-                   help="train as a recipe says (recipes/NAME.toml or a .toml file); flags given here override it")
-    p.add_argument("--stage", type=int, metavar="N",
-                   help="the stage of a recipe of several (trained in RUN_DIR/stageN; run them in order)")
+    p.add_argument(
+        "--recipe",
+        metavar="NAME|FILE",
+        help="train as a recipe says (recipes/NAME.toml or a .toml file); flags given here override it",
+    )
+    p.add_argument(
+        "--stage",
+        type=int,
+        metavar="N",
+        help="the stage of a recipe of several (trained in RUN_DIR/stageN; run them in order)",
+    )
 
 
 def capture_settings(p: argparse.ArgumentParser, recipe_only: argparse.ArgumentParser) -> None:
@@ -146,8 +161,11 @@ def load(name: str, command: str, settings: dict[str, Setting]) -> Recipe:
         if key not in RECIPE_KEYS:
             raise InputError(path, f"unknown key {key!r} (a recipe holds {', '.join(RECIPE_KEYS)})")
     if doc.get("command") != command:
-        raise InputError(path, f"is a recipe for {doc.get('command')!r}: run it with dance2video-train "
-                               f"{doc.get('command')} (this is {command})")
+        raise InputError(
+            path,
+            f"is a recipe for {doc.get('command')!r}: run it with dance2video-train "
+            f"{doc.get('command')} (this is {command})",
+        )
     stages = doc.get("stage")
     if not isinstance(stages, list) or not stages or not all(isinstance(st, dict) for st in stages):
         raise InputError(path, "needs at least one [[stage]] table")
@@ -164,8 +182,9 @@ def load(name: str, command: str, settings: dict[str, Setting]) -> Recipe:
         for key, v in stage.items():
             where = f"stage {n}: {key}" if len(stages) > 1 else key
             if key == "dataset" and v not in data:
-                raise InputError(path, f"{where}: no data set {v!r} (the recipe's [data.NAME] tables: "
-                                       f"{', '.join(data) or 'none'})")
+                raise InputError(
+                    path, f"{where}: no data set {v!r} (the recipe's [data.NAME] tables: {', '.join(data) or 'none'})"
+                )
             if key in STAGE_NOTES:
                 values[key] = v
             elif key in RUN_ONLY:
@@ -186,8 +205,9 @@ def _resolve_path(value: str, key: str, base: Path, weights_name: str, shipped: 
     return str(base / value) if not Path(value).is_absolute() else value
 
 
-def apply(args: argparse.Namespace, command: str, out_dest: str, weights_name: str, shipped: Path
-          ) -> tuple[Recipe | None, int]:
+def apply(
+    args: argparse.Namespace, command: str, out_dest: str, weights_name: str, shipped: Path
+) -> tuple[Recipe | None, int]:
     """Fill ``args`` with every setting: a flag given, else the recipe stage's value, else the
     default. Returns (the recipe or None, the stage number). A recipe of several stages moves
     ``args.<out_dest>`` to RUN_DIR/stageN."""

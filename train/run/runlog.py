@@ -2,6 +2,7 @@
 
 Both are re-exported by ``train.run.checkpoint`` (the trainers import them from there).
 """
+
 from __future__ import annotations
 
 import csv
@@ -30,7 +31,7 @@ class CsvLog:
     def __init__(self, path: str | os.PathLike, fields: list[str], enabled: bool = True):
         self.path, self.fields, self.enabled = Path(path), list(fields), enabled
         self._file = None
-        self._offset = 0.0   # seconds of the earlier runs this log continues
+        self._offset = 0.0  # seconds of the earlier runs this log continues
         if not enabled:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -39,7 +40,7 @@ class CsvLog:
                 header = next(csv.reader(f), [])
             if header != self.fields and not set(header) <= set(self.fields):
                 raise InputError(self.path, f"log has columns {header}, this run writes {self.fields}")
-            if header != self.fields:   # a resumed run that logs more (a loss term added): widen the old rows
+            if header != self.fields:  # a resumed run that logs more (a loss term added): widen the old rows
                 self._widen(header)
             self._drop_partial_line()
             self._offset = self._last_seconds()
@@ -63,7 +64,7 @@ class CsvLog:
 
     def _drop_partial_line(self) -> None:
         data = self.path.read_bytes()
-        if data and not data.endswith(b"\n"):   # the last row of a killed run
+        if data and not data.endswith(b"\n"):  # the last row of a killed run
             self.path.write_bytes(data[: data.rfind(b"\n") + 1])
 
     def _last_seconds(self) -> float:
@@ -134,7 +135,7 @@ class StopFlag:
     """
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
-    last_signal: int | None = None   # the signal that stopped the latest training in this process
+    last_signal: int | None = None  # the signal that stopped the latest training in this process
 
     def __init__(self):
         StopFlag.last_signal = None
@@ -144,7 +145,7 @@ class StopFlag:
         for sig in self.SIGNALS:
             try:
                 self._previous[sig] = signal.signal(sig, self._handle)
-            except ValueError:   # not the main thread
+            except ValueError:  # not the main thread
                 break
 
     def _handle(self, signum, frame) -> None:
@@ -154,13 +155,14 @@ class StopFlag:
             os.kill(os.getpid(), signum)
             return
         self.request(signum)
-        sys.stderr.write(f"{signal.Signals(signum).name} received: saving a checkpoint, then stopping "
-                         f"(send it again to stop now)\n")
+        sys.stderr.write(
+            f"{signal.Signals(signum).name} received: saving a checkpoint, then stopping (send it again to stop now)\n"
+        )
 
     def request(self, signum: int | None = None) -> None:
         self.requested = True
         self.signal = signum
-        if signum is not None:   # the command then exits 128 + signum, not 0
+        if signum is not None:  # the command then exits 128 + signum, not 0
             StopFlag.last_signal = signum
 
     def restore(self) -> None:

@@ -3,6 +3,7 @@
 Writes an .npz with `features` (T, 36) float32, `fps`, `beats` (s) and the source path.
 Columns: 0-19 MFCC, 20-31 chroma CQT, 32 pitch, 33 RMS, 34 onset strength, 35 beat flag.
 """
+
 from __future__ import annotations
 
 from generator.music import load_music, music_features, save_features, track_beats
@@ -15,6 +16,7 @@ def add_arguments(p):
 
 def run(args):
     from renderer.app.commands import common
+
     common.check_output(args.output, (".npz",), inputs=(args.music,))
     music = load_music(args.music)
     feats = music_features(music)

@@ -1,4 +1,5 @@
 """Render a pose sequence (.npz) as a video of the dancer, with a song if given."""
+
 from __future__ import annotations
 
 import time
@@ -19,6 +20,7 @@ def run(args):
     from generator.contract.poses import PoseSequence
     from renderer.app.pipeline import DanceResult, Timings
     from renderer.render import Renderer
+
     started = time.perf_counter()
     common.check_number("--size", args.size, 16, 2048)
     common.check_output(args.output, inputs=common.inputs_of(args))

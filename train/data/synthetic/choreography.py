@@ -8,6 +8,7 @@ and unlocks the big ones (jumps, knee drops). Poses come from ``body.forward`` (
 bone lengths, joint limits, feet on the floor unless jumping). Each seed is a different
 dancer: body proportions, easing and timing feel, move preferences and handedness.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -20,16 +21,32 @@ from generator.contract.constants import FPS, ONSET, RMS
 from generator.music import beats_from_features
 from generator.contract.poses import PoseSequence
 from train.data.synthetic.body import HEIGHT_FRACTION, N_PARAMS, NEUTRAL, P, Body, clip_pose, forward
-from train.data.synthetic.moves import EASING, GROOVE, GROOVE_EASING, HOLD_ACCENT, KEY_SHIFT, LOUD_PEAK_SPEED, MOVES, STYLES, Move
+from train.data.synthetic.moves import (
+    EASING,
+    GROOVE,
+    GROOVE_EASING,
+    HOLD_ACCENT,
+    KEY_SHIFT,
+    LOUD_PEAK_SPEED,
+    MOVES,
+    STYLES,
+    Move,
+)
 
-MAX_STEP = 0.10        # no joint moves more than this many body heights in one frame
+MAX_STEP = 0.10  # no joint moves more than this many body heights in one frame
 MIN_PEAK_SPEED = 0.07  # body heights per second: the least mean joint speed between beats
 BEATS_PER_BAR = 4
 # Parameters that a key pose scales by the intensity (travel and jumps are set apart).
 _SCALED = [P[n] for n in P if n not in ("root_x", "lift")]
 _MIRROR = np.arange(N_PARAMS)
-for _a, _b in (("r_shoulder", "l_shoulder"), ("r_elbow", "l_elbow"), ("r_wrist", "l_wrist"),
-               ("r_hip", "l_hip"), ("r_knee", "l_knee"), ("r_shrug", "l_shrug")):
+for _a, _b in (
+    ("r_shoulder", "l_shoulder"),
+    ("r_elbow", "l_elbow"),
+    ("r_wrist", "l_wrist"),
+    ("r_hip", "l_hip"),
+    ("r_knee", "l_knee"),
+    ("r_shrug", "l_shrug"),
+):
     _MIRROR[P[_a]], _MIRROR[P[_b]] = P[_b], P[_a]
 _NEGATE = [P[n] for n in ("root_x", "lean", "turn", "head_tilt", "head_turn")]
 
@@ -37,12 +54,13 @@ _NEGATE = [P[n] for n in ("root_x", "lean", "turn", "head_tilt", "head_turn")]
 @dataclasses.dataclass(frozen=True)
 class Dancer:
     """What makes one dancer's take on a style their own."""
+
     body: Body
     easing: tuple[float, float]
-    lag_frames: float                 # timing feel: ahead (<0) or behind (>0) the beat
-    preferences: tuple[float, ...]    # weight of each move of the style
-    left_handed: float                # probability of mirroring a move
-    amplitude: float                  # overall size of the moves
+    lag_frames: float  # timing feel: ahead (<0) or behind (>0) the beat
+    preferences: tuple[float, ...]  # weight of each move of the style
+    left_handed: float  # probability of mirroring a move
+    amplitude: float  # overall size of the moves
 
     @staticmethod
     def random(style: str, seed: int, body: Body | None = None) -> "Dancer":
@@ -51,8 +69,14 @@ class Dancer:
         k = rng.uniform(0.9, 1.1, 2)
         moves = MOVES[style]
         prefs = rng.dirichlet(np.full(len(moves), 1.5)) * np.array([m.weight for m in moves])
-        return Dancer(body or Body.random(rng), (a * k[0], b * k[1]), float(rng.uniform(-0.5, 0.5)),
-                      tuple(prefs / prefs.sum()), float(rng.uniform(0.2, 0.8)), float(rng.uniform(0.85, 1.1)))
+        return Dancer(
+            body or Body.random(rng),
+            (a * k[0], b * k[1]),
+            float(rng.uniform(-0.5, 0.5)),
+            tuple(prefs / prefs.sum()),
+            float(rng.uniform(0.2, 0.8)),
+            float(rng.uniform(0.85, 1.1)),
+        )
 
 
 def beat_grid(features: np.ndarray, fps: float = FPS) -> np.ndarray:
@@ -104,8 +128,9 @@ def _key_pose(key: dict, amp: float, mirror: bool) -> tuple[np.ndarray, float, f
     return q, float(key.get("hop", 0.0)), step
 
 
-def _plan_keys(style: str, dancer: Dancer, n_beats: int, loud: np.ndarray, accent: np.ndarray,
-               phase: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+def _plan_keys(
+    style: str, dancer: Dancer, n_beats: int, loud: np.ndarray, accent: np.ndarray, phase: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
     """(n_beats, P) key poses, (n_beats, P) groove offsets, (n_beats,) hop heights, and the
     move of each bar."""
     moves: tuple[Move, ...] = MOVES[style]
@@ -122,7 +147,7 @@ def _plan_keys(style: str, dancer: Dancer, n_beats: int, loud: np.ndarray, accen
         allowed = np.array([level >= m.min_intensity for m in moves], float) + 1e-6
         w = prefs * allowed
         if previous >= 0 and rng.random() < 0.75:
-            w[previous] *= 0.15      # mostly a new move each bar
+            w[previous] *= 0.15  # mostly a new move each bar
         choice = int(rng.choice(len(moves), p=w / w.sum()))
         previous = choice
         move = moves[choice]
@@ -165,12 +190,12 @@ def _fit_speed(keys, groove, hops, grid, T, dancer: Dancer, size, loud, style: s
     enough to mark every beat, to LOUD_PEAK_SPEED), and no joint moves more than MAX_STEP
     body heights a frame."""
     height = HEIGHT_FRACTION * size[1]
-    target = MIN_PEAK_SPEED + (LOUD_PEAK_SPEED[style] - MIN_PEAK_SPEED) * loud ** 1.5
+    target = MIN_PEAK_SPEED + (LOUD_PEAK_SPEED[style] - MIN_PEAK_SPEED) * loud**1.5
     t = np.arange(1, T)
     beat = np.clip(np.searchsorted(grid, t - 0.5, side="right") - 1, 0, len(grid) - 2)
     for i in range(iters + 8):
         kp = forward(_trajectory(keys, groove, hops, grid, T, style, dancer.easing), dancer.body, size)
-        step = np.linalg.norm(np.diff(kp, axis=0), axis=-1) / height          # (T-1, 21)
+        step = np.linalg.norm(np.diff(kp, axis=0), axis=-1) / height  # (T-1, 21)
         worst, peak = np.zeros(len(grid)), np.full(len(grid), np.inf)
         np.maximum.at(worst, beat, step.max(-1))
         seen = np.zeros(len(grid), bool)
@@ -185,7 +210,7 @@ def _fit_speed(keys, groove, hops, grid, T, dancer: Dancer, size, loud, style: s
         ratio[fast] = MAX_STEP * 0.95 / worst[fast]
         if np.allclose(ratio, 1) or (i >= iters and not fast.any()):
             break
-        if i >= iters:              # the last passes only enforce the speed limit
+        if i >= iters:  # the last passes only enforce the speed limit
             ratio = np.where(fast, ratio, 1.0)
         for b in np.flatnonzero(ratio != 1):
             keys[b + 1] = clip_pose(keys[b] + ratio[b] * (keys[b + 1] - keys[b]))
@@ -193,8 +218,9 @@ def _fit_speed(keys, groove, hops, grid, T, dancer: Dancer, size, loud, style: s
     return keys
 
 
-def choreograph_params(features: np.ndarray, style: str, seed: int = 0, size=(256, 256),
-                       body: Body | None = None, fps: float = FPS) -> tuple[np.ndarray, Dancer, list[str]]:
+def choreograph_params(
+    features: np.ndarray, style: str, seed: int = 0, size=(256, 256), body: Body | None = None, fps: float = FPS
+) -> tuple[np.ndarray, Dancer, list[str]]:
     """(T, P) pose parameters of a dance to ``features``; also the dancer and its moves."""
     if style not in MOVES:
         raise ValueError(f"unknown style {style!r}; known: {', '.join(STYLES)}")
@@ -207,20 +233,33 @@ def choreograph_params(features: np.ndarray, style: str, seed: int = 0, size=(25
     loud_b, accent_b = _at(loud, grid), _at(accent, grid)
     # Bars start on the beat phase with the strongest onsets (the likely downbeat).
     inside = np.flatnonzero((grid >= 0) & (grid < T))
-    strength = [accent_b[inside[p::BEATS_PER_BAR]].mean() if len(inside[p::BEATS_PER_BAR]) else 0.0
-                for p in range(BEATS_PER_BAR)]
+    strength = [
+        accent_b[inside[p::BEATS_PER_BAR]].mean() if len(inside[p::BEATS_PER_BAR]) else 0.0
+        for p in range(BEATS_PER_BAR)
+    ]
     phase = int((inside[0] if len(inside) else 0) + np.argmax(strength)) % BEATS_PER_BAR
     keys, groove, hops, names = _plan_keys(style, dancer, len(grid), loud_b, accent_b, phase, rng)
     keys = _fit_speed(keys, groove, hops, grid, T, dancer, size, loud_b, style)
     return _trajectory(keys, groove, hops, grid, T, style, dancer.easing), dancer, names
 
 
-def choreograph(features: np.ndarray, style: str, seed: int = 0, size: tuple[int, int] = (256, 256),
-                body: Body | None = None, fps: float = FPS) -> PoseSequence:
+def choreograph(
+    features: np.ndarray,
+    style: str,
+    seed: int = 0,
+    size: tuple[int, int] = (256, 256),
+    body: Body | None = None,
+    fps: float = FPS,
+) -> PoseSequence:
     """A ``PoseSequence`` (T = len(features) frames at ``fps``, pixels in ``size``) dancing
     ``style`` ('popping', 'locking' or 'anime') to the music whose features are given."""
     q, dancer, names = choreograph_params(features, style, seed, size, body, fps)
     kp = forward(q, dancer.body, size)
-    meta = {"generator": "rule-based choreographer", "seed": int(seed), "moves": names,
-            "body": dataclasses.asdict(dancer.body), "lag_frames": dancer.lag_frames}
+    meta = {
+        "generator": "rule-based choreographer",
+        "seed": int(seed),
+        "moves": names,
+        "body": dataclasses.asdict(dancer.body),
+        "lag_frames": dancer.lag_frames,
+    }
     return PoseSequence(kp, np.ones(kp.shape[:2], np.float32), fps, size, style, meta)

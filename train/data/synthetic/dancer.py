@@ -5,6 +5,7 @@ alpha is the person mask), each shaded in three tones with light from the upper 
 shirt patterns follow the torso. The layer is composited over the appearance's room with
 a soft contact shadow under the feet. Same pose + appearance + size -> same image.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -16,10 +17,10 @@ from train.data.synthetic.body import FLOOR_FRACTION, HEIGHT_FRACTION, Body
 
 __all__ = ["draw_dancer", "APPEARANCES", "DEFAULT_APPEARANCE", "Appearance"]
 
-SHIFT = 4                      # OpenCV fixed point: 1/16 pixel
+SHIFT = 4  # OpenCV fixed point: 1/16 pixel
 ONE = 1 << SHIFT
 LIGHT = np.array([-0.6, -0.8])  # light comes from the upper left
-TORSO = Body().torso           # body height = torso length / TORSO
+TORSO = Body().torso  # body height = torso length / TORSO
 
 
 def _p(xy) -> tuple[int, int]:
@@ -65,8 +66,13 @@ class _Painter:
 
     def polygon(self, pts, colour, shade: bool = True):
         pts = np.asarray(pts, np.float64)
-        cv2.fillPoly(self.layer, [np.round(pts * ONE).astype(np.int32)], _tone(colour, 0.62 if shade else 1.0),
-                     cv2.LINE_AA, SHIFT)
+        cv2.fillPoly(
+            self.layer,
+            [np.round(pts * ONE).astype(np.int32)],
+            _tone(colour, 0.62 if shade else 1.0),
+            cv2.LINE_AA,
+            SHIFT,
+        )
         if self.part is not None:
             cv2.fillPoly(self.part, [np.round(pts * ONE).astype(np.int32)], 255, cv2.LINE_AA, SHIFT)
         if shade:
@@ -110,7 +116,7 @@ def _pattern_field(kind: str, size, origin, up, unit: float) -> np.ndarray | Non
         return (0.5 * (np.sin(u * 2 * np.pi / 0.07) * np.sin(v * 2 * np.pi / 0.07) > 0)).astype(np.float32)
     if kind == "dots":
         fu, fv = (u / 0.045) % 1 - 0.5, (v / 0.045 + 0.5 * (np.floor(u / 0.045) % 2)) % 1 - 0.5
-        return np.clip((0.28 - np.sqrt(fu ** 2 + fv ** 2)) * 12, 0, 1)
+        return np.clip((0.28 - np.sqrt(fu**2 + fv**2)) * 12, 0, 1)
     raise ValueError(f"unknown shirt pattern {kind!r}")
 
 
@@ -157,8 +163,9 @@ def _draw_head(pt: _Painter, a: Appearance, kp, ok, s: float, back: bool):
         pt.line(brow - side * 0.01 * s, brow + side * 0.01 * s, max(1, 0.005 * s), _tone(a.hair, 0.9))
     mouth = face - up * 0.028 * s
     axes_m = (max(1, int(0.014 * s * ONE)), max(1, int(0.006 * s * ONE)))
-    cv2.ellipse(pt.layer, _p(mouth), axes_m, angle, 0, 180, (150, 50, 55, 255), max(1, int(0.006 * s)),
-                cv2.LINE_AA, SHIFT)
+    cv2.ellipse(
+        pt.layer, _p(mouth), axes_m, angle, 0, 180, (150, 50, 55, 255), max(1, int(0.006 * s)), cv2.LINE_AA, SHIFT
+    )
     cv2.circle(pt.layer, _p(face), max(1, int(0.007 * s * ONE)), _tone(a.skin, 0.8), -1, cv2.LINE_AA, SHIFT)
     # Hair: a cap over the top half of the head, plus the style's extra.
     cap = (ax[0] * 1.1, ax[1] * 1.08)
@@ -181,9 +188,14 @@ def _limb_ok(ok, *names) -> bool:
     return all(ok[J[n]] for n in names)
 
 
-def draw_dancer(keypoints: np.ndarray, confidence: np.ndarray | None = None,
-                appearance: Appearance | str = DEFAULT_APPEARANCE, size: tuple[int, int] = (256, 256),
-                return_mask: bool = False, floor_y: float | None = None):
+def draw_dancer(
+    keypoints: np.ndarray,
+    confidence: np.ndarray | None = None,
+    appearance: Appearance | str = DEFAULT_APPEARANCE,
+    size: tuple[int, int] = (256, 256),
+    return_mask: bool = False,
+    floor_y: float | None = None,
+):
     """Draw one pose (21, 2) pixel keypoints as a person; returns (H, W, 3) uint8 RGB, and
     with ``return_mask`` also the (H, W) uint8 person mask (0..255, anti-aliased).
 
@@ -221,18 +233,24 @@ def draw_dancer(keypoints: np.ndarray, confidence: np.ndarray | None = None,
         down = _unit(k("mid_hip") - k("neck")) if ok[J["neck"]] else np.array([0.0, 1.0])
         across = k("l_hip") - k("r_hip")
         spread = _unit(across) * 0.03 * s * b
-        pelvis = [k("r_hip") - spread - down * 0.03 * s, k("l_hip") + spread - down * 0.03 * s,
-                  k("l_hip") + spread * 0.6 + down * 0.045 * s, k("r_hip") - spread * 0.6 + down * 0.045 * s]
+        pelvis = [
+            k("r_hip") - spread - down * 0.03 * s,
+            k("l_hip") + spread - down * 0.03 * s,
+            k("l_hip") + spread * 0.6 + down * 0.045 * s,
+            k("r_hip") - spread * 0.6 + down * 0.045 * s,
+        ]
         pt.polygon(pelvis, a.trousers)
     # Torso (shirt) with its pattern.
     if _limb_ok(ok, "neck", "mid_hip", "r_shoulder", "l_shoulder"):
         up = _unit(k("neck") - k("mid_hip"))
         across = _unit(k("l_shoulder") - k("r_shoulder"))
         waist = 0.085 * s * b * max(0.55, abs(np.linalg.norm(k("l_shoulder") - k("r_shoulder"))) / (0.23 * s))
-        shirt = [k("r_shoulder") - across * 0.02 * s * b + up * 0.01 * s,
-                 k("l_shoulder") + across * 0.02 * s * b + up * 0.01 * s,
-                 k("mid_hip") + across * waist + up * 0.02 * s,
-                 k("mid_hip") - across * waist + up * 0.02 * s]
+        shirt = [
+            k("r_shoulder") - across * 0.02 * s * b + up * 0.01 * s,
+            k("l_shoulder") + across * 0.02 * s * b + up * 0.01 * s,
+            k("mid_hip") + across * waist + up * 0.02 * s,
+            k("mid_hip") - across * waist + up * 0.02 * s,
+        ]
         pt.begin_part()
         pt.polygon(shirt, a.shirt)
         pt.line(k("r_shoulder"), k("l_shoulder"), 0.06 * s * b, _tone(a.shirt, 1.0))
@@ -241,8 +259,15 @@ def draw_dancer(keypoints: np.ndarray, confidence: np.ndarray | None = None,
         if field is not None:
             pt.apply_pattern(torso_part, field, a.shirt, a.pattern_colour)
         collar = k("neck") + up * 0.005 * s
-        pt.ellipse(collar, (0.03 * s, 0.014 * s), float(np.degrees(np.arctan2(across[1], across[0]))),
-                   _tone(a.skin, 0.85), 0, 180, rim=False)
+        pt.ellipse(
+            collar,
+            (0.03 * s, 0.014 * s),
+            float(np.degrees(np.arctan2(across[1], across[0]))),
+            _tone(a.skin, 0.85),
+            0,
+            180,
+            rim=False,
+        )
     if _limb_ok(ok, "nose", "neck"):
         _draw_head(pt, a, kp, ok, s, back=False)
     # Arms: sleeves (patterned like the shirt), skin, hands.
@@ -263,10 +288,17 @@ def draw_dancer(keypoints: np.ndarray, confidence: np.ndarray | None = None,
             up = _unit(k("neck") - k("mid_hip"))
             field = _pattern_field(a.pattern, size, k("neck"), -up, s)
             sl = sleeve.copy()
-            if a.sleeves == "short" and ok[J[el]]:   # only the sleeve, not the bare arm
+            if a.sleeves == "short" and ok[J[el]]:  # only the sleeve, not the bare arm
                 sl = np.zeros_like(sleeve)
-                cv2.line(sl, _p(k(sh)), _p(k(sh) + (k(el) - k(sh)) * 0.5), 255,
-                         max(1, int(0.068 * s * b)), cv2.LINE_AA, SHIFT)
+                cv2.line(
+                    sl,
+                    _p(k(sh)),
+                    _p(k(sh) + (k(el) - k(sh)) * 0.5),
+                    255,
+                    max(1, int(0.068 * s * b)),
+                    cv2.LINE_AA,
+                    SHIFT,
+                )
             pt.apply_pattern(sl, field, a.shirt, a.pattern_colour)
         if _limb_ok(ok, wr, hd):
             d = k(hd) - k(wr)
@@ -274,7 +306,9 @@ def draw_dancer(keypoints: np.ndarray, confidence: np.ndarray | None = None,
             ang = float(np.degrees(np.arctan2(d[1], d[0])))
             pt.ellipse(palm, (0.034 * s, 0.023 * s), ang, a.skin)
             thumb_dir = _unit(np.array([-d[1], d[0]])) * (1 if side == "l" else -1)
-            pt.line(palm + thumb_dir * 0.012 * s, palm + thumb_dir * 0.026 * s + d * 0.3, 0.012 * s, _tone(a.skin, 0.95))
+            pt.line(
+                palm + thumb_dir * 0.012 * s, palm + thumb_dir * 0.026 * s + d * 0.3, 0.012 * s, _tone(a.skin, 0.95)
+            )
         elif ok[J[wr]]:
             pt.ellipse(k(wr), (0.026 * s, 0.026 * s), 0, a.skin)
 
@@ -305,8 +339,18 @@ def _shadow(room: np.ndarray, kp, ok, s: float, floor_y: float) -> None:
         if strength <= 0:
             continue
         axes = (0.07 * s * (1 + height / (0.3 * s)), 0.016 * s)
-        cv2.ellipse(strip, _p((foot[0], floor_y - top)), (int(axes[0] * ONE), int(axes[1] * ONE)), 0, 0, 360,
-                    int(200 * strength), -1, cv2.LINE_AA, SHIFT)
+        cv2.ellipse(
+            strip,
+            _p((foot[0], floor_y - top)),
+            (int(axes[0] * ONE), int(axes[1] * ONE)),
+            0,
+            0,
+            360,
+            int(200 * strength),
+            -1,
+            cv2.LINE_AA,
+            SHIFT,
+        )
     if strip.any():
         k = max(3, int(0.03 * s) | 1)
         strip = cv2.GaussianBlur(strip, (k, k), 0)

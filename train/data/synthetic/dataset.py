@@ -5,6 +5,7 @@ features/*.npz, dances/<song>_<style>.npz, dancer/{frames, masks, poses.npz,
 background.png, meta.json}. The whole folder is built under a temporary name and renamed
 when complete.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,7 +40,7 @@ class SynthConfig:
     seed: int = 0
     size: int = 256
     val_fraction: float = 1 / 6
-    style_seconds: float = 10.0      # the dancer folder changes style this often
+    style_seconds: float = 10.0  # the dancer folder changes style this often
 
     def check(self) -> None:
         if self.songs < 0 or self.dancer_frames < 0:
@@ -63,6 +64,7 @@ def write_song_set(root: Path, cfg: SynthConfig, tick=lambda n=1: None) -> list[
     for sub in ("songs", "features", "dances"):
         (root / sub).mkdir(parents=True, exist_ok=True)
     import soundfile as sf
+
     n_val = int(round(cfg.songs * cfg.val_fraction)) if cfg.songs >= 2 else 0
     n_val = min(max(n_val, 1 if cfg.songs >= 2 else 0), cfg.songs - 1) if cfg.songs else 0
     items = []
@@ -82,9 +84,18 @@ def write_song_set(root: Path, cfg: SynthConfig, tick=lambda n=1: None) -> list[
             dance = choreograph(features, style, seed=song_seed(seed, s + 1), size=size)
             dance.meta.update({"song": name, "split": split})
             dance.save(root / "dances" / f"{name}_{style}.npz")
-            items.append({"song": name, "style": style, "split": split, "audio": f"songs/{name}.wav",
-                          "features": f"features/{name}.npz", "dance": f"dances/{name}_{style}.npz",
-                          "beats": f"songs/{name}.beats.json", "tempo": round(song.tempo, 3)})
+            items.append(
+                {
+                    "song": name,
+                    "style": style,
+                    "split": split,
+                    "audio": f"songs/{name}.wav",
+                    "features": f"features/{name}.npz",
+                    "dance": f"dances/{name}_{style}.npz",
+                    "beats": f"songs/{name}.beats.json",
+                    "tempo": round(song.tempo, 3),
+                }
+            )
             tick()
     return items
 
@@ -98,22 +109,29 @@ def dancer_poses(cfg: SynthConfig) -> tuple[PoseSequence, list]:
     seconds = max(2.0, cfg.dancer_frames / FPS + 0.1)
     song = make_song(song_seed(cfg.seed, 10_000), seconds)
     features = music_features(song.music())[: cfg.dancer_frames]
-    per_style = {style: choreograph_params(features, style, song_seed(cfg.seed, 10_001 + k), size, body)[0]
-                 for k, style in enumerate(STYLES)}
+    per_style = {
+        style: choreograph_params(features, style, song_seed(cfg.seed, 10_001 + k), size, body)[0]
+        for k, style in enumerate(STYLES)
+    }
     T = len(features)
     seg = max(1, int(cfg.style_seconds * FPS))
     which = (np.arange(T) // seg) % len(STYLES)
     weights = np.zeros((T, len(STYLES)))
     weights[np.arange(T), which] = 1.0
     blend = min(15, seg // 3)
-    if blend > 1:   # crossfade the pose parameters so the style changes smoothly
+    if blend > 1:  # crossfade the pose parameters so the style changes smoothly
         from scipy.ndimage import uniform_filter1d
+
         weights = uniform_filter1d(weights, size=blend, axis=0, mode="nearest")
     params = sum(weights[:, [k]] * per_style[s] for k, s in enumerate(STYLES))
     kp = forward(params, body, size)
     segments = [[int(a), min(T, int(a) + seg), STYLES[(a // seg) % len(STYLES)]] for a in range(0, T, seg)]
-    meta = {"generator": "synthetic dancer folder", "appearance": appearance.name, "body": asdict(body),
-            "styles": segments}
+    meta = {
+        "generator": "synthetic dancer folder",
+        "appearance": appearance.name,
+        "body": asdict(body),
+        "styles": segments,
+    }
     return PoseSequence(kp, np.ones(kp.shape[:2], np.float32), FPS, size, None, meta), song
 
 
@@ -130,10 +148,19 @@ def write_dancer_folder(folder: Path, cfg: SynthConfig, tick=lambda n=1: None) -
         tick()
     cv2.imwrite(str(folder / "background.png"), np.ascontiguousarray(background(appearance, size)[..., ::-1]), PNG)
     poses.save(folder / "poses.npz")
-    meta = {"source": "synthetic", "fps": FPS, "crop_box": [0, 0, size[0], size[1]], "size": list(size),
-            "frames": len(poses), "appearance": appearance.name, "floor_y": FLOOR_FRACTION * size[1],
-            "masks": "masks/ hold the person mask (0..255, anti-aliased) of each frame",
-            "styles": poses.meta["styles"], "song_seed": song.seed, "tempo": song.tempo}
+    meta = {
+        "source": "synthetic",
+        "fps": FPS,
+        "crop_box": [0, 0, size[0], size[1]],
+        "size": list(size),
+        "frames": len(poses),
+        "appearance": appearance.name,
+        "floor_y": FLOOR_FRACTION * size[1],
+        "masks": "masks/ hold the person mask (0..255, anti-aliased) of each frame",
+        "styles": poses.meta["styles"],
+        "song_seed": song.seed,
+        "tempo": song.tempo,
+    }
     (folder / "meta.json").write_text(json.dumps(meta, indent=1))
     return meta
 
@@ -145,13 +172,20 @@ def make_synthetic_set(out: str | Path, cfg: SynthConfig, progress: bool = True)
     if out.exists() and not (out / "index.json").is_file() and (not out.is_dir() or any(out.iterdir())):
         raise InputError(out, "exists and is not an earlier synthetic set; choose a new folder")
     from tqdm import tqdm
+
     total = cfg.songs * (1 + len(STYLES)) + cfg.dancer_frames
-    with tqdm(total=total, desc="synth", unit="step", disable=not progress) as bar, \
-            atomic_path(out, suffix="") as tmp:
+    with tqdm(total=total, desc="synth", unit="step", disable=not progress) as bar, atomic_path(out, suffix="") as tmp:
         tmp.mkdir()
         items = write_song_set(tmp, cfg, bar.update) if cfg.songs else []
         dancer = write_dancer_folder(tmp / "dancer", cfg, bar.update) if cfg.dancer_frames else None
-        index = {"kind": KIND, "version": VERSION, "fps": FPS, "styles": list(STYLES), "items": items,
-                 "config": asdict(cfg), "dancer": "dancer" if dancer else None}
+        index = {
+            "kind": KIND,
+            "version": VERSION,
+            "fps": FPS,
+            "styles": list(STYLES),
+            "items": items,
+            "config": asdict(cfg),
+            "dancer": "dancer" if dancer else None,
+        }
         (tmp / "index.json").write_text(json.dumps(index, indent=1))
     return index

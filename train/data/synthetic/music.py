@@ -2,6 +2,7 @@
 different intensity (quiet intro and verse, loud chorus, sparse breaks) and the exact beat
 and downbeat times as ground truth. Deterministic by seed; made at ``SAMPLE_RATE``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -12,7 +13,7 @@ from scipy.signal import butter, sosfilt
 from generator.contract.constants import FPS, SAMPLE_RATE
 
 SR = SAMPLE_RATE
-BEAT_FRAMES = (12, 22)               # beat period range in video frames
+BEAT_FRAMES = (12, 22)  # beat period range in video frames
 MAJOR = (0, 2, 4, 5, 7, 9, 11)
 MINOR = (0, 2, 3, 5, 7, 8, 10)
 # Chord progressions as scale degrees (0 = tonic), one chord a bar.
@@ -31,12 +32,12 @@ FORMS = (
 
 @dataclass
 class Song:
-    samples: np.ndarray                 # mono float32 at ``sample_rate``, peak about 0.9
+    samples: np.ndarray  # mono float32 at ``sample_rate``, peak about 0.9
     sample_rate: int
-    tempo: float                        # BPM
-    beats: np.ndarray                   # beat times (s)
-    downbeats: np.ndarray               # first beat of each bar (s)
-    sections: list = field(default_factory=list)   # [(start s, end s, name, intensity)]
+    tempo: float  # BPM
+    beats: np.ndarray  # beat times (s)
+    downbeats: np.ndarray  # first beat of each bar (s)
+    sections: list = field(default_factory=list)  # [(start s, end s, name, intensity)]
     seed: int = 0
 
     @property
@@ -45,12 +46,16 @@ class Song:
 
     def music(self, source: str | None = None):
         from generator.music import music_from_array
+
         return music_from_array(self.samples, self.sample_rate, source=source or f"<synthetic song {self.seed}>")
 
     def beats_json(self) -> dict:
-        return {"tempo": round(self.tempo, 4), "beats": [round(float(b), 5) for b in self.beats],
-                "downbeats": [round(float(b), 5) for b in self.downbeats],
-                "sections": [[round(a, 4), round(b, 4), n, i] for a, b, n, i in self.sections]}
+        return {
+            "tempo": round(self.tempo, 4),
+            "beats": [round(float(b), 5) for b in self.beats],
+            "downbeats": [round(float(b), 5) for b in self.downbeats],
+            "sections": [[round(a, 4), round(b, 4), n, i] for a, b, n, i in self.sections],
+        }
 
 
 def _hz(midi: float) -> float:
@@ -96,16 +101,16 @@ def _hat(rng, decay: float) -> np.ndarray:
 def _tone(freq: float, seconds: float, kind: str, decay: float, rng) -> np.ndarray:
     n = max(1, int(seconds * SR))
     t = np.arange(n) / SR
-    if kind == "saw":          # two slightly detuned band-limited saws (first harmonics)
+    if kind == "saw":  # two slightly detuned band-limited saws (first harmonics)
         wave = np.zeros(n)
         for detune in (1.0, 1.0 + rng.uniform(0.002, 0.006)):
             for k in range(1, 9):
                 if k * freq * detune < SR / 2.2:
                     wave += np.sin(2 * np.pi * k * freq * detune * t) / k
         wave *= 0.5
-    elif kind == "piano":      # electric-piano-like: sine + a fast-decaying bright partial
+    elif kind == "piano":  # electric-piano-like: sine + a fast-decaying bright partial
         wave = np.sin(2 * np.pi * freq * t) + 0.35 * np.sin(2 * np.pi * 2 * freq * t) * np.exp(-t / 0.08)
-    else:                      # square-ish lead
+    else:  # square-ish lead
         wave = sum(np.sin(2 * np.pi * k * freq * t) / k for k in (1, 3, 5, 7) if k * freq < SR / 2.2)
     release = np.minimum(1.0, (n - np.arange(n)) / (0.01 * SR))
     return (wave * _env(n, 0.004, decay) * release).astype(np.float32)
@@ -116,7 +121,7 @@ def _add(track: np.ndarray, sound: np.ndarray, at: float, gain: float) -> None:
     if i >= len(track) or i < 0:
         return
     m = min(len(sound), len(track) - i)
-    track[i:i + m] += gain * sound[:m]
+    track[i : i + m] += gain * sound[:m]
 
 
 def random_tempo(rng: np.random.Generator) -> float:
@@ -153,10 +158,10 @@ def make_song(seed: int, seconds: float = 30.0, tempo: float | None = None) -> S
     beat = 60.0 / tempo
     mode = "minor" if rng.random() < 0.5 else "major"
     scale = MINOR if mode == "minor" else MAJOR
-    root = int(rng.integers(36, 44))                     # bass tonic, C2..G2
+    root = int(rng.integers(36, 44))  # bass tonic, C2..G2
     prog = PROGRESSIONS[mode][rng.integers(len(PROGRESSIONS[mode]))]
     form = FORMS[rng.integers(len(FORMS))]
-    offset = float(rng.uniform(0.05, 0.35))             # the first beat
+    offset = float(rng.uniform(0.05, 0.35))  # the first beat
     n = int(round(seconds * SR))
     kick, snare = _kick(rng), _snare(rng)
     hat_c, hat_o = _hat(rng, 0.025), _hat(rng, 0.12)
@@ -216,21 +221,33 @@ def make_song(seed: int, seconds: float = 30.0, tempo: float | None = None) -> S
                     for s in range(2):
                         octave = 1 if (intensity > 0.9 and s == 1 and k % 2 == 1) else 0
                         f = _hz(degree(chord, octave))
-                        _add(bass, tone(f, beat / 2 * 0.95, "saw", beat * 0.8), bt + s * beat / 2,
-                             (0.35 + 0.35 * intensity) * (1.0 if s == 0 else 0.7))
+                        _add(
+                            bass,
+                            tone(f, beat / 2 * 0.95, "saw", beat * 0.8),
+                            bt + s * beat / 2,
+                            (0.35 + 0.35 * intensity) * (1.0 if s == 0 else 0.7),
+                        )
                 # Chords: one held chord a bar (verse, intro, outro) or stabs on each beat (chorus, break).
                 held = name in ("verse", "intro", "outro")
                 if not held or k == 0:
                     length = beat * (3.9 if held else 0.9 if name != "chorus" else 0.6)
                     for m in notes:
-                        _add(keys, tone(_hz(m), length, chord_kind, length * 0.7), bt,
-                             (0.12 + 0.1 * intensity) / len(notes) * 3)
+                        _add(
+                            keys,
+                            tone(_hz(m), length, chord_kind, length * 0.7),
+                            bt,
+                            (0.12 + 0.1 * intensity) / len(notes) * 3,
+                        )
                 # Lead: an arpeggio of the chord on eighths in the chorus.
                 if intensity > 0.9:
                     for s in range(2):
                         m = notes[(k * 2 + s) % len(notes)] + 12
-                        _add(lead, tone(_hz(m), beat / 2, "square", beat / 5), bt + s * beat / 2,
-                             0.06 * (1.0 if s == 0 else 0.6))
+                        _add(
+                            lead,
+                            tone(_hz(m), beat / 2, "square", beat / 5),
+                            bt + s * beat / 2,
+                            0.06 * (1.0 if s == 0 else 0.6),
+                        )
             t += 4 * beat
         sections.append((start, min(t, seconds), name, intensity))
 
@@ -243,30 +260,31 @@ def make_song(seed: int, seconds: float = 30.0, tempo: float | None = None) -> S
     for bt in beats:
         i = int(round(bt * SR))
         m = min(len(dip), n - i)
-        duck[i:i + m] = np.minimum(duck[i:i + m], 1 - dip[:m])
+        duck[i : i + m] = np.minimum(duck[i : i + m], 1 - dip[:m])
     mix = drums + duck * (lp(900, bass) + lp(3500, keys) + lp(5000, lead))
     # Section loudness: quiet verses and breaks, a loud chorus (ramped over 50 ms).
     level = np.full(n, SECTIONS["verse"][1], np.float32)
     for start, stop, _, intensity in sections:
-        level[int(start * SR): int(stop * SR)] = intensity
+        level[int(start * SR) : int(stop * SR)] = intensity
     level[: int(offset * SR)] = sections[0][3] if sections else 1.0
     ramp = int(0.05 * SR)
     level = np.convolve(level, np.ones(ramp) / ramp, mode="same").astype(np.float32)
     mix *= 0.3 + 0.7 * level
     mix = np.tanh(0.8 * mix) / np.tanh(0.8)
     fade = min(n, int(0.05 * SR))
-    mix[n - fade:] *= np.linspace(1, 0, fade)
+    mix[n - fade :] *= np.linspace(1, 0, fade)
     mix = (0.9 * mix / (np.abs(mix).max() + 1e-9)).astype(np.float32)
     return Song(mix, SR, tempo, np.array(beats), np.array([d for d in downbeats if d < seconds]), sections, seed)
 
 
-DEMO_SEED, DEMO_SECONDS = 6, 14.0     # renderer/assets/demo_song.ogg: 112.5 BPM, intro-chorus-outro
+DEMO_SEED, DEMO_SECONDS = 6, 14.0  # renderer/assets/demo_song.ogg: 112.5 BPM, intro-chorus-outro
 
 
 def write_song(song: Song, path) -> None:
     """Write a song as WAV, FLAC or OGG Vorbis (by the file's suffix), atomically."""
     import soundfile as sf
     from generator.contract.files import atomic_path
+
     with atomic_path(path) as tmp:
         fmt = {".ogg": ("OGG", "VORBIS"), ".flac": ("FLAC", "PCM_16")}.get(str(tmp.suffix).lower(), ("WAV", "PCM_16"))
         sf.write(str(tmp), song.samples, song.sample_rate, format=fmt[0], subtype=fmt[1])
