@@ -73,6 +73,8 @@ def main(argv=None) -> int:
     cols = (
         "latency_median_s",
         "latency_p95_s",
+        "latency_first_min_s",
+        "latency_last_min_s",
         "fps_held",
         "size",
         "dropped",

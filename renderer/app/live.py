@@ -52,6 +52,7 @@ class LiveStats:
     def summary(self, fps: float, size: int) -> dict:
         lat = np.asarray(self.latencies, np.float64)
         held = fps / self.rung[1]
+        minute = max(1, int(round(60 * held)))
         return {
             "frames": self.frames,
             "rendered": self.rendered,
@@ -62,6 +63,9 @@ class LiveStats:
             "latency_median_s": float(np.median(lat)) if len(lat) else float("nan"),
             "latency_p95_s": float(np.percentile(lat, 95)) if len(lat) else float("nan"),
             "latency_max_s": float(lat.max()) if len(lat) else float("nan"),
+            # a lag that grows shows as a last minute slower than the first
+            "latency_first_min_s": float(np.median(lat[:minute])) if len(lat) else float("nan"),
+            "latency_last_min_s": float(np.median(lat[-minute:])) if len(lat) else float("nan"),
         }
 
 
