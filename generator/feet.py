@@ -1,11 +1,13 @@
-"""Feet that stay planted: which frames a foot bears weight, and a foot-lock step that holds
-such a foot still and bends the knee to reach it (two-bone IK in the image plane).
+"""Feet that stand and step: which frames a foot bears weight, the foot step that holds such
+a foot and lifts it into a step when the body has left it behind (``step_feet``,
+``FootStepper``), the older foot lock (``plant_feet``), and the two-bone IK (in the image
+plane) that bends the knee to reach a moved foot.
 
 A 2D dance whose joints come from a regression (or from blending two clips) lets a standing
-foot drift a little every frame; a viewer sees it skate. The rule is the one the real-motion
-judge uses (train.evaluation.metrics): a foot bears weight where its lowest point is within
-``ground_band`` body heights of the ground line and it moves up or down by less than
-``vertical_speed`` body heights a second.
+foot drift a little every frame; a viewer sees it skate and never step. The contact rule is
+the one the real-motion judge uses (train.evaluation.metrics): a foot bears weight where its
+lowest point is within ``ground_band`` body heights of the ground line and it moves up or
+down by less than ``vertical_speed`` body heights a second.
 """
 
 from __future__ import annotations
