@@ -74,7 +74,11 @@ def contact_labels(kp: np.ndarray, fps: float, rule: ContactRule | None = None) 
     """(T, 2) bool: the right and left foot bear weight. ``kp`` (T, 21, 2) in body heights
     (``skeleton.normalize``'s units, y down)."""
     rule = rule or ContactRule()
-    height, vy = foot_heights(kp, fps, rule)
+    return _contacts(*foot_heights(kp, fps, rule), rule)
+
+
+def _contacts(height: np.ndarray, vy: np.ndarray, rule: ContactRule) -> np.ndarray:
+    """``contact_labels`` from ``foot_heights``' output."""
     out = (height < rule.ground_band) & (vy < rule.vertical_speed)
     for f in range(2):
         for a, b in _runs(out[:, f]):
@@ -271,8 +275,9 @@ def apply_steps(
     ``stop`` are the look-ahead), moving ankles, knees and toes in place. A standing foot's
     toe keeps where it was against the ankle when the foot set down (``toe_hold``: that
     offset per foot, carried between calls)."""
-    contacts = contact_labels(out, fps, rule)[start:stop]
-    airborne = (foot_heights(out, fps, rule)[0] > rule.ground_band)[start:stop]
+    height, vy = foot_heights(out, fps, rule)
+    contacts = _contacts(height, vy, rule)[start:stop]
+    airborne = (height > rule.ground_band)[start:stop]
     ankles = [a for _, _, a, _ in FEET]
     new_x, lift, standing, begins = stepper.advance(out[start:, ankles, 0], contacts, airborne)
     for f, (_, _, a, toe) in enumerate(FEET):

@@ -139,20 +139,13 @@ class DanceGenerator:
         slide = extra.get("foot_slide")
         if slide is not None and len(slide) != len(names):
             raise InputError(path, f"foot_slide has {len(slide)} entries for {len(names)} styles")
-        step = extra.get("foot_step")
+        step = extra.get("foot_step")  # its values' types are the weights schema's ("foot_step")
         if step is not None:
             fields = {f.name for f in dataclasses.fields(FootStep)}
-            if not isinstance(step, dict) or not set(step) <= fields:
-                raise InputError(
-                    path, f"foot_step must map FootStep fields ({', '.join(sorted(fields))}) to per-style values"
-                )
-            for k, v in step.items():
-                if (
-                    not isinstance(v, list)
-                    or len(v) != len(names)
-                    or not all(isinstance(x, (int, float)) and 0 <= x <= 10 for x in v)
-                ):
-                    raise InputError(path, f"foot_step {k} must list {len(names)} numbers 0..10, one a style")
+            if not set(step) <= fields:
+                raise InputError(path, f"foot_step names {sorted(set(step) - fields)}; FootStep has {sorted(fields)}")
+            if any(len(v) != len(names) for v in step.values()):
+                raise InputError(path, f"foot_step must hold one value a style ({len(names)} styles)")
         return cls(model, stats, names, means, extra.get("layout"), str(path), foot_slide=slide, foot_step=step)
 
     @property

@@ -59,6 +59,34 @@ def _leg_lengths(kp):
     )
 
 
+def _tiny_generator_file(path, extra: dict) -> np.ndarray:
+    """A small untrained generator of the styles waltz and hiphop, written to ``path`` with the
+    metadata ``extra``; returns its style means."""
+    from generator.model import DanceModel, GeneratorConfig
+    from generator.music import FeatureStats
+    from generator.sampling import save_generator
+
+    cfg = GeneratorConfig(
+        d_model=32,
+        n_heads=2,
+        n_layers=1,
+        d_ff=64,
+        z_init=8,
+        vae_hidden=64,
+        conv_channels=(8, 8),
+        d_w=8,
+        style_heads=2,
+        lstm_hidden=32,
+        lstm_layers=1,
+        window=40,
+        dropout=0.0,
+    )
+    stats = FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32))
+    means = np.random.default_rng(0).normal(size=(2, 32)).astype(np.float32)
+    save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra=extra)
+    return means
+
+
 def test_a_dance_that_bobs_as_a_whole_is_put_back_on_its_feet():
     kp = stander()
     t = np.arange(len(kp)) / FPS
@@ -172,9 +200,7 @@ def test_the_slide_table_travels_from_the_data_set_to_the_weights_file(tmp_path)
     import pytest
 
     from generator.contract.errors import InputError
-    from generator.model import DanceModel, GeneratorConfig
-    from generator.music import FeatureStats
-    from generator.sampling import DanceGenerator, save_generator
+    from generator.sampling import DanceGenerator
     from train.data.datasets import synthetic_foot_slide
 
     (tmp_path / "index.json").write_text(
@@ -186,29 +212,12 @@ def test_the_slide_table_travels_from_the_data_set_to_the_weights_file(tmp_path)
     )
     with pytest.raises(InputError, match="foot_slide"):
         synthetic_foot_slide(tmp_path)
-    cfg = GeneratorConfig(
-        d_model=32,
-        n_heads=2,
-        n_layers=1,
-        d_ff=64,
-        z_init=8,
-        vae_hidden=64,
-        conv_channels=(8, 8),
-        d_w=8,
-        style_heads=2,
-        lstm_hidden=32,
-        lstm_layers=1,
-        window=40,
-        dropout=0.0,
-    )
-    stats = FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32))
-    means = np.random.default_rng(0).normal(size=(2, 32)).astype(np.float32)
     path = tmp_path / "g.safetensors"
-    save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra={"foot_slide": [0.14, 0.02]})
+    means = _tiny_generator_file(path, {"foot_slide": [0.14, 0.02]})
     gen = DanceGenerator.from_pretrained(path)
     assert gen.foot_slide_for(means[0]) == pytest.approx(0.14, abs=1e-3)
     assert gen.foot_slide_for(means[1]) == pytest.approx(0.02, abs=1e-3)
-    save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra={"foot_slide": [0.14]})
+    _tiny_generator_file(path, {"foot_slide": [0.14]})
     with pytest.raises(InputError, match="foot_slide"):
         DanceGenerator.from_pretrained(path)
 
@@ -279,35 +288,16 @@ def test_the_lag_is_fit_to_the_ankle_speed_asked_for():
 def test_a_file_with_a_foot_step_table_steps_and_a_bad_table_is_refused(tmp_path):
     import pytest
     from generator.contract.errors import InputError
-    from generator.model import DanceModel, GeneratorConfig
-    from generator.music import FeatureStats
-    from generator.sampling import DanceGenerator, save_generator
+    from generator.sampling import DanceGenerator
 
-    cfg = GeneratorConfig(
-        d_model=32,
-        n_heads=2,
-        n_layers=1,
-        d_ff=64,
-        z_init=8,
-        vae_hidden=64,
-        conv_channels=(8, 8),
-        d_w=8,
-        style_heads=2,
-        lstm_hidden=32,
-        lstm_layers=1,
-        window=40,
-        dropout=0.0,
-    )
-    stats = FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32))
-    means = np.random.default_rng(0).normal(size=(2, 32)).astype(np.float32)
     path = tmp_path / "g.safetensors"
     table = {"stance_slide": [0.01, 0.001], "lag": [0.04, 0.03]}
-    save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra={"foot_step": table})
+    means = _tiny_generator_file(path, {"foot_step": table})
     gen = DanceGenerator.from_pretrained(path)
     assert gen.foot_step_for(means[0]).lag == pytest.approx(0.04, abs=1e-3)
     assert gen.foot_step_for(means[1]).stance_slide == pytest.approx(0.001, abs=1e-4)
     for bad in ({"lag": [0.04]}, {"stride": [1, 2]}, {"lag": ["far", 0.03]}):
-        save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra={"foot_step": bad})
+        _tiny_generator_file(path, {"foot_step": bad})
         with pytest.raises(InputError, match="foot_step"):
             DanceGenerator.from_pretrained(path)
 

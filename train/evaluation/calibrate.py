@@ -41,30 +41,13 @@ class CalibrationConfig:
     iterations: int = 12
 
 
-def stance_slide_by_style(motions, fps: float = FPS) -> dict[str, float]:
-    """Style -> the slow end of its real dancers' standing-foot slide (body heights/s)."""
-    from train.evaluation.metrics import contact_sideways_speeds
-    from train.evaluation.motion_judge import GROUND_WINDOW_S
-    from train.data.real_motion import project
-
-    per: dict[str, list[float]] = {}
-    for m in motions:
-        poses = project(m, 0.0, fps)
-        v = contact_sideways_speeds(poses.keypoints, poses.confidence, fps, ground_window_s=GROUND_WINDOW_S)
-        if len(v):
-            per.setdefault(m.style, []).append(float(np.percentile(v, STANCE_PERCENTILE)))
-    return {s: round(float(np.median(v)), 4) for s, v in sorted(per.items())}
-
-
-def real_references(motions, styles, fps: float = FPS) -> dict[str, dict]:
+def real_references(motions, fronts, styles) -> dict[str, dict]:
     """Style -> the mean figures (hip, wrists, ankles, spread) of the real dancers it is judged
-    against, from training clips only (``motions`` should hold no held-out sequence)."""
+    against, from training clips only (``motions`` should hold no held-out sequence; ``fronts``
+    their front views)."""
     from train.evaluation.motion_judge import dance_stats, reference_for
-    from train.data.real_motion import project
 
-    rows = [
-        {"source": m.source, "style": m.style, "held_out": True, **dance_stats(project(m, 0.0, fps))} for m in motions
-    ]
+    rows = [{"source": m.source, "style": m.style, "held_out": True, **dance_stats(p)} for m, p in zip(motions, fronts)]
     return {s: dict(reference_for(s, rows).mean) for s in styles}
 
 
@@ -121,8 +104,12 @@ def calibrate(
     ``gen.styles``; a report per style). ``gen``: a ``DanceGenerator``; ``features``: (T, 36)
     features of training songs; ``motions``: the real training clips."""
     cfg = config or CalibrationConfig()
-    slides = stance_slide_by_style(motions)
-    refs = real_references(motions, gen.styles)
+    from train.data.real_motion import project
+    from train.evaluation.motion_judge import foot_slide_by_style
+
+    fronts = [project(m, 0.0, FPS) for m in motions]
+    slides = foot_slide_by_style(motions, FPS, STANCE_PERCENTILE, fronts)  # the slow end of standing-foot slide
+    refs = real_references(motions, fronts, gen.styles)
     n = int(cfg.seconds * FPS)
     pin, gen.pin_feet = gen.pin_feet, False
     try:

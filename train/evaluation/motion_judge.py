@@ -68,20 +68,23 @@ GROUND_WINDOW_S = 2.0
 FOOT_SLIDE_PERCENTILE = 90
 
 
-def foot_slide_by_style(motions, fps: float = FPS) -> dict[str, float]:
+def foot_slide_by_style(
+    motions, fps: float = FPS, percentile: float = FOOT_SLIDE_PERCENTILE, fronts=None
+) -> dict[str, float]:
     """Style -> how fast its real dancers' weight-bearing feet slide sideways at most (body
-    heights a second: the ``FOOT_SLIDE_PERCENTILE``th percentile of a clip's contact frames,
-    seen from the front; the median over the style's clips). The generator's foot step lets
-    a standing foot slide this fast and no faster: a waltz glides, a street dancer plants."""
+    heights a second: the ``percentile``th percentile of a clip's contact frames, seen from
+    the front; the median over the style's clips). The foot lock lets a standing foot slide
+    this fast and no faster: a waltz glides, a street dancer plants. ``fronts``: the clips'
+    front views when already projected (one a motion)."""
     from train.evaluation.metrics import contact_sideways_speeds
     from train.data.real_motion import project
 
     per: dict[str, list[float]] = {}
-    for m in motions:
-        poses = project(m, 0.0, fps)
+    for k, m in enumerate(motions):
+        poses = project(m, 0.0, fps) if fronts is None else fronts[k]
         v = contact_sideways_speeds(poses.keypoints, poses.confidence, fps, ground_window_s=GROUND_WINDOW_S)
         if len(v):
-            per.setdefault(m.style, []).append(float(np.percentile(v, FOOT_SLIDE_PERCENTILE)))
+            per.setdefault(m.style, []).append(float(np.percentile(v, percentile)))
     return {s: round(float(np.median(v)), 4) for s, v in sorted(per.items())}
 
 
