@@ -17,7 +17,8 @@ frames of an offline song see.
   offline foot step's machine (``generator.feet.FootStepper``) runs on over the new frames,
   its state kept between ticks, so a foot stands and steps as offline (a step's landing is
   taken from the look-ahead). A file without a foot step gets the foot lock
-  (``plant_feet``) over that window. Bones are put back to the first clip's lengths first.
+  (``plant_feet``) over that window. Bones are put back to the first clip's lengths first,
+  then swung out from the style's home pose as offline (``generator.amplitude``).
 - Travel: each step pulls the hips a little toward where the dance began, only while they move
   (``home_pull`` of the model, spread over a window), so the dancer does not wander off.
 
@@ -30,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from generator.amplitude import widen
 from generator.contract.skeleton import J, N_JOINTS, TORSO_TO_HEIGHT
 from generator.feet import STEP_CONTACT, FootStepper, apply_steps, ground_feet, plant_feet
 from generator.model import KINEMATIC_TREE, bone_directions, bone_lengths, forward_kinematics
@@ -63,6 +65,7 @@ class LiveDancer:
         self.lengths = lengths
         self.slide = generator.foot_slide_for(self.c_s)
         step = generator.foot_step_for(self.c_s)
+        self.amplitude = generator.amplitude_for(self.c_s)
         self.stepper = None if step is None else FootStepper(step, self.cfg.fps)
         self._toe_hold: list = [None, None]
         self._last_grounded = None  # the last shown frame, on its feet but before the foot step
@@ -196,6 +199,8 @@ class LiveDancer:
             flat = torch.from_numpy(span)[None]
             hip = flat.unflatten(-1, (N_JOINTS, 2))[:, :, J["mid_hip"]]
             span = forward_kinematics(hip, bone_directions(flat), self.lengths)[0].numpy().reshape(len(span), -1)
+        if self.amplitude is not None:  # over recent frames and the clip's own continuation, as offline
+            span = widen(span.reshape(-1, N_JOINTS, 2), self.amplitude, self.cfg.fps).reshape(len(span), -1)
         if self.gen.pin_feet and self.stepper is not None:
             return self._step(span, len(back), n)
         if self.gen.pin_feet and len(span) >= 8:

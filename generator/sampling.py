@@ -33,6 +33,7 @@ from generator.model import (
 from generator.music import FeatureStats, Music, music_features
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, MIRROR, N_JOINTS, TORSO_TO_HEIGHT
+from generator.amplitude import Amplitude, mix, widen
 from generator.feet import DEFAULT_FOOT_SLIDE, FootStep, plant_feet, step_feet
 from generator.style import style_embedding
 from generator.contract.config_check import build_checked
@@ -101,6 +102,7 @@ class DanceGenerator:
         overlap: int = SEAM_OVERLAP,
         foot_slide: list[float] | None = None,
         foot_step: dict | None = None,
+        amplitude: dict | None = None,
     ):
         self.model = model.eval()
         self.cfg: GeneratorConfig = model.cfg
@@ -113,6 +115,8 @@ class DanceGenerator:
         self.foot_slide = None if foot_slide is None else np.asarray(foot_slide, np.float64)
         # per style: how its feet stand and step (FootStep fields -> one value a style), fit to its real dancers
         self.foot_step = None if foot_step is None else {k: np.asarray(v, np.float64) for k, v in foot_step.items()}
+        # per style: how far and how fast its bones swing about its home pose, fit to its teacher
+        self.amplitude = None if amplitude is None else {k: np.asarray(v, np.float64) for k, v in amplitude.items()}
         self.source = source
         self.overlap = int(overlap)
         self.home_pull = float(model.cfg.home_pull)
@@ -146,7 +150,24 @@ class DanceGenerator:
                 raise InputError(path, f"foot_step names {sorted(set(step) - fields)}; FootStep has {sorted(fields)}")
             if any(len(v) != len(names) for v in step.values()):
                 raise InputError(path, f"foot_step must hold one value a style ({len(names)} styles)")
-        return cls(model, stats, names, means, extra.get("layout"), str(path), foot_slide=slide, foot_step=step)
+        amplitude = extra.get("amplitude")  # its values' types are the weights schema's ("amplitude")
+        if amplitude is not None and set(amplitude) != {"slow", "fast", "home"}:
+            raise InputError(path, f"amplitude names {sorted(amplitude)}; expected fast, home and slow")
+        if amplitude is not None and any(len(v) != len(names) for v in amplitude.values()):
+            raise InputError(
+                path, f"amplitude must hold one set of gains and one home pose a style ({len(names)} styles)"
+            )
+        return cls(
+            model,
+            stats,
+            names,
+            means,
+            extra.get("layout"),
+            str(path),
+            foot_slide=slide,
+            foot_step=step,
+            amplitude=amplitude,
+        )
 
     @property
     def styles(self) -> list[str]:
@@ -248,6 +269,13 @@ class DanceGenerator:
         w = self._style_weights(c_s)
         return FootStep(**{k: float((w * v).sum()) for k, v in self.foot_step.items()})
 
+    def amplitude_for(self, c_s: np.ndarray) -> Amplitude | None:
+        """How a style embedding's dance swings about its home pose (the styles' gains and home
+        poses mixed by ``_style_weights``); None for a file that has none."""
+        if self.amplitude is None:
+            return None
+        return mix(self.amplitude, self._style_weights(c_s))
+
     @torch.inference_mode()
     def generate_normalized(
         self, features: np.ndarray, c_s: np.ndarray, seed: int = 0, init_pose=None, size=(256, 256)
@@ -268,6 +296,9 @@ class DanceGenerator:
         try:
             mirror = int(seed) % 2 == 1
             out, seams = self._generate_clips(features, c_s, seed, init_pose, size, mirror)
+            amplitude = self.amplitude_for(c_s)
+            if amplitude is not None:  # swings as wide and as quick as its teacher's
+                out = widen(out, amplitude, self.cfg.fps)
             if self.pin_feet:  # the body rests on a foot; feet stand and step as the style's dancers' do
                 step = self.foot_step_for(c_s)
                 out = (

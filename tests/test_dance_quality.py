@@ -232,11 +232,16 @@ def test_stretching_limbs_off_beat_and_ignored_music_are_caught(songs, dances):
 
 
 def test_skating_feet_are_caught(gen, songs, real, monkeypatch):
-    """The shipped dance without its foot step (the network's own feet glide with the body)."""
+    """The shipped dance set on its lower foot but without its foot step: the network's own
+    standing feet glide with the body."""
+    from generator.feet import ground_feet
+
     monkeypatch.setattr(gen, "pin_feet", False)
     for style in ("cha-cha", "hiphop"):
+        c_s, _ = gen._resolve(style)
+        grounded = ground_feet(gen.generate_normalized(gen._features(songs[0]), c_s, 0)[0], gen.cfg.fps)
         with pytest.raises(AssertionError, match="skate"):
-            check_feet_planted(gen.generate(songs[0], style=style, seed=0).keypoints, real[style], style)
+            check_feet_planted(grounded, real[style], style)
 
 
 def test_a_style_blind_generator_is_caught(gen, songs, judge, monkeypatch):

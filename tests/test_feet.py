@@ -304,13 +304,15 @@ def test_a_file_with_a_foot_step_table_steps_and_a_bad_table_is_refused(tmp_path
 
 def test_calibrate_writes_a_file_whose_feet_step(tmp_path, capsys):
     """`dance2video-train calibrate` on the shipped generator, one training song: the file it
-    writes carries a foot step for every style, and bad input exits 2 with one line."""
+    writes carries a foot step for every style and an amplitude fit to the set's dances, and
+    bad input exits 2 with one line."""
     import json
     import os
     from pathlib import Path
 
     import pytest
 
+    from generator.amplitude import Amplitude, home_angles, widen
     from generator.music import load_music, music_features
     from generator.sampling import DanceGenerator
     from train.cli import main
@@ -324,8 +326,16 @@ def test_calibrate_writes_a_file_whose_feet_step(tmp_path, capsys):
         pytest.skip(f"shared data not found under {shared}")
     root = tmp_path / "set"
     (root / "features").mkdir(parents=True)
+    (root / "dances").mkdir()
     features = music_features(load_music(shared / "music" / "supertux_chipdisko.ogg"))[:300]
     np.savez_compressed(root / "features" / "song.npz", features=features)
+    # the set's hiphop dance: the shipped generator's own, its slow swing half as wide again
+    shipped = DanceGenerator.from_pretrained(None)
+    shipped.amplitude = None  # the network's own swing
+    dance = shipped.generate(features, style="hiphop", seed=0)
+    home = home_angles([dance.keypoints])
+    dance.keypoints[:] = widen(dance.keypoints, Amplitude(slow=[1.5] * 3, home=home), dance.fps)
+    dance.save(root / "dances" / "x.npz")
     item = {
         "song": "song",
         "style": "hiphop",
@@ -358,6 +368,10 @@ def test_calibrate_writes_a_file_whose_feet_step(tmp_path, capsys):
     gen = DanceGenerator.from_pretrained(out)
     assert gen.foot_step is not None and all(len(v) == len(gen.styles) for v in gen.foot_step.values())
     assert 0.015 <= gen.foot_step_for(gen.style_embedding("hiphop")).lag <= 0.25
+    # the amplitude undoes the set's wider swing for the style it has a dance of, and only there
+    wide = gen.amplitude_for(gen.style_embedding("hiphop"))
+    assert np.all(wide.slow >= 1.2) and np.all(wide.slow <= 1.9), wide.slow
+    assert gen.amplitude_for(gen.style_embedding("waltz")).identity
     capsys.readouterr()
     (root / "index.json").write_text(
         json.dumps({"kind": "dance2video-synth", "version": 1, "fps": 30, "items": [{**item, "split": "val"}]})

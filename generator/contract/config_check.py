@@ -181,6 +181,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "layout": Maybe(Nested("layout")),
         "foot_slide": Maybe(List(Float(0.0, 10.0), 1, 1024)),
         "foot_step": Maybe(Nested("foot_step")),
+        "amplitude": Maybe(Nested("amplitude")),
     },
     "layout": {"centre": List(Float(-10.0, 10.0), 2, 2), "height": Float(1e-3, 10.0)},
 }
@@ -232,12 +233,17 @@ def register(name: str, cls, nested: dict[str, str] | None = None) -> None:
     DEFAULTS[name] = {k: f.default for k, f in fields.items() if f.default is not dataclasses.MISSING}
 
 
+def register_schema(name: str, fields: dict[str, Any]) -> None:
+    """Schema ``name``: a mapping of these keys, each checked by its spec."""
+    SCHEMAS[name] = dict(fields)
+
+
 def register_table(name: str, cls, spec) -> None:
     """Schema ``name`` of a table keyed by the fields of the dataclass ``cls``, each holding
     ``spec`` (e.g. a list of one value a style)."""
     import dataclasses
 
-    SCHEMAS[name] = {f.name: spec for f in dataclasses.fields(cls)}
+    register_schema(name, {f.name: spec for f in dataclasses.fields(cls)})
 
 
 def _default(name: str, key: str, fallback):
@@ -291,7 +297,8 @@ def _check_value(source, where: str, spec, v, depth: int = 0) -> None:
     elif isinstance(spec, Nested):
         if not isinstance(v, dict):
             _fail(source, where, f"must be a mapping, got {type(v).__name__}")
-        _check_mapping(source, where + ".", SCHEMAS[spec.schema], v, depth + 1)
+        # a table registered by the module that reads it (not imported: the generic bounds)
+        _check_mapping(source, where + ".", SCHEMAS.get(spec.schema, {}), v, depth + 1)
     else:  # no schema for this field: the generic check
         _check_generic(source, where, v, depth)
 

@@ -1,6 +1,8 @@
-"""Calibrate a generator file's foot step to real dancers and write the file with it: per
-style, how fast its standing feet may slide and how far the body may leave a standing foot
-before it steps (``train.evaluation.calibrate``). The network's weights are unchanged. About a minute.
+"""Calibrate a generator file to its teacher and to real dancers and write the file with it:
+per style, how far its bones swing from its home pose (as far as the data set's dances of the
+style range), how fast its standing feet may slide and how far the body may leave a standing
+foot before it steps (``train.evaluation.calibrate``). The network's weights are unchanged.
+About a minute.
 
 Example:
   dance2video-train calibrate --weights runs/gen/generator.safetensors --data data/real/set \\
@@ -36,6 +38,7 @@ def run(args) -> int:
     import torch
 
     from generator.contract.errors import InputError
+    from generator.contract.poses import PoseSequence
     from generator.contract.weights import load_weights, save_weights
     from generator.music import load_features
     from generator.sampling import KIND, DanceGenerator
@@ -55,10 +58,14 @@ def run(args) -> int:
     if not songs:
         raise InputError(root / "index.json", "no training song to dance")
     features = [load_features(root / s) for s in songs]
+    teacher: dict[str, list] = {}
+    for it in train_items:
+        if it["features"] in songs:
+            teacher.setdefault(it["style"], []).append(PoseSequence.load(root / it["dance"]).keypoints)
     motions = [m for m in real_motion_library(args.motion_root) if m.name.split("/")[-1] not in HELD_OUT_BALLROOM]
     if not motions:
         raise InputError(args.motion_root, "no real motion found (see ../shared/data/real_motion)")
-    meta, report = calibrate(gen, features, motions, CalibrationConfig(songs=args.songs), log)
+    meta, report = calibrate(gen, features, motions, CalibrationConfig(songs=args.songs), log, teacher)
     tensors, config, extra = load_weights(gen.source, KIND)
     extra = {**extra, **meta, "calibration": {"songs": [s.split("/")[-1] for s in songs], "styles": report}}
     save_weights(args.out, tensors, KIND, config, extra, dtype=torch.float16 if args.fp16 else None)

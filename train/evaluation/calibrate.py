@@ -1,5 +1,12 @@
-"""Calibrate a generator file's foot step (``generator.feet.FootStep``) to real dancers, per
-style. The network's weights are not touched; the numbers go into the file's metadata.
+"""Calibrate a generator file's amplitude (``generator.amplitude``) to its teacher and its foot
+step (``generator.feet.FootStep``) to real dancers, per style. The network's weights are not
+touched; the numbers go into the file's metadata.
+
+- ``amplitude``: the style's home pose (the circular mean bone angles of the network's dances)
+  and, for each part (trunk, arms, legs), a gain of its slow swing and one of its quick motion,
+  fit by bisection so that on training songs the part ranges as far (median spread) and moves
+  as fast (median speed) as the training set's dances of the style on the same songs: the
+  network's pull toward its mean pose and its quick small motion are undone, no further.
 
 - ``stance_slide``: how fast a weight-bearing foot may still slide: the
   ``STANCE_PERCENTILE``th percentile of the contact sideways speeds of each of the style's
@@ -26,10 +33,14 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from generator.amplitude import PART_JOINTS, PARTS, Amplitude, home_angles, widen
 from generator.contract.constants import FPS
 from generator.feet import FootStep, ground_feet, step_feet
 
 STANCE_PERCENTILE = 25
+# The legs' quick motion is the steps, and the body rides it: its speed is the foot step's to
+# fit (its lag, to real dancers' ankle speed), so the amplitude only widens the legs' slow swing.
+FOOT_STEP_PARTS = ("legs",)
 
 
 @dataclass
@@ -38,6 +49,8 @@ class CalibrationConfig:
     seconds: float = 30.0  # from each song's start
     seeds: tuple = (0, 1)  # dances per song and style (an odd seed is the mirror image)
     lag_range: tuple = (0.015, 0.25)  # body heights; the bisection stays inside
+    slow_range: tuple = (1.0, 2.0)  # the amplitude's gain of the slow swing (see the module doc)
+    fast_range: tuple = (0.5, 2.0)  # ... and of the quick motion
     iterations: int = 12
 
 
@@ -97,12 +110,69 @@ def fit_lag(
     return round(math.exp(log_lag), 4), got
 
 
+def part_motion(dances: list[np.ndarray], part: str) -> tuple[float, float]:
+    """(spread, speed): medians over ``dances`` of how far and how fast a part's joints move
+    (``joint_motion``, mean over the part's joints)."""
+    from train.evaluation.metrics import joint_motion
+
+    joints = list(PART_JOINTS[part])
+    rows = [[np.nanmean(m["spread"][joints]), np.nanmean(m["speed"][joints])] for m in map(joint_motion, dances)]
+    spread, speed = np.median(np.asarray(rows), 0)
+    return float(spread), float(speed)
+
+
+def fit_amplitude(
+    dances: list[np.ndarray], taught: list[np.ndarray], config: CalibrationConfig | None = None, fps: float = FPS
+) -> tuple[Amplitude, dict]:
+    """(the amplitude whose widened ``dances`` swing as far as ``taught`` and move as fast,
+    part by part; for each part its figures and the taught ones). Per part the slow gain is fit
+    to the spread and the quick gain to the speed, in turn (each moves the other's figure a
+    little): slow, quick, slow; the legs' slow gain only (``FOOT_STEP_PARTS``). The trunk
+    first, since arms and legs ride on it."""
+    cfg = config or CalibrationConfig()
+    amp = Amplitude(home=home_angles(dances))
+    report = {}
+    for i, part in enumerate(PARTS):
+        spread_t, speed_t = part_motion(taught, part)
+
+        def motion(band, g, i=i, part=part):
+            gains = {"slow": amp.slow.copy(), "fast": amp.fast.copy()}
+            gains[band][i] = g
+            trial = Amplitude(gains["slow"], gains["fast"], amp.home)
+            return part_motion([ground_feet(widen(d, trial, fps), fps) for d in dances], part)
+
+        fits = [("slow", 0, spread_t, cfg.slow_range)]
+        if part not in FOOT_STEP_PARTS:
+            fits += [("fast", 1, speed_t, cfg.fast_range), ("slow", 0, spread_t, cfg.slow_range)]
+        for band, k, target, (lo, hi) in fits:
+            value = lambda g, band=band, k=k: motion(band, g)[k]  # noqa: E731
+            gain = lo if value(lo) >= target else _bisect(value, lo, hi, target, True, cfg.iterations)[0]
+            getattr(amp, band)[i] = round(gain, 3)
+        spread, speed = motion("slow", amp.slow[i])
+        report[part] = {
+            "slow": float(amp.slow[i]),
+            "fast": float(amp.fast[i]),
+            "spread": round(spread, 4),
+            "teacher_spread": round(spread_t, 4),
+            "speed": round(speed, 4),
+            "teacher_speed": round(speed_t, 4),
+        }
+    return amp, report
+
+
 def calibrate(
-    gen, features: list[np.ndarray], motions, config: CalibrationConfig | None = None, log=lambda msg: None
+    gen,
+    features: list[np.ndarray],
+    motions,
+    config: CalibrationConfig | None = None,
+    log=lambda msg: None,
+    teacher: dict[str, list[np.ndarray]] | None = None,
 ) -> tuple[dict, dict]:
     """(metadata for the generator file: ``foot_step``, FootStep field -> one value per
-    ``gen.styles``; a report per style). ``gen``: a ``DanceGenerator``; ``features``: (T, 36)
-    features of training songs; ``motions``: the real training clips."""
+    ``gen.styles``, and with ``teacher`` ``amplitude``, a gain and a home pose per style; a
+    report per style). ``gen``: a ``DanceGenerator``; ``features``: (T, 36) features of
+    training songs; ``motions``: the real training clips; ``teacher``: style -> the training
+    set's dances of it on those songs ((T, 21, 2); a style without any keeps gain 1)."""
     cfg = config or CalibrationConfig()
     from train.data.real_motion import project
     from train.evaluation.motion_judge import foot_slide_by_style
@@ -112,12 +182,31 @@ def calibrate(
     refs = real_references(motions, fronts, gen.styles)
     n = int(cfg.seconds * FPS)
     pin, gen.pin_feet = gen.pin_feet, False
+    amplitude, gen.amplitude = gen.amplitude, None  # the network's own dances
     try:
         meta = {"foot_step": {k: [] for k in asdict(FootStep())}}
+        if teacher is not None:
+            meta["amplitude"] = {"slow": [], "fast": [], "home": []}
         report = {}
         for style in gen.styles:
             c_s, _ = gen._resolve(style)
             raw = [gen.generate_normalized(gen._features(f[:n]), c_s, seed)[0] for f in features for seed in cfg.seeds]
+            widening = {}
+            if teacher is not None:
+                taught = [np.asarray(d)[:n] for d in teacher.get(style, [])]
+                amp, widening = fit_amplitude(raw, taught, cfg) if taught else (Amplitude(home=home_angles(raw)), {})
+                meta["amplitude"]["slow"].append(amp.slow.tolist())
+                meta["amplitude"]["fast"].append(amp.fast.tolist())
+                meta["amplitude"]["home"].append([round(float(a), 5) for a in amp.home])
+                raw = [widen(d, amp, FPS) for d in raw]
+                log(
+                    f"{style}: "
+                    + ", ".join(
+                        f"{p} x{w['slow']:.2f}/x{w['fast']:.2f} -> spread {w['spread']:.3f} ({w['teacher_spread']:.3f}) "
+                        f"speed {w['speed']:.3f} ({w['teacher_speed']:.3f})"
+                        for p, w in widening.items()
+                    )
+                )
             slide = slides.get(style, FootStep.stance_slide)
             hip = median_stat([ground_feet(d, FPS) for d in raw], "hip")
             ratio = refs[style]["ankles"] / refs[style]["hip"]
@@ -125,6 +214,7 @@ def calibrate(
             for k, v in asdict(FootStep(slide, lag)).items():
                 meta["foot_step"][k].append(v)
             report[style] = {
+                "amplitude": widening,
                 "stance_slide": slide,
                 "lag": lag,
                 "hip": round(hip, 4),
@@ -136,5 +226,5 @@ def calibrate(
                 f"(hip {hip:.3f} x real ankle/hip {ratio:.2f})"
             )
     finally:
-        gen.pin_feet = pin
+        gen.pin_feet, gen.amplitude = pin, amplitude
     return meta, report

@@ -392,6 +392,24 @@ def contact_labels(
     return _foot_tracks(norm, cf, fps, ground_window_s)[0]
 
 
+def joint_motion(kp, cf: np.ndarray | None = None, fps: float = FPS, sigma_frames: float = REAL_SMOOTH_FRAMES) -> dict:
+    """Each joint's own figures, (21,) each, NaN for a joint never present, in body heights:
+    ``spread`` the std over time of its position about the mid hip (the mid hip's own: 0), mean
+    over x / y (``real_motion_stats``' ``spread`` is its mean over the joints present);
+    ``speed`` its median speed over frames, per second."""
+    norm, cf = _in_body_heights(kp, cf, sigma_frames)
+    hip = J["mid_hip"]
+    speed = np.median(np.linalg.norm(np.diff(norm, axis=0), axis=-1), 0) * fps if len(norm) > 1 else np.zeros(N_JOINTS)
+    speed[~(cf > 0).any(0)] = np.nan
+    return {"spread": _spread_of(norm - norm[:, hip : hip + 1], cf), "speed": speed}
+
+
+def _spread_of(centred: np.ndarray, cf: np.ndarray) -> np.ndarray:
+    out = centred.std(0).mean(-1)
+    out[~(cf > 0).any(0)] = np.nan
+    return out
+
+
 def real_motion_stats(
     kp,
     cf: np.ndarray | None = None,
@@ -416,7 +434,6 @@ def real_motion_stats(
     speed = np.linalg.norm(np.diff(norm, axis=0), axis=-1) * fps if len(norm) > 1 else np.zeros((1, N_JOINTS))
     hip = J["mid_hip"]
     median_of = lambda names: float(np.median(speed[:, idx])) if (idx := _present(cf, names)) else float("nan")  # noqa: E731
-    present = [j for j in range(N_JOINTS) if (cf[:, j] > 0).any()]
     centred = norm - norm[:, hip : hip + 1]
     limbs = _present(cf, _WRISTS + _ANKLES)
     reach = np.linalg.norm(centred[:, limbs], axis=-1).max(1) if limbs else np.full(len(norm), np.nan)
@@ -430,7 +447,7 @@ def real_motion_stats(
         "hip": median_of(("mid_hip",)),
         "wrists": median_of(_WRISTS),
         "ankles": ankles,
-        "spread": float(centred[:, present].std(0).mean()),
+        "spread": float(np.nanmean(_spread_of(centred, cf))),
         "reach": float(np.percentile(reach, REACH_PERCENTILE)),
         "skating": skating,
         "contact_fraction": float(contact.mean()),
