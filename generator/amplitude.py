@@ -35,10 +35,11 @@ _PARENT = np.array([a for a, _ in KINEMATIC_TREE])
 _CHILD = np.array([b for _, b in KINEMATIC_TREE])
 # A gain of its own for each part (a bone is in its child joint's part): a network that keeps
 # its arms' range but loses its legs' must not swing its arms further to get its legs back.
+# The hips are the legs': a pelvis tilt is a shift of weight from leg to leg.
 PART_JOINTS = {
-    "trunk": tuple(J[n] for n in ("neck", "nose", "r_ear", "l_ear", "r_shoulder", "l_shoulder", "r_hip", "l_hip")),
+    "trunk": tuple(J[n] for n in ("neck", "nose", "r_ear", "l_ear", "r_shoulder", "l_shoulder")),
     "arms": tuple(J[n] for n in ("r_elbow", "r_wrist", "r_hand", "l_elbow", "l_wrist", "l_hand")),
-    "legs": tuple(J[n] for n in ("r_knee", "r_ankle", "r_big_toe", "l_knee", "l_ankle", "l_big_toe")),
+    "legs": tuple(J[n] for n in ("r_hip", "l_hip", "r_knee", "r_ankle", "r_big_toe", "l_knee", "l_ankle", "l_big_toe")),
 }
 PARTS = tuple(PART_JOINTS)
 _BONE_PART = np.array([next(i for i, p in enumerate(PARTS) if b in PART_JOINTS[p]) for b in _CHILD])
