@@ -8,8 +8,11 @@ The backward LSTM of a frame ``lookahead`` frames from a clip's end sees what th
 frames of an offline song see.
 
 - Continuity: each regeneration differs a little from the last (it has heard more music);
-  the offset between the frame already shown and the new clip at that frame is faded out
-  over ``FADE_FRAMES`` (the offline seams' fade), so no frame jumps.
+  the offset between the frame already shown and the new clip at that frame decays
+  exponentially (e-fold in ``FADE_FRAMES``), so no frame jumps. Exponential because the fade
+  starts afresh every tick: a half cosine restarted every 3 frames never leaves its flat top,
+  so the shown dance kept ~96 % of every past offset, wandered from the clips it was made of,
+  and spread 1.7-2.1x the offline dance's (0.97-1.07x with this fade).
 - Hand-over: a clip stops growing at the model's window; the next starts at the stillest
   shown frame of the last ``2 * overlap`` (the offline seam rule), from that pose through the
   initial-pose VAE encoder, with a new noise draw: the offline long-term generation, in time.
@@ -37,7 +40,7 @@ from generator.feet import STEP_CONTACT, FootStepper, apply_steps, ground_feet, 
 from generator.model import KINEMATIC_TREE, bone_directions, bone_lengths, forward_kinematics
 from generator.sampling import DanceGenerator, mirror_normalized
 
-FADE_FRAMES = 24  # offset between the shown frame and a new regeneration fades over this
+FADE_FRAMES = 8  # the offset between the shown frame and a new regeneration decays e-fold in this
 FEET_CONTEXT = 180  # shown frames the foot step looks back over (its ground line: 6 s)
 TORSO_BONE = KINEMATIC_TREE.index((J["mid_hip"], J["neck"]))
 
@@ -232,9 +235,8 @@ class LiveDancer:
 
 
 def _fade(n: int) -> np.ndarray:
-    """1 -> 0 over FADE_FRAMES (a half cosine), for the frames after the last shown one."""
-    k = np.minimum(np.arange(1, n + 1), FADE_FRAMES)
-    return (0.5 + 0.5 * np.cos(np.pi * k / FADE_FRAMES)).astype(np.float32)
+    """The share of the offset kept by each of the ``n`` frames after the last shown one."""
+    return np.exp(-np.arange(1, n + 1) / FADE_FRAMES).astype(np.float32)
 
 
 def continue_music(rows: np.ndarray, length: int) -> np.ndarray:
