@@ -172,3 +172,20 @@ def test_live_feet_stand_and_step_as_offline(generator):
     finally:
         generator.pin_feet = True
     assert dance_stats(loose, feats)["skating"] > s_live["skating"] + 0.2
+
+
+def test_live_dance_moves_as_much_as_offline_and_a_kept_offset_wanders(generator, monkeypatch):
+    """Hips, wrists, ankles and spread of the live dance within 30 % of the offline dance of
+    the same song; a live dance that kept every regeneration's offset (the fault the
+    exponential fade mends) wanders off its clips and spreads far more."""
+    import generator.live_dance as live_dance
+    from train.evaluation.motion_judge import dance_stats
+
+    live, feats, _ = _live_dance(generator, "hiphop")
+    offline = dance_stats(generator.generate(feats, style="hiphop", seed=0).keypoints, feats)
+    s = dance_stats(live, feats)
+    ratios = {k: s[k] / offline[k] for k in ("hip", "wrists", "ankles", "spread")}
+    assert all(0.7 <= r <= 1.3 for r in ratios.values()), ratios
+    monkeypatch.setattr(live_dance, "_fade", lambda n: np.ones(n, np.float32))
+    kept, _, _ = _live_dance(generator, "hiphop")
+    assert dance_stats(kept, feats)["spread"] > 1.3 * offline["spread"]
