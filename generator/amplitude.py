@@ -1,4 +1,4 @@
-"""How far and how fast the dance swings about its home pose: each bone's angle, split into its
+"""How far and how fast the dance swings about its home pose: each joint's bend, split into its
 slow swing and its quick motion, each scaled by a per-style gain for trunk, arms and legs
 (``Amplitude``, ``widen``), fit by ``dance2video-train calibrate``.
 
@@ -6,13 +6,13 @@ A network trained on an uncertain choreography draws its poses toward the mean a
 the speed it is asked for with quick small motion: the shipped one moves its joints about as
 fast as the dances it learned from, but its swings slower than 1 Hz reach a third to two
 thirds as far as its teacher's (30 s of hiphop about the mid hip) and its motion above 2 Hz is
-1.5x as large. So each joint's bend (a bone's angle to its parent bone, in the image plane;
-a thigh's own angle)
-is split about its home bend by a zero-phase Gaussian low-pass (``SLOW_SIGMA_S``, half power
-near 0.5 Hz) into a slow swing and the quick rest, and each is scaled by its gain. Every bone
-keeps its length and the mid hip keeps its path (the foot step, which comes after, sets the
-body on its feet). A bend widened past a quarter turn from home (or past the network's own,
-if further) is eased so that it never passes a half turn: an arm raised overhead stays
+1.5x as large. So each joint's bend (a bone's angle to its parent bone in the image plane; a
+thigh's and a bone from the mid hip: its own angle) is split about its home bend by a
+zero-phase Gaussian low-pass (``SLOW_SIGMA_S``, half power near 0.5 Hz) into a slow swing and
+the quick rest, and each is scaled by its part's gain (``RIGID_BONES`` keep theirs). Every
+bone keeps its length and the mid hip keeps its path (the foot step, which comes after, sets
+the body on its feet). A bend widened past a quarter turn from home (or past the network's
+own, if further) is eased so that it never passes a half turn: an arm raised overhead stays
 overhead.
 """
 
@@ -28,7 +28,7 @@ from generator.contract.config_check import Float, List
 from generator.contract.skeleton import J
 from generator.kinematics import KINEMATIC_TREE
 
-MAX_GAIN = 2.0
+MAX_GAIN = 3.0
 SLOW_SIGMA_S = 0.27  # seconds: the low-pass that parts the slow swing from the quick motion
 N_BONES = len(KINEMATIC_TREE)
 _PARENT = np.array([a for a, _ in KINEMATIC_TREE])
@@ -42,7 +42,16 @@ PART_JOINTS = {
     "legs": tuple(J[n] for n in ("r_hip", "l_hip", "r_knee", "r_ankle", "r_big_toe", "l_knee", "l_ankle", "l_big_toe")),
 }
 PARTS = tuple(PART_JOINTS)
+# Bones that hold their bend: the shoulder girdle on the spine, the ears on the head, the line
+# between the hips. They move with their parents (a wider lean carries the shoulders with
+# it) but are not bent further: tripled, a shrug turned the shoulder line upright.
+RIGID_BONES = tuple(
+    k
+    for k, b in enumerate(_CHILD)
+    if b in {J[n] for n in ("r_shoulder", "l_shoulder", "r_ear", "l_ear", "r_hip", "l_hip")}
+)
 _BONE_PART = np.array([next(i for i, p in enumerate(PARTS) if b in PART_JOINTS[p]) for b in _CHILD])
+_BONE_PART[list(RIGID_BONES)] = len(PARTS)  # the gain of one appended below
 # Each bone's parent bone (the one ending where it starts), -1 for a bone whose angle is its
 # own bend: those from the mid hip, and the thighs. Legs hang toward the floor, not off the
 # line between the hips: bent from that line, a wider pelvis tilt would swing both legs out.
@@ -120,7 +129,8 @@ def widen(kp: np.ndarray, amplitude: Amplitude, fps: float) -> np.ndarray:
     dev = bend - home
     slow = gaussian_filter1d(dev, SLOW_SIGMA_S * fps, axis=0, mode="nearest")
     part = _BONE_PART
-    bend = home + _ease(amplitude.slow[part] * slow + amplitude.fast[part] * (dev - slow), dev)
+    g_slow, g_fast = np.append(amplitude.slow, 1.0)[part], np.append(amplitude.fast, 1.0)[part]
+    bend = home + _ease(g_slow * slow + g_fast * (dev - slow), dev)
     lengths = np.linalg.norm(kp[:, _CHILD] - kp[:, _PARENT], axis=-1)
     out = kp.astype(np.float64).copy()
     theta = np.zeros_like(bend)

@@ -94,7 +94,7 @@ def test_a_style_mix_mixes_gains_and_home_poses():
     np.testing.assert_allclose(half.fast, 0.75)
     np.testing.assert_allclose(half.home, 0.2, atol=1e-9)
     with pytest.raises(ValueError, match="outside"):
-        Amplitude(slow=[3.0, 1, 1])
+        Amplitude(slow=[4.0, 1, 1])
 
 
 def test_a_file_with_an_amplitude_widens_its_dance_and_a_bad_table_is_refused(tmp_path):

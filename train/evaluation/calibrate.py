@@ -49,8 +49,12 @@ class CalibrationConfig:
     seconds: float = 30.0  # from each song's start
     seeds: tuple = (0, 1)  # dances per song and style (an odd seed is the mirror image)
     lag_range: tuple = (0.015, 0.25)  # body heights; the bisection stays inside
-    slow_range: tuple = (1.0, 2.0)  # the amplitude's gain of the slow swing (see the module doc)
+    slow_range: tuple = (1.0, 3.0)  # the amplitude's gain of the slow swing (see the module doc)
     fast_range: tuple = (0.5, 2.0)  # ... and of the quick motion
+    # The trunk's slow gain at most this: part of a real dancer's trunk range is a turn (the
+    # shoulders narrowing as they turn away), which a skeleton rigid in the image plane can only
+    # show as a lean; tripled, a cha-cha leaned like a hiphop dancer.
+    trunk_slow_max: float = 2.0
     iterations: int = 12
 
 
@@ -141,9 +145,12 @@ def fit_amplitude(
             trial = Amplitude(gains["slow"], gains["fast"], amp.home)
             return part_motion([ground_feet(widen(d, trial, fps), fps) for d in dances], part)
 
-        fits = [("slow", 0, spread_t, cfg.slow_range)]
+        slow_range = (
+            (cfg.slow_range[0], min(cfg.slow_range[1], cfg.trunk_slow_max)) if part == "trunk" else cfg.slow_range
+        )
+        fits = [("slow", 0, spread_t, slow_range)]
         if part not in FOOT_STEP_PARTS:
-            fits += [("fast", 1, speed_t, cfg.fast_range), ("slow", 0, spread_t, cfg.slow_range)]
+            fits += [("fast", 1, speed_t, cfg.fast_range), ("slow", 0, spread_t, slow_range)]
         for band, k, target, (lo, hi) in fits:
             value = lambda g, band=band, k=k: motion(band, g)[k]  # noqa: E731
             gain = lo if value(lo) >= target else _bisect(value, lo, hi, target, True, cfg.iterations)[0]
