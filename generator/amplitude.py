@@ -77,6 +77,7 @@ class Amplitude:
         return bool(np.all(self.slow == 1.0) and np.all(self.fast == 1.0))
 
 
+ONSET_S = 1.0  # a dance widens its swing over its first second: it starts from the network's own pose
 _GAINS = List(List(Float(1.0 / MAX_GAIN, MAX_GAIN), len(PARTS), len(PARTS)), 1, 1024)
 # a generator file's "amplitude": per style, the slow and quick gains (trunk, arms, legs) and its home pose
 config_check.register_schema(
@@ -114,12 +115,14 @@ def _ease(y: np.ndarray, dev: np.ndarray) -> np.ndarray:
     return np.where(over <= 0, y, np.sign(y) * (limit + room * np.tanh(np.maximum(over, 0.0) / room)))
 
 
-def widen(kp: np.ndarray, amplitude: Amplitude, fps: float) -> np.ndarray:
+def widen(kp: np.ndarray, amplitude: Amplitude, fps: float, onset_frames: int = 0, first: int = 0) -> np.ndarray:
     """(T, 21, 2) poses with each joint's bend (a bone's angle to its parent bone; the angle
     itself for a bone from the mid hip and a thigh) split into its slow swing and its quick motion about
     home, each scaled by the bone's part's gain (see the module doc): a wider trunk carries the
     arms and legs with it. Bone lengths and the mid hip's path as they were. Zero-phase: a frame
-    depends on ~3 ``SLOW_SIGMA_S`` of frames either side."""
+    depends on ~3 ``SLOW_SIGMA_S`` of frames either side. With ``onset_frames`` the gains rise
+    from 1 over the dance's first frames (a half cosine), so its first pose stays as it was;
+    ``first``: the dance's frame that ``kp[0]`` is (live passes a window of a longer dance)."""
     kp = np.asarray(kp)
     if amplitude.identity or len(kp) == 0:
         return kp.copy()
@@ -130,6 +133,10 @@ def widen(kp: np.ndarray, amplitude: Amplitude, fps: float) -> np.ndarray:
     slow = gaussian_filter1d(dev, SLOW_SIGMA_S * fps, axis=0, mode="nearest")
     part = _BONE_PART
     g_slow, g_fast = np.append(amplitude.slow, 1.0)[part], np.append(amplitude.fast, 1.0)[part]
+    if onset_frames > 0 and first < onset_frames:
+        t = np.minimum(first + np.arange(len(kp)), onset_frames)[:, None]
+        ramp = 0.5 - 0.5 * np.cos(np.pi * t / onset_frames)
+        g_slow, g_fast = 1.0 + ramp * (g_slow - 1.0), 1.0 + ramp * (g_fast - 1.0)
     bend = home + _ease(g_slow * slow + g_fast * (dev - slow), dev)
     lengths = np.linalg.norm(kp[:, _CHILD] - kp[:, _PARENT], axis=-1)
     out = kp.astype(np.float64).copy()

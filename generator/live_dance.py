@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from generator.amplitude import widen
+from generator.amplitude import ONSET_S, widen
 from generator.contract.skeleton import J, N_JOINTS, TORSO_TO_HEIGHT
 from generator.feet import STEP_CONTACT, FootStepper, apply_steps, ground_feet, plant_feet
 from generator.model import KINEMATIC_TREE, bone_directions, bone_lengths, forward_kinematics
@@ -203,7 +203,10 @@ class LiveDancer:
             hip = flat.unflatten(-1, (N_JOINTS, 2))[:, :, J["mid_hip"]]
             span = forward_kinematics(hip, bone_directions(flat), self.lengths)[0].numpy().reshape(len(span), -1)
         if self.amplitude is not None:  # over recent frames and the clip's own continuation, as offline
-            span = widen(span.reshape(-1, N_JOINTS, 2), self.amplitude, self.cfg.fps).reshape(len(span), -1)
+            onset, first = int(round(ONSET_S * self.cfg.fps)), self.done - len(back)
+            span = widen(span.reshape(-1, N_JOINTS, 2), self.amplitude, self.cfg.fps, onset, first).reshape(
+                len(span), -1
+            )
         if self.gen.pin_feet and self.stepper is not None:
             return self._step(span, len(back), n)
         if self.gen.pin_feet and len(span) >= 8:

@@ -33,7 +33,7 @@ from generator.model import (
 from generator.music import FeatureStats, Music, music_features
 from generator.contract.poses import PoseSequence
 from generator.contract.skeleton import J, MIRROR, N_JOINTS, TORSO_TO_HEIGHT
-from generator.amplitude import Amplitude, mix, widen
+from generator.amplitude import ONSET_S, Amplitude, mix, widen
 from generator.feet import DEFAULT_FOOT_SLIDE, FootStep, plant_feet, step_feet
 from generator.style import style_embedding
 from generator.contract.config_check import build_checked
@@ -297,8 +297,8 @@ class DanceGenerator:
             mirror = int(seed) % 2 == 1
             out, seams = self._generate_clips(features, c_s, seed, init_pose, size, mirror)
             amplitude = self.amplitude_for(c_s)
-            if amplitude is not None:  # swings as wide and as quick as its teacher's
-                out = widen(out, amplitude, self.cfg.fps)
+            if amplitude is not None:  # swings as wide and as quick as its teacher's, from its first pose
+                out = widen(out, amplitude, self.cfg.fps, int(round(ONSET_S * self.cfg.fps)))
             if self.pin_feet:  # the body rests on a foot; feet stand and step as the style's dancers' do
                 step = self.foot_step_for(c_s)
                 out = (

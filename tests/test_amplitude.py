@@ -52,6 +52,10 @@ def test_gains_of_one_change_nothing_and_widening_keeps_bones_and_hips():
     np.testing.assert_allclose(bones(wide), bones(kp), atol=1e-9)
     np.testing.assert_allclose(wide[:, J["mid_hip"]], kp[:, J["mid_hip"]], atol=1e-12)
     assert np.abs(wide - kp).max() > 0.01
+    # with an onset the dance starts from its own first pose and is wide a second later
+    onset = widen(kp, Amplitude(slow=[1.8, 1.5, 1.2], fast=[0.6, 1.4, 1.0], home=home), FPS, onset_frames=30)
+    np.testing.assert_allclose(onset[0], kp[0], atol=1e-9)
+    np.testing.assert_allclose(onset[60:], wide[60:], atol=1e-9)
 
 
 def test_the_slow_gain_widens_the_sway_and_the_quick_gain_sets_the_quick_motion():
