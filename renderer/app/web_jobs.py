@@ -11,6 +11,10 @@ A job can be cancelled (``App.cancel``: the page's stop button): a queued one ne
 running one stops at the next frame or stage (the rendering threads end with it, so the CPU is
 free at once), and its partial files are removed. The status tells the time left in the
 current stage from that stage's measured speed (elapsed / fraction done).
+
+It passes ~450 lines for one reason: ``App`` is one state machine (uploads, queue, running job,
+cancellation, finished videos) under one lock; split, each part would reach into the others'
+state.
 """
 
 from __future__ import annotations

@@ -15,6 +15,10 @@ Sources (see ``../shared/data/real_motion/README.md``; its facts were checked on
 
 Joints a source lacks are derived (confidence ``DERIVED_CONFIDENCE``): hand tips past the
 wrist, toes ahead of the ankle along the facing, ears and nose from the head or the neck.
+
+It passes ~450 lines for one reason: every source's mapping, the derived joints and the camera
+agree on one facing and handedness rule and are checked together (tests/test_real_motion.py);
+the file formats themselves are read in ``mocap``, ``real_motion_bvh`` and ``pkl_reader``.
 """
 
 from __future__ import annotations
