@@ -126,7 +126,8 @@ def widen(kp: np.ndarray, amplitude: Amplitude, fps: float, onset_frames: int = 
     kp = np.asarray(kp)
     if amplitude.identity or len(kp) == 0:
         return kp.copy()
-    bend = np.unwrap(_bends(bone_angles(kp.astype(np.float64))), axis=0)
+    out = kp.astype(np.float64)  # a copy: the joints are placed again from the mid hip out
+    bend = np.unwrap(_bends(bone_angles(out)), axis=0)
     home = _bends(amplitude.home[None])[0]
     home = home + 2 * np.pi * np.round((bend[0] - home) / (2 * np.pi))  # the turn nearest frame 0
     dev = bend - home
@@ -138,8 +139,7 @@ def widen(kp: np.ndarray, amplitude: Amplitude, fps: float, onset_frames: int = 
         ramp = 0.5 - 0.5 * np.cos(np.pi * t / onset_frames)
         g_slow, g_fast = 1.0 + ramp * (g_slow - 1.0), 1.0 + ramp * (g_fast - 1.0)
     bend = home + _ease(g_slow * slow + g_fast * (dev - slow), dev)
-    lengths = np.linalg.norm(kp[:, _CHILD] - kp[:, _PARENT], axis=-1)
-    out = kp.astype(np.float64).copy()
+    lengths = np.linalg.norm(out[:, _CHILD] - out[:, _PARENT], axis=-1)
     theta = np.zeros_like(bend)
     for k, (a, b) in enumerate(KINEMATIC_TREE):  # parents come before their children
         theta[:, k] = bend[:, k] + (theta[:, _PARENT_BONE[k]] if _PARENT_BONE[k] >= 0 else 0.0)

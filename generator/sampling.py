@@ -69,6 +69,20 @@ def mirror_normalized(poses: np.ndarray) -> np.ndarray:
     return out.reshape(p.shape)
 
 
+def _style_table(path, extra: dict, key: str, fields: set, n_styles: int, whole: bool = False) -> dict | None:
+    """The per-style table ``key`` of a generator file's metadata (its values' types are the
+    weights schema's): keys among ``fields`` (all of them if ``whole``), one entry a style;
+    None where the file has none."""
+    table = extra.get(key)
+    if table is None:
+        return None
+    if not set(table) <= fields or (whole and set(table) != fields):
+        raise InputError(path, f"{key} names {sorted(table)}; expected {'' if whole else 'some of '}{sorted(fields)}")
+    if any(len(v) != n_styles for v in table.values()):
+        raise InputError(path, f"{key} must hold one entry a style ({n_styles} styles)")
+    return table
+
+
 def save_generator(
     path,
     model: DanceModel,
@@ -143,20 +157,9 @@ class DanceGenerator:
         slide = extra.get("foot_slide")
         if slide is not None and len(slide) != len(names):
             raise InputError(path, f"foot_slide has {len(slide)} entries for {len(names)} styles")
-        step = extra.get("foot_step")  # its values' types are the weights schema's ("foot_step")
-        if step is not None:
-            fields = {f.name for f in dataclasses.fields(FootStep)}
-            if not set(step) <= fields:
-                raise InputError(path, f"foot_step names {sorted(set(step) - fields)}; FootStep has {sorted(fields)}")
-            if any(len(v) != len(names) for v in step.values()):
-                raise InputError(path, f"foot_step must hold one value a style ({len(names)} styles)")
-        amplitude = extra.get("amplitude")  # its values' types are the weights schema's ("amplitude")
-        if amplitude is not None and set(amplitude) != {"slow", "fast", "home"}:
-            raise InputError(path, f"amplitude names {sorted(amplitude)}; expected fast, home and slow")
-        if amplitude is not None and any(len(v) != len(names) for v in amplitude.values()):
-            raise InputError(
-                path, f"amplitude must hold one set of gains and one home pose a style ({len(names)} styles)"
-            )
+        fields = {f.name for f in dataclasses.fields(FootStep)}
+        step = _style_table(path, extra, "foot_step", fields, len(names))
+        amplitude = _style_table(path, extra, "amplitude", {"slow", "fast", "home"}, len(names), whole=True)
         return cls(
             model,
             stats,

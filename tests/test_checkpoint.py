@@ -30,6 +30,7 @@ from train.run.checkpoint import (
     read_checkpoint,
     save_checkpoint,
 )
+from tests.tiny import TINY_GENERATOR
 
 STEPS = 48
 
@@ -368,21 +369,7 @@ def test_generator_training_killed_and_resumed_ends_like_an_uninterrupted_run(tm
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     split = (clips[:-1], clips[-1:])
-    mcfg = dict(
-        d_model=16,
-        n_heads=2,
-        n_layers=1,
-        d_ff=32,
-        z_init=4,
-        vae_hidden=16,
-        conv_channels=(4, 4),
-        d_w=4,
-        style_heads=2,
-        lstm_hidden=16,
-        lstm_layers=1,
-        window=30,
-        dropout=0.1,
-    )  # dropout: RNG in the loop
+    mcfg = dict(**TINY_GENERATOR, dropout=0.1)  # dropout: RNG in the loop
     tcfg = GeneratorTrainConfig(steps=10, batch_size=4, warmup=2, save_every=2, eval_every=3, val_batches=1, threads=1)
 
     def run(run_dir, resume):

@@ -31,6 +31,7 @@ from train.run.distributed import (
     unwrap,
     wrap_model,
 )
+from tests.tiny import TINY_GENERATOR
 
 GLOBAL_BATCH = 8
 STEPS = 12
@@ -359,21 +360,7 @@ def test_generator_training_on_two_ranks_matches_one_process(tmp_path):
     from train.data.windows import make_toy_clips
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
-    mcfg = dict(
-        d_model=16,
-        n_heads=2,
-        n_layers=1,
-        d_ff=32,
-        z_init=4,
-        vae_hidden=16,
-        conv_channels=(4, 4),
-        d_w=4,
-        style_heads=2,
-        lstm_hidden=16,
-        lstm_layers=1,
-        window=30,
-        dropout=0.0,
-    )
+    mcfg = dict(**TINY_GENERATOR, dropout=0.0)
     tcfg = GeneratorTrainConfig(steps=4, batch_size=8, warmup=2, save_every=4, eval_every=100, threads=1)
     _compare_one_and_two_ranks(
         tmp_path,

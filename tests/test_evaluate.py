@@ -13,6 +13,7 @@ from test_metrics import FPS, standing_pose
 from train.evaluation.baselines import LSTMBaseline, MelodyNet, TrainBudget, make_pair
 from train.cli import main
 from train.evaluation.style_judge import StyleJudge, StyleJudgeConfig
+from tests.tiny import TINY_GENERATOR
 
 STYLES = {"sway": (0, 40.0), "bounce": (1, 15.0)}  # axis of motion, amplitude in pixels
 
@@ -108,21 +109,7 @@ def tiny_generator(path, styles):
     from generator.sampling import save_generator
 
     torch.manual_seed(0)
-    cfg = GeneratorConfig(
-        d_model=16,
-        n_heads=2,
-        n_layers=1,
-        d_ff=32,
-        z_init=4,
-        vae_hidden=16,
-        conv_channels=(4, 4),
-        d_w=4,
-        style_heads=2,
-        lstm_hidden=16,
-        lstm_layers=1,
-        window=30,
-        dropout=0.0,
-    )
+    cfg = GeneratorConfig(**TINY_GENERATOR, dropout=0.0)
     stats = FeatureStats(np.zeros(N_FEATURES, np.float32), np.ones(N_FEATURES, np.float32))
     means = np.random.default_rng(0).normal(0, 0.5, (len(styles), cfg.d_model)).astype(np.float32)
     save_generator(path, DanceModel(cfg).eval(), stats, list(styles), means)

@@ -16,6 +16,7 @@ from conftest import write_drum_song
 from generator.contract.constants import SAMPLE_RATE
 from generator.contract.errors import InputError
 from train.corpus.real_music import MANIFEST, build_corpus, read_manifest, training_songs, write_real_set
+from tests.tiny import TINY_GENERATOR
 
 VALIDATION = {"calmrace-ks.ogg", "hr-domina-hunting.ogg", "chipdisko.ogg"}
 
@@ -117,21 +118,7 @@ def test_kinematic_output_keeps_every_bone_and_trains(one_thread):
     from generator.model import DanceModel, GeneratorConfig, bone_lengths
 
     torch.manual_seed(0)
-    cfg = GeneratorConfig(
-        d_model=16,
-        n_heads=2,
-        n_layers=1,
-        d_ff=32,
-        z_init=4,
-        vae_hidden=16,
-        conv_channels=(4, 4),
-        d_w=4,
-        style_heads=2,
-        lstm_hidden=16,
-        lstm_layers=1,
-        window=30,
-        kinematic=True,
-    )
+    cfg = GeneratorConfig(**TINY_GENERATOR, kinematic=True)
     model = DanceModel(cfg)
     pose = model.generate_clip(torch.randn(3, 30, 36), torch.randn(3, 16), torch.randn(3, 4))
     lengths = bone_lengths(pose)  # (3, 30, 20)
@@ -185,23 +172,7 @@ def test_adversarial_training_logs_and_resumes_with_its_discriminator(tmp_path, 
     from train.data.windows import make_toy_clips
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
-    mcfg = dict(
-        d_model=16,
-        n_heads=2,
-        n_layers=1,
-        d_ff=32,
-        z_init=4,
-        vae_hidden=16,
-        conv_channels=(4, 4),
-        d_w=4,
-        style_heads=2,
-        lstm_hidden=16,
-        lstm_layers=1,
-        window=30,
-        kinematic=True,
-        lambda_adv=0.1,
-        lambda_travel=0.3,
-    )
+    mcfg = dict(**TINY_GENERATOR, kinematic=True, lambda_adv=0.1, lambda_travel=0.3)
     run = tmp_path / "run"
     train(
         "toy",

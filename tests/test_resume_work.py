@@ -17,6 +17,7 @@ import torch
 from torch.optim.optimizer import register_optimizer_step_post_hook
 
 from train.run.checkpoint import CHECKPOINT, read_checkpoint
+from tests.tiny import TINY_GENERATOR
 
 STEPS, STOP_AFTER = 6, 3
 
@@ -132,21 +133,7 @@ def test_generator_training_resumed_does_only_the_steps_left(tmp_path):
 
     clips = make_toy_clips(n_songs=2, seconds=4.0, seed=3)
     split = (clips[:-1], clips[-1:])
-    mcfg = GeneratorConfig(
-        d_model=16,
-        n_heads=2,
-        n_layers=1,
-        d_ff=32,
-        z_init=4,
-        vae_hidden=16,
-        conv_channels=(4, 4),
-        d_w=4,
-        style_heads=2,
-        lstm_hidden=16,
-        lstm_layers=1,
-        window=30,
-        dropout=0.1,
-    )
+    mcfg = GeneratorConfig(**TINY_GENERATOR, dropout=0.1)
     tcfg = GeneratorTrainConfig(
         steps=STEPS, batch_size=4, warmup=2, save_every=STOP_AFTER, eval_every=3, val_batches=1, threads=1
     )

@@ -2,7 +2,7 @@
 per style, how far its bones swing from its home pose (as far as the data set's dances of the
 style range), how fast its standing feet may slide and how far the body may leave a standing
 foot before it steps (``train.evaluation.calibrate``). The network's weights are unchanged.
-About a minute.
+About two minutes.
 
 Example:
   dance2video-train calibrate --weights runs/gen/generator.safetensors --data data/real/set \\
