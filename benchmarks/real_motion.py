@@ -313,6 +313,7 @@ def main(argv=None) -> int:
                 for k in ("hip", "wrists", "ankles", "spread")
             )
             + f"  skating {mine['skating']:.2f} vs {theirs['skating']:.2f}"
+            + f"  feet lifted (p90) {mine['lift']:.3f} vs {theirs['lift']:.3f}"
         )
     print("\nThe independent style judge (trained on real dancers only) names the generated dances:")
     for st in styles:

@@ -26,6 +26,7 @@ from scipy.ndimage import gaussian_filter1d
 from generator.contract import config_check
 from generator.contract.config_check import Float, List
 from generator.contract.skeleton import J
+from generator.feet import FEET, move_ankle
 from generator.kinematics import KINEMATIC_TREE
 
 MAX_GAIN = 3.0
@@ -145,7 +146,37 @@ def widen(kp: np.ndarray, amplitude: Amplitude, fps: float, onset_frames: int = 
         theta[:, k] = bend[:, k] + (theta[:, _PARENT_BONE[k]] if _PARENT_BONE[k] >= 0 else 0.0)
         out[:, b, 0] = out[:, a, 0] + lengths[:, k] * np.cos(theta[:, k])
         out[:, b, 1] = out[:, a, 1] + lengths[:, k] * np.sin(theta[:, k])
+    _keep_foot_gap(out, kp)
     return out.astype(kp.dtype)
+
+
+def _foot_gap(kp: np.ndarray) -> np.ndarray:
+    """(T, 2) how far each foot's lowest point (ankle or toe) is above the lower foot's, kp units."""
+    lowest = np.stack([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], 1)
+    return lowest.max(1, keepdims=True) - lowest
+
+
+def _keep_foot_gap(out: np.ndarray, before: np.ndarray) -> None:
+    """Lower each foot (in place, the knee re-solved) that the widening lifted above the other
+    further than it was: a leg swung wider reaches wider along the floor, not into the air.
+    Swung out about the hip a straight leg's foot rises by its length times 1 - cos; people
+    widen their stance with their knees. Where the leg cannot reach that far out at that
+    height, the foot comes in along the floor to as far as it reaches."""
+    drop = _foot_gap(out) - _foot_gap(np.asarray(before, np.float64))
+    for f, (hip, knee, ankle, _) in enumerate(FEET):
+        frames = np.flatnonzero(drop[:, f] > 1e-9)
+        if not len(frames):
+            continue
+        target = out[frames, ankle] + np.stack([np.zeros(len(frames)), drop[frames, f]], 1)
+        h = out[frames, hip]
+        reach = 0.999 * (
+            np.linalg.norm(out[frames, knee] - h, axis=-1) + np.linalg.norm(out[frames, ankle] - out[frames, knee], axis=-1)
+        )
+        down = target[:, 1] - h[:, 1]
+        across = np.sqrt(np.maximum(reach**2 - down**2, 0.0))
+        side = target[:, 0] - h[:, 0]
+        target[:, 0] = h[:, 0] + np.clip(side, -across, across)
+        move_ankle(out, f, frames, target)
 
 
 def _bends(theta: np.ndarray) -> np.ndarray:

@@ -42,6 +42,7 @@ DEFAULT_FOOT_SLIDE = 0.05  # body heights/s, for a generator file that names no 
 RELEASE_S = 0.3  # a held foot is back on its own path within a step's time
 LIFT_FIRST = 0.2  # share of a step's time at each end spent rising or landing, not travelling
 STEP_CONTACT = ContactRule(ground_window_s=2.0)  # the foot step finds the floor as the judge does
+KICK_HEIGHT = 0.25  # body heights: a free foot this high keeps its height when the hover is set down
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -101,7 +102,7 @@ def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.nd
     return hip + u * along[:, None] + n * (across * bend)[:, None]
 
 
-def _move_ankle(out: np.ndarray, f: int, frames: np.ndarray, new_ankle: np.ndarray) -> None:
+def move_ankle(out: np.ndarray, f: int, frames: np.ndarray, new_ankle: np.ndarray) -> None:
     """Put foot ``f``'s ankle at ``new_ankle`` (N, 2) in ``frames`` (in place): the toe moves
     with it, the knee is re-solved so that thigh and shin keep their lengths, and a point the
     leg cannot reach is drawn in along the leg to the farthest point it reaches."""
@@ -160,7 +161,7 @@ def lock_feet(
                 shift[b : b + n] = shift[b - 1] * fade[:, None]
         moved = np.flatnonzero(np.abs(shift).sum(1) > 0)
         if len(moved):
-            _move_ankle(out, f, moved, out[moved, ankle] + shift[moved])
+            move_ankle(out, f, moved, out[moved, ankle] + shift[moved])
     return out.astype(np.asarray(kp).dtype)
 
 
@@ -179,6 +180,9 @@ class FootStep:
     lift: float = 0.07  # body heights at a step's top, plus lift_per_length x its length
     lift_per_length: float = 0.5
     max_lift: float = 0.12
+    # A free foot's height h above the floor becomes KICK_HEIGHT * (h / KICK_HEIGHT) ** hover_power
+    # (``settle_feet``): a regressed foot that hovers is set down, a kick stays a kick.
+    hover_power: float = 1.0
 
 
 # a generator file's "foot_step": one value a style for each field
@@ -276,6 +280,9 @@ def apply_steps(
     toe keeps where it was against the ankle when the foot set down (``toe_hold``: that
     offset per foot, carried between calls)."""
     height, vy = foot_heights(out, fps, rule)
+    if stepper.step.hover_power != 1.0:
+        settle_feet(out, height, stepper.step.hover_power, start)
+        height, vy = foot_heights(out, fps, rule)
     contacts = _contacts(height, vy, rule)[start:stop]
     airborne = (height > rule.ground_band)[start:stop]
     ankles = [a for _, _, a, _ in FEET]
@@ -285,7 +292,7 @@ def apply_steps(
         new = np.stack([new_x[:, f], out[start:stop, a, 1] + lift[:, f]], 1)
         moved = np.abs(new - out[start:stop, a]).sum(1) > 1e-9
         if moved.any():
-            _move_ankle(out, f, frames[moved], new[moved])
+            move_ankle(out, f, frames[moved], new[moved])
         for i in range(stop - start):  # a standing foot does not turn on the floor: the toe stays put too
             if begins[i, f] or (standing[i, f] and toe_hold[f] is None):
                 toe_hold[f] = out[start + i, toe] - out[start + i, a]
@@ -294,6 +301,20 @@ def apply_steps(
             else:
                 toe_hold[f] = None
     return out
+
+
+def settle_feet(out: np.ndarray, height: np.ndarray, power: float, start: int = 0) -> None:
+    """Set hovering feet down (in place, from frame ``start``; knees re-solved): a foot
+    ``height`` (T, 2, ``foot_heights``) above the floor is lowered to KICK_HEIGHT x (height /
+    KICK_HEIGHT) ** ``power``. A network that cannot tell when a foot is up draws both feet a
+    little up most of the time (street dances: the free foot above 0.05 body heights in ~45 %
+    of frames; real dancers ~11 %); the map keeps a kick's height and order."""
+    h = np.clip(height[start:], 0.0, None)
+    drop = np.where(h < KICK_HEIGHT, h - KICK_HEIGHT * (h / KICK_HEIGHT) ** power, 0.0)
+    for f, (_, _, ankle, _) in enumerate(FEET):
+        frames = start + np.flatnonzero(drop[:, f] > 1e-9)
+        if len(frames):
+            move_ankle(out, f, frames, out[frames, ankle] + np.stack([np.zeros(len(frames)), drop[frames - start, f]], 1))
 
 
 def ground_feet(

@@ -58,6 +58,27 @@ def test_gains_of_one_change_nothing_and_widening_keeps_bones_and_hips():
     np.testing.assert_allclose(onset[60:], wide[60:], atol=1e-9)
 
 
+def test_legs_swung_wider_reach_along_the_floor_not_into_the_air():
+    T = 300
+    kp = stander(T)
+    kp[:, J["r_knee"]], kp[:, J["l_knee"]] = (-0.13, 0.24), (0.13, 0.24)  # knees bent out: room to reach
+    t = np.arange(T) / FPS
+    hip = kp[:, J["r_hip"]].copy()
+    swing = 0.2 * np.sin(2 * np.pi * 0.3 * t)[:, None]  # the right leg swung out and in about its hip
+    c, s = np.cos(swing), np.sin(swing)
+    for name in ("r_knee", "r_ankle", "r_big_toe"):
+        d = kp[:, J[name]] - hip
+        kp[:, J[name]] = hip + np.concatenate([c * d[:, :1] - s * d[:, 1:], s * d[:, :1] + c * d[:, 1:]], 1)
+    wide = widen(kp, Amplitude(slow=[1, 1, 2.5], home=home_angles([kp])), FPS)
+    foot = lambda p: np.maximum(p[:, J["r_ankle"], 1], p[:, J["r_big_toe"], 1])  # noqa: E731
+    other = lambda p: np.maximum(p[:, J["l_ankle"], 1], p[:, J["l_big_toe"], 1])  # noqa: E731
+    out_x = lambda p: np.ptp(p[:, J["r_ankle"], 0])  # noqa: E731
+    assert out_x(wide) > 1.5 * out_x(kp)  # the foot reaches wider along the floor ...
+    gap = lambda p: np.maximum(other(p), foot(p)) - foot(p)  # noqa: E731
+    assert (gap(wide) - gap(kp)).max() < 1e-6  # ... and never higher above the lower foot than it was
+    np.testing.assert_allclose(bones(wide), bones(kp), atol=1e-9)  # the knee bends for it
+
+
 def test_the_slow_gain_widens_the_sway_and_the_quick_gain_sets_the_quick_motion():
     kp = dancer()
     home = home_angles([kp])

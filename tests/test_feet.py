@@ -278,11 +278,66 @@ def test_the_lag_is_fit_to_the_ankle_speed_asked_for():
     lo = median_stat([step_feet(d, FPS, FootStep(0.005, 0.2)) for d in dances], "ankles")
     hi = median_stat([step_feet(d, FPS, FootStep(0.005, 0.02)) for d in dances], "ankles")
     target = 0.5 * (lo + hi)
-    lag, got = fit_lag(dances, 0.005, target, cfg)
+    lag, got = fit_lag(dances, FootStep(0.005), target, cfg)
     assert abs(got - target) < 0.15 * target
     assert 0.02 < lag < 0.2
-    faster, _ = fit_lag(dances, 0.005, 0.9 * hi, cfg)
+    faster, _ = fit_lag(dances, FootStep(0.005), 0.9 * hi, cfg)
     assert faster < lag  # faster feet: shorter lag
+
+
+def _hoverer(T: int = 300) -> np.ndarray:
+    """The regression's other fault: the left foot hovers 0.06 body heights up all the time
+    (the knee bent for it), and kicks to 0.22 for a third of a second in the middle."""
+    from generator.feet import move_ankle
+
+    kp = stander(T)
+    kp[:, J["l_knee"], 0] = 0.14  # a bent knee leaves the leg room to lift
+    up = np.full(T, 0.06)
+    up[T // 2 : T // 2 + 10] = 0.22
+    a = J["l_ankle"]
+    move_ankle(kp, 1, np.arange(T), kp[:, a] - np.stack([np.zeros(T), up], 1))
+    return kp
+
+
+def test_a_hovering_foot_is_set_down_and_a_kick_stays_a_kick():
+    from generator.feet import FootStep, foot_heights, step_feet
+
+    kp = _hoverer()
+    out = step_feet(kp, FPS, FootStep(0.005, 0.05, hover_power=3.0))
+    before, after = foot_heights(kp, FPS)[0][:, 1], foot_heights(out, FPS)[0][:, 1]
+    mid = len(kp) // 2 + 5
+    assert np.median(before) > 0.05 and np.median(after) < 0.01  # the hover is on the floor
+    assert after[mid] > 0.6 * before[mid]  # the kick keeps most of its height
+    np.testing.assert_allclose(_leg_lengths(out), _leg_lengths(kp), rtol=1e-6)
+    plain = step_feet(kp, FPS, FootStep(0.005, 0.05))  # power 1: heights as the model's
+    assert np.median(foot_heights(plain, FPS)[0][:, 1]) > 0.05
+
+
+def test_the_hover_power_is_fit_to_how_high_real_feet_go():
+    from generator.feet import FootStep
+    from train.evaluation.calibrate import CalibrationConfig, fit_hover
+
+    dances = [_hoverer(), _hoverer(240)]
+    step = FootStep(0.005, 0.05)
+    settled, got = fit_hover(dances, step, 0.03, CalibrationConfig(iterations=10))
+    assert settled.hover_power > 1.2 and abs(got - 0.03) < 0.01
+    kept, _ = fit_hover(dances, step, 0.5, CalibrationConfig(iterations=10))  # feet already lower: no change
+    assert kept.hover_power == 1.0
+
+
+def test_the_step_height_is_fit_to_how_high_real_feet_go():
+    from generator.feet import FootStep, step_feet
+    from train.evaluation.calibrate import CalibrationConfig, fit_lift, lifted, median_stat
+
+    dances = [_travelling_skater(0.25), _travelling_skater(0.3)]
+    cfg = CalibrationConfig(iterations=10)
+    step = FootStep(0.005, 0.05)
+    low, high = (median_stat([step_feet(d, FPS, lifted(step, s)) for d in dances], "lift") for s in (0.2, 1.5))
+    assert high > 2 * low  # a higher step lifts the free foot higher: the figure sees the steps
+    glide, got = fit_lift(dances, step, 0.02, cfg)  # a ballroom dancer's feet
+    assert abs(got - 0.02) < 0.006 and glide.lift < 0.5 * step.lift and glide.lag == step.lag
+    kick, _ = fit_lift(dances, step, 0.09, cfg)
+    assert kick.lift > glide.lift and kick.max_lift > glide.max_lift
 
 
 def test_a_file_with_a_foot_step_table_steps_and_a_bad_table_is_refused(tmp_path):

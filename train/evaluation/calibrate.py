@@ -13,6 +13,11 @@ touched; the numbers go into the file's metadata.
   real clips (seen from the front, the judge's contact rule), the median over its clips.
   Standing feet of real dancers barely move (street ~0.005 body heights/s, ballroom
   0.02-0.04); glides are what the steps carry.
+- ``hover_power`` (and, if that is not enough, ``lift`` with ``lift_per_length`` and
+  ``max_lift``: how high a step rises): how far a hovering foot is set down, fit by bisection so
+  that the dance's feet are as high above the floor (90th percentile over frames) as its style's
+  real training clips' are: ballroom feet skim the floor (~0.02 body heights), street ones leave
+  it (~0.05, modern ~0.1).
 - ``lag``: how far a standing foot trails the model's foot before it steps. It sets how often
   the feet step and so how fast they move; it is fit by bisection so that, on training songs,
   the feet move as fast for the speed of the hips as real dancers' do: median ankle speed =
@@ -29,7 +34,7 @@ lag: a calibration costs well under a minute.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -49,6 +54,8 @@ class CalibrationConfig:
     seconds: float = 30.0  # from each song's start
     seeds: tuple = (0, 1)  # dances per song and style (an odd seed is the mirror image)
     lag_range: tuple = (0.015, 0.25)  # body heights; the bisection stays inside
+    lift_scale_range: tuple = (0.1, 2.0)  # of the foot step's default step height
+    hover_range: tuple = (1.0, 6.0)  # the foot step's hover_power
     slow_range: tuple = (1.0, 3.0)  # the amplitude's gain of the slow swing (see the module doc)
     fast_range: tuple = (0.5, 2.0)  # ... and of the quick motion
     # The trunk's slow gain at most this: part of a real dancer's trunk range is a turn (the
@@ -66,6 +73,19 @@ def real_references(motions, fronts, styles) -> dict[str, dict]:
 
     rows = [{"source": m.source, "style": m.style, "held_out": True, **dance_stats(p)} for m, p in zip(motions, fronts)]
     return {s: dict(reference_for(s, rows).mean) for s in styles}
+
+
+def real_lifts(motions, fronts, styles) -> dict[str, float]:
+    """Style -> the median ``lift`` figure (how high a free foot goes) of its own real training
+    clips; a style the library lacks gets every clip's."""
+    from train.evaluation.motion_judge import GROUND_WINDOW_S
+    from train.evaluation.metrics import real_motion_stats
+
+    by_style = {}
+    for m, p in zip(motions, fronts):
+        by_style.setdefault(m.style, []).append(real_motion_stats(p, fps=FPS, ground_window_s=GROUND_WINDOW_S)["lift"])
+    every = float(np.median([v for vs in by_style.values() for v in vs])) if by_style else FootStep().lift
+    return {s: float(np.median(by_style[s])) if s in by_style else every for s in styles}
 
 
 def median_stat(dances: list[np.ndarray], key: str, fps: float = FPS) -> float:
@@ -94,24 +114,65 @@ def _bisect(value, lo: float, hi: float, target: float, increasing: bool, iterat
 
 def fit_lag(
     dances: list[np.ndarray],
-    stance_slide: float,
+    step: FootStep,
     target_ankles: float,
     config: CalibrationConfig | None = None,
     fps: float = FPS,
 ) -> tuple[float, float]:
-    """(lag, the median ankle speed it gives) nearest ``target_ankles`` (a shorter lag steps
-    more often: the speed falls as the lag grows)."""
+    """(lag, the median ankle speed it gives) nearest ``target_ankles``, ``step``'s other fields
+    kept (a shorter lag steps more often: the speed falls as the lag grows)."""
     cfg = config or CalibrationConfig()
-    speed = lambda log_lag: median_stat(
-        [
-            step_feet(d, fps, FootStep(stance_slide, math.exp(log_lag)))  # noqa: E731
-            for d in dances
-        ],
-        "ankles",
-        fps,
+    speed = lambda log_lag: median_stat(  # noqa: E731
+        [step_feet(d, fps, replace(step, lag=math.exp(log_lag))) for d in dances], "ankles", fps
     )
     log_lag, got = _bisect(speed, *(math.log(v) for v in cfg.lag_range), target_ankles, False, cfg.iterations)
     return round(math.exp(log_lag), 4), got
+
+
+def lifted(step: FootStep, scale: float) -> FootStep:
+    """``step`` with its steps' height (``lift``, ``lift_per_length``, ``max_lift``) scaled
+    from the defaults by ``scale``."""
+    top = FootStep()
+    return replace(
+        step,
+        lift=round(top.lift * scale, 4),
+        lift_per_length=round(top.lift_per_length * scale, 4),
+        max_lift=round(top.max_lift * scale, 4),
+    )
+
+
+def fit_hover(
+    dances: list[np.ndarray],
+    step: FootStep,
+    target_lift: float,
+    config: CalibrationConfig | None = None,
+    fps: float = FPS,
+) -> tuple[FootStep, float]:
+    """(``step`` with the ``hover_power`` whose dances' median ``lift`` figure is nearest
+    ``target_lift``, that figure): how far a hovering foot is set down. Power 1 if the dance's
+    feet are no higher than that already."""
+    cfg = config or CalibrationConfig()
+    height = lambda p: median_stat([step_feet(d, fps, replace(step, hover_power=p)) for d in dances], "lift", fps)  # noqa: E731
+    lo, hi = cfg.hover_range
+    if height(lo) <= target_lift:
+        return replace(step, hover_power=lo), height(lo)
+    power, got = _bisect(height, lo, hi, target_lift, False, cfg.iterations)
+    return replace(step, hover_power=round(power, 3)), got
+
+
+def fit_lift(
+    dances: list[np.ndarray],
+    step: FootStep,
+    target_lift: float,
+    config: CalibrationConfig | None = None,
+    fps: float = FPS,
+) -> tuple[FootStep, float]:
+    """(``step`` with the steps' height whose dances' median ``lift`` figure is nearest
+    ``target_lift``, that figure): a waltz glides, a street dancer's free foot leaves the floor."""
+    cfg = config or CalibrationConfig()
+    height = lambda log_s: median_stat([step_feet(d, fps, lifted(step, math.exp(log_s))) for d in dances], "lift", fps)  # noqa: E731
+    log_s, got = _bisect(height, *(math.log(v) for v in cfg.lift_scale_range), target_lift, True, cfg.iterations)
+    return lifted(step, math.exp(log_s)), got
 
 
 def part_motion(dances: list[np.ndarray], part: str) -> tuple[float, float]:
@@ -187,6 +248,7 @@ def calibrate(
     fronts = [project(m, 0.0, FPS) for m in motions]
     slides = foot_slide_by_style(motions, FPS, STANCE_PERCENTILE, fronts)  # the slow end of standing-foot slide
     refs = real_references(motions, fronts, gen.styles)
+    lifts = real_lifts(motions, fronts, gen.styles)
     n = int(cfg.seconds * FPS)
     pin, gen.pin_feet = gen.pin_feet, False
     amplitude, gen.amplitude = gen.amplitude, None  # the network's own dances
@@ -214,23 +276,34 @@ def calibrate(
                         for p, w in widening.items()
                     )
                 )
-            slide = slides.get(style, FootStep.stance_slide)
+            step = FootStep(slides.get(style, FootStep.stance_slide))
             hip = median_stat([ground_feet(d, FPS) for d in raw], "hip")
             ratio = refs[style]["ankles"] / refs[style]["hip"]
-            lag, ankles = fit_lag(raw, slide, hip * ratio, cfg)
-            for k, v in asdict(FootStep(slide, lag)).items():
+            # the lag sets how often the feet step, the lift how high: each moves the other's figure
+            step.lag = fit_lag(raw, step, hip * ratio, cfg)[0]
+            step, lift = fit_hover(raw, step, lifts[style], cfg)  # the hovering feet down first,
+            if lift > 1.1 * lifts[style]:  # then lower steps if that is not enough
+                step, lift = fit_lift(raw, step, lifts[style], cfg)
+            step.lag, ankles = fit_lag(raw, step, hip * ratio, cfg)
+            for k, v in asdict(step).items():
                 meta["foot_step"][k].append(v)
             report[style] = {
                 "amplitude": widening,
-                "stance_slide": slide,
-                "lag": lag,
+                "stance_slide": step.stance_slide,
+                "lag": step.lag,
+                "lift": step.lift,
+                "hover_power": step.hover_power,
                 "hip": round(hip, 4),
                 "real_ankle_to_hip": round(ratio, 3),
                 "ankles": round(ankles, 4),
+                "foot_lift": round(lift, 4),
+                "real_foot_lift": round(lifts[style], 4),
             }
             log(
-                f"{style}: stance slide {slide:.4f}, lag {lag:.4f} -> ankles {ankles:.3f} "
-                f"(hip {hip:.3f} x real ankle/hip {ratio:.2f})"
+                f"{style}: stance slide {step.stance_slide:.4f}, lag {step.lag:.4f} -> ankles {ankles:.3f} "
+                f"(hip {hip:.3f} x real ankle/hip {ratio:.2f}); hover power {step.hover_power:.2f}, step lift "
+                f"{step.lift:.3f} -> feet "
+                f"{lift:.3f} above the floor at the 90th percentile (real {lifts[style]:.3f})"
             )
     finally:
         gen.pin_feet, gen.amplitude = pin, amplitude

@@ -274,6 +274,7 @@ CONTACT_HEIGHT = ContactRule.ground_band
 CONTACT_VERTICAL_SPEED = ContactRule.vertical_speed
 GROUND_PERCENTILE = ContactRule.ground_percentile  # the ground line: this percentile of the lowest foot point's y
 REACH_PERCENTILE = 95
+LIFT_PERCENTILE = 90
 # Skating is a ratio to the ankles' median speed; below this (body heights/s) the feet hardly
 # move at all and the ratio would be noise over noise (the ankle-speed figure tells that case).
 SKATING_MIN_ANKLE_SPEED = 0.02
@@ -350,7 +351,8 @@ def _ground_line(lowest: np.ndarray, fps: float, window_s: float | None) -> np.n
 
 
 def _foot_tracks(norm: np.ndarray, cf: np.ndarray, fps: float, ground_window_s: float | None):
-    """Per foot: lowest point y (T,), centre velocity (T, 2), and the contact rule's labels (T,)."""
+    """The contact rule's labels (T, 2) of each foot, its centre's velocity (T, 2, 2) and its
+    lowest point's height above the ground line (T, 2; inf for a foot never present)."""
     feet = [[J[n] for n in foot if (cf[:, J[n]] > 0).any()] for foot in FEET]
     lowest = np.stack([norm[:, f, 1].max(1) if f else np.full(len(norm), -np.inf) for f in feet], 1)
     ground = _ground_line(lowest.max(1), fps, ground_window_s)
@@ -365,7 +367,7 @@ def _foot_tracks(norm: np.ndarray, cf: np.ndarray, fps: float, ground_window_s: 
         # y grows downward: the height above the ground is ground - y (below the line counts as down)
         labels.append((ground - lowest[:, k] < CONTACT_HEIGHT) & (np.abs(v[:, 1]) < CONTACT_VERTICAL_SPEED))
         velocity.append(v)
-    return np.stack(labels, 1), np.stack(velocity, 1)
+    return np.stack(labels, 1), np.stack(velocity, 1), ground[..., None] - lowest
 
 
 def contact_sideways_speeds(
@@ -374,7 +376,7 @@ def contact_sideways_speeds(
     """Sideways speed (body heights/s) of each weight-bearing (foot, frame): the samples whose
     median is the skating figure's numerator."""
     norm, cf = _in_body_heights(kp, cf, REAL_SMOOTH_FRAMES)
-    contact, foot_v = _foot_tracks(norm, cf, fps, ground_window_s)
+    contact, foot_v, _ = _foot_tracks(norm, cf, fps, ground_window_s)
     return np.abs(foot_v[..., 0])[contact]
 
 
@@ -427,6 +429,8 @@ def real_motion_stats(
       feet's frames pooled) over the median ankle speed: ~1 = feet slide as fast as they move,
       0 = planted; NaN when no foot ever bears weight;
     - ``contact_fraction``: share of (foot, frame) pairs that bear weight (0.5 = one foot down);
+    - ``lift``: the ``LIFT_PERCENTILE``th percentile over (foot, frame) pairs of a foot's lowest
+      point above the ground line: how high the feet go when they leave the floor;
     - ``bone_cv_median`` / ``bone_cv_worst``: bone-length CV of the raw poses over limbs.
     """
     kp, cf = _pose_arrays(kp, cf)
@@ -437,7 +441,7 @@ def real_motion_stats(
     centred = norm - norm[:, hip : hip + 1]
     limbs = _present(cf, _WRISTS + _ANKLES)
     reach = np.linalg.norm(centred[:, limbs], axis=-1).max(1) if limbs else np.full(len(norm), np.nan)
-    contact, foot_v = _foot_tracks(norm, cf, fps, ground_window_s)
+    contact, foot_v, height = _foot_tracks(norm, cf, fps, ground_window_s)
     ankles = median_of(_ANKLES)
     sideways = np.abs(foot_v[..., 0])[contact]
     skating = float(np.median(sideways) / max(ankles, SKATING_MIN_ANKLE_SPEED)) if len(sideways) else float("nan")
@@ -451,6 +455,7 @@ def real_motion_stats(
         "reach": float(np.percentile(reach, REACH_PERCENTILE)),
         "skating": skating,
         "contact_fraction": float(contact.mean()),
+        "lift": float(np.percentile(height[np.isfinite(height)], LIFT_PERCENTILE)) if np.isfinite(height).any() else float("nan"),
         "bone_cv_median": float(np.nanmedian(cv)) if finite else float("nan"),
         "bone_cv_worst": float(np.nanmax(cv)) if finite else float("nan"),
     }

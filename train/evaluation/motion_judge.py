@@ -42,6 +42,7 @@ STAT_KEYS = (
     "reach",
     "skating",
     "contact_fraction",
+    "lift",
     "bone_cv_median",
     "bone_cv_worst",
 )
