@@ -29,7 +29,7 @@ from generator.contract.skeleton import J
 from generator.feet import FEET, move_ankle
 from generator.kinematics import KINEMATIC_TREE
 
-MAX_GAIN = 3.0
+MAX_GAIN = 4.0
 SLOW_SIGMA_S = 0.27  # seconds: the low-pass that parts the slow swing from the quick motion
 N_BONES = len(KINEMATIC_TREE)
 _PARENT = np.array([a for a, _ in KINEMATIC_TREE])
@@ -103,7 +103,8 @@ def mix(table: dict, weights: np.ndarray) -> Amplitude:
     "home": one (20,) a style): gains weighted, home angles a weighted circular mean."""
     w = np.asarray(weights, np.float64)
     home = np.angle((w[:, None] * np.exp(1j * np.asarray(table["home"], np.float64))).sum(0))
-    slow, fast = (w @ np.asarray(table[k], np.float64) for k in ("slow", "fast"))
+    # a mix of gains at the bound may pass it by a rounding error
+    slow, fast = (np.clip(w @ np.asarray(table[k], np.float64), 1.0 / MAX_GAIN, MAX_GAIN) for k in ("slow", "fast"))
     return Amplitude(slow, fast, home)
 
 
@@ -160,23 +161,14 @@ def _keep_foot_gap(out: np.ndarray, before: np.ndarray) -> None:
     """Lower each foot (in place, the knee re-solved) that the widening lifted above the other
     further than it was: a leg swung wider reaches wider along the floor, not into the air.
     Swung out about the hip a straight leg's foot rises by its length times 1 - cos; people
-    widen their stance with their knees. Where the leg cannot reach that far out at that
-    height, the foot comes in along the floor to as far as it reaches."""
+    widen their stance with their knees (where the leg cannot reach that far out at that
+    height, the foot comes in along the floor)."""
     drop = _foot_gap(out) - _foot_gap(np.asarray(before, np.float64))
-    for f, (hip, knee, ankle, _) in enumerate(FEET):
+    for f, (_, _, ankle, _) in enumerate(FEET):
         frames = np.flatnonzero(drop[:, f] > 1e-9)
-        if not len(frames):
-            continue
-        target = out[frames, ankle] + np.stack([np.zeros(len(frames)), drop[frames, f]], 1)
-        h = out[frames, hip]
-        reach = 0.999 * (
-            np.linalg.norm(out[frames, knee] - h, axis=-1) + np.linalg.norm(out[frames, ankle] - out[frames, knee], axis=-1)
-        )
-        down = target[:, 1] - h[:, 1]
-        across = np.sqrt(np.maximum(reach**2 - down**2, 0.0))
-        side = target[:, 0] - h[:, 0]
-        target[:, 0] = h[:, 0] + np.clip(side, -across, across)
-        move_ankle(out, f, frames, target)
+        if len(frames):
+            down = np.stack([np.zeros(len(frames)), drop[frames, f]], 1)
+            move_ankle(out, f, frames, out[frames, ankle] + down, keep_height=True)
 
 
 def _bends(theta: np.ndarray) -> np.ndarray:

@@ -102,19 +102,24 @@ def _two_bone_knee(hip: np.ndarray, ankle: np.ndarray, l1: np.ndarray, l2: np.nd
     return hip + u * along[:, None] + n * (across * bend)[:, None]
 
 
-def move_ankle(out: np.ndarray, f: int, frames: np.ndarray, new_ankle: np.ndarray) -> None:
+def move_ankle(out: np.ndarray, f: int, frames: np.ndarray, new_ankle: np.ndarray, keep_height: bool = False) -> None:
     """Put foot ``f``'s ankle at ``new_ankle`` (N, 2) in ``frames`` (in place): the toe moves
-    with it, the knee is re-solved so that thigh and shin keep their lengths, and a point the
-    leg cannot reach is drawn in along the leg to the farthest point it reaches."""
+    with it, the knee is re-solved so that thigh and shin keep their lengths. A point the leg
+    cannot reach is drawn in along the leg to the farthest point it reaches (a held foot the
+    body has moved away from rises onto its toes rather than slide); with ``keep_height`` it
+    keeps its height and comes in sideways instead (a foot set down on the floor)."""
     hip, knee, ankle, toe = FEET[f]
     h, k, an = out[frames, hip], out[frames, knee], out[frames, ankle]
     l1, l2 = np.linalg.norm(k - h, axis=-1), np.linalg.norm(an - k, axis=-1)
     cross = (k - h)[:, 0] * (an - h)[:, 1] - (k - h)[:, 1] * (an - h)[:, 0]
     bend = np.where(cross >= 0, -1.0, 1.0)
     new_ankle = np.array(new_ankle, np.float64)
+    limit = (l1 + l2) * 0.999
+    if keep_height:
+        across = np.sqrt(np.maximum(limit**2 - (new_ankle[:, 1] - h[:, 1]) ** 2, 0.0))
+        new_ankle[:, 0] = h[:, 0] + np.clip(new_ankle[:, 0] - h[:, 0], -across, across)
     reach = new_ankle - h
     dist = np.linalg.norm(reach, axis=-1)
-    limit = (l1 + l2) * 0.999
     far = dist > limit
     new_ankle[far] = h[far] + reach[far] * (limit[far] / dist[far])[:, None]
     out[frames, knee] = _two_bone_knee(h, new_ankle, l1, l2, bend)
@@ -314,7 +319,8 @@ def settle_feet(out: np.ndarray, height: np.ndarray, power: float, start: int = 
     for f, (_, _, ankle, _) in enumerate(FEET):
         frames = start + np.flatnonzero(drop[:, f] > 1e-9)
         if len(frames):
-            move_ankle(out, f, frames, out[frames, ankle] + np.stack([np.zeros(len(frames)), drop[frames - start, f]], 1))
+            down = np.stack([np.zeros(len(frames)), drop[frames - start, f]], 1)
+            move_ankle(out, f, frames, out[frames, ankle] + down, keep_height=True)
 
 
 def ground_feet(

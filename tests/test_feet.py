@@ -325,21 +325,6 @@ def test_the_hover_power_is_fit_to_how_high_real_feet_go():
     assert kept.hover_power == 1.0
 
 
-def test_the_step_height_is_fit_to_how_high_real_feet_go():
-    from generator.feet import FootStep, step_feet
-    from train.evaluation.calibrate import CalibrationConfig, fit_lift, lifted, median_stat
-
-    dances = [_travelling_skater(0.25), _travelling_skater(0.3)]
-    cfg = CalibrationConfig(iterations=10)
-    step = FootStep(0.005, 0.05)
-    low, high = (median_stat([step_feet(d, FPS, lifted(step, s)) for d in dances], "lift") for s in (0.2, 1.5))
-    assert high > 2 * low  # a higher step lifts the free foot higher: the figure sees the steps
-    glide, got = fit_lift(dances, step, 0.02, cfg)  # a ballroom dancer's feet
-    assert abs(got - 0.02) < 0.006 and glide.lift < 0.5 * step.lift and glide.lag == step.lag
-    kick, _ = fit_lift(dances, step, 0.09, cfg)
-    assert kick.lift > glide.lift and kick.max_lift > glide.max_lift
-
-
 def test_a_file_with_a_foot_step_table_steps_and_a_bad_table_is_refused(tmp_path):
     import pytest
     from generator.contract.errors import InputError

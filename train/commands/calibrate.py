@@ -1,8 +1,8 @@
 """Calibrate a generator file to its teacher and to real dancers and write the file with it:
 per style, how far its bones swing from its home pose (as far as the data set's dances of the
-style range), how fast its standing feet may slide and how far the body may leave a standing
-foot before it steps (``train.evaluation.calibrate``). The network's weights are unchanged.
-About two minutes.
+style range), how fast its standing feet may slide, how far the body may leave a standing
+foot before it steps and how far a hovering foot is set down (as high as real dancers' feet
+go; ``train.evaluation.calibrate``). The network's weights are unchanged. About three minutes.
 
 Example:
   dance2video-train calibrate --weights runs/gen/generator.safetensors --data data/real/set \\

@@ -13,11 +13,12 @@ touched; the numbers go into the file's metadata.
   real clips (seen from the front, the judge's contact rule), the median over its clips.
   Standing feet of real dancers barely move (street ~0.005 body heights/s, ballroom
   0.02-0.04); glides are what the steps carry.
-- ``hover_power`` (and, if that is not enough, ``lift`` with ``lift_per_length`` and
-  ``max_lift``: how high a step rises): how far a hovering foot is set down, fit by bisection so
-  that the dance's feet are as high above the floor (90th percentile over frames) as its style's
-  real training clips' are: ballroom feet skim the floor (~0.02 body heights), street ones leave
-  it (~0.05, modern ~0.1).
+- ``hover_power``: how far a hovering foot is set down (``generator.feet.settle_feet``), fit by
+  bisection so that the dance's feet are as high above the floor (90th percentile over frames)
+  as its style's real training clips' are: ballroom feet skim the floor (~0.02 body heights),
+  street ones leave it (~0.05, modern ~0.1); where that is not enough, the steps' height
+  (``lift``, ``lift_per_length``, ``max_lift``), no lower than ``lift_scale_range`` allows (a
+  step that rises too slowly glides: the judge sees a skating foot).
 - ``lag``: how far a standing foot trails the model's foot before it steps. It sets how often
   the feet step and so how fast they move; it is fit by bisection so that, on training songs,
   the feet move as fast for the speed of the hips as real dancers' do: median ankle speed =
@@ -54,14 +55,18 @@ class CalibrationConfig:
     seconds: float = 30.0  # from each song's start
     seeds: tuple = (0, 1)  # dances per song and style (an odd seed is the mirror image)
     lag_range: tuple = (0.015, 0.25)  # body heights; the bisection stays inside
-    lift_scale_range: tuple = (0.1, 2.0)  # of the foot step's default step height
     hover_range: tuple = (1.0, 6.0)  # the foot step's hover_power
-    slow_range: tuple = (1.0, 3.0)  # the amplitude's gain of the slow swing (see the module doc)
+    # of the foot step's default step height: a step lower than ~0.5 of it rises too slowly for
+    # the contact rule's vertical speed and glides (a skating foot, to the judge: 0.3 skated)
+    lift_scale_range: tuple = (0.5, 2.0)
+    slow_range: tuple = (1.0, 4.0)  # the amplitude's gain of the slow swing (see the module doc)
     fast_range: tuple = (0.5, 2.0)  # ... and of the quick motion
     # The trunk's slow gain at most this: part of a real dancer's trunk range is a turn (the
     # shoulders narrowing as they turn away), which a skeleton rigid in the image plane can only
-    # show as a lean; tripled, a cha-cha leaned like a hiphop dancer.
-    trunk_slow_max: float = 2.0
+    # show as a lean; tripled, a cha-cha leaned like a hiphop dancer (a ballroom dancer's
+    # frame is upright: ``ballroom_trunk_slow_max``).
+    trunk_slow_max: float = 3.0
+    ballroom_trunk_slow_max: float = 2.0
     iterations: int = 12
 
 
@@ -243,7 +248,7 @@ def calibrate(
     set's dances of it on those songs ((T, 21, 2); a style without any keeps gain 1)."""
     cfg = config or CalibrationConfig()
     from train.data.real_motion import project
-    from train.evaluation.motion_judge import foot_slide_by_style
+    from train.evaluation.motion_judge import BALLROOM_STYLES, foot_slide_by_style
 
     fronts = [project(m, 0.0, FPS) for m in motions]
     slides = foot_slide_by_style(motions, FPS, STANCE_PERCENTILE, fronts)  # the slow end of standing-foot slide
@@ -263,7 +268,10 @@ def calibrate(
             widening = {}
             if teacher is not None:
                 taught = [np.asarray(d)[:n] for d in teacher.get(style, [])]
-                amp, widening = fit_amplitude(raw, taught, cfg) if taught else (Amplitude(home=home_angles(raw)), {})
+                upright = replace(cfg, trunk_slow_max=cfg.ballroom_trunk_slow_max) if style in BALLROOM_STYLES else cfg
+                amp, widening = (
+                    fit_amplitude(raw, taught, upright) if taught else (Amplitude(home=home_angles(raw)), {})
+                )
                 meta["amplitude"]["slow"].append(amp.slow.tolist())
                 meta["amplitude"]["fast"].append(amp.fast.tolist())
                 meta["amplitude"]["home"].append([round(float(a), 5) for a in amp.home])
@@ -279,7 +287,7 @@ def calibrate(
             step = FootStep(slides.get(style, FootStep.stance_slide))
             hip = median_stat([ground_feet(d, FPS) for d in raw], "hip")
             ratio = refs[style]["ankles"] / refs[style]["hip"]
-            # the lag sets how often the feet step, the lift how high: each moves the other's figure
+            # the lag sets how often the feet step, the hover power how low they hover: each moves both figures
             step.lag = fit_lag(raw, step, hip * ratio, cfg)[0]
             step, lift = fit_hover(raw, step, lifts[style], cfg)  # the hovering feet down first,
             if lift > 1.1 * lifts[style]:  # then lower steps if that is not enough
@@ -291,8 +299,8 @@ def calibrate(
                 "amplitude": widening,
                 "stance_slide": step.stance_slide,
                 "lag": step.lag,
-                "lift": step.lift,
                 "hover_power": step.hover_power,
+                "lift": step.lift,
                 "hip": round(hip, 4),
                 "real_ankle_to_hip": round(ratio, 3),
                 "ankles": round(ankles, 4),

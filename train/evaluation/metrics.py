@@ -455,7 +455,9 @@ def real_motion_stats(
         "reach": float(np.percentile(reach, REACH_PERCENTILE)),
         "skating": skating,
         "contact_fraction": float(contact.mean()),
-        "lift": float(np.percentile(height[np.isfinite(height)], LIFT_PERCENTILE)) if np.isfinite(height).any() else float("nan"),
+        "lift": float(np.percentile(height[np.isfinite(height)], LIFT_PERCENTILE))
+        if np.isfinite(height).any()
+        else float("nan"),
         "bone_cv_median": float(np.nanmedian(cv)) if finite else float("nan"),
         "bone_cv_worst": float(np.nanmax(cv)) if finite else float("nan"),
     }
