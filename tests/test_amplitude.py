@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from generator.amplitude import PART_JOINTS, Amplitude, bone_angles, home_angles, mix, widen
+from generator.amplitude import MAX_GAIN, PART_JOINTS, Amplitude, bone_angles, home_angles, mix, widen
 from generator.contract.constants import FPS
 from generator.contract.skeleton import J
 from tests.test_feet import _tiny_generator_file, stander
@@ -119,7 +119,10 @@ def test_a_style_mix_mixes_gains_and_home_poses():
     np.testing.assert_allclose(half.fast, 0.75)
     np.testing.assert_allclose(half.home, 0.2, atol=1e-9)
     with pytest.raises(ValueError, match="outside"):
-        Amplitude(slow=[4.0, 1, 1])
+        Amplitude(slow=[MAX_GAIN + 1.0, 1, 1])
+    # style weights a rounding error over one: a gain at the bound stays at it
+    edge = mix({"slow": [[MAX_GAIN] * 3], "fast": [[1.0] * 3], "home": [[0.1] * 20]}, np.array([1.0 + 1e-7]))
+    np.testing.assert_allclose(edge.slow, MAX_GAIN)
 
 
 def test_a_file_with_an_amplitude_widens_its_dance_and_a_bad_table_is_refused(tmp_path):
