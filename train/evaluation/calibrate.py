@@ -117,6 +117,26 @@ def _bisect(value, lo: float, hi: float, target: float, increasing: bool, iterat
     return best
 
 
+def _fit_step(
+    dances: list[np.ndarray],
+    trial,
+    key: str,
+    target: float,
+    bounds: tuple,
+    increasing: bool,
+    cfg,
+    fps: float,
+    log_scale: bool = True,
+) -> tuple[float, float]:
+    """(x, the figure it gives): the x within ``bounds`` whose dances, foot-stepped with
+    ``trial(x)`` (a FootStep), have the median ``key`` figure nearest ``target``; bisected on
+    a log scale (a length, a scale) or a linear one (a power)."""
+    to_x, to_u = (math.exp, math.log) if log_scale else (float, float)
+    value = lambda u: median_stat([step_feet(d, fps, trial(to_x(u))) for d in dances], key, fps)  # noqa: E731
+    u, got = _bisect(value, *(to_u(v) for v in bounds), target, increasing, cfg.iterations)
+    return to_x(u), got
+
+
 def fit_lag(
     dances: list[np.ndarray],
     step: FootStep,
@@ -127,11 +147,9 @@ def fit_lag(
     """(lag, the median ankle speed it gives) nearest ``target_ankles``, ``step``'s other fields
     kept (a shorter lag steps more often: the speed falls as the lag grows)."""
     cfg = config or CalibrationConfig()
-    speed = lambda log_lag: median_stat(  # noqa: E731
-        [step_feet(d, fps, replace(step, lag=math.exp(log_lag))) for d in dances], "ankles", fps
-    )
-    log_lag, got = _bisect(speed, *(math.log(v) for v in cfg.lag_range), target_ankles, False, cfg.iterations)
-    return round(math.exp(log_lag), 4), got
+    trial = lambda lag: replace(step, lag=lag)  # noqa: E731
+    lag, got = _fit_step(dances, trial, "ankles", target_ankles, cfg.lag_range, False, cfg, fps)
+    return round(lag, 4), got
 
 
 def lifted(step: FootStep, scale: float) -> FootStep:
@@ -157,12 +175,13 @@ def fit_hover(
     ``target_lift``, that figure): how far a hovering foot is set down. Power 1 if the dance's
     feet are no higher than that already."""
     cfg = config or CalibrationConfig()
-    height = lambda p: median_stat([step_feet(d, fps, replace(step, hover_power=p)) for d in dances], "lift", fps)  # noqa: E731
-    lo, hi = cfg.hover_range
-    if height(lo) <= target_lift:
-        return replace(step, hover_power=lo), height(lo)
-    power, got = _bisect(height, lo, hi, target_lift, False, cfg.iterations)
-    return replace(step, hover_power=round(power, 3)), got
+    trial = lambda p: replace(step, hover_power=p)  # noqa: E731
+    lo = cfg.hover_range[0]
+    as_they_are = median_stat([step_feet(d, fps, trial(lo)) for d in dances], "lift", fps)
+    if as_they_are <= target_lift:
+        return trial(lo), as_they_are
+    power, got = _fit_step(dances, trial, "lift", target_lift, cfg.hover_range, False, cfg, fps, log_scale=False)
+    return trial(round(power, 3)), got
 
 
 def fit_lift(
@@ -175,9 +194,9 @@ def fit_lift(
     """(``step`` with the steps' height whose dances' median ``lift`` figure is nearest
     ``target_lift``, that figure): a waltz glides, a street dancer's free foot leaves the floor."""
     cfg = config or CalibrationConfig()
-    height = lambda log_s: median_stat([step_feet(d, fps, lifted(step, math.exp(log_s))) for d in dances], "lift", fps)  # noqa: E731
-    log_s, got = _bisect(height, *(math.log(v) for v in cfg.lift_scale_range), target_lift, True, cfg.iterations)
-    return lifted(step, math.exp(log_s)), got
+    trial = lambda scale: lifted(step, scale)  # noqa: E731
+    scale, got = _fit_step(dances, trial, "lift", target_lift, cfg.lift_scale_range, True, cfg, fps)
+    return trial(scale), got
 
 
 def part_motion(dances: list[np.ndarray], part: str) -> tuple[float, float]:
