@@ -26,7 +26,7 @@ from scipy.ndimage import gaussian_filter1d
 from generator.contract import config_check
 from generator.contract.config_check import Float, List
 from generator.contract.skeleton import J
-from generator.feet import FEET, move_ankle
+from generator.feet import FEET, lower_feet
 from generator.kinematics import KINEMATIC_TREE
 
 MAX_GAIN = 4.0
@@ -163,12 +163,7 @@ def _keep_foot_gap(out: np.ndarray, before: np.ndarray) -> None:
     Swung out about the hip a straight leg's foot rises by its length times 1 - cos; people
     widen their stance with their knees (where the leg cannot reach that far out at that
     height, the foot comes in along the floor)."""
-    drop = _foot_gap(out) - _foot_gap(np.asarray(before, np.float64))
-    for f, (_, _, ankle, _) in enumerate(FEET):
-        frames = np.flatnonzero(drop[:, f] > 1e-9)
-        if len(frames):
-            down = np.stack([np.zeros(len(frames)), drop[frames, f]], 1)
-            move_ankle(out, f, frames, out[frames, ankle] + down, keep_height=True)
+    lower_feet(out, _foot_gap(out) - _foot_gap(np.asarray(before, np.float64)))
 
 
 def _bends(theta: np.ndarray) -> np.ndarray:

@@ -315,7 +315,13 @@ def settle_feet(out: np.ndarray, height: np.ndarray, power: float, start: int = 
     little up most of the time (street dances: the free foot above 0.05 body heights in ~45 %
     of frames; real dancers ~11 %); the map keeps a kick's height and order."""
     h = np.clip(height[start:], 0.0, None)
-    drop = np.where(h < KICK_HEIGHT, h - KICK_HEIGHT * (h / KICK_HEIGHT) ** power, 0.0)
+    lower_feet(out, np.where(h < KICK_HEIGHT, h - KICK_HEIGHT * (h / KICK_HEIGHT) ** power, 0.0), start)
+
+
+def lower_feet(out: np.ndarray, drop: np.ndarray, start: int = 0) -> None:
+    """Lower each foot (in place) by ``drop`` ((T - start, 2), kp units) from frame ``start``:
+    ankle and toe move down, the knee is re-solved, and where the leg cannot reach that far
+    out at that height the foot comes in along the floor (``move_ankle(keep_height=True)``)."""
     for f, (_, _, ankle, _) in enumerate(FEET):
         frames = start + np.flatnonzero(drop[:, f] > 1e-9)
         if len(frames):
