@@ -146,6 +146,23 @@ def check_feet_planted(kp: np.ndarray, real_clips: list, style: str) -> None:
     assert g <= r, f"{style}'s standing feet skate: skating {g:.2f} vs its real dancers' {r:.2f}"
 
 
+FEET_HIGHER_BY = 0.04  # body heights: how much higher than real feet (90th percentile) a dance's may go
+
+
+def check_feet_low(kp: np.ndarray, real_clips: list, style: str) -> None:
+    """The feet go no higher above the floor (the ``lift`` figure: 90th percentile over (foot,
+    frame) pairs) than ``FEET_HIGHER_BY`` over the style's real dancers' (median over clips)."""
+    from train.evaluation.motion_judge import GROUND_WINDOW_S
+
+    g = real_motion_stats(kp, ground_window_s=GROUND_WINDOW_S)["lift"]
+    r = float(
+        np.nanmedian(
+            [real_motion_stats(p.keypoints, p.confidence, ground_window_s=GROUND_WINDOW_S)["lift"] for p in real_clips]
+        )
+    )
+    assert g <= r + FEET_HIGHER_BY, f"{style}'s feet hover too high: {g:.3f} body heights up at p90, real {r:.3f}"
+
+
 def check_music_matters(a: np.ndarray, b: np.ndarray) -> None:
     """Same style and seed, another song: another dance (speed curves differ)."""
     from train.evaluation.metrics import motion_speed
@@ -186,6 +203,7 @@ def test_every_style_moves_like_its_real_dancers_rigidly_on_the_beat(gen, songs,
         check_rigid(kp)
         check_on_beat(songs[0], kp)
         check_feet_planted(kp, real[style], style)
+        check_feet_low(kp, real[style], style)
         check_music_matters(kp, dances[style, 1])
 
 
@@ -242,6 +260,27 @@ def test_skating_feet_are_caught(gen, songs, real, monkeypatch):
         grounded = ground_feet(gen.generate_normalized(gen._features(songs[0]), c_s, 0)[0], gen.cfg.fps)
         with pytest.raises(AssertionError, match="skate"):
             check_feet_planted(grounded, real[style], style)
+
+
+def test_hovering_feet_and_high_steps_are_caught(gen, songs, real, monkeypatch):
+    """The shipped dance with its street feet left hovering (the foot step's hover power 1: the
+    network keeps its free foot a little off the floor most of the time), and a cha-cha whose
+    steps rise as high as the foot step's default (a ballroom foot skims the floor)."""
+    from dataclasses import replace
+
+    from generator.feet import FootStep
+
+    faults = {
+        "hiphop": lambda step: replace(step, hover_power=1.0),
+        "jazz": lambda step: replace(step, hover_power=1.0),
+        "cha-cha": lambda step: FootStep(step.stance_slide, step.lag),
+    }
+    for style, fault in faults.items():
+        c_s, _ = gen._resolve(style)
+        wrong = fault(gen.foot_step_for(c_s))
+        monkeypatch.setattr(gen, "foot_step_for", lambda c, wrong=wrong: wrong)
+        with pytest.raises(AssertionError, match="hover"):
+            check_feet_low(gen.generate(songs[0], style=style, seed=0).keypoints, real[style], style)
 
 
 def test_a_style_blind_generator_is_caught(gen, songs, judge, monkeypatch):
