@@ -51,6 +51,22 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)))
 
 
+def ground_line(
+    lowest: np.ndarray, fps: float, window_s: float | None, percentile: float = 95.0, pad: str = "reflect"
+) -> np.ndarray:
+    """(T,) y of the floor under a dance: ``percentile`` of ``lowest`` (T,), the lowest foot
+    point's y (y down), over the whole dance (``window_s`` None) or over a centred window of
+    ``window_s`` seconds, one percentile call over every window. ``pad``: how the ends are
+    padded ("reflect": they see their own frames mirrored in; "edge" where the dance is no
+    longer than half a window)."""
+    lowest = np.asarray(lowest, np.float64)
+    if window_s is None or len(lowest) < 2:
+        return np.full(len(lowest), np.percentile(lowest, percentile))
+    half = max(1, int(round(window_s * fps / 2)))
+    padded = np.pad(lowest, half, mode=pad if pad != "reflect" or len(lowest) > half else "edge")
+    return np.percentile(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), percentile, axis=1)
+
+
 def foot_heights(kp: np.ndarray, fps: float, rule: ContactRule | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(T, 2) height of each foot's lowest point above the ground line (body heights; the
     ground as ``rule`` finds it) and (T, 2) its vertical speed (body heights/s), on the
@@ -59,14 +75,9 @@ def foot_heights(kp: np.ndarray, fps: float, rule: ContactRule | None = None) ->
     kp = gaussian_filter1d(np.asarray(kp, np.float64), rule.smooth_frames, axis=0, mode="nearest")
     lowest = np.stack([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], 1)  # (T, 2)
     low = lowest.max(1)
-    if rule.ground_window_s is None or len(low) < 3:
-        ground = np.percentile(low, rule.ground_percentile)
-    else:  # as the judge finds it (train.evaluation.motion_judge.GROUND_WINDOW_S): a floor that drifts with the camera
-        half = max(1, int(round(rule.ground_window_s * fps / 2)))
-        padded = np.pad(low, half, mode="reflect") if len(low) > half else np.pad(low, half, mode="edge")
-        ground = np.percentile(
-            np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), rule.ground_percentile, axis=1
-        )[:, None]
+    # windowed as the judge finds it (train.evaluation.motion_judge.GROUND_WINDOW_S): a floor that drifts with the camera
+    window = None if len(low) < 3 else rule.ground_window_s
+    ground = ground_line(low, fps, window, rule.ground_percentile)[:, None]
     vy = np.abs(np.gradient(lowest, axis=0)) * fps if len(lowest) > 1 else np.zeros_like(lowest)
     return ground - lowest, vy
 
@@ -341,12 +352,9 @@ def ground_feet(
     kp = np.asarray(kp, np.float64)
     T = len(kp)
     lowest = np.max([np.maximum(kp[:, a, 1], kp[:, t, 1]) for _, _, a, t in FEET], axis=0)  # (T,)
-    half = max(1, int(round(window_s * fps / 2)))
-    pct = ContactRule.ground_percentile
-    # one percentile call over every window (the song's ends see their own frames mirrored in)
-    padded = np.pad(lowest, half, mode="reflect") if T > half else np.pad(lowest, half, mode="edge")
-    ground = np.percentile(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), pct, axis=1)
-    gap = ground - lowest  # > 0: the lower foot floats above the floor
+    gap = (
+        ground_line(lowest, fps, window_s, ContactRule.ground_percentile) - lowest
+    )  # > 0: the lower foot floats above the floor
     shift = np.where(gap > max_lift, max_lift, gap)
     shift = gaussian_filter1d(shift, smooth_frames, mode="nearest") if T > 1 else shift
     out = kp.copy()

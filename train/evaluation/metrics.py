@@ -258,7 +258,7 @@ def whole_body_motion(poses, fps: float = FPS) -> dict:
 # to the lowest foot point, median over frames). Speeds are in body heights per second.
 
 from generator.contract.skeleton import J  # noqa: E402
-from generator.feet import ContactRule  # noqa: E402
+from generator.feet import ContactRule, ground_line  # noqa: E402
 
 REAL_SMOOTH_FRAMES = 2.0
 _HEAD_TOP = ("nose", "r_ear", "l_ear")
@@ -339,23 +339,12 @@ def _present(cf: np.ndarray, names) -> list[int]:
     return [J[n] for n in names if (cf[:, J[n]] > 0).any()]
 
 
-def _ground_line(lowest: np.ndarray, fps: float, window_s: float | None) -> np.ndarray:
-    """(T,) y of the ground: a percentile of the lowest foot point over the clip, or over a
-    centred window of ``window_s`` seconds (for a camera or floor that drifts)."""
-    if window_s is None or len(lowest) < 2:
-        return np.full(len(lowest), np.percentile(lowest, GROUND_PERCENTILE))
-    half = max(1, int(round(window_s * fps / 2)))
-    padded = np.pad(lowest, half, mode="edge")
-    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
-    return np.percentile(windows, GROUND_PERCENTILE, axis=1)
-
-
 def _foot_tracks(norm: np.ndarray, cf: np.ndarray, fps: float, ground_window_s: float | None):
     """The contact rule's labels (T, 2) of each foot, its centre's velocity (T, 2, 2) and its
     lowest point's height above the ground line (T, 2; inf for a foot never present)."""
     feet = [[J[n] for n in foot if (cf[:, J[n]] > 0).any()] for foot in FEET]
     lowest = np.stack([norm[:, f, 1].max(1) if f else np.full(len(norm), -np.inf) for f in feet], 1)
-    ground = _ground_line(lowest.max(1), fps, ground_window_s)
+    ground = ground_line(lowest.max(1), fps, ground_window_s, GROUND_PERCENTILE, pad="edge")
     labels, velocity = [], []
     for k, f in enumerate(feet):
         if not f:
