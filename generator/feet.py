@@ -133,6 +133,11 @@ def move_ankle(out: np.ndarray, f: int, frames: np.ndarray, new_ankle: np.ndarra
     dist = np.linalg.norm(reach, axis=-1)
     far = dist > limit
     new_ankle[far] = h[far] + reach[far] * (limit[far] / dist[far])[:, None]
+    # nor can a leg fold its ankle closer to the hip than thigh and shin differ (a kick lifted
+    # further by a step): such a point is pushed out along the same line
+    least = np.abs(l1 - l2) * 1.001
+    near = (dist < least) & (dist > 1e-9)
+    new_ankle[near] = h[near] + reach[near] * (least[near] / dist[near])[:, None]
     out[frames, knee] = _two_bone_knee(h, new_ankle, l1, l2, bend)
     out[frames, toe] += new_ankle - an
     out[frames, ankle] = new_ankle

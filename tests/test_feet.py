@@ -148,6 +148,17 @@ def test_a_held_foot_the_leg_cannot_reach_is_drawn_in_not_stretched():
     np.testing.assert_allclose(thigh, thigh0, rtol=1e-6)
 
 
+def test_an_ankle_moved_almost_onto_the_hip_does_not_stretch_the_thigh():
+    from generator.feet import move_ankle
+
+    kp = stander(10)
+    kp[:, J["r_knee"], 0] -= 0.05  # thigh and shin of different lengths
+    lengths = _leg_lengths(kp)
+    hip = kp[:, J["r_hip"]]
+    move_ankle(kp, 0, np.arange(10), hip + np.array([0.01, 0.005]))  # closer than |thigh - shin|
+    np.testing.assert_allclose(_leg_lengths(kp), lengths, rtol=1e-6)
+
+
 def test_plant_feet_lets_a_glide_glide_and_plants_a_street_foot():
     kp = _sliding_stander(0.12)
     glide = plant_feet(kp, FPS, slide=0.14)  # a waltz's real feet slide ~0.14
