@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from generator.contract.skeleton import J
+from tests.tiny import SMALL_GENERATOR
 from generator.feet import FEET, contact_labels, ground_feet, lock_feet, plant_feet
 from generator.model import feet_l1
 
@@ -66,21 +67,7 @@ def _tiny_generator_file(path, extra: dict) -> np.ndarray:
     from generator.music import FeatureStats
     from generator.sampling import save_generator
 
-    cfg = GeneratorConfig(
-        d_model=32,
-        n_heads=2,
-        n_layers=1,
-        d_ff=64,
-        z_init=8,
-        vae_hidden=64,
-        conv_channels=(8, 8),
-        d_w=8,
-        style_heads=2,
-        lstm_hidden=32,
-        lstm_layers=1,
-        window=40,
-        dropout=0.0,
-    )
+    cfg = GeneratorConfig(**dict(SMALL_GENERATOR, window=40))
     stats = FeatureStats(np.zeros(36, np.float32), np.ones(36, np.float32))
     means = np.random.default_rng(0).normal(size=(2, 32)).astype(np.float32)
     save_generator(path, DanceModel(cfg).eval(), stats, ["waltz", "hiphop"], means, extra=extra)

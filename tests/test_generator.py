@@ -12,6 +12,7 @@ from generator.model import DanceModel, GeneratorConfig, contrastive_loss, kinet
 from generator.contract.skeleton import J
 from generator.music import FeatureStats
 from generator.sampling import DanceGenerator, save_generator
+from tests.tiny import SMALL_GENERATOR
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -23,21 +24,7 @@ def one_thread():
     torch.set_num_threads(before)
 
 
-SMALL = dict(
-    d_model=32,
-    n_heads=2,
-    n_layers=1,
-    d_ff=64,
-    z_init=8,
-    vae_hidden=64,
-    conv_channels=(8, 8),
-    d_w=8,
-    style_heads=2,
-    lstm_hidden=32,
-    lstm_layers=1,
-    window=60,
-    dropout=0.0,
-)
+SMALL = dict(SMALL_GENERATOR, window=60)
 
 
 def toy_dance(music: np.ndarray, style: int, rng) -> np.ndarray:

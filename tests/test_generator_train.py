@@ -10,22 +10,9 @@ from generator.model import GeneratorConfig
 from generator.sampling import DanceGenerator
 from train.generator_training.trainer import GeneratorTrainConfig, train
 from train.data.windows import make_toy_clips
+from tests.tiny import SMALL_GENERATOR
 
-SMALL = dict(
-    d_model=32,
-    n_heads=2,
-    n_layers=1,
-    d_ff=64,
-    z_init=8,
-    vae_hidden=64,
-    conv_channels=(8, 8),
-    d_w=8,
-    style_heads=2,
-    lstm_hidden=32,
-    lstm_layers=1,
-    window=40,
-    dropout=0.0,
-)
+SMALL = dict(SMALL_GENERATOR, window=40)
 
 
 def test_train_resume_and_export(tmp_path):

@@ -15,3 +15,16 @@ TINY_GENERATOR = dict(
     lstm_layers=1,
     window=30,
 )
+
+# Twice as wide, no dropout: for tests whose generator must learn a little (train, sample, load).
+SMALL_GENERATOR = dict(
+    TINY_GENERATOR,
+    d_model=32,
+    d_ff=64,
+    z_init=8,
+    vae_hidden=64,
+    conv_channels=(8, 8),
+    d_w=8,
+    lstm_hidden=32,
+    dropout=0.0,
+)
